@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# dualtrain's one entry point for a fresh machine: sets up .venv on first use, then runs.
+#   ./run.sh test           the test suite (what CI runs)
+#   ./run.sh reproduce      the main job: the paper's scenarios, table and figures
+#   ./run.sh <subcommand>   any other `dualtrain` subcommand, e.g. ./run.sh assess FILE
+set -euo pipefail
+cd "$(dirname "$0")"
+VENV=${DUALTRAIN_VENV:-.venv}
+PY=${PYTHON:-python3}
+
+setup() {
+  if [ ! -x "$VENV/bin/python" ] || [ ! -f "$VENV/.dualtrain-installed" ] || [ pyproject.toml -nt "$VENV/.dualtrain-installed" ]; then
+    echo "setting up $VENV (first run only)..." >&2
+    "$PY" -m venv "$VENV"
+    "$VENV/bin/python" -m pip install --quiet --upgrade pip >/dev/null
+    # torch first, pinned to the CPU build, so nothing can pull a CUDA build
+    "$VENV/bin/python" -m pip install --quiet -c constraints.txt "torch==2.13.0"
+    "$VENV/bin/python" -m pip install --quiet -c constraints.txt -e ".[dev]"
+    touch "$VENV/.dualtrain-installed"
+  fi
+}
+
+cmd=${1:-help}
+[ $# -gt 0 ] && shift
+setup
+case "$cmd" in
+  test)
+    exec "$VENV/bin/python" -m pytest -q "$@"
+    ;;
+  help|-h|--help)
+    exec "$VENV/bin/dualtrain" --help
+    ;;
+  *)
+    exec "$VENV/bin/dualtrain" "$cmd" "$@"
+    ;;
+esac

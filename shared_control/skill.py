@@ -1,0 +1,232 @@
+"""Skill assessment, Eqs. (2)–(5): path length, cumulative jerk and their similarity.
+
+The trainee is scored relative to the expert working beside them.  Both
+features are integrals of derivatives, which come from :mod:`estimation`
+(never from raw finite differences: at 1 kHz a triple difference multiplies
+the console noise by about 4.5·10⁹ s⁻³).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimation import Kinematics, KinematicKF, KinematicsConfig, estimate_kinematics
+
+__all__ = [
+    "SkillAssessment",
+    "similarity",
+    "path_length",
+    "cumulative_jerk",
+    "assess_skill",
+    "OnlineSkillAssessor",
+]
+
+
+@dataclass(frozen=True)
+class SkillAssessment:
+    """The trainee's skill relative to the expert.
+
+    Attributes
+    ----------
+    phi_path : float
+        Φ_ϱ, similarity of path lengths (Eq. 3b).
+    phi_jerk : float
+        Φ_ν, similarity of cumulative jerks (Eq. 4b).
+    phi : float
+        Φ_Δ = Φ_ϱ · Φ_ν (Eq. 5).
+    path_expert, path_trainee : float
+        ϱ_E, ϱ_T (m).
+    jerk_expert, jerk_trainee : float
+        ν_E, ν_T (m/s²: the time integral of ‖jerk‖).
+    """
+
+    phi_path: float
+    phi_jerk: float
+    phi: float
+    path_expert: float = math.nan
+    path_trainee: float = math.nan
+    jerk_expert: float = math.nan
+    jerk_trainee: float = math.nan
+
+
+def similarity(a: float, b: float) -> float:
+    """Normalized similarity of two non-negative features, Eq. (2).
+
+    .. math:: S(a, b) = 1 - \\frac{|a - b|}{a + b}, \\qquad S(0, 0) = 1
+
+    Parameters
+    ----------
+    a, b : float
+        Non-negative, finite.
+
+    Returns
+    -------
+    float in [0, 1]; 1 when ``a == b``, symmetric, invariant to a common scale.
+    """
+    a = float(a)
+    b = float(b)
+    for name, v in (("a", a), ("b", b)):
+        if not math.isfinite(v) or v < 0:
+            raise ValueError(f"similarity: {name} must be finite and >= 0, got {v!r}")
+    total = a + b
+    if total == 0.0:
+        return 1.0
+    return 1.0 - abs(a - b) / total  # Eq. (2)
+
+
+def _kinematics(x: np.ndarray | Kinematics, dt: float | None, config: KinematicsConfig | None) -> Kinematics:
+    if isinstance(x, Kinematics):
+        return x
+    if dt is None:
+        raise ValueError("dt is required when positions (not Kinematics) are given")
+    return estimate_kinematics(x, dt, config=config)
+
+
+def path_length(
+    x: np.ndarray | Kinematics, dt: float | None = None, config: KinematicsConfig | None = None
+) -> float:
+    """Path length, Eq. (3a).
+
+    .. math:: \\varrho = \\int_0^t \\lVert \\dot x(\\tau) \\rVert \\, d\\tau
+
+    Parameters
+    ----------
+    x : ndarray (N, D) of positions (m), or a :class:`estimation.Kinematics`
+    dt : float
+        Sample interval (s); needed for positions.
+    config : KinematicsConfig, optional
+        Estimator tuning.
+
+    Returns
+    -------
+    float (m)
+    """
+    kin = _kinematics(x, dt, config)
+    return float(np.linalg.norm(kin.vel, axis=1).sum() * kin.dt)  # Eq. (3a)
+
+
+def cumulative_jerk(
+    x: np.ndarray | Kinematics, dt: float | None = None, config: KinematicsConfig | None = None
+) -> float:
+    """Cumulative jerk, Eq. (4a).
+
+    .. math:: \\nu = \\int_0^t \\lVert \\dddot x(\\tau) \\rVert \\, d\\tau
+
+    Parameters and return as :func:`path_length` (result in m/s²).
+    """
+    kin = _kinematics(x, dt, config)
+    return float(np.linalg.norm(kin.jerk, axis=1).sum() * kin.dt)  # Eq. (4a)
+
+
+def _assessment(rho_e: float, rho_t: float, nu_e: float, nu_t: float) -> SkillAssessment:
+    phi_path = similarity(rho_e, rho_t)  # Eq. (3b)
+    phi_jerk = similarity(nu_e, nu_t)  # Eq. (4b)
+    return SkillAssessment(
+        phi_path=phi_path,
+        phi_jerk=phi_jerk,
+        phi=phi_path * phi_jerk,  # Eq. (5)
+        path_expert=rho_e,
+        path_trainee=rho_t,
+        jerk_expert=nu_e,
+        jerk_trainee=nu_t,
+    )
+
+
+def assess_skill(
+    expert: np.ndarray | Kinematics,
+    trainee: np.ndarray | Kinematics,
+    dt: float | None = None,
+    config: KinematicsConfig | None = None,
+) -> SkillAssessment:
+    """Assess a whole recording offline (smoothed derivatives), Eqs. (3b), (4b), (5).
+
+    .. math:: \\Phi_\\Delta = \\Phi_\\varrho \\cdot \\Phi_\\nu
+
+    Parameters
+    ----------
+    expert, trainee : ndarray (N, D) positions (m) or :class:`estimation.Kinematics`
+    dt : float
+        Sample interval (s).
+    config : KinematicsConfig, optional
+
+    Returns
+    -------
+    SkillAssessment
+    """
+    ke = _kinematics(expert, dt, config)
+    kt = _kinematics(trainee, dt, config)
+    return _assessment(path_length(ke), path_length(kt), cumulative_jerk(ke), cumulative_jerk(kt))
+
+
+class OnlineSkillAssessor:
+    """Φ(t) sample by sample, as the paper's real-time assessment needs.
+
+    Each console has a causal constant-jerk filter (steady-state gain, no
+    smoother); ϱ and ν accumulate ``‖v‖·dt`` and ``‖j‖·dt``.  The value
+    differs from :func:`assess_skill` on the same recording because a causal
+    filter cannot look ahead: its jerk estimate carries more noise (the RTS
+    smoother roughly halves the noise bandwidth) and lags by a few samples.
+    Noise adds to ν of both operators, which pulls Φ_ν towards 1 for very
+    smooth pairs; path length is hardly affected (online and offline ϱ agree
+    to about 1 %).  Use the offline value for reports, this one for control.
+
+    Parameters
+    ----------
+    dt : float
+        Sample interval (s).
+    dims : int
+        Position axes.
+    config : KinematicsConfig, optional
+    """
+
+    def __init__(self, dt: float, dims: int = 3, config: KinematicsConfig | None = None) -> None:
+        self.dt = float(dt)
+        self._kf_e = KinematicKF(dt, dims, config, steady=True)
+        self._kf_t = KinematicKF(dt, dims, config, steady=True)
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the integrals and the filters."""
+        self._kf_e.reset()
+        self._kf_t.reset()
+        self.rho_e = self.rho_t = self.nu_e = self.nu_t = 0.0
+
+    def update(self, x_expert: np.ndarray | None, x_trainee: np.ndarray | None) -> SkillAssessment:
+        """Add one sample of each console (a missing one is predicted) and return Φ(t)."""
+        se = self._kf_e.update(x_expert)
+        st = self._kf_t.update(x_trainee)
+        dt = self.dt
+        self.rho_e += math.sqrt(float(se.vel @ se.vel)) * dt  # Eq. (3a)
+        self.rho_t += math.sqrt(float(st.vel @ st.vel)) * dt
+        self.nu_e += math.sqrt(float(se.jerk @ se.jerk)) * dt  # Eq. (4a)
+        self.nu_t += math.sqrt(float(st.jerk @ st.jerk)) * dt
+        return self.current()
+
+    def update_block(self, X_expert: np.ndarray, X_trainee: np.ndarray) -> np.ndarray:
+        """Add a block of samples; return Φ_Δ after each sample, shape (N,).
+
+        Equal to calling :meth:`update` on every row (to rounding).
+        """
+        se = self._kf_e.filter_block(X_expert)
+        st = self._kf_t.filter_block(X_trainee)
+        dt = self.dt
+        re = self.rho_e + np.cumsum(np.linalg.norm(se.vel, axis=1)) * dt
+        rt = self.rho_t + np.cumsum(np.linalg.norm(st.vel, axis=1)) * dt
+        ne = self.nu_e + np.cumsum(np.linalg.norm(se.jerk, axis=1)) * dt
+        nt = self.nu_t + np.cumsum(np.linalg.norm(st.jerk, axis=1)) * dt
+        self.rho_e, self.rho_t, self.nu_e, self.nu_t = float(re[-1]), float(rt[-1]), float(ne[-1]), float(nt[-1])
+        return _similarity_array(re, rt) * _similarity_array(ne, nt)
+
+    def current(self) -> SkillAssessment:
+        """Φ from the samples seen so far."""
+        return _assessment(self.rho_e, self.rho_t, self.nu_e, self.nu_t)
+
+
+def _similarity_array(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    total = a + b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = 1.0 - np.abs(a - b) / total  # Eq. (2), element-wise
+    return np.where(total > 0, s, 1.0)
