@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import ORDER, KinematicsConfig, constant_jerk_model
 from .linear import modal_recursion
+from .model import ORDER, KinematicsConfig, constant_jerk_model
 
 __all__ = ["KinematicState", "KinematicKF"]
 

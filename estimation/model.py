@@ -49,7 +49,7 @@ class KinematicsConfig:
     position_noise_std: float = 1.0e-5
     """Standard deviation σ of the console's position noise (m); Omega.3 resolution < 0.01 mm."""
     bandwidth_hz: float = 8.0
-    """Bandwidth f_c of the human motion kept (Hz); voluntary motion lies below it, 8–12 Hz tremor is damped, not removed."""
+    """Bandwidth f_c of the human motion kept (Hz); voluntary motion lies below, 8–12 Hz tremor is damped."""
     initial_velocity_std: float = 0.5
     """Prior standard deviation of the velocity at the first sample (m/s)."""
     initial_acceleration_std: float = 5.0

@@ -75,7 +75,8 @@ def _validate(t, expert, trainee, desired, source: str) -> None:
     if t.ndim != 1 or t.size < 2:
         raise SessionError(f"{source}: time must be a 1-D array of at least 2 samples, got shape {t.shape}")
     if not np.isfinite(t).all():
-        raise SessionError(f"{source}: time has non-finite values (first at row {int(np.flatnonzero(~np.isfinite(t))[0])})")
+        first = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise SessionError(f"{source}: time has non-finite values (first at row {first})")
     d = np.diff(t)
     if np.any(d == 0):
         raise SessionError(f"{source}: duplicate time stamp at row {int(np.flatnonzero(d == 0)[0]) + 1}")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimation import Kinematics, KinematicKF, KinematicsConfig, estimate_kinematics
+from estimation import KinematicKF, Kinematics, KinematicsConfig, estimate_kinematics
 
 __all__ = [
     "SkillAssessment",

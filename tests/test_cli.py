@@ -1,0 +1,56 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rl.cli import build_parser, main
+from shared_control import Session, save_session
+
+
+def _record(tmp_path):
+    t = np.arange(3000) * 1e-3
+    e = np.stack([0.05 * np.sin(2 * np.pi * 0.5 * t), 0.03 * np.cos(2 * np.pi * 0.5 * t), 0 * t], 1)
+    tr = e + 0.003 * np.stack([np.sin(2 * np.pi * 1.7 * t), 0 * t, np.sin(2 * np.pi * 0.8 * t)], 1)
+    return save_session(Session(t=t, expert=e, trainee=tr), tmp_path / "rec.csv", units="mm")
+
+
+def test_help_explains_every_subcommand(capsys):
+    parser = build_parser()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--help"])
+    out = capsys.readouterr().out
+    assert "assess" in out
+    with pytest.raises(SystemExit):
+        parser.parse_args(["assess", "--help"])
+    out = capsys.readouterr().out
+    assert "Eq. 5" in out and "--plot" in out
+
+
+def test_assess_prints_skill_and_writes_files(tmp_path, capsys):
+    rec = _record(tmp_path)
+    png = tmp_path / "fig.png"
+    js = tmp_path / "a.json"
+    assert main(["assess", str(rec), "--plot", str(png), "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert "Φ_Δ" in out and "SPARC" in out and "LDLJ" in out
+    assert png.stat().st_size > 10_000
+    report = json.loads(js.read_text())
+    assert 0 < report["phi"] < 1
+    assert report["phi"] == pytest.approx(report["phi_path"] * report["phi_jerk"])
+    # outputs are not replaced without --force
+    assert main(["assess", str(rec), "--json", str(js)]) == 2
+    assert main(["assess", str(rec), "--json", str(js), "--force"]) == 0
+
+
+def test_assess_refuses_bad_file(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,expert_x\n0,1\n")
+    assert main(["assess", str(bad)]) == 2
+    assert "missing column" in capsys.readouterr().err
+
+
+def test_console_script_runs():
+    r = subprocess.run([sys.executable, "-m", "rl.cli", "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "dualtrain" in r.stdout

@@ -1,0 +1,114 @@
+import numpy as np
+import pytest
+
+from shared_control import Session, SessionError, load_session, resample, save_session
+
+
+def _session(n=500, desired=True):
+    t = np.arange(n) * 1e-3
+    e = np.stack([np.sin(t), np.cos(t), t], 1) * 0.05
+    tr = e + 0.001
+    return Session(t=t, expert=e, trainee=tr, desired=e * 0.9 if desired else None)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+@pytest.mark.parametrize("units", ["m", "cm", "mm"])
+def test_round_trip(tmp_path, suffix, units):
+    s = _session()
+    p = save_session(s, tmp_path / f"rec{suffix}", units=units)
+    back = load_session(p)
+    assert np.allclose(back.t, s.t)
+    assert np.allclose(back.expert, s.expert, rtol=1e-9, atol=1e-12)
+    assert np.allclose(back.trainee, s.trainee, rtol=1e-9, atol=1e-12)
+    assert np.allclose(back.desired, s.desired, rtol=1e-9, atol=1e-12)
+
+
+def test_without_desired(tmp_path):
+    p = save_session(_session(desired=False), tmp_path / "a.csv")
+    assert load_session(p).desired is None
+
+
+def test_never_overwrites_without_asking(tmp_path):
+    p = save_session(_session(), tmp_path / "a.npz")
+    before = p.read_bytes()
+    with pytest.raises(FileExistsError, match="overwrite=True"):
+        save_session(_session(200), p)
+    assert p.read_bytes() == before
+    save_session(_session(200), p, overwrite=True)
+    assert load_session(p).t.size == 200
+
+
+def _csv(tmp_path, rows, header="t,expert_x,expert_y,expert_z,trainee_x,trainee_y,trainee_z", pre=""):
+    p = tmp_path / "x.csv"
+    p.write_text(pre + header + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    return p
+
+
+def test_csv_units_declared_or_given(tmp_path):
+    rows = [[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6]]
+    p = _csv(tmp_path, rows, pre="# units: mm\n")
+    assert load_session(p).expert[0, 0] == pytest.approx(1e-3)
+    p = _csv(tmp_path, rows)
+    assert load_session(p, units="cm").expert[0, 0] == pytest.approx(1e-2)
+    p = _csv(tmp_path, rows, pre="# units: mm\n")
+    with pytest.raises(SessionError, match="declares units 'mm' but 'cm'"):
+        load_session(p, units="cm")
+
+
+@pytest.mark.parametrize(
+    "rows, match",
+    [
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.0, 1, 2, 3, 4, 5, 6]], "duplicate time stamp at row 1"),
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.002, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6]], "not increasing at row 2"),
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, "nan", 3, 4, 5, 6]], "expert has non-finite values .first at row 1"),
+        ([[0.0, 1, 2, 3, 4, 5, 6]], "at least 2 samples"),
+    ],
+)
+def test_csv_refusals(tmp_path, rows, match):
+    with pytest.raises(SessionError, match=match):
+        load_session(_csv(tmp_path, rows))
+
+
+def test_csv_missing_column_and_unknown_unit(tmp_path):
+    header = "t,expert_x,expert_y,expert_z,trainee_x,trainee_y"
+    p = _csv(tmp_path, [[0.0, 1, 2, 3, 4, 5], [0.001, 1, 2, 3, 4, 5]], header=header)
+    with pytest.raises(SessionError, match="missing column.*trainee_z"):
+        load_session(p)
+    p = _csv(tmp_path, [[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6]], pre="# units: furlong\n")
+    with pytest.raises(SessionError, match="unknown unit 'furlong'; allowed: m, cm, mm"):
+        load_session(p)
+
+
+def test_npz_wrong_shape_and_missing_array(tmp_path):
+    p = tmp_path / "bad.npz"
+    np.savez(p, t=np.arange(5.0), expert=np.zeros((5, 2)), trainee=np.zeros((5, 3)))
+    with pytest.raises(SessionError, match=r"expert must have shape \(5, 3\), got \(5, 2\)"):
+        load_session(p)
+    np.savez(p, t=np.arange(5.0), expert=np.zeros((5, 3)))
+    with pytest.raises(SessionError, match="missing array 'trainee'"):
+        load_session(p)
+
+
+def test_corrupt_npz_and_unknown_suffix(tmp_path):
+    p = tmp_path / "bad.npz"
+    p.write_bytes(b"not a zip file")
+    with pytest.raises(SessionError, match="not a readable NPZ"):
+        load_session(p)
+    q = tmp_path / "x.txt"
+    q.write_text("t\n")
+    with pytest.raises(SessionError, match="unknown file type"):
+        load_session(q)
+    with pytest.raises(FileNotFoundError):
+        load_session(tmp_path / "none.csv")
+
+
+def test_resample():
+    t = np.array([0.0, 0.001, 0.0025, 0.004])
+    e = np.column_stack([t, 2 * t, 3 * t])
+    s = Session(t=t, expert=e, trainee=e, desired=None)
+    assert not s.is_uniform
+    r = resample(s, 1000.0)
+    assert r.is_uniform and r.t.size == 5
+    assert np.allclose(r.expert[:, 1], 2 * r.t)
+    with pytest.raises(ValueError, match="rate_hz"):
+        resample(s, 0.0)
