@@ -1,0 +1,356 @@
+"""Synthetic operators: a minimum-jerk expert on a task library and a skill-parameterised trainee.
+
+The paper's trajectories are not published, so the scenarios use synthetic
+consoles.  The expert moves smoothly — minimum-jerk timing along each task
+segment.  The trainee follows the expert with the deficits the paper
+describes (longer, less smooth, redundant movements), built from documented
+skill factors.  ``calibrate_trainee`` tunes them to a target skill Φ_Δ and a
+target deviation RMSE(X_T − X_E), measured through the estimation pipeline.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+from scipy.signal import butter, lfilter, sosfiltfilt
+
+from .skill import assess_skill
+
+__all__ = [
+    "min_jerk",
+    "Segment",
+    "TASKS",
+    "task_segments",
+    "expert_trajectory",
+    "TraineeFactors",
+    "trainee_deviations",
+    "Calibration",
+    "calibrate_trainee",
+    "LearningModel",
+    "rmse",
+]
+
+Curve = Callable[[np.ndarray], np.ndarray]  # u in [0, 1] (N,) -> positions (N, 3)
+
+
+def min_jerk(s: np.ndarray) -> np.ndarray:
+    """Minimum-jerk time scaling 10s³ − 15s⁴ + 6s⁵ on s ∈ [0, 1] (clipped outside)."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+
+
+def rmse(a: np.ndarray, b: np.ndarray) -> float:
+    """Root mean square of ‖a − b‖ over samples."""
+    d = np.asarray(a) - np.asarray(b)
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=-1))))
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One stroke of a task: a curve traversed with minimum-jerk timing, then a pause."""
+
+    curve: Curve
+    duration: float
+    pause: float = 0.0
+
+
+def _line(a, b) -> Curve:
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return lambda u: a + u[:, None] * (b - a)
+
+
+def _circle(radius: float, turns: float = 1.0, z: float = 0.0) -> Curve:
+    def c(u):
+        th = 2 * np.pi * turns * u
+        return np.stack([radius * np.sin(th), radius * (1 - np.cos(th)) - radius, z + 0 * u], axis=1)
+
+    return c
+
+
+def _eight(a: float, b: float) -> Curve:
+    def c(u):
+        th = 2 * np.pi * u
+        return np.stack([a * np.sin(th), b * np.sin(2 * th) / 2, 0.005 * np.sin(th)], axis=1)
+
+    return c
+
+
+def _polyline(points, closed=False) -> list[Curve]:
+    pts = [np.asarray(p, dtype=float) for p in points]
+    if closed:
+        pts.append(pts[0])
+    return [_line(p, q) for p, q in zip(pts[:-1], pts[1:])]
+
+
+def task_segments(task: str) -> list[Segment]:
+    """The segments of a library task, positions in the console frame (m), one cycle."""
+    if task == "reach_and_place":
+        home, pick, place = (0.0, 0.0, 0.0), (0.06, 0.03, -0.04), (-0.05, 0.04, -0.04)
+        lift = (0.0, 0.035, 0.0)
+        pts = [home, pick, np.add(pick, (0, 0, 0.03)), np.add(lift, (0, 0, 0.0)), place, home]
+        return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), (1.4, 0.6, 1.2, 1.2, 1.4), (0.4, 0.1, 0.0, 0.4, 0.5))]
+    if task == "circle":
+        return [Segment(_circle(0.04), 4.0, 0.3)]
+    if task == "figure_eight":
+        return [Segment(_eight(0.05, 0.05), 6.0, 0.3)]
+    if task == "corridor":  # restricted range (scenario II): an S through a 2 cm wide corridor, there and back
+        pts = [(-0.06, 0.0, 0.0), (-0.03, 0.0, 0.0), (0.0, 0.02, 0.0), (0.03, 0.02, 0.0), (0.06, 0.0, 0.0)]
+        fwd = _polyline(pts)
+        back = _polyline(pts[::-1])
+        return [Segment(c, 1.1, 0.05) for c in fwd] + [Segment(c, 1.1, 0.05) for c in back]
+    if task == "peg_in_hole":
+        above, hole, bottom = (0.03, 0.02, 0.03), (0.03, 0.02, 0.0), (0.03, 0.02, -0.025)
+        start = (-0.04, -0.02, 0.03)
+        pts = [start, above, hole, bottom, hole, above, start]
+        return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), (1.6, 0.8, 1.5, 1.0, 0.8, 1.6), (0.2, 0.3, 0.3, 0.2, 0.1, 0.4))]
+    raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+
+
+TASKS = ("reach_and_place", "circle", "figure_eight", "corridor", "peg_in_hole")
+
+
+def expert_trajectory(task: str, duration: float, dt: float = 1e-3, seed: int = 0) -> np.ndarray:
+    """The expert's positions (N, 3), N = round(duration/dt): the task's cycle repeated.
+
+    Each stroke follows its curve with minimum-jerk timing (zero velocity and
+    acceleration at both ends); the seed varies stroke durations by ±10 %.
+    """
+    if not (duration > 0 and dt > 0):
+        raise ValueError("duration and dt must be > 0 (s)")
+    rng = np.random.default_rng(seed)
+    n = int(round(duration / dt))
+    out = np.empty((n, 3))
+    segs = task_segments(task)
+    i = 0
+    start = segs[0].curve(np.zeros(1))[0]
+    k = 0
+    while i < n:
+        seg = segs[k % len(segs)]
+        k += 1
+        d = seg.duration * rng.uniform(0.9, 1.1)
+        m = max(int(round(d / dt)), 2)
+        u = min_jerk(np.arange(1, m + 1) / m)
+        pts = seg.curve(u)
+        take = min(m, n - i)
+        out[i : i + take] = pts[:take]
+        i += take
+        p = max(int(round(seg.pause * rng.uniform(0.8, 1.2) / dt)), 0)
+        take = min(p, n - i)
+        out[i : i + take] = pts[-1]
+        i += take
+    # the cycle closes on itself, so the first sample (before any stroke) is the start point
+    out[0] = start if n > 1 and np.allclose(out[1], start, atol=1e-3) else out[0]
+    return out
+
+
+@dataclass(frozen=True)
+class TraineeFactors:
+    """Skill factors of the synthetic trainee (their *shape*; the overall size is calibrated).
+
+    The smooth part of the deviation ``D_s`` is lag, overshoot and wandering;
+    the rough part ``D_r`` is corrective sub-movements and tremor.
+    """
+
+    reaction_lag: float = 0.12
+    """Delay of the trainee behind the expert (s)."""
+    overshoot_damping: float = 0.55
+    """Damping ratio of the trainee's following dynamics (< 1 overshoots)."""
+    follow_bandwidth_hz: float = 2.0
+    """Natural frequency of the following dynamics (Hz)."""
+    wander_bandwidth_hz: float = 0.4
+    """Bandwidth of the slow wandering that lengthens the path (Hz)."""
+    wander_weight: float = 1.0
+    """Weight of wandering relative to lag and overshoot in D_s (RMS ratio)."""
+    submovement_rate_hz: float = 1.5
+    """Mean rate of corrective sub-movements (1/s)."""
+    submovement_duration: float = 0.25
+    """Duration of one corrective sub-movement, out and back (s)."""
+    tremor_hz: tuple[float, float] = (8.0, 12.0)
+    """Range of the physiological tremor frequency (Hz)."""
+    tremor_weight: float = 0.15
+    """RMS of tremor relative to sub-movements in D_r."""
+    sensor_noise: float = 1e-5
+    """Console position noise σ added to both operators (m)."""
+
+
+def _unit_rms(x: np.ndarray) -> np.ndarray:
+    r = math.sqrt(float(np.mean(np.sum(x * x, axis=1))))
+    return x / r if r > 0 else x
+
+
+def trainee_deviations(
+    expert: np.ndarray, dt: float, factors: TraineeFactors = TraineeFactors(), seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two unit-RMS deviation shapes (smooth ``D_s``, rough ``D_r``), each (N, 3).
+
+    ``D_s``: the expert seen through the trainee's reaction lag and
+    second-order following dynamics, minus the expert, plus band-limited
+    wandering.  ``D_r``: minimum-jerk out-and-back corrective sub-movements at
+    Poisson times, plus 8–12 Hz tremor with slowly varying amplitude.
+    """
+    rng = np.random.default_rng(seed)
+    n = expert.shape[0]
+    t = np.arange(n) * dt
+    f = factors
+    # -- smooth: lag + overshooting follower + wandering
+    lag = int(round(f.reaction_lag / dt))
+    lagged = np.vstack([np.repeat(expert[:1], lag, axis=0), expert[: n - lag]]) if lag else expert.copy()
+    wn = 2 * np.pi * f.follow_bandwidth_hz
+    zeta = f.overshoot_damping
+    # discretised follower: x'' = wn²(u − x) − 2ζwn x'  (semi-implicit Euler as a 2nd-order IIR)
+    a1 = 2 - 2 * zeta * wn * dt - wn**2 * dt**2
+    a2 = -(1 - 2 * zeta * wn * dt)
+    b0 = wn**2 * dt**2
+    followed = lfilter([b0], [1.0, -a1, -a2], lagged - lagged[0], axis=0) + lagged[0]
+    follow_dev = followed - expert
+    sos = butter(2, f.wander_bandwidth_hz, fs=1.0 / dt, output="sos")
+    wander = sosfiltfilt(sos, rng.normal(size=(n, 3)), axis=0)
+    D_s = _unit_rms(follow_dev) + f.wander_weight * _unit_rms(wander)
+    # -- rough: corrective sub-movements + tremor
+    sub = np.zeros((n, 3))
+    m = max(int(round(f.submovement_duration / dt)), 4)
+    bump = np.sin(np.pi * min_jerk(np.linspace(0, 1, m)))[:, None]  # out and back, smooth at the ends
+    count = rng.poisson(f.submovement_rate_hz * n * dt)
+    for start in rng.integers(0, max(n - m, 1), size=count):
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        sub[start : start + m] += bump[: n - start] * direction * rng.uniform(0.5, 1.5)
+    freq = rng.uniform(*f.tremor_hz)
+    envelope = 1.0 + 0.5 * sosfiltfilt(butter(2, 0.2, fs=1.0 / dt, output="sos"), rng.normal(size=n))
+    phase = rng.uniform(0, 2 * np.pi, 3)
+    tremor = envelope[:, None] * np.sin(2 * np.pi * freq * t[:, None] + phase)
+    D_r = _unit_rms(sub) + f.tremor_weight * _unit_rms(tremor)
+    return _unit_rms(D_s), _unit_rms(D_r)
+
+
+def _mix(D_s: np.ndarray, D_r: np.ndarray, theta: float) -> np.ndarray:
+    return _unit_rms(math.cos(theta) * D_s + math.sin(theta) * D_r)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Result of :func:`calibrate_trainee`.
+
+    The trainee is ``X_T = X_E + scale · unit(cos θ · D_s + sin θ · D_r) + noise``.
+    """
+
+    theta: float
+    scale: float
+    skill: float
+    deviation: float
+    trainee: np.ndarray
+
+
+def calibrate_trainee(
+    expert: np.ndarray,
+    target_skill: float,
+    target_deviation: float,
+    dt: float = 1e-3,
+    factors: TraineeFactors = TraineeFactors(),
+    seed: int = 0,
+    noisy_expert: np.ndarray | None = None,
+) -> Calibration:
+    """A synthetic trainee with skill Φ_Δ ≈ ``target_skill`` (±0.01) and RMSE(X_T − X_E) ≈ ``target_deviation``.
+
+    The deviation's size is exact by construction (the scale); the mix angle θ
+    between the smooth and the rough deviation is found by root finding on the
+    skill measured with :func:`shared_control.assess_skill` (Kalman filter and
+    RTS smoother, as everywhere else).
+
+    Parameters
+    ----------
+    expert : ndarray (N, 3)
+        The expert's noise-free positions (m).
+    target_skill : float in (0, 1)
+    target_deviation : float > 0
+        RMSE of X_T − X_E (m).
+    dt : float
+    factors : TraineeFactors
+    seed : int
+    noisy_expert : ndarray (N, 3), optional
+        The expert as the console measures it (with noise); default: ``expert``
+        plus ``factors.sensor_noise``.
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    ValueError
+        If the target skill cannot be reached at that deviation (the message gives the reachable range).
+    """
+    if not (0.0 < target_skill < 1.0):
+        raise ValueError(f"target_skill must lie in (0, 1), got {target_skill!r}")
+    if not (target_deviation > 0 and math.isfinite(target_deviation)):
+        raise ValueError(f"target_deviation must be a finite number > 0 (m), got {target_deviation!r}")
+    rng = np.random.default_rng(seed + 7919)
+    if noisy_expert is None:
+        noisy_expert = expert + rng.normal(0.0, factors.sensor_noise, expert.shape)
+    noise_t = rng.normal(0.0, factors.sensor_noise, expert.shape)
+    D_s, D_r = trainee_deviations(expert, dt, factors, seed)
+
+    def build(theta: float) -> np.ndarray:
+        return expert + target_deviation * _mix(D_s, D_r, theta) + noise_t
+
+    def skill(theta: float) -> float:
+        return assess_skill(noisy_expert, build(theta), dt).phi
+
+    lo, hi = 0.0, math.pi / 2
+    s_lo, s_hi = skill(lo), skill(hi)
+    if not (s_hi - 1e-9 <= target_skill <= s_lo + 1e-9):
+        raise ValueError(
+            f"target skill {target_skill:.3f} is not reachable at deviation {target_deviation * 100:.3f} cm "
+            f"with these factors: reachable range [{s_hi:.3f}, {s_lo:.3f}]"
+        )
+    if abs(s_lo - target_skill) <= 1e-3:
+        theta = lo
+    elif abs(s_hi - target_skill) <= 1e-3:
+        theta = hi
+    else:
+        theta = brentq(lambda th: skill(th) - target_skill, lo, hi, xtol=1e-5)
+    trainee = build(theta)
+    return Calibration(theta=float(theta), scale=float(target_deviation), skill=skill(theta),
+                       deviation=rmse(trainee, noisy_expert), trainee=trainee)
+
+
+@dataclass(frozen=True)
+class LearningModel:
+    """A *model* of a trainee who learns by practising under authority (not a validated theory).
+
+    The latent skill σ ∈ [0, 1] grows in proportion to the authority ω the
+    trainee is given and to the gap left:
+
+    .. math:: \\dot\\sigma = \\eta\\, \\omega\\, (1 - \\sigma)
+
+    and the trainee's deviation shrinks with the gap:
+    ``X_T = X_E + d_0 · (1 − σ)/(1 − σ_0) · unit(cos θ(σ) D_s + sin θ(σ) D_r)`` with
+    ``θ(σ) = θ_0 (1 − σ)/(1 − σ_0)``: both the size of the errors and their
+    roughness fade as practice accumulates.  σ_0 is the latent skill at the
+    start; at σ = σ_0 the trainee equals the calibrated stationary one.
+    """
+
+    learning_rate: float = 0.01
+    """η: relative skill gain per second at full authority (1/s)."""
+    initial_skill: float = 0.5
+    """σ_0, the latent skill at the start, in [0, 1)."""
+
+    def __post_init__(self) -> None:
+        if not (self.learning_rate >= 0 and math.isfinite(self.learning_rate)):
+            raise ValueError(f"LearningModel.learning_rate must be finite and >= 0 (1/s), got {self.learning_rate!r}")
+        if not (0.0 <= self.initial_skill < 1.0):
+            raise ValueError(f"LearningModel.initial_skill must lie in [0, 1), got {self.initial_skill!r}")
+
+    def advance(self, sigma: float, omega: np.ndarray, dt: float) -> np.ndarray:
+        """Latent skill after each sample of applied authority ``omega`` (n,), exact per-sample solution."""
+        # dσ/dt = η ω (1 − σ)  ⇒  1 − σ_k = (1 − σ_0) exp(−η Σ ω dt)
+        return 1.0 - (1.0 - sigma) * np.exp(-self.learning_rate * dt * np.cumsum(omega))
+
+    def gap(self, sigma: np.ndarray | float) -> np.ndarray | float:
+        """(1 − σ)/(1 − σ_0): 1 at the start, 0 when fully skilled."""
+        return (1.0 - np.asarray(sigma)) / (1.0 - self.initial_skill)
