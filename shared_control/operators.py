@@ -93,7 +93,8 @@ def task_segments(task: str) -> list[Segment]:
         home, pick, place = (0.0, 0.0, 0.0), (0.06, 0.03, -0.04), (-0.05, 0.04, -0.04)
         lift = (0.0, 0.035, 0.0)
         pts = [home, pick, np.add(pick, (0, 0, 0.03)), np.add(lift, (0, 0, 0.0)), place, home]
-        return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), (1.4, 0.6, 1.2, 1.2, 1.4), (0.4, 0.1, 0.0, 0.4, 0.5))]
+        durations, pauses = (1.4, 0.6, 1.2, 1.2, 1.4), (0.4, 0.1, 0.0, 0.4, 0.5)
+        return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), durations, pauses)]
     if task == "circle":
         return [Segment(_circle(0.04), 4.0, 0.3)]
     if task == "figure_eight":
@@ -107,7 +108,8 @@ def task_segments(task: str) -> list[Segment]:
         above, hole, bottom = (0.03, 0.02, 0.03), (0.03, 0.02, 0.0), (0.03, 0.02, -0.025)
         start = (-0.04, -0.02, 0.03)
         pts = [start, above, hole, bottom, hole, above, start]
-        return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), (1.6, 0.8, 1.5, 1.0, 0.8, 1.6), (0.2, 0.3, 0.3, 0.2, 0.1, 0.4))]
+        durations, pauses = (1.6, 0.8, 1.5, 1.0, 0.8, 1.6), (0.2, 0.3, 0.3, 0.2, 0.1, 0.4)
+        return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), durations, pauses)]
     raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
 
 
@@ -208,8 +210,7 @@ def trainee_deviations(
     b0 = wn**2 * dt**2
     followed = lfilter([b0], [1.0, -a1, -a2], lagged - lagged[0], axis=0) + lagged[0]
     follow_dev = followed - expert
-    sos = butter(2, f.wander_bandwidth_hz, fs=1.0 / dt, output="sos")
-    wander = sosfiltfilt(sos, rng.normal(size=(n, 3)), axis=0)
+    wander = _band_limited(rng, n, 3, f.wander_bandwidth_hz, dt)
     D_s = _unit_rms(follow_dev) + f.wander_weight * _unit_rms(wander)
     # -- rough: corrective sub-movements + tremor
     sub = np.zeros((n, 3))
@@ -221,11 +222,19 @@ def trainee_deviations(
         direction /= np.linalg.norm(direction)
         sub[start : start + m] += bump[: n - start] * direction * rng.uniform(0.5, 1.5)
     freq = rng.uniform(*f.tremor_hz)
-    envelope = 1.0 + 0.5 * sosfiltfilt(butter(2, 0.2, fs=1.0 / dt, output="sos"), rng.normal(size=n))
+    envelope = 1.0 + 0.5 * _band_limited(rng, n, 1, 0.2, dt)[:, 0]
     phase = rng.uniform(0, 2 * np.pi, 3)
     tremor = envelope[:, None] * np.sin(2 * np.pi * freq * t[:, None] + phase)
     D_r = _unit_rms(sub) + f.tremor_weight * _unit_rms(tremor)
     return _unit_rms(D_s), _unit_rms(D_r)
+
+
+def _band_limited(rng: np.random.Generator, n: int, d: int, bandwidth_hz: float, dt: float) -> np.ndarray:
+    """Zero-phase low-passed white noise (n, d), unit variance, without filter edge transients."""
+    pad = int(round(5.0 / (bandwidth_hz * dt)))  # five time constants on each side, cropped
+    sos = butter(2, bandwidth_hz, fs=1.0 / dt, output="sos")
+    x = sosfiltfilt(sos, rng.normal(size=(n + 2 * pad, d)), axis=0)[pad : pad + n]
+    return x / x.std()
 
 
 def _mix(D_s: np.ndarray, D_r: np.ndarray, theta: float) -> np.ndarray:
@@ -254,6 +263,7 @@ def calibrate_trainee(
     factors: TraineeFactors = TraineeFactors(),
     seed: int = 0,
     noisy_expert: np.ndarray | None = None,
+    scale_rule: Callable[[np.ndarray], float] | None = None,
 ) -> Calibration:
     """A synthetic trainee with skill Φ_Δ ≈ ``target_skill`` (±0.01) and RMSE(X_T − X_E) ≈ ``target_deviation``.
 
@@ -275,6 +285,10 @@ def calibrate_trainee(
     noisy_expert : ndarray (N, 3), optional
         The expert as the console measures it (with noise); default: ``expert``
         plus ``factors.sensor_noise``.
+    scale_rule : callable, optional
+        Maps the unit-RMS deviation shape (N, 3) to the scale to apply; the
+        default, ``target_deviation``, makes RMSE(X_T − X_E) equal the target.
+        The scenarios use it to size the deviation by its worst window instead.
 
     Returns
     -------
@@ -296,7 +310,9 @@ def calibrate_trainee(
     D_s, D_r = trainee_deviations(expert, dt, factors, seed)
 
     def build(theta: float) -> np.ndarray:
-        return expert + target_deviation * _mix(D_s, D_r, theta) + noise_t
+        shape = _mix(D_s, D_r, theta)
+        scale = target_deviation if scale_rule is None else scale_rule(shape)
+        return expert + scale * shape + noise_t
 
     def skill(theta: float) -> float:
         return assess_skill(noisy_expert, build(theta), dt).phi
@@ -315,7 +331,8 @@ def calibrate_trainee(
     else:
         theta = brentq(lambda th: skill(th) - target_skill, lo, hi, xtol=1e-5)
     trainee = build(theta)
-    return Calibration(theta=float(theta), scale=float(target_deviation), skill=skill(theta),
+    scale = target_deviation if scale_rule is None else scale_rule(_mix(D_s, D_r, theta))
+    return Calibration(theta=float(theta), scale=float(scale), skill=skill(theta),
                        deviation=rmse(trainee, noisy_expert), trainee=trainee)
 
 

@@ -233,14 +233,18 @@ class SlaveRobot:
             self.unreachable += 1
         return self.to_console(self.position), reachable
 
-    def track_block(self, X_console: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Track a block of commands sample by sample; returns positions (N, 3) and reachable flags (N,)."""
+    def track_block(self, X_console: np.ndarray) -> np.ndarray:
+        """Track a block of commands sample by sample; returns the outputs (N, 3), console frame.
+
+        The reachability of each sample is left in :attr:`reachable` (N,).
+        """
         X = np.asarray(X_console, dtype=float)
         out = np.empty_like(X)
         ok = np.empty(X.shape[0], dtype=bool)
         for i in range(X.shape[0]):
             out[i], ok[i] = self.step(X[i])
-        return out, ok
+        self.reachable = ok
+        return out
 
 
 @dataclass

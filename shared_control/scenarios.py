@@ -1,0 +1,197 @@
+"""The paper's seven cases (§5.2–5.4) as built-in, seeded scenarios.
+
+Each scenario names its reference (the live expert, an expert recorded once,
+or a desired trajectory), the expert's RMSE limit ε, the instructor's cap ζ,
+the trainee's target skill Φ_Δ and the paper's converged authority.  The
+paper's trajectories are not published, so :meth:`Scenario.generate` builds
+synthetic consoles: a minimum-jerk expert on the scenario's task and a
+trainee calibrated (through the estimation pipeline) to the target skill and
+to the deviation the paper's converged ω implies, sized by the worst decision
+window so that the analytic optimum ω* of DESIGN.md equals the paper's ω:
+
+* expert reference: ``max_k RMSE_k(X_T − X_E) = ε / ω_paper``;
+* desired reference: ``max_k RMSE_k(X_R(ω_paper) − X_D) = ε``, the expert
+  alone staying within ``expert_fraction·ε`` of X_D in every window.
+
+Lengths are metres in code (ε = 0.2 cm is ``rmse_limit = 0.002``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .operators import TraineeFactors, _band_limited, calibrate_trainee, expert_trajectory
+
+__all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse"]
+
+REFERENCES = ("expert", "recorded", "desired")
+
+
+def window_rmse(d: np.ndarray, window: int) -> np.ndarray:
+    """RMSE of each complete window of ``window`` samples of the deviation rows ``d`` (N, 3)."""
+    k = d.shape[0] // window
+    sq = np.sum(d[: k * window] ** 2, axis=1).reshape(k, window)
+    return np.sqrt(sq.mean(axis=1))
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """A scenario's console signals as the consoles measure them (with sensor noise), metres."""
+
+    t: np.ndarray
+    expert: np.ndarray
+    trainee: np.ndarray
+    desired: np.ndarray | None
+    measured_skill: float
+    theta: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One of the paper's cases."""
+
+    name: str
+    """Case label, e.g. "II-2"."""
+    reference: str
+    """"expert" (live), "recorded" (expert recorded once) or "desired" (a desired trajectory X_D)."""
+    rmse_limit: float
+    """ε, the expert's RMSE threshold (m); the paper's 0.2 cm is 0.002."""
+    target_skill: float
+    """The trainee's skill Φ_Δ the paper reports (III-1 gives none; ours is stated in ``notes``)."""
+    paper_omega: float
+    """The paper's converged authority."""
+    task: str
+    """Task from the operators' library."""
+    max_authority: float = 1.0
+    """ζ, the instructor's cap on the authority (Eq. 6)."""
+    duration: float = 200.0
+    """Episode length (s)."""
+    dt: float = 1e-3
+    """Sample interval (s); the paper records at 1 kHz."""
+    window: float = 1.0
+    """Decision window (s)."""
+    seed: int = 0
+    """Seed of the synthetic operators."""
+    expert_fraction: float = 0.5
+    """Desired reference only: the expert's own worst-window RMSE from X_D, as a fraction of ε."""
+    notes: str = ""
+    """What the paper says of the case and what we chose where it is silent."""
+    units: str = "m"
+    """Unit of every length in this object and in :meth:`generate`'s output."""
+
+    def __post_init__(self) -> None:
+        if self.reference not in REFERENCES:
+            raise ValueError(f"Scenario.reference must be one of {REFERENCES}, got {self.reference!r}")
+        if not (self.rmse_limit > 0):
+            raise ValueError(f"Scenario.rmse_limit must be > 0 (m), got {self.rmse_limit!r}")
+        if not (0 < self.paper_omega <= self.max_authority <= 1):
+            raise ValueError("Scenario needs 0 < paper_omega <= max_authority <= 1")
+
+    @property
+    def target_deviation(self) -> float:
+        """Worst-window RMSE(X_T − X_E) implied by the paper's ω for an expert reference, ε/ω (m)."""
+        return self.rmse_limit / self.paper_omega
+
+    @property
+    def window_samples(self) -> int:
+        """Samples per decision window."""
+        return int(round(self.window / self.dt))
+
+    def generate(self, seed: int | None = None) -> Trajectories:
+        """Build the consoles' signals deterministically from the seed (the scenario's own by default)."""
+        return _generate(self, self.seed if seed is None else int(seed))
+
+
+@lru_cache(maxsize=32)
+def _generate(sc: Scenario, seed: int) -> Trajectories:
+    n = int(round(sc.duration / sc.dt))
+    t = np.arange(n) * sc.dt
+    M = sc.window_samples
+    rng = np.random.default_rng(seed)
+    factors = TraineeFactors()
+    path = expert_trajectory(sc.task, sc.duration, sc.dt, seed=seed)
+    desired = None
+    if sc.reference == "desired":
+        desired = path
+        wander = _band_limited(rng, n, 3, 0.3, sc.dt)
+        wander /= window_rmse(wander, M).max()
+        clean_expert = desired + sc.expert_fraction * sc.rmse_limit * wander
+    else:
+        clean_expert = path
+    noisy_expert = clean_expert + rng.normal(0.0, factors.sensor_noise, clean_expert.shape)
+
+    if sc.reference == "desired":
+        E = clean_expert - desired
+
+        def scale_rule(shape: np.ndarray) -> float:
+            def worst(s: float) -> float:
+                return float(window_rmse(E + sc.paper_omega * s * shape, M).max()) - sc.rmse_limit
+
+            hi = 4.0 * sc.rmse_limit / sc.paper_omega
+            while worst(hi) < 0:
+                hi *= 2.0
+            return brentq(worst, 0.0, hi, xtol=1e-10)
+    else:
+
+        def scale_rule(shape: np.ndarray) -> float:
+            return sc.target_deviation / float(window_rmse(shape, M).max())
+
+    cal = calibrate_trainee(clean_expert, sc.target_skill, sc.target_deviation, sc.dt, factors,
+                            seed=seed, noisy_expert=noisy_expert, scale_rule=scale_rule)
+    out = Trajectories(t=t, expert=noisy_expert, trainee=cal.trainee, desired=desired,
+                       measured_skill=cal.skill, theta=cal.theta)
+    for arr in (out.t, out.expert, out.trainee) + (() if desired is None else (desired,)):
+        arr.flags.writeable = False
+    return out
+
+
+_CASES = (
+    Scenario("I-1", "expert", 0.002, 0.92, 0.81, "figure_eight", seed=11,
+             notes="Scenario I: both operate at once, no fixed way to do the task; the live expert is the reference."),
+    Scenario("I-2", "expert", 0.002, 0.74, 0.57, "reach_and_place", seed=12,
+             notes="Scenario I with a weaker trainee (longer, jerkier path)."),
+    Scenario("II-1", "recorded", 0.0015, 0.90, 0.90, "corridor", seed=21,
+             notes="Scenario II: restricted range; the expert's single recording is replayed and is the reference."),
+    Scenario("II-2", "recorded", 0.0015, 0.40, 0.55, "corridor", seed=22,
+             notes="Scenario II, skill 0.4; the paper's ω = 0.55 exceeds its skill, the deviation is what bounds it."),
+    Scenario("II-3", "recorded", 0.0015, 0.80, 0.86, "corridor", seed=23,
+             notes="Scenario II, skill 0.8."),
+    Scenario("III-1", "desired", 0.005, 0.70, 0.60, "corridor", seed=31,
+             notes="Scenario III: a desired trajectory within the designated range; the paper gives no skill, "
+                   "0.70 is our choice."),
+    Scenario("III-2", "desired", 0.0033, 0.55, 0.55, "circle", seed=32,
+             notes="Scenario III without constraints; the expert is closer to X_D than the trainee."),
+)
+
+SCENARIOS: dict[str, Scenario] = {sc.name: sc for sc in _CASES}
+"""The paper's seven cases by name."""
+
+
+def get_scenario(name: str) -> Scenario:
+    """A built-in scenario by name ("I-1", "I-2", "II-1", "II-2", "II-3", "III-1", "III-2")."""
+    key = name.strip().upper()
+    if key not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    return SCENARIOS[key]
+
+
+def _omega_check(sc: Scenario, tr: Trajectories) -> float:  # used by tests and docs
+    M = sc.window_samples
+    if sc.reference == "desired":
+        E = tr.expert - tr.desired
+        D = tr.trainee - tr.expert
+        f = lambda w: float(window_rmse(E + w * D, M).max()) - sc.rmse_limit  # noqa: E731
+        return brentq(f, 0.0, 1.0) if f(1.0) > 0 else 1.0
+    return min(sc.max_authority, sc.rmse_limit / float(window_rmse(tr.trainee - tr.expert, M).max()))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    for sc in _CASES:
+        tr = sc.generate()
+        print(sc.name, round(tr.measured_skill, 4), round(_omega_check(sc, tr), 4), sc.paper_omega,
+              math.sqrt(np.mean(np.sum((tr.trainee - tr.expert) ** 2, 1))))
