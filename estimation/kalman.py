@@ -9,7 +9,7 @@ import numpy as np
 from .linear import modal_recursion
 from .model import ORDER, KinematicsConfig, constant_jerk_model
 
-__all__ = ["KinematicState", "KinematicKF"]
+__all__ = ["KinematicState", "KinematicKF", "filter_blocks"]
 
 
 @dataclass(frozen=True)
@@ -226,3 +226,38 @@ class KinematicKF:
                 out[i] = self._x
         out *= self._inv_scale[None]
         return KinematicState(pos=out[:, 0], vel=out[:, 1], acc=out[:, 2], jerk=out[:, 3])
+
+
+def filter_blocks(filters: list[KinematicKF], blocks: list[np.ndarray]) -> list[KinematicState]:
+    """Filter one block per filter, jointly where possible; same result as each ``filter_block``.
+
+    When every filter is steady, initialised, shares one model and every block
+    is finite, the columns of all blocks run through one vectorised recursion
+    (one call instead of one per console, which matters for short blocks).
+    """
+    blocks = [np.asarray(b, dtype=float) for b in blocks]
+    joint = (
+        len(filters) > 1
+        and all(f.steady and f.initialized and f.model is filters[0].model for f in filters)
+        and len({b.shape[0] for b in blocks}) == 1
+        and all(b.ndim == 2 and b.shape[1] == f.dims for f, b in zip(filters, blocks))
+        and all(np.isfinite(b).all() for b in blocks)
+    )
+    if not joint:
+        return [f.filter_block(b) for f, b in zip(filters, blocks)]
+    f0 = filters[0]
+    x0 = np.concatenate([f._x for f in filters], axis=1)
+    offset = x0[0].copy()
+    x0[0] -= offset
+    Z = np.concatenate(blocks, axis=1) - offset
+    X = modal_recursion(f0._A, f0._K, Z[None], y0=x0)
+    X[0] += offset
+    out = []
+    c = 0
+    for f in filters:
+        part = X[:, :, c : c + f.dims]
+        c += f.dims
+        f._x = part[:, -1].copy()
+        phys = part * f0._inv_scale[:, :, None]
+        out.append(KinematicState(pos=phys[0], vel=phys[1], acc=phys[2], jerk=phys[3]))
+    return out

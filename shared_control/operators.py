@@ -164,9 +164,9 @@ class TraineeFactors:
     """Damping ratio of the trainee's following dynamics (< 1 overshoots)."""
     follow_bandwidth_hz: float = 2.0
     """Natural frequency of the following dynamics (Hz)."""
-    wander_bandwidth_hz: float = 0.4
+    wander_bandwidth_hz: float = 0.25
     """Bandwidth of the slow wandering that lengthens the path (Hz)."""
-    wander_weight: float = 1.0
+    wander_weight: float = 3.0
     """Weight of wandering relative to lag and overshoot in D_s (RMS ratio)."""
     submovement_rate_hz: float = 1.5
     """Mean rate of corrective sub-movements (1/s)."""

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_trajectories"]
+__all__ = ["plot_trajectories", "plot_scenario"]
 
 _STYLE = {
     "expert": dict(color="tab:red", linestyle="--", label="expert $X_E$"),
@@ -87,3 +87,23 @@ def plot_trajectories(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_scenario(path: str | os.PathLike, scenario, *, omega: float | None = None, seconds: float = 30.0,
+                  overwrite: bool = False) -> Path:
+    """The paper's trajectory comparison (Figs. 4, 6, 8, 11, 13) for a built-in scenario.
+
+    Plots the first ``seconds`` of the expert, the trainee, the desired
+    trajectory (scenario III) and, with ``omega``, the fused command X_R at
+    that constant authority.
+    """
+    from .fusion import fuse
+
+    tr = scenario.generate()
+    n = min(int(round(seconds / scenario.dt)), tr.t.size)
+    fused = None if omega is None else fuse(tr.expert[:n], tr.trainee[:n], omega)
+    desired = None if tr.desired is None else tr.desired[:n]
+    title = (f"Case {scenario.name}: Φ_Δ = {tr.measured_skill:.2f}, ε = {scenario.rmse_limit * 100:.2f} cm"
+             + ("" if omega is None else f", ω = {omega:.2f}"))
+    return plot_trajectories(path, expert=tr.expert[:n], trainee=tr.trainee[:n], fused=fused, desired=desired,
+                             title=title, overwrite=overwrite)

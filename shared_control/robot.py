@@ -4,7 +4,7 @@
 ``robots/iiwa_urdf/iiwa14.urdf``).  ``SlaveRobot`` maps the fused console
 command into the robot's workspace and tracks it with damped-least-squares
 closed-loop inverse kinematics that respects the joint position and velocity
-limits.  ``LinearSlaveModel`` is a first-order-plus-one-sample-delay model of
+limits.  ``LinearSlaveModel`` is a first-order model of
 that tracking (python-control), fitted to the Pinocchio slave, which the
 training loop uses for speed.
 """
@@ -129,6 +129,8 @@ class SlaveConfig:
     """Joints stop this far inside their position limits (rad)."""
     unreachable_tolerance: float = 2e-3
     """A tracking error above this (m) flags the command as unreachable."""
+    settle_first: bool = True
+    """Bring the arm to the first command after a reset before tracking (as a rig is homed before a session)."""
 
     def __post_init__(self) -> None:
         for name in ("scale", "dt", "gain", "damping"):
@@ -152,7 +154,7 @@ class SlaveRobot:
     .. math::
 
         \\dot q = J^T (J J^T + \\lambda^2 I)^{-1} (\\dot x_{des} + K e)
-                 + (I - J^+ J)\\, k_p (q_{home} - q), \\qquad e = x_{des} - p(q),
+                 + (I - J^+ J)\\, k_p (q_{home} - q), \\qquad e = x_{des,k-1} - p(q),
 
     scaled down uniformly so that no joint exceeds its velocity limit, clipped
     so that no joint crosses its position limit (less a margin), and applied
@@ -169,27 +171,44 @@ class SlaveRobot:
         self.config = config or SlaveConfig()
         self.model = model or IiwaModel()
         self._R = np.asarray(self.config.rotation, dtype=float)
+        self._plain = self.config.scale == 1.0 and np.array_equal(self._R, np.eye(3))  # 1:1, no rotation
         self.home_q = np.asarray(self.config.home_q, dtype=float)
         if not self.model.within_limits(self.home_q):
             raise ValueError("SlaveConfig.home_q is outside the joint limits")
         self.home_position = self.model.ee_position(self.home_q)
         self._lo = self.model.q_min + self.config.limit_margin
         self._hi = self.model.q_max - self.config.limit_margin
+        self._inv_vmax = 1.0 / self.model.v_max
+        self._inv_dt = 1.0 / self.config.dt
+        self._damp = self.config.damping**2 * np.eye(3)
         self.reset()
 
     def reset(self, q: np.ndarray | None = None) -> None:
         """Return to the home posture (or ``q``)."""
         self.q = self.home_q.copy() if q is None else np.asarray(q, dtype=float).copy()
         self._prev_des: np.ndarray | None = None
-        self.position = self.model.ee_position(self.q)
+        self._kinematics()
         self.unreachable = 0
+
+    def _kinematics(self) -> None:
+        """One kinematics pass at ``q``: the flange position and the Jacobian for the next step."""
+        m = self.model
+        pin = m._pin
+        pin.computeJointJacobians(m.model, m.data, self.q)
+        pin.updateFramePlacements(m.model, m.data)
+        self.position = m.data.oMf[m.ee_id].translation.copy()
+        self._J = pin.getFrameJacobian(m.model, m.data, m.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
 
     def to_workspace(self, x_console: np.ndarray) -> np.ndarray:
         """Map console positions (..., 3) into the robot base frame."""
+        if self._plain:
+            return self.home_position + x_console
         return self.home_position + self.config.scale * (np.asarray(x_console, dtype=float) @ self._R.T)
 
     def to_console(self, x_robot: np.ndarray) -> np.ndarray:
         """Map base-frame positions (..., 3) back into the console frame."""
+        if self._plain:
+            return x_robot - self.home_position
         return ((np.asarray(x_robot, dtype=float) - self.home_position) @ self._R) / self.config.scale
 
     def step(self, x_console: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -208,30 +227,39 @@ class SlaveRobot:
         cfg = self.config
         m = self.model
         x_des = self.to_workspace(x_console)
-        v_ff = np.zeros(3) if self._prev_des is None else (x_des - self._prev_des) / cfg.dt
+        if self._prev_des is None and cfg.settle_first:
+            self._settle(x_des)
+        prev = x_des if self._prev_des is None else self._prev_des
+        v_ff = (x_des - prev) / cfg.dt  # feed-forward to the new command
         self._prev_des = x_des
         pin = m._pin
-        pin.computeJointJacobians(m.model, m.data, self.q)
-        pin.updateFramePlacements(m.model, m.data)
-        p = m.data.oMf[m.ee_id].translation
-        J = pin.getFrameJacobian(m.model, m.data, m.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
-        e = x_des - p
-        A = J @ J.T
-        A[np.diag_indices(3)] += cfg.damping**2
-        Jpinv = J.T @ np.linalg.inv(A)
+        J = self._J
+        e = prev - self.position  # feedback on the error at the current instant (to the last command)
+        Jpinv = J.T @ _inv3(J @ J.T + self._damp)  # Jᵀ (J Jᵀ + λ² I)⁻¹
         dq = Jpinv @ (v_ff + cfg.gain * e)
-        dq += cfg.posture_gain * ((self.home_q - self.q) - Jpinv @ (J @ (self.home_q - self.q)))
-        ratio = np.max(np.abs(dq) / m.v_max)
+        post = self.home_q - self.q
+        dq += cfg.posture_gain * (post - Jpinv @ (J @ post))  # null-space posture task
+        ratio = (np.abs(dq) * self._inv_vmax).max()
         if ratio > 1.0:
             dq /= ratio  # keep the direction, respect every velocity limit
-        dq = np.clip(dq, (self._lo - self.q) / cfg.dt, (self._hi - self.q) / cfg.dt)
-        self.q = np.array(pin.integrate(m.model, self.q, dq * cfg.dt))
-        pin.framesForwardKinematics(m.model, m.data, self.q)
-        self.position = np.array(m.data.oMf[m.ee_id].translation)
-        reachable = bool(np.linalg.norm(x_des - self.position) <= cfg.unreachable_tolerance)
+        dq = np.minimum(np.maximum(dq, (self._lo - self.q) * self._inv_dt), (self._hi - self.q) * self._inv_dt)
+        self.q = pin.integrate(m.model, self.q, dq * cfg.dt)
+        self._kinematics()
+        d = x_des - self.position
+        reachable = math.sqrt(d @ d) <= cfg.unreachable_tolerance
         if not reachable:
             self.unreachable += 1
         return self.to_console(self.position), reachable
+
+    def _settle(self, x_des: np.ndarray, iterations: int = 3000) -> None:
+        """Move (limits respected, time not counted) until the flange sits on ``x_des``."""
+        self._prev_des = x_des
+        for _ in range(iterations):
+            self._prev_des = x_des
+            self.step(self.to_console(x_des))
+            if np.linalg.norm(self.position - x_des) < 1e-7:
+                break
+        self.unreachable = 0
 
     def track_block(self, X_console: np.ndarray) -> np.ndarray:
         """Track a block of commands sample by sample; returns the outputs (N, 3), console frame.
@@ -247,13 +275,24 @@ class SlaveRobot:
         return out
 
 
+def _inv3(A: np.ndarray) -> np.ndarray:
+    """Inverse of a 3×3 matrix by cofactors (far cheaper than a LAPACK call at this size)."""
+    (a, b, c), (d, e, f), (g, h, i) = A.tolist()
+    co = [[e * i - f * h, c * h - b * i, b * f - c * e],
+          [f * g - d * i, a * i - c * g, c * d - a * f],
+          [d * h - e * g, b * g - a * h, a * e - b * d]]
+    det = a * co[0][0] + b * co[1][0] + c * co[2][0]
+    return np.array(co) / det
+
+
 @dataclass
 class LinearSlaveModel:
     """Linear model of the slave's tracking, per axis:
 
-    .. math:: X_{out}(z) = \\frac{(1 - a)\\, z^{-1}}{1 - a z^{-1}} X_R(z)
+    .. math:: X_{out}(z) = \\frac{1 - a}{1 - a z^{-1}} X_R(z)
 
-    a one-sample transport delay and a first-order lag with unity DC gain,
+    a first-order lag with unity DC gain (the closed-loop IK with velocity
+    feed-forward reaches each command within the same sample, less a small lag),
     held as a python-control transfer function and run block-wise with
     ``scipy.signal.lfilter`` (its state carried between blocks, so blocks of
     any size give the same output).  Fit ``a`` to the Pinocchio slave with
@@ -281,7 +320,7 @@ class LinearSlaveModel:
         """The model as a discrete ``control.TransferFunction``."""
         import control
 
-        return control.tf([0.0, 1.0 - self.pole], [1.0, -self.pole], self.dt)
+        return control.tf([1.0 - self.pole, 0.0], [1.0, -self.pole], self.dt)
 
     def reset(self) -> None:
         """Forget the state; the next block starts at rest on its first sample."""
@@ -296,7 +335,7 @@ class LinearSlaveModel:
         if self._x0 is None:
             self._x0 = X[0].copy()
             self._zi = np.zeros((1, X.shape[1]))
-        b = [0.0, 1.0 - self.pole]
+        b = [1.0 - self.pole]
         a = [1.0, -self.pole]
         y, self._zi = lfilter(b, a, X - self._x0, axis=0, zi=self._zi)
         return y + self._x0

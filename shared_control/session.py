@@ -344,6 +344,8 @@ class TrainingSession:
         )
         self.windows.append(res)
         self._win = None
+        self._in_window = 0
+        self._sumsq = 0.0
         return res
 
     def process(self, n: int, action: float | None = None) -> int:
@@ -356,8 +358,6 @@ class TrainingSession:
         M = cfg.window_samples
         if self.stopped:
             return 0
-        if self._win is None:
-            self._decide(action)
         n = min(n, M - self._in_window)
         t_e, XE = self.expert.read(n)
         t_t, XT = self.trainee.read(n)
@@ -367,7 +367,11 @@ class TrainingSession:
             m = min(m, XD.shape[0])
         if m == 0:
             self._stop("a console has no more samples")
+            if self._win is not None and self._in_window:
+                self._close_window()
             return 0
+        if self._win is None:
+            self._decide(action)
         t_e, XE, t_t, XT = t_e[:m], XE[:m], t_t[:m], XT[:m]
         ok_e = np.isfinite(XE).all(axis=1)
         ok_t = np.isfinite(XT).all(axis=1)
@@ -448,10 +452,8 @@ class TrainingSession:
         while len(self.windows) == start:
             done = self.process(step, action if first else None)
             first = False
-            if done == 0 and self._win is None and len(self.windows) == start:
+            if done == 0 and len(self.windows) == start:
                 return None
-            if done == 0 and self._win is not None:
-                return self._close_window()
         return self.windows[-1]
 
     def run(self, windows: int | None = None, block: int | None = None) -> list[WindowResult]:
@@ -466,7 +468,10 @@ class TrainingSession:
 
     # -- logs -----------------------------------------------------------------------
     def log(self) -> dict[str, np.ndarray]:
-        """Per-sample logs: t, expert, trainee, reference, fused (X_R), output (X_out), omega, phi, error ‖X_out − X_ref‖."""
+        """Per-sample logs: t, expert, trainee, reference, fused (X_R), output (X_out), omega, phi, error.
+
+        ``error`` is ‖X_out − X_ref‖ per sample.
+        """
         return {k: (np.concatenate(v) if v else np.empty((0,) if k in ("t", "omega", "phi", "error") else (0, 3)))
                 for k, v in self._logs.items()}
 

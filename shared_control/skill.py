@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimation import KinematicKF, Kinematics, KinematicsConfig, estimate_kinematics
+from estimation import KinematicKF, Kinematics, KinematicsConfig, estimate_kinematics, filter_blocks
 
 __all__ = [
     "SkillAssessment",
@@ -210,19 +210,22 @@ class OnlineSkillAssessor:
 
         Equal to calling :meth:`update` on every row (to rounding).
         """
-        se = self._kf_e.filter_block(X_expert)
-        st = self._kf_t.filter_block(X_trainee)
+        se, st = filter_blocks([self._kf_e, self._kf_t], [X_expert, X_trainee])
         dt = self.dt
-        re = self.rho_e + np.cumsum(np.linalg.norm(se.vel, axis=1)) * dt
-        rt = self.rho_t + np.cumsum(np.linalg.norm(st.vel, axis=1)) * dt
-        ne = self.nu_e + np.cumsum(np.linalg.norm(se.jerk, axis=1)) * dt
-        nt = self.nu_t + np.cumsum(np.linalg.norm(st.jerk, axis=1)) * dt
+        re = self.rho_e + np.cumsum(_norms(se.vel)) * dt  # Eq. (3a), running
+        rt = self.rho_t + np.cumsum(_norms(st.vel)) * dt
+        ne = self.nu_e + np.cumsum(_norms(se.jerk)) * dt  # Eq. (4a), running
+        nt = self.nu_t + np.cumsum(_norms(st.jerk)) * dt
         self.rho_e, self.rho_t, self.nu_e, self.nu_t = float(re[-1]), float(rt[-1]), float(ne[-1]), float(nt[-1])
         return _similarity_array(re, rt) * _similarity_array(ne, nt)
 
     def current(self) -> SkillAssessment:
         """Φ from the samples seen so far."""
         return _assessment(self.rho_e, self.rho_t, self.nu_e, self.nu_t)
+
+
+def _norms(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
 
 
 def _similarity_array(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,0 +1,41 @@
+import numpy as np
+import pytest
+
+from shared_control import assess_skill
+from shared_control.scenarios import SCENARIOS, _omega_check, get_scenario, window_rmse
+
+
+def test_the_seven_cases_as_in_the_paper():
+    assert list(SCENARIOS) == ["I-1", "I-2", "II-1", "II-2", "II-3", "III-1", "III-2"]
+    table = {k: (s.reference, s.rmse_limit, s.target_skill, s.paper_omega) for k, s in SCENARIOS.items()}
+    assert table["I-1"] == ("expert", 0.002, 0.92, 0.81)
+    assert table["II-2"] == ("recorded", 0.0015, 0.40, 0.55)
+    assert table["III-2"] == ("desired", 0.0033, 0.55, 0.55)
+    sc = get_scenario("ii-2")
+    assert sc.duration == 200.0 and sc.dt == 1e-3 and sc.units == "m"
+    assert sc.target_deviation == pytest.approx(0.0015 / 0.55)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        get_scenario("IV-1")
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_each_trainee_measures_its_target_and_implies_the_paper_omega(name):
+    sc = get_scenario(name)
+    tr = sc.generate()
+    assert tr.t.shape == (200_000,) and tr.expert.shape == tr.trainee.shape == (200_000, 3)
+    assert (tr.desired is not None) == (sc.reference == "desired")
+    phi = assess_skill(tr.expert, tr.trainee, sc.dt).phi  # through the estimation pipeline
+    assert abs(phi - sc.target_skill) <= 0.01
+    assert _omega_check(sc, tr) == pytest.approx(sc.paper_omega, abs=0.005)
+    if sc.reference == "desired":  # the expert alone stays within ε in every window
+        assert window_rmse(tr.expert - tr.desired, sc.window_samples).max() <= sc.rmse_limit
+
+
+def test_generation_is_deterministic_and_read_only():
+    sc = get_scenario("I-2")
+    a, b = sc.generate(), sc.generate()
+    assert a is b  # cached
+    with pytest.raises(ValueError):
+        a.trainee[0, 0] = 1.0
+    c = sc.generate(seed=99)
+    assert not np.array_equal(a.trainee, c.trainee)

@@ -1,0 +1,107 @@
+import numpy as np
+import pytest
+
+from shared_control import load_session
+from shared_control.robot import LinearSlaveModel, SlaveRobot
+from shared_control.scenarios import get_scenario
+from shared_control.session import ArrayDevice, ConstantPolicy, SessionConfig, TrainingSession
+
+
+def _session(name="I-1", slave=None, action=0.8, n=None, **kw):
+    sc = get_scenario(name)
+    tr = sc.generate()
+    n = n or tr.t.size
+    cfg = SessionConfig(rmse_limit=sc.rmse_limit, reference="desired" if sc.reference == "desired" else "expert", **kw)
+    desired = ArrayDevice(tr.desired[:n]) if tr.desired is not None else None
+    return TrainingSession(cfg, ArrayDevice(tr.expert[:n]), ArrayDevice(tr.trainee[:n]), desired=desired,
+                           policy=ConstantPolicy(action), slave=slave), sc, tr
+
+
+@pytest.mark.parametrize("name", ["I-1", "III-2"])
+def test_block_and_per_sample_processing_agree(name):
+    a, _, _ = _session(name, slave=LinearSlaveModel(0.2), n=5000)
+    b, _, _ = _session(name, slave=LinearSlaveModel(0.2), n=5000)
+    ra = a.run(windows=5)
+    rb = b.run(windows=5, block=1)
+    la, lb = a.log(), b.log()
+    for key in ("fused", "output", "omega", "phi", "error"):
+        assert np.allclose(la[key], lb[key], rtol=0, atol=1e-9), key
+    assert all(abs(x.delta - y.delta) < 1e-9 and abs(x.skill - y.skill) < 1e-9 for x, y in zip(ra, rb))
+
+
+def test_fused_command_and_deviation_follow_eq1_and_eq9():
+    s, sc, tr = _session(n=3000, action=0.5, rate_limit=1e3)
+    res = s.run(windows=3)
+    L = s.log()
+    w = L["omega"][:, None]
+    assert np.allclose(L["fused"], (1 - w) * tr.expert[:3000] + w * tr.trainee[:3000], atol=1e-15)
+    d = np.sqrt(np.mean(np.sum((L["fused"][1000:2000] - tr.expert[1000:2000]) ** 2, axis=1)))
+    assert res[1].delta == pytest.approx(d, rel=1e-12)
+    assert res[1].observation[1] == pytest.approx(0.5)
+    assert res[1].observation[2] == pytest.approx(res[0].delta / sc.rmse_limit)
+
+
+def test_rate_limit_shapes_the_authority_ramp():
+    s, _, _ = _session(n=3000, action=1.0, rate_limit=0.5)
+    s.run(windows=2)
+    w = s.log()["omega"]
+    assert w[999] == pytest.approx(0.5) and w[1999] == pytest.approx(1.0)
+    assert np.all(np.diff(w) <= 0.5e-3 + 1e-15)
+
+
+def test_a_nan_trainee_sample_gets_zero_authority_and_never_reaches_the_slave():
+    sc = get_scenario("I-1")
+    tr = sc.generate()
+    XT = np.array(tr.trainee[:2000])
+    XT[500:510] = np.nan
+    cfg = SessionConfig(rmse_limit=sc.rmse_limit, initial_omega=0.6)
+    s = TrainingSession(cfg, ArrayDevice(tr.expert[:2000]), ArrayDevice(XT), policy=ConstantPolicy(0.6))
+    res = s.run()
+    L = s.log()
+    assert np.isfinite(L["fused"]).all() and np.isfinite(L["output"]).all()
+    assert np.all(L["omega"][500:510] == 0.0)
+    assert L["omega"][510] <= 0.5e-3 + 1e-15  # the ramp restarts from zero
+    assert res[0].trainee_faults == 10
+    assert any("trainee sample unusable" in e for _, e in s.events)
+
+
+def test_a_bad_expert_sample_holds_and_stops_cleanly():
+    sc = get_scenario("I-1")
+    tr = sc.generate()
+    XE = np.array(tr.expert[:3000])
+    XE[1500] = np.inf
+    s = TrainingSession(SessionConfig(rmse_limit=sc.rmse_limit), ArrayDevice(XE), ArrayDevice(tr.trainee[:3000]),
+                        policy=ConstantPolicy(0.5))
+    res = s.run()
+    assert s.stopped and "expert console sample 1500" in s.stop_reason
+    assert len(s.log()["t"]) == 1500 and np.isfinite(s.log()["fused"]).all()
+    assert res[-1].stopped and res[-1].samples == 500
+
+
+def test_pinocchio_slave_in_the_loop_and_linear_model_within_10_percent():
+    a, sc, _ = _session(slave=SlaveRobot(), n=4000, action=0.8)
+    b, _, _ = _session(slave=LinearSlaveModel(0.0), n=4000, action=0.8)
+    ra, rb = a.run(), b.run()
+    da = np.array([r.delta for r in ra[1:]])
+    db = np.array([r.delta for r in rb[1:]])
+    assert np.all(np.abs(da - db) <= 0.1 * da)
+
+
+def test_log_saves_as_a_recorded_session(tmp_path):
+    s, _, tr = _session(n=2000)
+    s.run()
+    p = s.save(tmp_path / "run.npz")
+    back = load_session(p)
+    assert np.allclose(back.expert, tr.expert[:2000]) and np.allclose(back.trainee, tr.trainee[:2000])
+    with pytest.raises(FileExistsError):
+        s.save(p)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="rmse_limit"):
+        SessionConfig(rmse_limit=0.0)
+    with pytest.raises(ValueError, match="reference"):
+        SessionConfig(rmse_limit=0.1, reference="moon")
+    with pytest.raises(ValueError, match="desired-trajectory device"):
+        TrainingSession(SessionConfig(rmse_limit=0.1, reference="desired"), ArrayDevice(np.zeros((5, 3))),
+                        ArrayDevice(np.zeros((5, 3))))
