@@ -27,7 +27,7 @@ from scipy.optimize import brentq
 
 from .operators import TraineeFactors, _band_limited, calibrate_trainee, expert_trajectory
 
-__all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse"]
+__all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session"]
 
 REFERENCES = ("expert", "recorded", "desired")
 
@@ -49,6 +49,8 @@ class Trajectories:
     desired: np.ndarray | None
     measured_skill: float
     theta: float
+    scale: float
+    clean_expert: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -144,8 +146,8 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
     cal = calibrate_trainee(clean_expert, sc.target_skill, sc.target_deviation, sc.dt, factors,
                             seed=seed, noisy_expert=noisy_expert, scale_rule=scale_rule)
     out = Trajectories(t=t, expert=noisy_expert, trainee=cal.trainee, desired=desired,
-                       measured_skill=cal.skill, theta=cal.theta)
-    for arr in (out.t, out.expert, out.trainee) + (() if desired is None else (desired,)):
+                       measured_skill=cal.skill, theta=cal.theta, scale=cal.scale, clean_expert=clean_expert)
+    for arr in (out.t, out.expert, out.trainee, out.clean_expert) + (() if desired is None else (desired,)):
         arr.flags.writeable = False
     return out
 
@@ -178,6 +180,54 @@ def get_scenario(name: str) -> Scenario:
     if key not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
     return SCENARIOS[key]
+
+
+def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, safety=(), slave=None,
+                  learning=None, initial_omega: float = 0.0, rate_limit: float = 0.5, record: bool = True,
+                  max_authority: float | None = None, rmse_limit: float | None = None):
+    """A :class:`~shared_control.session.TrainingSession` on a scenario's consoles.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seed : int, optional
+        Operators' seed (the scenario's own by default).
+    policy, safety, slave, record
+        As for :class:`~shared_control.session.TrainingSession`.
+    learning : LearningModel, optional
+        Replace the stationary trainee by a learning one starting from the calibrated trainee.
+    initial_omega, rate_limit, max_authority, rmse_limit
+        Session settings; ζ and ε default to the scenario's.
+    """
+    from .operators import trainee_deviations
+    from .session import ArrayDevice, LearningTraineeDevice, SessionConfig, TrainingSession
+
+    tr = scenario.generate(seed)
+    s = scenario.seed if seed is None else int(seed)
+    cfg = SessionConfig(
+        rmse_limit=scenario.rmse_limit if rmse_limit is None else rmse_limit, dt=scenario.dt,
+        window=scenario.window, max_authority=scenario.max_authority if max_authority is None else max_authority,
+        rate_limit=rate_limit, reference="desired" if scenario.reference == "desired" else "expert",
+        initial_omega=initial_omega,
+    )
+    expert = ArrayDevice(tr.expert, scenario.dt)
+    if learning is None:
+        trainee = ArrayDevice(tr.trainee, scenario.dt)
+    else:
+        D_s, D_r = trainee_deviations(tr.clean_expert, scenario.dt, TraineeFactors(), seed=s)
+        noise = np.asarray(tr.trainee) - tr.clean_expert  # reuse the stationary trainee's sensor noise floor
+        noise = noise - tr.scale * _unit_mix(D_s, D_r, tr.theta)
+        trainee = LearningTraineeDevice(tr.clean_expert, D_s, D_r, tr.scale, tr.theta, learning, noise,
+                                        scenario.dt)
+    desired = ArrayDevice(tr.desired, scenario.dt) if tr.desired is not None else None
+    return TrainingSession(cfg, expert, trainee, desired=desired, policy=policy, safety=safety, slave=slave,
+                           record=record)
+
+
+def _unit_mix(D_s: np.ndarray, D_r: np.ndarray, theta: float) -> np.ndarray:
+    from .operators import _mix
+
+    return _mix(D_s, D_r, theta)
 
 
 def _omega_check(sc: Scenario, tr: Trajectories) -> float:  # used by tests and docs

@@ -42,6 +42,7 @@ __all__ = [
     "WindowResult",
     "TrainingSession",
     "ArrayDevice",
+    "LearningTraineeDevice",
     "ConstantPolicy",
 ]
 
@@ -215,6 +216,60 @@ class ArrayDevice:
         t, x = self.t[self.i : j], self.x[self.i : j]
         self.i = j
         return t, x
+
+
+class LearningTraineeDevice:
+    """A trainee console whose latent skill grows with the authority they are given.
+
+    Driven by :class:`shared_control.operators.LearningModel` (a model, stated
+    as such there): the session reports each block's applied ω through
+    :meth:`observe`, and the next samples are generated with the updated skill,
+
+    ``X_T = X_E + d_0 g · unit(cos(θ_0 g) D_s + sin(θ_0 g) D_r)``, ``g = (1 − σ)/(1 − σ_0)``.
+
+    Parameters
+    ----------
+    expert : ndarray (N, 3)
+        The expert's noise-free positions.
+    D_s, D_r : ndarray (N, 3)
+        Unit-RMS smooth and rough deviation shapes (:func:`~shared_control.operators.trainee_deviations`).
+    scale, theta : float
+        The calibrated stationary trainee's deviation scale d_0 and mix angle θ_0.
+    model : LearningModel
+    noise : ndarray (N, 3), optional
+        Sensor noise added to the output.
+    dt : float
+    """
+
+    def __init__(self, expert, D_s, D_r, scale: float, theta: float, model, noise=None, dt: float = 1e-3) -> None:
+        self.expert = np.asarray(expert, dtype=float)
+        self.D_s = np.asarray(D_s, dtype=float)
+        self.D_r = np.asarray(D_r, dtype=float)
+        self._cross = float(np.mean(np.sum(self.D_s * self.D_r, axis=1)))  # <D_s, D_r>, for the mix's RMS
+        self.scale, self.theta, self.model, self.dt = float(scale), float(theta), model, float(dt)
+        self.noise = np.zeros_like(self.expert) if noise is None else np.asarray(noise, dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self.i = 0
+        self.sigma = float(self.model.initial_skill)
+
+    def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        j = min(self.i + n, self.expert.shape[0])
+        g = float(self.model.gap(self.sigma))
+        th = self.theta * g
+        c, s = math.cos(th), math.sin(th)
+        rms = math.sqrt(max(c * c + s * s + 2 * c * s * self._cross, 1e-300))
+        sl = slice(self.i, j)
+        x = self.expert[sl] + (self.scale * g / rms) * (c * self.D_s[sl] + s * self.D_r[sl]) + self.noise[sl]
+        t = np.arange(self.i, j) * self.dt
+        self.i = j
+        return t, x
+
+    def observe(self, omega: np.ndarray) -> None:
+        """The authority applied to the last samples: practice under authority raises the skill."""
+        if len(omega):
+            self.sigma = float(self.model.advance(self.sigma, np.asarray(omega), self.dt)[-1])
 
 
 class _Identity:
@@ -413,6 +468,10 @@ class TrainingSession:
         self.authority.omega = float(guarded[-1])
         XR = XE + guarded[:, None] * (XT_use - XE)  # Eq. (1): (1 − ω) X_E + ω X_T
         Xout = self.slave.track_block(XR)
+        for dev in (self.expert, self.trainee):
+            observe = getattr(dev, "observe", None)
+            if observe is not None:
+                observe(guarded)
         err = Xout - X_ref
         sq = np.einsum("ij,ij->i", err, err)
         self._sumsq += float(sq.sum())

@@ -105,3 +105,32 @@ def test_config_validation():
     with pytest.raises(ValueError, match="desired-trajectory device"):
         TrainingSession(SessionConfig(rmse_limit=0.1, reference="desired"), ArrayDevice(np.zeros((5, 3))),
                         ArrayDevice(np.zeros((5, 3))))
+
+
+def test_learning_trainee_improves_only_under_authority():
+    from shared_control.operators import LearningModel
+    from shared_control.scenarios import build_session
+
+    sc = get_scenario("I-2")
+    still = build_session(sc, policy=ConstantPolicy(0.0), learning=LearningModel(0.02, 0.5))
+    plain = build_session(sc, policy=ConstantPolicy(0.0))
+    still.run(windows=3)
+    plain.run(windows=3)
+    # σ stays at σ0 without authority: the learning trainee equals the calibrated stationary one
+    assert np.allclose(still.log()["trainee"], plain.log()["trainee"], atol=1e-12)
+    practised = build_session(sc, policy=ConstantPolicy(1.0), learning=LearningModel(0.02, 0.5), rate_limit=10.0)
+    res = practised.run(windows=60)
+    assert practised.trainee.sigma > 0.8
+    assert res[-1].delta < 0.5 * res[1].delta and res[-1].skill > res[1].skill
+
+
+def test_replaying_a_recorded_session_with_its_time_stamps(tmp_path):
+    s, _, _ = _session(n=2000)
+    s.run()
+    rec = load_session(s.save(tmp_path / "rec.csv"))
+    cfg = SessionConfig(rmse_limit=0.002)
+    replay = TrainingSession(cfg, ArrayDevice(rec.expert, t=rec.t), ArrayDevice(rec.trainee, t=rec.t),
+                             policy=ConstantPolicy(0.8))
+    replay.run()
+    assert np.allclose(replay.log()["t"], rec.t)
+    assert np.allclose(replay.log()["fused"], s.log()["fused"], atol=1e-9)
