@@ -1,3 +1,29 @@
 """Safety (layer 3 of dualtrain): the predictive QP filter, the RMSE budget guard, the input
-watchdog and scripted validation.  Built on :mod:`shared_control`; nothing here yet — the
-safety work fills this package (see the project's issues)."""
+watchdog and scripted validation.
+
+Each is a session :class:`~shared_control.SafetyLayer`; plug them into
+:class:`~shared_control.TrainingSession` (or use :func:`default_layers`).
+"""
+
+from .filter import FilterConfig, FilterResult, SafetyFilter, deviation_coefficients, feasible_interval, forecast
+from .guard import RmseBudgetGuard
+from .watchdog import InputWatchdog, WatchdogConfig
+
+
+def default_layers(rmse_limit: float, max_authority: float = 1.0, rate_limit: float = 0.5, *,
+                   filter: bool = True, guard: bool = True, watchdog: bool = True, **filter_kwargs) -> list:
+    """The standard stack, in order: watchdog, predictive filter, budget guard."""
+    layers: list = []
+    if watchdog:
+        layers.append(InputWatchdog())
+    if filter:
+        layers.append(SafetyFilter(rmse_limit, max_authority, rate_limit, **filter_kwargs))
+    if guard:
+        layers.append(RmseBudgetGuard(rmse_limit))
+    return layers
+
+
+__all__ = [
+    "SafetyFilter", "FilterConfig", "FilterResult", "deviation_coefficients", "feasible_interval", "forecast",
+    "RmseBudgetGuard", "InputWatchdog", "WatchdogConfig", "default_layers",
+]

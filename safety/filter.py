@@ -1,0 +1,302 @@
+"""The predictive QP safety filter: minimal change to the agent's proposal that keeps Δ ≤ ε.
+
+For each future window j = 1 … N of the horizon, with the authority ω_j held
+constant inside it, the forecast deviation is
+
+.. math::
+
+    \\Delta_j(\\omega)^2 = \\frac{1}{M}\\sum_{k \\in j} \\lVert E_k + \\omega D_k \\rVert^2
+                    = a_j + 2 b_j \\omega + c_j \\omega^2,
+    \\quad E = X_E - X_{ref}, \\; D = (1 + m)(X_T - X_E),
+
+with a stated margin ``m`` for forecast error.  The filter solves
+
+.. math::
+
+    \\min_{\\omega_1..\\omega_N} \\tfrac12 (\\omega_1 - \\omega_{rl})^2 \\quad \\text{s.t.} \\quad
+    0 \\le \\omega_j \\le \\zeta,\\;\\; |\\omega_j - \\omega_{j-1}| \\le r T,\\;\\;
+    a_j + 2 b_j \\omega_j + c_j \\omega_j^2 \\le \\varepsilon^2
+
+with ω_0 the previous authority.  Each quadratic constraint is convex in a
+single variable, so its feasible set is an interval whose end points are the
+roots of the quadratic: the filter uses **the exact interval, not a
+linearization** (exact for piecewise-constant ω).  The resulting QP has box
+and difference constraints only; OSQP solves it with a workspace set up once
+per horizon and only ``update()``d per call, warm-started, with iteration-based
+(deterministic) ρ adaptation.  The answer is finally projected onto the exact
+feasible interval of ω_1 (computed by interval propagation), so tolerances of
+the iterative solver never make an unsafe ω; a proposal that is already safe
+is returned bit for bit.  Infeasible → ω = 0 (the expert alone), flagged.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "deviation_coefficients", "feasible_interval"]
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Settings of the predictive safety filter."""
+
+    rmse_limit: float
+    """ε, the RMSE limit on the window deviation (m)."""
+    max_authority: float = 1.0
+    """ζ, the cap on ω."""
+    rate_limit: float = 0.5
+    """Largest change of ω per second between windows (1/s)."""
+    window: float = 1.0
+    """Decision period T (s)."""
+    horizon: int = 1
+    """Number of future windows N predicted."""
+    margin: float = 0.2
+    """Relative margin on the forecast trainee deviation (0.2: assume it 20 % larger)."""
+    solver: str = "osqp"
+    """"osqp" (persistent workspace) or any qpsolvers backend name, e.g. "clarabel", "daqp" (one-shot)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
+            raise ValueError(f"FilterConfig.rmse_limit must be a finite number > 0 (m), got {self.rmse_limit!r}")
+        if not (0.0 <= self.max_authority <= 1.0):
+            raise ValueError(f"FilterConfig.max_authority must lie in [0, 1], got {self.max_authority!r}")
+        if not (self.rate_limit > 0 and self.window > 0):
+            raise ValueError("FilterConfig.rate_limit (1/s) and window (s) must be > 0")
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"FilterConfig.horizon must be an integer >= 1, got {self.horizon!r}")
+        if not (self.margin >= 0):
+            raise ValueError(f"FilterConfig.margin must be >= 0, got {self.margin!r}")
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """What the filter did with one proposal."""
+
+    omega: float
+    """The authority to apply."""
+    proposed: float
+    """The proposal ω_rl it was given."""
+    intervened: bool
+    """Whether ω differs from the proposal."""
+    feasible: bool
+    """False when no ω satisfied the constraints; ω is then 0 (the expert alone)."""
+    predicted_rmse: float
+    """Forecast Δ of the next window at the returned ω (m)."""
+    solve_time_s: float
+    """Wall time of the call (s)."""
+
+
+def deviation_coefficients(expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray | None,
+                           windows: int, margin: float = 0.0) -> np.ndarray:
+    """(a_j, b_j, c_j) for each of ``windows`` equal windows of the forecast, shape (windows, 3).
+
+    ``Δ_j(ω)² = a_j + 2 b_j ω + c_j ω²`` with E = X_E − X_ref and D = (1 + margin)(X_T − X_E).
+    """
+    XE = np.asarray(expert, dtype=float)
+    XT = np.asarray(trainee, dtype=float)
+    if XE.shape != XT.shape or XE.ndim != 2 or XE.shape[1] != 3:
+        raise ValueError(f"expert and trainee forecasts must both have shape (M, 3), got {XE.shape} and {XT.shape}")
+    if XE.shape[0] % windows:
+        raise ValueError(f"forecast length {XE.shape[0]} is not a multiple of the horizon {windows}")
+    D = (1.0 + margin) * (XT - XE)
+    E = np.zeros_like(XE) if reference is None else XE - np.asarray(reference, dtype=float)
+    M = XE.shape[0] // windows
+    a = np.einsum("ij,ij->i", E, E).reshape(windows, M).mean(axis=1)
+    b = np.einsum("ij,ij->i", E, D).reshape(windows, M).mean(axis=1)
+    c = np.einsum("ij,ij->i", D, D).reshape(windows, M).mean(axis=1)
+    return np.stack([a, b, c], axis=1)
+
+
+def _quadratic_interval(a: float, b: float, c: float, eps2: float) -> tuple[float, float]:
+    """{ω : a + 2bω + cω² ≤ ε²} as (lo, hi); (inf, -inf) if empty. c ≥ 0 (convex)."""
+    if c <= 1e-300:
+        if abs(b) <= 1e-300:
+            return (-math.inf, math.inf) if a <= eps2 else (math.inf, -math.inf)
+        root = (eps2 - a) / (2 * b)
+        return (-math.inf, root) if b > 0 else (root, math.inf)
+    disc = b * b - c * (a - eps2)
+    if disc < 0:
+        return (math.inf, -math.inf)
+    s = math.sqrt(disc)
+    return ((-b - s) / c, (-b + s) / c)
+
+
+def feasible_interval(coefs: np.ndarray, rmse_limit: float, max_authority: float, step: float,
+                      previous: float) -> tuple[float, float, list[tuple[float, float]]]:
+    """The exact set of feasible ω_1 (an interval) and the per-window boxes, by backward propagation.
+
+    ``F_N = B_N``, ``F_j = B_j ∩ (F_{j+1} ⊕ [−s, s])``, ``ω_1 ∈ F_1 ∩ [ω_0 − s, ω_0 + s]``.
+    """
+    eps2 = rmse_limit**2
+    boxes = []
+    for a, b, c in coefs:
+        lo, hi = _quadratic_interval(float(a), float(b), float(c), eps2)
+        boxes.append((max(lo, 0.0), min(hi, max_authority)))
+    lo, hi = boxes[-1]
+    for j in range(len(boxes) - 2, -1, -1):
+        lo, hi = max(boxes[j][0], lo - step), min(boxes[j][1], hi + step)
+    lo, hi = max(lo, previous - step), min(hi, previous + step)
+    return lo, hi, boxes
+
+
+class SafetyFilter:
+    """Predictive QP safety filter; also a session :class:`~shared_control.SafetyLayer`.
+
+    Parameters
+    ----------
+    rmse_limit : float
+        ε (m).
+    max_authority : float
+        ζ.
+    rate_limit : float
+        Largest change of ω per second (1/s).
+    config : FilterConfig, optional
+        Full settings (overrides the three above).
+    **kwargs
+        Further :class:`FilterConfig` fields (``horizon``, ``margin``, ``window``, ``solver``).
+    """
+
+    def __init__(self, rmse_limit: float | None = None, max_authority: float = 1.0, rate_limit: float = 0.5,
+                 config: FilterConfig | None = None, **kwargs) -> None:
+        if config is None:
+            if rmse_limit is None:
+                raise ValueError("SafetyFilter needs rmse_limit (m) or a FilterConfig")
+            config = FilterConfig(rmse_limit=rmse_limit, max_authority=max_authority, rate_limit=rate_limit,
+                                  **kwargs)
+        self.config = config
+        self._workspaces: dict[int, object] = {}
+        self.calls = 0
+        self.interventions = 0
+        self.fallbacks = 0
+
+    # -- the QP ------------------------------------------------------------------
+    def _osqp(self, N: int):
+        ws = self._workspaces.get(N)
+        if ws is None:
+            import osqp
+            import scipy.sparse as sp
+
+            P = sp.csc_matrix(([1.0], ([0], [0])), shape=(N, N))
+            D = sp.eye(N, format="csc") - sp.eye(N, k=-1, format="csc")  # ω_1 − ω_0, ω_j − ω_{j−1}
+            A = sp.vstack([sp.eye(N, format="csc"), D], format="csc")
+            ws = osqp.OSQP()
+            ws.setup(P, np.zeros(N), A, np.zeros(2 * N), np.ones(2 * N), verbose=False, polishing=True,
+                     eps_abs=1e-10, eps_rel=1e-10, max_iter=4000, adaptive_rho_interval=25, warm_starting=True)
+            self._workspaces[N] = ws
+        return ws
+
+    def _solve(self, proposed: float, boxes: list[tuple[float, float]], previous: float, step: float) -> float:
+        N = len(boxes)
+        lo = np.array([b[0] for b in boxes] + [previous - step] + [-step] * (N - 1))
+        hi = np.array([b[1] for b in boxes] + [previous + step] + [step] * (N - 1))
+        q = np.zeros(N)
+        q[0] = -proposed
+        if self.config.solver == "osqp":
+            ws = self._osqp(N)
+            ws.update(q=q, l=lo, u=hi)
+            res = ws.solve()
+            if res.info.status_val not in (1, 2):  # solved, solved inaccurate
+                return math.nan
+            return float(res.x[0])
+        import qpsolvers
+
+        P = np.zeros((N, N))
+        P[0, 0] = 1.0
+        Dm = np.eye(N) - np.eye(N, k=-1)
+        G = np.vstack([Dm, -Dm])
+        h = np.concatenate([hi[N:], -lo[N:]])
+        x = qpsolvers.solve_qp(P + 1e-12 * np.eye(N), q, G, h, lb=lo[:N], ub=hi[:N], solver=self.config.solver)
+        return math.nan if x is None else float(x[0])
+
+    def filter(self, proposed: float, previous: float, expert: np.ndarray, trainee: np.ndarray,
+               reference: np.ndarray | None = None) -> FilterResult:
+        """Bound the proposal for the next window(s).
+
+        Parameters
+        ----------
+        proposed : float
+            ω_rl, the agent's authority (already ζ·ω̂).
+        previous : float
+            The authority applied until now.
+        expert, trainee : ndarray (N·M, 3)
+            Forecast positions over the horizon (N windows of M samples).
+        reference : ndarray (N·M, 3), optional
+            Forecast reference; the expert by default (scenarios I, II).
+
+        Returns
+        -------
+        FilterResult
+        """
+        t0 = time.perf_counter()
+        cfg = self.config
+        p = float(proposed)
+        if not math.isfinite(p):
+            p = 0.0
+        coefs = deviation_coefficients(expert, trainee, reference, cfg.horizon, cfg.margin)
+        step = cfg.rate_limit * cfg.window
+        lo, hi, boxes = feasible_interval(coefs, cfg.rmse_limit, cfg.max_authority, step, float(previous))
+        self.calls += 1
+        if lo > hi + 1e-12:  # no authority keeps the forecast within ε
+            omega, feasible = 0.0, False
+            self.fallbacks += 1
+        elif lo <= p <= hi:  # already safe: unchanged, bit for bit
+            omega, feasible = p, True
+        else:
+            w = self._solve(p, boxes, float(previous), step)
+            omega = min(max(w if math.isfinite(w) else lo, lo), hi)  # exact projection
+            feasible = True
+        a, b, c = coefs[0]
+        pred = math.sqrt(max(a + 2 * b * omega + c * omega * omega, 0.0))
+        intervened = omega != p
+        self.interventions += int(intervened)
+        return FilterResult(omega=omega, proposed=p, intervened=intervened, feasible=feasible,
+                            predicted_rmse=pred, solve_time_s=time.perf_counter() - t0)
+
+    # -- SafetyLayer ---------------------------------------------------------------
+    def reset(self) -> None:
+        """Nothing to forget between episodes except the counters."""
+        self.calls = self.interventions = self.fallbacks = 0
+
+    def screen(self, t_expert, x_expert, t_trainee, x_trainee):
+        n = len(t_expert)
+        return np.ones(n, bool), np.ones(n, bool), []
+
+    def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
+        return omega
+
+    def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
+        """Forecast the next windows from the session's Kalman estimates and bound the proposal."""
+        XE, XT, XR = forecast(ctx, self.config.horizon)
+        res = self.filter(proposed, previous, XE, XT, None if ctx.reference == "expert" else XR)
+        return res.omega, {"intervened": res.intervened, "fallback": not res.feasible,
+                           "predicted_rmse": res.predicted_rmse, "solve_time_s": res.solve_time_s}
+
+
+def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Forecast both consoles (and the reference) over ``horizon`` windows.
+
+    The deviation D = X_T − X_E starts from the Kalman estimate of its current
+    value and rate, extrapolated linearly for ``trend_time`` seconds; beyond
+    that the last window's deviation pattern is assumed to repeat, scaled to
+    never fall below what the last window showed.  The reference offset
+    E = X_E − X_ref (desired reference) repeats the last window's.  Positions
+    are relative (only differences matter to the filter).
+    """
+    M = ctx.window_samples
+    tau = (np.arange(1, M + 1) * ctx.dt)[:, None]
+    d0 = ctx.trainee_state.pos - ctx.expert_state.pos
+    dv = ctx.trainee_state.vel - ctx.expert_state.vel
+    trend = d0 + dv * np.minimum(tau, trend_time)
+    last_D = ctx.last_trainee - ctx.last_expert
+    last_E = ctx.last_expert - ctx.last_reference
+    # per sample, the larger of the extrapolated trend and the last window's pattern
+    use_trend = np.einsum("ij,ij->i", trend, trend) > np.einsum("ij,ij->i", last_D, last_D)
+    D = np.where(use_trend[:, None], trend, last_D)
+    D = np.tile(D, (horizon, 1))
+    E = np.tile(last_E, (horizon, 1))
+    XE = np.zeros_like(D)
+    return XE, XE + D, XE - E

@@ -1,0 +1,134 @@
+"""The per-sample RMSE budget guard.
+
+In a decision window of M samples the deviation satisfies Δ ≤ ε exactly when
+the squared deviations sum to at most the budget :math:`B = M\\varepsilon^2`.
+At every sample the guard knows the budget already spent, S_k, and lowers ω
+at once to the largest value (never above what it was given) for which
+
+.. math:: S_k + \\lVert E_k + \\omega D_k \\rVert^2 + R_k \\le B,
+    \\qquad E = X_E - X_{ref},\\; D = X_T - X_E,
+
+where R_k reserves the budget that the expert alone will still need in the
+rest of the window.  With the expert as the reference (scenarios I and II),
+E = 0 and R = 0: ω = 0 spends nothing, so the rule can always be met and the
+window RMSE of the command X_R is ≤ ε **by construction**.  With a desired
+trajectory (scenario III) the expert alone may already exceed ε; such a
+window is reported as *infeasible for any ω*, separately from violations, and
+the guard then keeps ω at the value that minimises the deviation.
+
+The guarantee is on the fused command X_R; with a slave model in the loop its
+own tracking error (≤ 0.5 mm for the iiwa at the scenarios' speeds) adds to Δ.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["RmseBudgetGuard"]
+
+
+class RmseBudgetGuard:
+    """Per-sample RMSE budget guard, a session :class:`~shared_control.SafetyLayer`.
+
+    Parameters
+    ----------
+    rmse_limit : float, optional
+        ε (m); by default the session's.
+    reserve : str
+        "peak": reserve, for each remaining sample of the window, the largest
+        squared expert-alone deviation seen in this window or the previous
+        ``memory`` windows, times ``1 + reserve_margin`` (desired reference only;
+        the expert's own error drifts slowly, so its recent peak bounds the rest
+        of the window in practice, not by proof); "none": no reserve.
+    reserve_margin : float
+        Relative margin on the reserve.
+    memory : int
+        Windows of expert-alone peaks remembered.
+    """
+
+    def __init__(self, rmse_limit: float | None = None, reserve: str = "peak", reserve_margin: float = 0.5,
+                 memory: int = 5) -> None:
+        if reserve not in ("peak", "none"):
+            raise ValueError(f"reserve must be 'peak' or 'none', got {reserve!r}")
+        if not reserve_margin >= 0:
+            raise ValueError(f"reserve_margin must be >= 0, got {reserve_margin!r}")
+        self.rmse_limit = rmse_limit
+        self.reserve = reserve
+        self.reserve_margin = float(reserve_margin)
+        self.memory = int(memory)
+        self.reset()
+
+    def reset(self) -> None:
+        self.spent = 0.0
+        self.peak = 0.0
+        self.peaks: list[float] = []
+        self.cuts = 0
+        self.infeasible_samples = 0
+
+    def screen(self, t_expert, x_expert, t_trainee, x_trainee):
+        n = len(t_expert)
+        return np.ones(n, bool), np.ones(n, bool), []
+
+    def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
+        return proposed, {}
+
+    def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
+        """Lower ω where continuing would overspend the window's budget; returns ω' ≤ ω."""
+        eps = ctx.rmse_limit if self.rmse_limit is None else self.rmse_limit
+        M = ctx.window_samples
+        k0 = ctx.sample_in_window
+        if k0 == 0:
+            self.spent = 0.0
+            self.peaks = (self.peaks + [self.peak])[-self.memory :] if self.memory else []
+            self.peak = 0.0
+        budget = M * eps * eps  # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε
+        D = ctx.trainee - ctx.expert
+        E = ctx.expert - ctx.reference
+        w = np.asarray(omega, dtype=float)
+        n = w.shape[0]
+        dd = np.einsum("ij,ij->i", D, D)
+        ed = np.einsum("ij,ij->i", E, D)
+        ee = np.einsum("ij,ij->i", E, E)
+        spend = ee + 2.0 * w * ed + w * w * dd  # ‖E + ωD‖² per sample
+        rest = M - (k0 + np.arange(1, n + 1))  # samples left in the window after each one
+        if self.reserve == "peak" and np.any(ee > 0):
+            peak = np.maximum(np.maximum.accumulate(ee), max([self.peak] + self.peaks))
+            reserve = rest * peak * (1.0 + self.reserve_margin)
+        else:
+            reserve = np.zeros(n)
+        total = self.spent + np.cumsum(spend)
+        over = np.flatnonzero(total + reserve > budget * (1 - 1e-12))
+        out = w.copy()
+        if over.size:
+            i = int(over[0])
+            spent = self.spent + (float(np.sum(spend[:i])) if i else 0.0)
+            for k in range(i, n):  # from the first sample that would overspend, sample by sample
+                avail = budget * (1 - 1e-12) - spent - float(reserve[k])
+                wk = _largest_safe(float(ee[k]), float(ed[k]), float(dd[k]), avail, float(w[k]))
+                if wk < w[k]:
+                    self.cuts += 1
+                if ee[k] > avail:
+                    self.infeasible_samples += 1
+                out[k] = wk
+                spent += ee[k] + 2 * wk * ed[k] + wk * wk * dd[k]
+            self.spent = spent
+        else:
+            self.spent = float(total[-1])
+        self.peak = max(self.peak, float(ee.max()))
+        return out
+
+
+def _largest_safe(ee: float, ed: float, dd: float, avail: float, w: float) -> float:
+    """Largest ω ≤ w with ee + 2ω·ed + ω²·dd ≤ avail; if none ≥ 0, the ω in [0, w] of least deviation."""
+    if dd <= 1e-300:
+        return w if ee + 2 * w * ed <= avail else 0.0
+    disc = ed * ed - dd * (ee - avail)
+    if disc >= 0:
+        s = math.sqrt(disc)
+        lo, hi = (-ed - s) / dd, (-ed + s) / dd
+        top = min(w, hi)
+        if top >= max(lo, 0.0):
+            return max(top, 0.0)
+    return min(max(-ed / dd, 0.0), w)  # nothing fits: least deviation

@@ -1,0 +1,124 @@
+"""The input watchdog: no bad console sample reaches the robot.
+
+Checks each sample of both consoles:
+
+* **non-finite** — NaN or ±inf in time or position;
+* **out of order** — a time stamp earlier than the last accepted one;
+* **stale** — no fresh sample (a strictly newer time stamp) for longer than
+  ``stale_timeout``; a console that repeats its last sample is stale;
+* **time jump** — a time stamp more than ``max_gap`` ahead of the previous one;
+* **out of workspace** — a position outside the console's workspace box.
+
+A bad *trainee* sample gets ω = 0 for that sample (the session restarts the
+authority ramp from 0) and an event in the log.  A bad *expert* sample makes
+the session hold the last safe command and stop cleanly with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["WatchdogConfig", "InputWatchdog"]
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    """Thresholds of the input watchdog."""
+
+    dt: float = 1e-3
+    """Nominal sample interval (s)."""
+    stale_timeout: float = 0.005
+    """Longest time without a fresh sample before the console is stale (s)."""
+    max_gap: float = 0.05
+    """Largest forward jump of a time stamp accepted (s)."""
+    workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
+    """Half-widths of the console workspace box around its origin (m); Omega.3 reaches about ±0.08 m."""
+
+    def __post_init__(self) -> None:
+        if not (self.dt > 0 and self.stale_timeout >= self.dt and self.max_gap > self.dt):
+            raise ValueError("WatchdogConfig needs dt > 0, stale_timeout >= dt and max_gap > dt (s)")
+        if len(self.workspace) != 3 or not all(w > 0 and math.isfinite(w) for w in self.workspace):
+            raise ValueError("WatchdogConfig.workspace must be three positive half-widths (m)")
+
+
+class _Console:
+    def __init__(self) -> None:
+        self.last_t = -math.inf
+        self.last_fresh_tick = 0
+
+    def check(self, t: np.ndarray, x: np.ndarray, tick0: int, cfg: WatchdogConfig, half: np.ndarray,
+              name: str) -> tuple[np.ndarray, list[str]]:
+        n = t.shape[0]
+        ok = np.ones(n, dtype=bool)
+        events: list[str] = []
+        finite = np.isfinite(x).all(axis=1) & np.isfinite(t)
+        inside = np.all(np.abs(np.where(np.isfinite(x), x, 0.0)) <= half, axis=1)
+        stale_ticks = int(round(cfg.stale_timeout / cfg.dt))
+        for k in range(n):
+            tick = tick0 + k
+            if not finite[k]:
+                ok[k] = False
+                events.append(f"{name}: non-finite sample")
+                continue
+            tk = float(t[k])
+            if tk < self.last_t:
+                ok[k] = False
+                events.append(f"{name}: out-of-order time stamp {tk:.6f} < {self.last_t:.6f}")
+                continue
+            if tk == self.last_t:
+                if tick - self.last_fresh_tick > stale_ticks:
+                    ok[k] = False
+                    events.append(f"{name}: stale, no fresh sample for {(tick - self.last_fresh_tick) * cfg.dt:.3f} s")
+                continue  # a repeat within the timeout is tolerated
+            if self.last_t > -math.inf and tk - self.last_t > cfg.max_gap:
+                ok[k] = False
+                events.append(f"{name}: time jump of {tk - self.last_t:.3f} s")
+                self.last_t = tk
+                self.last_fresh_tick = tick
+                continue
+            self.last_t = tk
+            self.last_fresh_tick = tick
+            if not inside[k]:
+                ok[k] = False
+                events.append(f"{name}: outside the workspace at {np.round(x[k], 4).tolist()} m")
+        return ok, events
+
+
+class InputWatchdog:
+    """The input watchdog as a session :class:`~shared_control.SafetyLayer`.
+
+    Parameters
+    ----------
+    config : WatchdogConfig, optional
+    """
+
+    def __init__(self, config: WatchdogConfig | None = None) -> None:
+        self.config = config or WatchdogConfig()
+        self._half = np.asarray(self.config.workspace, dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self._expert = _Console()
+        self._trainee = _Console()
+        self.tick = 0
+        self.events = 0
+
+    def screen(self, t_expert: np.ndarray, x_expert: np.ndarray, t_trainee: np.ndarray, x_trainee: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """Masks of usable expert and trainee samples, and the events raised."""
+        ok_e, ev_e = self._expert.check(np.asarray(t_expert, float), np.asarray(x_expert, float), self.tick,
+                                        self.config, self._half, "expert")
+        ok_t, ev_t = self._trainee.check(np.asarray(t_trainee, float), np.asarray(x_trainee, float), self.tick,
+                                         self.config, self._half, "trainee")
+        self.tick += len(t_expert)
+        self.events += len(ev_e) + len(ev_t)
+        return ok_e, ok_t, ev_e + ev_t
+
+    def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
+        return proposed, {}
+
+    def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
+        return omega
