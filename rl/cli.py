@@ -1,9 +1,8 @@
 """The ``dualtrain`` command line.
 
 Each subcommand imports what it needs when it runs, so ``dualtrain --help``
-stays fast.  Subcommands: ``assess`` (today); ``train``, ``regulate``,
-``validate``, ``reproduce``, ``serve`` and ``bench`` are added with the work
-that builds them.
+stays fast.  Subcommands: ``assess``, ``validate``; ``train``, ``regulate``,
+``reproduce``, ``serve`` and ``bench`` are added with the work that builds them.
 """
 
 from __future__ import annotations
@@ -86,6 +85,54 @@ def _cmd_assess(args: argparse.Namespace) -> int:
     return 0
 
 
+def _names(text: str | None, allowed, what: str) -> list[str] | None:
+    if not text:
+        return None
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in names if x.upper() not in allowed and x not in allowed]
+    if bad:
+        raise ValueError(f"unknown {what} {', '.join(bad)}; choose from {', '.join(allowed)}")
+    return [x.upper() if x.upper() in allowed else x for x in names]
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    import time
+
+    from safety.validation import FAULTS, POLICIES, run_campaign, write_report
+    from shared_control.scenarios import SCENARIOS
+
+    scenarios = _names(args.scenarios, list(SCENARIOS), "scenario")
+    faults = _names(args.faults, list(FAULTS), "fault")
+    policies = _names(args.policies, list(POLICIES), "policy")
+    out = Path(args.out)
+    for ext in ("json", "md", "png"):
+        if (out / f"validation.{ext}").exists() and not args.force:
+            print(f"dualtrain validate: {out / f'validation.{ext}'} exists; use --force to replace it",
+                  file=sys.stderr)
+            return 2
+    agent = None
+    if args.agent:
+        from rl.agent_io import load_policy
+
+        agent = load_policy(args.agent)
+    t0 = time.perf_counter()
+    results = run_campaign(scenarios, quick=args.quick, policies=policies, faults=faults, seed=args.seed,
+                           workers=args.workers, agent=agent, progress=not args.no_progress)
+    paths = write_report(results, out, overwrite=args.force)
+    filt = [r for r in results if r["filtered"]]
+    print(f"{len(results)} cells in {time.perf_counter() - t0:.1f} s")
+    print(f"  with filter and guard:    {sum(r['violations'] for r in filt)} violations, "
+          f"worst RMSE/ε {max(r['worst_rmse_over_limit'] for r in filt):.3f}")
+    unf = [r for r in results if not r["filtered"]]
+    print(f"  without filter and guard: {sum(r['violations'] for r in unf)} violations, "
+          f"worst RMSE/ε {max(r['worst_rmse_over_limit'] for r in unf):.3f}")
+    print(f"  NaN commands: {sum(r['nan_commands'] for r in results)}; "
+          f"infeasible windows (expert alone > ε): {sum(r['infeasible_windows'] for r in results)}")
+    for p in paths.values():
+        print(f"wrote {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``dualtrain`` (for documentation and tests)."""
     parser = argparse.ArgumentParser(
@@ -119,6 +166,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=_cmd_assess)
+
+    v = sub.add_parser(
+        "validate",
+        help="scripted safety validation: scenarios x faults x policies, with and without the safety layers",
+        description=(
+            "Run the safety validation campaign: each of the paper's scenarios, under each fault of the library "
+            "(NaN bursts, dropped samples, a stale console, timestamp jumps, a lunge towards the workspace edge, "
+            "tremor x10, a skill collapse, an expert pause), with each authority policy (always-maximum, random, "
+            "constant, and a trained agent if given), once with the predictive filter and budget guard and once "
+            "without. Writes DIR/validation.json, validation.md and validation.png. Cells run in parallel "
+            "processes; results are deterministic by seed."
+        ),
+    )
+    v.add_argument("--quick", action="store_true", help="30 s per cell instead of 200 s (every fault and policy)")
+    v.add_argument("--scenarios", metavar="LIST", help="comma-separated cases, e.g. I-1,II-2 (default all seven)")
+    v.add_argument("--faults", metavar="LIST", help="comma-separated faults (default all)")
+    v.add_argument("--policies", metavar="LIST", help="comma-separated policies (default all built-in)")
+    v.add_argument("--agent", metavar="CKPT", help="a trained agent checkpoint to validate as the 'agent' policy")
+    v.add_argument("--out", default="out/validation", metavar="DIR", help="output folder (default out/validation)")
+    v.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    v.add_argument("--workers", type=int, default=None, help="parallel processes (default: the CPU count)")
+    v.add_argument("--force", action="store_true", help="replace existing report files")
+    v.add_argument("--no-progress", action="store_true", help="no progress bar")
+    v.set_defaults(func=_cmd_validate)
     return parser
 
 
