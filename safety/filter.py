@@ -102,12 +102,15 @@ def deviation_coefficients(expert: np.ndarray, trainee: np.ndarray, reference: n
         raise ValueError(f"expert and trainee forecasts must both have shape (M, 3), got {XE.shape} and {XT.shape}")
     if XE.shape[0] % windows:
         raise ValueError(f"forecast length {XE.shape[0]} is not a multiple of the horizon {windows}")
-    D = (1.0 + margin) * (XT - XE)
-    E = np.zeros_like(XE) if reference is None else XE - np.asarray(reference, dtype=float)
     M = XE.shape[0] // windows
-    a = np.einsum("ij,ij->i", E, E).reshape(windows, M).mean(axis=1)
-    b = np.einsum("ij,ij->i", E, D).reshape(windows, M).mean(axis=1)
-    c = np.einsum("ij,ij->i", D, D).reshape(windows, M).mean(axis=1)
+    D = (XT - XE).reshape(windows, 3 * M)  # one row per window: row · row = Σ‖D_k‖² over the window
+    c = np.einsum("ij,ij->i", D, D) / M * (1.0 + margin) ** 2
+    if reference is None:  # expert reference: E = 0
+        a = b = np.zeros(windows)
+    else:
+        E = (XE - np.asarray(reference, dtype=float)).reshape(windows, 3 * M)
+        a = np.einsum("ij,ij->i", E, E) / M
+        b = np.einsum("ij,ij->i", E, D) / M * (1.0 + margin)
     return np.stack([a, b, c], axis=1)
 
 
@@ -132,10 +135,21 @@ def feasible_interval(coefs: np.ndarray, rmse_limit: float, max_authority: float
     ``F_N = B_N``, ``F_j = B_j ∩ (F_{j+1} ⊕ [−s, s])``, ``ω_1 ∈ F_1 ∩ [ω_0 − s, ω_0 + s]``.
     """
     eps2 = rmse_limit**2
-    boxes = []
-    for a, b, c in coefs:
-        lo, hi = _quadratic_interval(float(a), float(b), float(c), eps2)
-        boxes.append((max(lo, 0.0), min(hi, max_authority)))
+    a, b, c = coefs[:, 0], coefs[:, 1], coefs[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = b * b - c * (a - eps2)
+        root = np.sqrt(np.maximum(disc, 0.0))
+        lo_q = np.where(c > 1e-300, (-b - root) / c, -np.inf)
+        hi_q = np.where(c > 1e-300, (-b + root) / c, np.inf)
+    empty = (c > 1e-300) & (disc < 0)
+    flat = c <= 1e-300  # no trainee deviation forecast: linear (or constant) in ω
+    if flat.any():
+        for j in np.flatnonzero(flat):
+            lo_q[j], hi_q[j] = _quadratic_interval(float(a[j]), float(b[j]), 0.0, eps2)
+    lo_b = np.maximum(lo_q, 0.0)
+    hi_b = np.minimum(hi_q, max_authority)
+    lo_b[empty], hi_b[empty] = np.inf, -np.inf
+    boxes = list(zip(lo_b.tolist(), hi_b.tolist()))
     lo, hi = boxes[-1]
     for j in range(len(boxes) - 2, -1, -1):
         lo, hi = max(boxes[j][0], lo - step), min(boxes[j][1], hi + step)
@@ -185,7 +199,7 @@ class SafetyFilter:
             A = sp.vstack([sp.eye(N, format="csc"), D], format="csc")
             ws = osqp.OSQP()
             ws.setup(P, np.zeros(N), A, np.zeros(2 * N), np.ones(2 * N), verbose=False, polishing=True,
-                     eps_abs=1e-10, eps_rel=1e-10, max_iter=4000, adaptive_rho_interval=25, warm_starting=True)
+                     eps_abs=1e-8, eps_rel=1e-8, max_iter=4000, adaptive_rho_interval=25, warm_starting=True)
             self._workspaces[N] = ws
         return ws
 
@@ -198,18 +212,18 @@ class SafetyFilter:
         if self.config.solver == "osqp":
             ws = self._osqp(N)
             ws.update(q=q, l=lo, u=hi)
-            res = ws.solve()
+            res = ws.solve(raise_error=False)
             if res.info.status_val not in (1, 2):  # solved, solved inaccurate
                 return math.nan
             return float(res.x[0])
         import qpsolvers
+        import scipy.sparse as sp
 
-        P = np.zeros((N, N))
-        P[0, 0] = 1.0
-        Dm = np.eye(N) - np.eye(N, k=-1)
-        G = np.vstack([Dm, -Dm])
+        P = sp.diags([1.0] + [1e-12] * (N - 1), format="csc")
+        Dm = sp.eye(N, format="csc") - sp.eye(N, k=-1, format="csc")
+        G = sp.vstack([Dm, -Dm], format="csc")
         h = np.concatenate([hi[N:], -lo[N:]])
-        x = qpsolvers.solve_qp(P + 1e-12 * np.eye(N), q, G, h, lb=lo[:N], ub=hi[:N], solver=self.config.solver)
+        x = qpsolvers.solve_qp(P, q, G, h, lb=lo[:N], ub=hi[:N], solver=self.config.solver)
         return math.nan if x is None else float(x[0])
 
     def filter(self, proposed: float, previous: float, expert: np.ndarray, trainee: np.ndarray,

@@ -64,6 +64,7 @@ class RmseBudgetGuard:
         self.spent = 0.0
         self.peak = 0.0
         self.peaks: list[float] = []
+        self.exhausted = False
         self.cuts = 0
         self.infeasible_samples = 0
 
@@ -81,16 +82,23 @@ class RmseBudgetGuard:
         k0 = ctx.sample_in_window
         if k0 == 0:
             self.spent = 0.0
+            self.exhausted = False
             self.peaks = (self.peaks + [self.peak])[-self.memory :] if self.memory else []
             self.peak = 0.0
-        budget = M * eps * eps  # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε
-        D = ctx.trainee - ctx.expert
-        E = ctx.expert - ctx.reference
+        budget = M * eps * eps * (1 - 1e-12)  # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε (with a rounding margin)
         w = np.asarray(omega, dtype=float)
         n = w.shape[0]
+        D = ctx.trainee - ctx.expert
+        E = ctx.expert - ctx.reference
+        if n == 1:
+            return self._one(float(w[0]), D[0].tolist(), E[0].tolist(), budget, M - k0 - 1)
         dd = np.einsum("ij,ij->i", D, D)
         ed = np.einsum("ij,ij->i", E, D)
         ee = np.einsum("ij,ij->i", E, E)
+        if self.exhausted:
+            self.spent += float(ee.sum())
+            self.peak = max(self.peak, float(ee.max()))
+            return np.zeros(n)
         spend = ee + 2.0 * w * ed + w * w * dd  # ‖E + ωD‖² per sample
         rest = M - (k0 + np.arange(1, n + 1))  # samples left in the window after each one
         if self.reserve == "peak" and np.any(ee > 0):
@@ -99,25 +107,52 @@ class RmseBudgetGuard:
         else:
             reserve = np.zeros(n)
         total = self.spent + np.cumsum(spend)
-        over = np.flatnonzero(total + reserve > budget * (1 - 1e-12))
+        over = np.flatnonzero(total + reserve > budget)
         out = w.copy()
         if over.size:
+            # the first sample that would overspend gets the largest safe ω; once the budget is
+            # spent, the expert has the robot alone until the window ends (ω = 0)
             i = int(over[0])
             spent = self.spent + (float(np.sum(spend[:i])) if i else 0.0)
-            for k in range(i, n):  # from the first sample that would overspend, sample by sample
-                avail = budget * (1 - 1e-12) - spent - float(reserve[k])
-                wk = _largest_safe(float(ee[k]), float(ed[k]), float(dd[k]), avail, float(w[k]))
-                if wk < w[k]:
-                    self.cuts += 1
-                if ee[k] > avail:
-                    self.infeasible_samples += 1
-                out[k] = wk
-                spent += ee[k] + 2 * wk * ed[k] + wk * wk * dd[k]
-            self.spent = spent
+            avail = budget - spent - float(reserve[i])
+            wi = _largest_safe(float(ee[i]), float(ed[i]), float(dd[i]), avail, float(w[i]))
+            if ee[i] > avail:
+                self.infeasible_samples += 1
+            out[i] = wi
+            out[i + 1 :] = 0.0
+            self.cuts += int(np.count_nonzero(out < w))
+            self.spent = spent + ee[i] + 2 * wi * ed[i] + wi * wi * dd[i] + float(ee[i + 1 :].sum())
+            self.exhausted = True
         else:
             self.spent = float(total[-1])
         self.peak = max(self.peak, float(ee.max()))
         return out
+
+    def _one(self, w: float, D: list, E: list, budget: float, rest: int) -> np.ndarray:
+        """The same rule for a single sample, in scalar arithmetic (the 1 kHz live path)."""
+        dd = D[0] * D[0] + D[1] * D[1] + D[2] * D[2]
+        ed = E[0] * D[0] + E[1] * D[1] + E[2] * D[2]
+        ee = E[0] * E[0] + E[1] * E[1] + E[2] * E[2]
+        self.peak = max(self.peak, ee)
+        if self.exhausted:
+            self.spent += ee
+            return np.zeros(1)
+        reserve = 0.0
+        if self.reserve == "peak" and (ee > 0 or self.peak > 0):
+            reserve = rest * max([self.peak] + self.peaks) * (1.0 + self.reserve_margin)
+        spend = ee + 2.0 * w * ed + w * w * dd
+        if self.spent + spend + reserve <= budget:
+            self.spent += spend
+            return np.array([w])
+        avail = budget - self.spent - reserve
+        wi = _largest_safe(ee, ed, dd, avail, w)
+        if ee > avail:
+            self.infeasible_samples += 1
+        if wi < w:
+            self.cuts += 1
+        self.spent += ee + 2 * wi * ed + wi * wi * dd
+        self.exhausted = True
+        return np.array([wi])
 
 
 def _largest_safe(ee: float, ed: float, dd: float, avail: float, w: float) -> float:

@@ -1,0 +1,106 @@
+"""Benchmark: the safety filter with a persistent warm OSQP workspace against a one-shot qpsolvers call on
+the same QP, for N = 1 and N = 25, and the budget guard's cost per sample.
+
+Run:  python bench/bench_safety.py [--json FILE] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from safety import FilterConfig, RmseBudgetGuard, SafetyFilter, deviation_coefficients, feasible_interval
+from shared_control import BlockContext
+
+EPS = 0.002
+
+
+def problems(n: int, horizon: int, seed: int = 0, M: int = 1000):
+    """Forecasts whose proposals need the solver (not the pass-through)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        XE = rng.normal(size=(horizon * M, 3)) * 0.01
+        XT = XE + rng.normal(size=(horizon * M, 3)) * rng.uniform(0.002, 0.006)
+        prev = float(rng.uniform(0.3, 1.0))
+        p = float(rng.uniform(0.7, 1.0))
+        cfg = FilterConfig(rmse_limit=EPS, horizon=horizon, rate_limit=0.3)
+        coefs = deviation_coefficients(XE, XT, None, horizon, cfg.margin)
+        lo, hi, _ = feasible_interval(coefs, EPS, 1.0, 0.3, prev)
+        if lo <= hi and not (lo <= p <= hi):
+            out.append((p, prev, XE, XT))
+    return out
+
+
+def time_filter(horizon: int, solver: str, probs) -> np.ndarray:
+    f = SafetyFilter(EPS, rate_limit=0.3, horizon=horizon, solver=solver)
+    f.filter(*probs[0])  # set up the workspace
+    times = np.empty(len(probs))
+    for i, pr in enumerate(probs):
+        times[i] = f.filter(*pr).solve_time_s
+    return times
+
+
+def guard_us(samples: int, per_sample: bool) -> float:
+    rng = np.random.default_rng(1)
+    M = 1000
+    XE = rng.normal(size=(samples, 3)) * 0.01
+    XT = XE + rng.normal(size=(samples, 3)) * 0.003
+    w = np.ones(samples)
+    g = RmseBudgetGuard()
+    step = 1 if per_sample else M
+    t0 = time.perf_counter()
+    for k in range(0, samples, step):
+        sl = slice(k, k + step)
+        g.guard(w[sl], BlockContext(t=None, expert=XE[sl], trainee=XT[sl], reference=XE[sl],
+                                    sample_in_window=k % M, window_samples=M, rmse_limit=EPS))
+    return (time.perf_counter() - t0) / samples * 1e6
+
+
+def run(quick: bool = False) -> dict:
+    import qpsolvers
+
+    other = next((s for s in ("clarabel", "daqp") if s in qpsolvers.available_solvers), None)
+    r: dict = {}
+    for N in (1, 25):
+        probs = problems(100 if quick else 400, N, seed=N)
+        osqp_t = time_filter(N, "osqp", probs)
+        r[f"filter_N{N}_p50_us"] = float(np.percentile(osqp_t, 50) * 1e6)
+        r[f"filter_N{N}_p99_us"] = float(np.percentile(osqp_t, 99) * 1e6)
+        if other:
+            one = time_filter(N, other, probs[: len(probs) // 2])
+            r[f"one_shot_{other}_N{N}_p50_us"] = float(np.percentile(one, 50) * 1e6)
+            r[f"filter_speedup_vs_one_shot_N{N}"] = float(np.percentile(one, 50) / np.percentile(osqp_t, 50))
+    r["one_shot_solver"] = other
+    r["filter_speedup_vs_one_shot"] = r.get("filter_speedup_vs_one_shot_N25")
+    r["guard_block_us_per_sample"] = guard_us(20_000 if quick else 100_000, per_sample=False)
+    r["guard_per_sample_call_us"] = guard_us(5_000 if quick else 20_000, per_sample=True)
+    return r
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", help="write the figures as JSON")
+    parser.add_argument("--quick", action="store_true", help="fewer problems")
+    args = parser.parse_args()
+    r = run(args.quick)
+    for N in (1, 25):
+        line = (f"filter N={N:2d}: OSQP warm workspace p50 {r[f'filter_N{N}_p50_us']:7.1f} us  "
+                f"p99 {r[f'filter_N{N}_p99_us']:7.1f} us")
+        name = r["one_shot_solver"]
+        if name:
+            one = r[f"one_shot_{name}_N{N}_p50_us"]
+            line += f"   one-shot {name} p50 {one:8.1f} us   speed-up {r[f'filter_speedup_vs_one_shot_N{N}']:.1f}x"
+        print(line)
+    print(f"guard: {r['guard_block_us_per_sample']:.3f} us per sample in 1 s blocks, "
+          f"{r['guard_per_sample_call_us']:.2f} us per one-sample call")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(r, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from safety import InputWatchdog, WatchdogConfig, default_layers
+from shared_control import ArrayDevice, ConstantPolicy, SessionConfig, TrainingSession
+
+
+def _screen(t, x):
+    wd = InputWatchdog()
+    ok_e, ok_t, events = wd.screen(t, np.zeros_like(x), t, x)
+    return ok_t, events
+
+
+def test_each_check():
+    t = np.arange(10) * 1e-3
+    x = np.zeros((10, 3))
+    x[2] = np.nan
+    x[4, 0] = 0.5  # outside the ±0.12 m box
+    ok, ev = _screen(t, x)
+    assert not ok[2] and not ok[4] and ok.sum() == 8
+    assert any("non-finite" in e for e in ev) and any("outside the workspace" in e for e in ev)
+    t2 = t.copy()
+    t2[6] = t2[3]  # out of order
+    ok, ev = _screen(t2, np.zeros((10, 3)))
+    assert not ok[6] and any("out-of-order" in e for e in ev)
+    t3 = t.copy()
+    t3[5:] += 0.2  # a jump
+    ok, ev = _screen(t3, np.zeros((10, 3)))
+    assert not ok[5] and ok[6] and any("time jump" in e for e in ev)
+    t4 = np.concatenate([t[:3], np.full(20, t[2]), t[3:] + 0.02])  # frozen for 20 samples
+    ok, ev = _screen(t4, np.zeros((t4.size, 3)))
+    assert ok[:8].all() and not ok[10] and any("stale" in e for e in ev)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        WatchdogConfig(stale_timeout=0.0)
+    with pytest.raises(ValueError):
+        WatchdogConfig(workspace=(0.1, -1.0, 0.1))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, 0.3), st.booleans())
+def test_no_nan_ever_reaches_the_command(seed, p_bad, safety_on):
+    rng = np.random.default_rng(seed)
+    n = 1500
+    XE = np.cumsum(rng.normal(size=(n, 3)) * 1e-4, axis=0)
+    XT = XE + rng.normal(size=(n, 3)) * 1e-3
+    bad = rng.random(n) < p_bad
+    XT[bad] = rng.choice([np.nan, np.inf, -np.inf], size=(int(bad.sum()), 1))
+    layers = default_layers(0.002) if safety_on else []
+    s = TrainingSession(SessionConfig(rmse_limit=0.002), ArrayDevice(XE), ArrayDevice(XT),
+                        policy=ConstantPolicy(1.0), safety=layers)
+    s.run()
+    log = s.log()
+    assert np.isfinite(log["fused"]).all() and np.isfinite(log["output"]).all()
+    assert np.all(log["omega"][bad[: log["omega"].size]] == 0.0)
+
+
+def test_a_bad_expert_sample_stops_the_session_with_a_reason():
+    n = 2000
+    XE = np.zeros((n, 3))
+    t = np.arange(n) * 1e-3
+    t_bad = t.copy()
+    t_bad[1200] = t[1100]  # the expert's clock runs backwards
+    expert = ArrayDevice(XE, t=t_bad)
+    s = TrainingSession(SessionConfig(rmse_limit=0.002), expert, ArrayDevice(XE + 1e-4),
+                        policy=ConstantPolicy(1.0), safety=[InputWatchdog()])
+    s.run()
+    assert s.stopped and "expert console sample 1200" in s.stop_reason
+    assert np.isfinite(s.log()["fused"]).all()
