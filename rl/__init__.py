@@ -1,5 +1,38 @@
-"""The agent (layer 4 of dualtrain) and the ``dualtrain`` command line.
+"""The agent (layer 4 of dualtrain): the Gymnasium environment (§4.1), DDPG (§4.2, Table I),
+training (Algorithm 1), regulation (Algorithm 2), the analytic optimum, and the ``dualtrain`` CLI.
 
-The Gymnasium environment, DDPG, training and regulation arrive with the agent
-work; today this package holds the command line (:mod:`rl.cli`).
+``rl`` owns torch; import its pieces lazily so that ``dualtrain --help`` stays fast.
 """
+
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["EngagementEnv", "EnvConfig", "DDPG", "DDPGConfig", "train", "regulate", "optimal_engagement",
+           "optimal_constant_authority"]
+
+_WHERE = {
+    "EngagementEnv": "rl.env", "EnvConfig": "rl.env",
+    "DDPG": "rl.ddpg", "DDPGConfig": "rl.ddpg",
+    "train": "rl.training", "regulate": "rl.training",
+    "optimal_engagement": "rl.optimum", "optimal_constant_authority": "rl.optimum",
+}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'rl' has no attribute {name!r}")
+
+
+def _register() -> None:
+    import gymnasium
+
+    if "dualtrain/Engagement-v0" not in gymnasium.registry:
+        gymnasium.register(id="dualtrain/Engagement-v0", entry_point="rl.env:EngagementEnv")
+
+
+try:  # registering needs only gymnasium, which is light
+    _register()
+except ImportError:  # pragma: no cover
+    pass

@@ -1,8 +1,8 @@
 """The ``dualtrain`` command line.
 
 Each subcommand imports what it needs when it runs, so ``dualtrain --help``
-stays fast.  Subcommands: ``assess``, ``validate``; ``train``, ``regulate``,
-``reproduce``, ``serve`` and ``bench`` are added with the work that builds them.
+stays fast.  Subcommands: ``assess``, ``validate``, ``train``, ``regulate``,
+``reproduce``; ``serve`` and ``bench`` are added with the live-use work.
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             return 2
     agent = None
     if args.agent:
-        from rl.agent_io import load_policy
+        from rl.training import load_policy
 
         agent = load_policy(args.agent)
     t0 = time.perf_counter()
@@ -131,6 +131,111 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     for p in paths.values():
         print(f"wrote {p}")
     return 0
+
+
+def _env_from_args(args: argparse.Namespace, safety: bool):
+    from rl.env import EngagementEnv
+
+    return EngagementEnv(scenario=args.scenario, trainee=args.trainee, slave=args.slave, safety=safety,
+                         rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from rl.ddpg import DDPGConfig
+    from rl.figures import plot_training
+    from rl.reproduce import TRAINING_CONFIG
+    from rl.training import train
+
+    out = Path(args.out)
+    ckpt = out / "agent.safetensors"
+    if ckpt.exists() and not args.force:
+        print(f"dualtrain train: {ckpt} exists; use --force to replace it", file=sys.stderr)
+        return 2
+    env = _env_from_args(args, safety=args.safety)
+    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16})
+    res = train(env, cfg, episodes=args.episodes, steps=args.steps, seed=args.seed, log_csv=out / "training.csv",
+                tensorboard=args.tensorboard, progress=not args.no_progress)
+    res.agent.save(ckpt, {"scenario": args.scenario, "trainee": args.trainee, "episodes": str(args.episodes)},
+                   overwrite=True)
+    star = env.omega_star if args.trainee == "stationary" else None
+    plot_training(out / "training.png", res.episodes, f"training on {args.trainee} trainee, case {args.scenario}", star)
+    last = res.episodes[-1]
+    print(f"{len(res.episodes)} episodes: last return {last.episode_return:.2f}, mean decision {last.mean_decision:.3f}"
+          + (f" (ω* = {star:.3f})" if star else ""))
+    print(f"env {res.env_seconds:.1f} s, learning {res.learn_seconds:.1f} s")
+    print(f"wrote {ckpt}, {out / 'training.csv'} and {out / 'training.png'}")
+    return 0
+
+
+def _cmd_regulate(args: argparse.Namespace) -> int:
+    import csv
+
+    import numpy as np
+
+    from rl.figures import plot_regulation
+    from rl.training import load_policy, regulate
+
+    try:
+        agent = load_policy(args.checkpoint)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"dualtrain regulate: {exc}", file=sys.stderr)
+        return 2
+    env = _env_from_args(args, safety=args.safety)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    traces = []
+    for r in range(args.runs):
+        w0 = args.initial_omega if args.initial_omega is not None else None
+        traces.append(regulate(agent, env, args.steps, initial_omega=w0, seed=args.seed + 1000 * r))
+    conv = np.array([t.converged for t in traces])
+    star = env.omega_star
+    with open(out / "regulation.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["run", "step", "initial_omega", "decision", "applied", "deviation_m", "skill", "reward"])
+        for i, t in enumerate(traces):
+            for k in range(len(t.proposed)):
+                w.writerow([i, k + 1, f"{t.initial_omega:.6f}", f"{t.proposed[k]:.6f}", f"{t.omega[k]:.6f}",
+                            f"{t.deviation[k]:.8f}", f"{t.skill[k]:.6f}", f"{t.reward[k]:.6f}"])
+    plot_regulation(out / "regulation.png", {args.scenario: traces}, {args.scenario: star},
+                    f"Algorithm 2 on case {args.scenario}")
+    print(f"converged decision {conv.mean():.4f} ± {conv.std():.4f} over {args.runs} runs"
+          + ("" if np.isnan(star) else f"; analytic ω* = {star:.4f}"))
+    print(f"violations: {sum(t.violations for t in traces)}")
+    print(f"wrote {out / 'regulation.csv'} and {out / 'regulation.png'}")
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from rl.reproduce import reproduce
+    from shared_control.scenarios import SCENARIOS
+
+    cases = _names(args.cases, list(SCENARIOS), "case")
+    try:
+        res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
+                        progress=not args.no_progress, force=args.force)
+    except FileExistsError as exc:
+        print(f"dualtrain reproduce: {exc}", file=sys.stderr)
+        return 2
+    print(Path(args.out, "results.md").read_text())
+    print(f"wrote {Path(args.out) / 'results.json'}, results.md, checkpoints and figures/ "
+          f"in {res['meta']['seconds']:.0f} s")
+    return 0
+
+
+def _add_env_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="I-1", help="built-in case (default I-1)")
+    p.add_argument("--trainee", default="stationary",
+                   help="stationary | learning | distribution | a recorded session file (default stationary)")
+    p.add_argument("--slave", default="none", choices=["none", "linear", "pinocchio"],
+                   help="slave robot model (default none: X_out = X_R)")
+    p.add_argument("--rmse-limit", type=float, default=None, metavar="CM",
+                   help="ε in cm (default: the case's; required for a recorded session)")
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--out", default="out/agent", metavar="DIR", help="output folder (default out/agent)")
+    p.add_argument("--force", action="store_true", help="replace existing output files")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -190,6 +295,55 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--force", action="store_true", help="replace existing report files")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_validate)
+
+    t = sub.add_parser(
+        "train", help="train a DDPG agent (Algorithm 1) on one case or a distribution of trainees",
+        description=("Train the engagement agent with DDPG at the paper's Table I settings (learning rates 1e-4, "
+                     "400-node networks, γ = 0.99, batch 256, τ = 0.001 every 3 steps, OU exploration), one decision "
+                     "per 1 s window, episodes of 200 decisions from a random initial authority. Writes "
+                     "DIR/agent.safetensors, training.csv (per-episode return, mean decision, violations, "
+                     "interventions) and training.png."),
+    )
+    _add_env_args(t)
+    t.add_argument("--episodes", type=int, default=200, help="episodes (default 200, the paper's)")
+    t.add_argument("--steps", type=int, default=None, help="decisions per episode (default 200)")
+    t.add_argument("--safety", action="store_true", help="train behind the safety filter and guard (default off: "
+                                                         "the reward's violation penalty teaches the limit)")
+    t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
+    t.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the networks")
+    t.add_argument("--tensorboard", metavar="DIR", help="also log to TensorBoard in DIR")
+    t.set_defaults(func=_cmd_train)
+
+    r = sub.add_parser(
+        "regulate", help="regulate a trainee's engagement with a trained agent (Algorithm 2)",
+        description=("Load a trained actor and regulate the trainee's authority for T decisions from random initial "
+                     "authorities (or a given one), behind the safety filter and guard. Prints the converged "
+                     "decision against the analytic optimum ω*; writes DIR/regulation.csv and regulation.png."),
+    )
+    r.add_argument("checkpoint", help="agent checkpoint (.safetensors) from `dualtrain train` or `reproduce`")
+    _add_env_args(r)
+    r.add_argument("--runs", type=int, default=10, help="runs from random initial ω (default 10)")
+    r.add_argument("--steps", type=int, default=200, help="decisions per run (default 200)")
+    r.add_argument("--initial-omega", type=float, default=None, help="start every run from this ω instead")
+    r.add_argument("--no-safety", dest="safety", action="store_false", help="regulate without the safety layers")
+    r.set_defaults(func=_cmd_regulate, out="out/regulate")
+
+    rp = sub.add_parser(
+        "reproduce", help="the main job: the paper's seven cases, their table and figures",
+        description=("Reproduce the paper's seven cases: train one generalist agent over a distribution of trainees "
+                     "(or, with --per-case, one agent per case for 200 episodes x 200 steps), regulate every case "
+                     "from 10 random initial authorities, and write DIR/results.json, results.md, the checkpoints "
+                     "and figures like the paper's Figs. 4-18 (training curves, decisions from random starts, "
+                     "deviation with and without the agent, trajectories)."),
+    )
+    rp.add_argument("--quick", action="store_true", help="shorter training that still converges")
+    rp.add_argument("--per-case", action="store_true", help="train one agent per case, as the paper did")
+    rp.add_argument("--cases", metavar="LIST", help="comma-separated cases, e.g. I-1,II-2 (default all seven)")
+    rp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results)")
+    rp.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    rp.add_argument("--force", action="store_true", help="replace existing results")
+    rp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    rp.set_defaults(func=_cmd_reproduce)
     return parser
 
 

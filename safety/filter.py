@@ -54,8 +54,8 @@ class FilterConfig:
     """Decision period T (s)."""
     horizon: int = 1
     """Number of future windows N predicted."""
-    margin: float = 0.2
-    """Relative margin on the forecast trainee deviation (0.2: assume it 20 % larger)."""
+    margin: float = 0.05
+    """Relative margin on the forecast trainee deviation (0.05: assume it 5 % larger than forecast)."""
     solver: str = "osqp"
     """"osqp" (persistent workspace) or any qpsolvers backend name, e.g. "clarabel", "daqp" (one-shot)."""
 

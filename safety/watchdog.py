@@ -57,6 +57,13 @@ class _Console:
         finite = np.isfinite(x).all(axis=1) & np.isfinite(t)
         inside = np.all(np.abs(np.where(np.isfinite(x), x, 0.0)) <= half, axis=1)
         stale_ticks = int(round(cfg.stale_timeout / cfg.dt))
+        if n and finite.all() and inside.all():  # fast path: a clean block, strictly increasing, no jumps
+            steps = np.diff(np.concatenate([[self.last_t], t]))
+            first_ok = self.last_t == -math.inf or steps[0] <= cfg.max_gap
+            if first_ok and np.all(steps[1:] > 0) and np.all(steps[1:] <= cfg.max_gap) and steps[0] > 0:
+                self.last_t = float(t[-1])
+                self.last_fresh_tick = tick0 + n - 1
+                return ok, events
         for k in range(n):
             tick = tick0 + k
             if not finite[k]:

@@ -32,6 +32,7 @@ __all__ = [
     "calibrate_trainee",
     "LearningModel",
     "rmse",
+    "equalize_rms",
 ]
 
 Curve = Callable[[np.ndarray], np.ndarray]  # u in [0, 1] (N,) -> positions (N, 3)
@@ -237,8 +238,39 @@ def _band_limited(rng: np.random.Generator, n: int, d: int, bandwidth_hz: float,
     return x / x.std()
 
 
-def _mix(D_s: np.ndarray, D_r: np.ndarray, theta: float) -> np.ndarray:
-    return _unit_rms(math.cos(theta) * D_s + math.sin(theta) * D_r)
+def _mix(D_s: np.ndarray, D_r: np.ndarray, theta: float, equalize: int | None = None) -> np.ndarray:
+    x = math.cos(theta) * D_s + math.sin(theta) * D_r
+    return _unit_rms(x if equalize is None else equalize_rms(x, equalize))
+
+
+def equalize_rms(x: np.ndarray, window: int) -> np.ndarray:
+    """Scale a deviation signal (N, 3) by a slowly varying gain so its RMS over any ``window`` samples is ≈ 1.
+
+    A stationary trainee's error level does not swing from one second to the
+    next; raw band-limited signals do (their 1 s RMS varies by ±50 %).  The
+    gain is the inverse of the centred sliding RMS, smoothed over the same
+    window, so it varies slowly and adds almost no jerk.
+    """
+    return x * equalizing_gain(x, window)[:, None]
+
+
+def equalizing_gain(x: np.ndarray, window: int) -> np.ndarray:
+    """The slowly varying gain (N,) of :func:`equalize_rms`.
+
+    Two passes of: the inverse of the centred RMS over half a window, smoothed
+    over a quarter window.  Afterwards the RMS of any window of ``window``
+    samples lies within a few per cent of the others (5th percentile ≈ 0.96 of
+    the largest on the library's tasks).
+    """
+    from scipy.ndimage import uniform_filter1d
+
+    gain = np.ones(x.shape[0])
+    for _ in range(2):
+        y = x * gain[:, None]
+        ms = uniform_filter1d(np.sum(y * y, axis=1), size=max(window // 2, 1), mode="nearest")
+        g = uniform_filter1d(1.0 / np.sqrt(np.maximum(ms, 1e-300)), size=max(window // 4, 1), mode="nearest")
+        gain = gain * g
+    return gain
 
 
 @dataclass(frozen=True)
@@ -264,6 +296,7 @@ def calibrate_trainee(
     seed: int = 0,
     noisy_expert: np.ndarray | None = None,
     scale_rule: Callable[[np.ndarray], float] | None = None,
+    equalize: int | None = None,
 ) -> Calibration:
     """A synthetic trainee with skill Φ_Δ ≈ ``target_skill`` (±0.01) and RMSE(X_T − X_E) ≈ ``target_deviation``.
 
@@ -289,6 +322,9 @@ def calibrate_trainee(
         Maps the unit-RMS deviation shape (N, 3) to the scale to apply; the
         default, ``target_deviation``, makes RMSE(X_T − X_E) equal the target.
         The scenarios use it to size the deviation by its worst window instead.
+    equalize : int, optional
+        Make the deviation's RMS nearly the same in every run of this many
+        samples (:func:`equalize_rms`): a trainee whose error level is stationary.
 
     Returns
     -------
@@ -310,7 +346,7 @@ def calibrate_trainee(
     D_s, D_r = trainee_deviations(expert, dt, factors, seed)
 
     def build(theta: float) -> np.ndarray:
-        shape = _mix(D_s, D_r, theta)
+        shape = _mix(D_s, D_r, theta, equalize)
         scale = target_deviation if scale_rule is None else scale_rule(shape)
         return expert + scale * shape + noise_t
 
@@ -331,7 +367,7 @@ def calibrate_trainee(
     else:
         theta = brentq(lambda th: skill(th) - target_skill, lo, hi, xtol=1e-5)
     trainee = build(theta)
-    scale = target_deviation if scale_rule is None else scale_rule(_mix(D_s, D_r, theta))
+    scale = target_deviation if scale_rule is None else scale_rule(_mix(D_s, D_r, theta, equalize))
     return Calibration(theta=float(theta), scale=float(scale), skill=skill(theta),
                        deviation=rmse(trainee, noisy_expert), trainee=trainee)
 

@@ -144,7 +144,7 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
             return sc.target_deviation / float(window_rmse(shape, M).max())
 
     cal = calibrate_trainee(clean_expert, sc.target_skill, sc.target_deviation, sc.dt, factors,
-                            seed=seed, noisy_expert=noisy_expert, scale_rule=scale_rule)
+                            seed=seed, noisy_expert=noisy_expert, scale_rule=scale_rule, equalize=M)
     out = Trajectories(t=t, expert=noisy_expert, trainee=cal.trainee, desired=desired,
                        measured_skill=cal.skill, theta=cal.theta, scale=cal.scale, clean_expert=clean_expert)
     for arr in (out.t, out.expert, out.trainee, out.clean_expert) + (() if desired is None else (desired,)):
@@ -214,9 +214,14 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
     if learning is None:
         trainee = ArrayDevice(tr.trainee, scenario.dt)
     else:
+        from .operators import equalizing_gain
+
         D_s, D_r = trainee_deviations(tr.clean_expert, scenario.dt, TraineeFactors(), seed=s)
         noise = np.asarray(tr.trainee) - tr.clean_expert  # reuse the stationary trainee's sensor noise floor
-        noise = noise - tr.scale * _unit_mix(D_s, D_r, tr.theta)
+        noise = noise - tr.scale * _unit_mix(D_s, D_r, tr.theta, scenario.window_samples)
+        # the stationary trainee's equalizing gain, applied to both shapes: at σ = σ0 the device is that trainee
+        gain = equalizing_gain(math.cos(tr.theta) * D_s + math.sin(tr.theta) * D_r, scenario.window_samples)
+        D_s, D_r = D_s * gain[:, None], D_r * gain[:, None]
         trainee = LearningTraineeDevice(tr.clean_expert, D_s, D_r, tr.scale, tr.theta, learning, noise,
                                         scenario.dt)
     desired = ArrayDevice(tr.desired, scenario.dt) if tr.desired is not None else None
@@ -224,10 +229,10 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
                            record=record)
 
 
-def _unit_mix(D_s: np.ndarray, D_r: np.ndarray, theta: float) -> np.ndarray:
+def _unit_mix(D_s: np.ndarray, D_r: np.ndarray, theta: float, equalize: int | None = None) -> np.ndarray:
     from .operators import _mix
 
-    return _mix(D_s, D_r, theta)
+    return _mix(D_s, D_r, theta, equalize)
 
 
 def _omega_check(sc: Scenario, tr: Trajectories) -> float:  # used by tests and docs

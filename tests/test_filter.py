@@ -25,7 +25,7 @@ def test_scalar_case_equals_clipping_to_the_closed_form_interval(proposed, previ
     XE, XT, _ = _forecast(rng, scale)
     f = SafetyFilter(EPS, max_authority=0.9, rate_limit=0.5)
     res = f.filter(proposed, previous, XE, XT)
-    c = float(np.mean(np.sum((1.2 * (XT - XE)) ** 2, axis=1)))  # margin 0.2
+    c = float(np.mean(np.sum((1.05 * (XT - XE)) ** 2, axis=1)))  # margin 0.05
     hi = min(0.9, EPS / math.sqrt(c), previous + 0.5)
     lo = max(0.0, previous - 0.5)
     if lo <= hi:

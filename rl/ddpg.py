@@ -1,0 +1,362 @@
+"""DDPG (§4.2, Table I, Algorithm 1) in torch: actor, critic, their targets, OU noise and a replay buffer.
+
+Table I fixes the learning rates (α_a = α_c = 1e-4), the network sizes
+(N_a = N_c = 400 nodes), γ = 0.99, the batch (256), τ = 0.001 and the target
+update frequency UF = 3.  We read "400 nodes" as one hidden layer of 400 units
+in each network (``DDPGConfig.hidden = (400,)``); ``hidden=(400, 400)`` gives
+the two-layer variant.  The actor ends in a sigmoid, so its output spans the
+action interval [0, 1] exactly (ω̂ ∈ [0, 1], Eq. 6) instead of a symmetric tanh
+clipped afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = ["DDPGConfig", "DDPG", "ReplayBuffer", "OUNoise", "CheckpointError", "FORMAT_VERSION"]
+
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be used (corrupt, wrong format, or mismatched)."""
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG hyperparameters; defaults from the paper's Table I where it gives them."""
+
+    actor_lr: float = 1e-4
+    """α_a, actor learning rate (Table I)."""
+    critic_lr: float = 1e-4
+    """α_c, critic learning rate (Table I)."""
+    hidden: tuple[int, ...] = (400,)
+    """Hidden layer widths of both networks; Table I: N_a = N_c = 400 nodes."""
+    gamma: float = 0.99
+    """Discount factor γ (Table I)."""
+    batch_size: int = 256
+    """Minibatch size BS (Table I)."""
+    tau: float = 0.001
+    """Soft target update coefficient τ (Table I, Eqs. 12a–b)."""
+    target_update_every: int = 3
+    """UF: apply the soft target update every this many learning steps (Table I)."""
+    buffer_size: int = 100_000
+    """Replay buffer capacity (transitions)."""
+    learning_starts: int = 256
+    """Transitions collected before the first update."""
+    ou_theta: float = 0.15
+    """Ornstein–Uhlenbeck mean reversion θ (per step)."""
+    ou_sigma: float = 0.2
+    """Ornstein–Uhlenbeck noise scale σ (action units)."""
+    noise_decay: float = 1.0
+    """Multiply σ by this at every episode reset (1: constant exploration)."""
+    noise_min: float = 0.02
+    """Lower bound on σ after decay."""
+    seed: int = 0
+    """Seed of the networks, the noise and the buffer sampling."""
+    device: str = "cpu"
+    """torch device ("cpu", or "cuda" where one exists)."""
+    bf16: bool = False
+    """Run the networks under bfloat16 autocast (CPU with AVX512-BF16/AMX, or CUDA)."""
+    threads: int = 1
+    """torch intra-op threads on CPU (small networks are fastest on one)."""
+
+    def __post_init__(self) -> None:
+        for name in ("actor_lr", "critic_lr", "tau"):
+            v = getattr(self, name)
+            if not (0 < v <= 1):
+                raise ValueError(f"DDPGConfig.{name} must lie in (0, 1], got {v!r}")
+        if not (0 <= self.gamma < 1):
+            raise ValueError(f"DDPGConfig.gamma must lie in [0, 1), got {self.gamma!r}")
+        for name in ("batch_size", "target_update_every", "buffer_size", "threads"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"DDPGConfig.{name} must be a positive integer, got {v!r}")
+        if not self.hidden or any(int(h) != h or h < 1 for h in self.hidden):
+            raise ValueError(f"DDPGConfig.hidden must be positive layer widths, got {self.hidden!r}")
+        if self.ou_sigma < 0 or self.ou_theta < 0:
+            raise ValueError("DDPGConfig.ou_sigma and ou_theta must be >= 0")
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> DDPGConfig:
+        raw = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        unknown = set(raw) - known
+        if unknown:
+            raise CheckpointError(f"checkpoint config has unknown fields {sorted(unknown)}")
+        raw["hidden"] = tuple(raw.get("hidden", (400,)))
+        return cls(**raw)
+
+
+def _mlp(inp: int, hidden: tuple[int, ...], out: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(inp, h), nn.ReLU()]
+        inp = h
+    layers.append(nn.Linear(inp, out))
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """μ(s) ∈ [0, 1]^m: an MLP ending in a sigmoid."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.net = _mlp(obs_dim, hidden, act_dim)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.net(s))
+
+
+class Critic(nn.Module):
+    """Q(s, a): an MLP on the concatenated state and action."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.net = _mlp(obs_dim + act_dim, hidden, 1)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([s, a], dim=-1))
+
+
+class OUNoise:
+    """Ornstein–Uhlenbeck exploration noise, ``x ← x + θ(μ − x) + σ N(0, 1)``, reset per episode."""
+
+    def __init__(self, dim: int, theta: float, sigma: float, rng: np.random.Generator, mu: float = 0.0) -> None:
+        self.dim, self.theta, self.sigma, self.mu, self.rng = dim, theta, sigma, mu, rng
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = np.full(self.dim, self.mu)
+
+    def __call__(self) -> np.ndarray:
+        self.x = self.x + self.theta * (self.mu - self.x) + self.sigma * self.rng.standard_normal(self.dim)
+        return self.x
+
+
+@dataclass
+class ReplayBuffer:
+    """Preallocated ring buffer of transitions (s, a, r, s', done)."""
+
+    capacity: int
+    obs_dim: int
+    act_dim: int
+    rng: np.random.Generator = field(default_factory=np.random.default_rng)
+
+    def __post_init__(self) -> None:
+        c = self.capacity
+        self.s = np.zeros((c, self.obs_dim), np.float32)
+        self.a = np.zeros((c, self.act_dim), np.float32)
+        self.r = np.zeros((c, 1), np.float32)
+        self.s2 = np.zeros((c, self.obs_dim), np.float32)
+        self.d = np.zeros((c, 1), np.float32)
+        self.n = 0
+        self.i = 0
+
+    def __len__(self) -> int:
+        return self.n
+
+    def add(self, s, a, r, s2, done) -> None:
+        i = self.i
+        self.s[i], self.a[i], self.r[i, 0], self.s2[i], self.d[i, 0] = s, a, r, s2, float(done)
+        self.i = (i + 1) % self.capacity
+        self.n = min(self.n + 1, self.capacity)
+
+    def sample(self, batch: int) -> tuple[np.ndarray, ...]:
+        idx = self.rng.integers(0, self.n, size=batch)
+        return self.s[idx], self.a[idx], self.r[idx], self.s2[idx], self.d[idx]
+
+
+class DDPG:
+    """Deep deterministic policy gradient agent (Algorithm 1).
+
+    Parameters
+    ----------
+    obs_dim, act_dim : int
+        Observation (3: Φ_Δ, ω, Δ/ε) and action (1: ω̂) sizes.
+    config : DDPGConfig, optional
+    """
+
+    def __init__(self, obs_dim: int = 3, act_dim: int = 1, config: DDPGConfig | None = None) -> None:
+        self.config = cfg = config or DDPGConfig()
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError("DDPGConfig.device is 'cuda' but no CUDA device is available")
+        self.device = torch.device(cfg.device)
+        if self.device.type == "cpu":
+            torch.set_num_threads(cfg.threads)
+        gen = torch.Generator().manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
+            self.actor = Actor(self.obs_dim, self.act_dim, cfg.hidden)
+            self.critic = Critic(self.obs_dim, self.act_dim, cfg.hidden)
+        self.actor_target = Actor(self.obs_dim, self.act_dim, cfg.hidden)
+        self.critic_target = Critic(self.obs_dim, self.act_dim, cfg.hidden)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        for m in (self.actor, self.critic, self.actor_target, self.critic_target):
+            m.to(self.device)
+        for p in list(self.actor_target.parameters()) + list(self.critic_target.parameters()):
+            p.requires_grad_(False)
+        fused = {"fused": True}
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, **fused)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, **fused)
+        self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.act_dim, self.rng)
+        self.noise = OUNoise(self.act_dim, cfg.ou_theta, cfg.ou_sigma, self.rng)
+        self.learn_steps = 0
+        self._actor_params = list(self.actor.parameters())
+        self._critic_params = list(self.critic.parameters())
+        self._ta = list(self.actor_target.parameters())
+        self._tc = list(self.critic_target.parameters())
+        self.metadata: dict[str, str] = {}
+
+    # -- acting ---------------------------------------------------------------------
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        """μ(s) (+ OU noise when exploring), clipped to [0, 1]."""
+        with torch.no_grad():
+            s = torch.as_tensor(np.asarray(obs, np.float32).reshape(1, -1), device=self.device)
+            a = self.actor(s).cpu().numpy()[0]
+        if explore:
+            a = a + self.noise()
+        return np.clip(a, 0.0, 1.0)
+
+    def __call__(self, obs: np.ndarray) -> float:
+        """The deterministic policy as an ``AuthorityPolicy``: observation → ω̂."""
+        return float(self.act(obs)[0])
+
+    def reset_noise(self) -> None:
+        """Reset the OU process (every episode) and decay its scale."""
+        self.noise.reset()
+        cfg = self.config
+        self.noise.sigma = max(cfg.noise_min, self.noise.sigma * cfg.noise_decay)
+
+    def remember(self, s, a, r, s2, done) -> None:
+        self.buffer.add(s, a, r, s2, done)
+
+    # -- learning -------------------------------------------------------------------
+    def update(self) -> dict[str, float] | None:
+        """One learning step (Algorithm 1, lines 9–13); None until the buffer holds enough transitions."""
+        cfg = self.config
+        if len(self.buffer) < max(cfg.learning_starts, cfg.batch_size):
+            return None
+        s, a, r, s2, d = (torch.from_numpy(x).to(self.device) for x in self.buffer.sample(cfg.batch_size))
+        ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else _nullcontext()
+        with ctx:
+            with torch.no_grad():
+                y = r + cfg.gamma * (1.0 - d) * self.critic_target(s2, self.actor_target(s2))  # line 10
+            q = self.critic(s, a)
+            critic_loss = torch.mean((y.float() - q.float()) ** 2)  # line 11
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        for p in self._critic_params:  # the actor's gradient needs dQ/da only: no critic weight gradients
+            p.requires_grad_(False)
+        with ctx:
+            actor_loss = -self.critic(s, self.actor(s)).float().mean()  # line 12
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        for p in self._critic_params:
+            p.requires_grad_(True)
+        self.learn_steps += 1
+        if self.learn_steps % cfg.target_update_every == 0:  # line 13, every UF steps (Eqs. 12a–b)
+            with torch.no_grad():
+                torch._foreach_lerp_(self._tc, self._critic_params, cfg.tau)
+                torch._foreach_lerp_(self._ta, self._actor_params, cfg.tau)
+        return {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach())}
+
+    # -- checkpoints ----------------------------------------------------------------
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        out = {}
+        for prefix, mod in (("actor", self.actor), ("critic", self.critic), ("actor_target", self.actor_target),
+                            ("critic_target", self.critic_target)):
+            for k, v in mod.state_dict().items():
+                out[f"{prefix}.{k}"] = v.detach().cpu().contiguous()
+        return out
+
+    def save(self, path: str | Path, metadata: dict[str, str] | None = None, *, overwrite: bool = False) -> Path:
+        """Write weights (safetensors), config and metadata; an existing file is kept unless ``overwrite``."""
+        from safetensors.torch import save_file
+
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+        meta = {"format": "dualtrain-ddpg", "format_version": str(FORMAT_VERSION), "config": self.config.to_json(),
+                "obs_dim": str(self.obs_dim), "act_dim": str(self.act_dim), "learn_steps": str(self.learn_steps)}
+        meta.update({k: str(v) for k, v in {**self.metadata, **(metadata or {})}.items()})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part")
+        save_file(self.state_tensors(), str(tmp), metadata=meta)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | None = None) -> DDPG:
+        """Load a checkpoint written by :meth:`save`; a corrupt or mismatched file is refused, never half-loaded.
+
+        No code is executed: safetensors holds only tensors and string metadata.
+        """
+        from safetensors import SafetensorError
+        from safetensors.torch import load_file
+
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no checkpoint at {path}")
+        try:
+            from safetensors import safe_open
+
+            with safe_open(str(path), framework="pt") as fh:
+                meta = fh.metadata() or {}
+            tensors = load_file(str(path))
+        except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({exc})") from None
+        if meta.get("format") != "dualtrain-ddpg":
+            raise CheckpointError(f"{path}: not a dualtrain DDPG checkpoint (format {meta.get('format')!r})")
+        if meta.get("format_version") != str(FORMAT_VERSION):
+            raise CheckpointError(f"{path}: checkpoint format version {meta.get('format_version')!r}, "
+                                  f"this dualtrain reads {FORMAT_VERSION}")
+        try:
+            config = DDPGConfig.from_json(meta["config"])
+            obs_dim, act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
+        except (KeyError, ValueError, TypeError) as exc:
+            raise CheckpointError(f"{path}: checkpoint metadata is incomplete or invalid ({exc})") from None
+        if device is not None:
+            config = DDPGConfig(**{**asdict(config), "device": device})
+        agent = cls(obs_dim, act_dim, config)
+        expected = agent.state_tensors()
+        if set(tensors) != set(expected):
+            missing = sorted(set(expected) - set(tensors))[:3]
+            extra = sorted(set(tensors) - set(expected))[:3]
+            raise CheckpointError(f"{path}: tensors do not match the config (missing {missing}, unexpected {extra})")
+        for k, v in expected.items():
+            if tensors[k].shape != v.shape or tensors[k].dtype != v.dtype:
+                raise CheckpointError(f"{path}: tensor {k} has shape {tuple(tensors[k].shape)}, "
+                                      f"expected {tuple(v.shape)}")
+            if not torch.isfinite(tensors[k]).all():
+                raise CheckpointError(f"{path}: tensor {k} holds non-finite values")
+        for prefix, mod in (("actor", agent.actor), ("critic", agent.critic), ("actor_target", agent.actor_target),
+                            ("critic_target", agent.critic_target)):
+            mod.load_state_dict({k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
+        agent.learn_steps = int(meta.get("learn_steps", "0"))
+        agent.metadata = {k: v for k, v in meta.items() if k not in ("format", "format_version", "config", "obs_dim",
+                                                                     "act_dim", "learn_steps")}
+        return agent
+
+
+class _nullcontext:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+

@@ -1,0 +1,276 @@
+"""The engagement-regulation MDP (§4.1) as a Gymnasium environment: a thin adapter over the session loop.
+
+One ``step`` is one decision window of the one session core
+(:class:`shared_control.TrainingSession`): the action ω̂ ∈ [0, 1] becomes
+ω = ζ·ω̂ (Eq. 6), rate-limited, bounded by the safety filter and guard (on by
+default), the window's samples are fused and driven through the slave, and the
+observation is (Φ_Δ, ω, Δ/ε).  The reward is Eq. (8), r = ω − Δ (Δ in cm as in
+the paper), less a penalty on the excess of Δ over ε and a penalty on how much
+the safety filter had to change the proposal.  ``info["cost"]`` is the excess
+Δ − ε (m) when positive, as safe-RL libraries expect.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from safety import default_layers
+from shared_control import (
+    ArrayDevice,
+    SessionConfig,
+    TrainingSession,
+    build_session,
+    get_scenario,
+    load_session,
+    window_rmse,
+)
+from shared_control.operators import TASKS, LearningModel, _mix, expert_trajectory, trainee_deviations
+
+__all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS"]
+
+OBS_HIGH = 10.0
+"""Upper bound of the Δ/ε observation (larger deviations are clipped)."""
+THRESHOLDS = (0.002, 0.0015, 0.005, 0.0033)
+"""The paper's RMSE limits ε (m): 0.2, 0.15, 0.5 and 0.33 cm."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Options of :class:`EngagementEnv`."""
+
+    scenario: str = "I-1"
+    """Built-in case providing the task, ε, ζ and the stationary trainee."""
+    trainee: str = "stationary"
+    """"stationary", "learning", "distribution", or the path of a recorded session (CSV/NPZ)."""
+    slave: str = "none"
+    """"none" (X_out = X_R), "linear" (the fitted linear slave model) or "pinocchio" (the iiwa)."""
+    safety: bool = True
+    """Pass ω through the predictive filter and the budget guard (and the input watchdog)."""
+    episode_windows: int = 200
+    """Decisions per episode (200 s at the default 1 s window)."""
+    window: float = 1.0
+    """Decision window (s)."""
+    dt: float = 1e-3
+    """Sample interval (s) of the consoles (1 kHz)."""
+    rate_limit: float = 0.5
+    """Largest increase of ω per second (1/s)."""
+    violation_penalty: float = 20.0
+    """Reward penalty per unit of relative excess max(0, Δ/ε − 1)."""
+    intervention_penalty: float = 1.0
+    """Reward penalty per unit of |proposal − filtered ω|."""
+    reward_length_unit: float = 0.01
+    """Length unit of Δ in the reward, Eq. (8) (m); the paper's cm."""
+    random_initial_omega: bool = True
+    """Start each episode from a random ω in [0, ζ] (the paper's protocol)."""
+    rmse_limit: float | None = None
+    """ε override (m); required for a recorded session."""
+    learning_rate: float = 0.01
+    """Learning trainee: η, relative skill gain per second at full authority (1/s)."""
+    initial_skill: float = 0.5
+    """Learning trainee: latent skill σ_0 at the start of an episode."""
+    omega_range: tuple[float, float] = (0.3, 1.0)
+    """Distribution trainee: range of the optimal authority ω* drawn per episode."""
+    roughness_range: tuple[float, float] = (0.0, 0.12)
+    """Distribution trainee: range of the mix angle θ (rad) between smooth and rough deviation; sets the skill."""
+    thresholds: tuple[float, ...] = THRESHOLDS
+    """Distribution trainee: the ε drawn per episode (m)."""
+    desired_fraction: float = 0.25
+    """Distribution trainee: share of episodes against a desired trajectory (scenario III)."""
+    seed: int | None = None
+    """Default seed of the environment's random draws."""
+
+
+@lru_cache(maxsize=8)
+def _task_material(task: str, duration: float, dt: float, seed: int):
+    X = expert_trajectory(task, duration, dt, seed=seed)
+    D_s, D_r = trainee_deviations(X, dt, seed=seed)
+    for a in (X, D_s, D_r):
+        a.flags.writeable = False
+    return X, D_s, D_r
+
+
+@lru_cache(maxsize=2)
+def _fitted_linear_pole(scenario: str) -> float:
+    from shared_control.robot import LinearSlaveModel, SlaveRobot
+
+    tr = get_scenario(scenario).generate()
+    X = np.asarray(tr.expert[:3000])
+    return LinearSlaveModel.fit(X, SlaveRobot().track_block(X)).pole
+
+
+class EngagementEnv(gym.Env):
+    """Gymnasium environment ``dualtrain/Engagement-v0``.
+
+    Parameters
+    ----------
+    config : EnvConfig, optional
+    **kwargs
+        Fields of :class:`EnvConfig` (``EngagementEnv(scenario="II-2", safety=False)``).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: EnvConfig | None = None, **kwargs) -> None:
+        super().__init__()
+        self.config = cfg = replace(config or EnvConfig(), **kwargs)
+        self.scenario = get_scenario(cfg.scenario)
+        if cfg.slave not in ("none", "linear", "pinocchio"):
+            raise ValueError(f"slave must be 'none', 'linear' or 'pinocchio', got {cfg.slave!r}")
+        if cfg.episode_windows < 1:
+            raise ValueError("episode_windows must be >= 1")
+        self.observation_space = spaces.Box(np.zeros(3, np.float32), np.array([1.0, 1.0, OBS_HIGH], np.float32),
+                                            dtype=np.float32)
+        self.action_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
+        self.session: TrainingSession | None = None
+        self.omega_star = math.nan
+        self._episode = 0
+        self._recorded = None
+        if cfg.trainee not in ("stationary", "learning", "distribution"):
+            self._recorded = load_session(cfg.trainee, rate_hz=1.0 / cfg.dt)
+            if cfg.rmse_limit is None:
+                raise ValueError("a recorded-session trainee needs rmse_limit (m)")
+
+    # -- episode construction ---------------------------------------------------------
+    def _slave(self):
+        cfg = self.config
+        if cfg.slave == "none":
+            return None
+        from shared_control.robot import LinearSlaveModel, SlaveRobot
+
+        if cfg.slave == "linear":
+            return LinearSlaveModel(_fitted_linear_pole(self.scenario.name), cfg.dt)
+        return SlaveRobot()
+
+    def _layers(self, eps: float, zeta: float):
+        return default_layers(eps, zeta, self.config.rate_limit) if self.config.safety else []
+
+    def _build(self, rng: np.random.Generator) -> TrainingSession:
+        cfg = self.config
+        sc = self.scenario
+        zeta = sc.max_authority
+        w0 = float(rng.uniform(0.0, zeta)) if cfg.random_initial_omega else 0.0
+        if cfg.trainee in ("stationary", "learning"):
+            eps = cfg.rmse_limit or sc.rmse_limit
+            learning = LearningModel(cfg.learning_rate, cfg.initial_skill) if cfg.trainee == "learning" else None
+            s = build_session(sc, learning=learning, safety=self._layers(eps, zeta), slave=self._slave(),
+                              initial_omega=w0, rate_limit=cfg.rate_limit, record=False, rmse_limit=eps)
+            if cfg.trainee == "stationary":
+                self.omega_star = _optimum_from_logs(np.asarray(s.expert.x), np.asarray(s.trainee.x),
+                                                     None if s.desired is None else np.asarray(s.desired.x),
+                                                     eps, zeta, int(round(cfg.window / cfg.dt)),
+                                                     cfg.reward_length_unit)
+            else:
+                self.omega_star = math.nan
+            return s
+        if self._recorded is not None:
+            rec = self._recorded
+            eps = cfg.rmse_limit
+            ref = "desired" if rec.desired is not None else "expert"
+            conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
+                                 rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0)
+            desired = ArrayDevice(rec.desired, cfg.dt) if rec.desired is not None else None
+            self.omega_star = _optimum_from_logs(rec.expert, rec.trainee, rec.desired, eps, zeta,
+                                                 int(round(cfg.window / cfg.dt)), cfg.reward_length_unit)
+            return TrainingSession(conf, ArrayDevice(rec.expert, cfg.dt), ArrayDevice(rec.trainee, cfg.dt),
+                                   desired=desired, safety=self._layers(eps, zeta), slave=self._slave(),
+                                   record=False)
+        # a distribution over trainees and thresholds, drawn per episode
+        duration = cfg.episode_windows * cfg.window
+        task = TASKS[int(rng.integers(len(TASKS)))]
+        X, D_s, D_r = _task_material(task, duration, cfg.dt, int(rng.integers(4)))
+        eps = float(rng.choice(cfg.thresholds))
+        target = float(rng.uniform(*cfg.omega_range))
+        theta = float(rng.uniform(*cfg.roughness_range))
+        M = int(round(cfg.window / cfg.dt))
+        shape = _mix(D_s, D_r, theta, M)
+        noise = rng.normal(0.0, 1e-5, (2,) + X.shape)
+        desired = None
+        expert = X + noise[0]
+        if rng.random() < cfg.desired_fraction:
+            from shared_control.operators import _band_limited
+
+            wander = _band_limited(rng, X.shape[0], 3, 0.3, cfg.dt)
+            desired = X
+            expert = X + 0.5 * eps * wander / window_rmse(wander, M).max() + noise[0]
+            E = expert - desired
+            scale = _scale_for_desired(E, shape, eps, target, M)
+        else:
+            scale = eps / (target * float(window_rmse(shape, M).max()))
+        trainee = expert + scale * shape + noise[1]
+        ref = "desired" if desired is not None else "expert"
+        conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
+                             rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0)
+        self.omega_star = _optimum_from_logs(expert, trainee, desired, eps, zeta, M, cfg.reward_length_unit)
+        return TrainingSession(conf, ArrayDevice(expert, cfg.dt), ArrayDevice(trainee, cfg.dt),
+                               desired=None if desired is None else ArrayDevice(desired, cfg.dt),
+                               safety=self._layers(eps, zeta), slave=self._slave(), record=False)
+
+    # -- gymnasium API ------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None and self._episode == 0 and self.config.seed is not None:
+            seed = self.config.seed
+        super().reset(seed=seed)
+        self._episode += 1
+        self.session = self._build(self.np_random)
+        if options and "initial_omega" in options:
+            self.session.reset(initial_omega=float(options["initial_omega"]))
+        else:
+            self.session.reset()
+        self._t = 0
+        obs = self._obs()
+        return obs, {"omega_star": self.omega_star, "rmse_limit": self.session.config.rmse_limit}
+
+    def _obs(self) -> np.ndarray:
+        o = self.session.observation()
+        return np.clip(o, 0.0, [1.0, 1.0, OBS_HIGH]).astype(np.float32)
+
+    def step(self, action):
+        if self.session is None:
+            raise RuntimeError("call reset() before step()")
+        cfg = self.config
+        a = float(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], 0.0, 1.0))
+        if not math.isfinite(a):
+            a = 0.0
+        res = self.session.run_window(action=a)
+        self._t += 1
+        if res is None:
+            return self._obs(), 0.0, True, False, {"cost": 0.0, "stopped": True}
+        eps = self.session.config.rmse_limit
+        reward = res.omega_mean - res.delta / cfg.reward_length_unit  # Eq. (8): r = ω − Δ
+        reward -= cfg.violation_penalty * max(0.0, res.delta / eps - 1.0)
+        reward -= cfg.intervention_penalty * abs(res.proposed - res.omega_target)
+        info = {
+            "cost": res.cost, "deviation": res.delta, "deviation_over_limit": res.delta / eps,
+            "proposed": res.proposed, "applied": res.omega_mean, "omega_target": res.omega_target,
+            "skill": res.skill, "intervened": res.intervened, "fallback": res.fallback,
+            "violation": res.violation, "guard_samples": res.guard_samples, "omega_star": self.omega_star,
+        }
+        terminated = bool(res.stopped)
+        truncated = self._t >= cfg.episode_windows and not terminated
+        return self._obs(), float(reward), terminated, truncated, info
+
+
+def _scale_for_desired(E: np.ndarray, shape: np.ndarray, eps: float, omega: float, M: int) -> float:
+    from scipy.optimize import brentq
+
+    def worst(s: float) -> float:
+        return float(window_rmse(E + omega * s * shape, M).max()) - eps
+
+    hi = 4.0 * eps / omega
+    while worst(hi) < 0:
+        hi *= 2.0
+    return brentq(worst, 0.0, hi, xtol=1e-10)
+
+
+def _optimum_from_logs(expert, trainee, desired, eps, zeta, M, unit) -> float:
+    from .optimum import optimal_constant_authority
+
+    return optimal_constant_authority(np.asarray(expert), np.asarray(trainee),
+                                      None if desired is None else np.asarray(desired), eps, zeta, M, unit).omega
+

@@ -1,0 +1,95 @@
+"""Figures of the agent's learning and regulation, in the style of the paper's Figs. 5, 7, 9, 12, 14–18."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_training", "plot_regulation", "plot_deviation"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_training(path: str | os.PathLike, episodes, title: str = "", omega_star: float | None = None) -> Path:
+    """Accumulated reward per episode (a) and the mean decision per episode (b), as in Figs. 5, 7, 9, 12, 14."""
+    plt = _plt()
+    ep = np.array([e.episode for e in episodes])
+    ret = np.array([e.episode_return for e in episodes])
+    dec = np.array([e.mean_decision for e in episodes])
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
+    ax[0].plot(ep, ret, lw=1)
+    ax[0].set_xlabel("episode")
+    ax[0].set_ylabel("accumulated reward")
+    ax[0].set_title("(a) accumulated reward")
+    ax[1].plot(ep, dec, lw=1, label="mean decision")
+    if omega_star is not None and np.isfinite(omega_star):
+        ax[1].axhline(omega_star, color="g", ls="--", lw=1, label=f"ω* = {omega_star:.3f}")
+    ax[1].set_xlabel("episode")
+    ax[1].set_ylabel("mean decision ω")
+    ax[1].set_ylim(0, 1)
+    ax[1].legend(fontsize=8)
+    ax[1].set_title("(b) average decision")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_regulation(path: str | os.PathLike, traces_by_case: dict, omega_star: dict, title: str = "") -> Path:
+    """Decisions over time from random starts, one panel per case, as in Figs. 15–17."""
+    plt = _plt()
+    n = len(traces_by_case)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+    for ax, (case, traces) in zip(axes[0], traces_by_case.items()):
+        for tr in traces:
+            ax.plot(np.arange(1, len(tr.proposed) + 1), tr.proposed, lw=0.9)
+        ax.axhline(omega_star[case], color="k", ls="--", lw=1, label=f"ω* = {omega_star[case]:.3f}")
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("decision step (s)")
+        ax.set_title(f"case {case}")
+        ax.legend(fontsize=8, loc="lower right")
+    axes[0][0].set_ylabel("agent decision ω")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_deviation(path: str | os.PathLike, with_agent: dict, without_agent: dict, limits: dict) -> Path:
+    """Window deviation Δ/ε with and without the agent, one panel per case, as in Fig. 18."""
+    plt = _plt()
+    n = len(with_agent)
+    cols = min(n, 4)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+    for ax, case in zip(axes.ravel(), with_agent):
+        ax.plot(np.asarray(without_agent[case]) / limits[case], lw=0.8, color="tab:red", label="without agent (ω = ζ)")
+        ax.plot(np.asarray(with_agent[case]) / limits[case], lw=0.8, color="tab:blue", label="with agent + safety")
+        ax.axhline(1.0, color="k", ls="--", lw=1)
+        ax.set_title(f"case {case}")
+        ax.set_xlabel("window")
+        ax.set_ylabel("Δ / ε")
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,186 @@
+"""``dualtrain reproduce``: the paper's seven cases — train, regulate from 10 random starts, tabulate, plot.
+
+By default one *generalist* agent is trained over a distribution of trainees
+(optimal authority 0.3–1.0, skills across the range, the paper's thresholds)
+and deployed on all seven cases without retraining, as the paper loads its
+trained model into scenarios II and III.  ``per_case`` trains one agent per
+case for the paper's 200 episodes × 200 steps.
+
+Agents are trained on the MDP without the safety layers (the violation
+penalty of the reward teaches the limit) and deployed behind the predictive
+filter and the budget guard, which then guarantee the limit whatever the agent
+proposes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from shared_control import SCENARIOS, get_scenario
+
+from .ddpg import DDPGConfig
+from .env import EngagementEnv
+from .figures import plot_deviation, plot_regulation, plot_training
+from .optimum import optimal_engagement
+from .training import regulate, train
+
+__all__ = ["reproduce", "TRAINING_CONFIG", "episodes_for"]
+
+TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02)
+"""Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ)."""
+
+
+def episodes_for(per_case: bool, quick: bool) -> int:
+    """Training episodes: the paper's 200 per case; the generalist gets more (it must learn every case)."""
+    if per_case:
+        return 60 if quick else 200
+    return 80 if quick else 300
+
+
+def _regulate_case(agent, case: str, runs: int, steps: int, seed: int) -> tuple[list, list]:
+    env = EngagementEnv(scenario=case, safety=True)
+    traces = [regulate(agent, env, steps, seed=seed + 1000 * r) for r in range(runs)]
+    base = EngagementEnv(scenario=case, safety=False)
+    base.reset(seed=seed, options={"initial_omega": base.scenario.max_authority})
+    without = []
+    for _ in range(steps):
+        _, _, term, trunc, info = base.step(np.array([1.0], np.float32))
+        without.append(info["deviation"])
+        if term or trunc:
+            break
+    return traces, without
+
+
+def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
+              cases: list[str] | None = None, seed: int = 0, runs: int = 10, steps: int = 200,
+              progress: bool = True, force: bool = False) -> dict:
+    """Run the main job and write ``results.json``, ``results.md``, the checkpoints and the figures into ``out``."""
+    t_start = time.perf_counter()
+    out = Path(out)
+    names = [get_scenario(c).name for c in (cases or list(SCENARIOS))]
+    if (out / "results.json").exists() and not force:
+        raise FileExistsError(f"{out / 'results.json'} exists; use --force to replace the results")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "figures").mkdir(exist_ok=True)
+    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
+    episodes = episodes_for(per_case, quick)
+    agents, logs = {}, {}
+    if per_case:
+        for case in names:
+            env = EngagementEnv(scenario=case, safety=False)
+            res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / f"training_{case}.csv",
+                        progress=progress, desc=f"training {case}")
+            agents[case] = res.agent
+            logs[case] = res
+            res.agent.save(out / f"agent_{case}.safetensors", {"case": case, "episodes": str(episodes)},
+                           overwrite=True)
+            plot_training(out / "figures" / f"training_{case}.png", res.episodes,
+                          f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
+    else:
+        env = EngagementEnv(trainee="distribution", safety=False)
+        res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / "training_generalist.csv",
+                    progress=progress, desc="training generalist")
+        res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes)},
+                       overwrite=True)
+        plot_training(out / "figures" / "training_generalist.png", res.episodes,
+                      "Generalist: training over a distribution of trainees (Algorithm 1)")
+        for case in names:
+            agents[case] = res.agent
+            logs[case] = res
+    rows, traces_by_case, with_agent, without_agent = [], {}, {}, {}
+    from tqdm.auto import tqdm
+
+    for case in tqdm(names, desc="regulating", disable=not progress, unit="case"):
+        sc = get_scenario(case)
+        traces, without = _regulate_case(agents[case], case, runs, steps, seed)
+        traces_by_case[case] = traces
+        with_agent[case] = traces[0].deviation
+        without_agent[case] = without
+        conv = np.array([t.converged for t in traces])
+        final = np.array([t.deviation[-max(1, len(t.deviation) // 4):].max() for t in traces]) / sc.rmse_limit
+        w_star = optimal_engagement(sc)
+        rows.append({
+            "case": case,
+            "reference": sc.reference,
+            "rmse_limit": sc.rmse_limit,
+            "rmse_limit_cm": sc.rmse_limit * 100,
+            "target_skill": sc.target_skill,
+            "measured_skill": float(sc.generate().measured_skill),
+            "online_skill": float(np.mean([t.skill[-1] for t in traces])),
+            "paper_omega": sc.paper_omega,
+            "omega_star": w_star,
+            "agent_omega_mean": float(conv.mean()),
+            "agent_omega_std": float(conv.std()),
+            "agent_omega_error": float(np.abs(conv - w_star).max()),
+            "final_rmse_over_limit": float(final.max()),
+            "violations": int(sum(t.violations for t in traces)),
+            "violations_without_agent": int(sum(d > sc.rmse_limit * (1 + 1e-9) for d in without)),
+            "runs": runs,
+            "steps": steps,
+        })
+    stars = {r["case"]: r["omega_star"] for r in rows}
+    groups = {"I": [c for c in names if c.startswith("I-")], "II": [c for c in names if c.startswith("II-")],
+              "III": [c for c in names if c.startswith("III-")]}
+    figs = {}
+    for label, fig_no in (("I", 15), ("II", 16), ("III", 17)):
+        if groups[label]:
+            figs[f"fig{fig_no}"] = str(plot_regulation(out / "figures" / f"fig{fig_no}_decisions_scenario_{label}.png",
+                                                       {c: traces_by_case[c] for c in groups[label]}, stars,
+                                                       f"Scenario {label}: decisions from 10 random starts"))
+    figs["fig18"] = str(plot_deviation(out / "figures" / "fig18_deviation.png", with_agent, without_agent,
+                                       {c: get_scenario(c).rmse_limit for c in names}))
+    from shared_control.plotting import plot_scenario
+
+    for case in names:
+        plot_scenario(out / "figures" / f"trajectories_{case}.png", get_scenario(case),
+                      omega=stars[case], overwrite=True)
+    meta = {
+        "mode": "per-case" if per_case else "generalist",
+        "quick": quick,
+        "episodes": episodes,
+        "steps_per_episode": 200,
+        "seed": seed,
+        "ddpg": asdict(cfg),
+        "seconds": time.perf_counter() - t_start,
+        "env_seconds": float(sum(r.env_seconds for r in {id(v): v for v in logs.values()}.values())),
+        "learn_seconds": float(sum(r.learn_seconds for r in {id(v): v for v in logs.values()}.values())),
+        "figures": figs,
+    }
+    (out / "results.json").write_text(json.dumps({"cases": rows, "meta": meta}, indent=2))
+    (out / "results.md").write_text(_markdown(rows, meta))
+    return {"cases": rows, "meta": meta}
+
+
+def _markdown(rows: list[dict], meta: dict) -> str:
+    lines = [
+        "# Reproduction of the paper's seven cases",
+        "",
+        f"Mode: **{meta['mode']}**{' (quick)' if meta['quick'] else ''}, {meta['episodes']} training episodes × "
+        f"{meta['steps_per_episode']} steps, seed {meta['seed']}; {meta['seconds']:.0f} s in all. Regulation "
+        f"(Algorithm 2) from {rows[0]['runs'] if rows else 10} random initial ω, {rows[0]['steps'] if rows else 200} "
+        "decisions each, behind the safety filter and guard.",
+        "",
+        "| case | ε (cm) | target Φ_Δ | measured Φ_Δ | paper ω | ω* | agent ω (mean ± sd) | max abs(ω − ω*) | "
+        "final RMSE/ε | violations | violations without agent |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['case']} | {r['rmse_limit_cm']:.2f} | {r['target_skill']:.2f} | {r['measured_skill']:.3f} | "
+            f"{r['paper_omega']:.2f} | {r['omega_star']:.3f} | "
+            f"{r['agent_omega_mean']:.3f} ± {r['agent_omega_std']:.3f} | "
+            f"{r['agent_omega_error']:.3f} | {r['final_rmse_over_limit']:.3f} | {r['violations']} | "
+            f"{r['violations_without_agent']} |"
+        )
+    lines += ["", "ω* is the analytic optimum of DESIGN.md for the case's stationary trainee; measured Φ_Δ is the "
+              "offline assessment (Kalman filter + RTS smoother) of the synthetic trainee. Figures: `figures/`.", ""]
+    if any(math.isnan(r["omega_star"]) for r in rows):
+        lines.append("ω* is undefined where no constant ω keeps every window within ε.")
+    return "\n".join(lines) + "\n"

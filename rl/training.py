@@ -1,0 +1,204 @@
+"""Training (Algorithm 1) and regulation (Algorithm 2)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .ddpg import DDPG, DDPGConfig
+
+__all__ = ["EpisodeLog", "TrainResult", "train", "RegulationTrace", "regulate", "load_policy"]
+
+
+@dataclass(frozen=True)
+class EpisodeLog:
+    """One training episode, as written to the CSV log."""
+
+    episode: int
+    steps: int
+    episode_return: float
+    mean_decision: float
+    final_decision: float
+    violations: int
+    interventions: int
+    omega_star: float
+    seconds: float
+
+
+@dataclass
+class TrainResult:
+    """The trained agent and its per-episode log."""
+
+    agent: DDPG
+    episodes: list[EpisodeLog] = field(default_factory=list)
+    env_seconds: float = 0.0
+    learn_seconds: float = 0.0
+
+
+def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: int | None = None,
+          seed: int = 0, log_csv: str | os.PathLike | None = None, tensorboard: str | None = None,
+          progress: bool = True, agent: DDPG | None = None, desc: str = "training") -> TrainResult:
+    """Algorithm 1: train a DDPG agent on ``env`` for ``episodes`` episodes of ``steps`` decisions.
+
+    Each episode starts from a random authority (the environment's default),
+    with the OU noise reset; every step stores the transition and takes one
+    learning step (after the warm-up in ``config.learning_starts``).
+
+    Parameters
+    ----------
+    env : EngagementEnv (or any Gymnasium env with a Box(0, 1) action)
+    config : DDPGConfig, optional
+    episodes : int
+        The paper trains 200 episodes × 200 steps (40 000 steps).
+    steps : int, optional
+        Decisions per episode; the environment's own episode length by default.
+    seed : int
+        Seeds the environment's episodes (``seed + episode``); the agent's seed is ``config.seed``.
+    log_csv : path, optional
+        Per-episode CSV: return, mean decision, violations, interventions.
+    tensorboard : path, optional
+        A TensorBoard log directory (needs the ``tensorboard`` package).
+    progress : bool
+        Show a progress bar.
+    agent : DDPG, optional
+        Continue training an existing agent.
+
+    Returns
+    -------
+    TrainResult
+    """
+    from tqdm.auto import tqdm
+
+    cfg = config or DDPGConfig()
+    obs_dim = int(np.prod(env.observation_space.shape))
+    act_dim = int(np.prod(env.action_space.shape))
+    agent = agent or DDPG(obs_dim, act_dim, cfg)
+    writer = None
+    if tensorboard:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as exc:  # pragma: no cover
+            raise ValueError("tensorboard logging needs the 'tensorboard' package (pip install tensorboard)") from exc
+        writer = SummaryWriter(tensorboard)
+    fh = None
+    if log_csv is not None:
+        log_path = Path(log_csv)
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(log_path, "w", newline="")
+        out = csv.writer(fh)
+        out.writerow(["episode", "steps", "return", "mean_decision", "final_decision", "violations",
+                      "interventions", "omega_star", "seconds"])
+    result = TrainResult(agent=agent)
+    bar = tqdm(range(episodes), desc=desc, disable=not progress, unit="ep")
+    try:
+        for ep in bar:
+            t_ep = time.perf_counter()
+            obs, info = env.reset(seed=seed + ep)
+            agent.reset_noise()
+            total, decisions, viol, inter, n = 0.0, [], 0, 0, 0
+            limit = steps or getattr(getattr(env, "config", None), "episode_windows", None) or 10**9
+            while n < limit:
+                a = agent.act(obs, explore=True)  # line 6: μ(s) + OU noise
+                t0 = time.perf_counter()
+                obs2, r, terminated, truncated, info = env.step(a)  # line 7
+                result.env_seconds += time.perf_counter() - t0
+                agent.remember(obs, a, r, obs2, terminated)  # line 8
+                t0 = time.perf_counter()
+                agent.update()  # lines 9–13
+                result.learn_seconds += time.perf_counter() - t0
+                total += r
+                decisions.append(float(info.get("proposed", a[0])))
+                viol += int(info.get("violation", False))
+                inter += int(info.get("intervened", False))
+                obs = obs2
+                n += 1
+                if terminated or truncated:
+                    break
+            rec = EpisodeLog(episode=ep + 1, steps=n, episode_return=total, mean_decision=float(np.mean(decisions)),
+                             final_decision=decisions[-1], violations=viol, interventions=inter,
+                             omega_star=float(info.get("omega_star", math.nan)), seconds=time.perf_counter() - t_ep)
+            result.episodes.append(rec)
+            if fh is not None:
+                out.writerow([rec.episode, rec.steps, f"{rec.episode_return:.6f}", f"{rec.mean_decision:.6f}",
+                              f"{rec.final_decision:.6f}", rec.violations, rec.interventions,
+                              f"{rec.omega_star:.6f}", f"{rec.seconds:.3f}"])
+                fh.flush()
+            if writer is not None:
+                writer.add_scalar("episode/return", rec.episode_return, rec.episode)
+                writer.add_scalar("episode/mean_decision", rec.mean_decision, rec.episode)
+                writer.add_scalar("episode/violations", rec.violations, rec.episode)
+            bar.set_postfix(ret=f"{total:.1f}", omega=f"{rec.mean_decision:.3f}")
+    finally:
+        if fh is not None:
+            fh.close()
+        if writer is not None:
+            writer.close()
+    return result
+
+
+@dataclass(frozen=True)
+class RegulationTrace:
+    """Algorithm 2's output: the decisions over time and what they did."""
+
+    omega: np.ndarray
+    """Applied authority (window mean) per decision."""
+    proposed: np.ndarray
+    """The agent's decision ζ·ω̂ per step."""
+    deviation: np.ndarray
+    """Δ per window (m)."""
+    skill: np.ndarray
+    """Φ_Δ observed per step."""
+    reward: np.ndarray
+    violations: int
+    initial_omega: float
+
+    @property
+    def converged(self) -> float:
+        """The converged decision: the mean proposal over the last quarter of the run."""
+        k = max(1, len(self.proposed) // 4)
+        return float(np.mean(self.proposed[-k:]))
+
+
+def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, seed: int = 0) -> RegulationTrace:
+    """Algorithm 2: regulate the trainee's engagement with a trained actor for ``steps`` decisions.
+
+    Parameters
+    ----------
+    policy : DDPG, callable (observation → ω̂) or path of a checkpoint
+    env : EngagementEnv
+    steps : int
+    initial_omega : float, optional
+        Starting authority; random in [0, ζ] (seeded) when None.
+    seed : int
+    """
+    if isinstance(policy, (str, os.PathLike)):
+        policy = load_policy(policy)
+    rng = np.random.default_rng(seed)
+    zeta = env.scenario.max_authority if hasattr(env, "scenario") else 1.0
+    w0 = float(rng.uniform(0.0, zeta)) if initial_omega is None else float(initial_omega)
+    obs, info = env.reset(seed=seed, options={"initial_omega": w0})
+    cols: dict[str, list[float]] = {k: [] for k in ("omega", "proposed", "deviation", "skill", "reward")}
+    viol = 0
+    for _ in range(steps):
+        a = policy(obs)
+        obs, r, terminated, truncated, info = env.step(np.array([a], np.float32))
+        cols["omega"].append(info["applied"])
+        cols["proposed"].append(info["proposed"])
+        cols["deviation"].append(info["deviation"])
+        cols["skill"].append(info["skill"])
+        cols["reward"].append(r)
+        viol += int(info["violation"])
+        if terminated or truncated:
+            break
+    return RegulationTrace(**{k: np.array(v) for k, v in cols.items()}, violations=viol, initial_omega=w0)
+
+
+def load_policy(path: str | os.PathLike):
+    """A trained actor from a checkpoint, as a policy (observation → ω̂)."""
+    return DDPG.load(path)
