@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from rl import EngagementEnv
+
+
+def test_passes_gymnasium_env_checker():
+    check_env(EngagementEnv(scenario="I-1", seed=0), skip_render_check=True)
+    check_env(EngagementEnv(trainee="distribution", seed=1, episode_windows=20), skip_render_check=True)
+
+
+def test_registered_and_makeable():
+    import gymnasium as gym
+
+    env = gym.make("dualtrain/Engagement-v0", scenario="II-1", episode_windows=5)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (3,) and "omega_star" in info
+    env.close()
+
+
+def test_step_reward_info_and_eq6():
+    env = EngagementEnv(scenario="I-1", safety=False, rate_limit=100.0)
+    obs, info = env.reset(seed=0, options={"initial_omega": 0.5})
+    assert obs[1] == pytest.approx(0.5)
+    obs, r, term, trunc, info = env.step(np.array([0.6], np.float32))
+    assert info["proposed"] == pytest.approx(0.6)  # ζ = 1: ω = ζ ω̂ (Eq. 6)
+    expected = info["applied"] - info["deviation"] / 0.01 - 20.0 * max(0.0, info["deviation_over_limit"] - 1)
+    assert r == pytest.approx(expected)
+    for key in ("cost", "deviation", "proposed", "applied", "skill", "intervened", "fallback"):
+        assert key in info
+    assert obs[2] == pytest.approx(info["deviation_over_limit"], rel=1e-5)
+
+
+def test_episode_length_and_truncation():
+    env = EngagementEnv(scenario="I-2", episode_windows=7)
+    env.reset(seed=0)
+    for k in range(7):
+        _, _, term, trunc, _ = env.step(np.array([0.5], np.float32))
+    assert trunc and not term
+
+
+def test_safety_on_by_default_keeps_the_limit():
+    env = EngagementEnv(scenario="II-2", episode_windows=60)
+    env.reset(seed=0)
+    infos = [env.step(np.array([1.0], np.float32))[4] for _ in range(60)]
+    assert not any(i["violation"] for i in infos) and any(i["intervened"] for i in infos)
+    assert all(i["cost"] == 0.0 for i in infos)
+
+
+def test_trainee_options_and_slaves(tmp_path):
+    from shared_control import build_session, get_scenario
+
+    for kw in ({"trainee": "learning"}, {"slave": "linear"}, {"slave": "pinocchio", "episode_windows": 2}):
+        env = EngagementEnv(scenario="I-1", **kw)
+        env.reset(seed=0)
+        obs, *_ = env.step(np.array([0.5], np.float32))
+        assert np.isfinite(obs).all()
+    s = build_session(get_scenario("I-1"), policy=lambda o: 0.5)
+    s.run(windows=5)
+    rec = s.save(tmp_path / "rec.npz")
+    env = EngagementEnv(trainee=str(rec), rmse_limit=0.002, episode_windows=5)
+    env.reset(seed=0)
+    assert np.isfinite(env.step(np.array([0.5], np.float32))[0]).all()
+    with pytest.raises(ValueError, match="rmse_limit"):
+        EngagementEnv(trainee=str(rec))
+    with pytest.raises(ValueError, match="slave"):
+        EngagementEnv(slave="magic")
+
+
+def test_seeded_resets_repeat():
+    a = EngagementEnv(trainee="distribution")
+    b = EngagementEnv(trainee="distribution")
+    oa, ia = a.reset(seed=5)
+    ob, ib = b.reset(seed=5)
+    assert np.array_equal(oa, ob) and ia == ib
+
+
+def test_stable_baselines3_ddpg_trains_on_it_unchanged():
+    from stable_baselines3 import DDPG as SB3DDPG
+
+    env = EngagementEnv(scenario="I-1", episode_windows=20, safety=False)
+    model = SB3DDPG("MlpPolicy", env, learning_starts=20, batch_size=32, seed=0, verbose=0,
+                    policy_kwargs={"net_arch": [32]})
+    model.learn(total_timesteps=60)
+    a, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
+    assert env.action_space.contains(a)

@@ -1,0 +1,61 @@
+import math
+
+import numpy as np
+import pytest
+
+from rl import optimal_constant_authority, optimal_engagement
+from shared_control import SCENARIOS
+
+M = 100
+
+
+def _windows(levels, direction=(1.0, 0.0, 0.0)):
+    """Deviation rows with a constant vector per window: window k has ‖D‖ = levels[k]."""
+    d = np.repeat(np.asarray(levels, float), M)[:, None] * np.asarray(direction)
+    return d
+
+
+def test_expert_reference_by_hand():
+    XE = np.zeros((3 * M, 3))
+    XT = XE + _windows([0.001, 0.004, 0.002])
+    opt = optimal_constant_authority(XE, XT, None, rmse_limit=0.002, max_authority=1.0, window_samples=M)
+    assert opt.omega == pytest.approx(0.5)  # ε / max_k d_k = 0.002 / 0.004
+    capped = optimal_constant_authority(XE, XT, None, 0.002, max_authority=0.3, window_samples=M)
+    assert capped.omega == pytest.approx(0.3)  # min(ζ, ·)
+    easy = optimal_constant_authority(XE, XE + _windows([0.0005] * 3), None, 0.002, 1.0, M)
+    assert easy.omega == 1.0 and easy.omega_safe == pytest.approx(4.0)
+
+
+def test_desired_reference_by_hand():
+    # E = X_E − X_D = 0.001 along x in every window; D = X_T − X_E = 0.004 along y, orthogonal:
+    # Δ(ω)² = 0.001² + (0.004 ω)² ≤ 0.002²  ⇒  ω ≤ √3 / 4
+    XD = np.zeros((2 * M, 3))
+    XE = XD + _windows([0.001, 0.001], (1, 0, 0))
+    XT = XE + _windows([0.004, 0.004], (0, 1, 0))
+    opt = optimal_constant_authority(XE, XT, XD, 0.002, 1.0, M)
+    assert opt.omega == pytest.approx(math.sqrt(3) / 4, abs=1e-7)
+    # anti-aligned trainee: Δ(ω) = |0.003 − 0.004 ω| is within 0.002 for ω ∈ [0.25, 1.25]: capped by ζ = 1
+    XE2 = XD + _windows([0.003, 0.003], (1, 0, 0))
+    XT2 = XE2 + _windows([0.004, 0.004], (-1, 0, 0))
+    opt2 = optimal_constant_authority(XE2, XT2, XD, 0.002, 1.0, M)
+    assert opt2.omega == pytest.approx(1.0) and opt2.infeasible_windows == 0
+    # expert alone beyond ε in one window: reported, excluded
+    XE3 = XD + _windows([0.001, 0.003], (1, 0, 0))
+    XT3 = XE3 + _windows([0.004, 0.0], (0, 1, 0))
+    assert optimal_constant_authority(XE3, XT3, XD, 0.002, 1.0, M).infeasible_windows == 1
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_scenarios_optimum_is_the_papers_omega(name):
+    sc = SCENARIOS[name]
+    assert optimal_engagement(sc) == pytest.approx(sc.paper_omega, abs=0.005)
+
+
+def test_env_source_and_errors():
+    from rl import EngagementEnv
+
+    env = EngagementEnv(scenario="II-2")
+    env.reset(seed=0)
+    assert optimal_engagement(env) == pytest.approx(optimal_engagement("II-2"), abs=1e-9)
+    with pytest.raises(ValueError):
+        optimal_engagement(EngagementEnv(scenario="II-2", trainee="learning"))

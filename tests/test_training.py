@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+
+from rl import DDPGConfig, EngagementEnv, optimal_engagement, regulate, train
+from rl.cli import main
+from rl.ddpg import DDPG
+
+
+def test_train_writes_a_log_and_regulate_returns_a_trace(tmp_path):
+    env = EngagementEnv(scenario="I-1", episode_windows=10, safety=False)
+    cfg = DDPGConfig(batch_size=16, learning_starts=16, hidden=(32,))
+    res = train(env, cfg, episodes=3, progress=False, log_csv=tmp_path / "log.csv")
+    lines = (tmp_path / "log.csv").read_text().splitlines()
+    assert lines[0].startswith("episode,steps,return,mean_decision") and len(lines) == 4
+    assert len(res.episodes) == 3 and res.agent.learn_steps > 0
+    tr = regulate(res.agent, EngagementEnv(scenario="I-1", episode_windows=10), steps=10, initial_omega=0.3)
+    assert tr.initial_omega == 0.3 and len(tr.proposed) == 10 and tr.violations == 0
+    assert np.all((tr.proposed >= 0) & (tr.proposed <= 1))
+
+
+def test_cli_train_and_regulate(tmp_path, capsys):
+    out = tmp_path / "agent"
+    assert main(["train", "--scenario", "I-2", "--episodes", "2", "--steps", "5", "--out", str(out),
+                 "--no-progress"]) == 0
+    ckpt = out / "agent.safetensors"
+    assert ckpt.exists() and (out / "training.png").exists()
+    assert main(["train", "--scenario", "I-2", "--episodes", "1", "--steps", "5", "--out", str(out),
+                 "--no-progress"]) == 2  # never overwrites without --force
+    assert main(["regulate", str(ckpt), "--scenario", "I-2", "--runs", "2", "--steps", "5",
+                 "--out", str(tmp_path / "reg")]) == 0
+    assert "converged decision" in capsys.readouterr().out
+    (tmp_path / "bad.safetensors").write_bytes(b"garbage")
+    assert main(["regulate", str(tmp_path / "bad.safetensors"), "--out", str(tmp_path / "r2")]) == 2
+
+
+@pytest.mark.slow
+def test_short_training_on_a_stationary_case_converges_near_the_optimum():
+    from rl.reproduce import TRAINING_CONFIG
+
+    env = EngagementEnv(scenario="II-2", safety=False)
+    res = train(env, TRAINING_CONFIG, episodes=120, progress=False)
+    star = optimal_engagement("II-2")
+    conv = [regulate(res.agent, EngagementEnv(scenario="II-2"), 100, seed=s).converged for s in range(3)]
+    assert max(abs(c - star) for c in conv) < 0.05
+
+
+@pytest.mark.slow
+def test_reproduce_quick_per_case_one_case(tmp_path):
+    import json
+
+    assert main(["reproduce", "--quick", "--per-case", "--cases", "II-1", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    data = json.loads((tmp_path / "results.json").read_text())
+    row = data["cases"][0]
+    for key in ("case", "rmse_limit", "target_skill", "measured_skill", "paper_omega", "omega_star",
+                "agent_omega_mean", "agent_omega_std", "final_rmse_over_limit", "violations"):
+        assert key in row
+    assert row["violations"] == 0
+    assert DDPG.load(tmp_path / "agent_II-1.safetensors").metadata["case"] == "II-1"
