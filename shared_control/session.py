@@ -245,7 +245,10 @@ class LearningTraineeDevice:
         self.expert = np.asarray(expert, dtype=float)
         self.D_s = np.asarray(D_s, dtype=float)
         self.D_r = np.asarray(D_r, dtype=float)
-        self._cross = float(np.mean(np.sum(self.D_s * self.D_r, axis=1)))  # <D_s, D_r>, for the mix's RMS
+        # mean squares and cross term of the shapes: the RMS of any mix without touching the samples
+        self._ss = float(np.mean(np.sum(self.D_s * self.D_s, axis=1)))
+        self._rr = float(np.mean(np.sum(self.D_r * self.D_r, axis=1)))
+        self._cross = float(np.mean(np.sum(self.D_s * self.D_r, axis=1)))
         self.scale, self.theta, self.model, self.dt = float(scale), float(theta), model, float(dt)
         self.noise = np.zeros_like(self.expert) if noise is None else np.asarray(noise, dtype=float)
         self.reset()
@@ -259,7 +262,7 @@ class LearningTraineeDevice:
         g = float(self.model.gap(self.sigma))
         th = self.theta * g
         c, s = math.cos(th), math.sin(th)
-        rms = math.sqrt(max(c * c + s * s + 2 * c * s * self._cross, 1e-300))
+        rms = math.sqrt(max(c * c * self._ss + s * s * self._rr + 2 * c * s * self._cross, 1e-300))
         sl = slice(self.i, j)
         x = self.expert[sl] + (self.scale * g / rms) * (c * self.D_s[sl] + s * self.D_r[sl]) + self.noise[sl]
         t = np.arange(self.i, j) * self.dt

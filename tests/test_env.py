@@ -35,7 +35,7 @@ def test_step_reward_info_and_eq6():
 def test_episode_length_and_truncation():
     env = EngagementEnv(scenario="I-2", episode_windows=7)
     env.reset(seed=0)
-    for k in range(7):
+    for _ in range(7):
         _, _, term, trunc, _ = env.step(np.array([0.5], np.float32))
     assert trunc and not term
 
