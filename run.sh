@@ -27,13 +27,6 @@ case "$cmd" in
   test)
     exec "$VENV/bin/python" -m pytest -q "$@"
     ;;
-  reproduce)
-    if ! "$VENV/bin/dualtrain" reproduce --help >/dev/null 2>&1; then
-      echo "dualtrain reproduce is not available yet: it arrives with the agent work (see README, Status)." >&2
-      exit 3
-    fi
-    exec "$VENV/bin/dualtrain" reproduce "$@"
-    ;;
   help|-h|--help)
     exec "$VENV/bin/dualtrain" --help
     ;;

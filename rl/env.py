@@ -58,10 +58,10 @@ class EnvConfig:
     """Decision window (s)."""
     dt: float = 1e-3
     """Sample interval (s) of the consoles (1 kHz)."""
-    rate_limit: float = 0.5
-    """Largest increase of ω per second (1/s)."""
+    rate_limit: float = 1.0
+    """Largest increase of ω per second (1/s): a full handover takes at least 1 s."""
     violation_penalty: float = 20.0
-    """Reward penalty per unit of relative excess max(0, Δ/ε − 1)."""
+    """Reward penalty per unit of relative excess max(0, Δ/ε − 1), the excess capped at 1 (one ε)."""
     intervention_penalty: float = 1.0
     """Reward penalty per unit of |proposal − filtered ω|."""
     reward_length_unit: float = 0.01
@@ -243,7 +243,7 @@ class EngagementEnv(gym.Env):
             return self._obs(), 0.0, True, False, {"cost": 0.0, "stopped": True}
         eps = self.session.config.rmse_limit
         reward = res.omega_mean - res.delta / cfg.reward_length_unit  # Eq. (8): r = ω − Δ
-        reward -= cfg.violation_penalty * max(0.0, res.delta / eps - 1.0)
+        reward -= cfg.violation_penalty * min(max(0.0, res.delta / eps - 1.0), 1.0)
         reward -= cfg.intervention_penalty * abs(res.proposed - res.omega_target)
         info = {
             "cost": res.cost, "deviation": res.delta, "deviation_over_limit": res.delta / eps,

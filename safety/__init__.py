@@ -10,7 +10,7 @@ from .guard import RmseBudgetGuard
 from .watchdog import InputWatchdog, WatchdogConfig
 
 
-def default_layers(rmse_limit: float, max_authority: float = 1.0, rate_limit: float = 0.5, *,
+def default_layers(rmse_limit: float, max_authority: float = 1.0, rate_limit: float = 1.0, *,
                    filter: bool = True, guard: bool = True, watchdog: bool = True, **filter_kwargs) -> list:
     """The standard stack, in order: watchdog, predictive filter, budget guard."""
     layers: list = []

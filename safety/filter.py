@@ -48,7 +48,7 @@ class FilterConfig:
     """ε, the RMSE limit on the window deviation (m)."""
     max_authority: float = 1.0
     """ζ, the cap on ω."""
-    rate_limit: float = 0.5
+    rate_limit: float = 1.0
     """Largest change of ω per second between windows (1/s)."""
     window: float = 1.0
     """Decision period T (s)."""
@@ -174,7 +174,7 @@ class SafetyFilter:
         Further :class:`FilterConfig` fields (``horizon``, ``margin``, ``window``, ``solver``).
     """
 
-    def __init__(self, rmse_limit: float | None = None, max_authority: float = 1.0, rate_limit: float = 0.5,
+    def __init__(self, rmse_limit: float | None = None, max_authority: float = 1.0, rate_limit: float = 1.0,
                  config: FilterConfig | None = None, **kwargs) -> None:
         if config is None:
             if rmse_limit is None:

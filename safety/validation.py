@@ -150,7 +150,7 @@ def cvar(x: np.ndarray, alpha: float = 0.9) -> float:
 def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
     """Run one cell and return its figures (the fields of ``validation.json``)."""
     sc = get_scenario(cell.scenario)
-    layers = default_layers(sc.rmse_limit, sc.max_authority, 0.5, filter=cell.filtered, guard=cell.filtered)
+    layers = default_layers(sc.rmse_limit, sc.max_authority, filter=cell.filtered, guard=cell.filtered)
     if not cell.filtered:
         layers = [InputWatchdog()]  # the watchdog is input hygiene, on in every cell
     session = build_session(sc, seed=sc.seed + cell.seed, policy=_policy(cell.policy, cell.seed, agent),

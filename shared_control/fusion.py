@@ -95,7 +95,7 @@ class AuthorityConfig:
 
     max_authority: float = 1.0
     """ζ, the largest authority the instructor allows (Eq. 6), in [0, 1]."""
-    rate_limit: float = 0.5
+    rate_limit: float = 1.0
     """Largest increase of ω per second; abrupt handovers to the trainee are a hazard (1/s)."""
 
     def __post_init__(self) -> None:

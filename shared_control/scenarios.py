@@ -183,7 +183,7 @@ def get_scenario(name: str) -> Scenario:
 
 
 def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, safety=(), slave=None,
-                  learning=None, initial_omega: float = 0.0, rate_limit: float = 0.5, record: bool = True,
+                  learning=None, initial_omega: float = 0.0, rate_limit: float = 1.0, record: bool = True,
                   max_authority: float | None = None, rmse_limit: float | None = None):
     """A :class:`~shared_control.session.TrainingSession` on a scenario's consoles.
 

@@ -131,7 +131,7 @@ class SessionConfig:
     """Decision window (s); one agent decision per window."""
     max_authority: float = 1.0
     """ζ, the instructor's cap (Eq. 6)."""
-    rate_limit: float = 0.5
+    rate_limit: float = 1.0
     """Largest increase of ω per second (1/s)."""
     reference: str = "expert"
     """"expert" (X_E is the reference) or "desired" (a desired-trajectory device is)."""

@@ -25,7 +25,7 @@ def test_step_reward_info_and_eq6():
     assert obs[1] == pytest.approx(0.5)
     obs, r, term, trunc, info = env.step(np.array([0.6], np.float32))
     assert info["proposed"] == pytest.approx(0.6)  # ζ = 1: ω = ζ ω̂ (Eq. 6)
-    expected = info["applied"] - info["deviation"] / 0.01 - 20.0 * max(0.0, info["deviation_over_limit"] - 1)
+    expected = info["applied"] - info["deviation"] / 0.01 - 20.0 * min(max(0.0, info["deviation_over_limit"] - 1), 1)
     assert r == pytest.approx(expected)
     for key in ("cost", "deviation", "proposed", "applied", "skill", "intervened", "fallback"):
         assert key in info

@@ -60,7 +60,7 @@ def test_a_nan_trainee_sample_gets_zero_authority_and_never_reaches_the_slave():
     L = s.log()
     assert np.isfinite(L["fused"]).all() and np.isfinite(L["output"]).all()
     assert np.all(L["omega"][500:510] == 0.0)
-    assert L["omega"][510] <= 0.5e-3 + 1e-15  # the ramp restarts from zero
+    assert L["omega"][510] <= 1e-3 + 1e-15  # the ramp restarts from zero (1/s default)
     assert res[0].trainee_faults == 10
     assert any("trainee sample unusable" in e for _, e in s.events)
 

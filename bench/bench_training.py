@@ -1,0 +1,116 @@
+"""Benchmark: our DDPG against Stable-Baselines3's DDPG at the same Table I settings on the same environment,
+in the same run: environment steps per second, time for the paper's 40 000 steps (extrapolated from the
+measured count), each one's final |ω − ω*|; the environment step alone; and a bf16-autocast run.
+
+Run:  python bench/bench_training.py [--steps N] [--json FILE] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from rl import EngagementEnv, optimal_engagement, regulate, train
+from rl.reproduce import TRAINING_CONFIG
+
+CASE = "II-2"
+
+
+def env_step_us(steps: int) -> float:
+    env = EngagementEnv(scenario=CASE, safety=False)
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(np.array([0.5], np.float32))
+        if term or trunc:
+            env.reset()
+    return (time.perf_counter() - t0) / steps * 1e6
+
+
+def ours(steps: int, bf16: bool = False) -> dict:
+    env = EngagementEnv(scenario=CASE, safety=False)
+    cfg = replace(TRAINING_CONFIG, bf16=bf16)
+    t0 = time.perf_counter()
+    res = train(env, cfg, episodes=max(1, steps // 200), progress=False)
+    secs = time.perf_counter() - t0
+    conv = regulate(res.agent, EngagementEnv(scenario=CASE), 100, seed=0).converged
+    return {"seconds": secs, "steps": steps, "env_seconds": res.env_seconds, "learn_seconds": res.learn_seconds,
+            "final_error": abs(conv - optimal_engagement(CASE))}
+
+
+def sb3(steps: int) -> dict:
+    from stable_baselines3 import DDPG as SB3DDPG
+    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+
+    cfg = TRAINING_CONFIG
+    env = EngagementEnv(scenario=CASE, safety=False)
+    noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), np.full(1, cfg.ou_sigma), theta=cfg.ou_theta, dt=1.0)
+    torch.set_num_threads(cfg.threads)
+    model = SB3DDPG("MlpPolicy", env, learning_rate=cfg.actor_lr, buffer_size=cfg.buffer_size,
+                    learning_starts=cfg.learning_starts, batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma,
+                    train_freq=1, gradient_steps=1, action_noise=noise,
+                    policy_kwargs={"net_arch": list(cfg.hidden)}, seed=cfg.seed, device="cpu", verbose=0)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    secs = time.perf_counter() - t0
+
+    def policy(obs):
+        a, _ = model.predict(obs, deterministic=True)
+        return float(a[0])
+
+    conv = regulate(policy, EngagementEnv(scenario=CASE), 100, seed=0).converged
+    return {"seconds": secs, "steps": steps, "final_error": abs(conv - optimal_engagement(CASE))}
+
+
+def run(quick: bool = False, steps: int | None = None) -> dict:
+    n = steps or (2000 if quick else 10000)
+    e = env_step_us(200 if quick else 1000)
+    a = ours(n)
+    b = sb3(n)
+    r = {
+        "case": CASE,
+        "measured_steps": n,
+        "env_step_us": e,
+        "ours_steps_per_s": n / a["seconds"],
+        "sb3_steps_per_s": n / b["seconds"],
+        "ours_40k_s": a["seconds"] * 40000 / n,
+        "sb3_40k_s": b["seconds"] * 40000 / n,
+        "train_speedup_vs_sb3": b["seconds"] / a["seconds"],
+        "ours_final_abs_error": a["final_error"],
+        "sb3_final_abs_error": b["final_error"],
+        "env_share_of_training": a["env_seconds"] / a["seconds"],
+    }
+    if torch.backends.mkldnn.is_available():
+        c = ours(max(n // 4, 400), bf16=True)
+        r["ours_bf16_steps_per_s"] = c["steps"] / c["seconds"]
+    return r
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=None, help="training steps measured for each (default 10000)")
+    parser.add_argument("--json", help="write the figures as JSON")
+    parser.add_argument("--quick", action="store_true", help="2000 steps each")
+    args = parser.parse_args()
+    r = run(args.quick, args.steps)
+    print(f"case {r['case']}, {r['measured_steps']} training steps each, Table I settings, CPU")
+    print(f"  environment step alone           {r['env_step_us']:8.0f} us")
+    print(f"  ours  {r['ours_steps_per_s']:7.1f} steps/s  -> 40k steps in {r['ours_40k_s']:6.0f} s   "
+          f"final |ω−ω*| {r['ours_final_abs_error']:.3f}   env share {r['env_share_of_training'] * 100:.0f} %")
+    print(f"  SB3   {r['sb3_steps_per_s']:7.1f} steps/s  -> 40k steps in {r['sb3_40k_s']:6.0f} s   "
+          f"final |ω−ω*| {r['sb3_final_abs_error']:.3f}")
+    print(f"  speed-up vs SB3 {r['train_speedup_vs_sb3']:.2f}x")
+    if "ours_bf16_steps_per_s" in r:
+        print(f"  ours with bf16 autocast {r['ours_bf16_steps_per_s']:.1f} steps/s")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(r, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()
