@@ -54,6 +54,8 @@ class DDPGConfig:
     """Ornstein–Uhlenbeck mean reversion θ (per step)."""
     ou_sigma: float = 0.2
     """Ornstein–Uhlenbeck noise scale σ (action units)."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this before learning (keeps Q small for the critic; the optimum is unchanged)."""
     noise_decay: float = 1.0
     """Multiply σ by this at every episode reset (1: constant exploration)."""
     noise_min: float = 0.02
@@ -80,6 +82,8 @@ class DDPGConfig:
                 raise ValueError(f"DDPGConfig.{name} must be a positive integer, got {v!r}")
         if not self.hidden or any(int(h) != h or h < 1 for h in self.hidden):
             raise ValueError(f"DDPGConfig.hidden must be positive layer widths, got {self.hidden!r}")
+        if not (self.reward_scale > 0):
+            raise ValueError(f"DDPGConfig.reward_scale must be > 0, got {self.reward_scale!r}")
         if self.ou_sigma < 0 or self.ou_theta < 0:
             raise ValueError("DDPGConfig.ou_sigma and ou_theta must be >= 0")
 
@@ -241,7 +245,8 @@ class DDPG:
         self.noise.sigma = max(cfg.noise_min, self.noise.sigma * cfg.noise_decay)
 
     def remember(self, s, a, r, s2, done) -> None:
-        self.buffer.add(s, a, r, s2, done)
+        """Store a transition (Algorithm 1, line 8); the reward is scaled by ``config.reward_scale``."""
+        self.buffer.add(s, a, r * self.config.reward_scale, s2, done)
 
     # -- learning -------------------------------------------------------------------
     def update(self) -> dict[str, float] | None:

@@ -33,8 +33,10 @@ from .training import regulate, train
 
 __all__ = ["reproduce", "TRAINING_CONFIG", "episodes_for"]
 
-TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02)
-"""Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ)."""
+TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
+"""Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
+rewards scaled by 0.1 for learning (Q stays O(10) at γ = 0.99; measured: II-2 converges in ~20 episodes
+instead of ~100)."""
 
 
 def episodes_for(per_case: bool, quick: bool) -> int:
