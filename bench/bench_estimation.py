@@ -10,11 +10,10 @@ Run:  python bench/bench_estimation.py [--json FILE] [--quick]
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import numpy as np
+from common import bench_main
 
 from estimation import KinematicKF, estimate_kinematics
 
@@ -69,12 +68,7 @@ def run(quick: bool = False) -> dict:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--json", help="write the figures as JSON")
-    parser.add_argument("--quick", action="store_true", help="fewer repeats and a shorter filterpy run")
-    args = parser.parse_args()
-    r = run(args.quick)
+def report(r: dict) -> None:
     print("offline estimation, 200 s x 1 kHz x 3 axes (filter + RTS smoother)")
     print(f"  steady-state, vectorised   {r['estimation_offline_ms']:9.1f} ms")
     print(f"  filterpy loop              {r['estimation_filterpy_ms']:9.1f} ms "
@@ -84,10 +78,7 @@ def main() -> None:
     print("online KinematicKF.update, one 3-D sample")
     print(f"  time-varying gain          {r['kf_update_us']:9.2f} us")
     print(f"  steady-state gain          {r['kf_update_steady_us']:9.2f} us")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(r, fh, indent=2)
 
 
 if __name__ == "__main__":
-    main()
+    bench_main(__doc__, run, report)

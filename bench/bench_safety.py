@@ -6,11 +6,10 @@ Run:  python bench/bench_safety.py [--json FILE] [--quick]
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import numpy as np
+from common import bench_main
 
 from safety import FilterConfig, RmseBudgetGuard, SafetyFilter, deviation_coefficients, feasible_interval
 from shared_control import BlockContext
@@ -81,12 +80,7 @@ def run(quick: bool = False) -> dict:
     return r
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--json", help="write the figures as JSON")
-    parser.add_argument("--quick", action="store_true", help="fewer problems")
-    args = parser.parse_args()
-    r = run(args.quick)
+def report(r: dict) -> None:
     for N in (1, 25):
         line = (f"filter N={N:2d}: OSQP warm workspace p50 {r[f'filter_N{N}_p50_us']:7.1f} us  "
                 f"p99 {r[f'filter_N{N}_p99_us']:7.1f} us")
@@ -97,10 +91,7 @@ def main() -> None:
         print(line)
     print(f"guard: {r['guard_block_us_per_sample']:.3f} us per sample in 1 s blocks, "
           f"{r['guard_per_sample_call_us']:.2f} us per one-sample call")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(r, fh, indent=2)
 
 
 if __name__ == "__main__":
-    main()
+    bench_main(__doc__, run, report)

@@ -6,11 +6,10 @@ Run:  python bench/bench_shared_control.py [--json FILE] [--quick]
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import numpy as np
+from common import bench_main
 
 from shared_control.robot import LinearSlaveModel, SlaveRobot
 from shared_control.scenarios import SCENARIOS, get_scenario
@@ -70,21 +69,13 @@ def run(quick: bool = False) -> dict:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--json", help="write the figures as JSON")
-    parser.add_argument("--quick", action="store_true", help="fewer samples")
-    args = parser.parse_args()
-    r = run(args.quick)
+def report(r: dict) -> None:
     print(f"IK step per sample              p50 {r['ik_step_p50_us']:7.1f} us   p99 {r['ik_step_p99_us']:7.1f} us")
     print("linear slave vs Pinocchio slave, worst per-window |ΔΔ|/Δ at ω = 0.8:")
     for k, v in r["linear_slave_rel_delta_diff_by_case"].items():
         print(f"  {k:6s} {v * 100:6.2f} %")
     print(f"session window, 1 s at 1 kHz, block mode (linear slave): {r['session_window_block_ms']:.3f} ms")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(r, fh, indent=2)
 
 
 if __name__ == "__main__":
-    main()
+    bench_main(__doc__, run, report)

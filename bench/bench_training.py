@@ -7,13 +7,12 @@ Run:  python bench/bench_training.py [--steps N] [--json FILE] [--quick]
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from dataclasses import replace
 
 import numpy as np
 import torch
+from common import bench_main
 
 from rl import EngagementEnv, optimal_engagement, regulate, train
 from rl.reproduce import TRAINING_CONFIG
@@ -91,13 +90,7 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
     return r
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=None, help="training steps measured for each (default 10000)")
-    parser.add_argument("--json", help="write the figures as JSON")
-    parser.add_argument("--quick", action="store_true", help="2000 steps each")
-    args = parser.parse_args()
-    r = run(args.quick, args.steps)
+def report(r: dict) -> None:
     print(f"case {r['case']}, {r['measured_steps']} training steps each, Table I settings, CPU")
     print(f"  environment step alone           {r['env_step_us']:8.0f} us")
     print(f"  ours  {r['ours_steps_per_s']:7.1f} steps/s  -> 40k steps in {r['ours_40k_s']:6.0f} s   "
@@ -107,10 +100,11 @@ def main() -> None:
     print(f"  speed-up vs SB3 {r['train_speedup_vs_sb3']:.2f}x")
     if "ours_bf16_steps_per_s" in r:
         print(f"  ours with bf16 autocast {r['ours_bf16_steps_per_s']:.1f} steps/s")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(r, fh, indent=2)
+
+
+def _steps_option(parser) -> None:
+    parser.add_argument("--steps", type=int, default=None, help="training steps measured for each (default 10000)")
 
 
 if __name__ == "__main__":
-    main()
+    bench_main(__doc__, run, report, _steps_option)

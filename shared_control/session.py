@@ -370,7 +370,7 @@ class TrainingSession:
         ctx = DecisionContext(
             dt=cfg.dt, window_samples=cfg.window_samples, rmse_limit=cfg.rmse_limit,
             max_authority=cfg.max_authority, rate_limit=cfg.rate_limit,
-            expert_state=self.skill._kf_e.state(), trainee_state=self.skill._kf_t.state(),
+            expert_state=self.skill.expert_state(), trainee_state=self.skill.trainee_state(),
             reference_state=None if self._kf_ref is None else self._kf_ref.state(),
             last_expert=self._last["expert"], last_trainee=self._last["trainee"],
             last_reference=self._last["reference"], reference=cfg.reference,
@@ -442,6 +442,8 @@ class TrainingSession:
             k = int(np.argmin(ok_e))
             self._stop(f"expert console sample {self.sample + k} is unusable; holding the last command")
             if k == 0:
+                if self._in_window:
+                    self._close_window()
                 return 0
             m = k
             t_e, XE, t_t, XT, ok_t = t_e[:m], XE[:m], t_t[:m], XT[:m], ok_t[:m]

@@ -219,6 +219,14 @@ class OnlineSkillAssessor:
         self.rho_e, self.rho_t, self.nu_e, self.nu_t = float(re[-1]), float(rt[-1]), float(ne[-1]), float(nt[-1])
         return _similarity_array(re, rt) * _similarity_array(ne, nt)
 
+    def expert_state(self):
+        """The expert console's current causal estimate (pos, vel, acc, jerk)."""
+        return self._kf_e.state()
+
+    def trainee_state(self):
+        """The trainee console's current causal estimate (pos, vel, acc, jerk)."""
+        return self._kf_t.state()
+
     def current(self) -> SkillAssessment:
         """Φ from the samples seen so far."""
         return _assessment(self.rho_e, self.rho_t, self.nu_e, self.nu_t)
