@@ -188,19 +188,21 @@ class EngagementEnv(gym.Env):
         target = float(rng.uniform(*cfg.omega_range))
         theta = float(rng.uniform(*cfg.roughness_range))
         M = int(round(cfg.window / cfg.dt))
-        shape = _mix(D_s, D_r, theta, M)
         noise = rng.normal(0.0, 1e-5, (2,) + X.shape)
         desired = None
         expert = X + noise[0]
-        if rng.random() < cfg.desired_fraction:
-            from shared_control.operators import _band_limited
+        if rng.random() < cfg.desired_fraction:  # as the scenarios: expert drift normal to the plane
+            from shared_control.operators import _band_limited, equalize_rms
+            from shared_control.scenarios import PLANE
 
-            wander = _band_limited(rng, X.shape[0], 3, 0.3, cfg.dt)
+            shape = _mix(D_s @ PLANE, D_r @ PLANE, theta, M)
+            drift = equalize_rms(np.pad(_band_limited(rng, X.shape[0], 1, 0.3, cfg.dt), ((0, 0), (2, 0))), M)
             desired = X
-            expert = X + 0.5 * eps * wander / window_rmse(wander, M).max() + noise[0]
+            expert = X + 0.5 * eps * drift / window_rmse(drift, M).max() + noise[0]
             E = expert - desired
             scale = _scale_for_desired(E, shape, eps, target, M)
         else:
+            shape = _mix(D_s, D_r, theta, M)
             scale = eps / (target * float(window_rmse(shape, M).max()))
         trainee = expert + scale * shape + noise[1]
         ref = "desired" if desired is not None else "expert"

@@ -297,6 +297,7 @@ def calibrate_trainee(
     noisy_expert: np.ndarray | None = None,
     scale_rule: Callable[[np.ndarray], float] | None = None,
     equalize: int | None = None,
+    project: np.ndarray | None = None,
 ) -> Calibration:
     """A synthetic trainee with skill Φ_Δ ≈ ``target_skill`` (±0.01) and RMSE(X_T − X_E) ≈ ``target_deviation``.
 
@@ -325,6 +326,8 @@ def calibrate_trainee(
     equalize : int, optional
         Make the deviation's RMS nearly the same in every run of this many
         samples (:func:`equalize_rms`): a trainee whose error level is stationary.
+    project : ndarray (3, 3), optional
+        Linear map applied to the deviation shapes first (e.g. onto the task plane).
 
     Returns
     -------
@@ -344,6 +347,8 @@ def calibrate_trainee(
         noisy_expert = expert + rng.normal(0.0, factors.sensor_noise, expert.shape)
     noise_t = rng.normal(0.0, factors.sensor_noise, expert.shape)
     D_s, D_r = trainee_deviations(expert, dt, factors, seed)
+    if project is not None:
+        D_s, D_r = D_s @ np.asarray(project).T, D_r @ np.asarray(project).T
 
     def build(theta: float) -> np.ndarray:
         shape = _mix(D_s, D_r, theta, equalize)

@@ -11,7 +11,8 @@ window so that the analytic optimum ω* of DESIGN.md equals the paper's ω:
 
 * expert reference: ``max_k RMSE_k(X_T − X_E) = ε / ω_paper``;
 * desired reference: ``max_k RMSE_k(X_R(ω_paper) − X_D) = ε``, the expert
-  alone staying within ``expert_fraction·ε`` of X_D in every window.
+  alone staying within ``expert_fraction·ε`` of X_D in every window (a slow
+  drift normal to the task plane), the trainee's errors in the plane.
 
 Lengths are metres in code (ε = 0.2 cm is ``rmse_limit = 0.002``).
 """
@@ -25,11 +26,13 @@ from functools import lru_cache
 import numpy as np
 from scipy.optimize import brentq
 
-from .operators import TraineeFactors, _band_limited, calibrate_trainee, expert_trajectory
+from .operators import TraineeFactors, _band_limited, calibrate_trainee, equalize_rms, expert_trajectory
 
 __all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session"]
 
 REFERENCES = ("expert", "recorded", "desired")
+PLANE = np.diag([1.0, 1.0, 0.0])
+"""Projection onto the task plane (x, y): the trainee's errors against a desired trajectory lie in it."""
 
 
 def window_rmse(d: np.ndarray, window: int) -> np.ndarray:
@@ -118,11 +121,15 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
     factors = TraineeFactors()
     path = expert_trajectory(sc.task, sc.duration, sc.dt, seed=seed)
     desired = None
+    project = None
     if sc.reference == "desired":
+        # the expert's own offset from X_D: a slow drift normal to the task plane, its level stationary;
+        # the trainee's errors lie in the plane, so the two are uncorrelated window by window
         desired = path
-        wander = _band_limited(rng, n, 3, 0.3, sc.dt)
-        wander /= window_rmse(wander, M).max()
-        clean_expert = desired + sc.expert_fraction * sc.rmse_limit * wander
+        drift = equalize_rms(np.pad(_band_limited(rng, n, 1, 0.3, sc.dt), ((0, 0), (2, 0))), M)
+        drift /= window_rmse(drift, M).max()
+        clean_expert = desired + sc.expert_fraction * sc.rmse_limit * drift
+        project = PLANE
     else:
         clean_expert = path
     noisy_expert = clean_expert + rng.normal(0.0, factors.sensor_noise, clean_expert.shape)
@@ -144,7 +151,8 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
             return sc.target_deviation / float(window_rmse(shape, M).max())
 
     cal = calibrate_trainee(clean_expert, sc.target_skill, sc.target_deviation, sc.dt, factors,
-                            seed=seed, noisy_expert=noisy_expert, scale_rule=scale_rule, equalize=M)
+                            seed=seed, noisy_expert=noisy_expert, scale_rule=scale_rule, equalize=M,
+                            project=project)
     out = Trajectories(t=t, expert=noisy_expert, trainee=cal.trainee, desired=desired,
                        measured_skill=cal.skill, theta=cal.theta, scale=cal.scale, clean_expert=clean_expert)
     for arr in (out.t, out.expert, out.trainee, out.clean_expert) + (() if desired is None else (desired,)):
@@ -217,6 +225,8 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
         from .operators import equalizing_gain
 
         D_s, D_r = trainee_deviations(tr.clean_expert, scenario.dt, TraineeFactors(), seed=s)
+        if scenario.reference == "desired":
+            D_s, D_r = D_s @ PLANE, D_r @ PLANE
         noise = np.asarray(tr.trainee) - tr.clean_expert  # reuse the stationary trainee's sensor noise floor
         noise = noise - tr.scale * _unit_mix(D_s, D_r, tr.theta, scenario.window_samples)
         # the stationary trainee's equalizing gain, applied to both shapes: at σ = σ0 the device is that trainee
