@@ -31,12 +31,19 @@ from .figures import plot_deviation, plot_regulation, plot_training
 from .optimum import optimal_engagement
 from .training import regulate, train
 
-__all__ = ["reproduce", "TRAINING_CONFIG", "episodes_for"]
+__all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "episodes_for"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
 rewards scaled by 0.1 for learning (Q stays O(10) at γ = 0.99; measured: II-2 converges in ~20 episodes
 instead of ~100)."""
+
+
+GENERALIST_VIOLATION_PENALTY = 5.0
+"""The generalist's training penalty per unit of excess over ε (the per-case default is 20). Across a
+distribution of trainees a stiff penalty makes the agent keep a wide margin (measured, seed 0, 300
+episodes: worst |ω − ω*| over the seven cases 0.19 at 20, 0.077 at 5); deployment is behind the safety
+layers either way."""
 
 
 def episodes_for(per_case: bool, quick: bool) -> int:
@@ -86,7 +93,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
             plot_training(out / "figures" / f"training_{case}.png", res.episodes,
                           f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
     else:
-        env = EngagementEnv(trainee="distribution", safety=False)
+        env = EngagementEnv(trainee="distribution", safety=False, violation_penalty=GENERALIST_VIOLATION_PENALTY)
         res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / "training_generalist.csv",
                     progress=progress, desc="training generalist")
         res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes)},
