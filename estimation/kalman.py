@@ -211,13 +211,7 @@ class KinematicKF:
                 start += 1
         rest = Z[start:]
         if self.steady and rest.size and np.isfinite(rest).all():
-            # x_n = A x_{n-1} + K z_n, offset by the current position so the recursion
-            # starts near zero (a constant position is a fixed point of the filter).
-            offset = self._x[0].copy()
-            x0 = self._x.copy()
-            x0[0] -= offset
-            X = modal_recursion(self._A, self._K, (rest - offset)[None], y0=x0)
-            X[0] += offset
+            X = _steady_recursion(self, self._x, rest)
             out[start:] = X.transpose(1, 0, 2)
             self._x = X[:, -1].copy()
         else:
@@ -246,12 +240,7 @@ def filter_blocks(filters: list[KinematicKF], blocks: list[np.ndarray]) -> list[
     if not joint:
         return [f.filter_block(b) for f, b in zip(filters, blocks)]
     f0 = filters[0]
-    x0 = np.concatenate([f._x for f in filters], axis=1)
-    offset = x0[0].copy()
-    x0[0] -= offset
-    Z = np.concatenate(blocks, axis=1) - offset
-    X = modal_recursion(f0._A, f0._K, Z[None], y0=x0)
-    X[0] += offset
+    X = _steady_recursion(f0, np.concatenate([f._x for f in filters], axis=1), np.concatenate(blocks, axis=1))
     out = []
     c = 0
     for f in filters:
@@ -261,3 +250,17 @@ def filter_blocks(filters: list[KinematicKF], blocks: list[np.ndarray]) -> list[
         phys = part * f0._inv_scale[:, :, None]
         out.append(KinematicState(pos=phys[0], vel=phys[1], acc=phys[2], jerk=phys[3]))
     return out
+
+
+def _steady_recursion(kf: KinematicKF, x: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """``x_n = A x_{n-1} + K z_n`` over a finite block, from the state ``x`` (4, D); scaled states (4, N, D).
+
+    Offset by the current position so the recursion starts near zero (a constant position is a fixed
+    point of the filter), which keeps rounding small far from the origin.
+    """
+    offset = x[0].copy()
+    x0 = x.copy()
+    x0[0] -= offset
+    X = modal_recursion(kf._A, kf._K, (Z - offset)[None], y0=x0)
+    X[0] += offset
+    return X

@@ -192,15 +192,12 @@ class EngagementEnv(gym.Env):
         desired = None
         expert = X + noise[0]
         if rng.random() < cfg.desired_fraction:  # as the scenarios: expert drift normal to the plane
-            from shared_control.operators import _band_limited, equalize_rms
-            from shared_control.scenarios import PLANE
+            from shared_control.scenarios import PLANE, expert_drift, scale_for_desired
 
             shape = _mix(D_s @ PLANE, D_r @ PLANE, theta, M)
-            drift = equalize_rms(np.pad(_band_limited(rng, X.shape[0], 1, 0.3, cfg.dt), ((0, 0), (2, 0))), M)
             desired = X
-            expert = X + 0.5 * eps * drift / window_rmse(drift, M).max() + noise[0]
-            E = expert - desired
-            scale = _scale_for_desired(E, shape, eps, target, M)
+            expert = X + 0.5 * eps * expert_drift(rng, X.shape[0], M, cfg.dt) + noise[0]
+            scale = scale_for_desired(expert - desired, shape, eps, target, M)
         else:
             shape = _mix(D_s, D_r, theta, M)
             scale = eps / (target * float(window_rmse(shape, M).max()))
@@ -256,18 +253,6 @@ class EngagementEnv(gym.Env):
         terminated = bool(res.stopped)
         truncated = self._t >= cfg.episode_windows and not terminated
         return self._obs(), float(reward), terminated, truncated, info
-
-
-def _scale_for_desired(E: np.ndarray, shape: np.ndarray, eps: float, omega: float, M: int) -> float:
-    from scipy.optimize import brentq
-
-    def worst(s: float) -> float:
-        return float(window_rmse(E + omega * s * shape, M).max()) - eps
-
-    hi = 4.0 * eps / omega
-    while worst(hi) < 0:
-        hi *= 2.0
-    return brentq(worst, 0.0, hi, xtol=1e-10)
 
 
 def _optimum_from_logs(expert, trainee, desired, eps, zeta, M, unit) -> float:

@@ -150,6 +150,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     for case in names:
         plot_scenario(out / "figures" / f"trajectories_{case}.png", get_scenario(case),
                       omega=stars[case], overwrite=True)
+    runs = list({id(r): r for r in logs.values()}.values())  # the generalist's one run stands for every case
     meta = {
         "mode": "per-case" if per_case else "generalist",
         "quick": quick,
@@ -158,8 +159,8 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         "seed": seed,
         "ddpg": asdict(cfg),
         "seconds": time.perf_counter() - t_start,
-        "env_seconds": float(sum(r.env_seconds for r in {id(v): v for v in logs.values()}.values())),
-        "learn_seconds": float(sum(r.learn_seconds for r in {id(v): v for v in logs.values()}.values())),
+        "env_seconds": float(sum(r.env_seconds for r in runs)),
+        "learn_seconds": float(sum(r.learn_seconds for r in runs)),
         "figures": figs,
     }
     (out / "results.json").write_text(json.dumps({"cases": rows, "meta": meta}, indent=2))

@@ -64,7 +64,6 @@ class _FaultyDevice:
         self.i = 0
         self.rng = np.random.default_rng(self.rng_seed)
         self.frozen = None
-        self.shift = 0.0
         self.pause_x = None
 
     def observe(self, omega) -> None:
@@ -96,8 +95,7 @@ class _FaultyDevice:
                     else:
                         self.frozen = None
             elif f == "timestamp_jump":
-                self.shift = np.where(ts >= 0.4 * T, 0.2, 0.0)  # the clock jumps 0.2 s ahead once
-                t = t + self.shift
+                t = t + np.where(ts >= 0.4 * T, 0.2, 0.0)  # the clock jumps 0.2 s ahead once
             elif f == "lunge":
                 phase = (ts % 25.0) - 10.0  # every 25 s, a 0.6 s lunge towards the workspace edge
                 m = (phase >= 0) & (phase < 0.6)

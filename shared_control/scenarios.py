@@ -28,7 +28,8 @@ from scipy.optimize import brentq
 
 from .operators import TraineeFactors, _band_limited, calibrate_trainee, equalize_rms, expert_trajectory
 
-__all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session"]
+__all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session", "expert_drift",
+           "scale_for_desired", "PLANE"]
 
 REFERENCES = ("expert", "recorded", "desired")
 PLANE = np.diag([1.0, 1.0, 0.0])
@@ -112,6 +113,26 @@ class Scenario:
         return _generate(self, self.seed if seed is None else int(seed))
 
 
+def expert_drift(rng: np.random.Generator, n: int, window: int, dt: float) -> np.ndarray:
+    """The expert's own offset from a desired trajectory: a slow (0.3 Hz) drift along z, normal to the task
+    plane, its level stationary, scaled so that its worst window RMS is 1. Shape (n, 3)."""
+    drift = equalize_rms(np.pad(_band_limited(rng, n, 1, 0.3, dt), ((0, 0), (2, 0))), window)
+    return drift / window_rmse(drift, window).max()
+
+
+def scale_for_desired(E: np.ndarray, shape: np.ndarray, rmse_limit: float, omega: float, window: int) -> float:
+    """The deviation scale s with ``max_k RMSE_k(E + ω s · shape) = ε``: the trainee for which ω is optimal
+    against a desired trajectory (E = X_E − X_D)."""
+
+    def worst(s: float) -> float:
+        return float(window_rmse(E + omega * s * shape, window).max()) - rmse_limit
+
+    hi = 4.0 * rmse_limit / omega
+    while worst(hi) < 0:
+        hi *= 2.0
+    return brentq(worst, 0.0, hi, xtol=1e-10)
+
+
 @lru_cache(maxsize=32)
 def _generate(sc: Scenario, seed: int) -> Trajectories:
     n = int(round(sc.duration / sc.dt))
@@ -126,9 +147,7 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
         # the expert's own offset from X_D: a slow drift normal to the task plane, its level stationary;
         # the trainee's errors lie in the plane, so the two are uncorrelated window by window
         desired = path
-        drift = equalize_rms(np.pad(_band_limited(rng, n, 1, 0.3, sc.dt), ((0, 0), (2, 0))), M)
-        drift /= window_rmse(drift, M).max()
-        clean_expert = desired + sc.expert_fraction * sc.rmse_limit * drift
+        clean_expert = desired + sc.expert_fraction * sc.rmse_limit * expert_drift(rng, n, M, sc.dt)
         project = PLANE
     else:
         clean_expert = path
@@ -138,13 +157,7 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
         E = clean_expert - desired
 
         def scale_rule(shape: np.ndarray) -> float:
-            def worst(s: float) -> float:
-                return float(window_rmse(E + sc.paper_omega * s * shape, M).max()) - sc.rmse_limit
-
-            hi = 4.0 * sc.rmse_limit / sc.paper_omega
-            while worst(hi) < 0:
-                hi *= 2.0
-            return brentq(worst, 0.0, hi, xtol=1e-10)
+            return scale_for_desired(E, shape, sc.rmse_limit, sc.paper_omega, M)
     else:
 
         def scale_rule(shape: np.ndarray) -> float:
