@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,7 @@ class KinematicKF:
         self._R = self.model.R
         self._A = self.model.A
         self._K = self.model.K.reshape(ORDER, 1)
+        self._AK = np.hstack([self._A, self._K])
         self._inv_scale = (1.0 / self.model.scale).reshape(ORDER, 1)
         self.reset()
 
@@ -123,6 +125,7 @@ class KinematicKF:
     def reset(self) -> None:
         """Forget all samples; the next finite sample initialises the position."""
         self._x = np.zeros((ORDER, self.dims))
+        self._xz = np.zeros((ORDER + 1, self.dims))  # [x; z], the live path's one product
         self._P = (self.model.P_post if self.steady else self.model.P0).copy()
         self._initialized = False
         self.x_prior = self.x_post = self.x
@@ -177,6 +180,28 @@ class KinematicKF:
         self._x = x
         self._P = 0.5 * (P + P.T)
         return self.state()
+
+    def update_inplace(self, z: np.ndarray) -> None:
+        """:meth:`update` without building the returned estimate: the 1 kHz live path.
+
+        A steady, initialised filter given a finite sample updates its state in
+        place with two preallocated products, ``x⁺ = (I − K H) F x + K z``;
+        anything else goes through :meth:`update`.  Read the estimate with
+        :meth:`state` or :attr:`x` when needed.
+
+        Parameters
+        ----------
+        z : ndarray of shape (D,)
+            Measured position (m).
+        """
+        # (a NaN or an overflowing sum falls to the checked path)
+        if self.steady and self._initialized and len(z) == self.dims and math.isfinite(sum(z.tolist())):
+            xz = self._xz
+            xz[:ORDER] = self._x
+            xz[ORDER] = z
+            np.dot(self._AK, xz, out=self._x)  # x⁺ = [A  K] [x; z] = (I − K H) F x + K z
+        else:
+            self.update(z)
 
     def state(self) -> KinematicState:
         """The current estimate, physical units, each field of shape (D,)."""

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["DDPGConfig", "DDPG", "ReplayBuffer", "OUNoise", "CheckpointError", "FORMAT_VERSION"]
+__all__ = ["DDPGConfig", "DDPG", "NumpyActor", "ReplayBuffer", "OUNoise", "CheckpointError", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
 
@@ -119,6 +119,35 @@ class Actor(nn.Module):
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.net(s))
+
+
+class NumpyActor:
+    """A frozen copy of an actor evaluated with numpy: the live server's policy.
+
+    The same layers as :class:`Actor` (float32 weights, the same ReLUs and the
+    final sigmoid), without torch's per-call dispatch, which costs hundreds of
+    microseconds on a cold CPU cache once per decision.  Equal to the torch
+    actor to float32 rounding.
+    """
+
+    def __init__(self, actor: Actor) -> None:
+        linears = [m for m in actor.net if isinstance(m, nn.Linear)]
+        self.weights = [m.weight.detach().cpu().float().numpy().copy() for m in linears]
+        self.biases = [m.bias.detach().cpu().float().numpy().copy() for m in linears]
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """μ(s) for one observation (obs_dim,), shape (act_dim,)."""
+        h = np.asarray(obs, dtype=np.float32).reshape(-1)
+        last = len(self.weights) - 1
+        for i, (W, b) in enumerate(zip(self.weights, self.biases)):
+            h = W @ h + b
+            if i < last:
+                np.maximum(h, 0.0, out=h)  # ReLU
+        return 1.0 / (1.0 + np.exp(-h))  # sigmoid
+
+    def __call__(self, obs: np.ndarray) -> float:
+        """The deterministic policy as an ``AuthorityPolicy``: observation → ω̂ ∈ [0, 1]."""
+        return float(min(max(self.act(obs)[0], 0.0), 1.0))
 
 
 class Critic(nn.Module):
@@ -237,6 +266,10 @@ class DDPG:
     def __call__(self, obs: np.ndarray) -> float:
         """The deterministic policy as an ``AuthorityPolicy``: observation → ω̂."""
         return float(self.act(obs)[0])
+
+    def numpy_policy(self) -> NumpyActor:
+        """A frozen numpy copy of the current actor, for the live path (see :class:`NumpyActor`)."""
+        return NumpyActor(self.actor)
 
     def reset_noise(self) -> None:
         """Reset the OU process (every episode) and decay its scale."""

@@ -5,7 +5,15 @@ Each is a session :class:`~shared_control.SafetyLayer`; plug them into
 :class:`~shared_control.TrainingSession` (or use :func:`default_layers`).
 """
 
-from .filter import FilterConfig, FilterResult, SafetyFilter, deviation_coefficients, feasible_interval, forecast
+from .filter import (
+    FilterConfig,
+    FilterResult,
+    SafetyFilter,
+    deviation_coefficients,
+    feasible_interval,
+    forecast,
+    forecast_coefficients,
+)
 from .guard import RmseBudgetGuard
 from .watchdog import InputWatchdog, WatchdogConfig
 
@@ -25,5 +33,6 @@ def default_layers(rmse_limit: float, max_authority: float = 1.0, rate_limit: fl
 
 __all__ = [
     "SafetyFilter", "FilterConfig", "FilterResult", "deviation_coefficients", "feasible_interval", "forecast",
+    "forecast_coefficients",
     "RmseBudgetGuard", "InputWatchdog", "WatchdogConfig", "default_layers",
 ]

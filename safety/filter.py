@@ -31,13 +31,15 @@ is returned bit for bit.  Infeasible → ω = 0 (the expert alone), flagged.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "deviation_coefficients", "feasible_interval"]
+__all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "deviation_coefficients", "feasible_interval", "forecast",
+           "forecast_coefficients"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,8 @@ class FilterConfig:
     """Relative margin on the forecast trainee deviation (0.05: assume it 5 % larger than forecast)."""
     solver: str = "osqp"
     """"osqp" (persistent workspace) or any qpsolvers backend name, e.g. "clarabel", "daqp" (one-shot)."""
+    closed_form: bool = True
+    """N = 1: return the QP's exact solution, the clip to the feasible interval, without a solver call."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
@@ -135,6 +139,11 @@ def feasible_interval(coefs: np.ndarray, rmse_limit: float, max_authority: float
     ``F_N = B_N``, ``F_j = B_j ∩ (F_{j+1} ⊕ [−s, s])``, ``ω_1 ∈ F_1 ∩ [ω_0 − s, ω_0 + s]``.
     """
     eps2 = rmse_limit**2
+    if coefs.shape[0] == 1:  # one window: scalar arithmetic (the live decision path)
+        a, b, c = coefs[0].tolist()
+        lo, hi = _quadratic_interval(a, b, c, eps2)
+        box = (max(lo, 0.0), min(hi, max_authority)) if lo <= hi else (math.inf, -math.inf)
+        return max(box[0], previous - step), min(box[1], previous + step), [box]
     a, b, c = coefs[:, 0], coefs[:, 1], coefs[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         disc = b * b - c * (a - eps2)
@@ -246,11 +255,20 @@ class SafetyFilter:
         FilterResult
         """
         t0 = time.perf_counter()
+        coefs = deviation_coefficients(expert, trainee, reference, self.config.horizon, self.config.margin)
+        return self.filter_coefficients(proposed, previous, coefs, t0)
+
+    def filter_coefficients(self, proposed: float, previous: float, coefs: np.ndarray,
+                            t0: float | None = None) -> FilterResult:
+        """:meth:`filter` on a forecast already reduced to ``(a_j, b_j, c_j)`` per window, shape (N, 3).
+
+        See :func:`deviation_coefficients` (the margin is already in the coefficients).
+        """
+        t0 = time.perf_counter() if t0 is None else t0
         cfg = self.config
         p = float(proposed)
         if not math.isfinite(p):
             p = 0.0
-        coefs = deviation_coefficients(expert, trainee, reference, cfg.horizon, cfg.margin)
         step = cfg.rate_limit * cfg.window
         lo, hi, boxes = feasible_interval(coefs, cfg.rmse_limit, cfg.max_authority, step, float(previous))
         self.calls += 1
@@ -259,6 +277,8 @@ class SafetyFilter:
             self.fallbacks += 1
         elif lo <= p <= hi:  # already safe: unchanged, bit for bit
             omega, feasible = p, True
+        elif len(boxes) == 1 and cfg.closed_form:  # min ½(ω − p)² on [lo, hi]: the clip is the solution
+            omega, feasible = min(max(p, lo), hi), True
         else:
             w = self._solve(p, boxes, float(previous), step)
             omega = min(max(w if math.isfinite(w) else lo, lo), hi)  # exact projection
@@ -269,6 +289,11 @@ class SafetyFilter:
         self.interventions += int(intervened)
         return FilterResult(omega=omega, proposed=p, intervened=intervened, feasible=feasible,
                             predicted_rmse=pred, solve_time_s=time.perf_counter() - t0)
+
+    def prepare(self) -> None:
+        """Set up the OSQP workspace for the configured horizon now (a live loop calls this before starting)."""
+        if self.config.solver == "osqp" and not (self.config.horizon == 1 and self.config.closed_form):
+            self._osqp(self.config.horizon)
 
     # -- SafetyLayer ---------------------------------------------------------------
     def reset(self) -> None:
@@ -282,10 +307,24 @@ class SafetyFilter:
     def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
         return omega
 
+    def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
+        return True, True, []
+
+    def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
+                  rmse_limit: float) -> float:
+        return omega
+
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
-        """Forecast the next windows from the session's Kalman estimates and bound the proposal."""
-        XE, XT, XR = forecast(ctx, self.config.horizon)
-        res = self.filter(proposed, previous, XE, XT, None if ctx.reference == "expert" else XR)
+        """Forecast the next windows from the session's Kalman estimates and bound the proposal.
+
+        The forecast (:func:`forecast`) repeats one window's pattern over the
+        horizon, so it is reduced to that window's coefficients directly
+        (:func:`forecast_coefficients`), without building the N·M samples.
+        """
+        t0 = time.perf_counter()
+        cfg = self.config
+        row = forecast_coefficients(ctx, cfg.margin)
+        res = self.filter_coefficients(proposed, previous, np.tile(row, (cfg.horizon, 1)), t0)
         return res.omega, {"intervened": res.intervened, "fallback": not res.feasible,
                            "predicted_rmse": res.predicted_rmse, "solve_time_s": res.solve_time_s}
 
@@ -302,7 +341,7 @@ def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, n
     """
     M = ctx.window_samples
     tau = (np.arange(1, M + 1) * ctx.dt)[:, None]
-    d0 = ctx.trainee_state.pos - ctx.expert_state.pos
+    d0 = ctx.trainee_state.pos - ctx.expert_state.pos  # (a change here must also go into forecast_coefficients)
     dv = ctx.trainee_state.vel - ctx.expert_state.vel
     trend = d0 + dv * np.minimum(tau, trend_time)
     last_D = ctx.last_trainee - ctx.last_expert
@@ -314,3 +353,42 @@ def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, n
     E = np.tile(last_E, (horizon, 1))
     XE = np.zeros_like(D)
     return XE, XE + D, XE - E
+
+
+def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25) -> np.ndarray:
+    """One window of :func:`forecast`, reduced to ``(a, b, c)`` (see :func:`deviation_coefficients`), shape (3,).
+
+    The same numbers as ``deviation_coefficients(*forecast(ctx, 1), margin)``
+    (to rounding), computed on per-sample scalars: with the trend
+    ``d(τ) = d_0 + d_v s(τ)``, ``s = min(τ, trend_time)``,
+
+    .. math:: \\lVert d \\rVert^2 = \\lVert d_0 \\rVert^2 + 2 (d_0 \\cdot d_v) s + \\lVert d_v \\rVert^2 s^2,
+
+    and each sample takes the trend or the last window's deviation, whichever is larger.
+    """
+    M = ctx.window_samples
+    s = _trend_ramp(M, float(ctx.dt), float(trend_time))
+    d0 = ctx.trainee_state.pos - ctx.expert_state.pos
+    dv = ctx.trainee_state.vel - ctx.expert_state.vel
+    trend2 = float(d0 @ d0) + (2.0 * float(d0 @ dv) + float(dv @ dv) * s) * s
+    last2 = getattr(ctx, "last_deviation_sq", None)  # kept by the session loop as it runs
+    if last2 is None:
+        last_D = ctx.last_trainee - ctx.last_expert
+        last2 = np.einsum("ij,ij->i", last_D, last_D)
+    k = 1.0 + margin
+    c = float(np.maximum(trend2, last2).sum()) / M * k * k
+    if ctx.reference == "expert":
+        return np.array([0.0, 0.0, c])
+    use_trend = trend2 > last2
+    last_D = ctx.last_trainee - ctx.last_expert
+    E = ctx.last_expert - ctx.last_reference
+    ed = np.where(use_trend, E @ d0 + (E @ dv) * s, np.einsum("ij,ij->i", E, last_D))
+    return np.array([float(np.einsum("ij,ij->", E, E)) / M, float(ed.sum()) / M * k, c])
+
+
+@functools.lru_cache(maxsize=8)
+def _trend_ramp(M: int, dt: float, trend_time: float) -> np.ndarray:
+    """``min(τ, trend_time)`` for τ = dt … M·dt (read-only, shared)."""
+    s = np.minimum(np.arange(1, M + 1) * dt, trend_time)
+    s.flags.writeable = False
+    return s

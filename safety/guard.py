@@ -46,10 +46,17 @@ class RmseBudgetGuard:
         Relative margin on the reserve.
     memory : int
         Windows of expert-alone peaks remembered.
+    budget_margin : float
+        Fraction of the budget M ε² held back, in [0, 1): the guard keeps the window's RMSE at or below
+        ε·sqrt(1 − budget_margin).  0 offline; a live server keeps a little for samples it has to bridge
+        (a lost packet) whose true error it cannot know.
     """
 
     def __init__(self, rmse_limit: float | None = None, reserve: str = "peak", reserve_margin: float = 0.5,
-                 memory: int = 5) -> None:
+                 memory: int = 5, budget_margin: float = 0.0) -> None:
+        if not (0.0 <= budget_margin < 1.0):
+            raise ValueError(f"budget_margin must lie in [0, 1), got {budget_margin!r}")
+        self.budget_margin = float(budget_margin)
         if reserve not in ("peak", "none"):
             raise ValueError(f"reserve must be 'peak' or 'none', got {reserve!r}")
         if not reserve_margin >= 0:
@@ -81,17 +88,14 @@ class RmseBudgetGuard:
         M = ctx.window_samples
         k0 = ctx.sample_in_window
         if k0 == 0:
-            self.spent = 0.0
-            self.exhausted = False
-            self.peaks = (self.peaks + [self.peak])[-self.memory :] if self.memory else []
-            self.peak = 0.0
-        budget = M * eps * eps * (1 - 1e-12)  # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε (with a rounding margin)
+            self._new_window()
+        budget = self._budget(M, eps)
         w = np.asarray(omega, dtype=float)
         n = w.shape[0]
         D = ctx.trainee - ctx.expert
         E = ctx.expert - ctx.reference
         if n == 1:
-            return self._one(float(w[0]), D[0].tolist(), E[0].tolist(), budget, M - k0 - 1)
+            return np.array([self._one(float(w[0]), D[0].tolist(), E[0].tolist(), budget, M - k0 - 1)])
         dd = np.einsum("ij,ij->i", D, D)
         ed = np.einsum("ij,ij->i", E, D)
         ee = np.einsum("ij,ij->i", E, E)
@@ -128,7 +132,33 @@ class RmseBudgetGuard:
         self.peak = max(self.peak, float(ee.max()))
         return out
 
-    def _one(self, w: float, D: list, E: list, budget: float, rest: int) -> np.ndarray:
+    def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
+        return True, True, []
+
+    def guard_one(self, omega: float, expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray,
+                  sample_in_window: int, window_samples: int, rmse_limit: float) -> float:
+        """:meth:`guard` for one sample (positions (3,)), in scalar arithmetic: the 1 kHz live path."""
+        eps = rmse_limit if self.rmse_limit is None else self.rmse_limit
+        if sample_in_window == 0:
+            self._new_window()
+        xe0, xe1, xe2 = expert.tolist()
+        xt0, xt1, xt2 = trainee.tolist()
+        xr0, xr1, xr2 = reference.tolist()
+        D = (xt0 - xe0, xt1 - xe1, xt2 - xe2)
+        E = (xe0 - xr0, xe1 - xr1, xe2 - xr2)
+        return self._one(float(omega), D, E, self._budget(window_samples, eps), window_samples - sample_in_window - 1)
+
+    def _new_window(self) -> None:
+        self.spent = 0.0
+        self.exhausted = False
+        self.peaks = (self.peaks + [self.peak])[-self.memory :] if self.memory else []
+        self.peak = 0.0
+
+    def _budget(self, M: int, eps: float) -> float:
+        # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε; a rounding margin, and the optional relative margin
+        return M * eps * eps * (1.0 - self.budget_margin) * (1 - 1e-12)
+
+    def _one(self, w: float, D, E, budget: float, rest: int) -> float:
         """The same rule for a single sample, in scalar arithmetic (the 1 kHz live path)."""
         dd = D[0] * D[0] + D[1] * D[1] + D[2] * D[2]
         ed = E[0] * D[0] + E[1] * D[1] + E[2] * D[2]
@@ -136,14 +166,14 @@ class RmseBudgetGuard:
         self.peak = max(self.peak, ee)
         if self.exhausted:
             self.spent += ee
-            return np.zeros(1)
+            return 0.0
         reserve = 0.0
         if self.reserve == "peak" and (ee > 0 or self.peak > 0):
             reserve = rest * max([self.peak] + self.peaks) * (1.0 + self.reserve_margin)
         spend = ee + 2.0 * w * ed + w * w * dd
         if self.spent + spend + reserve <= budget:
             self.spent += spend
-            return np.array([w])
+            return w
         avail = budget - self.spent - reserve
         wi = _largest_safe(ee, ed, dd, avail, w)
         if ee > avail:
@@ -152,7 +182,7 @@ class RmseBudgetGuard:
             self.cuts += 1
         self.spent += ee + 2 * wi * ed + wi * wi * dd
         self.exhausted = True
-        return np.array([wi])
+        return wi
 
 
 def _largest_safe(ee: float, ed: float, dd: float, avail: float, w: float) -> float:

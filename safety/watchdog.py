@@ -56,7 +56,6 @@ class _Console:
         events: list[str] = []
         finite = np.isfinite(x).all(axis=1) & np.isfinite(t)
         inside = np.all(np.abs(np.where(np.isfinite(x), x, 0.0)) <= half, axis=1)
-        stale_ticks = int(round(cfg.stale_timeout / cfg.dt))
         if n and finite.all() and inside.all():  # fast path: a clean block, strictly increasing, no jumps
             steps = np.diff(np.concatenate([[self.last_t], t]))
             first_ok = self.last_t == -math.inf or steps[0] <= cfg.max_gap
@@ -65,33 +64,34 @@ class _Console:
                 self.last_fresh_tick = tick0 + n - 1
                 return ok, events
         for k in range(n):
-            tick = tick0 + k
             if not finite[k]:
                 ok[k] = False
                 events.append(f"{name}: non-finite sample")
                 continue
-            tk = float(t[k])
-            if tk < self.last_t:
+            event = self.check_one(float(t[k]), x[k], tick0 + k, cfg, bool(inside[k]), name)
+            if event is not None:
                 ok[k] = False
-                events.append(f"{name}: out-of-order time stamp {tk:.6f} < {self.last_t:.6f}")
-                continue
-            if tk == self.last_t:
-                if tick - self.last_fresh_tick > stale_ticks:
-                    ok[k] = False
-                    events.append(f"{name}: stale, no fresh sample for {(tick - self.last_fresh_tick) * cfg.dt:.3f} s")
-                continue  # a repeat within the timeout is tolerated
-            if self.last_t > -math.inf and tk - self.last_t > cfg.max_gap:
-                ok[k] = False
-                events.append(f"{name}: time jump of {tk - self.last_t:.3f} s")
-                self.last_t = tk
-                self.last_fresh_tick = tick
-                continue
+                events.append(event)
+        return ok, events
+
+    def check_one(self, tk: float, x, tick: int, cfg: WatchdogConfig, inside: bool, name: str) -> str | None:
+        """Time checks of one finite sample; returns the event (the sample is unusable) or None."""
+        if tk < self.last_t:
+            return f"{name}: out-of-order time stamp {tk:.6f} < {self.last_t:.6f}"
+        if tk == self.last_t:
+            if tick - self.last_fresh_tick > int(round(cfg.stale_timeout / cfg.dt)):
+                return f"{name}: stale, no fresh sample for {(tick - self.last_fresh_tick) * cfg.dt:.3f} s"
+            return None  # a repeat within the timeout is tolerated
+        if self.last_t > -math.inf and tk - self.last_t > cfg.max_gap:
+            event = f"{name}: time jump of {tk - self.last_t:.3f} s"
             self.last_t = tk
             self.last_fresh_tick = tick
-            if not inside[k]:
-                ok[k] = False
-                events.append(f"{name}: outside the workspace at {np.round(x[k], 4).tolist()} m")
-        return ok, events
+            return event
+        self.last_t = tk
+        self.last_fresh_tick = tick
+        if not inside:
+            return f"{name}: outside the workspace at {np.round(np.asarray(x, float), 4).tolist()} m"
+        return None
 
 
 class InputWatchdog:
@@ -105,6 +105,7 @@ class InputWatchdog:
     def __init__(self, config: WatchdogConfig | None = None) -> None:
         self.config = config or WatchdogConfig()
         self._half = np.asarray(self.config.workspace, dtype=float)
+        self._half_list = tuple(float(h) for h in self.config.workspace)
         self.reset()
 
     def reset(self) -> None:
@@ -124,8 +125,35 @@ class InputWatchdog:
         self.events += len(ev_e) + len(ev_t)
         return ok_e, ok_t, ev_e + ev_t
 
+    def screen_one(self, t_expert: float, x_expert: np.ndarray, t_trainee: float, x_trainee: np.ndarray
+                   ) -> tuple[bool, bool, list[str]]:
+        """:meth:`screen` for one sample of each console, in scalar arithmetic (the live path)."""
+        self.tick += 1
+        tick = self.tick - 1
+        ok = []
+        events: list[str] = []
+        for console, t, x, name in ((self._expert, t_expert, x_expert, "expert"),
+                                    (self._trainee, t_trainee, x_trainee, "trainee")):
+            a, b, c = x.tolist()
+            hx, hy, hz = self._half_list
+            if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and math.isfinite(t)):
+                ok.append(False)
+                events.append(f"{name}: non-finite sample")
+                continue
+            inside = abs(a) <= hx and abs(b) <= hy and abs(c) <= hz
+            event = console.check_one(float(t), x, tick, self.config, inside, name)
+            ok.append(event is None)
+            if event is not None:
+                events.append(event)
+        self.events += len(events)
+        return ok[0], ok[1], events
+
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
         return proposed, {}
 
     def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
+        return omega
+
+    def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
+                  rmse_limit: float) -> float:
         return omega

@@ -163,6 +163,15 @@ class Authority:
             self.omega = float(w[-1])
         return w
 
+    def step(self, dt: float) -> float:
+        """:meth:`ramp` for one sample, in scalar arithmetic (the live path); returns ω."""
+        target = self.target
+        if target <= self.omega:
+            self.omega = target
+        else:
+            self.omega = min(target, self.omega + self.config.rate_limit * dt)
+        return self.omega
+
     def lower_to(self, omega: float) -> None:
         """A safety layer lowered the applied authority; continue the ramp from there."""
         self.omega = float(min(self.omega, max(omega, 0.0)))

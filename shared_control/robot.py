@@ -180,7 +180,7 @@ class SlaveRobot:
         self._hi = self.model.q_max - self.config.limit_margin
         self._inv_vmax = 1.0 / self.model.v_max
         self._inv_dt = 1.0 / self.config.dt
-        self._damp = self.config.damping**2 * np.eye(3)
+        self._lambda2 = self.config.damping**2
         self.reset()
 
     def reset(self, q: np.ndarray | None = None) -> None:
@@ -230,23 +230,26 @@ class SlaveRobot:
         if self._prev_des is None and cfg.settle_first:
             self._settle(x_des)
         prev = x_des if self._prev_des is None else self._prev_des
-        v_ff = (x_des - prev) / cfg.dt  # feed-forward to the new command
         self._prev_des = x_des
         pin = m._pin
         J = self._J
-        e = prev - self.position  # feedback on the error at the current instant (to the last command)
-        Jpinv = J.T @ _inv3(J @ J.T + self._damp)  # Jᵀ (J Jᵀ + λ² I)⁻¹
-        dq = Jpinv @ (v_ff + cfg.gain * e)
         post = self.home_q - self.q
-        dq += cfg.posture_gain * (post - Jpinv @ (J @ post))  # null-space posture task
+        kp, gain, inv_dt = cfg.posture_gain, cfg.gain, self._inv_dt
+        xd, pv, ps = x_des.tolist(), prev.tolist(), self.position.tolist()
+        jp = (J @ post).tolist()
+        # v = (x_des − prev)/dt (feed-forward), e = prev − p(q) (feedback at the current instant); then
+        # J⁺(v + K e) + k_p (I − J⁺J) post = k_p post + Jᵀ (J Jᵀ + λ²I)⁻¹ (v + K e − k_p J post): one 3×3 solve
+        r = [(xd[i] - pv[i]) * inv_dt + gain * (pv[i] - ps[i]) - kp * jp[i] for i in range(3)]
+        dq = np.dot(_solve3(J @ J.T, self._lambda2, r), J)
+        dq += kp * post
         ratio = (np.abs(dq) * self._inv_vmax).max()
         if ratio > 1.0:
             dq /= ratio  # keep the direction, respect every velocity limit
-        dq = np.minimum(np.maximum(dq, (self._lo - self.q) * self._inv_dt), (self._hi - self.q) * self._inv_dt)
+        dq = np.minimum(np.maximum(dq, (self._lo - self.q) * inv_dt), (self._hi - self.q) * inv_dt)
         self.q = pin.integrate(m.model, self.q, dq * cfg.dt)
         self._kinematics()
-        d = x_des - self.position
-        reachable = math.sqrt(d @ d) <= cfg.unreachable_tolerance
+        d0, d1, d2 = (a - b for a, b in zip(xd, self.position.tolist()))
+        reachable = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) <= cfg.unreachable_tolerance
         if not reachable:
             self.unreachable += 1
         return self.to_console(self.position), reachable
@@ -260,6 +263,12 @@ class SlaveRobot:
             if np.linalg.norm(self.position - x_des) < 1e-7:
                 break
         self.unreachable = 0
+
+    def track_one(self, x_console: np.ndarray) -> np.ndarray:
+        """Track one command (3,); returns the output (3,), console frame (the live path of :meth:`track_block`)."""
+        out, ok = self.step(x_console)
+        self.reachable = ok
+        return out
 
     def track_block(self, X_console: np.ndarray) -> np.ndarray:
         """Track a block of commands sample by sample; returns the outputs (N, 3), console frame.
@@ -275,14 +284,16 @@ class SlaveRobot:
         return out
 
 
-def _inv3(A: np.ndarray) -> np.ndarray:
-    """Inverse of a 3×3 matrix by cofactors (far cheaper than a LAPACK call at this size)."""
-    (a, b, c), (d, e, f), (g, h, i) = A.tolist()
-    co = [[e * i - f * h, c * h - b * i, b * f - c * e],
-          [f * g - d * i, a * i - c * g, c * d - a * f],
-          [d * h - e * g, b * g - a * h, a * e - b * d]]
-    det = a * co[0][0] + b * co[1][0] + c * co[2][0]
-    return np.array(co) / det
+def _solve3(A: np.ndarray, damp: float, r: list) -> list:
+    """``(A + damp·I)⁻¹ r`` for a symmetric positive semi-definite 3×3 ``A`` by cofactors, in scalar arithmetic."""
+    (a, b, c), (_, e, f), (_, _, i) = A.tolist()
+    a, e, i = a + damp, e + damp, i + damp
+    r0, r1, r2 = r
+    c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e
+    c11, c12, c22 = a * i - c * c, c * b - a * f, a * e - b * b
+    det = a * c00 + b * c01 + c * c02
+    return [(c00 * r0 + c01 * r1 + c02 * r2) / det, (c01 * r0 + c11 * r1 + c12 * r2) / det,
+            (c02 * r0 + c12 * r1 + c22 * r2) / det]
 
 
 @dataclass
@@ -338,6 +349,17 @@ class LinearSlaveModel:
         b = [1.0 - self.pole]
         a = [1.0, -self.pole]
         y, self._zi = lfilter(b, a, X - self._x0, axis=0, zi=self._zi)
+        return y + self._x0
+
+    def track_one(self, x: np.ndarray) -> np.ndarray:
+        """Slave output (3,) for one command (3,): ``y_k = (1 − a) x_k + a y_{k−1}``, the block's recursion."""
+        x = np.asarray(x, dtype=float)
+        if self._x0 is None:
+            self._x0 = x.copy()
+            self._zi = np.zeros((1, x.shape[0]))
+        a = self.pole
+        y = (1.0 - a) * (x - self._x0) + self._zi[0]  # lfilter's direct form II transposed, one step
+        self._zi[0] = a * y
         return y + self._x0
 
     @classmethod

@@ -28,7 +28,9 @@ import numpy as np
 
 from estimation import KinematicsConfig, KinematicState
 
+from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
 from .fusion import Authority, AuthorityConfig
+from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
 
 __all__ = [
@@ -43,6 +45,7 @@ __all__ = [
     "TrainingSession",
     "ArrayDevice",
     "LearningTraineeDevice",
+    "LiveConsole",
     "ConstantPolicy",
 ]
 
@@ -80,6 +83,8 @@ class DecisionContext:
     last_trainee: np.ndarray
     last_reference: np.ndarray
     reference: str
+    last_deviation_sq: np.ndarray | None = None
+    """‖X_T − X_E‖² per sample of the last window (M,), kept by the loop as it runs (saves a pass at decisions)."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,12 @@ class SafetyLayer(Protocol):
     def guard(self, omega: np.ndarray, ctx: BlockContext) -> np.ndarray:
         """Per-sample authority (n,), never above ``omega``."""
 
+    # Optional scalar fast paths for the 1 kHz live path (:meth:`TrainingSession.tick`); a layer without
+    # them is called through ``screen``/``guard`` with one-row arrays, with the same result:
+    #   screen_one(t_e: float, x_e: (3,), t_t: float, x_t: (3,)) -> (ok_e: bool, ok_t: bool, events)
+    #   guard_one(omega: float, expert, trainee, reference: (3,), sample_in_window, window_samples,
+    #             rmse_limit) -> float
+
 
 class Slave(Protocol):
     """The slave robot (or a model of it): fused command block (n, 3) → actual output (n, 3)."""
@@ -117,6 +128,8 @@ class Slave(Protocol):
     def reset(self) -> None: ...
 
     def track_block(self, X: np.ndarray) -> np.ndarray: ...
+
+    # optional: track_one(x: (3,)) -> (3,), the same for one sample (the live path)
 
 
 @dataclass(frozen=True)
@@ -179,108 +192,35 @@ class WindowResult:
     filter_info: dict
 
 
-class ConstantPolicy:
-    """A policy that always answers the same action ω̂."""
-
-    def __init__(self, action: float) -> None:
-        if not (0.0 <= action <= 1.0):
-            raise ValueError(f"ConstantPolicy action must lie in [0, 1], got {action!r}")
-        self.action = float(action)
-
-    def __call__(self, observation: np.ndarray) -> float:
-        return self.action
-
-
-class ArrayDevice:
-    """Replays pre-computed samples (a synthetic operator or a recorded session) as a console."""
-
-    def __init__(self, x: np.ndarray, dt: float = 1e-3, t: np.ndarray | None = None) -> None:
-        self.x = np.asarray(x, dtype=float)
-        if self.x.ndim != 2 or self.x.shape[1] != 3:
-            raise ValueError(f"ArrayDevice needs positions of shape (N, 3), got {self.x.shape}")
-        self.t = np.arange(self.x.shape[0]) * dt if t is None else np.asarray(t, dtype=float)
-        self.reset()
-
-    def __len__(self) -> int:
-        return self.x.shape[0]
-
-    def reset(self) -> None:
-        self.i = 0
-
-    @property
-    def remaining(self) -> int:
-        return self.x.shape[0] - self.i
-
-    def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        j = min(self.i + n, self.x.shape[0])
-        t, x = self.t[self.i : j], self.x[self.i : j]
-        self.i = j
-        return t, x
-
-
-class LearningTraineeDevice:
-    """A trainee console whose latent skill grows with the authority they are given.
-
-    Driven by :class:`shared_control.operators.LearningModel` (a model, stated
-    as such there): the session reports each block's applied ω through
-    :meth:`observe`, and the next samples are generated with the updated skill,
-
-    ``X_T = X_E + d_0 g · unit(cos(θ_0 g) D_s + sin(θ_0 g) D_r)``, ``g = (1 − σ)/(1 − σ_0)``.
-
-    Parameters
-    ----------
-    expert : ndarray (N, 3)
-        The expert's noise-free positions.
-    D_s, D_r : ndarray (N, 3)
-        Unit-RMS smooth and rough deviation shapes (:func:`~shared_control.operators.trainee_deviations`).
-    scale, theta : float
-        The calibrated stationary trainee's deviation scale d_0 and mix angle θ_0.
-    model : LearningModel
-    noise : ndarray (N, 3), optional
-        Sensor noise added to the output.
-    dt : float
-    """
-
-    def __init__(self, expert, D_s, D_r, scale: float, theta: float, model, noise=None, dt: float = 1e-3) -> None:
-        self.expert = np.asarray(expert, dtype=float)
-        self.D_s = np.asarray(D_s, dtype=float)
-        self.D_r = np.asarray(D_r, dtype=float)
-        # mean squares and cross term of the shapes: the RMS of any mix without touching the samples
-        self._ss = float(np.mean(np.sum(self.D_s * self.D_s, axis=1)))
-        self._rr = float(np.mean(np.sum(self.D_r * self.D_r, axis=1)))
-        self._cross = float(np.mean(np.sum(self.D_s * self.D_r, axis=1)))
-        self.scale, self.theta, self.model, self.dt = float(scale), float(theta), model, float(dt)
-        self.noise = np.zeros_like(self.expert) if noise is None else np.asarray(noise, dtype=float)
-        self.reset()
-
-    def reset(self) -> None:
-        self.i = 0
-        self.sigma = float(self.model.initial_skill)
-
-    def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        j = min(self.i + n, self.expert.shape[0])
-        g = float(self.model.gap(self.sigma))
-        th = self.theta * g
-        c, s = math.cos(th), math.sin(th)
-        rms = math.sqrt(max(c * c * self._ss + s * s * self._rr + 2 * c * s * self._cross, 1e-300))
-        sl = slice(self.i, j)
-        x = self.expert[sl] + (self.scale * g / rms) * (c * self.D_s[sl] + s * self.D_r[sl]) + self.noise[sl]
-        t = np.arange(self.i, j) * self.dt
-        self.i = j
-        return t, x
-
-    def observe(self, omega: np.ndarray) -> None:
-        """The authority applied to the last samples: practice under authority raises the skill."""
-        if len(omega):
-            self.sigma = float(self.model.advance(self.sigma, np.asarray(omega), self.dt)[-1])
-
-
 class _Identity:
     def reset(self) -> None:
         pass
 
     def track_block(self, X: np.ndarray) -> np.ndarray:
         return X
+
+    def track_one(self, x: np.ndarray) -> np.ndarray:
+        return x
+
+
+class _BlockAsOne:
+    """Calls a layer's block methods with one-row arrays, for layers without the scalar fast paths."""
+
+    def __init__(self, layer) -> None:
+        self.layer = layer
+
+    def screen_one(self, t_e, x_e, t_t, x_t):
+        se, st, ev = self.layer.screen(np.array([t_e]), x_e[None], np.array([t_t]), x_t[None])
+        return bool(se[0]), bool(st[0]), list(ev)
+
+    def guard_one(self, omega, expert, trainee, reference, sample_in_window, window_samples, rmse_limit):
+        ctx = BlockContext(t=np.zeros(1), expert=expert[None], trainee=trainee[None], reference=reference[None],
+                           sample_in_window=sample_in_window, window_samples=window_samples, rmse_limit=rmse_limit)
+        return float(self.layer.guard(np.array([omega]), ctx)[0])
+
+
+_LOG_WIDTHS = {"t": 0, "expert": 3, "trainee": 3, "reference": 3, "fused": 3, "output": 3, "omega": 0, "phi": 0,
+               "error": 0}
 
 
 class TrainingSession:
@@ -300,7 +240,14 @@ class TrainingSession:
     slave : Slave, optional
         The robot (or its model); without one X_out = X_R.
     record : bool
-        Keep per-sample logs (see :meth:`log`).
+        Keep per-sample logs (see :meth:`log`), in preallocated chunks.
+
+    Notes
+    -----
+    Two entry points run the same loop: :meth:`process` (blocks read from the
+    devices; one-sample blocks take the scalar path) and :meth:`tick` (one
+    sample of each console pushed in, the live path).  The safety layers and
+    the slave are looked up for their scalar fast paths at construction.
     """
 
     def __init__(self, config: SessionConfig, expert: OperatorDevice, trainee: OperatorDevice,
@@ -316,6 +263,13 @@ class TrainingSession:
         self.record = record
         self.authority = Authority(AuthorityConfig(config.max_authority, config.rate_limit))
         self.skill = OnlineSkillAssessor(config.dt, 3, config.kinematics)
+        self._one_layers = [layer if hasattr(layer, "screen_one") and hasattr(layer, "guard_one")
+                            else _BlockAsOne(layer) for layer in self.safety]
+        self._track_one = getattr(self.slave, "track_one", None) or (lambda x: self.slave.track_block(x[None])[0])
+        self._observers = [dev.observe for dev in (expert, trainee) if hasattr(dev, "observe")]
+        self._xe, self._xt, self._xd, self._xr = (np.zeros(3) for _ in range(4))
+        self._w1 = np.zeros(1)
+        self._log = SampleLog(_LOG_WIDTHS)
         self.reset()
 
     # -- state ----------------------------------------------------------------------
@@ -346,18 +300,41 @@ class TrainingSession:
         self._sumsq = 0.0
         self._in_window = 0
         self._win = None
-        self._last_cmd = None
         M = self.config.window_samples
         self._last = {k: np.zeros((M, 3)) for k in ("expert", "trainee", "reference")}
-        self._logs: dict[str, list[np.ndarray]] = {k: [] for k in
-                                                   ("t", "expert", "trainee", "reference", "fused", "output",
-                                                    "omega", "phi", "error")}
+        self._last_dd = np.zeros(M)
+        self._log.clear()
+
+    def prepare(self) -> None:
+        """Build what the layers would otherwise build lazily (solver workspaces), before a live run starts."""
+        for layer in self.safety:
+            prepare = getattr(layer, "prepare", None)
+            if prepare is not None:
+                prepare()
 
     def observation(self) -> np.ndarray:
         """``[Φ_Δ, ω, Δ/ε]``: the skill so far, the current authority and the last window's deviation."""
         return np.array([self._phi, self.authority.omega, self._last_delta / self.config.rmse_limit])
 
     # -- the loop -------------------------------------------------------------------
+    def decide(self, action: float | None = None) -> bool:
+        """Take the next window's decision now, if it is not taken yet; returns whether one was taken.
+
+        A live loop calls this in idle time right after a window closes, so
+        that the decision step (policy forward pass and QP filter) is not on
+        the next sample's path.  The result is the same as deciding lazily at
+        that sample: no sample is processed in between.
+        """
+        if self.stopped or self._win is not None:
+            return False
+        self._decide(action)
+        return True
+
+    @property
+    def decision_pending(self) -> bool:
+        """True between a window's end and the next decision."""
+        return self._win is None and not self.stopped
+
     def _decide(self, action: float | None) -> None:
         cfg = self.config
         obs = self.observation()
@@ -373,7 +350,7 @@ class TrainingSession:
             expert_state=self.skill.expert_state(), trainee_state=self.skill.trainee_state(),
             reference_state=None if self._kf_ref is None else self._kf_ref.state(),
             last_expert=self._last["expert"], last_trainee=self._last["trainee"],
-            last_reference=self._last["reference"], reference=cfg.reference,
+            last_reference=self._last["reference"], reference=cfg.reference, last_deviation_sq=self._last_dd,
         )
         for layer in self.safety:
             omega, rec = layer.decide(omega, self.authority.omega, ctx)
@@ -417,6 +394,8 @@ class TrainingSession:
         if self.stopped:
             return 0
         n = min(n, M - self._in_window)
+        if n == 1:
+            return self._process_one(action)
         t_e, XE = self.expert.read(n)
         t_t, XT = self.trainee.read(n)
         m = min(XE.shape[0], XT.shape[0])
@@ -482,21 +461,139 @@ class TrainingSession:
         self._sumsq += float(sq.sum())
         self._win["omega_sum"] += float(guarded.sum())
         self._phi = float(phi[-1])
-        self._last_cmd = XR[-1]
         i0 = self._in_window
         self._last["expert"][i0 : i0 + m] = XE
         self._last["trainee"][i0 : i0 + m] = XT_use
         self._last["reference"][i0 : i0 + m] = X_ref
+        D = XT_use - XE
+        self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
         if self.record:
-            L = self._logs
-            for key, val in (("t", t_e), ("expert", XE), ("trainee", XT), ("reference", X_ref), ("fused", XR),
-                             ("output", Xout), ("omega", guarded), ("phi", phi), ("error", np.sqrt(sq))):
-                L[key].append(np.array(val, copy=True))
+            self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
+                              "output": Xout, "omega": guarded, "phi": phi, "error": np.sqrt(sq)})
         self.sample += m
         self._in_window += m
         if self._in_window >= M or self.stopped:
             self._close_window()
         return m
+
+    def _process_one(self, action: float | None) -> int:
+        """:meth:`process` for one sample: read each device once, then :meth:`tick`."""
+        t_e, XE = self.expert.read(1)
+        t_t, XT = self.trainee.read(1)
+        XD = self.desired.read(1)[1] if self.desired is not None else None
+        if XE.shape[0] == 0 or XT.shape[0] == 0 or (XD is not None and XD.shape[0] == 0):
+            self._stop("a console has no more samples")
+            if self._win is not None and self._in_window:
+                self._close_window()
+            return 0
+        done = self.tick(t_e[0], XE[0], t_t[0], XT[0], None if XD is None else XD[0], action)
+        return 0 if done is None else 1
+
+    def tick(self, t_expert: float, x_expert, t_trainee: float, x_trainee, x_desired=None,
+             action: float | None = None) -> np.ndarray | None:
+        """One sample of each console, pushed in: the 1 kHz live path of the loop.
+
+        Does what :meth:`process` does for a one-sample block (decision at a
+        window's start, screening, both Kalman updates and the skill, ω's ramp,
+        the guards, fusion Eq. (1), the slave, the deviation, the log) in
+        scalar arithmetic on preallocated buffers.
+
+        Parameters
+        ----------
+        t_expert, t_trainee : float
+            The samples' time stamps (s).
+        x_expert, x_trainee : array_like (3,)
+            Console positions (m); a non-finite trainee sample is unusable (ω = 0).
+        x_desired : array_like (3,), optional
+            The desired trajectory's sample (``reference == "desired"``).
+        action : float, optional
+            ω̂ for a decision taken at this sample (else the policy is asked).
+
+        Returns
+        -------
+        ndarray (3,) or None
+            The fused command X_R sent to the slave, or None when the session
+            has stopped (an unusable expert sample stops it, holding the last command).
+        """
+        if self.stopped:
+            return None
+        cfg = self.config
+        if self._win is None:
+            self._decide(action)
+        xe, xt = self._xe, self._xt
+        xe[:] = x_expert
+        xt[:] = x_trainee
+        a, b, c = xe.tolist()
+        ok_e = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
+        a, b, c = xt.tolist()
+        ok_t = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
+        for layer in self._one_layers:
+            se, st, events = layer.screen_one(t_expert, xe, t_trainee, xt)
+            ok_e = ok_e and se
+            ok_t = ok_t and st
+            if events:
+                self.events.extend((self.sample, e) for e in events)
+        if not ok_e:  # hold the last safe command and stop cleanly
+            self._stop(f"expert console sample {self.sample} is unusable; holding the last command")
+            if self._in_window:
+                self._close_window()
+            return None
+        phi = self.skill.update_one(xe, xt if ok_t else None)
+        xt_use = xt if ok_t else xe
+        x_ref = xe
+        if self._kf_ref is not None:
+            xd = self._xd
+            xd[:] = x_desired
+            self._kf_ref.update_inplace(xd)
+            x_ref = xd
+        w = self.authority.step(cfg.dt)
+        if not ok_t:  # the ramp restarts from 0 after a bad trainee sample
+            w = 0.0
+            self._win["faults"] += 1
+            self.events.append((self.sample, "trainee sample unusable: omega = 0"))
+        g = w
+        for layer in self._one_layers:
+            g = layer.guard_one(g, xe, xt_use, x_ref, self._in_window, cfg.window_samples, cfg.rmse_limit)
+        if g < w - 1e-15:
+            self._win["guard"] += 1
+        self.authority.omega = g
+        xr = self._xr
+        np.subtract(xt_use, xe, out=xr)
+        d0, d1, d2 = xr.tolist()
+        xr *= g
+        xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
+        xout = self._track_one(xr)
+        if self._observers:
+            self._w1[0] = g
+            for observe in self._observers:
+                observe(self._w1)
+        e0, e1, e2 = (xout - x_ref).tolist()
+        sq = e0 * e0 + e1 * e1 + e2 * e2
+        self._sumsq += sq
+        self._win["omega_sum"] += g
+        self._phi = phi
+        i0 = self._in_window
+        self._last["expert"][i0] = xe
+        self._last["trainee"][i0] = xt_use
+        self._last["reference"][i0] = x_ref
+        self._last_dd[i0] = d0 * d0 + d1 * d1 + d2 * d2
+        if self.record:
+            L, r = self._log.row(), self._log.index
+            L["t"][r] = t_expert
+            L["expert"][r] = xe
+            L["trainee"][r] = xt
+            L["reference"][r] = x_ref
+            L["fused"][r] = xr
+            L["output"][r] = xout
+            L["omega"][r] = g
+            L["phi"][r] = phi
+            L["error"][r] = math.sqrt(sq)
+            self._log.commit()
+        self.sample += 1
+        self._in_window += 1
+        if self._in_window >= cfg.window_samples:
+            self._close_window()
+        return xr.copy()
 
     def _stop(self, reason: str) -> None:
         if not self.stopped:
@@ -536,8 +633,7 @@ class TrainingSession:
 
         ``error`` is ‖X_out − X_ref‖ per sample.
         """
-        return {k: (np.concatenate(v) if v else np.empty((0,) if k in ("t", "omega", "phi", "error") else (0, 3)))
-                for k, v in self._logs.items()}
+        return self._log.columns()
 
     def save(self, path, units: str = "m", overwrite: bool = False):
         """Save the per-sample log as a recorded session (time, expert, trainee, and desired if any)."""

@@ -186,6 +186,9 @@ class OnlineSkillAssessor:
         self.dt = float(dt)
         self._kf_e = KinematicKF(dt, dims, config, steady=True)
         self._kf_t = KinematicKF(dt, dims, config, steady=True)
+        inv = self._kf_e._inv_scale[:, 0]
+        self._vel_scale = float(inv[1]) * self.dt  # scaled state → ‖v‖·dt
+        self._jerk_scale = float(inv[3]) * self.dt
         self.reset()
 
     def reset(self) -> None:
@@ -204,6 +207,27 @@ class OnlineSkillAssessor:
         self.nu_e += math.sqrt(float(se.jerk @ se.jerk)) * dt  # Eq. (4a)
         self.nu_t += math.sqrt(float(st.jerk @ st.jerk)) * dt
         return self.current()
+
+    def update_one(self, x_expert: np.ndarray, x_trainee: np.ndarray | None) -> float:
+        """One sample of each console (``x_trainee`` None or non-finite: predicted); returns Φ_Δ.
+
+        The live path of :meth:`update`: in-place filter updates and scalar
+        arithmetic, no :class:`SkillAssessment` built.
+        """
+        kf_e, kf_t = self._kf_e, self._kf_t
+        kf_e.update_inplace(x_expert)
+        if x_trainee is None:
+            kf_t.update(None)
+        else:
+            kf_t.update_inplace(x_trainee)
+        sv, sj = self._vel_scale, self._jerk_scale
+        _, ve, _, je = kf_e._x.tolist()
+        _, vt, _, jt = kf_t._x.tolist()
+        self.rho_e += math.sqrt(sum(v * v for v in ve)) * sv  # Eq. (3a)
+        self.rho_t += math.sqrt(sum(v * v for v in vt)) * sv
+        self.nu_e += math.sqrt(sum(j * j for j in je)) * sj  # Eq. (4a)
+        self.nu_t += math.sqrt(sum(j * j for j in jt)) * sj
+        return _sim(self.rho_e, self.rho_t) * _sim(self.nu_e, self.nu_t)  # Eq. (5)
 
     def update_block(self, X_expert: np.ndarray, X_trainee: np.ndarray) -> np.ndarray:
         """Add a block of samples; return Φ_Δ after each sample, shape (N,).
@@ -230,6 +254,12 @@ class OnlineSkillAssessor:
     def current(self) -> SkillAssessment:
         """Φ from the samples seen so far."""
         return _assessment(self.rho_e, self.rho_t, self.nu_e, self.nu_t)
+
+
+def _sim(a: float, b: float) -> float:
+    """Eq. (2) for non-negative accumulated features, without the argument checks."""
+    total = a + b
+    return 1.0 - abs(a - b) / total if total > 0.0 else 1.0
 
 
 def _norms(v: np.ndarray) -> np.ndarray:

@@ -140,3 +140,14 @@ def test_bf16_autocast_runs():
     cfg = DDPGConfig(batch_size=16, learning_starts=16, hidden=(16,), bf16=True)
     agent = _fit(DDPG(1, 1, cfg), 40)
     assert agent.learn_steps > 0
+
+
+def test_numpy_actor_equals_the_torch_actor():
+    from rl.ddpg import NumpyActor
+
+    agent = DDPG(config=DDPGConfig(seed=4))
+    pol = agent.numpy_policy()
+    assert isinstance(pol, NumpyActor)
+    rng = np.random.default_rng(0)
+    for obs in rng.uniform([0, 0, 0], [1, 1, 2], size=(50, 3)):
+        assert pol(obs) == pytest.approx(agent(obs), abs=1e-6)

@@ -59,9 +59,12 @@ def test_osqp_agrees_with_other_qpsolvers_backends(windows):
     assert others, "a second qpsolvers backend is needed for the cross-check"
     for seed in range(8):
         XE, XT, ref, p, prev = _random_problem(seed, windows)
-        base = SafetyFilter(EPS, rate_limit=0.3, horizon=windows).filter(p, prev, XE, XT, ref)
+        base = SafetyFilter(EPS, rate_limit=0.3, horizon=windows, closed_form=False).filter(p, prev, XE, XT, ref)
+        exact = SafetyFilter(EPS, rate_limit=0.3, horizon=windows).filter(p, prev, XE, XT, ref)
+        assert exact.omega == pytest.approx(base.omega, abs=1e-6)  # N = 1: the clip is the QP's solution
         for name in others:
-            res = SafetyFilter(EPS, rate_limit=0.3, horizon=windows, solver=name).filter(p, prev, XE, XT, ref)
+            res = SafetyFilter(EPS, rate_limit=0.3, horizon=windows, solver=name,
+                               closed_form=False).filter(p, prev, XE, XT, ref)
             assert res.feasible == base.feasible
             assert res.omega == pytest.approx(base.omega, abs=1e-6), name
 
@@ -141,3 +144,25 @@ def test_bad_configuration_is_refused():
         SafetyFilter(EPS, horizon=0)
     with pytest.raises(ValueError, match="multiple of the horizon"):
         SafetyFilter(EPS, horizon=3).filter(0.5, 0.5, np.zeros((10, 3)), np.zeros((10, 3)))
+
+
+@pytest.mark.parametrize("reference", ["expert", "desired"])
+def test_forecast_coefficients_equal_the_reduced_sample_forecast(reference):
+    from estimation import KinematicState
+    from safety import forecast, forecast_coefficients
+    from shared_control import DecisionContext
+
+    rng = np.random.default_rng(3)
+    M = 1000
+
+    def state():
+        return KinematicState(*(rng.normal(size=3) * s for s in (0.003, 0.02, 0.1, 1.0)))
+
+    last_e = rng.normal(size=(M, 3)) * 0.01
+    ctx = DecisionContext(dt=1e-3, window_samples=M, rmse_limit=0.002, max_authority=1.0, rate_limit=1.0,
+                          expert_state=state(), trainee_state=state(), reference_state=None, last_expert=last_e,
+                          last_trainee=last_e + rng.normal(size=(M, 3)) * 0.002,
+                          last_reference=last_e + rng.normal(size=(M, 3)) * 0.001, reference=reference)
+    XE, XT, XR = forecast(ctx, 1)
+    want = deviation_coefficients(XE, XT, None if reference == "expert" else XR, 1, 0.05)[0]
+    assert np.allclose(forecast_coefficients(ctx, 0.05), want, rtol=1e-12, atol=1e-18)
