@@ -2,7 +2,7 @@
 
 Each subcommand imports what it needs when it runs, so ``dualtrain --help``
 stays fast.  Subcommands: ``assess``, ``validate``, ``train``, ``regulate``,
-``reproduce``; ``serve`` and ``bench`` are added with the live-use work.
+``reproduce``, and ``serve`` and ``bench`` (in :mod:`rl.cli_live`).
 """
 
 from __future__ import annotations
@@ -344,6 +344,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--force", action="store_true", help="replace existing results")
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")
     rp.set_defaults(func=_cmd_reproduce)
+
+    from .cli_live import add_live_parsers
+
+    add_live_parsers(sub)
     return parser
 
 

@@ -291,6 +291,7 @@ class TrainingSession:
         else:
             self._kf_ref = None
         self.sample = 0
+        self.guarded = False
         self.stopped = False
         self.stop_reason = ""
         self.events: list[tuple[int, str]] = []
@@ -311,6 +312,17 @@ class TrainingSession:
             prepare = getattr(layer, "prepare", None)
             if prepare is not None:
                 prepare()
+
+    @property
+    def phi(self) -> float:
+        """Φ_Δ, the online skill after the last sample."""
+        return self._phi
+
+    def stop(self, reason: str) -> None:
+        """Stop the session cleanly (the last command stays held); the open window is closed."""
+        self._stop(reason)
+        if self._win is not None and self._in_window:
+            self._close_window()
 
     def observation(self) -> np.ndarray:
         """``[Φ_Δ, ω, Δ/ε]``: the skill so far, the current authority and the last window's deviation."""
@@ -554,7 +566,8 @@ class TrainingSession:
         g = w
         for layer in self._one_layers:
             g = layer.guard_one(g, xe, xt_use, x_ref, self._in_window, cfg.window_samples, cfg.rmse_limit)
-        if g < w - 1e-15:
+        self.guarded = g < w - 1e-15
+        if self.guarded:
             self._win["guard"] += 1
         self.authority.omega = g
         xr = self._xr
