@@ -308,7 +308,8 @@ class EngagementServer:
         return None if self.sock is None else self.sock.getsockname()
 
     def serve(self, duration: float | None = None, idle_timeout: float | None = None, progress=None) -> ServerStats:
-        """Serve until the session stops, ``duration`` s pass, or no datagram arrives for ``idle_timeout`` s.
+        """Serve until the session stops, ``duration`` s pass, or no datagram arrives for ``idle_timeout`` s
+        (counted from the first datagram).
 
         ``progress``, if given, is called with the stats about once a second.
         """
@@ -320,7 +321,8 @@ class EngagementServer:
         sess = self.session
         sess.prepare()
         sock.settimeout(self.config.max_wait / 2)
-        t_start = last_rx = last_progress = time.monotonic()
+        t_start = last_progress = time.monotonic()
+        last_rx = None  # the idle timeout counts from the first datagram: a server may wait for its station
         try:
             with realtime_section():
                 while True:
@@ -348,7 +350,7 @@ class EngagementServer:
                         break
                     if duration is not None and now - t_start >= duration:
                         break
-                    if idle_timeout is not None and now - last_rx >= idle_timeout:
+                    if idle_timeout is not None and last_rx is not None and now - last_rx >= idle_timeout:
                         break
                     if progress is not None and now - last_progress >= 1.0:
                         last_progress = now
