@@ -1,5 +1,5 @@
-"""Benchmark: the safety filter with a persistent warm OSQP workspace against a one-shot qpsolvers call on
-the same QP, for N = 1 and N = 25, and the budget guard's cost per sample.
+"""Benchmark: the safety filter against a one-shot qpsolvers call on the same QP, for N = 1 (the exact
+closed form, and the persistent warm OSQP workspace) and N = 25 (the workspace), and the budget guard's cost.
 
 Run:  python bench/bench_safety.py [--json FILE] [--quick]
 """
@@ -34,8 +34,8 @@ def problems(n: int, horizon: int, seed: int = 0, M: int = 1000):
     return out
 
 
-def time_filter(horizon: int, solver: str, probs) -> np.ndarray:
-    f = SafetyFilter(EPS, rate_limit=0.3, horizon=horizon, solver=solver)
+def time_filter(horizon: int, solver: str, probs, closed_form: bool = True) -> np.ndarray:
+    f = SafetyFilter(EPS, rate_limit=0.3, horizon=horizon, solver=solver, closed_form=closed_form)
     f.filter(*probs[0])  # set up the workspace
     times = np.empty(len(probs))
     for i, pr in enumerate(probs):
@@ -73,6 +73,10 @@ def run(quick: bool = False) -> dict:
             one = time_filter(N, other, probs[: len(probs) // 2])
             r[f"one_shot_{other}_N{N}_p50_us"] = float(np.percentile(one, 50) * 1e6)
             r[f"filter_speedup_vs_one_shot_N{N}"] = float(np.percentile(one, 50) / np.percentile(osqp_t, 50))
+        if N == 1:  # the default N = 1 path is the closed form; the OSQP workspace on the same problems
+            ws = time_filter(N, "osqp", probs, closed_form=False)
+            r["filter_N1_osqp_p50_us"] = float(np.percentile(ws, 50) * 1e6)
+            r["filter_N1_osqp_p99_us"] = float(np.percentile(ws, 99) * 1e6)
     r["one_shot_solver"] = other
     r["filter_speedup_vs_one_shot"] = r.get("filter_speedup_vs_one_shot_N25")
     r["guard_block_us_per_sample"] = guard_us(20_000 if quick else 100_000, per_sample=False)
@@ -89,6 +93,8 @@ def report(r: dict) -> None:
             one = r[f"one_shot_{name}_N{N}_p50_us"]
             line += f"   one-shot {name} p50 {one:8.1f} us   speed-up {r[f'filter_speedup_vs_one_shot_N{N}']:.1f}x"
         print(line)
+    print(f"filter N= 1 through the OSQP workspace (closed_form=False): p50 {r['filter_N1_osqp_p50_us']:.1f} us  "
+          f"p99 {r['filter_N1_osqp_p99_us']:.1f} us")
     print(f"guard: {r['guard_block_us_per_sample']:.3f} us per sample in 1 s blocks, "
           f"{r['guard_per_sample_call_us']:.2f} us per one-sample call")
 

@@ -1,0 +1,213 @@
+"""Run every benchmark and write ``docs/benchmarks.md`` (and, with ``--json FILE``, the figures as JSON).
+
+Each benchmark runs in this process, one after another, so the ratios against
+the peers (filterpy, qpsolvers' one-shot call, Stable-Baselines3) are measured
+side by side on the same machine in the same run.  ``--quick`` (under 3
+minutes) uses fewer samples and repeats; say which mode a table came from.
+
+Run:  python bench/run_all.py [--quick] [--json FILE] [--out docs/benchmarks.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+BENCHES = ["bench_estimation", "bench_shared_control", "bench_safety", "bench_realtime", "bench_server",
+           "bench_training"]
+KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
+    "tick_p50_us": ("bench_realtime", "tick_p50_us"), "tick_p99_us": ("bench_realtime", "tick_p99_us"),
+    "tick_max_us": ("bench_realtime", "tick_max_us"), "deadline_misses": ("bench_realtime", "deadline_misses"),
+    "decision_p99_us": ("bench_realtime", "decision_p99_us"),
+    "server_rtt_p99_ms": ("bench_server", "server_rtt_p99_ms"),
+    "server_lost_commands": ("bench_server", "server_lost_commands"),
+    "train_speedup_vs_sb3": ("bench_training", "train_speedup_vs_sb3"),
+    "filter_speedup_vs_one_shot": ("bench_safety", "filter_speedup_vs_one_shot"),
+    "estimation_speedup_vs_filterpy": ("bench_estimation", "estimation_speedup_vs_filterpy"),
+}
+PACKAGES = ["numpy", "scipy", "filterpy", "control", "pin", "osqp", "qpsolvers", "clarabel", "torch",
+            "stable-baselines3", "gymnasium"]
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    mem = ""
+    try:
+        mem = f", {os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB"
+    except (ValueError, OSError):
+        pass
+    vers = []
+    for p in PACKAGES:
+        try:
+            vers.append(f"{p} {version(p)}")
+        except PackageNotFoundError:
+            pass
+    return f"{os.cpu_count()} cores ({cpu}){mem}; Python {platform.python_version()}; " + ", ".join(vers)
+
+
+def _f(v, digits: int = 3) -> str:
+    if isinstance(v, float):
+        return f"{v:.{digits}g}" if abs(v) < 1e4 else f"{v:.0f}"
+    return str(v)
+
+
+def _row(name: str, value, target: str = "", ok: bool | None = None) -> str:
+    verdict = "" if ok is None else (" met" if ok else " **missed**")
+    return f"| {name} | {value} | {target}{verdict} |"
+
+
+def markdown(r: dict, quick: bool, seconds: float) -> str:
+    e, sc, sf, rt, sv, tr = (r[b] for b in BENCHES)
+    mode = "quick mode (`--quick`: fewer samples and repeats)" if quick else "full mode"
+    lines = [
+        "# Benchmarks", "",
+        "Written by `python bench/run_all.py` (or `dualtrain bench`); every figure below comes from one run, "
+        "the peers measured side by side in the same process. Each `bench/bench_<name>.py` also runs alone "
+        "(`--quick`, `--json FILE`).", "",
+        f"- Machine: {machine()}",
+        f"- Date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; {mode}; the run took {seconds / 60:.1f} min.",
+        "- A shared 2-core VM: timings vary by about ±30 % between runs; tails (p99, max) more.", "",
+        "## Estimation (`bench_estimation.py`)", "",
+        "The paper's episode: 200 s at 1 kHz in 3-D, constant-jerk filter + RTS smoother.", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("offline, steady-state vectorised", f"{e['estimation_offline_ms']:.1f} ms", "≤ 50 ms",
+             e["estimation_offline_ms"] <= 50),
+        _row("offline, filterpy `KalmanFilter` + `rts_smoother` loop", f"{e['estimation_filterpy_ms'] / 1e3:.1f} s "
+             f"({e['estimation_filterpy_measured_samples']} samples measured, extrapolated)"),
+        _row("speed-up vs filterpy", f"{e['estimation_speedup_vs_filterpy']:.0f}×", "≥ 50×",
+             e["estimation_speedup_vs_filterpy"] >= 50),
+        _row("online `KinematicKF.update`, time-varying / steady", f"{e['kf_update_us']:.1f} / "
+             f"{e['kf_update_steady_us']:.1f} µs", "≤ 20 µs", e["kf_update_us"] <= 20), "",
+        "## Dual-user system (`bench_shared_control.py`)", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("iiwa IK step (DLS, limits, `pin.integrate`), p50 / p99", f"{sc['ik_step_p50_us']:.1f} / "
+             f"{sc['ik_step_p99_us']:.1f} µs", "≤ 30 µs", sc["ik_step_p50_us"] <= 30),
+        _row("linear slave model vs Pinocchio slave, worst per-window relative Δ difference",
+             f"{sc['linear_slave_worst_rel_delta_diff'] * 100:.3f} %", "≤ 10 %",
+             sc["linear_slave_worst_rel_delta_diff"] <= 0.1),
+        _row("one 1 s window of the session core, block mode", f"{sc['session_window_block_ms']:.2f} ms", "≤ 0.3 ms",
+             sc["session_window_block_ms"] <= 0.3), "",
+        "## Safety (`bench_safety.py`)", "",
+        f"One-shot peer: qpsolvers with `{sf['one_shot_solver']}` on the same QPs (proposals that need the solver).",
+        "For N = 1 the QP is one-dimensional and its exact solution is the clip to the feasible interval "
+        "(`closed_form=True`, the default); the OSQP workspace path is timed too.", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("filter N = 1 (closed form), p50 / p99", f"{sf['filter_N1_p50_us']:.1f} / {sf['filter_N1_p99_us']:.1f} µs",
+             "p99 ≤ 200 µs", sf["filter_N1_p99_us"] <= 200),
+        _row("filter N = 1 through the OSQP workspace, p50 / p99",
+             f"{sf['filter_N1_osqp_p50_us']:.1f} / {sf['filter_N1_osqp_p99_us']:.1f} µs"),
+        _row("filter N = 25 (OSQP workspace), p50 / p99", f"{sf['filter_N25_p50_us']:.1f} / "
+             f"{sf['filter_N25_p99_us']:.1f} µs", "p99 ≤ 200 µs", sf["filter_N25_p99_us"] <= 200),
+        _row("speed-up vs one-shot call, N = 1 / N = 25", f"{sf.get('filter_speedup_vs_one_shot_N1', 0):.1f}× / "
+             f"{sf.get('filter_speedup_vs_one_shot_N25', 0):.1f}×", "≥ 10×",
+             (sf.get("filter_speedup_vs_one_shot") or 0) >= 10),
+        _row("budget guard per sample: in 1 s blocks / one-sample call",
+             f"{sf['guard_block_us_per_sample']:.3f} / {sf['guard_per_sample_call_us']:.2f} µs", "≤ 5 µs",
+             sf["guard_per_sample_call_us"] <= 5), "",
+        "## The 1 kHz live path (`bench_realtime.py`)", "",
+        f"{rt['ticks']} ticks of `TrainingSession.tick` on scenario I-1: input watchdog, both Kalman updates, "
+        "online skill, authority ramp, budget guard, fusion, the Pinocchio iiwa's IK step and the per-sample "
+        "log, with the collector frozen (`realtime_section`). Decisions (numpy copy of the DDPG actor + QP "
+        "filter) run in idle time after each window's last sample, as the server does.", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("per-sample tick p50 / p99 / p99.9", f"{rt['tick_p50_us']:.1f} / {rt['tick_p99_us']:.1f} / "
+             f"{rt['tick_p999_us']:.1f} µs", "p99 ≤ 100 µs", rt["tick_p99_us"] <= 100),
+        _row("per-sample tick max", f"{rt['tick_max_us']:.0f} µs", "≤ 1 ms", rt["tick_max_us"] <= 1000),
+        _row("deadline misses (> 1 ms)", f"{rt['deadline_misses']}"),
+        _row(f"decision tick ({rt['decisions']} decisions) p50 / p99 / max",
+             f"{rt['decision_p50_us']:.0f} / {rt['decision_p99_us']:.0f} / {rt['decision_max_us']:.0f} µs",
+             "p99 ≤ 300 µs", rt["decision_p99_us"] <= 300),
+        _row("window violations", f"{rt['violations']}"), "",
+        "Tick histogram (µs: ticks): " + ", ".join(
+            f"{rt['histogram_edges_us'][i]:.0f}–{rt['histogram_edges_us'][i + 1]:.0f}: {c}"
+            for i, c in enumerate(rt["histogram_counts"]) if c), "",
+        "## Engagement server on loopback (`bench_server.py`)", "",
+        f"`dualtrain serve` in its own process (iiwa slave, full safety stack, constant ω̂ = 1), a station "
+        f"replaying scenario I-1 at 1 kHz for {sv['seconds']:.0f} s per run; round trip = a sample's send to "
+        "its command's arrival at the station.", "",
+        "| figure | no injected loss | 5 % loss each way + 0.5 ms jitter | target |", "|---|---|---|---|",
+    ]
+    c, l5 = sv["clean"], sv["loss5"]
+    for name, key, fmt in (("round trip p50", "rtt_p50_ms", "{:.3f} ms"), ("round trip p99", "rtt_p99_ms", "{:.3f} ms"),
+                           ("round trip max", "rtt_max_ms", "{:.3f} ms"), ("samples dropped", "samples_dropped", "{}"),
+                           ("replies dropped", "replies_dropped", "{}"), ("lost commands", "lost_commands", "{}"),
+                           ("ticks held at the station", "held_ticks", "{}"),
+                           ("affected samples without their fallback", "unhandled_affected", "{}"),
+                           ("window violations (station's view)", "violations", "{}"),
+                           ("worst window RMSE / ε", "worst_rmse_over_limit", "{:.3f}"), ("mean ω", "mean_omega", "{:.3f}")):
+        target = {"rtt_p99_ms": "≤ 1 ms without loss", "lost_commands": "0 without loss", "violations": "0"}.get(key, "")
+        lines.append(f"| {name} | {fmt.format(c[key])} | {fmt.format(l5[key])} | {target} |")
+    for name, key in (("server: trainee fallbacks", "trainee_fallbacks"), ("server: expert holds", "expert_holds"),
+                      ("server: late / out of order", None)):
+        if key:
+            lines.append(f"| {name} | {c['server'][key]} | {l5['server'][key]} | |")
+        else:
+            lines.append(f"| {name} | {c['server']['late']} / {c['server']['out_of_order']} | "
+                         f"{l5['server']['late']} / {l5['server']['out_of_order']} | |")
+    lines += [
+        "", "With loss, every lost trainee sample gives ω = 0 at its tick and restarts the authority ramp "
+        "(the documented fallback), so at 5 % loss the trainee's authority stays near 0: safe, and visible in "
+        "the flags; a lossy network has to be fixed before a trainee can be given authority.", "",
+        "## Training (`bench_training.py`)", "",
+        f"Our DDPG and Stable-Baselines3's DDPG at Table I settings on the same environment (case {tr['case']}), "
+        f"{tr['measured_steps']} steps each, CPU.", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("environment step alone", f"{tr['env_step_us']:.0f} µs"),
+        _row("ours / SB3 steps per second", f"{tr['ours_steps_per_s']:.0f} / {tr['sb3_steps_per_s']:.0f}"),
+        _row("the paper's 40 000 steps: ours / SB3", f"{tr['ours_40k_s']:.0f} s / {tr['sb3_40k_s']:.0f} s"),
+        _row("speed-up vs SB3", f"{tr['train_speedup_vs_sb3']:.2f}×", "≥ 1.5×", tr["train_speedup_vs_sb3"] >= 1.5),
+        _row("final |ω − ω*|: ours / SB3", f"{tr['ours_final_abs_error']:.3f} / {tr['sb3_final_abs_error']:.3f}"),
+        _row("environment share of our training time", f"{tr['env_share_of_training'] * 100:.0f} %", "≤ 5 %",
+             tr["env_share_of_training"] <= 0.05),
+    ]
+    if "ours_bf16_steps_per_s" in tr:
+        lines.append(_row("ours with bf16 autocast", f"{tr['ours_bf16_steps_per_s']:.0f} steps/s"))
+    return "\n".join(lines) + "\n"
+
+
+def main() -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="fewer samples and repeats (under 3 minutes)")
+    parser.add_argument("--json", help="write the figures as JSON here")
+    parser.add_argument("--out", default=str(HERE.parent / "docs" / "benchmarks.md"), help="markdown to write")
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    results = {}
+    for name in BENCHES:
+        mod = import_module(name)
+        print(f"== {name}", flush=True)
+        t = time.perf_counter()
+        results[name] = mod.run(quick=args.quick)
+        mod.report(results[name])
+        print(f"   ({time.perf_counter() - t:.0f} s)", flush=True)
+    seconds = time.perf_counter() - t0
+    headline = {k: results[b][key] for k, (b, key) in KEYS.items()}
+    Path(args.out).write_text(markdown(results, args.quick, seconds))
+    print(f"wrote {args.out} ({seconds:.0f} s)")
+    if args.json:
+        Path(args.json).write_text(json.dumps({**headline, "quick": args.quick, "seconds": seconds,
+                                               "benchmarks": results}, indent=2, default=float))
+        print(f"wrote {args.json}")
+    for k, v in headline.items():
+        print(f"  {k}: {_f(v)}")
+    return headline
+
+
+if __name__ == "__main__":
+    main()
