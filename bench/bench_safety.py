@@ -70,7 +70,7 @@ def run(quick: bool = False) -> dict:
         r[f"filter_N{N}_p50_us"] = float(np.percentile(osqp_t, 50) * 1e6)
         r[f"filter_N{N}_p99_us"] = float(np.percentile(osqp_t, 99) * 1e6)
         if other:
-            one = time_filter(N, other, probs[: len(probs) // 2])
+            one = time_filter(N, other, probs[: len(probs) // 2], closed_form=False)  # a real one-shot QP call
             r[f"one_shot_{other}_N{N}_p50_us"] = float(np.percentile(one, 50) * 1e6)
             r[f"filter_speedup_vs_one_shot_N{N}"] = float(np.percentile(one, 50) / np.percentile(osqp_t, 50))
         if N == 1:  # the default N = 1 path is the closed form; the OSQP workspace on the same problems

@@ -37,7 +37,8 @@ def run(quick: bool = False) -> dict:
 
 
 def report(f: dict) -> None:
-    for name, title in (("clean", "no injected loss, jitter ≤ 0.2 ms"), ("loss5", "5 % loss each way, jitter ≤ 0.5 ms")):
+    titles = (("clean", "no injected loss, jitter ≤ 0.2 ms"), ("loss5", "5 % loss each way, jitter ≤ 0.5 ms"))
+    for name, title in titles:
         r = f[name]
         s = r["server"]
         print(f"{title}, {r['seconds']:.0f} s at 1 kHz (scenario {r['scenario']}):")

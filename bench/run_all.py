@@ -150,8 +150,10 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
                            ("ticks held at the station", "held_ticks", "{}"),
                            ("affected samples without their fallback", "unhandled_affected", "{}"),
                            ("window violations (station's view)", "violations", "{}"),
-                           ("worst window RMSE / ε", "worst_rmse_over_limit", "{:.3f}"), ("mean ω", "mean_omega", "{:.3f}")):
-        target = {"rtt_p99_ms": "≤ 1 ms without loss", "lost_commands": "0 without loss", "violations": "0"}.get(key, "")
+                           ("worst window RMSE / ε", "worst_rmse_over_limit", "{:.3f}"),
+                           ("mean ω", "mean_omega", "{:.3f}")):
+        target = {"rtt_p99_ms": "≤ 1 ms without loss", "lost_commands": "0 without loss",
+                  "violations": "0"}.get(key, "")
         lines.append(f"| {name} | {fmt.format(c[key])} | {fmt.format(l5[key])} | {target} |")
     for name, key in (("server: trainee fallbacks", "trainee_fallbacks"), ("server: expert holds", "expert_holds"),
                       ("server: late / out of order", None)):

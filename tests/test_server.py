@@ -26,7 +26,7 @@ def _feed(server, tr, ticks, drop=(), now0=0.0, dt=1e-3):
                 continue
             server.on_datagram(P.pack_sample(c, k, float(tr.t[k]), X[k]), addr, now)
         server.poll(now + 0.9 * dt)
-        for data, addr in server.take_replies():
+        for data, _ in server.take_replies():
             cmd = P.unpack_command(data)
             replies[(cmd.console, cmd.seq)] = cmd
     return replies
