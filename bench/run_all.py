@@ -173,8 +173,8 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         _row("environment step alone", f"{tr['env_step_us']:.0f} µs"),
         _row("ours / SB3 steps per second", f"{tr['ours_steps_per_s']:.0f} / {tr['sb3_steps_per_s']:.0f}"),
         _row("the paper's 40 000 steps: ours / SB3", f"{tr['ours_40k_s']:.0f} s / {tr['sb3_40k_s']:.0f} s"),
-        _row("speed-up vs SB3", f"{tr['train_speedup_vs_sb3']:.2f}×", "≥ 1.5×", tr["train_speedup_vs_sb3"] >= 1.5),
-        _row("final |ω − ω*|: ours / SB3", f"{tr['ours_final_abs_error']:.3f} / {tr['sb3_final_abs_error']:.3f}"),
+        _row("speed-up vs SB3", f"{tr['train_speedup_vs_sb3']:.3f}×", "≥ 1.5×", tr["train_speedup_vs_sb3"] >= 1.5),
+        _row("final \\|ω − ω*\\|: ours / SB3", f"{tr['ours_final_abs_error']:.3f} / {tr['sb3_final_abs_error']:.3f}"),
         _row("environment share of our training time", f"{tr['env_share_of_training'] * 100:.0f} %", "≤ 5 %",
              tr["env_share_of_training"] <= 0.05),
     ]
