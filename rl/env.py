@@ -84,6 +84,8 @@ class EnvConfig:
     """Distribution trainee: share of episodes against a desired trajectory (scenario III)."""
     seed: int | None = None
     """Default seed of the environment's random draws."""
+    skill_replay: bool = True
+    """Compute a replayed trainee's online skill once per recording instead of in every step (same values)."""
 
 
 @lru_cache(maxsize=8)
@@ -131,6 +133,7 @@ class EngagementEnv(gym.Env):
         self.omega_star = math.nan
         self._episode = 0
         self._recorded = None
+        self._trace_key = None
         if cfg.trainee not in ("stationary", "learning", "distribution"):
             self._recorded = load_session(cfg.trainee, rate_hz=1.0 / cfg.dt)
             if cfg.rmse_limit is None:
@@ -217,6 +220,7 @@ class EngagementEnv(gym.Env):
         super().reset(seed=seed)
         self._episode += 1
         self.session = self._build(self.np_random)
+        self._replay_skill(self.session)
         if options and "initial_omega" in options:
             self.session.reset(initial_omega=float(options["initial_omega"]))
         else:
@@ -224,6 +228,24 @@ class EngagementEnv(gym.Env):
         self._t = 0
         obs = self._obs()
         return obs, {"omega_star": self.omega_star, "rmse_limit": self.session.config.rmse_limit}
+
+    def _replay_skill(self, s: TrainingSession) -> None:
+        """Give the session the skill trace of its replayed consoles (computed once per recording).
+
+        The online skill depends on the consoles alone, not on ω, so for
+        replayed (non-learning) trainees it is computed once and the session
+        skips the two filter passes per window (``TrainingSession.use_skill_trace``).
+        """
+        XE, XT = getattr(s.expert, "x", None), getattr(s.trainee, "x", None)
+        if XE is None or XT is None or hasattr(s.trainee, "observe") or not self.config.skill_replay:
+            return
+        key = (id(XE), id(XT))
+        if self._trace_key is None or self._trace_key[0] != key:
+            if not (np.isfinite(XE).all() and np.isfinite(XT).all()):
+                return
+            trace = s.skill.trace(XE, XT, s.config.window_samples)
+            self._trace_key = (key, XE, XT, trace)  # the arrays are held, so their ids stay theirs
+        s.use_skill_trace(self._trace_key[3])
 
     def _obs(self) -> np.ndarray:
         o = self.session.observation()

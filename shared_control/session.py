@@ -270,6 +270,7 @@ class TrainingSession:
         self._xe, self._xt, self._xd, self._xr = (np.zeros(3) for _ in range(4))
         self._w1 = np.zeros(1)
         self._log = SampleLog(_LOG_WIDTHS)
+        self._trace = self._trace_set = None
         self.reset()
 
     # -- state ----------------------------------------------------------------------
@@ -290,6 +291,7 @@ class TrainingSession:
             self._kf_ref = KinematicKF(self.config.dt, 3, self.config.kinematics, steady=True)
         else:
             self._kf_ref = None
+        self._trace = self._trace_set
         self.sample = 0
         self.guarded = False
         self.stopped = False
@@ -305,6 +307,22 @@ class TrainingSession:
         self._last = {k: np.zeros((M, 3)) for k in ("expert", "trainee", "reference")}
         self._last_dd = np.zeros(M)
         self._log.clear()
+
+    def use_skill_trace(self, trace) -> None:
+        """Replay the online skill from a precomputed :class:`~shared_control.skill.SkillTrace` of the devices.
+
+        For replayed consoles (the same recordings every episode) the skill
+        does not depend on the authority, so a trace computed once
+        (``session.skill.trace(X_E, X_T, window_samples)``) replaces the two
+        filter passes of every whole-window block whose samples are all
+        usable.  The first block that is not such a window (a screened or
+        missing sample, a partial block) stops the replay for the rest of the
+        episode, and the filters run from there on.  None switches it off.
+        """
+        if trace is not None and trace.every != self.config.window_samples:
+            raise ValueError(f"the trace was made for windows of {trace.every} samples, the session's have "
+                             f"{self.config.window_samples}")
+        self._trace = self._trace_set = trace
 
     def prepare(self) -> None:
         """Build what the layers would otherwise build lazily (solver workspaces), before a live run starts."""
@@ -348,7 +366,6 @@ class TrainingSession:
         return self._win is None and not self.stopped
 
     def _decide(self, action: float | None) -> None:
-        cfg = self.config
         obs = self.observation()
         if action is None:
             if self.policy is None:
@@ -356,6 +373,17 @@ class TrainingSession:
             action = float(self.policy(obs))
         proposed = self.authority.set_action(action)
         omega, info = proposed, {"intervened": False, "fallback": False}
+        if self.safety:
+            omega = self._bound(omega, info)
+        self.authority.set_target(omega)
+        self._win = {"index": len(self.windows), "obs": obs, "action": float(action), "proposed": proposed,
+                     "target": float(omega), "info": info, "omega_sum": 0.0, "guard": 0, "faults": 0}
+        self._sumsq = 0.0
+        self._in_window = 0
+
+    def _bound(self, omega: float, info: dict) -> float:
+        """The safety layers' decisions on the proposal, in order."""
+        cfg = self.config
         ctx = DecisionContext(
             dt=cfg.dt, window_samples=cfg.window_samples, rmse_limit=cfg.rmse_limit,
             max_authority=cfg.max_authority, rate_limit=cfg.rate_limit,
@@ -369,11 +397,7 @@ class TrainingSession:
             info["intervened"] |= bool(rec.get("intervened", False))
             info["fallback"] |= bool(rec.get("fallback", False))
             info.update({k: v for k, v in rec.items() if k not in ("intervened", "fallback")})
-        self.authority.set_target(omega)
-        self._win = {"index": len(self.windows), "obs": obs, "action": float(action), "proposed": proposed,
-                     "target": float(omega), "info": info, "omega_sum": 0.0, "guard": 0, "faults": 0}
-        self._sumsq = 0.0
-        self._in_window = 0
+        return omega
 
     def _close_window(self) -> WindowResult:
         cfg = self.config
@@ -439,13 +463,20 @@ class TrainingSession:
             m = k
             t_e, XE, t_t, XT, ok_t = t_e[:m], XE[:m], t_t[:m], XT[:m], ok_t[:m]
         XD = XD[:m] if self.desired is not None else None
-        XT_use = np.where(ok_t[:, None], XT, XE)
-        phi = self.skill.update_block(XE, np.where(ok_t[:, None], XT, np.nan))
+        all_t = bool(ok_t.all())
+        XT_use = XT if all_t else np.where(ok_t[:, None], XT, XE)
+        trace = self._trace_window(m, all_t)
+        if trace is not None:  # a replayed window: the skill is the trace's
+            k = self.sample // M
+            phi = trace.phi[self.sample : self.sample + m]
+            self.skill.restore(trace, k)
+        else:
+            phi = self.skill.update_block(XE, np.where(ok_t[:, None], XT, np.nan))
         if self._kf_ref is not None:
             self._kf_ref.filter_block(XD)
         X_ref = XE if cfg.reference == "expert" else XD
         omega = self.authority.ramp(m, cfg.dt)
-        if not ok_t.all():
+        if not all_t:
             omega = np.where(ok_t, omega, 0.0)
             last_bad = int(np.flatnonzero(~ok_t)[-1])
             # after a bad trainee sample the ramp restarts from 0 at the rate limit
@@ -462,7 +493,8 @@ class TrainingSession:
                 guarded = layer.guard(guarded, ctx)
             self._win["guard"] += int(np.count_nonzero(guarded < omega - 1e-15))
         self.authority.omega = float(guarded[-1])
-        XR = XE + guarded[:, None] * (XT_use - XE)  # Eq. (1): (1 − ω) X_E + ω X_T
+        D = XT_use - XE
+        XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
         Xout = self.slave.track_block(XR)
         for dev in (self.expert, self.trainee):
             observe = getattr(dev, "observe", None)
@@ -474,11 +506,11 @@ class TrainingSession:
         self._win["omega_sum"] += float(guarded.sum())
         self._phi = float(phi[-1])
         i0 = self._in_window
-        self._last["expert"][i0 : i0 + m] = XE
-        self._last["trainee"][i0 : i0 + m] = XT_use
-        self._last["reference"][i0 : i0 + m] = X_ref
-        D = XT_use - XE
-        self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
+        if self.safety:  # what the layers' next decision looks back on
+            self._last["expert"][i0 : i0 + m] = XE
+            self._last["trainee"][i0 : i0 + m] = XT_use
+            self._last["reference"][i0 : i0 + m] = X_ref
+            self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
         if self.record:
             self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
                               "output": Xout, "omega": guarded, "phi": phi, "error": np.sqrt(sq)})
@@ -487,6 +519,18 @@ class TrainingSession:
         if self._in_window >= M or self.stopped:
             self._close_window()
         return m
+
+    def _trace_window(self, m: int, usable: bool):
+        """The skill trace, if this block is a whole window it covers with every sample usable."""
+        trace = self._trace
+        if trace is None:
+            return None
+        M = self.config.window_samples
+        k = self.sample // M
+        if usable and m == M and self._in_window == 0 and self.sample % M == 0 and k < trace.sums.shape[0]:
+            return trace
+        self._trace = None  # from here on the filters run
+        return None
 
     def _process_one(self, action: float | None) -> int:
         """:meth:`process` for one sample: read each device once, then :meth:`tick`."""
@@ -530,6 +574,7 @@ class TrainingSession:
         if self.stopped:
             return None
         cfg = self.config
+        self._trace = None  # the per-sample path always runs the filters
         if self._win is None:
             self._decide(action)
         xe, xt = self._xe, self._xt

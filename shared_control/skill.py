@@ -22,6 +22,7 @@ __all__ = [
     "cumulative_jerk",
     "assess_skill",
     "OnlineSkillAssessor",
+    "SkillTrace",
 ]
 
 
@@ -161,6 +162,26 @@ def assess_skill(
     return _assessment(path_length(ke), path_length(kt), cumulative_jerk(ke), cumulative_jerk(kt))
 
 
+@dataclass(frozen=True)
+class SkillTrace:
+    """The online skill of a whole replayed recording, computed once (:meth:`OnlineSkillAssessor.trace`).
+
+    What a session needs to skip the skill filters on a window it replays: Φ_Δ
+    after every sample, and the assessor's state at every window's end.
+    """
+
+    phi: np.ndarray
+    """Φ_Δ after each sample, (N,)."""
+    every: int
+    """Samples per window."""
+    x_expert: np.ndarray
+    """The expert filter's scaled state after each window, (K, 4, D)."""
+    x_trainee: np.ndarray
+    """The trainee filter's scaled state after each window, (K, 4, D)."""
+    sums: np.ndarray
+    """ϱ_E, ϱ_T, ν_E, ν_T after each window, (K, 4)."""
+
+
 class OnlineSkillAssessor:
     """Φ(t) sample by sample, as the paper's real-time assessment needs.
 
@@ -242,6 +263,38 @@ class OnlineSkillAssessor:
         nt = self.nu_t + np.cumsum(_norms(st.jerk)) * dt
         self.rho_e, self.rho_t, self.nu_e, self.nu_t = float(re[-1]), float(rt[-1]), float(ne[-1]), float(nt[-1])
         return _similarity_array(re, rt) * _similarity_array(ne, nt)
+
+    def trace(self, X_expert: np.ndarray, X_trainee: np.ndarray, every: int) -> SkillTrace:
+        """Φ_Δ over a whole recording from a fresh start, with the state after every ``every`` samples.
+
+        Equal to :meth:`update_block` on the recording, in blocks of any size
+        (to rounding); this assessor's own state is left untouched.  The
+        recordings must be finite (a session only uses a trace on windows
+        whose samples are all usable).
+        """
+        XE, XT = np.asarray(X_expert, float), np.asarray(X_trainee, float)
+        if XE.shape != XT.shape or XE.ndim != 2:
+            raise ValueError(f"expert and trainee must share one shape (N, D), got {XE.shape} and {XT.shape}")
+        if not (np.isfinite(XE).all() and np.isfinite(XT).all()):
+            raise ValueError("a skill trace needs finite recordings")
+        fresh = OnlineSkillAssessor(self.dt, XE.shape[1], self._kf_e.config)
+        se, st = filter_blocks([fresh._kf_e, fresh._kf_t], [XE, XT])
+        dt = self.dt
+        sums = np.stack([np.cumsum(_norms(se.vel)), np.cumsum(_norms(st.vel)),  # Eq. (3a), running
+                         np.cumsum(_norms(se.jerk)), np.cumsum(_norms(st.jerk))], axis=1) * dt  # Eq. (4a)
+        phi = _similarity_array(sums[:, 0], sums[:, 1]) * _similarity_array(sums[:, 2], sums[:, 3])
+        ends = np.arange(every - 1, XE.shape[0], every)
+        scale = self._kf_e.model.scale[None, :, None]
+        xe = np.stack([se.pos[ends], se.vel[ends], se.acc[ends], se.jerk[ends]], axis=1) * scale
+        xt = np.stack([st.pos[ends], st.vel[ends], st.acc[ends], st.jerk[ends]], axis=1) * scale
+        return SkillTrace(phi=phi, every=int(every), x_expert=xe, x_trainee=xt, sums=sums[ends])
+
+    def restore(self, trace: SkillTrace, k: int) -> None:
+        """Take the state a trace recorded after its window ``k`` (0-based)."""
+        for kf, x in ((self._kf_e, trace.x_expert[k]), (self._kf_t, trace.x_trainee[k])):
+            kf._x = x.copy()
+            kf._initialized = True
+        self.rho_e, self.rho_t, self.nu_e, self.nu_t = trace.sums[k].tolist()
 
     def expert_state(self):
         """The expert console's current causal estimate (pos, vel, acc, jerk)."""

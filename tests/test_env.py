@@ -85,3 +85,22 @@ def test_stable_baselines3_ddpg_trains_on_it_unchanged():
     model.learn(total_timesteps=60)
     a, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(a)
+
+
+@pytest.mark.parametrize("trainee,scenario,safety", [("stationary", "II-2", False), ("stationary", "III-2", True),
+                                                     ("distribution", "I-1", False)])
+def test_replaying_the_skill_trace_changes_nothing(trainee, scenario, safety):
+    runs = []
+    for replay in (True, False):
+        env = EngagementEnv(scenario=scenario, trainee=trainee, safety=safety, skill_replay=replay,
+                            episode_windows=12, seed=3)
+        out = []
+        for _ep in range(2):
+            obs, _ = env.reset()
+            for k in range(12):
+                obs, r, term, trunc, info = env.step(np.array([0.3 + 0.05 * k], np.float32))
+                out.append(np.r_[obs, r, info["deviation"], info["skill"]])
+        runs.append(np.array(out))
+        if replay and trainee == "stationary":
+            assert env.session._trace is not None  # the replay stayed on the whole episode
+    assert np.allclose(runs[0], runs[1], rtol=1e-9, atol=1e-12)
