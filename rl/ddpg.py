@@ -130,10 +130,14 @@ class NumpyActor:
     actor to float32 rounding.
     """
 
-    def __init__(self, actor: Actor) -> None:
+    def __init__(self, actor: Actor, share: bool = False) -> None:
         linears = [m for m in actor.net if isinstance(m, nn.Linear)]
-        self.weights = [m.weight.detach().cpu().float().numpy().copy() for m in linears]
-        self.biases = [m.bias.detach().cpu().float().numpy().copy() for m in linears]
+        if share:  # views of the (CPU, float32) parameters: always the actor's current weights
+            self.weights = [m.weight.detach().numpy() for m in linears]
+            self.biases = [m.bias.detach().numpy() for m in linears]
+        else:
+            self.weights = [m.weight.detach().cpu().float().numpy().copy() for m in linears]
+            self.biases = [m.bias.detach().cpu().float().numpy().copy() for m in linears]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ(s) for one observation (obs_dim,), shape (act_dim,)."""
@@ -252,13 +256,22 @@ class DDPG:
         self._ta = list(self.actor_target.parameters())
         self._tc = list(self.critic_target.parameters())
         self.metadata: dict[str, str] = {}
+        self._views = NumpyActor(self.actor, share=True) if self.device.type == "cpu" else None
 
     # -- acting ---------------------------------------------------------------------
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
-        """μ(s) (+ OU noise when exploring), clipped to [0, 1]."""
-        with torch.no_grad():
-            s = torch.as_tensor(np.asarray(obs, np.float32).reshape(1, -1), device=self.device)
-            a = self.actor(s).cpu().numpy()[0]
+        """μ(s) (+ OU noise when exploring), clipped to [0, 1].
+
+        On the CPU one observation goes through numpy views of the actor's own
+        weights (the optimiser updates them in place), a tenth of torch's
+        per-call cost; elsewhere through torch.
+        """
+        if self._views is not None:
+            a = self._views.act(obs)
+        else:
+            with torch.no_grad():
+                s = torch.as_tensor(np.asarray(obs, np.float32).reshape(1, -1), device=self.device)
+                a = self.actor(s).cpu().numpy()[0]
         if explore:
             a = a + self.noise()
         return np.clip(a, 0.0, 1.0)

@@ -203,6 +203,13 @@ class _Identity:
         return x
 
 
+def _usable(X: np.ndarray) -> np.ndarray:
+    """Rows of X that are finite, (n,) bool; one sum decides for a clean block (NaN and inf propagate)."""
+    if math.isfinite(float(X.sum())):
+        return np.ones(X.shape[0], dtype=bool)
+    return np.isfinite(X).all(axis=1)
+
+
 class _BlockAsOne:
     """Calls a layer's block methods with one-row arrays, for layers without the scalar fast paths."""
 
@@ -446,8 +453,8 @@ class TrainingSession:
         if self._win is None:
             self._decide(action)
         t_e, XE, t_t, XT = t_e[:m], XE[:m], t_t[:m], XT[:m]
-        ok_e = np.isfinite(XE).all(axis=1)
-        ok_t = np.isfinite(XT).all(axis=1)
+        ok_e = _usable(XE)
+        ok_t = _usable(XT)
         for layer in self.safety:
             se, st, events = layer.screen(t_e, XE, t_t, XT)
             ok_e &= se
