@@ -333,9 +333,10 @@ def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, n
     """Forecast both consoles (and the reference) over ``horizon`` windows.
 
     The deviation D = X_T − X_E starts from the Kalman estimate of its current
-    value and rate, extrapolated linearly for ``trend_time`` seconds; beyond
-    that the last window's deviation pattern is assumed to repeat, scaled to
-    never fall below what the last window showed.  The reference offset
+    value and rate, extrapolated linearly for ``trend_time`` seconds, where it
+    is taken whenever it is larger than the last window's deviation at the
+    same point; beyond ``trend_time`` the last window's deviation pattern is
+    assumed to repeat (a stationary trainee's best predictor).  The reference offset
     E = X_E − X_ref (desired reference) repeats the last window's.  Positions
     are relative (only differences matter to the filter).
     """
@@ -346,8 +347,9 @@ def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, n
     trend = d0 + dv * np.minimum(tau, trend_time)
     last_D = ctx.last_trainee - ctx.last_expert
     last_E = ctx.last_expert - ctx.last_reference
-    # per sample, the larger of the extrapolated trend and the last window's pattern
-    use_trend = np.einsum("ij,ij->i", trend, trend) > np.einsum("ij,ij->i", last_D, last_D)
+    # per sample, the larger of the extrapolated trend (within trend_time) and the last window's pattern
+    use_trend = (np.einsum("ij,ij->i", trend, trend) > np.einsum("ij,ij->i", last_D, last_D)) & (
+        tau[:, 0] <= trend_time + 1e-12)
     D = np.where(use_trend[:, None], trend, last_D)
     D = np.tile(D, (horizon, 1))
     E = np.tile(last_E, (horizon, 1))
@@ -364,13 +366,15 @@ def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25) ->
 
     .. math:: \\lVert d \\rVert^2 = \\lVert d_0 \\rVert^2 + 2 (d_0 \\cdot d_v) s + \\lVert d_v \\rVert^2 s^2,
 
-    and each sample takes the trend or the last window's deviation, whichever is larger.
+    and each sample within ``trend_time`` takes the trend or the last window's deviation, whichever is
+    larger; later samples take the last window's.
     """
     M = ctx.window_samples
     s = _trend_ramp(M, float(ctx.dt), float(trend_time))
     d0 = ctx.trainee_state.pos - ctx.expert_state.pos
     dv = ctx.trainee_state.vel - ctx.expert_state.vel
     trend2 = float(d0 @ d0) + (2.0 * float(d0 @ dv) + float(dv @ dv) * s) * s
+    trend2[_trend_samples(M, float(ctx.dt), float(trend_time)) :] = 0.0  # beyond trend_time: the last window's
     last2 = getattr(ctx, "last_deviation_sq", None)  # kept by the session loop as it runs
     if last2 is None:
         last_D = ctx.last_trainee - ctx.last_expert
@@ -392,3 +396,8 @@ def _trend_ramp(M: int, dt: float, trend_time: float) -> np.ndarray:
     s = np.minimum(np.arange(1, M + 1) * dt, trend_time)
     s.flags.writeable = False
     return s
+
+
+def _trend_samples(M: int, dt: float, trend_time: float) -> int:
+    """How many of the window's samples lie within ``trend_time`` (τ = dt … M·dt)."""
+    return int(np.count_nonzero(np.arange(1, M + 1) * dt <= trend_time + 1e-12))
