@@ -136,8 +136,13 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _env_from_args(args: argparse.Namespace, safety: bool):
     from rl.env import EngagementEnv
 
-    return EngagementEnv(scenario=args.scenario, trainee=args.trainee, slave=args.slave, safety=safety,
-                         rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0)
+    kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave, safety=safety,
+              rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0)
+    if args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
+        from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_PENALTY
+
+        kw.update(violation_penalty=GENERALIST_VIOLATION_PENALTY, reward_length_unit=GENERALIST_LENGTH_UNIT)
+    return EngagementEnv(**kw)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:

@@ -31,7 +31,8 @@ from .figures import plot_deviation, plot_regulation, plot_training
 from .optimum import optimal_engagement
 from .training import regulate, train
 
-__all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "episodes_for"]
+__all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT", "generalist_env",
+           "episodes_for"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
@@ -39,11 +40,25 @@ rewards scaled by 0.1 for learning (Q stays O(10) at γ = 0.99; measured: II-2 c
 instead of ~100)."""
 
 
-GENERALIST_VIOLATION_PENALTY = 5.0
+GENERALIST_VIOLATION_PENALTY = 2.0
 """The generalist's training penalty per unit of excess over ε (the per-case default is 20). Across a
-distribution of trainees a stiff penalty makes the agent keep a wide margin (measured, seed 0, 300
-episodes: worst |ω − ω*| over the seven cases 0.19 at 20, 0.077 at 5); deployment is behind the safety
-layers either way."""
+distribution of trainees a stiff penalty makes the agent keep a wide margin below ω* (measured, seed 0,
+300 episodes, worst |ω − ω*| over the seven cases: 0.19 at 20, 0.077 at 5; with Δ in dm, 0.037 at 3 and
+0.032 at 2, while 1 overshoots ω* by up to 0.18); deployment is behind the safety layers either way."""
+
+GENERALIST_LENGTH_UNIT = 0.1
+"""Length unit of Δ in the generalist's training reward (m): dm instead of the paper's cm. Across the
+paper's thresholds (0.15–0.5 cm) the cm term flattens the reward's slope 1 − Δ/ω per unit of ω to as
+little as 0.1 near ω* (ε = 0.5 cm), too little for one network to locate the optimum in every case; in dm
+the slope is ≥ 0.9 everywhere and the optimum, the largest safe ω, is the same ω*. Measured with the
+penalty above: worst |ω − ω*| 0.032 (dm) against 0.061 (cm)."""
+
+
+def generalist_env(**kwargs) -> EngagementEnv:
+    """The environment the generalist trains on: a distribution of trainees, its reward settings, no safety layers."""
+    opts = {"trainee": "distribution", "safety": False, "violation_penalty": GENERALIST_VIOLATION_PENALTY,
+            "reward_length_unit": GENERALIST_LENGTH_UNIT, **kwargs}
+    return EngagementEnv(**opts)
 
 
 def episodes_for(per_case: bool, quick: bool) -> int:
@@ -93,7 +108,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
             plot_training(out / "figures" / f"training_{case}.png", res.episodes,
                           f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
     else:
-        env = EngagementEnv(trainee="distribution", safety=False, violation_penalty=GENERALIST_VIOLATION_PENALTY)
+        env = generalist_env()
         res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / "training_generalist.csv",
                     progress=progress, desc="training generalist")
         res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes)},
