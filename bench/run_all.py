@@ -101,8 +101,10 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         _row("linear slave model vs Pinocchio slave, worst per-window relative Δ difference",
              f"{sc['linear_slave_worst_rel_delta_diff'] * 100:.3f} %", "≤ 10 %",
              sc["linear_slave_worst_rel_delta_diff"] <= 0.1),
-        _row("one 1 s window of the session core, block mode", f"{sc['session_window_block_ms']:.2f} ms", "≤ 0.3 ms",
-             sc["session_window_block_ms"] <= 0.3), "",
+        _row("one 1 s window of the session core, block mode, skill filters run",
+             f"{sc['session_window_block_ms']:.2f} ms", "≤ 0.3 ms", sc["session_window_block_ms"] <= 0.3),
+        _row("the same window in training (a replayed trainee's skill trace, no safety layers)",
+             f"{tr['env_step_us'] / 1e3:.3f} ms", "≤ 0.3 ms", tr["env_step_us"] <= 300), "",
         "## Safety (`bench_safety.py`)", "",
         f"One-shot peer: qpsolvers with `{sf['one_shot_solver']}` on the same QPs (proposals that need the solver).",
         "For N = 1 the QP is one-dimensional and its exact solution is the clip to the feasible interval "
