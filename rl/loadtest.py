@@ -102,11 +102,11 @@ def run_loadtest(scenario: str = "I-1", seconds: float = 5.0, loss: float = 0.0,
         try:
             addr = _listening(proc, timeout=60.0)
             station = _station(addr, tr, ticks, sc.dt, loss, jitter_ms * 1e-3, seed)
-            proc.wait(timeout=15.0)
+            proc.communicate(timeout=15.0)
         finally:
             if proc.poll() is None:
                 proc.kill()
-                proc.wait()
+            proc.communicate()  # drains and closes the pipes
         path = Path(tmp) / "server.json"
         server = json.loads(path.read_text()) if path.exists() else {}
     return _evaluate(sc, tr, ticks, loss, jitter_ms, station, server)

@@ -123,6 +123,7 @@ def test_the_server_answers_over_loopback_udp():
         got.append(P.unpack_command(sock.recv(128)))
         got.append(P.unpack_command(sock.recv(128)))
     th.join(5)
+    sock.close()
     assert sorted(c.seq for c in got) == sorted(list(range(20)) * 2)
     assert server.stats.peer_mismatch == 0 and server.stats.ticks == 20
 
