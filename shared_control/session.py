@@ -205,7 +205,9 @@ class _Identity:
 
 def _usable(X: np.ndarray) -> np.ndarray:
     """Rows of X that are finite, (n,) bool; one sum decides for a clean block (NaN and inf propagate)."""
-    if math.isfinite(float(X.sum())):
+    with np.errstate(invalid="ignore", over="ignore"):  # inf − inf is NaN: not finite either way
+        total = float(X.sum())
+    if math.isfinite(total):
         return np.ones(X.shape[0], dtype=bool)
     return np.isfinite(X).all(axis=1)
 
