@@ -63,7 +63,7 @@ STATUS_END = 1 << 1
 """Sample status: the station ends the session; the server stops after this tick."""
 
 FLAG_TRAINEE_FALLBACK = 1 << 0
-"""The trainee's sample was missing, late or unusable: ω = 0 at this tick (the expert alone)."""
+"""ω = 0 at this tick (the expert alone): the trainee's sample was missing, late or unusable, or the expert's."""
 FLAG_EXPERT_HOLD = 1 << 1
 """The expert's sample was missing: the last expert position is held and ω = 0 at this tick."""
 FLAG_STOPPED = 1 << 2
