@@ -5,8 +5,8 @@ on blocks of samples: a whole decision window at once in simulation, one
 sample at a time live; both are the same code, and a window processed as one
 block equals the same window fed sample by sample (tested to 1e-9).
 
-The loop depends only on the small protocols defined here, so ``safety`` and
-``rl`` plug into it without this package importing them:
+The loop depends only on the small protocols of :mod:`shared_control.contracts`,
+so ``safety`` and ``rl`` plug into it without this package importing them:
 
 * :class:`OperatorDevice` yields console samples (a NaN row is a missing sample);
 * :class:`AuthorityPolicy` maps the observation (Φ_Δ, ω, Δ/ε) to an action ω̂ ∈ [0, 1];
@@ -21,15 +21,22 @@ command and stops the session with a reason.  A NaN never reaches the slave.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from estimation import KinematicsConfig, KinematicState
-
+from .contracts import (
+    AuthorityPolicy,
+    BlockContext,
+    DecisionContext,
+    OperatorDevice,
+    SafetyLayer,
+    SessionConfig,
+    Slave,
+    WindowResult,
+)
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
 from .fusion import Authority, AuthorityConfig
+from .persample import PerSamplePath, _BlockAsOne
 from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
 
@@ -48,148 +55,6 @@ __all__ = [
     "LiveConsole",
     "ConstantPolicy",
 ]
-
-
-@runtime_checkable
-class OperatorDevice(Protocol):
-    """A console, real or synthetic: :meth:`read` returns the next ``n`` samples."""
-
-    def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(t, x)``: time stamps (n,) in seconds and positions (n, 3) in metres; NaN rows are missing."""
-
-    def reset(self) -> None:
-        """Rewind to the start."""
-
-
-class AuthorityPolicy(Protocol):
-    """Maps the observation ``[Φ_Δ, ω, Δ/ε]`` to the action ω̂ ∈ [0, 1]."""
-
-    def __call__(self, observation: np.ndarray) -> float: ...
-
-
-@dataclass(frozen=True)
-class DecisionContext:
-    """What a safety layer may use to bound ω at a decision (the start of a window)."""
-
-    dt: float
-    window_samples: int
-    rmse_limit: float
-    max_authority: float
-    rate_limit: float
-    expert_state: KinematicState
-    trainee_state: KinematicState
-    reference_state: KinematicState | None
-    last_expert: np.ndarray
-    last_trainee: np.ndarray
-    last_reference: np.ndarray
-    reference: str
-    last_deviation_sq: np.ndarray | None = None
-    """‖X_T − X_E‖² per sample of the last window (M,), kept by the loop as it runs (saves a pass at decisions)."""
-
-
-@dataclass(frozen=True)
-class BlockContext:
-    """What a safety layer sees of a block of samples before they are fused."""
-
-    t: np.ndarray
-    expert: np.ndarray
-    trainee: np.ndarray
-    reference: np.ndarray
-    sample_in_window: int
-    window_samples: int
-    rmse_limit: float
-
-
-class SafetyLayer(Protocol):
-    """A safety hook. All three methods are called by the loop; return inputs unchanged to abstain."""
-
-    def reset(self) -> None: ...
-
-    def screen(self, t_expert: np.ndarray, x_expert: np.ndarray, t_trainee: np.ndarray, x_trainee: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """Masks of usable expert and trainee samples (n,) and event strings."""
-
-    def decide(self, proposed: float, previous: float, ctx: DecisionContext) -> tuple[float, dict]:
-        """The bounded authority for the next window and a record of what was done."""
-
-    def guard(self, omega: np.ndarray, ctx: BlockContext) -> np.ndarray:
-        """Per-sample authority (n,), never above ``omega``."""
-
-    # Optional scalar fast paths for the 1 kHz live path (:meth:`TrainingSession.tick`); a layer without
-    # them is called through ``screen``/``guard`` with one-row arrays, with the same result:
-    #   screen_one(t_e: float, x_e: (3,), t_t: float, x_t: (3,)) -> (ok_e: bool, ok_t: bool, events)
-    #   guard_one(omega: float, expert, trainee, reference: (3,), sample_in_window, window_samples,
-    #             rmse_limit) -> float
-
-
-class Slave(Protocol):
-    """The slave robot (or a model of it): fused command block (n, 3) → actual output (n, 3)."""
-
-    def reset(self) -> None: ...
-
-    def track_block(self, X: np.ndarray) -> np.ndarray: ...
-
-    # optional: track_one(x: (3,)) -> (3,), the same for one sample (the live path)
-
-
-@dataclass(frozen=True)
-class SessionConfig:
-    """The session loop's settings."""
-
-    rmse_limit: float
-    """ε, the expert's RMSE threshold on Δ (m)."""
-    dt: float = 1e-3
-    """Sample interval (s)."""
-    window: float = 1.0
-    """Decision window (s); one agent decision per window."""
-    max_authority: float = 1.0
-    """ζ, the instructor's cap (Eq. 6)."""
-    rate_limit: float = 1.0
-    """Largest increase of ω per second (1/s)."""
-    reference: str = "expert"
-    """"expert" (X_E is the reference) or "desired" (a desired-trajectory device is)."""
-    initial_omega: float = 0.0
-    """Authority at the start (clipped to [0, ζ])."""
-    kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
-    """Tuning of the online Kalman filters."""
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
-            raise ValueError(f"SessionConfig.rmse_limit must be a finite number > 0 (m), got {self.rmse_limit!r}")
-        if not (self.dt > 0 and self.window >= self.dt):
-            raise ValueError("SessionConfig needs dt > 0 and window >= dt (s)")
-        if self.reference not in ("expert", "desired"):
-            raise ValueError(f"SessionConfig.reference must be 'expert' or 'desired', got {self.reference!r}")
-        AuthorityConfig(self.max_authority, self.rate_limit)  # validates both
-
-    @property
-    def window_samples(self) -> int:
-        """Samples per decision window."""
-        return int(round(self.window / self.dt))
-
-
-@dataclass(frozen=True)
-class WindowResult:
-    """One decision window: what was decided and what happened."""
-
-    index: int
-    observation: np.ndarray
-    action: float
-    proposed: float
-    omega_target: float
-    omega_mean: float
-    omega_last: float
-    delta: float
-    cost: float
-    violation: bool
-    skill: float
-    intervened: bool
-    fallback: bool
-    guard_samples: int
-    trainee_faults: int
-    samples: int
-    stopped: bool
-    filter_info: dict
 
 
 class _Identity:
@@ -212,27 +77,11 @@ def _usable(X: np.ndarray) -> np.ndarray:
     return np.isfinite(X).all(axis=1)
 
 
-class _BlockAsOne:
-    """Calls a layer's block methods with one-row arrays, for layers without the scalar fast paths."""
-
-    def __init__(self, layer) -> None:
-        self.layer = layer
-
-    def screen_one(self, t_e, x_e, t_t, x_t):
-        se, st, ev = self.layer.screen(np.array([t_e]), x_e[None], np.array([t_t]), x_t[None])
-        return bool(se[0]), bool(st[0]), list(ev)
-
-    def guard_one(self, omega, expert, trainee, reference, sample_in_window, window_samples, rmse_limit):
-        ctx = BlockContext(t=np.zeros(1), expert=expert[None], trainee=trainee[None], reference=reference[None],
-                           sample_in_window=sample_in_window, window_samples=window_samples, rmse_limit=rmse_limit)
-        return float(self.layer.guard(np.array([omega]), ctx)[0])
-
-
 _LOG_WIDTHS = {"t": 0, "expert": 3, "trainee": 3, "reference": 3, "fused": 3, "output": 3, "omega": 0, "phi": 0,
                "error": 0}
 
 
-class TrainingSession:
+class TrainingSession(PerSamplePath):
     """The one session core.
 
     Parameters
@@ -540,127 +389,6 @@ class TrainingSession:
             return trace
         self._trace = None  # from here on the filters run
         return None
-
-    def _process_one(self, action: float | None) -> int:
-        """:meth:`process` for one sample: read each device once, then :meth:`tick`."""
-        t_e, XE = self.expert.read(1)
-        t_t, XT = self.trainee.read(1)
-        XD = self.desired.read(1)[1] if self.desired is not None else None
-        if XE.shape[0] == 0 or XT.shape[0] == 0 or (XD is not None and XD.shape[0] == 0):
-            self._stop("a console has no more samples")
-            if self._win is not None and self._in_window:
-                self._close_window()
-            return 0
-        done = self.tick(t_e[0], XE[0], t_t[0], XT[0], None if XD is None else XD[0], action)
-        return 0 if done is None else 1
-
-    def tick(self, t_expert: float, x_expert, t_trainee: float, x_trainee, x_desired=None,
-             action: float | None = None) -> np.ndarray | None:
-        """One sample of each console, pushed in: the 1 kHz live path of the loop.
-
-        Does what :meth:`process` does for a one-sample block (decision at a
-        window's start, screening, both Kalman updates and the skill, ω's ramp,
-        the guards, fusion Eq. (1), the slave, the deviation, the log) in
-        scalar arithmetic on preallocated buffers.
-
-        Parameters
-        ----------
-        t_expert, t_trainee : float
-            The samples' time stamps (s).
-        x_expert, x_trainee : array_like (3,)
-            Console positions (m); a non-finite trainee sample is unusable (ω = 0).
-        x_desired : array_like (3,), optional
-            The desired trajectory's sample (``reference == "desired"``).
-        action : float, optional
-            ω̂ for a decision taken at this sample (else the policy is asked).
-
-        Returns
-        -------
-        ndarray (3,) or None
-            The fused command X_R sent to the slave, or None when the session
-            has stopped (an unusable expert sample stops it, holding the last command).
-        """
-        if self.stopped:
-            return None
-        cfg = self.config
-        self._trace = None  # the per-sample path always runs the filters
-        if self._win is None:
-            self._decide(action)
-        xe, xt = self._xe, self._xt
-        xe[:] = x_expert
-        xt[:] = x_trainee
-        a, b, c = xe.tolist()
-        ok_e = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
-        a, b, c = xt.tolist()
-        ok_t = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
-        for layer in self._one_layers:
-            se, st, events = layer.screen_one(t_expert, xe, t_trainee, xt)
-            ok_e = ok_e and se
-            ok_t = ok_t and st
-            if events:
-                self.events.extend((self.sample, e) for e in events)
-        if not ok_e:  # hold the last safe command and stop cleanly
-            self._stop(f"expert console sample {self.sample} is unusable; holding the last command")
-            if self._in_window:
-                self._close_window()
-            return None
-        phi = self.skill.update_one(xe, xt if ok_t else None)
-        xt_use = xt if ok_t else xe
-        x_ref = xe
-        if self._kf_ref is not None:
-            xd = self._xd
-            xd[:] = x_desired
-            self._kf_ref.update_inplace(xd)
-            x_ref = xd
-        w = self.authority.step(cfg.dt)
-        if not ok_t:  # the ramp restarts from 0 after a bad trainee sample
-            w = 0.0
-            self._win["faults"] += 1
-            self.events.append((self.sample, "trainee sample unusable: omega = 0"))
-        g = w
-        for layer in self._one_layers:
-            g = layer.guard_one(g, xe, xt_use, x_ref, self._in_window, cfg.window_samples, cfg.rmse_limit)
-        self.guarded = g < w - 1e-15
-        if self.guarded:
-            self._win["guard"] += 1
-        self.authority.omega = g
-        xr = self._xr
-        np.subtract(xt_use, xe, out=xr)
-        d0, d1, d2 = xr.tolist()
-        xr *= g
-        xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
-        xout = self._track_one(xr)
-        if self._observers:
-            self._w1[0] = g
-            for observe in self._observers:
-                observe(self._w1)
-        e0, e1, e2 = (xout - x_ref).tolist()
-        sq = e0 * e0 + e1 * e1 + e2 * e2
-        self._sumsq += sq
-        self._win["omega_sum"] += g
-        self._phi = phi
-        i0 = self._in_window
-        self._last["expert"][i0] = xe
-        self._last["trainee"][i0] = xt_use
-        self._last["reference"][i0] = x_ref
-        self._last_dd[i0] = d0 * d0 + d1 * d1 + d2 * d2
-        if self.record:
-            L, r = self._log.row(), self._log.index
-            L["t"][r] = t_expert
-            L["expert"][r] = xe
-            L["trainee"][r] = xt
-            L["reference"][r] = x_ref
-            L["fused"][r] = xr
-            L["output"][r] = xout
-            L["omega"][r] = g
-            L["phi"][r] = phi
-            L["error"][r] = math.sqrt(sq)
-            self._log.commit()
-        self.sample += 1
-        self._in_window += 1
-        if self._in_window >= cfg.window_samples:
-            self._close_window()
-        return xr.copy()
 
     def _stop(self, reason: str) -> None:
         if not self.stopped:

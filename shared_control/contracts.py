@@ -1,0 +1,167 @@
+"""The session loop's contracts: the protocols it plugs into, its settings and what it reports.
+
+:class:`~shared_control.session.TrainingSession` depends only on these, so
+``safety`` and ``rl`` plug into it without this package importing them:
+
+* :class:`OperatorDevice` yields console samples (a NaN row is a missing sample);
+* :class:`AuthorityPolicy` maps the observation (Φ_Δ, ω, Δ/ε) to an action ω̂ ∈ [0, 1];
+* :class:`SafetyLayer` screens samples, bounds ω at each decision and guards it per sample;
+* :class:`Slave` turns the fused command into the robot's actual output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from estimation import KinematicsConfig, KinematicState
+
+from .fusion import AuthorityConfig
+
+__all__ = ["OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave", "SessionConfig", "DecisionContext",
+           "BlockContext", "WindowResult"]
+
+
+@runtime_checkable
+class OperatorDevice(Protocol):
+    """A console, real or synthetic: :meth:`read` returns the next ``n`` samples."""
+
+    def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(t, x)``: time stamps (n,) in seconds and positions (n, 3) in metres; NaN rows are missing."""
+
+    def reset(self) -> None:
+        """Rewind to the start."""
+
+
+class AuthorityPolicy(Protocol):
+    """Maps the observation ``[Φ_Δ, ω, Δ/ε]`` to the action ω̂ ∈ [0, 1]."""
+
+    def __call__(self, observation: np.ndarray) -> float: ...
+
+
+@dataclass(frozen=True)
+class DecisionContext:
+    """What a safety layer may use to bound ω at a decision (the start of a window)."""
+
+    dt: float
+    window_samples: int
+    rmse_limit: float
+    max_authority: float
+    rate_limit: float
+    expert_state: KinematicState
+    trainee_state: KinematicState
+    reference_state: KinematicState | None
+    last_expert: np.ndarray
+    last_trainee: np.ndarray
+    last_reference: np.ndarray
+    reference: str
+    last_deviation_sq: np.ndarray | None = None
+    """‖X_T − X_E‖² per sample of the last window (M,), kept by the loop as it runs (saves a pass at decisions)."""
+
+
+@dataclass(frozen=True)
+class BlockContext:
+    """What a safety layer sees of a block of samples before they are fused."""
+
+    t: np.ndarray
+    expert: np.ndarray
+    trainee: np.ndarray
+    reference: np.ndarray
+    sample_in_window: int
+    window_samples: int
+    rmse_limit: float
+
+
+class SafetyLayer(Protocol):
+    """A safety hook. All three methods are called by the loop; return inputs unchanged to abstain."""
+
+    def reset(self) -> None: ...
+
+    def screen(self, t_expert: np.ndarray, x_expert: np.ndarray, t_trainee: np.ndarray, x_trainee: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """Masks of usable expert and trainee samples (n,) and event strings."""
+
+    def decide(self, proposed: float, previous: float, ctx: DecisionContext) -> tuple[float, dict]:
+        """The bounded authority for the next window and a record of what was done."""
+
+    def guard(self, omega: np.ndarray, ctx: BlockContext) -> np.ndarray:
+        """Per-sample authority (n,), never above ``omega``."""
+
+    # Optional scalar fast paths for the 1 kHz live path (:meth:`TrainingSession.tick`); a layer without
+    # them is called through ``screen``/``guard`` with one-row arrays, with the same result:
+    #   screen_one(t_e: float, x_e: (3,), t_t: float, x_t: (3,)) -> (ok_e: bool, ok_t: bool, events)
+    #   guard_one(omega: float, expert, trainee, reference: (3,), sample_in_window, window_samples,
+    #             rmse_limit) -> float
+
+
+class Slave(Protocol):
+    """The slave robot (or a model of it): fused command block (n, 3) → actual output (n, 3)."""
+
+    def reset(self) -> None: ...
+
+    def track_block(self, X: np.ndarray) -> np.ndarray: ...
+
+    # optional: track_one(x: (3,)) -> (3,), the same for one sample (the live path)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """The session loop's settings."""
+
+    rmse_limit: float
+    """ε, the expert's RMSE threshold on Δ (m)."""
+    dt: float = 1e-3
+    """Sample interval (s)."""
+    window: float = 1.0
+    """Decision window (s); one agent decision per window."""
+    max_authority: float = 1.0
+    """ζ, the instructor's cap (Eq. 6)."""
+    rate_limit: float = 1.0
+    """Largest increase of ω per second (1/s)."""
+    reference: str = "expert"
+    """"expert" (X_E is the reference) or "desired" (a desired-trajectory device is)."""
+    initial_omega: float = 0.0
+    """Authority at the start (clipped to [0, ζ])."""
+    kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
+    """Tuning of the online Kalman filters."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
+            raise ValueError(f"SessionConfig.rmse_limit must be a finite number > 0 (m), got {self.rmse_limit!r}")
+        if not (self.dt > 0 and self.window >= self.dt):
+            raise ValueError("SessionConfig needs dt > 0 and window >= dt (s)")
+        if self.reference not in ("expert", "desired"):
+            raise ValueError(f"SessionConfig.reference must be 'expert' or 'desired', got {self.reference!r}")
+        AuthorityConfig(self.max_authority, self.rate_limit)  # validates both
+
+    @property
+    def window_samples(self) -> int:
+        """Samples per decision window."""
+        return int(round(self.window / self.dt))
+
+
+@dataclass(frozen=True)
+class WindowResult:
+    """One decision window: what was decided and what happened."""
+
+    index: int
+    observation: np.ndarray
+    action: float
+    proposed: float
+    omega_target: float
+    omega_mean: float
+    omega_last: float
+    delta: float
+    cost: float
+    violation: bool
+    skill: float
+    intervened: bool
+    fallback: bool
+    guard_samples: int
+    trainee_faults: int
+    samples: int
+    stopped: bool
+    filter_info: dict

@@ -1,0 +1,160 @@
+"""The one-sample path of the session loop: :meth:`TrainingSession.tick`, the 1 kHz live path.
+
+:class:`PerSamplePath` holds the methods of
+:class:`~shared_control.session.TrainingSession` that process one sample of
+each console in scalar arithmetic on preallocated buffers; it is not used on
+its own.  The block path (:meth:`TrainingSession.process`) hands one-sample
+blocks to it, and tests hold the two equal to 1e-9, faults and every safety
+layer included.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .contracts import BlockContext
+
+__all__ = ["PerSamplePath"]
+
+
+class _BlockAsOne:
+    """Calls a layer's block methods with one-row arrays, for layers without the scalar fast paths."""
+
+    def __init__(self, layer) -> None:
+        self.layer = layer
+
+    def screen_one(self, t_e, x_e, t_t, x_t):
+        se, st, ev = self.layer.screen(np.array([t_e]), x_e[None], np.array([t_t]), x_t[None])
+        return bool(se[0]), bool(st[0]), list(ev)
+
+    def guard_one(self, omega, expert, trainee, reference, sample_in_window, window_samples, rmse_limit):
+        ctx = BlockContext(t=np.zeros(1), expert=expert[None], trainee=trainee[None], reference=reference[None],
+                           sample_in_window=sample_in_window, window_samples=window_samples, rmse_limit=rmse_limit)
+        return float(self.layer.guard(np.array([omega]), ctx)[0])
+
+
+class PerSamplePath:
+    """The per-sample methods of :class:`~shared_control.session.TrainingSession` (a mixin)."""
+
+    def _process_one(self, action: float | None) -> int:
+        """:meth:`process` for one sample: read each device once, then :meth:`tick`."""
+        t_e, XE = self.expert.read(1)
+        t_t, XT = self.trainee.read(1)
+        XD = self.desired.read(1)[1] if self.desired is not None else None
+        if XE.shape[0] == 0 or XT.shape[0] == 0 or (XD is not None and XD.shape[0] == 0):
+            self._stop("a console has no more samples")
+            if self._win is not None and self._in_window:
+                self._close_window()
+            return 0
+        done = self.tick(t_e[0], XE[0], t_t[0], XT[0], None if XD is None else XD[0], action)
+        return 0 if done is None else 1
+
+    def tick(self, t_expert: float, x_expert, t_trainee: float, x_trainee, x_desired=None,
+             action: float | None = None) -> np.ndarray | None:
+        """One sample of each console, pushed in: the 1 kHz live path of the loop.
+
+        Does what :meth:`process` does for a one-sample block (decision at a
+        window's start, screening, both Kalman updates and the skill, ω's ramp,
+        the guards, fusion Eq. (1), the slave, the deviation, the log) in
+        scalar arithmetic on preallocated buffers.
+
+        Parameters
+        ----------
+        t_expert, t_trainee : float
+            The samples' time stamps (s).
+        x_expert, x_trainee : array_like (3,)
+            Console positions (m); a non-finite trainee sample is unusable (ω = 0).
+        x_desired : array_like (3,), optional
+            The desired trajectory's sample (``reference == "desired"``).
+        action : float, optional
+            ω̂ for a decision taken at this sample (else the policy is asked).
+
+        Returns
+        -------
+        ndarray (3,) or None
+            The fused command X_R sent to the slave, or None when the session
+            has stopped (an unusable expert sample stops it, holding the last command).
+        """
+        if self.stopped:
+            return None
+        cfg = self.config
+        self._trace = None  # the per-sample path always runs the filters
+        if self._win is None:
+            self._decide(action)
+        xe, xt = self._xe, self._xt
+        xe[:] = x_expert
+        xt[:] = x_trainee
+        a, b, c = xe.tolist()
+        ok_e = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
+        a, b, c = xt.tolist()
+        ok_t = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
+        for layer in self._one_layers:
+            se, st, events = layer.screen_one(t_expert, xe, t_trainee, xt)
+            ok_e = ok_e and se
+            ok_t = ok_t and st
+            if events:
+                self.events.extend((self.sample, e) for e in events)
+        if not ok_e:  # hold the last safe command and stop cleanly
+            self._stop(f"expert console sample {self.sample} is unusable; holding the last command")
+            if self._in_window:
+                self._close_window()
+            return None
+        phi = self.skill.update_one(xe, xt if ok_t else None)
+        xt_use = xt if ok_t else xe
+        x_ref = xe
+        if self._kf_ref is not None:
+            xd = self._xd
+            xd[:] = x_desired
+            self._kf_ref.update_inplace(xd)
+            x_ref = xd
+        w = self.authority.step(cfg.dt)
+        if not ok_t:  # the ramp restarts from 0 after a bad trainee sample
+            w = 0.0
+            self._win["faults"] += 1
+            self.events.append((self.sample, "trainee sample unusable: omega = 0"))
+        g = w
+        for layer in self._one_layers:
+            g = layer.guard_one(g, xe, xt_use, x_ref, self._in_window, cfg.window_samples, cfg.rmse_limit)
+        self.guarded = g < w - 1e-15
+        if self.guarded:
+            self._win["guard"] += 1
+        self.authority.omega = g
+        xr = self._xr
+        np.subtract(xt_use, xe, out=xr)
+        d0, d1, d2 = xr.tolist()
+        xr *= g
+        xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
+        xout = self._track_one(xr)
+        if self._observers:
+            self._w1[0] = g
+            for observe in self._observers:
+                observe(self._w1)
+        e0, e1, e2 = (xout - x_ref).tolist()
+        sq = e0 * e0 + e1 * e1 + e2 * e2
+        self._sumsq += sq
+        self._win["omega_sum"] += g
+        self._phi = phi
+        i0 = self._in_window
+        self._last["expert"][i0] = xe
+        self._last["trainee"][i0] = xt_use
+        self._last["reference"][i0] = x_ref
+        self._last_dd[i0] = d0 * d0 + d1 * d1 + d2 * d2
+        if self.record:
+            L, r = self._log.row(), self._log.index
+            L["t"][r] = t_expert
+            L["expert"][r] = xe
+            L["trainee"][r] = xt
+            L["reference"][r] = x_ref
+            L["fused"][r] = xr
+            L["output"][r] = xout
+            L["omega"][r] = g
+            L["phi"][r] = phi
+            L["error"][r] = math.sqrt(sq)
+            self._log.commit()
+        self.sample += 1
+        self._in_window += 1
+        if self._in_window >= cfg.window_samples:
+            self._close_window()
+        return xr.copy()
