@@ -235,9 +235,11 @@ class EngagementServer:
             self._end = True
         decision = sess.decision_pending
         if not sess.stopped:
+            wants_desired = self.required[-1] == P.DESIRED
+            if (e is None and self._last_expert is None) or (wants_desired and d is None
+                                                             and math.isnan(self._last_desired[0])):
+                return  # nothing to hold yet: this tick cannot run
             if e is None:
-                if self._last_expert is None:  # nothing to hold yet: this tick cannot run
-                    return
                 st.expert_holds += 1
                 flags |= P.FLAG_EXPERT_HOLD
                 te, xe = self._last_expert
@@ -252,7 +254,7 @@ class EngagementServer:
                 tt, xt = tr[0], tr[1]
             if d is not None:
                 self._last_desired = d[1]
-            cmd = sess.tick(te, xe, tt, xt, self._last_desired if self.required[-1] == P.DESIRED else None)
+            cmd = sess.tick(te, xe, tt, xt, self._last_desired if wants_desired else None)
             if cmd is not None:
                 self._last_cmd = tuple(cmd.tolist())
                 st.ticks += 1

@@ -133,3 +133,22 @@ def test_server_config_refuses_bad_values():
         ServerConfig(port=70000)
     with pytest.raises(ValueError, match="max_wait"):
         ServerConfig(max_wait=0)
+
+
+def test_a_desired_trajectory_console_is_paired_too_and_held_when_missing():
+    sc = get_scenario("III-2")
+    tr = sc.generate()
+    sess = live_session(sc.rmse_limit, ConstantPolicy(0.5), max_authority=sc.max_authority, reference="desired")
+    server = EngagementServer(sess, ServerConfig(port=0))
+    assert server.required == (P.EXPERT, P.TRAINEE, P.DESIRED)
+    peers = {P.EXPERT: PEER_E, P.TRAINEE: PEER_T, P.DESIRED: ("127.0.0.1", 5003)}
+    for k in range(300):
+        for c, X in ((P.EXPERT, tr.expert), (P.TRAINEE, tr.trainee), (P.DESIRED, tr.desired)):
+            if c == P.DESIRED and k in (0, 150):
+                continue  # the first desired sample, and one later, lost
+            server.on_datagram(P.pack_sample(c, k, float(tr.t[k]), X[k]), peers[c], k * 1e-3)
+        server.poll(k * 1e-3 + 0.0009)
+    cmds = [P.unpack_command(d) for d, _ in server.take_replies()]
+    assert 0 not in {c.seq for c in cmds}  # nothing to hold at tick 0: it cannot run
+    assert {c.seq for c in cmds} == set(range(1, 300)) and server.stats.ticks == 299
+    assert np.isfinite([c.command for c in cmds]).all() and not server.session.stopped
