@@ -351,27 +351,32 @@ class TrainingSession(PerSamplePath):
                 guarded = layer.guard(guarded, ctx)
             self._win["guard"] += int(np.count_nonzero(guarded < omega - 1e-15))
         self.authority.omega = float(guarded[-1])
-        D = XT_use - XE
-        XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
-        Xout = self.slave.track_block(XR)
-        for dev in (self.expert, self.trainee):
-            observe = getattr(dev, "observe", None)
-            if observe is not None:
+        bare = not (self.safety or self.record or self._observers) and isinstance(self.slave, _Identity)
+        if trace is not None and bare and cfg.reference == "expert":
+            # a replayed window with nothing to drive, guard or record: X_out − X_E = ω D, so the window's
+            # sum of squares is Σ ω² ‖D‖² with ‖D‖² from the trace (Eqs. 1 and 9)
+            s0 = self.sample
+            self._sumsq += float(np.dot(guarded * guarded, trace.deviation_sq[s0 : s0 + m]))
+        else:
+            D = XT_use - XE
+            XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
+            Xout = self.slave.track_block(XR)
+            for observe in self._observers:
                 observe(guarded)
-        err = Xout - X_ref
-        sq = np.einsum("ij,ij->i", err, err)
-        self._sumsq += float(sq.sum())
+            err = Xout - X_ref
+            sq = np.einsum("ij,ij->i", err, err)
+            self._sumsq += float(sq.sum())
+            i0 = self._in_window
+            if self.safety:  # what the layers' next decision looks back on
+                self._last["expert"][i0 : i0 + m] = XE
+                self._last["trainee"][i0 : i0 + m] = XT_use
+                self._last["reference"][i0 : i0 + m] = X_ref
+                self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
+            if self.record:
+                self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
+                                  "output": Xout, "omega": guarded, "phi": phi, "error": np.sqrt(sq)})
         self._win["omega_sum"] += float(guarded.sum())
         self._phi = float(phi[-1])
-        i0 = self._in_window
-        if self.safety:  # what the layers' next decision looks back on
-            self._last["expert"][i0 : i0 + m] = XE
-            self._last["trainee"][i0 : i0 + m] = XT_use
-            self._last["reference"][i0 : i0 + m] = X_ref
-            self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
-        if self.record:
-            self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
-                              "output": Xout, "omega": guarded, "phi": phi, "error": np.sqrt(sq)})
         self.sample += m
         self._in_window += m
         if self._in_window >= M or self.stopped:

@@ -180,6 +180,8 @@ class SkillTrace:
     """The trainee filter's scaled state after each window, (K, 4, D)."""
     sums: np.ndarray
     """ϱ_E, ϱ_T, ν_E, ν_T after each window, (K, 4)."""
+    deviation_sq: np.ndarray
+    """‖X_T − X_E‖² per sample, (N,): a replaying session's window deviation without the positions."""
 
 
 class OnlineSkillAssessor:
@@ -287,7 +289,9 @@ class OnlineSkillAssessor:
         scale = self._kf_e.model.scale[None, :, None]
         xe = np.stack([se.pos[ends], se.vel[ends], se.acc[ends], se.jerk[ends]], axis=1) * scale
         xt = np.stack([st.pos[ends], st.vel[ends], st.acc[ends], st.jerk[ends]], axis=1) * scale
-        return SkillTrace(phi=phi, every=int(every), x_expert=xe, x_trainee=xt, sums=sums[ends])
+        D = XT - XE
+        return SkillTrace(phi=phi, every=int(every), x_expert=xe, x_trainee=xt, sums=sums[ends],
+                          deviation_sq=np.einsum("ij,ij->i", D, D))
 
     def restore(self, trace: SkillTrace, k: int) -> None:
         """Take the state a trace recorded after its window ``k`` (0-based)."""
