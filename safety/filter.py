@@ -398,6 +398,7 @@ def _trend_ramp(M: int, dt: float, trend_time: float) -> np.ndarray:
     return s
 
 
+@functools.lru_cache(maxsize=8)
 def _trend_samples(M: int, dt: float, trend_time: float) -> int:
     """How many of the window's samples lie within ``trend_time`` (τ = dt … M·dt)."""
     return int(np.count_nonzero(np.arange(1, M + 1) * dt <= trend_time + 1e-12))

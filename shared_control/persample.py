@@ -44,9 +44,7 @@ class PerSamplePath:
         t_t, XT = self.trainee.read(1)
         XD = self.desired.read(1)[1] if self.desired is not None else None
         if XE.shape[0] == 0 or XT.shape[0] == 0 or (XD is not None and XD.shape[0] == 0):
-            self._stop("a console has no more samples")
-            if self._win is not None and self._in_window:
-                self._close_window()
+            self.stop("a console has no more samples")
             return 0
         done = self.tick(t_e[0], XE[0], t_t[0], XT[0], None if XD is None else XD[0], action)
         return 0 if done is None else 1
@@ -97,9 +95,7 @@ class PerSamplePath:
             if events:
                 self.events.extend((self.sample, e) for e in events)
         if not ok_e:  # hold the last safe command and stop cleanly
-            self._stop(f"expert console sample {self.sample} is unusable; holding the last command")
-            if self._in_window:
-                self._close_window()
+            self.stop(f"expert console sample {self.sample} is unusable; holding the last command")
             return None
         phi = self.skill.update_one(xe, xt if ok_t else None)
         xt_use = xt if ok_t else xe

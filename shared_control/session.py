@@ -297,9 +297,7 @@ class TrainingSession(PerSamplePath):
             _, XD = self.desired.read(n)
             m = min(m, XD.shape[0])
         if m == 0:
-            self._stop("a console has no more samples")
-            if self._win is not None and self._in_window:
-                self._close_window()
+            self.stop("a console has no more samples")
             return 0
         if self._win is None:
             self._decide(action)
