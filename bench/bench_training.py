@@ -66,8 +66,16 @@ def sb3(steps: int) -> dict:
     return {"seconds": secs, "steps": steps, "final_error": abs(conv - optimal_engagement(CASE))}
 
 
+def _warm_up() -> None:
+    """Pay torch's one-off costs (the optimiser module imports torch._dynamo, ~1 s) outside both timings."""
+    p = torch.zeros(4, requires_grad=True)
+    p.sum().backward()
+    torch.optim.Adam([p], lr=1e-4).step()
+
+
 def run(quick: bool = False, steps: int | None = None) -> dict:
     n = steps or (2000 if quick else 10000)
+    _warm_up()
     e = env_step_us(200 if quick else 1000)
     a = ours(n)
     b = sb3(n)

@@ -12,12 +12,15 @@ clipped afterwards.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
+
+from .backprop import FlatAdam, actor_update_grads, critic_update_grads, linears
+from .experience import OUNoise, ReplayBuffer
 
 __all__ = ["DDPGConfig", "DDPG", "NumpyActor", "ReplayBuffer", "OUNoise", "CheckpointError", "FORMAT_VERSION"]
 
@@ -68,6 +71,8 @@ class DDPGConfig:
     """Run the networks under bfloat16 autocast (CPU with AVX512-BF16/AMX, or CUDA)."""
     threads: int = 1
     """torch intra-op threads on CPU (small networks are fastest on one)."""
+    manual_backward: bool = True
+    """Closed-form gradients and a flat-buffer Adam step (``rl.backprop``); False: autograd and ``torch.optim.Adam``."""
 
     def __post_init__(self) -> None:
         for name in ("actor_lr", "critic_lr", "tau"):
@@ -165,54 +170,6 @@ class Critic(nn.Module):
         return self.net(torch.cat([s, a], dim=-1))
 
 
-class OUNoise:
-    """Ornstein–Uhlenbeck exploration noise, ``x ← x + θ(μ − x) + σ N(0, 1)``, reset per episode."""
-
-    def __init__(self, dim: int, theta: float, sigma: float, rng: np.random.Generator, mu: float = 0.0) -> None:
-        self.dim, self.theta, self.sigma, self.mu, self.rng = dim, theta, sigma, mu, rng
-        self.reset()
-
-    def reset(self) -> None:
-        self.x = np.full(self.dim, self.mu)
-
-    def __call__(self) -> np.ndarray:
-        self.x = self.x + self.theta * (self.mu - self.x) + self.sigma * self.rng.standard_normal(self.dim)
-        return self.x
-
-
-@dataclass
-class ReplayBuffer:
-    """Preallocated ring buffer of transitions (s, a, r, s', done)."""
-
-    capacity: int
-    obs_dim: int
-    act_dim: int
-    rng: np.random.Generator = field(default_factory=np.random.default_rng)
-
-    def __post_init__(self) -> None:
-        c = self.capacity
-        self.s = np.zeros((c, self.obs_dim), np.float32)
-        self.a = np.zeros((c, self.act_dim), np.float32)
-        self.r = np.zeros((c, 1), np.float32)
-        self.s2 = np.zeros((c, self.obs_dim), np.float32)
-        self.d = np.zeros((c, 1), np.float32)
-        self.n = 0
-        self.i = 0
-
-    def __len__(self) -> int:
-        return self.n
-
-    def add(self, s, a, r, s2, done) -> None:
-        i = self.i
-        self.s[i], self.a[i], self.r[i, 0], self.s2[i], self.d[i, 0] = s, a, r, s2, float(done)
-        self.i = (i + 1) % self.capacity
-        self.n = min(self.n + 1, self.capacity)
-
-    def sample(self, batch: int) -> tuple[np.ndarray, ...]:
-        idx = self.rng.integers(0, self.n, size=batch)
-        return self.s[idx], self.a[idx], self.r[idx], self.s2[idx], self.d[idx]
-
-
 class DDPG:
     """Deep deterministic policy gradient agent (Algorithm 1).
 
@@ -229,6 +186,7 @@ class DDPG:
         if cfg.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError("DDPGConfig.device is 'cuda' but no CUDA device is available")
         self.device = torch.device(cfg.device)
+        self._manual = cfg.manual_backward and not cfg.bf16
         if self.device.type == "cpu":
             torch.set_num_threads(cfg.threads)
         gen = torch.Generator().manual_seed(cfg.seed)
@@ -245,9 +203,12 @@ class DDPG:
             m.to(self.device)
         for p in list(self.actor_target.parameters()) + list(self.critic_target.parameters()):
             p.requires_grad_(False)
-        fused = {"fused": True}
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, **fused)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, **fused)
+        if self._manual:  # the closed-form update steps one flat buffer per network
+            self.actor_opt = FlatAdam(self.actor.parameters(), lr=cfg.actor_lr)
+            self.critic_opt = FlatAdam(self.critic.parameters(), lr=cfg.critic_lr)
+        else:
+            self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
+            self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, fused=True)
         self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.act_dim, self.rng)
         self.noise = OUNoise(self.act_dim, cfg.ou_theta, cfg.ou_sigma, self.rng)
         self.learn_steps = 0
@@ -257,6 +218,9 @@ class DDPG:
         self._tc = list(self.critic_target.parameters())
         self.metadata: dict[str, str] = {}
         self._views = NumpyActor(self.actor, share=True) if self.device.type == "cpu" else None
+        self._lin = {name: linears(m.net) for name, m in (("actor", self.actor), ("critic", self.critic),
+                                                           ("actor_target", self.actor_target),
+                                                           ("critic_target", self.critic_target))}
 
     # -- acting ---------------------------------------------------------------------
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
@@ -296,11 +260,38 @@ class DDPG:
 
     # -- learning -------------------------------------------------------------------
     def update(self) -> dict[str, float] | None:
-        """One learning step (Algorithm 1, lines 9–13); None until the buffer holds enough transitions."""
+        """One learning step (Algorithm 1, lines 9–13); None until the buffer holds enough transitions.
+
+        The gradients come from the networks' closed-form backward passes
+        (:mod:`rl.backprop`), or from autograd with ``manual_backward=False`` or
+        under bf16 autocast; both give the same step to float rounding.
+        """
         cfg = self.config
         if len(self.buffer) < max(cfg.learning_starts, cfg.batch_size):
             return None
-        s, a, r, s2, d = (torch.from_numpy(x).to(self.device) for x in self.buffer.sample(cfg.batch_size))
+        batch = [torch.from_numpy(x).to(self.device) for x in self.buffer.sample(cfg.batch_size)]
+        if self._manual:
+            losses = self._manual_step(*batch)
+        else:
+            losses = self._autograd_step(*batch)
+        self.learn_steps += 1
+        if self.learn_steps % cfg.target_update_every == 0:  # line 13, every UF steps (Eqs. 12a–b)
+            with torch.no_grad():
+                torch._foreach_lerp_(self._tc, self._critic_params, cfg.tau)
+                torch._foreach_lerp_(self._ta, self._actor_params, cfg.tau)
+        return losses
+
+    def _manual_step(self, s, a, r, s2, d) -> dict[str, float]:
+        L = self._lin
+        grads, critic_loss = critic_update_grads(L["critic"], L["actor_target"], L["critic_target"],
+                                                 s, a, r, s2, d, self.config.gamma)  # lines 10–11
+        self.critic_opt.step(grads)
+        grads, actor_loss = actor_update_grads(L["actor"], L["critic"], s, self.obs_dim)  # line 12
+        self.actor_opt.step(grads)
+        return {"critic_loss": float(critic_loss), "actor_loss": float(actor_loss)}
+
+    def _autograd_step(self, s, a, r, s2, d) -> dict[str, float]:
+        cfg = self.config
         ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else _nullcontext()
         with ctx:
             with torch.no_grad():
@@ -319,11 +310,6 @@ class DDPG:
         self.actor_opt.step()
         for p in self._critic_params:
             p.requires_grad_(True)
-        self.learn_steps += 1
-        if self.learn_steps % cfg.target_update_every == 0:  # line 13, every UF steps (Eqs. 12a–b)
-            with torch.no_grad():
-                torch._foreach_lerp_(self._tc, self._critic_params, cfg.tau)
-                torch._foreach_lerp_(self._ta, self._actor_params, cfg.tau)
         return {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach())}
 
     # -- checkpoints ----------------------------------------------------------------

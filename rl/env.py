@@ -134,6 +134,7 @@ class EngagementEnv(gym.Env):
         self._episode = 0
         self._recorded = None
         self._trace_key = None
+        self._optimum = None
         if cfg.trainee not in ("stationary", "learning", "distribution"):
             self._recorded = load_session(cfg.trainee, rate_hz=1.0 / cfg.dt)
             if cfg.rmse_limit is None:
@@ -163,11 +164,14 @@ class EngagementEnv(gym.Env):
             learning = LearningModel(cfg.learning_rate, cfg.initial_skill) if cfg.trainee == "learning" else None
             s = build_session(sc, learning=learning, safety=self._layers(eps, zeta), slave=self._slave(),
                               initial_omega=w0, rate_limit=cfg.rate_limit, record=False, rmse_limit=eps)
-            if cfg.trainee == "stationary":
-                self.omega_star = _optimum_from_logs(np.asarray(s.expert.x), np.asarray(s.trainee.x),
-                                                     None if s.desired is None else np.asarray(s.desired.x),
-                                                     eps, zeta, int(round(cfg.window / cfg.dt)),
-                                                     cfg.reward_length_unit)
+            if cfg.trainee == "stationary":  # the same recordings every episode: computed once
+                arrays = (s.expert.x, s.trainee.x, None if s.desired is None else s.desired.x)
+                key = tuple(id(a) for a in arrays) + (eps, zeta)
+                if self._optimum is None or self._optimum[0] != key:
+                    w = _optimum_from_logs(*(None if a is None else np.asarray(a) for a in arrays), eps, zeta,
+                                           int(round(cfg.window / cfg.dt)), cfg.reward_length_unit)
+                    self._optimum = (key, arrays, w)  # the arrays are held, so their ids stay theirs
+                self.omega_star = self._optimum[2]
             else:
                 self.omega_star = math.nan
             return s
@@ -248,16 +252,16 @@ class EngagementEnv(gym.Env):
         s.use_skill_trace(self._trace_key[3])
 
     def _obs(self) -> np.ndarray:
-        o = self.session.observation()
-        return np.clip(o, 0.0, [1.0, 1.0, OBS_HIGH]).astype(np.float32)
+        phi, omega, rel = self.session.observation().tolist()
+        return np.array([min(max(phi, 0.0), 1.0), min(max(omega, 0.0), 1.0), min(max(rel, 0.0), OBS_HIGH)],
+                        np.float32)
 
     def step(self, action):
         if self.session is None:
             raise RuntimeError("call reset() before step()")
         cfg = self.config
-        a = float(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], 0.0, 1.0))
-        if not math.isfinite(a):
-            a = 0.0
+        a = float(np.asarray(action, dtype=float).reshape(-1)[0])
+        a = min(max(a, 0.0), 1.0) if math.isfinite(a) else 0.0
         res = self.session.run_window(action=a)
         self._t += 1
         if res is None:

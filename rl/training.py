@@ -38,7 +38,9 @@ class TrainResult:
     agent: DDPG
     episodes: list[EpisodeLog] = field(default_factory=list)
     env_seconds: float = 0.0
+    """Time spent in the environment's ``reset`` and ``step`` (s)."""
     learn_seconds: float = 0.0
+    """Time spent in the agent's learning steps (s)."""
 
 
 def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: int | None = None,
@@ -100,6 +102,7 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
         for ep in bar:
             t_ep = time.perf_counter()
             obs, info = env.reset(seed=seed + ep)
+            result.env_seconds += time.perf_counter() - t_ep
             agent.reset_noise()
             total, decisions, viol, inter, n = 0.0, [], 0, 0, 0
             limit = steps or getattr(getattr(env, "config", None), "episode_windows", None) or 10**9

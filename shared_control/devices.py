@@ -34,8 +34,16 @@ class ArrayDevice:
         self.x = np.asarray(x, dtype=float)
         if self.x.ndim != 2 or self.x.shape[1] != 3:
             raise ValueError(f"ArrayDevice needs positions of shape (N, 3), got {self.x.shape}")
-        self.t = np.arange(self.x.shape[0]) * dt if t is None else np.asarray(t, dtype=float)
+        self.dt = float(dt)
+        self._t = None if t is None else np.asarray(t, dtype=float)
         self.reset()
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times (s): as given, or ``k·dt``."""
+        if self._t is None:
+            self._t = np.arange(self.x.shape[0]) * self.dt
+        return self._t
 
     def __len__(self) -> int:
         return self.x.shape[0]
@@ -47,9 +55,16 @@ class ArrayDevice:
     def remaining(self) -> int:
         return self.x.shape[0] - self.i
 
+    def skip(self, n: int) -> int:
+        """Advance by up to ``n`` samples without reading them; returns how many were skipped."""
+        j = min(self.i + n, self.x.shape[0])
+        k, self.i = j - self.i, j
+        return k
+
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         j = min(self.i + n, self.x.shape[0])
-        t, x = self.t[self.i : j], self.x[self.i : j]
+        t = np.arange(self.i, j) * self.dt if self._t is None else self._t[self.i : j]  # k·dt, as self.t
+        x = self.x[self.i : j]
         self.i = j
         return t, x
 
@@ -93,6 +108,12 @@ class LearningTraineeDevice:
         self.i = 0
         self.sigma = float(self.model.initial_skill)
 
+    def skip(self, n: int) -> int:
+        """Advance by up to ``n`` samples without reading them; returns how many were skipped."""
+        j = min(self.i + n, self.x.shape[0])
+        k, self.i = j - self.i, j
+        return k
+
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         j = min(self.i + n, self.expert.shape[0])
         g = float(self.model.gap(self.sigma))
@@ -123,6 +144,12 @@ class LiveConsole:
 
     def reset(self) -> None:
         pass
+
+    def skip(self, n: int) -> int:
+        """Advance by up to ``n`` samples without reading them; returns how many were skipped."""
+        j = min(self.i + n, self.x.shape[0])
+        k, self.i = j - self.i, j
+        return k
 
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         raise RuntimeError(f"{self.name} is a live console: push its samples with TrainingSession.tick()")

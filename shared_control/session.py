@@ -290,6 +290,10 @@ class TrainingSession(PerSamplePath):
         n = min(n, M - self._in_window)
         if n == 1:
             return self._process_one(action)
+        if n == M and self._trace is not None and self._bare_replay:
+            done = self._replay_window(action)
+            if done:
+                return done
         t_e, XE = self.expert.read(n)
         t_t, XT = self.trainee.read(n)
         m = min(XE.shape[0], XT.shape[0])
@@ -349,30 +353,23 @@ class TrainingSession(PerSamplePath):
                 guarded = layer.guard(guarded, ctx)
             self._win["guard"] += int(np.count_nonzero(guarded < omega - 1e-15))
         self.authority.omega = float(guarded[-1])
-        bare = not (self.safety or self.record or self._observers) and isinstance(self.slave, _Identity)
-        if trace is not None and bare and cfg.reference == "expert":
-            # a replayed window with nothing to drive, guard or record: X_out − X_E = ω D, so the window's
-            # sum of squares is Σ ω² ‖D‖² with ‖D‖² from the trace (Eqs. 1 and 9)
-            s0 = self.sample
-            self._sumsq += float(np.dot(guarded * guarded, trace.deviation_sq[s0 : s0 + m]))
-        else:
-            D = XT_use - XE
-            XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
-            Xout = self.slave.track_block(XR)
-            for observe in self._observers:
-                observe(guarded)
-            err = Xout - X_ref
-            sq = np.einsum("ij,ij->i", err, err)
-            self._sumsq += float(sq.sum())
-            i0 = self._in_window
-            if self.safety:  # what the layers' next decision looks back on
-                self._last["expert"][i0 : i0 + m] = XE
-                self._last["trainee"][i0 : i0 + m] = XT_use
-                self._last["reference"][i0 : i0 + m] = X_ref
-                self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
-            if self.record:
-                self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
-                                  "output": Xout, "omega": guarded, "phi": phi, "error": np.sqrt(sq)})
+        D = XT_use - XE
+        XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
+        Xout = self.slave.track_block(XR)
+        for observe in self._observers:
+            observe(guarded)
+        err = Xout - X_ref
+        sq = np.einsum("ij,ij->i", err, err)
+        self._sumsq += float(sq.sum())
+        i0 = self._in_window
+        if self.safety:  # what the layers' next decision looks back on
+            self._last["expert"][i0 : i0 + m] = XE
+            self._last["trainee"][i0 : i0 + m] = XT_use
+            self._last["reference"][i0 : i0 + m] = X_ref
+            self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
+        if self.record:
+            self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
+                              "output": Xout, "omega": guarded, "phi": phi, "error": np.sqrt(sq)})
         self._win["omega_sum"] += float(guarded.sum())
         self._phi = float(phi[-1])
         self.sample += m
@@ -380,6 +377,63 @@ class TrainingSession(PerSamplePath):
         if self._in_window >= M or self.stopped:
             self._close_window()
         return m
+
+    @property
+    def _bare_replay(self) -> bool:
+        """Nothing to drive, screen, guard or record, and the expert is the reference: X_out − X_E = ω D."""
+        return (not (self.safety or self.record or self._observers) and isinstance(self.slave, _Identity)
+                and self.config.reference == "expert" and self.desired is None)
+
+    def _replay_window(self, action: float | None) -> int:
+        """A whole window of a replayed recording with nothing to drive, guard or record, in constant time.
+
+        X_out − X_E = ω_j D_j (Eq. 1 without a slave), so the window's sum of
+        squares is ``Σ ω_j² ‖D_j‖²`` (Eq. 9) and the ramp ``ω_j = ω_0 + s (j + 1)``
+        (then the target ω_1) reduces it to the trace's window moments:
+
+        .. math:: \\sum_j ω_j^2 ‖D_j‖^2 = ω_0^2 C_0 + 2 ω_0 s C_1 + s^2 C_2 + ω_1^2 (C_0^{(M)} − C_0)
+
+        The trace was computed from these devices' recordings, which are
+        therefore finite: every sample is usable.  Returns the samples done,
+        0 when the window cannot be replayed so (the general path runs).
+        """
+        cfg = self.config
+        M = cfg.window_samples
+        trace = self._trace
+        k = self.sample // M
+        expert, trainee = self.expert, self.trainee
+        if (self._in_window or self.sample % M or k >= trace.sums.shape[0] or not hasattr(expert, "skip")
+                or not hasattr(trainee, "skip") or expert.remaining < M or trainee.remaining < M):
+            return 0
+        if self._win is None:
+            self._decide(action)
+        expert.skip(M)
+        trainee.skip(M)
+        C = trace.window_moments
+        w0, w1 = self.authority.omega, self.authority.target
+        s = cfg.rate_limit * cfg.dt
+        if w1 <= w0:  # no ramp: ω_j = ω_1 (Authority.ramp)
+            sumsq, omega_sum, last = w1 * w1 * float(C[0, k, M]), w1 * M, w1
+        else:  # J samples on the ramp, ω_0 + s u < ω_1 for u = 1 … J, as np.minimum decides them
+            u = max(1, math.ceil((w1 - w0) / s))
+            while u > 1 and w0 + s * (u - 1) >= w1:
+                u -= 1
+            while u <= M and w0 + s * u < w1:
+                u += 1
+            J = min(u - 1, M)
+            c0, c1, c2, total = C[(0, 1, 2, 0), k, (J, J, J, M)].tolist()
+            sumsq = w0 * w0 * c0 + 2.0 * w0 * s * c1 + s * s * c2 + w1 * w1 * (total - c0)
+            omega_sum = J * w0 + s * J * (J + 1) / 2.0 + (M - J) * w1
+            last = w1 if J < M else w0 + s * M
+        self.authority.omega = last
+        self.skill.restore(trace, k)
+        self._sumsq += float(sumsq)
+        self._win["omega_sum"] += float(omega_sum)
+        self._phi = float(trace.phi[self.sample + M - 1])
+        self.sample += M
+        self._in_window = M
+        self._close_window()
+        return M
 
     def _trace_window(self, m: int, usable: bool):
         """The skill trace, if this block is a whole window it covers with every sample usable."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -182,6 +183,25 @@ class SkillTrace:
     """ϱ_E, ϱ_T, ν_E, ν_T after each window, (K, 4)."""
     deviation_sq: np.ndarray
     """‖X_T − X_E‖² per sample, (N,): a replaying session's window deviation without the positions."""
+
+    @cached_property
+    def window_moments(self) -> np.ndarray:
+        """``Σ_{j<J} u_j^p ‖D_j‖²`` within each window, ``u_j = j + 1``, p = 0, 1, 2: shape (3, K, M + 1).
+
+        With these a window whose authority ramps linearly and then holds
+        (``ω_j = ω_0 + s u_j`` for ``j < J``, then ω_1) has its sum of squares
+        ``Σ ω_j² ‖D_j‖²`` in constant time (all terms are non-negative: no
+        cancellation).
+        """
+        M = self.every
+        K = self.deviation_sq.shape[0] // M
+        d = self.deviation_sq[: K * M].reshape(K, M)
+        u = np.arange(1, M + 1, dtype=float)
+        out = np.zeros((3, K, M + 1))
+        for p in range(3):
+            np.cumsum(d * u**p, axis=1, out=out[p, :, 1:])
+        out.flags.writeable = False
+        return out
 
 
 class OnlineSkillAssessor:

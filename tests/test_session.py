@@ -134,3 +134,42 @@ def test_replaying_a_recorded_session_with_its_time_stamps(tmp_path):
     replay.run()
     assert np.allclose(replay.log()["t"], rec.t)
     assert np.allclose(replay.log()["fused"], s.log()["fused"], atol=1e-9)
+
+
+@pytest.mark.parametrize("rate_limit", [1.0, 0.3, 50.0])
+def test_a_bare_replayed_window_in_constant_time_equals_the_sample_sums(rate_limit):
+    # the O(1) path (window moments of the trace) against the per-sample sums of the general path:
+    # jumps up (a ramp through the window, or longer than it), holds, drops, tiny steps
+    actions = [1.0, 0.0, 1.0, 0.5, 0.52, 0.52, 0.1, 0.9, 0.9, 0.0005]
+    results = []
+    for fast in (True, False):
+        s, sc, tr = _session("II-2", n=12_000, rate_limit=rate_limit, initial_omega=0.2)
+        s.record = False
+        s.use_skill_trace(s.skill.trace(s.expert.x, s.trainee.x, s.config.window_samples))
+        calls = []
+        if fast:
+            orig = s._replay_window
+            s._replay_window = lambda action, calls=calls, orig=orig: calls.append(1) or orig(action)
+        else:  # the general path: the same trace, the deviation summed sample by sample
+            s._replay_window = lambda action: 0
+        out = [s.run_window(action=a) for a in actions]
+        assert len(calls) == (len(actions) if fast else 0)
+        assert s._trace is not None
+        results.append((out, s.authority.omega, s.phi, s.sample, s.expert.i))
+    (fa, wa, pa, na, ia), (fb, wb, pb, nb, ib) = results
+    assert (na, ia) == (nb, ib) == (10_000, 10_000)
+    assert wa == pytest.approx(wb, abs=1e-15) and pa == pb
+    for x, y in zip(fa, fb):
+        assert x.delta == pytest.approx(y.delta, rel=1e-12, abs=1e-18)
+        assert x.omega_mean == pytest.approx(y.omega_mean, rel=1e-12, abs=1e-15)
+        assert x.omega_last == pytest.approx(y.omega_last, abs=1e-15)
+        assert (x.samples, x.skill, x.violation) == (y.samples, y.skill, y.violation)
+
+
+def test_the_constant_time_window_is_left_to_the_general_path_near_the_recording_end():
+    s, _, _ = _session("II-2", n=2500)
+    s.record = False
+    s.use_skill_trace(s.skill.trace(s.expert.x, s.trainee.x, s.config.window_samples))
+    res = s.run()
+    assert [r.samples for r in res] == [1000, 1000, 500]
+    assert s.stopped
