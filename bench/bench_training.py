@@ -1,6 +1,8 @@
 """Benchmark: our DDPG against Stable-Baselines3's DDPG at the same Table I settings on the same environment,
 in the same run: environment steps per second, time for the paper's 40 000 steps (extrapolated from the
-measured count), each one's final |ω − ω*|; the environment step alone; and a bf16-autocast run.
+measured count), each one's final |ω − ω*|; the environment step alone, its share of our training time
+(steps and resets, and the one-off set-up of the recording, which both agents get outside their timings);
+and a bf16-autocast run.
 
 Run:  python bench/bench_training.py [--steps N] [--json FILE] [--quick]
 """
@@ -31,15 +33,25 @@ def env_step_us(steps: int) -> float:
     return (time.perf_counter() - t0) / steps * 1e6
 
 
-def ours(steps: int, bf16: bool = False) -> dict:
+def _prepared_env() -> tuple[EngagementEnv, float]:
+    """A fresh training environment and the seconds of its one-off set-up (the recording's skill trace and ω*,
+    computed at the first reset and kept for every later episode); the set-up is the same for both agents."""
     env = EngagementEnv(scenario=CASE, safety=False)
+    t0 = time.perf_counter()
+    env.reset(seed=0)
+    env.step(np.array([0.5], np.float32))
+    return env, time.perf_counter() - t0
+
+
+def ours(steps: int, bf16: bool = False) -> dict:
+    env, setup = _prepared_env()
     cfg = replace(TRAINING_CONFIG, bf16=bf16)
     t0 = time.perf_counter()
     res = train(env, cfg, episodes=max(1, steps // 200), progress=False)
     secs = time.perf_counter() - t0
     conv = regulate(res.agent, EngagementEnv(scenario=CASE), 100, seed=0).converged
     return {"seconds": secs, "steps": steps, "env_seconds": res.env_seconds, "learn_seconds": res.learn_seconds,
-            "final_error": abs(conv - optimal_engagement(CASE))}
+            "setup_seconds": setup, "final_error": abs(conv - optimal_engagement(CASE))}
 
 
 def sb3(steps: int) -> dict:
@@ -47,7 +59,7 @@ def sb3(steps: int) -> dict:
     from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
 
     cfg = TRAINING_CONFIG
-    env = EngagementEnv(scenario=CASE, safety=False)
+    env, _ = _prepared_env()
     noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), np.full(1, cfg.ou_sigma), theta=cfg.ou_theta, dt=1.0)
     torch.set_num_threads(cfg.threads)
     model = SB3DDPG("MlpPolicy", env, learning_rate=cfg.actor_lr, buffer_size=cfg.buffer_size,
@@ -91,6 +103,11 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
         "ours_final_abs_error": a["final_error"],
         "sb3_final_abs_error": b["final_error"],
         "env_share_of_training": a["env_seconds"] / a["seconds"],
+        "env_setup_s": a["setup_seconds"],
+        # the paper's 40 000 steps: the one-off set-up plus the measured per-step costs
+        "env_share_40k": (a["setup_seconds"] + a["env_seconds"] * 40000 / n)
+        / (a["setup_seconds"] + a["seconds"] * 40000 / n),
+        "env_share_measured_with_setup": (a["setup_seconds"] + a["env_seconds"]) / (a["setup_seconds"] + a["seconds"]),
     }
     if torch.backends.mkldnn.is_available():
         c = ours(max(n // 4, 400), bf16=True)
@@ -102,10 +119,14 @@ def report(r: dict) -> None:
     print(f"case {r['case']}, {r['measured_steps']} training steps each, Table I settings, CPU")
     print(f"  environment step alone           {r['env_step_us']:8.0f} us")
     print(f"  ours  {r['ours_steps_per_s']:7.1f} steps/s  -> 40k steps in {r['ours_40k_s']:6.0f} s   "
-          f"final |ω−ω*| {r['ours_final_abs_error']:.3f}   env share {r['env_share_of_training'] * 100:.0f} %")
+          f"final |ω−ω*| {r['ours_final_abs_error']:.3f}")
     print(f"  SB3   {r['sb3_steps_per_s']:7.1f} steps/s  -> 40k steps in {r['sb3_40k_s']:6.0f} s   "
           f"final |ω−ω*| {r['sb3_final_abs_error']:.3f}")
     print(f"  speed-up vs SB3 {r['train_speedup_vs_sb3']:.2f}x")
+    print(f"  environment share of our training: {r['env_share_of_training'] * 100:.1f} % of the measured steps "
+          f"(resets and steps); with the one-off set-up ({r['env_setup_s']:.2f} s, the recording's skill trace) "
+          f"{r['env_share_measured_with_setup'] * 100:.1f} %, over the paper's 40 000 steps "
+          f"{r['env_share_40k'] * 100:.1f} %")
     if "ours_bf16_steps_per_s" in r:
         print(f"  ours with bf16 autocast {r['ours_bf16_steps_per_s']:.1f} steps/s")
 

@@ -177,8 +177,11 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         _row("the paper's 40 000 steps: ours / SB3", f"{tr['ours_40k_s']:.0f} s / {tr['sb3_40k_s']:.0f} s"),
         _row("speed-up vs SB3", f"{tr['train_speedup_vs_sb3']:.3f}×", "≥ 1.5×", tr["train_speedup_vs_sb3"] >= 1.5),
         _row("final \\|ω − ω*\\|: ours / SB3", f"{tr['ours_final_abs_error']:.3f} / {tr['sb3_final_abs_error']:.3f}"),
-        _row("environment share of our training time", f"{tr['env_share_of_training'] * 100:.0f} %", "≤ 5 %",
-             tr["env_share_of_training"] <= 0.05),
+        _row("environment share of our training time (steps and resets)",
+             f"{tr['env_share_of_training'] * 100:.1f} %", "≤ 5 %", tr["env_share_of_training"] <= 0.05),
+        _row("… with the recording's one-off set-up: measured steps / the paper's 40 000 steps",
+             f"{tr['env_share_measured_with_setup'] * 100:.1f} % / {tr['env_share_40k'] * 100:.1f} % "
+             f"(set-up {tr['env_setup_s']:.2f} s)"),
     ]
     if "ours_bf16_steps_per_s" in tr:
         lines.append(_row("ours with bf16 autocast", f"{tr['ours_bf16_steps_per_s']:.0f} steps/s"))

@@ -88,7 +88,11 @@ class EnvConfig:
     """Compute a replayed trainee's online skill once per recording instead of in every step (same values)."""
 
 
-@lru_cache(maxsize=8)
+MATERIAL_SEEDS = 4
+"""Distribution trainee: expert trajectories (and deviation shapes) drawn per task from this many seeds."""
+
+
+@lru_cache(maxsize=len(TASKS) * MATERIAL_SEEDS)  # every (task, seed) pair: ~14 MB each at 200 s
 def _task_material(task: str, duration: float, dt: float, seed: int):
     X = expert_trajectory(task, duration, dt, seed=seed)
     D_s, D_r = trainee_deviations(X, dt, seed=seed)
@@ -190,7 +194,7 @@ class EngagementEnv(gym.Env):
         # a distribution over trainees and thresholds, drawn per episode
         duration = cfg.episode_windows * cfg.window
         task = TASKS[int(rng.integers(len(TASKS)))]
-        X, D_s, D_r = _task_material(task, duration, cfg.dt, int(rng.integers(4)))
+        X, D_s, D_r = _task_material(task, duration, cfg.dt, int(rng.integers(MATERIAL_SEEDS)))
         eps = float(rng.choice(cfg.thresholds))
         target = float(rng.uniform(*cfg.omega_range))
         theta = float(rng.uniform(*cfg.roughness_range))

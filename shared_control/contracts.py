@@ -143,9 +143,14 @@ class SessionConfig:
         return int(round(self.window / self.dt))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WindowResult:
-    """One decision window: what was decided and what happened."""
+    """One decision window: what was decided and what happened.
+
+    A plain (slotted) record, not a frozen one: one is built per decision on
+    the training hot path, and a frozen dataclass costs five times as much to
+    build.  Treat it as read-only.
+    """
 
     index: int
     observation: np.ndarray
