@@ -314,12 +314,21 @@ class DDPG:
 
     # -- checkpoints ----------------------------------------------------------------
     def state_tensors(self) -> dict[str, torch.Tensor]:
+        """The four networks' tensors by name (on the CPU these are views of the live weights: clone to keep)."""
         out = {}
-        for prefix, mod in (("actor", self.actor), ("critic", self.critic), ("actor_target", self.actor_target),
-                            ("critic_target", self.critic_target)):
+        for prefix, mod in self._modules_by_prefix():
             for k, v in mod.state_dict().items():
                 out[f"{prefix}.{k}"] = v.detach().cpu().contiguous()
         return out
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Copy a :meth:`state_tensors` snapshot into the four networks, in place (the optimiser state is kept)."""
+        for prefix, mod in self._modules_by_prefix():
+            mod.load_state_dict({k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
+
+    def _modules_by_prefix(self):
+        return (("actor", self.actor), ("critic", self.critic), ("actor_target", self.actor_target),
+                ("critic_target", self.critic_target))
 
     def save(self, path: str | Path, metadata: dict[str, str] | None = None, *, overwrite: bool = False) -> Path:
         """Write weights (safetensors), config and metadata; an existing file is kept unless ``overwrite``."""
@@ -381,9 +390,7 @@ class DDPG:
                                       f"expected {tuple(v.shape)}")
             if not torch.isfinite(tensors[k]).all():
                 raise CheckpointError(f"{path}: tensor {k} holds non-finite values")
-        for prefix, mod in (("actor", agent.actor), ("critic", agent.critic), ("actor_target", agent.actor_target),
-                            ("critic_target", agent.critic_target)):
-            mod.load_state_dict({k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
+        agent.load_state_tensors(tensors)
         agent.learn_steps = int(meta.get("learn_steps", "0"))
         agent.metadata = {k: v for k, v in meta.items() if k not in ("format", "format_version", "config", "obs_dim",
                                                                      "act_dim", "learn_steps")}

@@ -223,12 +223,21 @@ class EngagementEnv(gym.Env):
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode.
+
+        Options: ``initial_omega`` (the starting authority; random in [0, ζ] by
+        default) and ``same_trainee`` (True: replay the previous episode's
+        trainee, threshold and recordings from the start instead of drawing or
+        building them again; what evaluating a policy from several starts on
+        one drawn trainee needs).
+        """
         if seed is None and self._episode == 0 and self.config.seed is not None:
             seed = self.config.seed
         super().reset(seed=seed)
         self._episode += 1
-        self.session = self._build(self.np_random)
-        self._replay_skill(self.session)
+        if not (options and options.get("same_trainee") and self.session is not None):
+            self.session = self._build(self.np_random)
+            self._replay_skill(self.session)
         if options and "initial_omega" in options:
             self.session.reset(initial_omega=float(options["initial_omega"]))
         else:

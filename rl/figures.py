@@ -19,8 +19,12 @@ def _plt():
     return plt
 
 
-def plot_training(path: str | os.PathLike, episodes, title: str = "", omega_star: float | None = None) -> Path:
-    """Accumulated reward per episode (a) and the mean decision per episode (b), as in Figs. 5, 7, 9, 12, 14."""
+def plot_training(path: str | os.PathLike, episodes, title: str = "", omega_star: float | None = None,
+                  selected: int | None = None) -> Path:
+    """Accumulated reward per episode (a) and the mean decision per episode (b), as in Figs. 5, 7, 9, 12, 14.
+
+    ``selected`` marks the episode whose snapshot was kept (:class:`rl.selection.PolicySelector`).
+    """
     plt = _plt()
     ep = np.array([e.episode for e in episodes])
     ret = np.array([e.episode_return for e in episodes])
@@ -33,6 +37,9 @@ def plot_training(path: str | os.PathLike, episodes, title: str = "", omega_star
     ax[1].plot(ep, dec, lw=1, label="mean decision")
     if omega_star is not None and np.isfinite(omega_star):
         ax[1].axhline(omega_star, color="g", ls="--", lw=1, label=f"ω* = {omega_star:.3f}")
+    if selected is not None:
+        for a in ax:
+            a.axvline(selected, color="k", ls=":", lw=1, label=f"kept: episode {selected}")
     ax[1].set_xlabel("episode")
     ax[1].set_ylabel("mean decision ω")
     ax[1].set_ylim(0, 1)

@@ -3,8 +3,12 @@
 By default one *generalist* agent is trained over a distribution of trainees
 (optimal authority 0.3–1.0, skills across the range, the paper's thresholds)
 and deployed on all seven cases without retraining, as the paper loads its
-trained model into scenarios II and III.  ``per_case`` trains one agent per
-case for the paper's 200 episodes × 200 steps.
+trained model into scenarios II and III.  The generalist deployed is the
+training snapshot that did best on eight validation trainees drawn from the
+same distribution with seeds of their own (:func:`validation_envs`,
+:class:`rl.selection.PolicySelector`): DDPG's last snapshot is good or bad by
+luck of the seed.  ``per_case`` trains one agent per case for the paper's
+200 episodes × 200 steps.
 
 Agents are trained on the MDP without the safety layers (the violation
 penalty of the reward teaches the limit) and deployed behind the predictive
@@ -29,10 +33,11 @@ from .ddpg import DDPGConfig
 from .env import EngagementEnv
 from .figures import plot_deviation, plot_regulation, plot_training
 from .optimum import optimal_engagement
+from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
 __all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT", "generalist_env",
-           "episodes_for"]
+           "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
@@ -59,6 +64,27 @@ def generalist_env(**kwargs) -> EngagementEnv:
     opts = {"trainee": "distribution", "safety": False, "violation_penalty": GENERALIST_VIOLATION_PENALTY,
             "reward_length_unit": GENERALIST_LENGTH_UNIT, **kwargs}
     return EngagementEnv(**opts)
+
+
+VALIDATION_SEED = 10_000
+"""Seeds of the generalist's validation trainees start here (training episodes use seeds 0, 1, …)."""
+
+VALIDATION_OMEGAS = (0.35, 0.55, 0.75, 0.95)
+"""ω* of the generalist's validation trainees, each against the expert and against a desired trajectory."""
+
+
+def validation_envs(seed: int = 0) -> list[EngagementEnv]:
+    """Held-out trainees from the generalist's own distribution (never the seven cases it is reported on).
+
+    One trainee per ω* in ``VALIDATION_OMEGAS`` for each reference kind; the
+    task, threshold, roughness and noise are drawn from their own seeds.
+    """
+    envs = []
+    for j, fraction in enumerate((0.0, 1.0)):
+        for i, w in enumerate(VALIDATION_OMEGAS):
+            envs.append(generalist_env(omega_range=(w, w), desired_fraction=fraction,
+                                       seed=VALIDATION_SEED + 1000 * seed + 10 * j + i))
+    return envs
 
 
 def episodes_for(per_case: bool, quick: bool) -> int:
@@ -96,6 +122,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
     episodes = episodes_for(per_case, quick)
     agents, logs = {}, {}
+    selection = None
     if per_case:
         for case in names:
             env = EngagementEnv(scenario=case, safety=False)
@@ -109,12 +136,20 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
                           f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
     else:
         env = generalist_env()
+        selector = PolicySelector(validation_envs(seed), SelectionConfig(start=max(10, episodes // 3)))
         res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / "training_generalist.csv",
-                    progress=progress, desc="training generalist")
-        res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes)},
+                    progress=progress, desc="training generalist", callback=selector)
+        chosen = selector.finish(res.agent, episodes)
+        selection = {"episode": chosen.episode, "validation_worst_error": chosen.worst,
+                     "validation_mean_error": chosen.mean, "validation_violations": chosen.violations,
+                     "evaluations": [{"episode": e.episode, "worst_error": e.worst, "mean_error": e.mean}
+                                     for e in selector.history]}
+        res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes),
+                                                              "selected_episode": str(chosen.episode)},
                        overwrite=True)
         plot_training(out / "figures" / "training_generalist.png", res.episodes,
-                      "Generalist: training over a distribution of trainees (Algorithm 1)")
+                      "Generalist: training over a distribution of trainees (Algorithm 1)",
+                      selected=chosen.episode)
         for case in names:
             agents[case] = res.agent
             logs[case] = res
@@ -177,6 +212,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         "env_seconds": float(sum(r.env_seconds for r in runs)),
         "learn_seconds": float(sum(r.learn_seconds for r in runs)),
         "figures": figs,
+        "selection": selection,
     }
     (out / "results.json").write_text(json.dumps({"cases": rows, "meta": meta}, indent=2))
     (out / "results.md").write_text(_markdown(rows, meta))

@@ -45,7 +45,8 @@ class TrainResult:
 
 def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: int | None = None,
           seed: int = 0, log_csv: str | os.PathLike | None = None, tensorboard: str | None = None,
-          progress: bool = True, agent: DDPG | None = None, desc: str = "training") -> TrainResult:
+          progress: bool = True, agent: DDPG | None = None, desc: str = "training",
+          callback=None) -> TrainResult:
     """Algorithm 1: train a DDPG agent on ``env`` for ``episodes`` episodes of ``steps`` decisions.
 
     Each episode starts from a random authority (the environment's default),
@@ -70,6 +71,10 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
         Show a progress bar.
     agent : DDPG, optional
         Continue training an existing agent.
+    callback : callable, optional
+        Called after every episode as ``callback(episode_log, agent)`` (e.g. a
+        :class:`rl.selection.PolicySelector`); its time is not counted as
+        environment or learning time.
 
     Returns
     -------
@@ -137,6 +142,8 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
                 writer.add_scalar("episode/mean_decision", rec.mean_decision, rec.episode)
                 writer.add_scalar("episode/violations", rec.violations, rec.episode)
             bar.set_postfix(ret=f"{total:.1f}", omega=f"{rec.mean_decision:.3f}")
+            if callback is not None:
+                callback(rec, agent)
     finally:
         if fh is not None:
             fh.close()

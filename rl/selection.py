@@ -1,0 +1,148 @@
+"""Choosing the policy to deploy: the training snapshot that does best on held-out validation trainees.
+
+DDPG's policy keeps moving while it trains (the critic chases a changing
+target, the exploration noise keeps feeding it new transitions), so the last
+episode's actor is one sample of a wandering process, good or bad by luck of
+the seed.  :class:`PolicySelector` evaluates the deterministic policy every few
+episodes on a fixed set of validation trainees, drawn from the training
+distribution with seeds of their own (never the cases it is reported on), and
+keeps the snapshot whose converged decisions lie nearest each trainee's
+analytic optimum ω* (the worst trainee first, then the mean) — early stopping
+on a validation set, as supervised learning does it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["SelectionConfig", "Evaluation", "PolicySelector"]
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """When and how the policy is evaluated during training."""
+
+    every: int = 10
+    """Evaluate the current policy every this many episodes."""
+    start: int = 100
+    """First episode after which the policy is evaluated (earlier snapshots are still learning)."""
+    steps: int = 60
+    """Decisions per validation rollout."""
+    tail: int = 20
+    """A rollout's converged decision: the mean of its last this many proposals."""
+    initial_omegas: tuple[float, ...] = (0.1, 0.9)
+    """Starting authorities of the rollouts on every validation trainee (fractions of ζ)."""
+
+    def __post_init__(self) -> None:
+        for name in ("every", "start", "steps", "tail"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"SelectionConfig.{name} must be a positive integer, got {v!r}")
+        if self.tail > self.steps:
+            raise ValueError(f"SelectionConfig.tail ({self.tail}) must not exceed steps ({self.steps})")
+        if not self.initial_omegas or not all(0.0 <= w <= 1.0 for w in self.initial_omegas):
+            raise ValueError(f"SelectionConfig.initial_omegas must lie in [0, 1], got {self.initial_omegas!r}")
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One evaluation of a policy on the validation trainees."""
+
+    episode: int
+    """Training episodes completed when the policy was evaluated."""
+    errors: tuple[float, ...]
+    """|converged decision − ω*| per rollout (trainee × start)."""
+    violations: int
+    """Windows over ε in all rollouts (no safety layers in the validation environments)."""
+
+    @property
+    def worst(self) -> float:
+        return max(self.errors)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.errors))
+
+    def better_than(self, other: Evaluation | None) -> bool:
+        """Smaller worst error, then smaller mean error."""
+        return other is None or (self.worst, self.mean) < (other.worst, other.mean)
+
+
+class PolicySelector:
+    """Keep the training snapshot whose policy is nearest ω* on validation trainees; a ``train`` callback.
+
+    Parameters
+    ----------
+    envs : sequence of EngagementEnv
+        The validation trainees, stationary (a defined ω*). Each is reset once
+        here (its ``seed`` draws its trainee) and replayed from the start for
+        every rollout (``options={"same_trainee": True}``).
+    config : SelectionConfig, optional
+
+    Examples
+    --------
+    >>> selector = PolicySelector(validation_envs)                     # doctest: +SKIP
+    >>> result = train(env, cfg, episodes=300, callback=selector)      # doctest: +SKIP
+    >>> selector.finish(result.agent, 300)                             # doctest: +SKIP
+    """
+
+    def __init__(self, envs, config: SelectionConfig | None = None) -> None:
+        self.envs = list(envs)
+        if not self.envs:
+            raise ValueError("PolicySelector needs at least one validation environment")
+        self.config = config or SelectionConfig()
+        for env in self.envs:
+            env.reset()
+            if not math.isfinite(env.omega_star):
+                raise ValueError("a validation trainee needs a defined optimum ω* (a stationary trainee)")
+        self.history: list[Evaluation] = []
+        self.best: Evaluation | None = None
+        self._snapshot = None
+
+    def evaluate(self, policy, episode: int) -> Evaluation:
+        """Run the deterministic ``policy`` on every validation trainee from every start."""
+        cfg = self.config
+        errors, violations = [], 0
+        for env in self.envs:
+            zeta = env.scenario.max_authority
+            for w0 in cfg.initial_omegas:
+                obs, _ = env.reset(options={"same_trainee": True, "initial_omega": w0 * zeta})
+                proposed = []
+                for _ in range(cfg.steps):
+                    obs, _, terminated, truncated, info = env.step(np.array([policy(obs)], np.float32))
+                    proposed.append(info["proposed"])
+                    violations += int(info["violation"])
+                    if terminated or truncated:
+                        break
+                errors.append(abs(float(np.mean(proposed[-cfg.tail :])) - env.omega_star))
+        ev = Evaluation(episode=int(episode), errors=tuple(errors), violations=violations)
+        self.history.append(ev)
+        return ev
+
+    def consider(self, agent, episode: int) -> Evaluation:
+        """Evaluate ``agent`` now and keep a copy of its networks if it is the best so far."""
+        ev = self.evaluate(agent, episode)
+        if ev.better_than(self.best):
+            self.best = ev
+            self._snapshot = {k: v.clone() for k, v in agent.state_tensors().items()}
+        return ev
+
+    def __call__(self, episode_log, agent) -> None:
+        """The ``train`` callback: evaluate at episodes start, start + every, …"""
+        ep, cfg = episode_log.episode, self.config
+        if ep >= cfg.start and (ep - cfg.start) % cfg.every == 0:
+            self.consider(agent, ep)
+
+    def finish(self, agent, episode: int) -> Evaluation:
+        """Evaluate the final policy too (if not just done), then load the best snapshot into ``agent``.
+
+        Returns the chosen snapshot's evaluation.  The optimiser's state is not
+        part of a snapshot: the agent is for deployment, not for more training.
+        """
+        if not self.history or self.history[-1].episode != episode:
+            self.consider(agent, episode)
+        agent.load_state_tensors(self._snapshot)
+        return self.best
