@@ -219,8 +219,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     cases = _names(args.cases, list(SCENARIOS), "case")
     try:
         res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
-                        progress=not args.no_progress, force=args.force)
-    except FileExistsError as exc:
+                        progress=not args.no_progress, force=args.force, episodes=args.episodes)
+    except (FileExistsError, ValueError) as exc:
         print(f"dualtrain reproduce: {exc}", file=sys.stderr)
         return 2
     print(Path(args.out, "results.md").read_text())
@@ -348,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--cases", metavar="LIST", help="comma-separated cases, e.g. I-1,II-2 (default all seven)")
     rp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results)")
     rp.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    rp.add_argument("--episodes", type=int, default=None, metavar="N",
+                    help="training episodes (default: 300 for the generalist, 200 per case; 80 and 60 with --quick)")
     rp.add_argument("--force", action="store_true", help="replace existing results")
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")
     rp.set_defaults(func=_cmd_reproduce)

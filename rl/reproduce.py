@@ -110,8 +110,12 @@ def _regulate_case(agent, case: str, runs: int, steps: int, seed: int) -> tuple[
 
 def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
               cases: list[str] | None = None, seed: int = 0, runs: int = 10, steps: int = 200,
-              progress: bool = True, force: bool = False) -> dict:
-    """Run the main job and write ``results.json``, ``results.md``, the checkpoints and the figures into ``out``."""
+              progress: bool = True, force: bool = False, episodes: int | None = None) -> dict:
+    """Run the main job and write ``results.json``, ``results.md``, the checkpoints and the figures into ``out``.
+
+    ``episodes`` overrides the training length of :func:`episodes_for`; ``runs``
+    and ``steps`` set the regulation (Algorithm 2) per case.
+    """
     t_start = time.perf_counter()
     out = Path(out)
     names = [get_scenario(c).name for c in (cases or list(SCENARIOS))]
@@ -120,7 +124,9 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
-    episodes = episodes_for(per_case, quick)
+    if episodes is not None and (int(episodes) != episodes or episodes < 1):
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    episodes = int(episodes) if episodes is not None else episodes_for(per_case, quick)
     agents, logs = {}, {}
     selection = None
     if per_case:

@@ -57,3 +57,18 @@ def test_reproduce_quick_per_case_one_case(tmp_path):
         assert key in row
     assert row["violations"] == 0
     assert DDPG.load(tmp_path / "agent_II-1.safetensors").metadata["case"] == "II-1"
+
+
+def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
+    import json
+
+    assert main(["reproduce", "--cases", "II-1", "--episodes", "3", "--out", str(tmp_path), "--no-progress"]) == 0
+    data = json.loads((tmp_path / "results.json").read_text())
+    sel = data["meta"]["selection"]
+    assert data["meta"]["mode"] == "generalist" and data["meta"]["episodes"] == 3
+    assert sel["episode"] == 3 and [e["episode"] for e in sel["evaluations"]] == [3]  # only the final policy
+    assert 0.0 <= sel["validation_mean_error"] <= sel["validation_worst_error"] <= 1.0
+    agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
+    assert agent.metadata["selected_episode"] == "3"
+    assert main(["reproduce", "--cases", "II-1", "--episodes", "0", "--out", str(tmp_path / "x"),
+                 "--no-progress"]) == 2
