@@ -336,7 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser(
         "reproduce", help="the main job: the paper's seven cases, their table and figures",
         description=("Reproduce the paper's seven cases: train one generalist agent over a distribution of trainees "
-                     "(keeping the training snapshot that does best on eight held-out validation trainees drawn "
+                     "(keeping the training snapshot that does best on 14 held-out validation trainees drawn "
                      "from the same distribution) "
                      "(or, with --per-case, one agent per case for 200 episodes x 200 steps), regulate every case "
                      "from 10 random initial authorities, and write DIR/results.json, results.md, the checkpoints "

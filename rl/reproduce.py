@@ -4,8 +4,9 @@ By default one *generalist* agent is trained over a distribution of trainees
 (optimal authority 0.3–1.0, skills across the range, the paper's thresholds)
 and deployed on all seven cases without retraining, as the paper loads its
 trained model into scenarios II and III.  The generalist deployed is the
-training snapshot that did best on eight validation trainees drawn from the
-same distribution with seeds of their own (:func:`validation_envs`,
+training snapshot that did best on 14 validation trainees drawn from the
+same distribution with seeds of their own (:func:`validation_envs`, scored by
+a trimmed mean of their errors,
 :class:`rl.selection.PolicySelector`): DDPG's last snapshot is good or bad by
 luck of the seed.  ``per_case`` trains one agent per case for the paper's
 200 episodes × 200 steps.
@@ -69,7 +70,7 @@ def generalist_env(**kwargs) -> EngagementEnv:
 VALIDATION_SEED = 10_000
 """Seeds of the generalist's validation trainees start here (training episodes use seeds 0, 1, …)."""
 
-VALIDATION_OMEGAS = (0.35, 0.55, 0.75, 0.95)
+VALIDATION_OMEGAS = (0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95)
 """ω* of the generalist's validation trainees, each against the expert and against a desired trajectory."""
 
 
@@ -147,8 +148,10 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
                     progress=progress, desc="training generalist", callback=selector)
         chosen = selector.finish(res.agent, episodes)
         selection = {"episode": chosen.episode, "validation_worst_error": chosen.worst,
-                     "validation_mean_error": chosen.mean, "validation_violations": chosen.violations,
-                     "evaluations": [{"episode": e.episode, "worst_error": e.worst, "mean_error": e.mean}
+                     "validation_mean_error": chosen.mean, "validation_score": chosen.score,
+                     "validation_violations": chosen.violations,
+                     "evaluations": [{"episode": e.episode, "score": e.score, "worst_error": e.worst,
+                                      "mean_error": e.mean}
                                      for e in selector.history]}
         res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes),
                                                               "selected_episode": str(chosen.episode)},

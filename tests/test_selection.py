@@ -56,7 +56,7 @@ def test_the_optimal_constant_policy_scores_zero_and_is_kept():
     e2 = sel.consider(good, 20)
     sel.consider(bad, 30)
     assert e2.worst < 1e-6 and e1.worst == pytest.approx(star - 0.15, abs=1e-6)
-    assert len(e2.errors) == len(SelectionConfig().initial_omegas)
+    assert len(e2.errors) == 1  # one trainee, the worse of its two starts
     assert sel.best.episode == 20 and [e.episode for e in sel.history] == [10, 20, 30]
     chosen = sel.finish(bad, 30)  # the last policy was evaluated already: no second evaluation
     assert chosen.episode == 20 and len(sel.history) == 3
@@ -74,11 +74,13 @@ def test_the_callback_evaluates_on_its_schedule_and_finish_adds_the_last_policy(
     assert [e.episode for e in sel.history] == [3, 5, 7, 8]
 
 
-def test_evaluations_order_by_worst_then_mean_error():
-    a = Evaluation(1, (0.01, 0.03), 0)
-    b = Evaluation(2, (0.02, 0.02), 0)
-    c = Evaluation(3, (0.0, 0.02), 0)
+def test_evaluations_order_by_their_trimmed_mean_then_the_worst_error():
+    a = Evaluation(1, (0.01, 0.03, 0.5), 0, trim=1)  # the outlier is trimmed: score 0.02
+    b = Evaluation(2, (0.02, 0.02, 0.02), 0, trim=1)  # score 0.02, smaller worst error
+    c = Evaluation(3, (0.0, 0.02, 0.9), 0, trim=1)  # score 0.01
+    assert a.score == pytest.approx(0.02) and c.score == pytest.approx(0.01)
     assert b.better_than(a) and c.better_than(b) and not a.better_than(c) and a.better_than(None)
+    assert Evaluation(4, (0.1,), 0, trim=2).score == pytest.approx(0.1)  # too few to trim
 
 
 def test_bad_selection_settings_are_refused():
@@ -86,6 +88,8 @@ def test_bad_selection_settings_are_refused():
         SelectionConfig(every=0)
     with pytest.raises(ValueError, match="tail"):
         SelectionConfig(steps=5, tail=6)
+    with pytest.raises(ValueError, match="trim"):
+        SelectionConfig(trim=-1)
     with pytest.raises(ValueError, match="initial_omegas"):
         SelectionConfig(initial_omegas=(1.5,))
     with pytest.raises(ValueError, match="at least one"):
