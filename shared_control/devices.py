@@ -40,7 +40,7 @@ class ArrayDevice:
 
     @property
     def t(self) -> np.ndarray:
-        """Sample times (s): as given, or ``k·dt``."""
+        """Sample times (s): as given, or ``k·dt`` (built when first needed: a replay that skips never does)."""
         if self._t is None:
             self._t = np.arange(self.x.shape[0]) * self.dt
         return self._t
@@ -63,8 +63,7 @@ class ArrayDevice:
 
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         j = min(self.i + n, self.x.shape[0])
-        t = np.arange(self.i, j) * self.dt if self._t is None else self._t[self.i : j]  # k·dt, as self.t
-        x = self.x[self.i : j]
+        t, x = self.t[self.i : j], self.x[self.i : j]  # the times are built at the first read
         self.i = j
         return t, x
 
