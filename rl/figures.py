@@ -35,6 +35,9 @@ def plot_training(path: str | os.PathLike, episodes, title: str = "", omega_star
     ax[0].set_ylabel("accumulated reward")
     ax[0].set_title("(a) accumulated reward")
     ax[1].plot(ep, dec, lw=1, label="mean decision")
+    stars = np.array([getattr(e, "omega_star", np.nan) for e in episodes], dtype=float)
+    if omega_star is None and np.isfinite(stars).any() and np.nanstd(stars) > 0:  # a new trainee every episode
+        ax[1].plot(ep, stars, ".", color="0.5", ms=3, label="ω* of the episode's trainee")
     if omega_star is not None and np.isfinite(omega_star):
         ax[1].axhline(omega_star, color="g", ls="--", lw=1, label=f"ω* = {omega_star:.3f}")
     if selected is not None:
