@@ -107,12 +107,6 @@ class LearningTraineeDevice:
         self.i = 0
         self.sigma = float(self.model.initial_skill)
 
-    def skip(self, n: int) -> int:
-        """Advance by up to ``n`` samples without reading them; returns how many were skipped."""
-        j = min(self.i + n, self.x.shape[0])
-        k, self.i = j - self.i, j
-        return k
-
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         j = min(self.i + n, self.expert.shape[0])
         g = float(self.model.gap(self.sigma))
@@ -143,12 +137,6 @@ class LiveConsole:
 
     def reset(self) -> None:
         pass
-
-    def skip(self, n: int) -> int:
-        """Advance by up to ``n`` samples without reading them; returns how many were skipped."""
-        j = min(self.i + n, self.x.shape[0])
-        k, self.i = j - self.i, j
-        return k
 
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         raise RuntimeError(f"{self.name} is a live console: push its samples with TrainingSession.tick()")

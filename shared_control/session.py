@@ -176,6 +176,10 @@ class TrainingSession(PerSamplePath):
         usable.  The first block that is not such a window (a screened or
         missing sample, a partial block) stops the replay for the rest of the
         episode, and the filters run from there on.  None switches it off.
+
+        The trace must be of these devices' own recordings (a trace is only
+        made of finite ones): a bare replayed window (no safety layers, slave,
+        log or learning trainee) is then summed from the trace alone.
         """
         if trace is not None and trace.every != self.config.window_samples:
             raise ValueError(f"the trace was made for windows of {trace.every} samples, the session's have "
