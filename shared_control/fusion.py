@@ -163,6 +163,28 @@ class Authority:
             self.omega = float(w[-1])
         return w
 
+    def ramp_closed_form(self, n: int, dt: float) -> tuple[float, float, int]:
+        """:meth:`ramp` as a formula, without the samples: ``(ω_0, s, J)``.
+
+        The next ``n`` samples are ``ω_j = ω_0 + s (j + 1)`` for ``j < J`` and the
+        target for ``j ≥ J`` (J = 0 when the target is not above ω), exactly as
+        :meth:`ramp` decides them; the state advances the same way.
+        """
+        w0, target = self.omega, self.target
+        step = self.config.rate_limit * dt
+        if target <= w0 or n < 1:
+            if n:
+                self.omega = target
+            return w0, step, 0
+        u = max(1, math.ceil((target - w0) / step))  # first u with ω_0 + s u ≥ target, as np.minimum finds it
+        while u > 1 and w0 + step * (u - 1) >= target:
+            u -= 1
+        while u <= n and w0 + step * u < target:
+            u += 1
+        J = min(u - 1, n)
+        self.omega = target if J < n else w0 + step * n
+        return w0, step, J
+
     def step(self, dt: float) -> float:
         """:meth:`ramp` for one sample, in scalar arithmetic (the live path); returns ω."""
         target = self.target

@@ -414,22 +414,11 @@ class TrainingSession(PerSamplePath):
         expert.skip(M)
         trainee.skip(M)
         C = trace.window_moments
-        w0, w1 = self.authority.omega, self.authority.target
-        s = cfg.rate_limit * cfg.dt
-        if w1 <= w0:  # no ramp: ω_j = ω_1 (Authority.ramp)
-            sumsq, omega_sum, last = w1 * w1 * float(C[0, k, M]), w1 * M, w1
-        else:  # J samples on the ramp, ω_0 + s u < ω_1 for u = 1 … J, as np.minimum decides them
-            u = max(1, math.ceil((w1 - w0) / s))
-            while u > 1 and w0 + s * (u - 1) >= w1:
-                u -= 1
-            while u <= M and w0 + s * u < w1:
-                u += 1
-            J = min(u - 1, M)
-            c0, c1, c2, total = C[(0, 1, 2, 0), k, (J, J, J, M)].tolist()
-            sumsq = w0 * w0 * c0 + 2.0 * w0 * s * c1 + s * s * c2 + w1 * w1 * (total - c0)
-            omega_sum = J * w0 + s * J * (J + 1) / 2.0 + (M - J) * w1
-            last = w1 if J < M else w0 + s * M
-        self.authority.omega = last
+        w0, step, J = self.authority.ramp_closed_form(M, cfg.dt)  # ω_j = ω_0 + s (j + 1) for j < J, then ω_1
+        w1 = self.authority.target
+        c0, c1, c2, total = C[(0, 1, 2, 0), k, (J, J, J, M)].tolist()
+        sumsq = w0 * w0 * c0 + 2.0 * w0 * step * c1 + step * step * c2 + w1 * w1 * (total - c0)
+        omega_sum = J * w0 + step * J * (J + 1) / 2.0 + (M - J) * w1
         self.skill.restore(trace, k)
         self._sumsq += float(sumsq)
         self._win["omega_sum"] += float(omega_sum)

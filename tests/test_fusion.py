@@ -71,3 +71,18 @@ def test_authority_bounds_and_rate_limit(zeta, rate, actions):
         steps = np.diff(np.concatenate([[prev], w]))
         assert np.all(steps <= rate * dt + 1e-12)
         prev = w[-1]
+
+
+@pytest.mark.parametrize("w0,target,rate,n", [(0.2, 1.0, 1.0, 1000), (0.2, 0.5, 1.0, 1000), (0.0, 1.0, 0.3, 1000),
+                                              (0.7, 0.3, 1.0, 1000), (0.4, 0.4, 1.0, 50), (0.1, 0.9, 50.0, 1000),
+                                              (0.5, 0.5005, 1.0, 1000), (0.3, 0.9, 1.0, 0)])
+def test_the_ramps_closed_form_gives_the_same_samples_and_state(w0, target, rate, n):
+    a = Authority(AuthorityConfig(1.0, rate), omega=w0)
+    b = Authority(AuthorityConfig(1.0, rate), omega=w0)
+    a.set_target(target)
+    b.set_target(target)
+    w = a.ramp(n, 1e-3)
+    v0, step, J = b.ramp_closed_form(n, 1e-3)
+    j = np.arange(n)
+    assert np.array_equal(np.where(j < J, v0 + step * (j + 1), target), w)
+    assert b.omega == a.omega
