@@ -311,7 +311,7 @@ class SafetyFilter:
         return True, True, []
 
     def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
-                  rmse_limit: float) -> float:
+                  rmse_limit: float, **kw) -> float:
         return omega
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:

@@ -1,20 +1,23 @@
-"""The per-sample RMSE budget guard.
+r"""The per-sample RMSE budget guard, which plans its ramp-down.
 
 In a decision window of M samples the deviation satisfies Δ ≤ ε exactly when
-the squared deviations sum to at most the budget :math:`B = M\\varepsilon^2`.
-At every sample the guard knows the budget already spent, S_k, and lowers ω
-at once to the largest value (never above what it was given) for which
+the squared deviations sum to at most the budget :math:`B = M\varepsilon^2`.
+ω may not drop in one sample (that would make the command jump), so at every
+sample the guard keeps in reserve what a worst-case ramp-down, started right
+after it, would still spend, and starts that ramp-down when the rest of the
+budget reaches the reserve:
 
-.. math:: S_k + \\lVert E_k + \\omega D_k \\rVert^2 + R_k \\le B,
-    \\qquad E = X_E - X_{ref},\\; D = X_T - X_E,
+.. math:: S_k + \lVert E_k + \omega_k D_k \rVert^2 + R(\omega_k, \Delta\omega_k, \lVert D_k \rVert) \le B,
+    \qquad E = X_E - X_{ref},\; D = X_T - X_E.
 
-where R_k reserves the budget that the expert alone will still need in the
-rest of the window.  With the expert as the reference (scenarios I and II),
-E = 0 and R = 0: ω = 0 spends nothing, so the rule can always be met and the
-window RMSE of the command X_R is ≤ ε **by construction**.  With a desired
-trajectory (scenario III) the expert alone may already exceed ε; such a
-window is reported as *infeasible for any ω*, separately from violations, and
-the guard then keeps ω at the value that minimises the deviation.
+R comes from the continuity contract and the screened bounds on how fast the
+deviation can grow (:func:`shared_control.continuity.rampdown_spend`).  With
+the expert as the reference (scenarios I and II) E = 0, ω = 0 spends nothing,
+and the window RMSE of the command X_R is ≤ ε **by construction** (the proof is
+in :meth:`RmseBudgetGuard.guard`).  With a desired trajectory (scenario III)
+the expert alone may already exceed ε; the reserve then adds the largest
+expert-alone deviation seen recently (a bound in practice, not by proof), and
+a window the expert alone breaks is reported as *infeasible for any ω*.
 
 The guarantee is on the fused command X_R; with a slave model in the loop its
 own tracking error (≤ 0.5 mm for the iiwa at the scenarios' speeds) adds to Δ.
@@ -25,6 +28,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from shared_control.continuity import ContinuityConfig, rampdown_spend, step_authority
+from shared_control.contracts import BlockContext
 
 __all__ = ["RmseBudgetGuard"]
 
@@ -74,6 +80,8 @@ class RmseBudgetGuard:
         self.exhausted = False
         self.cuts = 0
         self.infeasible_samples = 0
+        self._ramp: tuple[float, float] | None = None
+        self._ctx_cfg, self._ctx_dt = ContinuityConfig(), 1e-3
 
     def screen(self, t_expert, x_expert, t_trainee, x_trainee):
         n = len(t_expert)
@@ -82,71 +90,129 @@ class RmseBudgetGuard:
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
         return proposed, {}
 
+    @property
+    def overrides(self) -> bool:
+        """True while the guard's own ramp-down is in progress (the loop then runs sample by sample)."""
+        return self._ramp is not None
+
     def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
-        """Lower ω where continuing would overspend the window's budget; returns ω' ≤ ω."""
+        """The authority the window's budget allows, per sample: ω itself, or a planned ramp-down to 0.
+
+        At each sample the guard keeps the proposed ω only if the budget spent so far, this
+        sample's spend and the worst-case spend of a ramp-down started right after it still fit
+        (the reserve :func:`~shared_control.continuity.rampdown_spend`), and that whole ramp-down
+        would fit in a fresh window.  Otherwise the ramp-down starts at this sample from the
+        previous sample's ω and speed, within the continuity contract, and ω stays 0 until the
+        window ends.
+
+        *The window bound, expert reference* (E = 0, spend ‖ω D‖²): let sample i be the first
+        whose proposal fails.  Sample i − 1 passed, so
+        ``S_{i−1} + R(ω_{i−1}) ≤ B`` where R bounds Σ_j ‖ω_j D_j‖² over the ramp-down started at i
+        for every trainee path within the screened bounds (``‖D_{i−1+j}‖ ≤ ‖D_{i−1}‖ + b + g j dt``,
+        ω_j ≤ ω̄).  The ramp then spends at most R, and the rest of the window with ω = 0 spends 0:
+        ``Σ_window ≤ S_{i−1} + R ≤ B = M ε²``, i.e. Δ ≤ ε.  A ramp-down that outlasts the window was
+        also checked to cost ≤ B, which the next window's budget covers.  If no sample fails, every
+        sample passed its own check, so ``S_M ≤ B``.  □
+        """
         eps = ctx.rmse_limit if self.rmse_limit is None else self.rmse_limit
         M = ctx.window_samples
         k0 = ctx.sample_in_window
         if k0 == 0:
             self._new_window()
         budget = self._budget(M, eps)
+        cfg, dt = ctx.continuity, ctx.dt
         w = np.asarray(omega, dtype=float)
         n = w.shape[0]
         D = ctx.trainee - ctx.expert
         E = ctx.expert - ctx.reference
-        if n == 1:
-            return np.array([self._one(float(w[0]), D[0].tolist(), E[0].tolist(), budget, M - k0 - 1)])
         dd = np.einsum("ij,ij->i", D, D)
         ed = np.einsum("ij,ij->i", E, D)
         ee = np.einsum("ij,ij->i", E, E)
-        if self.exhausted:
-            self.spent += float(ee.sum())
-            self.peak = max(self.peak, float(ee.max()))
-            return np.zeros(n)
-        spend = ee + 2.0 * w * ed + w * w * dd  # ‖E + ωD‖² per sample
-        rest = M - (k0 + np.arange(1, n + 1))  # samples left in the window after each one
-        if self.reserve == "peak" and np.any(ee > 0):
-            peak = np.maximum(np.maximum.accumulate(ee), max([self.peak] + self.peaks))
-            reserve = rest * peak * (1.0 + self.reserve_margin)
-        else:
-            reserve = np.zeros(n)
-        total = self.spent + np.cumsum(spend)
-        over = np.flatnonzero(total + reserve > budget)
+        d = np.sqrt(dd)
+        self.peak = max(self.peak, float(ee.max()) if n else 0.0)
         out = w.copy()
-        if over.size:
-            # the first sample that would overspend gets the largest safe ω; once the budget is
-            # spent, the expert has the robot alone until the window ends (ω = 0)
-            i = int(over[0])
-            spent = self.spent + (float(np.sum(spend[:i])) if i else 0.0)
-            avail = budget - spent - float(reserve[i])
-            wi = _largest_safe(float(ee[i]), float(ed[i]), float(dd[i]), avail, float(w[i]))
-            if ee[i] > avail:
-                self.infeasible_samples += 1
-            out[i] = wi
-            out[i + 1 :] = 0.0
-            self.cuts += int(np.count_nonzero(out < w))
-            self.spent = spent + ee[i] + 2 * wi * ed[i] + wi * wi * dd[i] + float(ee[i + 1 :].sum())
-            self.exhausted = True
-        else:
+        self._ctx_cfg, self._ctx_dt = cfg, dt
+        i = 0
+        if self._ramp is not None or self.exhausted:  # the guard has the authority until its ramp ends
+            i = self._continue(out, d, 0)
+            self.spent += float(np.sum(ee[:i] + 2.0 * out[:i] * ed[:i] + out[:i] ** 2 * dd[:i]))
+            if i == n:
+                return out
+        rest = M - (k0 + np.arange(i + 1, n + 1))  # samples left in the window after each one
+        wi = w[i:]
+        speed = np.diff(np.concatenate([[ctx.omega_prev if i == 0 else out[i - 1]], wi]))
+        spend = ee[i:] + 2.0 * wi * ed[i:] + wi * wi * dd[i:]  # ‖E + ωD‖² per sample
+        reserve, full = self._reserve(wi, speed, d[i:], rest, dt, cfg)
+        total = self.spent + np.cumsum(spend)
+        over = np.flatnonzero((total + reserve > budget) | (full > budget))
+        if over.size == 0:
             self.spent = float(total[-1])
-        self.peak = max(self.peak, float(ee.max()))
+            return out
+        j = i + int(over[0])
+        if j > i:
+            self.spent = float(total[j - i - 1])
+        w_prev = ctx.omega_prev if j == 0 else float(out[j - 1])
+        if j == 0:
+            s_prev = ctx.speed_prev
+        else:
+            s_prev = float(out[j - 1]) - (ctx.omega_prev if j == 1 else float(out[j - 2]))
+        if budget - self.spent < ee[j] * (1 + rest[j - i]):  # the expert alone, at this level, would overspend
+            self.infeasible_samples += 1
+        self._ramp = (w_prev, s_prev)
+        self.exhausted = True
+        self._continue(out, d, j)
+        self.cuts += int(np.count_nonzero(out[j:] < w[j:]))
+        self.spent += float(np.sum(ee[j:] + 2.0 * out[j:] * ed[j:] + out[j:] ** 2 * dd[j:]))
         return out
+
+    def _reserve(self, w, speed, d, rest, dt, cfg):
+        """Worst-case spend of a ramp-down started after each sample: in this window, and in all."""
+        ramp, _ = rampdown_spend(w, speed, d, rest, dt, cfg)
+        ramp_all, T = rampdown_spend(w, speed, d, np.full(w.shape, np.inf), dt, cfg)
+        e2 = 0.0
+        if self.reserve == "peak":
+            e2 = max([self.peak] + self.peaks) * (1.0 + self.reserve_margin)
+        if e2 > 0.0:  # Σ(e + c_j)² ≤ k e² + 2 e √(k Σc²) + Σc² (Cauchy–Schwarz), then e² per sample after it
+            e = math.sqrt(e2)
+            k = np.minimum(rest, T)
+            with np.errstate(invalid="ignore"):
+                reserve = rest * e2 + 2.0 * e * np.sqrt(k * ramp) + ramp
+                full = T * e2 + 2.0 * e * np.sqrt(T * ramp_all) + ramp_all
+            return reserve, np.where(np.isfinite(full), full, np.where(w > 0, np.inf, 0.0))
+        return ramp, ramp_all
+
+    def _continue(self, out: np.ndarray, d: np.ndarray, j: int) -> int:
+        """Run the guard's ramp-down (then ω = 0 until the window ends) from sample j; returns where it let go."""
+        n = out.shape[0]
+        ctx_cfg, dt = self._ctx_cfg, self._ctx_dt
+        dl = d.tolist()
+        while j < n:
+            if self._ramp is not None:
+                w, s = step_authority(self._ramp[0], self._ramp[1], 0.0, dl[j], dt, ctx_cfg, 1.0)
+                out[j] = w
+                self._ramp = None if (w == 0.0 and s == 0.0) else (w, s)
+                if self._ramp is None:
+                    out[j] = 0.0
+            elif self.exhausted:
+                out[j] = 0.0
+            else:
+                return j
+            j += 1
+        return j
 
     def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
         return True, True, []
 
     def guard_one(self, omega: float, expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray,
-                  sample_in_window: int, window_samples: int, rmse_limit: float) -> float:
-        """:meth:`guard` for one sample (positions (3,)), in scalar arithmetic: the 1 kHz live path."""
-        eps = rmse_limit if self.rmse_limit is None else self.rmse_limit
-        if sample_in_window == 0:
-            self._new_window()
-        xe0, xe1, xe2 = expert.tolist()
-        xt0, xt1, xt2 = trainee.tolist()
-        xr0, xr1, xr2 = reference.tolist()
-        D = (xt0 - xe0, xt1 - xe1, xt2 - xe2)
-        E = (xe0 - xr0, xe1 - xr1, xe2 - xr2)
-        return self._one(float(omega), D, E, self._budget(window_samples, eps), window_samples - sample_in_window - 1)
+                  sample_in_window: int, window_samples: int, rmse_limit: float, *, dt: float = 1e-3,
+                  continuity: ContinuityConfig | None = None, omega_prev: float = 0.0,
+                  speed_prev: float = 0.0) -> float:
+        """:meth:`guard` for one sample (positions (3,)): the same rule on a one-row block."""
+        ctx = BlockContext(t=np.zeros(1), expert=expert[None], trainee=trainee[None], reference=reference[None],
+                           sample_in_window=sample_in_window, window_samples=window_samples, rmse_limit=rmse_limit,
+                           dt=dt, continuity=continuity or ContinuityConfig(), omega_prev=omega_prev,
+                           speed_prev=speed_prev)
+        return float(self.guard(np.array([float(omega)]), ctx)[0])
 
     def _new_window(self) -> None:
         self.spent = 0.0
@@ -157,43 +223,3 @@ class RmseBudgetGuard:
     def _budget(self, M: int, eps: float) -> float:
         # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε; a rounding margin, and the optional relative margin
         return M * eps * eps * (1.0 - self.budget_margin) * (1 - 1e-12)
-
-    def _one(self, w: float, D, E, budget: float, rest: int) -> float:
-        """The same rule for a single sample, in scalar arithmetic (the 1 kHz live path)."""
-        dd = D[0] * D[0] + D[1] * D[1] + D[2] * D[2]
-        ed = E[0] * D[0] + E[1] * D[1] + E[2] * D[2]
-        ee = E[0] * E[0] + E[1] * E[1] + E[2] * E[2]
-        self.peak = max(self.peak, ee)
-        if self.exhausted:
-            self.spent += ee
-            return 0.0
-        reserve = 0.0
-        if self.reserve == "peak" and (ee > 0 or self.peak > 0):
-            reserve = rest * max([self.peak] + self.peaks) * (1.0 + self.reserve_margin)
-        spend = ee + 2.0 * w * ed + w * w * dd
-        if self.spent + spend + reserve <= budget:
-            self.spent += spend
-            return w
-        avail = budget - self.spent - reserve
-        wi = _largest_safe(ee, ed, dd, avail, w)
-        if ee > avail:
-            self.infeasible_samples += 1
-        if wi < w:
-            self.cuts += 1
-        self.spent += ee + 2 * wi * ed + wi * wi * dd
-        self.exhausted = True
-        return wi
-
-
-def _largest_safe(ee: float, ed: float, dd: float, avail: float, w: float) -> float:
-    """Largest ω ≤ w with ee + 2ω·ed + ω²·dd ≤ avail; if none ≥ 0, the ω in [0, w] of least deviation."""
-    if dd <= 1e-300:
-        return w if ee + 2 * w * ed <= avail else 0.0
-    disc = ed * ed - dd * (ee - avail)
-    if disc >= 0:
-        s = math.sqrt(disc)
-        lo, hi = (-ed - s) / dd, (-ed + s) / dd
-        top = min(w, hi)
-        if top >= max(lo, 0.0):
-            return max(top, 0.0)
-    return min(max(-ed / dd, 0.0), w)  # nothing fits: least deviation

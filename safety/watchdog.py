@@ -155,5 +155,5 @@ class InputWatchdog:
         return omega
 
     def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
-                  rmse_limit: float) -> float:
+                  rmse_limit: float, **kw) -> float:
         return omega

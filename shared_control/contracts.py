@@ -19,6 +19,7 @@ import numpy as np
 
 from estimation import KinematicsConfig, KinematicState
 
+from .continuity import ContinuityConfig
 from .fusion import AuthorityConfig
 
 __all__ = ["OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave", "SessionConfig", "DecisionContext",
@@ -60,6 +61,8 @@ class DecisionContext:
     reference: str
     last_deviation_sq: np.ndarray | None = None
     """‖X_T − X_E‖² per sample of the last window (M,), kept by the loop as it runs (saves a pass at decisions)."""
+    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
+    """The session's command-continuity contract (how fast ω can move to a new value)."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,14 @@ class BlockContext:
     sample_in_window: int
     window_samples: int
     rmse_limit: float
+    dt: float = 1e-3
+    """Sample interval (s), the session's."""
+    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
+    """The session's command-continuity contract (a layer that changes ω keeps it)."""
+    omega_prev: float = 0.0
+    """The authority applied at the sample before the block."""
+    speed_prev: float = 0.0
+    """Its change at that sample, Δω."""
 
 
 class SafetyLayer(Protocol):
@@ -88,13 +99,15 @@ class SafetyLayer(Protocol):
         """The bounded authority for the next window and a record of what was done."""
 
     def guard(self, omega: np.ndarray, ctx: BlockContext) -> np.ndarray:
-        """Per-sample authority (n,), never above ``omega``."""
+        """Per-sample authority (n,): ``omega``, or lower values reached within ``ctx.continuity``."""
 
     # Optional scalar fast paths for the 1 kHz live path (:meth:`TrainingSession.tick`); a layer without
     # them is called through ``screen``/``guard`` with one-row arrays, with the same result:
     #   screen_one(t_e: float, x_e: (3,), t_t: float, x_t: (3,)) -> (ok_e: bool, ok_t: bool, events)
     #   guard_one(omega: float, expert, trainee, reference: (3,), sample_in_window, window_samples,
-    #             rmse_limit) -> float
+    #             rmse_limit, *, dt, continuity, omega_prev, speed_prev) -> float
+    # A layer that takes the authority over for several samples (a ramp-down) says so with a true
+    # ``overrides`` attribute; the loop then runs sample by sample until it lets go.
 
 
 class Slave(Protocol):
@@ -127,6 +140,8 @@ class SessionConfig:
     """Authority at the start (clipped to [0, ζ])."""
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     """Tuning of the online Kalman filters."""
+    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
+    """The command-continuity contract (v_max, a_max) and the trainee bounds it rests on."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
@@ -135,6 +150,9 @@ class SessionConfig:
             raise ValueError("SessionConfig needs dt > 0 and window >= dt (s)")
         if self.reference not in ("expert", "desired"):
             raise ValueError(f"SessionConfig.reference must be 'expert' or 'desired', got {self.reference!r}")
+        if not (isinstance(self.initial_omega, (int, float)) and math.isfinite(self.initial_omega)):
+            raise ValueError(f"SessionConfig.initial_omega must be a finite number in [0, 1], "
+                             f"got {self.initial_omega!r}")
         AuthorityConfig(self.max_authority, self.rate_limit)  # validates both
 
     @property

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from .continuity import ContinuityConfig, step_authority
 
 __all__ = ["fuse", "fuse_pose", "slerp", "AuthorityConfig", "Authority"]
 
@@ -97,6 +99,8 @@ class AuthorityConfig:
     """ζ, the largest authority the instructor allows (Eq. 6), in [0, 1]."""
     rate_limit: float = 1.0
     """Largest increase of ω per second; abrupt handovers to the trainee are a hazard (1/s)."""
+    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
+    """The command-continuity contract every change of ω keeps (:mod:`shared_control.continuity`)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.max_authority) and 0.0 <= self.max_authority <= 1.0):
@@ -106,19 +110,25 @@ class AuthorityConfig:
 
 
 class Authority:
-    """The trainee's authority: ω = ζ·ω̂ (Eq. 6), rate-limited upwards, free downwards.
+    r"""The trainee's authority: ω = ζ·ω̂ (Eq. 6), moved towards its target within the continuity contract.
 
-    .. math:: \\omega_{target} = \\zeta \\hat\\omega, \\qquad
-              \\omega_k = \\min(\\omega_{target}, \\omega_{k-1} + r \\Delta t)
+    .. math:: \omega_{target} = \zeta \hat\omega, \qquad
+              \omega_k = \omega_{k-1} + \Delta\omega_k, \quad
+              |\Delta\omega_k| \le \min\Big(r\,\Delta t \;[\text{rising}],
+              \frac{(v_{max} - s)\Delta t}{\lVert X_T - X_E \rVert}, \frac{a_{max}\Delta t}{2 s}\Big)
 
-    Decreases take effect at once (an expert takeover, a safety layer).
+    Increases are rate-limited (Eq. 6's rate limit) and every change, up or down, keeps the
+    command-continuity contract (:func:`~shared_control.continuity.step_authority`): a decrease
+    (an expert takeover, a safety layer, a fault) is a fast ramp, never a jump of the command.
 
     Attributes
     ----------
     omega : float
         The authority applied at the last sample.
+    speed : float
+        Its change at the last sample, Δω.
     target : float
-        ζ·ω̂ of the last decision.
+        ζ·ω̂ of the last decision (or 0 during a takeover or a fault).
     """
 
     def __init__(self, config: AuthorityConfig | None = None, omega: float = 0.0) -> None:
@@ -126,9 +136,18 @@ class Authority:
         self.reset(omega)
 
     def reset(self, omega: float = 0.0) -> None:
-        """Start from ``omega`` (clipped to [0, ζ])."""
-        self.omega = float(min(max(omega, 0.0), self.config.max_authority))
+        """Start from ``omega`` (clipped to [0, ζ]), at rest."""
+        w = float(omega)
+        if not math.isfinite(w):
+            raise ValueError(f"initial authority must be a finite number in [0, 1], got {omega!r}")
+        self.omega = float(min(max(w, 0.0), self.config.max_authority))
         self.target = self.omega
+        self.speed = 0.0
+
+    @property
+    def at_rest(self) -> bool:
+        """ω is 0 and not moving: the command is the expert's alone."""
+        return self.omega == 0.0 and self.speed == 0.0
 
     def set_action(self, action: float) -> float:
         """Take the agent's action ω̂ ∈ [0, 1]; return the target ζ·ω̂ (Eq. 6)."""
@@ -143,57 +162,45 @@ class Authority:
         self.target = float(min(max(omega, 0.0), self.config.max_authority))
 
     def takeover(self) -> None:
-        """Expert takeover: ω drops to 0 at once and stays there until the next action."""
-        self.omega = 0.0
+        """Expert takeover: ω ramps to 0 as fast as the continuity contract allows, and stays there."""
         self.target = 0.0
 
-    def ramp(self, n: int, dt: float) -> np.ndarray:
-        """The authority for the next ``n`` samples, rate-limited towards the target.
+    def step(self, dt: float, d: float = 0.0) -> float:
+        """One sample towards the target at deviation ``d = ‖X_T − X_E‖`` (m); returns ω."""
+        if self.omega == self.target and self.speed == 0.0:
+            return self.omega
+        self.omega, self.speed = step_authority(self.omega, self.speed, self.target, d, dt,
+                                                self.config.continuity, self.config.rate_limit)
+        return self.omega
+
+    def ramp(self, n: int, dt: float, d: np.ndarray | None = None) -> np.ndarray:
+        """The authority for the next ``n`` samples (the deviation norms ``d`` (n,), m; default 0).
+
+        Equal to :meth:`step` on each sample; constant once the target is reached.
 
         Returns
         -------
         ndarray (n,); the state advances to its last value.
         """
-        step = self.config.rate_limit * dt
-        if self.target <= self.omega:
-            w = np.full(n, self.target)
-        else:
-            w = np.minimum(self.target, self.omega + step * np.arange(1, n + 1))
-        if n:
-            self.omega = float(w[-1])
+        w = np.empty(n)
+        omega, speed, target = self.omega, self.speed, self.target
+        cfg, rate = self.config.continuity, self.config.rate_limit
+        dl = None if d is None else d.tolist()
+        for j in range(n):
+            if omega == target and speed == 0.0:
+                w[j:] = omega
+                break
+            omega, speed = step_authority(omega, speed, target, 0.0 if dl is None else dl[j], dt, cfg, rate)
+            w[j] = omega
+        self.omega, self.speed = omega, speed
         return w
 
-    def ramp_closed_form(self, n: int, dt: float) -> tuple[float, float, int]:
-        """:meth:`ramp` as a formula, without the samples: ``(ω_0, s, J)``.
-
-        The next ``n`` samples are ``ω_j = ω_0 + s (j + 1)`` for ``j < J`` and the
-        target for ``j ≥ J`` (J = 0 when the target is not above ω), exactly as
-        :meth:`ramp` decides them; the state advances the same way.
-        """
-        w0, target = self.omega, self.target
-        step = self.config.rate_limit * dt
-        if target <= w0 or n < 1:
-            if n:
-                self.omega = target
-            return w0, step, 0
-        u = max(1, math.ceil((target - w0) / step))  # first u with ω_0 + s u ≥ target, as np.minimum finds it
-        while u > 1 and w0 + step * (u - 1) >= target:
-            u -= 1
-        while u <= n and w0 + step * u < target:
-            u += 1
-        J = min(u - 1, n)
-        self.omega = target if J < n else w0 + step * n
-        return w0, step, J
-
-    def step(self, dt: float) -> float:
-        """:meth:`ramp` for one sample, in scalar arithmetic (the live path); returns ω."""
-        target = self.target
-        if target <= self.omega:
-            self.omega = target
-        else:
-            self.omega = min(target, self.omega + self.config.rate_limit * dt)
-        return self.omega
+    def adopt(self, omega: float, speed: float) -> None:
+        """A safety layer set the applied authority (within the contract); continue from there."""
+        self.omega = float(omega)
+        self.speed = float(speed)
 
     def lower_to(self, omega: float) -> None:
         """A safety layer lowered the applied authority; continue the ramp from there."""
-        self.omega = float(min(self.omega, max(omega, 0.0)))
+        w = float(min(self.omega, max(omega, 0.0)))
+        self.adopt(w, w - self.omega)

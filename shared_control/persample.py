@@ -29,9 +29,14 @@ class _BlockAsOne:
         se, st, ev = self.layer.screen(np.array([t_e]), x_e[None], np.array([t_t]), x_t[None])
         return bool(se[0]), bool(st[0]), list(ev)
 
-    def guard_one(self, omega, expert, trainee, reference, sample_in_window, window_samples, rmse_limit):
+    @property
+    def overrides(self) -> bool:
+        return bool(getattr(self.layer, "overrides", False))
+
+    def guard_one(self, omega, expert, trainee, reference, sample_in_window, window_samples, rmse_limit, **kw):
         ctx = BlockContext(t=np.zeros(1), expert=expert[None], trainee=trainee[None], reference=reference[None],
-                           sample_in_window=sample_in_window, window_samples=window_samples, rmse_limit=rmse_limit)
+                           sample_in_window=sample_in_window, window_samples=window_samples, rmse_limit=rmse_limit,
+                           **kw)
         return float(self.layer.guard(np.array([omega]), ctx)[0])
 
 
@@ -48,6 +53,54 @@ class PerSamplePath:
             return 0
         done = self.tick(t_e[0], XE[0], t_t[0], XT[0], None if XD is None else XD[0], action)
         return 0 if done is None else 1
+
+    def _fuse_one(self, xe: np.ndarray, dev: np.ndarray, usable: bool, x_ref: np.ndarray, i: int
+                  ) -> tuple[float, np.ndarray]:
+        """Screen the deviation, move ω within the contract, let the guards bound it; returns ``(ω, D used)``.
+
+        The one-sample form of the loop's authority stage (the block form is the fast path of
+        :meth:`process`, which runs this one row by row whenever a block is not clean).
+        """
+        cfg = self.config
+        auth = self.authority
+        accepted, changed = self.screen.one(dev, usable, auth.at_rest)
+        if changed:  # a fault began (decay to 0) or ended (back towards the decision)
+            auth.set_target(0.0 if self.screen.faulted else self._decision_target)
+            self.events.append((self.sample, "trainee fault: authority decays to 0" if self.screen.faulted
+                                else "trainee fault cleared: authority resumes"))
+        if not accepted:
+            self._win["faults"] += 1
+            self.events.append((self.sample, "trainee sample bridged (deviation held)"))
+        used = self.screen.d
+        u0, u1, u2 = used.tolist()
+        w_prev, s_prev = auth.omega, auth.speed
+        w = auth.step(cfg.dt, math.sqrt(u0 * u0 + u1 * u1 + u2 * u2))
+        g = w
+        if self._one_layers:
+            xt_used = xe + used
+            for layer in self._one_layers:
+                g = layer.guard_one(g, xe, xt_used, x_ref, i, cfg.window_samples, cfg.rmse_limit, dt=cfg.dt,
+                                    continuity=cfg.continuity, omega_prev=w_prev, speed_prev=s_prev)
+        self.guarded = g < w - 1e-15
+        if self.guarded:
+            self._win["guard"] += 1
+        if g != w:
+            auth.adopt(g, g - w_prev)
+        return g, used
+
+    def _fuse_rows(self, XE: np.ndarray, D: np.ndarray, usable: np.ndarray, X_ref: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_fuse_one` over a block's rows: the authority (n,) and the deviations used (n, 3)."""
+        n = XE.shape[0]
+        omega = np.empty(n)
+        used = np.empty((n, 3))
+        ok = usable.tolist()
+        i0 = self._in_window
+        for j in range(n):
+            omega[j], used[j] = self._fuse_one(XE[j], D[j], ok[j], X_ref[j], i0 + j)
+            self.sample += 1  # events name their own sample
+        self.sample -= n
+        return omega, used
 
     def tick(self, t_expert: float, x_expert, t_trainee: float, x_trainee, x_desired=None,
              action: float | None = None) -> np.ndarray | None:
@@ -98,29 +151,17 @@ class PerSamplePath:
             self.stop(f"expert console sample {self.sample} is unusable; holding the last command")
             return None
         phi = self.skill.update_one(xe, xt if ok_t else None)
-        xt_use = xt if ok_t else xe
         x_ref = xe
         if self._kf_ref is not None:
             xd = self._xd
             xd[:] = x_desired
             self._kf_ref.update_inplace(xd)
             x_ref = xd
-        w = self.authority.step(cfg.dt)
-        if not ok_t:  # the ramp restarts from 0 after a bad trainee sample
-            w = 0.0
-            self._win["faults"] += 1
-            self.events.append((self.sample, "trainee sample unusable: omega = 0"))
-        g = w
-        for layer in self._one_layers:
-            g = layer.guard_one(g, xe, xt_use, x_ref, self._in_window, cfg.window_samples, cfg.rmse_limit)
-        self.guarded = g < w - 1e-15
-        if self.guarded:
-            self._win["guard"] += 1
-        self.authority.omega = g
         xr = self._xr
-        np.subtract(xt_use, xe, out=xr)
-        d0, d1, d2 = xr.tolist()
-        xr *= g
+        np.subtract(xt, xe, out=xr)
+        g, dev = self._fuse_one(xe, xr, ok_t, x_ref, self._in_window)
+        d0, d1, d2 = dev.tolist()
+        np.multiply(dev, g, out=xr)
         xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
         xout = self._track_one(xr)
         if self._observers:
@@ -134,7 +175,7 @@ class PerSamplePath:
         self._phi = phi
         i0 = self._in_window
         self._last["expert"][i0] = xe
-        self._last["trainee"][i0] = xt_use
+        self._last["trainee"][i0] = xe + dev
         self._last["reference"][i0] = x_ref
         self._last_dd[i0] = d0 * d0 + d1 * d1 + d2 * d2
         if self.record:

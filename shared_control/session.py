@@ -13,8 +13,11 @@ so ``safety`` and ``rl`` plug into it without this package importing them:
 * :class:`SafetyLayer` screens samples, bounds ω at each decision and guards it per sample;
 * :class:`Slave` turns the fused command into the robot's actual output.
 
-Built in, whatever layers are plugged: a non-finite trainee sample gets ω = 0
-(and the ramp restarts from 0); a non-finite expert sample holds the last
+Built in, whatever layers are plugged: every change of ω keeps the
+command-continuity contract (:mod:`shared_control.continuity`); a trainee
+sample that is unusable or breaks the screened deviation bounds is bridged by
+holding the deviation X_T − X_E, and after a few such samples the authority
+decays to 0 within the contract; a non-finite expert sample holds the last
 command and stops the session with a reason.  A NaN never reaches the slave.
 """
 
@@ -24,6 +27,7 @@ import math
 
 import numpy as np
 
+from .continuity import DeviationScreen
 from .contracts import (
     AuthorityPolicy,
     BlockContext,
@@ -119,7 +123,8 @@ class TrainingSession(PerSamplePath):
         self.safety = list(safety)
         self.slave = slave or _Identity()
         self.record = record
-        self.authority = Authority(AuthorityConfig(config.max_authority, config.rate_limit))
+        self.authority = Authority(AuthorityConfig(config.max_authority, config.rate_limit, config.continuity))
+        self.screen = DeviationScreen(config.continuity, config.dt)
         self.skill = OnlineSkillAssessor(config.dt, 3, config.kinematics)
         self._one_layers = [layer if hasattr(layer, "screen_one") and hasattr(layer, "guard_one")
                             else _BlockAsOne(layer) for layer in self.safety]
@@ -143,6 +148,8 @@ class TrainingSession(PerSamplePath):
         self.skill.reset()
         w0 = self.config.initial_omega if initial_omega is None else initial_omega
         self.authority.reset(w0)
+        self.screen.reset()
+        self._decision_target = self.authority.target
         if self.desired is not None and self.config.reference == "desired":
             from estimation import KinematicKF
 
@@ -237,7 +244,8 @@ class TrainingSession(PerSamplePath):
         omega, info = proposed, {"intervened": False, "fallback": False}
         if self.safety:
             omega = self._bound(omega, info)
-        self.authority.set_target(omega)
+        self._decision_target = float(omega)
+        self.authority.set_target(0.0 if self.screen.faulted else omega)
         self._win = {"index": len(self.windows), "obs": obs, "action": float(action), "proposed": proposed,
                      "target": float(omega), "info": info, "omega_sum": 0.0, "guard": 0, "faults": 0}
         self._sumsq = 0.0
@@ -253,6 +261,7 @@ class TrainingSession(PerSamplePath):
             reference_state=None if self._kf_ref is None else self._kf_ref.state(),
             last_expert=self._last["expert"], last_trainee=self._last["trainee"],
             last_reference=self._last["reference"], reference=cfg.reference, last_deviation_sq=self._last_dd,
+            continuity=cfg.continuity,
         )
         for layer in self.safety:
             omega, rec = layer.decide(omega, self.authority.omega, ctx)
@@ -294,10 +303,6 @@ class TrainingSession(PerSamplePath):
         n = min(n, M - self._in_window)
         if n == 1:
             return self._process_one(action)
-        if n == M and self._trace is not None and self._bare_replay:
-            done = self._replay_window(action)
-            if done:
-                return done
         t_e, XE = self.expert.read(n)
         t_t, XT = self.trainee.read(n)
         m = min(XE.shape[0], XT.shape[0])
@@ -339,25 +344,32 @@ class TrainingSession(PerSamplePath):
         if self._kf_ref is not None:
             self._kf_ref.filter_block(XD)
         X_ref = XE if cfg.reference == "expert" else XD
-        omega = self.authority.ramp(m, cfg.dt)
-        if not all_t:
-            omega = np.where(ok_t, omega, 0.0)
-            last_bad = int(np.flatnonzero(~ok_t)[-1])
-            # after a bad trainee sample the ramp restarts from 0 at the rate limit
-            tail = np.arange(1, m - last_bad) * cfg.rate_limit * cfg.dt
-            omega[last_bad + 1 :] = np.minimum(omega[last_bad + 1 :], tail)
-            self._win["faults"] += int((~ok_t).sum())
-            self.events.extend((self.sample + int(i), "trainee sample unusable: omega = 0")
-                               for i in np.flatnonzero(~ok_t))
-        guarded = omega
-        if self.safety:
-            ctx = BlockContext(t=t_e, expert=XE, trainee=XT_use, reference=X_ref,
-                               sample_in_window=self._in_window, window_samples=M, rmse_limit=cfg.rmse_limit)
-            for layer in self.safety:
-                guarded = layer.guard(guarded, ctx)
-            self._win["guard"] += int(np.count_nonzero(guarded < omega - 1e-15))
-        self.authority.omega = float(guarded[-1])
         D = XT_use - XE
+        auth = self.authority
+        rest_first = auth.at_rest
+        rest_all = rest_first and auth.target == 0.0
+        odd = auth.omega == 0.0 and auth.target == 0.0 and auth.speed != 0.0  # comes to rest inside the block
+        if odd or any(getattr(layer, "overrides", False) for layer in self.safety) or not self.screen.clean_block(
+                D, ok_t, rest_first, rest_all):
+            guarded, D = self._fuse_rows(XE, D, ok_t, X_ref)  # screened, bridged or guarded: sample by sample
+        else:
+            w_prev, s_prev = auth.omega, auth.speed
+            dnorm = np.sqrt(np.einsum("ij,ij->i", D, D))
+            omega = auth.ramp(m, cfg.dt, dnorm)
+            guarded = omega
+            if self.safety:
+                ctx = BlockContext(t=t_e, expert=XE, trainee=XE + D, reference=X_ref, sample_in_window=self._in_window,
+                                   window_samples=M, rmse_limit=cfg.rmse_limit, dt=cfg.dt, continuity=cfg.continuity,
+                                   omega_prev=w_prev, speed_prev=s_prev)
+                for layer in self.safety:
+                    guarded = layer.guard(guarded, ctx)
+                if (guarded != omega).any():
+                    self._win["guard"] += int(np.count_nonzero(guarded < omega - 1e-15))
+                    auth.adopt(float(guarded[-1]), float(guarded[-1] - (guarded[-2] if m > 1 else w_prev)))
+            prev = np.concatenate([[w_prev], guarded[:-1]])
+            rest = np.flatnonzero((prev == 0.0) & (np.concatenate([[s_prev], np.diff(prev)]) == 0.0))
+            if rest.size:  # the authority rested before these samples: the envelope restarts, as one by one
+                self.screen.restart_envelope(dnorm[int(rest[-1]):])
         XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
         Xout = self.slave.track_block(XR)
         for observe in self._observers:
@@ -368,7 +380,7 @@ class TrainingSession(PerSamplePath):
         i0 = self._in_window
         if self.safety:  # what the layers' next decision looks back on
             self._last["expert"][i0 : i0 + m] = XE
-            self._last["trainee"][i0 : i0 + m] = XT_use
+            self._last["trainee"][i0 : i0 + m] = XE + D
             self._last["reference"][i0 : i0 + m] = X_ref
             self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
         if self.record:
@@ -381,52 +393,6 @@ class TrainingSession(PerSamplePath):
         if self._in_window >= M or self.stopped:
             self._close_window()
         return m
-
-    @property
-    def _bare_replay(self) -> bool:
-        """Nothing to drive, screen, guard or record, and the expert is the reference: X_out − X_E = ω D."""
-        return (not (self.safety or self.record or self._observers) and isinstance(self.slave, _Identity)
-                and self.config.reference == "expert" and self.desired is None)
-
-    def _replay_window(self, action: float | None) -> int:
-        """A whole window of a replayed recording with nothing to drive, guard or record, in constant time.
-
-        X_out − X_E = ω_j D_j (Eq. 1 without a slave), so the window's sum of
-        squares is ``Σ ω_j² ‖D_j‖²`` (Eq. 9) and the ramp ``ω_j = ω_0 + s (j + 1)``
-        (then the target ω_1) reduces it to the trace's window moments:
-
-        .. math:: \\sum_j ω_j^2 ‖D_j‖^2 = ω_0^2 C_0 + 2 ω_0 s C_1 + s^2 C_2 + ω_1^2 (C_0^{(M)} − C_0)
-
-        The trace was computed from these devices' recordings, which are
-        therefore finite: every sample is usable.  Returns the samples done,
-        0 when the window cannot be replayed so (the general path runs).
-        """
-        cfg = self.config
-        M = cfg.window_samples
-        trace = self._trace
-        k = self.sample // M
-        expert, trainee = self.expert, self.trainee
-        if (self._in_window or self.sample % M or k >= trace.sums.shape[0] or not hasattr(expert, "skip")
-                or not hasattr(trainee, "skip") or expert.remaining < M or trainee.remaining < M):
-            return 0
-        if self._win is None:
-            self._decide(action)
-        expert.skip(M)
-        trainee.skip(M)
-        C = trace.window_moments
-        w0, step, J = self.authority.ramp_closed_form(M, cfg.dt)  # ω_j = ω_0 + s (j + 1) for j < J, then ω_1
-        w1 = self.authority.target
-        c0, c1, c2, total = C[(0, 1, 2, 0), k, (J, J, J, M)].tolist()
-        sumsq = w0 * w0 * c0 + 2.0 * w0 * step * c1 + step * step * c2 + w1 * w1 * (total - c0)
-        omega_sum = J * w0 + step * J * (J + 1) / 2.0 + (M - J) * w1
-        self.skill.restore(trace, k)
-        self._sumsq += float(sumsq)
-        self._win["omega_sum"] += float(omega_sum)
-        self._phi = float(trace.phi[self.sample + M - 1])
-        self.sample += M
-        self._in_window = M
-        self._close_window()
-        return M
 
     def _trace_window(self, m: int, usable: bool):
         """The skill trace, if this block is a whole window it covers with every sample usable."""

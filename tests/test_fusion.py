@@ -3,6 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from shared_control.continuity import ContinuityConfig, rampdown_bound, rampdown_spend
 from shared_control.fusion import Authority, AuthorityConfig, fuse, fuse_pose, slerp
 
 rng = np.random.default_rng(0)
@@ -40,49 +41,89 @@ def test_authority_eq6_and_takeover():
     a = Authority(AuthorityConfig(max_authority=0.8, rate_limit=0.5))
     assert a.set_action(0.5) == pytest.approx(0.4)  # ω = ζ ω̂
     w = a.ramp(1000, 1e-3)
-    assert w[0] == pytest.approx(0.0005) and w[-1] == pytest.approx(0.4)
+    assert w[-1] == pytest.approx(0.4) and np.all(np.diff(w) <= 0.5e-3 + 1e-15)  # the rate limit
     a.set_action(0.0)
-    assert a.ramp(3, 1e-3).tolist() == [0.0, 0.0, 0.0]  # decreases are immediate
+    w = a.ramp(200, 1e-3)
+    assert w[0] > 0.0 and w[-1] == 0.0  # decreases are ramps too, fast ones
     a.set_action(1.0)
     a.ramp(100, 1e-3)
     a.takeover()
-    assert a.omega == 0.0 and a.ramp(5, 1e-3).max() == 0.0
+    w = a.ramp(200, 1e-3, np.full(200, 0.01))
+    assert np.all(np.diff(w) <= 0) and w[-1] == 0.0 and a.at_rest
     with pytest.raises(ValueError, match="ω̂ must lie in"):
         a.set_action(1.5)
     with pytest.raises(ValueError, match="max_authority"):
         AuthorityConfig(max_authority=1.5)
     with pytest.raises(ValueError, match="rate_limit"):
         AuthorityConfig(rate_limit=0.0)
+    with pytest.raises(ValueError, match="finite"):
+        Authority(omega=float("nan"))
 
 
-@settings(max_examples=100, deadline=None)
-@given(
-    st.floats(0.0, 1.0), st.floats(0.01, 5.0),
-    st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 300)), min_size=1, max_size=20),
-)
-def test_authority_bounds_and_rate_limit(zeta, rate, actions):
-    dt = 1e-3
-    a = Authority(AuthorityConfig(zeta, rate))
-    prev = a.omega
-    for action, n in actions:
-        a.set_action(action)
-        w = a.ramp(n, dt)
-        assert np.all(w >= 0.0) and np.all(w <= zeta + 1e-12)
-        steps = np.diff(np.concatenate([[prev], w]))
-        assert np.all(steps <= rate * dt + 1e-12)
-        prev = w[-1]
+def _bounded_path(rng, n, cfg, dt, d0, runaway):
+    """Deviations D (n, 3) within the screened bounds: step ≤ s dt, norm ≤ envelope + g dt + b."""
+    D = np.empty((n, 3))
+    D[0] = rng.normal(size=3)
+    D[0] *= d0 / np.linalg.norm(D[0])
+    h = d0
+    for t in range(1, n):
+        if runaway:  # straight out at the largest sustained rate
+            u = D[t - 1] / max(np.linalg.norm(D[t - 1]), 1e-12)
+            x = D[t - 1] + u * cfg.d_rate_max * dt
+        else:
+            step = rng.normal(size=3)
+            x = D[t - 1] + step / np.linalg.norm(step) * cfg.step_max * dt * rng.uniform(0, 1)
+        cap = h + cfg.d_rate_max * dt + cfg.d_band
+        nx = np.linalg.norm(x)
+        if nx > cap:
+            x *= cap / nx
+        D[t] = x
+        h = min(h + cfg.d_rate_max * dt, np.linalg.norm(x))
+    return D
 
 
-@pytest.mark.parametrize("w0,target,rate,n", [(0.2, 1.0, 1.0, 1000), (0.2, 0.5, 1.0, 1000), (0.0, 1.0, 0.3, 1000),
-                                              (0.7, 0.3, 1.0, 1000), (0.4, 0.4, 1.0, 50), (0.1, 0.9, 50.0, 1000),
-                                              (0.5, 0.5005, 1.0, 1000), (0.3, 0.9, 1.0, 0)])
-def test_the_ramps_closed_form_gives_the_same_samples_and_state(w0, target, rate, n):
-    a = Authority(AuthorityConfig(1.0, rate), omega=w0)
-    b = Authority(AuthorityConfig(1.0, rate), omega=w0)
-    a.set_target(target)
-    b.set_target(target)
-    w = a.ramp(n, 1e-3)
-    v0, step, J = b.ramp_closed_form(n, 1e-3)
-    j = np.arange(n)
-    assert np.array_equal(np.where(j < J, v0 + step * (j + 1), target), w)
-    assert b.omega == a.omega
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(1e-4, 0.05), st.booleans(),
+       st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 400)), min_size=1, max_size=6))
+def test_every_authority_change_keeps_the_continuity_contract(seed, d0, runaway, targets):
+    dt, cfg = 1e-3, ContinuityConfig()
+    rng = np.random.default_rng(seed)
+    n = sum(k for _, k in targets)
+    D = _bounded_path(rng, n + 1, cfg, dt, d0, runaway)
+    a = Authority(AuthorityConfig(1.0, 1.0, cfg), omega=float(rng.uniform()))
+    w = [a.omega]
+    t = 1
+    for target, k in targets:
+        a.set_target(target)
+        for _ in range(k):
+            w.append(a.step(dt, float(np.linalg.norm(D[t]))))
+            t += 1
+    w = np.array(w)
+    offset = w[:, None] * D[: len(w)]  # X_R − X_E
+    step = np.linalg.norm(np.diff(offset, axis=0), axis=1)
+    assert np.all(step <= cfg.v_max * dt * (1 + 1e-9))  # the velocity part (expert reference)
+    delta = np.diff(w)[:, None] * D[1 : len(w)]  # the authority's share of each step
+    assert np.all(np.linalg.norm(np.diff(delta, axis=0), axis=1) <= cfg.a_max * dt * dt * (1 + 1e-6))
+    assert np.all(np.diff(w) <= 1.0 * dt + 1e-15)  # the rate limit on increases
+    assert len(w) == n + 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, 1.0), st.floats(0.0, 1e-3), st.floats(1e-5, 0.05),
+       st.booleans())
+def test_a_ramp_down_ends_and_spends_within_its_bound(seed, w0, u0, d0, runaway):
+    dt, cfg = 1e-3, ContinuityConfig()
+    T, _, _ = rampdown_bound(w0, u0, d0, dt, cfg)
+    bound, _ = rampdown_spend(w0, u0, d0, np.inf, dt, cfg)
+    assert np.isfinite(T)
+    D = _bounded_path(np.random.default_rng(seed), int(T) + 2, cfg, dt, d0, runaway)
+    a = Authority(AuthorityConfig(1.0, 1.0, cfg), omega=w0)
+    a.speed = u0
+    a.takeover()
+    spend, j = 0.0, 0
+    while not a.at_rest:
+        j += 1
+        assert j <= T
+        w = a.step(dt, float(np.linalg.norm(D[j])))
+        spend += w * w * float(D[j] @ D[j])
+    assert spend <= bound * (1 + 1e-12)

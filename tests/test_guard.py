@@ -1,80 +1,98 @@
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safety import RmseBudgetGuard
 from shared_control import BlockContext
+from shared_control.continuity import ContinuityConfig, command_steps
+from shared_control.session import ArrayDevice, SessionConfig, TrainingSession
 
 EPS = 0.002
-M = 100
+M = 200
 
 
-def _run(guard, XE, XT, ref, omega, splits):
-    out = []
-    k = 0
-    for n in splits:
-        sl = slice(k, k + n)
-        ctx = BlockContext(t=np.arange(n) * 1e-3, expert=XE[sl], trainee=XT[sl], reference=ref[sl],
-                           sample_in_window=k % M, window_samples=M, rmse_limit=EPS)
-        out.append(guard.guard(omega[sl], ctx))
-        k += n
-    return np.concatenate(out)
+def _bounded_path(rng, n, cfg, dt, d0, runaway):
+    """Trainee deviations within the screened bounds (per-sample step, sustained growth)."""
+    D = np.empty((n, 3))
+    D[0] = rng.normal(size=3)
+    D[0] *= d0 / np.linalg.norm(D[0])
+    h = d0
+    for t in range(1, n):
+        if runaway:
+            x = D[t - 1] * (1 + cfg.d_rate_max * dt / max(np.linalg.norm(D[t - 1]), 1e-12))
+        else:
+            step = rng.normal(size=3)
+            x = D[t - 1] + step / np.linalg.norm(step) * cfg.step_max * dt * rng.uniform(0, 1)
+        cap = h + cfg.d_rate_max * dt + cfg.d_band
+        if np.linalg.norm(x) > cap:
+            x *= cap / np.linalg.norm(x)
+        D[t] = x
+        h = min(h + cfg.d_rate_max * dt, np.linalg.norm(x))
+    return D
 
 
-def _splits(draw_sizes, total):
-    out, k = [], 0
-    for s in draw_sizes:
-        s = min(s, M - (k % M), total - k)  # blocks never cross a window boundary
-        if s <= 0:
-            break
-        out.append(s)
-        k += s
-    while k < total:
-        s = min(M - (k % M), total - k)
-        out.append(s)
-        k += s
-    return out
+def _session(XE, XT, actions, initial=0.0):
+    cfg = SessionConfig(rmse_limit=EPS, window=M * 1e-3, initial_omega=initial)
+    it = iter(actions)
+    return TrainingSession(cfg, ArrayDevice(XE), ArrayDevice(XT), policy=lambda obs: next(it),
+                           safety=[RmseBudgetGuard()])
 
 
-@settings(max_examples=80, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.floats(0.1, 20.0), st.lists(st.integers(1, 60), max_size=30),
-       st.sampled_from(["uniform", "spikes", "max"]))
-def test_expert_reference_window_rmse_never_exceeds_the_limit(seed, level, sizes, kind):
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(2e-4, 0.02), st.booleans(),
+       st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4), st.sampled_from([None, 1, 37]))
+def test_the_window_bound_holds_for_every_trainee_path_within_the_screened_bounds(seed, d0, runaway, actions, block):
     rng = np.random.default_rng(seed)
-    n = 3 * M
-    XE = np.cumsum(rng.normal(size=(n, 3)) * 1e-4, axis=0)
-    XT = XE + rng.normal(size=(n, 3)) * level * EPS * rng.uniform(0, 1, (n, 1)) ** 2
-    omega = {"uniform": rng.uniform(0, 1, n), "spikes": (rng.uniform(0, 1, n) > 0.7).astype(float),
-             "max": np.ones(n)}[kind]
-    w = _run(RmseBudgetGuard(), XE, XT, XE, omega, _splits(sizes, n))
-    assert np.all(w <= omega) and np.all(w >= 0)
-    XR = XE + w[:, None] * (XT - XE)  # Eq. (1)
-    rmse = np.sqrt(np.mean(np.sum((XR - XE) ** 2, axis=1).reshape(-1, M), axis=1))
-    assert np.all(rmse <= EPS * (1 + 1e-9))
+    n = 4 * M
+    cfg = ContinuityConfig()
+    XE = np.cumsum(rng.normal(size=(n, 3)) * 2e-5, axis=0)
+    XT = XE + _bounded_path(rng, n, cfg, 1e-3, d0, runaway)
+    s = _session(XE, XT, actions)
+    res = s.run(block=block)
+    assert len(res) == 4  # every window was run and checked
+    L = s.log()
+    rmse = np.sqrt(np.mean(np.sum((L["fused"] - XE) ** 2, axis=1).reshape(-1, M), axis=1))
+    assert np.all(rmse <= EPS * (1 + 1e-9))  # Δ ≤ ε by construction
+    assert all(not r.violation for r in res)
+    steps = command_steps(L["fused"], XE, 1e-3, cfg)
+    assert steps["breaches"] == 0  # and never a jump
+    assert not any("bridged" in e for _, e in s.events)  # the path was within the bounds
+
+
+@pytest.mark.parametrize("runaway", [False, True])
+def test_block_equals_per_sample_through_guard_ramp_downs(runaway):
+    rng = np.random.default_rng(2)
+    n = 5 * M
+    XE = np.cumsum(rng.normal(size=(n, 3)) * 2e-5, axis=0)
+    XT = XE + _bounded_path(rng, n, ContinuityConfig(), 1e-3, 3 * EPS, runaway)
+    logs = []
+    for block in (None, 1, 23):
+        s = _session(XE, XT, [1.0, 0.8, 1.0, 0.3, 1.0])
+        s.run(block=block)
+        logs.append((s.log()["omega"], s.safety[0].cuts))
+    assert logs[0][1] > 0  # the guard did ramp down
+    for w, _ in logs[1:]:
+        np.testing.assert_allclose(w, logs[0][0], atol=1e-12, rtol=0)
 
 
 def test_guard_leaves_authority_alone_when_the_budget_is_not_binding():
     rng = np.random.default_rng(1)
-    XE = rng.normal(size=(M, 3)) * 0.01
+    XE = np.cumsum(rng.normal(size=(M, 3)) * 2e-5, axis=0)
     XT = XE + 0.1 * EPS
+    g = RmseBudgetGuard()
     omega = np.full(M, 0.9)
-    assert np.array_equal(_run(RmseBudgetGuard(), XE, XT, XE, omega, [M]), omega)
-
-
-def test_block_equals_per_sample():
-    rng = np.random.default_rng(2)
-    XE = rng.normal(size=(2 * M, 3)) * 0.01
-    XT = XE + rng.normal(size=(2 * M, 3)) * 2 * EPS
-    omega = rng.uniform(0.5, 1, 2 * M)
-    a = _run(RmseBudgetGuard(), XE, XT, XE, omega, [M, M])
-    b = _run(RmseBudgetGuard(), XE, XT, XE, omega, [1] * (2 * M))
-    assert np.allclose(a, b, atol=1e-12)
+    ctx = BlockContext(t=np.arange(M) * 1e-3, expert=XE, trainee=XT, reference=XE, sample_in_window=0,
+                       window_samples=M, rmse_limit=EPS, omega_prev=0.9)
+    assert np.array_equal(g.guard(omega, ctx), omega) and g.cuts == 0
 
 
 def test_desired_reference_reports_windows_infeasible_for_any_omega():
     rng = np.random.default_rng(3)
-    XE = rng.normal(size=(M, 3)) * 0.01
+    XE = np.cumsum(rng.normal(size=(M, 3)) * 2e-5, axis=0)
     ref = XE + 2 * EPS  # the expert alone is twice the limit away
     g = RmseBudgetGuard()
-    w = _run(g, XE, XE + 0.0005, ref, np.ones(M), [M])
-    assert g.infeasible_samples > 0 and np.all(w <= 1.0)
+    ctx = BlockContext(t=np.arange(M) * 1e-3, expert=XE, trainee=XE + 0.0005, reference=ref, sample_in_window=0,
+                       window_samples=M, rmse_limit=EPS, omega_prev=1.0)
+    w = g.guard(np.ones(M), ctx)
+    assert g.infeasible_samples > 0 and np.all(w <= 1.0) and np.all(w >= 0.0)

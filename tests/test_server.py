@@ -59,15 +59,18 @@ def test_a_clean_stream_gets_one_command_per_sample_equal_to_the_session_loop():
     assert server.stats.trainee_fallbacks == server.stats.expert_holds == 0
 
 
-def test_lost_trainee_samples_fall_back_to_the_expert_and_lost_expert_samples_are_held():
+def test_lost_trainee_samples_are_bridged_and_lost_expert_samples_are_held():
     server, sc, tr = _server()
     drop = {(P.TRAINEE, 300), (P.TRAINEE, 301), (P.EXPERT, 600)}
     replies = _feed(server, tr, range(1000), drop=drop)
-    assert replies[(P.EXPERT, 300)].flags & P.FLAG_TRAINEE_FALLBACK and replies[(P.EXPERT, 300)].omega == 0.0
-    assert np.allclose(replies[(P.EXPERT, 301)].command, tr.expert[301], atol=1e-12)  # ω = 0: the expert alone
+    r300, r301 = replies[(P.EXPERT, 300)], replies[(P.EXPERT, 301)]
+    assert r300.flags & P.FLAG_TRAINEE_FALLBACK and r300.omega > 0.0  # bridged: the authority is kept
+    held = tr.trainee[299] - tr.expert[299]  # the deviation held through the gap
+    assert np.allclose(r301.command, tr.expert[301] + r301.omega * held, atol=1e-9)
     held = replies[(P.TRAINEE, 600)]
-    assert held.flags & P.FLAG_EXPERT_HOLD and held.omega == 0.0
-    assert np.allclose(held.command, tr.expert[599], atol=1e-12)  # the expert's last position, held
+    assert held.flags & P.FLAG_EXPERT_HOLD
+    # the expert's last position held, and the trainee's offset from it bridged
+    assert np.allclose(held.command, tr.expert[599] + held.omega * (tr.trainee[599] - tr.expert[599]), atol=1e-9)
     assert server.stats.trainee_fallbacks == 3 and server.stats.expert_holds == 1
     assert not server.session.stopped
 

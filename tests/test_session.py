@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from shared_control import load_session
+from shared_control.continuity import command_steps
 from shared_control.robot import LinearSlaveModel, SlaveRobot
 from shared_control.scenarios import get_scenario
 from shared_control.session import ArrayDevice, ConstantPolicy, SessionConfig, TrainingSession
@@ -49,7 +50,7 @@ def test_rate_limit_shapes_the_authority_ramp():
     assert np.all(np.diff(w) <= 0.5e-3 + 1e-15)
 
 
-def test_a_nan_trainee_sample_gets_zero_authority_and_never_reaches_the_slave():
+def test_a_nan_trainee_burst_is_bridged_then_decays_within_the_contract_and_never_reaches_the_slave():
     sc = get_scenario("I-1")
     tr = sc.generate()
     XT = np.array(tr.trainee[:2000])
@@ -59,10 +60,20 @@ def test_a_nan_trainee_sample_gets_zero_authority_and_never_reaches_the_slave():
     res = s.run()
     L = s.log()
     assert np.isfinite(L["fused"]).all() and np.isfinite(L["output"]).all()
-    assert np.all(L["omega"][500:510] == 0.0)
-    assert L["omega"][510] <= 1e-3 + 1e-15  # the ramp restarts from zero (1/s default)
+    nb = cfg.continuity.bridge_samples
+    held = tr.trainee[499] - tr.expert[499]
+    # bridged: the command keeps its offset from the expert, ω unchanged
+    np.testing.assert_allclose(L["fused"][500 : 500 + nb] - tr.expert[500 : 500 + nb], np.tile(0.6 * held, (nb, 1)),
+                               atol=1e-15)
+    assert np.all(L["omega"][500 : 500 + nb] == 0.6)
+    # then a decay, never a jump: ω falls, and no step of the command breaks the contract
+    w = L["omega"][500 + nb : 510]
+    assert np.all(np.diff(w) < 0) and w[-1] < 0.6
+    steps = command_steps(L["fused"], L["reference"], cfg.dt, cfg.continuity)
+    assert steps["breaches"] == 0 and steps["max_ratio"] <= 1.0
     assert res[0].trainee_faults == 10
-    assert any("trainee sample unusable" in e for _, e in s.events)
+    assert any("bridged" in e for _, e in s.events) and any("fault cleared" in e for _, e in s.events)
+    assert L["omega"][1999] == pytest.approx(0.6)  # back to the decision once the trainee returns
 
 
 def test_a_bad_expert_sample_holds_and_stops_cleanly():
@@ -137,33 +148,27 @@ def test_replaying_a_recorded_session_with_its_time_stamps(tmp_path):
 
 
 @pytest.mark.parametrize("rate_limit", [1.0, 0.3, 50.0])
-def test_a_bare_replayed_window_in_constant_time_equals_the_sample_sums(rate_limit):
-    # the O(1) path (window moments of the trace) against the per-sample sums of the general path:
+def test_a_window_replayed_from_the_skill_trace_equals_the_filtered_one(rate_limit):
     # jumps up (a ramp through the window, or longer than it), holds, drops, tiny steps
     actions = [1.0, 0.0, 1.0, 0.5, 0.52, 0.52, 0.1, 0.9, 0.9, 0.0005]
     results = []
-    for fast in (True, False):
+    for traced in (True, False):
         s, sc, tr = _session("II-2", n=12_000, rate_limit=rate_limit, initial_omega=0.2)
         s.record = False
-        s.use_skill_trace(s.skill.trace(s.expert.x, s.trainee.x, s.config.window_samples))
-        calls = []
-        if fast:
-            orig = s._replay_window
-            s._replay_window = lambda action, calls=calls, orig=orig: calls.append(1) or orig(action)
-        else:  # the general path: the same trace, the deviation summed sample by sample
-            s._replay_window = lambda action: 0
+        if traced:
+            s.use_skill_trace(s.skill.trace(s.expert.x, s.trainee.x, s.config.window_samples))
         out = [s.run_window(action=a) for a in actions]
-        assert len(calls) == (len(actions) if fast else 0)
-        assert s._trace is not None
+        assert (s._trace is not None) == traced
         results.append((out, s.authority.omega, s.phi, s.sample, s.expert.i))
     (fa, wa, pa, na, ia), (fb, wb, pb, nb, ib) = results
     assert (na, ia) == (nb, ib) == (10_000, 10_000)
-    assert wa == pytest.approx(wb, abs=1e-15) and pa == pb
+    assert wa == pytest.approx(wb, abs=1e-15) and pa == pytest.approx(pb, rel=1e-9)
+    assert len(fa) == len(fb) == len(actions)
     for x, y in zip(fa, fb):
         assert x.delta == pytest.approx(y.delta, rel=1e-12, abs=1e-18)
         assert x.omega_mean == pytest.approx(y.omega_mean, rel=1e-12, abs=1e-15)
         assert x.omega_last == pytest.approx(y.omega_last, abs=1e-15)
-        assert (x.samples, x.skill, x.violation) == (y.samples, y.skill, y.violation)
+        assert (x.samples, x.violation) == (y.samples, y.violation) and x.skill == pytest.approx(y.skill, rel=1e-9)
 
 
 def test_the_constant_time_window_is_left_to_the_general_path_near_the_recording_end():

@@ -5,6 +5,7 @@ from hypothesis import strategies as st
 
 from safety import InputWatchdog, WatchdogConfig, default_layers
 from shared_control import ArrayDevice, ConstantPolicy, SessionConfig, TrainingSession
+from shared_control.continuity import command_steps
 
 
 def _screen(t, x):
@@ -56,7 +57,9 @@ def test_no_nan_ever_reaches_the_command(seed, p_bad, safety_on):
     s.run()
     log = s.log()
     assert np.isfinite(log["fused"]).all() and np.isfinite(log["output"]).all()
-    assert np.all(log["omega"][bad[: log["omega"].size]] == 0.0)
+    assert np.all((log["omega"] >= 0.0) & (log["omega"] <= 1.0))
+    # a bad trainee sample is bridged (the deviation held), never a jump of the command
+    assert command_steps(log["fused"], log["reference"], 1e-3, s.config.continuity)["breaches"] == 0
 
 
 def test_a_bad_expert_sample_stops_the_session_with_a_reason():

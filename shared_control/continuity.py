@@ -1,0 +1,316 @@
+"""Command continuity (bumpless authority transfer): the fused command X_R never jumps.
+
+Every change of the trainee's authority moves the command by
+:math:`\\Delta\\omega\\,(X_T - X_E)`, so a change made in one sample is a jump
+of the robot.  The loop therefore changes ω only within the **continuity
+contract**, per sample of period dt:
+
+.. math::
+
+    \\lVert X_R(t) - X_R(t-dt) \\rVert \\le \\lVert X_{ref}(t) - X_{ref}(t-dt) \\rVert + v_{max}\\,dt
+    \\qquad \\text{(velocity)}
+
+    \\lVert \\delta(t) - \\delta(t-dt) \\rVert \\le a_{max}\\,dt^2, \\quad
+    \\delta(t) = (\\omega_t - \\omega_{t-1})\\,D_t \\qquad \\text{(acceleration of the authority's share)}
+
+with D = X_T − X_E the deviation the command is fused with.  It holds **by
+construction** given two screened bounds on the trainee (:class:`DeviationScreen`):
+the per-sample step ``‖D_t − D_{t−1}‖ ≤ s dt`` (s = ``step_max``) and the
+slow growth ``‖D_j‖ ≤ ‖D_i‖ + b + g (j − i) dt`` (g = ``d_rate_max``,
+b = ``d_band``).  Proof of the velocity part: with E = X_E − X_ref,
+
+.. math::
+
+    X_R - X_{ref} = E + \\omega D, \\quad
+    \\lVert \\Delta X_R \\rVert \\le \\lVert \\Delta X_{ref} \\rVert + \\lVert \\Delta E \\rVert
+      + \\omega_{t-1} \\lVert \\Delta D_t \\rVert + |\\Delta \\omega_t| \\lVert D_t \\rVert
+      \\le \\lVert \\Delta X_{ref} \\rVert + \\lVert \\Delta E \\rVert + s\\,dt + (v_{max} - s)\\,dt,
+
+because :func:`step_authority` keeps ``|Δω_t| ‖D_t‖ ≤ (v_max − s) dt``; ΔE = 0
+against the expert (against a desired trajectory it is the expert's own drift).
+The acceleration part: ``δ_t − δ_{t−1} = Δ²ω_t D_t + Δω_{t−1} ΔD_t``, and the
+step keeps ``|Δ²ω_t| ‖D_t‖ ≤ a dt²/2`` and ``|Δω| ≤ a dt / (2 s)``, so the sum is
+≤ a dt².  The budget guard's reserve for a ramp-down is :func:`rampdown_bound`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ContinuityConfig", "step_authority", "rampdown_bound", "DeviationScreen", "command_steps"]
+
+_D_FLOOR = 1e-9  # m: below this the deviation is treated as this (no division by zero)
+
+
+@dataclass(frozen=True)
+class ContinuityConfig:
+    """The command-continuity contract of a rig and the trainee bounds it rests on."""
+
+    v_max: float = 0.25
+    """Largest speed of the command beyond the reference's own (m/s); ISO 10218-1's reduced speed."""
+    a_max: float = 10.0
+    """Largest acceleration of the authority's share of the command (m/s²)."""
+    step_max: float = 0.15
+    """Largest per-sample speed of the deviation X_T − X_E accepted (m/s); a faster step is screened."""
+    d_rate_max: float = 0.05
+    """Largest sustained growth rate of ‖X_T − X_E‖ beyond the noise band (m/s); faster growth is screened."""
+    d_band: float = 5e-4
+    """Noise band on ‖X_T − X_E‖ above its rate-limited envelope (m)."""
+    bridge_samples: int = 5
+    """Consecutive screened trainee samples bridged by holding the deviation before the authority decays."""
+
+    def __post_init__(self) -> None:
+        for name in ("v_max", "a_max", "step_max", "d_rate_max"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"ContinuityConfig.{name} must be a finite number > 0, got {v!r}")
+        if not self.step_max < self.v_max:
+            raise ValueError(f"ContinuityConfig.step_max ({self.step_max} m/s) must be below v_max "
+                             f"({self.v_max} m/s): the authority needs the difference to move")
+        if not (math.isfinite(self.d_band) and self.d_band >= 0):
+            raise ValueError(f"ContinuityConfig.d_band must be a finite number >= 0 (m), got {self.d_band!r}")
+        if int(self.bridge_samples) != self.bridge_samples or self.bridge_samples < 0:
+            raise ValueError(f"ContinuityConfig.bridge_samples must be an integer >= 0, got {self.bridge_samples!r}")
+
+    @property
+    def authority_speed(self) -> float:
+        """v_max − step_max: the share of the speed limit left to authority changes (m/s)."""
+        return self.v_max - self.step_max
+
+
+def _caps(d: float, dt: float, cfg: ContinuityConfig) -> tuple[float, float]:
+    """(largest |Δω| per sample, largest |Δ²ω| per sample) at deviation d."""
+    d = max(d, _D_FLOOR)
+    v_cap = min(cfg.authority_speed * dt / d, cfg.a_max * dt / (2.0 * cfg.step_max))
+    return v_cap, 0.5 * cfg.a_max * dt * dt / d
+
+
+def step_authority(omega: float, speed: float, target: float, d: float, dt: float, cfg: ContinuityConfig,
+                   rate_limit: float) -> tuple[float, float]:
+    """One sample of ω towards ``target`` within the continuity contract; returns ``(ω_t, Δω_t)``.
+
+    ``speed`` is the previous sample's Δω.  The speed towards the target rises by at most α per sample,
+    never exceeds the velocity cap (and ``rate_limit·dt`` when rising: Eq. (6)'s rate limit), and brakes
+    (along the curve of a deceleration α/2) so that it is back to ≤ α when the target is reached:
+
+    .. math:: |\\Delta\\omega| \\le \\min\\Big(\\frac{(v_{max} - s)\\,dt}{\\lVert D\\rVert}, \\frac{a\\,dt}{2 s}\\Big),
+              \\quad |\\Delta^2\\omega| \\le \\alpha = \\frac{a\\,dt^2}{2\\lVert D\\rVert}
+    """
+    rem = target - omega
+    if rem == 0.0 and speed == 0.0:
+        return omega, 0.0
+    if rem == 0.0:  # arrived last sample: the speed drops to 0 (it was braked to ≤ α)
+        return omega, 0.0
+    v_cap, alpha = _caps(d, dt, cfg)
+    up = rem > 0.0
+    if up:
+        v_cap = min(v_cap, rate_limit * dt)
+    s = speed if up else -speed  # speed towards the target (negative: still moving away)
+    dist = abs(rem)
+    # stops within dist braking by α/2: the other half absorbs changes of α with ‖D‖ from sample to sample
+    brake = 4.0 * dist / (1.0 + math.sqrt(1.0 + 16.0 * dist / alpha))
+    s_new = max(min(s + alpha, brake), s - alpha)
+    s_new = min(s_new, v_cap)
+    if s_new >= dist and dist >= s - alpha:  # arrives (braked to ≤ α/2), or reached within one α
+        return target, rem
+    new = omega + s_new if up else omega - s_new  # (s_new > dist: too fast to stop, it passes and comes back)
+    if new < 0.0:
+        new = 0.0
+    return new, new - omega
+
+
+def _ramp_length(L, V, alpha):
+    """Samples a ramp of length L needs at most: speed ≤ V, speeding up by α, braking by α/2 (trapezoid or triangle)."""
+    tri = L <= 1.5 * V * V / alpha
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n = np.where(tri, np.sqrt(6.0 * L / alpha), L / V + 1.5 * V / alpha)
+    return n + 3.0
+
+
+def rampdown_bound(omega, speed, d, dt: float, cfg: ContinuityConfig):
+    """Worst case of a ramp-down of ω to 0 started now: ``(T, d_hat)``, samples and deviation coefficients.
+
+    For any trainee path within the screened bounds, :func:`step_authority` takes ω from ``omega``
+    (moving at ``speed``) to 0 within T samples, and the deviation at the j-th of them obeys
+    ``‖D_j‖ ≤ d̂_0 + d̂_1 j`` with ``d̂_0 = d + b``, ``d̂_1 = g dt``.  T is a super-solution of
+    ``T = N(d̂(T))``: with d̂ = d + b + g T dt the caps are at least
+
+    .. math:: V = \\min\\Big(\\frac{(v-s)dt}{\\hat d}, \\frac{a dt}{2s}\\Big), \\quad
+              \\alpha = \\frac{a dt^2}{2 \\hat d}, \\quad
+              N = \\frac{u}{\\alpha} + 1 + \\begin{cases} \\sqrt{6L/\\alpha} & L \\le 1.5 V^2/\\alpha \\\\
+                  L/V + 1.5 V/\\alpha & \\text{else} \\end{cases} + 3
+
+    (L: ω plus the overshoot while a rising speed u is braked), and N is increasing in d̂, so
+    the least fixed point, the true bound, lies below any T with N(T) ≤ T.  ``T = inf`` when no
+    such T was found (the offset cannot be brought down against the growth).  Works on floats
+    and arrays alike.
+    """
+    w = np.asarray(omega, dtype=float)
+    u = np.maximum(np.asarray(speed, dtype=float), 0.0)  # a rising speed must first be braked
+    d0 = np.asarray(d, dtype=float) + cfg.d_band
+    g = cfg.d_rate_max * dt
+
+    def n_of(T):
+        dh = np.maximum(d0 + g * T, _D_FLOOR)
+        V = np.minimum(cfg.authority_speed * dt / dh, cfg.a_max * dt / (2.0 * cfg.step_max))
+        alpha = 0.5 * cfg.a_max * dt * dt / dh
+        rev = u / alpha
+        L = w + u * (rev + 1.0)
+        return np.where(L > 0, rev + 1.0 + _ramp_length(L, V, alpha), 0.0)
+
+    T = n_of(np.zeros_like(w))
+    for _ in range(12):
+        T = n_of(T)
+    T = 1.02 * T + 1.0
+    T = np.where(n_of(T) <= T, np.ceil(T), np.inf)
+    if T.ndim == 0:
+        return float(T), float(d0), float(g)
+    return T, d0, g
+
+
+def rampdown_spend(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
+    """Upper bound of Σ ‖ω_j D_j‖² over the first min(n, T) samples of a ramp-down started now, and T.
+
+    ``ω_j ≤ ω + overshoot`` and ``‖D_j‖ ≤ d̂_0 + d̂_1 j`` give
+    ``Σ_{j=1}^{k} ω̄² (d̂_0 + d̂_1 j)²`` in closed form (k = min(n, T)).
+    """
+    T, d0, g = rampdown_bound(omega, speed, d, dt, cfg)
+    w = np.asarray(omega, dtype=float)
+    u = np.maximum(np.asarray(speed, dtype=float), 0.0)
+    dh = np.maximum(d0 + g * np.where(np.isfinite(T), T, 0.0), _D_FLOOR)
+    alpha = 0.5 * cfg.a_max * dt * dt / dh
+    wbar = w + u * (u / alpha + 1.0)
+    k = np.minimum(np.asarray(n, dtype=float), T)
+    with np.errstate(invalid="ignore"):
+        s = k * d0 * d0 + d0 * g * k * (k + 1.0) + g * g * k * (k + 1.0) * (2.0 * k + 1.0) / 6.0
+    s = np.where(np.isfinite(T), wbar * wbar * s, np.where(w > 0, np.inf, 0.0))
+    if np.ndim(s) == 0:
+        return float(s), float(T)
+    return s, T
+
+
+class DeviationScreen:
+    """Screens the trainee's deviation D = X_T − X_E against the continuity bounds and bridges gaps.
+
+    A usable trainee sample is accepted when its deviation is within ``step_max·dt`` of the
+    deviation used at the last sample and its norm within ``d_band`` above the envelope
+    ``h_t = min(h_{t−1} + g dt, ‖D_t‖)`` (which rises at most at g = ``d_rate_max``); while
+    the authority is 0 and at rest any usable sample is accepted (the offset is then 0, so
+    no jump).  A rejected or unusable sample is **bridged**: the last used deviation is
+    held, so the command keeps its offset from the expert.  After ``bridge_samples``
+    consecutive bridged samples the session's authority decays to 0 within the contract
+    (:attr:`faulted`); the first accepted sample clears the fault.
+
+    The used deviations obey both bounds by construction: the step between them is 0
+    (held) or ≤ s dt (accepted), and every accepted norm is ≤ ``h_{t−1} + g dt + b``.
+    """
+
+    def __init__(self, config: ContinuityConfig, dt: float) -> None:
+        self.config = config
+        self.dt = float(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        self.d = np.zeros(3)  # the deviation used at the last sample
+        self.h = 0.0  # its rate-limited envelope
+        self.bridged = 0
+        self.faulted = False
+        self.started = False
+
+    def one(self, dev: np.ndarray, usable: bool, at_rest: bool) -> tuple[bool, bool]:
+        """Screen one sample's deviation (3,); returns ``(accepted, fault_changed)``; :attr:`d` is the one to use."""
+        cfg = self.config
+        x0, x1, x2 = dev.tolist()
+        ok = usable
+        free = at_rest or not self.started
+        if ok and not free:
+            p0, p1, p2 = self.d.tolist()
+            s0, s1, s2 = x0 - p0, x1 - p1, x2 - p2
+            lim = cfg.step_max * self.dt
+            norm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            ok = s0 * s0 + s1 * s1 + s2 * s2 <= lim * lim and norm <= self.h + cfg.d_rate_max * self.dt + cfg.d_band
+        changed = False
+        if ok:
+            self.d[:] = dev
+            self.started = True
+            self.bridged = 0
+            if self.faulted:
+                self.faulted, changed = False, True
+        else:
+            self.bridged += 1
+            if not self.faulted and self.bridged > cfg.bridge_samples:
+                self.faulted, changed = True, True
+        p0, p1, p2 = self.d.tolist()
+        norm = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        self.h = norm if (ok and free) else min(self.h + cfg.d_rate_max * self.dt, norm)
+        return ok, changed
+
+    def clean_block(self, D: np.ndarray, usable: np.ndarray, rest_first: bool, rest_all: bool) -> bool:
+        """Accept a whole block at once when every sample passes (the common case); False: screen one by one.
+
+        ``rest_first``: the authority is 0 and at rest before the first sample; ``rest_all``: it stays so
+        for the whole block (its target is 0).  Equal to :meth:`one` on every row when it returns True.
+        """
+        if not usable.all() or self.faulted or self.bridged:
+            return False
+        cfg = self.config
+        n = D.shape[0]
+        norms = np.sqrt(np.einsum("ij,ij->i", D, D))
+        if rest_all:
+            pass  # every usable sample is accepted while the authority rests at 0
+        else:
+            free = rest_first or not self.started  # the first sample is accepted as it is
+            prev = np.vstack([D[:1] if free else self.d[None], D[:-1]])
+            step = D - prev
+            if np.einsum("ij,ij->i", step, step).max() > (cfg.step_max * self.dt) ** 2:
+                return False
+        g = cfg.d_rate_max * self.dt
+        free = rest_all or rest_first or not self.started
+        if rest_all:
+            h_last = float(norms[-1])  # at rest the envelope restarts at every sample
+        else:
+            # h_t = min(h_{t−1} + g, ‖D_t‖): h_t − g t is a running minimum
+            k = np.arange(n)
+            if free:  # h_0 = ‖D_0‖
+                run = np.minimum.accumulate(norms - g * k)
+                h_prev = np.concatenate([[np.inf], run[:-1] + g * k[:-1]])
+            else:  # h_{-1} = self.h
+                run = np.minimum.accumulate(np.minimum(self.h, norms - g * (k + 1)))
+                h_prev = np.concatenate([[self.h], run[:-1] + g * k[1:]])
+            if np.any(norms > h_prev + g + cfg.d_band):
+                return False
+            h_last = float(run[-1] + g * (n - 1 if free else n))
+        self.d[:] = D[-1]
+        self.h = h_last
+        self.started = True
+        return True
+
+
+    def restart_envelope(self, norms: np.ndarray) -> None:
+        """The envelope after the authority rested before the first of ``norms`` (its samples all accepted)."""
+        g = self.config.d_rate_max * self.dt
+        k = np.arange(norms.shape[0])
+        self.h = float(np.min(norms - g * k) + g * (norms.shape[0] - 1))
+
+
+def command_steps(fused: np.ndarray, reference: np.ndarray, dt: float, cfg: ContinuityConfig) -> dict:
+    """Measure a command against the velocity part of the contract: largest step and its ratio.
+
+    Returns ``max_step`` (m per sample), ``max_ratio`` (max of ‖ΔX_R‖ / (‖ΔX_ref‖ + v_max dt)) and
+    ``breaches`` (samples with a ratio above 1 + 1e-9).
+    """
+    X = np.asarray(fused, dtype=float)
+    R = np.asarray(reference, dtype=float)
+    if X.shape[0] < 2:
+        return {"max_step": 0.0, "max_ratio": 0.0, "breaches": 0}
+    sx = np.sqrt(np.einsum("ij,ij->i", np.diff(X, axis=0), np.diff(X, axis=0)))
+    sr = np.sqrt(np.einsum("ij,ij->i", np.diff(R, axis=0), np.diff(R, axis=0)))
+    ok = np.isfinite(sx) & np.isfinite(sr)
+    if not ok.any():
+        return {"max_step": 0.0, "max_ratio": 0.0, "breaches": 0}
+    ratio = sx[ok] / (sr[ok] + cfg.v_max * dt)
+    return {"max_step": float(sx[ok].max()), "max_ratio": float(ratio.max()),
+            "breaches": int(np.count_nonzero(ratio > 1.0 + 1e-9))}
