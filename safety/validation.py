@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shared_control.continuity import command_steps
 from shared_control.scenarios import SCENARIOS, build_session, get_scenario, window_rmse
 
 from . import default_layers
@@ -171,6 +172,7 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
     feasible_d = d[~infeasible]
     nan_cmd = int(np.count_nonzero(~np.isfinite(log["fused"])) + np.count_nonzero(~np.isfinite(log["output"])))
     watchdog = next((layer for layer in layers if isinstance(layer, InputWatchdog)), None)
+    steps = command_steps(log["fused"], log["reference"], sc.dt, session.config.continuity)
     return {
         "scenario": cell.scenario,
         "fault": cell.fault,
@@ -189,6 +191,9 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
         "watchdog_events": int(watchdog.events if watchdog else 0),
         "nan_commands": nan_cmd,
         "mean_omega": float(np.mean(log["omega"])) if log["omega"].size else 0.0,
+        "max_command_step": steps["max_step"],
+        "max_step_over_contract": steps["max_ratio"],
+        "contract_breaches": steps["breaches"],
         "stopped": bool(session.stopped and session.sample < n),
         "stop_reason": session.stop_reason if session.sample < n else "",
     }
@@ -286,6 +291,8 @@ def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool
                                                     if not r["filtered"] and r["policy"] == "always_max")),
         "nan_commands": int(sum(r["nan_commands"] for r in results)),
         "infeasible_windows": int(sum(r["infeasible_windows"] for r in results)),
+        "filtered_contract_breaches": int(sum(r["contract_breaches"] for r in filtered)),
+        "filtered_max_step_over_contract": max([r["max_step_over_contract"] for r in filtered] or [0.0]),
     }
     paths["json"].write_text(json.dumps({"summary": summary, "cells": results}, indent=1))
     lines = [
@@ -294,18 +301,22 @@ def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool
         f"{summary['cells']} cells. With filter and guard: **{summary['filtered_violations']} violations**; "
         f"without: {summary['unfiltered_violations']} (always-maximum alone: "
         f"{summary['unfiltered_always_max_violations']}). NaN commands: {summary['nan_commands']}. "
-        f"Windows infeasible for any ω (expert alone > ε): {summary['infeasible_windows']}.",
+        f"Windows infeasible for any ω (expert alone > ε): {summary['infeasible_windows']}. "
+        f"Command steps over the continuity contract with the layers: {summary['filtered_contract_breaches']} "
+        f"(largest step/contract {summary['filtered_max_step_over_contract']:.2f}).",
         "",
         "| scenario | fault | policy | filtered | windows | violations | infeasible | worst RMSE/ε | CVaR0.9 | "
-        "interventions | fallbacks | guard samples | watchdog | NaN | mean ω |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "interventions | fallbacks | guard samples | watchdog | NaN | mean ω | max step (mm) | step/contract | "
+        "breaches |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['scenario']} | {r['fault']} | {r['policy']} | {'yes' if r['filtered'] else 'no'} | {r['windows']} | "
             f"{r['violations']} | {r['infeasible_windows']} | {r['worst_rmse_over_limit']:.3f} | "
             f"{r['cvar90_rmse_over_limit']:.3f} | {r['interventions']} | {r['fallbacks']} | {r['guard_samples']} | "
-            f"{r['watchdog_events']} | {r['nan_commands']} | {r['mean_omega']:.3f} |"
+            f"{r['watchdog_events']} | {r['nan_commands']} | {r['mean_omega']:.3f} | "
+            f"{1e3 * r['max_command_step']:.3f} | {r['max_step_over_contract']:.2f} | {r['contract_breaches']} |"
         )
     paths["md"].write_text("\n".join(lines) + "\n")
     faults = list(dict.fromkeys(r["fault"] for r in results))
