@@ -1,4 +1,4 @@
-"""The analytic optimum of the engagement MDP for a stationary trainee (DESIGN.md, "Analytic optimum").
+"""The analytic optimum of the engagement MDP for a stationary trainee (docs/equations.md, "Analytic optimum").
 
 The best constant authority maximises the expected reward of Eq. (8),
 ``R(ω) = mean_k [ω − Δ_k(ω)]``, over ω ∈ [0, min(ζ, ω_safe)], where ω_safe is

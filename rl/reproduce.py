@@ -249,7 +249,7 @@ def _markdown(rows: list[dict], meta: dict) -> str:
             f"{r['agent_omega_error']:.3f} | {r['final_rmse_over_limit']:.3f} | {r['violations']} | "
             f"{r['violations_without_agent']} |"
         )
-    lines += ["", "ω* is the analytic optimum of DESIGN.md for the case's stationary trainee; measured Φ_Δ is the "
+    lines += ["", "ω* is the analytic optimum (see the docs) for the case's stationary trainee; measured Φ_Δ is the "
               "offline assessment (Kalman filter + RTS smoother) of the synthetic trainee. Figures: `figures/`.", ""]
     if any(math.isnan(r["omega_star"]) for r in rows):
         lines.append("ω* is undefined where no constant ω keeps every window within ε.")

@@ -7,7 +7,7 @@ paper's trajectories are not published, so :meth:`Scenario.generate` builds
 synthetic consoles: a minimum-jerk expert on the scenario's task and a
 trainee calibrated (through the estimation pipeline) to the target skill and
 to the deviation the paper's converged ω implies, sized by the worst decision
-window so that the analytic optimum ω* of DESIGN.md equals the paper's ω:
+window so that the analytic optimum ω* (docs/equations.md) equals the paper's ω:
 
 * expert reference: ``max_k RMSE_k(X_T − X_E) = ε / ω_paper``;
 * desired reference: ``max_k RMSE_k(X_R(ω_paper) − X_D) = ε``, the expert

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paths import bounded_path
 
 from shared_control.continuity import ContinuityConfig, rampdown_bound, rampdown_spend
 from shared_control.fusion import Authority, AuthorityConfig, fuse, fuse_pose, slerp
@@ -60,28 +61,6 @@ def test_authority_eq6_and_takeover():
         Authority(omega=float("nan"))
 
 
-def _bounded_path(rng, n, cfg, dt, d0, runaway):
-    """Deviations D (n, 3) within the screened bounds: step ≤ s dt, norm ≤ envelope + g dt + b."""
-    D = np.empty((n, 3))
-    D[0] = rng.normal(size=3)
-    D[0] *= d0 / np.linalg.norm(D[0])
-    h = d0
-    for t in range(1, n):
-        if runaway:  # straight out at the largest sustained rate
-            u = D[t - 1] / max(np.linalg.norm(D[t - 1]), 1e-12)
-            x = D[t - 1] + u * cfg.d_rate_max * dt
-        else:
-            step = rng.normal(size=3)
-            x = D[t - 1] + step / np.linalg.norm(step) * cfg.step_max * dt * rng.uniform(0, 1)
-        cap = h + cfg.d_rate_max * dt + cfg.d_band
-        nx = np.linalg.norm(x)
-        if nx > cap:
-            x *= cap / nx
-        D[t] = x
-        h = min(h + cfg.d_rate_max * dt, np.linalg.norm(x))
-    return D
-
-
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.floats(1e-4, 0.05), st.booleans(),
        st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 400)), min_size=1, max_size=6))
@@ -89,7 +68,7 @@ def test_every_authority_change_keeps_the_continuity_contract(seed, d0, runaway,
     dt, cfg = 1e-3, ContinuityConfig()
     rng = np.random.default_rng(seed)
     n = sum(k for _, k in targets)
-    D = _bounded_path(rng, n + 1, cfg, dt, d0, runaway)
+    D = bounded_path(rng, n + 1, cfg, dt, d0, runaway)
     a = Authority(AuthorityConfig(1.0, 1.0, cfg), omega=float(rng.uniform()))
     w = [a.omega]
     t = 1
@@ -116,7 +95,7 @@ def test_a_ramp_down_ends_and_spends_within_its_bound(seed, w0, u0, d0, runaway)
     T, _, _ = rampdown_bound(w0, u0, d0, dt, cfg)
     bound, _ = rampdown_spend(w0, u0, d0, np.inf, dt, cfg)
     assert np.isfinite(T)
-    D = _bounded_path(np.random.default_rng(seed), int(T) + 2, cfg, dt, d0, runaway)
+    D = bounded_path(np.random.default_rng(seed), int(T) + 2, cfg, dt, d0, runaway)
     a = Authority(AuthorityConfig(1.0, 1.0, cfg), omega=w0)
     a.speed = u0
     a.takeover()

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paths import bounded_path
 
 from safety import RmseBudgetGuard
 from shared_control import BlockContext
@@ -10,26 +11,6 @@ from shared_control.session import ArrayDevice, SessionConfig, TrainingSession
 
 EPS = 0.002
 M = 200
-
-
-def _bounded_path(rng, n, cfg, dt, d0, runaway):
-    """Trainee deviations within the screened bounds (per-sample step, sustained growth)."""
-    D = np.empty((n, 3))
-    D[0] = rng.normal(size=3)
-    D[0] *= d0 / np.linalg.norm(D[0])
-    h = d0
-    for t in range(1, n):
-        if runaway:
-            x = D[t - 1] * (1 + cfg.d_rate_max * dt / max(np.linalg.norm(D[t - 1]), 1e-12))
-        else:
-            step = rng.normal(size=3)
-            x = D[t - 1] + step / np.linalg.norm(step) * cfg.step_max * dt * rng.uniform(0, 1)
-        cap = h + cfg.d_rate_max * dt + cfg.d_band
-        if np.linalg.norm(x) > cap:
-            x *= cap / np.linalg.norm(x)
-        D[t] = x
-        h = min(h + cfg.d_rate_max * dt, np.linalg.norm(x))
-    return D
 
 
 def _session(XE, XT, actions, initial=0.0):
@@ -47,7 +28,7 @@ def test_the_window_bound_holds_for_every_trainee_path_within_the_screened_bound
     n = 4 * M
     cfg = ContinuityConfig()
     XE = np.cumsum(rng.normal(size=(n, 3)) * 2e-5, axis=0)
-    XT = XE + _bounded_path(rng, n, cfg, 1e-3, d0, runaway)
+    XT = XE + bounded_path(rng, n, cfg, 1e-3, d0, runaway)
     s = _session(XE, XT, actions)
     res = s.run(block=block)
     assert len(res) == 4  # every window was run and checked
@@ -65,7 +46,7 @@ def test_block_equals_per_sample_through_guard_ramp_downs(runaway):
     rng = np.random.default_rng(2)
     n = 5 * M
     XE = np.cumsum(rng.normal(size=(n, 3)) * 2e-5, axis=0)
-    XT = XE + _bounded_path(rng, n, ContinuityConfig(), 1e-3, 3 * EPS, runaway)
+    XT = XE + bounded_path(rng, n, ContinuityConfig(), 1e-3, 3 * EPS, runaway)
     logs = []
     for block in (None, 1, 23):
         s = _session(XE, XT, [1.0, 0.8, 1.0, 0.3, 1.0])
