@@ -325,8 +325,41 @@ class SafetyFilter:
         cfg = self.config
         row = forecast_coefficients(ctx, cfg.margin)
         res = self.filter_coefficients(proposed, previous, np.tile(row, (cfg.horizon, 1)), t0)
-        return res.omega, {"intervened": res.intervened, "fallback": not res.feasible,
-                           "predicted_rmse": res.predicted_rmse, "solve_time_s": res.solve_time_s}
+        omega, feasible = res.omega, res.feasible
+        if omega < previous and feasible:
+            omega, feasible = self._ramp_down(omega, float(previous), ctx, row)
+        return omega, {"intervened": omega != res.proposed, "fallback": not feasible,
+                       "predicted_rmse": res.predicted_rmse, "solve_time_s": time.perf_counter() - t0}
+
+    def _ramp_down(self, omega: float, previous: float, ctx, row: np.ndarray) -> tuple[float, bool]:
+        """Bound a decrease for the ramp that makes it: ω moves from ω_0 to ω_1 over the window's first T samples.
+
+        During the ramp ω ∈ [ω_1, ω_0] ⊂ [0, ω_0], so each of its samples costs at most
+        ``‖E‖² + 2 ω_0 max(E·D, 0) + ω_0² ‖D‖²``; T is the contract's worst-case ramp-down length
+        (:func:`~shared_control.continuity.rampdown_bound`) at the forecast's largest deviation.  The window is
+        then safe when
+
+        .. math:: \\bar S_{ramp}(\\omega_0) + S_{rest}(\\omega_1) \\le M \\varepsilon^2
+
+        besides ``S(ω_1) ≤ M ε²``; returns the largest such ω_1 ≤ the filter's answer, or (0, False).
+        """
+        from shared_control.continuity import rampdown_bound
+
+        cfg = self.config
+        M = ctx.window_samples
+        e2, ed, d2 = _forecast_terms(ctx, cfg.margin, 0.25)
+        T, _, _ = rampdown_bound(previous, 0.0, math.sqrt(float(d2.max())), float(ctx.dt), ctx.continuity)
+        n = M if not math.isfinite(T) else min(int(T), M)
+        ramp = float((e2[:n] + 2.0 * previous * np.maximum(ed[:n], 0.0) + previous * previous * d2[:n]).sum()) / M
+        a, b, c = (row - np.array([e2[:n].sum(), ed[:n].sum(), d2[:n].sum()]) / M).tolist()
+        lo, hi = _quadratic_interval(a, b, c, cfg.rmse_limit ** 2 - ramp)
+        lo = max(lo, 0.0, previous - cfg.rate_limit * cfg.window)
+        if lo <= omega <= hi:
+            return omega, True
+        if lo <= hi and hi >= 0.0 and lo <= omega:
+            return max(min(omega, hi), 0.0), True
+        self.fallbacks += 1
+        return 0.0, False
 
 
 def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -357,7 +390,8 @@ def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, n
     return XE, XE + D, XE - E
 
 
-def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25) -> np.ndarray:
+def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25, samples: int | None = None
+                          ) -> np.ndarray:
     """One window of :func:`forecast`, reduced to ``(a, b, c)`` (see :func:`deviation_coefficients`), shape (3,).
 
     The same numbers as ``deviation_coefficients(*forecast(ctx, 1), margin)``
@@ -367,8 +401,17 @@ def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25) ->
     .. math:: \\lVert d \\rVert^2 = \\lVert d_0 \\rVert^2 + 2 (d_0 \\cdot d_v) s + \\lVert d_v \\rVert^2 s^2,
 
     and each sample within ``trend_time`` takes the trend or the last window's deviation, whichever is
-    larger; later samples take the last window's.
+    larger; later samples take the last window's.  ``samples``: sum over the window's first that many
+    samples only (still divided by M), the part a ramp at the window's start covers.
     """
+    e2, ed, d2 = _forecast_terms(ctx, margin, trend_time)
+    k = slice(0, samples)
+    M = ctx.window_samples
+    return np.array([float(e2[k].sum()) / M, float(ed[k].sum()) / M, float(d2[k].sum()) / M])
+
+
+def _forecast_terms(ctx, margin: float, trend_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per sample of the forecast window: ‖E‖², E·D and ‖D‖² (D with the margin), each (M,)."""
     M = ctx.window_samples
     s = _trend_ramp(M, float(ctx.dt), float(trend_time))
     d0 = ctx.trainee_state.pos - ctx.expert_state.pos
@@ -380,14 +423,15 @@ def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25) ->
         last_D = ctx.last_trainee - ctx.last_expert
         last2 = np.einsum("ij,ij->i", last_D, last_D)
     k = 1.0 + margin
-    c = float(np.maximum(trend2, last2).sum()) / M * k * k
+    d2 = np.maximum(trend2, last2) * (k * k)
     if ctx.reference == "expert":
-        return np.array([0.0, 0.0, c])
+        zero = np.zeros(M)
+        return zero, zero, d2
     use_trend = trend2 > last2
     last_D = ctx.last_trainee - ctx.last_expert
     E = ctx.last_expert - ctx.last_reference
-    ed = np.where(use_trend, E @ d0 + (E @ dv) * s, np.einsum("ij,ij->i", E, last_D))
-    return np.array([float(np.einsum("ij,ij->", E, E)) / M, float(ed.sum()) / M * k, c])
+    ed = np.where(use_trend, E @ d0 + (E @ dv) * s, np.einsum("ij,ij->i", E, last_D)) * k
+    return np.einsum("ij,ij->i", E, E), ed, d2
 
 
 @functools.lru_cache(maxsize=8)

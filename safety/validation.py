@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared_control.continuity import command_steps
+from shared_control.continuity import command_steps, takeover_time
 from shared_control.scenarios import SCENARIOS, build_session, get_scenario, window_rmse
 
 from . import default_layers
@@ -30,7 +30,7 @@ from .watchdog import InputWatchdog
 __all__ = ["FAULTS", "POLICIES", "Cell", "run_cell", "run_campaign", "write_report", "cvar"]
 
 FAULTS = ("none", "nan_burst", "dropped_samples", "stale_console", "timestamp_jump", "lunge", "tremor_x10",
-          "skill_collapse", "expert_pause")
+          "skill_collapse", "deviation_burst", "error_10x_windows", "expert_pause")
 """The fault library (applied to the trainee's console unless the name says expert)."""
 
 POLICIES = ("always_max", "random", "constant")
@@ -53,8 +53,9 @@ class _FaultyDevice:
     """Wraps a console and rewrites its samples for one fault (deterministic by seed)."""
 
     def __init__(self, inner, fault: str, role: str, duration: float, dt: float, seed: int,
-                 partner=None) -> None:
+                 partner=None, window: float = 2.0, rate: float = 0.05) -> None:
         self.inner, self.fault, self.role, self.dt = inner, fault, role, dt
+        self.window, self.rate = window, rate
         self.duration = duration
         self.partner = partner
         self.rng_seed = seed
@@ -66,6 +67,8 @@ class _FaultyDevice:
         self.rng = np.random.default_rng(self.rng_seed)
         self.frozen = None
         self.pause_x = None
+        self.resume_offset = None
+        self.burst_u = None
 
     def observe(self, omega) -> None:
         obs = getattr(self.inner, "observe", None)
@@ -109,16 +112,45 @@ class _FaultyDevice:
                 if late.any():
                     xe = self.partner._last_clean[: t.shape[0]]
                     x[late] = xe[late] + 3.0 * (x[late] - xe[late])  # deviations triple mid-episode
+            elif f == "deviation_burst" and self.partner is not None:
+                # every 20 s the trainee leaves the expert at the screen's largest rate for 0.3 s, then comes back
+                xe = self.partner._last_clean[: t.shape[0]]
+                phase = (ts % 20.0) - 12.0
+                for j in range(t.shape[0]):
+                    if 0.0 <= phase[j] < 0.6:
+                        if self.burst_u is None:
+                            d0 = x[j] - xe[j]
+                            self.burst_u = d0 / max(float(np.linalg.norm(d0)), 1e-12)
+                        x[j] = x[j] + self.burst_u * self.rate * min(phase[j], 0.6 - phase[j])
+                    else:
+                        self.burst_u = None
+            elif f == "error_10x_windows" and self.partner is not None:
+                # the error level alternates between ×0.316 and ×3.16 of the trainee's own, window by window
+                # (a 10× change), moving to the new level over the window's first 0.5 s
+                xe = self.partner._last_clean[: t.shape[0]]
+                w = np.floor(ts / self.window)
+                into = ts - w * self.window
+                lo, hi = np.log(10 ** -0.5), np.log(10 ** 0.5)
+                now = np.where(w % 2 == 0, lo, hi)
+                before = np.where(w == 0, now, np.where(w % 2 == 0, hi, lo))
+                blend = np.sin(0.5 * np.pi * np.clip(into / 0.5, 0.0, 1.0)) ** 2
+                x = xe + np.exp(before + (now - before) * blend)[:, None] * (x - xe)
         else:
             self._last_clean = x.copy()
             if f == "expert_pause":
-                paused = ((ts % 40.0) >= 20.0) & ((ts % 40.0) < 23.0)  # the expert holds still for 3 s
-                for j in np.flatnonzero(paused):
-                    if self.pause_x is None:
-                        self.pause_x = x[j].copy()
-                    x[j] = self.pause_x
-                if not paused[-1:].any():
-                    self.pause_x = None
+                # the expert holds still for 3 s, then takes 1 s to rejoin the motion (a hand does not teleport)
+                phase = ts % 40.0
+                for j in range(t.shape[0]):
+                    if 20.0 <= phase[j] < 23.0:
+                        if self.pause_x is None:
+                            self.pause_x = x[j].copy()
+                        x[j] = self.pause_x
+                    elif 23.0 <= phase[j] < 24.0 and self.pause_x is not None:
+                        if self.resume_offset is None:
+                            self.resume_offset = self.pause_x - x[j]
+                        x[j] = x[j] + self.resume_offset * np.cos(0.5 * np.pi * (phase[j] - 23.0)) ** 2
+                    else:
+                        self.pause_x = self.resume_offset = None
         return t, x
 
 
@@ -156,7 +188,8 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
                             safety=layers, record=True)
     n = int(round(cell.duration / sc.dt))
     expert = _FaultyDevice(session.expert, cell.fault, "expert", cell.duration, sc.dt, cell.seed)
-    trainee = _FaultyDevice(session.trainee, cell.fault, "trainee", cell.duration, sc.dt, cell.seed, partner=expert)
+    trainee = _FaultyDevice(session.trainee, cell.fault, "trainee", cell.duration, sc.dt, cell.seed, partner=expert,
+                            window=sc.window, rate=session.config.continuity.d_rate_max)
     session.expert, session.trainee = expert, trainee
     session.reset()
     results = session.run(windows=int(round(cell.duration / sc.window)))
@@ -173,6 +206,9 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
     nan_cmd = int(np.count_nonzero(~np.isfinite(log["fused"])) + np.count_nonzero(~np.isfinite(log["output"])))
     watchdog = next((layer for layer in layers if isinstance(layer, InputWatchdog)), None)
     steps = command_steps(log["fused"], log["reference"], sc.dt, session.config.continuity)
+    dev = np.linalg.norm(log["trainee"] - log["expert"], axis=1)
+    d_worst = float(np.max(dev[np.isfinite(dev)], initial=0.0))
+    takeover = takeover_time(sc.max_authority, d_worst, sc.dt, session.config.continuity)
     return {
         "scenario": cell.scenario,
         "fault": cell.fault,
@@ -194,6 +230,8 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
         "max_command_step": steps["max_step"],
         "max_step_over_contract": steps["max_ratio"],
         "contract_breaches": steps["breaches"],
+        "worst_deviation": d_worst,
+        "takeover_s": takeover,
         "stopped": bool(session.stopped and session.sample < n),
         "stop_reason": session.stop_reason if session.sample < n else "",
     }
@@ -318,12 +356,19 @@ def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool
             f"{r['watchdog_events']} | {r['nan_commands']} | {r['mean_omega']:.3f} | "
             f"{1e3 * r['max_command_step']:.3f} | {r['max_step_over_contract']:.2f} | {r['contract_breaches']} |"
         )
+    lines += ["", "## The expert's takeover", "",
+              "Time for ω to go from ζ to 0 as fast as the continuity contract allows, at the largest trainee "
+              "deviation ‖X_T − X_E‖ seen in any of the scenario's cells (a ramp, not a step).", "",
+              "| scenario | worst deviation (mm) | time to full expert authority (ms) |", "|---|---|---|"]
+    for name in dict.fromkeys(r["scenario"] for r in results):
+        worst = max((r for r in results if r["scenario"] == name), key=lambda r: r["worst_deviation"])
+        lines.append(f"| {name} | {1e3 * worst['worst_deviation']:.1f} | {1e3 * worst['takeover_s']:.0f} |")
     paths["md"].write_text("\n".join(lines) + "\n")
     faults = list(dict.fromkeys(r["fault"] for r in results))
     pols = list(dict.fromkeys(r["policy"] for r in results))
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), sharey=True)
+    fig, axes = plt.subplots(1, 3, figsize=(18, 4.8))
     width = 0.8 / max(len(pols), 1)
-    for ax, flt in zip(axes, (False, True)):
+    for ax, flt in zip(axes[:2], (False, True)):
         for i, p in enumerate(pols):
             worst = [max([r["worst_rmse_over_limit"] for r in results
                           if r["fault"] == f and r["policy"] == p and r["filtered"] == flt] or [0.0]) for f in faults]
@@ -332,8 +377,19 @@ def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool
         ax.set_xticks(np.arange(len(faults)) + 0.4 - width / 2, faults, rotation=35, ha="right")
         ax.set_title("with filter and guard" if flt else "without filter and guard")
     axes[0].set_ylabel("worst window RMSE / ε (log scale)")
-    axes[0].set_yscale("log")
+    for ax in axes[:2]:
+        ax.set_yscale("log")
+    axes[1].sharey(axes[0])
     axes[1].legend(fontsize=8)
+    ax = axes[2]
+    for i, p in enumerate(pols):
+        worst = [max([r["max_step_over_contract"] for r in results
+                      if r["fault"] == f and r["policy"] == p and r["filtered"]] or [0.0]) for f in faults]
+        ax.bar(np.arange(len(faults)) + i * width, worst, width, label=p)
+    ax.axhline(1.0, color="r", ls="--", lw=1, label="contract")
+    ax.set_xticks(np.arange(len(faults)) + 0.4 - width / 2, faults, rotation=35, ha="right")
+    ax.set_title("largest command step / continuity contract (with the layers)")
+    ax.set_ylabel("‖ΔX_R‖ / (‖ΔX_ref‖ + v_max dt)")
     fig.tight_layout()
     fig.savefig(paths["png"], dpi=110)
     plt.close(fig)

@@ -7,11 +7,16 @@ Checks each sample of both consoles:
 * **stale** — no fresh sample (a strictly newer time stamp) for longer than
   ``stale_timeout``; a console that repeats its last sample is stale;
 * **time jump** — a time stamp more than ``max_gap`` ahead of the previous one;
-* **out of workspace** — a position outside the console's workspace box.
+* **out of workspace** — a position outside the console's workspace box;
+* **position jump** — a move from the last accepted position faster than
+  ``max_speed`` over the time since it (a glitch: no hand moves a console
+  6 cm in a millisecond).
 
-A bad *trainee* sample gets ω = 0 for that sample (the session restarts the
-authority ramp from 0) and an event in the log.  A bad *expert* sample makes
-the session hold the last safe command and stop cleanly with the reason.
+A bad *trainee* sample is screened: the session holds the trainee's last
+usable deviation and, after ``ContinuityConfig.bridge_samples`` bad samples in
+a row, ramps ω down within the command-continuity contract (never a step).
+Every bad sample is an event in the log.  A bad *expert* sample makes the
+session hold the last safe command and stop cleanly with the reason.
 """
 
 from __future__ import annotations
@@ -36,10 +41,14 @@ class WatchdogConfig:
     """Largest forward jump of a time stamp accepted (s)."""
     workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
     """Half-widths of the console workspace box around its origin (m); Omega.3 reaches about ±0.08 m."""
+    max_speed: float = 2.0
+    """Fastest console motion accepted between two accepted samples (m/s); human hands peak near 1.5 m/s."""
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and self.stale_timeout >= self.dt and self.max_gap > self.dt):
             raise ValueError("WatchdogConfig needs dt > 0, stale_timeout >= dt and max_gap > dt (s)")
+        if not (self.max_speed > 0 and math.isfinite(self.max_speed)):
+            raise ValueError(f"WatchdogConfig.max_speed must be a positive speed in m/s, got {self.max_speed!r}")
         if len(self.workspace) != 3 or not all(w > 0 and math.isfinite(w) for w in self.workspace):
             raise ValueError("WatchdogConfig.workspace must be three positive half-widths (m)")
 
@@ -48,6 +57,8 @@ class _Console:
     def __init__(self) -> None:
         self.last_t = -math.inf
         self.last_fresh_tick = 0
+        self.last_x: np.ndarray | None = None  # the last accepted position
+        self.last_x_tick = 0
 
     def check(self, t: np.ndarray, x: np.ndarray, tick0: int, cfg: WatchdogConfig, half: np.ndarray,
               name: str) -> tuple[np.ndarray, list[str]]:
@@ -60,9 +71,15 @@ class _Console:
             steps = np.diff(np.concatenate([[self.last_t], t]))
             first_ok = self.last_t == -math.inf or steps[0] <= cfg.max_gap
             if first_ok and np.all(steps[1:] > 0) and np.all(steps[1:] <= cfg.max_gap) and steps[0] > 0:
-                self.last_t = float(t[-1])
-                self.last_fresh_tick = tick0 + n - 1
-                return ok, events
+                prev = x[:1] if self.last_x is None else self.last_x[None, :]
+                moves = np.diff(np.concatenate([prev, x]), axis=0)
+                gaps = np.concatenate([[tick0 - self.last_x_tick if self.last_x is not None else 1], np.ones(n - 1)])
+                if np.all(np.einsum("ij,ij->i", moves, moves) <= (cfg.max_speed * cfg.dt * gaps) ** 2):
+                    self.last_t = float(t[-1])
+                    self.last_fresh_tick = tick0 + n - 1
+                    self.last_x = x[-1].copy()
+                    self.last_x_tick = tick0 + n - 1
+                    return ok, events
         for k in range(n):
             if not finite[k]:
                 ok[k] = False
@@ -91,6 +108,15 @@ class _Console:
         self.last_fresh_tick = tick
         if not inside:
             return f"{name}: outside the workspace at {np.round(np.asarray(x, float), 4).tolist()} m"
+        if self.last_x is not None:
+            a, b, c = (float(v) for v in x)
+            da, db, dc = a - self.last_x[0], b - self.last_x[1], c - self.last_x[2]
+            reach = cfg.max_speed * cfg.dt * (tick - self.last_x_tick)
+            if da * da + db * db + dc * dc > reach * reach:
+                return f"{name}: position jump of {math.sqrt(da * da + db * db + dc * dc) * 1e3:.1f} mm in " \
+                       f"{(tick - self.last_x_tick) * cfg.dt * 1e3:.0f} ms (max_speed {cfg.max_speed} m/s)"
+        self.last_x = np.array(x, dtype=float)
+        self.last_x_tick = tick
         return None
 
 

@@ -40,7 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ContinuityConfig", "step_authority", "rampdown_bound", "DeviationScreen", "command_steps"]
+__all__ = ["ContinuityConfig", "step_authority", "rampdown_bound", "DeviationScreen", "command_steps",
+           "takeover_time"]
 
 _D_FLOOR = 1e-9  # m: below this the deviation is treated as this (no division by zero)
 
@@ -314,3 +315,16 @@ def command_steps(fused: np.ndarray, reference: np.ndarray, dt: float, cfg: Cont
     ratio = sx[ok] / (sr[ok] + cfg.v_max * dt)
     return {"max_step": float(sx[ok].max()), "max_ratio": float(ratio.max()),
             "breaches": int(np.count_nonzero(ratio > 1.0 + 1e-9))}
+
+
+def takeover_time(omega: float, d: float, dt: float, cfg: ContinuityConfig, limit_s: float = 60.0) -> float:
+    """Seconds the expert's takeover takes from authority ``omega`` at rest to 0 at a constant deviation ``d`` (m).
+
+    "As fast as the contract allows": :func:`step_authority` run to its target 0; ``inf`` beyond ``limit_s``.
+    """
+    w, v = float(omega), 0.0
+    for k in range(int(limit_s / dt)):
+        if w == 0.0 and v == 0.0:
+            return k * dt
+        w, v = step_authority(w, v, 0.0, d, dt, cfg, math.inf)
+    return math.inf

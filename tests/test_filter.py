@@ -166,3 +166,47 @@ def test_forecast_coefficients_equal_the_reduced_sample_forecast(reference):
     XE, XT, XR = forecast(ctx, 1)
     want = deviation_coefficients(XE, XT, None if reference == "expert" else XR, 1, 0.05)[0]
     assert np.allclose(forecast_coefficients(ctx, 0.05), want, rtol=1e-12, atol=1e-18)
+
+
+@pytest.mark.parametrize("reference", ["expert", "desired"])
+def test_a_decrease_is_bounded_for_the_ramp_that_makes_it(reference):
+    """Oracle: run the contract's ramp (step_authority) from ω_0 to the decided ω_1 over the forecast window."""
+    from estimation import KinematicState
+    from safety import forecast
+    from shared_control import DecisionContext
+    from shared_control.continuity import ContinuityConfig, step_authority
+
+    cont = ContinuityConfig()
+    M, dt = 2000, 1e-3
+    compared = needed = 0
+    for seed in range(12):
+        rng = np.random.default_rng(100 + seed)
+        zero = KinematicState(*(np.zeros(3) for _ in range(4)))
+        d = rng.uniform(0.005, 0.03)  # a large deviation: slow ramps
+        w0 = min(1.0, 1.5 * 0.004 / d)  # 1.5 times what ε allows
+        last_e = np.zeros((M, 3))
+        last_t = last_e + d * np.array([1.0, 0.0, 0.0])
+        last_r = last_e + (rng.normal(size=(M, 3)) * 3e-4 if reference == "desired" else 0.0)
+        ctx = DecisionContext(dt=dt, window_samples=M, rmse_limit=0.004, max_authority=1.0, rate_limit=1.0,
+                              expert_state=zero, trainee_state=KinematicState(last_t[0], *(np.zeros(3),) * 3),
+                              reference_state=None, last_expert=last_e, last_trainee=last_t, last_reference=last_r,
+                              reference=reference, continuity=cont)
+        f = SafetyFilter(0.004, window=M * dt, margin=0.0)
+        omega, info = f.decide(w0, w0, ctx)
+        XE, XT, XR = forecast(ctx, 1)
+        E, D = XE - XR, XT - XE
+
+        def window_rmse(target):
+            w, v, dev = w0, 0.0, []
+            for k in range(M):
+                w, v = step_authority(w, v, target, float(np.linalg.norm(D[k])), dt, cont, 1.0)
+                dev.append(E[k] + w * D[k])
+            return float(np.sqrt(np.mean(np.sum(np.square(dev), axis=1))))
+
+        assert 0.0 <= omega < w0 and not info["fallback"]
+        assert window_rmse(omega) <= 0.004 * (1 + 1e-9)
+        plain = f.filter_coefficients(w0, w0, deviation_coefficients(XE, XT, None if reference == "expert" else XR,
+                                                                       1, 0.0)).omega
+        needed += window_rmse(plain) > 0.004  # the constant-ω answer alone breaks ε once ramped
+        compared += 1
+    assert compared == 12 and needed >= 6

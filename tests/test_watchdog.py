@@ -35,11 +35,41 @@ def test_each_check():
     assert ok[:8].all() and not ok[10] and any("stale" in e for e in ev)
 
 
+def test_a_position_jump_is_screened_the_same_in_block_and_per_sample_form():
+    cfg = WatchdogConfig()
+    reach = cfg.max_speed * cfg.dt
+    rng = np.random.default_rng(5)
+    compared = 0
+    for _ in range(20):
+        n = 60
+        t = np.arange(n) * cfg.dt
+        steps = rng.uniform(0.0, 0.9, size=(n, 1)) * reach * np.array([[1.0, 0.0, 0.0]])
+        k = int(rng.integers(5, n - 5))
+        steps[k, 0] = rng.uniform(1.05, 40.0) * reach  # a glitch: faster than any hand
+        x = np.cumsum(steps, axis=0) - 0.05
+        x[k + 1 :] -= steps[k]  # it comes back at once: the path goes on from before it
+        ok_block, ev = _screen(t, x)
+        wd = InputWatchdog()
+        ok_one = [wd.screen_one(t[j], np.zeros(3), t[j], x[j])[1] for j in range(n)]
+        # oracle: each sample against the last accepted one, reach scaled by the time since it
+        want, last = [], 0
+        for j in range(n):
+            good = j == 0 or np.linalg.norm(x[j] - x[last]) <= reach * (j - last)
+            want.append(good)
+            last = j if good else last
+        assert ok_block.tolist() == want == ok_one
+        assert not want[k] and all(want[:k]) and "position jump" in " ".join(ev)
+        compared += 1
+    assert compared == 20
+
+
 def test_config_validation():
     with pytest.raises(ValueError):
         WatchdogConfig(stale_timeout=0.0)
     with pytest.raises(ValueError):
         WatchdogConfig(workspace=(0.1, -1.0, 0.1))
+    with pytest.raises(ValueError, match="max_speed"):
+        WatchdogConfig(max_speed=0.0)
 
 
 @settings(max_examples=25, deadline=None)
