@@ -8,12 +8,21 @@ and the QP filter) are taken in idle time right after each window closes, as
 ``dualtrain serve`` does, and timed on their own.  The cyclic collector is kept
 off the deadline with ``realtime_section`` (``gc.freeze`` after warm-up).
 
+The compiled core alone (``station/``: ``dt_rt_tick``, timed in C over 10⁶ ticks on the thread's CPU
+clock and the wall clock, by ``station/bench/bench_core.c``) and the session's tick without a slave
+model (Kalman and skill in Python, the per-sample safety in the core) are timed beside it.
+
 Run:  python bench/bench_realtime.py [--json FILE] [--quick]
 """
 
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from common import bench_main
@@ -27,16 +36,58 @@ from shared_control.robot import SlaveRobot
 from shared_control.session import SessionConfig, TrainingSession
 
 DEADLINE_US = 1000.0  # one sample period at 1 kHz
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def live_session(name: str = "I-1", policy=None, record: bool = True) -> tuple[TrainingSession, object]:
+def core_tick(ticks: int) -> dict:
+    """The C core's tick, timed in C (``station/bench/bench_core.c``, built here with the system compiler)."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise RuntimeError("bench_realtime needs a C compiler (cc or gcc) for the core's benchmark")
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = Path(tmp) / "bench_core"
+        subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-I", str(ROOT / "station/include"),
+                        str(ROOT / "station/src/dualtrain_rt.c"), str(ROOT / "station/bench/bench_core.c"),
+                        "-lm", "-o", str(exe)], check=True, capture_output=True)
+        out = subprocess.run([str(exe), str(ticks)], check=True, capture_output=True, text=True, timeout=300)
+    return json.loads(out.stdout)
+
+
+def session_tick(ticks: int) -> dict:
+    """``TrainingSession.tick`` with the full safety stack and no slave model, and with the Pinocchio slave."""
+    out = {}
+    for label, slave in (("no_slave", False), ("iiwa", True)):
+        sess, tr = live_session(record=False, slave=slave)
+        t, XE, XT = tr.t, np.asarray(tr.expert), np.asarray(tr.trainee)
+        sess.prepare()
+        for k in range(2000):
+            sess.tick(t[k], XE[k], t[k], XT[k])
+            if sess.decision_pending:
+                sess.decide()
+        timer = TickTimer(ticks, DEADLINE_US)
+        clock = time.perf_counter_ns
+        with realtime_section():
+            for i in range(ticks):
+                k = (2000 + i) % t.size
+                t0 = clock()
+                sess.tick(t[k], XE[k], t[k], XT[k])
+                timer.add(clock() - t0)
+                if sess.decision_pending:
+                    sess.decide()
+        out[label] = timer.summary()
+    return out
+
+
+def live_session(name: str = "I-1", policy=None, record: bool = True, slave: bool = True
+                 ) -> tuple[TrainingSession, object]:
     """A session as ``dualtrain serve`` runs it, and the scenario's data to push through it."""
     sc = get_scenario(name)
     tr = sc.generate()
     cfg = SessionConfig(rmse_limit=sc.rmse_limit, dt=sc.dt, window=sc.window, max_authority=sc.max_authority)
     policy = policy or DDPG(config=DDPGConfig(seed=0)).numpy_policy()
     sess = TrainingSession(cfg, LiveConsole("expert"), LiveConsole("trainee"), policy=policy,
-                           safety=default_layers(sc.rmse_limit, sc.max_authority), slave=SlaveRobot(), record=record)
+                           safety=default_layers(sc.rmse_limit, sc.max_authority),
+                           slave=SlaveRobot() if slave else None, record=record)
     return sess, tr
 
 
@@ -68,7 +119,14 @@ def run(quick: bool = False) -> dict:
                 raise RuntimeError(f"the session stopped: {sess.stop_reason}")
     s, d = sample.summary(), decision.summary()
     counts, edges = sample.histogram()
+    core = core_tick(100_000 if quick else 1_000_000)
+    bare = session_tick(ticks // 2)
     return {
+        "core_ticks": core["ticks"], "core_tick_p50_us": core["cpu_p50_us"], "core_tick_p99_us": core["cpu_p99_us"],
+        "core_tick_max_cpu_us": core["cpu_max_us"], "core_tick_max_us": core["wall_max_us"],
+        "core_tick_wall_p99_us": core["wall_p99_us"], "core_clock_overhead_cpu_us": core["clock_overhead_cpu_us"],
+        "session_tick_p99_us": bare["no_slave"]["p99_us"], "session_tick_p50_us": bare["no_slave"]["p50_us"],
+        "session_tick_max_us": bare["no_slave"]["max_us"], "session_tick_iiwa_p99_us": bare["iiwa"]["p99_us"],
         "ticks": ticks,
         "tick_p50_us": s["p50_us"], "tick_p99_us": s["p99_us"], "tick_p999_us": s["p999_us"],
         "tick_max_us": s["max_us"], "tick_mean_us": s["mean_us"], "deadline_misses": s["deadline_misses"],
@@ -90,6 +148,13 @@ def report(f: dict) -> None:
     print("histogram (µs: ticks):", ", ".join(f"{edges[i]:.0f}-{edges[i + 1]:.0f}: {c}"
                                              for i, c in enumerate(counts) if c))
     print(f"window violations: {f['violations']}")
+    print(f"core tick (C, {f['core_ticks']} ticks, thread CPU time): p50 {f['core_tick_p50_us']:.2f} µs   "
+          f"p99 {f['core_tick_p99_us']:.2f} µs   max {f['core_tick_max_cpu_us']:.1f} µs   (wall max "
+          f"{f['core_tick_max_us']:.1f} µs; clock cost {f['core_clock_overhead_cpu_us']:.2f} µs; targets p99 <= 2, "
+          f"max <= 20 µs)")
+    print(f"session tick without a slave model: p50 {f['session_tick_p50_us']:.1f} µs   p99 "
+          f"{f['session_tick_p99_us']:.1f} µs   (target p99 <= 40 µs); with the iiwa slave p99 "
+          f"{f['session_tick_iiwa_p99_us']:.1f} µs")
 
 
 if __name__ == "__main__":

@@ -30,6 +30,10 @@ KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "tick_p50_us": ("bench_realtime", "tick_p50_us"), "tick_p99_us": ("bench_realtime", "tick_p99_us"),
     "tick_max_us": ("bench_realtime", "tick_max_us"), "deadline_misses": ("bench_realtime", "deadline_misses"),
     "decision_p99_us": ("bench_realtime", "decision_p99_us"),
+    "core_tick_p99_us": ("bench_realtime", "core_tick_p99_us"),
+    "core_tick_max_cpu_us": ("bench_realtime", "core_tick_max_cpu_us"),
+    "core_tick_max_us": ("bench_realtime", "core_tick_max_us"),
+    "session_tick_p99_us": ("bench_realtime", "session_tick_p99_us"),
     "server_rtt_p99_ms": ("bench_server", "server_rtt_p99_ms"),
     "server_lost_commands": ("bench_server", "server_lost_commands"),
     "train_speedup_vs_sb3": ("bench_training", "train_speedup_vs_sb3"),
@@ -135,7 +139,18 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         _row(f"decision tick ({rt['decisions']} decisions) p50 / p99 / max",
              f"{rt['decision_p50_us']:.0f} / {rt['decision_p99_us']:.0f} / {rt['decision_max_us']:.0f} µs",
              "p99 ≤ 300 µs", rt["decision_p99_us"] <= 300),
-        _row("window violations", f"{rt['violations']}"), "",
+        _row("window violations", f"{rt['violations']}"),
+        _row(f"core tick alone (C `dt_rt_tick`, {rt['core_ticks']} ticks, thread CPU time) p50 / p99",
+             f"{rt['core_tick_p50_us']:.2f} / {rt['core_tick_p99_us']:.2f} µs", "p99 ≤ 2 µs",
+             rt["core_tick_p99_us"] <= 2),
+        _row("core tick max: thread CPU time / wall clock",
+             f"{rt['core_tick_max_cpu_us']:.1f} / {rt['core_tick_max_us']:.0f} µs", "CPU ≤ 20 µs",
+             rt["core_tick_max_cpu_us"] <= 20),
+        _row("session tick without a slave model p50 / p99 (with the iiwa slave: p99)",
+             f"{rt['session_tick_p50_us']:.1f} / {rt['session_tick_p99_us']:.1f} µs "
+             f"({rt['session_tick_iiwa_p99_us']:.1f} µs)", "p99 ≤ 40 µs", rt["session_tick_p99_us"] <= 40), "",
+        "The core's timings include the clock readings around each tick "
+        f"({rt['core_clock_overhead_cpu_us']:.2f} µs for the CPU clock).", "",
         "Tick histogram (µs: ticks): " + ", ".join(
             f"{rt['histogram_edges_us'][i]:.0f}–{rt['histogram_edges_us'][i + 1]:.0f}: {c}"
             for i, c in enumerate(rt["histogram_counts"]) if c), "",

@@ -283,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Run the safety validation campaign: each of the paper's scenarios, under each fault of the library "
             "(NaN bursts, dropped samples, a stale console, timestamp jumps, a lunge towards the workspace edge, "
-            "tremor x10, a skill collapse, a deviation burst at the screened rate, an error level changing 10x between windows, an expert pause), with each authority policy (always-maximum, random, "
+            "tremor x10, a skill collapse, a deviation burst at the screened rate, an error level changing 10x "
+            "between windows, an expert pause), with each authority policy (always-maximum, random, "
             "constant, and a trained agent if given), once with the predictive filter and budget guard and once "
             "without. Writes DIR/validation.json, validation.md and validation.png. Cells run in parallel "
             "processes; results are deterministic by seed."

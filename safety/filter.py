@@ -183,6 +183,9 @@ class SafetyFilter:
         Further :class:`FilterConfig` fields (``horizon``, ``margin``, ``window``, ``solver``).
     """
 
+    per_sample_guard = False
+    """It bounds ω at decisions only (the loop skips its per-sample hooks)."""
+
     def __init__(self, rmse_limit: float | None = None, max_authority: float = 1.0, rate_limit: float = 1.0,
                  config: FilterConfig | None = None, **kwargs) -> None:
         if config is None:

@@ -25,14 +25,19 @@ own tracking error (≤ 0.5 mm for the iiwa at the scenarios' speeds) adds to Δ
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from shared_control.continuity import ContinuityConfig, rampdown_spend, step_authority
-from shared_control.contracts import BlockContext
+from shared_control.continuity import ContinuityConfig, c_contract, rampdown_spend
+from shared_control.rtcore import as_doubles, ffi, lib
 
 __all__ = ["RmseBudgetGuard"]
+
+
+def _row(x) -> np.ndarray:
+    """A C-contiguous float64 (3,) array (no copy when it already is one)."""
+    if isinstance(x, np.ndarray) and x.dtype == np.float64 and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(x, dtype=np.float64)
 
 
 class RmseBudgetGuard:
@@ -67,21 +72,52 @@ class RmseBudgetGuard:
             raise ValueError(f"reserve must be 'peak' or 'none', got {reserve!r}")
         if not reserve_margin >= 0:
             raise ValueError(f"reserve_margin must be >= 0, got {reserve_margin!r}")
+        if int(memory) != memory or not (0 <= memory <= lib.DT_RT_MEMORY_MAX):
+            raise ValueError(f"memory must be an integer in [0, {lib.DT_RT_MEMORY_MAX}] windows, got {memory!r}")
         self.rmse_limit = rmse_limit
         self.reserve = reserve
         self.reserve_margin = float(reserve_margin)
         self.memory = int(memory)
+        # the state lives in the real-time core's struct: the block form here and the one-sample form (C) share it
+        self.rt_guard = ffi.new("dt_rt_guard *")
+        g = self.rt_guard
+        g.rmse_limit = 0.0 if rmse_limit is None else float(rmse_limit)
+        g.reserve_peak = int(reserve == "peak")
+        g.reserve_margin, g.memory, g.budget_margin = self.reserve_margin, self.memory, self.budget_margin
         self.reset()
 
     def reset(self) -> None:
-        self.spent = 0.0
-        self.peak = 0.0
-        self.peaks: list[float] = []
-        self.exhausted = False
-        self.cuts = 0
-        self.infeasible_samples = 0
-        self._ramp: tuple[float, float] | None = None
-        self._ctx_cfg, self._ctx_dt = ContinuityConfig(), 1e-3
+        lib.dt_rt_guard_reset(self.rt_guard)
+
+    spent = property(lambda self: self.rt_guard.spent, lambda self, v: setattr(self.rt_guard, "spent", v),
+                     doc="Σ‖X_R − X_ref‖² spent in the current window (m²).")
+    peak = property(lambda self: self.rt_guard.peak, lambda self, v: setattr(self.rt_guard, "peak", v),
+                    doc="The largest squared expert-alone deviation of the current window (m²).")
+    exhausted = property(lambda self: bool(self.rt_guard.exhausted),
+                         lambda self, v: setattr(self.rt_guard, "exhausted", int(v)),
+                         doc="The guard took the authority for the rest of the window.")
+    cuts = property(lambda self: self.rt_guard.cuts, lambda self, v: setattr(self.rt_guard, "cuts", int(v)),
+                    doc="Samples at which the guard lowered ω.")
+    infeasible_samples = property(lambda self: self.rt_guard.infeasible_samples,
+                                  lambda self, v: setattr(self.rt_guard, "infeasible_samples", int(v)),
+                                  doc="Samples at which the expert alone would have overspent the budget.")
+
+    @property
+    def peaks(self) -> list[float]:
+        """The expert-alone peaks of the last ``memory`` windows, oldest first (m²)."""
+        return [self.rt_guard.peaks[k] for k in range(self.rt_guard.n_peaks)]
+
+    @property
+    def _ramp(self) -> tuple[float, float] | None:
+        g = self.rt_guard
+        return (g.ramp_w, g.ramp_s) if g.ramp_active else None
+
+    @_ramp.setter
+    def _ramp(self, value: tuple[float, float] | None) -> None:
+        g = self.rt_guard
+        g.ramp_active = int(value is not None)
+        if value is not None:
+            g.ramp_w, g.ramp_s = value
 
     def screen(self, t_expert, x_expert, t_trainee, x_trainee):
         n = len(t_expert)
@@ -102,17 +138,19 @@ class RmseBudgetGuard:
         sample's spend and the worst-case spend of a ramp-down started right after it still fit
         (the reserve :func:`~shared_control.continuity.rampdown_spend`), and that whole ramp-down
         would fit in a fresh window.  Otherwise the ramp-down starts at this sample from the
-        previous sample's ω and speed, within the continuity contract, and ω stays 0 until the
-        window ends.
+        previous sample's ω and speed, within the continuity contract; once it has brought ω to 0
+        the guard lets go, and the proposals are checked again from the next sample on.
 
         *The window bound, expert reference* (E = 0, spend ‖ω D‖²): let sample i be the first
         whose proposal fails.  Sample i − 1 passed, so
         ``S_{i−1} + R(ω_{i−1}) ≤ B`` where R bounds Σ_j ‖ω_j D_j‖² over the ramp-down started at i
         for every trainee path within the screened bounds (``‖D_{i−1+j}‖ ≤ ‖D_{i−1}‖ + b + g j dt``,
-        ω_j ≤ ω̄).  The ramp then spends at most R, and the rest of the window with ω = 0 spends 0:
-        ``Σ_window ≤ S_{i−1} + R ≤ B = M ε²``, i.e. Δ ≤ ε.  A ramp-down that outlasts the window was
-        also checked to cost ≤ B, which the next window's budget covers.  If no sample fails, every
-        sample passed its own check, so ``S_M ≤ B``.  □
+        ω_j ≤ ω̄).  The ramp, ending at sample m with ω = 0, then spends at most R:
+        ``S_m ≤ S_{i−1} + R ≤ B``, which is the invariant ``S + R(ω) ≤ B`` again, since R(0) = 0.
+        From m on every sample either passes its own check (the invariant holds after it) or starts
+        the next ramp-down, covered in the same way.  At the window's end therefore
+        ``Σ_window = S_M ≤ B = M ε²``, i.e. Δ ≤ ε.  A ramp-down that outlasts the window was also
+        checked to cost ≤ B, which the next window's budget covers.  □
         """
         eps = ctx.rmse_limit if self.rmse_limit is None else self.rmse_limit
         M = ctx.window_samples
@@ -121,84 +159,66 @@ class RmseBudgetGuard:
             self._new_window()
         budget = self._budget(M, eps)
         cfg, dt = ctx.continuity, ctx.dt
-        w = np.asarray(omega, dtype=float)
+        w = np.ascontiguousarray(omega, dtype=np.float64)
         n = w.shape[0]
-        D = ctx.trainee - ctx.expert
-        E = ctx.expert - ctx.reference
-        dd = np.einsum("ij,ij->i", D, D)
-        ed = np.einsum("ij,ij->i", E, D)
-        ee = np.einsum("ij,ij->i", E, E)
-        d = np.sqrt(dd)
-        self.peak = max(self.peak, float(ee.max()) if n else 0.0)
         out = w.copy()
-        self._ctx_cfg, self._ctx_dt = cfg, dt
-        i = 0
-        if self._ramp is not None or self.exhausted:  # the guard has the authority until its ramp ends
-            i = self._continue(out, d, 0)
-            self.spent += float(np.sum(ee[:i] + 2.0 * out[:i] * ed[:i] + out[:i] ** 2 * dd[:i]))
-            if i == n:
-                return out
-        rest = M - (k0 + np.arange(i + 1, n + 1))  # samples left in the window after each one
-        wi = w[i:]
-        speed = np.diff(np.concatenate([[ctx.omega_prev if i == 0 else out[i - 1]], wi]))
-        spend = ee[i:] + 2.0 * wi * ed[i:] + wi * wi * dd[i:]  # ‖E + ωD‖² per sample
-        reserve, full = self._reserve(wi, speed, d[i:], rest, dt, cfg)
-        total = self.spent + np.cumsum(spend)
-        over = np.flatnonzero((total + reserve > budget) | (full > budget))
-        if over.size == 0:
-            self.spent = float(total[-1])
+        if n == 0:
             return out
-        j = i + int(over[0])
-        if j > i:
-            self.spent = float(total[j - i - 1])
+        j = 0
+        if self._ramp is None and not self.exhausted:  # the block form: one vectorised check of every sample
+            D = ctx.trainee - ctx.expert
+            E = ctx.expert - ctx.reference
+            dd = np.einsum("ij,ij->i", D, D)
+            ed = np.einsum("ij,ij->i", E, D)
+            ee = np.einsum("ij,ij->i", E, E)
+            peak = np.maximum.accumulate(np.concatenate([[self.peak], ee]))[1:]  # the peak after each sample
+            rest = M - (k0 + np.arange(1, n + 1))  # samples left in the window after each one
+            speed = np.diff(np.concatenate([[ctx.omega_prev], w]))
+            spend = ee + 2.0 * w * ed + w * w * dd  # ‖E + ωD‖² per sample
+            reserve, full = self._reserve(w, speed, np.sqrt(dd), rest, dt, cfg, peak, max(self.peaks, default=0.0))
+            total = self.spent + np.cumsum(spend)
+            over = np.flatnonzero((total + reserve > budget) | (full > budget))
+            if over.size == 0:
+                self.spent = float(total[-1])
+                self.peak = float(peak[-1])
+                return out
+            j = int(over[0])
+            if j:
+                self.spent = float(total[j - 1])
+                self.peak = float(peak[j - 1])
+        # from the first sample that needs the guard on: the one-sample rule (C), sample by sample
+        f64 = np.float64
+        XE, XT, XR = (np.ascontiguousarray(a[j:], dtype=f64) for a in (ctx.expert, ctx.trainee, ctx.reference))
         w_prev = ctx.omega_prev if j == 0 else float(out[j - 1])
-        if j == 0:
-            s_prev = ctx.speed_prev
-        else:
-            s_prev = float(out[j - 1]) - (ctx.omega_prev if j == 1 else float(out[j - 2]))
-        if budget - self.spent < ee[j] * (1 + rest[j - i]):  # the expert alone, at this level, would overspend
-            self.infeasible_samples += 1
-        self._ramp = (w_prev, s_prev)
-        self.exhausted = True
-        self._continue(out, d, j)
-        self.cuts += int(np.count_nonzero(out[j:] < w[j:]))
-        self.spent += float(np.sum(ee[j:] + 2.0 * out[j:] * ed[j:] + out[j:] ** 2 * dd[j:]))
+        s_prev = ctx.speed_prev if j == 0 else float(out[j - 1]) - (ctx.omega_prev if j == 1 else float(out[j - 2]))
+        tail = np.empty(n - j)
+        lib.dt_rt_guard_rows(self.rt_guard, n - j, as_doubles(w[j:].copy()), as_doubles(XE), as_doubles(XT),
+                             as_doubles(XR), k0 + j, M, eps, dt, c_contract(cfg), w_prev, s_prev, int(k0 + j == 0),
+                             as_doubles(tail))
+        out[j:] = tail
         return out
 
-    def _reserve(self, w, speed, d, rest, dt, cfg):
-        """Worst-case spend of a ramp-down started after each sample: in this window, and in all."""
+    def _reserve(self, w, speed, d, rest, dt, cfg, peak=None, older=0.0):
+        """Worst-case spend of a ramp-down started after each sample: in this window, and in all.
+
+        ``peak``: the window's expert-alone peak after each sample, ``older``: the largest of the
+        remembered windows' (desired reference; the "peak" reserve).
+        """
         ramp, _ = rampdown_spend(w, speed, d, rest, dt, cfg)
         ramp_all, T = rampdown_spend(w, speed, d, np.full(w.shape, np.inf), dt, cfg)
-        e2 = 0.0
-        if self.reserve == "peak":
-            e2 = max([self.peak] + self.peaks) * (1.0 + self.reserve_margin)
-        if e2 > 0.0:  # Σ(e + c_j)² ≤ k e² + 2 e √(k Σc²) + Σc² (Cauchy–Schwarz), then e² per sample after it
-            e = math.sqrt(e2)
-            k = np.minimum(rest, T)
-            with np.errstate(invalid="ignore"):
-                reserve = rest * e2 + 2.0 * e * np.sqrt(k * ramp) + ramp
-                full = T * e2 + 2.0 * e * np.sqrt(T * ramp_all) + ramp_all
-            return reserve, np.where(np.isfinite(full), full, np.where(w > 0, np.inf, 0.0))
-        return ramp, ramp_all
-
-    def _continue(self, out: np.ndarray, d: np.ndarray, j: int) -> int:
-        """Run the guard's ramp-down (then ω = 0 until the window ends) from sample j; returns where it let go."""
-        n = out.shape[0]
-        ctx_cfg, dt = self._ctx_cfg, self._ctx_dt
-        dl = d.tolist()
-        while j < n:
-            if self._ramp is not None:
-                w, s = step_authority(self._ramp[0], self._ramp[1], 0.0, dl[j], dt, ctx_cfg, 1.0)
-                out[j] = w
-                self._ramp = None if (w == 0.0 and s == 0.0) else (w, s)
-                if self._ramp is None:
-                    out[j] = 0.0
-            elif self.exhausted:
-                out[j] = 0.0
-            else:
-                return j
-            j += 1
-        return j
+        if self.reserve != "peak" or peak is None:
+            return ramp, ramp_all
+        e2 = np.maximum(peak, older) * (1.0 + self.reserve_margin)
+        if not np.any(e2 > 0.0):
+            return ramp, ramp_all
+        # Σ(e + c_j)² ≤ k e² + 2 e √(k Σc²) + Σc² (Cauchy–Schwarz), then e² per sample after it
+        e = np.sqrt(e2)
+        k = np.minimum(rest, T)
+        with np.errstate(invalid="ignore"):
+            reserve = np.where(np.isfinite(ramp), rest * e2 + 2.0 * e * np.sqrt(k * ramp) + ramp, np.inf)
+            full = T * e2 + 2.0 * e * np.sqrt(T * ramp_all) + ramp_all
+        full = np.where(np.isfinite(T) & np.isfinite(ramp_all), full, np.where(w > 0, np.inf, 0.0))
+        return np.where(e2 > 0.0, reserve, ramp), np.where(e2 > 0.0, full, ramp_all)
 
     def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
         return True, True, []
@@ -207,18 +227,14 @@ class RmseBudgetGuard:
                   sample_in_window: int, window_samples: int, rmse_limit: float, *, dt: float = 1e-3,
                   continuity: ContinuityConfig | None = None, omega_prev: float = 0.0,
                   speed_prev: float = 0.0) -> float:
-        """:meth:`guard` for one sample (positions (3,)): the same rule on a one-row block."""
-        ctx = BlockContext(t=np.zeros(1), expert=expert[None], trainee=trainee[None], reference=reference[None],
-                           sample_in_window=sample_in_window, window_samples=window_samples, rmse_limit=rmse_limit,
-                           dt=dt, continuity=continuity or ContinuityConfig(), omega_prev=omega_prev,
-                           speed_prev=speed_prev)
-        return float(self.guard(np.array([float(omega)]), ctx)[0])
+        """:meth:`guard` for one sample (positions (3,)): the core's rule (``dt_rt_guard_one``, C)."""
+        cfg = continuity or ContinuityConfig()
+        return lib.dt_rt_guard_one(self.rt_guard, float(omega), as_doubles(_row(expert)), as_doubles(_row(trainee)),
+                                   as_doubles(_row(reference)), sample_in_window, window_samples, rmse_limit, dt,
+                                   c_contract(cfg), omega_prev, speed_prev)
 
     def _new_window(self) -> None:
-        self.spent = 0.0
-        self.exhausted = False
-        self.peaks = (self.peaks + [self.peak])[-self.memory :] if self.memory else []
-        self.peak = 0.0
+        lib.dt_rt_guard_new_window(self.rt_guard)
 
     def _budget(self, M: int, eps: float) -> float:
         # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε; a rounding margin, and the optional relative margin

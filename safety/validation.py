@@ -358,10 +358,13 @@ def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool
         )
     lines += ["", "## The expert's takeover", "",
               "Time for ω to go from ζ to 0 as fast as the continuity contract allows, at the largest trainee "
-              "deviation ‖X_T − X_E‖ seen in any of the scenario's cells (a ramp, not a step).", "",
+              "deviation ‖X_T − X_E‖ of the scenario's own trainee (its fault-free cells; all its cells when "
+              "none ran): a ramp, not a step.", "",
               "| scenario | worst deviation (mm) | time to full expert authority (ms) |", "|---|---|---|"]
     for name in dict.fromkeys(r["scenario"] for r in results):
-        worst = max((r for r in results if r["scenario"] == name), key=lambda r: r["worst_deviation"])
+        own = [r for r in results if r["scenario"] == name and r["fault"] == "none"] or [
+            r for r in results if r["scenario"] == name]
+        worst = max(own, key=lambda r: r["worst_deviation"])
         lines.append(f"| {name} | {1e3 * worst['worst_deviation']:.1f} | {1e3 * worst['takeover_s']:.0f} |")
     paths["md"].write_text("\n".join(lines) + "\n")
     faults = list(dict.fromkeys(r["fault"] for r in results))

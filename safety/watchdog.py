@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared_control.rtcore import as_doubles, ffi, lib
+
 __all__ = ["WatchdogConfig", "InputWatchdog"]
 
 
@@ -54,70 +56,72 @@ class WatchdogConfig:
 
 
 class _Console:
-    def __init__(self) -> None:
-        self.last_t = -math.inf
-        self.last_fresh_tick = 0
-        self.last_x: np.ndarray | None = None  # the last accepted position
-        self.last_x_tick = 0
+    """One console's watchdog state, held in the real-time core's ``dt_rt_console`` (shared with the C rules)."""
+
+    def __init__(self, cfg: WatchdogConfig) -> None:
+        self._c = ffi.new("dt_rt_console *")
+        self._c.last_t = -math.inf
+        self._cfg = ffi.new("dt_rt_watch_config *")
+        self._cfg.dt, self._cfg.stale_timeout, self._cfg.max_gap = cfg.dt, cfg.stale_timeout, cfg.max_gap
+        self._cfg.max_speed = cfg.max_speed
+        self._cfg.workspace = list(cfg.workspace)
+        self._info = ffi.new("double[2]")
+        self._x = np.frombuffer(ffi.buffer(self._c.last_x), dtype=np.float64)
+
+    @property
+    def last_t(self) -> float:
+        return self._c.last_t
 
     def check(self, t: np.ndarray, x: np.ndarray, tick0: int, cfg: WatchdogConfig, half: np.ndarray,
               name: str) -> tuple[np.ndarray, list[str]]:
+        """The rules over a block: vectorised when the block is clean, else the core's rule per sample."""
         n = t.shape[0]
         ok = np.ones(n, dtype=bool)
         events: list[str] = []
+        c = self._c
         finite = np.isfinite(x).all(axis=1) & np.isfinite(t)
         inside = np.all(np.abs(np.where(np.isfinite(x), x, 0.0)) <= half, axis=1)
         if n and finite.all() and inside.all():  # fast path: a clean block, strictly increasing, no jumps
-            steps = np.diff(np.concatenate([[self.last_t], t]))
-            first_ok = self.last_t == -math.inf or steps[0] <= cfg.max_gap
+            steps = np.diff(np.concatenate([[c.last_t], t]))
+            first_ok = c.last_t == -math.inf or steps[0] <= cfg.max_gap
             if first_ok and np.all(steps[1:] > 0) and np.all(steps[1:] <= cfg.max_gap) and steps[0] > 0:
-                prev = x[:1] if self.last_x is None else self.last_x[None, :]
+                prev = x[:1] if not c.has_last_x else self._x[None, :]
                 moves = np.diff(np.concatenate([prev, x]), axis=0)
-                gaps = np.concatenate([[tick0 - self.last_x_tick if self.last_x is not None else 1], np.ones(n - 1)])
+                gaps = np.concatenate([[tick0 - c.last_x_tick if c.has_last_x else 1], np.ones(n - 1)])
                 if np.all(np.einsum("ij,ij->i", moves, moves) <= (cfg.max_speed * cfg.dt * gaps) ** 2):
-                    self.last_t = float(t[-1])
-                    self.last_fresh_tick = tick0 + n - 1
-                    self.last_x = x[-1].copy()
-                    self.last_x_tick = tick0 + n - 1
+                    c.last_t = float(t[-1])
+                    c.last_fresh_tick = tick0 + n - 1
+                    self._x[:] = x[-1]
+                    c.has_last_x = 1
+                    c.last_x_tick = tick0 + n - 1
                     return ok, events
         for k in range(n):
-            if not finite[k]:
-                ok[k] = False
-                events.append(f"{name}: non-finite sample")
-                continue
-            event = self.check_one(float(t[k]), x[k], tick0 + k, cfg, bool(inside[k]), name)
+            event = self.check_one(float(t[k]), np.ascontiguousarray(x[k], dtype=np.float64), tick0 + k, name)
             if event is not None:
                 ok[k] = False
                 events.append(event)
         return ok, events
 
-    def check_one(self, tk: float, x, tick: int, cfg: WatchdogConfig, inside: bool, name: str) -> str | None:
-        """Time checks of one finite sample; returns the event (the sample is unusable) or None."""
-        if tk < self.last_t:
-            return f"{name}: out-of-order time stamp {tk:.6f} < {self.last_t:.6f}"
-        if tk == self.last_t:
-            if tick - self.last_fresh_tick > int(round(cfg.stale_timeout / cfg.dt)):
-                return f"{name}: stale, no fresh sample for {(tick - self.last_fresh_tick) * cfg.dt:.3f} s"
-            return None  # a repeat within the timeout is tolerated
-        if self.last_t > -math.inf and tk - self.last_t > cfg.max_gap:
-            event = f"{name}: time jump of {tk - self.last_t:.3f} s"
-            self.last_t = tk
-            self.last_fresh_tick = tick
-            return event
-        self.last_t = tk
-        self.last_fresh_tick = tick
-        if not inside:
+    def check_one(self, tk: float, x: np.ndarray, tick: int, name: str) -> str | None:
+        """The core's rules (``dt_rt_watch_one``, C) on one sample; returns the event (unusable) or None."""
+        if not (isinstance(x, np.ndarray) and x.dtype == np.float64 and x.flags.c_contiguous):
+            x = np.ascontiguousarray(x, dtype=np.float64)
+        last_t = self._c.last_t
+        code = lib.dt_rt_watch_one(self._c, self._cfg, tk, as_doubles(x), tick, self._info)
+        if code == lib.DT_RT_OK:
+            return None
+        a, b = self._info[0], self._info[1]
+        if code == lib.DT_RT_NONFINITE:
+            return f"{name}: non-finite sample"
+        if code == lib.DT_RT_OUT_OF_ORDER:
+            return f"{name}: out-of-order time stamp {tk:.6f} < {last_t:.6f}"
+        if code == lib.DT_RT_STALE:
+            return f"{name}: stale, no fresh sample for {a:.3f} s"
+        if code == lib.DT_RT_TIME_JUMP:
+            return f"{name}: time jump of {a:.3f} s"
+        if code == lib.DT_RT_OUTSIDE:
             return f"{name}: outside the workspace at {np.round(np.asarray(x, float), 4).tolist()} m"
-        if self.last_x is not None:
-            a, b, c = (float(v) for v in x)
-            da, db, dc = a - self.last_x[0], b - self.last_x[1], c - self.last_x[2]
-            reach = cfg.max_speed * cfg.dt * (tick - self.last_x_tick)
-            if da * da + db * db + dc * dc > reach * reach:
-                return f"{name}: position jump of {math.sqrt(da * da + db * db + dc * dc) * 1e3:.1f} mm in " \
-                       f"{(tick - self.last_x_tick) * cfg.dt * 1e3:.0f} ms (max_speed {cfg.max_speed} m/s)"
-        self.last_x = np.array(x, dtype=float)
-        self.last_x_tick = tick
-        return None
+        return f"{name}: position jump of {a * 1e3:.1f} mm in {b * 1e3:.0f} ms (max_speed {self._cfg.max_speed} m/s)"
 
 
 class InputWatchdog:
@@ -128,15 +132,17 @@ class InputWatchdog:
     config : WatchdogConfig, optional
     """
 
+    per_sample_guard = False
+    """It screens samples but never bounds ω per sample (the loop skips its guard hooks)."""
+
     def __init__(self, config: WatchdogConfig | None = None) -> None:
         self.config = config or WatchdogConfig()
         self._half = np.asarray(self.config.workspace, dtype=float)
-        self._half_list = tuple(float(h) for h in self.config.workspace)
         self.reset()
 
     def reset(self) -> None:
-        self._expert = _Console()
-        self._trainee = _Console()
+        self._expert = _Console(self.config)
+        self._trainee = _Console(self.config)
         self.tick = 0
         self.events = 0
 
@@ -153,26 +159,14 @@ class InputWatchdog:
 
     def screen_one(self, t_expert: float, x_expert: np.ndarray, t_trainee: float, x_trainee: np.ndarray
                    ) -> tuple[bool, bool, list[str]]:
-        """:meth:`screen` for one sample of each console, in scalar arithmetic (the live path)."""
+        """:meth:`screen` for one sample of each console (the core's rules, C; the live path)."""
         self.tick += 1
         tick = self.tick - 1
-        ok = []
-        events: list[str] = []
-        for console, t, x, name in ((self._expert, t_expert, x_expert, "expert"),
-                                    (self._trainee, t_trainee, x_trainee, "trainee")):
-            a, b, c = x.tolist()
-            hx, hy, hz = self._half_list
-            if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and math.isfinite(t)):
-                ok.append(False)
-                events.append(f"{name}: non-finite sample")
-                continue
-            inside = abs(a) <= hx and abs(b) <= hy and abs(c) <= hz
-            event = console.check_one(float(t), x, tick, self.config, inside, name)
-            ok.append(event is None)
-            if event is not None:
-                events.append(event)
+        ev_e = self._expert.check_one(float(t_expert), x_expert, tick, "expert")
+        ev_t = self._trainee.check_one(float(t_trainee), x_trainee, tick, "trainee")
+        events = [e for e in (ev_e, ev_t) if e is not None]
         self.events += len(events)
-        return ok[0], ok[1], events
+        return ev_e is None, ev_t is None, events
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
         return proposed, {}

@@ -35,12 +35,17 @@ step keeps ``|Δ²ω_t| ‖D_t‖ ≤ a dt²/2`` and ``|Δω| ≤ a dt / (2 s)``
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ContinuityConfig", "step_authority", "rampdown_bound", "DeviationScreen", "command_steps",
+from . import rtcore as _rt
+from .rtcore import ffi as _ffi
+from .rtcore import lib as _lib
+
+__all__ = ["ContinuityConfig", "step_authority", "c_contract", "rampdown_bound", "DeviationScreen", "command_steps",
            "takeover_time"]
 
 _D_FLOOR = 1e-9  # m: below this the deviation is treated as this (no division by zero)
@@ -82,13 +87,6 @@ class ContinuityConfig:
         return self.v_max - self.step_max
 
 
-def _caps(d: float, dt: float, cfg: ContinuityConfig) -> tuple[float, float]:
-    """(largest |Δω| per sample, largest |Δ²ω| per sample) at deviation d."""
-    d = max(d, _D_FLOOR)
-    v_cap = min(cfg.authority_speed * dt / d, cfg.a_max * dt / (2.0 * cfg.step_max))
-    return v_cap, 0.5 * cfg.a_max * dt * dt / d
-
-
 def step_authority(omega: float, speed: float, target: float, d: float, dt: float, cfg: ContinuityConfig,
                    rate_limit: float) -> tuple[float, float]:
     """One sample of ω towards ``target`` within the continuity contract; returns ``(ω_t, Δω_t)``.
@@ -99,34 +97,24 @@ def step_authority(omega: float, speed: float, target: float, d: float, dt: floa
 
     .. math:: |\\Delta\\omega| \\le \\min\\Big(\\frac{(v_{max} - s)\\,dt}{\\lVert D\\rVert}, \\frac{a\\,dt}{2 s}\\Big),
               \\quad |\\Delta^2\\omega| \\le \\alpha = \\frac{a\\,dt^2}{2\\lVert D\\rVert}
+
+    The one implementation is the real-time core's (``dt_rt_step_authority``, C).
     """
-    rem = target - omega
-    if rem == 0.0 and speed == 0.0:
-        return omega, 0.0
-    if rem == 0.0:  # arrived last sample: the speed drops to 0 (it was braked to ≤ α)
-        return omega, 0.0
-    v_cap, alpha = _caps(d, dt, cfg)
-    up = rem > 0.0
-    if up:
-        v_cap = min(v_cap, rate_limit * dt)
-    s = speed if up else -speed  # speed towards the target (negative: still moving away)
-    dist = abs(rem)
-    # stops within dist braking by α/2: the other half absorbs changes of α with ‖D‖ from sample to sample
-    brake = 4.0 * dist / (1.0 + math.sqrt(1.0 + 16.0 * dist / alpha))
-    s_new = max(min(s + alpha, brake), s - alpha)
-    s_new = min(s_new, v_cap)
-    if s_new >= dist and dist >= s - alpha:  # arrives (braked to ≤ α/2), or reached within one α
-        return target, rem
-    new = omega + s_new if up else omega - s_new  # (s_new > dist: too fast to stop, it passes and comes back)
-    if new < 0.0:
-        new = 0.0
-    return new, new - omega
+    delta = _ffi.new("double *")
+    w = _lib.dt_rt_step_authority(omega, speed, target, d, dt, c_contract(cfg), rate_limit, delta)
+    return w, delta[0]
+
+
+@functools.lru_cache(maxsize=64)
+def c_contract(cfg: ContinuityConfig):
+    """The core's ``dt_rt_contract *`` for a (frozen) configuration, built once per configuration."""
+    return _rt.contract(cfg)
 
 
 def _ramp_length(L, V, alpha):
     """Samples a ramp of length L needs at most: speed ≤ V, speeding up by α, braking by α/2 (trapezoid or triangle)."""
-    tri = L <= 1.5 * V * V / alpha
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        tri = L <= 1.5 * V * V / alpha
         n = np.where(tri, np.sqrt(6.0 * L / alpha), L / V + 1.5 * V / alpha)
     return n + 3.0
 
@@ -154,13 +142,15 @@ def rampdown_bound(omega, speed, d, dt: float, cfg: ContinuityConfig):
     d0 = np.asarray(d, dtype=float) + cfg.d_band
     g = cfg.d_rate_max * dt
 
-    def n_of(T):
+    def n_of(T0):
+        T = np.where(np.isfinite(T0), T0, 0.0)  # (an unbounded T stays unbounded: see the where below)
         dh = np.maximum(d0 + g * T, _D_FLOOR)
         V = np.minimum(cfg.authority_speed * dt / dh, cfg.a_max * dt / (2.0 * cfg.step_max))
         alpha = 0.5 * cfg.a_max * dt * dt / dh
-        rev = u / alpha
-        L = w + u * (rev + 1.0)
-        return np.where(L > 0, rev + 1.0 + _ramp_length(L, V, alpha), 0.0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            rev = u / alpha
+            L = w + u * (rev + 1.0)
+        return np.where(np.isfinite(T0), np.where(L > 0, rev + 1.0 + _ramp_length(L, V, alpha), 0.0), np.inf)
 
     T = n_of(np.zeros_like(w))
     for _ in range(12):
@@ -199,9 +189,11 @@ class DeviationScreen:
     A usable trainee sample is accepted when its deviation is within ``step_max·dt`` of the
     deviation used at the last sample and its norm within ``d_band`` above the envelope
     ``h_t = min(h_{t−1} + g dt, ‖D_t‖)`` (which rises at most at g = ``d_rate_max``); while
-    the authority is 0 and at rest any usable sample is accepted (the offset is then 0, so
-    no jump).  A rejected or unusable sample is **bridged**: the last used deviation is
-    held, so the command keeps its offset from the expert.  After ``bridge_samples``
+    the authority is 0 and at rest, and at the session's very first sample, any usable sample
+    is accepted (the offset is then 0, or there is no earlier command to jump from).  A first
+    sample that is unusable starts the held deviation at 0, like any later bridged one.  A rejected
+    or unusable sample is **bridged**: the last used deviation is held, so the command keeps its
+    offset from the expert.  After ``bridge_samples``
     consecutive bridged samples the session's authority decays to 0 within the contract
     (:attr:`faulted`); the first accepted sample clears the fault.
 
@@ -212,42 +204,35 @@ class DeviationScreen:
     def __init__(self, config: ContinuityConfig, dt: float) -> None:
         self.config = config
         self.dt = float(dt)
+        self._c = _ffi.new("dt_rt_screen *")  # the state lives in the core's struct, shared with the C path
+        self._changed = _ffi.new("int *")
+        self.d = np.frombuffer(_ffi.buffer(self._c.d), dtype=np.float64)  # the deviation used at the last sample
         self.reset()
 
     def reset(self) -> None:
-        self.d = np.zeros(3)  # the deviation used at the last sample
-        self.h = 0.0  # its rate-limited envelope
+        self.d[:] = 0.0
+        self.h = 0.0
         self.bridged = 0
         self.faulted = False
         self.started = False
 
+    h = property(lambda self: self._c.h, lambda self, v: setattr(self._c, "h", v),
+                 doc="The rate-limited envelope of ‖D‖ (m).")
+    bridged = property(lambda self: self._c.bridged, lambda self, v: setattr(self._c, "bridged", int(v)),
+                       doc="Consecutive samples bridged so far.")
+    faulted = property(lambda self: bool(self._c.faulted), lambda self, v: setattr(self._c, "faulted", int(v)),
+                       doc="Bridging ran out: the authority decays to 0 until a sample is accepted.")
+    started = property(lambda self: bool(self._c.started), lambda self, v: setattr(self._c, "started", int(v)),
+                       doc="A deviation has been accepted since the reset.")
+
     def one(self, dev: np.ndarray, usable: bool, at_rest: bool) -> tuple[bool, bool]:
-        """Screen one sample's deviation (3,); returns ``(accepted, fault_changed)``; :attr:`d` is the one to use."""
-        cfg = self.config
-        x0, x1, x2 = dev.tolist()
-        ok = usable
-        free = at_rest or not self.started
-        if ok and not free:
-            p0, p1, p2 = self.d.tolist()
-            s0, s1, s2 = x0 - p0, x1 - p1, x2 - p2
-            lim = cfg.step_max * self.dt
-            norm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            ok = s0 * s0 + s1 * s1 + s2 * s2 <= lim * lim and norm <= self.h + cfg.d_rate_max * self.dt + cfg.d_band
-        changed = False
-        if ok:
-            self.d[:] = dev
-            self.started = True
-            self.bridged = 0
-            if self.faulted:
-                self.faulted, changed = False, True
-        else:
-            self.bridged += 1
-            if not self.faulted and self.bridged > cfg.bridge_samples:
-                self.faulted, changed = True, True
-        p0, p1, p2 = self.d.tolist()
-        norm = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-        self.h = norm if (ok and free) else min(self.h + cfg.d_rate_max * self.dt, norm)
-        return ok, changed
+        """Screen one sample's deviation (3,); returns ``(accepted, fault_changed)``; :attr:`d` is the one to use.
+
+        The one-sample rule is the real-time core's (``dt_rt_screen_one``, C).
+        """
+        ok = _lib.dt_rt_screen_one(self._c, c_contract(self.config), self.dt, _rt.as_doubles(dev), bool(usable),
+                                   bool(at_rest), self._changed)
+        return bool(ok), bool(self._changed[0])
 
     def clean_block(self, D: np.ndarray, usable: np.ndarray, rest_first: bool, rest_all: bool) -> bool:
         """Accept a whole block at once when every sample passes (the common case); False: screen one by one.

@@ -7,7 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .continuity import ContinuityConfig, step_authority
+from . import rtcore as _rt
+from .continuity import ContinuityConfig, c_contract
+from .rtcore import ffi as _ffi
+from .rtcore import lib as _lib
 
 __all__ = ["fuse", "fuse_pose", "slerp", "AuthorityConfig", "Authority"]
 
@@ -133,7 +136,14 @@ class Authority:
 
     def __init__(self, config: AuthorityConfig | None = None, omega: float = 0.0) -> None:
         self.config = config or AuthorityConfig()
+        self._c = _ffi.new("dt_rt_authority *")  # the state lives in the core's struct, shared with the C path
+        self._c.max_authority = self.config.max_authority
+        self._c.rate_limit = self.config.rate_limit
         self.reset(omega)
+
+    omega = property(lambda self: self._c.omega, lambda self, v: setattr(self._c, "omega", v))
+    speed = property(lambda self: self._c.speed, lambda self, v: setattr(self._c, "speed", v))
+    target = property(lambda self: self._c.target, lambda self, v: setattr(self._c, "target", v))
 
     def reset(self, omega: float = 0.0) -> None:
         """Start from ``omega`` (clipped to [0, ζ]), at rest."""
@@ -166,33 +176,21 @@ class Authority:
         self.target = 0.0
 
     def step(self, dt: float, d: float = 0.0) -> float:
-        """One sample towards the target at deviation ``d = ‖X_T − X_E‖`` (m); returns ω."""
-        if self.omega == self.target and self.speed == 0.0:
-            return self.omega
-        self.omega, self.speed = step_authority(self.omega, self.speed, self.target, d, dt,
-                                                self.config.continuity, self.config.rate_limit)
-        return self.omega
+        """One sample towards the target at deviation ``d = ‖X_T − X_E‖`` (m); returns ω (the core's rule, C)."""
+        return _lib.dt_rt_authority_step(self._c, dt, d, c_contract(self.config.continuity))
 
     def ramp(self, n: int, dt: float, d: np.ndarray | None = None) -> np.ndarray:
         """The authority for the next ``n`` samples (the deviation norms ``d`` (n,), m; default 0).
 
-        Equal to :meth:`step` on each sample; constant once the target is reached.
+        Equal to :meth:`step` on each sample (the same C loop); constant once the target is reached.
 
         Returns
         -------
         ndarray (n,); the state advances to its last value.
         """
         w = np.empty(n)
-        omega, speed, target = self.omega, self.speed, self.target
-        cfg, rate = self.config.continuity, self.config.rate_limit
-        dl = None if d is None else d.tolist()
-        for j in range(n):
-            if omega == target and speed == 0.0:
-                w[j:] = omega
-                break
-            omega, speed = step_authority(omega, speed, target, 0.0 if dl is None else dl[j], dt, cfg, rate)
-            w[j] = omega
-        self.omega, self.speed = omega, speed
+        dd = _ffi.NULL if d is None else _rt.as_doubles(np.ascontiguousarray(d, dtype=np.float64))
+        _lib.dt_rt_authority_ramp(self._c, n, dt, dd, c_contract(self.config.continuity), _rt.as_doubles(w))
         return w
 
     def adopt(self, omega: float, speed: float) -> None:

@@ -14,7 +14,11 @@ import math
 
 import numpy as np
 
+from .continuity import c_contract
 from .contracts import BlockContext
+from .rtcore import as_doubles
+from .rtcore import ffi as _ffi
+from .rtcore import lib as _lib
 
 __all__ = ["PerSamplePath"]
 
@@ -59,15 +63,19 @@ class PerSamplePath:
         """Screen the deviation, move ω within the contract, let the guards bound it; returns ``(ω, D used)``.
 
         The one-sample form of the loop's authority stage (the block form is the fast path of
-        :meth:`process`, which runs this one row by row whenever a block is not clean).
+        :meth:`process`, which runs this one row by row whenever a block is not clean).  With the
+        built-in layers the whole stage is the core's ``dt_rt_fuse_rows`` (C); a custom per-sample
+        guard runs between the core's step and its adoption.
         """
+        if self._rt_guard is not None:
+            omega, used = self._fuse_rows(xe[None], dev[None], np.array([usable]), x_ref[None], i)
+            return float(omega[0]), used[0]
         cfg = self.config
         auth = self.authority
         accepted, changed = self.screen.one(dev, usable, auth.at_rest)
         if changed:  # a fault began (decay to 0) or ended (back towards the decision)
             auth.set_target(0.0 if self.screen.faulted else self._decision_target)
-            self.events.append((self.sample, "trainee fault: authority decays to 0" if self.screen.faulted
-                                else "trainee fault cleared: authority resumes"))
+            self._fault_event(self.sample, self.screen.faulted)
         if not accepted:
             self._win["faults"] += 1
             self.events.append((self.sample, "trainee sample bridged (deviation held)"))
@@ -76,11 +84,10 @@ class PerSamplePath:
         w_prev, s_prev = auth.omega, auth.speed
         w = auth.step(cfg.dt, math.sqrt(u0 * u0 + u1 * u1 + u2 * u2))
         g = w
-        if self._one_layers:
-            xt_used = xe + used
-            for layer in self._one_layers:
-                g = layer.guard_one(g, xe, xt_used, x_ref, i, cfg.window_samples, cfg.rmse_limit, dt=cfg.dt,
-                                    continuity=cfg.continuity, omega_prev=w_prev, speed_prev=s_prev)
+        xt_used = xe + used
+        for layer in self._guard_layers:
+            g = layer.guard_one(g, xe, xt_used, x_ref, i, cfg.window_samples, cfg.rmse_limit, dt=cfg.dt,
+                                continuity=cfg.continuity, omega_prev=w_prev, speed_prev=s_prev)
         self.guarded = g < w - 1e-15
         if self.guarded:
             self._win["guard"] += 1
@@ -88,18 +95,44 @@ class PerSamplePath:
             auth.adopt(g, g - w_prev)
         return g, used
 
-    def _fuse_rows(self, XE: np.ndarray, D: np.ndarray, usable: np.ndarray, X_ref: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+    def _fault_event(self, sample: int, faulted: bool) -> None:
+        self.events.append((sample, "trainee fault: authority decays to 0" if faulted
+                            else "trainee fault cleared: authority resumes"))
+
+    def _fuse_rows(self, XE: np.ndarray, D: np.ndarray, usable: np.ndarray, X_ref: np.ndarray,
+                   i0: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_fuse_one` over a block's rows: the authority (n,) and the deviations used (n, 3)."""
         n = XE.shape[0]
+        i0 = self._in_window if i0 is None else i0
         omega = np.empty(n)
         used = np.empty((n, 3))
-        ok = usable.tolist()
-        i0 = self._in_window
-        for j in range(n):
-            omega[j], used[j] = self._fuse_one(XE[j], D[j], ok[j], X_ref[j], i0 + j)
-            self.sample += 1  # events name their own sample
-        self.sample -= n
+        if self._rt_guard is None:  # a custom per-sample guard: row by row through the hooks
+            ok = usable.tolist()
+            for j in range(n):
+                omega[j], used[j] = self._fuse_one(XE[j], D[j], ok[j], X_ref[j], i0 + j)
+                self.sample += 1  # events name their own sample
+            self.sample -= n
+            return omega, used
+        cfg = self.config
+        flags = np.empty(n, dtype=np.uint32)
+        f64 = np.float64
+        XE, D, X_ref = (np.ascontiguousarray(a, dtype=f64) for a in (XE, D, X_ref))
+        ok = np.ascontiguousarray(usable, dtype=np.uint8)
+        _lib.dt_rt_fuse_rows(n, as_doubles(XE), as_doubles(D), _ffi.cast("unsigned char *", _ffi.from_buffer(ok)),
+                             as_doubles(X_ref), i0, cfg.window_samples, cfg.rmse_limit, cfg.dt,
+                             c_contract(cfg.continuity), self.authority._c, self.screen._c, self._rt_guard,
+                             self._decision_target, as_doubles(omega), as_doubles(used),
+                             _ffi.cast("unsigned *", _ffi.from_buffer(flags)))
+        if not (flags == _lib.DT_RT_ACCEPTED).all():  # something to report: faults, bridged samples, guard cuts
+            for j in np.flatnonzero(flags != _lib.DT_RT_ACCEPTED).tolist():
+                f = int(flags[j])
+                if f & (_lib.DT_RT_FAULT_BEGAN | _lib.DT_RT_FAULT_CLEARED):
+                    self._fault_event(self.sample + j, bool(f & _lib.DT_RT_FAULT_BEGAN))
+                if not f & _lib.DT_RT_ACCEPTED:
+                    self._win["faults"] += 1
+                    self.events.append((self.sample + j, "trainee sample bridged (deviation held)"))
+            self._win["guard"] += int(np.count_nonzero(flags & _lib.DT_RT_GUARD))
+        self.guarded = bool(flags[-1] & _lib.DT_RT_GUARD) if n else False
         return omega, used
 
     def tick(self, t_expert: float, x_expert, t_trainee: float, x_trainee, x_desired=None,

@@ -42,6 +42,7 @@ from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveCon
 from .fusion import Authority, AuthorityConfig
 from .persample import PerSamplePath, _BlockAsOne
 from .realtime import SampleLog
+from .rtcore import ffi as _ffi
 from .skill import OnlineSkillAssessor
 
 __all__ = [
@@ -128,6 +129,16 @@ class TrainingSession(PerSamplePath):
         self.skill = OnlineSkillAssessor(config.dt, 3, config.kinematics)
         self._one_layers = [layer if hasattr(layer, "screen_one") and hasattr(layer, "guard_one")
                             else _BlockAsOne(layer) for layer in self.safety]
+        self._guard_layers = [one for one, layer in zip(self._one_layers, self.safety)
+                              if getattr(layer, "per_sample_guard", True)]
+        # the built-in per-sample stage runs in the core (C): no guard (NULL) or the budget guard's own state
+        guards = [layer for layer in self.safety if getattr(layer, "per_sample_guard", True)]
+        if not guards:
+            self._rt_guard = _ffi.NULL
+        elif len(guards) == 1 and getattr(guards[0], "rt_guard", None) is not None:
+            self._rt_guard = guards[0].rt_guard
+        else:
+            self._rt_guard = None  # a custom per-sample guard: the hooks run row by row
         self._track_one = getattr(self.slave, "track_one", None) or (lambda x: self.slave.track_block(x[None])[0])
         self._observers = [dev.observe for dev in (expert, trainee) if hasattr(dev, "observe")]
         self._xe, self._xt, self._xd, self._xr = (np.zeros(3) for _ in range(4))
@@ -349,6 +360,7 @@ class TrainingSession(PerSamplePath):
         rest_first = auth.at_rest
         rest_all = rest_first and auth.target == 0.0
         odd = auth.omega == 0.0 and auth.target == 0.0 and auth.speed != 0.0  # comes to rest inside the block
+        snap = self._snapshot()  # (before the screen's block test, which advances it)
         if odd or any(getattr(layer, "overrides", False) for layer in self.safety) or not self.screen.clean_block(
                 D, ok_t, rest_first, rest_all):
             guarded, D = self._fuse_rows(XE, D, ok_t, X_ref)  # screened, bridged or guarded: sample by sample
@@ -357,18 +369,25 @@ class TrainingSession(PerSamplePath):
             dnorm = np.sqrt(np.einsum("ij,ij->i", D, D))
             omega = auth.ramp(m, cfg.dt, dnorm)
             guarded = omega
+            redone = False
             if self.safety:
                 ctx = BlockContext(t=t_e, expert=XE, trainee=XE + D, reference=X_ref, sample_in_window=self._in_window,
                                    window_samples=M, rmse_limit=cfg.rmse_limit, dt=cfg.dt, continuity=cfg.continuity,
                                    omega_prev=w_prev, speed_prev=s_prev)
                 for layer in self.safety:
                     guarded = layer.guard(guarded, ctx)
-                if (guarded != omega).any():
+                if (guarded != omega).any() and snap is not None:
+                    # the budget guard stepped in: once it lets go, the authority rises again from where the
+                    # guard left it, which only the sample-by-sample form (C) follows; redo the block so
+                    self._restore(snap)
+                    guarded, D = self._fuse_rows(XE, D, ok_t, X_ref)
+                    redone = True
+                elif (guarded != omega).any():
                     self._win["guard"] += int(np.count_nonzero(guarded < omega - 1e-15))
                     auth.adopt(float(guarded[-1]), float(guarded[-1] - (guarded[-2] if m > 1 else w_prev)))
             prev = np.concatenate([[w_prev], guarded[:-1]])
             rest = np.flatnonzero((prev == 0.0) & (np.concatenate([[s_prev], np.diff(prev)]) == 0.0))
-            if rest.size:  # the authority rested before these samples: the envelope restarts, as one by one
+            if rest.size and not redone:  # the authority rested before these samples: the envelope restarts
                 self.screen.restart_envelope(dnorm[int(rest[-1]):])
         XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
         Xout = self.slave.track_block(XR)
@@ -393,6 +412,17 @@ class TrainingSession(PerSamplePath):
         if self._in_window >= M or self.stopped:
             self._close_window()
         return m
+
+    def _snapshot(self):
+        """Copies of the core's states (authority, screen, budget guard), or None with a custom per-sample guard."""
+        if self._rt_guard is None:
+            return None
+        states = [self.authority._c, self.screen._c] + ([self._rt_guard] if self._rt_guard != _ffi.NULL else [])
+        return [(c, _ffi.new(_ffi.typeof(c), c[0])) for c in states]
+
+    def _restore(self, snap) -> None:
+        for c, copy in snap:
+            c[0] = copy[0]
 
     def _trace_window(self, m: int, usable: bool):
         """The skill trace, if this block is a whole window it covers with every sample usable."""

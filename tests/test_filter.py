@@ -196,7 +196,7 @@ def test_a_decrease_is_bounded_for_the_ramp_that_makes_it(reference):
         XE, XT, XR = forecast(ctx, 1)
         E, D = XE - XR, XT - XE
 
-        def window_rmse(target):
+        def window_rmse(target, w0=w0, E=E, D=D):
             w, v, dev = w0, 0.0, []
             for k in range(M):
                 w, v = step_authority(w, v, target, float(np.linalg.norm(D[k])), dt, cont, 1.0)

@@ -1,0 +1,93 @@
+/* Times dt_rt_tick, the station's whole per-sample core, over N ticks of a synthetic 1 kHz session.
+ *
+ * Each tick is timed on CLOCK_MONOTONIC (wall) and CLOCK_THREAD_CPUTIME_ID (this thread's CPU time,
+ * which a preemption of the machine does not inflate); the clocks' own cost is measured the same
+ * way around an empty body and reported beside.  Prints one JSON object.
+ *
+ * Build and run (bench/bench_realtime.py does):
+ *   gcc -std=c99 -O2 -Istation/include station/src/dualtrain_rt.c station/bench/bench_core.c -lm -o bench_core
+ *   ./bench_core [N]
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "dualtrain_rt.h"
+
+static double ns(const struct timespec *a, const struct timespec *b) {
+    return (double)(b->tv_sec - a->tv_sec) * 1e9 + (double)(b->tv_nsec - a->tv_nsec);
+}
+
+static int cmp(const void *a, const void *b) {
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+static double quantile(double *v, long n, double q) { return v[(long)floor(q * (double)(n - 1))]; }
+
+int main(int argc, char **argv) {
+    long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
+    double *wall = malloc(sizeof(double) * (size_t)n), *cpu = malloc(sizeof(double) * (size_t)n);
+    double overhead_wall = 1e300, overhead_cpu = 1e300, max_cpu = 0.0, omega_sum = 0.0;
+    long fallbacks = 0, guard = 0;
+    struct timespec w0, w1, c0, c1;
+    dt_rt_core core;
+    dt_rt_in in;
+    dt_rt_out out;
+    if (!wall || !cpu || n < 100) return 2;
+    memset(wall, 0, sizeof(double) * (size_t)n); /* touch every page now, not inside a timed tick */
+    memset(cpu, 0, sizeof(double) * (size_t)n);
+    dt_rt_core_defaults(&core);
+    core.rmse_limit = 0.002;
+    core.decision_timeout = 0.5;
+    dt_rt_core_reset(&core, 0.0);
+    memset(&in, 0, sizeof in);
+    for (k = 0; k < 1000; k++) { /* the clocks' own cost */
+        clock_gettime(CLOCK_MONOTONIC, &w0);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
+        clock_gettime(CLOCK_MONOTONIC, &w1);
+        if (ns(&w0, &w1) < overhead_wall) overhead_wall = ns(&w0, &w1);
+        if (ns(&c0, &c1) < overhead_cpu) overhead_cpu = ns(&c0, &c1);
+    }
+    for (k = 0; k < n; k++) {
+        double t = (double)k * 1e-3, s = 0.3 * t;
+        if (k % 1000 == 0) dt_rt_core_decide(&core, 0.5 + 0.5 * sin(0.1 * t)); /* a decision per window */
+        in.t_expert = in.t_trainee = t;
+        in.x_expert[0] = 0.05 * sin(s);
+        in.x_expert[1] = 0.05 * cos(s);
+        in.x_expert[2] = 0.01 * sin(2.0 * s);
+        in.x_trainee[0] = in.x_expert[0] + 0.003 * sin(0.7 * t);
+        in.x_trainee[1] = in.x_expert[1] + 0.002 * cos(1.3 * t);
+        in.x_trainee[2] = (k % 997 == 0) ? NAN : in.x_expert[2]; /* a lost sample now and then */
+        clock_gettime(CLOCK_MONOTONIC, &w0);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
+        dt_rt_tick(&core, &in, &out);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
+        clock_gettime(CLOCK_MONOTONIC, &w1);
+        wall[k] = ns(&w0, &w1);
+        cpu[k] = ns(&c0, &c1);
+        if (cpu[k] > max_cpu) max_cpu = cpu[k];
+        omega_sum += out.omega;
+        fallbacks += (out.flags & DT_RT_TRAINEE_FALLBACK) != 0;
+        guard += (out.flags & DT_RT_GUARD) != 0;
+        if (out.flags & DT_RT_STOPPED) {
+            fprintf(stderr, "the core stopped at tick %ld\n", k);
+            return 1;
+        }
+    }
+    qsort(wall, (size_t)n, sizeof(double), cmp);
+    qsort(cpu, (size_t)n, sizeof(double), cmp);
+    printf("{\"ticks\": %ld, \"wall_p50_us\": %.4f, \"wall_p99_us\": %.4f, \"wall_max_us\": %.3f, "
+           "\"cpu_p50_us\": %.4f, \"cpu_p99_us\": %.4f, \"cpu_max_us\": %.3f, \"clock_overhead_wall_us\": %.4f, "
+           "\"clock_overhead_cpu_us\": %.4f, \"mean_omega\": %.4f, \"fallbacks\": %ld, \"guard_samples\": %ld}\n",
+           n, quantile(wall, n, 0.5) / 1e3, quantile(wall, n, 0.99) / 1e3, wall[n - 1] / 1e3,
+           quantile(cpu, n, 0.5) / 1e3, quantile(cpu, n, 0.99) / 1e3, max_cpu / 1e3, overhead_wall / 1e3,
+           overhead_cpu / 1e3, omega_sum / (double)n, fallbacks, guard);
+    free(wall);
+    free(cpu);
+    return 0;
+}

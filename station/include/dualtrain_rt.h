@@ -1,0 +1,212 @@
+/* dualtrain_rt: the per-sample, safety-critical arithmetic of the dual-user training loop.
+ *
+ * One implementation of each one-sample rule, shared by the 1 kHz station and by the Python
+ * session's tick (through the cffi binding _dualtrain_rt): the input watchdog, the deviation
+ * screen and its bridging, the authority of Eq. (6) moved within the command-continuity
+ * contract, the per-window RMSE budget guard that plans its ramp-down, fusion Eq. (1) and the
+ * window accumulators of Eq. (9).
+ *
+ * C99, libc (libm) only.  No function allocates, locks, or makes a system call; every state is a
+ * fixed-size struct the caller owns.  Inputs may be any doubles (NaN, inf): they are screened
+ * before any arithmetic that could raise a floating-point exception on them.
+ */
+#ifndef DUALTRAIN_RT_H
+#define DUALTRAIN_RT_H
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define DT_RT_VERSION 1
+#define DT_RT_MEMORY_MAX 32 /* most windows of expert-alone peaks the guard remembers */
+
+/* Watchdog event codes (dt_rt_watch_one) */
+#define DT_RT_OK 0
+#define DT_RT_NONFINITE 1
+#define DT_RT_OUT_OF_ORDER 2
+#define DT_RT_STALE 3
+#define DT_RT_TIME_JUMP 4
+#define DT_RT_OUTSIDE 5
+#define DT_RT_POSITION_JUMP 6
+
+/* Per-sample flags of dt_rt_fuse_rows and dt_rt_tick */
+#define DT_RT_ACCEPTED 1u          /* the trainee's deviation was accepted (else bridged: held) */
+#define DT_RT_FAULT_BEGAN 2u       /* bridging ran out: the authority decays to 0 */
+#define DT_RT_FAULT_CLEARED 4u     /* the first accepted sample after a fault: back to the decision */
+#define DT_RT_GUARD 8u             /* the budget guard lowered ω at this sample */
+#define DT_RT_TRAINEE_FALLBACK 16u /* the trainee's console sample was unusable (watchdog) */
+#define DT_RT_EXPERT_HOLD 32u      /* the expert's sample was unusable: the last command is held */
+#define DT_RT_STOPPED 64u          /* the core has stopped (sticky) */
+#define DT_RT_DECISION 128u        /* a decision was applied at this sample */
+#define DT_RT_DECISION_TIMEOUT 256u /* no decision for this window in time: target 0 (expert only) */
+#define DT_RT_WINDOW_END 512u      /* this sample closed a window */
+
+/* The command-continuity contract of a rig and the screened trainee bounds it rests on. */
+typedef struct {
+    double v_max;      /* largest speed of the command beyond the reference's own (m/s) */
+    double a_max;      /* largest acceleration of the authority's share of the command (m/s^2) */
+    double step_max;   /* largest per-sample speed of the deviation X_T - X_E accepted (m/s) */
+    double d_rate_max; /* largest sustained growth rate of |X_T - X_E| (m/s) */
+    double d_band;     /* noise band on |X_T - X_E| above its rate-limited envelope (m) */
+    int bridge_samples; /* screened samples bridged by holding the deviation before ω decays */
+} dt_rt_contract;
+
+/* The trainee's authority (Eq. 6): omega moves towards target within the contract. */
+typedef struct {
+    double omega;         /* applied at the last sample */
+    double speed;         /* its change at the last sample */
+    double target;        /* zeta * action of the decision, or 0 during a fault or takeover */
+    double max_authority; /* zeta */
+    double rate_limit;    /* largest increase per second (1/s) */
+} dt_rt_authority;
+
+/* The deviation screen: the deviation used and its rate-limited envelope. */
+typedef struct {
+    double d[3];
+    double h;
+    int bridged;
+    int faulted;
+    int started;
+} dt_rt_screen;
+
+typedef struct {
+    double dt;            /* nominal sample interval (s) */
+    double stale_timeout; /* longest time without a fresh sample (s) */
+    double max_gap;       /* largest forward jump of a time stamp accepted (s) */
+    double max_speed;     /* fastest console motion accepted between accepted samples (m/s) */
+    double workspace[3];  /* half-widths of the console workspace box (m) */
+} dt_rt_watch_config;
+
+typedef struct {
+    double last_t; /* -inf before the first sample */
+    long long last_fresh_tick;
+    double last_x[3];
+    int has_last_x;
+    long long last_x_tick;
+} dt_rt_console;
+
+/* The per-window RMSE budget guard: settings and state. */
+typedef struct {
+    double rmse_limit;     /* epsilon (m); <= 0: the caller's */
+    int reserve_peak;      /* reserve the expert's own recent peak error (desired reference) */
+    double reserve_margin; /* relative margin on that reserve */
+    int memory;            /* windows of peaks remembered (<= DT_RT_MEMORY_MAX) */
+    double budget_margin;  /* fraction of M eps^2 held back, [0, 1) */
+    double spent;
+    double peak;
+    double peaks[DT_RT_MEMORY_MAX];
+    int n_peaks;
+    int exhausted;
+    int ramp_active;
+    double ramp_w, ramp_s;
+    long long cuts;
+    long long infeasible_samples;
+} dt_rt_guard;
+
+/* The whole per-sample core of a station: configuration, every state, the window's accumulators. */
+typedef struct {
+    /* configuration */
+    double dt;
+    int window_samples;
+    double rmse_limit;
+    int desired_reference; /* 1: X_ref is the desired trajectory given per sample; 0: the expert */
+    double decision_timeout; /* s into a window without a decision before the target goes to 0 */
+    int use_watchdog, use_guard;
+    dt_rt_contract contract;
+    dt_rt_watch_config watch;
+    /* state */
+    dt_rt_console expert, trainee;
+    dt_rt_screen screen;
+    dt_rt_authority authority;
+    dt_rt_guard guard;
+    double decision_target; /* the window's decision (before a fault's override) */
+    int decided;            /* a decision was applied for the current window */
+    int takeover;           /* the expert took over: the target stays 0 */
+    long long tick;
+    int sample_in_window;
+    double window_sumsq;    /* sum of |X_R - X_ref|^2 over the window so far */
+    double window_omega_sum;
+    double last_window_rmse;
+    double command[3];
+    int has_command;
+    int stopped;
+} dt_rt_core;
+
+typedef struct {
+    double t_expert, t_trainee;
+    double x_expert[3], x_trainee[3];
+    double x_reference[3]; /* read only with desired_reference */
+} dt_rt_in;
+
+typedef struct {
+    double command[3]; /* X_R, Eq. (1); the held command when the expert's sample is unusable */
+    double omega;
+    double deviation[3]; /* the trainee deviation fused (held while bridged) */
+    double error_sq;     /* |X_R - X_ref|^2 */
+    unsigned flags;
+    int expert_event, trainee_event; /* DT_RT_* watchdog codes */
+} dt_rt_out;
+
+int dt_rt_version(void);
+
+/* One sample of omega towards target within the contract; *delta receives the change. */
+double dt_rt_step_authority(double omega, double speed, double target, double d, double dt,
+                            const dt_rt_contract *c, double rate_limit, double *delta);
+/* Worst-case ramp-down of omega to 0 started now: *T samples (inf if none), deviation d0 + g j. */
+void dt_rt_rampdown_bound(double omega, double speed, double d, double dt, const dt_rt_contract *c,
+                          double *T, double *d0, double *g);
+/* Upper bound of the spend over the first min(n, T) samples of that ramp-down; *T as above. */
+double dt_rt_rampdown_spend(double omega, double speed, double d, double n, double dt,
+                            const dt_rt_contract *c, double *T);
+
+double dt_rt_authority_step(dt_rt_authority *a, double dt, double d, const dt_rt_contract *c);
+/* n samples of the authority at deviation norms d (NULL: 0); out receives omega per sample. */
+void dt_rt_authority_ramp(dt_rt_authority *a, int n, double dt, const double *d, const dt_rt_contract *c,
+                          double *out);
+
+/* Screen one deviation; returns 1 if accepted; *changed: the fault began or ended. */
+int dt_rt_screen_one(dt_rt_screen *s, const dt_rt_contract *c, double dt, const double dev[3], int usable,
+                     int at_rest, int *changed);
+
+/* Watchdog rules on one console sample; returns a DT_RT_* event code (0: usable).  info[0..1] carry
+ * the numbers of the event's message (times, distances). */
+int dt_rt_watch_one(dt_rt_console *con, const dt_rt_watch_config *cfg, double t, const double x[3],
+                    long long tick, double info[2]);
+
+void dt_rt_guard_reset(dt_rt_guard *g);
+void dt_rt_guard_new_window(dt_rt_guard *g);
+/* Continue the guard's ramp-down (then 0 to the window's end) over out[j..n); returns where it let go. */
+int dt_rt_guard_continue(dt_rt_guard *g, double *out, const double *d, int j, int n, double dt,
+                         const dt_rt_contract *c);
+/* The guard's rule on one sample: the authority the window's budget allows. */
+double dt_rt_guard_one(dt_rt_guard *g, double omega, const double xe[3], const double xt[3],
+                       const double xref[3], int k0, int M, double eps, double dt, const dt_rt_contract *c,
+                       double omega_prev, double speed_prev);
+
+/* guard_one over n rows of fixed proposals omega[n], each sample's previous omega being the one guarded before
+ * it (omega_prev, speed_prev before the first); window_opened: the window starting at k0 == 0 is already
+ * open (its peaks were rolled), as when the block form hands over mid-block. */
+void dt_rt_guard_rows(dt_rt_guard *g, int n, const double *omega, const double *xe, const double *xt,
+                      const double *xref, int k0, int M, double eps, double dt, const dt_rt_contract *c,
+                      double omega_prev, double speed_prev, int window_opened, double *out);
+
+/* The loop's authority stage over n rows (screen, step, guard when g != NULL, adopt): omega[n],
+ * used[n*3] (the deviation fused), flags[n] (DT_RT_ACCEPTED, _FAULT_*, _GUARD). */
+void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned char *usable,
+                     const double *xref, int i0, int M, double eps, double dt, const dt_rt_contract *c,
+                     dt_rt_authority *a, dt_rt_screen *s, dt_rt_guard *g, double decision_target,
+                     double *omega, double *used, unsigned *flags);
+
+/* The station's core: defaults from the paper and the contract; reset; decisions; one tick. */
+void dt_rt_core_defaults(dt_rt_core *core);
+void dt_rt_core_reset(dt_rt_core *core, double initial_omega);
+/* The window's decision: target zeta*action (clipped); ignored (returns 0) if not finite. */
+int dt_rt_core_decide(dt_rt_core *core, double action);
+/* Expert takeover: omega ramps to 0 within the contract for the rest of the session. */
+void dt_rt_core_takeover(dt_rt_core *core);
+void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out);
+
+#ifdef __cplusplus
+}
+#endif
+#endif

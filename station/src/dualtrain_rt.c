@@ -1,0 +1,510 @@
+/* dualtrain_rt: the one-sample implementation of the loop's safety arithmetic (see dualtrain_rt.h).
+ *
+ * Each function mirrors, operation for operation, the block (numpy) form in the Python packages
+ * (shared_control.continuity, safety.watchdog, safety.guard), so that the two agree to the last bit
+ * on finite inputs; the tests hold them equal.
+ */
+#include "dualtrain_rt.h"
+
+#include <math.h>
+#include <string.h>
+
+#define D_FLOOR 1e-9 /* m: a smaller deviation is treated as this (no division by zero) */
+
+int dt_rt_version(void) { return DT_RT_VERSION; }
+
+static double dmin(double a, double b) { return b < a ? b : a; }
+static double dmax(double a, double b) { return b > a ? b : a; }
+static int finite3(const double x[3]) { return isfinite(x[0]) && isfinite(x[1]) && isfinite(x[2]); }
+
+/* ---- the continuity contract ------------------------------------------------------------------- */
+
+static void caps(double d, double dt, const dt_rt_contract *c, double *v_cap, double *alpha) {
+    double dd = d > D_FLOOR ? d : D_FLOOR;
+    *v_cap = dmin((c->v_max - c->step_max) * dt / dd, c->a_max * dt / (2.0 * c->step_max));
+    *alpha = 0.5 * c->a_max * dt * dt / dd;
+}
+
+double dt_rt_step_authority(double omega, double speed, double target, double d, double dt,
+                            const dt_rt_contract *c, double rate_limit, double *delta) {
+    double rem = target - omega, v_cap, alpha, s, dist, brake, s_new, nw;
+    int up;
+    if (rem == 0.0) { /* at the target; a speed left from the last sample was braked to <= alpha */
+        *delta = 0.0;
+        return omega;
+    }
+    caps(d, dt, c, &v_cap, &alpha);
+    up = rem > 0.0;
+    if (up) v_cap = dmin(v_cap, rate_limit * dt);
+    s = up ? speed : -speed; /* speed towards the target */
+    dist = fabs(rem);
+    /* brake along a deceleration of alpha/2 so that the target is reached at <= alpha */
+    brake = 4.0 * dist / (1.0 + sqrt(1.0 + 16.0 * dist / alpha));
+    s_new = dmax(dmin(s + alpha, brake), s - alpha);
+    s_new = dmin(s_new, v_cap);
+    if (s_new >= dist && dist >= s - alpha) { /* arrives */
+        *delta = rem;
+        return target;
+    }
+    nw = up ? omega + s_new : omega - s_new;
+    if (nw < 0.0) nw = 0.0;
+    *delta = nw - omega;
+    return nw;
+}
+
+static double ramp_length(double L, double V, double alpha) {
+    double n = L <= 1.5 * V * V / alpha ? sqrt(6.0 * L / alpha) : L / V + 1.5 * V / alpha;
+    return n + 3.0;
+}
+
+static double n_of(double T, double w, double u, double d0, double g, double dt, const dt_rt_contract *c) {
+    double dh;
+    if (!isfinite(T)) return INFINITY; /* an unbounded ramp stays unbounded */
+    dh = dmax(d0 + g * T, D_FLOOR);
+    double V = dmin((c->v_max - c->step_max) * dt / dh, c->a_max * dt / (2.0 * c->step_max));
+    double alpha = 0.5 * c->a_max * dt * dt / dh;
+    double rev = u / alpha;
+    double L = w + u * (rev + 1.0);
+    return L > 0.0 ? rev + 1.0 + ramp_length(L, V, alpha) : 0.0;
+}
+
+void dt_rt_rampdown_bound(double omega, double speed, double d, double dt, const dt_rt_contract *c,
+                          double *T, double *d0, double *g) {
+    double u = dmax(speed, 0.0), t;
+    int k;
+    *d0 = d + c->d_band;
+    *g = c->d_rate_max * dt;
+    t = n_of(0.0, omega, u, *d0, *g, dt, c);
+    for (k = 0; k < 12; k++) t = n_of(t, omega, u, *d0, *g, dt, c);
+    t = 1.02 * t + 1.0;
+    *T = n_of(t, omega, u, *d0, *g, dt, c) <= t ? ceil(t) : INFINITY;
+}
+
+double dt_rt_rampdown_spend(double omega, double speed, double d, double n, double dt,
+                            const dt_rt_contract *c, double *T) {
+    double d0, g, u, dh, alpha, wbar, k, s;
+    dt_rt_rampdown_bound(omega, speed, d, dt, c, T, &d0, &g);
+    if (!isfinite(*T)) return omega > 0.0 ? INFINITY : 0.0;
+    u = dmax(speed, 0.0);
+    dh = dmax(d0 + g * *T, D_FLOOR);
+    alpha = 0.5 * c->a_max * dt * dt / dh;
+    wbar = omega + u * (u / alpha + 1.0);
+    k = dmin(n, *T);
+    /* sum_{j=1}^{k} (d0 + g j)^2 in closed form */
+    s = k * d0 * d0 + d0 * g * k * (k + 1.0) + g * g * k * (k + 1.0) * (2.0 * k + 1.0) / 6.0;
+    return wbar * wbar * s;
+}
+
+/* ---- the authority (Eq. 6) -------------------------------------------------------------------- */
+
+double dt_rt_authority_step(dt_rt_authority *a, double dt, double d, const dt_rt_contract *c) {
+    double delta;
+    if (a->omega == a->target && a->speed == 0.0) return a->omega;
+    a->omega = dt_rt_step_authority(a->omega, a->speed, a->target, d, dt, c, a->rate_limit, &delta);
+    a->speed = delta;
+    return a->omega;
+}
+
+void dt_rt_authority_ramp(dt_rt_authority *a, int n, double dt, const double *d, const dt_rt_contract *c,
+                          double *out) {
+    int j;
+    for (j = 0; j < n; j++) {
+        if (a->omega == a->target && a->speed == 0.0) {
+            for (; j < n; j++) out[j] = a->omega;
+            return;
+        }
+        out[j] = dt_rt_authority_step(a, dt, d ? d[j] : 0.0, c);
+    }
+}
+
+static void set_target(dt_rt_authority *a, double w) { a->target = dmin(dmax(w, 0.0), a->max_authority); }
+
+/* ---- the deviation screen --------------------------------------------------------------------- */
+
+int dt_rt_screen_one(dt_rt_screen *s, const dt_rt_contract *c, double dt, const double dev[3], int usable,
+                     int at_rest, int *changed) {
+    int ok = usable, fr = at_rest || !s->started;
+    double nrm;
+    *changed = 0;
+    if (ok && !fr) {
+        double s0 = dev[0] - s->d[0], s1 = dev[1] - s->d[1], s2 = dev[2] - s->d[2];
+        double lim = c->step_max * dt;
+        double norm = sqrt(dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]);
+        ok = s0 * s0 + s1 * s1 + s2 * s2 <= lim * lim && norm <= s->h + c->d_rate_max * dt + c->d_band;
+    }
+    if (ok) {
+        s->d[0] = dev[0];
+        s->d[1] = dev[1];
+        s->d[2] = dev[2];
+        s->bridged = 0;
+        if (s->faulted) {
+            s->faulted = 0;
+            *changed = 1;
+        }
+    } else {
+        s->bridged += 1;
+        if (!s->faulted && s->bridged > c->bridge_samples) {
+            s->faulted = 1;
+            *changed = 1;
+        }
+    }
+    nrm = sqrt(s->d[0] * s->d[0] + s->d[1] * s->d[1] + s->d[2] * s->d[2]);
+    s->h = (ok && fr) ? nrm : dmin(s->h + c->d_rate_max * dt, nrm);
+    s->started = 1; /* from the first sample on, accepted or not, the command has a past to be continuous with */
+    return ok;
+}
+
+/* ---- the input watchdog ----------------------------------------------------------------------- */
+
+int dt_rt_watch_one(dt_rt_console *con, const dt_rt_watch_config *cfg, double t, const double x[3],
+                    long long tick, double info[2]) {
+    int inside;
+    info[0] = info[1] = 0.0;
+    if (!(finite3(x) && isfinite(t))) return DT_RT_NONFINITE;
+    inside = fabs(x[0]) <= cfg->workspace[0] && fabs(x[1]) <= cfg->workspace[1] && fabs(x[2]) <= cfg->workspace[2];
+    if (t < con->last_t) {
+        info[0] = t;
+        info[1] = con->last_t;
+        return DT_RT_OUT_OF_ORDER;
+    }
+    if (t == con->last_t) {
+        if (tick - con->last_fresh_tick > (long long)nearbyint(cfg->stale_timeout / cfg->dt)) {
+            info[0] = (double)(tick - con->last_fresh_tick) * cfg->dt;
+            return DT_RT_STALE;
+        }
+        return DT_RT_OK; /* a repeat within the timeout is tolerated */
+    }
+    if (isfinite(con->last_t) && t - con->last_t > cfg->max_gap) {
+        info[0] = t - con->last_t;
+        con->last_t = t;
+        con->last_fresh_tick = tick;
+        return DT_RT_TIME_JUMP;
+    }
+    con->last_t = t;
+    con->last_fresh_tick = tick;
+    if (!inside) return DT_RT_OUTSIDE;
+    if (con->has_last_x) {
+        double da = x[0] - con->last_x[0], db = x[1] - con->last_x[1], dc = x[2] - con->last_x[2];
+        double reach = cfg->max_speed * cfg->dt * (double)(tick - con->last_x_tick);
+        if (da * da + db * db + dc * dc > reach * reach) {
+            info[0] = sqrt(da * da + db * db + dc * dc);
+            info[1] = (double)(tick - con->last_x_tick) * cfg->dt;
+            return DT_RT_POSITION_JUMP;
+        }
+    }
+    con->last_x[0] = x[0];
+    con->last_x[1] = x[1];
+    con->last_x[2] = x[2];
+    con->has_last_x = 1;
+    con->last_x_tick = tick;
+    return DT_RT_OK;
+}
+
+/* ---- the budget guard ------------------------------------------------------------------------- */
+
+void dt_rt_guard_reset(dt_rt_guard *g) {
+    g->spent = g->peak = 0.0;
+    g->n_peaks = 0;
+    g->exhausted = 0;
+    g->ramp_active = 0;
+    g->ramp_w = g->ramp_s = 0.0;
+    g->cuts = g->infeasible_samples = 0;
+}
+
+void dt_rt_guard_new_window(dt_rt_guard *g) {
+    int m = g->memory < DT_RT_MEMORY_MAX ? g->memory : DT_RT_MEMORY_MAX, k;
+    g->spent = 0.0;
+    g->exhausted = 0;
+    if (m > 0) { /* the last m peaks, oldest first */
+        if (g->n_peaks == m) {
+            for (k = 1; k < m; k++) g->peaks[k - 1] = g->peaks[k];
+            g->n_peaks = m - 1;
+        }
+        g->peaks[g->n_peaks++] = g->peak;
+    } else {
+        g->n_peaks = 0;
+    }
+    g->peak = 0.0;
+}
+
+int dt_rt_guard_continue(dt_rt_guard *g, double *out, const double *d, int j, int n, double dt,
+                         const dt_rt_contract *c) {
+    for (; j < n; j++) {
+        if (g->ramp_active) {
+            double delta, w = dt_rt_step_authority(g->ramp_w, g->ramp_s, 0.0, d[j], dt, c, 1.0, &delta);
+            out[j] = w;
+            g->ramp_w = w;
+            g->ramp_s = delta;
+            if (w == 0.0 && delta == 0.0) { /* ω is back at 0: the guard lets go (S + R(0) <= B holds again) */
+                g->ramp_active = 0;
+                g->exhausted = 0;
+                out[j] = 0.0;
+                return j + 1;
+            }
+        } else if (g->exhausted) {
+            out[j] = 0.0;
+        } else {
+            return j;
+        }
+    }
+    return j;
+}
+
+/* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
+static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
+                       const dt_rt_contract *c, double *reserve, double *full) {
+    double T, T_all, ramp = dt_rt_rampdown_spend(w, speed, d, rest, dt, c, &T);
+    double ramp_all = dt_rt_rampdown_spend(w, speed, d, INFINITY, dt, c, &T_all);
+    double e2 = 0.0;
+    int k;
+    if (g->reserve_peak) {
+        e2 = g->peak;
+        for (k = 0; k < g->n_peaks; k++) e2 = dmax(e2, g->peaks[k]);
+        e2 *= 1.0 + g->reserve_margin;
+    }
+    if (e2 > 0.0) { /* sum (e + c_j)^2 <= k e^2 + 2 e sqrt(k sum c^2) + sum c^2, then e^2 per sample */
+        double e = sqrt(e2), kk = dmin(rest, T);
+        *reserve = isfinite(ramp) ? rest * e2 + 2.0 * e * sqrt(kk * ramp) + ramp : INFINITY;
+        if (isfinite(T_all) && isfinite(ramp_all))
+            *full = T_all * e2 + 2.0 * e * sqrt(T_all * ramp_all) + ramp_all;
+        else
+            *full = w > 0.0 ? INFINITY : 0.0;
+        return;
+    }
+    *reserve = ramp;
+    *full = ramp_all;
+}
+
+static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const double xt[3], const double xref[3],
+                        int k0, int M, double eps, double dt, const dt_rt_contract *c, double omega_prev,
+                        double speed_prev, int window_opened) {
+    double e_ = g->rmse_limit > 0.0 ? g->rmse_limit : eps;
+    double budget, D[3], E[3], dd, ed, ee, d, out = omega, spend, total, reserve, full, rest;
+    int k;
+    if (k0 == 0 && !window_opened) dt_rt_guard_new_window(g);
+    budget = (double)M * e_ * e_ * (1.0 - g->budget_margin) * (1 - 1e-12);
+    for (k = 0; k < 3; k++) {
+        D[k] = xt[k] - xe[k];
+        E[k] = xe[k] - xref[k];
+    }
+    dd = D[0] * D[0] + D[1] * D[1] + D[2] * D[2];
+    ed = E[0] * D[0] + E[1] * D[1] + E[2] * D[2];
+    ee = E[0] * E[0] + E[1] * E[1] + E[2] * E[2];
+    d = sqrt(dd);
+    g->peak = dmax(g->peak, ee);
+    if (g->ramp_active || g->exhausted) { /* the guard has the authority until its ramp ends */
+        dt_rt_guard_continue(g, &out, &d, 0, 1, dt, c);
+        g->cuts += out < omega;
+        g->spent += ee + 2.0 * out * ed + out * out * dd;
+        return out;
+    }
+    rest = (double)(M - (k0 + 1));
+    spend = ee + 2.0 * omega * ed + omega * omega * dd; /* |E + omega D|^2 */
+    reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, &reserve, &full);
+    total = g->spent + spend;
+    if (!(total + reserve > budget || full > budget)) {
+        g->spent = total;
+        return omega;
+    }
+    if (budget - g->spent < ee * (1 + rest)) g->infeasible_samples += 1; /* the expert alone overspends */
+    g->ramp_active = 1;
+    g->ramp_w = omega_prev;
+    g->ramp_s = speed_prev;
+    g->exhausted = 1;
+    dt_rt_guard_continue(g, &out, &d, 0, 1, dt, c);
+    g->cuts += out < omega;
+    g->spent += ee + 2.0 * out * ed + out * out * dd;
+    return out;
+}
+
+double dt_rt_guard_one(dt_rt_guard *g, double omega, const double xe[3], const double xt[3],
+                       const double xref[3], int k0, int M, double eps, double dt, const dt_rt_contract *c,
+                       double omega_prev, double speed_prev) {
+    return guard_one(g, omega, xe, xt, xref, k0, M, eps, dt, c, omega_prev, speed_prev, 0);
+}
+
+void dt_rt_guard_rows(dt_rt_guard *g, int n, const double *omega, const double *xe, const double *xt,
+                      const double *xref, int k0, int M, double eps, double dt, const dt_rt_contract *c,
+                      double omega_prev, double speed_prev, int window_opened, double *out) {
+    int j;
+    for (j = 0; j < n; j++) {
+        double w_prev = j ? out[j - 1] : omega_prev;
+        double s_prev = j ? out[j - 1] - (j > 1 ? out[j - 2] : omega_prev) : speed_prev;
+        out[j] = guard_one(g, omega[j], xe + 3 * j, xt + 3 * j, xref + 3 * j, k0 + j, M, eps, dt, c, w_prev, s_prev,
+                           j == 0 && window_opened);
+    }
+}
+
+/* ---- the loop's authority stage --------------------------------------------------------------- */
+
+void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned char *usable,
+                     const double *xref, int i0, int M, double eps, double dt, const dt_rt_contract *c,
+                     dt_rt_authority *a, dt_rt_screen *s, dt_rt_guard *g, double decision_target,
+                     double *omega, double *used, unsigned *flags) {
+    int j, k;
+    for (j = 0; j < n; j++) {
+        int changed, at_rest = a->omega == 0.0 && a->speed == 0.0;
+        unsigned f = 0;
+        double w_prev, s_prev, w, gw, nrm, xt[3];
+        if (dt_rt_screen_one(s, c, dt, dev + 3 * j, usable[j], at_rest, &changed)) f |= DT_RT_ACCEPTED;
+        if (changed) { /* a fault began (decay to 0) or ended (back towards the decision) */
+            set_target(a, s->faulted ? 0.0 : decision_target);
+            f |= s->faulted ? DT_RT_FAULT_BEGAN : DT_RT_FAULT_CLEARED;
+        }
+        w_prev = a->omega;
+        s_prev = a->speed;
+        nrm = sqrt(s->d[0] * s->d[0] + s->d[1] * s->d[1] + s->d[2] * s->d[2]);
+        w = dt_rt_authority_step(a, dt, nrm, c);
+        gw = w;
+        if (g != NULL) {
+            for (k = 0; k < 3; k++) xt[k] = xe[3 * j + k] + s->d[k];
+            gw = dt_rt_guard_one(g, w, xe + 3 * j, xt, xref + 3 * j, i0 + j, M, eps, dt, c, w_prev, s_prev);
+        }
+        if (gw < w - 1e-15) f |= DT_RT_GUARD;
+        if (gw != w) { /* the guard set the applied authority (within the contract): continue from there */
+            a->omega = gw;
+            a->speed = gw - w_prev;
+        }
+        omega[j] = gw;
+        for (k = 0; k < 3; k++) used[3 * j + k] = s->d[k];
+        flags[j] = f;
+    }
+}
+
+/* ---- the station's core ------------------------------------------------------------------------ */
+
+void dt_rt_core_defaults(dt_rt_core *core) {
+    memset(core, 0, sizeof *core);
+    core->dt = 1e-3;
+    core->window_samples = 1000;
+    core->rmse_limit = 0.002;
+    core->desired_reference = 0;
+    core->decision_timeout = 0.1;
+    core->use_watchdog = 1;
+    core->use_guard = 1;
+    core->contract.v_max = 0.25;
+    core->contract.a_max = 10.0;
+    core->contract.step_max = 0.15;
+    core->contract.d_rate_max = 0.05;
+    core->contract.d_band = 5e-4;
+    core->contract.bridge_samples = 5;
+    core->watch.dt = 1e-3;
+    core->watch.stale_timeout = 0.005;
+    core->watch.max_gap = 0.05;
+    core->watch.max_speed = 2.0;
+    core->watch.workspace[0] = core->watch.workspace[1] = core->watch.workspace[2] = 0.12;
+    core->authority.max_authority = 1.0;
+    core->authority.rate_limit = 1.0;
+    core->guard.reserve_peak = 1;
+    core->guard.reserve_margin = 0.5;
+    core->guard.memory = 5;
+    core->guard.budget_margin = 0.0;
+    dt_rt_core_reset(core, 0.0);
+}
+
+void dt_rt_core_reset(dt_rt_core *core, double initial_omega) {
+    double w = isfinite(initial_omega) ? initial_omega : 0.0;
+    dt_rt_console fresh;
+    memset(&fresh, 0, sizeof fresh);
+    fresh.last_t = -INFINITY;
+    core->expert = core->trainee = fresh;
+    memset(&core->screen, 0, sizeof core->screen);
+    core->authority.omega = dmin(dmax(w, 0.0), core->authority.max_authority);
+    core->authority.target = core->authority.omega;
+    core->authority.speed = 0.0;
+    dt_rt_guard_reset(&core->guard);
+    core->decision_target = core->authority.target;
+    core->decided = 0;
+    core->takeover = 0;
+    core->tick = 0;
+    core->sample_in_window = 0;
+    core->window_sumsq = core->window_omega_sum = core->last_window_rmse = 0.0;
+    core->command[0] = core->command[1] = core->command[2] = 0.0;
+    core->has_command = 0;
+    core->stopped = 0;
+}
+
+int dt_rt_core_decide(dt_rt_core *core, double action) {
+    if (!isfinite(action) || core->stopped) return 0;
+    action = dmin(dmax(action, 0.0), 1.0);
+    core->decision_target = core->takeover ? 0.0 : core->authority.max_authority * action; /* Eq. (6) */
+    core->decided = 1;
+    if (!core->screen.faulted) set_target(&core->authority, core->decision_target);
+    return 1;
+}
+
+void dt_rt_core_takeover(dt_rt_core *core) {
+    core->takeover = 1;
+    core->decision_target = 0.0;
+    core->authority.target = 0.0;
+}
+
+void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
+    double info[2], xr_ref[3], omega, used[3], e[3];
+    unsigned char usable;
+    unsigned f = 0;
+    int k;
+    memset(out, 0, sizeof *out);
+    if (core->stopped) {
+        memcpy(out->command, core->command, sizeof core->command);
+        out->flags = DT_RT_STOPPED | DT_RT_EXPERT_HOLD;
+        return;
+    }
+    if (core->sample_in_window == 0 && core->decided) f |= DT_RT_DECISION;
+    if (!core->decided && !core->takeover && (double)core->sample_in_window * core->dt >= core->decision_timeout &&
+        core->decision_target != 0.0) { /* no decision in time: the expert alone */
+        core->decision_target = 0.0;
+        set_target(&core->authority, 0.0);
+        f |= DT_RT_DECISION_TIMEOUT;
+    }
+    if (core->use_watchdog) {
+        out->expert_event = dt_rt_watch_one(&core->expert, &core->watch, in->t_expert, in->x_expert, core->tick, info);
+        out->trainee_event =
+            dt_rt_watch_one(&core->trainee, &core->watch, in->t_trainee, in->x_trainee, core->tick, info);
+    } else {
+        out->expert_event = finite3(in->x_expert) ? DT_RT_OK : DT_RT_NONFINITE;
+        out->trainee_event = finite3(in->x_trainee) ? DT_RT_OK : DT_RT_NONFINITE;
+    }
+    core->tick += 1;
+    if (out->expert_event != DT_RT_OK || (core->desired_reference && !finite3(in->x_reference))) {
+        core->stopped = 1; /* hold the last safe command and stop */
+        memcpy(out->command, core->command, sizeof core->command);
+        out->omega = core->authority.omega;
+        out->flags = f | DT_RT_EXPERT_HOLD | DT_RT_STOPPED;
+        return;
+    }
+    usable = out->trainee_event == DT_RT_OK && finite3(in->x_trainee);
+    if (!usable) f |= DT_RT_TRAINEE_FALLBACK;
+    for (k = 0; k < 3; k++) {
+        xr_ref[k] = core->desired_reference ? in->x_reference[k] : in->x_expert[k];
+        out->deviation[k] = usable ? in->x_trainee[k] - in->x_expert[k] : 0.0;
+    }
+    {
+        unsigned rf;
+        dt_rt_fuse_rows(1, in->x_expert, out->deviation, &usable, xr_ref, core->sample_in_window,
+                        core->window_samples, core->rmse_limit, core->dt, &core->contract, &core->authority,
+                        &core->screen, core->use_guard ? &core->guard : NULL, core->decision_target, &omega, used,
+                        &rf);
+        f |= rf;
+    }
+    for (k = 0; k < 3; k++) {
+        out->command[k] = in->x_expert[k] + omega * used[k]; /* Eq. (1): (1 - w) X_E + w X_T */
+        out->deviation[k] = used[k];
+        e[k] = out->command[k] - xr_ref[k];
+        core->command[k] = out->command[k];
+    }
+    core->has_command = 1;
+    out->omega = omega;
+    out->error_sq = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+    core->window_sumsq += out->error_sq;
+    core->window_omega_sum += omega;
+    core->sample_in_window += 1;
+    if (core->sample_in_window >= core->window_samples) { /* Eq. (9): the window's RMSE */
+        core->last_window_rmse = sqrt(core->window_sumsq / (double)core->window_samples);
+        core->window_sumsq = core->window_omega_sum = 0.0;
+        core->sample_in_window = 0;
+        core->decided = 0;
+        f |= DT_RT_WINDOW_END;
+    }
+    out->flags = f;
+}
