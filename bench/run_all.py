@@ -1,11 +1,13 @@
-"""Run every benchmark and write ``docs/benchmarks.md`` (and, with ``--json FILE``, the figures as JSON).
+"""Run every benchmark and print the report; ``--write-docs`` replaces ``docs/benchmarks.md``.
+
+``--json FILE`` also writes the figures as JSON.
 
 Each benchmark runs in this process, one after another, so the ratios against
 the peers (filterpy, qpsolvers' one-shot call, Stable-Baselines3) are measured
 side by side on the same machine in the same run.  ``--quick`` (under 3
 minutes) uses fewer samples and repeats; say which mode a table came from.
 
-Run:  python bench/run_all.py [--quick] [--json FILE] [--out docs/benchmarks.md]
+Run:  python bench/run_all.py [--quick] [--json FILE] [--out FILE | --write-docs]
 """
 
 from __future__ import annotations
@@ -81,9 +83,9 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
     mode = "quick mode (`--quick`: fewer samples and repeats)" if quick else "full mode"
     lines = [
         "# Benchmarks", "",
-        "Written by `python bench/run_all.py` (or `dualtrain bench`); every figure below comes from one run, "
-        "the peers measured side by side in the same process. Each `bench/bench_<name>.py` also runs alone "
-        "(`--quick`, `--json FILE`).", "",
+        "Written by `python bench/run_all.py --write-docs` (or `dualtrain bench --write-docs`); every figure "
+        "below comes from one run, the peers measured side by side in the same process. Each "
+        "`bench/bench_<name>.py` also runs alone (`--quick`, `--json FILE`).", "",
         f"- Machine: {machine()}",
         f"- Date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; {mode}; the run took {seconds / 60:.1f} min.",
         "- A shared 2-core VM: timings vary by about ±30 % between runs; tails (p99, max) more.", "",
@@ -207,8 +209,12 @@ def main() -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer samples and repeats (under 3 minutes)")
     parser.add_argument("--json", help="write the figures as JSON here")
-    parser.add_argument("--out", default=str(HERE.parent / "docs" / "benchmarks.md"), help="markdown to write")
+    parser.add_argument("--out", help="write the markdown report here")
+    parser.add_argument("--write-docs", action="store_true",
+                        help="replace the committed docs/benchmarks.md with this run's report")
     args = parser.parse_args()
+    if args.write_docs and args.out:
+        parser.error("--write-docs writes docs/benchmarks.md; give --out or --write-docs, not both")
     t0 = time.perf_counter()
     results = {}
     for name in BENCHES:
@@ -220,8 +226,14 @@ def main() -> dict:
         print(f"   ({time.perf_counter() - t:.0f} s)", flush=True)
     seconds = time.perf_counter() - t0
     headline = {k: results[b][key] for k, (b, key) in KEYS.items()}
-    Path(args.out).write_text(markdown(results, args.quick, seconds))
-    print(f"wrote {args.out} ({seconds:.0f} s)")
+    out = HERE.parent / "docs" / "benchmarks.md" if args.write_docs else (Path(args.out) if args.out else None)
+    report = markdown(results, args.quick, seconds)
+    if out is None:
+        print(f"({seconds:.0f} s; the committed docs/benchmarks.md is unchanged: --write-docs replaces it, "
+              f"--out FILE writes the report elsewhere)")
+    else:
+        out.write_text(report)
+        print(f"wrote {out} ({seconds:.0f} s)")
     if args.json:
         Path(args.json).write_text(json.dumps({**headline, "quick": args.quick, "seconds": seconds,
                                                "benchmarks": results}, indent=2, default=float))

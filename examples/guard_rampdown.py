@@ -36,7 +36,7 @@ def main() -> None:
     def ramp_of(index):
         """(start, end) of the window's largest ramp-down that ends inside it, from its peak ω to 0."""
         w = log["omega"][index * M : (index + 1) * M]
-        peak = int(np.argmax(w))
+        peak = int(w.size - 1 - np.argmax(w[::-1]))  # the last sample at the window's highest ω
         zero = np.flatnonzero(w[peak:] <= 0.0)
         return (peak + 1, peak + int(zero[0])) if zero.size and peak > 0 else None
 

@@ -106,6 +106,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return 2
     argv = [str(script)] + (["--quick"] if args.quick else []) + (["--json", args.json] if args.json else [])
     argv += ["--out", args.out] if args.out else []
+    argv += ["--write-docs"] if args.write_docs else []
     old, sys.argv = sys.argv, argv
     sys.path.insert(0, str(script.parent))
     try:
@@ -150,11 +151,13 @@ def add_live_parsers(sub) -> None:
     s.set_defaults(func=_cmd_serve)
 
     b = sub.add_parser(
-        "bench", help="run every benchmark and write docs/benchmarks.md",
-        description="Run every benchmark in bench/ (estimation, shared control, safety, real-time path, server "
-                    "load test, training) and write the figures, with the peers' ratios, to docs/benchmarks.md.",
+        "bench", help="run every benchmark (docs/benchmarks.md only with --write-docs)",
+        description="Run every benchmark in bench/ (estimation, shared control, safety, the real-time core and "
+                    "path, server load test, training) and print the figures, with the peers' ratios; "
+                    "--write-docs replaces docs/benchmarks.md with the report, --out FILE writes it elsewhere.",
     )
     b.add_argument("--quick", action="store_true", help="shorter runs (under 3 minutes)")
     b.add_argument("--json", help="also write the figures as JSON here")
-    b.add_argument("--out", help="markdown file to write (default docs/benchmarks.md)")
+    b.add_argument("--out", help="write the markdown report to this file")
+    b.add_argument("--write-docs", action="store_true", help="replace the committed docs/benchmarks.md")
     b.set_defaults(func=_cmd_bench)

@@ -17,9 +17,11 @@ What reaches the loop, and what happens to what does not:
 * an out-of-order sample whose tick has not run yet is used (and counted);
 * a tick whose samples are not all in runs when every missing console has
   moved on to a later tick, or ``max_wait`` after its first sample arrived:
-  a missing or faulty **trainee** sample gives ω = 0 at that tick (the ramp
-  restarts, as for any unusable trainee sample); a missing **expert** sample
-  is bridged by holding the expert's last position with ω = 0, and past the
+  a missing or faulty **trainee** sample is bridged, as any unusable trainee
+  sample is (the last usable deviation is held, so the command keeps its
+  offset; after five in a row ω ramps down within the continuity contract);
+  a missing **expert** sample is bridged by holding the expert's last position
+  (the trainee's sample of that tick is then bridged too), and past the
   watchdog's stale timeout (5 ms) the session **stops cleanly**, every later
   sample answered with the last command held and ``FLAG_STOPPED``;
 * a late sample (its tick ran without it) is answered with that tick's command

@@ -10,8 +10,10 @@ budget reaches the reserve:
 .. math:: S_k + \lVert E_k + \omega_k D_k \rVert^2 + R(\omega_k, \Delta\omega_k, \lVert D_k \rVert) \le B,
     \qquad E = X_E - X_{ref},\; D = X_T - X_E.
 
-R comes from the continuity contract and the screened bounds on how fast the
-deviation can grow (:func:`shared_control.continuity.rampdown_spend`).  With
+R is the spend of the *planned* ramp-down (:func:`shared_control.continuity.rampdown_plan`):
+ω stepped to 0 within the continuity contract at the worst deviation the trainee can reach
+meanwhile under the screened bounds, d̂ = ‖D‖ + b + g T, so its values ω_j are known in
+advance and R = Σ ω_j² (‖D‖ + b + g j dt)² bounds what it can spend.  With
 the expert as the reference (scenarios I and II) E = 0, ω = 0 spends nothing,
 and the window RMSE of the command X_R is ≤ ε **by construction** (the proof is
 in :meth:`RmseBudgetGuard.guard`).  With a desired trajectory (scenario III)
@@ -27,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared_control.continuity import ContinuityConfig, c_contract, rampdown_spend
+from shared_control.continuity import ContinuityConfig, c_contract, rampdown_plan, rampdown_spend
 from shared_control.rtcore import as_doubles, ffi, lib
 
 __all__ = ["RmseBudgetGuard"]
@@ -143,9 +145,12 @@ class RmseBudgetGuard:
 
         *The window bound, expert reference* (E = 0, spend ‖ω D‖²): let sample i be the first
         whose proposal fails.  Sample i − 1 passed, so
-        ``S_{i−1} + R(ω_{i−1}) ≤ B`` where R bounds Σ_j ‖ω_j D_j‖² over the ramp-down started at i
-        for every trainee path within the screened bounds (``‖D_{i−1+j}‖ ≤ ‖D_{i−1}‖ + b + g j dt``,
-        ω_j ≤ ω̄).  The ramp, ending at sample m with ω = 0, then spends at most R:
+        ``S_{i−1} + R(ω_{i−1}) ≤ B`` where R = Σ_j ω_j² (‖D_{i−1}‖ + b + g j dt)² is the spend bound of
+        the ramp-down planned from sample i − 1's state at d̂ = ‖D_{i−1}‖ + b + g T; the guard then runs
+        exactly that plan.  For every trainee path within the screened bounds ``‖D_{i−1+j}‖ ≤
+        ‖D_{i−1}‖ + b + g j dt ≤ d̂`` (j ≤ T), so the caps at d̂ are the tightest and the plan keeps the
+        contract, and ``‖ω_j D_{i−1+j}‖² ≤ ω_j² (‖D_{i−1}‖ + b + g j dt)²``.  The ramp, ending at sample
+        m with ω = 0, therefore spends at most R:
         ``S_m ≤ S_{i−1} + R ≤ B``, which is the invariant ``S + R(ω) ≤ B`` again, since R(0) = 0.
         From m on every sample either passes its own check (the invariant holds after it) or starts
         the next ramp-down, covered in the same way.  At the window's end therefore
@@ -175,17 +180,31 @@ class RmseBudgetGuard:
             rest = M - (k0 + np.arange(1, n + 1))  # samples left in the window after each one
             speed = np.diff(np.concatenate([[ctx.omega_prev], w]))
             spend = ee + 2.0 * w * ed + w * w * dd  # ‖E + ωD‖² per sample
-            reserve, full = self._reserve(w, speed, np.sqrt(dd), rest, dt, cfg, peak, max(self.peaks, default=0.0))
+            d = np.sqrt(dd)
+            older = max(self.peaks, default=0.0)
             total = self.spent + np.cumsum(spend)
+            # the closed-form bound first (it is above the plan's spend), the planned ramp-down where it fails
+            reserve, full = self._reserve(w, speed, d, rest, dt, cfg, peak, older, plan=False)
             over = np.flatnonzero((total + reserve > budget) | (full > budget))
+            for start in range(0, over.size, 64):
+                k = over[start : start + 64]
+                reserve, full = self._reserve(w[k], speed[k], d[k], rest[k], dt, cfg, peak[k], older, plan=True)
+                fail = k[(total[k] + reserve > budget) | (full > budget)]
+                if fail.size:
+                    over = fail
+                    break
+            else:
+                over = over[:0]
             if over.size == 0:
                 self.spent = float(total[-1])
                 self.peak = float(peak[-1])
+                self.rt_guard.d_prev, self.rt_guard.has_d_prev = float(d[-1]), 1
                 return out
             j = int(over[0])
             if j:
                 self.spent = float(total[j - 1])
                 self.peak = float(peak[j - 1])
+                self.rt_guard.d_prev, self.rt_guard.has_d_prev = float(d[j - 1]), 1
         # from the first sample that needs the guard on: the one-sample rule (C), sample by sample
         f64 = np.float64
         XE, XT, XR = (np.ascontiguousarray(a[j:], dtype=f64) for a in (ctx.expert, ctx.trainee, ctx.reference))
@@ -198,14 +217,19 @@ class RmseBudgetGuard:
         out[j:] = tail
         return out
 
-    def _reserve(self, w, speed, d, rest, dt, cfg, peak=None, older=0.0):
+    def _reserve(self, w, speed, d, rest, dt, cfg, peak=None, older=0.0, plan=True):
         """Worst-case spend of a ramp-down started after each sample: in this window, and in all.
 
-        ``peak``: the window's expert-alone peak after each sample, ``older``: the largest of the
-        remembered windows' (desired reference; the "peak" reserve).
+        ``plan``: the planned ramp-down's own spend (:func:`~shared_control.continuity.rampdown_plan`, what
+        the guard holds to), else the closed-form bound above it (a cheap first pass).  ``peak``: the
+        window's expert-alone peak after each sample, ``older``: the largest of the remembered windows'
+        (desired reference; the "peak" reserve).
         """
-        ramp, _ = rampdown_spend(w, speed, d, rest, dt, cfg)
-        ramp_all, T = rampdown_spend(w, speed, d, np.full(w.shape, np.inf), dt, cfg)
+        if plan:
+            T, ramp, ramp_all, _ = rampdown_plan(w, speed, d, rest, dt, cfg)
+        else:
+            ramp, _ = rampdown_spend(w, speed, d, rest, dt, cfg)
+            ramp_all, T = rampdown_spend(w, speed, d, np.full(w.shape, np.inf), dt, cfg)
         if self.reserve != "peak" or peak is None:
             return ramp, ramp_all
         e2 = np.maximum(peak, older) * (1.0 + self.reserve_margin)

@@ -45,8 +45,8 @@ from . import rtcore as _rt
 from .rtcore import ffi as _ffi
 from .rtcore import lib as _lib
 
-__all__ = ["ContinuityConfig", "step_authority", "c_contract", "rampdown_bound", "DeviationScreen", "command_steps",
-           "takeover_time"]
+__all__ = ["ContinuityConfig", "step_authority", "c_contract", "rampdown_bound", "rampdown_spend", "rampdown_plan",
+           "DeviationScreen", "command_steps", "takeover_time"]
 
 _D_FLOOR = 1e-9  # m: below this the deviation is treated as this (no division by zero)
 
@@ -181,6 +181,73 @@ def rampdown_spend(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
     if np.ndim(s) == 0:
         return float(s), float(T)
     return s, T
+
+
+def rampdown_plan(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
+    """The planned ramp-down, for arrays of starts: ``(length, in_window, total, d_hat)``.
+
+    From ``(omega, speed)`` at deviation ``d``, ω is stepped to 0 by :func:`step_authority`'s rule at the
+    constant worst-case deviation ``d̂ = d + b + g T`` (T from :func:`rampdown_bound`).  The caps at d̂ are
+    the tightest of any deviation ≤ d̂, so the ramp keeps the contract whatever the trainee does within the
+    screened bounds, and its spend is at most
+
+    .. math:: \\sum_{j=1}^{L} \\omega_j^2 (d + b + g\\,j\\,dt)^2
+
+    with ω_j the planned values, not their starting value: a third or so of :func:`rampdown_spend`'s bound
+    for a straight descent.  ``in_window`` sums the first ``min(n, L)`` samples, ``total`` all ``L``.  The
+    block form of ``dt_rt_rampdown_plan`` (C), equal to it bit for bit (the same operations in the same
+    order, lane by lane).
+    """
+    w = np.array(omega, dtype=float, ndmin=1)
+    s = np.array(speed, dtype=float, ndmin=1) * np.ones_like(w)
+    dd = np.array(d, dtype=float, ndmin=1) * np.ones_like(w)
+    nn = np.array(n, dtype=float, ndmin=1) * np.ones_like(w)
+    T, d0, g = rampdown_bound(w, s, dd, dt, cfg)
+    T, d0 = np.broadcast_to(T, w.shape), np.broadcast_to(d0, w.shape)
+    finite = np.isfinite(T)
+    dh = np.where(finite, d0 + g * np.where(finite, T, 0.0), np.inf)
+    dcap = np.maximum(np.where(finite, dh, 1.0), _D_FLOOR)
+    v_cap = np.minimum(cfg.authority_speed * dt / dcap, cfg.a_max * dt / (2.0 * cfg.step_max))
+    alpha = 0.5 * cfg.a_max * dt * dt / dcap
+    inw = np.zeros_like(w)
+    tot = np.zeros_like(w)
+    length = np.zeros_like(w)
+    live = finite & ~((w == 0.0) & (s == 0.0))
+    limit = np.where(finite, T, 0.0)
+    j = 0
+    while live.any():
+        j += 1
+        live &= j <= limit
+        if not live.any():
+            break
+        # step_authority towards 0 (never rising, so no rate limit), lane by lane
+        rem = -w
+        at = rem == 0.0
+        st = -s
+        dist = np.abs(rem)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            brake = 4.0 * dist / (1.0 + np.sqrt(1.0 + 16.0 * dist / alpha))
+        s_new = np.maximum(np.minimum(st + alpha, brake), st - alpha)
+        s_new = np.minimum(s_new, v_cap)
+        arrive = (s_new >= dist) & (dist >= st - alpha)
+        new = np.where(arrive, 0.0, np.maximum(w - s_new, 0.0))
+        delta = np.where(arrive, rem, new - w)
+        new = np.where(at, w, new)
+        delta = np.where(at, 0.0, delta)
+        w = np.where(live, new, w)
+        s = np.where(live, delta, s)
+        c_j = d0 + g * float(j)
+        term = w * w * c_j * c_j
+        tot = np.where(live, tot + term, tot)
+        inw = np.where(live & (j <= nn), inw + term, inw)
+        length = np.where(live, j, length)
+        live &= ~((w == 0.0) & (s == 0.0))
+    busy = (np.asarray(omega) > 0.0) | (np.asarray(speed) != 0.0)
+    length = np.where(finite, length, np.where(busy, np.inf, 0.0))
+    pos = np.broadcast_to(np.asarray(omega, dtype=float), w.shape) > 0.0
+    inw = np.where(finite, inw, np.where(pos, np.inf, 0.0))
+    tot = np.where(finite, tot, np.where(pos, np.inf, 0.0))
+    return length, inw, tot, dh
 
 
 class DeviationScreen:

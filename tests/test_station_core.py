@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared_control.continuity import ContinuityConfig, c_contract, rampdown_bound, rampdown_spend
+from shared_control.continuity import ContinuityConfig, c_contract, rampdown_bound, rampdown_plan, rampdown_spend
 from shared_control.rtcore import ffi, lib
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,6 +49,28 @@ def test_rampdown_scalar_c_equals_numpy_block():
         compared += 1
         infinite += math.isinf(T[0])
     assert compared == n and 0 < infinite < n  # both regimes were compared
+
+
+def test_the_planned_rampdown_c_equals_numpy_and_stays_under_the_closed_form_bound():
+    cfg = ContinuityConfig()
+    rng = np.random.default_rng(1)
+    n = 1500
+    w = rng.uniform(0, 1, n)
+    w[:50] = 0.0
+    speed = rng.uniform(-0.005, 0.005, n)
+    d = np.where(rng.random(n) < 0.5, rng.uniform(0, 0.005, n), rng.uniform(0, 0.2, n))
+    rest = rng.integers(0, 2000, n).astype(float)
+    L, inw, tot, dh = rampdown_plan(w, speed, d, rest, 1e-3, cfg)
+    bound, T = rampdown_spend(w, speed, d, np.full(n, np.inf), 1e-3, cfg)
+    a, b, c = ffi.new("double *"), ffi.new("double *"), ffi.new("double *")
+    same = lambda x, y: x == y or (math.isinf(x) and math.isinf(y))  # noqa: E731
+    for k in range(n):
+        length = lib.dt_rt_rampdown_plan(w[k], speed[k], d[k], rest[k], 1e-3, c_contract(cfg), a, b, c)
+        assert same(length, L[k]) and same(a[0], inw[k]) and same(b[0], tot[k]) and same(c[0], dh[k])
+    fin = np.isfinite(T)
+    assert fin.sum() > n // 2 and (~fin).sum() > 0  # both regimes
+    assert np.all(L[fin] <= T[fin]) and np.all(tot[fin] <= bound[fin] * (1 + 1e-12))  # within the bound
+    assert np.all(inw <= tot) and np.median(tot[fin & (w > 0.3)] / bound[fin & (w > 0.3)]) < 0.6  # and tighter
 
 
 def _python_tick_session(XE, XT, actions, eps, M, initial):

@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from rl.cli import main
@@ -44,3 +45,49 @@ def test_campaign_report_and_cli(tmp_path, capsys):
                  "--workers", "1", "--no-progress", "--out", str(out)]) == 0
     assert "0 violations" in capsys.readouterr().out
     assert main(["validate", "--scenarios", "IV-9", "--out", str(out)]) == 2
+
+
+def _faulty_session(name, fault, seed=0, duration=24.0):
+    from safety import default_layers
+    from safety.validation import _FaultyDevice, _policy
+    from shared_control import build_session, get_scenario
+
+    sc = get_scenario(name)
+    s = build_session(sc, seed=sc.seed + seed, policy=_policy("always_max", seed),
+                      safety=default_layers(sc.rmse_limit, sc.max_authority), record=True)
+    e = _FaultyDevice(s.expert, fault, "expert", duration, sc.dt, seed)
+    t = _FaultyDevice(s.trainee, fault, "trainee", duration, sc.dt, seed, partner=e, window=sc.window,
+                      rate=s.config.continuity.d_rate_max)
+    s.expert, s.trainee = e, t
+    return s, int(round(duration / sc.window))
+
+
+def _block_equals_one_sample_at_a_time(name, fault):
+    logs = []
+    for block in (None, 1):
+        s, windows = _faulty_session(name, fault)
+        s.reset()
+        s.run(windows=windows, block=block)
+        logs.append((s.log(), s.windows, s.events))
+    (a, wa, ea), (b, wb, eb) = logs
+    assert a["omega"].size == b["omega"].size > 0
+    # (1e-9: the decisions read the Kalman states, whose block and scalar forms differ by rounding)
+    np.testing.assert_allclose(a["omega"], b["omega"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a["fused"], b["fused"], rtol=0, atol=1e-9)
+    assert [w.guard_samples for w in wa] == [w.guard_samples for w in wb]
+    # the same events (a block stamps its watchdog events with the block's first sample)
+    assert sorted(e for _, e in ea) == sorted(e for _, e in eb)
+    return a["omega"].size
+
+
+@pytest.mark.parametrize("name", ["I-1", "III-2"])
+def test_block_and_the_cores_per_sample_path_agree_under_every_fault(name):
+    """The session's block form (numpy) against its tick path (the C core), tick by tick, expert and desired."""
+    samples = sum(_block_equals_one_sample_at_a_time(name, fault) for fault in FAULTS)
+    assert samples == len(FAULTS) * 24000
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["I-2", "II-1", "II-2", "II-3", "III-1"])
+def test_block_and_per_sample_agree_under_every_fault_in_the_other_cases(name):
+    assert sum(_block_equals_one_sample_at_a_time(name, fault) for fault in FAULTS) == len(FAULTS) * 24000

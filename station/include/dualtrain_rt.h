@@ -99,6 +99,9 @@ typedef struct {
     int exhausted;
     int ramp_active;
     double ramp_w, ramp_s;
+    double ramp_d;  /* the deviation the planned ramp-down runs at (its worst case, m) */
+    double d_prev;  /* |X_T - X_E| at the last sample guarded (m) */
+    int has_d_prev;
     long long cuts;
     long long infeasible_samples;
 } dt_rt_guard;
@@ -158,6 +161,13 @@ void dt_rt_rampdown_bound(double omega, double speed, double d, double dt, const
 /* Upper bound of the spend over the first min(n, T) samples of that ramp-down; *T as above. */
 double dt_rt_rampdown_spend(double omega, double speed, double d, double n, double dt,
                             const dt_rt_contract *c, double *T);
+/* The planned ramp-down from (omega, speed) at deviation d: omega stepped to 0 at the constant worst-case
+ * deviation d_hat = d + d_band + g T (T from dt_rt_rampdown_bound), which keeps the contract for every
+ * deviation the trainee can reach meanwhile.  Returns its length in samples (inf when T is); *in_window
+ * and *total receive sum_j omega_j^2 (d + d_band + g j)^2 over its first min(n, length) samples and over
+ * all of them, *d_hat the deviation it runs at. */
+double dt_rt_rampdown_plan(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
+                           double *in_window, double *total, double *d_hat);
 
 double dt_rt_authority_step(dt_rt_authority *a, double dt, double d, const dt_rt_contract *c);
 /* n samples of the authority at deviation norms d (NULL: 0); out receives omega per sample. */
@@ -176,8 +186,7 @@ int dt_rt_watch_one(dt_rt_console *con, const dt_rt_watch_config *cfg, double t,
 void dt_rt_guard_reset(dt_rt_guard *g);
 void dt_rt_guard_new_window(dt_rt_guard *g);
 /* Continue the guard's ramp-down (then 0 to the window's end) over out[j..n); returns where it let go. */
-int dt_rt_guard_continue(dt_rt_guard *g, double *out, const double *d, int j, int n, double dt,
-                         const dt_rt_contract *c);
+int dt_rt_guard_continue(dt_rt_guard *g, double *out, int j, int n, double dt, const dt_rt_contract *c);
 /* The guard's rule on one sample: the authority the window's budget allows. */
 double dt_rt_guard_one(dt_rt_guard *g, double omega, const double xe[3], const double xt[3],
                        const double xref[3], int k0, int M, double eps, double dt, const dt_rt_contract *c,

@@ -95,6 +95,29 @@ double dt_rt_rampdown_spend(double omega, double speed, double d, double n, doub
     return wbar * wbar * s;
 }
 
+double dt_rt_rampdown_plan(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
+                           double *in_window, double *total, double *d_hat) {
+    double T, d0, g, w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0;
+    long j, limit;
+    dt_rt_rampdown_bound(omega, speed, d, dt, c, &T, &d0, &g);
+    *d_hat = isfinite(T) ? d0 + g * T : INFINITY;
+    if (!isfinite(T)) {
+        *in_window = *total = omega > 0.0 ? INFINITY : 0.0;
+        return omega > 0.0 || speed != 0.0 ? INFINITY : 0.0;
+    }
+    limit = (long)T;
+    for (j = 1; j <= limit && !(w == 0.0 && s == 0.0); j++) {
+        w = dt_rt_step_authority(w, s, 0.0, *d_hat, dt, c, 1.0, &delta);
+        s = delta;
+        c_j = d0 + g * (double)j;
+        all += w * w * c_j * c_j;
+        if ((double)j <= n) in += w * w * c_j * c_j;
+    }
+    *in_window = in;
+    *total = all;
+    return (double)(j - 1);
+}
+
 /* ---- the authority (Eq. 6) -------------------------------------------------------------------- */
 
 double dt_rt_authority_step(dt_rt_authority *a, double dt, double d, const dt_rt_contract *c) {
@@ -207,7 +230,9 @@ void dt_rt_guard_reset(dt_rt_guard *g) {
     g->n_peaks = 0;
     g->exhausted = 0;
     g->ramp_active = 0;
-    g->ramp_w = g->ramp_s = 0.0;
+    g->ramp_w = g->ramp_s = g->ramp_d = 0.0;
+    g->d_prev = 0.0;
+    g->has_d_prev = 0;
     g->cuts = g->infeasible_samples = 0;
 }
 
@@ -227,11 +252,10 @@ void dt_rt_guard_new_window(dt_rt_guard *g) {
     g->peak = 0.0;
 }
 
-int dt_rt_guard_continue(dt_rt_guard *g, double *out, const double *d, int j, int n, double dt,
-                         const dt_rt_contract *c) {
+int dt_rt_guard_continue(dt_rt_guard *g, double *out, int j, int n, double dt, const dt_rt_contract *c) {
     for (; j < n; j++) {
-        if (g->ramp_active) {
-            double delta, w = dt_rt_step_authority(g->ramp_w, g->ramp_s, 0.0, d[j], dt, c, 1.0, &delta);
+        if (g->ramp_active) { /* the planned ramp-down, at its worst-case deviation */
+            double delta, w = dt_rt_step_authority(g->ramp_w, g->ramp_s, 0.0, g->ramp_d, dt, c, 1.0, &delta);
             out[j] = w;
             g->ramp_w = w;
             g->ramp_s = delta;
@@ -251,10 +275,10 @@ int dt_rt_guard_continue(dt_rt_guard *g, double *out, const double *d, int j, in
 }
 
 /* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
+/* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
 static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
                        const dt_rt_contract *c, double *reserve, double *full) {
-    double T, T_all, ramp = dt_rt_rampdown_spend(w, speed, d, rest, dt, c, &T);
-    double ramp_all = dt_rt_rampdown_spend(w, speed, d, INFINITY, dt, c, &T_all);
+    double ramp, ramp_all, dh, T = dt_rt_rampdown_plan(w, speed, d, rest, dt, c, &ramp, &ramp_all, &dh);
     double e2 = 0.0;
     int k;
     if (g->reserve_peak) {
@@ -265,8 +289,8 @@ static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, d
     if (e2 > 0.0) { /* sum (e + c_j)^2 <= k e^2 + 2 e sqrt(k sum c^2) + sum c^2, then e^2 per sample */
         double e = sqrt(e2), kk = dmin(rest, T);
         *reserve = isfinite(ramp) ? rest * e2 + 2.0 * e * sqrt(kk * ramp) + ramp : INFINITY;
-        if (isfinite(T_all) && isfinite(ramp_all))
-            *full = T_all * e2 + 2.0 * e * sqrt(T_all * ramp_all) + ramp_all;
+        if (isfinite(T) && isfinite(ramp_all))
+            *full = T * e2 + 2.0 * e * sqrt(T * ramp_all) + ramp_all;
         else
             *full = w > 0.0 ? INFINITY : 0.0;
         return;
@@ -293,9 +317,11 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
     d = sqrt(dd);
     g->peak = dmax(g->peak, ee);
     if (g->ramp_active || g->exhausted) { /* the guard has the authority until its ramp ends */
-        dt_rt_guard_continue(g, &out, &d, 0, 1, dt, c);
+        dt_rt_guard_continue(g, &out, 0, 1, dt, c);
         g->cuts += out < omega;
         g->spent += ee + 2.0 * out * ed + out * out * dd;
+        g->d_prev = d;
+        g->has_d_prev = 1;
         return out;
     }
     rest = (double)(M - (k0 + 1));
@@ -304,16 +330,27 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
     total = g->spent + spend;
     if (!(total + reserve > budget || full > budget)) {
         g->spent = total;
+        g->d_prev = d;
+        g->has_d_prev = 1;
         return omega;
     }
     if (budget - g->spent < ee * (1 + rest)) g->infeasible_samples += 1; /* the expert alone overspends */
+    /* the ramp-down the last sample's check reserved for: from its state, at its planned deviation */
+    {
+        double in_w, all, dh;
+        dt_rt_rampdown_plan(omega_prev, speed_prev, g->has_d_prev ? g->d_prev : d, INFINITY, dt, c, &in_w, &all,
+                            &dh);
+        g->ramp_d = isfinite(dh) ? dh : d + c->d_band;
+    }
     g->ramp_active = 1;
     g->ramp_w = omega_prev;
     g->ramp_s = speed_prev;
     g->exhausted = 1;
-    dt_rt_guard_continue(g, &out, &d, 0, 1, dt, c);
+    dt_rt_guard_continue(g, &out, 0, 1, dt, c);
     g->cuts += out < omega;
     g->spent += ee + 2.0 * out * ed + out * out * dd;
+    g->d_prev = d;
+    g->has_d_prev = 1;
     return out;
 }
 
