@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared_control.continuity import ContinuityConfig, c_contract, rampdown_plan, rampdown_spend
+from shared_control.continuity import ContinuityConfig, c_contract, rampdown_spend
 from shared_control.rtcore import as_doubles, ffi, lib
 
 __all__ = ["RmseBudgetGuard"]
@@ -186,15 +186,10 @@ class RmseBudgetGuard:
             # the closed-form bound first (it is above the plan's spend), the planned ramp-down where it fails
             reserve, full = self._reserve(w, speed, d, rest, dt, cfg, peak, older, plan=False)
             over = np.flatnonzero((total + reserve > budget) | (full > budget))
-            for start in range(0, over.size, 64):
-                k = over[start : start + 64]
+            if over.size:
+                k = over
                 reserve, full = self._reserve(w[k], speed[k], d[k], rest[k], dt, cfg, peak[k], older, plan=True)
-                fail = k[(total[k] + reserve > budget) | (full > budget)]
-                if fail.size:
-                    over = fail
-                    break
-            else:
-                over = over[:0]
+                over = k[(total[k] + reserve > budget) | (full > budget)]
             if over.size == 0:
                 self.spent = float(total[-1])
                 self.peak = float(peak[-1])
@@ -220,13 +215,18 @@ class RmseBudgetGuard:
     def _reserve(self, w, speed, d, rest, dt, cfg, peak=None, older=0.0, plan=True):
         """Worst-case spend of a ramp-down started after each sample: in this window, and in all.
 
-        ``plan``: the planned ramp-down's own spend (:func:`~shared_control.continuity.rampdown_plan`, what
-        the guard holds to), else the closed-form bound above it (a cheap first pass).  ``peak``: the
+        ``plan``: the planned ramp-down's own spend (``dt_rt_rampdown_plan``, equal to
+        :func:`~shared_control.continuity.rampdown_plan`; what the guard holds to), else the closed-form
+        bound above it (a cheap first pass).  ``peak``: the
         window's expert-alone peak after each sample, ``older``: the largest of the remembered windows'
         (desired reference; the "peak" reserve).
         """
-        if plan:
-            T, ramp, ramp_all, _ = rampdown_plan(w, speed, d, rest, dt, cfg)
+        if plan:  # the plan is a recurrence along each ramp: run in the core, lane by lane (rampdown_plan's equal)
+            f64 = np.float64
+            w, speed, d, rest = (np.ascontiguousarray(a, dtype=f64) for a in (w, speed, d, rest))
+            T, ramp, ramp_all = np.empty(w.size), np.empty(w.size), np.empty(w.size)
+            lib.dt_rt_rampdown_plan_many(w.size, as_doubles(w), as_doubles(speed), as_doubles(d), as_doubles(rest),
+                                         dt, c_contract(cfg), as_doubles(T), as_doubles(ramp), as_doubles(ramp_all))
         else:
             ramp, _ = rampdown_spend(w, speed, d, rest, dt, cfg)
             ramp_all, T = rampdown_spend(w, speed, d, np.full(w.shape, np.inf), dt, cfg)

@@ -168,6 +168,9 @@ double dt_rt_rampdown_spend(double omega, double speed, double d, double n, doub
  * all of them, *d_hat the deviation it runs at. */
 double dt_rt_rampdown_plan(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
                            double *in_window, double *total, double *d_hat);
+/* dt_rt_rampdown_plan over n starts (the block guard's candidates): length[n], in_window[n], total[n]. */
+void dt_rt_rampdown_plan_many(int n, const double *omega, const double *speed, const double *d, const double *rest,
+                              double dt, const dt_rt_contract *c, double *length, double *in_window, double *total);
 
 double dt_rt_authority_step(dt_rt_authority *a, double dt, double d, const dt_rt_contract *c);
 /* n samples of the authority at deviation norms d (NULL: 0); out receives omega per sample. */

@@ -118,6 +118,14 @@ double dt_rt_rampdown_plan(double omega, double speed, double d, double n, doubl
     return (double)(j - 1);
 }
 
+void dt_rt_rampdown_plan_many(int n, const double *omega, const double *speed, const double *d, const double *rest,
+                              double dt, const dt_rt_contract *c, double *length, double *in_window, double *total) {
+    int k;
+    double dh;
+    for (k = 0; k < n; k++)
+        length[k] = dt_rt_rampdown_plan(omega[k], speed[k], d[k], rest[k], dt, c, &in_window[k], &total[k], &dh);
+}
+
 /* ---- the authority (Eq. 6) -------------------------------------------------------------------- */
 
 double dt_rt_authority_step(dt_rt_authority *a, double dt, double d, const dt_rt_contract *c) {
@@ -316,36 +324,30 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
     ee = E[0] * E[0] + E[1] * E[1] + E[2] * E[2];
     d = sqrt(dd);
     g->peak = dmax(g->peak, ee);
-    if (g->ramp_active || g->exhausted) { /* the guard has the authority until its ramp ends */
-        dt_rt_guard_continue(g, &out, 0, 1, dt, c);
-        g->cuts += out < omega;
-        g->spent += ee + 2.0 * out * ed + out * out * dd;
-        g->d_prev = d;
-        g->has_d_prev = 1;
-        return out;
+    if (!(g->ramp_active || g->exhausted)) { /* check the proposal; else the guard has it until its ramp ends */
+        rest = (double)(M - (k0 + 1));
+        spend = ee + 2.0 * omega * ed + omega * omega * dd; /* |E + omega D|^2 */
+        reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, &reserve, &full);
+        total = g->spent + spend;
+        if (!(total + reserve > budget || full > budget)) {
+            g->spent = total;
+            g->d_prev = d;
+            g->has_d_prev = 1;
+            return omega;
+        }
+        if (budget - g->spent < ee * (1 + rest)) g->infeasible_samples += 1; /* the expert alone overspends */
+        /* the ramp-down the last sample's check reserved for: from its state, at its planned deviation */
+        {
+            double in_w, all, dh;
+            dt_rt_rampdown_plan(omega_prev, speed_prev, g->has_d_prev ? g->d_prev : d, INFINITY, dt, c, &in_w, &all,
+                                &dh);
+            g->ramp_d = isfinite(dh) ? dh : d + c->d_band;
+        }
+        g->ramp_active = 1;
+        g->ramp_w = omega_prev;
+        g->ramp_s = speed_prev;
+        g->exhausted = 1;
     }
-    rest = (double)(M - (k0 + 1));
-    spend = ee + 2.0 * omega * ed + omega * omega * dd; /* |E + omega D|^2 */
-    reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, &reserve, &full);
-    total = g->spent + spend;
-    if (!(total + reserve > budget || full > budget)) {
-        g->spent = total;
-        g->d_prev = d;
-        g->has_d_prev = 1;
-        return omega;
-    }
-    if (budget - g->spent < ee * (1 + rest)) g->infeasible_samples += 1; /* the expert alone overspends */
-    /* the ramp-down the last sample's check reserved for: from its state, at its planned deviation */
-    {
-        double in_w, all, dh;
-        dt_rt_rampdown_plan(omega_prev, speed_prev, g->has_d_prev ? g->d_prev : d, INFINITY, dt, c, &in_w, &all,
-                            &dh);
-        g->ramp_d = isfinite(dh) ? dh : d + c->d_band;
-    }
-    g->ramp_active = 1;
-    g->ramp_w = omega_prev;
-    g->ramp_s = speed_prev;
-    g->exhausted = 1;
     dt_rt_guard_continue(g, &out, 0, 1, dt, c);
     g->cuts += out < omega;
     g->spent += ee + 2.0 * out * ed + out * out * dd;
