@@ -97,7 +97,7 @@ double dt_rt_rampdown_spend(double omega, double speed, double d, double n, doub
 
 double dt_rt_rampdown_plan(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
                            double *in_window, double *total, double *d_hat) {
-    double T, d0, g, w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0;
+    double T, d0, g, w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0, v_cap, alpha;
     long j, limit;
     dt_rt_rampdown_bound(omega, speed, d, dt, c, &T, &d0, &g);
     *d_hat = isfinite(T) ? d0 + g * T : INFINITY;
@@ -106,8 +106,24 @@ double dt_rt_rampdown_plan(double omega, double speed, double d, double n, doubl
         return omega > 0.0 || speed != 0.0 ? INFINITY : 0.0;
     }
     limit = (long)T;
+    caps(*d_hat, dt, c, &v_cap, &alpha); /* constant along the plan */
     for (j = 1; j <= limit && !(w == 0.0 && s == 0.0); j++) {
-        w = dt_rt_step_authority(w, s, 0.0, *d_hat, dt, c, 1.0, &delta);
+        /* dt_rt_step_authority towards 0 at d_hat, with its caps computed once */
+        if (w == 0.0) {
+            delta = 0.0;
+        } else {
+            double st = -s, dist = w, brake = 4.0 * dist / (1.0 + sqrt(1.0 + 16.0 * dist / alpha));
+            double s_new = dmin(dmax(dmin(st + alpha, brake), st - alpha), v_cap);
+            if (s_new >= dist && dist >= st - alpha) {
+                delta = -w;
+                w = 0.0;
+            } else {
+                double nw = w - s_new;
+                if (nw < 0.0) nw = 0.0;
+                delta = nw - w;
+                w = nw;
+            }
+        }
         s = delta;
         c_j = d0 + g * (double)j;
         all += w * w * c_j * c_j;
@@ -285,9 +301,16 @@ int dt_rt_guard_continue(dt_rt_guard *g, double *out, int j, int n, double dt, c
 /* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
 /* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
 static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
-                       const dt_rt_contract *c, double *reserve, double *full) {
-    double ramp, ramp_all, dh, T = dt_rt_rampdown_plan(w, speed, d, rest, dt, c, &ramp, &ramp_all, &dh);
+                       const dt_rt_contract *c, int plan, double *reserve, double *full) {
+    /* plan: the planned ramp-down's own spend; else the closed-form bound above it (a cheap first pass) */
+    double ramp, ramp_all, dh, T, T_all;
     double e2 = 0.0;
+    if (plan) {
+        T = dt_rt_rampdown_plan(w, speed, d, rest, dt, c, &ramp, &ramp_all, &dh);
+    } else {
+        ramp = dt_rt_rampdown_spend(w, speed, d, rest, dt, c, &T);
+        ramp_all = dt_rt_rampdown_spend(w, speed, d, INFINITY, dt, c, &T_all);
+    }
     int k;
     if (g->reserve_peak) {
         e2 = g->peak;
@@ -327,8 +350,10 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
     if (!(g->ramp_active || g->exhausted)) { /* check the proposal; else the guard has it until its ramp ends */
         rest = (double)(M - (k0 + 1));
         spend = ee + 2.0 * omega * ed + omega * omega * dd; /* |E + omega D|^2 */
-        reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, &reserve, &full);
         total = g->spent + spend;
+        reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 0, &reserve, &full);
+        if (total + reserve > budget || full > budget)
+            reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 1, &reserve, &full);
         if (!(total + reserve > budget || full > budget)) {
             g->spent = total;
             g->d_prev = d;
