@@ -52,6 +52,12 @@ def guard_us(samples: int, per_sample: bool) -> float:
     g = RmseBudgetGuard()
     step = 1 if per_sample else M
     t0 = time.perf_counter()
+    if per_sample:  # the loop's one-sample path: the core's rule (C) through guard_one
+        w_prev = s_prev = 0.0
+        for k in range(samples):
+            out = g.guard_one(1.0, XE[k], XT[k], XE[k], k % M, M, EPS, omega_prev=w_prev, speed_prev=s_prev)
+            w_prev, s_prev = out, out - w_prev
+        return (time.perf_counter() - t0) / samples * 1e6
     for k in range(0, samples, step):
         sl = slice(k, k + step)
         g.guard(w[sl], BlockContext(t=None, expert=XE[sl], trainee=XT[sl], reference=XE[sl],

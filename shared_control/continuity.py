@@ -194,7 +194,8 @@ def rampdown_plan(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
     .. math:: \\sum_{j=1}^{L} \\omega_j^2 (d + b + g\\,j\\,dt)^2
 
     with ω_j the planned values, not their starting value: a third or so of :func:`rampdown_spend`'s bound
-    for a straight descent.  ``in_window`` sums the first ``min(n, L)`` samples, ``total`` all ``L``.  The
+    for a straight descent.  ``in_window`` sums the first ``min(n, L)`` samples, ``total`` all ``L``; a
+    ramp longer than ``DT_RT_PLAN_MAX`` (512) samples gets :func:`rampdown_spend`'s bound (constant time).  The
     block form of ``dt_rt_rampdown_plan`` (C), equal to it bit for bit (the same operations in the same
     order, lane by lane).
     """
@@ -212,7 +213,8 @@ def rampdown_plan(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
     inw = np.zeros_like(w)
     tot = np.zeros_like(w)
     length = np.zeros_like(w)
-    live = finite & ~((w == 0.0) & (s == 0.0))
+    long_ = finite & (np.where(finite, T, 0.0) > _rt.lib.DT_RT_PLAN_MAX)  # bounded in closed form instead
+    live = finite & ~long_ & ~((w == 0.0) & (s == 0.0))
     limit = np.where(finite, T, 0.0)
     j = 0
     while live.any():
@@ -242,6 +244,10 @@ def rampdown_plan(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
         inw = np.where(live & (j <= nn), inw + term, inw)
         length = np.where(live, j, length)
         live &= ~((w == 0.0) & (s == 0.0))
+    if long_.any():
+        inw = np.where(long_, rampdown_spend(w, s, dd, nn, dt, cfg)[0], inw)
+        tot = np.where(long_, rampdown_spend(w, s, dd, np.full(w.shape, np.inf), dt, cfg)[0], tot)
+        length = np.where(long_, T, length)
     busy = (np.asarray(omega) > 0.0) | (np.asarray(speed) != 0.0)
     length = np.where(finite, length, np.where(busy, np.inf, 0.0))
     pos = np.broadcast_to(np.asarray(omega, dtype=float), w.shape) > 0.0

@@ -19,6 +19,7 @@ extern "C" {
 
 #define DT_RT_VERSION 1
 #define DT_RT_MEMORY_MAX 32 /* most windows of expert-alone peaks the guard remembers */
+#define DT_RT_PLAN_MAX 512  /* longest ramp-down planned sample by sample; a longer one is bounded in closed form */
 
 /* Watchdog event codes (dt_rt_watch_one) */
 #define DT_RT_OK 0
@@ -165,7 +166,8 @@ double dt_rt_rampdown_spend(double omega, double speed, double d, double n, doub
  * deviation d_hat = d + d_band + g T (T from dt_rt_rampdown_bound), which keeps the contract for every
  * deviation the trainee can reach meanwhile.  Returns its length in samples (inf when T is); *in_window
  * and *total receive sum_j omega_j^2 (d + d_band + g j)^2 over its first min(n, length) samples and over
- * all of them, *d_hat the deviation it runs at. */
+ * all of them, *d_hat the deviation it runs at.  A ramp longer than DT_RT_PLAN_MAX samples returns T and
+ * dt_rt_rampdown_spend's closed-form bound instead (above the plan's spend; constant time). */
 double dt_rt_rampdown_plan(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
                            double *in_window, double *total, double *d_hat);
 /* dt_rt_rampdown_plan over n starts (the block guard's candidates): length[n], in_window[n], total[n]. */

@@ -105,6 +105,12 @@ double dt_rt_rampdown_plan(double omega, double speed, double d, double n, doubl
         *in_window = *total = omega > 0.0 ? INFINITY : 0.0;
         return omega > 0.0 || speed != 0.0 ? INFINITY : 0.0;
     }
+    if (T > DT_RT_PLAN_MAX) { /* a long ramp: its closed-form bound (above the plan's spend), in constant time */
+        double T2;
+        *in_window = dt_rt_rampdown_spend(omega, speed, d, n, dt, c, &T2);
+        *total = dt_rt_rampdown_spend(omega, speed, d, INFINITY, dt, c, &T2);
+        return T;
+    }
     limit = (long)T;
     caps(*d_hat, dt, c, &v_cap, &alpha); /* constant along the plan */
     for (j = 1; j <= limit && !(w == 0.0 && s == 0.0); j++) {
