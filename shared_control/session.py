@@ -414,11 +414,11 @@ class TrainingSession(PerSamplePath):
         return m
 
     def _snapshot(self):
-        """Copies of the core's states (authority, screen, budget guard), or None with a custom per-sample guard."""
-        if self._rt_guard is None:
+        """Copies of the core's states (authority, screen, budget guard) before a block the budget guard may
+        step into; None without it (no per-sample guard, or a custom one: nothing to redo)."""
+        if self._rt_guard is None or self._rt_guard == _ffi.NULL:
             return None
-        states = [self.authority._c, self.screen._c] + ([self._rt_guard] if self._rt_guard != _ffi.NULL else [])
-        return [(c, _ffi.new(_ffi.typeof(c), c[0])) for c in states]
+        return [(c, _ffi.new(_ffi.typeof(c), c[0])) for c in (self.authority._c, self.screen._c, self._rt_guard)]
 
     def _restore(self, snap) -> None:
         for c, copy in snap:
