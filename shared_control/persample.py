@@ -68,7 +68,7 @@ class PerSamplePath:
         guard runs between the core's step and its adoption.
         """
         if self._rt_guard is not None:
-            omega, used = self._fuse_rows(xe[None], dev[None], np.array([usable]), x_ref[None], i)
+            omega, used = self._fuse_rows(xe[None], dev[None], np.array([usable]), x_ref[None], i, self._xr1)
             return float(omega[0]), used[0]
         cfg = self.config
         auth = self.authority
@@ -100,8 +100,11 @@ class PerSamplePath:
                             else "trainee fault cleared: authority resumes"))
 
     def _fuse_rows(self, XE: np.ndarray, D: np.ndarray, usable: np.ndarray, X_ref: np.ndarray,
-                   i0: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_fuse_one` over a block's rows: the authority (n,) and the deviations used (n, 3)."""
+                   i0: int | None = None, command: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_fuse_one` over a block's rows: the authority (n,) and the deviations used (n, 3).
+
+        ``command`` (n, 3), with the built-in layers: receives the fused command X_R (Eq. 1) from the core.
+        """
         n = XE.shape[0]
         i0 = self._in_window if i0 is None else i0
         omega = np.empty(n)
@@ -122,6 +125,7 @@ class PerSamplePath:
                              as_doubles(X_ref), i0, cfg.window_samples, cfg.rmse_limit, cfg.dt,
                              c_contract(cfg.continuity), self.authority._c, self.screen._c, self._rt_guard,
                              self._decision_target, as_doubles(omega), as_doubles(used),
+                             _ffi.NULL if command is None else as_doubles(command),
                              _ffi.cast("unsigned *", _ffi.from_buffer(flags)))
         if not (flags == _lib.DT_RT_ACCEPTED).all():  # something to report: faults, bridged samples, guard cuts
             for j in np.flatnonzero(flags != _lib.DT_RT_ACCEPTED).tolist():
@@ -194,8 +198,11 @@ class PerSamplePath:
         np.subtract(xt, xe, out=xr)
         g, dev = self._fuse_one(xe, xr, ok_t, x_ref, self._in_window)
         d0, d1, d2 = dev.tolist()
-        np.multiply(dev, g, out=xr)
-        xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
+        if self._rt_guard is not None:  # the core fused it: Eq. (1)
+            xr[:] = self._xr1[0]
+        else:
+            np.multiply(dev, g, out=xr)
+            xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
         xout = self._track_one(xr)
         if self._observers:
             self._w1[0] = g

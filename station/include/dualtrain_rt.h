@@ -204,12 +204,13 @@ void dt_rt_guard_rows(dt_rt_guard *g, int n, const double *omega, const double *
                       const double *xref, int k0, int M, double eps, double dt, const dt_rt_contract *c,
                       double omega_prev, double speed_prev, int window_opened, double *out);
 
-/* The loop's authority stage over n rows (screen, step, guard when g != NULL, adopt): omega[n],
- * used[n*3] (the deviation fused), flags[n] (DT_RT_ACCEPTED, _FAULT_*, _GUARD). */
+/* The loop's authority stage over n rows (screen, step, guard when g != NULL, adopt) and fusion: omega[n],
+ * used[n*3] (the deviation fused), command[n*3] (X_R, Eq. 1; may be NULL), flags[n] (DT_RT_ACCEPTED,
+ * _FAULT_*, _GUARD). */
 void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned char *usable,
                      const double *xref, int i0, int M, double eps, double dt, const dt_rt_contract *c,
                      dt_rt_authority *a, dt_rt_screen *s, dt_rt_guard *g, double decision_target,
-                     double *omega, double *used, unsigned *flags);
+                     double *omega, double *used, double *command, unsigned *flags);
 
 /* The station's core: defaults from the paper and the contract; reset; decisions; one tick. */
 void dt_rt_core_defaults(dt_rt_core *core);

@@ -410,7 +410,7 @@ void dt_rt_guard_rows(dt_rt_guard *g, int n, const double *omega, const double *
 void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned char *usable,
                      const double *xref, int i0, int M, double eps, double dt, const dt_rt_contract *c,
                      dt_rt_authority *a, dt_rt_screen *s, dt_rt_guard *g, double decision_target,
-                     double *omega, double *used, unsigned *flags) {
+                     double *omega, double *used, double *command, unsigned *flags) {
     int j, k;
     for (j = 0; j < n; j++) {
         int changed, at_rest = a->omega == 0.0 && a->speed == 0.0;
@@ -437,6 +437,8 @@ void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned 
         }
         omega[j] = gw;
         for (k = 0; k < 3; k++) used[3 * j + k] = s->d[k];
+        if (command != NULL) /* Eq. (1): (1 - w) X_E + w X_T = X_E + w (X_T - X_E) */
+            for (k = 0; k < 3; k++) command[3 * j + k] = xe[3 * j + k] + gw * s->d[k];
         flags[j] = f;
     }
 }
@@ -554,11 +556,10 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
         dt_rt_fuse_rows(1, in->x_expert, out->deviation, &usable, xr_ref, core->sample_in_window,
                         core->window_samples, core->rmse_limit, core->dt, &core->contract, &core->authority,
                         &core->screen, core->use_guard ? &core->guard : NULL, core->decision_target, &omega, used,
-                        &rf);
+                        out->command, &rf);
         f |= rf;
     }
     for (k = 0; k < 3; k++) {
-        out->command[k] = in->x_expert[k] + omega * used[k]; /* Eq. (1): (1 - w) X_E + w X_T */
         out->deviation[k] = used[k];
         e[k] = out->command[k] - xr_ref[k];
         core->command[k] = out->command[k];
