@@ -182,9 +182,9 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
             lines.append(f"| {name} | {c['server']['late']} / {c['server']['out_of_order']} | "
                          f"{l5['server']['late']} / {l5['server']['out_of_order']} | |")
     lines += [
-        "", "With loss, every lost trainee sample gives ω = 0 at its tick and restarts the authority ramp "
-        "(the documented fallback), so at 5 % loss the trainee's authority stays near 0: safe, and visible in "
-        "the flags; a lossy network has to be fixed before a trainee can be given authority.", "",
+        "", "With loss, a lost trainee sample is bridged (its last usable deviation held, flagged); only five in "
+        "a row ramp the authority down within the continuity contract, so at 5 % loss the trainee keeps about "
+        "the authority of a clean link, and no window breaks ε.", "",
         "## Training (`bench_training.py`)", "",
         f"Our DDPG and Stable-Baselines3's DDPG at Table I settings on the same environment (case {tr['case']}), "
         f"{tr['measured_steps']} steps each, CPU.", "",
