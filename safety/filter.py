@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared_control.continuity import rampdown_bound
+
 __all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "deviation_coefficients", "feasible_interval", "forecast",
            "forecast_coefficients"]
 
@@ -326,15 +328,16 @@ class SafetyFilter:
         """
         t0 = time.perf_counter()
         cfg = self.config
-        row = forecast_coefficients(ctx, cfg.margin)
+        terms = _forecast_terms(ctx, cfg.margin, 0.25)
+        row = _coefficients(terms, ctx.window_samples)
         res = self.filter_coefficients(proposed, previous, np.tile(row, (cfg.horizon, 1)), t0)
         omega, feasible = res.omega, res.feasible
         if omega < previous and feasible:
-            omega, feasible = self._ramp_down(omega, float(previous), ctx, row)
+            omega, feasible = self._ramp_down(omega, float(previous), ctx, row, terms)
         return omega, {"intervened": omega != res.proposed, "fallback": not feasible,
                        "predicted_rmse": res.predicted_rmse, "solve_time_s": time.perf_counter() - t0}
 
-    def _ramp_down(self, omega: float, previous: float, ctx, row: np.ndarray) -> tuple[float, bool]:
+    def _ramp_down(self, omega: float, previous: float, ctx, row: np.ndarray, terms) -> tuple[float, bool]:
         """Bound a decrease for the ramp that makes it: ω moves from ω_0 to ω_1 over the window's first T samples.
 
         During the ramp ω ∈ [ω_1, ω_0] ⊂ [0, ω_0], so each of its samples costs at most
@@ -346,15 +349,13 @@ class SafetyFilter:
 
         besides ``S(ω_1) ≤ M ε²``; returns the largest such ω_1 ≤ the filter's answer, or (0, False).
         """
-        from shared_control.continuity import rampdown_bound
-
         cfg = self.config
         M = ctx.window_samples
-        e2, ed, d2 = _forecast_terms(ctx, cfg.margin, 0.25)
+        e2, ed, d2 = terms
         T, _, _ = rampdown_bound(previous, 0.0, math.sqrt(float(d2.max())), float(ctx.dt), ctx.continuity)
         n = M if not math.isfinite(T) else min(int(T), M)
         ramp = float((e2[:n] + 2.0 * previous * np.maximum(ed[:n], 0.0) + previous * previous * d2[:n]).sum()) / M
-        a, b, c = (row - np.array([e2[:n].sum(), ed[:n].sum(), d2[:n].sum()]) / M).tolist()
+        a, b, c = (row - _coefficients(terms, M, n)).tolist()
         lo, hi = _quadratic_interval(a, b, c, cfg.rmse_limit ** 2 - ramp)
         lo = max(lo, 0.0, previous - cfg.rate_limit * cfg.window)
         if lo <= omega <= hi:
@@ -393,8 +394,7 @@ def forecast(ctx, horizon: int, trend_time: float = 0.25) -> tuple[np.ndarray, n
     return XE, XE + D, XE - E
 
 
-def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25, samples: int | None = None
-                          ) -> np.ndarray:
+def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25) -> np.ndarray:
     """One window of :func:`forecast`, reduced to ``(a, b, c)`` (see :func:`deviation_coefficients`), shape (3,).
 
     The same numbers as ``deviation_coefficients(*forecast(ctx, 1), margin)``
@@ -404,12 +404,15 @@ def forecast_coefficients(ctx, margin: float = 0.0, trend_time: float = 0.25, sa
     .. math:: \\lVert d \\rVert^2 = \\lVert d_0 \\rVert^2 + 2 (d_0 \\cdot d_v) s + \\lVert d_v \\rVert^2 s^2,
 
     and each sample within ``trend_time`` takes the trend or the last window's deviation, whichever is
-    larger; later samples take the last window's.  ``samples``: sum over the window's first that many
-    samples only (still divided by M), the part a ramp at the window's start covers.
+    larger; later samples take the last window's.
     """
-    e2, ed, d2 = _forecast_terms(ctx, margin, trend_time)
-    k = slice(0, samples)
-    M = ctx.window_samples
+    return _coefficients(_forecast_terms(ctx, margin, trend_time), ctx.window_samples)
+
+
+def _coefficients(terms: tuple[np.ndarray, np.ndarray, np.ndarray], M: int, n: int | None = None) -> np.ndarray:
+    """``(a, b, c)`` from per-sample forecast terms, summed over the first ``n`` samples (all by default) / M."""
+    e2, ed, d2 = terms
+    k = slice(0, n)
     return np.array([float(e2[k].sum()) / M, float(ed[k].sum()) / M, float(d2[k].sum()) / M])
 
 
