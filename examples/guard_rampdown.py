@@ -4,9 +4,9 @@ Run:  python examples/guard_rampdown.py [--scenario I-1] [--out DIR]
 
 An always-maximum policy behind the budget guard alone (no predictive filter, so the guard has to act).
 When the window's remaining budget reaches the worst-case cost of a ramp-down, the guard starts one: ω
-falls to 0 within the command-continuity contract instead of in one sample, the command's step stays
-under ‖ΔX_ref‖ + v_max·dt, and the spent budget ends at or below M·ε². Once ω is back at 0 the guard
-lets go and ω rises again at the rate limit.
+falls within the command-continuity contract instead of in one sample, the command's step stays under
+‖ΔX_ref‖ + v_max·dt, and the spent budget ends at or below M·ε². Each proposal that passes the guard's
+check again ends the ramp-down early, so ω descends along the budget rather than all the way at once.
 """
 
 import argparse

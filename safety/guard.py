@@ -140,8 +140,10 @@ class RmseBudgetGuard:
         sample's spend and the worst-case spend of a ramp-down started right after it still fit
         (the reserve :func:`~shared_control.continuity.rampdown_spend`), and that whole ramp-down
         would fit in a fresh window.  Otherwise the ramp-down starts at this sample from the
-        previous sample's ω and speed, within the continuity contract; once it has brought ω to 0
-        the guard lets go, and the proposals are checked again from the next sample on.
+        previous sample's ω and speed, within the continuity contract.  During the ramp-down each
+        proposal that is a contract step from the ramp's last state is checked too, and the first that
+        passes ends it (so a small overspend costs a dip in ω, not a fall to 0 and a climb back at the
+        rate limit); otherwise the ramp-down ends at ω = 0, and the proposals are checked again.
 
         *The window bound, expert reference* (E = 0, spend ‖ω D‖²): let sample i be the first
         whose proposal fails.  Sample i − 1 passed, so
@@ -152,8 +154,10 @@ class RmseBudgetGuard:
         contract, and ``‖ω_j D_{i−1+j}‖² ≤ ω_j² (‖D_{i−1}‖ + b + g j dt)²``.  The ramp, ending at sample
         m with ω = 0, therefore spends at most R:
         ``S_m ≤ S_{i−1} + R ≤ B``, which is the invariant ``S + R(ω) ≤ B`` again, since R(0) = 0.
+        A ramp-down ended earlier, at sample m by a passing proposal, ends with the invariant too: it
+        is that check, ``S_m + R(ω_m) ≤ B``.
         From m on every sample either passes its own check (the invariant holds after it) or starts
-        the next ramp-down, covered in the same way.  At the window's end therefore
+        the next ramp-down, from the state of the last sample that passed, covered in the same way.  At the window's end therefore
         ``Σ_window = S_M ≤ B = M ε²``, i.e. Δ ≤ ε.  A ramp-down that outlasts the window was also
         checked to cost ≤ B, which the next window's budget covers.  □
         """

@@ -77,3 +77,20 @@ def test_desired_reference_reports_windows_infeasible_for_any_omega():
                        window_samples=M, rmse_limit=EPS, omega_prev=1.0)
     w = g.guard(np.ones(M), ctx)
     assert g.infeasible_samples > 0 and np.all(w <= 1.0) and np.all(w >= 0.0)
+
+
+def test_a_ramp_down_ends_as_soon_as_the_budget_allows_the_proposal_again():
+    # III-1 at its ω* = 0.60: the guard acts near the end of most windows; a ramp-down to 0 there would leave
+    # the next window to climb back at the rate limit (1/s: 0.6 s).  The guard hands ω back once the proposal
+    # passes its check again, so ω never falls far and no window breaks ε.
+    from shared_control.devices import ConstantPolicy
+    from shared_control.scenarios import build_session, get_scenario
+
+    sc = get_scenario("III-1")
+    g = RmseBudgetGuard()
+    s = build_session(sc, policy=ConstantPolicy(0.6), safety=[g], initial_omega=0.6)
+    res = s.run(windows=10)
+    w = s.log()["omega"]
+    assert len(res) == 10 and g.cuts > 100  # the guard did act, in many samples
+    assert not any(r.violation for r in res)
+    assert w.min() > 0.45 and w.mean() > 0.58  # a ramp to 0 gave min 0 and mean 0.50

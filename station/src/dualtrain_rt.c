@@ -304,7 +304,13 @@ int dt_rt_guard_continue(dt_rt_guard *g, double *out, int j, int n, double dt, c
     return j;
 }
 
-/* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
+/* Is w a step from (w_prev, s_prev) within the contract at deviation d (the caps of dt_rt_step_authority)? */
+static int contract_step(double w, double w_prev, double s_prev, double d, double dt, const dt_rt_contract *c) {
+    double v_cap, alpha, step = w - w_prev, tol = 1e-12;
+    caps(d, dt, c, &v_cap, &alpha);
+    return w >= 0.0 && fabs(step) <= v_cap * (1.0 + tol) && fabs(step - s_prev) <= alpha * (1.0 + tol) + 1e-15;
+}
+
 /* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
 static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
                        const dt_rt_contract *c, int plan, double *reserve, double *full) {
@@ -352,20 +358,26 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
     ed = E[0] * D[0] + E[1] * D[1] + E[2] * D[2];
     ee = E[0] * E[0] + E[1] * E[1] + E[2] * E[2];
     d = sqrt(dd);
+    rest = (double)(M - (k0 + 1));
     g->peak = dmax(g->peak, ee);
-    if (!(g->ramp_active || g->exhausted)) { /* check the proposal; else the guard has it until its ramp ends */
-        rest = (double)(M - (k0 + 1));
+    /* check the proposal: always outside a ramp-down; during one, a proposal that is a contract step from the
+     * ramp's last state ends the ramp early when it passes (the check is the invariant S + R <= B) */
+    if (!(g->ramp_active || g->exhausted) || (g->ramp_active && contract_step(omega, omega_prev, speed_prev, d, dt, c))) {
         spend = ee + 2.0 * omega * ed + omega * omega * dd; /* |E + omega D|^2 */
         total = g->spent + spend;
         reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 0, &reserve, &full);
         if (total + reserve > budget || full > budget)
             reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 1, &reserve, &full);
         if (!(total + reserve > budget || full > budget)) {
+            g->ramp_active = 0;
+            g->exhausted = 0;
             g->spent = total;
             g->d_prev = d;
             g->has_d_prev = 1;
             return omega;
         }
+    }
+    if (!(g->ramp_active || g->exhausted)) { /* the proposal failed: the ramp-down the last check reserved for */
         if (budget - g->spent < ee * (1 + rest)) g->infeasible_samples += 1; /* the expert alone overspends */
         /* the ramp-down the last sample's check reserved for: from its state, at its planned deviation */
         {
