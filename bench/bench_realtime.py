@@ -47,7 +47,8 @@ def core_tick(ticks: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         exe = Path(tmp) / "bench_core"
         subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-I", str(ROOT / "station/include"),
-                        str(ROOT / "station/src/dualtrain_rt.c"), str(ROOT / "station/bench/bench_core.c"),
+                        str(ROOT / "station/src/dualtrain_rt.c"), str(ROOT / "station/src/dualtrain_proto.c"),
+                        str(ROOT / "station/bench/bench_core.c"),
                         "-lm", "-o", str(exe)], check=True, capture_output=True)
         out = subprocess.run([str(exe), str(ticks)], check=True, capture_output=True, text=True, timeout=300)
     return json.loads(out.stdout)

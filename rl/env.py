@@ -30,6 +30,7 @@ from shared_control import (
     load_session,
     window_rmse,
 )
+from shared_control.continuity import DeviationScreen
 from shared_control.operators import TASKS, LearningModel, _mix, expert_trajectory, trainee_deviations
 
 __all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS"]
@@ -87,6 +88,9 @@ class EnvConfig:
     skill_replay: bool = True
     """Compute a replayed trainee's online skill once per recording instead of in every step (same values)."""
 
+
+TRAINEE_DRAWS = 20
+"""Distribution trainee: draws per episode at most for one whose deviation the continuity screen accepts."""
 
 MATERIAL_SEEDS = 4
 """Distribution trainee: expert trajectories (and deviation shapes) drawn per task from this many seeds."""
@@ -196,30 +200,49 @@ class EngagementEnv(gym.Env):
         task = TASKS[int(rng.integers(len(TASKS)))]
         X, D_s, D_r = _task_material(task, duration, cfg.dt, int(rng.integers(MATERIAL_SEEDS)))
         eps = float(rng.choice(cfg.thresholds))
-        target = float(rng.uniform(*cfg.omega_range))
-        theta = float(rng.uniform(*cfg.roughness_range))
         M = int(round(cfg.window / cfg.dt))
         noise = rng.normal(0.0, 1e-5, (2,) + X.shape)
         desired = None
         expert = X + noise[0]
         if rng.random() < cfg.desired_fraction:  # as the scenarios: expert drift normal to the plane
-            from shared_control.scenarios import PLANE, expert_drift, scale_for_desired
+            from shared_control.scenarios import PLANE, expert_drift
 
-            shape = _mix(D_s @ PLANE, D_r @ PLANE, theta, M)
             desired = X
             expert = X + 0.5 * eps * expert_drift(rng, X.shape[0], M, cfg.dt) + noise[0]
-            scale = scale_for_desired(expert - desired, shape, eps, target, M)
-        else:
-            shape = _mix(D_s, D_r, theta, M)
-            scale = eps / (target * float(window_rmse(shape, M).max()))
-        trainee = expert + scale * shape + noise[1]
+            D_s, D_r = D_s @ PLANE, D_r @ PLANE
         ref = "desired" if desired is not None else "expert"
         conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
                              rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0)
+        trainee = self._draw_trainee(rng, expert, desired, D_s, D_r, noise[1], conf)
         self.omega_star = _optimum_from_logs(expert, trainee, desired, eps, zeta, M, cfg.reward_length_unit)
         return TrainingSession(conf, ArrayDevice(expert, cfg.dt), ArrayDevice(trainee, cfg.dt),
                                desired=None if desired is None else ArrayDevice(desired, cfg.dt),
                                safety=self._layers(eps, zeta), slave=self._slave(), record=False)
+
+    def _draw_trainee(self, rng, expert, desired, D_s, D_r, noise, conf: SessionConfig) -> np.ndarray:
+        """A distribution trainee (ω* and roughness θ drawn) whose deviation the session's screen accepts.
+
+        A draw whose deviation X_T − X_E steps faster than the rig's ``step_max`` or grows faster than
+        ``d_rate_max`` (a large, rough deviation) would be bridged sample after sample and its authority
+        decayed, so the agent would learn from windows its action did not shape; such draws are drawn
+        again, up to ``TRAINEE_DRAWS`` times.
+        """
+        from shared_control.scenarios import scale_for_desired
+
+        cfg, M = self.config, conf.window_samples
+        usable = np.ones(expert.shape[0], bool)
+        for _ in range(TRAINEE_DRAWS):
+            target = float(rng.uniform(*cfg.omega_range))
+            theta = float(rng.uniform(*cfg.roughness_range))
+            shape = _mix(D_s, D_r, theta, M)
+            if desired is not None:
+                scale = scale_for_desired(expert - desired, shape, conf.rmse_limit, target, M)
+            else:
+                scale = conf.rmse_limit / (target * float(window_rmse(shape, M).max()))
+            trainee = expert + scale * shape + noise
+            if DeviationScreen(conf.continuity, conf.dt).clean_block(trainee - expert, usable, False, False):
+                break
+        return trainee
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

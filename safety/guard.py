@@ -157,9 +157,9 @@ class RmseBudgetGuard:
         A ramp-down ended earlier, at sample m by a passing proposal, ends with the invariant too: it
         is that check, ``S_m + R(ω_m) ≤ B``.
         From m on every sample either passes its own check (the invariant holds after it) or starts
-        the next ramp-down, from the state of the last sample that passed, covered in the same way.  At the window's end therefore
-        ``Σ_window = S_M ≤ B = M ε²``, i.e. Δ ≤ ε.  A ramp-down that outlasts the window was also
-        checked to cost ≤ B, which the next window's budget covers.  □
+        the next ramp-down, from the state of the last sample that passed, covered in the same way.
+        At the window's end therefore ``Σ_window = S_M ≤ B = M ε²``, i.e. Δ ≤ ε.  A ramp-down that
+        outlasts the window was also checked to cost ≤ B, which the next window's budget covers.  □
         """
         eps = ctx.rmse_limit if self.rmse_limit is None else self.rmse_limit
         M = ctx.window_samples

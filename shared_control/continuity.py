@@ -61,8 +61,11 @@ class ContinuityConfig:
     """Largest acceleration of the authority's share of the command (m/s²)."""
     step_max: float = 0.15
     """Largest per-sample speed of the deviation X_T − X_E accepted (m/s); a faster step is screened."""
-    d_rate_max: float = 0.05
-    """Largest sustained growth rate of ‖X_T − X_E‖ beyond the noise band (m/s); faster growth is screened."""
+    d_rate_max: float = 0.075
+    """Largest sustained growth rate of ‖X_T − X_E‖ beyond the noise band (m/s); faster growth is screened.
+
+    0.075 accepts every sample of the paper's seven trainees (III-1's deviation grows at up to 8.8 cm/s over
+    10 ms; at 0.05 it was screened from its 57th window on)."""
     d_band: float = 5e-4
     """Noise band on ‖X_T − X_E‖ above its rate-limited envelope (m)."""
     bridge_samples: int = 5
@@ -153,8 +156,16 @@ def rampdown_bound(omega, speed, d, dt: float, cfg: ContinuityConfig):
         return np.where(np.isfinite(T0), np.where(L > 0, rev + 1.0 + _ramp_length(L, V, alpha), 0.0), np.inf)
 
     T = n_of(np.zeros_like(w))
+    T1 = T2 = T
     for _ in range(12):
-        T = n_of(T)
+        T2, T1, T = T1, T, n_of(T)
+    # the iterates rise to the least fixed point geometrically, at a rate r near g T / d̂ (close to 1 for a
+    # large deviation): extrapolate by r / (1 − r) of the last step (Aitken), then certify with N(T) ≤ T
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        step, before = T - T1, T1 - T2
+        ok = (before > 0.0) & (step >= 0.0) & (step < before)
+        r = np.where(ok, step / np.where(ok, before, 1.0), 0.0)
+        T = np.where(ok, T + step * r / (1.0 - r), T)
     T = 1.02 * T + 1.0
     T = np.where(n_of(T) <= T, np.ceil(T), np.inf)
     if T.ndim == 0:

@@ -32,7 +32,9 @@ except ImportError as exc:  # pragma: no cover - exercised only on a broken inst
 
 
 def _check_build() -> None:
-    files = [_ROOT / "station" / "include" / "dualtrain_rt.h", _ROOT / "station" / "src" / "dualtrain_rt.c"]
+    # the order of station/build_core.py's source_hash: the headers, then the sources
+    files = [_ROOT / "station" / "include" / f"{name}.h" for name in ("dualtrain_rt", "dualtrain_proto")]
+    files += [_ROOT / "station" / "src" / f"{name}.c" for name in ("dualtrain_rt", "dualtrain_proto")]
     if not all(f.exists() for f in files):
         return  # an installed copy without the sources: nothing to compare with
     h = hashlib.sha256()

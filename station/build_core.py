@@ -12,33 +12,33 @@ import re
 from cffi import FFI
 
 HERE = pathlib.Path(__file__).resolve().parent
-HEADER = HERE / "include" / "dualtrain_rt.h"
-SOURCES = [HERE / "src" / "dualtrain_rt.c"]
+HEADERS = [HERE / "include" / "dualtrain_rt.h", HERE / "include" / "dualtrain_proto.h"]
+SOURCES = [HERE / "src" / "dualtrain_rt.c", HERE / "src" / "dualtrain_proto.c"]
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-ffp-contract=off"]
 
 
 def source_hash() -> str:
     """SHA-256 of the header and sources (what the compiled extension was built from)."""
     h = hashlib.sha256()
-    for p in [HEADER, *SOURCES]:
+    for p in [*HEADERS, *SOURCES]:
         h.update(p.read_bytes())
     return h.hexdigest()
 
 
 def _cdef() -> str:
-    """The header's declarations, without preprocessor lines and C++ guards, for cffi's parser."""
-    text = HEADER.read_text()
-    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+    """The headers' declarations, without preprocessor lines and C++ guards, for cffi's parser."""
     lines = []
-    for line in text.splitlines():
-        s = line.strip()
-        m = re.match(r"#define\s+(DT_RT_\w+)\s+(\d+)u?\b", s)
-        if m:
-            lines.append(f"#define {m.group(1)} {m.group(2)}")
-        elif s.startswith("#") or s in ('extern "C" {', "}"):
-            continue
-        else:
-            lines.append(line)
+    for header in HEADERS:
+        text = re.sub(r"/\*.*?\*/", "", header.read_text(), flags=re.S)
+        for line in text.splitlines():
+            s = line.strip()
+            m = re.match(r"#define\s+(DT_(?:RT|PROTO)_\w+)\s+(\d+)u?\b", s)
+            if m:
+                lines.append(f"#define {m.group(1)} {m.group(2)}")
+            elif s.startswith("#") or s in ('extern "C" {', "}"):
+                continue
+            else:
+                lines.append(line)
     return "\n".join(lines) + "\nconst char *dt_rt_source_hash(void);\n"
 
 
@@ -46,10 +46,10 @@ ffibuilder = FFI()
 ffibuilder.cdef(_cdef())
 ffibuilder.set_source(
     "_dualtrain_rt",
-    '#include "dualtrain_rt.h"\n'
+    '#include "dualtrain_rt.h"\n#include "dualtrain_proto.h"\n'
     f'const char *dt_rt_source_hash(void) {{ return "{source_hash()}"; }}\n',
     sources=[str(p.relative_to(HERE.parent)) for p in SOURCES],
-    include_dirs=[str(HEADER.parent.relative_to(HERE.parent))],
+    include_dirs=[str(HEADERS[0].parent.relative_to(HERE.parent))],
     extra_compile_args=CFLAGS,
     libraries=["m"],
 )

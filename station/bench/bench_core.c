@@ -4,8 +4,12 @@
  * which a preemption of the machine does not inflate); the clocks' own cost is measured the same
  * way around an empty body and reported beside.  Prints one JSON object.
  *
+ * Also times sealing a full telemetry datagram (10 samples, HMAC-SHA256 of 1 000 bytes), the station's
+ * per-batch cost outside the tick.
+ *
  * Build and run (bench/bench_realtime.py does):
- *   gcc -std=c99 -O2 -Istation/include station/src/dualtrain_rt.c station/bench/bench_core.c -lm -o bench_core
+ *   gcc -std=c99 -O2 -Istation/include station/src/dualtrain_rt.c station/src/dualtrain_proto.c \
+ *       station/bench/bench_core.c -lm -o bench_core
  *   ./bench_core [N]
  */
 #define _POSIX_C_SOURCE 199309L
@@ -15,6 +19,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "dualtrain_proto.h"
 #include "dualtrain_rt.h"
 
 static double ns(const struct timespec *a, const struct timespec *b) {
@@ -31,7 +36,7 @@ static double quantile(double *v, long n, double q) { return v[(long)floor(q * (
 int main(int argc, char **argv) {
     long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
     double *wall = malloc(sizeof(double) * (size_t)n), *cpu = malloc(sizeof(double) * (size_t)n);
-    double overhead_wall = 1e300, overhead_cpu = 1e300, max_cpu = 0.0, omega_sum = 0.0;
+    double overhead_wall = 1e300, overhead_cpu = 1e300, max_cpu = 0.0, omega_sum = 0.0, seal_us = 0.0;
     long fallbacks = 0, guard = 0;
     struct timespec w0, w1, c0, c1;
     dt_rt_core core;
@@ -79,14 +84,29 @@ int main(int argc, char **argv) {
             return 1;
         }
     }
+    { /* sealing a full telemetry datagram: the median of 2000, each timed on the CPU clock */
+        static uint8_t key[32], payload[16 + 10 * DT_PROTO_SAMPLE_BYTES], dgram[DT_PROTO_MAX_DATAGRAM];
+        static double seal_ns[2000];
+        uint32_t np = dt_proto_payload_bytes(DT_PROTO_TELEMETRY, 10);
+        for (k = 0; k < (long)sizeof payload; k++) payload[k] = (uint8_t)k;
+        for (k = 0; k < 2000; k++) {
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
+            if (!dt_proto_seal(dgram, sizeof dgram, DT_PROTO_TELEMETRY, 1, (uint64_t)k + 1, payload, np, key)) return 1;
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
+            seal_ns[k] = ns(&c0, &c1);
+        }
+        qsort(seal_ns, 2000, sizeof(double), cmp);
+        seal_us = quantile(seal_ns, 2000, 0.5) / 1e3;
+    }
     qsort(wall, (size_t)n, sizeof(double), cmp);
     qsort(cpu, (size_t)n, sizeof(double), cmp);
     printf("{\"ticks\": %ld, \"wall_p50_us\": %.4f, \"wall_p99_us\": %.4f, \"wall_max_us\": %.3f, "
            "\"cpu_p50_us\": %.4f, \"cpu_p99_us\": %.4f, \"cpu_max_us\": %.3f, \"clock_overhead_wall_us\": %.4f, "
-           "\"clock_overhead_cpu_us\": %.4f, \"mean_omega\": %.4f, \"fallbacks\": %ld, \"guard_samples\": %ld}\n",
+           "\"clock_overhead_cpu_us\": %.4f, \"mean_omega\": %.4f, \"fallbacks\": %ld, \"guard_samples\": %ld, "
+           "\"seal_telemetry_us\": %.3f}\n",
            n, quantile(wall, n, 0.5) / 1e3, quantile(wall, n, 0.99) / 1e3, wall[n - 1] / 1e3,
            quantile(cpu, n, 0.5) / 1e3, quantile(cpu, n, 0.99) / 1e3, max_cpu / 1e3, overhead_wall / 1e3,
-           overhead_cpu / 1e3, omega_sum / (double)n, fallbacks, guard);
+           overhead_cpu / 1e3, omega_sum / (double)n, fallbacks, guard, seal_us);
     free(wall);
     free(cpu);
     return 0;

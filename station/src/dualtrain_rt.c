@@ -74,41 +74,76 @@ void dt_rt_rampdown_bound(double omega, double speed, double d, double dt, const
     int k;
     *d0 = d + c->d_band;
     *g = c->d_rate_max * dt;
+    double t1, t2, step, before;
     t = n_of(0.0, omega, u, *d0, *g, dt, c);
-    for (k = 0; k < 12; k++) t = n_of(t, omega, u, *d0, *g, dt, c);
+    t1 = t2 = t;
+    for (k = 0; k < 12; k++) { /* a fixed point reached exactly stays there: stopping is bit-identical */
+        double t_next = n_of(t, omega, u, *d0, *g, dt, c);
+        if (t_next == t) {
+            t2 = t1 = t;
+            break;
+        }
+        t2 = t1;
+        t1 = t;
+        t = t_next;
+    }
+    /* the iterates rise to the least fixed point geometrically, at a rate r near g T / d_hat: extrapolate by
+     * r / (1 - r) of the last step (Aitken), then certify with N(T) <= T (rampdown_bound's equal) */
+    step = t - t1;
+    before = t1 - t2;
+    if (before > 0.0 && step >= 0.0 && step < before) {
+        double r = step / before;
+        t = t + step * r / (1.0 - r);
+    }
     t = 1.02 * t + 1.0;
     *T = n_of(t, omega, u, *d0, *g, dt, c) <= t ? ceil(t) : INFINITY;
 }
 
-double dt_rt_rampdown_spend(double omega, double speed, double d, double n, double dt,
-                            const dt_rt_contract *c, double *T) {
-    double d0, g, u, dh, alpha, wbar, k, s;
-    dt_rt_rampdown_bound(omega, speed, d, dt, c, T, &d0, &g);
-    if (!isfinite(*T)) return omega > 0.0 ? INFINITY : 0.0;
+/* The closed-form spend bound of a ramp-down of bound T (from dt_rt_rampdown_bound) over its first n samples. */
+static double spend_of(double omega, double speed, double n, double dt, const dt_rt_contract *c, double T,
+                       double d0, double g) {
+    double u, dh, alpha, wbar, k;
+    if (!isfinite(T)) return omega > 0.0 ? INFINITY : 0.0;
     u = dmax(speed, 0.0);
-    dh = dmax(d0 + g * *T, D_FLOOR);
+    dh = dmax(d0 + g * T, D_FLOOR);
     alpha = 0.5 * c->a_max * dt * dt / dh;
     wbar = omega + u * (u / alpha + 1.0);
-    k = dmin(n, *T);
+    k = dmin(n, T);
     /* sum_{j=1}^{k} (d0 + g j)^2 in closed form */
-    s = k * d0 * d0 + d0 * g * k * (k + 1.0) + g * g * k * (k + 1.0) * (2.0 * k + 1.0) / 6.0;
-    return wbar * wbar * s;
+    return wbar * wbar * (k * d0 * d0 + d0 * g * k * (k + 1.0) + g * g * k * (k + 1.0) * (2.0 * k + 1.0) / 6.0);
 }
+
+double dt_rt_rampdown_spend(double omega, double speed, double d, double n, double dt,
+                            const dt_rt_contract *c, double *T) {
+    double d0, g;
+    dt_rt_rampdown_bound(omega, speed, d, dt, c, T, &d0, &g);
+    return spend_of(omega, speed, n, dt, c, *T, d0, g);
+}
+
+/* dt_rt_rampdown_plan from its bound (T, d0, g), already computed by dt_rt_rampdown_bound. */
+static double plan_from(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
+                        double T, double d0, double g, double *in_window, double *total, double *d_hat);
 
 double dt_rt_rampdown_plan(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
                            double *in_window, double *total, double *d_hat) {
-    double T, d0, g, w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0, v_cap, alpha;
-    long j, limit;
+    double T, d0, g;
     dt_rt_rampdown_bound(omega, speed, d, dt, c, &T, &d0, &g);
+    return plan_from(omega, speed, d, n, dt, c, T, d0, g, in_window, total, d_hat);
+}
+
+static double plan_from(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
+                        double T, double d0, double g, double *in_window, double *total, double *d_hat) {
+    double w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0, v_cap, alpha;
+    long j, limit;
     *d_hat = isfinite(T) ? d0 + g * T : INFINITY;
     if (!isfinite(T)) {
         *in_window = *total = omega > 0.0 ? INFINITY : 0.0;
         return omega > 0.0 || speed != 0.0 ? INFINITY : 0.0;
     }
     if (T > DT_RT_PLAN_MAX) { /* a long ramp: its closed-form bound (above the plan's spend), in constant time */
-        double T2;
-        *in_window = dt_rt_rampdown_spend(omega, speed, d, n, dt, c, &T2);
-        *total = dt_rt_rampdown_spend(omega, speed, d, INFINITY, dt, c, &T2);
+        (void)d;
+        *in_window = spend_of(omega, speed, n, dt, c, T, d0, g);
+        *total = spend_of(omega, speed, INFINITY, dt, c, T, d0, g);
         return T;
     }
     limit = (long)T;
@@ -118,8 +153,15 @@ double dt_rt_rampdown_plan(double omega, double speed, double d, double n, doubl
         if (w == 0.0) {
             delta = 0.0;
         } else {
-            double st = -s, dist = w, brake = 4.0 * dist / (1.0 + sqrt(1.0 + 16.0 * dist / alpha));
-            double s_new = dmin(dmax(dmin(st + alpha, brake), st - alpha), v_cap);
+            double st = -s, dist = w, x = st + alpha, s_new;
+            /* brake(dist) = alpha (q - 1) / 4 with q = sqrt(1 + 16 dist / alpha) is >= x exactly when
+             * dist >= x / 2 + x^2 / alpha: far from 0 (with a margin for rounding) min(x, brake) is x, no sqrt */
+            if (x > 0.0 && dist >= (0.5 * x + x * x / alpha) * (1.0 + 1e-9)) {
+                s_new = dmin(x, v_cap);
+            } else {
+                double brake = 4.0 * dist / (1.0 + sqrt(1.0 + 16.0 * dist / alpha));
+                s_new = dmin(dmax(dmin(x, brake), st - alpha), v_cap);
+            }
             if (s_new >= dist && dist >= st - alpha) {
                 delta = -w;
                 w = 0.0;
@@ -313,15 +355,16 @@ static int contract_step(double w, double w_prev, double s_prev, double d, doubl
 
 /* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
 static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
-                       const dt_rt_contract *c, int plan, double *reserve, double *full) {
-    /* plan: the planned ramp-down's own spend; else the closed-form bound above it (a cheap first pass) */
-    double ramp, ramp_all, dh, T, T_all;
+                       const dt_rt_contract *c, int plan, const double bound[3], double *reserve, double *full) {
+    /* plan: the planned ramp-down's own spend; else the closed-form bound above it (a cheap first pass);
+     * bound: (T, d0, g) of dt_rt_rampdown_bound for (w, speed, d), computed once for both passes */
+    double ramp, ramp_all, dh, T = bound[0];
     double e2 = 0.0;
     if (plan) {
-        T = dt_rt_rampdown_plan(w, speed, d, rest, dt, c, &ramp, &ramp_all, &dh);
+        T = plan_from(w, speed, d, rest, dt, c, bound[0], bound[1], bound[2], &ramp, &ramp_all, &dh);
     } else {
-        ramp = dt_rt_rampdown_spend(w, speed, d, rest, dt, c, &T);
-        ramp_all = dt_rt_rampdown_spend(w, speed, d, INFINITY, dt, c, &T_all);
+        ramp = spend_of(w, speed, rest, dt, c, bound[0], bound[1], bound[2]);
+        ramp_all = spend_of(w, speed, INFINITY, dt, c, bound[0], bound[1], bound[2]);
     }
     int k;
     if (g->reserve_peak) {
@@ -365,9 +408,11 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
     if (!(g->ramp_active || g->exhausted) || (g->ramp_active && contract_step(omega, omega_prev, speed_prev, d, dt, c))) {
         spend = ee + 2.0 * omega * ed + omega * omega * dd; /* |E + omega D|^2 */
         total = g->spent + spend;
-        reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 0, &reserve, &full);
+        double bound[3];
+        dt_rt_rampdown_bound(omega, omega - omega_prev, d, dt, c, &bound[0], &bound[1], &bound[2]);
+        reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 0, bound, &reserve, &full);
         if (total + reserve > budget || full > budget)
-            reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 1, &reserve, &full);
+            reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 1, bound, &reserve, &full);
         if (!(total + reserve > budget || full > budget)) {
             g->ramp_active = 0;
             g->exhausted = 0;
@@ -380,11 +425,10 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
     if (!(g->ramp_active || g->exhausted)) { /* the proposal failed: the ramp-down the last check reserved for */
         if (budget - g->spent < ee * (1 + rest)) g->infeasible_samples += 1; /* the expert alone overspends */
         /* the ramp-down the last sample's check reserved for: from its state, at its planned deviation */
-        {
-            double in_w, all, dh;
-            dt_rt_rampdown_plan(omega_prev, speed_prev, g->has_d_prev ? g->d_prev : d, INFINITY, dt, c, &in_w, &all,
-                                &dh);
-            g->ramp_d = isfinite(dh) ? dh : d + c->d_band;
+        { /* the plan's deviation d_hat = d0 + g T: its bound alone gives it (dt_rt_rampdown_plan's *d_hat) */
+            double T, d0, gg;
+            dt_rt_rampdown_bound(omega_prev, speed_prev, g->has_d_prev ? g->d_prev : d, dt, c, &T, &d0, &gg);
+            g->ramp_d = isfinite(T) ? d0 + gg * T : d + c->d_band;
         }
         g->ramp_active = 1;
         g->ramp_w = omega_prev;
@@ -469,7 +513,7 @@ void dt_rt_core_defaults(dt_rt_core *core) {
     core->contract.v_max = 0.25;
     core->contract.a_max = 10.0;
     core->contract.step_max = 0.15;
-    core->contract.d_rate_max = 0.05;
+    core->contract.d_rate_max = 0.075;
     core->contract.d_band = 5e-4;
     core->contract.bridge_samples = 5;
     core->watch.dt = 1e-3;

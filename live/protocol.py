@@ -1,0 +1,338 @@
+"""Protocol v2 between the station (the 1 kHz loop, C) and the window-rate server: authenticated datagrams.
+
+Every datagram is a 24-byte header, a payload whose size its kind fixes, and a 32-byte tag,
+HMAC-SHA256 under the session's 32-byte key of everything before it; all fields little-endian::
+
+    offset  size  field
+    0       2     magic "DT"
+    2       1     version (2)
+    3       1     kind: 1 HELLO, 2 TELEMETRY, 3 DECISION, 4 ACK, 5 BYE
+    4       4     uint32 payload bytes
+    8       8     uint64 session id (the station's, chosen at start)
+    16      8     uint64 sequence number, per sender, from 1, strictly increasing
+    24      n     payload
+    24 + n  32    HMAC-SHA256(key, bytes 0 .. 24 + n)
+
+Station → server: HELLO (the session's settings), TELEMETRY (1–10 samples with the core's flags and
+ω; losing some only degrades the server's skill estimate), ACK (a decision applied, expired or
+refused), BYE (the session's summary).  Server → station: DECISION, one per window, re-sent until
+acknowledged or expired.
+
+A receiver (:class:`Receiver`) opens a datagram only if its size, magic, version and kind are right,
+the kind is one it takes from that peer, the tag verifies (``hmac.compare_digest``), the session is
+its own, and its sequence number is new within a 64-packet replay window; everything else is dropped
+with a reason and counted, never acted on.  The replay window advances only on authentic packets, so
+a forged datagram with sequence number 2⁶⁴ − 1 cannot deny the real sender.
+
+The same format is implemented once in C (``station/src/dualtrain_proto.c``); the two are held equal
+by the test vectors in ``station/tests/proto_vectors.txt`` and by cross-checks through the binding.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+import stat
+import struct
+from dataclasses import astuple, dataclass, field
+from pathlib import Path
+
+__all__ = [
+    "VERSION", "HELLO", "TELEMETRY", "DECISION", "ACK", "BYE", "KIND_NAMES", "HEADER_BYTES", "TAG_BYTES",
+    "KEY_BYTES", "MAX_BATCH", "ACK_APPLIED", "ACK_EXPIRED", "ACK_REFUSED", "DROP_REASONS", "Hello", "Sample",
+    "Telemetry", "Decision", "Ack", "Bye", "Dropped", "seal", "Receiver", "encode", "decode_payload",
+    "new_key", "write_key", "read_key", "KeyFileError",
+]
+
+VERSION = 2
+MAGIC = b"DT"
+HELLO, TELEMETRY, DECISION, ACK, BYE = 1, 2, 3, 4, 5
+KIND_NAMES = {HELLO: "hello", TELEMETRY: "telemetry", DECISION: "decision", ACK: "ack", BYE: "bye"}
+HEADER_BYTES, TAG_BYTES, KEY_BYTES = 24, 32, 32
+MAX_BATCH = 10
+ACK_APPLIED, ACK_EXPIRED, ACK_REFUSED = 0, 1, 2
+DROP_REASONS = ("truncated", "malformed", "unexpected", "forged", "wrong_session", "replayed")
+"""Why a datagram was dropped, in the order of the C core's DT_PROTO_* codes 1..6."""
+
+_HEADER = struct.Struct("<2sBBIQQ")
+_HELLO = struct.Struct("<dIIdddII")
+_TEL_HEAD = struct.Struct("<QII")
+_SAMPLE = struct.Struct("<d3d3d3ddII")
+_DECISION = struct.Struct("<QdddQII")
+_ACK = struct.Struct("<QQII")
+_BYE = struct.Struct("<QQdII")
+
+
+@dataclass(frozen=True)
+class Hello:
+    """HELLO, station → server: the session's settings (the station's are the ones that hold)."""
+
+    dt: float
+    window_samples: int
+    reference: int  # 0: the expert is the reference; 1: a desired trajectory
+    rmse_limit: float
+    max_authority: float
+    rate_limit: float
+    batch: int
+    reserved: int = 0
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One sample of TELEMETRY: time (s), X_E, X_T as fused, X_ref (m), ω applied, core flags, watchdog events."""
+
+    t: float
+    expert: tuple[float, float, float]
+    trainee: tuple[float, float, float]
+    reference: tuple[float, float, float]
+    omega: float
+    flags: int
+    events: int
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """TELEMETRY, station → server: 1–10 consecutive samples from station tick ``first_tick`` on."""
+
+    first_tick: int
+    samples: tuple[Sample, ...]
+    reserved: int = 0
+
+
+@dataclass(frozen=True)
+class Decision:
+    """DECISION, server → station: the filtered target ζ·ω̂ for ``window``, valid until a station tick."""
+
+    window: int
+    omega_target: float
+    proposed: float
+    skill: float
+    valid_until_tick: int
+    filter_flags: int = 0
+    reserved: int = 0
+
+
+@dataclass(frozen=True)
+class Ack:
+    """ACK, station → server: what became of the decision with sequence number ``decision_seq``."""
+
+    window: int
+    decision_seq: int
+    status: int
+    reserved: int = 0
+
+
+@dataclass(frozen=True)
+class Bye:
+    """BYE, station → server: the session ended."""
+
+    ticks: int
+    windows: int
+    mean_omega: float
+    stop_reason: int
+    violations: int
+
+
+_TYPES = {HELLO: Hello, TELEMETRY: Telemetry, DECISION: Decision, ACK: Ack, BYE: Bye}
+
+
+class Dropped(Exception):
+    """A datagram that was not opened; ``reason`` is one of :data:`DROP_REASONS`."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def payload_bytes(kind: int, count: int = 1) -> int:
+    """The payload size of a kind (TELEMETRY: of ``count`` samples)."""
+    return {HELLO: 48, DECISION: 48, ACK: 24, BYE: 32}.get(kind, 16 + _SAMPLE.size * count if kind == TELEMETRY
+                                                            else 0)
+
+
+def encode(message) -> tuple[int, bytes]:
+    """A payload message → ``(kind, payload bytes)``."""
+    if isinstance(message, Hello):
+        return HELLO, _HELLO.pack(*astuple(message))
+    if isinstance(message, Telemetry):
+        n = len(message.samples)
+        if not 1 <= n <= MAX_BATCH:
+            raise ValueError(f"a telemetry datagram carries 1 to {MAX_BATCH} samples, got {n}")
+        rows = [_SAMPLE.pack(s.t, *s.expert, *s.trainee, *s.reference, s.omega, s.flags, s.events)
+                for s in message.samples]
+        return TELEMETRY, _TEL_HEAD.pack(message.first_tick, n, message.reserved) + b"".join(rows)
+    if isinstance(message, Decision):
+        return DECISION, _DECISION.pack(*astuple(message))
+    if isinstance(message, Ack):
+        return ACK, _ACK.pack(*astuple(message))
+    if isinstance(message, Bye):
+        return BYE, _BYE.pack(*astuple(message))
+    raise TypeError(f"not a protocol v2 message: {type(message).__name__}")
+
+
+def decode_payload(kind: int, payload: bytes):
+    """The inverse of :func:`encode`; raises :class:`Dropped` ("malformed") on a size or count out of range."""
+    n = len(payload)
+    if kind == TELEMETRY:
+        if n < 16 + _SAMPLE.size or (n - 16) % _SAMPLE.size or (n - 16) // _SAMPLE.size > MAX_BATCH:
+            raise Dropped("malformed", f"telemetry payload of {n} bytes")
+        first, count, reserved = _TEL_HEAD.unpack_from(payload)
+        if count != (n - 16) // _SAMPLE.size:
+            raise Dropped("malformed", f"telemetry count {count} for {n} bytes")
+        samples = []
+        for j in range(count):
+            v = _SAMPLE.unpack_from(payload, 16 + j * _SAMPLE.size)
+            samples.append(Sample(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12]))
+        return Telemetry(first, tuple(samples), reserved)
+    fmt = {HELLO: _HELLO, DECISION: _DECISION, ACK: _ACK, BYE: _BYE}.get(kind)
+    if fmt is None or n != fmt.size:
+        raise Dropped("malformed", f"kind {kind} with a payload of {n} bytes")
+    return _TYPES[kind](*fmt.unpack(payload))
+
+
+def seal(message, session: int, seq: int, key: bytes) -> bytes:
+    """The datagram carrying ``message``: header, payload and its HMAC-SHA256 tag under ``key``."""
+    _check_key(key)
+    if not (0 < seq < 2**64 and 0 <= session < 2**64):
+        raise ValueError(f"seq must lie in [1, 2^64) and session in [0, 2^64), got {seq}, {session}")
+    kind, payload = encode(message)
+    head = _HEADER.pack(MAGIC, VERSION, kind, len(payload), session, seq) + payload
+    return head + hmac.new(key, head, hashlib.sha256).digest()
+
+
+@dataclass
+class Receiver:
+    """Opens the datagrams of one peer: authenticates, checks the session and the replay window, counts drops.
+
+    Parameters
+    ----------
+    key : bytes
+        The session's 32-byte key.
+    session : int
+        The session id the datagrams must carry.
+    kinds : set of int
+        The kinds this receiver takes from its peer (a station takes DECISION only).
+    """
+
+    key: bytes
+    session: int
+    kinds: frozenset[int]
+    highest: int = 0
+    seen: int = 0
+    dropped: dict[str, int] = field(default_factory=lambda: {r: 0 for r in DROP_REASONS})
+    accepted: int = 0
+
+    def __post_init__(self) -> None:
+        _check_key(self.key)
+        self.kinds = frozenset(self.kinds)
+
+    def open(self, datagram: bytes):
+        """``(seq, message)`` of an authentic, fresh datagram; raises :class:`Dropped` (and counts it) otherwise."""
+        try:
+            seq, msg = self._open(bytes(datagram))
+        except Dropped as e:
+            self.dropped[e.reason] += 1
+            raise
+        self.accepted += 1
+        return seq, msg
+
+    def _open(self, buf: bytes):
+        if len(buf) < HEADER_BYTES + TAG_BYTES:
+            raise Dropped("truncated", f"{len(buf)} bytes")
+        magic, version, kind, n, session, seq = _HEADER.unpack_from(buf)
+        if magic != MAGIC or version != VERSION or kind not in _TYPES:
+            raise Dropped("malformed", f"magic {magic!r}, version {version}, kind {kind}")
+        if not _size_ok(kind, n):
+            raise Dropped("malformed", f"kind {kind} with a payload of {n} bytes")
+        if len(buf) != HEADER_BYTES + n + TAG_BYTES:
+            raise Dropped("truncated", f"{len(buf)} bytes for a payload of {n}")
+        if kind not in self.kinds:
+            raise Dropped("unexpected", KIND_NAMES[kind])
+        body = buf[: HEADER_BYTES + n]
+        if not hmac.compare_digest(hmac.new(self.key, body, hashlib.sha256).digest(), buf[HEADER_BYTES + n:]):
+            raise Dropped("forged")
+        if session != self.session:
+            raise Dropped("wrong_session", f"{session:#x}")
+        if not self._fresh(seq):
+            raise Dropped("replayed", f"seq {seq}")
+        self._take(seq)  # authentic and fresh: its number is used, even if its payload proves inconsistent
+        return seq, decode_payload(kind, body[HEADER_BYTES:])
+
+    def _fresh(self, seq: int) -> bool:
+        if seq == 0:
+            return False
+        if seq > self.highest:
+            return True
+        age = self.highest - seq
+        return age < 64 and not (self.seen >> age) & 1
+
+    def _take(self, seq: int) -> None:
+        if seq > self.highest:
+            shift = seq - self.highest
+            self.seen = 0 if shift >= 64 else (self.seen << shift) & (2**64 - 1)
+            self.highest = seq
+            self.seen |= 1
+        else:
+            self.seen |= 1 << (self.highest - seq)
+
+
+def _size_ok(kind: int, n: int) -> bool:
+    if kind == TELEMETRY:
+        return 16 + _SAMPLE.size <= n <= 16 + _SAMPLE.size * MAX_BATCH and (n - 16) % _SAMPLE.size == 0
+    return n == payload_bytes(kind)
+
+
+def _check_key(key: bytes) -> None:
+    if not isinstance(key, (bytes, bytearray)) or len(key) != KEY_BYTES:
+        raise ValueError(f"the session key must be {KEY_BYTES} bytes, got "
+                         f"{len(key) if isinstance(key, (bytes, bytearray)) else type(key).__name__}")
+
+
+# -- key files -------------------------------------------------------------------------------------
+
+class KeyFileError(ValueError):
+    """A key file that cannot be used (missing, readable by others, or not a 32-byte key)."""
+
+
+def new_key() -> bytes:
+    """A fresh 32-byte session key from the operating system's random source."""
+    return os.urandom(KEY_BYTES)
+
+
+def write_key(path: str | os.PathLike, key: bytes | None = None, *, force: bool = False) -> Path:
+    """Write a key file (64 hex digits and a newline), readable by its owner only (mode 0600)."""
+    path = Path(path)
+    key = new_key() if key is None else key
+    _check_key(key)
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
+    try:
+        fd = os.open(path, flags, 0o600)
+    except FileExistsError:
+        raise KeyFileError(f"{path} exists; use --force to replace the key") from None
+    with os.fdopen(fd, "w") as f:
+        os.fchmod(f.fileno(), 0o600)
+        f.write(key.hex() + "\n")
+    return path
+
+
+def read_key(path: str | os.PathLike) -> bytes:
+    """The key in a key file; refused when group or others may read it, or when it is not 64 hex digits."""
+    path = Path(path)
+    try:
+        st = path.stat()
+    except OSError as e:
+        raise KeyFileError(f"cannot read the key file {path}: {e.strerror}") from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise KeyFileError(f"the key file {path} is accessible to group or others (mode "
+                           f"{stat.S_IMODE(st.st_mode):04o}); chmod 600 it")
+    if st.st_size > 256:
+        raise KeyFileError(f"the key file {path} is {st.st_size} bytes; a key file is 64 hex digits")
+    text = path.read_text(encoding="ascii", errors="replace").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise KeyFileError(f"the key file {path} must hold {2 * KEY_BYTES} hex digits (a {KEY_BYTES}-byte key)")
+    return key

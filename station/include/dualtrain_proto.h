@@ -1,0 +1,165 @@
+/* dualtrain_proto: protocol v2 between the station (the 1 kHz loop) and the window-rate server.
+ *
+ * Every datagram is a 24-byte header, a payload of a size fixed by its kind, and a 32-byte tag,
+ * HMAC-SHA256 under the session's 32-byte key of everything before it.  All fields little-endian.
+ *
+ *   offset  size  field
+ *   0       2     magic "DT"
+ *   2       1     version (2)
+ *   3       1     kind (DT_PROTO_HELLO ... DT_PROTO_BYE)
+ *   4       4     uint32 payload bytes
+ *   8       8     uint64 session id (chosen by the station at start)
+ *   16      8     uint64 sequence number, per sender, from 1, strictly increasing
+ *   24      n     payload
+ *   24 + n  32    HMAC-SHA256(key, bytes 0 .. 24 + n)
+ *
+ * A receiver opens a datagram (dt_proto_open) only if its size, magic, version and kind are right,
+ * the kind is one it takes from that peer, the tag verifies (compared in constant time), the session
+ * is its own and the sequence number is new within a 64-packet replay window; anything else is dropped
+ * with a reason and counted, never acted on.  The replay window advances only on an authentic packet.
+ *
+ * C99, libc only; no allocation; the same code is bound into Python (cffi) for the cross-checks.
+ */
+#ifndef DUALTRAIN_PROTO_H
+#define DUALTRAIN_PROTO_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define DT_PROTO_VERSION 2
+#define DT_PROTO_HEADER_BYTES 24
+#define DT_PROTO_TAG_BYTES 32
+#define DT_PROTO_KEY_BYTES 32
+#define DT_PROTO_MAX_BATCH 10     /* samples per telemetry datagram at most */
+#define DT_PROTO_SAMPLE_BYTES 96  /* one telemetry sample record */
+#define DT_PROTO_MAX_DATAGRAM 1032 /* header + the largest payload (16 + 10 x 96) + tag */
+
+/* Kinds (the direction is part of the kind: a receiver names the kinds it takes) */
+#define DT_PROTO_HELLO 1     /* station -> server: a session starts; its settings (48 bytes) */
+#define DT_PROTO_TELEMETRY 2 /* station -> server: a batch of 1..10 samples (16 + 96 n bytes) */
+#define DT_PROTO_DECISION 3  /* server -> station: one decision for a window (48 bytes) */
+#define DT_PROTO_ACK 4       /* station -> server: a decision applied, expired or refused (24 bytes) */
+#define DT_PROTO_BYE 5       /* station -> server: the session ended; its summary (32 bytes) */
+
+/* dt_proto_open's verdicts: OK, or why the datagram was dropped */
+#define DT_PROTO_OK 0
+#define DT_PROTO_TRUNCATED 1     /* shorter or longer than its kind's size */
+#define DT_PROTO_MALFORMED 2     /* magic, version, kind or a count out of range */
+#define DT_PROTO_UNEXPECTED 3    /* a kind this receiver does not take from its peer */
+#define DT_PROTO_FORGED 4        /* the tag does not verify under the session key */
+#define DT_PROTO_WRONG_SESSION 5 /* authentic, but for another session */
+#define DT_PROTO_REPLAYED 6      /* authentic, but its sequence number was seen or is older than the window */
+#define DT_PROTO_REASONS 7
+
+/* Acknowledgement status */
+#define DT_PROTO_ACK_APPLIED 0
+#define DT_PROTO_ACK_EXPIRED 1 /* arrived after its valid-until tick */
+#define DT_PROTO_ACK_REFUSED 2 /* not finite, or the station no longer takes decisions (stopped, takeover) */
+
+/* SHA-256 (FIPS 180-4) of n bytes. */
+void dt_sha256(const uint8_t *msg, size_t n, uint8_t out[32]);
+/* HMAC-SHA256 (RFC 2104) of n bytes under a key of any length. */
+void dt_hmac_sha256(const uint8_t *key, size_t key_len, const uint8_t *msg, size_t n, uint8_t out[32]);
+/* 1 when the 32-byte tags are equal, in time independent of where they differ. */
+int dt_proto_tag_equal(const uint8_t a[32], const uint8_t b[32]);
+
+/* The sequence numbers seen from one peer: the highest, and a bitmap of the 64 below and at it. */
+typedef struct {
+    uint64_t highest;
+    uint64_t seen;
+} dt_proto_replay;
+
+/* A datagram's header, as opened. */
+typedef struct {
+    int kind;
+    uint32_t payload_bytes;
+    uint64_t session;
+    uint64_t seq;
+} dt_proto_header;
+
+/* The payload size of a kind (for TELEMETRY, of a batch of `count` samples); 0 for an unknown kind. */
+uint32_t dt_proto_payload_bytes(int kind, int count);
+/* Write a datagram of `kind` into buf (capacity cap): header, payload (n bytes), tag. Returns its size,
+ * or 0 when it does not fit or n is not the kind's size. */
+size_t dt_proto_seal(uint8_t *buf, size_t cap, int kind, uint64_t session, uint64_t seq, const uint8_t *payload,
+                     uint32_t n, const uint8_t key[32]);
+/* Check a received datagram (see the top of this file); on DT_PROTO_OK, *hdr is filled, *payload points into
+ * buf, and the replay window has taken its sequence number.  kinds_mask: bit k set = kind k is taken. */
+int dt_proto_open(const uint8_t *buf, size_t len, const uint8_t key[32], uint64_t session, unsigned kinds_mask,
+                  dt_proto_replay *replay, dt_proto_header *hdr, const uint8_t **payload);
+
+/* The payloads, as structs; dt_proto_put_* write one (returns its size), dt_proto_get_* read one
+ * (returns 0, or DT_PROTO_MALFORMED for a size or count out of range). */
+typedef struct {
+    double dt;               /* sample interval (s) */
+    uint32_t window_samples; /* samples per decision window */
+    uint32_t reference;      /* 0: the expert is the reference; 1: a desired trajectory */
+    double rmse_limit;       /* epsilon (m) */
+    double max_authority;    /* zeta */
+    double rate_limit;       /* largest increase of omega per second (1/s) */
+    uint32_t batch;          /* samples per telemetry datagram */
+    uint32_t reserved;
+} dt_proto_hello;
+
+typedef struct {
+    double t;           /* station time of the sample (s) */
+    double expert[3];   /* X_E (m) */
+    double trainee[3];  /* X_T as fused (the screen's held deviation added to X_E) (m) */
+    double reference[3]; /* X_ref (m) */
+    double omega;       /* the authority applied */
+    uint32_t flags;     /* the core's DT_RT_* flags of the tick */
+    uint32_t events;    /* watchdog events: expert | trainee << 8 */
+} dt_proto_sample;
+
+typedef struct {
+    uint64_t first_tick; /* the station tick of samples[0] */
+    uint32_t count;      /* 1 .. DT_PROTO_MAX_BATCH */
+    uint32_t reserved;
+    dt_proto_sample samples[DT_PROTO_MAX_BATCH];
+} dt_proto_telemetry;
+
+typedef struct {
+    uint64_t window;           /* the window it is for */
+    double omega_target;       /* the filtered target, zeta * action, in [0, zeta] */
+    double proposed;           /* the agent's own proposal (before the filter) */
+    double skill;              /* the server's online skill estimate */
+    uint64_t valid_until_tick; /* the station ignores it after this tick */
+    uint32_t filter_flags;     /* 1: the predictive filter changed the proposal */
+    uint32_t reserved;
+} dt_proto_decision;
+
+typedef struct {
+    uint64_t window;
+    uint64_t decision_seq; /* the sequence number of the decision acknowledged */
+    uint32_t status;       /* DT_PROTO_ACK_* */
+    uint32_t reserved;
+} dt_proto_ack;
+
+typedef struct {
+    uint64_t ticks;
+    uint64_t windows;
+    double mean_omega;
+    uint32_t stop_reason; /* 0 the consoles ended, 1 the server went silent, 2 an expert fault, 3 asked */
+    uint32_t violations;  /* windows whose RMSE exceeded epsilon */
+} dt_proto_bye;
+
+size_t dt_proto_put_hello(uint8_t *out, const dt_proto_hello *m);
+int dt_proto_get_hello(const uint8_t *in, uint32_t n, dt_proto_hello *m);
+size_t dt_proto_put_telemetry(uint8_t *out, const dt_proto_telemetry *m);
+int dt_proto_get_telemetry(const uint8_t *in, uint32_t n, dt_proto_telemetry *m);
+size_t dt_proto_put_decision(uint8_t *out, const dt_proto_decision *m);
+int dt_proto_get_decision(const uint8_t *in, uint32_t n, dt_proto_decision *m);
+size_t dt_proto_put_ack(uint8_t *out, const dt_proto_ack *m);
+int dt_proto_get_ack(const uint8_t *in, uint32_t n, dt_proto_ack *m);
+size_t dt_proto_put_bye(uint8_t *out, const dt_proto_bye *m);
+int dt_proto_get_bye(const uint8_t *in, uint32_t n, dt_proto_bye *m);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif

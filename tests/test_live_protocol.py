@@ -1,0 +1,172 @@
+"""Protocol v2 (live.protocol, Python) and its C implementation (station/src/dualtrain_proto.c).
+
+Both are checked against the shared vectors in station/tests/proto_vectors.txt, against the standard
+library's HMAC (an independent oracle), and against each other through the binding on random messages
+and random corruptions.
+"""
+
+import hashlib
+import hmac
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from live import protocol as P
+from shared_control.rtcore import ffi, lib
+
+ROOT = Path(__file__).resolve().parent.parent
+VECTORS = ROOT / "station" / "tests" / "proto_vectors.txt"
+STRICT = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+ALL = frozenset(P.KIND_NAMES)
+
+
+def _vectors():
+    rows = []
+    for line in VECTORS.read_text().splitlines():
+        if line.startswith("#") or not line.strip():
+            continue
+        kind, session, seq, key, payload, datagram = line.split()
+        rows.append((int(kind), int(session, 16), int(seq), bytes.fromhex(key), bytes.fromhex(payload),
+                     bytes.fromhex(datagram)))
+    return rows
+
+
+def test_the_python_side_seals_every_shared_vector_byte_for_byte():
+    rows = _vectors()
+    assert len(rows) == 9 and {r[0] for r in rows} == set(P.KIND_NAMES)  # every kind is covered
+    for kind, session, seq, key, payload, datagram in rows:
+        msg = P.decode_payload(kind, payload)
+        assert P.encode(msg) == (kind, payload)
+        assert P.seal(msg, session, seq, key) == datagram
+        # the layout, read with literal offsets, and the tag, computed by the standard library
+        assert datagram[:4] == b"DT" + bytes([2, kind])
+        assert struct.unpack_from("<IQQ", datagram, 4) == (len(payload), session, seq)
+        assert datagram[24:-32] == payload
+        assert datagram[-32:] == hmac.new(key, datagram[:-32], hashlib.sha256).digest()
+        rx = P.Receiver(key, session, {kind})
+        assert rx.open(datagram) == (seq, msg)
+
+
+def test_the_field_layout_of_a_decision_is_the_documented_one():
+    payload = P.encode(P.Decision(window=7, omega_target=0.5, proposed=0.75, skill=0.25, valid_until_tick=9000,
+                                  filter_flags=1))[1]
+    assert len(payload) == 48
+    assert struct.unpack("<Q", payload[:8]) == (7,)
+    assert struct.unpack("<ddd", payload[8:32]) == (0.5, 0.75, 0.25)
+    assert struct.unpack("<QII", payload[32:48]) == (9000, 1, 0)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_the_c_unit_tests_of_the_protocol_build_warning_free_and_pass(tmp_path):
+    exe = tmp_path / "test_proto"
+    subprocess.run(["gcc", *STRICT, "-I", str(ROOT / "station/include"), str(ROOT / "station/src/dualtrain_proto.c"),
+                    str(ROOT / "station/tests/test_proto.c"), "-o", str(exe)], check=True, capture_output=True)
+    res = subprocess.run([str(exe), str(VECTORS)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert res.stdout.startswith("ok ") and int(res.stdout.split()[1]) > 2000
+
+
+def _c_seal(kind, session, seq, key, payload):
+    buf = ffi.new(f"uint8_t[{lib.DT_PROTO_MAX_DATAGRAM}]")
+    n = lib.dt_proto_seal(buf, lib.DT_PROTO_MAX_DATAGRAM, kind, session, seq, payload, len(payload), key)
+    return bytes(ffi.buffer(buf, n))
+
+
+def _c_open(datagram, key, session, kinds, replay):
+    hdr = ffi.new("dt_proto_header *")
+    p = ffi.new("const uint8_t **")
+    mask = sum(1 << k for k in kinds)
+    return lib.dt_proto_open(datagram, len(datagram), key, session, mask, replay, hdr, p)
+
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+vec = st.tuples(finite, finite, finite)
+u32 = st.integers(0, 2**32 - 1)
+u64 = st.integers(0, 2**64 - 1)
+samples = st.builds(P.Sample, finite, vec, vec, vec, st.floats(0, 1), u32, u32)
+messages = st.one_of(
+    st.builds(P.Hello, st.floats(1e-4, 1e-2), st.integers(1, 10**6), st.integers(0, 1), st.floats(1e-4, 0.1),
+              st.floats(0, 1), st.floats(0.01, 10), st.integers(1, 10)),
+    st.builds(P.Telemetry, u64, st.lists(samples, min_size=1, max_size=10).map(tuple)),
+    st.builds(P.Decision, u64, st.floats(0, 1), st.floats(0, 1), st.floats(0, 1), u64, st.integers(0, 1)),
+    st.builds(P.Ack, u64, u64, st.integers(0, 2)),
+    st.builds(P.Bye, u64, u64, st.floats(0, 1), st.integers(0, 3), u32),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(messages, u64, st.integers(1, 2**64 - 1), st.binary(min_size=32, max_size=32))
+def test_c_and_python_seal_and_decode_every_message_alike(msg, session, seq, key):
+    kind, payload = P.encode(msg)
+    datagram = P.seal(msg, session, seq, key)
+    assert _c_seal(kind, session, seq, key, payload) == datagram
+    replay = ffi.new("dt_proto_replay *")
+    assert _c_open(datagram, key, session, {kind}, replay) == lib.DT_PROTO_OK
+    assert replay.highest == seq
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 8), st.data())
+def test_c_and_python_drop_every_corruption_for_the_same_reason(which, data):
+    kind, session, seq, key, payload, datagram = _vectors()[which]
+    how = data.draw(st.sampled_from(["flip", "truncate", "extend", "key", "session", "kind"]))
+    buf, k, s, kinds = bytearray(datagram), key, session, {kind}
+    if how == "flip":
+        i = data.draw(st.integers(0, len(buf) - 1))
+        buf[i] ^= 1 << data.draw(st.integers(0, 7))
+    elif how == "truncate":
+        del buf[data.draw(st.integers(0, len(buf) - 1)):]
+    elif how == "extend":
+        buf += data.draw(st.binary(min_size=1, max_size=40))
+    elif how == "key":
+        k = data.draw(st.binary(min_size=32, max_size=32).filter(lambda x: x != key))
+    elif how == "session":
+        s = session ^ data.draw(st.integers(1, 2**64 - 1))
+    else:
+        kinds = ALL - {kind}
+    rx = P.Receiver(k, s, kinds)
+    with pytest.raises(P.Dropped) as exc:
+        rx.open(bytes(buf))
+    code = _c_open(bytes(buf), k, s, kinds, ffi.new("dt_proto_replay *"))
+    assert code != lib.DT_PROTO_OK and P.DROP_REASONS[code - 1] == exc.value.reason
+    assert rx.highest == 0 and rx.accepted == 0 and sum(rx.dropped.values()) == 1
+
+
+def test_a_forged_highest_sequence_number_cannot_deny_the_real_sender():
+    key, session = bytes(range(32)), 99
+    rx = P.Receiver(key, session, {P.DECISION})
+    msg = P.Decision(1, 0.5, 0.5, 0.5, 2000)
+    with pytest.raises(P.Dropped, match="forged"):
+        rx.open(P.seal(msg, session, 2**64 - 1, bytes(32)))  # the right format under another key
+    assert rx.open(P.seal(msg, session, 1, key))[0] == 1  # the real sender's first datagram is still taken
+    with pytest.raises(P.Dropped, match="replayed"):
+        rx.open(P.seal(msg, session, 1, key))
+    with pytest.raises(P.Dropped, match="unexpected"):  # a station's own telemetry reflected back at it
+        rx.open(P.seal(P.Telemetry(0, (P.Sample(0.0, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0, 0, 0),)), session, 2,
+                       key))
+    assert rx.accepted == 1 and rx.dropped["forged"] == 1 and rx.dropped["replayed"] == 1
+
+
+def test_key_files_are_owner_only_and_never_replaced_silently(tmp_path):
+    path = P.write_key(tmp_path / "session.key")
+    assert path.stat().st_mode & 0o777 == 0o600
+    key = P.read_key(path)
+    assert len(key) == 32
+    with pytest.raises(P.KeyFileError, match="exists"):
+        P.write_key(path)
+    assert P.read_key(P.write_key(path, bytes(32), force=True)) == bytes(32)
+    path.chmod(0o644)
+    with pytest.raises(P.KeyFileError, match="group or others"):
+        P.read_key(path)
+    short = tmp_path / "short.key"
+    short.write_text("abcd\n")
+    short.chmod(0o600)
+    with pytest.raises(P.KeyFileError, match="64 hex digits"):
+        P.read_key(short)
+    with pytest.raises(P.KeyFileError, match="cannot read"):
+        P.read_key(tmp_path / "missing.key")
