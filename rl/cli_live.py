@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -117,6 +118,34 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_station(args: argparse.Namespace) -> int:
+    from live.station import StationBuildError, build_station
+
+    try:
+        exe = build_station()
+    except StationBuildError as exc:
+        print(f"dualtrain station: {exc}", file=sys.stderr)
+        return 2
+    if args.build:
+        print(exe)
+        return 0
+    rest = [a for a in args.station_args if a != "--"]
+    os.execv(str(exe), [str(exe), *rest])  # the station owns the process from here (signals, exit status)
+    return 0  # pragma: no cover
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from live.protocol import KeyFileError, write_key
+
+    try:
+        path = write_key(args.file, force=args.force)
+    except KeyFileError as exc:
+        print(f"dualtrain keygen: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote a new 32-byte session key to {path} (mode 0600); give the station and the server the same file")
+    return 0
+
+
 def add_live_parsers(sub) -> None:
     """Add ``serve`` and ``bench`` to the subcommand parsers."""
     s = sub.add_parser(
@@ -161,3 +190,21 @@ def add_live_parsers(sub) -> None:
     b.add_argument("--out", help="write the markdown report to this file")
     b.add_argument("--write-docs", action="store_true", help="replace the committed docs/benchmarks.md")
     b.set_defaults(func=_cmd_bench)
+
+    st = sub.add_parser(
+        "station", help="run dualtrain-station, the 1 kHz loop in C (built on first use)",
+        description="Build (when missing or out of date) and run dualtrain-station, the C program that runs the "
+                    "1 kHz loop on the real-time core: consoles from a source (synthetic or a recorded CSV), the "
+                    "command to a sink, a per-sample log, a JSON summary. Everything after 'station' goes to the "
+                    "program; 'dualtrain station -- --help' lists its options.",
+    )
+    st.add_argument("--build", action="store_true", help="only build it and print its path")
+    st.add_argument("station_args", nargs=argparse.REMAINDER, help="the program's own options")
+    st.set_defaults(func=_cmd_station)
+
+    k = sub.add_parser("keygen", help="write a new session key file (protocol v2)",
+                       description="Write a new random 32-byte key as 64 hex digits, readable by its owner only "
+                                   "(mode 0600). The station and the server read the same file (--key FILE).")
+    k.add_argument("file", help="the key file to create")
+    k.add_argument("--force", action="store_true", help="replace an existing key file")
+    k.set_defaults(func=_cmd_keygen)
