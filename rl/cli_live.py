@@ -45,6 +45,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from shared_control.robot import LinearSlaveModel
 
         slave = LinearSlaveModel(0.2)
+    if args.protocol == 2:
+        return _serve_v2(args, policy, out)
     sess = live_session(eps, policy, max_authority=zeta, dt=sc.dt, window=sc.window, slave=slave,
                         reference="desired" if args.reference == "desired" else "expert",
                         budget_margin=args.budget_margin, record=not args.no_record)
@@ -118,6 +120,43 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve_v2(args: argparse.Namespace, policy, out: Path | None) -> int:
+    """``serve --protocol 2``: decisions once per window for a dualtrain-station (docs/protocol.md)."""
+    from dataclasses import asdict
+
+    from live.protocol import KeyFileError, read_key
+    from live.server import DecisionServer
+    from safety import SafetyFilter
+
+    if not args.key:
+        print("dualtrain serve: --protocol 2 needs --key FILE (make one with dualtrain keygen)", file=sys.stderr)
+        return 2
+    try:
+        key = read_key(args.key)
+    except KeyFileError as exc:
+        print(f"dualtrain serve: {exc}", file=sys.stderr)
+        return 2
+    server = DecisionServer(key, policy, port=args.port, host=args.host,
+                            make_filter=lambda h: SafetyFilter(h.rmse_limit, h.max_authority, h.rate_limit))
+    host, port = server.address
+    print(f"dualtrain serve: protocol 2, listening on udp://{host}:{port}; the station's HELLO sets ε, ζ and "
+          "the window", flush=True)
+    try:
+        st = server.serve(timeout=args.duration, idle_timeout=args.idle_timeout)
+    except KeyboardInterrupt:
+        st = server.stats
+    finally:
+        server.close()
+    summary = {"session": None if st.session is None else f"{st.session:016x}", "telemetry": st.telemetry,
+               "decisions_sent": st.decisions_sent, "resends": st.resends, "acks": st.acks, "dropped": st.dropped,
+               "bye": None if st.bye is None else asdict(st.bye), "decide_seconds": round(st.decide_seconds, 4)}
+    print(json.dumps(summary))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "server.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return 0
+
+
 def _cmd_station(args: argparse.Namespace) -> int:
     from live.station import StationBuildError, build_station
 
@@ -171,6 +210,10 @@ def add_live_parsers(sub) -> None:
     s.add_argument("--max-wait", type=float, default=2.0, help="ms a tick waits for a missing console (default 2)")
     s.add_argument("--budget-margin", type=float, default=0.02,
                    help="fraction of each window's RMSE budget the guard keeps back (default 0.02)")
+    s.add_argument("--protocol", type=int, choices=[1, 2], default=1,
+                   help="1: answer every sample (this page's format); 2: decide once per window for a "
+                        "dualtrain-station, authenticated (docs/protocol.md; needs --key)")
+    s.add_argument("--key", help="protocol 2: the session key file (dualtrain keygen)")
     s.add_argument("--duration", type=float, help="stop after this many seconds")
     s.add_argument("--idle-timeout", type=float, help="stop when no datagram arrived for this many seconds")
     s.add_argument("--out", help="write server.json, session.csv and windows.csv here at the end")

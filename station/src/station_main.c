@@ -223,6 +223,7 @@ int main(int argc, char **argv) {
     FILE *log = NULL;
     int fd = -1, rc, stop_reason = 0, silent = 0, have_pending = 0, M;
     long tick = 0, windows = 0, violations = 0, over_1ms = 0, timeouts = 0;
+    long long applied_window = -1;
     double omega_sum = 0.0, worst_late = 0.0, last_heard, t_start, spent_server = 0.0;
     uint64_t session = 0;
     dt_proto_decision pending = {0, 0.0, 0.0, 0.0, 0, 0, 0};
@@ -324,7 +325,7 @@ int main(int argc, char **argv) {
                 } else if (d.valid_until_tick < (uint64_t)tick || d.window < (uint64_t)(tick / M)) {
                     ack.status = DT_PROTO_ACK_EXPIRED;
                     ns.expired++;
-                } else if (have_pending && pending.window == d.window) {
+                } else if ((long long)d.window <= applied_window || (have_pending && pending.window == d.window)) {
                     ns.duplicates++; /* a re-sent decision: acknowledge again */
                 } else {
                     pending = d;
@@ -342,6 +343,7 @@ int main(int argc, char **argv) {
             if (have_pending && pending.window == (uint64_t)(tick / M)) {
                 dt_rt_core_decide(&core, o.zeta > 0.0 ? pending.omega_target / o.zeta : 0.0);
                 ns.applied++;
+                applied_window = (long long)pending.window;
                 have_pending = 0;
             }
         }

@@ -1,0 +1,160 @@
+"""The window-rate engagement server on protocol v2: telemetry in, one decision per window out.
+
+One station session at a time.  The first authentic HELLO opens it (its session id and settings);
+TELEMETRY feeds a :class:`~live.decider.WindowDecider`; each decision is sent as a DECISION datagram
+and re-sent every ``resend_s`` until the station acknowledges it or it expires; BYE ends the session.
+Every datagram is authenticated (:class:`~live.protocol.Receiver`); anything else is dropped and
+counted.  The server holds no per-sample safety: if it pauses or dies the station goes expert-only.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+
+from . import protocol as P
+from .decider import WindowDecider
+
+__all__ = ["DecisionServer", "ServerStats"]
+
+_STATION_KINDS = frozenset({P.HELLO, P.TELEMETRY, P.ACK, P.BYE})
+
+
+@dataclass
+class ServerStats:
+    """What a session's server saw and did."""
+
+    session: int | None = None
+    hello: P.Hello | None = None
+    telemetry: int = 0
+    decisions_sent: int = 0
+    resends: int = 0
+    acks: dict[str, int] = field(default_factory=lambda: {"applied": 0, "expired": 0, "refused": 0})
+    dropped: dict[str, int] = field(default_factory=lambda: {r: 0 for r in P.DROP_REASONS})
+    bye: P.Bye | None = None
+    decide_seconds: float = 0.0
+
+
+class DecisionServer:
+    """Serve decisions to one station over UDP (protocol v2).
+
+    Parameters
+    ----------
+    key : bytes
+        The session key (32 bytes), the station's.
+    policy : callable
+        Observation → ω̂ (an agent, or a constant).
+    make_filter : callable, optional
+        ``make_filter(hello)`` → the predictive filter for the session's settings, or None for none.
+    host, port : str, int
+        Where to listen (loopback by default; port 0 picks a free one, see :attr:`address`).
+    resend_s : float
+        Interval of re-sending an unacknowledged decision (s).
+    """
+
+    def __init__(self, key: bytes, policy, make_filter=None, host: str = "127.0.0.1", port: int = 0,
+                 resend_s: float = 0.02) -> None:
+        P._check_key(key)
+        self.key, self.policy, self.make_filter, self.resend_s = bytes(key), policy, make_filter, float(resend_s)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.address = self.sock.getsockname()
+        self.stats = ServerStats()
+        self.decider: WindowDecider | None = None
+        self._rx: P.Receiver | None = None
+        self._peer = None
+        self._seq = 0
+        self._pending: tuple[int, P.Decision, float] | None = None  # (window, decision, last sent)
+        self._stop = False
+
+    def stop(self) -> None:
+        """Ask :meth:`serve` to return after the datagram in hand."""
+        self._stop = True
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def serve(self, timeout: float | None = None, idle_timeout: float | None = None) -> ServerStats:
+        """Run until the station's BYE, :meth:`stop`, ``timeout`` seconds, or ``idle_timeout`` without a datagram."""
+        start = last = time.monotonic()
+        while not self._stop:
+            now = time.monotonic()
+            if (timeout is not None and now - start > timeout) or (idle_timeout is not None and now - last >
+                                                                   idle_timeout):
+                break
+            ready, _, _ = select.select([self.sock], [], [], self.resend_s / 2)
+            if ready:
+                data, addr = self.sock.recvfrom(4096)
+                last = time.monotonic()
+                if self._datagram(data, addr):
+                    break
+            self._resend()
+        return self.stats
+
+    # -- datagrams ------------------------------------------------------------------------------
+    def _datagram(self, data: bytes, addr) -> bool:
+        """Handle one datagram; True when the session has ended (BYE)."""
+        rx = self._rx
+        if rx is None:  # no session yet: only an authentic HELLO opens one
+            if len(data) < P.HEADER_BYTES or data[3] != P.HELLO:
+                self.stats.dropped["unexpected" if len(data) >= P.HEADER_BYTES else "truncated"] += 1
+                return False
+            session = int.from_bytes(data[8:16], "little")
+            rx = P.Receiver(self.key, session, _STATION_KINDS)
+        try:
+            seq, msg = rx.open(data)
+        except P.Dropped as e:
+            self.stats.dropped[e.reason] += 1
+            return False
+        if self._rx is None:
+            self._rx, self._peer = rx, addr
+            self.stats.session = rx.session
+        if addr != self._peer:  # authentic, from the station's new address (a restart of its socket)
+            self._peer = addr
+        if isinstance(msg, P.Hello):
+            if self.decider is None:
+                self.stats.hello = msg
+                filt = self.make_filter(msg) if self.make_filter else None
+                self.decider = WindowDecider(msg, self.policy, filt)
+        elif isinstance(msg, P.Telemetry) and self.decider is not None:
+            self.stats.telemetry += 1
+            t0 = time.perf_counter()
+            for d in self.decider.add(msg):
+                self._send_decision(d)
+            self.stats.decide_seconds += time.perf_counter() - t0
+        elif isinstance(msg, P.Ack):
+            name = {P.ACK_APPLIED: "applied", P.ACK_EXPIRED: "expired"}.get(msg.status, "refused")
+            self.stats.acks[name] += 1
+            if self._pending and msg.window == self._pending[0]:
+                self._pending = None
+        elif isinstance(msg, P.Bye):
+            self.stats.bye = msg
+            return True
+        return False
+
+    def _send_decision(self, d) -> None:
+        M = self.decider.M
+        msg = P.Decision(window=d.window, omega_target=d.target, proposed=d.proposed, skill=d.skill,
+                         valid_until_tick=(d.window + 1) * M - 1, filter_flags=int(d.intervened))
+        self._pending = (d.window, msg, 0.0)
+        self._transmit()
+        self.stats.decisions_sent += 1
+
+    def _transmit(self) -> None:
+        window, msg, _ = self._pending
+        self._seq += 1  # every copy is sealed afresh: the station acknowledges each, a replay of none
+        self.sock.sendto(P.seal(msg, self._rx.session, self._seq, self.key), self._peer)
+        self._pending = (window, msg, time.monotonic())
+
+    def _resend(self) -> None:
+        if self._pending is None or self.decider is None:
+            return
+        window, _, sent = self._pending
+        if self.decider.next_tick > (window + 1) * self.decider.M:  # expired at the station by now
+            self._pending = None
+            return
+        if time.monotonic() - sent >= self.resend_s:
+            self._transmit()
+            self.stats.resends += 1

@@ -1,0 +1,93 @@
+"""The station program and the window-rate server on protocol v2, over loopback: decisions arrive and are
+applied, forged and replayed datagrams are dropped, a silent server leaves the station expert-only."""
+
+import shutil
+import socket
+import threading
+
+import pytest
+
+from live import protocol as P
+from live.server import DecisionServer
+from live.station import run_station
+from safety import SafetyFilter
+from shared_control import ConstantPolicy
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
+
+
+def _serve(key, **kw):
+    srv = DecisionServer(key, ConstantPolicy(0.8),
+                         make_filter=lambda h: SafetyFilter(h.rmse_limit, h.max_authority, h.rate_limit), **kw)
+    th = threading.Thread(target=srv.serve, kwargs={"timeout": 30, "idle_timeout": 5}, daemon=True)
+    th.start()
+    return srv, th
+
+
+def test_a_station_session_is_decided_window_by_window_by_the_server(tmp_path):
+    key_file = P.write_key(tmp_path / "k.key")
+    srv, th = _serve(P.read_key(key_file))
+    host, port = srv.address
+    rc, s, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "4",
+                              "--deviation", "0.0015"], timeout=30)
+    th.join(10)
+    srv.close()
+    assert rc == 0, err
+    st = srv.stats
+    assert s["ticks"] == 4000 and s["violations"] == 0 and not s["server_silent"]
+    assert s["decisions_applied"] >= 3 and st.decisions_sent >= 3  # windows 1, 2, 3 decided by the server
+    assert st.acks["applied"] >= 3 and st.bye is not None and st.bye.ticks == 4000
+    assert st.telemetry >= 390 and st.hello.window_samples == 1000  # 400 batches of 10, a few may be late
+    assert sum(s["dropped"].values()) == 0 and sum(st.dropped.values()) == 0
+    assert s["mean_omega"] > 0.3  # the first window waits for its decision (timeout), then ω ramps up
+
+
+def test_forged_and_replayed_decisions_never_reach_the_station(tmp_path):
+    key = P.new_key()
+    key_file = P.write_key(tmp_path / "k.key", key)
+    srv, th = _serve(key)
+    host, port = srv.address
+    stop = threading.Event()
+    counts = {"sent": 0}
+
+    def attack():
+        # a forger who can spoof the server's source address (trivial over UDP on a LAN; the station's
+        # connected socket would drop anything else): it sends from the server's own socket
+        while srv._peer is None and not stop.is_set():
+            stop.wait(0.01)
+        a = srv.sock
+        sess = srv.stats.session
+        forged = P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess, 2**64 - 1, bytes(32))  # wrong key
+        other = P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess ^ 1, 5, key)  # another session
+        while not stop.is_set() and counts["sent"] < 20000:
+            for d in (forged, other, forged[:-3]):
+                a.sendto(d, srv._peer)
+                counts["sent"] += 1
+            stop.wait(0.0005)
+
+    att = threading.Thread(target=attack, daemon=True)
+    att.start()
+    rc, s, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "3"], timeout=30)
+    stop.set()
+    att.join(5)
+    th.join(10)
+    srv.close()
+    assert rc == 0, err
+    assert counts["sent"] > 300  # the station was under attack for the session
+    assert s["dropped"]["forged"] > 0 and s["dropped"]["wrong_session"] > 0
+    assert s["decisions_refused"] == 0 and s["violations"] == 0 and s["decisions_applied"] >= 2
+    # nothing forged was applied: every applied decision was the server's (ω ≤ its 0.8 target at ζ = 1)
+    assert s["mean_omega"] <= 0.8
+
+
+def test_a_silent_server_leaves_the_station_expert_only_to_the_end(tmp_path):
+    key_file = P.write_key(tmp_path / "k.key")
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a server that never answers
+    sink.bind(("127.0.0.1", 0))
+    host, port = sink.getsockname()
+    rc, s, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "3",
+                              "--server-timeout", "0.5"], timeout=30)
+    sink.close()
+    assert rc == 0, err
+    assert s["server_silent"] == 1 and s["stop_reason"] == "server silent" and s["ticks"] == 3000
+    assert s["mean_omega"] == 0.0 and s["violations"] == 0 and s["decisions"] == 0
