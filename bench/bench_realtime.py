@@ -54,6 +54,23 @@ def core_tick(ticks: int) -> dict:
     return json.loads(out.stdout)
 
 
+def station_loop(seconds: float) -> dict:
+    """``dualtrain-station``'s 1 kHz period on this machine (synthetic consoles, a constant decision), with and
+    without ``--rt`` (SCHED_FIFO and mlockall, skipped with a note when not permitted)."""
+    from live.station import run_station
+
+    out = {}
+    for label, extra in (("plain", []), ("rt", ["--rt"])):
+        rc, summary, err = run_station(["--omega", "0.8", "--seconds", str(seconds), *extra],
+                                       timeout=seconds * 3 + 30)
+        if rc != 0 or summary is None:
+            raise RuntimeError(f"dualtrain-station failed: {err}")
+        out[label] = {"p50_us": summary["period_late_p50_us"], "p99_us": summary["period_late_p99_us"],
+                      "max_us": summary["period_late_max_us"], "over_1ms": summary["periods_over_1ms"],
+                      "ticks": summary["ticks"], "note": err.strip()}
+    return out
+
+
 def session_tick(ticks: int) -> dict:
     """``TrainingSession.tick`` with the full safety stack and no slave model, and with the Pinocchio slave."""
     out = {}
@@ -122,7 +139,13 @@ def run(quick: bool = False) -> dict:
     counts, edges = sample.histogram()
     core = core_tick(100_000 if quick else 1_000_000)
     bare = session_tick(ticks // 2)
+    station = station_loop(5.0 if quick else 30.0)
     return {
+        "station_period_p99_jitter_us": station["plain"]["p99_us"], "station_period_max_us": station["plain"]["max_us"],
+        "station_periods_over_1ms": station["plain"]["over_1ms"], "station_ticks": station["plain"]["ticks"],
+        "station_period_p50_us": station["plain"]["p50_us"], "station_rt_p99_jitter_us": station["rt"]["p99_us"],
+        "station_rt_max_us": station["rt"]["max_us"], "station_rt_over_1ms": station["rt"]["over_1ms"],
+        "station_rt_note": station["rt"]["note"], "seal_telemetry_us": core["seal_telemetry_us"],
         "core_ticks": core["ticks"], "core_tick_p50_us": core["cpu_p50_us"], "core_tick_p99_us": core["cpu_p99_us"],
         "core_tick_max_cpu_us": core["cpu_max_us"], "core_tick_max_us": core["wall_max_us"],
         "core_tick_wall_p99_us": core["wall_p99_us"], "core_clock_overhead_cpu_us": core["clock_overhead_cpu_us"],
@@ -153,6 +176,11 @@ def report(f: dict) -> None:
           f"p99 {f['core_tick_p99_us']:.2f} µs   max {f['core_tick_max_cpu_us']:.1f} µs   (wall max "
           f"{f['core_tick_max_us']:.1f} µs; clock cost {f['core_clock_overhead_cpu_us']:.2f} µs; targets p99 <= 2, "
           f"max <= 20 µs)")
+    print(f"dualtrain-station period ({f['station_ticks']} ticks), lateness p50 / p99 / max: "
+          f"{f['station_period_p50_us']} / {f['station_period_p99_jitter_us']} / {f['station_period_max_us']:.0f} µs, "
+          f"{f['station_periods_over_1ms']} periods over 1 ms (target p99 <= 50 µs); with --rt p99 "
+          f"{f['station_rt_p99_jitter_us']} µs, max {f['station_rt_max_us']:.0f} µs {f['station_rt_note']}")
+    print(f"sealing a full telemetry datagram (HMAC-SHA256, 1 KB): {f['seal_telemetry_us']:.1f} µs")
     print(f"session tick without a slave model: p50 {f['session_tick_p50_us']:.1f} µs   p99 "
           f"{f['session_tick_p99_us']:.1f} µs   (target p99 <= 40 µs); with the iiwa slave p99 "
           f"{f['session_tick_iiwa_p99_us']:.1f} µs")

@@ -36,6 +36,8 @@ KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "core_tick_max_cpu_us": ("bench_realtime", "core_tick_max_cpu_us"),
     "core_tick_max_us": ("bench_realtime", "core_tick_max_us"),
     "session_tick_p99_us": ("bench_realtime", "session_tick_p99_us"),
+    "station_period_p99_jitter_us": ("bench_realtime", "station_period_p99_jitter_us"),
+    "station_period_max_us": ("bench_realtime", "station_period_max_us"),
     "server_rtt_p99_ms": ("bench_server", "server_rtt_p99_ms"),
     "server_lost_commands": ("bench_server", "server_lost_commands"),
     "train_speedup_vs_sb3": ("bench_training", "train_speedup_vs_sb3"),
@@ -150,7 +152,14 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
              rt["core_tick_max_cpu_us"] <= 20),
         _row("session tick without a slave model p50 / p99 (with the iiwa slave: p99)",
              f"{rt['session_tick_p50_us']:.1f} / {rt['session_tick_p99_us']:.1f} µs "
-             f"({rt['session_tick_iiwa_p99_us']:.1f} µs)", "p99 ≤ 40 µs", rt["session_tick_p99_us"] <= 40), "",
+             f"({rt['session_tick_iiwa_p99_us']:.1f} µs)", "p99 ≤ 40 µs", rt["session_tick_p99_us"] <= 40),
+        _row(f"`dualtrain-station` period lateness ({rt['station_ticks']} ticks) p50 / p99 / max; periods over 1 ms",
+             f"{rt['station_period_p50_us']} / {rt['station_period_p99_jitter_us']} / "
+             f"{rt['station_period_max_us']:.0f} µs; {rt['station_periods_over_1ms']}", "p99 ≤ 50 µs",
+             rt["station_period_p99_jitter_us"] <= 50),
+        _row("the same with `--rt` (SCHED_FIFO, mlockall; refused without the privilege) p99 / max",
+             f"{rt['station_rt_p99_jitter_us']} / {rt['station_rt_max_us']:.0f} µs"),
+        _row("sealing a full telemetry datagram (HMAC-SHA256 of 1 KB, C)", f"{rt['seal_telemetry_us']:.1f} µs"), "",
         "The core's timings include the clock readings around each tick "
         f"({rt['core_clock_overhead_cpu_us']:.2f} µs for the CPU clock).", "",
         "Tick histogram (µs: ticks): " + ", ".join(
