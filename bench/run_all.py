@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 BENCHES = ["bench_estimation", "bench_shared_control", "bench_safety", "bench_realtime", "bench_server",
-           "bench_training"]
+           "bench_training", "bench_station"]
 KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "tick_p50_us": ("bench_realtime", "tick_p50_us"), "tick_p99_us": ("bench_realtime", "tick_p99_us"),
     "tick_max_us": ("bench_realtime", "tick_max_us"), "deadline_misses": ("bench_realtime", "deadline_misses"),
@@ -40,6 +40,10 @@ KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "station_period_max_us": ("bench_realtime", "station_period_max_us"),
     "server_rtt_p99_ms": ("bench_server", "server_rtt_p99_ms"),
     "server_lost_commands": ("bench_server", "server_lost_commands"),
+    "decision_latency_p99_ms": ("bench_station", "decision_latency_p99_ms"),
+    "lossy_mean_omega_gap": ("bench_station", "lossy_mean_omega_gap"),
+    "paused_server_violations": ("bench_station", "paused_server_violations"),
+    "forged_packets_accepted": ("bench_station", "forged_packets_accepted"),
     "train_speedup_vs_sb3": ("bench_training", "train_speedup_vs_sb3"),
     "filter_speedup_vs_one_shot": ("bench_safety", "filter_speedup_vs_one_shot"),
     "estimation_speedup_vs_filterpy": ("bench_estimation", "estimation_speedup_vs_filterpy"),
@@ -81,7 +85,7 @@ def _row(name: str, value, target: str = "", ok: bool | None = None) -> str:
 
 
 def markdown(r: dict, quick: bool, seconds: float) -> str:
-    e, sc, sf, rt, sv, tr = (r[b] for b in BENCHES)
+    e, sc, sf, rt, sv, tr, sn = (r[b] for b in BENCHES)
     mode = "quick mode (`--quick`: fewer samples and repeats)" if quick else "full mode"
     lines = [
         "# Benchmarks", "",
@@ -194,6 +198,28 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         "", "With loss, a lost trainee sample is bridged (its last usable deviation held, flagged); only five in "
         "a row ramp the authority down within the continuity contract, so at 5 % loss the trainee keeps about "
         "the authority of a clean link, and no window breaks ε.", "",
+        "## Station and window-rate server, protocol v2 (`bench_station.py`)", "",
+        f"`dualtrain-station` (synthetic consoles, 1 kHz) against the server (constant ω̂ = 0.8 behind its "
+        f"predictive filter) on loopback, {sn['seconds']:.0f} s per run; loss and jitter through a relay; the "
+        "flood from the server's own address; the paused server in its own process.", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("decision latency (window close → applied at the station) p99",
+             f"{sn['decision_latency_p99_ms']:.1f} ms", "≤ 20 ms", sn["decision_latency_p99_ms"] <= 20),
+        _row("mean ω lossless / 5 % loss + 0.5 ms jitter each way (gap)",
+             f"{sn['clean']['mean_omega']:.3f} / {sn['loss5']['mean_omega']:.3f} ({sn['lossy_mean_omega_gap']:.3f})",
+             "gap ≤ 0.05", sn["lossy_mean_omega_gap"] <= 0.05),
+        _row("window violations lossless / lossy / flooded / paused server",
+             f"{sn['clean']['violations']} / {sn['loss5']['violations']} / {sn['flood']['violations']} / "
+             f"{sn['paused_server_violations']}", "0", sn["paused_server_violations"] == 0),
+        _row(f"forged decisions accepted (of {sn['flood']['forged_sent']} sent at 10 kHz)",
+             f"{sn['forged_packets_accepted']}", "0", sn["forged_packets_accepted"] == 0),
+        _row("station period lateness p99 / max, lossless run",
+             f"{sn['clean']['period_late_p99_us']} / {sn['clean']['period_late_max_us']:.0f} µs", "p99 ≤ 50 µs",
+             sn["clean"]["period_late_p99_us"] <= 50),
+        _row("server CPU for decisions, share of the session", f"{100 * sn['station_server_cpu_share']:.2f} %",
+             "≤ 10 %", sn["station_server_cpu_share"] <= 0.10),
+        _row("paused server (3 s): decision time-outs / decisions applied",
+             f"{sn['paused']['decision_timeouts']} / {sn['paused']['decisions_applied']}"), "",
         "## Training (`bench_training.py`)", "",
         f"Our DDPG and Stable-Baselines3's DDPG at Table I settings on the same environment (case {tr['case']}), "
         f"{tr['measured_steps']} steps each, CPU.", "",

@@ -117,6 +117,8 @@ class DecisionServer:
             if self.decider is None:
                 self.stats.hello = msg
                 filt = self.make_filter(msg) if self.make_filter else None
+                if filt is not None and hasattr(filt, "prepare"):
+                    filt.prepare()  # the solver's workspace now, not at the first window's decision
                 self.decider = WindowDecider(msg, self.policy, filt)
         elif isinstance(msg, P.Telemetry) and self.decider is not None:
             self.stats.telemetry += 1

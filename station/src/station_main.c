@@ -29,6 +29,7 @@
 #include "dualtrain_station.h"
 
 #define HIST_BINS 10000 /* lateness histogram, 1 us bins up to 10 ms */
+#define LAT_BINS 100000 /* decision latency histogram: ticks into the window at which it was applied */
 
 static const char *USAGE =
     "usage: dualtrain-station [options]\n"
@@ -45,7 +46,7 @@ static const char *USAGE =
     "  --key FILE           the session key file (64 hex digits, mode 0600)\n"
     "  --batch N            samples per telemetry datagram, 1..10 (default 10)\n"
     "  --decision-timeout S no decision this long into a window -> expert only (default 0.1)\n"
-    "  --server-timeout S   no authentic datagram from the server this long -> expert only to the end (default 2)\n"
+    "  --server-timeout S   no authentic datagram from the server this long -> expert only to the end (default 5)\n"
     "  --sink none | file:PATH | udp:HOST:PORT   the robot's commands (default none)\n"
     "  --log FILE           per-sample log (CSV), written as the session runs; never replaced\n"
     "  --rt                 SCHED_FIFO and mlockall; reported and skipped when not permitted\n"
@@ -77,7 +78,7 @@ static int number(const char *name, const char *text, double lo, double hi, doub
 static int parse(int argc, char **argv, options *o) {
     int i;
     double v;
-    *o = (options){"synthetic", NULL, NULL, "none", NULL, 10.0, 0.002, 1e-3, 1.0, 0.002, 1.0, -1.0, 0.1, 2.0, 400.0,
+    *o = (options){"synthetic", NULL, NULL, "none", NULL, 10.0, 0.002, 1e-3, 1.0, 0.002, 1.0, -1.0, 0.1, 5.0, 400.0,
                    0, 10, 0};
     for (i = 1; i < argc; i++) {
         const char *a = argv[i], *val = i + 1 < argc ? argv[i + 1] : NULL;
@@ -219,7 +220,7 @@ int main(int argc, char **argv) {
     dt_proto_replay replay;
     dt_proto_telemetry tel;
     uint8_t key[32], payload[DT_PROTO_MAX_DATAGRAM], rx[2048];
-    static long hist[HIST_BINS + 1];
+    static long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
     FILE *log = NULL;
     int fd = -1, rc, stop_reason = 0, silent = 0, have_pending = 0, M;
     long tick = 0, windows = 0, violations = 0, over_1ms = 0, timeouts = 0;
@@ -277,7 +278,8 @@ int main(int argc, char **argv) {
         dt_proto_hello h = {o.dt, (uint32_t)M, 0, o.eps, o.zeta, core.authority.rate_limit, (uint32_t)o.batch, 0};
         send_msg(fd, DT_PROTO_HELLO, session, &ns, payload, (uint32_t)dt_proto_put_hello(payload, &h), key);
     }
-    t_start = last_heard = now_s();
+    t_start = now_s();
+    last_heard = t_start + o.window; /* the server has nothing to say before the first window has closed */
     clock_gettime(CLOCK_MONOTONIC, &deadline);
     add_ns(&deadline, 1000000L);
 
@@ -343,6 +345,7 @@ int main(int argc, char **argv) {
             if (have_pending && pending.window == (uint64_t)(tick / M)) {
                 dt_rt_core_decide(&core, o.zeta > 0.0 ? pending.omega_target / o.zeta : 0.0);
                 ns.applied++;
+                lat_hist[core.sample_in_window < LAT_BINS ? core.sample_in_window : LAT_BINS]++;
                 applied_window = (long long)pending.window;
                 have_pending = 0;
             }
@@ -419,7 +422,16 @@ int main(int argc, char **argv) {
             if (p50 < 0 && acc * 2 >= total) p50 = b;
             if (p99 < 0 && acc * 100 >= total * 99) p99 = b;
         }
-        printf("{\"ticks\": %ld, \"windows\": %ld, \"violations\": %ld, \"mean_omega\": %.6f, "
+        long lat_n = 0, lat_acc = 0, lat_p99 = -1, lat_max = -1;
+        for (b = 0; b <= LAT_BINS; b++) lat_n += lat_hist[b];
+        for (b = 0; b <= LAT_BINS; b++) {
+            lat_acc += lat_hist[b];
+            if (lat_hist[b]) lat_max = b;
+            if (lat_p99 < 0 && lat_n && lat_acc * 100 >= lat_n * 99) lat_p99 = b;
+        }
+        printf("{\"decision_latency_p99_ms\": %.3f, \"decision_latency_max_ms\": %.3f, ",
+               lat_p99 < 0 ? 0.0 : (double)lat_p99 * o.dt * 1e3, lat_max < 0 ? 0.0 : (double)lat_max * o.dt * 1e3);
+        printf("\"ticks\": %ld, \"windows\": %ld, \"violations\": %ld, \"mean_omega\": %.6f, "
                "\"stop_reason\": \"%s\", \"period_late_p50_us\": %ld, \"period_late_p99_us\": %ld, "
                "\"period_late_max_us\": %.1f, \"periods_over_1ms\": %ld, \"decision_timeouts\": %ld, "
                "\"server_silent\": %d, \"session\": \"%016llx\", \"datagrams_sent\": %ld, \"send_errors\": %ld, "
