@@ -123,7 +123,12 @@ class DecisionServer:
         elif isinstance(msg, P.Telemetry) and self.decider is not None:
             self.stats.telemetry += 1
             t0 = time.perf_counter()
-            for d in self.decider.add(msg):
+            try:
+                decisions = self.decider.add(msg)
+            except ValueError:  # authentic but inconsistent (a jump far ahead): dropped, the session goes on
+                self.stats.dropped["malformed"] += 1
+                decisions = []
+            for d in decisions:
                 self._send_decision(d)
             self.stats.decide_seconds += time.perf_counter() - t0
         elif isinstance(msg, P.Ack):

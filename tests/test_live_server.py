@@ -91,3 +91,32 @@ def test_a_silent_server_leaves_the_station_expert_only_to_the_end(tmp_path):
     assert rc == 0, err
     assert s["server_silent"] == 1 and s["stop_reason"] == "server silent" and s["ticks"] == 3000
     assert s["mean_omega"] == 0.0 and s["violations"] == 0 and s["decisions"] == 0
+
+
+def test_the_server_survives_a_burst_of_telemetry_far_ahead_of_time():
+    # an authentic station that jumps 20 000 samples ahead (a bug, or a restarted numbering) is dropped,
+    # never a crash, and the session's own telemetry goes on being taken
+    key = P.new_key()
+    srv = DecisionServer(key, ConstantPolicy(0.5))
+    th = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
+    th.start()
+    c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    session, seq = 77, 0
+
+    def send(msg):
+        nonlocal seq
+        seq += 1
+        c.sendto(P.seal(msg, session, seq, key), srv.address)
+
+    sample = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
+    send(P.Hello(1e-3, 100, 0, 0.002, 1.0, 1.0, 10))
+    send(P.Telemetry(0, (sample,) * 10))
+    send(P.Telemetry(20_000, (sample,) * 10))  # far ahead
+    for k in range(1, 30):
+        send(P.Telemetry(10 * k, (sample,) * 10))
+    send(P.Bye(300, 3, 0.5, 0, 0))
+    th.join(10)
+    srv.close()
+    c.close()
+    assert srv.stats.bye is not None and srv.stats.dropped["malformed"] == 1
+    assert srv.stats.telemetry == 31 and srv.stats.decisions_sent == 3  # windows 1, 2, 3 of 100 samples
