@@ -7,15 +7,7 @@
 
 #include "dualtrain_rt.h"
 
-static int failures = 0, checks = 0;
-#define CHECK(cond)                                                              \
-    do {                                                                         \
-        checks++;                                                                \
-        if (!(cond)) {                                                           \
-            failures++;                                                          \
-            fprintf(stderr, "%s:%d: check failed: %s\n", __FILE__, __LINE__, #cond); \
-        }                                                                        \
-    } while (0)
+#include "check.h"
 
 /* a small deterministic generator (xorshift64*), uniform in [0, 1) */
 static unsigned long long rng_state = 88172645463325252ULL;

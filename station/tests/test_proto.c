@@ -11,15 +11,7 @@
 
 #include "dualtrain_proto.h"
 
-static int checks = 0, failures = 0;
-#define CHECK(cond)                                                                                  \
-    do {                                                                                             \
-        checks++;                                                                                    \
-        if (!(cond)) {                                                                               \
-            failures++;                                                                              \
-            fprintf(stderr, "%s:%d: check failed: %s\n", __FILE__, __LINE__, #cond);                \
-        }                                                                                            \
-    } while (0)
+#include "check.h"
 
 static size_t unhex(const char *s, uint8_t *out, size_t cap) {
     size_t n = 0;
