@@ -1,6 +1,7 @@
 """The window-rate engagement server on protocol v2: telemetry in, one decision per window out.
 
-One station session at a time.  The first authentic HELLO opens it (its session id and settings);
+One station session at a time.  The first authentic HELLO opens it (its session id and settings); a
+restarted station's HELLO (a new session id) replaces a session only once that one has gone silent;
 TELEMETRY feeds a :class:`~live.decider.WindowDecider`; each decision is sent as a DECISION datagram
 and re-sent every ``resend_s`` until the station acknowledges it or it expires; BYE ends the session.
 Every datagram is authenticated (:class:`~live.protocol.Receiver`); anything else is dropped and
@@ -35,6 +36,7 @@ class ServerStats:
     dropped: dict[str, int] = field(default_factory=lambda: {r: 0 for r in P.DROP_REASONS})
     bye: P.Bye | None = None
     decide_seconds: float = 0.0
+    sessions: int = 0
 
 
 class DecisionServer:
@@ -52,12 +54,17 @@ class DecisionServer:
         Where to listen (loopback by default; port 0 picks a free one, see :attr:`address`).
     resend_s : float
         Interval of re-sending an unacknowledged decision (s).
+    takeover_s : float
+        A new session (an authentic HELLO with another session id) replaces the current one only after the
+        current one has been silent this long (s).
     """
 
     def __init__(self, key: bytes, policy, make_filter=None, host: str = "127.0.0.1", port: int = 0,
-                 resend_s: float = 0.02) -> None:
+                 resend_s: float = 0.02, takeover_s: float = 1.0) -> None:
         P._check_key(key)
         self.key, self.policy, self.make_filter, self.resend_s = bytes(key), policy, make_filter, float(resend_s)
+        self.takeover_s = float(takeover_s)
+        self._heard = time.monotonic()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.address = self.sock.getsockname()
@@ -97,20 +104,28 @@ class DecisionServer:
     def _datagram(self, data: bytes, addr) -> bool:
         """Handle one datagram; True when the session has ended (BYE)."""
         rx = self._rx
-        if rx is None:  # no session yet: only an authentic HELLO opens one
-            if len(data) < P.HEADER_BYTES or data[3] != P.HELLO:
-                self.stats.dropped["unexpected" if len(data) >= P.HEADER_BYTES else "truncated"] += 1
-                return False
-            session = int.from_bytes(data[8:16], "little")
+        is_hello = len(data) >= P.HEADER_BYTES and data[3] == P.HELLO
+        session = int.from_bytes(data[8:16], "little") if len(data) >= P.HEADER_BYTES else None
+        # no session yet, or a new one after the current one went silent (a restarted station: a new session
+        # id): only an authentic HELLO opens it.  A live session is never displaced (a replayed old HELLO
+        # cannot take the server from the station that is streaming).
+        opening = is_hello and (rx is None or (session != rx.session and time.monotonic() - self._heard >
+                                               self.takeover_s))
+        if rx is None and not opening:
+            self.stats.dropped["unexpected" if len(data) >= P.HEADER_BYTES else "truncated"] += 1
+            return False
+        if opening:
             rx = P.Receiver(self.key, session, _STATION_KINDS)
         try:
             seq, msg = rx.open(data)
         except P.Dropped as e:
             self.stats.dropped[e.reason] += 1
             return False
-        if self._rx is None:
-            self._rx, self._peer = rx, addr
+        self._heard = time.monotonic()
+        if opening:
+            self._rx, self._peer, self.decider, self._pending = rx, addr, None, None
             self.stats.session = rx.session
+            self.stats.sessions += 1
         if addr != self._peer:  # authentic, from the station's new address (a restart of its socket)
             self._peer = addr
         if isinstance(msg, P.Hello):

@@ -274,10 +274,8 @@ int main(int argc, char **argv) {
     dt_rt_core_reset(&core, 0.0);
     memset(&in, 0, sizeof in);
     memset(&tel, 0, sizeof tel);
-    if (fd >= 0) {
-        dt_proto_hello h = {o.dt, (uint32_t)M, 0, o.eps, o.zeta, core.authority.rate_limit, (uint32_t)o.batch, 0};
-        send_msg(fd, DT_PROTO_HELLO, session, &ns, payload, (uint32_t)dt_proto_put_hello(payload, &h), key);
-    }
+    dt_proto_hello hello = {o.dt, (uint32_t)M, 0, o.eps, o.zeta, core.authority.rate_limit, (uint32_t)o.batch, 0};
+    if (fd >= 0) send_msg(fd, DT_PROTO_HELLO, session, &ns, payload, (uint32_t)dt_proto_put_hello(payload, &hello), key);
     t_start = now_s();
     last_heard = t_start + o.window; /* the server has nothing to say before the first window has closed */
     clock_gettime(CLOCK_MONOTONIC, &deadline);
@@ -335,6 +333,9 @@ int main(int argc, char **argv) {
                 }
                 send_msg(fd, DT_PROTO_ACK, session, &ns, payload, (uint32_t)dt_proto_put_ack(payload, &ack), key);
             }
+            if (!ns.decisions && tick % 200 == 199) /* until the server answers, HELLO again every 200 ticks */
+                send_msg(fd, DT_PROTO_HELLO, session, &ns, payload, (uint32_t)dt_proto_put_hello(payload, &hello),
+                         key);
             if (!silent && now_s() - last_heard > o.server_timeout) { /* expert only to the end */
                 silent = 1;
                 dt_rt_core_takeover(&core);
