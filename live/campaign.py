@@ -96,8 +96,8 @@ def paused_server_session(seconds: float = 9.0, pause_at: float = 3.0, pause_s: 
     """The server in its own process (``dualtrain serve --protocol 2``), stopped for ``pause_s`` mid-session."""
     with tempfile.TemporaryDirectory() as tmp:
         key_file = P.write_key(Path(tmp) / "session.key")
-        proc = subprocess.Popen([sys.executable, "-m", "rl.cli", "serve", "--protocol", "2", "--key", str(key_file),
-                                 "--port", "0", "--constant", "0.8", "--idle-timeout", "30",
+        proc = subprocess.Popen([sys.executable, "-m", "dualtrain.cli", "serve", "--protocol", "2",
+                                 "--key", str(key_file), "--port", "0", "--constant", "0.8", "--idle-timeout", "30",
                                  "--duration", str(seconds + 30)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:

@@ -243,8 +243,11 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``dualtrain`` (for documentation and tests)."""
+def build_parser(extra=None) -> argparse.ArgumentParser:
+    """The argument parser of ``dualtrain`` (for documentation and tests).
+
+    ``extra(sub)`` may add more subcommands (the application adds the live package's).
+    """
     parser = argparse.ArgumentParser(
         prog="dualtrain",
         description=(
@@ -358,12 +361,14 @@ def build_parser() -> argparse.ArgumentParser:
     from .cli_live import add_live_parsers
 
     add_live_parsers(sub)
+    if extra is not None:
+        extra(sub)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``dualtrain`` console script."""
-    parser = build_parser()
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+    """Run the command line; the console script is :func:`dualtrain.cli.main`, which adds the live commands."""
+    parser = build_parser() if parser is None else parser
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -45,8 +44,12 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from shared_control.robot import LinearSlaveModel
 
         slave = LinearSlaveModel(0.2)
-    if args.protocol == 2:
-        return _serve_v2(args, policy, out)
+    if args.protocol == 2:  # the live package's server, injected by the application's command line
+        serve_v2 = getattr(args, "serve_v2", None)
+        if serve_v2 is None:
+            print("dualtrain serve: --protocol 2 is served by the dualtrain command (dualtrain.cli)", file=sys.stderr)
+            return 2
+        return serve_v2(args, policy, out)
     sess = live_session(eps, policy, max_authority=zeta, dt=sc.dt, window=sc.window, slave=slave,
                         reference="desired" if args.reference == "desired" else "expert",
                         budget_margin=args.budget_margin, record=not args.no_record)
@@ -120,71 +123,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _serve_v2(args: argparse.Namespace, policy, out: Path | None) -> int:
-    """``serve --protocol 2``: decisions once per window for a dualtrain-station (docs/protocol.md)."""
-    from dataclasses import asdict
-
-    from live.protocol import KeyFileError, read_key
-    from live.server import DecisionServer
-    from safety import SafetyFilter
-
-    if not args.key:
-        print("dualtrain serve: --protocol 2 needs --key FILE (make one with dualtrain keygen)", file=sys.stderr)
-        return 2
-    try:
-        key = read_key(args.key)
-    except KeyFileError as exc:
-        print(f"dualtrain serve: {exc}", file=sys.stderr)
-        return 2
-    server = DecisionServer(key, policy, port=args.port, host=args.host,
-                            make_filter=lambda h: SafetyFilter(h.rmse_limit, h.max_authority, h.rate_limit))
-    host, port = server.address
-    print(f"dualtrain serve: protocol 2, listening on udp://{host}:{port}; the station's HELLO sets ε, ζ and "
-          "the window", flush=True)
-    try:
-        st = server.serve(timeout=args.duration, idle_timeout=args.idle_timeout)
-    except KeyboardInterrupt:
-        st = server.stats
-    finally:
-        server.close()
-    summary = {"session": None if st.session is None else f"{st.session:016x}", "telemetry": st.telemetry,
-               "decisions_sent": st.decisions_sent, "resends": st.resends, "acks": st.acks, "dropped": st.dropped,
-               "bye": None if st.bye is None else asdict(st.bye), "decide_seconds": round(st.decide_seconds, 4)}
-    print(json.dumps(summary))
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "server.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return 0
-
-
-def _cmd_station(args: argparse.Namespace) -> int:
-    from live.station import StationBuildError, build_station
-
-    try:
-        exe = build_station()
-    except StationBuildError as exc:
-        print(f"dualtrain station: {exc}", file=sys.stderr)
-        return 2
-    if args.build:
-        print(exe)
-        return 0
-    rest = [a for a in args.station_args if a != "--"]
-    os.execv(str(exe), [str(exe), *rest])  # the station owns the process from here (signals, exit status)
-    return 0  # pragma: no cover
-
-
-def _cmd_keygen(args: argparse.Namespace) -> int:
-    from live.protocol import KeyFileError, write_key
-
-    try:
-        path = write_key(args.file, force=args.force)
-    except KeyFileError as exc:
-        print(f"dualtrain keygen: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote a new 32-byte session key to {path} (mode 0600); give the station and the server the same file")
-    return 0
-
-
 def add_live_parsers(sub) -> None:
     """Add ``serve`` and ``bench`` to the subcommand parsers."""
     s = sub.add_parser(
@@ -234,20 +172,3 @@ def add_live_parsers(sub) -> None:
     b.add_argument("--write-docs", action="store_true", help="replace the committed docs/benchmarks.md")
     b.set_defaults(func=_cmd_bench)
 
-    st = sub.add_parser(
-        "station", help="run dualtrain-station, the 1 kHz loop in C (built on first use)",
-        description="Build (when missing or out of date) and run dualtrain-station, the C program that runs the "
-                    "1 kHz loop on the real-time core: consoles from a source (synthetic or a recorded CSV), the "
-                    "command to a sink, a per-sample log, a JSON summary. Everything after 'station' goes to the "
-                    "program; 'dualtrain station -- --help' lists its options.",
-    )
-    st.add_argument("--build", action="store_true", help="only build it and print its path")
-    st.add_argument("station_args", nargs=argparse.REMAINDER, help="the program's own options")
-    st.set_defaults(func=_cmd_station)
-
-    k = sub.add_parser("keygen", help="write a new session key file (protocol v2)",
-                       description="Write a new random 32-byte key as 64 hex digits, readable by its owner only "
-                                   "(mode 0600). The station and the server read the same file (--key FILE).")
-    k.add_argument("file", help="the key file to create")
-    k.add_argument("--force", action="store_true", help="replace an existing key file")
-    k.set_defaults(func=_cmd_keygen)

@@ -170,3 +170,15 @@ def test_key_files_are_owner_only_and_never_replaced_silently(tmp_path):
         P.read_key(short)
     with pytest.raises(P.KeyFileError, match="cannot read"):
         P.read_key(tmp_path / "missing.key")
+
+
+def test_dualtrain_keygen_writes_an_owner_only_key_and_never_replaces_one(tmp_path, capsys):
+    from dualtrain.cli import main
+
+    path = tmp_path / "station.key"
+    assert main(["keygen", str(path)]) == 0
+    assert path.stat().st_mode & 0o777 == 0o600 and len(P.read_key(path)) == 32
+    before = path.read_text()
+    assert main(["keygen", str(path)]) == 2 and path.read_text() == before
+    assert "exists; use --force" in capsys.readouterr().err
+    assert main(["keygen", str(path), "--force"]) == 0 and path.read_text() != before
