@@ -21,16 +21,10 @@ from pathlib import Path
 
 from . import protocol as P
 from .faults import LossyRelay
-from .server import DecisionServer
+from .server import DecisionServer, default_filter
 from .station import build_station
 
 __all__ = ["decided_session", "paused_server_session"]
-
-
-def _filter(h):
-    from safety import SafetyFilter
-
-    return SafetyFilter(h.rmse_limit, h.max_authority, h.rate_limit)
 
 
 def _run_station(args: list[str], timeout: float) -> dict:
@@ -48,7 +42,7 @@ def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float =
     with tempfile.TemporaryDirectory(dir=key_dir) as tmp:
         key = P.new_key()
         key_file = P.write_key(Path(tmp) / "session.key", key)
-        srv = DecisionServer(key, ConstantPolicy(action), make_filter=_filter)
+        srv = DecisionServer(key, ConstantPolicy(action), make_filter=default_filter)
         th = threading.Thread(target=srv.serve, kwargs={"timeout": seconds + 30, "idle_timeout": 5}, daemon=True)
         th.start()
         stop, sent = threading.Event(), [0]

@@ -20,8 +20,7 @@ def serve_v2(args: argparse.Namespace, policy, out: Path | None) -> int:
     from dataclasses import asdict
 
     from live.protocol import KeyFileError, read_key
-    from live.server import DecisionServer
-    from safety import SafetyFilter
+    from live.server import DecisionServer, default_filter
 
     if not args.key:
         print("dualtrain serve: --protocol 2 needs --key FILE (make one with dualtrain keygen)", file=sys.stderr)
@@ -32,7 +31,7 @@ def serve_v2(args: argparse.Namespace, policy, out: Path | None) -> int:
         print(f"dualtrain serve: {exc}", file=sys.stderr)
         return 2
     server = DecisionServer(key, policy, port=args.port, host=args.host,
-                            make_filter=lambda h: SafetyFilter(h.rmse_limit, h.max_authority, h.rate_limit))
+                            make_filter=default_filter)
     host, port = server.address
     print(f"dualtrain serve: protocol 2, listening on udp://{host}:{port}; the station's HELLO sets ε, ζ and "
           "the window", flush=True)

@@ -64,9 +64,7 @@ class WindowDecider:
         self.skill = OnlineSkillAssessor(hello.dt)
         self._buf = {k: np.zeros((M, 3)) for k in ("expert", "trainee", "reference")}
         self._err_sq = np.zeros(M)
-        self._seen = np.zeros(M, bool)
         self.next_tick = 0  # the tick the skill filters have reached
-        self.window = 0  # the window the buffers are filling
         self.omega = 0.0  # the station's ω at the last sample received
         self.phi = 0.0
         self.last_delta = 0.0
@@ -91,9 +89,6 @@ class WindowDecider:
 
     def _take(self, tick: int, s: P.Sample | None) -> list[WindowDecision]:
         k = tick % self.M
-        if tick // self.M != self.window:
-            self.window = tick // self.M
-            self._seen[:] = False
         if s is None:
             self.skill.update(None, None)
             prev = (k - 1) % self.M
@@ -106,11 +101,10 @@ class WindowDecider:
             self._buf["expert"][k], self._buf["trainee"][k], self._buf["reference"][k] = xe, xt, xr
             e = xe + s.omega * (xt - xe) - xr  # X_R − X_ref, Eq. (1)
             self._err_sq[k] = float(e @ e)
-            self._seen[k] = True
             self.omega = float(s.omega)
         self.next_tick = tick + 1
         if k == self.M - 1:
-            return [self._decide(self.window + 1)]
+            return [self._decide(tick // self.M + 1)]
         return []
 
     def _decide(self, window: int) -> WindowDecision:

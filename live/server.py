@@ -18,9 +18,16 @@ from dataclasses import dataclass, field
 from . import protocol as P
 from .decider import WindowDecider
 
-__all__ = ["DecisionServer", "ServerStats"]
+__all__ = ["DecisionServer", "ServerStats", "default_filter"]
 
 _STATION_KINDS = frozenset({P.HELLO, P.TELEMETRY, P.ACK, P.BYE})
+
+
+def default_filter(hello: P.Hello):
+    """The predictive filter for a session's settings (the ``make_filter`` of the CLI and the fault campaign)."""
+    from safety import SafetyFilter
+
+    return SafetyFilter(hello.rmse_limit, hello.max_authority, hello.rate_limit)
 
 
 @dataclass

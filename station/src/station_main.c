@@ -225,7 +225,7 @@ int main(int argc, char **argv) {
     int fd = -1, rc, stop_reason = 0, silent = 0, have_pending = 0, M;
     long tick = 0, windows = 0, violations = 0, over_1ms = 0, timeouts = 0;
     long long applied_window = -1;
-    double omega_sum = 0.0, worst_late = 0.0, last_heard, t_start, spent_server = 0.0;
+    double omega_sum = 0.0, worst_late = 0.0, last_heard, t_start, spent_telemetry = 0.0;
     uint64_t session = 0;
     dt_proto_decision pending = {0, 0.0, 0.0, 0.0, 0, 0, 0};
     struct timespec deadline;
@@ -341,15 +341,15 @@ int main(int argc, char **argv) {
                 dt_rt_core_takeover(&core);
             }
         }
-        if (core.sample_in_window == 0 || (have_pending && pending.window == (uint64_t)(tick / M) && !core.decided)) {
-            if (fd < 0 && core.sample_in_window == 0) dt_rt_core_decide(&core, o.omega);
-            if (have_pending && pending.window == (uint64_t)(tick / M)) {
-                dt_rt_core_decide(&core, o.zeta > 0.0 ? pending.omega_target / o.zeta : 0.0);
-                ns.applied++;
-                lat_hist[core.sample_in_window < LAT_BINS ? core.sample_in_window : LAT_BINS]++;
-                applied_window = (long long)pending.window;
-                have_pending = 0;
-            }
+        if (fd < 0 && core.sample_in_window == 0) dt_rt_core_decide(&core, o.omega); /* no server: --omega */
+        /* a decision for this window applies once, at its start or as soon as it arrives (the core resets
+         * `decided` at every window's end) */
+        if (have_pending && pending.window == (uint64_t)(tick / M) && !core.decided) {
+            dt_rt_core_decide(&core, o.zeta > 0.0 ? pending.omega_target / o.zeta : 0.0);
+            ns.applied++;
+            lat_hist[core.sample_in_window < LAT_BINS ? core.sample_in_window : LAT_BINS]++;
+            applied_window = (long long)pending.window;
+            have_pending = 0;
         }
         in.t_expert = in.t_trainee = s.t;
         for (k = 0; k < 3; k++) {
@@ -387,7 +387,7 @@ int main(int argc, char **argv) {
                 double t0 = now_s();
                 send_msg(fd, DT_PROTO_TELEMETRY, session, &ns, payload,
                          (uint32_t)dt_proto_put_telemetry(payload, &tel), key);
-                spent_server += now_s() - t0;
+                spent_telemetry += now_s() - t0;
                 tel.count = 0;
             }
         }
@@ -439,13 +439,13 @@ int main(int argc, char **argv) {
                "\"decisions\": %ld, \"decisions_applied\": %ld, \"decisions_expired\": %ld, "
                "\"decisions_refused\": %ld, \"decisions_repeated\": %ld, \"dropped\": {\"truncated\": %ld, "
                "\"malformed\": %ld, \"unexpected\": %ld, \"forged\": %ld, \"wrong_session\": %ld, "
-               "\"replayed\": %ld}, \"wall_s\": %.3f, \"telemetry_cpu_s\": %.4f}\n",
+               "\"replayed\": %ld}, \"wall_s\": %.3f, \"telemetry_send_s\": %.4f}\n",
                tick, windows, violations, tick ? omega_sum / (double)tick : 0.0,
                (const char *[]){"consoles ended", "server silent", "source failed", "expert fault"}[stop_reason],
                p50 < 0 ? 0 : p50, p99 < 0 ? 0 : p99, worst_late, over_1ms, timeouts, silent,
                (unsigned long long)session, ns.sent, ns.send_errors, ns.decisions, ns.applied, ns.expired,
                ns.refused, ns.duplicates, ns.dropped[1], ns.dropped[2], ns.dropped[3], ns.dropped[4],
-               ns.dropped[5], ns.dropped[6], now_s() - t_start, spent_server);
+               ns.dropped[5], ns.dropped[6], now_s() - t_start, spent_telemetry);
     }
     return stop_reason == 2 ? 1 : 0;
 }
