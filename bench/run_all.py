@@ -26,8 +26,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-BENCHES = ["bench_estimation", "bench_shared_control", "bench_safety", "bench_realtime", "bench_server",
-           "bench_training", "bench_station"]
+BENCHES = ["bench_estimation", "bench_shared_control", "bench_safety", "bench_realtime", "bench_station",
+           "bench_training"]
 KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "tick_p50_us": ("bench_realtime", "tick_p50_us"), "tick_p99_us": ("bench_realtime", "tick_p99_us"),
     "tick_max_us": ("bench_realtime", "tick_max_us"), "deadline_misses": ("bench_realtime", "deadline_misses"),
@@ -38,8 +38,6 @@ KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "session_tick_p99_us": ("bench_realtime", "session_tick_p99_us"),
     "station_period_p99_jitter_us": ("bench_realtime", "station_period_p99_jitter_us"),
     "station_period_max_us": ("bench_realtime", "station_period_max_us"),
-    "server_rtt_p99_ms": ("bench_server", "server_rtt_p99_ms"),
-    "server_lost_commands": ("bench_server", "server_lost_commands"),
     "decision_latency_p99_ms": ("bench_station", "decision_latency_p99_ms"),
     "lossy_mean_omega_gap": ("bench_station", "lossy_mean_omega_gap"),
     "paused_server_violations": ("bench_station", "paused_server_violations"),
@@ -85,7 +83,7 @@ def _row(name: str, value, target: str = "", ok: bool | None = None) -> str:
 
 
 def markdown(r: dict, quick: bool, seconds: float) -> str:
-    e, sc, sf, rt, sv, tr, sn = (r[b] for b in BENCHES)
+    e, sc, sf, rt, sn, tr = (r[b] for b in BENCHES)
     mode = "quick mode (`--quick`: fewer samples and repeats)" if quick else "full mode"
     lines = [
         "# Benchmarks", "",
@@ -169,35 +167,6 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         "Tick histogram (µs: ticks): " + ", ".join(
             f"{rt['histogram_edges_us'][i]:.0f}–{rt['histogram_edges_us'][i + 1]:.0f}: {c}"
             for i, c in enumerate(rt["histogram_counts"]) if c), "",
-        "## Engagement server on loopback (`bench_server.py`)", "",
-        f"`dualtrain serve` in its own process (iiwa slave, full safety stack, constant ω̂ = 1), a station "
-        f"replaying scenario I-1 at 1 kHz for {sv['seconds']:.0f} s per run; round trip = a sample's send to "
-        "its command's arrival at the station.", "",
-        "| figure | no injected loss | 5 % loss each way + 0.5 ms jitter | target |", "|---|---|---|---|",
-    ]
-    c, l5 = sv["clean"], sv["loss5"]
-    for name, key, fmt in (("round trip p50", "rtt_p50_ms", "{:.3f} ms"), ("round trip p99", "rtt_p99_ms", "{:.3f} ms"),
-                           ("round trip max", "rtt_max_ms", "{:.3f} ms"), ("samples dropped", "samples_dropped", "{}"),
-                           ("replies dropped", "replies_dropped", "{}"), ("lost commands", "lost_commands", "{}"),
-                           ("ticks held at the station", "held_ticks", "{}"),
-                           ("affected samples without their fallback", "unhandled_affected", "{}"),
-                           ("window violations (station's view)", "violations", "{}"),
-                           ("worst window RMSE / ε", "worst_rmse_over_limit", "{:.3f}"),
-                           ("mean ω", "mean_omega", "{:.3f}")):
-        target = {"rtt_p99_ms": "≤ 1 ms without loss", "lost_commands": "0 without loss",
-                  "violations": "0"}.get(key, "")
-        lines.append(f"| {name} | {fmt.format(c[key])} | {fmt.format(l5[key])} | {target} |")
-    for name, key in (("server: trainee fallbacks", "trainee_fallbacks"), ("server: expert holds", "expert_holds"),
-                      ("server: late / out of order", None)):
-        if key:
-            lines.append(f"| {name} | {c['server'][key]} | {l5['server'][key]} | |")
-        else:
-            lines.append(f"| {name} | {c['server']['late']} / {c['server']['out_of_order']} | "
-                         f"{l5['server']['late']} / {l5['server']['out_of_order']} | |")
-    lines += [
-        "", "With loss, a lost trainee sample is bridged (its last usable deviation held, flagged); only five in "
-        "a row ramp the authority down within the continuity contract, so at 5 % loss the trainee keeps about "
-        "the authority of a clean link, and no window breaks ε.", "",
         "## Station and window-rate server, protocol v2 (`bench_station.py`)", "",
         f"`dualtrain-station` (synthetic consoles, 1 kHz) against the server (constant ω̂ = 0.8 behind its "
         f"predictive filter) on loopback, {sn['seconds']:.0f} s per run; loss and jitter through a relay; the "

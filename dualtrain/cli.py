@@ -1,19 +1,62 @@
-"""``dualtrain``, the command line: the training and safety commands of :mod:`rl.cli` and the live
-path's (:mod:`live.cli`: ``station``, ``keygen``, ``serve --protocol 2``), in one parser."""
+"""``dualtrain``, the command line: the training and safety commands of :mod:`rl.cli`, the live path's
+(:mod:`live.cli`: ``serve``, ``station``, ``keygen``) and ``bench``, in one parser.
+
+The application is the one place that knows both the agent and the live path: it loads a checkpoint's
+policy for ``serve --agent`` and hands it in.
+"""
 
 from __future__ import annotations
 
+import argparse
+import subprocess
 import sys
+from pathlib import Path
 
 from live import cli as live_cli
 from rl import cli as rl_cli
 
 __all__ = ["build_parser", "main"]
 
+BENCH_DESCRIPTION = ("Run every benchmark in bench/ (estimation, shared control, safety, the real-time core and "
+                     "path, the station and server under faults, training) and print the figures, with the peers' "
+                     "ratios; --write-docs replaces docs/benchmarks.md with the report, --out FILE writes it "
+                     "elsewhere.")
 
-def build_parser():
+
+def load_agent(path: str):
+    """The numpy policy of a DDPG checkpoint (refused, without running code, when corrupt)."""
+    from rl.ddpg import DDPG
+
+    return DDPG.load(path).numpy_policy()  # a CheckpointError is a ValueError
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    script = Path(__file__).resolve().parent.parent / "bench" / "run_all.py"
+    if not script.exists():
+        print("dualtrain bench: bench/run_all.py is part of the source tree; run it from a checkout",
+              file=sys.stderr)
+        return 2
+    argv = [sys.executable, str(script)] + (["--quick"] if args.quick else [])
+    argv += (["--json", args.json] if args.json else []) + (["--out", args.out] if args.out else [])
+    argv += ["--write-docs"] if args.write_docs else []
+    return subprocess.run(argv).returncode
+
+
+def _add_parsers(sub) -> None:
+    live_cli.add_parsers(sub, load_agent=load_agent)
+    b = sub.add_parser("bench", help="run every benchmark (docs/benchmarks.md only with --write-docs)",
+                       description=BENCH_DESCRIPTION)
+    for flag, what in (("--quick", "shorter runs (under 3 minutes)"),
+                       ("--write-docs", "replace the committed docs/benchmarks.md")):
+        b.add_argument(flag, action="store_true", help=what)
+    b.add_argument("--json", help="also write the figures as JSON here")
+    b.add_argument("--out", help="write the markdown report to this file")
+    b.set_defaults(func=_cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
     """The whole command line's parser."""
-    return rl_cli.build_parser(extra=live_cli.add_parsers)
+    return rl_cli.build_parser(extra=_add_parsers)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,16 +22,16 @@ from pathlib import Path
 from . import protocol as P
 from .faults import LossyRelay
 from .server import DecisionServer, default_filter
-from .station import build_station
+from .station import build_station, run_station
 
 __all__ = ["decided_session", "paused_server_session"]
 
 
 def _run_station(args: list[str], timeout: float) -> dict:
-    res = subprocess.run([str(build_station()), *args], capture_output=True, text=True, timeout=timeout)
-    if res.returncode != 0:
-        raise RuntimeError(f"dualtrain-station failed ({res.returncode}): {res.stderr.strip()}")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    rc, summary, err = run_station(args, timeout=timeout)
+    if rc != 0 or summary is None:
+        raise RuntimeError(f"dualtrain-station failed ({rc}): {err.strip()}")
+    return summary
 
 
 def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float = 0.0, seed: int = 0,
@@ -87,10 +87,10 @@ def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float =
 
 def paused_server_session(seconds: float = 9.0, pause_at: float = 3.0, pause_s: float = 3.0,
                           log: str | None = None) -> dict:
-    """The server in its own process (``dualtrain serve --protocol 2``), stopped for ``pause_s`` mid-session."""
+    """The server in its own process (``dualtrain serve``), stopped for ``pause_s`` mid-session."""
     with tempfile.TemporaryDirectory() as tmp:
         key_file = P.write_key(Path(tmp) / "session.key")
-        proc = subprocess.Popen([sys.executable, "-m", "dualtrain.cli", "serve", "--protocol", "2",
+        proc = subprocess.Popen([sys.executable, "-m", "dualtrain.cli", "serve",
                                  "--key", str(key_file), "--port", "0", "--constant", "0.8", "--idle-timeout", "30",
                                  "--duration", str(seconds + 30)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

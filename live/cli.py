@@ -1,4 +1,4 @@
-"""The live subcommands of ``dualtrain``: ``station``, ``keygen`` and the protocol-2 server behind ``serve``.
+"""The live subcommands of ``dualtrain``: ``serve`` (the window-rate server), ``station`` and ``keygen``.
 
 The application's command line (:mod:`dualtrain.cli`) adds them to the parser; the policy a server
 decides with is loaded there and handed in (this package never imports ``rl``).
@@ -12,42 +12,76 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["add_parsers", "serve_v2"]
+__all__ = ["add_parsers"]
 
 
-def serve_v2(args: argparse.Namespace, policy, out: Path | None) -> int:
-    """``serve --protocol 2``: decisions once per window for a dualtrain-station (docs/protocol.md)."""
+def _cmd_serve(args: argparse.Namespace) -> int:
+    """``serve``: decisions once per window for a dualtrain-station (docs/server.md, docs/protocol.md)."""
     from dataclasses import asdict
 
     from live.protocol import KeyFileError, read_key
     from live.server import DecisionServer, default_filter
+    from shared_control import ConstantPolicy
 
-    if not args.key:
-        print("dualtrain serve: --protocol 2 needs --key FILE (make one with dualtrain keygen)", file=sys.stderr)
-        return 2
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        clash = [out / n for n in ("server.json", "decisions.csv") if (out / n).exists()]
+        if clash and not args.force:
+            print(f"dualtrain serve: {clash[0]} exists; use --force to replace it", file=sys.stderr)
+            return 2
     try:
         key = read_key(args.key)
     except KeyFileError as exc:
         print(f"dualtrain serve: {exc}", file=sys.stderr)
         return 2
-    server = DecisionServer(key, policy, port=args.port, host=args.host,
-                            make_filter=default_filter)
+    if args.agent:
+        load_agent = getattr(args, "load_agent", None)
+        if load_agent is None:
+            print("dualtrain serve: --agent needs the application's command line (python -m dualtrain)",
+                  file=sys.stderr)
+            return 2
+        try:
+            policy = load_agent(args.agent)
+        except (OSError, ValueError) as exc:
+            print(f"dualtrain serve: {exc}", file=sys.stderr)
+            return 2
+    else:
+        if not 0.0 <= args.constant <= 1.0:
+            print(f"dualtrain serve: --constant must lie in [0, 1], got {args.constant}", file=sys.stderr)
+            return 2
+        policy = ConstantPolicy(args.constant)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    try:
+        server = DecisionServer(key, policy, port=args.port, host=args.host,
+                                make_filter=None if args.no_filter else default_filter,
+                                log=None if out is None else out / "decisions.csv")
+    except OSError as exc:
+        print(f"dualtrain serve: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 2
     host, port = server.address
-    print(f"dualtrain serve: protocol 2, listening on udp://{host}:{port}; the station's HELLO sets ε, ζ and "
-          "the window", flush=True)
+    print(f"dualtrain serve: listening on udp://{host}:{port}; the station's HELLO sets ε, ζ and the window",
+          flush=True)
     try:
         st = server.serve(timeout=args.duration, idle_timeout=args.idle_timeout)
     except KeyboardInterrupt:
         st = server.stats
     finally:
         server.close()
-    summary = {"session": None if st.session is None else f"{st.session:016x}", "telemetry": st.telemetry,
-               "decisions_sent": st.decisions_sent, "resends": st.resends, "acks": st.acks, "dropped": st.dropped,
-               "bye": None if st.bye is None else asdict(st.bye), "decide_seconds": round(st.decide_seconds, 4)}
-    print(json.dumps(summary))
+    summary = {"session": None if st.session is None else f"{st.session:016x}", "sessions": st.sessions,
+               "telemetry": st.telemetry, "decisions_sent": st.decisions_sent, "resends": st.resends,
+               "acks": st.acks, "dropped": st.dropped, "bye": None if st.bye is None else asdict(st.bye),
+               "decide_seconds": round(st.decide_seconds, 4)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"served {st.sessions} session(s): {st.telemetry} telemetry datagrams, {st.decisions_sent} decisions "
+              f"({st.resends} re-sent, {st.acks['applied']} applied, {st.acks['expired']} expired), "
+              f"{sum(st.dropped.values())} datagrams dropped"
+              + ("" if st.bye is None else f"; the station said BYE after {st.bye.ticks} ticks"))
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
         (out / "server.json").write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"wrote {out}/server.json, decisions.csv", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
@@ -80,10 +114,34 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
 
 
 
-def add_parsers(sub) -> None:
-    """Add ``station`` and ``keygen``, and give ``serve`` its protocol-2 server."""
-    if "serve" in sub.choices:
-        sub.choices["serve"].set_defaults(serve_v2=serve_v2)
+def add_parsers(sub, load_agent=None) -> None:
+    """Add ``serve``, ``station`` and ``keygen``; ``load_agent(path)`` → the policy of a checkpoint (``--agent``)."""
+    s = sub.add_parser(
+        "serve", help="decide the trainee's authority once per window for a dualtrain-station (UDP, authenticated)",
+        description="Run the window-rate engagement server: a dualtrain-station streams telemetry over UDP "
+                    "(protocol v2, docs/protocol.md); at each window's end the server assesses the trainee's skill, "
+                    "asks the policy (an agent checkpoint or a constant) for ω̂ and sends the predictive filter's "
+                    "ω target for the next window. Every datagram is authenticated with the session key. The "
+                    "per-sample safety is the station's; if the server pauses or dies the station goes "
+                    "expert-only. Listens on loopback by default.",
+    )
+    s.add_argument("--key", required=True, help="the session key file, the station's (make one with dualtrain keygen)")
+    pol = s.add_mutually_exclusive_group()
+    pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂")
+    pol.add_argument("--constant", type=float, default=1.0, help="a constant ω̂ in [0, 1] instead (default 1.0)")
+    s.add_argument("--no-filter", action="store_true",
+                   help="send the proposal ζ·ω̂ without the predictive filter (the station's guard still bounds it)")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
+    s.add_argument("--port", type=int, default=47000, help="UDP port (0: any free port; default 47000)")
+    s.add_argument("--protocol", type=int, choices=[2], default=2,
+                   help="the protocol (2, the only one; protocol 1 was removed)")
+    s.add_argument("--duration", type=float, help="stop after this many seconds")
+    s.add_argument("--idle-timeout", type=float, help="stop when no datagram arrived for this many seconds")
+    s.add_argument("--out", help="write decisions.csv (as the session runs) and server.json (at the end) here")
+    s.add_argument("--force", "--overwrite", dest="force", action="store_true", help="replace existing files in --out")
+    s.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    s.set_defaults(func=_cmd_serve, load_agent=load_agent)
+
     st = sub.add_parser(
         "station", help="run dualtrain-station, the 1 kHz loop in C (built on first use)",
         description="Build (when missing or out of date) and run dualtrain-station, the C program that runs the "

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared_control.contracts import DecisionContext
+from shared_control.contracts import DecisionContext, clip_observation
 from shared_control.skill import OnlineSkillAssessor
 
 from . import protocol as P
@@ -110,8 +110,9 @@ class WindowDecider:
     def _decide(self, window: int) -> WindowDecision:
         h = self.hello
         self.last_delta = math.sqrt(float(self._err_sq.mean()))  # Eq. (9), over what arrived and was held
-        obs = (min(max(self.phi, 0.0), 1.0), self.omega, self.last_delta / h.rmse_limit)
-        a = float(self.policy(np.array(obs, np.float32)))
+        obs_arr = clip_observation(self.phi, self.omega, self.last_delta / h.rmse_limit)  # the env's, clipped alike
+        obs = tuple(obs_arr.tolist())
+        a = float(self.policy(obs_arr.astype(np.float32)))
         action = min(max(a, 0.0), 1.0) if math.isfinite(a) else 0.0
         proposed = h.max_authority * action  # Eq. (6)
         target, intervened = proposed, False

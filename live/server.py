@@ -18,7 +18,11 @@ from dataclasses import dataclass, field
 from . import protocol as P
 from .decider import WindowDecider
 
-__all__ = ["DecisionServer", "ServerStats", "default_filter"]
+__all__ = ["DECISION_COLUMNS", "DecisionServer", "ServerStats", "default_filter"]
+
+#: The columns of the server's decision log (one row per window decided).
+DECISION_COLUMNS = ("session", "window", "phi", "omega", "delta_over_eps", "action", "proposed", "omega_target",
+                    "intervened")
 
 _STATION_KINDS = frozenset({P.HELLO, P.TELEMETRY, P.ACK, P.BYE})
 
@@ -64,11 +68,19 @@ class DecisionServer:
     takeover_s : float
         A new session (an authentic HELLO with another session id) replaces the current one only after the
         current one has been silent this long (s).
+    log : path, optional
+        A CSV file that gets one row per decision as it is sent (:data:`DECISION_COLUMNS`), flushed at once, so
+        that a killed server leaves every decision it made on disk.
     """
 
     def __init__(self, key: bytes, policy, make_filter=None, host: str = "127.0.0.1", port: int = 0,
-                 resend_s: float = 0.02, takeover_s: float = 1.0) -> None:
+                 resend_s: float = 0.02, takeover_s: float = 1.0, log=None) -> None:
         P._check_key(key)
+        self._log = None
+        if log is not None:
+            self._log = open(log, "w", newline="")
+            self._log.write(",".join(DECISION_COLUMNS) + "\n")
+            self._log.flush()
         self.key, self.policy, self.make_filter, self.resend_s = bytes(key), policy, make_filter, float(resend_s)
         self.takeover_s = float(takeover_s)
         self._heard = time.monotonic()
@@ -88,7 +100,11 @@ class DecisionServer:
         self._stop = True
 
     def close(self) -> None:
+        """Close the socket and the decision log."""
         self.sock.close()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
 
     def serve(self, timeout: float | None = None, idle_timeout: float | None = None) -> ServerStats:
         """Run until the station's BYE, :meth:`stop`, ``timeout`` seconds, or ``idle_timeout`` without a datagram."""
@@ -138,10 +154,14 @@ class DecisionServer:
         if isinstance(msg, P.Hello):
             if self.decider is None:
                 self.stats.hello = msg
-                filt = self.make_filter(msg) if self.make_filter else None
+                try:
+                    filt = self.make_filter(msg) if self.make_filter else None
+                    self.decider = WindowDecider(msg, self.policy, filt)
+                except ValueError:  # authentic settings out of range: no session is decided on them
+                    self.stats.dropped["malformed"] += 1
+                    return False
                 if filt is not None and hasattr(filt, "prepare"):
                     filt.prepare()  # the solver's workspace now, not at the first window's decision
-                self.decider = WindowDecider(msg, self.policy, filt)
         elif isinstance(msg, P.Telemetry) and self.decider is not None:
             self.stats.telemetry += 1
             t0 = time.perf_counter()
@@ -170,6 +190,11 @@ class DecisionServer:
         self._pending = (d.window, msg, 0.0)
         self._transmit()
         self.stats.decisions_sent += 1
+        if self._log is not None:
+            phi, omega, ratio = d.observation
+            self._log.write(f"{self._rx.session:016x},{d.window},{phi:.6f},{omega:.6f},{ratio:.6f},{d.action:.6f},"
+                            f"{d.proposed:.6f},{d.target:.6f},{int(d.intervened)}\n")
+            self._log.flush()
 
     def _transmit(self) -> None:
         window, msg, _ = self._pending

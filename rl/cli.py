@@ -1,8 +1,8 @@
 """The ``dualtrain`` command line.
 
 Each subcommand imports what it needs when it runs, so ``dualtrain --help``
-stays fast.  Subcommands: ``assess``, ``validate``, ``train``, ``regulate``,
-``reproduce``, and ``serve`` and ``bench`` (in :mod:`rl.cli_live`).
+stays fast.  Subcommands: ``assess``, ``validate``, ``train``, ``regulate`` and
+``reproduce``; the console script (:func:`dualtrain.cli.main`) adds the live path's and ``bench``.
 """
 
 from __future__ import annotations
@@ -358,9 +358,6 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")
     rp.set_defaults(func=_cmd_reproduce)
 
-    from .cli_live import add_live_parsers
-
-    add_live_parsers(sub)
     if extra is not None:
         extra(sub)
     return parser

@@ -31,11 +31,12 @@ from shared_control import (
     window_rmse,
 )
 from shared_control.continuity import DeviationScreen
+from shared_control.contracts import OBSERVATION_HIGH
 from shared_control.operators import TASKS, LearningModel, _mix, expert_trajectory, trainee_deviations
 
 __all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS"]
 
-OBS_HIGH = 10.0
+OBS_HIGH = OBSERVATION_HIGH[2]
 """Upper bound of the Δ/ε observation (larger deviations are clipped)."""
 THRESHOLDS = (0.002, 0.0015, 0.005, 0.0033)
 """The paper's RMSE limits ε (m): 0.2, 0.15, 0.5 and 0.33 cm."""
@@ -288,9 +289,7 @@ class EngagementEnv(gym.Env):
         s.use_skill_trace(self._trace_key[3])
 
     def _obs(self) -> np.ndarray:
-        phi, omega, rel = self.session.observation().tolist()
-        return np.array([min(max(phi, 0.0), 1.0), min(max(omega, 0.0), 1.0), min(max(rel, 0.0), OBS_HIGH)],
-                        np.float32)
+        return self.session.observation().astype(np.float32)  # clipped to the observation space
 
     def step(self, action):
         if self.session is None:

@@ -22,7 +22,8 @@ from estimation import KinematicsConfig, KinematicState
 from .continuity import ContinuityConfig
 from .fusion import AuthorityConfig
 
-__all__ = ["OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave", "SessionConfig", "DecisionContext",
+__all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave",
+           "SessionConfig", "DecisionContext",
            "BlockContext", "WindowResult"]
 
 
@@ -35,6 +36,25 @@ class OperatorDevice(Protocol):
 
     def reset(self) -> None:
         """Rewind to the start."""
+
+
+OBSERVATION_HIGH = (1.0, 1.0, 10.0)
+"""Upper bounds of the observation ``[Φ_Δ, ω, Δ/ε]``, the policy's input domain (the lower bounds are 0)."""
+
+
+def clip_observation(phi: float, omega: float, relative_deviation: float) -> np.ndarray:
+    """The policy's observation ``[Φ_Δ, ω, Δ/ε]``, each clipped to ``[0, OBSERVATION_HIGH]``.
+
+    One form for training (the environment), the session loop and the server's decider, so that a
+    policy never sees an input outside the domain it was trained on.  A non-finite entry is read as its
+    worst case: Φ_Δ and ω as 0, Δ/ε as its upper bound.
+    """
+    worst = (0.0, 0.0, OBSERVATION_HIGH[2])
+    out = np.empty(3)
+    for i, v in enumerate((phi, omega, relative_deviation)):
+        v = float(v)
+        out[i] = min(max(v, 0.0), OBSERVATION_HIGH[i]) if math.isfinite(v) else worst[i]
+    return out
 
 
 class AuthorityPolicy(Protocol):

@@ -37,6 +37,7 @@ from .contracts import (
     SessionConfig,
     Slave,
     WindowResult,
+    clip_observation,
 )
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
 from .fusion import Authority, AuthorityConfig
@@ -224,8 +225,11 @@ class TrainingSession(PerSamplePath):
             self._close_window()
 
     def observation(self) -> np.ndarray:
-        """``[Φ_Δ, ω, Δ/ε]``: the skill so far, the current authority and the last window's deviation."""
-        return np.array([self._phi, self.authority.omega, self._last_delta / self.config.rmse_limit])
+        """``[Φ_Δ, ω, Δ/ε]``: the skill so far, the current authority and the last window's deviation.
+
+        Clipped to the policy's input domain (:func:`~shared_control.contracts.clip_observation`).
+        """
+        return clip_observation(self._phi, self.authority.omega, self._last_delta / self.config.rmse_limit)
 
     # -- the loop -------------------------------------------------------------------
     def decide(self, action: float | None = None) -> bool:

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from rl.cli import build_parser, main
+from dualtrain.cli import build_parser, main
 from shared_control import Session, save_session
 
 
@@ -52,19 +52,5 @@ def test_assess_refuses_bad_file(tmp_path, capsys):
 
 
 def test_console_script_runs():
-    r = subprocess.run([sys.executable, "-m", "rl.cli", "--help"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "dualtrain", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "dualtrain" in r.stdout
-
-
-def test_serve_and_bench_explain_themselves_and_serve_refuses_to_overwrite(tmp_path, capsys):
-    parser = build_parser()
-    for sub, words in (("serve", ("UDP", "--agent", "--peer", "--max-wait")), ("bench", ("benchmarks.md", "--quick"))):
-        with pytest.raises(SystemExit):
-            parser.parse_args([sub, "--help"])
-        out = capsys.readouterr().out
-        assert all(w in out for w in words), sub
-    (tmp_path / "server.json").write_text("{}")
-    assert main(["serve", "--port", "0", "--out", str(tmp_path), "--duration", "0.1"]) == 2
-    assert "--overwrite" in capsys.readouterr().err
-    assert (tmp_path / "server.json").read_text() == "{}"
-    assert main(["serve", "--port", "0", "--agent", str(tmp_path / "missing.safetensors"), "--duration", "0.1"]) == 2

@@ -52,7 +52,7 @@ def test_a_paused_server_costs_windows_not_safety(tmp_path):
 
 def test_a_killed_server_leaves_the_station_expert_only_to_the_end_with_its_log(tmp_path):
     key_file = P.write_key(tmp_path / "k.key")
-    proc = subprocess.Popen([sys.executable, "-m", "dualtrain.cli", "serve", "--protocol", "2", "--key", str(key_file),
+    proc = subprocess.Popen([sys.executable, "-m", "dualtrain.cli", "serve", "--key", str(key_file),
                              "--port", "0", "--constant", "0.8", "--idle-timeout", "30"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     addr = proc.stdout.readline().split("udp://")[1].split(";")[0]

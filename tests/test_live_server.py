@@ -8,7 +8,7 @@ import threading
 import pytest
 
 from live import protocol as P
-from live.server import DecisionServer
+from live.server import DECISION_COLUMNS, DecisionServer
 from live.station import run_station
 from safety import SafetyFilter
 from shared_control import ConstantPolicy
@@ -120,3 +120,36 @@ def test_the_server_survives_a_burst_of_telemetry_far_ahead_of_time():
     c.close()
     assert srv.stats.bye is not None and srv.stats.dropped["malformed"] == 1
     assert srv.stats.telemetry == 31 and srv.stats.decisions_sent == 3  # windows 1, 2, 3 of 100 samples
+
+
+def test_authentic_settings_out_of_range_open_no_session_and_every_decision_is_logged_as_sent(tmp_path):
+    key = P.new_key()
+    log = tmp_path / "decisions.csv"
+    srv = DecisionServer(key, ConstantPolicy(0.5), log=log)
+    th = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
+    th.start()
+    c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    seq = 0
+
+    def send(msg):
+        nonlocal seq
+        seq += 1
+        c.sendto(P.seal(msg, 5, seq, key), srv.address)
+
+    sample = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
+    send(P.Hello(1e-3, 100, 0, 5.0, 1.0, 1.0, 10))  # ε = 5 m: refused, the server goes on
+    send(P.Hello(0.0, 100, 0, 0.002, 1.0, 1.0, 10))  # dt = 0: refused
+    send(P.Hello(1e-3, 100, 0, 0.002, 0.8, 1.0, 10))
+    for k in range(40):
+        send(P.Telemetry(10 * k, (sample,) * 10))
+    send(P.Bye(400, 4, 0.5, 0, 0))
+    th.join(10)
+    srv.close()
+    c.close()
+    st = srv.stats
+    assert st.dropped["malformed"] == 2 and st.hello.max_authority == 0.8 and st.decisions_sent == 4
+    rows = log.read_text().splitlines()
+    assert rows[0].split(",") == list(DECISION_COLUMNS) and len(rows) == 1 + 4
+    got = [r.split(",") for r in rows[1:]]
+    assert [int(r[1]) for r in got] == [1, 2, 3, 4]
+    assert all(float(r[6]) == pytest.approx(0.8 * 0.5) and float(r[7]) == pytest.approx(0.4) for r in got)

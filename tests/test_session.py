@@ -1,8 +1,11 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shared_control import load_session
 from shared_control.continuity import command_steps
+from shared_control.contracts import OBSERVATION_HIGH, clip_observation
 from shared_control.robot import LinearSlaveModel, SlaveRobot
 from shared_control.scenarios import get_scenario
 from shared_control.session import ArrayDevice, ConstantPolicy, SessionConfig, TrainingSession
@@ -178,3 +181,25 @@ def test_the_constant_time_window_is_left_to_the_general_path_near_the_recording
     res = s.run()
     assert [r.samples for r in res] == [1000, 1000, 500]
     assert s.stopped
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True),
+       st.floats(allow_nan=True, allow_infinity=True))
+def test_the_observation_is_always_inside_the_policys_domain(phi, omega, rel):
+    obs = clip_observation(phi, omega, rel)
+    assert obs.shape == (3,) and np.all(np.isfinite(obs))
+    assert np.all(obs >= 0) and np.all(obs <= np.array(OBSERVATION_HIGH))
+    for v, o, worst, hi in zip((phi, omega, rel), obs, (0.0, 0.0, 10.0), OBSERVATION_HIGH):
+        assert o == (min(max(v, 0.0), hi) if np.isfinite(v) else worst)
+
+
+def test_the_sessions_observation_clips_a_huge_deviation_to_ten_limits():
+    sc = get_scenario("I-1")
+    xe = np.zeros((3000, 3))
+    xt = xe + [0.05, 0.0, 0.0]  # 5 cm = 25 ε
+    s = TrainingSession(SessionConfig(rmse_limit=sc.rmse_limit, initial_omega=1.0), ArrayDevice(xe, sc.dt),
+                        ArrayDevice(xt, sc.dt), policy=ConstantPolicy(1.0))
+    s.run(2)
+    raw = s.windows[-1].delta / sc.rmse_limit
+    assert raw > 10 and s.observation()[2] == 10.0
