@@ -68,8 +68,7 @@ class PerSamplePath:
         guard runs between the core's step and its adoption.
         """
         if self._rt_guard is not None:
-            omega, used = self._fuse_rows(xe[None], dev[None], np.array([usable]), x_ref[None], i, self._xr1)
-            return float(omega[0]), used[0]
+            return self._fuse_core_one(dev, usable, x_ref is not xe, i)
         cfg = self.config
         auth = self.authority
         accepted, changed = self.screen.one(dev, usable, auth.at_rest)
@@ -94,6 +93,39 @@ class PerSamplePath:
         if g != w:
             auth.adopt(g, g - w_prev)
         return g, used
+
+    def _fuse_core_one(self, dev: np.ndarray, usable: bool, desired: bool, i: int) -> tuple[float, np.ndarray]:
+        """``dt_rt_fuse_rows`` for one row on the tick's own buffers (the pointers to them made once)."""
+        cfg = self.config
+        p = self._core_one
+        if p is None or p[0] is not cfg or p[1] is not dev:
+            omega, used, ok, flags = np.zeros(1), np.zeros((1, 3)), np.zeros(1, np.uint8), np.zeros(1, np.uint32)
+            p = self._core_one = (cfg, dev, omega, used, ok, flags, as_doubles(self._xe), as_doubles(dev),
+                                  as_doubles(self._xd), c_contract(cfg.continuity), as_doubles(omega),
+                                  as_doubles(used), as_doubles(self._xr1),
+                                  _ffi.cast("unsigned char *", _ffi.from_buffer(ok)),
+                                  _ffi.cast("unsigned *", _ffi.from_buffer(flags)))
+        _, _, omega, used, ok, flags, p_xe, p_dev, p_xd, contract, p_omega, p_used, p_cmd, p_ok, p_flags = p
+        ok[0] = usable
+        _lib.dt_rt_fuse_rows(1, p_xe, p_dev, p_ok, p_xd if desired else p_xe, i, cfg.window_samples,
+                             cfg.rmse_limit, cfg.dt, contract, self.authority._c, self.screen._c, self._rt_guard,
+                             self._decision_target, p_omega, p_used, p_cmd, p_flags)
+        f = int(flags[0])
+        if f != _lib.DT_RT_ACCEPTED:
+            self._report_flags(flags)
+        self.guarded = bool(f & _lib.DT_RT_GUARD)
+        return float(omega[0]), used[0]
+
+    def _report_flags(self, flags: np.ndarray) -> None:
+        """The events and window counts of the core's per-row flags (faults, bridged samples, guard cuts)."""
+        for j in np.flatnonzero(flags != _lib.DT_RT_ACCEPTED).tolist():
+            f = int(flags[j])
+            if f & (_lib.DT_RT_FAULT_BEGAN | _lib.DT_RT_FAULT_CLEARED):
+                self._fault_event(self.sample + j, bool(f & _lib.DT_RT_FAULT_BEGAN))
+            if not f & _lib.DT_RT_ACCEPTED:
+                self._win["faults"] += 1
+                self.events.append((self.sample + j, "trainee sample bridged (deviation held)"))
+        self._win["guard"] += int(np.count_nonzero(flags & _lib.DT_RT_GUARD))
 
     def _fault_event(self, sample: int, faulted: bool) -> None:
         self.events.append((sample, "trainee fault: authority decays to 0" if faulted
@@ -128,14 +160,7 @@ class PerSamplePath:
                              _ffi.NULL if command is None else as_doubles(command),
                              _ffi.cast("unsigned *", _ffi.from_buffer(flags)))
         if not (flags == _lib.DT_RT_ACCEPTED).all():  # something to report: faults, bridged samples, guard cuts
-            for j in np.flatnonzero(flags != _lib.DT_RT_ACCEPTED).tolist():
-                f = int(flags[j])
-                if f & (_lib.DT_RT_FAULT_BEGAN | _lib.DT_RT_FAULT_CLEARED):
-                    self._fault_event(self.sample + j, bool(f & _lib.DT_RT_FAULT_BEGAN))
-                if not f & _lib.DT_RT_ACCEPTED:
-                    self._win["faults"] += 1
-                    self.events.append((self.sample + j, "trainee sample bridged (deviation held)"))
-            self._win["guard"] += int(np.count_nonzero(flags & _lib.DT_RT_GUARD))
+            self._report_flags(flags)
         self.guarded = bool(flags[-1] & _lib.DT_RT_GUARD) if n else False
         return omega, used
 

@@ -144,6 +144,7 @@ class TrainingSession(PerSamplePath):
         self._observers = [dev.observe for dev in (expert, trainee) if hasattr(dev, "observe")]
         self._xe, self._xt, self._xd, self._xr = (np.zeros(3) for _ in range(4))
         self._xr1 = np.zeros((1, 3))  # the core's fused command of a tick
+        self._core_one = None  # the tick's buffers as the core's pointers, made at the first tick
         self._w1 = np.zeros(1)
         self._log = SampleLog(_LOG_WIDTHS)
         self._trace = self._trace_set = None

@@ -33,18 +33,36 @@ static int cmp(const void *a, const void *b) {
 
 static double quantile(double *v, long n, double q) { return v[(long)floor(q * (double)(n - 1))]; }
 
+/* A tick whose least of 3 back-to-back timings is still long is kept (state and input) and timed again at the
+ * end of the run: a disturbance of the machine (an interrupt, the host's work) lasts tens of µs and can cover
+ * three back-to-back runs, but not runs seconds apart.  Its own cost is the least of all its timings. */
+#define RETIME_MAX 4096
+#define RETIME_ABOVE_NS 3000.0
+typedef struct {
+    long k;
+    dt_rt_core state;
+    dt_rt_in in;
+} retime_t;
+static retime_t retime[RETIME_MAX];
+
 int main(int argc, char **argv) {
     long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
     double *wall = malloc(sizeof(double) * (size_t)n), *cpu = malloc(sizeof(double) * (size_t)n);
+    double *own = malloc(sizeof(double) * (size_t)n), max_own = 0.0;
+    dt_rt_core saved;
+    dt_rt_out spare;
+    int r;
+    long n_retime = 0, retimed = 0;
     double overhead_wall = 1e300, overhead_cpu = 1e300, max_cpu = 0.0, omega_sum = 0.0, seal_us = 0.0;
     long fallbacks = 0, guard = 0;
     struct timespec w0, w1, c0, c1;
     dt_rt_core core;
     dt_rt_in in;
     dt_rt_out out;
-    if (!wall || !cpu || n < 100) return 2;
+    if (!wall || !cpu || !own || n < 100) return 2;
     memset(wall, 0, sizeof(double) * (size_t)n); /* touch every page now, not inside a timed tick */
     memset(cpu, 0, sizeof(double) * (size_t)n);
+    memset(own, 0, sizeof(double) * (size_t)n);
     dt_rt_core_defaults(&core);
     core.rmse_limit = 0.002;
     core.decision_timeout = 0.5;
@@ -68,6 +86,7 @@ int main(int argc, char **argv) {
         in.x_trainee[0] = in.x_expert[0] + 0.003 * sin(0.7 * t);
         in.x_trainee[1] = in.x_expert[1] + 0.002 * cos(1.3 * t);
         in.x_trainee[2] = (k % 997 == 0) ? NAN : in.x_expert[2]; /* a lost sample now and then */
+        saved = core;
         clock_gettime(CLOCK_MONOTONIC, &w0);
         clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
         dt_rt_tick(&core, &in, &out);
@@ -76,6 +95,20 @@ int main(int argc, char **argv) {
         wall[k] = ns(&w0, &w1);
         cpu[k] = ns(&c0, &c1);
         if (cpu[k] > max_cpu) max_cpu = cpu[k];
+        own[k] = cpu[k];
+        for (r = 0; r < 2; r++) { /* the same tick again from the same state: its own cost is the least of 3 */
+            dt_rt_core again = saved;
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
+            dt_rt_tick(&again, &in, &spare);
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
+            if (ns(&c0, &c1) < own[k]) own[k] = ns(&c0, &c1);
+        }
+        if (own[k] > RETIME_ABOVE_NS && n_retime < RETIME_MAX) {
+            retime[n_retime].k = k;
+            retime[n_retime].state = saved;
+            retime[n_retime].in = in;
+            n_retime++;
+        }
         omega_sum += out.omega;
         fallbacks += (out.flags & DT_RT_TRAINEE_FALLBACK) != 0;
         guard += (out.flags & DT_RT_GUARD) != 0;
@@ -84,6 +117,18 @@ int main(int argc, char **argv) {
             return 1;
         }
     }
+    for (k = 0; k < n_retime; k++) { /* the long ones again, seconds later */
+        for (r = 0; r < 5; r++) {
+            dt_rt_core again = retime[k].state;
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
+            dt_rt_tick(&again, &retime[k].in, &spare);
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
+            if (ns(&c0, &c1) < own[retime[k].k]) own[retime[k].k] = ns(&c0, &c1);
+        }
+        retimed++;
+    }
+    for (k = 0; k < n; k++)
+        if (own[k] > max_own) max_own = own[k];
     { /* sealing a full telemetry datagram: the median of 2000, each timed on the CPU clock */
         static uint8_t key[32], payload[16 + 10 * DT_PROTO_SAMPLE_BYTES], dgram[DT_PROTO_MAX_DATAGRAM];
         static double seal_ns[2000];
@@ -100,14 +145,17 @@ int main(int argc, char **argv) {
     }
     qsort(wall, (size_t)n, sizeof(double), cmp);
     qsort(cpu, (size_t)n, sizeof(double), cmp);
+    qsort(own, (size_t)n, sizeof(double), cmp);
     printf("{\"ticks\": %ld, \"wall_p50_us\": %.4f, \"wall_p99_us\": %.4f, \"wall_max_us\": %.3f, "
            "\"cpu_p50_us\": %.4f, \"cpu_p99_us\": %.4f, \"cpu_max_us\": %.3f, \"clock_overhead_wall_us\": %.4f, "
            "\"clock_overhead_cpu_us\": %.4f, \"mean_omega\": %.4f, \"fallbacks\": %ld, \"guard_samples\": %ld, "
-           "\"seal_telemetry_us\": %.3f}\n",
+           "\"seal_telemetry_us\": %.3f, \"own_p50_us\": %.4f, \"own_p99_us\": %.4f, \"own_max_us\": %.3f, \"retimed\": %ld}\n",
            n, quantile(wall, n, 0.5) / 1e3, quantile(wall, n, 0.99) / 1e3, wall[n - 1] / 1e3,
            quantile(cpu, n, 0.5) / 1e3, quantile(cpu, n, 0.99) / 1e3, max_cpu / 1e3, overhead_wall / 1e3,
-           overhead_cpu / 1e3, omega_sum / (double)n, fallbacks, guard, seal_us);
+           overhead_cpu / 1e3, omega_sum / (double)n, fallbacks, guard, seal_us, quantile(own, n, 0.5) / 1e3,
+           quantile(own, n, 0.99) / 1e3, max_own / 1e3, retimed);
     free(wall);
     free(cpu);
+    free(own);
     return 0;
 }

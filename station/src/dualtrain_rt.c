@@ -133,7 +133,7 @@ double dt_rt_rampdown_plan(double omega, double speed, double d, double n, doubl
 
 static double plan_from(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
                         double T, double d0, double g, double *in_window, double *total, double *d_hat) {
-    double w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0, v_cap, alpha;
+    double w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0, v_cap, alpha, far;
     long j, limit;
     *d_hat = isfinite(T) ? d0 + g * T : INFINITY;
     if (!isfinite(T)) {
@@ -148,6 +148,7 @@ static double plan_from(double omega, double speed, double d, double n, double d
     }
     limit = (long)T;
     caps(*d_hat, dt, c, &v_cap, &alpha); /* constant along the plan */
+    far = (1.0 + 1e-9) / alpha;
     for (j = 1; j <= limit && !(w == 0.0 && s == 0.0); j++) {
         /* dt_rt_step_authority towards 0 at d_hat, with its caps computed once */
         if (w == 0.0) {
@@ -155,8 +156,9 @@ static double plan_from(double omega, double speed, double d, double n, double d
         } else {
             double st = -s, dist = w, x = st + alpha, s_new;
             /* brake(dist) = alpha (q - 1) / 4 with q = sqrt(1 + 16 dist / alpha) is >= x exactly when
-             * dist >= x / 2 + x^2 / alpha: far from 0 (with a margin for rounding) min(x, brake) is x, no sqrt */
-            if (x > 0.0 && dist >= (0.5 * x + x * x / alpha) * (1.0 + 1e-9)) {
+             * dist >= x / 2 + x^2 / alpha: far from 0 (with a margin of 1e-9, far above the rounding of this
+             * test) min(x, brake) is x, no sqrt */
+            if (x > 0.0 && dist >= x * (0.5 * alpha + x) * far) {
                 s_new = dmin(x, v_cap);
             } else {
                 double brake = 4.0 * dist / (1.0 + sqrt(1.0 + 16.0 * dist / alpha));
