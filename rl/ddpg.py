@@ -20,15 +20,15 @@ import torch
 from torch import nn
 
 from .backprop import FlatAdam, actor_update_grads, critic_update_grads, linears
+from .checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
 from .experience import OUNoise, ReplayBuffer
 
 __all__ = ["DDPGConfig", "DDPG", "NumpyActor", "ReplayBuffer", "OUNoise", "CheckpointError", "FORMAT_VERSION"]
 
-FORMAT_VERSION = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file that cannot be used (corrupt, wrong format, or mismatched)."""
+MAX_LAYER_WIDTH = 4096
+"""Widest hidden layer an agent may have (a checkpoint asking for more is refused before anything is built)."""
+MAX_LAYERS = 8
+"""Most hidden layers an agent may have."""
 
 
 @dataclass(frozen=True)
@@ -85,8 +85,17 @@ class DDPGConfig:
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"DDPGConfig.{name} must be a positive integer, got {v!r}")
-        if not self.hidden or any(int(h) != h or h < 1 for h in self.hidden):
-            raise ValueError(f"DDPGConfig.hidden must be positive layer widths, got {self.hidden!r}")
+        if not (isinstance(self.hidden, tuple) and 1 <= len(self.hidden) <= MAX_LAYERS
+                and all(isinstance(h, int) and not isinstance(h, bool) and 1 <= h <= MAX_LAYER_WIDTH
+                        for h in self.hidden)):
+            raise ValueError(f"DDPGConfig.hidden must be 1 to {MAX_LAYERS} integer layer widths in "
+                             f"[1, {MAX_LAYER_WIDTH}], got {self.hidden!r}")
+        try:
+            kind = torch.device(self.device).type if isinstance(self.device, str) else None
+        except (RuntimeError, ValueError):
+            kind = None
+        if kind not in ("cpu", "cuda"):
+            raise ValueError(f"DDPGConfig.device must be 'cpu' or 'cuda' (or 'cuda:N'), got {self.device!r}")
         if not (self.reward_scale > 0):
             raise ValueError(f"DDPGConfig.reward_scale must be > 0, got {self.reward_scale!r}")
         if self.ou_sigma < 0 or self.ou_theta < 0:
@@ -331,70 +340,18 @@ class DDPG:
                 ("critic_target", self.critic_target))
 
     def save(self, path: str | Path, metadata: dict[str, str] | None = None, *, overwrite: bool = False) -> Path:
-        """Write weights (safetensors), config and metadata; an existing file is kept unless ``overwrite``."""
-        from safetensors.torch import save_file
-
-        path = Path(path)
-        if path.exists() and not overwrite:
-            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
-        meta = {"format": "dualtrain-ddpg", "format_version": str(FORMAT_VERSION), "config": self.config.to_json(),
-                "obs_dim": str(self.obs_dim), "act_dim": str(self.act_dim), "learn_steps": str(self.learn_steps)}
-        meta.update({k: str(v) for k, v in {**self.metadata, **(metadata or {})}.items()})
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part")
-        save_file(self.state_tensors(), str(tmp), metadata=meta)
-        tmp.replace(path)
-        return path
+        """Write weights (safetensors), config, metadata and the tensors' SHA-256; an existing file is kept unless
+        ``overwrite`` (:func:`rl.checkpoint.save_checkpoint`)."""
+        return save_checkpoint(self, path, metadata, overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | Path, device: str | None = None) -> DDPG:
-        """Load a checkpoint written by :meth:`save`; a corrupt or mismatched file is refused, never half-loaded.
+        """Load a checkpoint written by :meth:`save`; a corrupt or mismatched file is refused before any network
+        is built, never half-loaded (:func:`rl.checkpoint.load_checkpoint`).
 
         No code is executed: safetensors holds only tensors and string metadata.
         """
-        from safetensors import SafetensorError
-        from safetensors.torch import load_file
-
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"no checkpoint at {path}")
-        try:
-            from safetensors import safe_open
-
-            with safe_open(str(path), framework="pt") as fh:
-                meta = fh.metadata() or {}
-            tensors = load_file(str(path))
-        except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
-            raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({exc})") from None
-        if meta.get("format") != "dualtrain-ddpg":
-            raise CheckpointError(f"{path}: not a dualtrain DDPG checkpoint (format {meta.get('format')!r})")
-        if meta.get("format_version") != str(FORMAT_VERSION):
-            raise CheckpointError(f"{path}: checkpoint format version {meta.get('format_version')!r}, "
-                                  f"this dualtrain reads {FORMAT_VERSION}")
-        try:
-            config = DDPGConfig.from_json(meta["config"])
-            obs_dim, act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
-        except (KeyError, ValueError, TypeError) as exc:
-            raise CheckpointError(f"{path}: checkpoint metadata is incomplete or invalid ({exc})") from None
-        if device is not None:
-            config = DDPGConfig(**{**asdict(config), "device": device})
-        agent = cls(obs_dim, act_dim, config)
-        expected = agent.state_tensors()
-        if set(tensors) != set(expected):
-            missing = sorted(set(expected) - set(tensors))[:3]
-            extra = sorted(set(tensors) - set(expected))[:3]
-            raise CheckpointError(f"{path}: tensors do not match the config (missing {missing}, unexpected {extra})")
-        for k, v in expected.items():
-            if tensors[k].shape != v.shape or tensors[k].dtype != v.dtype:
-                raise CheckpointError(f"{path}: tensor {k} has shape {tuple(tensors[k].shape)}, "
-                                      f"expected {tuple(v.shape)}")
-            if not torch.isfinite(tensors[k]).all():
-                raise CheckpointError(f"{path}: tensor {k} holds non-finite values")
-        agent.load_state_tensors(tensors)
-        agent.learn_steps = int(meta.get("learn_steps", "0"))
-        agent.metadata = {k: v for k, v in meta.items() if k not in ("format", "format_version", "config", "obs_dim",
-                                                                     "act_dim", "learn_steps")}
-        return agent
+        return load_checkpoint(cls, path, device)
 
 
 class _nullcontext:
