@@ -29,14 +29,21 @@ def _cmd_assess(args: argparse.Namespace) -> int:
         return 2
     if not session.is_uniform:
         rate = 1.0 / session.dt
-        print(f"note: time stamps are not uniform; resampled at {rate:.6g} Hz (use --rate to choose)")
         from shared_control import resample
 
-        session = resample(session, rate)
+        try:
+            session = resample(session, rate)
+        except SessionError as exc:
+            print(f"dualtrain assess: {args.file}: {exc}", file=sys.stderr)
+            return 2
+        print(f"note: time stamps are not uniform; resampled at {rate:.6g} Hz (use --rate to choose)")
     dt = session.dt
     config = KinematicsConfig(position_noise_std=args.noise, bandwidth_hz=args.bandwidth)
+    missing = int(session.missing.sum())
+    if missing:
+        print(f"note: {missing} missing trainee samples; the Kalman filter predicts through them")
     ke = estimate_kinematics(session.expert, dt, config=config)
-    kt = estimate_kinematics(session.trainee, dt, config=config)
+    kt = estimate_kinematics(session.trainee, dt, config=config, method="exact" if missing else "steady")
     a = assess_skill(ke, kt)
     report = {
         "file": str(args.file),

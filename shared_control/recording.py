@@ -9,9 +9,14 @@ optional desired trajectory:
 * **NPZ** — arrays ``t`` (N,), ``expert`` (N, 3), ``trainee`` (N, 3),
   optionally ``desired`` (N, 3), and ``units`` (a string).
 
-Positions are converted to metres on load.  A file is refused with an error
-that names the problem (non-monotonic or duplicate time, non-finite values,
-wrong shape, missing column, unknown unit); nothing is half-loaded.
+Positions are converted to metres on load.  A trainee (or desired) row that is
+NaN in all three coordinates is a **missing sample** (:attr:`Session.missing`;
+the session loop bridges it); any other non-finite value is refused.  A file is
+refused with an error that names the problem (non-monotonic or duplicate time,
+non-finite values, wrong shape or dtype, missing or repeated column, unknown or
+contradictory unit, an NPZ that would decompress beyond its limits); nothing is
+half-loaded.  Resampling bridges gaps of at most ``max_gap`` (0.1 s) and refuses
+longer ones, and never creates more than :data:`MAX_RESAMPLED` samples.
 """
 
 from __future__ import annotations
@@ -23,9 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Session", "SessionError", "UNITS", "load_session", "save_session", "resample"]
+__all__ = ["Session", "SessionError", "UNITS", "MAX_GAP_S", "MAX_RATE_HZ", "MAX_RESAMPLED", "load_session",
+           "save_session", "resample"]
 
 UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+MAX_GAP_S = 0.1
+"""Longest gap in time that :func:`resample` bridges by interpolation by default (s)."""
+MAX_RATE_HZ = 100_000.0
+"""Highest resampling rate (Hz)."""
+MAX_RESAMPLED = 50_000_000
+"""Most samples :func:`resample` creates (about 14 hours at 1 kHz)."""
 _AXES = ("x", "y", "z")
 
 
@@ -54,6 +66,11 @@ class Session:
         _validate(self.t, self.expert, self.trainee, self.desired, source="session")
 
     @property
+    def missing(self) -> np.ndarray:
+        """Mask (N,) of the trainee's missing samples (rows of NaN)."""
+        return np.isnan(self.trainee).all(axis=1)
+
+    @property
     def dt(self) -> float:
         """Median sample interval (s)."""
         return float(np.median(np.diff(self.t)))
@@ -72,6 +89,8 @@ class Session:
 
 def _validate(t, expert, trainee, desired, source: str) -> None:
     t = np.asarray(t)
+    if t.dtype.kind not in "fiu":
+        raise SessionError(f"{source}: time has dtype {t.dtype}; it must be real numbers in seconds")
     if t.ndim != 1 or t.size < 2:
         raise SessionError(f"{source}: time must be a 1-D array of at least 2 samples, got shape {t.shape}")
     if not np.isfinite(t).all():
@@ -88,9 +107,15 @@ def _validate(t, expert, trainee, desired, source: str) -> None:
         arr = np.asarray(arr)
         if arr.shape != (t.size, 3):
             raise SessionError(f"{source}: {name} must have shape ({t.size}, 3), got {arr.shape}")
+        if arr.dtype.kind not in "fiu":
+            raise SessionError(f"{source}: {name} has dtype {arr.dtype}; positions must be real numbers")
         bad = ~np.isfinite(arr).all(axis=1)
+        if name != "expert":  # a row of NaN is a missing sample; anything else non-finite is not
+            bad &= ~np.isnan(arr).all(axis=1)
         if bad.any():
-            raise SessionError(f"{source}: {name} has non-finite values (first at row {int(np.flatnonzero(bad)[0])})")
+            hint = "" if name == "expert" else " (a missing sample is NaN in all three coordinates)"
+            raise SessionError(f"{source}: {name} has non-finite values (first at row {int(np.flatnonzero(bad)[0])})"
+                               + hint)
 
 
 def _scale(units: str, source: str) -> float:
@@ -100,7 +125,10 @@ def _scale(units: str, source: str) -> float:
 
 
 def _read_csv(path: Path, units: str | None) -> Session:
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the first column's name
+    except UnicodeDecodeError as exc:
+        raise SessionError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     declared = None
     body = []
     for line in text.splitlines():
@@ -108,6 +136,9 @@ def _read_csv(path: Path, units: str | None) -> Session:
         if s.startswith("#"):
             key, _, value = s[1:].partition(":")
             if key.strip().lower() == "units":
+                if declared is not None and value.strip() != declared:
+                    raise SessionError(f"{path}: the file declares units twice ({declared!r}, then "
+                                       f"{value.strip()!r})")
                 declared = value.strip()
             continue
         if s:
@@ -115,6 +146,11 @@ def _read_csv(path: Path, units: str | None) -> Session:
     if not body:
         raise SessionError(f"{path}: no header or data")
     header = [h.strip() for h in body[0].split(",")]
+    twice = sorted({h for h in header if header.count(h) > 1})
+    if twice:
+        raise SessionError(f"{path}: column(s) {', '.join(twice)} appear more than once in the header")
+    if len(body) < 2:
+        raise SessionError(f"{path}: a header but no data rows")
     try:
         data = np.loadtxt(io.StringIO("\n".join(body[1:])), delimiter=",", ndmin=2)
     except ValueError as exc:
@@ -133,7 +169,7 @@ def _read_csv(path: Path, units: str | None) -> Session:
         return data[:, [col[n] for n in names]]
 
     if "t" not in col:
-        raise SessionError(f"{path}: missing column t (time, s)")
+        raise SessionError(f"{path}: missing column t (time, s); the header has {', '.join(header[:8])}")
     return _build(str(path), data[:, col["t"]], block("expert", True), block("trainee", True),
                   block("desired", False), units, declared)
 
@@ -177,19 +213,30 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no session file at {path}")
+    if not path.is_file():
+        raise SessionError(f"{path}: not a file (a directory or a device)")
+    if not os.access(path, os.R_OK):
+        raise SessionError(f"{path}: not readable (permission denied)")
     suffix = path.suffix.lower()
     if suffix == ".csv":
         session = _read_csv(path, units)
     elif suffix == ".npz":
+        from .safe_npz import NpzError, read_npz
+
         try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except (ValueError, OSError) as exc:
-            raise SessionError(f"{path}: not a readable NPZ file ({exc})") from None
+            arrays = read_npz(path)
+        except NpzError as exc:
+            raise SessionError(str(exc)) from None
         for key in ("t", "expert", "trainee"):
             if key not in arrays:
                 raise SessionError(f"{path}: missing array {key!r}")
-        declared = str(arrays["units"]) if "units" in arrays else None
+        declared = None
+        if "units" in arrays:
+            u = arrays["units"]
+            if u.dtype.kind not in "US" or u.shape != ():
+                raise SessionError(f"{path}: array 'units' must be one string (e.g. 'mm'), got dtype {u.dtype} "
+                                   f"and shape {u.shape}")
+            declared = str(u)
         session = _build(str(path), arrays["t"], arrays["expert"], arrays["trainee"],
                          arrays.get("desired"), units, declared)
     else:
@@ -241,20 +288,50 @@ def save_session(
     return path
 
 
-def resample(session: Session, rate_hz: float) -> Session:
+def resample(session: Session, rate_hz: float, max_gap: float = MAX_GAP_S) -> Session:
     """Linearly interpolate a session onto a uniform grid at ``rate_hz``.
 
-    The grid starts at ``t[0]`` and covers the recording.
+    The grid starts at ``t[0]`` and covers the recording.  A gap in time longer than ``max_gap``
+    seconds is refused (a recording with pauses should be split, or ``max_gap`` raised knowingly),
+    so that a few rows never become millions of invented samples.  A grid point next to a missing
+    trainee sample is missing too (NaN), never interpolated from it.
+
+    Raises
+    ------
+    ValueError
+        ``rate_hz`` not in (0, MAX_RATE_HZ] or ``max_gap`` not > 0.
+    SessionError
+        A gap longer than ``max_gap``, or more than :data:`MAX_RESAMPLED` samples.
     """
-    if not (isinstance(rate_hz, (int, float)) and np.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"rate_hz must be a positive finite rate (Hz), got {rate_hz!r}")
+    if not (isinstance(rate_hz, (int, float)) and np.isfinite(rate_hz) and 0 < rate_hz <= MAX_RATE_HZ):
+        raise ValueError(f"rate_hz must be a rate in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz!r}")
+    if not (isinstance(max_gap, (int, float)) and max_gap > 0):
+        raise ValueError(f"max_gap must be > 0 (s), got {max_gap!r}")
+    gaps = np.diff(session.t)
+    worst = int(np.argmax(gaps))
+    if gaps[worst] > max_gap:
+        raise SessionError(f"the recording has a gap of {gaps[worst]:.6g} s after row {worst} (t = "
+                           f"{session.t[worst]:.6g} s), longer than max_gap = {max_gap:g} s that resampling bridges; "
+                           "split the recording there or raise max_gap")
     n = int(np.floor(session.duration * rate_hz + 1e-9)) + 1
+    if n > MAX_RESAMPLED:
+        raise SessionError(f"resampling {session.duration:.6g} s at {rate_hz:g} Hz gives {n} samples, more than "
+                           f"{MAX_RESAMPLED}")
     t = session.t[0] + np.arange(n) / rate_hz
 
     def interp(x: np.ndarray | None) -> np.ndarray | None:
         if x is None:
             return None
-        return np.column_stack([np.interp(t, session.t, x[:, k]) for k in range(x.shape[1])])
+        miss = np.isnan(x).all(axis=1)
+        if not miss.any():
+            return np.column_stack([np.interp(t, session.t, x[:, k]) for k in range(x.shape[1])])
+        ok = ~miss
+        y = np.column_stack([np.interp(t, session.t[ok], x[ok, k]) for k in range(x.shape[1])])
+        lo = np.clip(np.searchsorted(session.t, t, side="right") - 1, 0, session.t.size - 1)
+        hi = np.minimum(lo + 1, session.t.size - 1)
+        exact = session.t[lo] == t
+        y[miss[lo] | (miss[hi] & ~exact)] = np.nan
+        return y
 
     return replace(session, t=t, expert=interp(session.expert), trainee=interp(session.trainee),
                    desired=interp(session.desired))

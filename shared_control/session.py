@@ -483,11 +483,15 @@ class TrainingSession(PerSamplePath):
         return self._log.columns()
 
     def save(self, path, units: str = "m", overwrite: bool = False):
-        """Save the per-sample log as a recorded session (time, expert, trainee, and desired if any)."""
+        """Save the per-sample log as a recorded session (time, expert, trainee, and desired if any).
+
+        A trainee sample that was not usable (any coordinate non-finite) is saved as missing (a row of NaN),
+        never filled in: loaded again, the loop bridges it as it did live.
+        """
         from .recording import Session, save_session
 
         L = self.log()
         desired = L["reference"] if self.config.reference == "desired" else None
-        sess = Session(t=L["t"], expert=L["expert"], trainee=np.where(np.isfinite(L["trainee"]), L["trainee"],
-                                                                       L["expert"]), desired=desired)
+        trainee = np.where(np.isfinite(L["trainee"]).all(axis=1, keepdims=True), L["trainee"], np.nan)
+        sess = Session(t=L["t"], expert=L["expert"], trainee=trainee, desired=desired)
         return save_session(sess, path, units=units, overwrite=overwrite)
