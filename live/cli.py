@@ -9,8 +9,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from pathlib import Path
+
+from shared_control import argtypes as A
 
 __all__ = ["add_parsers"]
 
@@ -24,11 +27,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from shared_control import ConstantPolicy
 
     out = Path(args.out) if args.out else None
-    if out is not None:
-        clash = [out / n for n in ("server.json", "decisions.csv") if (out / n).exists()]
-        if clash and not args.force:
-            print(f"dualtrain serve: {clash[0]} exists; use --force to replace it", file=sys.stderr)
-            return 2
+    refused = None if out is None else A.check_outputs([out / "server.json", out / "decisions.csv"], args.force)
+    if refused:
+        print(f"dualtrain serve: {refused}", file=sys.stderr)
+        return 2
     try:
         key = read_key(args.key)
     except KeyFileError as exc:
@@ -46,9 +48,6 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             print(f"dualtrain serve: {exc}", file=sys.stderr)
             return 2
     else:
-        if not 0.0 <= args.constant <= 1.0:
-            print(f"dualtrain serve: --constant must lie in [0, 1], got {args.constant}", file=sys.stderr)
-            return 2
         policy = ConstantPolicy(args.constant)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -62,12 +61,14 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     host, port = server.address
     print(f"dualtrain serve: listening on udp://{host}:{port}; the station's HELLO sets ε, ζ and the window",
           flush=True)
+    previous = signal.signal(signal.SIGTERM, lambda *_: server.stop())  # a clean stop: the summary is written
     try:
         st = server.serve(timeout=args.duration, idle_timeout=args.idle_timeout)
     except KeyboardInterrupt:
         st = server.stats
     finally:
         server.close()
+        signal.signal(signal.SIGTERM, previous)
     summary = {"session": None if st.session is None else f"{st.session:016x}", "sessions": st.sessions,
                "telemetry": st.telemetry, "decisions_sent": st.decisions_sent, "resends": st.resends,
                "acks": st.acks, "dropped": st.dropped, "bye": None if st.bye is None else asdict(st.bye),
@@ -128,15 +129,16 @@ def add_parsers(sub, load_agent=None) -> None:
     s.add_argument("--key", required=True, help="the session key file, the station's (make one with dualtrain keygen)")
     pol = s.add_mutually_exclusive_group()
     pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂")
-    pol.add_argument("--constant", type=float, default=1.0, help="a constant ω̂ in [0, 1] instead (default 1.0)")
+    pol.add_argument("--constant", type=A.unit_interval, default=1.0,
+                     help="a constant ω̂ in [0, 1] instead (default 1.0)")
     s.add_argument("--no-filter", action="store_true",
                    help="send the proposal ζ·ω̂ without the predictive filter (the station's guard still bounds it)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
-    s.add_argument("--port", type=int, default=47000, help="UDP port (0: any free port; default 47000)")
+    s.add_argument("--port", type=A.port, default=47000, help="UDP port (0: any free port; default 47000)")
     s.add_argument("--protocol", type=int, choices=[2], default=2,
                    help="the protocol (2, the only one; protocol 1 was removed)")
-    s.add_argument("--duration", type=float, help="stop after this many seconds")
-    s.add_argument("--idle-timeout", type=float, help="stop when no datagram arrived for this many seconds")
+    s.add_argument("--duration", type=A.seconds, help="stop after this many seconds")
+    s.add_argument("--idle-timeout", type=A.seconds, help="stop when no datagram arrived for this many seconds")
     s.add_argument("--out", help="write decisions.csv (as the session runs) and server.json (at the end) here")
     s.add_argument("--force", "--overwrite", dest="force", action="store_true", help="replace existing files in --out")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON line")

@@ -323,12 +323,17 @@ def read_key(path: str | os.PathLike) -> bytes:
         st = path.stat()
     except OSError as e:
         raise KeyFileError(f"cannot read the key file {path}: {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise KeyFileError(f"the key file {path} is not a regular file (a directory or a device)")
     if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise KeyFileError(f"the key file {path} is accessible to group or others (mode "
                            f"{stat.S_IMODE(st.st_mode):04o}); chmod 600 it")
     if st.st_size > 256:
         raise KeyFileError(f"the key file {path} is {st.st_size} bytes; a key file is 64 hex digits")
-    text = path.read_text(encoding="ascii", errors="replace").strip()
+    try:
+        text = path.read_text(encoding="ascii", errors="replace").strip()
+    except OSError as e:
+        raise KeyFileError(f"cannot read the key file {path}: {e.strerror}") from None
     try:
         key = bytes.fromhex(text)
     except ValueError:

@@ -12,6 +12,8 @@ import json
 import sys
 from pathlib import Path
 
+from shared_control import argtypes as A
+
 __all__ = ["main", "build_parser"]
 
 
@@ -22,6 +24,11 @@ def _cmd_assess(args: argparse.Namespace) -> int:
     from shared_control import assess_skill, ldlj, load_session, sparc
     from shared_control.recording import SessionError
 
+    plot = None if not args.plot else Path(args.plot) if Path(args.plot).suffix else Path(args.plot).with_suffix(".png")
+    refused = A.check_outputs([p for p in (args.json, plot) if p], args.force)
+    if refused:
+        print(f"dualtrain assess: {refused}", file=sys.stderr)
+        return 2
     try:
         session = load_session(args.file, units=args.units, rate_hz=args.rate)
     except (SessionError, FileNotFoundError) as exc:
@@ -72,22 +79,14 @@ def _cmd_assess(args: argparse.Namespace) -> int:
     print(f"  RMSE(X_T − X_E) = {rms * 100:.4f} cm")
     if args.json:
         out = Path(args.json)
-        if out.exists() and not args.force:
-            print(f"dualtrain assess: {out} exists; use --force to replace it", file=sys.stderr)
-            return 2
+        out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2))
         print(f"wrote {out}")
-    if args.plot:
+    if plot:
         from shared_control.plotting import plot_trajectories
 
-        try:
-            path = plot_trajectories(
-                args.plot, expert=session.expert, trainee=session.trainee, desired=session.desired,
-                title=f"{Path(args.file).name}: Φ_Δ = {a.phi:.3f}", overwrite=args.force,
-            )
-        except FileExistsError as exc:
-            print(f"dualtrain assess: {exc}; use --force to replace it", file=sys.stderr)
-            return 2
+        path = plot_trajectories(plot, expert=session.expert, trainee=session.trainee, desired=session.desired,
+                                 title=f"{Path(args.file).name}: Φ_Δ = {a.phi:.3f}", overwrite=True)
         print(f"wrote {path}")
     return 0
 
@@ -112,11 +111,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     faults = _names(args.faults, list(FAULTS), "fault")
     policies = _names(args.policies, list(POLICIES), "policy")
     out = Path(args.out)
-    for ext in ("json", "md", "png"):
-        if (out / f"validation.{ext}").exists() and not args.force:
-            print(f"dualtrain validate: {out / f'validation.{ext}'} exists; use --force to replace it",
-                  file=sys.stderr)
-            return 2
+    refused = A.check_outputs([out / f"validation.{ext}" for ext in ("json", "md", "png")], args.force)
+    if refused:
+        print(f"dualtrain validate: {refused}", file=sys.stderr)
+        return 2
     agent = None
     if args.agent:
         from rl.training import load_policy
@@ -162,8 +160,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     ckpt = out / "agent.safetensors"
-    if ckpt.exists() and not args.force:
-        print(f"dualtrain train: {ckpt} exists; use --force to replace it", file=sys.stderr)
+    refused = A.check_outputs([ckpt, out / "training.csv", out / "training.png"], args.force)
+    if refused:
+        print(f"dualtrain train: {refused}", file=sys.stderr)
         return 2
     env = _env_from_args(args, safety=args.safety)
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16})
@@ -189,13 +188,17 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
     from rl.figures import plot_regulation
     from rl.training import load_policy, regulate
 
+    out = Path(args.out)
+    refused = A.check_outputs([out / "regulation.csv", out / "regulation.png"], args.force)
+    if refused:
+        print(f"dualtrain regulate: {refused}", file=sys.stderr)
+        return 2
     try:
         agent = load_policy(args.checkpoint)
     except (FileNotFoundError, ValueError) as exc:
         print(f"dualtrain regulate: {exc}", file=sys.stderr)
         return 2
     env = _env_from_args(args, safety=args.safety)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     traces = []
     for r in range(args.runs):
@@ -242,9 +245,9 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
                    help="stationary | learning | distribution | a recorded session file (default stationary)")
     p.add_argument("--slave", default="none", choices=["none", "linear", "pinocchio"],
                    help="slave robot model (default none: X_out = X_R)")
-    p.add_argument("--rmse-limit", type=float, default=None, metavar="CM",
+    p.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM",
                    help="ε in cm (default: the case's; required for a recorded session)")
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")
     p.add_argument("--out", default="out/agent", metavar="DIR", help="output folder (default out/agent)")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -276,11 +279,11 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     p.add_argument("file", help="recorded session, .csv or .npz")
     p.add_argument("--units", choices=["m", "cm", "mm"], default=None,
                    help="unit of positions in the file when the file does not declare it (default m)")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+    p.add_argument("--rate", type=A.positive, default=None, metavar="HZ",
                    help="resample to this rate before assessing (default: the file's own rate)")
-    p.add_argument("--noise", type=float, default=1e-5, metavar="M",
+    p.add_argument("--noise", type=A.positive, default=1e-5, metavar="M",
                    help="console position noise σ in metres (default 1e-5, Omega.3 resolution)")
-    p.add_argument("--bandwidth", type=float, default=8.0, metavar="HZ",
+    p.add_argument("--bandwidth", type=A.positive, default=8.0, metavar="HZ",
                    help="bandwidth of the human motion kept by the filter (default 8 Hz)")
     p.add_argument("--plot", metavar="PNG", help="write a Fig. 4-style trajectory comparison (3-D and 2-D)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -306,8 +309,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     v.add_argument("--policies", metavar="LIST", help="comma-separated policies (default all built-in)")
     v.add_argument("--agent", metavar="CKPT", help="a trained agent checkpoint to validate as the 'agent' policy")
     v.add_argument("--out", default="out/validation", metavar="DIR", help="output folder (default out/validation)")
-    v.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
-    v.add_argument("--workers", type=int, default=None, help="parallel processes (default: the CPU count)")
+    v.add_argument("--seed", type=A.count, default=0, help="campaign seed (default 0)")
+    v.add_argument("--workers", type=A.positive_count, default=None, help="parallel processes (default: the CPU count)")
     v.add_argument("--force", action="store_true", help="replace existing report files")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_validate)
@@ -321,8 +324,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                      "interventions) and training.png."),
     )
     _add_env_args(t)
-    t.add_argument("--episodes", type=int, default=200, help="episodes (default 200, the paper's)")
-    t.add_argument("--steps", type=int, default=None, help="decisions per episode (default 200)")
+    t.add_argument("--episodes", type=A.positive_count, default=200, help="episodes (default 200, the paper's)")
+    t.add_argument("--steps", type=A.positive_count, default=None, help="decisions per episode (default 200)")
     t.add_argument("--safety", action="store_true", help="train behind the safety filter and guard (default off: "
                                                          "the reward's violation penalty teaches the limit)")
     t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
@@ -338,9 +341,9 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     )
     r.add_argument("checkpoint", help="agent checkpoint (.safetensors) from `dualtrain train` or `reproduce`")
     _add_env_args(r)
-    r.add_argument("--runs", type=int, default=10, help="runs from random initial ω (default 10)")
-    r.add_argument("--steps", type=int, default=200, help="decisions per run (default 200)")
-    r.add_argument("--initial-omega", type=float, default=None, help="start every run from this ω instead")
+    r.add_argument("--runs", type=A.positive_count, default=10, help="runs from random initial ω (default 10)")
+    r.add_argument("--steps", type=A.positive_count, default=200, help="decisions per run (default 200)")
+    r.add_argument("--initial-omega", type=A.unit_interval, default=None, help="start every run from this ω instead")
     r.add_argument("--no-safety", dest="safety", action="store_false", help="regulate without the safety layers")
     r.set_defaults(func=_cmd_regulate, out="out/regulate")
 
@@ -358,8 +361,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     rp.add_argument("--per-case", action="store_true", help="train one agent per case, as the paper did")
     rp.add_argument("--cases", metavar="LIST", help="comma-separated cases, e.g. I-1,II-2 (default all seven)")
     rp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results)")
-    rp.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    rp.add_argument("--episodes", type=int, default=None, metavar="N",
+    rp.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")
+    rp.add_argument("--episodes", type=A.positive_count, default=None, metavar="N",
                     help="training episodes (default: 300 for the generalist, 200 per case; 80 and 60 with --quick)")
     rp.add_argument("--force", action="store_true", help="replace existing results")
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -27,6 +27,8 @@ own tracking error (≤ 0.5 mm for the iiwa at the scenarios' speeds) adds to Δ
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from shared_control.continuity import ContinuityConfig, c_contract, rampdown_spend
@@ -74,6 +76,9 @@ class RmseBudgetGuard:
             raise ValueError(f"reserve must be 'peak' or 'none', got {reserve!r}")
         if not reserve_margin >= 0:
             raise ValueError(f"reserve_margin must be >= 0, got {reserve_margin!r}")
+        if rmse_limit is not None and not (math.isfinite(rmse_limit) and rmse_limit > 0):
+            raise ValueError(f"RmseBudgetGuard.rmse_limit must be None (the session's ε) or a finite number > 0 (m), "
+                             f"got {rmse_limit!r}")
         if int(memory) != memory or not (0 <= memory <= lib.DT_RT_MEMORY_MAX):
             raise ValueError(f"memory must be an integer in [0, {lib.DT_RT_MEMORY_MAX}] windows, got {memory!r}")
         self.rmse_limit = rmse_limit

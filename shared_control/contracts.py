@@ -166,8 +166,11 @@ class SessionConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
             raise ValueError(f"SessionConfig.rmse_limit must be a finite number > 0 (m), got {self.rmse_limit!r}")
-        if not (self.dt > 0 and self.window >= self.dt):
-            raise ValueError("SessionConfig needs dt > 0 and window >= dt (s)")
+        if not (math.isfinite(self.dt) and math.isfinite(self.window) and self.dt > 0 and self.window >= self.dt):
+            raise ValueError(f"SessionConfig needs a finite dt > 0 and window >= dt (s), got dt = {self.dt!r}, "
+                             f"window = {self.window!r}")
+        if not self.window / self.dt <= 10**6:
+            raise ValueError(f"SessionConfig.window holds at most 10^6 samples of dt, got {self.window / self.dt:.3g}")
         if self.reference not in ("expert", "desired"):
             raise ValueError(f"SessionConfig.reference must be 'expert' or 'desired', got {self.reference!r}")
         if not (isinstance(self.initial_omega, (int, float)) and math.isfinite(self.initial_omega)):
@@ -208,3 +211,6 @@ class WindowResult:
     samples: int
     stopped: bool
     filter_info: dict
+    partial: bool = False
+    """The session stopped before the window's end: ``delta`` is the RMSE over the samples it had, and
+    ``violation`` says whether they overspent the whole window's budget M ε² (the guarantee's terms)."""

@@ -58,6 +58,8 @@ def plot_trajectories(
     from .recording import UNITS
 
     path = Path(path)
+    if not path.suffix:
+        path = path.with_suffix(".png")  # what matplotlib would write: check that file, not the bare name
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
     scale = 1.0 / UNITS[units]

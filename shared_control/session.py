@@ -291,15 +291,18 @@ class TrainingSession(PerSamplePath):
         cfg = self.config
         w = self._win
         n = max(self._in_window, 1)
+        M = cfg.window_samples
         delta = math.sqrt(self._sumsq / n)  # Eq. (9), RMSE over the window
+        # the guarantee bounds the window's sum, Σ‖e‖² ≤ M ε²: a window cut short is judged by that sum
+        over = math.sqrt(self._sumsq / M) > cfg.rmse_limit * (1 + 1e-9)
         self._last_delta = delta
         res = WindowResult(
             index=w["index"], observation=w["obs"], action=w["action"], proposed=w["proposed"],
             omega_target=w["target"], omega_mean=w["omega_sum"] / n, omega_last=self.authority.omega,
-            delta=delta, cost=max(0.0, delta - cfg.rmse_limit), violation=delta > cfg.rmse_limit * (1 + 1e-9),
+            delta=delta, cost=max(0.0, delta - cfg.rmse_limit), violation=over,
             skill=self._phi, intervened=w["info"]["intervened"], fallback=w["info"]["fallback"],
             guard_samples=w["guard"], trainee_faults=w["faults"], samples=self._in_window,
-            stopped=self.stopped, filter_info=w["info"],
+            stopped=self.stopped, filter_info=w["info"], partial=self._in_window < M,
         )
         self.windows.append(res)
         self._win = None

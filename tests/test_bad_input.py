@@ -213,3 +213,47 @@ def test_fuzz_npz_headers_with_arbitrary_shapes_never_allocate_what_they_declare
         except SessionError:
             refused += 1
     assert refused == 50  # no t/expert/trainee set, or a size that does not fit: each one refused, none allocated
+
+
+_ANY = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10))
+
+
+@settings(max_examples=150, deadline=None)
+@given(_ANY, _ANY, _ANY, _ANY, _ANY, _ANY)
+def test_public_configs_refuse_a_bad_number_or_hold_only_finite_ranged_values(eps, dt, window, zeta, rate, w0):
+    from safety import RmseBudgetGuard, SafetyFilter
+    from shared_control import SessionConfig
+
+    built = 0
+    for make, check in (
+        (lambda: SessionConfig(rmse_limit=eps, dt=dt, window=window, max_authority=zeta, rate_limit=rate,
+                               initial_omega=w0),
+         lambda c: 0 < c.rmse_limit and 0 < c.dt <= c.window and 0 <= c.max_authority <= 1 and c.rate_limit > 0
+         and np.isfinite([c.rmse_limit, c.dt, c.window, c.rate_limit, c.initial_omega]).all()),
+        (lambda: SafetyFilter(eps, zeta, rate), lambda f: f.config.rmse_limit > 0 and 0 <= f.config.max_authority <= 1),
+        (lambda: RmseBudgetGuard(eps), lambda g: np.isfinite(g.rmse_limit) and g.rmse_limit > 0),
+    ):
+        try:
+            obj = make()
+        except ValueError as exc:
+            assert str(exc)  # a message, naming the field
+            continue
+        built += 1
+        assert check(obj)
+    assert built <= 3
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(allow_nan=True, allow_infinity=True))
+def test_a_session_never_starts_from_a_non_finite_or_out_of_range_authority(w0):
+    from shared_control import ArrayDevice, SessionConfig, TrainingSession
+
+    s = TrainingSession(SessionConfig(rmse_limit=0.002), ArrayDevice(np.zeros((50, 3))),
+                        ArrayDevice(np.zeros((50, 3)) + 0.001), policy=lambda obs: 1.0)
+    try:
+        s.reset(initial_omega=w0)
+    except ValueError as exc:
+        assert not np.isfinite(w0) and "finite" in str(exc)
+        return
+    s.run(1)
+    assert 0.0 <= s.authority.omega <= 1.0 and np.isfinite(s.log()["fused"]).all()

@@ -54,3 +54,37 @@ def test_assess_refuses_bad_file(tmp_path, capsys):
 def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "dualtrain", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "dualtrain" in r.stdout
+
+
+@pytest.mark.parametrize("argv, flag, words", [
+    (["regulate", "x.safetensors", "--initial-omega", "nan"], "--initial-omega", "finite"),
+    (["regulate", "x.safetensors", "--runs", "-2"], "--runs", ">= 1"),
+    (["regulate", "x.safetensors", "--steps", "0"], "--steps", ">= 1"),
+    (["regulate", "x.safetensors", "--rmse-limit", "0"], "--rmse-limit", "> 0"),
+    (["train", "--episodes", "0"], "--episodes", ">= 1"),
+    (["validate", "--seed", "-1"], "--seed", ">= 0"),
+    (["assess", "f.csv", "--rate", "inf"], "--rate", "finite"),
+])
+def test_bad_numbers_are_refused_before_anything_runs_naming_the_flag_and_range(argv, flag, words, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"argument {flag}" in err and words in err and "Traceback" not in err
+
+
+def test_no_command_replaces_an_output_without_force(tmp_path, capsys):
+    rec = _record(tmp_path)
+    (tmp_path / "fig.png").write_bytes(b"mine")
+    assert main(["assess", str(rec), "--plot", str(tmp_path / "fig")]) == 2  # matplotlib would write fig.png
+    assert "fig.png exists" in capsys.readouterr().err and (tmp_path / "fig.png").read_bytes() == b"mine"
+    for cmd, name in (("train", "training.csv"), ("regulate", "regulation.png"), ("validate", "validation.md")):
+        out = tmp_path / cmd
+        out.mkdir()
+        (out / name).write_text("mine")
+        argv = [cmd, "--out", str(out)] + (["x.safetensors"] if cmd == "regulate" else [])
+        assert main(argv) == 2, cmd
+        assert f"{name} exists; use --force" in capsys.readouterr().err and (out / name).read_text() == "mine"
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    assert main(["train", "--out", str(blocker / "sub")]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err

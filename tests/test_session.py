@@ -203,3 +203,23 @@ def test_the_sessions_observation_clips_a_huge_deviation_to_ten_limits():
     s.run(2)
     raw = s.windows[-1].delta / sc.rmse_limit
     assert raw > 10 and s.observation()[2] == 10.0
+
+
+def test_a_window_cut_short_is_partial_and_judged_by_the_whole_windows_budget_not_as_a_violation():
+    from safety import RmseBudgetGuard
+
+    eps = 0.002
+    n = 300  # the recording ends 300 samples into the first window
+    xe = np.zeros((n, 3))
+    xt = xe + [1.2 * eps, 0.0, 0.0]  # ω = 1 spends 1.44 ε² a sample: 432 ε² of the window's 1000 ε² by the end
+    s = TrainingSession(SessionConfig(rmse_limit=eps, initial_omega=1.0), ArrayDevice(xe), ArrayDevice(xt),
+                        policy=ConstantPolicy(1.0), safety=(RmseBudgetGuard(eps),))
+    s.run(1)
+    (cut,) = s.windows
+    assert cut.partial and cut.samples == n and cut.stopped
+    assert cut.delta > eps  # the RMSE over the samples it had exceeds ε ...
+    assert not cut.violation  # ... within the window's budget M ε²: no violation
+    full = TrainingSession(SessionConfig(rmse_limit=eps, initial_omega=1.0), ArrayDevice(np.zeros((1000, 3))),
+                           ArrayDevice(np.zeros((1000, 3)) + [1.2 * eps, 0, 0]), policy=ConstantPolicy(1.0))
+    full.run(1)
+    assert not full.windows[0].partial and full.windows[0].violation  # unguarded, the whole window overspends

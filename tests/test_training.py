@@ -70,5 +70,6 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     assert 0.0 <= sel["validation_mean_error"] <= sel["validation_worst_error"] <= 1.0
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.metadata["selected_episode"] == "3"
-    assert main(["reproduce", "--cases", "II-1", "--episodes", "0", "--out", str(tmp_path / "x"),
-                 "--no-progress"]) == 2
+    with pytest.raises(SystemExit) as e:  # refused by the parser, before anything runs
+        main(["reproduce", "--cases", "II-1", "--episodes", "0", "--out", str(tmp_path / "x"), "--no-progress"])
+    assert e.value.code == 2 and not (tmp_path / "x").exists()
