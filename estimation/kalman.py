@@ -122,6 +122,25 @@ class KinematicKF:
         """Whether a first finite sample has been seen."""
         return self._initialized
 
+    @property
+    def scaled_x(self) -> np.ndarray:
+        """The state (4, D) in the filter's internal units (row k times ``model.scale[k]``); the live array,
+        read-only by contract: the one-sample path reads it without a copy."""
+        return self._x
+
+    @property
+    def inv_scale(self) -> np.ndarray:
+        """(4, 1): multiplies :attr:`scaled_x` into SI units (m, m/s, m/s², m/s³)."""
+        return self._inv_scale
+
+    def set_state(self, scaled_x: np.ndarray) -> None:
+        """Continue from a state recorded earlier (:attr:`scaled_x`'s units), as if its samples had been seen."""
+        x = np.array(scaled_x, dtype=float)
+        if x.shape != (ORDER, self.dims) or not np.isfinite(x).all():
+            raise ValueError(f"KinematicKF.set_state needs a finite ({ORDER}, {self.dims}) state, got {x.shape}")
+        self._x = x
+        self._initialized = True
+
     def reset(self) -> None:
         """Forget all samples; the next finite sample initialises the position."""
         self._x = np.zeros((ORDER, self.dims))

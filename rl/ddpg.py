@@ -1,4 +1,4 @@
-"""DDPG (§4.2, Table I, Algorithm 1) in torch: actor, critic, their targets, OU noise and a replay buffer.
+"""DDPG (§4.2, Table I, Algorithm 1) in torch: the actor, the critic and their targets, and the learning step.
 
 Table I fixes the learning rates (α_a = α_c = 1e-4), the network sizes
 (N_a = N_c = 400 nodes), γ = 0.99, the batch (256), τ = 0.001 and the target
@@ -6,11 +6,14 @@ update frequency UF = 3.  We read "400 nodes" as one hidden layer of 400 units
 in each network (``DDPGConfig.hidden = (400,)``); ``hidden=(400, 400)`` gives
 the two-layer variant.  The actor ends in a sigmoid, so its output spans the
 action interval [0, 1] exactly (ω̂ ∈ [0, 1], Eq. 6) instead of a symmetric tanh
-clipped afterwards.
+clipped afterwards.  The exploration noise and the replay buffer are in
+:mod:`rl.experience`, the closed-form gradients in :mod:`rl.backprop`, the
+checkpoint file in :mod:`rl.checkpoint`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -301,7 +304,7 @@ class DDPG:
 
     def _autograd_step(self, s, a, r, s2, d) -> dict[str, float]:
         cfg = self.config
-        ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else _nullcontext()
+        ctx = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else contextlib.nullcontext()
         with ctx:
             with torch.no_grad():
                 y = r + cfg.gamma * (1.0 - d) * self.critic_target(s2, self.actor_target(s2))  # line 10
@@ -352,12 +355,3 @@ class DDPG:
         No code is executed: safetensors holds only tensors and string metadata.
         """
         return load_checkpoint(cls, path, device)
-
-
-class _nullcontext:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False
-

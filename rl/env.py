@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from safety import default_layers
+from safety import InputWatchdog, WatchdogConfig, default_layers
 from shared_control import (
     ArrayDevice,
     SessionConfig,
@@ -161,7 +161,13 @@ class EngagementEnv(gym.Env):
         return SlaveRobot()
 
     def _layers(self, eps: float, zeta: float):
-        return default_layers(eps, zeta, self.config.rate_limit) if self.config.safety else []
+        """The safety stack at this environment's ε, ζ, rate limit, window and sample period."""
+        cfg = self.config
+        if not cfg.safety:
+            return []
+        layers = default_layers(eps, zeta, cfg.rate_limit, window=cfg.window)
+        layers[0] = InputWatchdog(WatchdogConfig(dt=cfg.dt))  # the watchdog's sample period is the env's
+        return layers
 
     def _build(self, rng: np.random.Generator) -> TrainingSession:
         cfg = self.config
@@ -171,6 +177,8 @@ class EngagementEnv(gym.Env):
         if cfg.trainee in ("stationary", "learning"):
             eps = cfg.rmse_limit or sc.rmse_limit
             learning = LearningModel(cfg.learning_rate, cfg.initial_skill) if cfg.trainee == "learning" else None
+            if (sc.dt, sc.window) != (cfg.dt, cfg.window):  # the env's sample period and window, not the case's
+                sc = replace(sc, dt=cfg.dt, window=cfg.window)
             s = build_session(sc, learning=learning, safety=self._layers(eps, zeta), slave=self._slave(),
                               initial_omega=w0, rate_limit=cfg.rate_limit, record=False, rmse_limit=eps)
             if cfg.trainee == "stationary":  # the same recordings every episode: computed once

@@ -197,9 +197,6 @@ class SafetyFilter:
                                   **kwargs)
         self.config = config
         self._workspaces: dict[int, object] = {}
-        self.calls = 0
-        self.interventions = 0
-        self.fallbacks = 0
 
     # -- the QP ------------------------------------------------------------------
     def _osqp(self, N: int):
@@ -276,10 +273,8 @@ class SafetyFilter:
             p = 0.0
         step = cfg.rate_limit * cfg.window
         lo, hi, boxes = feasible_interval(coefs, cfg.rmse_limit, cfg.max_authority, step, float(previous))
-        self.calls += 1
         if lo > hi + 1e-12:  # no authority keeps the forecast within ε
             omega, feasible = 0.0, False
-            self.fallbacks += 1
         elif lo <= p <= hi:  # already safe: unchanged, bit for bit
             omega, feasible = p, True
         elif len(boxes) == 1 and cfg.closed_form:  # min ½(ω − p)² on [lo, hi]: the clip is the solution
@@ -291,7 +286,6 @@ class SafetyFilter:
         a, b, c = coefs[0]
         pred = math.sqrt(max(a + 2 * b * omega + c * omega * omega, 0.0))
         intervened = omega != p
-        self.interventions += int(intervened)
         return FilterResult(omega=omega, proposed=p, intervened=intervened, feasible=feasible,
                             predicted_rmse=pred, solve_time_s=time.perf_counter() - t0)
 
@@ -302,8 +296,7 @@ class SafetyFilter:
 
     # -- SafetyLayer ---------------------------------------------------------------
     def reset(self) -> None:
-        """Nothing to forget between episodes except the counters."""
-        self.calls = self.interventions = self.fallbacks = 0
+        """Nothing to forget between episodes (the filter keeps no state of its own)."""
 
     def screen(self, t_expert, x_expert, t_trainee, x_trainee):
         n = len(t_expert)
@@ -362,7 +355,6 @@ class SafetyFilter:
             return omega, True
         if lo <= hi and hi >= 0.0 and lo <= omega:
             return max(min(omega, hi), 0.0), True
-        self.fallbacks += 1
         return 0.0, False
 
 

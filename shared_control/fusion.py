@@ -198,7 +198,3 @@ class Authority:
         self.omega = float(omega)
         self.speed = float(speed)
 
-    def lower_to(self, omega: float) -> None:
-        """A safety layer lowered the applied authority; continue the ramp from there."""
-        w = float(min(self.omega, max(omega, 0.0)))
-        self.adopt(w, w - self.omega)

@@ -229,7 +229,7 @@ class OnlineSkillAssessor:
         self.dt = float(dt)
         self._kf_e = KinematicKF(dt, dims, config, steady=True)
         self._kf_t = KinematicKF(dt, dims, config, steady=True)
-        inv = self._kf_e._inv_scale[:, 0]
+        inv = self._kf_e.inv_scale[:, 0]
         self._vel_scale = float(inv[1]) * self.dt  # scaled state → ‖v‖·dt
         self._jerk_scale = float(inv[3]) * self.dt
         self.reset()
@@ -264,8 +264,8 @@ class OnlineSkillAssessor:
         else:
             kf_t.update_inplace(x_trainee)
         sv, sj = self._vel_scale, self._jerk_scale
-        _, ve, _, je = kf_e._x.tolist()
-        _, vt, _, jt = kf_t._x.tolist()
+        _, ve, _, je = kf_e.scaled_x.tolist()
+        _, vt, _, jt = kf_t.scaled_x.tolist()
         self.rho_e += math.sqrt(sum(v * v for v in ve)) * sv  # Eq. (3a)
         self.rho_t += math.sqrt(sum(v * v for v in vt)) * sv
         self.nu_e += math.sqrt(sum(j * j for j in je)) * sj  # Eq. (4a)
@@ -316,8 +316,7 @@ class OnlineSkillAssessor:
     def restore(self, trace: SkillTrace, k: int) -> None:
         """Take the state a trace recorded after its window ``k`` (0-based)."""
         for kf, x in ((self._kf_e, trace.x_expert[k]), (self._kf_t, trace.x_trainee[k])):
-            kf._x = x.copy()
-            kf._initialized = True
+            kf.set_state(x)
         self.rho_e, self.rho_t, self.nu_e, self.nu_t = trace.sums[k].tolist()
 
     def expert_state(self):

@@ -149,5 +149,8 @@ def test_numpy_actor_equals_the_torch_actor():
     pol = agent.numpy_policy()
     assert isinstance(pol, NumpyActor)
     rng = np.random.default_rng(0)
-    for obs in rng.uniform([0, 0, 0], [1, 1, 2], size=(50, 3)):
-        assert pol(obs) == pytest.approx(agent(obs), abs=1e-6)
+    obs = rng.uniform([0, 0, 0], [1, 1, 2], size=(50, 3)).astype(np.float32)
+    with torch.no_grad():  # the torch network itself, not the numpy views agent(obs) would go through
+        ref = agent.actor(torch.tensor(obs)).numpy()[:, 0]
+    got = np.array([pol(o) for o in obs])
+    assert got.shape == (50,) and np.abs(got - ref).max() < 1e-6 and np.ptp(ref) > 1e-3  # 50 distinct values

@@ -3,6 +3,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rl import EngagementEnv
+from rl.env import EnvConfig
 
 
 def test_passes_gymnasium_env_checker():
@@ -104,3 +105,17 @@ def test_replaying_the_skill_trace_changes_nothing(trainee, scenario, safety):
         if replay and trainee == "stationary":
             assert env.session._trace is not None  # the replay stayed on the whole episode
     assert np.allclose(runs[0], runs[1], rtol=1e-9, atol=1e-12)
+
+
+def test_the_envs_window_and_sample_period_reach_the_session_the_filter_and_the_watchdog():
+    from safety import InputWatchdog, SafetyFilter
+
+    env = EngagementEnv(EnvConfig(scenario="I-1", window=0.5, dt=2e-3, episode_windows=3))
+    env.reset(seed=0)
+    s = env.session
+    assert s.config.window == 0.5 and s.config.dt == 2e-3 and s.config.window_samples == 250
+    filt = next(layer for layer in s.safety if isinstance(layer, SafetyFilter))
+    dog = next(layer for layer in s.safety if isinstance(layer, InputWatchdog))
+    assert filt.config.window == 0.5 and dog.config.dt == 2e-3
+    env.step(np.array([0.5], np.float32))
+    assert s.windows[-1].samples == 250  # one step is one window of the env's length

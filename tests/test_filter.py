@@ -89,18 +89,25 @@ def _casadi_reference(coefs, eps, zeta, step, previous, proposed):
 
 @pytest.mark.parametrize("windows", [1, 4])
 def test_osqp_solution_is_feasible_for_and_matches_the_exact_casadi_problem(windows):
-    for seed in range(6):
+    compared = infeasible = 0
+    for seed in range(60):
+        if compared == 6:
+            break
         XE, XT, ref, p, prev = _random_problem(seed + 100, windows)
         cfg = FilterConfig(rmse_limit=EPS, rate_limit=0.3, horizon=windows)
         res = SafetyFilter(config=cfg).filter(p, prev, XE, XT, ref)
         coefs = deviation_coefficients(XE, XT, ref, windows, cfg.margin)
         exact, ok = _casadi_reference(coefs, EPS, cfg.max_authority, 0.3, prev, p)
         if not res.feasible:
+            infeasible += 1
+            assert not ok or exact == pytest.approx(0.0, abs=1e-6)  # casadi finds no better answer
             continue
         assert ok
         a, b, c = coefs[0]
         assert a + 2 * b * res.omega + c * res.omega**2 <= EPS**2 * (1 + 1e-9)  # feasible for the exact problem
         assert res.omega == pytest.approx(exact, abs=1e-5)
+        compared += 1
+    assert compared == 6  # six feasible problems compared (the infeasible ones checked on their own)
 
 
 def test_horizon_lowers_authority_before_a_forecast_rise_arrives():

@@ -76,7 +76,8 @@ def test_desired_reference_reports_windows_infeasible_for_any_omega():
     ctx = BlockContext(t=np.arange(M) * 1e-3, expert=XE, trainee=XE + 0.0005, reference=ref, sample_in_window=0,
                        window_samples=M, rmse_limit=EPS, omega_prev=1.0)
     w = g.guard(np.ones(M), ctx)
-    assert g.infeasible_samples > 0 and np.all(w <= 1.0) and np.all(w >= 0.0)
+    assert g.infeasible_samples > 0 and np.all(w >= 0.0)
+    assert w.min() < 1.0 and w[-1] == 0.0  # it did cut, and ω is at 0 by the window's end (the expert alone overspends)
 
 
 def test_a_ramp_down_ends_as_soon_as_the_budget_allows_the_proposal_again():
