@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from .continuity import DeviationScreen
+from .authority_stage import AuthorityStage
 from .contracts import (
     AuthorityPolicy,
     BlockContext,
@@ -39,28 +39,15 @@ from .contracts import (
     WindowResult,
     clip_observation,
 )
+from .decision import DecisionStage, LookBack
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
-from .fusion import Authority, AuthorityConfig
-from .persample import PerSamplePath, _BlockAsOne
 from .realtime import SampleLog
-from .rtcore import ffi as _ffi
 from .skill import OnlineSkillAssessor
+from .window import WindowAccumulator
 
-__all__ = [
-    "OperatorDevice",
-    "AuthorityPolicy",
-    "SafetyLayer",
-    "Slave",
-    "SessionConfig",
-    "DecisionContext",
-    "BlockContext",
-    "WindowResult",
-    "TrainingSession",
-    "ArrayDevice",
-    "LearningTraineeDevice",
-    "LiveConsole",
-    "ConstantPolicy",
-]
+__all__ = ["TrainingSession", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave", "SessionConfig",
+           "DecisionContext", "BlockContext", "WindowResult", "ArrayDevice", "LearningTraineeDevice", "LiveConsole",
+           "ConstantPolicy"]
 
 
 class _Identity:
@@ -87,7 +74,7 @@ _LOG_WIDTHS = {"t": 0, "expert": 3, "trainee": 3, "reference": 3, "fused": 3, "o
                "error": 0}
 
 
-class TrainingSession(PerSamplePath):
+class TrainingSession:
     """The one session core.
 
     Parameters
@@ -108,10 +95,13 @@ class TrainingSession(PerSamplePath):
 
     Notes
     -----
-    Two entry points run the same loop: :meth:`process` (blocks read from the
-    devices; one-sample blocks take the scalar path) and :meth:`tick` (one
-    sample of each console pushed in, the live path).  The safety layers and
-    the slave are looked up for their scalar fast paths at construction.
+    Two entry points run the same loop body (:meth:`_advance`): :meth:`process`
+    (blocks read from the devices) and :meth:`tick` (one sample of each console
+    pushed in, the live path).  Each stage is called once per step in its block
+    form or, for a one-sample step, its one-sample form (the stages' two forms
+    are held equal by the tests): screening, skill, the authority stage
+    (:class:`~shared_control.authority_stage.AuthorityStage`), fusion Eq. (1),
+    the slave, the window's sums (:class:`~shared_control.window.WindowAccumulator`).
     """
 
     def __init__(self, config: SessionConfig, expert: OperatorDevice, trainee: OperatorDevice,
@@ -125,26 +115,19 @@ class TrainingSession(PerSamplePath):
         self.safety = list(safety)
         self.slave = slave or _Identity()
         self.record = record
-        self.authority = Authority(AuthorityConfig(config.max_authority, config.rate_limit, config.continuity))
-        self.screen = DeviationScreen(config.continuity, config.dt)
+        self.stage = AuthorityStage(config, self.safety)
+        self.decisions = DecisionStage(config, self.safety)
+        self.authority = self.stage.authority
+        self.screen = self.stage.screen
         self.skill = OnlineSkillAssessor(config.dt, 3, config.kinematics)
-        self._one_layers = [layer if hasattr(layer, "screen_one") and hasattr(layer, "guard_one")
-                            else _BlockAsOne(layer) for layer in self.safety]
-        self._guard_layers = [one for one, layer in zip(self._one_layers, self.safety)
-                              if getattr(layer, "per_sample_guard", True)]
-        # the built-in per-sample stage runs in the core (C): no guard (NULL) or the budget guard's own state
-        guards = [layer for layer in self.safety if getattr(layer, "per_sample_guard", True)]
-        if not guards:
-            self._rt_guard = _ffi.NULL
-        elif len(guards) == 1 and getattr(guards[0], "rt_guard", None) is not None:
-            self._rt_guard = guards[0].rt_guard
-        else:
-            self._rt_guard = None  # a custom per-sample guard: the hooks run row by row
         self._track_one = getattr(self.slave, "track_one", None) or (lambda x: self.slave.track_block(x[None])[0])
         self._observers = [dev.observe for dev in (expert, trainee) if hasattr(dev, "observe")]
-        self._xe, self._xt, self._xd, self._xr = (np.zeros(3) for _ in range(4))
-        self._xr1 = np.zeros((1, 3))  # the core's fused command of a tick
-        self._core_one = None  # the tick's buffers as the core's pointers, made at the first tick
+        # the one-sample step's buffers: rows of (1, 3) arrays, the core reading and writing them in place
+        self._XE1, self._XT1, self._XD1, self._D1, self._XR1 = (np.zeros((1, 3)) for _ in range(5))
+        self._xe, self._xt, self._xd, self._dev, self._xr = (a[0] for a in (self._XE1, self._XT1, self._XD1, self._D1,
+                                                                            self._XR1))  # their rows, as views
+        self._t1 = np.zeros((2, 1))
+        self.stage.bind_one(self._xe, self._dev, self._xd, self._XR1)
         self._w1 = np.zeros(1)
         self._log = SampleLog(_LOG_WIDTHS)
         self._trace = self._trace_set = None
@@ -160,10 +143,7 @@ class TrainingSession(PerSamplePath):
             layer.reset()
         self.slave.reset()
         self.skill.reset()
-        w0 = self.config.initial_omega if initial_omega is None else initial_omega
-        self.authority.reset(w0)
-        self.screen.reset()
-        self._decision_target = self.authority.target
+        self.stage.reset(self.config.initial_omega if initial_omega is None else initial_omega)
         if self.desired is not None and self.config.reference == "desired":
             from estimation import KinematicKF
 
@@ -172,19 +152,14 @@ class TrainingSession(PerSamplePath):
             self._kf_ref = None
         self._trace = self._trace_set
         self.sample = 0
-        self.guarded = False
         self.stopped = False
         self.stop_reason = ""
         self.events: list[tuple[int, str]] = []
         self.windows: list[WindowResult] = []
         self._phi = 1.0
         self._last_delta = 0.0
-        self._sumsq = 0.0
-        self._in_window = 0
-        self._win = None
-        M = self.config.window_samples
-        self._last = {k: np.zeros((M, 3)) for k in ("expert", "trainee", "reference")}
-        self._last_dd = np.zeros(M)
+        self._acc: WindowAccumulator | None = None
+        self.look_back = LookBack(self.config.window_samples)
         self._log.clear()
 
     def use_skill_trace(self, trace) -> None:
@@ -219,10 +194,15 @@ class TrainingSession(PerSamplePath):
         """Φ_Δ, the online skill after the last sample."""
         return self._phi
 
+    @property
+    def guarded(self) -> bool:
+        """Whether the budget guard lowered ω at the last sample."""
+        return self.stage.guarded
+
     def stop(self, reason: str) -> None:
         """Stop the session cleanly (the last command stays held); the open window is closed."""
         self._stop(reason)
-        if self._win is not None and self._in_window:
+        if self._acc is not None and self._acc.samples:
             self._close_window()
 
     def observation(self) -> np.ndarray:
@@ -232,7 +212,7 @@ class TrainingSession(PerSamplePath):
         """
         return clip_observation(self._phi, self.authority.omega, self._last_delta / self.config.rmse_limit)
 
-    # -- the loop -------------------------------------------------------------------
+    # -- decisions ------------------------------------------------------------------
     def decide(self, action: float | None = None) -> bool:
         """Take the next window's decision now, if it is not taken yet; returns whether one was taken.
 
@@ -241,7 +221,7 @@ class TrainingSession(PerSamplePath):
         the next sample's path.  The result is the same as deciding lazily at
         that sample: no sample is processed in between.
         """
-        if self.stopped or self._win is not None:
+        if self.stopped or self._acc is not None:
             return False
         self._decide(action)
         return True
@@ -249,7 +229,7 @@ class TrainingSession(PerSamplePath):
     @property
     def decision_pending(self) -> bool:
         """True between a window's end and the next decision."""
-        return self._win is None and not self.stopped
+        return self._acc is None and not self.stopped
 
     def _decide(self, action: float | None) -> None:
         obs = self.observation()
@@ -257,181 +237,204 @@ class TrainingSession(PerSamplePath):
             if self.policy is None:
                 raise ValueError("no action given and the session has no policy")
             action = float(self.policy(obs))
-        proposed = self.authority.set_action(action)
-        omega, info = proposed, {"intervened": False, "fallback": False}
-        if self.safety:
-            omega = self._bound(omega, info)
-        self._decision_target = float(omega)
-        self.authority.set_target(0.0 if self.screen.faulted else omega)
-        self._win = {"index": len(self.windows), "obs": obs, "action": float(action), "proposed": proposed,
-                     "target": float(omega), "info": info, "omega_sum": 0.0, "guard": 0, "faults": 0}
-        self._sumsq = 0.0
-        self._in_window = 0
-
-    def _bound(self, omega: float, info: dict) -> float:
-        """The safety layers' decisions on the proposal, in order."""
-        cfg = self.config
-        ctx = DecisionContext(
-            dt=cfg.dt, window_samples=cfg.window_samples, rmse_limit=cfg.rmse_limit,
-            max_authority=cfg.max_authority, rate_limit=cfg.rate_limit,
-            expert_state=self.skill.expert_state(), trainee_state=self.skill.trainee_state(),
-            reference_state=None if self._kf_ref is None else self._kf_ref.state(),
-            last_expert=self._last["expert"], last_trainee=self._last["trainee"],
-            last_reference=self._last["reference"], reference=cfg.reference, last_deviation_sq=self._last_dd,
-            continuity=cfg.continuity,
-        )
-        for layer in self.safety:
-            omega, rec = layer.decide(omega, self.authority.omega, ctx)
-            info["intervened"] |= bool(rec.get("intervened", False))
-            info["fallback"] |= bool(rec.get("fallback", False))
-            info.update({k: v for k, v in rec.items() if k not in ("intervened", "fallback")})
-        return omega
+        self._acc = self.decisions.take(len(self.windows), obs, action, self.authority, self.look_back,
+                                        self.skill.expert_state(), self.skill.trainee_state(),
+                                        None if self._kf_ref is None else self._kf_ref.state())
+        self.stage.set_decision(self._acc.target)
 
     def _close_window(self) -> WindowResult:
         cfg = self.config
-        w = self._win
-        n = max(self._in_window, 1)
-        M = cfg.window_samples
-        delta = math.sqrt(self._sumsq / n)  # Eq. (9), RMSE over the window
-        # the guarantee bounds the window's sum, Σ‖e‖² ≤ M ε²: a window cut short is judged by that sum
-        over = math.sqrt(self._sumsq / M) > cfg.rmse_limit * (1 + 1e-9)
-        self._last_delta = delta
-        res = WindowResult(
-            index=w["index"], observation=w["obs"], action=w["action"], proposed=w["proposed"],
-            omega_target=w["target"], omega_mean=w["omega_sum"] / n, omega_last=self.authority.omega,
-            delta=delta, cost=max(0.0, delta - cfg.rmse_limit), violation=over,
-            skill=self._phi, intervened=w["info"]["intervened"], fallback=w["info"]["fallback"],
-            guard_samples=w["guard"], trainee_faults=w["faults"], samples=self._in_window,
-            stopped=self.stopped, filter_info=w["info"], partial=self._in_window < M,
-        )
+        res = self._acc.close(cfg.window_samples, cfg.rmse_limit, self._phi, self.authority.omega, self.stopped)
+        self._last_delta = res.delta
         self.windows.append(res)
-        self._win = None
-        self._in_window = 0
-        self._sumsq = 0.0
+        self._acc = None
         return res
 
+    # -- the loop -------------------------------------------------------------------
     def process(self, n: int, action: float | None = None) -> int:
-        """Process up to ``n`` samples, never crossing a window boundary; returns samples processed.
+        """Process up to ``n`` samples read from the devices, never crossing a window boundary; returns the
+        samples processed.
 
         A decision is taken first when the block starts a window (with ``action``
         or, if None, the policy).
         """
-        cfg = self.config
-        M = cfg.window_samples
         if self.stopped:
             return 0
-        n = min(n, M - self._in_window)
-        if n == 1:
-            return self._process_one(action)
+        n = min(n, self.config.window_samples - (self._acc.samples if self._acc is not None else 0))
         t_e, XE = self.expert.read(n)
         t_t, XT = self.trainee.read(n)
         m = min(XE.shape[0], XT.shape[0])
+        XD = None
         if self.desired is not None:
             _, XD = self.desired.read(n)
             m = min(m, XD.shape[0])
         if m == 0:
             self.stop("a console has no more samples")
             return 0
-        if self._win is None:
+        if m == 1:  # the one-sample step runs on its own buffers
+            self._xe[:], self._xt[:] = XE[0], XT[0]
+            if XD is not None:
+                self._xd[:] = XD[0]
+            self._t1[0, 0], self._t1[1, 0] = t_e[0], t_t[0]
+            return self._advance(self._t1[0], self._XE1, self._t1[1], self._XT1, None if XD is None else self._XD1,
+                                 action)
+        return self._advance(t_e[:m], XE[:m], t_t[:m], XT[:m], None if XD is None else XD[:m], action)
+
+    def tick(self, t_expert: float, x_expert, t_trainee: float, x_trainee, x_desired=None,
+             action: float | None = None) -> np.ndarray | None:
+        """One sample of each console, pushed in: the 1 kHz live path of the loop.
+
+        The same loop body as :meth:`process` for a one-sample block (decision at a
+        window's start, screening, both Kalman updates and the skill, ω's ramp,
+        the guards, fusion Eq. (1), the slave, the deviation, the log), in its
+        one-sample forms on preallocated buffers.
+
+        Parameters
+        ----------
+        t_expert, t_trainee : float
+            The samples' time stamps (s).
+        x_expert, x_trainee : array_like (3,)
+            Console positions (m); a non-finite trainee sample is unusable (bridged).
+        x_desired : array_like (3,), optional
+            The desired trajectory's sample (``reference == "desired"``).
+        action : float, optional
+            ω̂ for a decision taken at this sample (else the policy is asked).
+
+        Returns
+        -------
+        ndarray (3,) or None
+            The fused command X_R sent to the slave, or None when the session
+            has stopped (an unusable expert sample stops it, holding the last command).
+        """
+        if self.stopped:
+            return None
+        self._xe[:] = x_expert
+        self._xt[:] = x_trainee
+        if x_desired is not None:
+            self._xd[:] = x_desired
+        self._t1[0, 0], self._t1[1, 0] = t_expert, t_trainee
+        XD = self._XD1 if self._kf_ref is not None else None
+        if self._advance(self._t1[0], self._XE1, self._t1[1], self._XT1, XD, action) == 0:
+            return None
+        return self._xr.copy()
+
+    def _advance(self, t_e, XE, t_t, XT, XD, action: float | None) -> int:
+        """The loop body: m ≥ 1 samples of each console, within one window; returns the samples processed.
+
+        Each stage in its block form, or for m = 1 its one-sample form on the session's buffers
+        (``XE`` is then ``self._XE1`` and so on).  Decision → screening (a bad expert sample stops the
+        session holding the last command) → skill → the authority stage → fusion Eq. (1) → slave →
+        deviation, log and the window's sums.
+        """
+        cfg = self.config
+        M = cfg.window_samples
+        one = XE.shape[0] == 1
+        if self._acc is None:
             self._decide(action)
-        t_e, XE, t_t, XT = t_e[:m], XE[:m], t_t[:m], XT[:m]
-        ok_e = _usable(XE)
-        ok_t = _usable(XT)
-        for layer in self.safety:
-            se, st, events = layer.screen(t_e, XE, t_t, XT)
-            ok_e &= se
-            ok_t &= st
-            self.events.extend((self.sample, e) for e in events)
-        if not ok_e.all():  # hold the last safe command and stop cleanly at the first bad expert sample
-            k = int(np.argmin(ok_e))
-            self._stop(f"expert console sample {self.sample + k} is unusable; holding the last command")
-            if k == 0:
-                if self._in_window:
-                    self._close_window()
+        acc = self._acc
+        # screening: the input watchdog and whatever the layers check
+        if one:
+            self._trace = None  # a one-sample step always runs the filters
+            xe, xt = self._xe, self._xt
+            a, b, c = xe.tolist()
+            ok_e = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
+            a, b, c = xt.tolist()
+            ok_t = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
+            for layer in self.stage.one_layers:
+                se, st, events = layer.screen_one(t_e[0], xe, t_t[0], xt)
+                ok_e, ok_t = ok_e and se, ok_t and st
+                if events:
+                    self.events.extend((self.sample, e) for e in events)
+            if not ok_e:  # hold the last safe command and stop cleanly
+                self.stop(f"expert console sample {self.sample} is unusable; holding the last command")
                 return 0
-            m = k
-            t_e, XE, t_t, XT, ok_t = t_e[:m], XE[:m], t_t[:m], XT[:m], ok_t[:m]
-        XD = XD[:m] if self.desired is not None else None
-        all_t = bool(ok_t.all())
-        XT_use = XT if all_t else np.where(ok_t[:, None], XT, XE)
-        trace = self._trace_window(m, all_t)
-        if trace is not None:  # a replayed window: the skill is the trace's
-            k = self.sample // M
-            phi = trace.phi[self.sample : self.sample + m]
-            self.skill.restore(trace, k)
         else:
-            phi = self.skill.update_block(XE, np.where(ok_t[:, None], XT, np.nan))
+            ok_e, ok_t = _usable(XE), _usable(XT)
+            for layer in self.safety:
+                se, st, events = layer.screen(t_e, XE, t_t, XT)
+                ok_e &= se
+                ok_t &= st
+                self.events.extend((self.sample, e) for e in events)
+            if not ok_e.all():  # hold the last safe command and stop at the first bad expert sample
+                k = int(np.argmin(ok_e))
+                self._stop(f"expert console sample {self.sample + k} is unusable; holding the last command")
+                if k == 0:
+                    if acc.samples:
+                        self._close_window()
+                    return 0
+                t_e, XE, t_t, XT, ok_t = t_e[:k], XE[:k], t_t[:k], XT[:k], ok_t[:k]
+                XD = XD[:k] if XD is not None else None
+        m = XE.shape[0]
+        i0 = acc.samples
+        # skill (Eqs. 2-5) and the reference's filter
+        if one:
+            phi = self.skill.update_one(xe, xt if ok_t else None)
+        else:
+            all_t = bool(ok_t.all())
+            trace = self._trace_window(m, all_t)
+            if trace is not None:  # a replayed window: the skill is the trace's
+                phi = trace.phi[self.sample : self.sample + m]
+                self.skill.restore(trace, self.sample // M)
+            else:
+                phi = self.skill.update_block(XE, np.where(ok_t[:, None], XT, np.nan))
+        X_ref = XE
         if self._kf_ref is not None:
-            self._kf_ref.filter_block(XD)
-        X_ref = XE if cfg.reference == "expert" else XD
-        D = XT_use - XE
-        auth = self.authority
-        rest_first = auth.at_rest
-        rest_all = rest_first and auth.target == 0.0
-        odd = auth.omega == 0.0 and auth.target == 0.0 and auth.speed != 0.0  # comes to rest inside the block
-        snap = self._snapshot()  # (before the screen's block test, which advances it)
-        if odd or any(getattr(layer, "overrides", False) for layer in self.safety) or not self.screen.clean_block(
-                D, ok_t, rest_first, rest_all):
-            guarded, D = self._fuse_rows(XE, D, ok_t, X_ref)  # screened, bridged or guarded: sample by sample
+            if one:
+                self._kf_ref.update_inplace(self._xd)
+            else:
+                self._kf_ref.filter_block(XD)
+            X_ref = XD
+        # the authority stage, fusion Eq. (1) and the slave
+        if one:
+            x_ref = xe if X_ref is XE else self._xd
+            np.subtract(xt, xe, out=self._dev)
+            g, dev = self.stage.one(xe, self._dev, ok_t, x_ref, x_ref is not xe, i0, self.sample, acc, self.events)
+            XR, xr = self._XR1, self._xr
+            if self.stage.rt_guard is None:  # with hooks the core did not fuse: Eq. (1) here
+                np.multiply(dev, g, out=xr)
+                xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
+            xout = self._track_one(xr)
+            if self._observers:
+                self._w1[0] = g
+                for observe in self._observers:
+                    observe(self._w1)
+            e0, e1, e2 = (xout - x_ref).tolist()
+            sq = e0 * e0 + e1 * e1 + e2 * e2
+            d0, d1, d2 = dev.tolist()
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            acc.add_one(g, sq)
+            self._phi = phi
         else:
-            w_prev, s_prev = auth.omega, auth.speed
-            dnorm = np.sqrt(np.einsum("ij,ij->i", D, D))
-            omega = auth.ramp(m, cfg.dt, dnorm)
-            guarded = omega
-            redone = False
-            if self.safety:
-                ctx = BlockContext(t=t_e, expert=XE, trainee=XE + D, reference=X_ref, sample_in_window=self._in_window,
-                                   window_samples=M, rmse_limit=cfg.rmse_limit, dt=cfg.dt, continuity=cfg.continuity,
-                                   omega_prev=w_prev, speed_prev=s_prev)
-                for layer in self.safety:
-                    guarded = layer.guard(guarded, ctx)
-                if (guarded != omega).any() and snap is not None:
-                    # the budget guard stepped in: once it lets go, the authority rises again from where the
-                    # guard left it, which only the sample-by-sample form (C) follows; redo the block so
-                    self._restore(snap)
-                    guarded, D = self._fuse_rows(XE, D, ok_t, X_ref)
-                    redone = True
-                elif (guarded != omega).any():
-                    self._win["guard"] += int(np.count_nonzero(guarded < omega - 1e-15))
-                    auth.adopt(float(guarded[-1]), float(guarded[-1] - (guarded[-2] if m > 1 else w_prev)))
-            prev = np.concatenate([[w_prev], guarded[:-1]])
-            rest = np.flatnonzero((prev == 0.0) & (np.concatenate([[s_prev], np.diff(prev)]) == 0.0))
-            if rest.size and not redone:  # the authority rested before these samples: the envelope restarts
-                self.screen.restart_envelope(dnorm[int(rest[-1]):])
-        XR = XE + guarded[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
-        Xout = self.slave.track_block(XR)
-        for observe in self._observers:
-            observe(guarded)
-        err = Xout - X_ref
-        sq = np.einsum("ij,ij->i", err, err)
-        self._sumsq += float(sq.sum())
-        i0 = self._in_window
-        if self.safety:  # what the layers' next decision looks back on
-            self._last["expert"][i0 : i0 + m] = XE
-            self._last["trainee"][i0 : i0 + m] = XE + D
-            self._last["reference"][i0 : i0 + m] = X_ref
-            self._last_dd[i0 : i0 + m] = np.einsum("ij,ij->i", D, D)
+            XT_use = XT if all_t else np.where(ok_t[:, None], XT, XE)
+            omega, D = self.stage.block(XE, XT_use - XE, ok_t, X_ref, t_e, i0, self.sample, acc, self.events)
+            XR = XE + omega[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
+            Xout = self.slave.track_block(XR)
+            for observe in self._observers:
+                observe(omega)
+            err = Xout - X_ref
+            sqs = np.einsum("ij,ij->i", err, err)
+            dd = np.einsum("ij,ij->i", D, D)
+            acc.add_block(omega, sqs)
+            self._phi = float(phi[-1])
+        # what the layers' next decision looks back on, and the log
+        if one:
+            self.look_back.put_one(i0, xe, xe + dev, x_ref, dd)
+        elif self.safety:
+            self.look_back.put_block(i0, XE, XE + D, X_ref, dd)
         if self.record:
-            self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
-                              "output": Xout, "omega": guarded, "phi": phi, "error": np.sqrt(sq)})
-        self._win["omega_sum"] += float(guarded.sum())
-        self._phi = float(phi[-1])
+            if one:
+                row, r = self._log.row(), self._log.index
+                for key, v in (("t", t_e[0]), ("expert", xe), ("trainee", xt), ("reference", x_ref),
+                               ("fused", xr), ("output", xout), ("omega", g), ("phi", phi), ("error", math.sqrt(sq))):
+                    row[key][r] = v
+                self._log.commit()
+            else:
+                self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
+                                  "output": Xout, "omega": omega, "phi": phi, "error": np.sqrt(sqs)})
         self.sample += m
-        self._in_window += m
-        if self._in_window >= M or self.stopped:
+        if acc.samples >= M or self.stopped:
             self._close_window()
         return m
-
-    def _snapshot(self):
-        """Copies of the core's states (authority, screen, budget guard) before a block the budget guard may
-        step into; None without it (no per-sample guard, or a custom one: nothing to redo)."""
-        if self._rt_guard is None or self._rt_guard == _ffi.NULL:
-            return None
-        return [(c, _ffi.new(_ffi.typeof(c), c[0])) for c in (self.authority._c, self.screen._c, self._rt_guard)]
-
-    def _restore(self, snap) -> None:
-        for c, copy in snap:
-            c[0] = copy[0]
 
     def _trace_window(self, m: int, usable: bool):
         """The skill trace, if this block is a whole window it covers with every sample usable."""
@@ -440,7 +443,7 @@ class TrainingSession(PerSamplePath):
             return None
         M = self.config.window_samples
         k = self.sample // M
-        if usable and m == M and self._in_window == 0 and self.sample % M == 0 and k < trace.sums.shape[0]:
+        if usable and m == M and self._acc.samples == 0 and self.sample % M == 0 and k < trace.sums.shape[0]:
             return trace
         self._trace = None  # from here on the filters run
         return None

@@ -126,5 +126,6 @@ def test_the_loop_keeps_the_last_windows_deviation_for_the_filter():
     for block in (None, 1):
         s = _build(*_faulty("I-1", n), n)
         s.run(windows=2, block=block)
-        D = s._last["trainee"] - s._last["expert"]
-        assert np.allclose(s._last_dd, np.einsum("ij,ij->i", D, D), rtol=1e-12, atol=0)
+        lb = s.look_back
+        D = lb.trainee - lb.expert
+        assert np.allclose(lb.deviation_sq, np.einsum("ij,ij->i", D, D), rtol=1e-12, atol=0) and np.ptp(D) > 0

@@ -1,0 +1,80 @@
+"""One decision window as it runs: the decision that opened it, the sums its samples add, and its result.
+
+A :class:`WindowAccumulator` is opened by each decision of the session loop
+(:meth:`~shared_control.session.TrainingSession.decide`), takes every block of
+samples (:meth:`~WindowAccumulator.add_block`) or single sample
+(:meth:`~WindowAccumulator.add_one`) of its window, and is closed into a
+:class:`~shared_control.contracts.WindowResult` at the window's end or when the
+session stops.  The deviation of Eq. (9) is the root of its mean squared error:
+
+.. math:: \\Delta = \\sqrt{\\tfrac{1}{M}\\textstyle\\sum_{k=1}^{M} \\lVert X_{out,k} - X_{ref,k} \\rVert^2}
+
+A window cut short (the session stopped in it) is *partial*: its Δ is over the
+samples it had, and it is a violation only when they overspent the whole
+window's budget M ε², which is what the safety guarantee bounds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .contracts import WindowResult
+
+__all__ = ["WindowAccumulator"]
+
+
+class WindowAccumulator:
+    """The running sums of one decision window (a typed record; the session owns one at a time).
+
+    Parameters
+    ----------
+    index : int
+        The window's number in the session (0-based).
+    observation : ndarray (3,)
+        The observation the decision was taken on.
+    action, proposed, target : float
+        The policy's ω̂, the proposal ζ·ω̂ (Eq. 6) and the target the safety layers allowed.
+    info : dict
+        The layers' record of the decision (``intervened``, ``fallback``, solver details).
+    """
+
+    __slots__ = ("index", "observation", "action", "proposed", "target", "info", "samples", "sumsq", "omega_sum",
+                 "guard", "faults")
+
+    def __init__(self, index: int, observation: np.ndarray, action: float, proposed: float, target: float,
+                 info: dict) -> None:
+        self.index, self.observation, self.info = index, observation, info
+        self.action, self.proposed, self.target = float(action), float(proposed), float(target)
+        self.samples = 0  # samples taken so far: the next sample's index in the window
+        self.sumsq = 0.0  # Σ‖X_out − X_ref‖² so far (m²)
+        self.omega_sum = 0.0  # Σ ω applied so far
+        self.guard = 0  # samples at which the budget guard lowered ω
+        self.faults = 0  # trainee samples bridged (screened or unusable)
+
+    def add_block(self, omega: np.ndarray, sq: np.ndarray) -> None:
+        """Take a block's applied authority (n,) and squared errors ‖X_out − X_ref‖² (n,)."""
+        self.sumsq += float(sq.sum())
+        self.omega_sum += float(omega.sum())
+        self.samples += int(omega.shape[0])
+
+    def add_one(self, omega: float, sq: float) -> None:
+        """:meth:`add_block` for one sample."""
+        self.sumsq += sq
+        self.omega_sum += omega
+        self.samples += 1
+
+    def close(self, window_samples: int, rmse_limit: float, skill: float, omega_last: float,
+              stopped: bool) -> WindowResult:
+        """The window's result (Eq. 9), judged against its budget M ε² (see the module's text)."""
+        n = max(self.samples, 1)
+        delta = math.sqrt(self.sumsq / n)  # Eq. (9), RMSE over the window's samples
+        over = math.sqrt(self.sumsq / window_samples) > rmse_limit * (1 + 1e-9)  # Σ‖e‖² > M ε²
+        return WindowResult(
+            index=self.index, observation=self.observation, action=self.action, proposed=self.proposed,
+            omega_target=self.target, omega_mean=self.omega_sum / n, omega_last=omega_last, delta=delta,
+            cost=max(0.0, delta - rmse_limit), violation=over, skill=skill, intervened=self.info["intervened"],
+            fallback=self.info["fallback"], guard_samples=self.guard, trainee_faults=self.faults,
+            samples=self.samples, stopped=stopped, filter_info=self.info, partial=self.samples < window_samples,
+        )
