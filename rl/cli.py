@@ -135,6 +135,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
           f"infeasible windows (expert alone > ε): {sum(r['infeasible_windows'] for r in results)}")
     for p in paths.values():
         print(f"wrote {p}")
+    broken = sum(r["violations"] for r in filt)
+    if broken:
+        print(f"dualtrain validate: {broken} windows broke ε with the filter and guard on", file=sys.stderr)
+        return 1  # a check failed (2 is bad input)
     return 0
 
 
@@ -253,6 +257,15 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dualtrain")
+    except PackageNotFoundError:  # a source tree that was not installed
+        return "unknown (not installed)"
+
+
 def build_parser(extra=None) -> argparse.ArgumentParser:
     """The argument parser of ``dualtrain`` (for documentation and tests).
 
@@ -265,6 +278,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
             "drive one robot; an agent sets the trainee's authority, a safety filter bounds it."
         ),
     )
+    parser.add_argument("--version", action="version", version=f"dualtrain {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser(
         "assess",
@@ -382,9 +396,17 @@ def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None =
         return 0
     try:
         return int(args.func(args))
-    except ValueError as exc:
+    except ValueError as exc:  # bad input: a clear message, exit status 2, no traceback
         print(f"dualtrain {args.command}: {exc}", file=sys.stderr)
         return 2
+    except FileNotFoundError as exc:
+        print(f"dualtrain {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # the reader went away (`dualtrain assess f.csv | head`): stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

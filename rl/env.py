@@ -34,7 +34,10 @@ from shared_control.continuity import DeviationScreen
 from shared_control.contracts import OBSERVATION_HIGH
 from shared_control.operators import TASKS, LearningModel, _mix, expert_trajectory, trainee_deviations
 
-__all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS"]
+__all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS", "TRAINEE_KINDS"]
+
+TRAINEE_KINDS = ("stationary", "learning", "distribution")
+"""The built-in trainees of :class:`EnvConfig` (else ``trainee`` names a recorded session file)."""
 
 OBS_HIGH = OBSERVATION_HIGH[2]
 """Upper bound of the Δ/ε observation (larger deviations are clipped)."""
@@ -144,7 +147,16 @@ class EngagementEnv(gym.Env):
         self._recorded = None
         self._trace_key = None
         self._optimum = None
-        if cfg.trainee not in ("stationary", "learning", "distribution"):
+        if cfg.trainee not in TRAINEE_KINDS:
+            from pathlib import Path
+
+            if not Path(cfg.trainee).is_file():
+                import difflib
+
+                near = difflib.get_close_matches(cfg.trainee, TRAINEE_KINDS, n=1)
+                hint = f"did you mean {near[0]!r}? " if near else ""
+                raise ValueError(f"unknown trainee {cfg.trainee!r}: {hint}choose {', '.join(TRAINEE_KINDS)} or a "
+                                 "recorded session file (.csv or .npz) that exists")
             self._recorded = load_session(cfg.trainee, rate_hz=1.0 / cfg.dt)
             if cfg.rmse_limit is None:
                 raise ValueError("a recorded-session trainee needs rmse_limit (m)")

@@ -34,7 +34,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -197,6 +197,7 @@ class SafetyFilter:
                                   **kwargs)
         self.config = config
         self._workspaces: dict[int, object] = {}
+        self._session_cfg = None
 
     # -- the QP ------------------------------------------------------------------
     def _osqp(self, N: int):
@@ -261,13 +262,14 @@ class SafetyFilter:
         return self.filter_coefficients(proposed, previous, coefs, t0)
 
     def filter_coefficients(self, proposed: float, previous: float, coefs: np.ndarray,
-                            t0: float | None = None) -> FilterResult:
+                            t0: float | None = None, config: FilterConfig | None = None) -> FilterResult:
         """:meth:`filter` on a forecast already reduced to ``(a_j, b_j, c_j)`` per window, shape (N, 3).
 
-        See :func:`deviation_coefficients` (the margin is already in the coefficients).
+        See :func:`deviation_coefficients` (the margin is already in the coefficients).  ``config``: the
+        settings to use instead of the filter's own (:meth:`decide` passes the session's ε, ζ, rate, window).
         """
         t0 = time.perf_counter() if t0 is None else t0
-        cfg = self.config
+        cfg = config or self.config
         p = float(proposed)
         if not math.isfinite(p):
             p = 0.0
@@ -320,17 +322,32 @@ class SafetyFilter:
         (:func:`forecast_coefficients`), without building the N·M samples.
         """
         t0 = time.perf_counter()
-        cfg = self.config
+        cfg = self._session_config(ctx)
         terms = _forecast_terms(ctx, cfg.margin, 0.25)
         row = _coefficients(terms, ctx.window_samples)
-        res = self.filter_coefficients(proposed, previous, np.tile(row, (cfg.horizon, 1)), t0)
+        res = self.filter_coefficients(proposed, previous, np.tile(row, (cfg.horizon, 1)), t0, cfg)
         omega, feasible = res.omega, res.feasible
         if omega < previous and feasible:
-            omega, feasible = self._ramp_down(omega, float(previous), ctx, row, terms)
+            omega, feasible = self._ramp_down(omega, float(previous), ctx, row, terms, cfg)
         return omega, {"intervened": omega != res.proposed, "fallback": not feasible,
                        "predicted_rmse": res.predicted_rmse, "solve_time_s": time.perf_counter() - t0}
 
-    def _ramp_down(self, omega: float, previous: float, ctx, row: np.ndarray, terms) -> tuple[float, bool]:
+    def _session_config(self, ctx) -> FilterConfig:
+        """The filter's settings with the session's ε, ζ, rate limit and window (the context is their one source;
+        the filter's own values serve :meth:`filter` on its own)."""
+        cfg = self.config
+        window = ctx.window_samples * ctx.dt
+        if (cfg.rmse_limit, cfg.max_authority, cfg.rate_limit, cfg.window) == (ctx.rmse_limit, ctx.max_authority,
+                                                                             ctx.rate_limit, window):
+            return cfg
+        key = (ctx.rmse_limit, ctx.max_authority, ctx.rate_limit, window)
+        if self._session_cfg is None or self._session_cfg[0] != key:
+            self._session_cfg = (key, replace(cfg, rmse_limit=ctx.rmse_limit, max_authority=ctx.max_authority,
+                                              rate_limit=ctx.rate_limit, window=window))
+        return self._session_cfg[1]
+
+    def _ramp_down(self, omega: float, previous: float, ctx, row: np.ndarray, terms,
+                   cfg: FilterConfig) -> tuple[float, bool]:
         """Bound a decrease for the ramp that makes it: ω moves from ω_0 to ω_1 over the window's first T samples.
 
         During the ramp ω ∈ [ω_1, ω_0] ⊂ [0, ω_0], so each of its samples costs at most
@@ -342,7 +359,6 @@ class SafetyFilter:
 
         besides ``S(ω_1) ≤ M ε²``; returns the largest such ω_1 ≤ the filter's answer, or (0, False).
         """
-        cfg = self.config
         M = ctx.window_samples
         e2, ed, d2 = terms
         T, _, _ = rampdown_bound(previous, 0.0, math.sqrt(float(d2.max())), float(ctx.dt), ctx.continuity)

@@ -88,3 +88,36 @@ def test_no_command_replaces_an_output_without_force(tmp_path, capsys):
     blocker.write_text("x")
     assert main(["train", "--out", str(blocker / "sub")]) == 2
     assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_version_and_a_misspelt_trainee_get_clear_answers(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("dualtrain ")
+    import dualtrain
+
+    assert dualtrain.__version__ != ""
+    assert main(["train", "--trainee", "stationery", "--episodes", "1", "--out", str(tmp_path)]) == 2
+    assert "did you mean 'stationary'?" in capsys.readouterr().err
+    assert main(["train", "--trainee", "nofile.csv", "--out", str(tmp_path)]) == 2
+    assert "recorded session file" in capsys.readouterr().err
+
+
+def test_validate_exits_1_when_a_filtered_window_broke_the_limit(tmp_path, monkeypatch, capsys):
+    import safety.validation as V
+
+    cell = {"filtered": True, "violations": 2, "worst_rmse_over_limit": 1.2, "nan_commands": 0,
+            "infeasible_windows": 0}
+    monkeypatch.setattr(V, "run_campaign", lambda *a, **k: [cell, dict(cell, filtered=False)])
+    monkeypatch.setattr(V, "write_report", lambda results, out, overwrite: {})
+    assert main(["validate", "--quick", "--out", str(tmp_path)]) == 1
+    assert "2 windows broke ε" in capsys.readouterr().err
+    monkeypatch.setattr(V, "run_campaign", lambda *a, **k: [dict(cell, violations=0), dict(cell, filtered=False)])
+    assert main(["validate", "--quick", "--out", str(tmp_path / "b")]) == 0
+
+
+def test_assess_into_a_closed_pipe_stops_quietly(tmp_path):
+    rec = _record(tmp_path)
+    r = subprocess.run(f"{sys.executable} -m dualtrain assess {rec} | head -c 10", shell=True, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr

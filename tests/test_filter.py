@@ -217,3 +217,19 @@ def test_a_decrease_is_bounded_for_the_ramp_that_makes_it(reference):
         needed += window_rmse(plain) > 0.004  # the constant-ω answer alone breaks ε once ramped
         compared += 1
     assert compared == 12 and needed >= 6
+
+
+def test_in_a_session_the_filter_reads_eps_zeta_rate_and_window_from_the_context():
+    from shared_control import ArrayDevice, SessionConfig, TrainingSession
+
+    n = 3000
+    rng = np.random.default_rng(5)
+    xe = np.cumsum(rng.normal(size=(n, 3)) * 2e-5, axis=0)
+    xt = xe + 0.003 * np.stack([np.sin(np.arange(n) * 1e-3 * 2.1)] * 3, 1)
+    out = []
+    for filter_eps in (0.002, 0.02):  # the filter built with the session's ε, and with a stale copy ten times larger
+        s = TrainingSession(SessionConfig(rmse_limit=0.002), ArrayDevice(xe), ArrayDevice(xt),
+                            policy=lambda obs: 1.0, safety=[SafetyFilter(filter_eps)])
+        s.run(3)
+        out.append([w.omega_target for w in s.windows])
+    assert out[0] == out[1] and min(out[0][1:]) < 1.0  # the same targets: the session's ε rules, and it bound them
