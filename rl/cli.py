@@ -30,7 +30,9 @@ def _cmd_assess(args: argparse.Namespace) -> int:
         print(f"dualtrain assess: {refused}", file=sys.stderr)
         return 2
     try:
-        session = load_session(args.file, units=args.units, rate_hz=args.rate)
+        from shared_control.recording import parse_column_map
+
+        session = load_session(args.file, units=args.units, rate_hz=args.rate, columns=parse_column_map(args.columns))
     except (SessionError, FileNotFoundError) as exc:
         print(f"dualtrain assess: {exc}", file=sys.stderr)
         return 2
@@ -146,7 +148,8 @@ def _env_from_args(args: argparse.Namespace, safety: bool):
     from rl.env import EngagementEnv
 
     kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave, safety=safety,
-              rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0)
+              rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0, units=args.units,
+              columns=args.columns)
     if args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
         from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_PENALTY
 
@@ -247,6 +250,10 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="I-1", help="built-in case (default I-1)")
     p.add_argument("--trainee", default="stationary",
                    help="stationary | learning | distribution | a recorded session file (default stationary)")
+    p.add_argument("--units", choices=["m", "cm", "mm"], default=None,
+                   help="units of a recorded trainee file without a '# units:' line")
+    p.add_argument("--columns", metavar="MAP", default=None,
+                   help="a recorded trainee file's column names, e.g. t=time,expert_x=ex,... (CSV)")
     p.add_argument("--slave", default="none", choices=["none", "linear", "pinocchio"],
                    help="slave robot model (default none: X_out = X_R)")
     p.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM",
@@ -299,6 +306,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                    help="console position noise σ in metres (default 1e-5, Omega.3 resolution)")
     p.add_argument("--bandwidth", type=A.positive, default=8.0, metavar="HZ",
                    help="bandwidth of the human motion kept by the filter (default 8 Hz)")
+    p.add_argument("--columns", metavar="MAP", default=None,
+                   help="the file's column names for ours, e.g. t=time,expert_x=ex,... (CSV)")
     p.add_argument("--plot", metavar="PNG", help="write a Fig. 4-style trajectory comparison (3-D and 2-D)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     p.add_argument("--force", action="store_true", help="replace existing output files")

@@ -33,10 +33,12 @@ from shared_control import (
 from shared_control.continuity import DeviationScreen
 from shared_control.contracts import OBSERVATION_HIGH
 from shared_control.operators import TASKS, LearningModel, _mix, expert_trajectory, trainee_deviations
+from shared_control.session import END_OF_DATA
 
 __all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS", "TRAINEE_KINDS"]
 
 TRAINEE_KINDS = ("stationary", "learning", "distribution")
+
 """The built-in trainees of :class:`EnvConfig` (else ``trainee`` names a recorded session file)."""
 
 OBS_HIGH = OBSERVATION_HIGH[2]
@@ -53,6 +55,10 @@ class EnvConfig:
     """Built-in case providing the task, ε, ζ and the stationary trainee."""
     trainee: str = "stationary"
     """"stationary", "learning", "distribution", or the path of a recorded session (CSV/NPZ)."""
+    units: str | None = None
+    """Units of a recorded trainee file that declares none ("m", "cm" or "mm")."""
+    columns: str | None = None
+    """A recorded trainee file's column map, e.g. ``"t=time,expert_x=ex"`` (CSV only)."""
     slave: str = "none"
     """"none" (X_out = X_R), "linear" (the fitted linear slave model) or "pinocchio" (the iiwa)."""
     safety: bool = True
@@ -157,9 +163,13 @@ class EngagementEnv(gym.Env):
                 hint = f"did you mean {near[0]!r}? " if near else ""
                 raise ValueError(f"unknown trainee {cfg.trainee!r}: {hint}choose {', '.join(TRAINEE_KINDS)} or a "
                                  "recorded session file (.csv or .npz) that exists")
-            self._recorded = load_session(cfg.trainee, rate_hz=1.0 / cfg.dt)
+            from shared_control.recording import parse_column_map
+
+            self._recorded = load_session(cfg.trainee, units=cfg.units, rate_hz=1.0 / cfg.dt,
+                                          columns=parse_column_map(cfg.columns))
             if cfg.rmse_limit is None:
-                raise ValueError("a recorded-session trainee needs rmse_limit (m)")
+                raise ValueError("a recorded-session trainee needs rmse_limit (ε in m; --rmse-limit in cm on the "
+                                 "command line)")
 
     # -- episode construction ---------------------------------------------------------
     def _slave(self):
@@ -319,8 +329,10 @@ class EngagementEnv(gym.Env):
         a = min(max(a, 0.0), 1.0) if math.isfinite(a) else 0.0
         res = self.session.run_window(action=a)
         self._t += 1
+        ended = self.session.stop_reason == END_OF_DATA  # the recording ran out: a time limit, not a terminal state
         if res is None:
-            return self._obs(), 0.0, True, False, {"cost": 0.0, "stopped": True}
+            return self._obs(), 0.0, not ended, ended, {"cost": 0.0, "stopped": True,
+                                                        "stop_reason": self.session.stop_reason}
         eps = self.session.config.rmse_limit
         reward = res.omega_mean - res.delta / cfg.reward_length_unit  # Eq. (8): r = ω − Δ
         reward -= cfg.violation_penalty * min(max(0.0, res.delta / eps - 1.0), 1.0)
@@ -330,9 +342,10 @@ class EngagementEnv(gym.Env):
             "proposed": res.proposed, "applied": res.omega_mean, "omega_target": res.omega_target,
             "skill": res.skill, "intervened": res.intervened, "fallback": res.fallback,
             "violation": res.violation, "guard_samples": res.guard_samples, "omega_star": self.omega_star,
+            "partial": res.partial, "stop_reason": self.session.stop_reason,
         }
-        terminated = bool(res.stopped)
-        truncated = self._t >= cfg.episode_windows and not terminated
+        terminated = bool(res.stopped) and not ended  # a safety stop (an unusable expert sample) ends the MDP
+        truncated = (self._t >= cfg.episode_windows or ended) and not terminated
         return self._obs(), float(reward), terminated, truncated, info
 
 

@@ -198,6 +198,8 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
     for _ in range(steps):
         a = policy(obs)
         obs, r, terminated, truncated, info = env.step(np.array([a], np.float32))
+        if "applied" not in info:  # no window ran (the recording ended, or the session had stopped)
+            break
         cols["omega"].append(info["applied"])
         cols["proposed"].append(info["proposed"])
         cols["deviation"].append(info["deviation"])

@@ -28,10 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Session", "SessionError", "UNITS", "MAX_GAP_S", "MAX_RATE_HZ", "MAX_RESAMPLED", "load_session",
-           "save_session", "resample"]
+__all__ = ["Session", "SessionError", "UNITS", "parse_column_map", "MAX_GAP_S", "MAX_RATE_HZ", "MAX_RESAMPLED",
+           "load_session", "save_session", "resample"]
 
 UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+_COLUMNS = ("t", *(f"{p}_{a}" for p in ("expert", "trainee", "desired") for a in "xyz"))
 MAX_GAP_S = 0.1
 """Longest gap in time that :func:`resample` bridges by interpolation by default (s)."""
 MAX_RATE_HZ = 100_000.0
@@ -124,7 +125,7 @@ def _scale(units: str, source: str) -> float:
     return UNITS[units]
 
 
-def _read_csv(path: Path, units: str | None) -> Session:
+def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> Session:
     try:
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the first column's name
     except UnicodeDecodeError as exc:
@@ -158,27 +159,74 @@ def _read_csv(path: Path, units: str | None) -> Session:
     if data.shape[1] != len(header):
         raise SessionError(f"{path}: header has {len(header)} columns, data rows have {data.shape[1]}")
     col = {h: i for i, h in enumerate(header)}
+    for ours, theirs in (columns or {}).items():  # the user's names for our columns
+        if ours not in _COLUMNS:
+            raise SessionError(f"column map: {ours!r} is not one of {', '.join(_COLUMNS)}")
+        if theirs not in col:
+            raise SessionError(f"{path}: column map names {theirs!r} for {ours}, but the header has "
+                               f"{', '.join(header[:10])}")
+        col[ours] = col[theirs]
+    if "t" not in col and "time" in col:
+        col["t"] = col["time"]
+    planar = not any(f"{p}_z" in col for p in ("expert", "trainee", "desired"))
 
     def block(prefix: str, required: bool) -> np.ndarray | None:
-        names = [f"{prefix}_{a}" for a in _AXES]
+        names = [f"{prefix}_{a}" for a in (_AXES[:2] if planar else _AXES)]
         missing = [n for n in names if n not in col]
         if missing:
-            if not required and len(missing) == 3:
+            if not required and len(missing) == len(names):
                 return None
-            raise SessionError(f"{path}: missing column(s) {', '.join(missing)}")
-        return data[:, [col[n] for n in names]]
+            raise SessionError(f"{path}: missing column(s) {', '.join(missing)}; the header has "
+                               f"{', '.join(header[:10])} (map yours with columns=, --columns on the command line)")
+        xyz = data[:, [col[n] for n in names]]
+        return np.column_stack([xyz, np.zeros(len(xyz))]) if planar else xyz  # a planar recording: z = 0
 
     if "t" not in col:
-        raise SessionError(f"{path}: missing column t (time, s); the header has {', '.join(header[:8])}")
+        raise SessionError(f"{path}: missing column t (time, s); the header has {', '.join(header[:10])}")
     return _build(str(path), data[:, col["t"]], block("expert", True), block("trainee", True),
                   block("desired", False), units, declared)
+
+
+def parse_column_map(text: str | None) -> dict[str, str] | None:
+    """``"t=time,expert_x=ex"`` → ``{"t": "time", "expert_x": "ex"}`` (the ``columns`` of :func:`load_session`)."""
+    if not text:
+        return None
+    out = {}
+    for item in text.split(","):
+        ours, eq, theirs = item.partition("=")
+        if not eq or not ours.strip() or not theirs.strip():
+            raise SessionError(f"column map: {item!r} is not NAME=COLUMN (e.g. t=time,expert_x=ex)")
+        if ours.strip() not in _COLUMNS:
+            raise SessionError(f"column map: {ours.strip()!r} is not one of {', '.join(_COLUMNS)}")
+        out[ours.strip()] = theirs.strip()
+    return out
+
+
+def _plausible_units(arrays) -> tuple[list[str], float]:
+    """The units in which the recording's extent (the largest peak-to-peak of any coordinate) is a hand's
+    motion, 5 mm to 2 m; and that extent in the file's numbers."""
+    ptp = 0.0
+    for a in arrays:
+        if a is not None:
+            a = np.asarray(a, dtype=float)
+            fin = np.isfinite(a).all(axis=1)
+            if fin.any():
+                ptp = max(ptp, float(np.ptp(a[fin], axis=0).max()))
+    return [u for u, k in UNITS.items() if 5e-3 <= ptp * k <= 2.0], ptp
 
 
 def _build(source, t, expert, trainee, desired, units, declared) -> Session:
     if units is not None and declared is not None and units != declared:
         raise SessionError(f"{source}: file declares units {declared!r} but {units!r} was requested")
-    scale = _scale(units or declared or "m", source)
     _validate(t, expert, trainee, desired, source)
+    if units is None and declared is None:  # undeclared: metres only when nothing else is plausible
+        plausible, extent = _plausible_units((expert, trainee, desired))
+        if extent > 0 and plausible != ["m"]:
+            which = (f"it could be {' or '.join(plausible)}" if plausible else "no unit makes it a hand's motion")
+            raise SessionError(f"{source}: no units declared and the positions span {extent:.4g} (in the file's "
+                               f"numbers): {which}; declare them with a '# units: mm' line or pass units= "
+                               "(--units on the command line)")
+    scale = _scale(units or declared or "m", source)
     return Session(
         t=np.asarray(t, dtype=float),
         expert=np.asarray(expert, dtype=float) * scale,
@@ -187,7 +235,8 @@ def _build(source, t, expert, trainee, desired, units, declared) -> Session:
     )
 
 
-def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: float | None = None) -> Session:
+def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: float | None = None,
+                 columns: dict[str, str] | None = None) -> Session:
     """Load a recorded session from CSV or NPZ.
 
     Parameters
@@ -196,7 +245,13 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
         ``.csv`` or ``.npz`` file.
     units : {"m", "cm", "mm"}, optional
         Unit of the positions in the file, if the file does not declare it
-        (an explicit value must agree with a declared one).  Default metres.
+        (an explicit value must agree with a declared one).  Undeclared and
+        not given, positions are read as metres only when no other unit makes
+        their extent a hand's motion (5 mm to 2 m); otherwise the file is
+        refused, naming the plausible units.
+    columns : dict, optional
+        CSV only: the file's names for our columns, e.g. ``{"t": "time", "expert_x": "ex"}``.  A header
+        ``time`` is read as ``t``; a recording without any ``*_z`` column is planar (z = 0).
     rate_hz : float, optional
         Resample onto a uniform grid at this rate (see :func:`resample`).
 
@@ -219,7 +274,7 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
         raise SessionError(f"{path}: not readable (permission denied)")
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        session = _read_csv(path, units)
+        session = _read_csv(path, units, columns)
     elif suffix == ".npz":
         from .safe_npz import NpzError, read_npz
 
@@ -237,6 +292,11 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
                 raise SessionError(f"{path}: array 'units' must be one string (e.g. 'mm'), got dtype {u.dtype} "
                                    f"and shape {u.shape}")
             declared = str(u)
+        present = [arrays[k] for k in ("expert", "trainee", "desired") if k in arrays]
+        if all(a.ndim == 2 and a.shape[1] == 2 and a.dtype.kind in "fiu" for a in present):  # planar: z = 0
+            for key in ("expert", "trainee", "desired"):
+                if key in arrays:
+                    arrays[key] = np.column_stack([arrays[key], np.zeros(arrays[key].shape[0])])
         session = _build(str(path), arrays["t"], arrays["expert"], arrays["trainee"],
                          arrays.get("desired"), units, declared)
     else:

@@ -45,9 +45,12 @@ from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
 from .window import WindowAccumulator
 
-__all__ = ["TrainingSession", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave", "SessionConfig",
-           "DecisionContext", "BlockContext", "WindowResult", "ArrayDevice", "LearningTraineeDevice", "LiveConsole",
-           "ConstantPolicy"]
+END_OF_DATA = "a console has no more samples"
+"""The stop reason when a device has no more samples (a recording's end)."""
+
+__all__ = ["TrainingSession", "END_OF_DATA", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave",
+           "SessionConfig", "DecisionContext", "BlockContext", "WindowResult", "ArrayDevice", "LearningTraineeDevice",
+           "LiveConsole", "ConstantPolicy"]
 
 
 class _Identity:
@@ -269,7 +272,7 @@ class TrainingSession:
             _, XD = self.desired.read(n)
             m = min(m, XD.shape[0])
         if m == 0:
-            self.stop("a console has no more samples")
+            self.stop(END_OF_DATA)
             return 0
         if m == 1:  # the one-sample step runs on its own buffers
             self._xe[:], self._xt[:] = XE[0], XT[0]

@@ -119,3 +119,23 @@ def test_the_envs_window_and_sample_period_reach_the_session_the_filter_and_the_
     assert filt.config.window == 0.5 and dog.config.dt == 2e-3
     env.step(np.array([0.5], np.float32))
     assert s.windows[-1].samples == 250  # one step is one window of the env's length
+
+
+def test_a_recording_shorter_than_the_run_ends_it_truncated_and_regulate_reports_the_windows_it_had(tmp_path):
+    from rl.training import regulate
+    from shared_control import build_session, get_scenario
+
+    s = build_session(get_scenario("I-1"), policy=lambda o: 0.5)
+    s.run(windows=3)
+    rec = s.save(tmp_path / "short.npz")  # 3 windows of data
+    env = EngagementEnv(trainee=str(rec), rmse_limit=0.002, episode_windows=10)
+    env.reset(seed=0, options={"initial_omega": 0.3})
+    flags = []
+    for _ in range(5):
+        _, _, terminated, truncated, info = env.step(np.array([0.5], np.float32))
+        flags.append((terminated, truncated))
+        if terminated or truncated:
+            break
+    assert flags[-1] == (False, True) and info["stop_reason"] == "a console has no more samples"
+    trace = regulate(lambda obs: 0.5, env, steps=10, initial_omega=0.3)  # once a KeyError: 'applied'
+    assert 3 <= len(trace.omega) <= 4 and np.isfinite(trace.omega).all() and trace.violations == 0

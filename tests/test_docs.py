@@ -1,0 +1,97 @@
+"""The docs run as written: every fenced code block of the README and the tutorial is executed, in order, in
+a temporary folder, with only the data the docs create themselves.
+
+A block may be preceded by directives in an HTML comment (invisible on the page):
+
+* ``<!-- docs-test: skip REASON -->``: not run (the main job and the test suite themselves; two programs
+  that must run side by side);
+* ``<!-- docs-test: replace "OLD" "NEW" -->``: run with OLD replaced by NEW (a shorter training than the
+  page recommends, the same command otherwise).
+
+``bash`` blocks run line by line: ``dualtrain …`` as ``python -m dualtrain …`` and ``python x.py`` with this
+interpreter (a path that exists in the repository is taken from there); each must exit 0.  ``python``
+blocks run in one namespace per page.
+"""
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGES = [ROOT / "README.md", ROOT / "docs" / "tutorial.md"]
+_FENCE = re.compile(r"^```(\w*)\s*$")
+_DIRECTIVE = re.compile(r"<!--\s*docs-test:\s*(.*?)\s*-->")
+
+
+def blocks(path: Path) -> list[dict]:
+    """The fenced blocks of a page: language, code, and the directives just before each."""
+    out, lines, i, pending = [], path.read_text().splitlines(), 0, []
+    while i < len(lines):
+        m = _DIRECTIVE.search(lines[i])
+        if m:
+            pending.append(m.group(1))
+        f = _FENCE.match(lines[i])
+        if f:
+            j = i + 1
+            while not _FENCE.match(lines[j]):
+                j += 1
+            out.append({"lang": f.group(1) or "bash", "code": "\n".join(lines[i + 1 : j]), "directives": pending,
+                        "line": i + 1})
+            pending, i = [], j
+        elif lines[i].strip() and not m:
+            pending = []  # a directive applies to the block right after it
+        i += 1
+    return out
+
+
+def _apply(code: str, directives: list[str]) -> str | None:
+    for d in directives:
+        if d.startswith("skip"):
+            return None
+        if d.startswith("replace"):
+            old, new = shlex.split(d[len("replace"):])
+            assert old in code, f"the directive replaces {old!r}, which the block does not contain"
+            code = code.replace(old, new)
+    return code
+
+
+def _command(line: str) -> list[str]:
+    argv = shlex.split(line, comments=True)
+    if argv[0] == "dualtrain":
+        return [sys.executable, "-m", "dualtrain", *argv[1:]]
+    if argv[0] == "python":
+        return [sys.executable, *(str(ROOT / a) if (ROOT / a).exists() else a for a in argv[1:])]
+    raise AssertionError(f"the docs runner does not know how to run {line!r}")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_code_block_of_the_page_runs_as_written(page, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    ran = skipped = 0
+    for b in blocks(page):
+        code = _apply(b["code"], b["directives"])
+        if code is None:
+            skipped += 1
+            continue
+        if b["lang"] == "python":
+            exec(compile(code, f"{page.name}:{b['line']}", "exec"), namespace)
+        else:
+            for line in code.splitlines():
+                if line.strip() and not line.lstrip().startswith("#"):
+                    r = subprocess.run(_command(line), capture_output=True, text=True, timeout=300)
+                    assert r.returncode == 0, f"{page.name}:{b['line']}: {line}\n{r.stdout[-2000:]}{r.stderr[-3000:]}"
+        ran += 1
+    assert ran >= 1 and skipped <= ran, (ran, skipped)  # the page's blocks were run, not skipped
+
+
+def test_the_runner_reads_directives_and_blocks():
+    page = ROOT / "docs" / "tutorial.md"
+    bs = blocks(page)
+    assert len(bs) >= 6 and any(d.startswith("replace") for b in bs for d in b["directives"])
+    assert _apply("train --episodes 200", ['replace "--episodes 200" "--episodes 2"']) == "train --episodes 2"
+    assert _apply("x", ["skip two programs"]) is None
