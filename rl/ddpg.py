@@ -105,6 +105,7 @@ class DDPGConfig:
             raise ValueError("DDPGConfig.ou_sigma and ou_theta must be >= 0")
 
     def to_json(self) -> str:
+        """The configuration as JSON (sorted keys), as a checkpoint stores it."""
         return json.dumps(asdict(self), sort_keys=True)
 
     @classmethod

@@ -28,11 +28,11 @@ from shared_control import (
     build_session,
     get_scenario,
     load_session,
-    window_rmse,
 )
-from shared_control.continuity import DeviationScreen
+from shared_control.continuity import ContinuityConfig, DeviationScreen
 from shared_control.contracts import OBSERVATION_HIGH
-from shared_control.operators import TASKS, LearningModel, _mix, expert_trajectory, trainee_deviations
+from shared_control.operators import LearningModel
+from shared_control.scenarios import TraineePopulation, draw_from_population
 from shared_control.session import END_OF_DATA
 
 __all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS", "TRAINEE_KINDS"]
@@ -99,22 +99,6 @@ class EnvConfig:
     """Compute a replayed trainee's online skill once per recording instead of in every step (same values)."""
 
 
-TRAINEE_DRAWS = 20
-"""Distribution trainee: draws per episode at most for one whose deviation the continuity screen accepts."""
-
-MATERIAL_SEEDS = 4
-"""Distribution trainee: expert trajectories (and deviation shapes) drawn per task from this many seeds."""
-
-
-@lru_cache(maxsize=len(TASKS) * MATERIAL_SEEDS)  # every (task, seed) pair: ~14 MB each at 200 s
-def _task_material(task: str, duration: float, dt: float, seed: int):
-    X = expert_trajectory(task, duration, dt, seed=seed)
-    D_s, D_r = trainee_deviations(X, dt, seed=seed)
-    for a in (X, D_s, D_r):
-        a.flags.writeable = False
-    return X, D_s, D_r
-
-
 @lru_cache(maxsize=2)
 def _fitted_linear_pole(scenario: str) -> float:
     from shared_control.robot import LinearSlaveModel, SlaveRobot
@@ -147,6 +131,7 @@ class EngagementEnv(gym.Env):
         self.observation_space = spaces.Box(np.zeros(3, np.float32), np.array([1.0, 1.0, OBS_HIGH], np.float32),
                                             dtype=np.float32)
         self.action_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
+        self.population = TraineePopulation(cfg.omega_range, cfg.roughness_range, cfg.thresholds, cfg.desired_fraction)
         self.session: TrainingSession | None = None
         self.omega_star = math.nan
         self._episode = 0
@@ -226,54 +211,25 @@ class EngagementEnv(gym.Env):
             return TrainingSession(conf, ArrayDevice(rec.expert, cfg.dt), ArrayDevice(rec.trainee, cfg.dt),
                                    desired=desired, safety=self._layers(eps, zeta), slave=self._slave(),
                                    record=False)
-        # a distribution over trainees and thresholds, drawn per episode
-        duration = cfg.episode_windows * cfg.window
-        task = TASKS[int(rng.integers(len(TASKS)))]
-        X, D_s, D_r = _task_material(task, duration, cfg.dt, int(rng.integers(MATERIAL_SEEDS)))
-        eps = float(rng.choice(cfg.thresholds))
-        M = int(round(cfg.window / cfg.dt))
-        noise = rng.normal(0.0, 1e-5, (2,) + X.shape)
-        desired = None
-        expert = X + noise[0]
-        if rng.random() < cfg.desired_fraction:  # as the scenarios: expert drift normal to the plane
-            from shared_control.scenarios import PLANE, expert_drift
+        # a distribution over trainees and thresholds, drawn per episode (shared_control.scenarios)
+        screen = ContinuityConfig()  # the session's contract (SessionConfig's default)
 
-            desired = X
-            expert = X + 0.5 * eps * expert_drift(rng, X.shape[0], M, cfg.dt) + noise[0]
-            D_s, D_r = D_s @ PLANE, D_r @ PLANE
-        ref = "desired" if desired is not None else "expert"
+        def accept(expert, trainee) -> bool:
+            # a deviation that steps faster than the rig's step_max or grows faster than d_rate_max would be
+            # bridged sample after sample and its authority decayed: the agent would learn from windows its
+            # action did not shape, so such a trainee is drawn again
+            usable = np.ones(expert.shape[0], bool)
+            return DeviationScreen(screen, cfg.dt).clean_block(trainee - expert, usable, False, False)
+
+        d = draw_from_population(self.population, rng, cfg.episode_windows * cfg.window, cfg.dt, cfg.window, accept)
+        eps, M = d.rmse_limit, int(round(cfg.window / cfg.dt))
         conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
-                             rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0)
-        trainee = self._draw_trainee(rng, expert, desired, D_s, D_r, noise[1], conf)
-        self.omega_star = _optimum_from_logs(expert, trainee, desired, eps, zeta, M, cfg.reward_length_unit)
-        return TrainingSession(conf, ArrayDevice(expert, cfg.dt), ArrayDevice(trainee, cfg.dt),
-                               desired=None if desired is None else ArrayDevice(desired, cfg.dt),
+                             rate_limit=cfg.rate_limit, reference="desired" if d.desired is not None else "expert",
+                             initial_omega=w0, continuity=screen)
+        self.omega_star = _optimum_from_logs(d.expert, d.trainee, d.desired, eps, zeta, M, cfg.reward_length_unit)
+        return TrainingSession(conf, ArrayDevice(d.expert, cfg.dt), ArrayDevice(d.trainee, cfg.dt),
+                               desired=None if d.desired is None else ArrayDevice(d.desired, cfg.dt),
                                safety=self._layers(eps, zeta), slave=self._slave(), record=False)
-
-    def _draw_trainee(self, rng, expert, desired, D_s, D_r, noise, conf: SessionConfig) -> np.ndarray:
-        """A distribution trainee (ω* and roughness θ drawn) whose deviation the session's screen accepts.
-
-        A draw whose deviation X_T − X_E steps faster than the rig's ``step_max`` or grows faster than
-        ``d_rate_max`` (a large, rough deviation) would be bridged sample after sample and its authority
-        decayed, so the agent would learn from windows its action did not shape; such draws are drawn
-        again, up to ``TRAINEE_DRAWS`` times.
-        """
-        from shared_control.scenarios import scale_for_desired
-
-        cfg, M = self.config, conf.window_samples
-        usable = np.ones(expert.shape[0], bool)
-        for _ in range(TRAINEE_DRAWS):
-            target = float(rng.uniform(*cfg.omega_range))
-            theta = float(rng.uniform(*cfg.roughness_range))
-            shape = _mix(D_s, D_r, theta, M)
-            if desired is not None:
-                scale = scale_for_desired(expert - desired, shape, conf.rmse_limit, target, M)
-            else:
-                scale = conf.rmse_limit / (target * float(window_rmse(shape, M).max()))
-            trainee = expert + scale * shape + noise
-            if DeviationScreen(conf.continuity, conf.dt).clean_block(trainee - expert, usable, False, False):
-                break
-        return trainee
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -17,6 +17,7 @@ class OUNoise:
         self.reset()
 
     def reset(self) -> None:
+        """Restart the process at its mean (the start of an episode)."""
         self.x = np.full(self.dim, self.mu)
 
     def __call__(self) -> np.ndarray:
@@ -47,11 +48,13 @@ class ReplayBuffer:
         return self.n
 
     def add(self, s, a, r, s2, done) -> None:
+        """Store one transition (s, a, r, s', done); the oldest is overwritten when full."""
         i = self.i
         self.s[i], self.a[i], self.r[i, 0], self.s2[i], self.d[i, 0] = s, a, r, s2, float(done)
         self.i = (i + 1) % self.capacity
         self.n = min(self.n + 1, self.capacity)
 
     def sample(self, batch: int) -> tuple[np.ndarray, ...]:
+        """A uniformly drawn minibatch of stored transitions (seeded by the buffer's generator)."""
         idx = self.rng.integers(0, self.n, size=batch)
         return self.s[idx], self.a[idx], self.r[idx], self.s2[idx], self.d[idx]

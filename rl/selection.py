@@ -76,10 +76,12 @@ class Evaluation:
 
     @property
     def worst(self) -> float:
+        """The largest error over the validation trainees."""
         return max(self.errors)
 
     @property
     def mean(self) -> float:
+        """The mean error over the validation trainees."""
         return float(np.mean(self.errors))
 
     @property

@@ -301,17 +301,21 @@ class SafetyFilter:
         """Nothing to forget between episodes (the filter keeps no state of its own)."""
 
     def screen(self, t_expert, x_expert, t_trainee, x_trainee):
+        """No input screening: every sample usable, no events."""
         n = len(t_expert)
         return np.ones(n, bool), np.ones(n, bool), []
 
     def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
+        """No per-sample guarding: the filter acts at decisions only (ω returned unchanged)."""
         return omega
 
     def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
+        """:meth:`screen` for one sample."""
         return True, True, []
 
     def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
                   rmse_limit: float, **kw) -> float:
+        """:meth:`guard` for one sample: ω unchanged."""
         return omega
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:

@@ -94,6 +94,7 @@ class RmseBudgetGuard:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the budget, the peaks and any ramp-down (the core's guard state is reset)."""
         lib.dt_rt_guard_reset(self.rt_guard)
 
     spent = property(lambda self: self.rt_guard.spent, lambda self, v: setattr(self.rt_guard, "spent", v),
@@ -127,10 +128,12 @@ class RmseBudgetGuard:
             g.ramp_w, g.ramp_s = value
 
     def screen(self, t_expert, x_expert, t_trainee, x_trainee):
+        """No input screening: every sample usable, no events."""
         n = len(t_expert)
         return np.ones(n, bool), np.ones(n, bool), []
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
+        """No bound at decisions: the guard acts per sample (the proposal returned unchanged)."""
         return proposed, {}
 
     @property
@@ -254,6 +257,7 @@ class RmseBudgetGuard:
         return np.where(e2 > 0.0, reserve, ramp), np.where(e2 > 0.0, full, ramp_all)
 
     def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
+        """:meth:`screen` for one sample."""
         return True, True, []
 
     def guard_one(self, omega: float, expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray,

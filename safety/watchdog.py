@@ -141,6 +141,7 @@ class InputWatchdog:
         self.reset()
 
     def reset(self) -> None:
+        """Forget both consoles' last samples (a new session starts)."""
         self._expert = _Console(self.config)
         self._trainee = _Console(self.config)
         self.tick = 0
@@ -169,11 +170,14 @@ class InputWatchdog:
         return ev_e is None, ev_t is None, events
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
+        """No bound at decisions: the watchdog screens samples only."""
         return proposed, {}
 
     def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
+        """No per-sample guarding: ω returned unchanged."""
         return omega
 
     def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
                   rmse_limit: float, **kw) -> float:
+        """:meth:`guard` for one sample: ω unchanged."""
         return omega

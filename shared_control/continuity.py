@@ -294,6 +294,7 @@ class DeviationScreen:
         self.reset()
 
     def reset(self) -> None:
+        """Start afresh: no deviation held, the envelope at rest, no fault."""
         self.d[:] = 0.0
         self.h = 0.0
         self.bridged = 0

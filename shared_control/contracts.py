@@ -109,7 +109,8 @@ class BlockContext:
 class SafetyLayer(Protocol):
     """A safety hook. All three methods are called by the loop; return inputs unchanged to abstain."""
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Forget per-session state (budgets, last samples) before a new episode."""
 
     def screen(self, t_expert: np.ndarray, x_expert: np.ndarray, t_trainee: np.ndarray, x_trainee: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -133,9 +134,11 @@ class SafetyLayer(Protocol):
 class Slave(Protocol):
     """The slave robot (or a model of it): fused command block (n, 3) → actual output (n, 3)."""
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Return the robot (model) to its start state."""
 
-    def track_block(self, X: np.ndarray) -> np.ndarray: ...
+    def track_block(self, X: np.ndarray) -> np.ndarray:
+        """The robot's actual positions X_out (n, 3) for the commanded X_R (n, 3)."""
 
     # optional: track_one(x: (3,)) -> (3,), the same for one sample (the live path)
 

@@ -49,10 +49,12 @@ class ArrayDevice:
         return self.x.shape[0]
 
     def reset(self) -> None:
+        """Rewind to the first sample."""
         self.i = 0
 
     @property
     def remaining(self) -> int:
+        """Samples left to read."""
         return self.x.shape[0] - self.i
 
     def skip(self, n: int) -> int:
@@ -62,6 +64,7 @@ class ArrayDevice:
         return k
 
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next ``n`` samples ``(t, x)``, fewer at the recording's end (none when it is over)."""
         j = min(self.i + n, self.x.shape[0])
         t, x = self.t[self.i : j], self.x[self.i : j]  # the times are built at the first read
         self.i = j
@@ -104,10 +107,12 @@ class LearningTraineeDevice:
         self.reset()
 
     def reset(self) -> None:
+        """Rewind, and restart the trainee's skill at its initial level."""
         self.i = 0
         self.sigma = float(self.model.initial_skill)
 
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next ``n`` samples of the learning trainee (its skill follows the authority observed so far)."""
         j = min(self.i + n, self.expert.shape[0])
         g = float(self.model.gap(self.sigma))
         th = self.theta * g
@@ -136,7 +141,8 @@ class LiveConsole:
         self.name = name
 
     def reset(self) -> None:
-        pass
+        """Nothing to rewind: a live console's samples are pushed in as they come."""
 
     def read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Refused (RuntimeError): a live console's samples are pushed in with :meth:`TrainingSession.tick`."""
         raise RuntimeError(f"{self.name} is a live console: push its samples with TrainingSession.tick()")

@@ -141,9 +141,12 @@ class Authority:
         self._c.rate_limit = self.config.rate_limit
         self.reset(omega)
 
-    omega = property(lambda self: self._c.omega, lambda self, v: setattr(self._c, "omega", v))
-    speed = property(lambda self: self._c.speed, lambda self, v: setattr(self._c, "speed", v))
-    target = property(lambda self: self._c.target, lambda self, v: setattr(self._c, "target", v))
+    omega = property(lambda self: self._c.omega, lambda self, v: setattr(self._c, "omega", v),
+                     doc="The applied authority ω.")
+    speed = property(lambda self: self._c.speed, lambda self, v: setattr(self._c, "speed", v),
+                     doc="The last step of ω (Δω per sample).")
+    target = property(lambda self: self._c.target, lambda self, v: setattr(self._c, "target", v),
+                      doc="The authority ω moves towards (the decision's, or 0 during a fault).")
 
     def reset(self, omega: float = 0.0) -> None:
         """Start from ``omega`` (clipped to [0, ζ]), at rest."""

@@ -21,6 +21,8 @@ from scipy.signal import butter, lfilter, sosfiltfilt
 from .skill import assess_skill
 
 __all__ = [
+    "band_limited_noise",
+    "mix_deviations",
     "min_jerk",
     "Segment",
     "TASKS",
@@ -211,7 +213,7 @@ def trainee_deviations(
     b0 = wn**2 * dt**2
     followed = lfilter([b0], [1.0, -a1, -a2], lagged - lagged[0], axis=0) + lagged[0]
     follow_dev = followed - expert
-    wander = _band_limited(rng, n, 3, f.wander_bandwidth_hz, dt)
+    wander = band_limited_noise(rng, n, 3, f.wander_bandwidth_hz, dt)
     D_s = _unit_rms(follow_dev) + f.wander_weight * _unit_rms(wander)
     # -- rough: corrective sub-movements + tremor
     sub = np.zeros((n, 3))
@@ -223,14 +225,14 @@ def trainee_deviations(
         direction /= np.linalg.norm(direction)
         sub[start : start + m] += bump[: n - start] * direction * rng.uniform(0.5, 1.5)
     freq = rng.uniform(*f.tremor_hz)
-    envelope = 1.0 + 0.5 * _band_limited(rng, n, 1, 0.2, dt)[:, 0]
+    envelope = 1.0 + 0.5 * band_limited_noise(rng, n, 1, 0.2, dt)[:, 0]
     phase = rng.uniform(0, 2 * np.pi, 3)
     tremor = envelope[:, None] * np.sin(2 * np.pi * freq * t[:, None] + phase)
     D_r = _unit_rms(sub) + f.tremor_weight * _unit_rms(tremor)
     return _unit_rms(D_s), _unit_rms(D_r)
 
 
-def _band_limited(rng: np.random.Generator, n: int, d: int, bandwidth_hz: float, dt: float) -> np.ndarray:
+def band_limited_noise(rng: np.random.Generator, n: int, d: int, bandwidth_hz: float, dt: float) -> np.ndarray:
     """Zero-phase low-passed white noise (n, d), unit variance, without filter edge transients."""
     pad = int(round(5.0 / (bandwidth_hz * dt)))  # five time constants on each side, cropped
     sos = butter(2, bandwidth_hz, fs=1.0 / dt, output="sos")
@@ -238,7 +240,9 @@ def _band_limited(rng: np.random.Generator, n: int, d: int, bandwidth_hz: float,
     return x / x.std()
 
 
-def _mix(D_s: np.ndarray, D_r: np.ndarray, theta: float, equalize: int | None = None) -> np.ndarray:
+def mix_deviations(D_s: np.ndarray, D_r: np.ndarray, theta: float, equalize: int | None = None) -> np.ndarray:
+    """The trainee's deviation shape cos θ·D_s + sin θ·D_r at unit RMS (θ: the roughness of the mix), each
+    window's RMS equalized first when ``equalize`` (the window length in samples) is given."""
     x = math.cos(theta) * D_s + math.sin(theta) * D_r
     return _unit_rms(x if equalize is None else equalize_rms(x, equalize))
 
@@ -351,7 +355,7 @@ def calibrate_trainee(
         D_s, D_r = D_s @ np.asarray(project).T, D_r @ np.asarray(project).T
 
     def build(theta: float) -> np.ndarray:
-        shape = _mix(D_s, D_r, theta, equalize)
+        shape = mix_deviations(D_s, D_r, theta, equalize)
         scale = target_deviation if scale_rule is None else scale_rule(shape)
         return expert + scale * shape + noise_t
 
@@ -372,7 +376,7 @@ def calibrate_trainee(
     else:
         theta = brentq(lambda th: skill(th) - target_skill, lo, hi, xtol=1e-5)
     trainee = build(theta)
-    scale = target_deviation if scale_rule is None else scale_rule(_mix(D_s, D_r, theta, equalize))
+    scale = target_deviation if scale_rule is None else scale_rule(mix_deviations(D_s, D_r, theta, equalize))
     return Calibration(theta=float(theta), scale=float(scale), skill=skill(theta),
                        deviation=rmse(trainee, noisy_expert), trainee=trainee)
 

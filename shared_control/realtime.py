@@ -112,9 +112,11 @@ class TickTimer:
         self._t0 = 0
 
     def start(self) -> None:
+        """Mark the start of a tick."""
         self._t0 = time.perf_counter_ns()
 
     def stop(self) -> None:
+        """Mark its end and record the tick's duration."""
         self.add(time.perf_counter_ns() - self._t0)
 
     def add(self, ns: int) -> None:

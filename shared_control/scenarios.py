@@ -26,10 +26,19 @@ from functools import lru_cache
 import numpy as np
 from scipy.optimize import brentq
 
-from .operators import TraineeFactors, _band_limited, calibrate_trainee, equalize_rms, expert_trajectory
+from .operators import (
+    TASKS,
+    TraineeFactors,
+    band_limited_noise,
+    calibrate_trainee,
+    equalize_rms,
+    expert_trajectory,
+    mix_deviations,
+    trainee_deviations,
+)
 
 __all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session", "expert_drift",
-           "scale_for_desired", "PLANE"]
+           "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population"]
 
 REFERENCES = ("expert", "recorded", "desired")
 PLANE = np.diag([1.0, 1.0, 0.0])
@@ -116,7 +125,7 @@ class Scenario:
 def expert_drift(rng: np.random.Generator, n: int, window: int, dt: float) -> np.ndarray:
     """The expert's own offset from a desired trajectory: a slow (0.3 Hz) drift along z, normal to the task
     plane, its level stationary, scaled so that its worst window RMS is 1. Shape (n, 3)."""
-    drift = equalize_rms(np.pad(_band_limited(rng, n, 1, 0.3, dt), ((0, 0), (2, 0))), window)
+    drift = equalize_rms(np.pad(band_limited_noise(rng, n, 1, 0.3, dt), ((0, 0), (2, 0))), window)
     return drift / window_rmse(drift, window).max()
 
 
@@ -220,7 +229,6 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
     initial_omega, rate_limit, max_authority, rmse_limit
         Session settings; ζ and ε default to the scenario's.
     """
-    from .operators import trainee_deviations
     from .session import ArrayDevice, LearningTraineeDevice, SessionConfig, TrainingSession
 
     tr = scenario.generate(seed)
@@ -241,7 +249,7 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
         if scenario.reference == "desired":
             D_s, D_r = D_s @ PLANE, D_r @ PLANE
         noise = np.asarray(tr.trainee) - tr.clean_expert  # reuse the stationary trainee's sensor noise floor
-        noise = noise - tr.scale * _unit_mix(D_s, D_r, tr.theta, scenario.window_samples)
+        noise = noise - tr.scale * mix_deviations(D_s, D_r, tr.theta, scenario.window_samples)
         # the stationary trainee's equalizing gain, applied to both shapes: at σ = σ0 the device is that trainee
         gain = equalizing_gain(math.cos(tr.theta) * D_s + math.sin(tr.theta) * D_r, scenario.window_samples)
         D_s, D_r = D_s * gain[:, None], D_r * gain[:, None]
@@ -250,12 +258,6 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
     desired = ArrayDevice(tr.desired, scenario.dt) if tr.desired is not None else None
     return TrainingSession(cfg, expert, trainee, desired=desired, policy=policy, safety=safety, slave=slave,
                            record=record)
-
-
-def _unit_mix(D_s: np.ndarray, D_r: np.ndarray, theta: float, equalize: int | None = None) -> np.ndarray:
-    from .operators import _mix
-
-    return _mix(D_s, D_r, theta, equalize)
 
 
 def _omega_check(sc: Scenario, tr: Trajectories) -> float:  # used by tests and docs
@@ -273,3 +275,96 @@ if __name__ == "__main__":  # pragma: no cover
         tr = sc.generate()
         print(sc.name, round(tr.measured_skill, 4), round(_omega_check(sc, tr), 4), sc.paper_omega,
               math.sqrt(np.mean(np.sum((tr.trainee - tr.expert) ** 2, 1))))
+
+
+# -- a population of trainees: the generalist's training and validation draws --------------------------
+
+
+@dataclass(frozen=True)
+class TraineePopulation:
+    """A distribution over trainees, tasks and thresholds, drawn per episode (the generalist's curriculum).
+
+    Each draw picks a task, one of ``material_seeds`` expert trajectories on it, a threshold ε, whether the
+    reference is a desired trajectory (the expert then drifting off it by up to ``expert_fraction``·ε, as
+    in scenarios III), and a trainee: an optimal authority ω* in ``omega_range`` and a roughness θ in
+    ``roughness_range`` mix the smooth and rough deviation shapes, scaled so that ω* is the analytic optimum.
+    """
+
+    omega_range: tuple[float, float] = (0.3, 1.0)
+    """Range of the optimal authority ω* drawn."""
+    roughness_range: tuple[float, float] = (0.0, 0.12)
+    """Range of the mix angle θ (rad) between smooth and rough deviation; sets the skill."""
+    thresholds: tuple[float, ...] = (0.002, 0.0015, 0.005, 0.0033)
+    """The ε drawn (m): the paper's 0.2, 0.15, 0.5 and 0.33 cm."""
+    desired_fraction: float = 0.25
+    """Share of draws against a desired trajectory."""
+    expert_fraction: float = Scenario.expert_fraction
+    """Against a desired trajectory: the expert's drift from it, as a fraction of ε (as the scenarios')."""
+    sensor_noise: float = TraineeFactors.sensor_noise
+    """Console sensor noise (m), on both consoles."""
+    material_seeds: int = 4
+    """Expert trajectories (and deviation shapes) per task."""
+    draws: int = 20
+    """Trainees drawn at most per episode for one whose deviation the continuity screen accepts."""
+
+
+@dataclass(frozen=True)
+class PopulationDraw:
+    """One trainee of a :class:`TraineePopulation`: consoles (N, 3), threshold and what was drawn."""
+
+    task: str
+    """The task's name (one of ``TASKS``)."""
+    rmse_limit: float
+    """ε drawn (m)."""
+    expert: np.ndarray
+    """X_E (N, 3), with sensor noise (and drift off X_D against a desired trajectory)."""
+    trainee: np.ndarray
+    """X_T (N, 3)."""
+    desired: np.ndarray | None
+    """X_D (N, 3), or None for the expert reference."""
+    omega_target: float
+    """The optimal authority ω* the trainee was sized for."""
+    roughness: float
+    """The mix angle θ (rad) of its deviation."""
+
+
+@lru_cache(maxsize=len(TASKS) * 4)  # every (task, seed) pair: ~14 MB each at 200 s
+def _task_material(task: str, duration: float, dt: float, seed: int):
+    X = expert_trajectory(task, duration, dt, seed=seed)
+    D_s, D_r = trainee_deviations(X, dt, seed=seed)
+    for a in (X, D_s, D_r):
+        a.flags.writeable = False
+    return X, D_s, D_r
+
+
+def draw_from_population(population: TraineePopulation, rng: np.random.Generator, duration: float, dt: float,
+                         window: float, accept=None) -> PopulationDraw:
+    """Draw one trainee (seeded by ``rng``) for a session of ``duration`` s at ``dt``, windows of ``window`` s.
+
+    ``accept(expert, trainee)``, optional: a drawn trainee is kept only if it returns True (the session's
+    deviation screen), else drawn again, up to ``population.draws`` times (the last draw is kept).
+    """
+    p = population
+    task = TASKS[int(rng.integers(len(TASKS)))]
+    X, D_s, D_r = _task_material(task, duration, dt, int(rng.integers(p.material_seeds)))
+    eps = float(rng.choice(p.thresholds))
+    M = int(round(window / dt))
+    noise = rng.normal(0.0, p.sensor_noise, (2,) + X.shape)
+    desired = None
+    expert = X + noise[0]
+    if rng.random() < p.desired_fraction:  # as the scenarios: expert drift normal to the plane
+        desired = X
+        expert = X + p.expert_fraction * eps * expert_drift(rng, X.shape[0], M, dt) + noise[0]
+        D_s, D_r = D_s @ PLANE, D_r @ PLANE
+    for _ in range(p.draws):
+        target = float(rng.uniform(*p.omega_range))
+        theta = float(rng.uniform(*p.roughness_range))
+        shape = mix_deviations(D_s, D_r, theta, M)
+        if desired is not None:
+            scale = scale_for_desired(expert - desired, shape, eps, target, M)
+        else:
+            scale = eps / (target * float(window_rmse(shape, M).max()))
+        trainee = expert + scale * shape + noise[1]
+        if accept is None or accept(expert, trainee):
+            break
+    return PopulationDraw(task, eps, expert, trainee, desired, target, theta)

@@ -54,3 +54,24 @@ def test_every_sample_of_the_seven_trainees_passes_the_default_continuity_screen
         assert screen.clean_block(D, np.ones(D.shape[0], bool), False, False), sc.name
         checked += D.shape[0]
     assert checked == 7 * 200_000
+
+
+def test_a_population_draw_is_seeded_and_sized_so_its_omega_target_is_the_optimum():
+    from shared_control.scenarios import TraineePopulation, draw_from_population
+
+    pop = TraineePopulation(desired_fraction=0.0)
+    draws = [draw_from_population(pop, np.random.default_rng(s), 20.0, 1e-3, 1.0) for s in (3, 3, 4)]
+    assert np.array_equal(draws[0].trainee, draws[1].trainee) and not np.array_equal(draws[0].trainee,
+                                                                                    draws[2].trainee)
+    checked = 0
+    for s in range(6):
+        d = draw_from_population(pop, np.random.default_rng(s), 20.0, 1e-3, 1.0)
+        assert d.rmse_limit in pop.thresholds and pop.omega_range[0] <= d.omega_target <= pop.omega_range[1]
+        worst = window_rmse(d.trainee - d.expert, 1000).max()  # ω* = ε / worst window (expert reference)
+        assert d.rmse_limit / worst == pytest.approx(d.omega_target, rel=0.02)
+        checked += 1
+    assert checked == 6
+    seen = []
+    draw_from_population(pop, np.random.default_rng(0), 20.0, 1e-3, 1.0,
+                         accept=lambda e, t: seen.append(1) or len(seen) == 3)
+    assert len(seen) == 3  # drawn again until accepted
