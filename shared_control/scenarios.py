@@ -308,6 +308,15 @@ class TraineePopulation:
     """Trainees drawn at most per episode for one whose deviation the continuity screen accepts."""
 
 
+@lru_cache(maxsize=len(TASKS) * 4)  # every (task, seed) pair: ~14 MB each at 200 s
+def _task_material(task: str, duration: float, dt: float, seed: int):
+    X = expert_trajectory(task, duration, dt, seed=seed)
+    D_s, D_r = trainee_deviations(X, dt, seed=seed)
+    for a in (X, D_s, D_r):
+        a.flags.writeable = False
+    return X, D_s, D_r
+
+
 @dataclass(frozen=True)
 class PopulationDraw:
     """One trainee of a :class:`TraineePopulation`: consoles (N, 3), threshold and what was drawn."""
@@ -326,15 +335,6 @@ class PopulationDraw:
     """The optimal authority ω* the trainee was sized for."""
     roughness: float
     """The mix angle θ (rad) of its deviation."""
-
-
-@lru_cache(maxsize=len(TASKS) * 4)  # every (task, seed) pair: ~14 MB each at 200 s
-def _task_material(task: str, duration: float, dt: float, seed: int):
-    X = expert_trajectory(task, duration, dt, seed=seed)
-    D_s, D_r = trainee_deviations(X, dt, seed=seed)
-    for a in (X, D_s, D_r):
-        a.flags.writeable = False
-    return X, D_s, D_r
 
 
 def draw_from_population(population: TraineePopulation, rng: np.random.Generator, duration: float, dt: float,
