@@ -42,22 +42,16 @@ __all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "GENE
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
-rewards scaled by 0.1 for learning (Q stays O(10) at γ = 0.99; measured: II-2 converges in ~20 episodes
-instead of ~100)."""
+rewards scaled by 0.1 for learning (why: docs/equations.md, the choices the paper leaves open)."""
 
 
 GENERALIST_VIOLATION_PENALTY = 2.0
-"""The generalist's training penalty per unit of excess over ε (the per-case default is 20). Across a
-distribution of trainees a stiff penalty makes the agent keep a wide margin below ω* (measured, seed 0,
-300 episodes, worst |ω − ω*| over the seven cases: 0.19 at 20, 0.077 at 5; with Δ in dm, 0.037 at 3 and
-0.032 at 2, while 1 overshoots ω* by up to 0.18); deployment is behind the safety layers either way."""
+"""The generalist's training penalty per unit of excess over ε (the per-case default is 20): a stiff one
+keeps one agent far below ω* across a distribution of trainees (the measurements: docs/equations.md)."""
 
 GENERALIST_LENGTH_UNIT = 0.1
-"""Length unit of Δ in the generalist's training reward (m): dm instead of the paper's cm. Across the
-paper's thresholds (0.15–0.5 cm) the cm term flattens the reward's slope 1 − Δ/ω per unit of ω to as
-little as 0.1 near ω* (ε = 0.5 cm), too little for one network to locate the optimum in every case; in dm
-the slope is ≥ 0.9 everywhere and the optimum, the largest safe ω, is the same ω*. Measured with the
-penalty above: worst |ω − ω*| 0.032 (dm) against 0.061 (cm)."""
+"""Length unit of Δ in the generalist's training reward (m): dm instead of the paper's cm, which flattens the
+reward's slope near ω* at the larger thresholds; the optimum is the same ω* (docs/equations.md)."""
 
 
 def generalist_env(**kwargs) -> EngagementEnv:

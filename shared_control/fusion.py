@@ -12,7 +12,7 @@ from .continuity import ContinuityConfig, c_contract
 from .rtcore import ffi as _ffi
 from .rtcore import lib as _lib
 
-__all__ = ["fuse", "fuse_pose", "slerp", "AuthorityConfig", "Authority"]
+__all__ = ["fuse", "fuse_deviation", "fuse_pose", "slerp", "AuthorityConfig", "Authority"]
 
 
 def _check_omega(omega: np.ndarray | float) -> np.ndarray:
@@ -76,6 +76,18 @@ def slerp(q0: np.ndarray, q1: np.ndarray, omega: np.ndarray | float) -> np.ndarr
     b = np.where(small, ww, np.sin(ww * theta) / safe)
     q = a * q0 + b * q1
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def fuse_deviation(expert: np.ndarray, deviation: np.ndarray, omega) -> np.ndarray:
+    r"""Eq. (1) in the form the loop and the real-time core compute it, from the deviation used.
+
+    .. math:: X_R = X_E + \omega\,D, \qquad D = X_T - X_E
+
+    equal to :func:`fuse` in exact arithmetic; ``deviation`` is the one the authority stage used (a bridged
+    trainee sample's held D), ``omega`` a scalar or one value per row.
+    """
+    w = np.asarray(omega, dtype=float)
+    return expert + (w[:, None] if w.ndim == 1 else w) * deviation  # Eq. (1)
 
 
 def fuse_pose(

@@ -41,6 +41,7 @@ from .contracts import (
 )
 from .decision import DecisionStage, LookBack
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
+from .fusion import fuse_deviation
 from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
 from .window import WindowAccumulator
@@ -394,8 +395,7 @@ class TrainingSession:
             g, dev = self.stage.one(xe, self._dev, ok_t, x_ref, x_ref is not xe, i0, self.sample, acc, self.events)
             XR, xr = self._XR1, self._xr
             if self.stage.rt_guard is None:  # with hooks the core did not fuse: Eq. (1) here
-                np.multiply(dev, g, out=xr)
-                xr += xe  # Eq. (1): X_R = (1 − ω) X_E + ω X_T
+                xr[:] = fuse_deviation(xe, dev, g)  # Eq. (1)
             xout = self._track_one(xr)
             if self._observers:
                 self._w1[0] = g
@@ -410,7 +410,7 @@ class TrainingSession:
         else:
             XT_use = XT if all_t else np.where(ok_t[:, None], XT, XE)
             omega, D = self.stage.block(XE, XT_use - XE, ok_t, X_ref, t_e, i0, self.sample, acc, self.events)
-            XR = XE + omega[:, None] * D  # Eq. (1): (1 − ω) X_E + ω X_T
+            XR = fuse_deviation(XE, D, omega)  # Eq. (1)
             Xout = self.slave.track_block(XR)
             for observe in self._observers:
                 observe(omega)

@@ -73,10 +73,7 @@ def similarity(a: float, b: float) -> float:
     for name, v in (("a", a), ("b", b)):
         if not math.isfinite(v) or v < 0:
             raise ValueError(f"similarity: {name} must be finite and >= 0, got {v!r}")
-    total = a + b
-    if total == 0.0:
-        return 1.0
-    return 1.0 - abs(a - b) / total  # Eq. (2)
+    return _sim(a, b)
 
 
 def _kinematics(x: np.ndarray | Kinematics, dt: float | None, config: KinematicsConfig | None) -> Kinematics:
@@ -333,9 +330,9 @@ class OnlineSkillAssessor:
 
 
 def _sim(a: float, b: float) -> float:
-    """Eq. (2) for non-negative accumulated features, without the argument checks."""
+    """Eq. (2) for non-negative features, without the argument checks (the one scalar form)."""
     total = a + b
-    return 1.0 - abs(a - b) / total if total > 0.0 else 1.0
+    return 1.0 - abs(a - b) / total if total > 0.0 else 1.0  # Eq. (2)
 
 
 def _norms(v: np.ndarray) -> np.ndarray:
@@ -343,6 +340,7 @@ def _norms(v: np.ndarray) -> np.ndarray:
 
 
 def _similarity_array(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Eq. (2) element-wise (the block form of :func:`_sim`)."""
     total = a + b
     with np.errstate(invalid="ignore", divide="ignore"):
         s = 1.0 - np.abs(a - b) / total  # Eq. (2), element-wise

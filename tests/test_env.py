@@ -52,22 +52,27 @@ def test_safety_on_by_default_keeps_the_limit():
 def test_trainee_options_and_slaves(tmp_path):
     from shared_control import build_session, get_scenario
 
-    for kw in ({"trainee": "learning"}, {"slave": "linear"}, {"slave": "pinocchio", "episode_windows": 2}):
-        env = EngagementEnv(scenario="I-1", **kw)
-        env.reset(seed=0)
-        obs, *_ = env.step(np.array([0.5], np.float32))
-        assert np.isfinite(obs).all()
+    dev = {}
+    for kw in ({}, {"trainee": "learning"}, {"slave": "linear"}, {"slave": "pinocchio", "episode_windows": 2}):
+        env = EngagementEnv(scenario="I-1", safety=False, **kw)
+        env.reset(seed=0, options={"initial_omega": 0.5})
+        obs, r, *_, info = env.step(np.array([0.5], np.float32))
+        assert env.observation_space.contains(obs) and np.isfinite(r)
+        dev[tuple(kw.items())] = info["deviation"]
+    plain = dev[()]
+    assert dev[(("slave", "linear"),)] != plain and dev[(("slave", "pinocchio"), ("episode_windows", 2))] != plain
+    assert dev[(("trainee", "learning"),)] != plain  # a different trainee model, the same case and action
     s = build_session(get_scenario("I-1"), policy=lambda o: 0.5)
     s.run(windows=5)
     rec = s.save(tmp_path / "rec.npz")
     env = EngagementEnv(trainee=str(rec), rmse_limit=0.002, episode_windows=5)
     env.reset(seed=0)
-    assert np.isfinite(env.step(np.array([0.5], np.float32))[0]).all()
+    obs, *_ = env.step(np.array([0.5], np.float32))
+    assert env.observation_space.contains(obs) and 0.0 <= env.omega_star <= 1.0
     with pytest.raises(ValueError, match="rmse_limit"):
         EngagementEnv(trainee=str(rec))
     with pytest.raises(ValueError, match="slave"):
         EngagementEnv(slave="magic")
-
 
 def test_seeded_resets_repeat():
     a = EngagementEnv(trainee="distribution")

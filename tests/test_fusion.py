@@ -106,3 +106,14 @@ def test_a_ramp_down_ends_and_spends_within_its_bound(seed, w0, u0, d0, runaway)
         w = a.step(dt, float(np.linalg.norm(D[j])))
         spend += w * w * float(D[j] @ D[j])
     assert spend <= bound * (1 + 1e-12)
+
+
+def test_the_deviation_form_of_eq1_is_the_fusion_and_the_cores_command():
+    from shared_control.fusion import fuse_deviation
+
+    rng = np.random.default_rng(7)
+    XE, XT = rng.normal(size=(200, 3)) * 0.05, rng.normal(size=(200, 3)) * 0.05
+    w = rng.uniform(0, 1, 200)
+    assert np.array_equal(fuse_deviation(XE, XT - XE, 0.0), XE)
+    assert np.allclose(fuse_deviation(XE, XT - XE, w), fuse(XE, XT, w), rtol=0, atol=1e-16)
+    assert np.array_equal(fuse_deviation(XE[0], XT[0] - XE[0], 0.3), XE[0] + 0.3 * (XT[0] - XE[0]))
