@@ -42,11 +42,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             print("dualtrain serve: --agent needs the application's command line (python -m dualtrain)",
                   file=sys.stderr)
             return 2
-        try:
-            policy = load_agent(args.agent)
-        except (OSError, ValueError) as exc:
-            print(f"dualtrain serve: {exc}", file=sys.stderr)
-            return 2
+        policy = load_agent(args.agent)  # a missing or corrupt checkpoint: exit 2 with its reason
     else:
         policy = ConstantPolicy(args.constant)
     if out is not None:

@@ -200,11 +200,7 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
     if refused:
         print(f"dualtrain regulate: {refused}", file=sys.stderr)
         return 2
-    try:
-        agent = load_policy(args.checkpoint)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"dualtrain regulate: {exc}", file=sys.stderr)
-        return 2
+    agent = load_policy(args.checkpoint)  # a missing or corrupt checkpoint: exit 2 with its reason (main)
     env = _env_from_args(args, safety=args.safety)
     out.mkdir(parents=True, exist_ok=True)
     traces = []
@@ -405,17 +401,14 @@ def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None =
         return 0
     try:
         return int(args.func(args))
-    except ValueError as exc:  # bad input: a clear message, exit status 2, no traceback
-        print(f"dualtrain {args.command}: {exc}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as exc:
-        print(f"dualtrain {args.command}: {exc}", file=sys.stderr)
-        return 2
     except BrokenPipeError:  # the reader went away (`dualtrain assess f.csv | head`): stop quietly
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except (ValueError, OSError) as exc:  # bad input (a value, a missing or unreadable file): exit 2, no traceback
+        print(f"dualtrain {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover
