@@ -167,7 +167,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     ckpt = out / "agent.safetensors"
-    refused = A.check_outputs([ckpt, out / "training.csv", out / "training.png"], args.force)
+    refused = A.check_outputs([ckpt, out / "training.csv", out / "training.png", out / "summary.json"], args.force)
     if refused:
         print(f"dualtrain train: {refused}", file=sys.stderr)
         return 2
@@ -183,8 +183,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
     print(f"{len(res.episodes)} episodes: last return {last.episode_return:.2f}, mean decision {last.mean_decision:.3f}"
           + (f" (ω* = {star:.3f})" if star else ""))
     print(f"env {res.env_seconds:.1f} s, learning {res.learn_seconds:.1f} s")
-    print(f"wrote {ckpt}, {out / 'training.csv'} and {out / 'training.png'}")
+    summary = {"command": "train", "scenario": args.scenario, "trainee": args.trainee, "episodes": len(res.episodes),
+               "steps": last.steps, "last_return": last.episode_return, "last_mean_decision": last.mean_decision,
+               "omega_star": star, "violations_last_episode": last.violations, "env_seconds": res.env_seconds,
+               "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt)}
+    _summary(out / "summary.json", summary, args.json)
+    print(f"wrote {ckpt}, {out / 'training.csv'}, {out / 'training.png'} and {out / 'summary.json'}")
     return 0
+
+
+def _summary(path: Path, summary: dict, to_stdout: bool) -> None:
+    """Write a command's summary as JSON (non-finite numbers as null), and print it as one line if asked."""
+    import math
+
+    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}
+    path.write_text(json.dumps(clean, indent=2) + "\n")
+    if to_stdout:
+        print(json.dumps(clean))
 
 
 def _cmd_regulate(args: argparse.Namespace) -> int:
@@ -196,7 +211,7 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
     from rl.training import load_policy, regulate
 
     out = Path(args.out)
-    refused = A.check_outputs([out / "regulation.csv", out / "regulation.png"], args.force)
+    refused = A.check_outputs([out / "regulation.csv", out / "regulation.png", out / "summary.json"], args.force)
     if refused:
         print(f"dualtrain regulate: {refused}", file=sys.stderr)
         return 2
@@ -218,10 +233,21 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
                             f"{t.deviation[k]:.8f}", f"{t.skill[k]:.6f}", f"{t.reward[k]:.6f}"])
     plot_regulation(out / "regulation.png", {args.scenario: traces}, {args.scenario: star},
                     f"Algorithm 2 on case {args.scenario}")
-    print(f"converged decision {conv.mean():.4f} ± {conv.std():.4f} over {args.runs} runs"
-          + ("" if np.isnan(star) else f"; analytic ω* = {star:.4f}"))
-    print(f"violations: {sum(t.violations for t in traces)}")
-    print(f"wrote {out / 'regulation.csv'} and {out / 'regulation.png'}")
+    swing = np.array([float(np.std(t.proposed[-max(1, len(t.proposed) // 4):])) for t in traces])
+    print(f"decision over each run's last quarter: {conv.mean():.4f} (sd across {args.runs} runs {conv.std():.4f}, "
+          f"within a run {swing.mean():.4f})" + ("" if np.isnan(star) else f"; analytic ω* = {star:.4f}"))
+    print(f"mean applied ω {np.mean([t.omega.mean() for t in traces]):.4f}; "
+          f"violations: {sum(t.violations for t in traces)}")
+    summary = {"command": "regulate", "checkpoint": str(args.checkpoint), "scenario": args.scenario,
+               "trainee": args.trainee, "runs": args.runs, "steps": args.steps, "omega_star": star,
+               "decision_mean": float(conv.mean()), "decision_sd_across_runs": float(conv.std()),
+               "decision_sd_within_runs": float(swing.mean()),
+               "mean_applied": float(np.mean([t.omega.mean() for t in traces])),
+               "violations": int(sum(t.violations for t in traces)), "seed": args.seed,
+               "per_run": [{"initial_omega": t.initial_omega, "decision": t.converged, "windows": len(t.omega),
+                            "violations": t.violations} for t in traces]}
+    _summary(out / "summary.json", summary, args.json)
+    print(f"wrote {out / 'regulation.csv'}, {out / 'regulation.png'} and {out / 'summary.json'}")
     return 0
 
 
@@ -350,6 +376,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
     t.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the networks")
     t.add_argument("--tensorboard", metavar="DIR", help="also log to TensorBoard in DIR")
+    t.add_argument("--json", action="store_true", help="also print the summary (summary.json) as one JSON line")
     t.set_defaults(func=_cmd_train)
 
     r = sub.add_parser(
@@ -364,6 +391,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     r.add_argument("--steps", type=A.positive_count, default=200, help="decisions per run (default 200)")
     r.add_argument("--initial-omega", type=A.unit_interval, default=None, help="start every run from this ω instead")
     r.add_argument("--no-safety", dest="safety", action="store_false", help="regulate without the safety layers")
+    r.add_argument("--json", action="store_true", help="also print the summary (summary.json) as one JSON line")
     r.set_defaults(func=_cmd_regulate, out="out/regulate")
 
     rp = sub.add_parser(

@@ -120,7 +120,9 @@ class _Console:
         if code == lib.DT_RT_TIME_JUMP:
             return f"{name}: time jump of {a:.3f} s"
         if code == lib.DT_RT_OUTSIDE:
-            return f"{name}: outside the workspace at {np.round(np.asarray(x, float), 4).tolist()} m"
+            box = [round(float(self._cfg.workspace[k]), 4) for k in range(3)]
+            return (f"{name}: outside the workspace at {np.round(np.asarray(x, float), 4).tolist()} m (the box is "
+                    f"±{box} m around the console's origin: WatchdogConfig.workspace)")
         return f"{name}: position jump of {a * 1e3:.1f} mm in {b * 1e3:.0f} ms (max_speed {self._cfg.max_speed} m/s)"
 
 

@@ -121,3 +121,23 @@ def test_assess_into_a_closed_pipe_stops_quietly(tmp_path):
     r = subprocess.run(f"{sys.executable} -m dualtrain assess {rec} | head -c 10", shell=True, capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0 and "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr
+
+
+def test_train_and_regulate_write_json_summaries_that_match_their_runs(tmp_path, capsys):
+    out = tmp_path / "agent"
+    assert main(["train", "--scenario", "I-2", "--episodes", "2", "--steps", "4", "--out", str(out), "--json",
+                 "--no-progress"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()
+    s = json.loads(next(x for x in line if x.startswith("{")))
+    assert s == json.loads((out / "summary.json").read_text())
+    assert s["episodes"] == 2 and s["steps"] == 4 and 0 < s["omega_star"] <= 1
+    reg = tmp_path / "reg"
+    assert main(["regulate", str(out / "agent.safetensors"), "--scenario", "I-2", "--runs", "3", "--steps", "6",
+                 "--out", str(reg), "--json"]) == 0
+    text = capsys.readouterr().out
+    r = json.loads(next(x for x in text.splitlines() if x.startswith("{")))
+    assert r == json.loads((reg / "summary.json").read_text()) and len(r["per_run"]) == 3
+    rows = (reg / "regulation.csv").read_text().splitlines()[1:]
+    assert sum(p["windows"] for p in r["per_run"]) == len(rows) == 18
+    assert r["decision_mean"] == pytest.approx(np.mean([p["decision"] for p in r["per_run"]]))
+    assert "within a run" in text

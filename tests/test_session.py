@@ -223,3 +223,17 @@ def test_a_window_cut_short_is_partial_and_judged_by_the_whole_windows_budget_no
                            ArrayDevice(np.zeros((1000, 3)) + [1.2 * eps, 0, 0]), policy=ConstantPolicy(1.0))
     full.run(1)
     assert not full.windows[0].partial and full.windows[0].violation  # unguarded, the whole window overspends
+
+
+def test_a_stop_on_robot_base_coordinates_names_the_workspace_box():
+    from safety import default_layers
+
+    xe = np.zeros((500, 3)) + [0.45, 0.0, 0.3]  # robot-base coordinates, not the console's
+    s = TrainingSession(SessionConfig(rmse_limit=0.002), ArrayDevice(xe), ArrayDevice(xe + 0.001),
+                        policy=ConstantPolicy(0.5), safety=default_layers(0.002))
+    for block in (None, 1):
+        s.reset()
+        s.run(1, block=block)
+        assert s.stopped and "expert console sample 0 is unusable" in s.stop_reason
+        reason = s.stop_reason
+        assert "outside the workspace" in reason and "0.12" in reason and "WatchdogConfig" in reason
