@@ -32,7 +32,10 @@ def _cmd_assess(args: argparse.Namespace) -> int:
     try:
         from shared_control.recording import parse_column_map
 
-        session = load_session(args.file, units=args.units, rate_hz=args.rate, columns=parse_column_map(args.columns))
+        rig = _rig(args)
+        rate = args.rate if args.rate is not None else (rig.rate_hz if args.rig else None)
+        session = load_session(args.file, units=args.units or rig.units, rate_hz=rate,
+                               columns=parse_column_map(args.columns))
     except (SessionError, FileNotFoundError) as exc:
         print(f"dualtrain assess: {exc}", file=sys.stderr)
         return 2
@@ -69,6 +72,8 @@ def _cmd_assess(args: argparse.Namespace) -> int:
     }
     rms = float(np.sqrt(np.mean(np.sum((session.trainee - session.expert) ** 2, axis=1))))
     report["rmse_trainee_expert_m"] = rms
+    if args.rig:
+        report["rig"] = rig.as_dict()
     print(f"{args.file}: {session.t.size} samples, {session.duration:.3f} s at {1.0 / dt:.6g} Hz")
     print(f"  Φ_ϱ (path length, Eq. 3b)     {a.phi_path:.4f}")
     print(f"  Φ_ν (cumulative jerk, Eq. 4b) {a.phi_jerk:.4f}")
@@ -144,13 +149,25 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _env_from_args(args: argparse.Namespace, safety: bool):
+def _rig(args: argparse.Namespace):
+    """The rig profile of ``--rig`` (the built-in rig without one)."""
+    from shared_control.rig import RigProfile, load_rig
+
+    return load_rig(args.rig) if getattr(args, "rig", None) else RigProfile()
+
+
+def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
     from rl.env import EngagementEnv
 
-    kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave, safety=safety,
-              rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0, units=args.units,
-              columns=args.columns)
-    if args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
+    rig = rig or _rig(args)
+    eps_cm = args.rmse_limit if args.rmse_limit is not None else rig.rmse_limit_cm
+    kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave or rig.slave, safety=safety,
+              rmse_limit=None if eps_cm is None else eps_cm / 100.0, units=args.units or rig.units,
+              columns=args.columns, dt=rig.dt, window=rig.window_s, rate_limit=rig.rate_limit,
+              continuity=rig.continuity, workspace=rig.workspace_m)
+    if args.rig:  # the rig's reward
+        kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
+    elif args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
         from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_PENALTY
 
         kw.update(violation_penalty=GENERALIST_VIOLATION_PENALTY, reward_length_unit=GENERALIST_LENGTH_UNIT)
@@ -171,12 +188,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if refused:
         print(f"dualtrain train: {refused}", file=sys.stderr)
         return 2
-    env = _env_from_args(args, safety=args.safety)
+    rig = _rig(args)
+    env = _env_from_args(args, safety=args.safety, rig=rig)
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16})
     res = train(env, cfg, episodes=args.episodes, steps=args.steps, seed=args.seed, log_csv=out / "training.csv",
                 tensorboard=args.tensorboard, progress=not args.no_progress)
-    res.agent.save(ckpt, {"scenario": args.scenario, "trainee": args.trainee, "episodes": str(args.episodes)},
-                   overwrite=True)
+    res.agent.save(ckpt, {"scenario": args.scenario, "trainee": args.trainee, "episodes": str(args.episodes),
+                          "rig": json.dumps(rig.as_dict())}, overwrite=True)
     star = env.omega_star if args.trainee == "stationary" else None
     plot_training(out / "training.png", res.episodes, f"training on {args.trainee} trainee, case {args.scenario}", star)
     last = res.episodes[-1]
@@ -186,7 +204,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     summary = {"command": "train", "scenario": args.scenario, "trainee": args.trainee, "episodes": len(res.episodes),
                "steps": last.steps, "last_return": last.episode_return, "last_mean_decision": last.mean_decision,
                "omega_star": star, "violations_last_episode": last.violations, "env_seconds": res.env_seconds,
-               "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt)}
+               "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt),
+               "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
+               "window": env.config.window, "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
     print(f"wrote {ckpt}, {out / 'training.csv'}, {out / 'training.png'} and {out / 'summary.json'}")
     return 0
@@ -216,7 +236,8 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
         print(f"dualtrain regulate: {refused}", file=sys.stderr)
         return 2
     agent = load_policy(args.checkpoint)  # a missing or corrupt checkpoint: exit 2 with its reason (main)
-    env = _env_from_args(args, safety=args.safety)
+    rig = _rig(args)
+    env = _env_from_args(args, safety=args.safety, rig=rig)
     out.mkdir(parents=True, exist_ok=True)
     traces = []
     for r in range(args.runs):
@@ -245,9 +266,21 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
                "mean_applied": float(np.mean([t.omega.mean() for t in traces])),
                "violations": int(sum(t.violations for t in traces)), "seed": args.seed,
                "per_run": [{"initial_omega": t.initial_omega, "decision": t.converged, "windows": len(t.omega),
-                            "violations": t.violations} for t in traces]}
+                            "violations": t.violations} for t in traces],
+               "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
     print(f"wrote {out / 'regulation.csv'}, {out / 'regulation.png'} and {out / 'summary.json'}")
+    return 0
+
+
+def _cmd_rig(args: argparse.Namespace) -> int:
+    from shared_control.rig import load_rig, write_rig_template
+
+    if args.action == "init":
+        path = write_rig_template(args.file, force=args.force)  # an existing file: exit 2 (main)
+        print(f"wrote {path}: edit it, then pass --rig {path} to assess, train and regulate")
+        return 0
+    print(json.dumps(load_rig(args.file).as_dict(), indent=2))
     return 0
 
 
@@ -276,8 +309,10 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
                    help="units of a recorded trainee file without a '# units:' line")
     p.add_argument("--columns", metavar="MAP", default=None,
                    help="a recorded trainee file's column names, e.g. t=time,expert_x=ex,... (CSV)")
-    p.add_argument("--slave", default="none", choices=["none", "linear", "pinocchio"],
-                   help="slave robot model (default none: X_out = X_R)")
+    p.add_argument("--slave", default=None, choices=["none", "linear", "pinocchio"],
+                   help="slave robot model (default: the rig's, else none: X_out = X_R)")
+    p.add_argument("--rig", metavar="FILE", help="a rig profile (rig.toml: rate, units, ε, limits, reward; "
+                                                 "dualtrain rig init writes one); flags override it")
     p.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM",
                    help="ε in cm (default: the case's; required for a recorded session)")
     p.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")
@@ -330,6 +365,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                    help="bandwidth of the human motion kept by the filter (default 8 Hz)")
     p.add_argument("--columns", metavar="MAP", default=None,
                    help="the file's column names for ours, e.g. t=time,expert_x=ex,... (CSV)")
+    p.add_argument("--rig", metavar="FILE", help="a rig profile: its units and rate for the recording")
     p.add_argument("--plot", metavar="PNG", help="write a Fig. 4-style trajectory comparison (3-D and 2-D)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     p.add_argument("--force", action="store_true", help="replace existing output files")
@@ -415,6 +451,16 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")
     rp.set_defaults(func=_cmd_reproduce)
 
+    rg = sub.add_parser("rig", help="write or check a rig profile (rig.toml), which --rig FILE reads",
+                        description="A rig profile says how your rig samples, measures and limits: the consoles' "
+                                    "rate, the recordings' units, the decision window, the slave, ε, the rate and "
+                                    "continuity limits, the workspace box and the reward. 'rig init FILE' writes a "
+                                    "commented one with the built-in values; 'rig show FILE' checks one and prints "
+                                    "what it resolves to (JSON).")
+    rg.add_argument("action", choices=["init", "show"], help="init: write a template; show: check and print")
+    rg.add_argument("file", help="the profile (e.g. rig.toml)")
+    rg.add_argument("--force", action="store_true", help="init: replace an existing file")
+    rg.set_defaults(func=_cmd_rig)
     if extra is not None:
         extra(sub)
     return parser

@@ -13,7 +13,7 @@ the safety filter had to change the proposal.  ``info["cost"]`` is the excess
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import gymnasium as gym
@@ -97,6 +97,10 @@ class EnvConfig:
     """Default seed of the environment's random draws."""
     skill_replay: bool = True
     """Compute a replayed trainee's online skill once per recording instead of in every step (same values)."""
+    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
+    """The rig's command-continuity contract (the session's and the screen's)."""
+    workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
+    """Half-widths of the consoles' workspace box (m), which the input watchdog enforces."""
 
 
 @lru_cache(maxsize=2)
@@ -173,7 +177,7 @@ class EngagementEnv(gym.Env):
         if not cfg.safety:
             return []
         layers = default_layers(eps, zeta, cfg.rate_limit, window=cfg.window)
-        layers[0] = InputWatchdog(WatchdogConfig(dt=cfg.dt))  # the watchdog's sample period is the env's
+        layers[0] = InputWatchdog(WatchdogConfig(dt=cfg.dt, workspace=tuple(cfg.workspace)))  # the env's rig
         return layers
 
     def _build(self, rng: np.random.Generator) -> TrainingSession:
@@ -187,7 +191,8 @@ class EngagementEnv(gym.Env):
             if (sc.dt, sc.window) != (cfg.dt, cfg.window):  # the env's sample period and window, not the case's
                 sc = replace(sc, dt=cfg.dt, window=cfg.window)
             s = build_session(sc, learning=learning, safety=self._layers(eps, zeta), slave=self._slave(),
-                              initial_omega=w0, rate_limit=cfg.rate_limit, record=False, rmse_limit=eps)
+                              initial_omega=w0, rate_limit=cfg.rate_limit, record=False, rmse_limit=eps,
+                              continuity=cfg.continuity)
             if cfg.trainee == "stationary":  # the same recordings every episode: computed once
                 arrays = (s.expert.x, s.trainee.x, None if s.desired is None else s.desired.x)
                 key = tuple(id(a) for a in arrays) + (eps, zeta)
@@ -204,7 +209,7 @@ class EngagementEnv(gym.Env):
             eps = cfg.rmse_limit
             ref = "desired" if rec.desired is not None else "expert"
             conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
-                                 rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0)
+                                 rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0, continuity=cfg.continuity)
             desired = ArrayDevice(rec.desired, cfg.dt) if rec.desired is not None else None
             self.omega_star = _optimum_from_logs(rec.expert, rec.trainee, rec.desired, eps, zeta,
                                                  int(round(cfg.window / cfg.dt)), cfg.reward_length_unit)
@@ -212,7 +217,7 @@ class EngagementEnv(gym.Env):
                                    desired=desired, safety=self._layers(eps, zeta), slave=self._slave(),
                                    record=False)
         # a distribution over trainees and thresholds, drawn per episode (shared_control.scenarios)
-        screen = ContinuityConfig()  # the session's contract (SessionConfig's default)
+        screen = cfg.continuity  # the session's contract
 
         def accept(expert, trainee) -> bool:
             # a deviation that steps faster than the rig's step_max or grows faster than d_rate_max would be

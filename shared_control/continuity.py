@@ -45,8 +45,8 @@ from . import rtcore as _rt
 from .rtcore import ffi as _ffi
 from .rtcore import lib as _lib
 
-__all__ = ["ContinuityConfig", "step_authority", "c_contract", "rampdown_bound", "rampdown_spend", "rampdown_plan",
-           "DeviationScreen", "command_steps", "takeover_time"]
+__all__ = ["ContinuityConfig", "require_positive", "step_authority", "c_contract", "rampdown_bound", "rampdown_spend",
+           "rampdown_plan", "DeviationScreen", "command_steps", "takeover_time"]
 
 _D_FLOOR = 1e-9  # m: below this the deviation is treated as this (no division by zero)
 
@@ -72,10 +72,7 @@ class ContinuityConfig:
     """Consecutive screened trainee samples bridged by holding the deviation before the authority decays."""
 
     def __post_init__(self) -> None:
-        for name in ("v_max", "a_max", "step_max", "d_rate_max"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"ContinuityConfig.{name} must be a finite number > 0, got {v!r}")
+        require_positive(self, ("v_max", "a_max", "step_max", "d_rate_max"), "ContinuityConfig")
         if not self.step_max < self.v_max:
             raise ValueError(f"ContinuityConfig.step_max ({self.step_max} m/s) must be below v_max "
                              f"({self.v_max} m/s): the authority needs the difference to move")
@@ -88,6 +85,14 @@ class ContinuityConfig:
     def authority_speed(self) -> float:
         """v_max − step_max: the share of the speed limit left to authority changes (m/s)."""
         return self.v_max - self.step_max
+
+
+def require_positive(obj, names, owner: str, error=ValueError) -> None:
+    """Refuse (``error``) the first of ``obj``'s fields ``names`` that is not a finite number > 0, naming it."""
+    for name in names:
+        v = getattr(obj, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise error(f"{owner}.{name} must be a finite number > 0, got {v!r}")
 
 
 def step_authority(omega: float, speed: float, target: float, d: float, dt: float, cfg: ContinuityConfig,

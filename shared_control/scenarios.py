@@ -214,7 +214,7 @@ def get_scenario(name: str) -> Scenario:
 
 def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, safety=(), slave=None,
                   learning=None, initial_omega: float = 0.0, rate_limit: float = 1.0, record: bool = True,
-                  max_authority: float | None = None, rmse_limit: float | None = None):
+                  max_authority: float | None = None, rmse_limit: float | None = None, continuity=None):
     """A :class:`~shared_control.session.TrainingSession` on a scenario's consoles.
 
     Parameters
@@ -228,6 +228,8 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
         Replace the stationary trainee by a learning one starting from the calibrated trainee.
     initial_omega, rate_limit, max_authority, rmse_limit
         Session settings; ζ and ε default to the scenario's.
+    continuity : ContinuityConfig, optional
+        The rig's command-continuity contract (the default contract when None).
     """
     from .session import ArrayDevice, LearningTraineeDevice, SessionConfig, TrainingSession
 
@@ -237,7 +239,7 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
         rmse_limit=scenario.rmse_limit if rmse_limit is None else rmse_limit, dt=scenario.dt,
         window=scenario.window, max_authority=scenario.max_authority if max_authority is None else max_authority,
         rate_limit=rate_limit, reference="desired" if scenario.reference == "desired" else "expert",
-        initial_omega=initial_omega,
+        initial_omega=initial_omega, **({} if continuity is None else {"continuity": continuity}),
     )
     expert = ArrayDevice(tr.expert, scenario.dt)
     if learning is None:

@@ -28,7 +28,7 @@ def test_cli_train_and_regulate(tmp_path, capsys):
                  "--no-progress"]) == 2  # never overwrites without --force
     assert main(["regulate", str(ckpt), "--scenario", "I-2", "--runs", "2", "--steps", "5",
                  "--out", str(tmp_path / "reg")]) == 0
-    assert "converged decision" in capsys.readouterr().out
+    assert "decision over each run's last quarter" in capsys.readouterr().out
     (tmp_path / "bad.safetensors").write_bytes(b"garbage")
     assert main(["regulate", str(tmp_path / "bad.safetensors"), "--out", str(tmp_path / "r2")]) == 2
 
