@@ -177,7 +177,7 @@ class EngagementEnv(gym.Env):
         if not cfg.safety:
             return []
         layers = default_layers(eps, zeta, cfg.rate_limit, window=cfg.window)
-        layers[0] = InputWatchdog(WatchdogConfig(dt=cfg.dt, workspace=tuple(cfg.workspace)))  # the env's rig
+        layers[0] = InputWatchdog(WatchdogConfig(workspace=tuple(cfg.workspace)))  # the rig's box; dt: the session's
         return layers
 
     def _build(self, rng: np.random.Generator) -> TrainingSession:

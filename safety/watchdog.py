@@ -36,7 +36,8 @@ class WatchdogConfig:
     """Thresholds of the input watchdog."""
 
     dt: float = 1e-3
-    """Nominal sample interval (s)."""
+    """Nominal sample interval (s) when the watchdog is used on its own; in a session, the session's
+    (:meth:`InputWatchdog.bind`)."""
     stale_timeout: float = 0.005
     """Longest time without a fresh sample before the console is stale (s)."""
     max_gap: float = 0.05
@@ -141,6 +142,16 @@ class InputWatchdog:
         self.config = config or WatchdogConfig()
         self._half = np.asarray(self.config.workspace, dtype=float)
         self.reset()
+
+    def bind(self, session_config) -> None:
+        """Take the session's sample period: the session is the one source of dt (called when a session is built)."""
+        if session_config.dt != self.config.dt:
+            from dataclasses import replace
+
+            self.config = replace(self.config, dt=session_config.dt,
+                                  stale_timeout=max(self.config.stale_timeout, session_config.dt),
+                                  max_gap=max(self.config.max_gap, 2.0 * session_config.dt))
+            self.reset()
 
     def reset(self) -> None:
         """Forget both consoles' last samples (a new session starts)."""

@@ -129,6 +129,8 @@ class SafetyLayer(Protocol):
     #             rmse_limit, *, dt, continuity, omega_prev, speed_prev) -> float
     # A layer that takes the authority over for several samples (a ramp-down) says so with a true
     # ``overrides`` attribute; the loop then runs sample by sample until it lets go.
+    # Optional ``bind(session_config)``: called once when a session is built, so that a layer keeping a
+    # copy of a session setting (the watchdog's sample period) takes it from the one source.
 
 
 class Slave(Protocol):

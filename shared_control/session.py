@@ -123,6 +123,10 @@ class TrainingSession:
         self.expert, self.trainee, self.desired = expert, trainee, desired
         self.policy = policy
         self.safety = list(safety)
+        for layer in self.safety:  # layers that keep a copy of the session's settings take them from it
+            bind = getattr(layer, "bind", None)
+            if bind is not None:
+                bind(config)
         self.slave = slave or _Identity()
         self.record = record
         self.stage = AuthorityStage(config, self.safety)

@@ -104,3 +104,18 @@ def test_a_bad_expert_sample_stops_the_session_with_a_reason():
     s.run()
     assert s.stopped and "expert console sample 1200" in s.stop_reason
     assert np.isfinite(s.log()["fused"]).all()
+
+
+def test_in_a_session_the_watchdog_takes_the_sessions_sample_period():
+    from safety import default_layers
+    from shared_control import ArrayDevice, SessionConfig, TrainingSession
+
+    layers = default_layers(0.002)
+    dog = layers[0]
+    assert isinstance(dog, InputWatchdog) and dog.config.dt == 1e-3
+    x = np.zeros((600, 3))
+    s = TrainingSession(SessionConfig(rmse_limit=0.002, dt=2e-3, window=0.5), ArrayDevice(x, dt=2e-3),
+                        ArrayDevice(x + 0.001, dt=2e-3), policy=lambda o: 0.5, safety=layers)
+    assert dog.config.dt == 2e-3 and dog.config.stale_timeout >= 2e-3
+    s.run(2)
+    assert not s.stopped and len(s.windows) == 2 and not any("stale" in e for _, e in s.events)
