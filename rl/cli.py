@@ -171,6 +171,10 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
         from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_PENALTY
 
         kw.update(violation_penalty=GENERALIST_VIOLATION_PENALTY, reward_length_unit=GENERALIST_LENGTH_UNIT)
+    if args.violation_penalty is not None:  # a flag wins
+        kw["violation_penalty"] = args.violation_penalty
+    if args.reward_unit is not None:
+        kw["reward_length_unit"] = args.reward_unit
     return EngagementEnv(**kw)
 
 
@@ -206,7 +210,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                "omega_star": star, "violations_last_episode": last.violations, "env_seconds": res.env_seconds,
                "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt),
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
-               "window": env.config.window, "rig": rig.as_dict()}
+               "window": env.config.window, "violation_penalty": env.config.violation_penalty,
+               "reward_length_unit_m": env.config.reward_length_unit, "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
     print(f"wrote {ckpt}, {out / 'training.csv'}, {out / 'training.png'} and {out / 'summary.json'}")
     return 0
@@ -313,6 +318,12 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
                    help="slave robot model (default: the rig's, else none: X_out = X_R)")
     p.add_argument("--rig", metavar="FILE", help="a rig profile (rig.toml: rate, units, ε, limits, reward; "
                                                  "dualtrain rig init writes one); flags override it")
+    p.add_argument("--violation-penalty", type=A.non_negative,
+                   default=None, metavar="P", help="reward penalty per unit of relative excess over ε (default: the "
+                                                   "rig's, else 20; 2 for the distribution trainee)")
+    p.add_argument("--reward-unit", type=A.positive, default=None, metavar="M",
+                   help="Δ's length unit in the reward, Eq. (8), in m (default: the rig's, else 0.01 = cm; 0.1 = dm "
+                        "for the distribution trainee)")
     p.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM",
                    help="ε in cm (default: the case's; required for a recorded session)")
     p.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")

@@ -91,7 +91,8 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError as exc:  # pragma: no cover
-            raise ValueError("tensorboard logging needs the 'tensorboard' package (pip install tensorboard)") from exc
+            raise ValueError("tensorboard logging needs the 'tensorboard' package: pip install "
+                             "'dualtrain[tensorboard]' (or pip install tensorboard); nothing was trained") from exc
         writer = SummaryWriter(tensorboard)
     fh = None
     if log_csv is not None:

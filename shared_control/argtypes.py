@@ -15,7 +15,7 @@ import math
 import os
 from pathlib import Path
 
-__all__ = ["count", "positive_count", "seconds", "positive", "unit_interval", "port", "check_outputs"]
+__all__ = ["count", "positive_count", "seconds", "positive", "non_negative", "unit_interval", "port", "check_outputs"]
 
 
 def _number(text: str) -> float:
@@ -61,6 +61,14 @@ def positive(text: str) -> float:
 
 seconds = positive
 """A duration: a finite number of seconds > 0."""
+
+
+def non_negative(text: str) -> float:
+    """A finite number ≥ 0 (a penalty)."""
+    v = _number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
 
 
 def unit_interval(text: str) -> float:

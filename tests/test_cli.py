@@ -141,3 +141,14 @@ def test_train_and_regulate_write_json_summaries_that_match_their_runs(tmp_path,
     assert sum(p["windows"] for p in r["per_run"]) == len(rows) == 18
     assert r["decision_mean"] == pytest.approx(np.mean([p["decision"] for p in r["per_run"]]))
     assert "within a run" in text
+
+
+def test_the_reward_settings_are_flags_and_are_recorded(tmp_path, capsys):
+    out = tmp_path / "agent"
+    assert main(["train", "--scenario", "I-2", "--episodes", "1", "--steps", "3", "--out", str(out), "--no-progress",
+                 "--violation-penalty", "5", "--reward-unit", "0.1"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["violation_penalty"] == 5.0 and s["reward_length_unit_m"] == 0.1
+    with pytest.raises(SystemExit):
+        main(["train", "--violation-penalty", "-1"])
+    assert "argument --violation-penalty: must be a finite number >= 0" in capsys.readouterr().err
