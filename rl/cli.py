@@ -164,6 +164,7 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
     kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave or rig.slave, safety=safety,
               rmse_limit=None if eps_cm is None else eps_cm / 100.0, units=args.units or rig.units,
               columns=args.columns, dt=rig.dt, window=rig.window_s, rate_limit=rig.rate_limit,
+              holdout=args.holdout, split=args.split,
               continuity=rig.continuity, workspace=rig.workspace_m)
     if args.rig:  # the rig's reward
         kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
@@ -309,9 +310,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="I-1", help="built-in case (default I-1)")
     p.add_argument("--trainee", default="stationary",
-                   help="stationary | learning | distribution | a recorded session file (default stationary)")
+                   help="stationary | learning | distribution | a recorded session file | a folder of them "
+                        "(default stationary)")
     p.add_argument("--units", choices=["m", "cm", "mm"], default=None,
                    help="units of a recorded trainee file without a '# units:' line")
+    p.add_argument("--holdout", type=A.unit_interval, default=0.0, metavar="F",
+                   help="--trainee FOLDER: the share of its recordings held out of training (the last by name)")
+    p.add_argument("--split", choices=["train", "holdout"], default="train",
+                   help="--trainee FOLDER: draw from the training recordings (default) or the held-out ones")
     p.add_argument("--columns", metavar="MAP", default=None,
                    help="a recorded trainee file's column names, e.g. t=time,expert_x=ex,... (CSV)")
     p.add_argument("--slave", default=None, choices=["none", "linear", "pinocchio"],

@@ -54,7 +54,7 @@ class EnvConfig:
     scenario: str = "I-1"
     """Built-in case providing the task, ε, ζ and the stationary trainee."""
     trainee: str = "stationary"
-    """"stationary", "learning", "distribution", or the path of a recorded session (CSV/NPZ)."""
+    """"stationary", "learning", "distribution", a recorded session (CSV/NPZ), or a folder of them (one dataset)."""
     units: str | None = None
     """Units of a recorded trainee file that declares none ("m", "cm" or "mm")."""
     columns: str | None = None
@@ -99,6 +99,11 @@ class EnvConfig:
     """Compute a replayed trainee's online skill once per recording instead of in every step (same values)."""
     continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
     """The rig's command-continuity contract (the session's and the screen's)."""
+    holdout: float = 0.0
+    """A folder of recordings as the trainee: the share held out of training (the last ones by file name)."""
+    split: str = "train"
+    """A folder of recordings: "train" draws each episode's recording from those not held out, "holdout" from
+    the held-out ones (to regulate or validate on recordings the agent never saw)."""
     workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
     """Half-widths of the consoles' workspace box (m), which the input watchdog enforces."""
 
@@ -132,6 +137,9 @@ class EngagementEnv(gym.Env):
             raise ValueError(f"slave must be 'none', 'linear' or 'pinocchio', got {cfg.slave!r}")
         if cfg.episode_windows < 1:
             raise ValueError("episode_windows must be >= 1")
+        if not (0.0 <= cfg.holdout < 1.0) or cfg.split not in ("train", "holdout"):
+            raise ValueError(f"holdout must lie in [0, 1) and split be 'train' or 'holdout', got {cfg.holdout!r}, "
+                             f"{cfg.split!r}")
         self.observation_space = spaces.Box(np.zeros(3, np.float32), np.array([1.0, 1.0, OBS_HIGH], np.float32),
                                             dtype=np.float32)
         self.action_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
@@ -142,20 +150,35 @@ class EngagementEnv(gym.Env):
         self._recorded = None
         self._trace_key = None
         self._optimum = None
+        self._recordings: list = []
         if cfg.trainee not in TRAINEE_KINDS:
             from pathlib import Path
 
-            if not Path(cfg.trainee).is_file():
+            from shared_control.recording import parse_column_map
+
+            where = Path(cfg.trainee)
+            if where.is_dir():  # a folder of recordings: one dataset, some held out
+                files = sorted(p for p in where.iterdir() if p.suffix.lower() in (".csv", ".npz") and p.is_file())
+                held = int(round(cfg.holdout * len(files)))
+                chosen = files[len(files) - held:] if cfg.split == "holdout" else files[: len(files) - held]
+                if not chosen:
+                    raise ValueError(f"the folder {where} has {len(files)} recordings (.csv, .npz), {held} held out: "
+                                     f"none for split {cfg.split!r}")
+                self._recordings = [load_session(p, units=cfg.units, rate_hz=1.0 / cfg.dt,
+                                                 columns=parse_column_map(cfg.columns)) for p in chosen]
+                self.recording_files = [str(p) for p in chosen]
+            elif not where.is_file():
                 import difflib
 
                 near = difflib.get_close_matches(cfg.trainee, TRAINEE_KINDS, n=1)
                 hint = f"did you mean {near[0]!r}? " if near else ""
-                raise ValueError(f"unknown trainee {cfg.trainee!r}: {hint}choose {', '.join(TRAINEE_KINDS)} or a "
-                                 "recorded session file (.csv or .npz) that exists")
-            from shared_control.recording import parse_column_map
-
-            self._recorded = load_session(cfg.trainee, units=cfg.units, rate_hz=1.0 / cfg.dt,
-                                          columns=parse_column_map(cfg.columns))
+                raise ValueError(f"unknown trainee {cfg.trainee!r}: {hint}choose {', '.join(TRAINEE_KINDS)}, a "
+                                 "recorded session file (.csv or .npz) or a folder of them")
+            else:
+                self._recordings = [load_session(cfg.trainee, units=cfg.units, rate_hz=1.0 / cfg.dt,
+                                                 columns=parse_column_map(cfg.columns))]
+                self.recording_files = [cfg.trainee]
+            self._recorded = self._recordings[0]
             if cfg.rmse_limit is None:
                 raise ValueError("a recorded-session trainee needs rmse_limit (ε in m; --rmse-limit in cm on the "
                                  "command line)")
@@ -204,8 +227,9 @@ class EngagementEnv(gym.Env):
             else:
                 self.omega_star = math.nan
             return s
-        if self._recorded is not None:
-            rec = self._recorded
+        if self._recordings:  # one recording, or one drawn from the folder's
+            rec = self._recordings[int(rng.integers(len(self._recordings)))] if len(self._recordings) > 1 \
+                else self._recorded
             eps = cfg.rmse_limit
             ref = "desired" if rec.desired is not None else "expert"
             conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,

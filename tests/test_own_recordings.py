@@ -63,3 +63,35 @@ def test_the_users_own_500_hz_mm_recording_through_assess_and_train_on_the_comma
     assert main(["train", "--trainee", str(p), "--columns", cols, "--units", "mm", "--rmse-limit", "0.3",
                  "--episodes", "1", "--steps", "3", "--out", str(out), "--no-progress"]) == 0
     assert (out / "agent.safetensors").exists()
+
+
+def test_a_folder_of_recordings_is_one_dataset_with_some_held_out(tmp_path):
+    from rl.env import EngagementEnv
+    from shared_control import build_session, get_scenario
+
+    folder = tmp_path / "lab"
+    folder.mkdir()
+    for k in range(4):  # four sessions of different trainees
+        s = build_session(get_scenario(["I-1", "I-2", "II-1", "II-2"][k]), policy=lambda o: 0.5)
+        s.run(windows=3)
+        s.save(folder / f"s{k}.npz")
+    (folder / "notes.txt").write_text("not a recording")
+    train = EngagementEnv(trainee=str(folder), rmse_limit=0.002, episode_windows=3, holdout=0.25)
+    hold = EngagementEnv(trainee=str(folder), rmse_limit=0.002, episode_windows=3, holdout=0.25, split="holdout")
+    assert [p.rsplit("/", 1)[1] for p in train.recording_files] == ["s0.npz", "s1.npz", "s2.npz"]
+    assert [p.rsplit("/", 1)[1] for p in hold.recording_files] == ["s3.npz"]
+    seen = set()
+    for seed in range(12):
+        train.reset(seed=seed)
+        seen.add(float(train.session.trainee.x[0, 0]))
+    assert len(seen) == 3  # episodes draw from every training recording, never the held-out one
+    hold.reset(seed=0)
+    assert float(hold.session.trainee.x[0, 0]) not in seen
+    with pytest.raises(ValueError, match="none for split"):
+        EngagementEnv(trainee=str(folder), rmse_limit=0.002, holdout=0.1, split="holdout")  # 0 of 4 held out
+    out = tmp_path / "agent"
+    assert main(["train", "--trainee", str(folder), "--holdout", "0.25", "--rmse-limit", "0.2", "--episodes", "2",
+                 "--steps", "3", "--out", str(out), "--no-progress"]) == 0
+    assert main(["regulate", str(out / "agent.safetensors"), "--trainee", str(folder), "--holdout", "0.25",
+                 "--split", "holdout", "--rmse-limit", "0.2", "--runs", "1", "--steps", "3",
+                 "--out", str(tmp_path / "reg")]) == 0
