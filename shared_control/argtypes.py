@@ -35,56 +35,31 @@ def _integer(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
 
 
-def count(text: str) -> int:
-    """An integer ≥ 0 (a seed)."""
-    v = _integer(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
-    return v
+def _ranged(parse, ok, what: str, doc: str):
+    """A converter: ``parse`` the text, then refuse a value for which ``ok`` is false ("must be ``what``")."""
+
+    def convert(text: str):
+        v = parse(text)
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
+        return v
+
+    convert.__doc__ = doc
+    return convert
 
 
-def positive_count(text: str) -> int:
-    """An integer ≥ 1 (episodes, runs, steps, workers)."""
-    v = _integer(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {v}")
-    return v
-
-
-def positive(text: str) -> float:
-    """A finite number > 0 (a limit in cm, a rate in Hz, a noise level)."""
-    v = _number(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
-
-
+count = _ranged(_integer, lambda v: v >= 0, "an integer >= 0", "An integer ≥ 0 (a seed).")
+positive_count = _ranged(_integer, lambda v: v >= 1, "an integer >= 1",
+                         "An integer ≥ 1 (episodes, runs, steps, workers).")
+positive = _ranged(_number, lambda v: v > 0, "a finite number > 0",
+                   "A finite number > 0 (a limit in cm, a rate in Hz, a noise level).")
 seconds = positive
 """A duration: a finite number of seconds > 0."""
-
-
-def non_negative(text: str) -> float:
-    """A finite number ≥ 0 (a penalty)."""
-    v = _number(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return v
-
-
-def unit_interval(text: str) -> float:
-    """A number in [0, 1] (an authority, an action)."""
-    v = _number(text)
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"must lie in [0, 1], got {text}")
-    return v
-
-
-def port(text: str) -> int:
-    """A UDP port in [0, 65535] (0: any free port)."""
-    v = _integer(text)
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be a port in [0, 65535], got {v}")
-    return v
+non_negative = _ranged(_number, lambda v: v >= 0, "a finite number >= 0", "A finite number ≥ 0 (a penalty).")
+unit_interval = _ranged(_number, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]",
+                        "A number in [0, 1] (an authority, an action).")
+port = _ranged(_integer, lambda v: 0 <= v <= 65535, "a port in [0, 65535]",
+               "A UDP port in [0, 65535] (0: any free port).")
 
 
 def check_outputs(paths, force: bool) -> str | None:

@@ -74,9 +74,9 @@ def _usable(X: np.ndarray) -> np.ndarray:
     return np.isfinite(X).all(axis=1)
 
 
-def _why(events: list[str]) -> str:
+def _why(events: list[tuple[int, str]]) -> str:
     """The first expert event of a screening, as the reason a stop names (empty when no layer said why)."""
-    first = next((e for e in events if e.startswith("expert")), None)
+    first = next((e for _, e in events if e.startswith("expert")), None)
     return f" ({first})" if first else ""
 
 
@@ -354,29 +354,28 @@ class TrainingSession:
             ok_e = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
             a, b, c = xt.tolist()
             ok_t = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
-            seen = []
+            n_events = len(self.events)  # the screening's events are the ones it appends
             for layer in self.stage.one_layers:
                 se, st, events = layer.screen_one(t_e[0], xe, t_t[0], xt)
                 ok_e, ok_t = ok_e and se, ok_t and st
                 if events:
-                    seen += events
                     self.events.extend((self.sample, e) for e in events)
             if not ok_e:  # hold the last safe command and stop cleanly
-                self.stop(f"expert console sample {self.sample} is unusable{_why(seen)}; holding the last command")
+                why = _why(self.events[n_events:])
+                self.stop(f"expert console sample {self.sample} is unusable{why}; holding the last command")
                 return 0
         else:
             ok_e, ok_t = _usable(XE), _usable(XT)
-            seen = []
+            n_events = len(self.events)
             for layer in self.safety:
                 se, st, events = layer.screen(t_e, XE, t_t, XT)
                 ok_e &= se
                 ok_t &= st
-                seen += events
                 self.events.extend((self.sample, e) for e in events)
             if not ok_e.all():  # hold the last safe command and stop at the first bad expert sample
                 k = int(np.argmin(ok_e))
-                self._stop(f"expert console sample {self.sample + k} is unusable{_why(seen)}; holding the last "
-                           "command")
+                why = _why(self.events[n_events:])
+                self._stop(f"expert console sample {self.sample + k} is unusable{why}; holding the last command")
                 if k == 0:
                     if acc.samples:
                         self._close_window()
