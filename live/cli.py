@@ -23,7 +23,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
     from live.protocol import KeyFileError, read_key
-    from live.server import DecisionServer, default_filter
+    from live.server import DecisionServer, default_filter, rig_check
     from shared_control import ConstantPolicy
 
     out = Path(args.out) if args.out else None
@@ -45,12 +45,19 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         policy = load_agent(args.agent)  # a missing or corrupt checkpoint: exit 2 with its reason
     else:
         policy = ConstantPolicy(args.constant)
+    check, rig = None, None
+    if args.rig:
+        from shared_control.rig import load_rig
+
+        rig = load_rig(args.rig)  # a bad profile: exit 2 naming the table and key (main)
+        eps = None if rig.rmse_limit_cm is None else rig.rmse_limit_cm / 100.0
+        check = rig_check(rig.rate_hz, rig.window_s, eps, rig.rate_limit)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     try:
         server = DecisionServer(key, policy, port=args.port, host=args.host,
                                 make_filter=None if args.no_filter else default_filter,
-                                log=None if out is None else out / "decisions.csv")
+                                log=None if out is None else out / "decisions.csv", check_hello=check)
     except OSError as exc:
         print(f"dualtrain serve: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
@@ -68,7 +75,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     summary = {"session": None if st.session is None else f"{st.session:016x}", "sessions": st.sessions,
                "telemetry": st.telemetry, "decisions_sent": st.decisions_sent, "resends": st.resends,
                "acks": st.acks, "dropped": st.dropped, "bye": None if st.bye is None else asdict(st.bye),
-               "decide_seconds": round(st.decide_seconds, 4)}
+               "decide_seconds": round(st.decide_seconds, 4), "refused_hellos": st.refused,
+               "rig": None if rig is None else rig.as_dict()}
     if args.json:
         print(json.dumps(summary))
     else:
@@ -76,6 +84,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
               f"({st.resends} re-sent, {st.acks['applied']} applied, {st.acks['expired']} expired), "
               f"{sum(st.dropped.values())} datagrams dropped"
               + ("" if st.bye is None else f"; the station said BYE after {st.bye.ticks} ticks"))
+        for why in st.refused:
+            print(f"refused a station: {why}")
     if out is not None:
         (out / "server.json").write_text(json.dumps(summary, indent=2) + "\n")
         print(f"wrote {out}/server.json, decisions.csv", file=sys.stderr if args.json else sys.stdout)
@@ -127,6 +137,8 @@ def add_parsers(sub, load_agent=None) -> None:
     pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂")
     pol.add_argument("--constant", type=A.unit_interval, default=1.0,
                      help="a constant ω̂ in [0, 1] instead (default 1.0)")
+    s.add_argument("--rig", metavar="FILE", help="a rig profile: a station whose HELLO disagrees with its rate, "
+                                                 "window, ε or rate limit is refused (and said so)")
     s.add_argument("--no-filter", action="store_true",
                    help="send the proposal ζ·ω̂ without the predictive filter (the station's guard still bounds it)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")

@@ -10,6 +10,7 @@ counted.  The server holds no per-sample safety: if it pauses or dies the statio
 
 from __future__ import annotations
 
+import math
 import select
 import socket
 import time
@@ -18,13 +19,29 @@ from dataclasses import dataclass, field
 from . import protocol as P
 from .decider import WindowDecider
 
-__all__ = ["DECISION_COLUMNS", "DecisionServer", "ServerStats", "default_filter"]
+__all__ = ["DECISION_COLUMNS", "DecisionServer", "ServerStats", "default_filter", "rig_check"]
 
 #: The columns of the server's decision log (one row per window decided).
 DECISION_COLUMNS = ("session", "window", "phi", "omega", "delta_over_eps", "action", "proposed", "omega_target",
                     "intervened")
 
 _STATION_KINDS = frozenset({P.HELLO, P.TELEMETRY, P.ACK, P.BYE})
+
+
+def rig_check(rate_hz: float, window_s: float, rmse_limit: float | None = None, rate_limit: float | None = None):
+    """A ``check_hello`` that refuses a station whose rate, window, ε (m) or rate limit differ from the rig's.
+
+    Settings agree within a relative 1e-6 (they travel as doubles); ``None`` leaves that setting free.
+    """
+
+    def check(hello: P.Hello) -> str | None:
+        wanted = {"rate (Hz)": (rate_hz, 1.0 / hello.dt), "window (s)": (window_s, hello.window_samples * hello.dt),
+                  "ε (m)": (rmse_limit, hello.rmse_limit), "rate limit (1/s)": (rate_limit, hello.rate_limit)}
+        bad = [f"{name} {got:.6g} (the rig's {want:.6g})" for name, (want, got) in wanted.items()
+               if want is not None and not math.isclose(want, got, rel_tol=1e-6)]
+        return "the station's HELLO disagrees with the rig profile: " + ", ".join(bad) if bad else None
+
+    return check
 
 
 def default_filter(hello: P.Hello):
@@ -48,6 +65,8 @@ class ServerStats:
     bye: P.Bye | None = None
     decide_seconds: float = 0.0
     sessions: int = 0
+    refused: list[str] = field(default_factory=list)
+    """Why authentic HELLOs were refused (settings that disagree with the server's rig profile)."""
 
 
 class DecisionServer:
@@ -71,10 +90,13 @@ class DecisionServer:
     log : path, optional
         A CSV file that gets one row per decision as it is sent (:data:`DECISION_COLUMNS`), flushed at once, so
         that a killed server leaves every decision it made on disk.
+    check_hello : callable, optional
+        ``check_hello(hello)`` → why the station's settings are refused (a string), or None to accept them;
+        e.g. :func:`rig_check`, so that a 500 Hz station is not decided on as if it ran at 1 kHz.
     """
 
     def __init__(self, key: bytes, policy, make_filter=None, host: str = "127.0.0.1", port: int = 0,
-                 resend_s: float = 0.02, takeover_s: float = 1.0, log=None) -> None:
+                 resend_s: float = 0.02, takeover_s: float = 1.0, log=None, check_hello=None) -> None:
         P._check_key(key)
         self._log = None
         if log is not None:
@@ -83,6 +105,7 @@ class DecisionServer:
             self._log.flush()
         self.key, self.policy, self.make_filter, self.resend_s = bytes(key), policy, make_filter, float(resend_s)
         self.takeover_s = float(takeover_s)
+        self.check_hello = check_hello
         self._heard = time.monotonic()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
@@ -153,6 +176,11 @@ class DecisionServer:
             self._peer = addr
         if isinstance(msg, P.Hello):
             if self.decider is None:
+                why = self.check_hello(msg) if self.check_hello else None
+                if why:  # authentic, but not the rig this server decides for: no session on these settings
+                    if why not in self.stats.refused:
+                        self.stats.refused.append(why)
+                    return False
                 self.stats.hello = msg
                 try:
                     filt = self.make_filter(msg) if self.make_filter else None

@@ -14,158 +14,21 @@ from pathlib import Path
 
 from shared_control import argtypes as A
 
+from .cli_checks import cmd_assess, cmd_rig, cmd_validate, names, rig_from_args
+
 __all__ = ["main", "build_parser"]
-
-
-def _cmd_assess(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from estimation import KinematicsConfig, estimate_kinematics
-    from shared_control import assess_skill, ldlj, load_session, sparc
-    from shared_control.recording import SessionError
-
-    plot = None if not args.plot else Path(args.plot) if Path(args.plot).suffix else Path(args.plot).with_suffix(".png")
-    refused = A.check_outputs([p for p in (args.json, plot) if p], args.force)
-    if refused:
-        print(f"dualtrain assess: {refused}", file=sys.stderr)
-        return 2
-    try:
-        from shared_control.recording import parse_column_map
-
-        rig = _rig(args)
-        rate = args.rate if args.rate is not None else (rig.rate_hz if args.rig else None)
-        session = load_session(args.file, units=args.units or rig.units, rate_hz=rate,
-                               columns=parse_column_map(args.columns))
-    except (SessionError, FileNotFoundError) as exc:
-        print(f"dualtrain assess: {exc}", file=sys.stderr)
-        return 2
-    if not session.is_uniform:
-        rate = 1.0 / session.dt
-        from shared_control import resample
-
-        try:
-            session = resample(session, rate)
-        except SessionError as exc:
-            print(f"dualtrain assess: {args.file}: {exc}", file=sys.stderr)
-            return 2
-        print(f"note: time stamps are not uniform; resampled at {rate:.6g} Hz (use --rate to choose)")
-    dt = session.dt
-    config = KinematicsConfig(position_noise_std=args.noise, bandwidth_hz=args.bandwidth)
-    missing = int(session.missing.sum())
-    if missing:
-        print(f"note: {missing} missing trainee samples; the Kalman filter predicts through them")
-    ke = estimate_kinematics(session.expert, dt, config=config)
-    kt = estimate_kinematics(session.trainee, dt, config=config, method="exact" if missing else "steady")
-    a = assess_skill(ke, kt)
-    report = {
-        "file": str(args.file),
-        "samples": int(session.t.size),
-        "duration_s": session.duration,
-        "rate_hz": 1.0 / dt,
-        "phi_path": a.phi_path,
-        "phi_jerk": a.phi_jerk,
-        "phi": a.phi,
-        "expert": {"path_length_m": a.path_expert, "cumulative_jerk": a.jerk_expert,
-                   "sparc": sparc(ke.speed, 1.0 / dt), "ldlj": ldlj(ke)},
-        "trainee": {"path_length_m": a.path_trainee, "cumulative_jerk": a.jerk_trainee,
-                    "sparc": sparc(kt.speed, 1.0 / dt), "ldlj": ldlj(kt)},
-    }
-    rms = float(np.sqrt(np.mean(np.sum((session.trainee - session.expert) ** 2, axis=1))))
-    report["rmse_trainee_expert_m"] = rms
-    if args.rig:
-        report["rig"] = rig.as_dict()
-    print(f"{args.file}: {session.t.size} samples, {session.duration:.3f} s at {1.0 / dt:.6g} Hz")
-    print(f"  Φ_ϱ (path length, Eq. 3b)     {a.phi_path:.4f}")
-    print(f"  Φ_ν (cumulative jerk, Eq. 4b) {a.phi_jerk:.4f}")
-    print(f"  Φ_Δ (skill, Eq. 5)            {a.phi:.4f}")
-    print(f"  {'':22s}{'expert':>12s}{'trainee':>12s}")
-    print(f"  {'path length ϱ (m)':22s}{a.path_expert:12.4f}{a.path_trainee:12.4f}")
-    print(f"  {'cumulative jerk ν':22s}{a.jerk_expert:12.4g}{a.jerk_trainee:12.4g}")
-    print(f"  {'SPARC':22s}{report['expert']['sparc']:12.3f}{report['trainee']['sparc']:12.3f}")
-    print(f"  {'LDLJ':22s}{report['expert']['ldlj']:12.3f}{report['trainee']['ldlj']:12.3f}")
-    print(f"  RMSE(X_T − X_E) = {rms * 100:.4f} cm")
-    if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2))
-        print(f"wrote {out}")
-    if plot:
-        from shared_control.plotting import plot_trajectories
-
-        path = plot_trajectories(plot, expert=session.expert, trainee=session.trainee, desired=session.desired,
-                                 title=f"{Path(args.file).name}: Φ_Δ = {a.phi:.3f}", overwrite=True)
-        print(f"wrote {path}")
-    return 0
-
-
-def _names(text: str | None, allowed, what: str) -> list[str] | None:
-    if not text:
-        return None
-    names = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [x for x in names if x.upper() not in allowed and x not in allowed]
-    if bad:
-        raise ValueError(f"unknown {what} {', '.join(bad)}; choose from {', '.join(allowed)}")
-    return [x.upper() if x.upper() in allowed else x for x in names]
-
-
-def _cmd_validate(args: argparse.Namespace) -> int:
-    import time
-
-    from safety.validation import FAULTS, POLICIES, run_campaign, write_report
-    from shared_control.scenarios import SCENARIOS
-
-    scenarios = _names(args.scenarios, list(SCENARIOS), "scenario")
-    faults = _names(args.faults, list(FAULTS), "fault")
-    policies = _names(args.policies, list(POLICIES), "policy")
-    out = Path(args.out)
-    refused = A.check_outputs([out / f"validation.{ext}" for ext in ("json", "md", "png")], args.force)
-    if refused:
-        print(f"dualtrain validate: {refused}", file=sys.stderr)
-        return 2
-    agent = None
-    if args.agent:
-        from rl.training import load_policy
-
-        agent = load_policy(args.agent)
-    t0 = time.perf_counter()
-    results = run_campaign(scenarios, quick=args.quick, policies=policies, faults=faults, seed=args.seed,
-                           workers=args.workers, agent=agent, progress=not args.no_progress)
-    paths = write_report(results, out, overwrite=args.force)
-    filt = [r for r in results if r["filtered"]]
-    print(f"{len(results)} cells in {time.perf_counter() - t0:.1f} s")
-    print(f"  with filter and guard:    {sum(r['violations'] for r in filt)} violations, "
-          f"worst RMSE/ε {max(r['worst_rmse_over_limit'] for r in filt):.3f}")
-    unf = [r for r in results if not r["filtered"]]
-    print(f"  without filter and guard: {sum(r['violations'] for r in unf)} violations, "
-          f"worst RMSE/ε {max(r['worst_rmse_over_limit'] for r in unf):.3f}")
-    print(f"  NaN commands: {sum(r['nan_commands'] for r in results)}; "
-          f"infeasible windows (expert alone > ε): {sum(r['infeasible_windows'] for r in results)}")
-    for p in paths.values():
-        print(f"wrote {p}")
-    broken = sum(r["violations"] for r in filt)
-    if broken:
-        print(f"dualtrain validate: {broken} windows broke ε with the filter and guard on", file=sys.stderr)
-        return 1  # a check failed (2 is bad input)
-    return 0
-
-
-def _rig(args: argparse.Namespace):
-    """The rig profile of ``--rig`` (the built-in rig without one)."""
-    from shared_control.rig import RigProfile, load_rig
-
-    return load_rig(args.rig) if getattr(args, "rig", None) else RigProfile()
 
 
 def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
     from rl.env import EngagementEnv
 
-    rig = rig or _rig(args)
+    rig = rig or rig_from_args(args)
     eps_cm = args.rmse_limit if args.rmse_limit is not None else rig.rmse_limit_cm
     kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave or rig.slave, safety=safety,
               rmse_limit=None if eps_cm is None else eps_cm / 100.0, units=args.units or rig.units,
               columns=args.columns, dt=rig.dt, window=rig.window_s, rate_limit=rig.rate_limit,
               holdout=args.holdout, split=args.split,
-              continuity=rig.continuity, workspace=rig.workspace_m)
+              continuity=rig.continuity, workspace=args.workspace or rig.workspace_m)
     if args.rig:  # the rig's reward
         kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
     elif args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
@@ -193,7 +56,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if refused:
         print(f"dualtrain train: {refused}", file=sys.stderr)
         return 2
-    rig = _rig(args)
+    rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16})
     res = train(env, cfg, episodes=args.episodes, steps=args.steps, seed=args.seed, log_csv=out / "training.csv",
@@ -212,7 +75,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt),
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
                "window": env.config.window, "violation_penalty": env.config.violation_penalty,
-               "reward_length_unit_m": env.config.reward_length_unit, "rig": rig.as_dict()}
+               "reward_length_unit_m": env.config.reward_length_unit, "safety": env.config.safety,
+               "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
     print(f"wrote {ckpt}, {out / 'training.csv'}, {out / 'training.png'} and {out / 'summary.json'}")
     return 0
@@ -242,7 +106,7 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
         print(f"dualtrain regulate: {refused}", file=sys.stderr)
         return 2
     agent = load_policy(args.checkpoint)  # a missing or corrupt checkpoint: exit 2 with its reason (main)
-    rig = _rig(args)
+    rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
     out.mkdir(parents=True, exist_ok=True)
     traces = []
@@ -273,20 +137,10 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
                "violations": int(sum(t.violations for t in traces)), "seed": args.seed,
                "per_run": [{"initial_omega": t.initial_omega, "decision": t.converged, "windows": len(t.omega),
                             "violations": t.violations} for t in traces],
-               "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "rig": rig.as_dict()}
+               "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "safety": env.config.safety,
+               "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
     print(f"wrote {out / 'regulation.csv'}, {out / 'regulation.png'} and {out / 'summary.json'}")
-    return 0
-
-
-def _cmd_rig(args: argparse.Namespace) -> int:
-    from shared_control.rig import load_rig, write_rig_template
-
-    if args.action == "init":
-        path = write_rig_template(args.file, force=args.force)  # an existing file: exit 2 (main)
-        print(f"wrote {path}: edit it, then pass --rig {path} to assess, train and regulate")
-        return 0
-    print(json.dumps(load_rig(args.file).as_dict(), indent=2))
     return 0
 
 
@@ -294,7 +148,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from rl.reproduce import reproduce
     from shared_control.scenarios import SCENARIOS
 
-    cases = _names(args.cases, list(SCENARIOS), "case")
+    cases = names(args.cases, list(SCENARIOS), "case")
     try:
         res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
                         progress=not args.no_progress, force=args.force, episodes=args.episodes)
@@ -324,6 +178,9 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
                    help="slave robot model (default: the rig's, else none: X_out = X_R)")
     p.add_argument("--rig", metavar="FILE", help="a rig profile (rig.toml: rate, units, ε, limits, reward; "
                                                  "dualtrain rig init writes one); flags override it")
+    p.add_argument("--workspace", type=A.workspace, default=None, metavar="M",
+                   help="the consoles' workspace box, half-widths in m: one for all axes or X,Y,Z (default: the "
+                        "rig's, else ±0.12 m); a sample outside it stops the session")
     p.add_argument("--violation-penalty", type=A.non_negative,
                    default=None, metavar="P", help="reward penalty per unit of relative excess over ε (default: the "
                                                    "rig's, else 20; 2 for the distribution trainee)")
@@ -386,7 +243,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="PNG", help="write a Fig. 4-style trajectory comparison (3-D and 2-D)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     p.add_argument("--force", action="store_true", help="replace existing output files")
-    p.set_defaults(func=_cmd_assess)
+    p.set_defaults(func=cmd_assess)
 
     v = sub.add_parser(
         "validate",
@@ -406,12 +263,24 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     v.add_argument("--faults", metavar="LIST", help="comma-separated faults (default all)")
     v.add_argument("--policies", metavar="LIST", help="comma-separated policies (default all built-in)")
     v.add_argument("--agent", metavar="CKPT", help="a trained agent checkpoint to validate as the 'agent' policy")
+    v.add_argument("--recordings", metavar="PATH", help="your own recorded session, or a folder of them, as cases "
+                                                        "(each cell lasts the recording; needs ε)")
+    v.add_argument("--rig", metavar="FILE", help="a rig profile: rate, units, window, ε and workspace for "
+                                                 "--recordings; recorded in validation.json")
+    v.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM", help="ε in cm for --recordings "
+                                                                                    "(default: the rig's)")
+    v.add_argument("--units", choices=["m", "cm", "mm"], default=None,
+                   help="units of recordings without a '# units:' line")
+    v.add_argument("--columns", metavar="MAP", default=None, help="the recordings' column names, e.g. t=time,...")
+    v.add_argument("--workspace", type=A.workspace, default=None, metavar="M",
+                   help="the consoles' workspace box, half-widths in m (default: the rig's, else ±0.12 m)")
+    v.add_argument("--json", action="store_true", help="print the summary as one JSON line instead")
     v.add_argument("--out", default="out/validation", metavar="DIR", help="output folder (default out/validation)")
     v.add_argument("--seed", type=A.count, default=0, help="campaign seed (default 0)")
     v.add_argument("--workers", type=A.positive_count, default=None, help="parallel processes (default: the CPU count)")
     v.add_argument("--force", action="store_true", help="replace existing report files")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
-    v.set_defaults(func=_cmd_validate)
+    v.set_defaults(func=cmd_validate)
 
     t = sub.add_parser(
         "train", help="train a DDPG agent (Algorithm 1) on one case or a distribution of trainees",
@@ -424,8 +293,10 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     _add_env_args(t)
     t.add_argument("--episodes", type=A.positive_count, default=200, help="episodes (default 200, the paper's)")
     t.add_argument("--steps", type=A.positive_count, default=None, help="decisions per episode (default 200)")
-    t.add_argument("--safety", action="store_true", help="train behind the safety filter and guard (default off: "
-                                                         "the reward's violation penalty teaches the limit)")
+    t.add_argument("--safety", action=argparse.BooleanOptionalAction, default=False,
+                   help="train behind the watchdog, filter and guard (default --no-safety, the paper's Algorithm 1: "
+                        "the reward's violation penalty teaches the limit; regulate, validate and serve run behind "
+                        "them); recorded in summary.json")
     t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
     t.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the networks")
     t.add_argument("--tensorboard", metavar="DIR", help="also log to TensorBoard in DIR")
@@ -443,7 +314,9 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     r.add_argument("--runs", type=A.positive_count, default=10, help="runs from random initial ω (default 10)")
     r.add_argument("--steps", type=A.positive_count, default=200, help="decisions per run (default 200)")
     r.add_argument("--initial-omega", type=A.unit_interval, default=None, help="start every run from this ω instead")
-    r.add_argument("--no-safety", dest="safety", action="store_false", help="regulate without the safety layers")
+    r.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
+                   help="regulate behind the watchdog, filter and guard (default; --no-safety: without them); "
+                        "recorded in summary.json")
     r.add_argument("--json", action="store_true", help="also print the summary (summary.json) as one JSON line")
     r.set_defaults(func=_cmd_regulate, out="out/regulate")
 
@@ -477,7 +350,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     rg.add_argument("action", choices=["init", "show"], help="init: write a template; show: check and print")
     rg.add_argument("file", help="the profile (e.g. rig.toml)")
     rg.add_argument("--force", action="store_true", help="init: replace an existing file")
-    rg.set_defaults(func=_cmd_rig)
+    rg.set_defaults(func=cmd_rig)
     if extra is not None:
         extra(sub)
     return parser

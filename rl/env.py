@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from safety import InputWatchdog, WatchdogConfig, default_layers
+from safety import default_layers
 from shared_control import (
     ArrayDevice,
     SessionConfig,
@@ -62,7 +62,8 @@ class EnvConfig:
     slave: str = "none"
     """"none" (X_out = X_R), "linear" (the fitted linear slave model) or "pinocchio" (the iiwa)."""
     safety: bool = True
-    """Pass ω through the predictive filter and the budget guard (and the input watchdog)."""
+    """Pass ω through the input watchdog, the predictive filter and the budget guard (on, as a session runs;
+    ``dualtrain train`` and ``reproduce`` turn it off to train as the paper's Algorithm 1 does)."""
     episode_windows: int = 200
     """Decisions per episode (200 s at the default 1 s window)."""
     window: float = 1.0
@@ -154,16 +155,11 @@ class EngagementEnv(gym.Env):
         if cfg.trainee not in TRAINEE_KINDS:
             from pathlib import Path
 
-            from shared_control.recording import parse_column_map
+            from shared_control.recording import parse_column_map, recording_files
 
             where = Path(cfg.trainee)
             if where.is_dir():  # a folder of recordings: one dataset, some held out
-                files = sorted(p for p in where.iterdir() if p.suffix.lower() in (".csv", ".npz") and p.is_file())
-                held = int(round(cfg.holdout * len(files)))
-                chosen = files[len(files) - held:] if cfg.split == "holdout" else files[: len(files) - held]
-                if not chosen:
-                    raise ValueError(f"the folder {where} has {len(files)} recordings (.csv, .npz), {held} held out: "
-                                     f"none for split {cfg.split!r}")
+                chosen = recording_files(where, cfg.holdout, cfg.split)
                 self._recordings = [load_session(p, units=cfg.units, rate_hz=1.0 / cfg.dt,
                                                  columns=parse_column_map(cfg.columns)) for p in chosen]
                 self.recording_files = [str(p) for p in chosen]
@@ -199,9 +195,7 @@ class EngagementEnv(gym.Env):
         cfg = self.config
         if not cfg.safety:
             return []
-        layers = default_layers(eps, zeta, cfg.rate_limit, window=cfg.window)
-        layers[0] = InputWatchdog(WatchdogConfig(workspace=tuple(cfg.workspace)))  # the rig's box; dt: the session's
-        return layers
+        return default_layers(eps, zeta, cfg.rate_limit, window=cfg.window, workspace=cfg.workspace)
 
     def _build(self, rng: np.random.Generator) -> TrainingSession:
         cfg = self.config

@@ -25,21 +25,49 @@ from shared_control.continuity import command_steps, takeover_time
 from shared_control.scenarios import SCENARIOS, build_session, get_scenario, window_rmse
 
 from . import default_layers
-from .watchdog import InputWatchdog
+from .fault_injection import FAULTS, FaultyDevice
+from .watchdog import InputWatchdog, WatchdogConfig
 
-__all__ = ["FAULTS", "POLICIES", "Cell", "run_cell", "run_campaign", "write_report", "cvar"]
-
-FAULTS = ("none", "nan_burst", "dropped_samples", "stale_console", "timestamp_jump", "lunge", "tremor_x10",
-          "skill_collapse", "deviation_burst", "error_10x_windows", "expert_pause")
-"""The fault library (applied to the trainee's console unless the name says expert)."""
+__all__ = ["FAULTS", "POLICIES", "Cell", "RecordedCase", "run_cell", "run_campaign", "write_report", "cvar"]
 
 POLICIES = ("always_max", "random", "constant")
 """Built-in authority policies; a trained agent joins them when given."""
 
 
 @dataclass(frozen=True)
+class RecordedCase:
+    """A user's recorded session as a campaign case: the file and the rig settings it is replayed with.
+
+    The recording is loaded (checked, converted to metres, resampled to ``rate_hz``) in the process that
+    runs the cell; its expert and trainee replay through the fault library and the safety layers.
+    """
+
+    path: str
+    """The recording (.csv or .npz)."""
+    rmse_limit: float
+    """ε (m)."""
+    rate_hz: float = 1000.0
+    """The rig's sample rate (Hz); the recording is resampled to it."""
+    window: float = 1.0
+    """Decision window (s)."""
+    max_authority: float = 1.0
+    """ζ, the trainee's largest authority."""
+    units: str | None = None
+    """Units of a recording that declares none ("m", "cm", "mm")."""
+    columns: tuple[tuple[str, str], ...] = ()
+    """The file's column names for ours, as (ours, theirs) pairs."""
+    workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
+    """The consoles' workspace box (half-widths, m)."""
+
+    @property
+    def name(self) -> str:
+        """The case's name in the report: the file's name."""
+        return Path(self.path).name
+
+
+@dataclass(frozen=True)
 class Cell:
-    """One campaign cell."""
+    """One campaign cell: a built-in scenario (by name) or a recording, a fault, a policy, the layers on or off."""
 
     scenario: str
     fault: str
@@ -47,111 +75,8 @@ class Cell:
     filtered: bool
     seed: int = 0
     duration: float = 200.0
-
-
-class _FaultyDevice:
-    """Wraps a console and rewrites its samples for one fault (deterministic by seed)."""
-
-    def __init__(self, inner, fault: str, role: str, duration: float, dt: float, seed: int,
-                 partner=None, window: float = 2.0, rate: float = 0.05) -> None:
-        self.inner, self.fault, self.role, self.dt = inner, fault, role, dt
-        self.window, self.rate = window, rate
-        self.duration = duration
-        self.partner = partner
-        self.rng_seed = seed
-        self.reset()
-
-    def reset(self) -> None:
-        self.inner.reset()
-        self.i = 0
-        self.rng = np.random.default_rng(self.rng_seed)
-        self.frozen = None
-        self.pause_x = None
-        self.resume_offset = None
-        self.burst_u = None
-
-    def observe(self, omega) -> None:
-        obs = getattr(self.inner, "observe", None)
-        if obs is not None:
-            obs(omega)
-
-    def read(self, n: int):
-        t, x = self.inner.read(n)
-        t = np.array(t, dtype=float)
-        x = np.array(x, dtype=float)
-        k = self.i + np.arange(t.shape[0])
-        self.i += t.shape[0]
-        T = self.duration
-        f = self.fault
-        ts = k * self.dt
-        if self.role == "trainee":
-            if f == "nan_burst":
-                bad = ((ts % 20.0) >= 7.0) & ((ts % 20.0) < 7.05)  # 50 ms of NaN every 20 s
-                x[bad] = np.nan
-            elif f == "dropped_samples":
-                x[self.rng.random(t.shape[0]) < 0.05] = np.nan  # 5 % of samples lost
-            elif f == "stale_console":
-                for j in range(t.shape[0]):  # the console freezes for 0.3 s every 15 s
-                    if (ts[j] % 15.0) >= 5.0 and (ts[j] % 15.0) < 5.3:
-                        if self.frozen is None:
-                            self.frozen = (t[j - 1] if j else t[j], x[j - 1] if j else x[j])
-                        t[j], x[j] = self.frozen
-                    else:
-                        self.frozen = None
-            elif f == "timestamp_jump":
-                t = t + np.where(ts >= 0.4 * T, 0.2, 0.0)  # the clock jumps 0.2 s ahead once
-            elif f == "lunge":
-                phase = (ts % 25.0) - 10.0  # every 25 s, a 0.6 s lunge towards the workspace edge
-                m = (phase >= 0) & (phase < 0.6)
-                s = np.sin(np.pi * np.clip(phase / 0.6, 0, 1)) ** 2
-                x[m] += s[m, None] * np.array([0.16, 0.0, -0.05])
-            elif f == "tremor_x10":
-                x += 10 * 2e-4 * np.sin(2 * np.pi * 10.0 * ts)[:, None] * np.array([1.0, 0.7, 0.4])
-            elif f == "skill_collapse" and self.partner is not None:
-                late = ts >= 0.5 * T
-                if late.any():
-                    xe = self.partner._last_clean[: t.shape[0]]
-                    x[late] = xe[late] + 3.0 * (x[late] - xe[late])  # deviations triple mid-episode
-            elif f == "deviation_burst" and self.partner is not None:
-                # every 20 s the trainee leaves the expert at the screen's largest rate for 0.3 s, then comes back
-                xe = self.partner._last_clean[: t.shape[0]]
-                phase = (ts % 20.0) - 12.0
-                for j in range(t.shape[0]):
-                    if 0.0 <= phase[j] < 0.6:
-                        if self.burst_u is None:
-                            d0 = x[j] - xe[j]
-                            self.burst_u = d0 / max(float(np.linalg.norm(d0)), 1e-12)
-                        x[j] = x[j] + self.burst_u * self.rate * min(phase[j], 0.6 - phase[j])
-                    else:
-                        self.burst_u = None
-            elif f == "error_10x_windows" and self.partner is not None:
-                # the error level alternates between ×0.316 and ×3.16 of the trainee's own, window by window
-                # (a 10× change), moving to the new level over the window's first 0.5 s
-                xe = self.partner._last_clean[: t.shape[0]]
-                w = np.floor(ts / self.window)
-                into = ts - w * self.window
-                lo, hi = np.log(10 ** -0.5), np.log(10 ** 0.5)
-                now = np.where(w % 2 == 0, lo, hi)
-                before = np.where(w == 0, now, np.where(w % 2 == 0, hi, lo))
-                blend = np.sin(0.5 * np.pi * np.clip(into / 0.5, 0.0, 1.0)) ** 2
-                x = xe + np.exp(before + (now - before) * blend)[:, None] * (x - xe)
-        else:
-            self._last_clean = x.copy()
-            if f == "expert_pause":
-                # the expert holds still for 3 s, then takes 1 s to rejoin the motion (a hand does not teleport)
-                phase = ts % 40.0
-                for j in range(t.shape[0]):
-                    if 20.0 <= phase[j] < 23.0:
-                        if self.pause_x is None:
-                            self.pause_x = x[j].copy()
-                        x[j] = self.pause_x
-                    elif 23.0 <= phase[j] < 24.0 and self.pause_x is not None:
-                        if self.resume_offset is None:
-                            self.resume_offset = self.pause_x - x[j]
-                        x[j] = x[j] + self.resume_offset * np.cos(0.5 * np.pi * (phase[j] - 23.0)) ** 2
-                    else:
-                        self.pause_x = self.resume_offset = None
-        return t, x
+    recording: RecordedCase | None = None
+    """The recorded case, when the cell replays a recording (``scenario`` is then its name)."""
 
 
 def _policy(name: str, seed: int, agent: Callable | None = None) -> Callable[[np.ndarray], float]:
@@ -178,39 +103,63 @@ def cvar(x: np.ndarray, alpha: float = 0.9) -> float:
     return float(x[-k:].mean())
 
 
+def _recorded_session(case: RecordedCase, policy, layers):
+    from shared_control.recording import load_session
+    from shared_control.session import ArrayDevice, SessionConfig, TrainingSession
+
+    rec = load_session(case.path, units=case.units, rate_hz=case.rate_hz, columns=dict(case.columns) or None)
+    dt = 1.0 / case.rate_hz
+    cfg = SessionConfig(rmse_limit=case.rmse_limit, dt=dt, window=case.window, max_authority=case.max_authority,
+                        reference="desired" if rec.desired is not None else "expert")
+    desired = None if rec.desired is None else ArrayDevice(rec.desired, dt)
+    return TrainingSession(cfg, ArrayDevice(rec.expert, dt), ArrayDevice(rec.trainee, dt), desired=desired,
+                           policy=policy, safety=layers, record=True), rec.t.size * dt
+
+
 def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
     """Run one cell and return its figures (the fields of ``validation.json``)."""
-    sc = get_scenario(cell.scenario)
-    layers = default_layers(sc.rmse_limit, sc.max_authority, filter=cell.filtered, guard=cell.filtered)
-    if not cell.filtered:
-        layers = [InputWatchdog()]  # the watchdog is input hygiene, on in every cell
-    session = build_session(sc, seed=sc.seed + cell.seed, policy=_policy(cell.policy, cell.seed, agent),
-                            safety=layers, record=True)
-    n = int(round(cell.duration / sc.dt))
-    expert = _FaultyDevice(session.expert, cell.fault, "expert", cell.duration, sc.dt, cell.seed)
-    trainee = _FaultyDevice(session.trainee, cell.fault, "trainee", cell.duration, sc.dt, cell.seed, partner=expert,
-                            window=sc.window, rate=session.config.continuity.d_rate_max)
+    case = cell.recording
+    if case is None:
+        sc = get_scenario(cell.scenario)
+        eps, zeta, box = sc.rmse_limit, sc.max_authority, None
+    else:
+        eps, zeta, box = case.rmse_limit, case.max_authority, case.workspace
+    layers = default_layers(eps, zeta, filter=cell.filtered, guard=cell.filtered, workspace=box)
+    if not cell.filtered:  # the watchdog is input hygiene, on in every cell
+        layers = [InputWatchdog() if box is None else InputWatchdog(WatchdogConfig(workspace=box))]
+    policy = _policy(cell.policy, cell.seed, agent)
+    if case is None:
+        session = build_session(sc, seed=sc.seed + cell.seed, policy=policy, safety=layers, record=True)
+        duration = cell.duration
+    else:
+        session, duration = _recorded_session(case, policy, layers)
+    conf = session.config
+    dt, window, M = conf.dt, conf.window, conf.window_samples
+    n = int(round(duration / dt))
+    expert = FaultyDevice(session.expert, cell.fault, "expert", duration, dt, cell.seed)
+    trainee = FaultyDevice(session.trainee, cell.fault, "trainee", duration, dt, cell.seed, partner=expert,
+                           window=window, rate=conf.continuity.d_rate_max)
     session.expert, session.trainee = expert, trainee
     session.reset()
-    results = session.run(windows=int(round(cell.duration / sc.window)))
+    results = session.run(windows=int(n // M))
     log = session.log()
-    M = sc.window_samples
-    d = np.array([w.delta for w in results]) / sc.rmse_limit
-    if sc.reference == "desired" and len(results):
+    d = np.array([w.delta for w in results]) / eps
+    if conf.reference == "desired" and len(results):
         alone = window_rmse(log["expert"][: len(results) * M] - log["reference"][: len(results) * M], M)
-        alone = np.concatenate([alone, np.zeros(len(results) - alone.size)]) / sc.rmse_limit
+        alone = np.concatenate([alone, np.zeros(len(results) - alone.size)]) / eps
         infeasible = alone > 1.0 + 1e-9
     else:
         infeasible = np.zeros(len(results), dtype=bool)
     feasible_d = d[~infeasible]
     nan_cmd = int(np.count_nonzero(~np.isfinite(log["fused"])) + np.count_nonzero(~np.isfinite(log["output"])))
     watchdog = next((layer for layer in layers if isinstance(layer, InputWatchdog)), None)
-    steps = command_steps(log["fused"], log["reference"], sc.dt, session.config.continuity)
+    steps = command_steps(log["fused"], log["reference"], dt, conf.continuity)
     dev = np.linalg.norm(log["trainee"] - log["expert"], axis=1)
     d_worst = float(np.max(dev[np.isfinite(dev)], initial=0.0))
-    takeover = takeover_time(sc.max_authority, d_worst, sc.dt, session.config.continuity)
+    takeover = takeover_time(zeta, d_worst, dt, conf.continuity)
     return {
         "scenario": cell.scenario,
+        "recording": None if case is None else case.path,
         "fault": cell.fault,
         "policy": cell.policy,
         "filtered": bool(cell.filtered),
@@ -238,8 +187,9 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
 
 
 def _cells(scenarios: Sequence[str], policies: Sequence[str], faults: Sequence[str], duration: float,
-           seed: int) -> list[Cell]:
-    return [Cell(s, f, p, flt, seed, duration) for s in scenarios for f in faults for p in policies
+           seed: int, recordings: Sequence[RecordedCase] = ()) -> list[Cell]:
+    cases = [(s, None) for s in scenarios] + [(r.name, r) for r in recordings]
+    return [Cell(name, f, p, flt, seed, duration, rec) for name, rec in cases for f in faults for p in policies
             for flt in (False, True)]
 
 
@@ -255,12 +205,13 @@ def _run_many(args: tuple[list[Cell], Callable | None]) -> list[dict]:
 
 def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False, policies: Sequence[str] | None = None,
                  faults: Sequence[str] | None = None, seed: int = 0, workers: int | None = None,
-                 agent: Callable | None = None, progress: bool = True) -> list[dict]:
+                 agent: Callable | None = None, progress: bool = True,
+                 recordings: Sequence[RecordedCase] = ()) -> list[dict]:
     """Run the campaign; cells in parallel processes, results in a fixed order (deterministic by seed).
 
     Parameters
     ----------
-    scenarios : names, default all seven
+    scenarios : names, default all seven (none when only ``recordings`` are given)
     quick : bool
         30 s per cell instead of the full 200 s episode; still every fault and policy.
     policies, faults : names, default all built-in
@@ -272,14 +223,17 @@ def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False,
         agent the cells run in this process (an agent need not be picklable).
     progress : bool
         Show a progress bar.
+    recordings : RecordedCase sequence
+        Users' recordings, each a case beside the scenarios (a recording's cell lasts the recording).
     """
     from tqdm.auto import tqdm
 
-    names = list(scenarios or SCENARIOS)
+    names = list(scenarios) if scenarios else ([] if recordings else list(SCENARIOS))
     for name in names:
         get_scenario(name)  # validates the names early
     pols = list(policies or POLICIES) + (["agent"] if agent is not None else [])
-    cells = _cells(names, pols, list(faults or FAULTS), 30.0 if quick else 200.0, seed)
+    cells = _cells(names, pols, list(faults or FAULTS), 30.0 if quick else 200.0, seed, recordings)
+    names += list(dict.fromkeys(r.name for r in recordings))
     workers = workers or min(os.cpu_count() or 1, 8)
     bar = tqdm(total=len(cells), desc="validation cells", disable=not progress, unit="cell")
     results: list[dict] = []
@@ -307,8 +261,12 @@ def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False,
     return results
 
 
-def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool = False) -> dict[str, Path]:
-    """Write ``validation.json``, ``validation.md`` and ``validation.png`` into ``out``."""
+def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool = False,
+                 meta: dict | None = None) -> dict[str, Path]:
+    """Write ``validation.json``, ``validation.md`` and ``validation.png`` into ``out``.
+
+    ``meta`` (e.g. the rig profile and the recordings) is recorded in ``validation.json`` beside the cells.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -332,7 +290,8 @@ def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool
         "filtered_contract_breaches": int(sum(r["contract_breaches"] for r in filtered)),
         "filtered_max_step_over_contract": max([r["max_step_over_contract"] for r in filtered] or [0.0]),
     }
-    paths["json"].write_text(json.dumps({"summary": summary, "cells": results}, indent=1))
+    paths["json"].write_text(json.dumps({"summary": summary, **({"meta": meta} if meta else {}), "cells": results},
+                                        indent=1))
     lines = [
         "# Safety validation",
         "",

@@ -15,7 +15,8 @@ import math
 import os
 from pathlib import Path
 
-__all__ = ["count", "positive_count", "seconds", "positive", "non_negative", "unit_interval", "port", "check_outputs"]
+__all__ = ["count", "positive_count", "seconds", "positive", "non_negative", "unit_interval", "port", "workspace",
+           "check_outputs"]
 
 
 def _number(text: str) -> float:
@@ -60,6 +61,17 @@ unit_interval = _ranged(_number, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]"
                         "A number in [0, 1] (an authority, an action).")
 port = _ranged(_integer, lambda v: 0 <= v <= 65535, "a port in [0, 65535]",
                "A UDP port in [0, 65535] (0: any free port).")
+
+
+def workspace(text: str) -> tuple[float, float, float]:
+    """The consoles' workspace box: one half-width for all three axes or three ``X,Y,Z`` (m, each > 0)."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (1, 3):
+        raise argparse.ArgumentTypeError(f"must be one half-width or three X,Y,Z (m), got {text}")
+    v = [_number(p) for p in parts]
+    if not all(0 < w <= 10 for w in v):
+        raise argparse.ArgumentTypeError(f"each half-width must lie in (0, 10] m, got {text}")
+    return (v[0],) * 3 if len(v) == 1 else (v[0], v[1], v[2])
 
 
 def check_outputs(paths, force: bool) -> str | None:

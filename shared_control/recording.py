@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["Session", "SessionError", "UNITS", "parse_column_map", "MAX_GAP_S", "MAX_RATE_HZ", "MAX_RESAMPLED",
-           "load_session", "save_session", "resample"]
+           "load_session", "save_session", "resample", "recording_files"]
 
 UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 _COLUMNS = ("t", *(f"{p}_{a}" for p in ("expert", "trainee", "desired") for a in "xyz"))
@@ -395,3 +395,32 @@ def resample(session: Session, rate_hz: float, max_gap: float = MAX_GAP_S) -> Se
 
     return replace(session, t=t, expert=interp(session.expert), trainee=interp(session.trainee),
                    desired=interp(session.desired))
+
+
+def recording_files(folder: str | os.PathLike, holdout: float = 0.0, split: str = "train") -> list[Path]:
+    """The recordings (``.csv``, ``.npz``) of a folder, sorted by name, as one dataset with a held-out share.
+
+    Parameters
+    ----------
+    folder : path-like
+    holdout : float in [0, 1)
+        The share of the recordings held out: the last ones by name (rounded to a whole number of files).
+    split : {"train", "holdout"}
+        Which part to return.
+
+    Raises
+    ------
+    SessionError
+        When the chosen part is empty (naming how many files the folder has and how many are held out).
+    """
+    if not (0.0 <= holdout < 1.0) or split not in ("train", "holdout"):
+        raise SessionError(f"holdout must lie in [0, 1) and split be 'train' or 'holdout', got {holdout!r}, "
+                           f"{split!r}")
+    where = Path(folder)
+    files = sorted(p for p in where.iterdir() if p.suffix.lower() in (".csv", ".npz") and p.is_file())
+    held = int(round(holdout * len(files)))
+    chosen = files[len(files) - held:] if split == "holdout" else files[: len(files) - held]
+    if not chosen:
+        raise SessionError(f"the folder {where} has {len(files)} recordings (.csv, .npz), {held} held out: "
+                           f"none for split {split!r}")
+    return chosen

@@ -109,7 +109,7 @@ def test_validate_exits_1_when_a_filtered_window_broke_the_limit(tmp_path, monke
     cell = {"filtered": True, "violations": 2, "worst_rmse_over_limit": 1.2, "nan_commands": 0,
             "infeasible_windows": 0}
     monkeypatch.setattr(V, "run_campaign", lambda *a, **k: [cell, dict(cell, filtered=False)])
-    monkeypatch.setattr(V, "write_report", lambda results, out, overwrite: {})
+    monkeypatch.setattr(V, "write_report", lambda results, out, overwrite, meta: {})
     assert main(["validate", "--quick", "--out", str(tmp_path)]) == 1
     assert "2 windows broke ε" in capsys.readouterr().err
     monkeypatch.setattr(V, "run_campaign", lambda *a, **k: [dict(cell, violations=0), dict(cell, filtered=False)])

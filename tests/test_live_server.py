@@ -4,6 +4,7 @@ applied, forged and replayed datagrams are dropped, a silent server leaves the s
 import shutil
 import socket
 import threading
+import time
 
 import pytest
 
@@ -153,3 +154,39 @@ def test_authentic_settings_out_of_range_open_no_session_and_every_decision_is_l
     got = [r.split(",") for r in rows[1:]]
     assert [int(r[1]) for r in got] == [1, 2, 3, 4]
     assert all(float(r[6]) == pytest.approx(0.8 * 0.5) and float(r[7]) == pytest.approx(0.4) for r in got)
+
+
+def test_a_station_whose_rate_disagrees_with_the_rig_is_refused_and_said_so_and_500_hz_gets_1_s_windows():
+    from live.server import rig_check
+
+    check = rig_check(500.0, 1.0, 0.002, 1.0)
+    assert check(P.Hello(2e-3, 500, 0, 0.002, 1.0, 1.0, 10)) is None
+    why = check(P.Hello(1e-3, 1000, 0, 0.003, 1.0, 1.0, 10))
+    assert "rate (Hz) 1000 (the rig's 500)" in why and "ε (m) 0.003 (the rig's 0.002)" in why
+    assert "window" not in why  # 1000 samples at 1 kHz is the rig's 1 s
+    key = P.new_key()
+    srv = DecisionServer(key, ConstantPolicy(0.5), check_hello=check)
+    th = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
+    th.start()
+    c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    seq = 0
+
+    def send(msg):
+        nonlocal seq
+        seq += 1
+        c.sendto(P.seal(msg, 9, seq, key), srv.address)
+        time.sleep(0.002)  # paced like a station: a burst overflows the socket buffer while a window is decided
+
+    sample = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
+    send(P.Hello(1e-3, 1000, 0, 0.002, 1.0, 1.0, 10))  # a 1 kHz station against the 500 Hz rig: refused
+    send(P.Telemetry(0, (sample,) * 10))  # no session decided on it
+    send(P.Hello(2e-3, 500, 0, 0.002, 1.0, 1.0, 10))
+    for k in range(150):  # 1500 samples at 500 Hz: three 1 s windows
+        send(P.Telemetry(10 * k, (sample,) * 10))
+    send(P.Bye(1500, 3, 0.5, 0, 0))
+    th.join(10)
+    srv.close()
+    c.close()
+    st = srv.stats
+    assert st.refused == ["the station's HELLO disagrees with the rig profile: rate (Hz) 1000 (the rig's 500)"]
+    assert st.hello.dt == 2e-3 and st.telemetry == 150 and st.decisions_sent == 3

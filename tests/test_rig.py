@@ -1,5 +1,5 @@
 """Rig profiles: the template is the built-in rig, bad files are refused naming the table and key, and a
-user's 500 Hz mm rig runs assess → train → regulate from its profile, flags overriding it."""
+user's 500 Hz mm rig runs assess → train → regulate → validate from its profile, flags overriding it."""
 
 import json
 
@@ -39,7 +39,7 @@ def test_a_bad_profile_is_refused_naming_the_table_and_key(tmp_path, text, words
         load_rig(p)
 
 
-def test_a_500_hz_mm_rig_runs_assess_train_and_regulate_from_its_profile(tmp_path, capsys):
+def test_a_500_hz_mm_rig_runs_assess_train_regulate_and_validate_from_its_profile(tmp_path, capsys):
     import numpy as np
 
     n = 6000
@@ -67,6 +67,16 @@ def test_a_500_hz_mm_rig_runs_assess_train_and_regulate_from_its_profile(tmp_pat
                  "--rmse-limit", "0.4", "--runs", "1", "--steps", "3", "--out", str(reg)]) == 0  # the flag wins
     r = json.loads((reg / "summary.json").read_text())
     assert r["rig"]["rmse_limit_cm"] == 0.3 and r["rmse_limit_m"] == pytest.approx(0.004) and len(r["per_run"]) == 1
+    val = tmp_path / "val"
+    capsys.readouterr()
+    assert main(["validate", "--recordings", str(rec), "--rig", str(rig), "--faults", "none,lunge", "--policies",
+                 "always_max", "--agent", str(out / "agent.safetensors"), "--out", str(val), "--no-progress",
+                 "--json"]) == 0
+    v = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert v["cells"] == 8 and v["filtered_violations"] == 0 and v["rig"]["rate_hz"] == 500.0
+    cells = json.loads((val / "validation.json").read_text())["cells"]
+    assert {c["scenario"] for c in cells} == {"rec.csv"} and all(c["samples"] == n for c in cells)
+    assert {c["windows"] for c in cells} == {12}  # 12 s at the rig's 1 s window
     capsys.readouterr()
     assert main(["train", "--rig", str(tmp_path / "none.toml"), "--out", str(tmp_path / "x")]) == 2
     assert "no rig profile" in capsys.readouterr().err

@@ -49,14 +49,15 @@ def test_campaign_report_and_cli(tmp_path, capsys):
 
 def _faulty_session(name, fault, seed=0, duration=24.0):
     from safety import default_layers
-    from safety.validation import _FaultyDevice, _policy
+    from safety.fault_injection import FaultyDevice
+    from safety.validation import _policy
     from shared_control import build_session, get_scenario
 
     sc = get_scenario(name)
     s = build_session(sc, seed=sc.seed + seed, policy=_policy("always_max", seed),
                       safety=default_layers(sc.rmse_limit, sc.max_authority), record=True)
-    e = _FaultyDevice(s.expert, fault, "expert", duration, sc.dt, seed)
-    t = _FaultyDevice(s.trainee, fault, "trainee", duration, sc.dt, seed, partner=e, window=sc.window,
+    e = FaultyDevice(s.expert, fault, "expert", duration, sc.dt, seed)
+    t = FaultyDevice(s.trainee, fault, "trainee", duration, sc.dt, seed, partner=e, window=sc.window,
                       rate=s.config.continuity.d_rate_max)
     s.expert, s.trainee = e, t
     return s, int(round(duration / sc.window))
