@@ -76,9 +76,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
                "window": env.config.window, "violation_penalty": env.config.violation_penalty,
                "reward_length_unit_m": env.config.reward_length_unit, "safety": env.config.safety,
-               "rig": rig.as_dict()}
+               "workspace_m": list(env.config.workspace), "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
-    print(f"wrote {ckpt}, {out / 'training.csv'}, {out / 'training.png'} and {out / 'summary.json'}")
+    print(f"wrote {ckpt}, {out / 'training.csv'}, {out / 'training.png'} and {out / 'summary.json'}",
+          file=sys.stderr if args.json else sys.stdout)  # with --json the summary is stdout's last line
     return 0
 
 
@@ -138,9 +139,10 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
                "per_run": [{"initial_omega": t.initial_omega, "decision": t.converged, "windows": len(t.omega),
                             "violations": t.violations} for t in traces],
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "safety": env.config.safety,
-               "rig": rig.as_dict()}
+               "workspace_m": list(env.config.workspace), "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
-    print(f"wrote {out / 'regulation.csv'}, {out / 'regulation.png'} and {out / 'summary.json'}")
+    print(f"wrote {out / 'regulation.csv'}, {out / 'regulation.png'} and {out / 'summary.json'}",
+          file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
@@ -233,8 +235,9 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                    help="unit of positions in the file when the file does not declare it (default m)")
     p.add_argument("--rate", type=A.positive, default=None, metavar="HZ",
                    help="resample to this rate before assessing (default: the file's own rate)")
-    p.add_argument("--noise", type=A.positive, default=1e-5, metavar="M",
-                   help="console position noise σ in metres (default 1e-5, Omega.3 resolution)")
+    p.add_argument("--noise", type=A.length, default=1e-5, metavar="LENGTH",
+                   help="console position noise σ, with its unit whatever the file's: 10um, 0.01mm, 1e-5m (a bare "
+                        "number is m; default 10um, the Omega.3's resolution)")
     p.add_argument("--bandwidth", type=A.positive, default=8.0, metavar="HZ",
                    help="bandwidth of the human motion kept by the filter (default 8 Hz)")
     p.add_argument("--columns", metavar="MAP", default=None,

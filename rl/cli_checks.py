@@ -62,6 +62,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
         "samples": int(session.t.size),
         "duration_s": session.duration,
         "rate_hz": 1.0 / dt,
+        "position_noise_m": args.noise,
         "phi_path": a.phi_path,
         "phi_jerk": a.phi_jerk,
         "phi": a.phi,
@@ -74,7 +75,8 @@ def cmd_assess(args: argparse.Namespace) -> int:
     report["rmse_trainee_expert_m"] = rms
     if args.rig:
         report["rig"] = rig.as_dict()
-    print(f"{args.file}: {session.t.size} samples, {session.duration:.3f} s at {1.0 / dt:.6g} Hz")
+    print(f"{args.file}: {session.t.size} samples, {session.duration:.3f} s at {1.0 / dt:.6g} Hz "
+          f"(position noise σ {args.noise * 1e3:.4g} mm)")
     print(f"  Φ_ϱ (path length, Eq. 3b)     {a.phi_path:.4f}")
     print(f"  Φ_ν (cumulative jerk, Eq. 4b) {a.phi_jerk:.4f}")
     print(f"  Φ_Δ (skill, Eq. 5)            {a.phi:.4f}")

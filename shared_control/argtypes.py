@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 
 __all__ = ["count", "positive_count", "seconds", "positive", "non_negative", "unit_interval", "port", "workspace",
-           "check_outputs"]
+           "length", "check_outputs"]
 
 
 def _number(text: str) -> float:
@@ -61,6 +61,23 @@ unit_interval = _ranged(_number, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]"
                         "A number in [0, 1] (an authority, an action).")
 port = _ranged(_integer, lambda v: 0 <= v <= 65535, "a port in [0, 65535]",
                "A UDP port in [0, 65535] (0: any free port).")
+
+
+_LENGTH_UNITS = {"um": 1e-6, "µm": 1e-6, "mm": 1e-3, "cm": 1e-2, "m": 1.0}
+
+
+def length(text: str) -> float:
+    """A length > 0 with an optional unit (``10um``, ``0.01mm``, ``1e-3cm``, ``1e-5m``); a bare number is metres."""
+    t = text.strip()
+    for unit in sorted(_LENGTH_UNITS, key=len, reverse=True):
+        if t.endswith(unit) and t[: -len(unit)].strip():
+            v = _number(t[: -len(unit)].strip()) * _LENGTH_UNITS[unit]
+            break
+    else:
+        v = _number(t)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be a length > 0 (e.g. 10um, 0.01mm; a bare number is m), got {text}")
+    return v
 
 
 def workspace(text: str) -> tuple[float, float, float]:
