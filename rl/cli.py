@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from shared_control import argtypes as A
+from shared_control.executor import EngineError
 
 from .cli_checks import cmd_assess, cmd_rig, cmd_validate, names, rig_from_args
 
@@ -280,7 +281,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print the summary as one JSON line instead")
     v.add_argument("--out", default="out/validation", metavar="DIR", help="output folder (default out/validation)")
     v.add_argument("--seed", type=A.count, default=0, help="campaign seed (default 0)")
-    v.add_argument("--workers", type=A.positive_count, default=None, help="parallel processes (default: the CPU count)")
+    A.add_engine_args(v)
     v.add_argument("--force", action="store_true", help="replace existing report files")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
     v.set_defaults(func=cmd_validate)
@@ -373,8 +374,8 @@ def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None =
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (ValueError, OSError) as exc:  # bad input (a value, a missing or unreadable file): exit 2, no traceback
-        print(f"dualtrain {args.command}: {exc}", file=sys.stderr)
+    except (ValueError, OSError, EngineError) as exc:  # bad input (a value, a missing or unreadable file, an
+        print(f"dualtrain {args.command}: {exc}", file=sys.stderr)  # engine out of reach): exit 2, no traceback
         return 2
 
 

@@ -157,9 +157,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         agent = load_policy(args.agent)
     t0 = time.perf_counter()
+    engine = A.engine_from_args(args)
     results = run_campaign(scenarios, quick=args.quick, policies=policies, faults=faults, seed=args.seed,
-                           workers=args.workers, agent=agent, progress=not args.no_progress, recordings=recordings)
-    meta = {"rig": rig.as_dict(), "recordings": [c.path for c in recordings], "seed": args.seed}
+                           agent=agent, progress=not args.no_progress, recordings=recordings, engine=engine)
+    meta = {"rig": rig.as_dict(), "recordings": [c.path for c in recordings], "seed": args.seed,
+            "engine": engine.engine}
     paths = write_report(results, out, overwrite=args.force, meta=meta)
     filt = [r for r in results if r["filtered"]]
     unf = [r for r in results if not r["filtered"]]

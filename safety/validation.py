@@ -15,13 +15,14 @@ import json
 import math
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from shared_control.continuity import command_steps, takeover_time
+from shared_control.executor import EngineConfig, run_cells
 from shared_control.scenarios import SCENARIOS, build_session, get_scenario, window_rmse
 
 from . import default_layers
@@ -193,21 +194,15 @@ def _cells(scenarios: Sequence[str], policies: Sequence[str], faults: Sequence[s
             for flt in (False, True)]
 
 
-def _warm(names: Sequence[str]) -> None:
-    for name in names:
-        get_scenario(name).generate()
-
-
-def _run_many(args: tuple[list[Cell], Callable | None]) -> list[dict]:
-    cells, agent = args
-    return [run_cell(c, agent) for c in cells]
+def _run_one(cell: Cell) -> dict:
+    return run_cell(cell)
 
 
 def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False, policies: Sequence[str] | None = None,
                  faults: Sequence[str] | None = None, seed: int = 0, workers: int | None = None,
                  agent: Callable | None = None, progress: bool = True,
-                 recordings: Sequence[RecordedCase] = ()) -> list[dict]:
-    """Run the campaign; cells in parallel processes, results in a fixed order (deterministic by seed).
+                 recordings: Sequence[RecordedCase] = (), engine: EngineConfig | None = None) -> list[dict]:
+    """Run the campaign on an engine; results in a fixed order, deterministic by seed whichever engine ran them.
 
     Parameters
     ----------
@@ -217,7 +212,7 @@ def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False,
     policies, faults : names, default all built-in
     seed : int
     workers : int, optional
-        Processes (default: the machine's cores).
+        Parallel workers (default: the machine's cores); ``engine.workers`` when an engine is given.
     agent : callable, optional
         A trained agent (observation → ω̂); adds the "agent" policy.  With an
         agent the cells run in this process (an agent need not be picklable).
@@ -225,40 +220,19 @@ def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False,
         Show a progress bar.
     recordings : RecordedCase sequence
         Users' recordings, each a case beside the scenarios (a recording's cell lasts the recording).
+    engine : EngineConfig, optional
+        Where the cells run (:mod:`shared_control.executor`): local processes by default, or Ray.
     """
-    from tqdm.auto import tqdm
-
     names = list(scenarios) if scenarios else ([] if recordings else list(SCENARIOS))
     for name in names:
         get_scenario(name)  # validates the names early
     pols = list(policies or POLICIES) + (["agent"] if agent is not None else [])
     cells = _cells(names, pols, list(faults or FAULTS), 30.0 if quick else 200.0, seed, recordings)
-    names += list(dict.fromkeys(r.name for r in recordings))
-    workers = workers or min(os.cpu_count() or 1, 8)
-    bar = tqdm(total=len(cells), desc="validation cells", disable=not progress, unit="cell")
-    results: list[dict] = []
-    if agent is not None or workers <= 1:
-        for c in cells:
-            results.append(run_cell(c, agent))
-            bar.update(1)
-    else:
-        by_scenario = {name: [c for c in cells if c.scenario == name] for name in names}
-        chunks = []
-        for name in names:  # chunks share a scenario so each process generates few scenarios
-            cs = by_scenario[name]
-            size = max(1, math.ceil(len(cs) / max(1, workers)))
-            chunks += [cs[i : i + size] for i in range(0, len(cs), size)]
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_run_many, (chunk, None)) for chunk in chunks]
-            out = {}
-            for chunk, fut in zip(chunks, futures):
-                res = fut.result()
-                for c, r in zip(chunk, res):
-                    out[c] = r
-                bar.update(len(chunk))
-        results = [out[c] for c in cells]
-    bar.close()
-    return results
+    if agent is not None:
+        return run_cells(partial(run_cell, agent=agent), cells, EngineConfig(workers=1), progress=progress,
+                         desc="validation cells")
+    cfg = engine or EngineConfig(workers=workers)
+    return run_cells(_run_one, cells, cfg, progress=progress, desc="validation cells")
 
 
 def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool = False,
