@@ -16,6 +16,7 @@ from shared_control import argtypes as A
 from shared_control.executor import EngineError
 
 from .cli_checks import cmd_assess, cmd_rig, cmd_validate, names, rig_from_args
+from .cli_sweep import add_sweep_parser
 
 __all__ = ["main", "build_parser"]
 
@@ -152,6 +153,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from shared_control.scenarios import SCENARIOS
 
     cases = names(args.cases, list(SCENARIOS), "case")
+    engine = A.engine_from_args(args)  # a bad engine setting is refused before the main job runs
     try:
         res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
                         progress=not args.no_progress, force=args.force, episodes=args.episodes)
@@ -161,6 +163,19 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     print(Path(args.out, "results.md").read_text())
     print(f"wrote {Path(args.out) / 'results.json'}, results.md, checkpoints and figures/ "
           f"in {res['meta']['seconds']:.0f} s")
+    if args.seeds:
+        import shutil
+
+        from .cli_sweep import across_seeds
+
+        where = Path(args.out) / "across_seeds"
+        if where.exists():  # the main job was replaced (--force): so are its seeds
+            shutil.rmtree(where)
+        rows = res["cases"]
+        paths = across_seeds(Path(args.out), args.seeds, [r["case"] for r in rows], res["meta"]["episodes"],
+                             rows[0]["runs"], rows[0]["steps"], engine, not args.no_progress)
+        print(paths["md"].read_text())
+        print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
 
 
@@ -341,6 +356,10 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     rp.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")
     rp.add_argument("--episodes", type=A.positive_count, default=None, metavar="N",
                     help="training episodes (default: 300 for the generalist, 200 per case; 80 and 60 with --quick)")
+    rp.add_argument("--seeds", type=A.positive_count, default=None, metavar="N",
+                    help="also train the generalist for seeds 0 … N−1 and write the across-seeds table "
+                         "(DIR/across_seeds/, a sweep on --engine)")
+    A.add_engine_args(rp)
     rp.add_argument("--force", action="store_true", help="replace existing results")
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")
     rp.set_defaults(func=_cmd_reproduce)
@@ -355,6 +374,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     rg.add_argument("file", help="the profile (e.g. rig.toml)")
     rg.add_argument("--force", action="store_true", help="init: replace an existing file")
     rg.set_defaults(func=cmd_rig)
+    add_sweep_parser(sub)
     if extra is not None:
         extra(sub)
     return parser

@@ -38,7 +38,7 @@ from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
 __all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT", "generalist_env",
-           "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS"]
+           "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
@@ -103,6 +103,67 @@ def _regulate_case(agent, case: str, runs: int, steps: int, seed: int) -> tuple[
     return traces, without
 
 
+def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0) -> tuple[dict, list, list]:
+    """Regulate one case from ``runs`` random starts behind the layers and score it against ω*.
+
+    Returns the case's row of ``results.json`` (ω* and the agent's decisions, their largest error, the
+    final RMSE/ε, violations with and without the agent), the regulation traces, and the deviations of
+    the session without the agent (ω = ζ, no layers).
+    """
+    sc = get_scenario(case)
+    traces, without = _regulate_case(agent, sc.name, runs, steps, seed)
+    conv = np.array([t.converged for t in traces])
+    final = np.array([t.deviation[-max(1, len(t.deviation) // 4):].max() for t in traces]) / sc.rmse_limit
+    w_star = optimal_engagement(sc)
+    row = {
+        "case": sc.name,
+        "reference": sc.reference,
+        "rmse_limit": sc.rmse_limit,
+        "rmse_limit_cm": sc.rmse_limit * 100,
+        "target_skill": sc.target_skill,
+        "measured_skill": float(sc.generate().measured_skill),
+        "online_skill": float(np.mean([t.skill[-1] for t in traces])),
+        "paper_omega": sc.paper_omega,
+        "omega_star": w_star,
+        "agent_omega_mean": float(conv.mean()),
+        "agent_omega_std": float(conv.std()),
+        "agent_omega_error": float(np.abs(conv - w_star).max()),
+        "final_rmse_over_limit": float(final.max()),
+        "violations": int(sum(t.violations for t in traces)),
+        "violations_without_agent": int(sum(d > sc.rmse_limit * (1 + 1e-9) for d in without)),
+        "runs": runs,
+        "steps": steps,
+    }
+    return row, traces, without
+
+
+def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: int | None = None,
+                     log_csv=None, progress: bool = True, env_kwargs: dict | None = None, select: bool = True):
+    """Train the generalist over the trainee distribution and keep its best validated snapshot.
+
+    Returns the training result (its agent holds the chosen snapshot) and the selection's record
+    (the chosen episode, its validation errors and every evaluation).  ``env_kwargs`` override the
+    training environment's settings (e.g. ``violation_penalty``), not the validation trainees'.
+    ``select=False`` keeps the last snapshot (the record then names the last episode and no errors).
+    """
+    env = generalist_env(**(env_kwargs or {}))
+    if not select:
+        res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
+                    desc="training generalist")
+        return res, {"episode": episodes, "validation_worst_error": None, "validation_mean_error": None,
+                     "validation_score": None, "validation_violations": None, "evaluations": []}
+    selector = PolicySelector(validation_envs(seed), SelectionConfig(start=max(10, episodes // 3)))
+    res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
+                desc="training generalist", callback=selector)
+    chosen = selector.finish(res.agent, episodes)
+    selection = {"episode": chosen.episode, "validation_worst_error": chosen.worst,
+                 "validation_mean_error": chosen.mean, "validation_score": chosen.score,
+                 "validation_violations": chosen.violations,
+                 "evaluations": [{"episode": e.episode, "score": e.score, "worst_error": e.worst,
+                                  "mean_error": e.mean} for e in selector.history]}
+    return res, selection
+
+
 def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
               cases: list[str] | None = None, seed: int = 0, runs: int = 10, steps: int = 200,
               progress: bool = True, force: bool = False, episodes: int | None = None) -> dict:
@@ -136,23 +197,14 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
             plot_training(out / "figures" / f"training_{case}.png", res.episodes,
                           f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
     else:
-        env = generalist_env()
-        selector = PolicySelector(validation_envs(seed), SelectionConfig(start=max(10, episodes // 3)))
-        res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / "training_generalist.csv",
-                    progress=progress, desc="training generalist", callback=selector)
-        chosen = selector.finish(res.agent, episodes)
-        selection = {"episode": chosen.episode, "validation_worst_error": chosen.worst,
-                     "validation_mean_error": chosen.mean, "validation_score": chosen.score,
-                     "validation_violations": chosen.violations,
-                     "evaluations": [{"episode": e.episode, "score": e.score, "worst_error": e.worst,
-                                      "mean_error": e.mean}
-                                     for e in selector.history]}
+        res, selection = train_generalist(cfg, episodes, seed, log_csv=out / "training_generalist.csv",
+                                          progress=progress)
         res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes),
-                                                              "selected_episode": str(chosen.episode)},
+                                                              "selected_episode": str(selection["episode"])},
                        overwrite=True)
         plot_training(out / "figures" / "training_generalist.png", res.episodes,
                       "Generalist: training over a distribution of trainees (Algorithm 1)",
-                      selected=chosen.episode)
+                      selected=selection["episode"])
         for case in names:
             agents[case] = res.agent
             logs[case] = res
@@ -160,33 +212,11 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     from tqdm.auto import tqdm
 
     for case in tqdm(names, desc="regulating", disable=not progress, unit="case"):
-        sc = get_scenario(case)
-        traces, without = _regulate_case(agents[case], case, runs, steps, seed)
+        row, traces, without = score_case(agents[case], case, runs, steps, seed)
         traces_by_case[case] = traces
         with_agent[case] = traces[0].deviation
         without_agent[case] = without
-        conv = np.array([t.converged for t in traces])
-        final = np.array([t.deviation[-max(1, len(t.deviation) // 4):].max() for t in traces]) / sc.rmse_limit
-        w_star = optimal_engagement(sc)
-        rows.append({
-            "case": case,
-            "reference": sc.reference,
-            "rmse_limit": sc.rmse_limit,
-            "rmse_limit_cm": sc.rmse_limit * 100,
-            "target_skill": sc.target_skill,
-            "measured_skill": float(sc.generate().measured_skill),
-            "online_skill": float(np.mean([t.skill[-1] for t in traces])),
-            "paper_omega": sc.paper_omega,
-            "omega_star": w_star,
-            "agent_omega_mean": float(conv.mean()),
-            "agent_omega_std": float(conv.std()),
-            "agent_omega_error": float(np.abs(conv - w_star).max()),
-            "final_rmse_over_limit": float(final.max()),
-            "violations": int(sum(t.violations for t in traces)),
-            "violations_without_agent": int(sum(d > sc.rmse_limit * (1 + 1e-9) for d in without)),
-            "runs": runs,
-            "steps": steps,
-        })
+        rows.append(row)
     stars = {r["case"]: r["omega_star"] for r in rows}
     groups = {"I": [c for c in names if c.startswith("I-")], "II": [c for c in names if c.startswith("II-")],
               "III": [c for c in names if c.startswith("III-")]}

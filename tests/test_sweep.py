@@ -1,0 +1,79 @@
+"""Sweeps: the grammar of seeds and grids, a sweep interrupted and resumed gives the table of one
+uninterrupted run, and Ray Tune gives the local engine's records trial for trial."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from rl.sweep import SweepConfig, Trial, parse_grid, parse_seeds, trials_of
+
+TINY = ["--cases", "I-1", "--episodes", "2", "--steps", "3", "--runs", "1", "--regulate-steps", "3", "--no-select",
+        "--no-progress"]
+
+
+def _records(folder):
+    recs = json.loads((folder / "sweep.json").read_text())["trials"]
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in recs]  # all but the wall time
+
+
+def test_seeds_and_grids_are_parsed_or_refused_naming_the_flag():
+    assert parse_seeds("0-3,7,2") == [0, 1, 2, 3, 7] and parse_seeds("5") == [5]
+    assert parse_grid(["penalty=1,2,3", "episodes=200,300"]) == {"penalty": [1.0, 2.0, 3.0], "episodes": [200, 300]}
+    for bad, words in (("3-1", "must run upwards"), ("a", "not a seed"), ("-2", "not a seed")):
+        with pytest.raises(ValueError, match=words):
+            parse_seeds(bad)
+    for bad, words in ((["lr=1"], "NAME one of"), (["penalty=x"], "must be a number"), (["episodes=1.5"],
+                       "an integer"), (["penalty=0"], "> 0"), (["penalty=1", "penalty=2"], "twice")):
+        with pytest.raises(ValueError, match=words):
+            parse_grid(bad)
+    cfg = SweepConfig(cases=("I-1",))
+    grid = trials_of([0, 1], {"penalty": [1.0, 2.0], "episodes": [5]}, cfg)
+    assert [t.key for t in grid] == ["seed=0,episodes=5,penalty=1", "seed=1,episodes=5,penalty=1",
+                                     "seed=0,episodes=5,penalty=2", "seed=1,episodes=5,penalty=2"]
+    picks = trials_of([0], {"penalty": [1.0, 2.0, 3.0]}, cfg, samples=5, sample_seed=3)
+    assert len(picks) == 5 and picks == trials_of([0], {"penalty": [1.0, 2.0, 3.0]}, cfg, samples=5, sample_seed=3)
+    assert Trial(0, (("penalty", 2.0),), cfg).key == "seed=0,penalty=2"
+
+
+def test_a_sweep_interrupted_and_resumed_gives_the_same_table_as_one_run(tmp_path):
+    from dualtrain.cli import main
+
+    argv = ["sweep", "--seeds", "0-1", "--grid", "penalty=1,3", *TINY, "--workers", "1"]
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-m", "dualtrain", *argv, "--out", str(cut)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list((cut / "trials").glob("*.json"))) < 2 and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)  # no chance to tidy up
+    proc.wait()
+    kept = sorted(p.name for p in (cut / "trials").glob("*.json"))
+    assert 2 <= len(kept) < 4 and not (cut / "sweep.md").exists()
+    assert main([*argv, "--out", str(cut)]) == 2  # an earlier sweep's trials are never replaced silently
+    before = {p: (cut / "trials" / p).stat().st_mtime_ns for p in kept}
+    assert main([*argv, "--out", str(cut), "--resume"]) == 0
+    assert {p: (cut / "trials" / p).stat().st_mtime_ns for p in kept} == before  # the finished ones not rerun
+    whole = tmp_path / "whole"
+    assert main([*argv, "--out", str(whole)]) == 0
+    assert _records(cut) == _records(whole) and len(_records(whole)) == 4
+    table = (whole / "sweep.md").read_text()
+    assert "| penalty=1 |" in table and "| penalty=3 |" in table and (whole / "sweep.png").stat().st_size > 0
+    assert main([*argv, "--out", str(tmp_path / "empty"), "--resume"]) == 2  # nothing to resume
+
+
+def test_ray_tune_gives_the_local_engines_records_trial_for_trial(tmp_path, capsys):
+    pytest.importorskip("ray.tune", reason="the ray engine needs the cluster extra")
+    from dualtrain.cli import main
+
+    argv = ["sweep", "--seeds", "0-1", *TINY, "--workers", "2", "--json"]
+    assert main([*argv, "--out", str(tmp_path / "local")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "ray"), "--engine", "ray"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["engine"] == "ray" and summary["trials"] == 2
+    assert _records(tmp_path / "ray") == _records(tmp_path / "local")
+    assert os.path.isdir(tmp_path / "ray" / "tune" / "sweep")  # Tune's own experiment state, for --resume
