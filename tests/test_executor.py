@@ -1,5 +1,6 @@
-"""The execution seam: both engines give the same cells' results in the cells' order; a worker killed
-mid-run (by its process id) loses nothing and duplicates nothing; bad settings are refused by name."""
+"""The execution seam on the local engine: results in the cells' order; a worker killed mid-run (by its
+process id) loses nothing and duplicates nothing; bad settings are refused by name (the Ray engine's
+tests, on one shared cluster: test_ray_engine)."""
 
 import os
 import signal
@@ -11,16 +12,6 @@ from pathlib import Path
 import pytest
 
 from shared_control.executor import EngineConfig, EngineError, batches, run_cells
-
-ray = pytest.importorskip("ray", reason="the ray engine needs the cluster extra (./run.sh installs it for tests)")
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    """One local Ray cluster of 2 CPUs for this module's Ray cells (the engine uses a running one as it is)."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    yield
-    ray.shutdown()
 
 
 def _slow_square(cell):
@@ -54,11 +45,9 @@ def test_batches_cover_every_cell_once_and_bad_settings_are_refused_by_name():
             EngineConfig(**kw)
 
 
-@pytest.mark.parametrize("engine", ["local", "ray"])
-def test_a_worker_killed_mid_run_has_its_cells_run_again_none_lost_and_none_duplicated(tmp_path, engine, request):
-    if engine == "ray":
-        request.getfixturevalue("cluster")
-        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import tests/
+def killed_worker_run(tmp_path, engine: str) -> None:
+    """Run 12 slow cells in batches of 3 on two workers, SIGKILL the first worker that starts one, and check
+    that every cell's result came back once, in order, and that the killed worker's cells ran again."""
     cells = [(k, str(tmp_path)) for k in range(12)]
     killed: list[int] = []
     killer = threading.Thread(target=_kill_first_worker, args=(tmp_path, killed))
@@ -74,17 +63,8 @@ def test_a_worker_killed_mid_run_has_its_cells_run_again_none_lost_and_none_dupl
     assert again, "the killed worker's cells were not run again"
 
 
-def test_a_small_campaign_gives_identical_cells_on_one_local_worker_two_processes_and_ray(cluster):
-    from safety.validation import run_campaign
-
-    kw = dict(scenarios=["I-2"], quick=True, faults=["none", "dropped_samples"], policies=["always_max"],
-              progress=False)
-    one = run_campaign(**kw, engine=EngineConfig(workers=1))
-    two = run_campaign(**kw, engine=EngineConfig(workers=2, batch=1))
-    on_ray = run_campaign(**kw, engine=EngineConfig("ray", workers=2, batch=1))
-    assert len(one) == 4 and one == two == on_ray  # every field of every cell
-    assert [(r["fault"], r["filtered"]) for r in on_ray] == [("none", False), ("none", True),
-                                                              ("dropped_samples", False), ("dropped_samples", True)]
+def test_a_local_worker_killed_mid_run_has_its_cells_run_again_none_lost_and_none_duplicated(tmp_path):
+    killed_worker_run(tmp_path, "local")
 
 
 def test_a_cell_that_raises_stops_the_run_with_its_error_and_ray_missing_is_named(monkeypatch):

@@ -1,8 +1,7 @@
-"""Sweeps: the grammar of seeds and grids, a sweep interrupted and resumed gives the table of one
-uninterrupted run, and Ray Tune gives the local engine's records trial for trial."""
+"""Sweeps: the grammar of seeds and grids, and a sweep interrupted and resumed gives the table of one
+uninterrupted run (Ray Tune's sweep: test_ray_engine)."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -64,16 +63,3 @@ def test_a_sweep_interrupted_and_resumed_gives_the_same_table_as_one_run(tmp_pat
     table = (whole / "sweep.md").read_text()
     assert "| penalty=1 |" in table and "| penalty=3 |" in table and (whole / "sweep.png").stat().st_size > 0
     assert main([*argv, "--out", str(tmp_path / "empty"), "--resume"]) == 2  # nothing to resume
-
-
-def test_ray_tune_gives_the_local_engines_records_trial_for_trial(tmp_path, capsys):
-    pytest.importorskip("ray.tune", reason="the ray engine needs the cluster extra")
-    from dualtrain.cli import main
-
-    argv = ["sweep", "--seeds", "0-1", *TINY, "--workers", "2", "--json"]
-    assert main([*argv, "--out", str(tmp_path / "local")]) == 0
-    assert main([*argv, "--out", str(tmp_path / "ray"), "--engine", "ray"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["engine"] == "ray" and summary["trials"] == 2
-    assert _records(tmp_path / "ray") == _records(tmp_path / "local")
-    assert os.path.isdir(tmp_path / "ray" / "tune" / "sweep")  # Tune's own experiment state, for --resume
