@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 BENCHES = ["bench_estimation", "bench_shared_control", "bench_safety", "bench_realtime", "bench_station",
-           "bench_training"]
+           "bench_training", "bench_engines"]
 KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "tick_p50_us": ("bench_realtime", "tick_p50_us"), "tick_p99_us": ("bench_realtime", "tick_p99_us"),
     "tick_max_us": ("bench_realtime", "tick_max_us"), "deadline_misses": ("bench_realtime", "deadline_misses"),
@@ -45,6 +45,9 @@ KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "train_speedup_vs_sb3": ("bench_training", "train_speedup_vs_sb3"),
     "filter_speedup_vs_one_shot": ("bench_safety", "filter_speedup_vs_one_shot"),
     "estimation_speedup_vs_filterpy": ("bench_estimation", "estimation_speedup_vs_filterpy"),
+    "ray_warm_speedup_vs_one_local": ("bench_engines", "ray_warm_speedup_vs_one_local"),
+    "ray_warm_over_local_2_warm": ("bench_engines", "ray_warm_over_local_2_warm"),
+    "ray_batched_us_per_cell": ("bench_engines", "ray_batched_us_per_cell"),
 }
 PACKAGES = ["numpy", "scipy", "filterpy", "control", "pin", "osqp", "qpsolvers", "clarabel", "torch",
             "stable-baselines3", "gymnasium"]
@@ -83,7 +86,7 @@ def _row(name: str, value, target: str = "", ok: bool | None = None) -> str:
 
 
 def markdown(r: dict, quick: bool, seconds: float) -> str:
-    e, sc, sf, rt, sn, tr = (r[b] for b in BENCHES)
+    e, sc, sf, rt, sn, tr, en = (r[b] for b in BENCHES)
     mode = "quick mode (`--quick`: fewer samples and repeats)" if quick else "full mode"
     lines = [
         "# Benchmarks", "",
@@ -213,6 +216,32 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
     ]
     if "ours_bf16_steps_per_s" in tr:
         lines.append(_row("ours with bf16 autocast", f"{tr['ours_bf16_steps_per_s']:.0f} steps/s"))
+    lines += [
+        "", "## Engines (`bench_engines.py`)", "",
+        f"A {en['cells']}-cell validation campaign ({en['cell_duration_s']:.0f} s per cell, "
+        f"{en['cell_seconds']:.2f} s of work each on one worker) on each engine, in one run. *Cold*: no process "
+        "holds a case yet, so each worker calibrates the trainee of every case it meets (about 3 s a case); "
+        "*warm*: the workers hold them (the local pool forks from a parent that holds every case; Ray's "
+        "workers keep what they calibrated in the cold run). Cell results identical on every engine: "
+        f"{en['identical_results']}.", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("local 1 worker / 2 processes / Ray 2 workers, warm",
+             f"{en['local_1_warm_s']:.1f} / {en['local_2_warm_s']:.1f} / {en['ray_2_warm_s']:.1f} s"),
+        _row("the same, cold", f"{en['local_1_cold_s']:.1f} / {en['local_2_cold_s']:.1f} / {en['ray_2_cold_s']:.1f} s"),
+        _row("Ray 2 workers against one local worker, warm (cold)",
+             f"{en['ray_warm_speedup_vs_one_local']:.2f}× ({en['ray_cold_speedup_vs_one_local']:.2f}×)", "≥ 1.7×",
+             en["ray_warm_speedup_vs_one_local"] >= 1.7),
+        _row("Ray's time over the local 2 processes', warm (cold)",
+             f"{en['ray_warm_over_local_2_warm']:.2f} ({en['ray_cold_over_local_2_cold']:.2f})", "≤ 1.10",
+             en["ray_warm_over_local_2_warm"] <= 1.10),
+        _row(f"per-cell overhead on {en['empty_cells']} empty cells, one cell per task: local / Ray",
+             f"{en['local_per_task_us_per_cell']:.0f} / {en['ray_per_task_us_per_cell']:.0f} µs"),
+        _row("… batched (about four tasks per worker): local / Ray",
+             f"{en['local_batched_us_per_cell']:.0f} / {en['ray_batched_us_per_cell']:.0f} µs "
+             f"({100 * en['ray_batched_overhead_share']:.3f} % of a cell)", "≤ 5 % of a cell",
+             en["ray_batched_overhead_share"] <= 0.05),
+        _row("Ray start (a local cluster on the fly)", f"{en['ray_start_s']:.1f} s"),
+    ]
     return "\n".join(lines) + "\n"
 
 
