@@ -66,8 +66,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if why:
         print(f"dualtrain sweep: {why}", file=sys.stderr)
         return 2
+    corpus = args.trainee != "distribution"
+    if corpus and not Path(args.trainee).is_dir():
+        raise ValueError(f"--trainee must be 'distribution' or a folder of recordings, got {args.trainee!r}")
+    if corpus and args.rmse_limit is None:
+        raise ValueError("--trainee FOLDER needs ε: --rmse-limit CM")
     cfg = SweepConfig(cases=tuple(cases), episodes=args.episodes, steps=args.steps, runs=args.runs,
-                      regulate_steps=args.regulate_steps, select=args.select)
+                      regulate_steps=args.regulate_steps, select=args.select, trainee=args.trainee,
+                      rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0,
+                      holdout=args.holdout, units=args.units)
     trials = trials_of(seeds, grid, cfg, samples=args.samples, sample_seed=args.sample_seed)
     engine = A.engine_from_args(args)
     records = run_sweep(trials, out, engine, resume=args.resume, max_failures=args.max_failures,
@@ -99,6 +106,14 @@ def add_sweep_parser(sub) -> None:
                    help="random search: N random picks from the --grid lists instead of their product")
     s.add_argument("--sample-seed", type=A.count, default=0, help="the random search's seed (default 0)")
     s.add_argument("--cases", metavar="LIST", help="the cases each trial is scored on (default all seven)")
+    s.add_argument("--trainee", default="distribution", metavar="FOLDER",
+                   help="distribution (the generalist, default) or a folder of recordings: train on all but the "
+                        "held-out share, score on the held-out recordings against their own ω*")
+    s.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM", help="ε in cm for --trainee FOLDER")
+    s.add_argument("--holdout", type=A.unit_interval, default=0.2, metavar="F",
+                   help="--trainee FOLDER: the share held out for scoring (default 0.2)")
+    s.add_argument("--units", choices=["m", "cm", "mm"], default=None,
+                   help="units of recordings without a '# units:' line")
     s.add_argument("--episodes", type=A.positive_count, default=300, help="training episodes (default 300)")
     s.add_argument("--steps", type=A.positive_count, default=None, help="decisions per training episode (200)")
     s.add_argument("--runs", type=A.positive_count, default=10, help="regulation runs per case (default 10)")

@@ -61,6 +61,15 @@ class SweepConfig:
     """Decisions per regulation run."""
     select: bool = True
     """Deploy the snapshot that did best on the validation trainees (False: the last one)."""
+    trainee: str = "distribution"
+    """``distribution`` (the generalist), or a folder of recordings: train on all but the held-out share and
+    score on the held-out ones (each against its own ω*) instead of the cases."""
+    rmse_limit: float | None = None
+    """ε (m) for a folder of recordings."""
+    holdout: float = 0.2
+    """The share of a folder's recordings held out for scoring (the last by name)."""
+    units: str | None = None
+    """Units of recordings that declare none."""
 
 
 @dataclass(frozen=True)
@@ -150,6 +159,8 @@ def run_trial(trial: Trial) -> dict:
     episodes = int(p.get("episodes", cfg.episodes))
     steps = p.get("steps", cfg.steps)
     t0 = time.perf_counter()
+    if cfg.trainee != "distribution":
+        return _corpus_trial(trial, ddpg, episodes, steps, env_kwargs, t0)
     res, selection = train_generalist(ddpg, episodes, trial.seed, steps=None if steps is None else int(steps),
                                       progress=False, env_kwargs=env_kwargs, select=cfg.select)
     rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed)[0] for case in cfg.cases]
@@ -159,6 +170,29 @@ def run_trial(trial: Trial) -> dict:
             "worst_case": max(errors, key=errors.get), "errors": errors,
             "violations": int(sum(r["violations"] for r in rows)), "selected_episode": selection["episode"],
             "validation_worst_error": selection["validation_worst_error"],
+            "seconds": round(time.perf_counter() - t0, 2)}
+
+
+def _corpus_trial(trial: Trial, ddpg, episodes: int, steps, env_kwargs: dict, t0: float) -> dict:
+    """A trial on a folder of recordings: train on the training share, score each held-out recording."""
+    from .env import EngagementEnv
+    from .training import regulate, train
+
+    cfg = trial.config
+    common = dict(trainee=cfg.trainee, rmse_limit=cfg.rmse_limit, units=cfg.units, holdout=cfg.holdout)
+    env = EngagementEnv(**common, safety=False, **env_kwargs)
+    res = train(env, ddpg, episodes=episodes, steps=None if steps is None else int(steps), seed=trial.seed,
+                progress=False)
+    errors, violations = {}, 0
+    for path in EngagementEnv(**common, split="holdout").recording_files:
+        held = EngagementEnv(trainee=path, rmse_limit=cfg.rmse_limit, units=cfg.units, safety=True)
+        traces = [regulate(res.agent, held, cfg.regulate_steps, seed=trial.seed + 1000 * r) for r in range(cfg.runs)]
+        errors[Path(path).name] = float(max(abs(t.converged - held.omega_star) for t in traces))
+        violations += sum(t.violations for t in traces)
+    return {"key": trial.key, "seed": trial.seed, "params": dict(trial.params), "episodes": episodes,
+            "worst_error": max(errors.values()), "mean_error": float(np.mean(list(errors.values()))),
+            "worst_case": max(errors, key=errors.get), "errors": errors, "violations": int(violations),
+            "selected_episode": episodes, "validation_worst_error": None,
             "seconds": round(time.perf_counter() - t0, 2)}
 
 

@@ -63,3 +63,26 @@ def test_a_sweep_interrupted_and_resumed_gives_the_same_table_as_one_run(tmp_pat
     table = (whole / "sweep.md").read_text()
     assert "| penalty=1 |" in table and "| penalty=3 |" in table and (whole / "sweep.png").stat().st_size > 0
     assert main([*argv, "--out", str(tmp_path / "empty"), "--resume"]) == 2  # nothing to resume
+
+
+def test_a_corpus_sweep_trains_on_the_folder_and_scores_each_held_out_recording_against_its_own_optimum(tmp_path):
+    import numpy as np
+
+    from dualtrain.cli import main
+    from shared_control import Session, save_session
+
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    t = np.arange(4000) * 1e-3
+    for k in range(4):  # four trainees, each off the expert by their own amount
+        e = np.stack([0.05 * np.sin(t), 0.03 * np.cos(t), 0 * t], 1)
+        tr = e + 0.001 * (k + 1) * np.stack([np.sin(3.1 * t), np.cos(1.7 * t), 0 * t], 1)
+        save_session(Session(t=t, expert=e, trainee=tr), lab / f"s{k}.npz", units="m")
+    out = tmp_path / "sweep"
+    argv = ["sweep", "--trainee", str(lab), "--holdout", "0.5", "--seeds", "0", "--episodes", "1", "--steps", "3",
+            "--runs", "1", "--regulate-steps", "3", "--out", str(out), "--no-progress"]
+    assert main(argv[:3] + argv[5:]) == 2  # a folder needs ε
+    assert main([*argv, "--rmse-limit", "0.2"]) == 0
+    (rec,) = json.loads((out / "sweep.json").read_text())["trials"]
+    assert sorted(rec["errors"]) == ["s2.npz", "s3.npz"]  # the held-out half, by name
+    assert all(0.0 <= e <= 1.0 for e in rec["errors"].values()) and rec["violations"] == 0
