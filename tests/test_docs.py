@@ -8,9 +8,11 @@ A block may be preceded by directives in an HTML comment (invisible on the page)
 * ``<!-- docs-test: replace "OLD" "NEW" -->``: run with OLD replaced by NEW (a shorter training than the
   page recommends, the same command otherwise).
 
-``bash`` blocks run line by line: ``dualtrain …`` as ``python -m dualtrain …`` and ``python x.py`` with this
-interpreter (a path that exists in the repository is taken from there); each must exit 0.  ``python``
-blocks run in one namespace per page.
+``bash`` blocks run line by line: ``dualtrain …`` through the console script's entry point in this process
+(:func:`dualtrain.cli.main`, what ``python -m dualtrain …`` runs: the same parser, the same exit status, without
+a fresh interpreter's start per line) and ``python x.py`` with this interpreter in its own process (a path that
+exists in the repository is taken from there); each must exit 0.  ``python`` blocks run in one namespace per
+page.
 """
 
 import re
@@ -68,8 +70,18 @@ def _command(line: str) -> list[str]:
     raise AssertionError(f"the docs runner does not know how to run {line!r}")
 
 
+def _main(argv: list[str]) -> int:
+    """The console script on ``argv``: its return value, or the status of the ``SystemExit`` it raised."""
+    from dualtrain.cli import main
+
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
-def test_every_code_block_of_the_page_runs_as_written(page, tmp_path, monkeypatch):
+def test_every_code_block_of_the_page_runs_as_written(page, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     ran = skipped = 0
@@ -83,7 +95,13 @@ def test_every_code_block_of_the_page_runs_as_written(page, tmp_path, monkeypatc
         else:
             for line in code.splitlines():
                 if line.strip() and not line.lstrip().startswith("#"):
-                    r = subprocess.run(_command(line), capture_output=True, text=True, timeout=300)
+                    argv = _command(line)
+                    if argv[1:3] == ["-m", "dualtrain"]:
+                        rc = _main(argv[3:])
+                        out = capsys.readouterr()
+                        assert rc == 0, f"{page.name}:{b['line']}: {line}\n{out.out[-2000:]}{out.err[-3000:]}"
+                        continue
+                    r = subprocess.run(argv, capture_output=True, text=True, timeout=300)
                     assert r.returncode == 0, f"{page.name}:{b['line']}: {line}\n{r.stdout[-2000:]}{r.stderr[-3000:]}"
         ran += 1
     assert ran >= 1 and skipped <= ran, (ran, skipped)  # the page's blocks were run, not skipped

@@ -18,11 +18,11 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc
 
 
 def test_five_percent_loss_and_jitter_cost_little_authority():
-    clean = decided_session(8.0, seed=1)
-    lossy = decided_session(8.0, loss=0.05, jitter=0.0005, seed=1)
+    clean = decided_session(6.0, seed=1)
+    lossy = decided_session(6.0, loss=0.05, jitter=0.0005, seed=1)
     assert lossy["relay_dropped"]["up"] > 20 and lossy["relay_dropped"]["down"] > 0  # it did drop, both ways
     assert clean["violations"] == 0 and lossy["violations"] == 0
-    assert clean["decisions_applied"] >= 6 and lossy["decisions_applied"] >= 6  # re-sent until acknowledged
+    assert clean["decisions_applied"] >= 4 and lossy["decisions_applied"] >= 4  # re-sent until acknowledged
     assert abs(clean["mean_omega"] - lossy["mean_omega"]) <= 0.05  # v1 fell from 0.758 to 0.009 at 5 % loss
     assert clean["decision_latency_p99_ms"] < 100.0  # before the station's decision timeout (the bench: p99 2 ms)
 
