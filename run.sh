@@ -15,7 +15,7 @@ setup() {
     "$VENV/bin/python" -m pip install --quiet --upgrade pip >/dev/null
     # torch first, pinned to the CPU build, so nothing can pull a CUDA build
     "$VENV/bin/python" -m pip install --quiet -c constraints.txt "torch==2.13.0"
-    "$VENV/bin/python" -m pip install --quiet -c constraints.txt -e ".[dev,cluster]"
+    "$VENV/bin/python" -m pip install --quiet -c constraints.txt -e ".[dev,cluster,dashboard]"
     "$VENV/bin/dualtrain" station --build >/dev/null  # dualtrain-station, the C loop (station/build/)
     touch "$VENV/.dualtrain-installed"
   elif [ -n "$(find station setup.py -newer "$VENV/.dualtrain-installed" \( -name '*.c' -o -name '*.h' -o -name '*.py' \) 2>/dev/null)" ]; then

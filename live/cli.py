@@ -54,10 +54,19 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         check = rig_check(rig.rate_hz, rig.window_s, eps, rig.rate_limit)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+    hub = controls = dashboard = None
+    if args.dashboard is not None:
+        try:
+            hub, controls, dashboard = _dashboard(args, key, out)
+        except OSError as exc:
+            print(f"dualtrain serve: cannot serve the dashboard on {args.dashboard_host}:{args.dashboard}: {exc}",
+                  file=sys.stderr)
+            return 2
     try:
         server = DecisionServer(key, policy, port=args.port, host=args.host,
                                 make_filter=None if args.no_filter else default_filter,
-                                log=None if out is None else out / "decisions.csv", check_hello=check)
+                                log=None if out is None else out / "decisions.csv", check_hello=check, hub=hub,
+                                controls=controls)
     except OSError as exc:
         print(f"dualtrain serve: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
@@ -72,6 +81,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     finally:
         server.close()
         signal.signal(signal.SIGTERM, previous)
+        if dashboard is not None:
+            dashboard.stop()
+            controls.close()
     summary = {"session": None if st.session is None else f"{st.session:016x}", "sessions": st.sessions,
                "telemetry": st.telemetry, "decisions_sent": st.decisions_sent, "resends": st.resends,
                "acks": st.acks, "dropped": st.dropped, "bye": None if st.bye is None else asdict(st.bye),
@@ -90,6 +102,32 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         (out / "server.json").write_text(json.dumps(summary, indent=2) + "\n")
         print(f"wrote {out}/server.json, decisions.csv", file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+def _dashboard(args: argparse.Namespace, key: bytes, out: Path | None):
+    """The hub, the controls and the started dashboard of ``serve --dashboard``."""
+    from live.controls import InstructorControls, new_token
+
+    try:
+        import starlette  # noqa: F401
+        import uvicorn  # noqa: F401
+
+        from live.dashboard import Dashboard, DashboardHub
+    except ImportError:
+        raise OSError("the dashboard needs starlette and uvicorn: pip install -e .[dashboard]") from None
+
+    loopback = args.dashboard_host in ("127.0.0.1", "localhost", "::1")
+    token = new_token() if loopback else key.hex()  # on another interface only the session key controls
+    if out is not None and (out / "controls.csv").exists() and not args.force:
+        raise OSError(f"{out / 'controls.csv'} exists; use --force to replace it")
+    if out is not None and args.force:
+        (out / "controls.csv").unlink(missing_ok=True)
+    controls = InstructorControls(token, log=None if out is None else out / "controls.csv")
+    hub = DashboardHub()
+    dash = Dashboard(hub, controls, host=args.dashboard_host, port=args.dashboard).start()
+    shown = dash.url if loopback else dash.url.split("?")[0] + " (controls need the session key as the token)"
+    print(f"dualtrain serve: dashboard at {shown}", flush=True)
+    return hub, controls, dash
 
 
 def _cmd_station(args: argparse.Namespace) -> int:
@@ -150,6 +188,12 @@ def add_parsers(sub, load_agent=None) -> None:
     s.add_argument("--out", help="write decisions.csv (as the session runs) and server.json (at the end) here")
     s.add_argument("--force", "--overwrite", dest="force", action="store_true", help="replace existing files in --out")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    s.add_argument("--dashboard", type=A.port, nargs="?", const=8050, default=None, metavar="PORT",
+                   help="serve the instructor's live dashboard in the browser (default port 8050; 0: any free "
+                        "port); its address, with the control token, is printed at start")
+    s.add_argument("--dashboard-host", default="127.0.0.1", metavar="HOST",
+                   help="the dashboard's interface (default loopback; on another one the controls need the "
+                        "session key as their token)")
     s.set_defaults(func=_cmd_serve, load_agent=load_agent)
 
     st = sub.add_parser(

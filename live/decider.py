@@ -58,6 +58,7 @@ class WindowDecider:
             raise ValueError(f"HELLO: rmse_limit must lie in (0, 1) m and max_authority in [0, 1], got "
                              f"{hello.rmse_limit}, {hello.max_authority}")
         self.hello = hello
+        self.rmse_limit = float(hello.rmse_limit)  # ε of the decisions: the HELLO's, or an instructor's tighter one
         self.policy = policy
         self.filter = safety_filter
         M = self.M = int(hello.window_samples)
@@ -110,7 +111,7 @@ class WindowDecider:
     def _decide(self, window: int) -> WindowDecision:
         h = self.hello
         self.last_delta = math.sqrt(float(self._err_sq.mean()))  # Eq. (9), over what arrived and was held
-        obs_arr = clip_observation(self.phi, self.omega, self.last_delta / h.rmse_limit)  # the env's, clipped alike
+        obs_arr = clip_observation(self.phi, self.omega, self.last_delta / self.rmse_limit)  # the env's, clipped alike
         obs = tuple(obs_arr.tolist())
         a = float(self.policy(obs_arr.astype(np.float32)))
         action = min(max(a, 0.0), 1.0) if math.isfinite(a) else 0.0
@@ -119,7 +120,7 @@ class WindowDecider:
         if self.filter is not None:
             D = self._buf["trainee"] - self._buf["expert"]
             ctx = DecisionContext(
-                dt=h.dt, window_samples=self.M, rmse_limit=h.rmse_limit, max_authority=h.max_authority,
+                dt=h.dt, window_samples=self.M, rmse_limit=self.rmse_limit, max_authority=h.max_authority,
                 rate_limit=h.rate_limit, expert_state=self.skill.expert_state(),
                 trainee_state=self.skill.trainee_state(), reference_state=None,
                 last_expert=self._buf["expert"].copy(), last_trainee=self._buf["trainee"].copy(),

@@ -93,10 +93,16 @@ class DecisionServer:
     check_hello : callable, optional
         ``check_hello(hello)`` → why the station's settings are refused (a string), or None to accept them;
         e.g. :func:`rig_check`, so that a 500 Hz station is not decided on as if it ran at 1 kHz.
+    hub : live.dashboard.DashboardHub, optional
+        Fed with the session's settings, telemetry, decisions and acknowledgements (the live dashboard).
+    controls : live.controls.InstructorControls, optional
+        The instructor's controls: each decision's target goes through them (takeover, pause, a tighter ε);
+        after "end", the server stops once the station has acknowledged the last decision (target 0).
     """
 
     def __init__(self, key: bytes, policy, make_filter=None, host: str = "127.0.0.1", port: int = 0,
-                 resend_s: float = 0.02, takeover_s: float = 1.0, log=None, check_hello=None) -> None:
+                 resend_s: float = 0.02, takeover_s: float = 1.0, log=None, check_hello=None, hub=None,
+                 controls=None) -> None:
         P._check_key(key)
         self._log = None
         if log is not None:
@@ -106,6 +112,8 @@ class DecisionServer:
         self.key, self.policy, self.make_filter, self.resend_s = bytes(key), policy, make_filter, float(resend_s)
         self.takeover_s = float(takeover_s)
         self.check_hello = check_hello
+        self.hub, self.controls = hub, controls
+        self._end_window: int | None = None  # the window whose acknowledgement ends an instructor-ended session
         self._heard = time.monotonic()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
@@ -133,6 +141,8 @@ class DecisionServer:
         """Run until the station's BYE, :meth:`stop`, ``timeout`` seconds, or ``idle_timeout`` without a datagram."""
         start = last = time.monotonic()
         while not self._stop:
+            if self.controls is not None and self.controls.ended and self.decider is None:
+                break  # ended by the instructor before any session began
             now = time.monotonic()
             if (timeout is not None and now - start > timeout) or (idle_timeout is not None and now - last >
                                                                    idle_timeout):
@@ -190,9 +200,15 @@ class DecisionServer:
                     return False
                 if filt is not None and hasattr(filt, "prepare"):
                     filt.prepare()  # the solver's workspace now, not at the first window's decision
+                if self.controls is not None:
+                    self.controls.start(msg.rmse_limit)
+                if self.hub is not None:
+                    self.hub.on_hello(msg)
         elif isinstance(msg, P.Telemetry) and self.decider is not None:
             self.stats.telemetry += 1
             t0 = time.perf_counter()
+            if self.controls is not None:  # an instructor's tighter ε, for the observation and the filter
+                self.decider.rmse_limit = self.controls.rmse_limit or self.decider.hello.rmse_limit
             try:
                 decisions = self.decider.add(msg)
             except ValueError:  # authentic but inconsistent (a jump far ahead): dropped, the session goes on
@@ -201,11 +217,19 @@ class DecisionServer:
             for d in decisions:
                 self._send_decision(d)
             self.stats.decide_seconds += time.perf_counter() - t0
+            if self.hub is not None:  # after the decisions: the dashboard never delays one
+                self.hub.on_telemetry(msg)
+                if self.stats.telemetry % 25 == 1:
+                    self.hub.on_stats(self.stats)
         elif isinstance(msg, P.Ack):
             name = {P.ACK_APPLIED: "applied", P.ACK_EXPIRED: "expired"}.get(msg.status, "refused")
             self.stats.acks[name] += 1
             if self._pending and msg.window == self._pending[0]:
                 self._pending = None
+            if self.hub is not None:
+                self.hub.on_ack(msg.window)
+            if self._end_window is not None and msg.window >= self._end_window:
+                return True  # the instructor ended the session and the station has the last decision
         elif isinstance(msg, P.Bye):
             self.stats.bye = msg
             return True
@@ -213,15 +237,21 @@ class DecisionServer:
 
     def _send_decision(self, d) -> None:
         M = self.decider.M
-        msg = P.Decision(window=d.window, omega_target=d.target, proposed=d.proposed, skill=d.skill,
+        target = d.target if self.controls is None else self.controls.target(d.target)
+        msg = P.Decision(window=d.window, omega_target=target, proposed=d.proposed, skill=d.skill,
                          valid_until_tick=(d.window + 1) * M - 1, filter_flags=int(d.intervened))
+        if self.controls is not None and self.controls.ended and self._end_window is None:
+            self._end_window = d.window
+        if self.hub is not None:
+            self.hub.on_decision(d, target, self.decider.rmse_limit,
+                                 "agent" if self.controls is None else self.controls.mode)
         self._pending = (d.window, msg, 0.0)
         self._transmit()
         self.stats.decisions_sent += 1
         if self._log is not None:
             phi, omega, ratio = d.observation
             self._log.write(f"{self._rx.session:016x},{d.window},{phi:.6f},{omega:.6f},{ratio:.6f},{d.action:.6f},"
-                            f"{d.proposed:.6f},{d.target:.6f},{int(d.intervened)}\n")
+                            f"{d.proposed:.6f},{target:.6f},{int(d.intervened)}\n")
             self._log.flush()
 
     def _transmit(self) -> None:

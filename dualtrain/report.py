@@ -1,0 +1,218 @@
+"""``dualtrain report DIR [DIR ...]``: one self-contained HTML file for a session or a trainee's series of them.
+
+Each folder is what a command wrote: a served session (``decisions.csv``, ``server.json``, ``controls.csv``),
+a regulation (``regulation.csv``, ``summary.json``), a training (``training.csv``, ``summary.json``), a
+validation (``validation.json``) or a reproduction (``results.json``).  The report draws, per session, the
+skill Φ_Δ, the authority and the deviation against ε window by window (with the filter's interventions), and
+across sessions the trend of skill and authority; it lists the summary numbers and embeds every figure
+the folder holds.  Figures are inline images and the styles inline: the file makes no external request,
+and it prints.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SessionRecord", "load_folder", "write_report"]
+
+_MAX_ROWS = 2_000_000  # rows read from one CSV (a 30-minute session has 1 800 windows)
+
+
+@dataclass
+class SessionRecord:
+    """What a folder holds: its kind, per-window series, summary numbers and figures."""
+
+    name: str
+    kind: str
+    windows: dict[str, np.ndarray] = field(default_factory=dict)
+    numbers: dict[str, object] = field(default_factory=dict)
+    figures: list[tuple[str, bytes]] = field(default_factory=list)
+    rmse_limit: float | None = None
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        out = []
+        for i, row in enumerate(csv.DictReader(fh)):
+            if i >= _MAX_ROWS:
+                raise ValueError(f"{path}: more than {_MAX_ROWS} rows")
+            out.append(row)
+        return out
+
+
+def _col(rows: list[dict], name: str) -> np.ndarray:
+    try:
+        return np.array([float(r[name]) for r in rows], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"column {name!r} is missing or not numeric") from None
+
+
+def _json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object")
+    return data
+
+
+def load_folder(path: str | Path) -> SessionRecord:
+    """Read a command's output folder (refused, naming the file, when it holds nothing a report can use)."""
+    folder = Path(path)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no folder at {folder}")
+    rec = SessionRecord(folder.name or str(folder), "files")
+    try:
+        if (folder / "decisions.csv").is_file():
+            rows = _rows(folder / "decisions.csv")
+            rec.kind = "served session"
+            rec.windows = {"window": _col(rows, "window"), "phi": _col(rows, "phi"), "omega": _col(rows, "omega"),
+                           "target": _col(rows, "omega_target"), "ratio": _col(rows, "delta_over_eps"),
+                           "intervened": _col(rows, "intervened")}
+            if (folder / "server.json").is_file():
+                s = _json(folder / "server.json")
+                rec.numbers.update({k: s[k] for k in ("telemetry", "decisions_sent", "resends") if k in s})
+                rec.numbers["dropped"] = sum((s.get("dropped") or {}).values())
+            if (folder / "controls.csv").is_file():
+                ctl = _rows(folder / "controls.csv")
+                rec.numbers["instructor controls"] = ", ".join(r["action"] for r in ctl if r["accepted"] == "1") \
+                    or "none"
+        elif (folder / "regulation.csv").is_file():
+            rows = [r for r in _rows(folder / "regulation.csv") if r["run"] == "0"]
+            rec.kind = "regulation"
+            s = _json(folder / "summary.json") if (folder / "summary.json").is_file() else {}
+            rec.rmse_limit = s.get("rmse_limit_m")
+            dev = _col(rows, "deviation_m")
+            rec.windows = {"window": _col(rows, "step"), "phi": _col(rows, "skill"), "omega": _col(rows, "applied"),
+                           "target": _col(rows, "decision"),
+                           "ratio": dev / rec.rmse_limit if rec.rmse_limit else dev}
+            rec.numbers.update({k: s[k] for k in ("scenario", "trainee", "runs", "decision_mean", "omega_star",
+                                                  "mean_applied", "violations") if k in s})
+        if (folder / "training.csv").is_file() and not rec.windows:
+            rec.kind = "training"
+            s = _json(folder / "summary.json") if (folder / "summary.json").is_file() else {}
+            rec.numbers.update({k: s[k] for k in ("trainee", "episodes", "last_return", "last_mean_decision",
+                                                  "omega_star", "violations_last_episode") if k in s})
+        if (folder / "validation.json").is_file():
+            rec.kind = "validation" if rec.kind == "files" else rec.kind
+            rec.numbers.update(_json(folder / "validation.json").get("summary", {}))
+        if (folder / "results.json").is_file():
+            rec.kind = "reproduction" if rec.kind == "files" else rec.kind
+            for row in _json(folder / "results.json").get("cases", []):
+                rec.numbers[f"{row.get('case')}: ω* / agent / violations"] = (
+                    f"{row.get('omega_star', float('nan')):.3f} / {row.get('agent_omega_mean', float('nan')):.3f} / "
+                    f"{row.get('violations')}")
+    except ValueError as exc:
+        raise ValueError(f"{folder}: {exc}") from None
+    for png in sorted(folder.glob("*.png")) + sorted(folder.glob("figures/*.png")):
+        rec.figures.append((png.name, png.read_bytes()))
+    if rec.kind == "files" and not rec.figures:
+        raise ValueError(f"{folder}: no session, regulation, training, validation or results files to report on")
+    if rec.windows:
+        w = rec.windows
+        rec.numbers.update({"windows": int(w["window"].size), "mean Φ_Δ": round(float(np.mean(w["phi"])), 4),
+                            "mean ω applied": round(float(np.mean(w["omega"])), 4),
+                            "worst Δ/ε": round(float(np.max(w["ratio"], initial=0.0)), 4)})
+        if "intervened" in w:
+            rec.numbers["filter interventions"] = int(w["intervened"].sum())
+    return rec
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    return buf.getvalue()
+
+
+def _session_figure(rec: SessionRecord) -> bytes:
+    import matplotlib.pyplot as plt
+
+    w = rec.windows
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    axes[0].plot(w["window"], w["phi"], color="#16a085")
+    axes[0].set_ylabel("skill Φ_Δ")
+    axes[1].step(w["window"], w["omega"], where="post", label="ω applied", color="#2266cc")
+    axes[1].step(w["window"], w["target"], where="post", label="target", color="#e67e22", alpha=0.8)
+    axes[1].set_ylabel("authority ω")
+    axes[1].legend(fontsize=8)
+    axes[2].plot(w["window"], w["ratio"], color="#c0392b", label="Δ / ε")
+    axes[2].axhline(1.0, color="k", ls="--", lw=1, label="ε")
+    if "intervened" in w and w["intervened"].any():
+        k = w["intervened"] > 0
+        axes[2].scatter(w["window"][k], w["ratio"][k], marker="v", color="#8e44ad", s=18, zorder=3,
+                        label="filter intervened")
+    axes[2].set_ylabel("Δ / ε")
+    axes[2].set_xlabel("window")
+    axes[2].legend(fontsize=8)
+    fig.suptitle(f"{rec.name} ({rec.kind})")
+    fig.tight_layout()
+    out = _png(fig)
+    plt.close(fig)
+    return out
+
+
+def _series_figure(recs: list[SessionRecord]) -> bytes:
+    import matplotlib.pyplot as plt
+
+    names = [r.name for r in recs]
+    x = np.arange(len(recs))
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.plot(x, [np.mean(r.windows["phi"]) for r in recs], "o-", label="mean skill Φ_Δ", color="#16a085")
+    ax.plot(x, [np.mean(r.windows["omega"]) for r in recs], "s-", label="mean authority ω", color="#2266cc")
+    ax.plot(x, [np.max(r.windows["ratio"]) for r in recs], "^--", label="worst Δ/ε", color="#c0392b")
+    ax.set_xticks(x, names, rotation=20, ha="right")
+    ax.legend(fontsize=8)
+    ax.set_title("across sessions")
+    fig.tight_layout()
+    out = _png(fig)
+    plt.close(fig)
+    return out
+
+
+def _img(name: str, data: bytes) -> str:
+    return (f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{base64.b64encode(data).decode()}">'
+            f"<figcaption>{html.escape(name)}</figcaption></figure>")
+
+
+_CSS = """body{font:14px system-ui,sans-serif;max-width:960px;margin:24px auto;color:#222}
+h1{font-size:22px}h2{font-size:17px;border-bottom:1px solid #ccd;padding-bottom:2px;margin-top:28px}
+table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #ccd;padding:3px 8px;text-align:left}
+img{max-width:100%}figure{margin:10px 0;break-inside:avoid}figcaption{font-size:12px;color:#556}
+@media print{body{margin:0;max-width:none}section{break-before:page}section:first-of-type{break-before:auto}}"""
+
+
+def write_report(folders: list[str | Path], out: str | Path, title: str | None = None) -> Path:
+    """Write the report of ``folders`` to ``out`` (an ``.html`` file); returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    recs = [load_folder(f) for f in folders]
+    title = title or ("Session report: " + recs[0].name if len(recs) == 1 else f"Report: {len(recs)} sessions")
+    parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    series = [r for r in recs if r.windows]
+    if len(series) >= 2:
+        parts.append("<section><h2>Across sessions</h2>" + _img("across sessions", _series_figure(series))
+                     + "</section>")
+    for r in recs:
+        parts.append(f"<section><h2>{html.escape(r.name)} <small>({html.escape(r.kind)})</small></h2><table>")
+        parts += [f"<tr><th>{html.escape(str(k))}</th><td class='num'>{html.escape(str(v))}</td></tr>"
+                  for k, v in r.numbers.items()]
+        parts.append("</table>")
+        if r.windows:
+            parts.append(_img(f"{r.name}: skill, authority and deviation per window", _session_figure(r)))
+        parts += [_img(name, data) for name, data in r.figures]
+        parts.append("</section>")
+    parts.append("</body></html>")
+    path = Path(out)
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path

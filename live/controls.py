@@ -1,0 +1,157 @@
+"""The instructor's controls over a served session: expert takeover, pause and resume the agent, tighten ε,
+end the session; each authenticated by a token and logged with the session as it happens.
+
+The controls act on the server's decisions, so a control's effect reaches the station with the next window's
+decision (within one window of the press), and the station's own layers bound it as they bound any decision:
+
+* **takeover**: every later decision targets ω = 0; the station ramps ω down as fast as the command-continuity
+  contract allows (never a step);
+* **pause** / **resume**: while paused, each decision repeats the last target sent (the current authority held);
+* **tighten ε**: the server's filter and the agent's observation use the smaller ε for the rest of the session
+  (the station's budget guard keeps the HELLO's ε, which is larger: the tighter one is the binding one);
+  loosening back towards the HELLO's ε needs ``confirm``, and never goes past it;
+* **end**: the last decision targets 0 and the server stops; the station goes expert-only to its end.
+"""
+
+from __future__ import annotations
+
+import hmac
+import secrets
+import threading
+import time
+from dataclasses import dataclass
+
+__all__ = ["ACTIONS", "ControlError", "ControlResult", "InstructorControls", "new_token"]
+
+ACTIONS = ("takeover", "pause", "resume", "tighten", "end")
+"""What an instructor can do."""
+
+CONTROL_COLUMNS = ("wall_time", "action", "value", "accepted", "reason", "mode", "rmse_limit")
+"""The columns of ``controls.csv``."""
+
+
+class ControlError(ValueError):
+    """A control that is refused (its reason is the message)."""
+
+
+def new_token() -> str:
+    """A new random control token (32 hex digits), printed when the dashboard starts."""
+    return secrets.token_hex(16)
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    """What a control did: accepted or not, why, and the session's mode and ε after it."""
+
+    accepted: bool
+    reason: str
+    mode: str
+    rmse_limit: float | None
+
+
+class InstructorControls:
+    """The session's control state, shared by the dashboard (writes) and the server (reads per decision).
+
+    Parameters
+    ----------
+    token : str
+        The secret a control must carry.
+    log : path, optional
+        ``controls.csv``: one row per control (accepted or refused), flushed as it happens.
+    """
+
+    def __init__(self, token: str, log=None) -> None:
+        if not isinstance(token, str) or len(token) < 16:
+            raise ValueError("InstructorControls.token must be a string of at least 16 characters")
+        self._token = token.encode()
+        self._lock = threading.Lock()
+        self.mode = "agent"  # agent | paused | takeover | ended
+        self.rmse_limit: float | None = None  # the tightened ε (m); None: the HELLO's
+        self.hello_limit: float | None = None
+        self._last: float | None = None  # the last target sent
+        self._log = None
+        if log is not None:
+            self._log = open(log, "x", newline="")
+            self._log.write(",".join(CONTROL_COLUMNS) + "\n")
+            self._log.flush()
+
+    def close(self) -> None:
+        """Close the log."""
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    def authentic(self, token) -> bool:
+        """Whether ``token`` is the session's (a constant-time comparison)."""
+        return isinstance(token, str) and hmac.compare_digest(token.encode(), self._token)
+
+    def start(self, hello_limit: float) -> None:
+        """A session began with this ε (m), from the station's HELLO."""
+        with self._lock:
+            self.hello_limit = float(hello_limit)
+
+    def apply(self, token, action: str, value: float | None = None, confirm: bool = False) -> ControlResult:
+        """Authenticate and apply one control; refused controls change nothing (and are logged too)."""
+        with self._lock:
+            try:
+                if not self.authentic(token):
+                    raise ControlError("the control token is missing or wrong")
+                self._apply(action, value, confirm)
+                res = ControlResult(True, "", self.mode, self.rmse_limit)
+            except ControlError as exc:
+                res = ControlResult(False, str(exc), self.mode, self.rmse_limit)
+            self._write(action, value, res)
+            return res
+
+    def _apply(self, action: str, value, confirm: bool) -> None:
+        if action not in ACTIONS:
+            raise ControlError(f"unknown action {action!r}; one of {', '.join(ACTIONS)}")
+        if self.mode == "ended":
+            raise ControlError("the session has ended")
+        if action == "takeover" or action == "end":
+            self.mode = "takeover" if action == "takeover" else "ended"
+        elif action == "pause":
+            if self.mode == "takeover":
+                raise ControlError("the expert has taken over; resume first")
+            self.mode = "paused"
+        elif action == "resume":
+            self.mode = "agent"
+        else:  # tighten
+            current = self.rmse_limit or self.hello_limit
+            if current is None:
+                raise ControlError("no session yet: ε comes with the station's HELLO")
+            try:
+                eps = float(value)
+            except (TypeError, ValueError):
+                raise ControlError(f"tighten needs ε in m, got {value!r}") from None
+            if not (0 < eps <= self.hello_limit):
+                raise ControlError(f"ε must lie in (0, {self.hello_limit:.6g}] m (the station's), got {eps:.6g}")
+            if eps > current and not confirm:
+                raise ControlError(f"loosening ε from {current:.6g} to {eps:.6g} m needs confirmation")
+            self.rmse_limit = eps
+
+    def _write(self, action, value, res: ControlResult) -> None:
+        if self._log is None:
+            return
+        eps = "" if res.rmse_limit is None else f"{res.rmse_limit:.6g}"
+        reason = res.reason.replace(",", ";")
+        self._log.write(f"{time.time():.3f},{str(action)[:20]},{'' if value is None else value},"
+                        f"{int(res.accepted)},{reason},{res.mode},{eps}\n")
+        self._log.flush()
+
+    def target(self, proposed: float) -> float:
+        """The target the server sends instead of ``proposed`` (the filter's), in the current mode."""
+        with self._lock:
+            if self.mode in ("takeover", "ended"):
+                out = 0.0
+            elif self.mode == "paused" and self._last is not None:
+                out = self._last  # the current authority, held
+            else:
+                out = proposed
+            self._last = out
+            return out
+
+    @property
+    def ended(self) -> bool:
+        """Whether the instructor ended the session."""
+        return self.mode == "ended"

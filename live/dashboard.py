@@ -1,0 +1,233 @@
+"""The instructor's live dashboard: one page in the browser, fed over a websocket while a session is served.
+
+The server's thread feeds a :class:`DashboardHub` (telemetry, decisions, acknowledgements, its statistics);
+the hub decimates the 1 kHz stream on the server (one sample in ``decimate``) and keeps bounded histories, so
+a long session costs bounded memory here and in the page.  :class:`Dashboard` serves the page (every script
+and style shipped in the package: no internet needed), pushes a frame of what is new to each open page at
+``rate_hz`` (25 by default) and takes the instructor's controls (:mod:`live.controls`), which need the token
+printed at start.  The station's loop never waits for any of it: the hub is fed after a datagram is handled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from .controls import InstructorControls
+
+__all__ = ["DashboardHub", "Dashboard", "STATIC"]
+
+STATIC = Path(__file__).resolve().parent / "static"
+"""The page, its script and the vendored uPlot (shipped with the package)."""
+
+_GUARD, _DECISION_TIMEOUT, _TRAINEE_FALLBACK = 8, 256, 16  # the core's per-sample flags (dualtrain_rt.h)
+
+
+class DashboardHub:
+    """What the page shows, fed by the server's thread and read by the dashboard's.
+
+    Parameters
+    ----------
+    decimate : int
+        Keep one telemetry sample in this many for the traces (1 kHz → 50 Hz at 20).
+    history : int
+        Samples kept for the traces (the page shows the last of them); windows and markers keep 10× as many.
+    """
+
+    def __init__(self, decimate: int = 20, history: int = 3000) -> None:
+        self.decimate = int(decimate)
+        self._lock = threading.Lock()
+        self._samples: deque = deque(maxlen=history)
+        self._windows: deque = deque(maxlen=10 * history)
+        self._markers: deque = deque(maxlen=10 * history)
+        self._seq = {"samples": 0, "windows": 0, "markers": 0}
+        self.hello = None
+        self.health: dict = {}
+        self._arrivals: deque = deque(maxlen=2000)
+        self._sent: dict[int, float] = {}
+        self._latency_ms: deque = deque(maxlen=500)
+        self._err_sq = 0.0
+        self._in_window = 0
+        self._events = 0
+
+    # -- fed by the server's thread ------------------------------------------------------------
+    def on_hello(self, hello) -> None:
+        """A session began."""
+        with self._lock:
+            self.hello = hello
+            self._err_sq, self._in_window = 0.0, 0
+
+    def on_telemetry(self, telemetry, now: float | None = None) -> None:
+        """A batch of samples arrived (``now``: its arrival, wall-clock seconds)."""
+        now = time.time() if now is None else now
+        h = self.hello
+        if h is None:
+            return
+        with self._lock:
+            self._arrivals.append(now)
+            for j, s in enumerate(telemetry.samples):
+                tick = telemetry.first_tick + j
+                xe, xt, xr = np.asarray(s.expert), np.asarray(s.trainee), np.asarray(s.reference)
+                cmd = xe + s.omega * (xt - xe)  # X_R, Eq. (1)
+                e = cmd - xr
+                self._err_sq += float(e @ e)
+                self._in_window += 1
+                flagged = s.flags & (_GUARD | _DECISION_TIMEOUT | _TRAINEE_FALLBACK)
+                if s.events != self._events or flagged:
+                    kind = ("watchdog" if s.events != self._events else "guard" if s.flags & _GUARD else
+                            "timeout" if s.flags & _DECISION_TIMEOUT else "fallback")
+                    self._push("markers", {"t": s.t, "kind": kind, "tick": tick})
+                    self._events = s.events
+                if tick % self.decimate == 0:
+                    budget = self._err_sq / (h.window_samples * h.rmse_limit ** 2)  # share of the window's budget
+                    self._push("samples", {"t": round(s.t, 4), "tick": tick, "omega": round(s.omega, 5),
+                                           "xe": [round(v, 6) for v in xe], "xt": [round(v, 6) for v in xt],
+                                           "xr": [round(v, 6) for v in cmd], "budget": round(budget, 4),
+                                           "arrived": now})
+                if (tick + 1) % h.window_samples == 0:
+                    self._err_sq, self._in_window = 0.0, 0
+
+    def on_decision(self, decision, target: float, rmse_limit: float, mode: str, now: float | None = None) -> None:
+        """A window's decision was sent (``target`` after the instructor's controls)."""
+        now = time.time() if now is None else now
+        with self._lock:
+            self._sent[decision.window] = now
+            self._push("windows", {"window": decision.window, "phi": round(decision.skill, 5),
+                                   "delta_over_eps": round(decision.last_delta / rmse_limit, 5),
+                                   "proposed": round(decision.proposed, 5), "target": round(target, 5),
+                                   "intervened": bool(decision.intervened), "mode": mode})
+            if decision.intervened:
+                self._push("markers", {"t": None, "window": decision.window, "kind": "filter"})
+
+    def on_ack(self, window: int, now: float | None = None) -> None:
+        """The station acknowledged a decision: its round trip is the decision's latency."""
+        now = time.time() if now is None else now
+        with self._lock:
+            sent = self._sent.pop(window, None)
+            if sent is not None:
+                self._latency_ms.append(1e3 * (now - sent))
+
+    def on_stats(self, stats) -> None:
+        """The server's statistics (drops by reason, decisions, acknowledgements)."""
+        with self._lock:
+            self.health = {"telemetry": stats.telemetry, "decisions_sent": stats.decisions_sent,
+                           "resends": stats.resends, "acks": dict(stats.acks), "dropped": dict(stats.dropped),
+                           "refused": list(stats.refused)}
+
+    def _push(self, kind: str, item: dict) -> None:
+        self._seq[kind] += 1
+        item["seq"] = self._seq[kind]
+        getattr(self, f"_{kind}").append(item)
+
+    # -- read by the dashboard's thread ---------------------------------------------------------
+    def frame(self, cursor: dict[str, int], controls: InstructorControls | None = None) -> tuple[dict, dict]:
+        """What is new since ``cursor`` (and the health now), and the cursor after it."""
+        with self._lock:
+            out = {k: [x for x in getattr(self, f"_{k}") if x["seq"] > cursor.get(k, 0)] for k in self._seq}
+            arr = np.diff(np.asarray(self._arrivals)) * 1e3 if len(self._arrivals) > 2 else np.zeros(1)
+            lat = np.asarray(self._latency_ms) if self._latency_ms else np.zeros(1)
+            h = self.hello
+            health = {**self.health, "telemetry_gap_p99_ms": round(float(np.percentile(arr, 99)), 2),
+                      "decision_latency_p99_ms": round(float(np.percentile(lat, 99)), 2),
+                      "session": None if h is None else {"rate_hz": round(1.0 / h.dt, 3),
+                                                         "window_samples": h.window_samples,
+                                                         "rmse_limit": h.rmse_limit,
+                                                         "max_authority": h.max_authority}}
+            new_cursor = dict(self._seq)
+        out["health"] = health
+        out["sent"] = time.time()
+        if controls is not None:
+            out["mode"], out["rmse_limit"] = controls.mode, controls.rmse_limit
+        return out, new_cursor
+
+
+class Dashboard:
+    """The page and its websocket, served by uvicorn in a thread of its own.
+
+    Parameters
+    ----------
+    hub : DashboardHub
+    controls : InstructorControls
+    host, port : str, int
+        Where to listen (127.0.0.1 by default; port 0 picks a free one, see :attr:`url`).
+    rate_hz : float
+        Frames pushed to each page per second.
+    """
+
+    def __init__(self, hub: DashboardHub, controls: InstructorControls, host: str = "127.0.0.1", port: int = 0,
+                 rate_hz: float = 25.0) -> None:
+        import uvicorn
+
+        self.hub, self.controls, self.period = hub, controls, 1.0 / float(rate_hz)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind((host, port))
+        self._sock.listen(16)
+        self.address = self._sock.getsockname()
+        self._server = uvicorn.Server(uvicorn.Config(self._app(), log_level="warning", lifespan="off"))
+        self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self._sock]}, daemon=True)
+
+    @property
+    def url(self) -> str:
+        """The page's address, with the control token (what the instructor opens)."""
+        host, port = self.address
+        return f"http://{host}:{port}/?token={self.controls._token.decode()}"
+
+    def start(self) -> Dashboard:
+        """Start serving; returns once the server listens."""
+        self._thread.start()
+        deadline = time.monotonic() + 10
+        while not self._server.started and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return self
+
+    def stop(self) -> None:
+        """Stop serving (open pages see the socket close)."""
+        self._server.should_exit = True
+        self._thread.join(5)
+        self._sock.close()
+
+    def _app(self):
+        from starlette.applications import Starlette
+        from starlette.responses import FileResponse, JSONResponse
+        from starlette.routing import Mount, Route, WebSocketRoute
+        from starlette.staticfiles import StaticFiles
+        from starlette.websockets import WebSocketDisconnect
+
+        async def index(request):
+            return FileResponse(STATIC / "dashboard.html", headers={"Cache-Control": "no-store"})
+
+        async def control(request):
+            try:
+                body = json.loads(await request.body() or b"{}")
+            except ValueError:
+                return JSONResponse({"accepted": False, "reason": "the body must be JSON"}, status_code=400)
+            if not isinstance(body, dict):
+                return JSONResponse({"accepted": False, "reason": "the body must be a JSON object"}, status_code=400)
+            res = self.controls.apply(body.get("token"), str(body.get("action", "")), body.get("value"),
+                                      bool(body.get("confirm", False)))
+            status = 200 if res.accepted else (403 if "token" in res.reason else 409)
+            return JSONResponse({"accepted": res.accepted, "reason": res.reason, "mode": res.mode,
+                                 "rmse_limit": res.rmse_limit}, status_code=status)
+
+        async def stream(ws):
+            await ws.accept()
+            cursor: dict[str, int] = {}
+            try:
+                while True:
+                    frame, cursor = self.hub.frame(cursor, self.controls)
+                    await ws.send_text(json.dumps(frame))
+                    await asyncio.sleep(self.period)
+            except (WebSocketDisconnect, RuntimeError):
+                return
+
+        return Starlette(routes=[Route("/", index), Route("/control", control, methods=["POST"]),
+                                 WebSocketRoute("/ws", stream),
+                                 Mount("/static", StaticFiles(directory=STATIC), name="static")])
