@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 BENCHES = ["bench_estimation", "bench_shared_control", "bench_safety", "bench_realtime", "bench_station",
-           "bench_training", "bench_engines"]
+           "bench_training", "bench_engines", "bench_dashboard"]
 KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "tick_p50_us": ("bench_realtime", "tick_p50_us"), "tick_p99_us": ("bench_realtime", "tick_p99_us"),
     "tick_max_us": ("bench_realtime", "tick_max_us"), "deadline_misses": ("bench_realtime", "deadline_misses"),
@@ -48,6 +48,8 @@ KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "ray_warm_speedup_vs_one_local": ("bench_engines", "ray_warm_speedup_vs_one_local"),
     "ray_warm_over_local_2_warm": ("bench_engines", "ray_warm_over_local_2_warm"),
     "ray_batched_us_per_cell": ("bench_engines", "ray_batched_us_per_cell"),
+    "dashboard_tick_to_pixels_p99_ms": ("bench_dashboard", "tick_to_pixels_p99_bound_ms"),
+    "dashboard_cpu_share": ("bench_dashboard", "dashboard_cpu_share"),
 }
 PACKAGES = ["numpy", "scipy", "filterpy", "control", "pin", "osqp", "qpsolvers", "clarabel", "torch",
             "stable-baselines3", "gymnasium"]
@@ -86,7 +88,7 @@ def _row(name: str, value, target: str = "", ok: bool | None = None) -> str:
 
 
 def markdown(r: dict, quick: bool, seconds: float) -> str:
-    e, sc, sf, rt, sn, tr, en = (r[b] for b in BENCHES)
+    e, sc, sf, rt, sn, tr, en, db = (r[b] for b in BENCHES)
     mode = "quick mode (`--quick`: fewer samples and repeats)" if quick else "full mode"
     lines = [
         "# Benchmarks", "",
@@ -241,6 +243,25 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
              f"({100 * en['ray_batched_overhead_share']:.3f} % of a cell)", "≤ 5 % of a cell",
              en["ray_batched_overhead_share"] <= 0.05),
         _row("Ray start (a local cluster on the fly)", f"{en['ray_start_s']:.1f} s"),
+        "", "## The instructor's dashboard (`bench_dashboard.py`)", "",
+        f"A {db['seconds']:.0f} s loopback session (the C station, the server with its filter) with the dashboard "
+        "open in Chromium (Playwright), and the same session without the dashboard, in one run. The page stamps "
+        "each frame's newest sample: its arrival at the server to the frame drawn; a sample waits at most one "
+        f"telemetry batch ({db['batch_ms']:.0f} ms) at the station before it is sent.", "",
+        "| figure | value | target |", "|---|---|---|",
+        _row("arrival → pixels p50 / p99 / max", f"{db['arrival_to_pixels_p50_ms']:.1f} / "
+             f"{db['arrival_to_pixels_p99_ms']:.1f} / {db['arrival_to_pixels_max_ms']:.1f} ms"),
+        _row("tick → pixels p99 (with the batch)", f"≤ {db['tick_to_pixels_p99_bound_ms']:.1f} ms", "≤ 100 ms",
+             db["tick_to_pixels_p99_bound_ms"] <= 100),
+        _row("frames drawn per second", f"{db['frames_per_s']:.1f}", "≥ 20", db["frames_per_s"] >= 20),
+        _row("server CPU bare / with the dashboard", f"{100 * db['server_cpu_share_bare']:.2f} % / "
+             f"{100 * db['server_cpu_share_dashboard']:.2f} %"),
+        _row("CPU the dashboard adds to the server", f"{100 * db['dashboard_cpu_share']:.2f} %", "≤ 5 %",
+             db["dashboard_cpu_share"] <= 0.05),
+        _row("station period lateness p99 bare / with the dashboard",
+             f"{db['station_period_late_p99_us_bare']} / {db['station_period_late_p99_us_dashboard']} µs"),
+        _row("page JavaScript heap at the session's end (bounded histories)", f"{db['page_heap_mb']:.1f} MB",
+             "≤ 200 MB", db["page_heap_mb"] <= 200),
     ]
     return "\n".join(lines) + "\n"
 

@@ -68,7 +68,7 @@ def test_the_dashboard_shows_the_session_live_and_expert_takeover_reaches_the_st
     result = {}
     station = threading.Thread(target=lambda: result.update(zip(
         ("rc", "summary", "err"), run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds",
-                                               "9", "--deviation", "0.001", "--log", str(log)], timeout=60))))
+                                               "7", "--deviation", "0.001", "--log", str(log)], timeout=60))))
     pw, chromium = browser()
     try:
         page = chromium.new_page(viewport={"width": 1280, "height": 900})

@@ -38,7 +38,7 @@ def test_a_sweep_on_ray_tune_gives_the_local_engines_records_trial_for_trial(tmp
     from rl.sweep import SweepConfig, run_sweep, trials_of
 
     cfg = SweepConfig(cases=("I-1",), episodes=2, steps=3, runs=1, regulate_steps=3, select=False)
-    trials = trials_of([0], {"penalty": [1.0, 3.0]}, cfg)
+    trials = trials_of([0, 1], {}, cfg)
     local = run_sweep(trials, tmp_path / "local", EngineConfig(workers=1), progress=False)
     on_tune = run_sweep(trials, tmp_path / "ray", EngineConfig("ray", workers=2), progress=False)
     assert len(on_tune) == 2 and [r["key"] for r in on_tune] == [t.key for t in trials]

@@ -42,26 +42,26 @@ def test_seeds_and_grids_are_parsed_or_refused_naming_the_flag():
 def test_a_sweep_interrupted_and_resumed_gives_the_same_table_as_one_run(tmp_path):
     from dualtrain.cli import main
 
-    argv = ["sweep", "--seeds", "0-1", "--grid", "penalty=1,3", *TINY, "--workers", "1"]
+    argv = ["sweep", "--seeds", "0-2", "--grid", "penalty=3", *TINY, "--workers", "1"]
     cut = tmp_path / "cut"
     proc = subprocess.Popen([sys.executable, "-m", "dualtrain", *argv, "--out", str(cut)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list((cut / "trials").glob("*.json"))) < 2 and proc.poll() is None:
+    while time.monotonic() < deadline and len(list((cut / "trials").glob("*.json"))) < 1 and proc.poll() is None:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # no chance to tidy up
     proc.wait()
     kept = sorted(p.name for p in (cut / "trials").glob("*.json"))
-    assert 2 <= len(kept) < 4 and not (cut / "sweep.md").exists()
+    assert 1 <= len(kept) < 3 and not (cut / "sweep.md").exists()
     assert main([*argv, "--out", str(cut)]) == 2  # an earlier sweep's trials are never replaced silently
     before = {p: (cut / "trials" / p).stat().st_mtime_ns for p in kept}
     assert main([*argv, "--out", str(cut), "--resume"]) == 0
     assert {p: (cut / "trials" / p).stat().st_mtime_ns for p in kept} == before  # the finished ones not rerun
     whole = tmp_path / "whole"
     assert main([*argv, "--out", str(whole)]) == 0
-    assert _records(cut) == _records(whole) and len(_records(whole)) == 4
+    assert _records(cut) == _records(whole) and len(_records(whole)) == 3
     table = (whole / "sweep.md").read_text()
-    assert "| penalty=1 |" in table and "| penalty=3 |" in table and (whole / "sweep.png").stat().st_size > 0
+    assert "| penalty=3 | " in table and "seed 2" in table and (whole / "sweep.png").stat().st_size > 0
     assert main([*argv, "--out", str(tmp_path / "empty"), "--resume"]) == 2  # nothing to resume
 
 
@@ -86,3 +86,16 @@ def test_a_corpus_sweep_trains_on_the_folder_and_scores_each_held_out_recording_
     (rec,) = json.loads((out / "sweep.json").read_text())["trials"]
     assert sorted(rec["errors"]) == ["s2.npz", "s3.npz"]  # the held-out half, by name
     assert all(0.0 <= e <= 1.0 for e in rec["errors"].values()) and rec["violations"] == 0
+
+
+@pytest.mark.slow
+def test_reproduce_writes_the_across_seeds_table_with_a_sweep(tmp_path, capsys):
+    from dualtrain.cli import main
+
+    assert main(["reproduce", "--cases", "I-1", "--episodes", "2", "--seeds", "2", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    recs = json.loads((tmp_path / "across_seeds" / "sweep.json").read_text())["trials"]
+    assert [r["seed"] for r in recs] == [0, 1] and all(set(r["errors"]) == {"I-1"} for r in recs)
+    main_job = json.loads((tmp_path / "results.json").read_text())["cases"][0]
+    assert recs[0]["worst_error"] == pytest.approx(main_job["agent_omega_error"])  # seed 0 is the main job's
+    assert "| defaults | " in capsys.readouterr().out

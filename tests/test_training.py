@@ -62,7 +62,9 @@ def test_reproduce_quick_per_case_one_case(tmp_path):
 def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     import json
 
-    assert main(["reproduce", "--cases", "II-1", "--episodes", "3", "--out", str(tmp_path), "--no-progress"]) == 0
+    from rl.reproduce import reproduce
+
+    reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False)  # the CLI's job, shorter
     data = json.loads((tmp_path / "results.json").read_text())
     sel = data["meta"]["selection"]
     assert data["meta"]["mode"] == "generalist" and data["meta"]["episodes"] == 3

@@ -81,11 +81,17 @@ def _block_equals_one_sample_at_a_time(name, fault):
     return a["omega"].size
 
 
-@pytest.mark.parametrize("name", ["I-1", "III-2"])
-def test_block_and_the_cores_per_sample_path_agree_under_every_fault(name):
+# Against a desired trajectory the reference path differs, not the trainee's: III-2 runs the faults that touch
+# the reference or the expert's console, and those that stop or screen the trainee's (the rest take the same
+# code as against the expert, which I-1 runs under every fault).
+DESIRED_FAULTS = ("none", "nan_burst", "timestamp_jump", "lunge", "expert_pause")
+
+
+@pytest.mark.parametrize("name, faults", [("I-1", FAULTS), ("III-2", DESIRED_FAULTS)])
+def test_block_and_the_cores_per_sample_path_agree_under_every_fault(name, faults):
     """The session's block form (numpy) against its tick path (the C core), tick by tick, expert and desired."""
-    samples = sum(_block_equals_one_sample_at_a_time(name, fault) for fault in FAULTS)
-    assert samples == len(FAULTS) * 24000
+    samples = sum(_block_equals_one_sample_at_a_time(name, fault) for fault in faults)
+    assert samples == len(faults) * 24000
 
 
 @pytest.mark.slow
