@@ -408,7 +408,10 @@ int main(int argc, char **argv) {
                           (uint32_t)stop_reason, (uint32_t)violations};
         if (tel.count) send_msg(fd, DT_PROTO_TELEMETRY, session, &ns, payload,
                                 (uint32_t)dt_proto_put_telemetry(payload, &tel), key);
-        send_msg(fd, DT_PROTO_BYE, session, &ns, payload, (uint32_t)dt_proto_put_bye(payload, &b), key);
+        /* BYE three times (each its own sequence number): one datagram lost on a lossy link would leave the
+           server waiting out its idle time-out; it ends the session on the first it opens */
+        for (int k = 0; k < 3; k++)
+            send_msg(fd, DT_PROTO_BYE, session, &ns, payload, (uint32_t)dt_proto_put_bye(payload, &b), key);
         close(fd);
     }
     if (log) fclose(log);
