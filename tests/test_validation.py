@@ -63,10 +63,15 @@ def _faulty_session(name, fault, seed=0, duration=24.0):
     return s, int(round(duration / sc.window))
 
 
+def _seconds(fault: str) -> float:
+    """Long enough for the fault to act: every fault strikes within 14 s but the expert's pause (20–24 s)."""
+    return 24.0 if fault == "expert_pause" else 14.0
+
+
 def _block_equals_one_sample_at_a_time(name, fault):
     logs = []
     for block in (None, 1):
-        s, windows = _faulty_session(name, fault)
+        s, windows = _faulty_session(name, fault, duration=_seconds(fault))
         s.reset()
         s.run(windows=windows, block=block)
         logs.append((s.log(), s.windows, s.events))
@@ -91,7 +96,7 @@ DESIRED_FAULTS = ("none", "nan_burst", "timestamp_jump", "lunge", "expert_pause"
 def test_block_and_the_cores_per_sample_path_agree_under_every_fault(name, faults):
     """The session's block form (numpy) against its tick path (the C core), tick by tick, expert and desired."""
     samples = sum(_block_equals_one_sample_at_a_time(name, fault) for fault in faults)
-    assert samples == len(faults) * 24000
+    assert samples == sum(1000 * _seconds(f) for f in faults)
 
 
 @pytest.mark.slow
