@@ -70,6 +70,7 @@ def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float =
                 out = _run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", str(seconds),
                                     "--seed", str(seed)], timeout=seconds * 3 + 30)
                 out["relay_dropped"] = dict(relay.dropped)
+                stop.set()  # the flood ends before the relay drains and closes
         finally:
             stop.set()
             if attacker:

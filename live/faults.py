@@ -67,7 +67,8 @@ class LossyRelay:
         heapq.heappush(self._queue, (due, self._rng.random(), data, sock, to, way))
 
     def _run(self) -> None:
-        while not self._stop.is_set():
+        drained = False
+        while not (self._stop.is_set() and drained):  # stopped: forward what is queued or unread first (a BYE)
             now = time.monotonic()
             while self._queue and self._queue[0][0] <= now:
                 _, _, data, sock, to, way = heapq.heappop(self._queue)
@@ -78,6 +79,7 @@ class LossyRelay:
                     self.dropped[way] += 1
             wait = 0.0005 if self._queue else 0.01
             ready, _, _ = select.select([self.front, self.back], [], [], wait)
+            drained = not ready and not self._queue
             for s in ready:
                 try:
                     data, addr = s.recvfrom(4096)
