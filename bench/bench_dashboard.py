@@ -1,7 +1,9 @@
 """Benchmark: the instructor's dashboard on a loopback session, against the same session without it, in one
 run: the latency from a sample's arrival at the server to its frame drawn in the page (Chromium, through
 Playwright), the server's CPU with and without the dashboard, the station's period lateness with and without
-it, and the page's JavaScript heap over the session.
+it, and the page's JavaScript heap over the session.  The station runs with ``--rt`` (SCHED_FIFO where
+permitted), as on a rig: here the browser shares the station's two cores, where an instructor's browser
+would run on another machine.
 
 Run:  python bench/bench_dashboard.py [--json FILE] [--quick]
 """
@@ -48,7 +50,7 @@ def _session(seconds: float, dashboard: bool, folder: Path) -> dict:
     cpu0, wall0 = time.process_time(), time.perf_counter()
     th.start()
     rc, summary, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", str(seconds),
-                                    "--deviation", "0.001"], timeout=seconds + 60)
+                                    "--deviation", "0.001", "--rt"], timeout=seconds + 60)  # as on a rig
     th.join(15)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     if dashboard:

@@ -54,7 +54,6 @@ class DashboardHub:
         self._sent: dict[int, float] = {}
         self._latency_ms: deque = deque(maxlen=500)
         self._err_sq = 0.0
-        self._in_window = 0
         self._events = 0
 
     # -- fed by the server's thread ------------------------------------------------------------
@@ -62,7 +61,7 @@ class DashboardHub:
         """A session began."""
         with self._lock:
             self.hello = hello
-            self._err_sq, self._in_window = 0.0, 0
+            self._err_sq = 0.0
 
     def on_telemetry(self, telemetry, now: float | None = None) -> None:
         """A batch of samples arrived (``now``: its arrival, wall-clock seconds)."""
@@ -72,13 +71,12 @@ class DashboardHub:
             return
         with self._lock:
             self._arrivals.append(now)
-            for j, s in enumerate(telemetry.samples):
+            M, eps2 = h.window_samples, h.rmse_limit ** 2
+            for j, s in enumerate(telemetry.samples):  # plain floats: ~1 µs a sample, where numpy costs ~10
                 tick = telemetry.first_tick + j
-                xe, xt, xr = np.asarray(s.expert), np.asarray(s.trainee), np.asarray(s.reference)
-                cmd = xe + s.omega * (xt - xe)  # X_R, Eq. (1)
-                e = cmd - xr
-                self._err_sq += float(e @ e)
-                self._in_window += 1
+                w = s.omega
+                cmd = [e + w * (t - e) for e, t in zip(s.expert, s.trainee)]  # X_R, Eq. (1)
+                self._err_sq += sum((c - r) ** 2 for c, r in zip(cmd, s.reference))
                 flagged = s.flags & (_GUARD | _DECISION_TIMEOUT | _TRAINEE_FALLBACK)
                 if s.events != self._events or flagged:
                     kind = ("watchdog" if s.events != self._events else "guard" if s.flags & _GUARD else
@@ -86,19 +84,21 @@ class DashboardHub:
                     self._push("markers", {"t": s.t, "kind": kind, "tick": tick})
                     self._events = s.events
                 if tick % self.decimate == 0:
-                    budget = self._err_sq / (h.window_samples * h.rmse_limit ** 2)  # share of the window's budget
-                    self._push("samples", {"t": round(s.t, 4), "tick": tick, "omega": round(s.omega, 5),
-                                           "xe": [round(v, 6) for v in xe], "xt": [round(v, 6) for v in xt],
-                                           "xr": [round(v, 6) for v in cmd], "budget": round(budget, 4),
+                    self._push("samples", {"t": round(s.t, 4), "tick": tick, "omega": round(w, 5),
+                                           "xe": [round(v, 6) for v in s.expert],
+                                           "xt": [round(v, 6) for v in s.trainee], "xr": [round(v, 6) for v in cmd],
+                                           "budget": round(self._err_sq / (M * eps2), 4),  # the window's share
                                            "arrived": now})
-                if (tick + 1) % h.window_samples == 0:
-                    self._err_sq, self._in_window = 0.0, 0
+                if (tick + 1) % M == 0:
+                    self._err_sq = 0.0
 
     def on_decision(self, decision, target: float, rmse_limit: float, mode: str, now: float | None = None) -> None:
         """A window's decision was sent (``target`` after the instructor's controls)."""
         now = time.time() if now is None else now
         with self._lock:
             self._sent[decision.window] = now
+            if len(self._sent) > 1000:  # decisions never acknowledged: forget the oldest
+                self._sent.pop(min(self._sent))
             self._push("windows", {"window": decision.window, "phi": round(decision.skill, 5),
                                    "delta_over_eps": round(decision.last_delta / rmse_limit, 5),
                                    "proposed": round(decision.proposed, 5), "target": round(target, 5),
