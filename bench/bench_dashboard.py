@@ -10,7 +10,10 @@ Run:  python bench/bench_dashboard.py [--json FILE] [--quick]
 
 from __future__ import annotations
 
+import json
 import shutil
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -69,6 +72,18 @@ def _session(seconds: float, dashboard: bool, folder: Path) -> dict:
 
 
 def run(quick: bool = False) -> dict:
+    """Measure in a fresh interpreter, as ``dualtrain serve`` runs: not in a process that holds every earlier
+    benchmark's objects (their garbage collection would be charged to the dashboard)."""
+    code = f"import json, bench_dashboard as b; print(json.dumps(b.measure(quick={quick!r})))"
+    res = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parent, capture_output=True,
+                         text=True, timeout=600)
+    if res.returncode != 0:
+        raise RuntimeError(f"bench_dashboard failed: {res.stderr[-2000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def measure(quick: bool = False) -> dict:
+    """The figures of :func:`run`, in this process."""
     seconds = 8.0 if quick else 20.0
     with tempfile.TemporaryDirectory() as tmp:
         bare = _session(seconds, False, Path(tmp))

@@ -127,10 +127,20 @@ class DashboardHub:
         getattr(self, f"_{kind}").append(item)
 
     # -- read by the dashboard's thread ---------------------------------------------------------
+    @staticmethod
+    def _since(items: deque, seq: int) -> list[dict]:
+        """The items after ``seq``, read from the newest end (a frame costs what is new, not the history)."""
+        new = []
+        for x in reversed(items):
+            if x["seq"] <= seq:
+                break
+            new.append(x)
+        return new[::-1]
+
     def frame(self, cursor: dict[str, int], controls: InstructorControls | None = None) -> tuple[dict, dict]:
         """What is new since ``cursor`` (and the health now), and the cursor after it."""
         with self._lock:
-            out = {k: [x for x in getattr(self, f"_{k}") if x["seq"] > cursor.get(k, 0)] for k in self._seq}
+            out = {k: self._since(getattr(self, f"_{k}"), cursor.get(k, 0)) for k in self._seq}
             arr = np.diff(np.asarray(self._arrivals)) * 1e3 if len(self._arrivals) > 2 else np.zeros(1)
             lat = np.asarray(self._latency_ms) if self._latency_ms else np.zeros(1)
             h = self.hello
