@@ -75,6 +75,11 @@ class InstructorControls:
             self._log.write(",".join(CONTROL_COLUMNS) + "\n")
             self._log.flush()
 
+    @property
+    def token(self) -> str:
+        """The token a control must carry (what the dashboard's address hands the instructor)."""
+        return self._token.decode()
+
     def close(self) -> None:
         """Close the log."""
         if self._log is not None:

@@ -188,7 +188,7 @@ class Dashboard:
     def url(self) -> str:
         """The page's address, with the control token (what the instructor opens)."""
         host, port = self.address
-        return f"http://{host}:{port}/?token={self.controls._token.decode()}"
+        return f"http://{host}:{port}/?token={self.controls.token}"
 
     def start(self) -> Dashboard:
         """Start serving; returns once the server listens."""

@@ -94,31 +94,44 @@ def test_a_silent_server_leaves_the_station_expert_only_to_the_end(tmp_path):
     assert s["mean_omega"] == 0.0 and s["violations"] == 0 and s["decisions"] == 0
 
 
+class _RawStation:
+    """A station written by hand: authentic datagrams of one session to a server serving in a thread."""
+
+    SAMPLE = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
+
+    def __init__(self, srv: DecisionServer, key: bytes, session: int, pace_s: float = 0.0) -> None:
+        self.srv, self.key, self.session, self.seq, self.pace_s = srv, key, session, 0, pace_s
+        self.thread = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
+        self.thread.start()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send(self, msg) -> None:
+        self.seq += 1
+        self.sock.sendto(P.seal(msg, self.session, self.seq, self.key), self.srv.address)
+        if self.pace_s:
+            time.sleep(self.pace_s)
+
+    def finish(self) -> None:
+        """Wait for the server to end its session, then close both ends."""
+        self.thread.join(10)
+        self.srv.close()
+        self.sock.close()
+
+
 def test_the_server_survives_a_burst_of_telemetry_far_ahead_of_time():
     # an authentic station that jumps 20 000 samples ahead (a bug, or a restarted numbering) is dropped,
     # never a crash, and the session's own telemetry goes on being taken
     key = P.new_key()
     srv = DecisionServer(key, ConstantPolicy(0.5))
-    th = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
-    th.start()
-    c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    session, seq = 77, 0
-
-    def send(msg):
-        nonlocal seq
-        seq += 1
-        c.sendto(P.seal(msg, session, seq, key), srv.address)
-
-    sample = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
-    send(P.Hello(1e-3, 100, 0, 0.002, 1.0, 1.0, 10))
-    send(P.Telemetry(0, (sample,) * 10))
-    send(P.Telemetry(20_000, (sample,) * 10))  # far ahead
+    st = _RawStation(srv, key, 77)
+    sample = st.SAMPLE
+    st.send(P.Hello(1e-3, 100, 0, 0.002, 1.0, 1.0, 10))
+    st.send(P.Telemetry(0, (sample,) * 10))
+    st.send(P.Telemetry(20_000, (sample,) * 10))  # far ahead
     for k in range(1, 30):
-        send(P.Telemetry(10 * k, (sample,) * 10))
-    send(P.Bye(300, 3, 0.5, 0, 0))
-    th.join(10)
-    srv.close()
-    c.close()
+        st.send(P.Telemetry(10 * k, (sample,) * 10))
+    st.send(P.Bye(300, 3, 0.5, 0, 0))
+    st.finish()
     assert srv.stats.bye is not None and srv.stats.dropped["malformed"] == 1
     assert srv.stats.telemetry == 31 and srv.stats.decisions_sent == 3  # windows 1, 2, 3 of 100 samples
 
@@ -127,26 +140,15 @@ def test_authentic_settings_out_of_range_open_no_session_and_every_decision_is_l
     key = P.new_key()
     log = tmp_path / "decisions.csv"
     srv = DecisionServer(key, ConstantPolicy(0.5), log=log)
-    th = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
-    th.start()
-    c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    seq = 0
-
-    def send(msg):
-        nonlocal seq
-        seq += 1
-        c.sendto(P.seal(msg, 5, seq, key), srv.address)
-
-    sample = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
+    st_ = _RawStation(srv, key, 5)
+    send, sample = st_.send, st_.SAMPLE
     send(P.Hello(1e-3, 100, 0, 5.0, 1.0, 1.0, 10))  # ε = 5 m: refused, the server goes on
     send(P.Hello(0.0, 100, 0, 0.002, 1.0, 1.0, 10))  # dt = 0: refused
     send(P.Hello(1e-3, 100, 0, 0.002, 0.8, 1.0, 10))
     for k in range(40):
         send(P.Telemetry(10 * k, (sample,) * 10))
     send(P.Bye(400, 4, 0.5, 0, 0))
-    th.join(10)
-    srv.close()
-    c.close()
+    st_.finish()
     st = srv.stats
     assert st.dropped["malformed"] == 2 and st.hello.max_authority == 0.8 and st.decisions_sent == 4
     rows = log.read_text().splitlines()
@@ -166,27 +168,16 @@ def test_a_station_whose_rate_disagrees_with_the_rig_is_refused_and_said_so_and_
     assert "window" not in why  # 1000 samples at 1 kHz is the rig's 1 s
     key = P.new_key()
     srv = DecisionServer(key, ConstantPolicy(0.5), check_hello=check)
-    th = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
-    th.start()
-    c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    seq = 0
-
-    def send(msg):
-        nonlocal seq
-        seq += 1
-        c.sendto(P.seal(msg, 9, seq, key), srv.address)
-        time.sleep(0.002)  # paced like a station: a burst overflows the socket buffer while a window is decided
-
-    sample = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
-    send(P.Hello(1e-3, 1000, 0, 0.002, 1.0, 1.0, 10))  # a 1 kHz station against the 500 Hz rig: refused
-    send(P.Telemetry(0, (sample,) * 10))  # no session decided on it
-    send(P.Hello(2e-3, 500, 0, 0.002, 1.0, 1.0, 10))
+    # paced like a station: a burst overflows the socket buffer while a window is decided
+    station = _RawStation(srv, key, 9, pace_s=0.002)
+    sample = station.SAMPLE
+    station.send(P.Hello(1e-3, 1000, 0, 0.002, 1.0, 1.0, 10))  # a 1 kHz station against the 500 Hz rig: refused
+    station.send(P.Telemetry(0, (sample,) * 10))  # no session decided on it
+    station.send(P.Hello(2e-3, 500, 0, 0.002, 1.0, 1.0, 10))
     for k in range(150):  # 1500 samples at 500 Hz: three 1 s windows
-        send(P.Telemetry(10 * k, (sample,) * 10))
-    send(P.Bye(1500, 3, 0.5, 0, 0))
-    th.join(10)
-    srv.close()
-    c.close()
+        station.send(P.Telemetry(10 * k, (sample,) * 10))
+    station.send(P.Bye(1500, 3, 0.5, 0, 0))
+    station.finish()
     st = srv.stats
     assert st.refused == ["the station's HELLO disagrees with the rig profile: rate (Hz) 1000 (the rig's 500)"]
     assert st.hello.dt == 2e-3 and st.telemetry == 150 and st.decisions_sent == 3
