@@ -117,6 +117,9 @@ def load_folder(path: str | Path) -> SessionRecord:
         rec.figures.append((png.name, png.read_bytes()))
     if rec.kind == "files" and not rec.figures:
         raise ValueError(f"{folder}: no session, regulation, training, validation or results files to report on")
+    if rec.windows and rec.windows["window"].size == 0:  # a session that closed no window
+        rec.windows = {}
+        rec.numbers["windows"] = 0
     if rec.windows:
         w = rec.windows
         rec.numbers.update({"windows": int(w["window"].size), "mean Φ_Δ": round(float(np.mean(w["phi"])), 4),

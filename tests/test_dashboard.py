@@ -53,6 +53,21 @@ def test_the_controls_are_authenticated_logged_and_bounded(tmp_path):
     assert rows[0]["reason"].startswith("the control token")
 
 
+def test_a_served_session_that_closed_no_window_is_reported_without_a_figure_of_nothing(tmp_path):
+    import warnings
+
+    from dualtrain.report import load_folder, write_report
+    from live.server import DECISION_COLUMNS
+
+    (tmp_path / "decisions.csv").write_text(",".join(DECISION_COLUMNS) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no mean of an empty series
+        rec = load_folder(tmp_path)
+        out = write_report([tmp_path], tmp_path.parent / "empty.html")
+    assert rec.kind == "served session" and rec.numbers["windows"] == 0 and not rec.windows
+    assert "<img" not in out.read_text()
+
+
 def test_the_dashboard_shows_the_session_live_and_expert_takeover_reaches_the_station(tmp_path):
     ARTIFACTS.mkdir(exist_ok=True)
     key_file = P.write_key(tmp_path / "k.key")
