@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["SWEEP_PARAMS", "SweepConfig", "Trial", "parse_seeds", "parse_grid", "trials_of", "run_trial",
-           "run_sweep", "write_tables"]
+           "run_sweep", "write_tables", "RECORD_KEYS"]
 
 SWEEP_PARAMS = {
     "episodes": (int, "training episodes"),
@@ -165,16 +165,31 @@ def run_trial(trial: Trial) -> dict:
                                       progress=False, env_kwargs=env_kwargs, select=cfg.select)
     rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed)[0] for case in cfg.cases]
     errors = {r["case"]: r["agent_omega_error"] for r in rows}
-    return {"key": trial.key, "seed": trial.seed, "params": p, "episodes": episodes,
-            "worst_error": max(errors.values()), "mean_error": float(np.mean(list(errors.values()))),
-            "worst_case": max(errors, key=errors.get), "errors": errors,
-            "violations": int(sum(r["violations"] for r in rows)), "selected_episode": selection["episode"],
-            "validation_worst_error": selection["validation_worst_error"],
-            "seconds": round(time.perf_counter() - t0, 2)}
+    return _record(trial, episodes, errors, sum(r["violations"] for r in rows), selection["episode"],
+                   selection["validation_worst_error"], t0)
+
+
+RECORD_KEYS = ("key", "seed", "params", "episodes", "worst_error", "mean_error", "worst_case", "errors", "violations",
+               "selected_episode", "validation_worst_error", "seconds")
+"""The fields of a trial's record (what Tune's metrics carry back)."""
+
+
+def _record(trial: Trial, episodes: int, errors: dict[str, float], violations: int, selected: int,
+            validation_worst: float | None, t0: float) -> dict:
+    """A trial's record from its per-case (or per-recording) errors: the fields of :data:`RECORD_KEYS`."""
+    rec = {"key": trial.key, "seed": trial.seed, "params": dict(trial.params), "episodes": episodes,
+           "worst_error": max(errors.values()), "mean_error": float(np.mean(list(errors.values()))),
+           "worst_case": max(errors, key=errors.get), "errors": errors, "violations": int(violations),
+           "selected_episode": selected, "validation_worst_error": validation_worst,
+           "seconds": round(time.perf_counter() - t0, 2)}
+    assert tuple(rec) == RECORD_KEYS
+    return rec
 
 
 def _corpus_trial(trial: Trial, ddpg, episodes: int, steps, env_kwargs: dict, t0: float) -> dict:
     """A trial on a folder of recordings: train on the training share, score each held-out recording."""
+    from shared_control.recording import recording_files
+
     from .env import EngagementEnv
     from .training import regulate, train
 
@@ -184,16 +199,12 @@ def _corpus_trial(trial: Trial, ddpg, episodes: int, steps, env_kwargs: dict, t0
     res = train(env, ddpg, episodes=episodes, steps=None if steps is None else int(steps), seed=trial.seed,
                 progress=False)
     errors, violations = {}, 0
-    for path in EngagementEnv(**common, split="holdout").recording_files:
-        held = EngagementEnv(trainee=path, rmse_limit=cfg.rmse_limit, units=cfg.units, safety=True)
+    for path in recording_files(cfg.trainee, cfg.holdout, "holdout"):  # the held-out share, by name
+        held = EngagementEnv(trainee=str(path), rmse_limit=cfg.rmse_limit, units=cfg.units, safety=True)
         traces = [regulate(res.agent, held, cfg.regulate_steps, seed=trial.seed + 1000 * r) for r in range(cfg.runs)]
-        errors[Path(path).name] = float(max(abs(t.converged - held.omega_star) for t in traces))
+        errors[path.name] = float(max(abs(t.converged - held.omega_star) for t in traces))
         violations += sum(t.violations for t in traces)
-    return {"key": trial.key, "seed": trial.seed, "params": dict(trial.params), "episodes": episodes,
-            "worst_error": max(errors.values()), "mean_error": float(np.mean(list(errors.values()))),
-            "worst_case": max(errors, key=errors.get), "errors": errors, "violations": int(violations),
-            "selected_episode": episodes, "validation_worst_error": None,
-            "seconds": round(time.perf_counter() - t0, 2)}
+    return _record(trial, episodes, errors, violations, episodes, None, t0)
 
 
 def _record_path(out: Path, trial: Trial) -> Path:
@@ -255,7 +266,7 @@ def _ray_sweep(trials: list[Trial], out: Path, engine, resume: bool, max_failure
         got = {}
         for r in grid:
             if r.error is None and r.metrics and "key" in r.metrics:
-                got[r.metrics["key"]] = {k: r.metrics[k] for k in run_trial_keys() if k in r.metrics}
+                got[r.metrics["key"]] = {k: r.metrics[k] for k in RECORD_KEYS if k in r.metrics}
     finally:
         if started:
             ray.shutdown()
@@ -266,12 +277,6 @@ def _ray_sweep(trials: list[Trial], out: Path, engine, resume: bool, max_failure
         raise EngineError(f"{len(failed)} trial(s) failed after {max_failures} retries: {', '.join(failed)}; "
                           "rerun with --resume")
     return [got[t.key] for t in trials]
-
-
-def run_trial_keys() -> tuple[str, ...]:
-    """The fields of a trial's record (what Tune's metrics carry back)."""
-    return ("key", "seed", "params", "episodes", "worst_error", "mean_error", "worst_case", "errors", "violations",
-            "selected_episode", "validation_worst_error", "seconds")
 
 
 def run_sweep(trials: list[Trial], out: str | os.PathLike, engine=None, *, resume: bool = False,

@@ -27,7 +27,7 @@ from shared_control.scenarios import SCENARIOS, build_session, get_scenario, win
 
 from . import default_layers
 from .fault_injection import FAULTS, FaultyDevice
-from .watchdog import InputWatchdog, WatchdogConfig
+from .watchdog import InputWatchdog
 
 __all__ = ["FAULTS", "POLICIES", "Cell", "RecordedCase", "run_cell", "run_campaign", "write_report", "cvar"]
 
@@ -125,9 +125,8 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
         eps, zeta, box = sc.rmse_limit, sc.max_authority, None
     else:
         eps, zeta, box = case.rmse_limit, case.max_authority, case.workspace
+    # the watchdog is input hygiene, on in every cell; the filter and guard only in the filtered ones
     layers = default_layers(eps, zeta, filter=cell.filtered, guard=cell.filtered, workspace=box)
-    if not cell.filtered:  # the watchdog is input hygiene, on in every cell
-        layers = [InputWatchdog() if box is None else InputWatchdog(WatchdogConfig(workspace=box))]
     policy = _policy(cell.policy, cell.seed, agent)
     if case is None:
         session = build_session(sc, seed=sc.seed + cell.seed, policy=policy, safety=layers, record=True)
