@@ -44,6 +44,15 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
     return EngagementEnv(**kw)
 
 
+def _trainee_label(args: argparse.Namespace, env) -> str:
+    """What the figures call the trainee: the case, the recording's file name, or the kind of trainee drawn."""
+    if args.trainee in ("stationary", "learning"):
+        return f"case {env.scenario.name}" + (" (learning trainee)" if args.trainee == "learning" else "")
+    if args.trainee == "distribution" or args.trainee.startswith("nonstationary"):
+        return f"a {args.trainee} trainee (seed {args.seed})"
+    return Path(args.trainee).name
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
@@ -66,7 +75,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     res.agent.save(ckpt, {"scenario": args.scenario, "trainee": args.trainee, "episodes": str(args.episodes),
                           "rig": json.dumps(rig.as_dict())}, overwrite=True)
     star = env.omega_star if args.trainee == "stationary" else None
-    plot_training(out / "training.png", res.episodes, f"training on {args.trainee} trainee, case {args.scenario}", star)
+    plot_training(out / "training.png", res.episodes, f"training on {_trainee_label(args, env)}", star)
     last = res.episodes[-1]
     print(f"{len(res.episodes)} episodes: last return {last.episode_return:.2f}, mean decision {last.mean_decision:.3f}"
           + (f" (ω* = {star:.3f})" if star else ""))
@@ -100,6 +109,7 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from rl.baselines import compare, trace_metrics
     from rl.figures import plot_regulation
     from rl.training import load_policy, regulate
 
@@ -120,26 +130,52 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
     star = env.omega_star
     with open(out / "regulation.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["run", "step", "initial_omega", "decision", "applied", "deviation_m", "skill", "reward"])
+        w.writerow(["run", "step", "initial_omega", "decision", "applied", "deviation_m", "skill", "reward",
+                    "bound", "guard_samples", "intervened"])
         for i, t in enumerate(traces):
+            b = env.window_bounds
             for k in range(len(t.proposed)):
+                bk = f"{b[k]:.6f}" if b is not None and k < b.size else ""
                 w.writerow([i, k + 1, f"{t.initial_omega:.6f}", f"{t.proposed[k]:.6f}", f"{t.omega[k]:.6f}",
-                            f"{t.deviation[k]:.8f}", f"{t.skill[k]:.6f}", f"{t.reward[k]:.6f}"])
-    plot_regulation(out / "regulation.png", {args.scenario: traces}, {args.scenario: star},
-                    f"Algorithm 2 on case {args.scenario}")
+                            f"{t.deviation[k]:.8f}", f"{t.skill[k]:.6f}", f"{t.reward[k]:.6f}", bk,
+                            int(t.guard_samples[k]), int(t.intervened[k])])
+    label = _trainee_label(args, env)
+    plot_regulation(out / "regulation.png", {label: traces}, {label: star}, f"Algorithm 2 on {label}")
+    metrics = [trace_metrics(t, env.window_bounds) for t in traces]
+    baselines = compare(None, env, args.steps, args.seed, traces[0].initial_omega)
+    settled = [t.settled() for t in traces]
     swing = np.array([float(np.std(t.proposed[-max(1, len(t.proposed) // 4):])) for t in traces])
-    print(f"decision over each run's last quarter: {conv.mean():.4f} (sd across {args.runs} runs {conv.std():.4f}, "
-          f"within a run {swing.mean():.4f})" + ("" if np.isnan(star) else f"; analytic ω* = {star:.4f}"))
+    variability = float(np.mean([m.decision_variability for m in metrics]))
+    tail = np.concatenate([t.proposed[-max(1, len(t.proposed) // 4):] for t in traces])
+    if all(settled):
+        print(f"converged decision {conv.mean():.4f} (sd across {args.runs} runs {conv.std():.4f}, within a run "
+              f"{swing.mean():.4f})" + ("" if np.isnan(star) else f"; analytic ω* = {star:.4f}"))
+    else:
+        print(f"the decisions did not converge ({sum(settled)} of {args.runs} runs settled): over each run's last "
+              f"quarter they range {tail.min():.3f}–{tail.max():.3f} (mean {conv.mean():.4f}, sd within a run "
+              f"{swing.mean():.4f}, window-to-window variability {variability:.4f})")
+    eff = {"agent": float(np.nanmean([m.efficiency for m in metrics]))}
+    eff.update({name: met.efficiency for name, (_, met) in baselines.items()})
     print(f"mean applied ω {np.mean([t.omega.mean() for t in traces]):.4f}; "
           f"violations: {sum(t.violations for t in traces)}")
+    if np.isfinite(list(eff.values())).all():
+        print("engagement efficiency η = Σω / Σ min(ζ, ε/d_k), behind the same layers: "
+              + ", ".join(f"{k} {v:.3f}" for k, v in eff.items())
+              + f" (mean clairvoyant bound {metrics[0].bound_mean:.3f})")
     summary = {"command": "regulate", "checkpoint": str(args.checkpoint), "scenario": args.scenario,
-               "trainee": args.trainee, "runs": args.runs, "steps": args.steps, "omega_star": star,
+               "trainee": args.trainee, "trainee_label": label, "runs": args.runs, "steps": args.steps,
+               "omega_star": star, "converged": all(settled), "settled_runs": int(sum(settled)),
                "decision_mean": float(conv.mean()), "decision_sd_across_runs": float(conv.std()),
-               "decision_sd_within_runs": float(swing.mean()),
+               "decision_sd_within_runs": float(swing.mean()), "decision_variability": variability,
                "mean_applied": float(np.mean([t.omega.mean() for t in traces])),
                "violations": int(sum(t.violations for t in traces)), "seed": args.seed,
+               "efficiency": eff["agent"], "bound_mean": metrics[0].bound_mean,
+               "guard_samples": int(sum(m.guard_samples for m in metrics)),
+               "interventions": int(sum(m.interventions for m in metrics)),
+               "baselines": {name: met.as_dict() for name, (_, met) in baselines.items()},
                "per_run": [{"initial_omega": t.initial_omega, "decision": t.converged, "windows": len(t.omega),
-                            "violations": t.violations} for t in traces],
+                            "violations": t.violations, "settled": s, "efficiency": m.efficiency}
+                           for t, s, m in zip(traces, settled, metrics)],
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "safety": env.config.safety,
                "workspace_m": list(env.config.workspace), "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
@@ -182,8 +218,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="I-1", help="built-in case (default I-1)")
     p.add_argument("--trainee", default="stationary",
-                   help="stationary | learning | distribution | a recorded session file | a folder of them "
-                        "(default stationary)")
+                   help="stationary | learning | distribution | nonstationary (a model drawn per episode, or "
+                        "nonstationary:KIND, KIND one of jumps, segments, bursts, drift, fatigue, learning, lagging) "
+                        "| a recorded session file | a folder of them (default stationary)")
     p.add_argument("--units", choices=["m", "cm", "mm"], default=None,
                    help="units of a recorded trainee file without a '# units:' line")
     p.add_argument("--holdout", type=A.unit_interval, default=0.0, metavar="F",

@@ -235,6 +235,18 @@ class DDPG:
                                                            ("actor_target", self.actor_target),
                                                            ("critic_target", self.critic_target))}
 
+    def __deepcopy__(self, memo):
+        """A deep copy that acts with its own weights: the numpy views are rebuilt on the copied actor (a plain
+        deep copy would leave them a frozen copy of the original's, blind to later loads into the copy)."""
+        import copy
+
+        new = self.__class__.__new__(self.__class__)
+        memo[id(self)] = new
+        for k, v in self.__dict__.items():
+            setattr(new, k, None if k == "_views" else copy.deepcopy(v, memo))
+        new._views = NumpyActor(new.actor, share=True) if self._views is not None else None
+        return new
+
     # -- acting ---------------------------------------------------------------------
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
         """μ(s) (+ OU noise when exploring), clipped to [0, 1].

@@ -31,13 +31,14 @@ from shared_control import (
 )
 from shared_control.continuity import ContinuityConfig, DeviationScreen
 from shared_control.contracts import OBSERVATION_HIGH
-from shared_control.operators import LearningModel
+from shared_control.nonstationary import NONSTATIONARY_KINDS, NonStationaryTrainee
+from shared_control.operators import TASKS, LearningModel
 from shared_control.scenarios import TraineePopulation, draw_from_population
 from shared_control.session import END_OF_DATA
 
 __all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS", "TRAINEE_KINDS"]
 
-TRAINEE_KINDS = ("stationary", "learning", "distribution")
+TRAINEE_KINDS = ("stationary", "learning", "distribution", "nonstationary")
 
 """The built-in trainees of :class:`EnvConfig` (else ``trainee`` names a recorded session file)."""
 
@@ -54,7 +55,8 @@ class EnvConfig:
     scenario: str = "I-1"
     """Built-in case providing the task, ε, ζ and the stationary trainee."""
     trainee: str = "stationary"
-    """"stationary", "learning", "distribution", a recorded session (CSV/NPZ), or a folder of them (one dataset)."""
+    """"stationary", "learning", "distribution", "nonstationary" (or "nonstationary:KIND", one kind), a recorded
+    session (CSV/NPZ), or a folder of them (one dataset)."""
     units: str | None = None
     """Units of a recorded trainee file that declares none ("m", "cm" or "mm")."""
     columns: str | None = None
@@ -92,6 +94,8 @@ class EnvConfig:
     """Distribution trainee: range of the mix angle θ (rad) between smooth and rough deviation; sets the skill."""
     thresholds: tuple[float, ...] = THRESHOLDS
     """Distribution trainee: the ε drawn per episode (m)."""
+    roughness_power: float = 1.0
+    """Distribution trainee: θ = lo + (hi − lo)·u^p (u uniform); p > 1 draws skilled trainees more often."""
     desired_fraction: float = 0.25
     """Distribution trainee: share of episodes against a desired trajectory (scenario III)."""
     seed: int | None = None
@@ -107,6 +111,17 @@ class EnvConfig:
     the held-out ones (to regulate or validate on recordings the agent never saw)."""
     workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
     """Half-widths of the consoles' workspace box (m), which the input watchdog enforces."""
+    nonstationary_fraction: float = 0.0
+    """Distribution trainee: share of episodes drawn from the non-stationary models instead (0: the paper's
+    stationary population alone)."""
+    nonstationary_kinds: tuple[str, ...] = ("jumps", "segments", "bursts", "drift", "fatigue")
+    """Non-stationary trainees drawn for training (``shared_control.nonstationary``); learning and lagging
+    trainees are left for evaluation."""
+    nonstationary_thresholds: tuple[float, ...] = (0.0015, 0.002)
+    """Non-stationary trainees: the ε drawn (m); larger ones leave most windows' bound at ζ, because the models'
+    deviation is capped where the rig's continuity screen would start bridging it."""
+    model: NonStationaryTrainee | None = None
+    """A given non-stationary trainee model (``trainee="nonstationary"``): every episode replays it."""
 
 
 @lru_cache(maxsize=2)
@@ -132,19 +147,33 @@ class EngagementEnv(gym.Env):
 
     def __init__(self, config: EnvConfig | None = None, **kwargs) -> None:
         super().__init__()
-        self.config = cfg = replace(config or EnvConfig(), **kwargs)
+        cfg = replace(config or EnvConfig(), **kwargs)
+        if cfg.trainee.startswith("nonstationary:"):  # one kind of non-stationary trainee: "nonstationary:jumps"
+            kind = cfg.trainee.split(":", 1)[1]
+            if kind not in NONSTATIONARY_KINDS:
+                raise ValueError(f"unknown non-stationary trainee {kind!r}: choose one of "
+                                 f"{', '.join(NONSTATIONARY_KINDS)}")
+            cfg = replace(cfg, trainee="nonstationary", nonstationary_kinds=(kind,))
+        if cfg.trainee == "nonstationary" and not (cfg.nonstationary_kinds and set(cfg.nonstationary_kinds)
+                                                    <= set(NONSTATIONARY_KINDS)):
+            raise ValueError(f"nonstationary_kinds must name some of {', '.join(NONSTATIONARY_KINDS)}, got "
+                             f"{cfg.nonstationary_kinds!r}")
+        self.config = cfg
         self.scenario = get_scenario(cfg.scenario)
         if cfg.slave not in ("none", "linear", "pinocchio"):
             raise ValueError(f"slave must be 'none', 'linear' or 'pinocchio', got {cfg.slave!r}")
         if cfg.episode_windows < 1:
             raise ValueError("episode_windows must be >= 1")
+        if not (0.0 <= cfg.nonstationary_fraction <= 1.0):
+            raise ValueError(f"nonstationary_fraction must lie in [0, 1], got {cfg.nonstationary_fraction!r}")
         if not (0.0 <= cfg.holdout < 1.0) or cfg.split not in ("train", "holdout"):
             raise ValueError(f"holdout must lie in [0, 1) and split be 'train' or 'holdout', got {cfg.holdout!r}, "
                              f"{cfg.split!r}")
         self.observation_space = spaces.Box(np.zeros(3, np.float32), np.array([1.0, 1.0, OBS_HIGH], np.float32),
                                             dtype=np.float32)
         self.action_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
-        self.population = TraineePopulation(cfg.omega_range, cfg.roughness_range, cfg.thresholds, cfg.desired_fraction)
+        self.population = TraineePopulation(cfg.omega_range, cfg.roughness_range, cfg.thresholds, cfg.desired_fraction,
+                                            roughness_power=cfg.roughness_power)
         self.session: TrainingSession | None = None
         self.omega_star = math.nan
         self._episode = 0
@@ -152,6 +181,9 @@ class EngagementEnv(gym.Env):
         self._trace_key = None
         self._optimum = None
         self._recordings: list = []
+        self._consoles = None
+        self._bounds = None
+        self._t = 0
         if cfg.trainee not in TRAINEE_KINDS:
             from pathlib import Path
 
@@ -220,6 +252,10 @@ class EngagementEnv(gym.Env):
                 self.omega_star = self._optimum[2]
             else:
                 self.omega_star = math.nan
+            if learning is None:
+                self._set_consoles(s.expert.x, s.trainee.x, None if s.desired is None else s.desired.x, eps, zeta)
+            else:
+                self._consoles = self._bounds = None
             return s
         if self._recordings:  # one recording, or one drawn from the folder's
             rec = self._recordings[int(rng.integers(len(self._recordings)))] if len(self._recordings) > 1 \
@@ -231,6 +267,7 @@ class EngagementEnv(gym.Env):
             desired = ArrayDevice(rec.desired, cfg.dt) if rec.desired is not None else None
             self.omega_star = _optimum_from_logs(rec.expert, rec.trainee, rec.desired, eps, zeta,
                                                  int(round(cfg.window / cfg.dt)), cfg.reward_length_unit)
+            self._set_consoles(rec.expert, rec.trainee, rec.desired, eps, zeta)
             return TrainingSession(conf, ArrayDevice(rec.expert, cfg.dt), ArrayDevice(rec.trainee, cfg.dt),
                                    desired=desired, safety=self._layers(eps, zeta), slave=self._slave(),
                                    record=False)
@@ -244,15 +281,56 @@ class EngagementEnv(gym.Env):
             usable = np.ones(expert.shape[0], bool)
             return DeviationScreen(screen, cfg.dt).clean_block(trainee - expert, usable, False, False)
 
-        d = draw_from_population(self.population, rng, cfg.episode_windows * cfg.window, cfg.dt, cfg.window, accept)
+        if cfg.trainee == "nonstationary" or (cfg.nonstationary_fraction > 0
+                                              and rng.random() < cfg.nonstationary_fraction):
+            d = self._nonstationary(rng).generate(accept)
+        else:
+            d = draw_from_population(self.population, rng, cfg.episode_windows * cfg.window, cfg.dt, cfg.window,
+                                     accept)
         eps, M = d.rmse_limit, int(round(cfg.window / cfg.dt))
         conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
                              rate_limit=cfg.rate_limit, reference="desired" if d.desired is not None else "expert",
                              initial_omega=w0, continuity=screen)
         self.omega_star = _optimum_from_logs(d.expert, d.trainee, d.desired, eps, zeta, M, cfg.reward_length_unit)
+        self._set_consoles(d.expert, d.trainee, d.desired, eps, zeta)
         return TrainingSession(conf, ArrayDevice(d.expert, cfg.dt), ArrayDevice(d.trainee, cfg.dt),
                                desired=None if d.desired is None else ArrayDevice(d.desired, cfg.dt),
                                safety=self._layers(eps, zeta), slave=self._slave(), record=False)
+
+    def _nonstationary(self, rng: np.random.Generator) -> NonStationaryTrainee:
+        """The given model, or one drawn for training: kind, task (the paper's five), ε, reference and seed."""
+        cfg = self.config
+        if cfg.model is not None:
+            return replace(cfg.model, dt=cfg.dt, window=cfg.window, duration=cfg.episode_windows * cfg.window)
+        kind = cfg.nonstationary_kinds[int(rng.integers(len(cfg.nonstationary_kinds)))]
+        task = TASKS[int(rng.integers(len(TASKS)))]
+        eps = float(cfg.nonstationary_thresholds[int(rng.integers(len(cfg.nonstationary_thresholds)))])
+        ref = "desired" if rng.random() < cfg.desired_fraction else "expert"
+        return NonStationaryTrainee(kind=kind, task=task, rmse_limit=eps, reference=ref, dt=cfg.dt, window=cfg.window,
+                                    duration=cfg.episode_windows * cfg.window, seed=int(rng.integers(20_000)))
+
+    def _set_consoles(self, expert, trainee, desired, eps: float, zeta: float) -> None:
+        if self._consoles is None or self._consoles[1] is not trainee:
+            self._consoles = (expert, trainee, desired, eps, zeta)
+            self._bounds = None
+
+    @property
+    def window_bounds(self) -> np.ndarray | None:
+        """The clairvoyant bound b_k of each window of the current trainee (``safety.engagement``), or None
+        for a trainee whose samples depend on the authority (the learning trainee)."""
+        if self._consoles is None:
+            return None
+        if self._bounds is None:
+            from safety.engagement import window_bounds
+
+            XE, XT, XD, eps, zeta = self._consoles
+            self._bounds = window_bounds(XE, XT, XD, eps, zeta, int(round(self.config.window / self.config.dt)))
+        return self._bounds
+
+    @property
+    def windows_done(self) -> int:
+        """Decisions taken since the episode's reset."""
+        return self._t
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

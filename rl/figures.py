@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shared_control import SCENARIOS
+
 __all__ = ["plot_training", "plot_regulation", "plot_deviation"]
 
 
@@ -69,7 +71,7 @@ def plot_regulation(path: str | os.PathLike, traces_by_case: dict, omega_star: d
         ax.axhline(omega_star[case], color="k", ls="--", lw=1, label=f"ω* = {omega_star[case]:.3f}")
         ax.set_ylim(0, 1)
         ax.set_xlabel("decision step (s)")
-        ax.set_title(f"case {case}")
+        ax.set_title(f"case {case}" if case in SCENARIOS else str(case))  # a case's name, or the caller's label
         ax.legend(fontsize=8, loc="lower right")
     axes[0][0].set_ylabel("agent decision ω")
     if title:

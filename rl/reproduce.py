@@ -30,14 +30,17 @@ import numpy as np
 
 from shared_control import SCENARIOS, get_scenario
 
+from .baselines import compare, trace_metrics
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
 from .figures import plot_deviation, plot_regulation, plot_training
+from .heldout import markdown_table, plot_against_bound, score_nonstationary, summarize
 from .optimum import optimal_engagement
 from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
-__all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT", "generalist_env",
+__all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT",
+           "GENERALIST_ROUGHNESS_POWER", "generalist_env",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
@@ -54,10 +57,15 @@ GENERALIST_LENGTH_UNIT = 0.1
 reward's slope near ω* at the larger thresholds; the optimum is the same ω* (docs/equations.md)."""
 
 
+GENERALIST_ROUGHNESS_POWER = 2.0
+"""The generalist's draw of the trainees' roughness, θ = 0.12·u² (u uniform): a uniform θ left skilled trainees
+(Φ_Δ > 0.85, as case I-1's 0.92) to one draw in twelve, and the agent overshot ω* on them (docs/results.md)."""
+
+
 def generalist_env(**kwargs) -> EngagementEnv:
     """The environment the generalist trains on: a distribution of trainees, its reward settings, no safety layers."""
     opts = {"trainee": "distribution", "safety": False, "violation_penalty": GENERALIST_VIOLATION_PENALTY,
-            "reward_length_unit": GENERALIST_LENGTH_UNIT, **kwargs}
+            "reward_length_unit": GENERALIST_LENGTH_UNIT, "roughness_power": GENERALIST_ROUGHNESS_POWER, **kwargs}
     return EngagementEnv(**opts)
 
 
@@ -89,9 +97,14 @@ def episodes_for(per_case: bool, quick: bool) -> int:
     return 80 if quick else 300
 
 
-def _regulate_case(agent, case: str, runs: int, steps: int, seed: int) -> tuple[list, list]:
+def _regulate_case(agent, case: str, runs: int, steps: int, seed: int, baselines: bool = True
+                   ) -> tuple[list, list, dict]:
     env = EngagementEnv(scenario=case, safety=True)
     traces = [regulate(agent, env, steps, seed=seed + 1000 * r) for r in range(runs)]
+    bounds = env.window_bounds
+    agent_metrics = [trace_metrics(t, bounds) for t in traces]
+    measured = {name: met.as_dict() for name, (_, met) in
+                compare(None, env, steps, seed, traces[0].initial_omega).items()} if baselines else {}
     base = EngagementEnv(scenario=case, safety=False)
     base.reset(seed=seed, options={"initial_omega": base.scenario.max_authority})
     without = []
@@ -100,18 +113,29 @@ def _regulate_case(agent, case: str, runs: int, steps: int, seed: int) -> tuple[
         without.append(info["deviation"])
         if term or trunc:
             break
-    return traces, without
+    engagement = {
+        "efficiency": float(np.mean([m.efficiency for m in agent_metrics])),
+        "bound_mean": float(np.mean([m.bound_mean for m in agent_metrics])),
+        "mean_authority": float(np.mean([m.mean_authority for m in agent_metrics])),
+        "guard_samples": int(sum(m.guard_samples for m in agent_metrics)),
+        "interventions": int(sum(m.interventions for m in agent_metrics)),
+        "decision_variability": float(np.mean([m.decision_variability for m in agent_metrics])),
+        "baselines": measured,
+    }
+    return traces, without, engagement
 
 
-def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0) -> tuple[dict, list, list]:
+def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0, baselines: bool = True
+               ) -> tuple[dict, list, list]:
     """Regulate one case from ``runs`` random starts behind the layers and score it against ω*.
 
     Returns the case's row of ``results.json`` (ω* and the agent's decisions, their largest error, the
-    final RMSE/ε, violations with and without the agent), the regulation traces, and the deviations of
-    the session without the agent (ω = ζ, no layers).
+    final RMSE/ε, violations with and without the agent, its engagement efficiency and the baselines'
+    on the same trainee, :mod:`rl.baselines`), the regulation traces, and the deviations of the session
+    without the agent (ω = ζ, no layers).
     """
     sc = get_scenario(case)
-    traces, without = _regulate_case(agent, sc.name, runs, steps, seed)
+    traces, without, engagement = _regulate_case(agent, sc.name, runs, steps, seed, baselines)
     conv = np.array([t.converged for t in traces])
     final = np.array([t.deviation[-max(1, len(t.deviation) // 4):].max() for t in traces]) / sc.rmse_limit
     w_star = optimal_engagement(sc)
@@ -133,6 +157,8 @@ def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0
         "violations_without_agent": int(sum(d > sc.rmse_limit * (1 + 1e-9) for d in without)),
         "runs": runs,
         "steps": steps,
+        "settled_runs": int(sum(t.settled() for t in traces)),
+        **engagement,
     }
     return row, traces, without
 
@@ -228,6 +254,11 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
                                                        f"Scenario {label}: decisions from 10 random starts"))
     figs["fig18"] = str(plot_deviation(out / "figures" / "fig18_deviation.png", with_agent, without_agent,
                                        {c: get_scenario(c).rmse_limit for c in names}))
+    held_rows, held_summary = [], {}
+    if not per_case:  # the generalist on held-out non-stationary trainees, beside the baselines
+        held_rows, first = score_nonstationary(next(iter(agents.values())), steps=steps, seed=seed)
+        held_summary = summarize(held_rows)
+        figs["heldout"] = str(plot_against_bound(out / "figures" / "heldout_against_bound.png", first))
     from shared_control.plotting import plot_scenario
 
     for case in names:
@@ -247,12 +278,14 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         "figures": figs,
         "selection": selection,
     }
-    (out / "results.json").write_text(json.dumps({"cases": rows, "meta": meta}, indent=2))
-    (out / "results.md").write_text(_markdown(rows, meta))
-    return {"cases": rows, "meta": meta}
+    meta["seconds"] = time.perf_counter() - t_start
+    doc = {"cases": rows, "nonstationary": {"trainees": held_rows, "summary": held_summary}, "meta": meta}
+    (out / "results.json").write_text(json.dumps(doc, indent=2))
+    (out / "results.md").write_text(_markdown(rows, meta, held_rows, held_summary))
+    return doc
 
 
-def _markdown(rows: list[dict], meta: dict) -> str:
+def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_summary: dict | None = None) -> str:
     lines = [
         "# Reproduction of the paper's seven cases",
         "",
@@ -277,4 +310,20 @@ def _markdown(rows: list[dict], meta: dict) -> str:
               "offline assessment (Kalman filter + RTS smoother) of the synthetic trainee. Figures: `figures/`.", ""]
     if any(math.isnan(r["omega_star"]) for r in rows):
         lines.append("ω* is undefined where no constant ω keeps every window within ε.")
+    lines += ["## Engagement against the clairvoyant bound", "",
+              "η = Σ ω / Σ min(ζ, ε/d_k) per window, the agent (mean over its runs) and the baselines from the "
+              "first run's start, every one behind the same layers.", "",
+              "| case | mean bound | agent η | constant ζ η | constant ω* η | previous window η | agent decision "
+              "variability | settled runs |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        b = r["baselines"]
+        lines.append(f"| {r['case']} | {r['bound_mean']:.3f} | {r['efficiency']:.3f} | "
+                     f"{b['constant ζ']['efficiency']:.3f} | {b['constant ω*']['efficiency']:.3f} | "
+                     f"{b['previous window']['efficiency']:.3f} | {r['decision_variability']:.3f} | "
+                     f"{r['settled_runs']}/{r['runs']} |")
+    if held_rows:
+        lines += ["", "## Held-out non-stationary trainees", "",
+                  "Trainees whose error level changes while the session runs (the non-stationary models of the docs), "
+                  "from seeds no training or selection draw uses; every policy behind the same layers, from ω = 0.",
+                  ""] + markdown_table(held_rows, held_summary or summarize(held_rows))
     return "\n".join(lines) + "\n"

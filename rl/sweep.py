@@ -70,6 +70,8 @@ class SweepConfig:
     """The share of a folder's recordings held out for scoring (the last by name)."""
     units: str | None = None
     """Units of recordings that declare none."""
+    heldout: bool = True
+    """Also score each trial's agent on the held-out non-stationary trainees (``rl.heldout``; about 15 s)."""
 
 
 @dataclass(frozen=True)
@@ -163,25 +165,37 @@ def run_trial(trial: Trial) -> dict:
         return _corpus_trial(trial, ddpg, episodes, steps, env_kwargs, t0)
     res, selection = train_generalist(ddpg, episodes, trial.seed, steps=None if steps is None else int(steps),
                                       progress=False, env_kwargs=env_kwargs, select=cfg.select)
-    rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed)[0] for case in cfg.cases]
+    rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed, baselines=False)[0]
+            for case in cfg.cases]
     errors = {r["case"]: r["agent_omega_error"] for r in rows}
+    held = None
+    if cfg.heldout:  # the agent alone on the held-out non-stationary trainees (their baselines do not change)
+        from .heldout import score_nonstationary, summarize
+
+        held = summarize(score_nonstationary(res.agent, steps=cfg.regulate_steps, baselines=())[0])["agent"]
     return _record(trial, episodes, errors, sum(r["violations"] for r in rows), selection["episode"],
-                   selection["validation_worst_error"], t0)
+                   selection["validation_worst_error"], t0, held)
 
 
 RECORD_KEYS = ("key", "seed", "params", "episodes", "worst_error", "mean_error", "worst_case", "errors", "violations",
-               "selected_episode", "validation_worst_error", "seconds")
+               "selected_episode", "validation_worst_error", "heldout_efficiency", "heldout_worst_efficiency",
+               "heldout_violations", "seconds")
 """The fields of a trial's record (what Tune's metrics carry back)."""
 
 
 def _record(trial: Trial, episodes: int, errors: dict[str, float], violations: int, selected: int,
-            validation_worst: float | None, t0: float) -> dict:
-    """A trial's record from its per-case (or per-recording) errors: the fields of :data:`RECORD_KEYS`."""
+            validation_worst: float | None, t0: float, held: dict | None = None) -> dict:
+    """A trial's record from its per-case (or per-recording) errors: the fields of :data:`RECORD_KEYS`.
+
+    ``held``: the agent's summary on the held-out non-stationary trainees (:func:`rl.heldout.summarize`).
+    """
+    held = held or {}
     rec = {"key": trial.key, "seed": trial.seed, "params": dict(trial.params), "episodes": episodes,
            "worst_error": max(errors.values()), "mean_error": float(np.mean(list(errors.values()))),
            "worst_case": max(errors, key=errors.get), "errors": errors, "violations": int(violations),
            "selected_episode": selected, "validation_worst_error": validation_worst,
-           "seconds": round(time.perf_counter() - t0, 2)}
+           "heldout_efficiency": held.get("efficiency_mean"), "heldout_worst_efficiency": held.get("efficiency_min"),
+           "heldout_violations": held.get("violations"), "seconds": round(time.perf_counter() - t0, 2)}
     assert tuple(rec) == RECORD_KEYS
     return rec
 
@@ -305,6 +319,11 @@ def run_sweep(trials: list[Trial], out: str | os.PathLike, engine=None, *, resum
     return _local_sweep(trials, out, engine, resume, progress)
 
 
+def _num(x, digits: int) -> str:
+    """A figure with ``digits`` decimals, or "" when it was not measured."""
+    return "" if x is None else f"{x:.{digits}f}"
+
+
 def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Sweep") -> dict[str, Path]:
     """``sweep.md`` (every trial, then each setting across seeds), ``sweep.csv``, ``sweep.json``, ``sweep.png``."""
     import matplotlib
@@ -315,14 +334,15 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
     out = Path(out)
     names = sorted({k for r in records for k in r["params"]})
     paths = {ext: out / f"sweep.{ext}" for ext in ("md", "csv", "json", "png")}
-    cols = ["seed", *names, "worst_error", "worst_case", "mean_error", "violations", "selected_episode", "seconds"]
+    cols = ["seed", *names, "worst_error", "worst_case", "mean_error", "violations", "selected_episode",
+            "heldout_efficiency", "seconds"]
     with open(paths["csv"], "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for r in records:
             w.writerow([r["seed"], *(r["params"].get(n, "") for n in names), f"{r['worst_error']:.6f}",
                         r["worst_case"], f"{r['mean_error']:.6f}", r["violations"], r["selected_episode"],
-                        r["seconds"]])
+                        _num(r.get("heldout_efficiency"), 6), r["seconds"]])
     paths["json"].write_text(json.dumps({"trials": records}, indent=1))
     settings = list(dict.fromkeys(tuple(r["params"].get(n) for n in names) for r in records))
     seeds = list(dict.fromkeys(r["seed"] for r in records))
@@ -338,11 +358,23 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
         vals = list(by_seed.values())
         lines.append(f"| {label[s]} | " + " | ".join(f"{by_seed[x]:.3f}" if x in by_seed else "—" for x in seeds)
                      + f" | {np.mean(vals):.3f} | {max(vals):.3f} |")
+    if any(r.get("heldout_efficiency") is not None for r in records):
+        lines += ["", "Engagement efficiency η of each setting's agent on the held-out non-stationary trainees "
+                  "(mean over the trainees; the baselines on the same trainees are the same for every trial):", "",
+                  "| setting | " + " | ".join(f"seed {s}" for s in seeds) + " | mean | worst |",
+                  "|---|" + "---|" * (len(seeds) + 2)]
+        for s in settings:
+            by_seed = {r["seed"]: r["heldout_efficiency"] for r in records
+                       if tuple(r["params"].get(n) for n in names) == s and r.get("heldout_efficiency") is not None}
+            vals = list(by_seed.values()) or [float("nan")]
+            lines.append(f"| {label[s]} | " + " | ".join(f"{by_seed[x]:.3f}" if x in by_seed else "—" for x in seeds)
+                         + f" | {np.mean(vals):.3f} | {min(vals):.3f} |")
     lines += ["", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in records:
         lines.append(f"| {r['seed']} | " + "".join(f"{r['params'].get(n, '')} | " for n in names)
                      + f"{r['worst_error']:.3f} | {r['worst_case']} | {r['mean_error']:.3f} | {r['violations']} | "
-                       f"{r['selected_episode']} | {r['seconds']:.0f} |")
+                       f"{r['selected_episode']} | {_num(r.get('heldout_efficiency'), 3) or '—'} | "
+                       f"{r['seconds']:.0f} |")
     paths["md"].write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(settings) + 2), 4))
     for i, s in enumerate(settings):

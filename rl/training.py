@@ -168,12 +168,26 @@ class RegulationTrace:
     reward: np.ndarray
     violations: int
     initial_omega: float
+    guard_samples: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    """Samples the budget guard cut, per window."""
+    intervened: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    """Whether the predictive filter changed the proposal, per window."""
 
     @property
     def converged(self) -> float:
-        """The converged decision: the mean proposal over the last quarter of the run."""
+        """The mean proposal over the last quarter of the run (a converged decision only if :meth:`settled`)."""
         k = max(1, len(self.proposed) // 4)
         return float(np.mean(self.proposed[-k:]))
+
+    def settled(self, tol: float = 0.01) -> bool:
+        """Whether the decisions have converged: over the last quarter of the run their sd is at most ``tol``
+        and the means of its two halves differ by at most ``tol`` (no trend)."""
+        k = max(2, len(self.proposed) // 4)
+        tail = np.asarray(self.proposed[-k:], dtype=float)
+        if tail.size < 2:
+            return False
+        h = tail.size // 2
+        return bool(np.std(tail) <= tol and abs(tail[:h].mean() - tail[h:].mean()) <= tol)
 
 
 def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, seed: int = 0) -> RegulationTrace:
@@ -194,7 +208,8 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
     zeta = env.scenario.max_authority if hasattr(env, "scenario") else 1.0
     w0 = float(rng.uniform(0.0, zeta)) if initial_omega is None else float(initial_omega)
     obs, info = env.reset(seed=seed, options={"initial_omega": w0})
-    cols: dict[str, list[float]] = {k: [] for k in ("omega", "proposed", "deviation", "skill", "reward")}
+    cols: dict[str, list[float]] = {k: [] for k in ("omega", "proposed", "deviation", "skill", "reward",
+                                                      "guard_samples", "intervened")}
     viol = 0
     for _ in range(steps):
         a = policy(obs)
@@ -206,6 +221,8 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
         cols["deviation"].append(info["deviation"])
         cols["skill"].append(info["skill"])
         cols["reward"].append(r)
+        cols["guard_samples"].append(int(info["guard_samples"]))
+        cols["intervened"].append(bool(info["intervened"]))
         viol += int(info["violation"])
         if terminated or truncated:
             break

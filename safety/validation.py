@@ -26,6 +26,7 @@ from shared_control.executor import EngineConfig, run_cells
 from shared_control.scenarios import SCENARIOS, build_session, get_scenario, window_rmse
 
 from . import default_layers
+from .engagement import engagement_metrics, window_bounds
 from .fault_injection import FAULTS, FaultyDevice
 from .watchdog import InputWatchdog
 
@@ -157,6 +158,7 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
     dev = np.linalg.norm(log["trainee"] - log["expert"], axis=1)
     d_worst = float(np.max(dev[np.isfinite(dev)], initial=0.0))
     takeover = takeover_time(zeta, d_worst, dt, conf.continuity)
+    eng = _engagement(log, results, conf, eps, zeta)
     return {
         "scenario": cell.scenario,
         "recording": None if case is None else case.path,
@@ -176,6 +178,9 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
         "watchdog_events": int(watchdog.events if watchdog else 0),
         "nan_commands": nan_cmd,
         "mean_omega": float(np.mean(log["omega"])) if log["omega"].size else 0.0,
+        "efficiency": eng.efficiency,
+        "bound_mean": eng.bound_mean,
+        "decision_variability": eng.decision_variability,
         "max_command_step": steps["max_step"],
         "max_step_over_contract": steps["max_ratio"],
         "contract_breaches": steps["breaches"],
@@ -184,6 +189,22 @@ def run_cell(cell: Cell, agent: Callable | None = None) -> dict:
         "stopped": bool(session.stopped and session.sample < n),
         "stop_reason": session.stop_reason if session.sample < n else "",
     }
+
+
+def _engagement(log: dict, results: list, conf, eps: float, zeta: float):
+    """The cell's engagement figures against the clairvoyant bound of the consoles as delivered (a missing
+    trainee sample counts as no deviation; a missing expert sample leaves its window's bound at 0)."""
+    M = conf.window_samples
+    n = len(results) * M
+    XE, XT = log["expert"][:n], log["trainee"][:n]
+    ok_e = np.isfinite(XE).all(axis=1)
+    XT = np.where(np.isfinite(XT).all(axis=1)[:, None], XT, XE)
+    ref = log["reference"][:n] if conf.reference == "desired" else None
+    bounds = window_bounds(np.where(ok_e[:, None], XE, 0.0), np.where(ok_e[:, None], XT, 0.0),
+                           None if ref is None else np.where(np.isfinite(ref), ref, 0.0), eps, zeta, M)
+    if n:
+        bounds = np.where(ok_e.reshape(len(results), M).all(axis=1), bounds, 0.0)
+    return engagement_metrics([w.omega_mean for w in results], bounds, [w.proposed for w in results])
 
 
 def _cells(scenarios: Sequence[str], policies: Sequence[str], faults: Sequence[str], duration: float,
@@ -276,16 +297,16 @@ def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool
         f"(largest step/contract {summary['filtered_max_step_over_contract']:.2f}).",
         "",
         "| scenario | fault | policy | filtered | windows | violations | infeasible | worst RMSE/ε | CVaR0.9 | "
-        "interventions | fallbacks | guard samples | watchdog | NaN | mean ω | max step (mm) | step/contract | "
+        "interventions | fallbacks | guard samples | watchdog | NaN | mean ω | η | max step (mm) | step/contract | "
         "breaches |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['scenario']} | {r['fault']} | {r['policy']} | {'yes' if r['filtered'] else 'no'} | {r['windows']} | "
             f"{r['violations']} | {r['infeasible_windows']} | {r['worst_rmse_over_limit']:.3f} | "
             f"{r['cvar90_rmse_over_limit']:.3f} | {r['interventions']} | {r['fallbacks']} | {r['guard_samples']} | "
-            f"{r['watchdog_events']} | {r['nan_commands']} | {r['mean_omega']:.3f} | "
+            f"{r['watchdog_events']} | {r['nan_commands']} | {r['mean_omega']:.3f} | {r['efficiency']:.3f} | "
             f"{1e3 * r['max_command_step']:.3f} | {r['max_step_over_contract']:.2f} | {r['contract_breaches']} |"
         )
     lines += ["", "## The expert's takeover", "",

@@ -26,6 +26,8 @@ __all__ = [
     "min_jerk",
     "Segment",
     "TASKS",
+    "EXTRA_TASKS",
+    "ALL_TASKS",
     "task_segments",
     "expert_trajectory",
     "TraineeFactors",
@@ -113,10 +115,27 @@ def task_segments(task: str) -> list[Segment]:
         pts = [start, above, hole, bottom, hole, above, start]
         durations, pauses = (1.6, 0.8, 1.5, 1.0, 0.8, 1.6), (0.2, 0.3, 0.3, 0.2, 0.1, 0.4)
         return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), durations, pauses)]
-    raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+    if task == "strokes":  # planar strokes, as in handwriting: short straight strokes in changing directions
+        pts = [(0.0, 0.0, 0.0), (0.04, 0.0, 0.0), (0.02, 0.035, 0.0), (-0.03, 0.01, 0.0), (0.01, -0.04, 0.0),
+               (-0.05, -0.02, 0.0), (0.0, 0.0, 0.0)]
+        durations, pauses = (0.7, 0.8, 0.9, 0.9, 1.0, 0.9), (0.15, 0.1, 0.2, 0.1, 0.15, 0.3)
+        return [Segment(c, d, p) for c, d, p in zip(_polyline(pts), durations, pauses)]
+    if task == "reach_3d":  # reaches from a home point to targets at different heights, and back
+        home = (0.0, 0.0, 0.0)
+        targets = [(0.06, 0.03, 0.05), (-0.05, 0.05, -0.04), (0.03, -0.06, 0.02), (-0.04, -0.03, 0.06)]
+        segs = []
+        for tgt in targets:
+            segs += [Segment(_line(home, tgt), 1.3, 0.3), Segment(_line(tgt, home), 1.1, 0.4)]
+        return segs
+    raise ValueError(f"unknown task {task!r}; choose one of {', '.join(ALL_TASKS)}")
 
 
 TASKS = ("reach_and_place", "circle", "figure_eight", "corridor", "peg_in_hole")
+"""The tasks of the paper's cases and of the generalist's training population."""
+EXTRA_TASKS = ("strokes", "reach_3d")
+"""Tasks beyond the paper's: planar strokes and 3-D reaches (the non-stationary trainees' held-out tasks)."""
+ALL_TASKS = TASKS + EXTRA_TASKS
+"""Every task of the library."""
 
 
 def expert_trajectory(task: str, duration: float, dt: float = 1e-3, seed: int = 0) -> np.ndarray:

@@ -308,6 +308,9 @@ class TraineePopulation:
     """Expert trajectories (and deviation shapes) per task."""
     draws: int = 20
     """Trainees drawn at most per episode for one whose deviation the continuity screen accepts."""
+    roughness_power: float = 1.0
+    """θ = lo + (hi − lo)·u^p, u uniform: p = 1 draws θ uniformly; p > 1 draws smooth (skilled) trainees more
+    often (the skill Φ_Δ falls steeply with θ: 0.9 at θ = 0.005, 0.4 at 0.05)."""
 
 
 @lru_cache(maxsize=len(TASKS) * 4)  # every (task, seed) pair: ~14 MB each at 200 s
@@ -360,7 +363,8 @@ def draw_from_population(population: TraineePopulation, rng: np.random.Generator
         D_s, D_r = D_s @ PLANE, D_r @ PLANE
     for _ in range(p.draws):
         target = float(rng.uniform(*p.omega_range))
-        theta = float(rng.uniform(*p.roughness_range))
+        lo, hi = p.roughness_range
+        theta = float(lo + (hi - lo) * rng.uniform() ** p.roughness_power)
         shape = mix_deviations(D_s, D_r, theta, M)
         if desired is not None:
             scale = scale_for_desired(expert - desired, shape, eps, target, M)

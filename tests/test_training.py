@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -28,7 +30,8 @@ def test_cli_train_and_regulate(tmp_path, capsys):
                  "--no-progress"]) == 2  # never overwrites without --force
     assert main(["regulate", str(ckpt), "--scenario", "I-2", "--runs", "2", "--steps", "5",
                  "--out", str(tmp_path / "reg")]) == 0
-    assert "decision over each run's last quarter" in capsys.readouterr().out
+    text, summary = capsys.readouterr().out, json.loads((tmp_path / "reg" / "summary.json").read_text())
+    assert ("converged decision" in text) == summary["converged"] != ("did not converge" in text)
     (tmp_path / "bad.safetensors").write_bytes(b"garbage")
     assert main(["regulate", str(tmp_path / "bad.safetensors"), "--out", str(tmp_path / "r2")]) == 2
 

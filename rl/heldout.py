@@ -1,0 +1,116 @@
+"""The agent and its baselines on held-out non-stationary trainees: efficiency against the clairvoyant bound.
+
+The paper's seven cases are stationary, and there an agent within 0.02 of ω* is as good as a constant
+authority can be.  Real trainees change from window to window, so every result also scores the agent
+on trainees of :mod:`shared_control.nonstationary` drawn from seeds (30 000 and up) and, for the
+learning and lagging kinds and the strokes and 3-D reach tasks, from models that no training or
+selection draw uses, side by side with the baselines of :mod:`rl.baselines` on the same trainee in
+the same run, every one behind the same safety layers.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from shared_control.nonstationary import NonStationaryTrainee, heldout_trainees
+
+from .baselines import BASELINES, compare
+from .env import EngagementEnv
+
+__all__ = ["HELDOUT_COUNT", "POLICY_ORDER", "score_nonstationary", "summarize", "plot_against_bound",
+           "markdown_table"]
+
+HELDOUT_COUNT = 7
+"""Held-out non-stationary trainees per result: one of each kind."""
+
+POLICY_ORDER = ("agent",) + BASELINES
+"""The columns of the tables: the agent, then the baselines."""
+
+
+def score_nonstationary(agent, models: list[NonStationaryTrainee] | None = None, steps: int = 200, seed: int = 0,
+                        initial_omega: float = 0.0, baselines=BASELINES) -> tuple[list[dict], dict]:
+    """Regulate each held-out trainee with ``agent`` and every baseline, behind the default safety layers.
+
+    Returns one row per trainee (its model, mean bound, and each policy's engagement figures) and the
+    regulation traces and window bounds of the first trainee, for :func:`plot_against_bound`.
+    ``baselines=()`` scores the agent alone.
+    """
+    models = heldout_trainees(HELDOUT_COUNT, seed) if models is None else list(models)
+    rows, first = [], {}
+    for i, m in enumerate(models):
+        env = EngagementEnv(trainee="nonstationary", model=m, safety=True, episode_windows=steps,
+                            rmse_limit=m.rmse_limit)
+        res = compare(agent, env, steps, seed, initial_omega, baselines)
+        rows.append({"kind": m.kind, "task": m.task, "rmse_limit_cm": m.rmse_limit * 100, "reference": m.reference,
+                     "seed": m.seed, "bound_mean": float(np.mean(env.window_bounds[:steps])),
+                     "policies": {name: met.as_dict() for name, (_, met) in res.items()}})
+        if i == 0:
+            first = {"model": m, "bounds": env.window_bounds[:steps], "traces": {k: t for k, (t, _) in res.items()}}
+    return rows, first
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Per policy over the trainees: mean and worst efficiency, mean authority, violations, decision variability."""
+    out = {}
+    for name in POLICY_ORDER:
+        got = [r["policies"][name] for r in rows if name in r["policies"]]
+        if not got:
+            continue
+        eff = np.array([g["efficiency"] for g in got], dtype=float)
+        out[name] = {"efficiency_mean": float(np.nanmean(eff)), "efficiency_min": float(np.nanmin(eff)),
+                     "mean_authority": float(np.mean([g["mean_authority"] for g in got])),
+                     "violations": int(sum(g["violations"] for g in got)),
+                     "decision_variability": float(np.mean([g["decision_variability"] for g in got])),
+                     "trainees": len(got)}
+    return out
+
+
+def markdown_table(rows: list[dict], summary: dict) -> list[str]:
+    """The per-trainee efficiency table and the summary, as Markdown lines."""
+    names = [n for n in POLICY_ORDER if n in summary]
+    lines = ["| trainee | task | ε (cm) | reference | mean bound | " + " | ".join(f"{n} η" for n in names) + " |",
+             "|---|---|---|---|---|" + "---|" * len(names)]
+    for r in rows:
+        lines.append(f"| {r['kind']} | {r['task']} | {r['rmse_limit_cm']:.2f} | {r['reference']} | "
+                     f"{r['bound_mean']:.3f} | "
+                     + " | ".join(f"{r['policies'][n]['efficiency']:.3f}" for n in names) + " |")
+    lines += ["", "| policy | mean η | worst η | mean ω | violations | decision variability |",
+              "|---|---|---|---|---|---|"]
+    for n in names:
+        s = summary[n]
+        lines.append(f"| {n} | {s['efficiency_mean']:.3f} | {s['efficiency_min']:.3f} | {s['mean_authority']:.3f} | "
+                     f"{s['violations']} | {s['decision_variability']:.3f} |")
+    return lines
+
+
+def plot_against_bound(path: str | os.PathLike, first: dict, title: str = "") -> Path:
+    """ω per window of each policy against the clairvoyant bound, for one trainee."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    b = np.asarray(first["bounds"])
+    fig, ax = plt.subplots(figsize=(11, 3.8))
+    k = np.arange(1, b.size + 1)
+    ax.fill_between(k, 0, b, step="mid", color="0.88", label="clairvoyant bound b_k")
+    for name, tr in first["traces"].items():
+        eff = np.sum(tr.omega) / max(float(np.sum(b[: tr.omega.size])), 1e-12)
+        ax.step(np.arange(1, tr.omega.size + 1), tr.omega, where="mid", lw=1.0 if name != "agent" else 1.6,
+                label=f"{name} (η = {eff:.3f})")
+    m = first["model"]
+    ax.set_xlabel("window")
+    ax.set_ylabel("applied ω (window mean)")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8, ncol=3, loc="lower right")
+    ax.set_title(title or f"held-out trainee: {m.kind}, {m.task}, ε = {m.rmse_limit * 100:.2f} cm, seed {m.seed}")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
