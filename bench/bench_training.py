@@ -2,7 +2,9 @@
 in the same run: environment steps per second, time for the paper's 40 000 steps (extrapolated from the
 measured count), each one's final |ω − ω*|; the environment step alone, its share of our training time
 (steps and resets, and the one-off set-up of the recording, which both agents get outside their timings);
-and a bf16-autocast run.
+a bf16-autocast run; and several seeds in one process with one batched learning step (``rl.batched``), side
+by side with one seed: learning steps alone and whole training steps (each seed's environment step plus the
+update) on the generalist's trainee distribution.
 
 Run:  python bench/bench_training.py [--steps N] [--json FILE] [--quick]
 """
@@ -78,6 +80,50 @@ def sb3(steps: int) -> dict:
     return {"seconds": secs, "steps": steps, "final_error": abs(conv - optimal_engagement(CASE))}
 
 
+def batched(seeds: int, updates: int) -> dict:
+    """Seconds per learning step and per whole training step (each seed's environment step, its transition
+    stored, then the learning step) for ``seeds`` seeds at once; 1 seed is the plain agent's own loop.
+
+    The buffers are filled first, so every step learns; the environments are reset before the clock starts
+    (a generalist's reset draws and calibrates a new trainee: a per-episode cost, not a per-step one).
+    """
+    from rl.batched import BatchedDDPG
+    from rl.ddpg import DDPG
+    from rl.reproduce import generalist_env
+
+    rng = np.random.default_rng(0)
+    if seeds == 1:
+        agents = [DDPG(3, 1, TRAINING_CONFIG)]
+        learn = agents[0].update
+    else:
+        b = BatchedDDPG(range(seeds), 3, 1, TRAINING_CONFIG)
+        agents, learn = b.agents, b.update
+    for a in agents:  # two batches' worth of transitions, so every update learns
+        for _ in range(TRAINING_CONFIG.batch_size * 2):
+            a.remember(rng.uniform(0, 1, 3), rng.uniform(0, 1, 1), rng.normal(), rng.uniform(0, 1, 3), False)
+    learn()
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        learn()
+    learn_s = (time.perf_counter() - t0) / updates
+    envs = [generalist_env() for _ in range(seeds)]
+    obs = [env.reset(seed=i)[0] for i, env in enumerate(envs)]
+    steps = min(updates, 150)  # within one 200-window episode: no reset inside the timing
+    env_s = 0.0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        t1 = time.perf_counter()
+        for i, (env, a) in enumerate(zip(envs, agents)):
+            act = a.act(obs[i], explore=True)
+            o2, r, term, _, _ = env.step(act)
+            a.remember(obs[i], act, r, o2, term)
+            obs[i] = o2
+        env_s += time.perf_counter() - t1
+        learn()
+    whole = time.perf_counter() - t0
+    return {"learn_s": learn_s, "step_s": whole / steps, "env_share": env_s / whole}
+
+
 def _warm_up() -> None:
     """Pay torch's one-off costs (the optimiser module imports torch._dynamo, ~1 s) outside both timings."""
     p = torch.zeros(4, requires_grad=True)
@@ -112,6 +158,14 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
     if torch.backends.mkldnn.is_available():
         c = ours(max(n // 4, 400), bf16=True)
         r["ours_bf16_steps_per_s"] = c["steps"] / c["seconds"]
+    one, eight = batched(1, 100 if quick else 400), batched(8, 50 if quick else 200)
+    r.update({"batched_seeds": 8, "one_seed_learn_ms": one["learn_s"] * 1e3,
+              "eight_seeds_learn_ms": eight["learn_s"] * 1e3,
+              "one_seed_step_ms": one["step_s"] * 1e3, "eight_seeds_step_ms": eight["step_s"] * 1e3,
+              "eight_seeds_learn_over_one": eight["learn_s"] / one["learn_s"],
+              "eight_seeds_step_over_one": eight["step_s"] / one["step_s"],
+              "eight_seeds_env_share": eight["env_share"],
+              "batched_per_agent_vs_sb3": 8 * one["step_s"] / eight["step_s"] * r["train_speedup_vs_sb3"]})
     return r
 
 
@@ -129,6 +183,12 @@ def report(r: dict) -> None:
           f"{r['env_share_40k'] * 100:.1f} %")
     if "ours_bf16_steps_per_s" in r:
         print(f"  ours with bf16 autocast {r['ours_bf16_steps_per_s']:.1f} steps/s")
+    print(f"  8 seeds in one batched step: learning {r['eight_seeds_learn_ms']:.2f} ms vs one seed's "
+          f"{r['one_seed_learn_ms']:.2f} ms ({r['eight_seeds_learn_over_one']:.2f}x); whole training step "
+          f"{r['eight_seeds_step_ms']:.2f} ms vs {r['one_seed_step_ms']:.2f} ms "
+          f"({r['eight_seeds_step_over_one']:.2f}x, "
+          f"environments {r['eight_seeds_env_share'] * 100:.0f} % of it); per agent "
+          f"{r['batched_per_agent_vs_sb3']:.1f}x SB3's throughput")
 
 
 def _steps_option(parser) -> None:

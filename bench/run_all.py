@@ -43,6 +43,7 @@ KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
     "paused_server_violations": ("bench_station", "paused_server_violations"),
     "forged_packets_accepted": ("bench_station", "forged_packets_accepted"),
     "train_speedup_vs_sb3": ("bench_training", "train_speedup_vs_sb3"),
+    "eight_seeds_step_over_one": ("bench_training", "eight_seeds_step_over_one"),
     "filter_speedup_vs_one_shot": ("bench_safety", "filter_speedup_vs_one_shot"),
     "estimation_speedup_vs_filterpy": ("bench_estimation", "estimation_speedup_vs_filterpy"),
     "ray_warm_speedup_vs_one_local": ("bench_engines", "ray_warm_speedup_vs_one_local"),
@@ -218,6 +219,17 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
     ]
     if "ours_bf16_steps_per_s" in tr:
         lines.append(_row("ours with bf16 autocast", f"{tr['ours_bf16_steps_per_s']:.0f} steps/s"))
+    if "eight_seeds_step_over_one" in tr:
+        lines += [
+            _row("8 seeds in one batched learning step (`rl.batched`) / one seed's step",
+                 f"{tr['eight_seeds_learn_ms']:.2f} / {tr['one_seed_learn_ms']:.2f} ms "
+                 f"({tr['eight_seeds_learn_over_one']:.2f}×)"),
+            _row("8 seeds' whole training step (8 environment steps + the batched step) / one seed's",
+                 f"{tr['eight_seeds_step_ms']:.2f} / {tr['one_seed_step_ms']:.2f} ms "
+                 f"({tr['eight_seeds_step_over_one']:.2f}×; environments {tr['eight_seeds_env_share'] * 100:.0f} %)",
+                 "≤ 3×", tr["eight_seeds_step_over_one"] <= 3.0),
+            _row("throughput per agent, 8 batched seeds, against SB3's one", f"{tr['batched_per_agent_vs_sb3']:.1f}×",
+                 "≥ 8×", tr["batched_per_agent_vs_sb3"] >= 8.0)]
     lines += [
         "", "## Engines (`bench_engines.py`)", "",
         f"A {en['cells']}-cell validation campaign ({en['cell_duration_s']:.0f} s per cell, "

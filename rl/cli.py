@@ -192,7 +192,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     engine = A.engine_from_args(args)  # a bad engine setting is refused before the main job runs
     try:
         res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
-                        progress=not args.no_progress, force=args.force, episodes=args.episodes)
+                        progress=not args.no_progress, force=args.force, episodes=args.episodes,
+                        workers=engine.workers)
     except (FileExistsError, ValueError) as exc:
         print(f"dualtrain reproduce: {exc}", file=sys.stderr)
         return 2

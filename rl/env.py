@@ -66,6 +66,9 @@ class EnvConfig:
     safety: bool = True
     """Pass ω through the input watchdog, the predictive filter and the budget guard (on, as a session runs;
     ``dualtrain train`` and ``reproduce`` turn it off to train as the paper's Algorithm 1 does)."""
+    layers: tuple[str, ...] = ("watchdog", "filter", "guard")
+    """With ``safety``: which of the default stack's layers run (the input watchdog, the predictive filter,
+    the budget guard); fewer only to measure what each costs or adds."""
     episode_windows: int = 200
     """Decisions per episode (200 s at the default 1 s window)."""
     window: float = 1.0
@@ -164,6 +167,8 @@ class EngagementEnv(gym.Env):
             raise ValueError(f"slave must be 'none', 'linear' or 'pinocchio', got {cfg.slave!r}")
         if cfg.episode_windows < 1:
             raise ValueError("episode_windows must be >= 1")
+        if not set(cfg.layers) <= {"watchdog", "filter", "guard"}:
+            raise ValueError(f"layers must name some of 'watchdog', 'filter', 'guard', got {cfg.layers!r}")
         if not (0.0 <= cfg.nonstationary_fraction <= 1.0):
             raise ValueError(f"nonstationary_fraction must lie in [0, 1], got {cfg.nonstationary_fraction!r}")
         if not (0.0 <= cfg.holdout < 1.0) or cfg.split not in ("train", "holdout"):
@@ -227,7 +232,9 @@ class EngagementEnv(gym.Env):
         cfg = self.config
         if not cfg.safety:
             return []
-        return default_layers(eps, zeta, cfg.rate_limit, window=cfg.window, workspace=cfg.workspace)
+        on = set(cfg.layers)
+        return default_layers(eps, zeta, cfg.rate_limit, window=cfg.window, workspace=cfg.workspace,
+                              watchdog="watchdog" in on, filter="filter" in on, guard="guard" in on)
 
     def _build(self, rng: np.random.Generator) -> TrainingSession:
         cfg = self.config

@@ -24,17 +24,20 @@ import math
 import os
 import time
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from shared_control import SCENARIOS, get_scenario
+from shared_control.executor import EngineConfig, run_cells
+from shared_control.nonstationary import heldout_trainees
 
 from .baselines import compare, trace_metrics
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
 from .figures import plot_deviation, plot_regulation, plot_training
-from .heldout import markdown_table, plot_against_bound, score_nonstationary, summarize
+from .heldout import HELDOUT_COUNT, markdown_table, plot_against_bound, score_nonstationary, summarize
 from .optimum import optimal_engagement
 from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
@@ -190,13 +193,24 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     return res, selection
 
 
+def _score_cell(cell, runs: int, steps: int, seed: int):
+    """One case (its row, traces and deviations without the agent) or one held-out trainee (its row, first)."""
+    kind, what, policy = cell
+    if kind == "case":
+        return score_case(policy, what, runs, steps, seed)
+    rows, first = score_nonstationary(policy, [what], steps=steps, seed=seed)
+    return rows, first
+
+
 def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
               cases: list[str] | None = None, seed: int = 0, runs: int = 10, steps: int = 200,
-              progress: bool = True, force: bool = False, episodes: int | None = None) -> dict:
+              progress: bool = True, force: bool = False, episodes: int | None = None,
+              workers: int | None = None) -> dict:
     """Run the main job and write ``results.json``, ``results.md``, the checkpoints and the figures into ``out``.
 
     ``episodes`` overrides the training length of :func:`episodes_for`; ``runs``
-    and ``steps`` set the regulation (Algorithm 2) per case.
+    and ``steps`` set the regulation (Algorithm 2) per case; ``workers`` the processes that score
+    the cases and the held-out trainees (default: the cores; the results do not depend on it).
     """
     t_start = time.perf_counter()
     out = Path(out)
@@ -235,10 +249,14 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
             agents[case] = res.agent
             logs[case] = res
     rows, traces_by_case, with_agent, without_agent = [], {}, {}, {}
-    from tqdm.auto import tqdm
-
-    for case in tqdm(names, desc="regulating", disable=not progress, unit="case"):
-        row, traces, without = score_case(agents[case], case, runs, steps, seed)
+    # every case, and the held-out trainees (the generalist), scored in parallel by frozen numpy copies of the
+    # actors (the arithmetic the agent acts with on the CPU, so the same decisions)
+    models = [] if per_case else heldout_trainees(HELDOUT_COUNT, seed)
+    cells = [("case", case, agents[case].numpy_policy()) for case in names]
+    cells += [("heldout", m, next(iter(agents.values())).numpy_policy()) for m in models]
+    scored = run_cells(partial(_score_cell, runs=runs, steps=steps, seed=seed), cells, EngineConfig(workers=workers),
+                       progress=progress, desc="regulating")
+    for case, (row, traces, without) in zip(names, scored[: len(names)]):
         traces_by_case[case] = traces
         with_agent[case] = traces[0].deviation
         without_agent[case] = without
@@ -255,10 +273,11 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     figs["fig18"] = str(plot_deviation(out / "figures" / "fig18_deviation.png", with_agent, without_agent,
                                        {c: get_scenario(c).rmse_limit for c in names}))
     held_rows, held_summary = [], {}
-    if not per_case:  # the generalist on held-out non-stationary trainees, beside the baselines
-        held_rows, first = score_nonstationary(next(iter(agents.values())), steps=steps, seed=seed)
+    if models:  # the generalist on held-out non-stationary trainees, beside the baselines
+        held = scored[len(names):]
+        held_rows = [rows_[0] for rows_, _ in held]
         held_summary = summarize(held_rows)
-        figs["heldout"] = str(plot_against_bound(out / "figures" / "heldout_against_bound.png", first))
+        figs["heldout"] = str(plot_against_bound(out / "figures" / "heldout_against_bound.png", held[0][1]))
     from shared_control.plotting import plot_scenario
 
     for case in names:

@@ -91,3 +91,14 @@ def test_a_deep_copied_agent_acts_with_its_own_weights():
     b.load_state_tensors({k: v * 0 for k, v in a.state_tensors().items()})
     obs = np.array([0.5, 0.5, 0.5], np.float32)
     assert b(obs) == pytest.approx(0.5) and a(obs) != pytest.approx(0.5)  # sigmoid(0), and the original untouched
+
+
+def test_the_env_runs_the_chosen_layers_only_and_refuses_an_unknown_one():
+    from safety import RmseBudgetGuard, SafetyFilter
+
+    env = EngagementEnv(scenario="I-1", layers=("watchdog", "guard"), episode_windows=2)
+    env.reset(seed=0)
+    kinds = [type(layer) for layer in env.session.safety]
+    assert RmseBudgetGuard in kinds and SafetyFilter not in kinds and len(kinds) == 2
+    with pytest.raises(ValueError, match="layers must name some of 'watchdog', 'filter', 'guard'"):
+        EngagementEnv(layers=("moat",))

@@ -1,0 +1,206 @@
+"""Several DDPG seeds trained in lockstep, with one batched learning step for all of them.
+
+A seed's learning step (:mod:`rl.backprop`) is a dozen small matrix products over a 256 × 400 batch;
+for one seed the per-call overhead is a large share of it.  :class:`BatchedDDPG` holds S agents whose
+weights live in stacked tensors, one ``(S, out, in)`` tensor per layer, and takes every seed's step at
+once: the products become batched products (``torch.baddbmm``, ``torch.bmm``), the Adam step and the
+soft target update one elementwise pass over all seeds' parameters.  Each seed keeps its own replay
+buffer, exploration noise and random generator, so its arithmetic is the one of its own
+:meth:`rl.DDPG.update` (to float rounding: batched and single products may round differently).
+
+Every agent stays an ordinary :class:`rl.DDPG` whose parameters are views of the stacked tensors:
+``batched.agents[i]`` acts, is scored, snapshotted and saved as any agent is.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from .ddpg import DDPG, DDPGConfig, NumpyActor
+
+__all__ = ["BatchedDDPG", "train_batched"]
+
+_relu_grad = torch.ops.aten.threshold_backward
+
+
+class _Stack:
+    """One network of every seed in one flat buffer: layer l's weight is a ``(S, out, in)`` view of it.
+
+    Each seed's module parameters are re-pointed at its slices, so the modules see every update.
+    """
+
+    def __init__(self, modules: list[torch.nn.Module]) -> None:
+        per = [list(m.parameters()) for m in modules]
+        S = len(modules)
+        n = sum(p.numel() for p in per[0])
+        self.flat = torch.empty(S * n, dtype=per[0][0].dtype)
+        self.grad = torch.zeros_like(self.flat)
+        self.params: list[torch.Tensor] = []  # stacked (S, …) views, in parameters() order
+        self.grads: list[torch.Tensor] = []
+        off = 0
+        with torch.no_grad():
+            for j, p0 in enumerate(per[0]):
+                k = p0.numel()
+                view = self.flat[off: off + S * k].view(S, *p0.shape)
+                for i in range(S):
+                    view[i].copy_(per[i][j].detach())
+                    per[i][j].data = view[i]
+                self.params.append(view)
+                self.grads.append(self.grad[off: off + S * k].view(S, *p0.shape))
+                off += S * k
+
+    def layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(W, b) per layer: ``(S, out, in)`` and ``(S, out)``."""
+        return list(zip(self.params[0::2], self.params[1::2]))
+
+
+def _forward(layers, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """The S MLPs on ``x`` (S, B, in): output before squashing, and every layer's input."""
+    inputs, h, last = [], x, len(layers) - 1
+    for i, (W, b) in enumerate(layers):
+        inputs.append(h)
+        h = torch.baddbmm(b.unsqueeze(1), h, W.transpose(1, 2))  # z_i = h_{i-1} W_iᵀ + b_i, per seed
+        if i < last:
+            h.clamp_(min=0.0)  # h_i = max(z_i, 0)
+    return h, inputs
+
+
+def _backward(layers, inputs, g: torch.Tensor, weights: bool = True, input_cols: slice | None = None):
+    """``∂L/∂(output)`` (S, B, out) back through the S MLPs: [∂W_0, ∂b_0, …] stacked, and ∂L/∂x[..., cols]."""
+    grads, dx = [], None
+    for i in range(len(layers) - 1, -1, -1):
+        W = layers[i][0]
+        if weights:
+            grads.append(g.sum(1))  # ∂b_i = Σ_batch g_i
+            grads.append(torch.bmm(inputs[i].transpose(1, 2), g).transpose(1, 2))  # ∂W_i = g_iᵀ h_{i-1}
+        if i > 0:
+            g = _relu_grad(torch.bmm(g, W), inputs[i], 0.0)  # g_{i-1} = (g_i W_i) ⊙ [h_{i-1} > 0]
+        elif input_cols is not None:
+            dx = torch.bmm(g, W[:, :, input_cols])
+    grads.reverse()
+    return grads, dx
+
+
+class BatchedDDPG:
+    """S DDPG agents, one per seed, learning in one batched step (see the module's text).
+
+    Parameters
+    ----------
+    seeds : sequence of int
+        One agent per seed (``DDPGConfig.seed``); its networks, noise and buffer are those of
+        ``DDPG(obs_dim, act_dim, replace(config, seed=s))``.
+    obs_dim, act_dim : int
+    config : DDPGConfig, optional
+        Shared by every seed (CPU, float32, the closed-form step).
+    """
+
+    def __init__(self, seeds, obs_dim: int = 3, act_dim: int = 1, config: DDPGConfig | None = None) -> None:
+        cfg = config or DDPGConfig()
+        if cfg.device != "cpu" or cfg.bf16:
+            raise ValueError("BatchedDDPG runs on the CPU in float32 (DDPGConfig.device 'cpu', bf16 off)")
+        self.seeds = [int(s) for s in seeds]
+        if not self.seeds:
+            raise ValueError("BatchedDDPG needs at least one seed")
+        self.config = cfg
+        self.obs_dim = int(obs_dim)
+        self.agents = [DDPG(obs_dim, act_dim, replace(cfg, seed=s)) for s in self.seeds]
+        self.stacks = {name: _Stack([getattr(a, name) for a in self.agents])
+                       for name in ("actor", "critic", "actor_target", "critic_target")}
+        for a in self.agents:  # the agents' numpy views and torch layer lists now read the stacked weights
+            a._views = NumpyActor(a.actor, share=True)
+        self.m = {k: torch.zeros_like(self.stacks[k].flat) for k in ("actor", "critic")}
+        self.v = {k: torch.zeros_like(self.stacks[k].flat) for k in ("actor", "critic")}
+        self.t = 0
+        self.learn_steps = 0
+
+    def __len__(self) -> int:
+        return len(self.agents)
+
+    def _adam(self, name: str, grads: list[torch.Tensor], lr: float) -> None:
+        st = self.stacks[name]
+        for view, g in zip(st.grads, grads):
+            view.copy_(g)
+        b1, b2 = 0.9, 0.999  # FlatAdam's (torch.optim.Adam's) defaults
+        t = self.t
+        self.m[name].lerp_(st.grad, 1.0 - b1)  # m ← β1 m + (1 − β1) g
+        self.v[name].mul_(b2).addcmul_(st.grad, st.grad, value=1.0 - b2)  # v ← β2 v + (1 − β2) g²
+        denom = (self.v[name].sqrt() / math.sqrt(1.0 - b2**t)).add_(1e-8)
+        st.flat.addcdiv_(self.m[name], denom, value=-lr / (1.0 - b1**t))  # θ ← θ − α m̂ / (√v̂ + ϵ)
+
+    @torch.no_grad()
+    def update(self) -> bool:
+        """One learning step of every seed (Algorithm 1, lines 9–13); False while the buffers warm up."""
+        cfg = self.config
+        if min(len(a.buffer) for a in self.agents) < max(cfg.learning_starts, cfg.batch_size):
+            return False
+        draws = [a.buffer.sample(cfg.batch_size) for a in self.agents]  # each seed's own generator
+        s, a, r, s2, d = (torch.from_numpy(np.stack([x[j] for x in draws])) for j in range(5))
+        L = {k: st.layers() for k, st in self.stacks.items()}
+        self.t += 1
+        pre, _ = _forward(L["actor_target"], s2)
+        q2, _ = _forward(L["critic_target"], torch.cat([s2, torch.sigmoid(pre)], dim=2))
+        y = torch.addcmul(r, (1.0 - d), q2, value=cfg.gamma)  # line 10: y = r + γ(1 − d) Q'(s', μ'(s'))
+        q, inputs = _forward(L["critic"], torch.cat([s, a], dim=2))
+        grads, _ = _backward(L["critic"], inputs, (q - y).mul_(2.0 / cfg.batch_size))  # line 11
+        self._adam("critic", grads, cfg.critic_lr)
+        pre, a_inputs = _forward(L["actor"], s)
+        mu = torch.sigmoid(pre)
+        q, c_inputs = _forward(L["critic"], torch.cat([s, mu], dim=2))
+        _, dq_da = _backward(L["critic"], c_inputs, torch.full_like(q, -1.0 / cfg.batch_size), weights=False,
+                             input_cols=slice(self.obs_dim, None))
+        grads, _ = _backward(L["actor"], a_inputs, dq_da.mul_(mu * (1.0 - mu)))  # line 12
+        self._adam("actor", grads, cfg.actor_lr)
+        self.learn_steps += 1
+        if self.learn_steps % cfg.target_update_every == 0:  # line 13 (Eqs. 12a–b), every UF steps
+            self.stacks["critic_target"].flat.lerp_(self.stacks["critic"].flat, cfg.tau)
+            self.stacks["actor_target"].flat.lerp_(self.stacks["actor"].flat, cfg.tau)
+        return True
+
+
+def train_batched(envs, config: DDPGConfig | None = None, *, seeds, episodes: int = 200, steps: int | None = None,
+                  callback=None) -> tuple[BatchedDDPG, dict]:
+    """Algorithm 1 for every seed at once: seed i on ``envs[i]``, its episodes seeded ``seeds[i] + episode``.
+
+    The environments step in lockstep (an episode lasts until each has run ``steps`` decisions or ended;
+    an ended one waits); after every step all seeds learn in one :meth:`BatchedDDPG.update`.
+    ``callback(episode, batched)`` runs after every episode.  Returns the agents and the time spent in the
+    environments and in learning (s).
+    """
+    envs = list(envs)
+    if len(envs) != len(list(seeds)):
+        raise ValueError(f"train_batched needs one environment per seed, got {len(envs)} for {len(list(seeds))}")
+    obs_dim = int(np.prod(envs[0].observation_space.shape))
+    batched = BatchedDDPG(seeds, obs_dim, 1, config)
+    times = {"env_seconds": 0.0, "learn_seconds": 0.0}
+    for ep in range(episodes):
+        t0 = time.perf_counter()
+        obs = [env.reset(seed=s + ep)[0] for env, s in zip(envs, batched.seeds)]
+        times["env_seconds"] += time.perf_counter() - t0
+        for a in batched.agents:
+            a.reset_noise()
+        live = [True] * len(envs)
+        limit = steps or getattr(getattr(envs[0], "config", None), "episode_windows", None) or 10**9
+        for _ in range(limit):
+            if not any(live):
+                break
+            t0 = time.perf_counter()
+            for i, (env, agent) in enumerate(zip(envs, batched.agents)):
+                if not live[i]:
+                    continue
+                act = agent.act(obs[i], explore=True)
+                o2, r, term, trunc, _ = env.step(act)
+                agent.remember(obs[i], act, r, o2, term)
+                obs[i] = o2
+                live[i] = not (term or trunc)
+            t1 = time.perf_counter()
+            batched.update()
+            times["env_seconds"] += t1 - t0
+            times["learn_seconds"] += time.perf_counter() - t1
+        if callback is not None:
+            callback(ep + 1, batched)
+    return batched, times
