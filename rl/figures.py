@@ -9,7 +9,7 @@ import numpy as np
 
 from shared_control import SCENARIOS
 
-__all__ = ["plot_training", "plot_regulation", "plot_deviation"]
+__all__ = ["plot_training", "plot_regulation", "plot_deviation", "plot_against_bound"]
 
 
 def _plt():
@@ -52,6 +52,11 @@ def plot_training(path: str | os.PathLike, episodes, title: str = "", omega_star
     ax[1].set_title("(b) average decision")
     if title:
         fig.suptitle(title)
+    return _save(plt, fig, path)
+
+
+def _save(plt, fig, path: str | os.PathLike) -> Path:
+    """Lay out, write (its folder made if needed) and close a figure."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -76,11 +81,7 @@ def plot_regulation(path: str | os.PathLike, traces_by_case: dict, omega_star: d
     axes[0][0].set_ylabel("agent decision ω")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_deviation(path: str | os.PathLike, with_agent: dict, without_agent: dict, limits: dict) -> Path:
@@ -100,8 +101,25 @@ def plot_deviation(path: str | os.PathLike, with_agent: dict, without_agent: dic
     for ax in axes.ravel()[n:]:
         ax.axis("off")
     axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
+
+
+def plot_against_bound(path: str | os.PathLike, first: dict, title: str = "") -> Path:
+    """ω per window of each policy against the clairvoyant bound, for one trainee."""
+    plt = _plt()
+    b = np.asarray(first["bounds"])
+    fig, ax = plt.subplots(figsize=(11, 3.8))
+    k = np.arange(1, b.size + 1)
+    ax.fill_between(k, 0, b, step="mid", color="0.88", label="clairvoyant bound b_k")
+    for name, tr in first["traces"].items():
+        eff = np.sum(tr.omega) / max(float(np.sum(b[: tr.omega.size])), 1e-12)
+        ax.step(np.arange(1, tr.omega.size + 1), tr.omega, where="mid", lw=1.0 if name != "agent" else 1.6,
+                label=f"{name} (η = {eff:.3f})")
+    m = first["model"]
+    ax.set_xlabel("window")
+    ax.set_ylabel("applied ω (window mean)")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8, ncol=3, loc="lower right")
+    ax.set_title(title or f"held-out trainee: {m.kind}, {m.task}, ε = {m.rmse_limit * 100:.2f} cm, seed {m.seed}")
+    return _save(plt, fig, path)
+

@@ -10,9 +10,6 @@ the same run, every one behind the same safety layers.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 
 from shared_control.nonstationary import NonStationaryTrainee, heldout_trainees
@@ -20,8 +17,7 @@ from shared_control.nonstationary import NonStationaryTrainee, heldout_trainees
 from .baselines import BASELINES, compare
 from .env import EngagementEnv
 
-__all__ = ["HELDOUT_COUNT", "POLICY_ORDER", "score_nonstationary", "summarize", "plot_against_bound",
-           "markdown_table"]
+__all__ = ["HELDOUT_COUNT", "POLICY_ORDER", "score_nonstationary", "summarize", "markdown_table"]
 
 HELDOUT_COUNT = 7
 """Held-out non-stationary trainees per result: one of each kind."""
@@ -84,33 +80,3 @@ def markdown_table(rows: list[dict], summary: dict) -> list[str]:
         lines.append(f"| {n} | {s['efficiency_mean']:.3f} | {s['efficiency_min']:.3f} | {s['mean_authority']:.3f} | "
                      f"{s['violations']} | {s['decision_variability']:.3f} |")
     return lines
-
-
-def plot_against_bound(path: str | os.PathLike, first: dict, title: str = "") -> Path:
-    """ω per window of each policy against the clairvoyant bound, for one trainee."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    b = np.asarray(first["bounds"])
-    fig, ax = plt.subplots(figsize=(11, 3.8))
-    k = np.arange(1, b.size + 1)
-    ax.fill_between(k, 0, b, step="mid", color="0.88", label="clairvoyant bound b_k")
-    for name, tr in first["traces"].items():
-        eff = np.sum(tr.omega) / max(float(np.sum(b[: tr.omega.size])), 1e-12)
-        ax.step(np.arange(1, tr.omega.size + 1), tr.omega, where="mid", lw=1.0 if name != "agent" else 1.6,
-                label=f"{name} (η = {eff:.3f})")
-    m = first["model"]
-    ax.set_xlabel("window")
-    ax.set_ylabel("applied ω (window mean)")
-    ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=8, ncol=3, loc="lower right")
-    ax.set_title(title or f"held-out trainee: {m.kind}, {m.task}, ε = {m.rmse_limit * 100:.2f} cm, seed {m.seed}")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-

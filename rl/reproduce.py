@@ -36,8 +36,8 @@ from shared_control.nonstationary import heldout_trainees
 from .baselines import compare, trace_metrics
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
-from .figures import plot_deviation, plot_regulation, plot_training
-from .heldout import HELDOUT_COUNT, markdown_table, plot_against_bound, score_nonstationary, summarize
+from .figures import plot_against_bound, plot_deviation, plot_regulation, plot_training
+from .heldout import HELDOUT_COUNT, markdown_table, score_nonstationary, summarize
 from .optimum import optimal_engagement
 from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
