@@ -20,7 +20,7 @@ import itertools
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -226,7 +226,7 @@ def _record_path(out: Path, trial: Trial) -> Path:
 
 
 def _local_sweep(trials: list[Trial], out: Path, engine, resume: bool, progress: bool) -> list[dict]:
-    from shared_control.executor import run_cells
+    from shared_control.executor import EngineConfig, run_cells
 
     (out / "trials").mkdir(parents=True, exist_ok=True)
     done = {}
@@ -241,6 +241,9 @@ def _local_sweep(trials: list[Trial], out: Path, engine, resume: bool, progress:
         tmp.write_text(json.dumps(result, indent=1))
         os.replace(tmp, _record_path(out, todo[i]))
 
+    # one trial per task unless asked otherwise: a trial takes minutes, so batching saves nothing, and a batch's
+    # records would only come back (and be kept) when its last trial ends
+    engine = replace(engine or EngineConfig(), batch=(engine.batch if engine and engine.batch else 1))
     fresh = run_cells(run_trial, todo, engine, progress=progress, desc="sweep trials", on_result=keep)
     done.update({t.key: r for t, r in zip(todo, fresh)})
     return [done[t.key] for t in trials]
@@ -376,14 +379,14 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
                        f"{r['selected_episode']} | {_num(r.get('heldout_efficiency'), 3) or '—'} | "
                        f"{r['seconds']:.0f} |")
     paths["md"].write_text("\n".join(lines) + "\n")
-    fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(settings) + 2), 4))
+    fig, ax = plt.subplots(figsize=(max(6.5, 1.2 * len(settings) + 2), 4))
     for i, s in enumerate(settings):
         vals = [r["worst_error"] for r in records if tuple(r["params"].get(n) for n in names) == s]
         ax.scatter(np.full(len(vals), i) + np.linspace(-0.15, 0.15, len(vals)), vals, s=18, zorder=3)
         ax.hlines(np.mean(vals), i - 0.3, i + 0.3, color="k", lw=1.5)
     ax.set_xticks(range(len(settings)), [label[s] for s in settings], rotation=20, ha="right")
     ax.set_ylabel("worst max |ω − ω*| over the cases")
-    ax.set_title(f"{title}: each dot a seed, the bar their mean")
+    ax.set_title(f"{title}\neach dot a seed, the bar their mean", fontsize=10)
     fig.tight_layout()
     fig.savefig(paths["png"], dpi=110)
     plt.close(fig)
