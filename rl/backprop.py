@@ -26,7 +26,8 @@ import math
 import torch
 from torch import nn
 
-__all__ = ["linears", "mlp_forward", "mlp_backward", "critic_update_grads", "actor_update_grads", "FlatAdam"]
+__all__ = ["linears", "mlp_forward", "mlp_backward", "critic_update_grads", "actor_update_grads", "FlatAdam",
+           "adam_step"]
 
 _relu_grad = torch.ops.aten.threshold_backward  # g ⊙ [h > 0], the ReLU's own backward kernel
 
@@ -168,8 +169,15 @@ class FlatAdam:
         for view, g in zip(self._grad_views, grads):
             view.copy_(g)
         self.t += 1
-        b1, b2 = self.betas
-        self.m.lerp_(self.grad, 1.0 - b1)  # m ← β1 m + (1 − β1) g
-        self.v.mul_(b2).addcmul_(self.grad, self.grad, value=1.0 - b2)  # v ← β2 v + (1 − β2) g²
-        denom = (self.v.sqrt() / math.sqrt(1.0 - b2**self.t)).add_(self.eps)
-        self.flat.addcdiv_(self.m, denom, value=-self.lr / (1.0 - b1**self.t))  # θ ← θ − α m̂ / (√v̂ + ϵ)
+        adam_step(self.flat, self.grad, self.m, self.v, self.t, self.lr, self.betas, self.eps)
+
+
+@torch.no_grad()
+def adam_step(flat: torch.Tensor, grad: torch.Tensor, m: torch.Tensor, v: torch.Tensor, t: int, lr: float,
+              betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+    """Adam's ``t``-th step on the flat parameters ``flat`` in place (its moments ``m``, ``v`` updated too)."""
+    b1, b2 = betas
+    m.lerp_(grad, 1.0 - b1)  # m ← β1 m + (1 − β1) g
+    v.mul_(b2).addcmul_(grad, grad, value=1.0 - b2)  # v ← β2 v + (1 − β2) g²
+    denom = (v.sqrt() / math.sqrt(1.0 - b2**t)).add_(eps)
+    flat.addcdiv_(m, denom, value=-lr / (1.0 - b1**t))  # θ ← θ − α m̂ / (√v̂ + ϵ)

@@ -19,6 +19,7 @@ and returns their :class:`~safety.engagement.EngagementMetrics`.
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 
@@ -53,15 +54,22 @@ class PreviousWindowRule:
         return float(min(bounds[min(k - 1, bounds.size - 1)] / zeta, 1.0))
 
 
+def _constant_optimum(env, obs) -> float:
+    """ω̂ = ω*/ζ of the trainee the environment is running (0 where ω* is undefined)."""
+    w, zeta = env.omega_star, env.session.config.max_authority
+    return 0.0 if not math.isfinite(w) or zeta <= 0 else min(w / zeta, 1.0)
+
+
 def baseline_policy(name: str, env):
-    """The baseline ``name`` (one of :data:`BASELINES`) as a policy (observation → ω̂) on ``env`` (after a reset)."""
+    """The baseline ``name`` (one of :data:`BASELINES`) as a policy (observation → ω̂) on ``env``.
+
+    The policies read the trainee the environment runs when they are called, so one built before a
+    reset serves the episode that reset starts.
+    """
     if name == "constant ζ":
         return lambda obs: 1.0
     if name == "constant ω*":
-        w = env.omega_star
-        zeta = env.session.config.max_authority
-        a = 0.0 if not math.isfinite(w) or zeta <= 0 else min(w / zeta, 1.0)
-        return lambda obs: a
+        return partial(_constant_optimum, env)
     if name == "previous window":
         return PreviousWindowRule(env)
     raise ValueError(f"unknown baseline {name!r}; choose one of {', '.join(BASELINES)}")
@@ -87,8 +95,6 @@ def compare(agent, env, steps: int = 200, seed: int = 0, initial_omega: float | 
         out["agent"] = (tr, trace_metrics(tr, env.window_bounds))
     w0 = out["agent"][0].initial_omega if out else initial_omega
     for name in baselines:
-        env.reset(seed=seed)  # draws the trainee the policy needs to see (its ω*, its bounds)
-        policy = baseline_policy(name, env)
-        tr = regulate(policy, env, steps, initial_omega=w0, seed=seed)
+        tr = regulate(baseline_policy(name, env), env, steps, initial_omega=w0, seed=seed)
         out[name] = (tr, trace_metrics(tr, env.window_bounds))
     return out

@@ -14,13 +14,13 @@ Every agent stays an ordinary :class:`rl.DDPG` whose parameters are views of the
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import replace
 
 import numpy as np
 import torch
 
+from .backprop import adam_step
 from .ddpg import DDPG, DDPGConfig, NumpyActor
 
 __all__ = ["BatchedDDPG", "train_batched"]
@@ -125,12 +125,7 @@ class BatchedDDPG:
         st = self.stacks[name]
         for view, g in zip(st.grads, grads):
             view.copy_(g)
-        b1, b2 = 0.9, 0.999  # FlatAdam's (torch.optim.Adam's) defaults
-        t = self.t
-        self.m[name].lerp_(st.grad, 1.0 - b1)  # m ← β1 m + (1 − β1) g
-        self.v[name].mul_(b2).addcmul_(st.grad, st.grad, value=1.0 - b2)  # v ← β2 v + (1 − β2) g²
-        denom = (self.v[name].sqrt() / math.sqrt(1.0 - b2**t)).add_(1e-8)
-        st.flat.addcdiv_(self.m[name], denom, value=-lr / (1.0 - b1**t))  # θ ← θ − α m̂ / (√v̂ + ϵ)
+        adam_step(st.flat, st.grad, self.m[name], self.v[name], self.t, lr)  # FlatAdam's step, every seed at once
 
     @torch.no_grad()
     def update(self) -> bool:

@@ -132,8 +132,8 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
         w = csv.writer(fh)
         w.writerow(["run", "step", "initial_omega", "decision", "applied", "deviation_m", "skill", "reward",
                     "bound", "guard_samples", "intervened"])
+        b = env.window_bounds
         for i, t in enumerate(traces):
-            b = env.window_bounds
             for k in range(len(t.proposed)):
                 bk = f"{b[k]:.6f}" if b is not None and k < b.size else ""
                 w.writerow([i, k + 1, f"{t.initial_omega:.6f}", f"{t.proposed[k]:.6f}", f"{t.omega[k]:.6f}",

@@ -31,14 +31,13 @@ def score_nonstationary(agent, models: list[NonStationaryTrainee] | None = None,
     """Regulate each held-out trainee with ``agent`` and every baseline, behind the default safety layers.
 
     Returns one row per trainee (its model, mean bound, and each policy's engagement figures) and the
-    regulation traces and window bounds of the first trainee, for :func:`plot_against_bound`.
+    regulation traces and window bounds of the first trainee, for :func:`rl.figures.plot_against_bound`.
     ``baselines=()`` scores the agent alone.
     """
     models = heldout_trainees(HELDOUT_COUNT, seed) if models is None else list(models)
     rows, first = [], {}
     for i, m in enumerate(models):
-        env = EngagementEnv(trainee="nonstationary", model=m, safety=True, episode_windows=steps,
-                            rmse_limit=m.rmse_limit)
+        env = EngagementEnv(trainee="nonstationary", model=m, safety=True, episode_windows=steps)
         res = compare(agent, env, steps, seed, initial_omega, baselines)
         rows.append({"kind": m.kind, "task": m.task, "rmse_limit_cm": m.rmse_limit * 100, "reference": m.reference,
                      "seed": m.seed, "bound_mean": float(np.mean(env.window_bounds[:steps])),

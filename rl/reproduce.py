@@ -198,8 +198,7 @@ def _score_cell(cell, runs: int, steps: int, seed: int):
     kind, what, policy = cell
     if kind == "case":
         return score_case(policy, what, runs, steps, seed)
-    rows, first = score_nonstationary(policy, [what], steps=steps, seed=seed)
-    return rows, first
+    return score_nonstationary(policy, [what], steps=steps, seed=seed)
 
 
 def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
@@ -297,7 +296,6 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         "figures": figs,
         "selection": selection,
     }
-    meta["seconds"] = time.perf_counter() - t_start
     doc = {"cases": rows, "nonstationary": {"trainees": held_rows, "summary": held_summary}, "meta": meta}
     (out / "results.json").write_text(json.dumps(doc, indent=2))
     (out / "results.md").write_text(_markdown(rows, meta, held_rows, held_summary))
@@ -305,6 +303,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
 
 
 def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_summary: dict | None = None) -> str:
+    """``results.md``: the cases' table, their engagement beside the baselines, and the held-out trainees."""
     lines = [
         "# Reproduction of the paper's seven cases",
         "",
@@ -344,5 +343,5 @@ def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_sum
         lines += ["", "## Held-out non-stationary trainees", "",
                   "Trainees whose error level changes while the session runs (the non-stationary models of the docs), "
                   "from seeds no training or selection draw uses; every policy behind the same layers, from ω = 0.",
-                  ""] + markdown_table(held_rows, held_summary or summarize(held_rows))
+                  ""] + markdown_table(held_rows, held_summary)
     return "\n".join(lines) + "\n"

@@ -226,7 +226,7 @@ def _record_path(out: Path, trial: Trial) -> Path:
 
 
 def _local_sweep(trials: list[Trial], out: Path, engine, resume: bool, progress: bool) -> list[dict]:
-    from shared_control.executor import EngineConfig, run_cells
+    from shared_control.executor import run_cells
 
     (out / "trials").mkdir(parents=True, exist_ok=True)
     done = {}
@@ -243,7 +243,7 @@ def _local_sweep(trials: list[Trial], out: Path, engine, resume: bool, progress:
 
     # one trial per task unless asked otherwise: a trial takes minutes, so batching saves nothing, and a batch's
     # records would only come back (and be kept) when its last trial ends
-    engine = replace(engine or EngineConfig(), batch=(engine.batch if engine and engine.batch else 1))
+    engine = replace(engine, batch=engine.batch or 1)
     fresh = run_cells(run_trial, todo, engine, progress=progress, desc="sweep trials", on_result=keep)
     done.update({t.key: r for t, r in zip(todo, fresh)})
     return [done[t.key] for t in trials]
