@@ -15,12 +15,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared_control.contracts import DecisionContext, clip_observation
+from shared_control.contracts import FEEDBACK_MODES, DecisionContext, clip_observation
 from shared_control.skill import OnlineSkillAssessor
+from shared_control.window import decision_feedback
 
 from . import protocol as P
 
 __all__ = ["WindowDecider", "WindowDecision"]
+
+_CUT_FLAGS = 8 | 256  # the core's per-sample flags for a layer's cut (dualtrain_rt.h): GUARD, DECISION_TIMEOUT
+_ACCEPTED = 1  # the trainee's deviation was accepted (else bridged)
 
 
 @dataclass(frozen=True)
@@ -48,9 +52,15 @@ class WindowDecider:
         Observation ``[Φ_Δ, ω, Δ/ε]`` → ω̂ in [0, 1].
     safety_filter : optional
         A layer with ``decide(proposed, previous, ctx)`` (:class:`safety.SafetyFilter`), or None.
+    feedback : {"decision", "applied"}
+        What the observation's ω and Δ report after the filter or the station's layers cut a window's
+        decision, as ``SessionConfig.feedback`` (:func:`shared_control.window.decision_feedback`).
     """
 
-    def __init__(self, hello: P.Hello, policy, safety_filter=None) -> None:
+    def __init__(self, hello: P.Hello, policy, safety_filter=None, feedback: str = "decision") -> None:
+        if feedback not in FEEDBACK_MODES:
+            raise ValueError(f"feedback must be one of {FEEDBACK_MODES}, got {feedback!r}")
+        self.feedback = feedback
         if not (hello.dt > 0 and math.isfinite(hello.dt) and 1 <= hello.window_samples <= 10**6):
             raise ValueError(f"HELLO: dt must be > 0 and window_samples in [1, 1e6], got {hello.dt}, "
                              f"{hello.window_samples}")
@@ -65,6 +75,8 @@ class WindowDecider:
         self.skill = OnlineSkillAssessor(hello.dt)
         self._buf = {k: np.zeros((M, 3)) for k in ("expert", "trainee", "reference")}
         self._err_sq = np.zeros(M)
+        self._omega = np.zeros(M)  # ω applied per sample of the window
+        self._cut = False  # whether a layer at the station cut the window's authority (guard, bridged sample)
         self.next_tick = 0  # the tick the skill filters have reached
         self.omega = 0.0  # the station's ω at the last sample received
         self.phi = 0.0
@@ -96,13 +108,15 @@ class WindowDecider:
             for b in self._buf.values():
                 b[k] = b[prev]
             self._err_sq[k] = self._err_sq[prev]
+            self._omega[k] = self._omega[prev]
         else:
             xe, xt, xr = (np.asarray(v, float) for v in (s.expert, s.trainee, s.reference))
             self.phi = self.skill.update_one(xe, xt)
             self._buf["expert"][k], self._buf["trainee"][k], self._buf["reference"][k] = xe, xt, xr
             e = xe + s.omega * (xt - xe) - xr  # X_R − X_ref, Eq. (1)
             self._err_sq[k] = float(e @ e)
-            self.omega = float(s.omega)
+            self.omega = self._omega[k] = float(s.omega)
+            self._cut |= bool(s.flags & _CUT_FLAGS or not s.flags & _ACCEPTED)
         self.next_tick = tick + 1
         if k == self.M - 1:
             return [self._decide(tick // self.M + 1)]
@@ -111,7 +125,15 @@ class WindowDecider:
     def _decide(self, window: int) -> WindowDecision:
         h = self.hello
         self.last_delta = math.sqrt(float(self._err_sq.mean()))  # Eq. (9), over what arrived and was held
-        obs_arr = clip_observation(self.phi, self.omega, self.last_delta / self.rmse_limit)  # the env's, clipped alike
+        omega, delta = self.omega, self.last_delta
+        last = self.decisions[-1] if self.decisions and self.decisions[-1].window == window - 1 else None
+        if self.feedback == "decision" and last is not None and (self._cut or last.target < last.proposed):
+            B = self._buf  # a layer cut the decision: observe what the decision did, as the session does
+            offset = B["expert"] - B["reference"] if h.reference else None
+            omega, delta = decision_feedback(delta, last.proposed, self.omega, self._omega, B["trainee"] - B["expert"],
+                                             offset)
+        self._cut = False
+        obs_arr = clip_observation(self.phi, omega, delta / self.rmse_limit)  # the env's, clipped alike
         obs = tuple(obs_arr.tolist())
         a = float(self.policy(obs_arr.astype(np.float32)))
         action = min(max(a, 0.0), 1.0) if math.isfinite(a) else 0.0

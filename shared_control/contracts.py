@@ -23,7 +23,7 @@ from .continuity import ContinuityConfig
 from .fusion import AuthorityConfig
 
 __all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave",
-           "SessionConfig", "DecisionContext",
+           "SessionConfig", "FEEDBACK_MODES", "DecisionContext",
            "BlockContext", "WindowResult"]
 
 
@@ -145,6 +145,11 @@ class Slave(Protocol):
     # optional: track_one(x: (3,)) -> (3,), the same for one sample (the live path)
 
 
+FEEDBACK_MODES = ("decision", "applied")
+"""What the next observation's ω and Δ report where the safety layers lowered a window's authority below its
+decision: the decision's own consequences (:func:`shared_control.window.decision_feedback`), or the applied."""
+
+
 @dataclass(frozen=True)
 class SessionConfig:
     """The session loop's settings."""
@@ -167,8 +172,12 @@ class SessionConfig:
     """Tuning of the online Kalman filters."""
     continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
     """The command-continuity contract (v_max, a_max) and the trainee bounds it rests on."""
+    feedback: str = "decision"
+    """What the observation's ω and Δ report after a layer cut the decision: "decision" or "applied"."""
 
     def __post_init__(self) -> None:
+        if self.feedback not in FEEDBACK_MODES:
+            raise ValueError(f"SessionConfig.feedback must be one of {FEEDBACK_MODES}, got {self.feedback!r}")
         if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
             raise ValueError(f"SessionConfig.rmse_limit must be a finite number > 0 (m), got {self.rmse_limit!r}")
         if not (math.isfinite(self.dt) and math.isfinite(self.window) and self.dt > 0 and self.window >= self.dt):

@@ -25,22 +25,26 @@ __all__ = ["LookBack", "DecisionStage"]
 
 class LookBack:
     """The last window's samples as the next decision sees them: X_E, the trainee as fused, the reference,
-    and ‖D‖² per sample, each written in place as the window runs (M rows)."""
+    ‖D‖² and the applied ω per sample, each written in place as the window runs (M rows)."""
 
-    __slots__ = ("expert", "trainee", "reference", "deviation_sq")
+    __slots__ = ("expert", "trainee", "reference", "deviation_sq", "omega")
 
     def __init__(self, window_samples: int) -> None:
         self.expert, self.trainee, self.reference = (np.zeros((window_samples, 3)) for _ in range(3))
         self.deviation_sq = np.zeros(window_samples)
+        self.omega = np.zeros(window_samples)
 
-    def put_one(self, i: int, xe: np.ndarray, xt: np.ndarray, x_ref: np.ndarray, dd: float) -> None:
-        """Sample ``i`` of the window: positions (3,) and ‖D‖²."""
+    def put_one(self, i: int, xe: np.ndarray, xt: np.ndarray, x_ref: np.ndarray, dd: float, omega: float) -> None:
+        """Sample ``i`` of the window: positions (3,), ‖D‖² and ω."""
         self.expert[i], self.trainee[i], self.reference[i], self.deviation_sq[i] = xe, xt, x_ref, dd
+        self.omega[i] = omega
 
-    def put_block(self, i0: int, XE: np.ndarray, XT: np.ndarray, X_ref: np.ndarray, dd: np.ndarray) -> None:
-        """Samples ``i0 …`` of the window: positions (n, 3) and ‖D‖² (n,)."""
+    def put_block(self, i0: int, XE: np.ndarray, XT: np.ndarray, X_ref: np.ndarray, dd: np.ndarray,
+                  omega: np.ndarray) -> None:
+        """Samples ``i0 …`` of the window: positions (n, 3), ‖D‖² (n,) and ω (n,)."""
         k = slice(i0, i0 + XE.shape[0])
         self.expert[k], self.trainee[k], self.reference[k], self.deviation_sq[k] = XE, XT, X_ref, dd
+        self.omega[k] = omega
 
 
 class DecisionStage:

@@ -44,7 +44,7 @@ from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveCon
 from .fusion import fuse_deviation
 from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
-from .window import WindowAccumulator
+from .window import WindowAccumulator, decision_feedback
 
 END_OF_DATA = "a console has no more samples"
 """The stop reason when a device has no more samples (a recording's end)."""
@@ -172,6 +172,7 @@ class TrainingSession:
         self.windows: list[WindowResult] = []
         self._phi = 1.0
         self._last_delta = 0.0
+        self._seen = None  # (ω, Δ) of the next observation where they differ from the applied ones
         self._acc: WindowAccumulator | None = None
         self.look_back = LookBack(self.config.window_samples)
         self._log.clear()
@@ -222,9 +223,12 @@ class TrainingSession:
     def observation(self) -> np.ndarray:
         """``[Φ_Δ, ω, Δ/ε]``: the skill so far, the current authority and the last window's deviation.
 
-        Clipped to the policy's input domain (:func:`~shared_control.contracts.clip_observation`).
+        Where a safety layer lowered the last window's authority below its decision, ω and Δ are the
+        decision's own (:func:`~shared_control.window.decision_feedback`), unless
+        ``SessionConfig.feedback`` is "applied".  Clipped to the policy's input domain (:func:`~shared_control.contracts.clip_observation`).
         """
-        return clip_observation(self._phi, self.authority.omega, self._last_delta / self.config.rmse_limit)
+        omega, delta = self._seen or (self.authority.omega, self._last_delta)
+        return clip_observation(self._phi, omega, delta / self.config.rmse_limit)
 
     # -- decisions ------------------------------------------------------------------
     def decide(self, action: float | None = None) -> bool:
@@ -260,6 +264,12 @@ class TrainingSession:
         cfg = self.config
         res = self._acc.close(cfg.window_samples, cfg.rmse_limit, self._phi, self.authority.omega, self.stopped)
         self._last_delta = res.delta
+        self._seen = None
+        if cfg.feedback == "decision" and self.safety and (res.guard_samples or res.trainee_faults or res.omega_target < res.proposed):
+            n, lb = res.samples, self.look_back  # a layer cut the decision: observe what the decision did
+            ref = None if cfg.reference == "expert" else lb.expert[:n] - lb.reference[:n]
+            self._seen = decision_feedback(res.delta, res.proposed, self.authority.omega, lb.omega[:n],
+                                           lb.trainee[:n] - lb.expert[:n], ref)
         self.windows.append(res)
         self._acc = None
         return res
@@ -435,9 +445,9 @@ class TrainingSession:
             self._phi = float(phi[-1])
         # what the layers' next decision looks back on, and the log
         if one:
-            self.look_back.put_one(i0, xe, xe + dev, x_ref, dd)
+            self.look_back.put_one(i0, xe, xe + dev, x_ref, dd, g)
         elif self.safety:
-            self.look_back.put_block(i0, XE, XE + D, X_ref, dd)
+            self.look_back.put_block(i0, XE, XE + D, X_ref, dd, omega)
         if self.record:
             if one:
                 row, r = self._log.row(), self._log.index

@@ -22,7 +22,7 @@ import numpy as np
 
 from .contracts import WindowResult
 
-__all__ = ["WindowAccumulator"]
+__all__ = ["WindowAccumulator", "decision_feedback"]
 
 
 class WindowAccumulator:
@@ -78,3 +78,56 @@ class WindowAccumulator:
             fallback=self.info["fallback"], guard_samples=self.guard, trainee_faults=self.faults,
             samples=self.samples, stopped=stopped, filter_info=self.info, partial=self.samples < window_samples,
         )
+
+
+def decision_feedback(delta: float, proposed: float, omega_last: float, omega: np.ndarray, deviation: np.ndarray,
+                      offset: np.ndarray | None = None) -> tuple[float, float]:
+    r"""The (ω, Δ) of the next observation as the window's decision made them, the layers' cuts taken out.
+
+    Where a safety layer lowered the authority below the decision :math:`p = \zeta\hat\omega` (the filter's
+    target, the guard's ramp-down, a bridged trainee sample's decay), the applied ω and Δ say what the
+    layers did, not what the decision did.  The agent learned without the layers, so fed those it reads
+    a cut as its own choice and its decisions drift by the cut (measured: 0.025 of ω on case II-1).
+    Per sample the decision would have applied :math:`u_i = \max(\omega_i, p)`; with
+    :math:`D_i = X_{T,i} - X_{E,i}` (the trainee as fused) and :math:`E_i = X_{E,i} - X_{ref,i}`, the
+    fused deviation is :math:`\lVert E_i + \omega D_i \rVert^2 = \lVert E_i\rVert^2 + 2\omega D_i\cdot E_i
+    + \omega^2 \lVert D_i\rVert^2`, so
+
+    .. math::
+
+        \Delta_u^2 = \Delta^2 + \frac{1}{n}\sum_i (u_i - \omega_i)\left[(u_i + \omega_i)\lVert D_i\rVert^2
+        + 2\,D_i\cdot E_i\right], \qquad \omega_u = \max(\omega_{last}, p)
+
+    which keeps the part of Δ the fusion does not explain (the slave's tracking) and equals Δ where no
+    sample was cut.  It changes only what the agent observes: the layers bound whatever it then proposes,
+    so the safety guarantee does not depend on it.
+
+    Parameters
+    ----------
+    delta : float
+        The window's Δ as applied (Eq. 9, m).
+    proposed : float
+        The decision ζ·ω̂ (Eq. 6).
+    omega_last : float
+        ω at the window's end.
+    omega : ndarray (n,)
+        ω applied per sample.
+    deviation : ndarray (n, 3)
+        D per sample, the trainee as fused minus X_E (m).
+    offset : ndarray (n, 3), optional
+        E = X_E − X_ref per sample (m); None for the expert reference (E = 0).
+
+    Returns
+    -------
+    (ω_u, Δ_u)
+    """
+    w = np.asarray(omega, dtype=float)
+    D = np.asarray(deviation, dtype=float)
+    if w.size == 0:
+        return max(float(omega_last), float(proposed)), float(delta)
+    cut = np.maximum(proposed - w, 0.0)  # u_i − ω_i
+    inner = (2.0 * w + cut) * np.einsum("ij,ij->i", D, D)  # (u_i + ω_i)‖D_i‖²
+    if offset is not None:
+        inner += 2.0 * np.einsum("ij,ij->i", D, np.asarray(offset, dtype=float))  # 2 D_i·E_i
+    extra = float(np.dot(cut, inner)) / w.size
+    return max(float(omega_last), float(proposed)), math.sqrt(max(delta * delta + extra, 0.0))

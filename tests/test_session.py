@@ -237,3 +237,53 @@ def test_a_stop_on_robot_base_coordinates_names_the_workspace_box():
         assert s.stopped and "expert console sample 0 is unusable" in s.stop_reason
         reason = s.stop_reason
         assert "outside the workspace" in reason and "0.12" in reason and "WatchdogConfig" in reason
+
+
+def _guarded(feedback, name="II-1", action=1.0, n=6000):
+    from safety import default_layers
+
+    sc = get_scenario(name)
+    tr = sc.generate()
+    ref = "desired" if sc.reference == "desired" else "expert"
+    cfg = SessionConfig(rmse_limit=sc.rmse_limit, reference=ref, feedback=feedback)
+    desired = ArrayDevice(tr.desired[:n]) if tr.desired is not None else None
+    s = TrainingSession(cfg, ArrayDevice(tr.expert[:n]), ArrayDevice(tr.trainee[:n]), desired=desired,
+                        policy=ConstantPolicy(action), safety=default_layers(sc.rmse_limit))
+    return s, sc, tr
+
+
+@pytest.mark.parametrize("name", ["II-1", "III-2"])
+def test_behind_the_layers_the_observation_reports_what_the_decision_did(name):
+    s, sc, tr = _guarded("decision", name)
+    res = s.run(windows=5)
+    L = s.log()
+    ref = L["reference"]
+    M = s.config.window_samples
+    checked = 0
+    for k in range(4):
+        r = res[k]
+        cut = r.guard_samples or r.trainee_faults or r.omega_target < r.proposed
+        rows = slice(k * M, (k + 1) * M)
+        XE, XT = tr.expert[rows], tr.trainee[rows]
+        u = np.maximum(L["omega"][rows], r.proposed) if cut else L["omega"][rows]
+        oracle = np.sqrt(np.mean(np.sum((XE + u[:, None] * (XT - XE) - ref[rows]) ** 2, axis=1)))
+        assert res[k + 1].observation[2] == pytest.approx(oracle / sc.rmse_limit, rel=1e-9)
+        assert res[k + 1].observation[1] == pytest.approx(max(L["omega"][rows][-1], r.proposed) if cut
+                                                          else L["omega"][rows][-1])
+        checked += bool(cut)
+    assert checked >= 3  # the layers cut ζ·1 in these windows: the feedback was exercised
+    a, _, _ = _guarded("applied", name)
+    ra = a.run(windows=5)
+    assert [x.delta for x in ra] == [x.delta for x in res]  # only the observation differs, not what ran
+    assert ra[2].observation[2] == pytest.approx(res[1].delta / sc.rmse_limit)
+
+
+def test_without_layers_both_feedbacks_observe_the_same():
+    a, _, _ = _session(n=4000, action=0.9, feedback="decision")
+    b, _, _ = _session(n=4000, action=0.9, feedback="applied")
+    assert [r.observation.tolist() for r in a.run()] == [r.observation.tolist() for r in b.run()]
+
+
+def test_an_unknown_feedback_is_refused():
+    with pytest.raises(ValueError, match="feedback"):
+        SessionConfig(rmse_limit=0.002, feedback="filtered")
