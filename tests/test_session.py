@@ -287,3 +287,32 @@ def test_without_layers_both_feedbacks_observe_the_same():
 def test_an_unknown_feedback_is_refused():
     with pytest.raises(ValueError, match="feedback"):
         SessionConfig(rmse_limit=0.002, feedback="filtered")
+
+
+class _Regulator:
+    """Half its last ω, half the ω that one window says gives Δ = 0.97 ε (Δ ∝ ω against the expert): a closed
+    loop that, like the agent's, keeps part of its last ω as memory."""
+
+    def __call__(self, obs):
+        estimate = 0.97 * obs[1] / obs[2] if obs[2] > 0 else 1.0
+        return float(np.clip(0.5 * obs[1] + 0.5 * estimate, 0.0, 1.0))
+
+
+def _settled(feedback, layers, n=40000):
+    from safety import default_layers
+
+    sc = get_scenario("II-1")
+    tr = sc.generate()
+    cfg = SessionConfig(rmse_limit=sc.rmse_limit, initial_omega=0.3, feedback=feedback)
+    s = TrainingSession(cfg, ArrayDevice(tr.expert[:n]), ArrayDevice(tr.trainee[:n]), policy=_Regulator(),
+                        safety=default_layers(sc.rmse_limit) if layers else (), record=False)
+    res = s.run()
+    return float(np.mean([r.proposed for r in res[-15:]])), res
+
+
+def test_with_the_decisions_feedback_a_regulator_settles_behind_the_layers_where_it_settles_without_them():
+    free, _ = _settled("decision", layers=False)
+    behind, res = _settled("decision", layers=True)
+    applied, _ = _settled("applied", layers=True)
+    assert sum(r.omega_target < r.proposed or r.guard_samples > 0 for r in res[-15:]) >= 5  # the layers cut
+    assert abs(behind - free) < 0.01 < abs(applied - free)
