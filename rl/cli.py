@@ -30,7 +30,8 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
               rmse_limit=None if eps_cm is None else eps_cm / 100.0, units=args.units or rig.units,
               columns=args.columns, dt=rig.dt, window=rig.window_s, rate_limit=rig.rate_limit,
               holdout=args.holdout, split=args.split,
-              continuity=rig.continuity, workspace=args.workspace or rig.workspace_m)
+              continuity=rig.continuity, workspace=args.workspace or rig.workspace_m,
+              feedback=getattr(args, "feedback", "decision"))
     if args.rig:  # the rig's reward
         kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
     elif args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
@@ -169,7 +170,7 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
                "decision_sd_within_runs": float(swing.mean()), "decision_variability": variability,
                "mean_applied": float(np.mean([t.omega.mean() for t in traces])),
                "violations": int(sum(t.violations for t in traces)), "seed": args.seed,
-               "efficiency": eff["agent"], "bound_mean": metrics[0].bound_mean,
+               "feedback": args.feedback, "efficiency": eff["agent"], "bound_mean": metrics[0].bound_mean,
                "guard_samples": int(sum(m.guard_samples for m in metrics)),
                "interventions": int(sum(m.interventions for m in metrics)),
                "baselines": {name: met.as_dict() for name, (_, met) in baselines.items()},
@@ -374,6 +375,9 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     r.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
                    help="regulate behind the watchdog, filter and guard (default; --no-safety: without them); "
                         "recorded in summary.json")
+    r.add_argument("--feedback", choices=["decision", "applied"], default="decision",
+                   help="what the agent observes after a layer cut its decision: the ω and Δ the decision would "
+                        "have made (default), or the applied ones (the previous versions'); recorded in summary.json")
     r.add_argument("--json", action="store_true", help="also print the summary (summary.json) as one JSON line")
     r.set_defaults(func=_cmd_regulate, out="out/regulate")
 

@@ -30,7 +30,7 @@ from shared_control import (
     load_session,
 )
 from shared_control.continuity import ContinuityConfig, DeviationScreen
-from shared_control.contracts import OBSERVATION_HIGH
+from shared_control.contracts import FEEDBACK_MODES, OBSERVATION_HIGH
 from shared_control.nonstationary import NONSTATIONARY_KINDS, NonStationaryTrainee
 from shared_control.operators import TASKS, LearningModel
 from shared_control.scenarios import TraineePopulation, draw_from_population
@@ -69,6 +69,9 @@ class EnvConfig:
     layers: tuple[str, ...] = ("watchdog", "filter", "guard")
     """With ``safety``: which of the default stack's layers run (the input watchdog, the predictive filter,
     the budget guard); fewer only to measure what each costs or adds."""
+    feedback: str = "decision"
+    """What the observation's ω and Δ report after a layer cut a decision (``SessionConfig.feedback``):
+    "decision" (its own consequences) or "applied" (the previous version's observation)."""
     episode_windows: int = 200
     """Decisions per episode (200 s at the default 1 s window)."""
     window: float = 1.0
@@ -169,6 +172,8 @@ class EngagementEnv(gym.Env):
             raise ValueError("episode_windows must be >= 1")
         if not set(cfg.layers) <= {"watchdog", "filter", "guard"}:
             raise ValueError(f"layers must name some of 'watchdog', 'filter', 'guard', got {cfg.layers!r}")
+        if cfg.feedback not in FEEDBACK_MODES:
+            raise ValueError(f"feedback must be one of {', '.join(FEEDBACK_MODES)}, got {cfg.feedback!r}")
         if not (0.0 <= cfg.nonstationary_fraction <= 1.0):
             raise ValueError(f"nonstationary_fraction must lie in [0, 1], got {cfg.nonstationary_fraction!r}")
         if not (0.0 <= cfg.holdout < 1.0) or cfg.split not in ("train", "holdout"):
@@ -248,7 +253,7 @@ class EngagementEnv(gym.Env):
                 sc = replace(sc, dt=cfg.dt, window=cfg.window)
             s = build_session(sc, learning=learning, safety=self._layers(eps, zeta), slave=self._slave(),
                               initial_omega=w0, rate_limit=cfg.rate_limit, record=False, rmse_limit=eps,
-                              continuity=cfg.continuity)
+                              continuity=cfg.continuity, feedback=cfg.feedback)
             if cfg.trainee == "stationary":  # the same recordings every episode: computed once
                 arrays = (s.expert.x, s.trainee.x, None if s.desired is None else s.desired.x)
                 key = tuple(id(a) for a in arrays) + (eps, zeta)
@@ -270,7 +275,8 @@ class EngagementEnv(gym.Env):
             eps = cfg.rmse_limit
             ref = "desired" if rec.desired is not None else "expert"
             conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
-                                 rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0, continuity=cfg.continuity)
+                                 rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0, continuity=cfg.continuity,
+                                 feedback=cfg.feedback)
             desired = ArrayDevice(rec.desired, cfg.dt) if rec.desired is not None else None
             self.omega_star = _optimum_from_logs(rec.expert, rec.trainee, rec.desired, eps, zeta,
                                                  int(round(cfg.window / cfg.dt)), cfg.reward_length_unit)
@@ -297,7 +303,7 @@ class EngagementEnv(gym.Env):
         eps, M = d.rmse_limit, int(round(cfg.window / cfg.dt))
         conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
                              rate_limit=cfg.rate_limit, reference="desired" if d.desired is not None else "expert",
-                             initial_omega=w0, continuity=screen)
+                             initial_omega=w0, continuity=screen, feedback=cfg.feedback)
         self.omega_star = _optimum_from_logs(d.expert, d.trainee, d.desired, eps, zeta, M, cfg.reward_length_unit)
         self._set_consoles(d.expert, d.trainee, d.desired, eps, zeta)
         return TrainingSession(conf, ArrayDevice(d.expert, cfg.dt), ArrayDevice(d.trainee, cfg.dt),

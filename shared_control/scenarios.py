@@ -214,7 +214,8 @@ def get_scenario(name: str) -> Scenario:
 
 def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, safety=(), slave=None,
                   learning=None, initial_omega: float = 0.0, rate_limit: float = 1.0, record: bool = True,
-                  max_authority: float | None = None, rmse_limit: float | None = None, continuity=None):
+                  max_authority: float | None = None, rmse_limit: float | None = None, continuity=None,
+                  feedback: str = "decision"):
     """A :class:`~shared_control.session.TrainingSession` on a scenario's consoles.
 
     Parameters
@@ -230,6 +231,8 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
         Session settings; ζ and ε default to the scenario's.
     continuity : ContinuityConfig, optional
         The rig's command-continuity contract (the default contract when None).
+    feedback : str
+        ``SessionConfig.feedback``: what the observation reports after a layer cut a decision.
     """
     from .session import ArrayDevice, LearningTraineeDevice, SessionConfig, TrainingSession
 
@@ -239,7 +242,7 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
         rmse_limit=scenario.rmse_limit if rmse_limit is None else rmse_limit, dt=scenario.dt,
         window=scenario.window, max_authority=scenario.max_authority if max_authority is None else max_authority,
         rate_limit=rate_limit, reference="desired" if scenario.reference == "desired" else "expert",
-        initial_omega=initial_omega, **({} if continuity is None else {"continuity": continuity}),
+        initial_omega=initial_omega, feedback=feedback, **({} if continuity is None else {"continuity": continuity}),
     )
     expert = ArrayDevice(tr.expert, scenario.dt)
     if learning is None:

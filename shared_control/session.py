@@ -225,7 +225,8 @@ class TrainingSession:
 
         Where a safety layer lowered the last window's authority below its decision, ω and Δ are the
         decision's own (:func:`~shared_control.window.decision_feedback`), unless
-        ``SessionConfig.feedback`` is "applied".  Clipped to the policy's input domain (:func:`~shared_control.contracts.clip_observation`).
+        ``SessionConfig.feedback`` is "applied".  Clipped to the policy's input domain
+        (:func:`~shared_control.contracts.clip_observation`).
         """
         omega, delta = self._seen or (self.authority.omega, self._last_delta)
         return clip_observation(self._phi, omega, delta / self.config.rmse_limit)
@@ -265,7 +266,8 @@ class TrainingSession:
         res = self._acc.close(cfg.window_samples, cfg.rmse_limit, self._phi, self.authority.omega, self.stopped)
         self._last_delta = res.delta
         self._seen = None
-        if cfg.feedback == "decision" and self.safety and (res.guard_samples or res.trainee_faults or res.omega_target < res.proposed):
+        cut = res.guard_samples or res.trainee_faults or res.omega_target < res.proposed
+        if cfg.feedback == "decision" and self.safety and cut:
             n, lb = res.samples, self.look_back  # a layer cut the decision: observe what the decision did
             ref = None if cfg.reference == "expert" else lb.expert[:n] - lb.reference[:n]
             self._seen = decision_feedback(res.delta, res.proposed, self.authority.omega, lb.omega[:n],

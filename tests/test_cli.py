@@ -140,7 +140,10 @@ def test_train_and_regulate_write_json_summaries_that_match_their_runs(tmp_path,
     rows = (reg / "regulation.csv").read_text().splitlines()[1:]
     assert sum(p["windows"] for p in r["per_run"]) == len(rows) == 18
     assert r["decision_mean"] == pytest.approx(np.mean([p["decision"] for p in r["per_run"]]))
-    assert "within a run" in text
+    assert "within a run" in text and r["feedback"] == "decision"
+    assert main(["regulate", str(out / "agent.safetensors"), "--scenario", "I-2", "--runs", "1", "--steps", "4",
+                 "--out", str(reg), "--force", "--feedback", "applied", "--json"]) == 0
+    assert json.loads((reg / "summary.json").read_text())["feedback"] == "applied"
 
 
 def test_the_reward_settings_are_flags_and_are_recorded(tmp_path, capsys):

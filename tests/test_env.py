@@ -144,3 +144,13 @@ def test_a_recording_shorter_than_the_run_ends_it_truncated_and_regulate_reports
     assert flags[-1] == (False, True) and info["stop_reason"] == "a console has no more samples"
     trace = regulate(lambda obs: 0.5, env, steps=10, initial_omega=0.3)  # once a KeyError: 'applied'
     assert 3 <= len(trace.omega) <= 4 and np.isfinite(trace.omega).all() and trace.violations == 0
+
+
+def test_the_env_passes_its_feedback_to_every_kind_of_session_and_refuses_an_unknown_one():
+    for kwargs in ({"scenario": "II-1"}, {"trainee": "distribution", "seed": 3}):
+        for feedback in ("decision", "applied"):
+            env = EngagementEnv(feedback=feedback, episode_windows=2, **kwargs)
+            env.reset(seed=0)
+            assert env.session.config.feedback == feedback
+    with pytest.raises(ValueError, match="feedback"):
+        EngagementEnv(feedback="filtered")
