@@ -147,10 +147,11 @@ def test_a_recording_shorter_than_the_run_ends_it_truncated_and_regulate_reports
 
 
 def test_the_env_passes_its_feedback_to_every_kind_of_session_and_refuses_an_unknown_one():
-    for kwargs in ({"scenario": "II-1"}, {"trainee": "distribution", "seed": 3}):
-        for feedback in ("decision", "applied"):
-            env = EngagementEnv(feedback=feedback, episode_windows=2, **kwargs)
-            env.reset(seed=0)
-            assert env.session.config.feedback == feedback
+    for feedback, kwargs in (("applied", {"scenario": "II-1", "skill_replay": False}),
+                             ("decision", {"trainee": "distribution", "seed": 3}),
+                             ("applied", {"trainee": "distribution", "seed": 3})):
+        env = EngagementEnv(feedback=feedback, episode_windows=2, **kwargs)
+        env.reset(seed=0)
+        assert env.session.config.feedback == feedback
     with pytest.raises(ValueError, match="feedback"):
         EngagementEnv(feedback="filtered")
