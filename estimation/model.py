@@ -122,7 +122,9 @@ def _unit_matrices() -> tuple[np.ndarray, np.ndarray]:
 def constant_jerk_model(dt: float, config: KinematicsConfig = KinematicsConfig()) -> ConstantJerkModel:
     """Build the discrete model and its steady-state filter and smoother gains.
 
-    The steady-state prior covariance comes from python-control's ``dlqe``;
+    The steady-state prior covariance solves the filter's discrete algebraic Riccati equation
+    (``scipy.linalg.solve_discrete_are``, the solver python-control's ``dlqe`` calls without slycot, bit for
+    bit the same: tested);
     the filter (measurement-update) gain is :math:`K = P^- H^T (H P^- H^T + R)^{-1}`
     and the RTS smoother gain is :math:`C = P^+ F^T (P^-)^{-1}`.
 
@@ -137,7 +139,7 @@ def constant_jerk_model(dt: float, config: KinematicsConfig = KinematicsConfig()
     -------
     ConstantJerkModel
     """
-    import control  # python-control; imported here so that importing estimation stays light
+    from scipy.linalg import solve_discrete_are  # imported here so that importing estimation stays light
 
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a finite number > 0 (s), got {dt!r}")
@@ -157,7 +159,8 @@ def constant_jerk_model(dt: float, config: KinematicsConfig = KinematicsConfig()
         ]
     )
     # Work in units of σ for the Riccati solve (R' = 1), then scale back.
-    _, P_prior_n, _ = control.dlqe(F, np.eye(ORDER), H, Q / R, np.eye(1))
+    # P⁻ = F P⁻ Fᵀ − F P⁻ Hᵀ (H P⁻ Hᵀ + 1)⁻¹ H P⁻ Fᵀ + Q/R: the prior's steady state (the estimator's DARE)
+    P_prior_n = solve_discrete_are(F.T, H.T, Q / R, np.eye(1))
     P_prior = np.asarray(P_prior_n) * R
     P_prior = 0.5 * (P_prior + P_prior.T)
     K = P_prior[:, 0] / (P_prior[0, 0] + R)

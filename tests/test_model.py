@@ -39,3 +39,14 @@ def test_bad_tuning_is_refused_naming_the_field():
     for name in ("position_noise_std", "bandwidth_hz", "initial_jerk_std"):
         with pytest.raises(ValueError, match=name):
             KinematicsConfig(**{name: math.nan})
+
+
+@pytest.mark.parametrize("dt, bandwidth", [(1e-3, 8.0), (2e-3, 8.0), (1e-3, 3.0), (5e-4, 12.0)])
+def test_the_prior_covariance_is_python_controls_dlqe_bit_for_bit(dt, bandwidth):
+    control = pytest.importorskip("control")
+    cfg = KinematicsConfig(bandwidth_hz=bandwidth)
+    m = constant_jerk_model(dt, cfg)
+    G = np.eye(4)
+    _, P, _ = control.dlqe(m.F, G, m.H, m.Q / m.R, np.eye(1))  # an independent solver's entry point
+    P = np.asarray(P) * m.R
+    assert np.array_equal(0.5 * (P + P.T), m.P_prior)
