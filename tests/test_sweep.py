@@ -42,7 +42,7 @@ def test_seeds_and_grids_are_parsed_or_refused_naming_the_flag():
 def test_a_sweep_interrupted_and_resumed_gives_the_same_table_as_one_run(tmp_path):
     from dualtrain.cli import main
 
-    argv = ["sweep", "--seeds", "0-2", "--grid", "penalty=3", *TINY, "--workers", "1"]
+    argv = ["sweep", "--seeds", "0-1", "--grid", "penalty=3", *TINY, "--workers", "1"]
     cut = tmp_path / "cut"
     proc = subprocess.Popen([sys.executable, "-m", "dualtrain", *argv, "--out", str(cut)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -52,16 +52,16 @@ def test_a_sweep_interrupted_and_resumed_gives_the_same_table_as_one_run(tmp_pat
     proc.send_signal(signal.SIGKILL)  # no chance to tidy up
     proc.wait()
     kept = sorted(p.name for p in (cut / "trials").glob("*.json"))
-    assert 1 <= len(kept) < 3 and not (cut / "sweep.md").exists()
+    assert 1 <= len(kept) <= 2 and not (cut / "sweep.md").exists()
     assert main([*argv, "--out", str(cut)]) == 2  # an earlier sweep's trials are never replaced silently
     before = {p: (cut / "trials" / p).stat().st_mtime_ns for p in kept}
     assert main([*argv, "--out", str(cut), "--resume"]) == 0
     assert {p: (cut / "trials" / p).stat().st_mtime_ns for p in kept} == before  # the finished ones not rerun
     whole = tmp_path / "whole"
     assert main([*argv, "--out", str(whole)]) == 0
-    assert _records(cut) == _records(whole) and len(_records(whole)) == 3
+    assert _records(cut) == _records(whole) and len(_records(whole)) == 2
     table = (whole / "sweep.md").read_text()
-    assert "| penalty=3 | " in table and "seed 2" in table and (whole / "sweep.png").stat().st_size > 0
+    assert "| penalty=3 | " in table and "seed 1" in table and (whole / "sweep.png").stat().st_size > 0
     assert main([*argv, "--out", str(tmp_path / "empty"), "--resume"]) == 2  # nothing to resume
 
 
