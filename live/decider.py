@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared_control.contracts import FEEDBACK_MODES, DecisionContext, clip_observation
+from shared_control.rtcore import lib as _rt
 from shared_control.skill import OnlineSkillAssessor
 from shared_control.window import decision_feedback
 
@@ -23,8 +24,7 @@ from . import protocol as P
 
 __all__ = ["WindowDecider", "WindowDecision"]
 
-_CUT_FLAGS = 8 | 256  # the core's per-sample flags for a layer's cut (dualtrain_rt.h): GUARD, DECISION_TIMEOUT
-_ACCEPTED = 1  # the trainee's deviation was accepted (else bridged)
+_CUT_FLAGS = _rt.DT_RT_GUARD | _rt.DT_RT_DECISION_TIMEOUT  # the core's per-sample flags of a cut decision
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ class WindowDecider:
             e = xe + s.omega * (xt - xe) - xr  # X_R − X_ref, Eq. (1)
             self._err_sq[k] = float(e @ e)
             self.omega = self._omega[k] = float(s.omega)
-            self._cut |= bool(s.flags & _CUT_FLAGS or not s.flags & _ACCEPTED)
+            self._cut |= bool(s.flags & _CUT_FLAGS or not s.flags & _rt.DT_RT_ACCEPTED)  # or a bridged sample
         self.next_tick = tick + 1
         if k == self.M - 1:
             return [self._decide(tick // self.M + 1)]
