@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shared_control.rtcore import lib as _rt
+
 from .controls import InstructorControls
 
 __all__ = ["DashboardHub", "Dashboard", "STATIC"]
@@ -27,7 +29,7 @@ __all__ = ["DashboardHub", "Dashboard", "STATIC"]
 STATIC = Path(__file__).resolve().parent / "static"
 """The page, its script and the vendored uPlot (shipped with the package)."""
 
-_GUARD, _DECISION_TIMEOUT, _TRAINEE_FALLBACK = 8, 256, 16  # the core's per-sample flags (dualtrain_rt.h)
+_GUARD, _DECISION_TIMEOUT, _TRAINEE_FALLBACK = _rt.DT_RT_GUARD, _rt.DT_RT_DECISION_TIMEOUT, _rt.DT_RT_TRAINEE_FALLBACK
 
 
 class DashboardHub:
