@@ -22,16 +22,22 @@ __all__ = ["main", "build_parser"]
 
 
 def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
-    from rl.env import EngagementEnv
+    from dataclasses import replace
+
+    from rl.env import TRAINEE_KINDS, EngagementEnv
+    from shared_control import get_scenario
 
     rig = rig or rig_from_args(args)
-    eps_cm = args.rmse_limit if args.rmse_limit is not None else rig.rmse_limit_cm
+    # ε: the flag (cm, converted here at the edge), else the rig's, else a built-in trainee's own
+    eps = args.rmse_limit / 100.0 if args.rmse_limit is not None else rig.rmse_limit
+    builtin = args.trainee in TRAINEE_KINDS or args.trainee.startswith("nonstationary:")
+    if eps is None and builtin:
+        eps = get_scenario(args.scenario).rmse_limit
+    settings = None if eps is None else replace(rig.settings, rmse_limit=eps,
+                                                workspace=tuple(args.workspace or rig.workspace_m))
     kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave or rig.slave, safety=safety,
-              rmse_limit=None if eps_cm is None else eps_cm / 100.0, units=args.units or rig.units,
-              columns=args.columns, dt=rig.dt, window=rig.window_s, rate_limit=rig.rate_limit,
-              holdout=args.holdout, split=args.split,
-              continuity=rig.continuity, workspace=args.workspace or rig.workspace_m,
-              feedback=getattr(args, "feedback", "decision"))
+              settings=settings, units=args.units or rig.units, columns=args.columns, holdout=args.holdout,
+              split=args.split, feedback=getattr(args, "feedback", "decision"))
     if args.rig:  # the rig's reward
         kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
     elif args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it

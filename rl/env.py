@@ -13,8 +13,9 @@ the safety filter had to change the proposal.  ``info["cost"]`` is the excess
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -29,12 +30,13 @@ from shared_control import (
     get_scenario,
     load_session,
 )
-from shared_control.continuity import ContinuityConfig, DeviationScreen
+from shared_control.continuity import DeviationScreen
 from shared_control.contracts import FEEDBACK_MODES, OBSERVATION_HIGH
 from shared_control.nonstationary import NONSTATIONARY_KINDS, NonStationaryTrainee
 from shared_control.operators import TASKS, LearningModel
 from shared_control.scenarios import TraineePopulation, draw_from_population
 from shared_control.session import END_OF_DATA
+from shared_control.settings import Settings, embeds_settings
 
 __all__ = ["EnvConfig", "EngagementEnv", "OBS_HIGH", "THRESHOLDS", "TRAINEE_KINDS"]
 
@@ -48,12 +50,22 @@ THRESHOLDS = (0.002, 0.0015, 0.005, 0.0033)
 """The paper's RMSE limits ε (m): 0.2, 0.15, 0.5 and 0.33 cm."""
 
 
+@embeds_settings("dt", "window", "rate_limit", "continuity", "workspace", "rmse_limit")
 @dataclass(frozen=True)
 class EnvConfig:
-    """Options of :class:`EngagementEnv`."""
+    """Options of :class:`EngagementEnv`.
+
+    The rig's settings are one :class:`~shared_control.settings.Settings` (``settings``); the names the
+    environment took before (``dt``, ``window``, ``rate_limit``, ``continuity``, ``workspace``, ``rmse_limit``)
+    are keywords applied over it and read back from it.
+    """
 
     scenario: str = "I-1"
     """Built-in case providing the task, ε, ζ and the stationary trainee."""
+    settings: Settings | None = None
+    """The settings the sessions run at (sample period, window, ε, ζ, rate limit, contract, workspace); None: the
+    scenario's own (``resolved_settings``).  A drawn trainee (distribution, non-stationary) replaces ε by its own
+    draw; a recorded trainee needs its ε given (``rmse_limit``)."""
     trainee: str = "stationary"
     """"stationary", "learning", "distribution", "nonstationary" (or "nonstationary:KIND", one kind), a recorded
     session (CSV/NPZ), or a folder of them (one dataset)."""
@@ -74,12 +86,6 @@ class EnvConfig:
     "decision" (its own consequences) or "applied" (the previous version's observation)."""
     episode_windows: int = 200
     """Decisions per episode (200 s at the default 1 s window)."""
-    window: float = 1.0
-    """Decision window (s)."""
-    dt: float = 1e-3
-    """Sample interval (s) of the consoles (1 kHz)."""
-    rate_limit: float = 1.0
-    """Largest increase of ω per second (1/s): a full handover takes at least 1 s."""
     violation_penalty: float = 20.0
     """Reward penalty per unit of relative excess max(0, Δ/ε − 1), the excess capped at 1 (one ε)."""
     intervention_penalty: float = 1.0
@@ -88,8 +94,6 @@ class EnvConfig:
     """Length unit of Δ in the reward, Eq. (8) (m); the paper's cm."""
     random_initial_omega: bool = True
     """Start each episode from a random ω in [0, ζ] (the paper's protocol)."""
-    rmse_limit: float | None = None
-    """ε override (m); required for a recorded session."""
     learning_rate: float = 0.01
     """Learning trainee: η, relative skill gain per second at full authority (1/s)."""
     initial_skill: float = 0.5
@@ -108,15 +112,11 @@ class EnvConfig:
     """Default seed of the environment's random draws."""
     skill_replay: bool = True
     """Compute a replayed trainee's online skill once per recording instead of in every step (same values)."""
-    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
-    """The rig's command-continuity contract (the session's and the screen's)."""
     holdout: float = 0.0
     """A folder of recordings as the trainee: the share held out of training (the last ones by file name)."""
     split: str = "train"
     """A folder of recordings: "train" draws each episode's recording from those not held out, "holdout" from
     the held-out ones (to regulate or validate on recordings the agent never saw)."""
-    workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
-    """Half-widths of the consoles' workspace box (m), which the input watchdog enforces."""
     nonstationary_fraction: float = 0.0
     """Distribution trainee: share of episodes drawn from the non-stationary models instead (0: the paper's
     stationary population alone)."""
@@ -128,6 +128,17 @@ class EnvConfig:
     deviation is capped where the rig's continuity screen would start bridging it."""
     model: NonStationaryTrainee | None = None
     """A given non-stationary trainee model (``trainee="nonstationary"``): every episode replays it."""
+
+    @staticmethod
+    def settings_base(arguments: dict) -> Settings:
+        """The settings that keywords such as ``dt=`` apply over when none are given: the scenario's."""
+        return get_scenario(arguments.get("scenario", "I-1")).settings
+
+    def __post_init__(self) -> None:
+        if self.settings is None and self.trainee not in TRAINEE_KINDS and not self.trainee.startswith(
+                "nonstationary:") and Path(self.trainee).exists():
+            raise ValueError("a recorded-session trainee needs rmse_limit (ε in m; --rmse-limit in cm on the "
+                             "command line)")
 
 
 @lru_cache(maxsize=2)
@@ -195,8 +206,6 @@ class EngagementEnv(gym.Env):
         self._bounds = None
         self._t = 0
         if cfg.trainee not in TRAINEE_KINDS:
-            from pathlib import Path
-
             from shared_control.recording import parse_column_map, recording_files
 
             where = Path(cfg.trainee)
@@ -208,6 +217,9 @@ class EngagementEnv(gym.Env):
             elif not where.is_file():
                 import difflib
 
+                if where.suffix.lower() in (".csv", ".npz") or len(where.parts) > 1:  # meant as a file
+                    raise ValueError(f"no recorded session file at {where} (the trainee: {', '.join(TRAINEE_KINDS)}, "
+                                     "a recorded session file or a folder of them)")
                 near = difflib.get_close_matches(cfg.trainee, TRAINEE_KINDS, n=1)
                 hint = f"did you mean {near[0]!r}? " if near else ""
                 raise ValueError(f"unknown trainee {cfg.trainee!r}: {hint}choose {', '.join(TRAINEE_KINDS)}, a "
@@ -217,9 +229,6 @@ class EngagementEnv(gym.Env):
                                                  columns=parse_column_map(cfg.columns))]
                 self.recording_files = [cfg.trainee]
             self._recorded = self._recordings[0]
-            if cfg.rmse_limit is None:
-                raise ValueError("a recorded-session trainee needs rmse_limit (ε in m; --rmse-limit in cm on the "
-                                 "command line)")
 
     # -- episode construction ---------------------------------------------------------
     def _slave(self):
@@ -232,34 +241,46 @@ class EngagementEnv(gym.Env):
             return LinearSlaveModel(_fitted_linear_pole(self.scenario.name), cfg.dt)
         return SlaveRobot()
 
-    def _layers(self, eps: float, zeta: float):
-        """The safety stack at this environment's ε, ζ, rate limit, window and sample period."""
+    def _layers(self):
+        """The safety stack the environment runs (each layer reads ε, ζ, dt and the window from the session)."""
         cfg = self.config
         if not cfg.safety:
             return []
         on = set(cfg.layers)
-        return default_layers(eps, zeta, cfg.rate_limit, window=cfg.window, workspace=cfg.workspace,
-                              watchdog="watchdog" in on, filter="filter" in on, guard="guard" in on)
+        return default_layers(watchdog="watchdog" in on, filter="filter" in on, guard="guard" in on)
+
+    def _session(self, eps: float, reference: str, w0: float, expert, trainee, desired) -> TrainingSession:
+        """A session on replayed consoles at the environment's settings with the trainee's ε."""
+        cfg = self.config
+        conf = SessionConfig(settings=replace(cfg.resolved_settings, rmse_limit=eps), reference=reference,
+                             initial_omega=w0, feedback=cfg.feedback)
+        dt = conf.dt
+        self.omega_star = _optimum_from_logs(expert, trainee, desired, eps, conf.max_authority, conf.window_samples,
+                                             cfg.reward_length_unit)
+        self._set_consoles(expert, trainee, desired, eps, conf.max_authority)
+        return TrainingSession(conf, ArrayDevice(expert, dt), ArrayDevice(trainee, dt),
+                               desired=None if desired is None else ArrayDevice(desired, dt), safety=self._layers(),
+                               slave=self._slave(), record=False)
 
     def _build(self, rng: np.random.Generator) -> TrainingSession:
         cfg = self.config
-        sc = self.scenario
-        zeta = sc.max_authority
+        settings = cfg.resolved_settings
+        zeta = settings.max_authority
         w0 = float(rng.uniform(0.0, zeta)) if cfg.random_initial_omega else 0.0
         if cfg.trainee in ("stationary", "learning"):
-            eps = cfg.rmse_limit or sc.rmse_limit
+            sc = self.scenario
+            eps = settings.rmse_limit
             learning = LearningModel(cfg.learning_rate, cfg.initial_skill) if cfg.trainee == "learning" else None
-            if (sc.dt, sc.window) != (cfg.dt, cfg.window):  # the env's sample period and window, not the case's
-                sc = replace(sc, dt=cfg.dt, window=cfg.window)
-            s = build_session(sc, learning=learning, safety=self._layers(eps, zeta), slave=self._slave(),
-                              initial_omega=w0, rate_limit=cfg.rate_limit, record=False, rmse_limit=eps,
-                              continuity=cfg.continuity, feedback=cfg.feedback)
+            if (sc.dt, sc.window) != (settings.dt, settings.window):  # the env's sample period and window
+                sc = replace(sc, dt=settings.dt, window=settings.window)
+            s = build_session(sc, learning=learning, safety=self._layers(), slave=self._slave(), initial_omega=w0,
+                              record=False, settings=settings, feedback=cfg.feedback)
             if cfg.trainee == "stationary":  # the same recordings every episode: computed once
                 arrays = (s.expert.x, s.trainee.x, None if s.desired is None else s.desired.x)
                 key = tuple(id(a) for a in arrays) + (eps, zeta)
                 if self._optimum is None or self._optimum[0] != key:
                     w = _optimum_from_logs(*(None if a is None else np.asarray(a) for a in arrays), eps, zeta,
-                                           int(round(cfg.window / cfg.dt)), cfg.reward_length_unit)
+                                           settings.window_samples, cfg.reward_length_unit)
                     self._optimum = (key, arrays, w)  # the arrays are held, so their ids stay theirs
                 self.omega_star = self._optimum[2]
             else:
@@ -272,43 +293,26 @@ class EngagementEnv(gym.Env):
         if self._recordings:  # one recording, or one drawn from the folder's
             rec = self._recordings[int(rng.integers(len(self._recordings)))] if len(self._recordings) > 1 \
                 else self._recorded
-            eps = cfg.rmse_limit
             ref = "desired" if rec.desired is not None else "expert"
-            conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
-                                 rate_limit=cfg.rate_limit, reference=ref, initial_omega=w0, continuity=cfg.continuity,
-                                 feedback=cfg.feedback)
-            desired = ArrayDevice(rec.desired, cfg.dt) if rec.desired is not None else None
-            self.omega_star = _optimum_from_logs(rec.expert, rec.trainee, rec.desired, eps, zeta,
-                                                 int(round(cfg.window / cfg.dt)), cfg.reward_length_unit)
-            self._set_consoles(rec.expert, rec.trainee, rec.desired, eps, zeta)
-            return TrainingSession(conf, ArrayDevice(rec.expert, cfg.dt), ArrayDevice(rec.trainee, cfg.dt),
-                                   desired=desired, safety=self._layers(eps, zeta), slave=self._slave(),
-                                   record=False)
+            return self._session(settings.rmse_limit, ref, w0, rec.expert, rec.trainee, rec.desired)
         # a distribution over trainees and thresholds, drawn per episode (shared_control.scenarios)
-        screen = cfg.continuity  # the session's contract
+        screen = settings.continuity  # the session's contract
 
         def accept(expert, trainee) -> bool:
             # a deviation that steps faster than the rig's step_max or grows faster than d_rate_max would be
             # bridged sample after sample and its authority decayed: the agent would learn from windows its
             # action did not shape, so such a trainee is drawn again
             usable = np.ones(expert.shape[0], bool)
-            return DeviationScreen(screen, cfg.dt).clean_block(trainee - expert, usable, False, False)
+            return DeviationScreen(screen, settings.dt).clean_block(trainee - expert, usable, False, False)
 
         if cfg.trainee == "nonstationary" or (cfg.nonstationary_fraction > 0
                                               and rng.random() < cfg.nonstationary_fraction):
             d = self._nonstationary(rng).generate(accept)
         else:
-            d = draw_from_population(self.population, rng, cfg.episode_windows * cfg.window, cfg.dt, cfg.window,
-                                     accept)
-        eps, M = d.rmse_limit, int(round(cfg.window / cfg.dt))
-        conf = SessionConfig(rmse_limit=eps, dt=cfg.dt, window=cfg.window, max_authority=zeta,
-                             rate_limit=cfg.rate_limit, reference="desired" if d.desired is not None else "expert",
-                             initial_omega=w0, continuity=screen, feedback=cfg.feedback)
-        self.omega_star = _optimum_from_logs(d.expert, d.trainee, d.desired, eps, zeta, M, cfg.reward_length_unit)
-        self._set_consoles(d.expert, d.trainee, d.desired, eps, zeta)
-        return TrainingSession(conf, ArrayDevice(d.expert, cfg.dt), ArrayDevice(d.trainee, cfg.dt),
-                               desired=None if d.desired is None else ArrayDevice(d.desired, cfg.dt),
-                               safety=self._layers(eps, zeta), slave=self._slave(), record=False)
+            d = draw_from_population(self.population, rng, cfg.episode_windows * settings.window, settings.dt,
+                                     settings.window, accept)
+        ref = "desired" if d.desired is not None else "expert"
+        return self._session(d.rmse_limit, ref, w0, d.expert, d.trainee, d.desired)
 
     def _nonstationary(self, rng: np.random.Generator) -> NonStationaryTrainee:
         """The given model, or one drawn for training: kind, task (the paper's five), ε, reference and seed."""
@@ -337,7 +341,7 @@ class EngagementEnv(gym.Env):
             from safety.engagement import window_bounds
 
             XE, XT, XD, eps, zeta = self._consoles
-            self._bounds = window_bounds(XE, XT, XD, eps, zeta, int(round(self.config.window / self.config.dt)))
+            self._bounds = window_bounds(XE, XT, XD, eps, zeta, self.config.resolved_settings.window_samples)
         return self._bounds
 
     @property

@@ -39,6 +39,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from shared_control.continuity import rampdown_bound
+from shared_control.settings import DEFAULT_SETTINGS, tighter_rmse_limit
 
 __all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "deviation_coefficients", "feasible_interval", "forecast",
            "forecast_coefficients"]
@@ -48,14 +49,15 @@ __all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "deviation_coefficien
 class FilterConfig:
     """Settings of the predictive safety filter."""
 
-    rmse_limit: float
-    """ε, the RMSE limit on the window deviation (m)."""
-    max_authority: float = 1.0
-    """ζ, the cap on ω."""
-    rate_limit: float = 1.0
-    """Largest change of ω per second between windows (1/s)."""
-    window: float = 1.0
-    """Decision period T (s)."""
+    rmse_limit: float | None = None
+    """ε, the RMSE limit on the window deviation (m); None: the session's (a filter used on its own needs one).
+    In a session a filter's own ε may only be tighter than the session's."""
+    max_authority: float = DEFAULT_SETTINGS.max_authority
+    """ζ, the cap on ω, when the filter is used on its own (in a session: the session's)."""
+    rate_limit: float = DEFAULT_SETTINGS.rate_limit
+    """Largest change of ω per second between windows (1/s), on its own (in a session: the session's)."""
+    window: float = DEFAULT_SETTINGS.window
+    """Decision period T (s), on its own (in a session: the session's)."""
     horizon: int = 1
     """Number of future windows N predicted."""
     margin: float = 0.05
@@ -66,8 +68,9 @@ class FilterConfig:
     """N = 1: return the QP's exact solution, the clip to the feasible interval, without a solver call."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
-            raise ValueError(f"FilterConfig.rmse_limit must be a finite number > 0 (m), got {self.rmse_limit!r}")
+        if self.rmse_limit is not None and not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
+            raise ValueError(f"FilterConfig.rmse_limit must be None (the session's) or a finite number > 0 (m), "
+                             f"got {self.rmse_limit!r}")
         if not (0.0 <= self.max_authority <= 1.0):
             raise ValueError(f"FilterConfig.max_authority must lie in [0, 1], got {self.max_authority!r}")
         if not (self.rate_limit > 0 and self.window > 0):
@@ -185,14 +188,10 @@ class SafetyFilter:
         Further :class:`FilterConfig` fields (``horizon``, ``margin``, ``window``, ``solver``).
     """
 
-    per_sample_guard = False
-    """It bounds ω at decisions only (the loop skips its per-sample hooks)."""
-
-    def __init__(self, rmse_limit: float | None = None, max_authority: float = 1.0, rate_limit: float = 1.0,
-                 config: FilterConfig | None = None, **kwargs) -> None:
+    def __init__(self, rmse_limit: float | None = None, max_authority: float = DEFAULT_SETTINGS.max_authority,
+                 rate_limit: float = DEFAULT_SETTINGS.rate_limit, config: FilterConfig | None = None,
+                 **kwargs) -> None:
         if config is None:
-            if rmse_limit is None:
-                raise ValueError("SafetyFilter needs rmse_limit (m) or a FilterConfig")
             config = FilterConfig(rmse_limit=rmse_limit, max_authority=max_authority, rate_limit=rate_limit,
                                   **kwargs)
         self.config = config
@@ -258,6 +257,9 @@ class SafetyFilter:
         FilterResult
         """
         t0 = time.perf_counter()
+        if self.config.rmse_limit is None:
+            raise ValueError("SafetyFilter.filter needs the filter's own ε: SafetyFilter(rmse_limit=...) (in a "
+                             "session it takes the session's)")
         coefs = deviation_coefficients(expert, trainee, reference, self.config.horizon, self.config.margin)
         return self.filter_coefficients(proposed, previous, coefs, t0)
 
@@ -296,27 +298,11 @@ class SafetyFilter:
         if self.config.solver == "osqp" and not (self.config.horizon == 1 and self.config.closed_form):
             self._osqp(self.config.horizon)
 
-    # -- SafetyLayer ---------------------------------------------------------------
-    def reset(self) -> None:
-        """Nothing to forget between episodes (the filter keeps no state of its own)."""
-
-    def screen(self, t_expert, x_expert, t_trainee, x_trainee):
-        """No input screening: every sample usable, no events."""
-        n = len(t_expert)
-        return np.ones(n, bool), np.ones(n, bool), []
-
-    def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
-        """No per-sample guarding: the filter acts at decisions only (ω returned unchanged)."""
-        return omega
-
-    def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
-        """:meth:`screen` for one sample."""
-        return True, True, []
-
-    def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
-                  rmse_limit: float, **kw) -> float:
-        """:meth:`guard` for one sample: ω unchanged."""
-        return omega
+    # -- a session's decision bound -------------------------------------------------
+    def attach(self, core) -> None:
+        """Join a session (:class:`~shared_control.core.SessionCore`): its own ε, if any, may only tighten the
+        session's (checked); ζ, the rate limit and the window are read from the session at every decision."""
+        tighter_rmse_limit(self.config.rmse_limit, core.config.rmse_limit, "SafetyFilter")
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
         """Forecast the next windows from the session's Kalman estimates and bound the proposal.
@@ -326,7 +312,7 @@ class SafetyFilter:
         (:func:`forecast_coefficients`), without building the N·M samples.
         """
         t0 = time.perf_counter()
-        cfg = self._session_config(ctx)
+        cfg = self.config_for(ctx)
         terms = _forecast_terms(ctx, cfg.margin, 0.25)
         row = _coefficients(terms, ctx.window_samples)
         res = self.filter_coefficients(proposed, previous, np.tile(row, (cfg.horizon, 1)), t0, cfg)
@@ -336,17 +322,18 @@ class SafetyFilter:
         return omega, {"intervened": omega != res.proposed, "fallback": not feasible,
                        "predicted_rmse": res.predicted_rmse, "solve_time_s": time.perf_counter() - t0}
 
-    def _session_config(self, ctx) -> FilterConfig:
-        """The filter's settings with the session's ε, ζ, rate limit and window (the context is their one source;
-        the filter's own values serve :meth:`filter` on its own)."""
+    def config_for(self, ctx) -> FilterConfig:
+        """The filter's settings with the session's ε (or its own when tighter), ζ, rate limit and window (the
+        context is their one source; the filter's own values serve :meth:`filter` on its own)."""
         cfg = self.config
         window = ctx.window_samples * ctx.dt
-        if (cfg.rmse_limit, cfg.max_authority, cfg.rate_limit, cfg.window) == (ctx.rmse_limit, ctx.max_authority,
+        eps = ctx.rmse_limit if cfg.rmse_limit is None else min(cfg.rmse_limit, ctx.rmse_limit)  # only tighter
+        if (cfg.rmse_limit, cfg.max_authority, cfg.rate_limit, cfg.window) == (eps, ctx.max_authority,
                                                                              ctx.rate_limit, window):
             return cfg
-        key = (ctx.rmse_limit, ctx.max_authority, ctx.rate_limit, window)
+        key = (eps, ctx.max_authority, ctx.rate_limit, window)
         if self._session_cfg is None or self._session_cfg[0] != key:
-            self._session_cfg = (key, replace(cfg, rmse_limit=ctx.rmse_limit, max_authority=ctx.max_authority,
+            self._session_cfg = (key, replace(cfg, rmse_limit=eps, max_authority=ctx.max_authority,
                                               rate_limit=ctx.rate_limit, window=window))
         return self._session_cfg[1]
 

@@ -31,8 +31,9 @@ import math
 
 import numpy as np
 
-from shared_control.continuity import ContinuityConfig, c_contract, rampdown_spend
+from shared_control.continuity import ContinuityConfig, c_contract
 from shared_control.rtcore import as_doubles, ffi, lib
+from shared_control.settings import DEFAULT_SETTINGS, tighter_rmse_limit
 
 __all__ = ["RmseBudgetGuard"]
 
@@ -45,12 +46,17 @@ def _row(x) -> np.ndarray:
 
 
 class RmseBudgetGuard:
-    """Per-sample RMSE budget guard, a session :class:`~shared_control.SafetyLayer`.
+    """Per-sample RMSE budget guard: a rule of the real-time core (:class:`~shared_control.contracts.CoreRule`).
+
+    In a session the guard is the core's own rule (``dt_rt_guard_one``, C): :meth:`attach` switches it on in
+    the session's core with these settings, and its state (:attr:`spent`, :attr:`cuts`, …) is the core's
+    from then on.  On its own, :meth:`guard` and :meth:`guard_one` run the same C rule on its own state.
 
     Parameters
     ----------
     rmse_limit : float, optional
-        ε (m); by default the session's.
+        ε (m); by default the session's.  A layer may only tighten the session's ε: a larger one is refused
+        when the session is built.
     reserve : str
         "peak": reserve, for each remaining sample of the window, the largest
         squared expert-alone deviation seen in this window or the previous
@@ -85,12 +91,23 @@ class RmseBudgetGuard:
         self.reserve = reserve
         self.reserve_margin = float(reserve_margin)
         self.memory = int(memory)
-        # the state lives in the real-time core's struct: the block form here and the one-sample form (C) share it
-        self.rt_guard = ffi.new("dt_rt_guard *")
-        g = self.rt_guard
-        g.rmse_limit = 0.0 if rmse_limit is None else float(rmse_limit)
-        g.reserve_peak = int(reserve == "peak")
+        self._core = None
+        self.rt_guard = ffi.new("dt_rt_guard *")  # its own state, until a session's core holds it
+        self._configure(self.rt_guard, 0.0 if rmse_limit is None else float(rmse_limit))
+        self.reset()
+
+    def _configure(self, g, eps: float) -> None:
+        g.rmse_limit = eps
+        g.reserve_peak = int(self.reserve == "peak")
         g.reserve_margin, g.memory, g.budget_margin = self.reserve_margin, self.memory, self.budget_margin
+
+    def attach(self, core) -> None:
+        """Run as the rule of a session's core (:class:`~shared_control.core.SessionCore`): ε is the session's, or
+        this guard's own when tighter (a looser one is refused); the state is the core's from now on."""
+        eps = tighter_rmse_limit(self.rmse_limit, core.config.rmse_limit, "RmseBudgetGuard")
+        self.rt_guard = core.attach_guard(eps, self.reserve == "peak", self.reserve_margin, self.memory,
+                                          self.budget_margin)
+        self._core = core  # (keeps the core's memory alive while its guard is read through this layer)
         self.reset()
 
     def reset(self) -> None:
@@ -116,37 +133,20 @@ class RmseBudgetGuard:
         return [self.rt_guard.peaks[k] for k in range(self.rt_guard.n_peaks)]
 
     @property
-    def _ramp(self) -> tuple[float, float] | None:
-        g = self.rt_guard
-        return (g.ramp_w, g.ramp_s) if g.ramp_active else None
-
-    @_ramp.setter
-    def _ramp(self, value: tuple[float, float] | None) -> None:
-        g = self.rt_guard
-        g.ramp_active = int(value is not None)
-        if value is not None:
-            g.ramp_w, g.ramp_s = value
-
-    def screen(self, t_expert, x_expert, t_trainee, x_trainee):
-        """No input screening: every sample usable, no events."""
-        n = len(t_expert)
-        return np.ones(n, bool), np.ones(n, bool), []
-
-    def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
-        """No bound at decisions: the guard acts per sample (the proposal returned unchanged)."""
-        return proposed, {}
-
-    @property
-    def overrides(self) -> bool:
-        """True while the guard's own ramp-down is in progress (the loop then runs sample by sample)."""
-        return self._ramp is not None
+    def ramping(self) -> bool:
+        """True while the guard's own ramp-down is in progress."""
+        return bool(self.rt_guard.ramp_active)
 
     def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
         """The authority the window's budget allows, per sample: ω itself, or a planned ramp-down to 0.
 
+        The core's rule (``dt_rt_guard_rows``, C) over a block of fixed proposals ``omega`` (n,) on the
+        guard's own state; ``ctx`` is a :class:`~shared_control.contracts.BlockContext` (positions, the
+        sample in the window, the contract).
+
         At each sample the guard keeps the proposed ω only if the budget spent so far, this
         sample's spend and the worst-case spend of a ramp-down started right after it still fit
-        (the reserve :func:`~shared_control.continuity.rampdown_spend`), and that whole ramp-down
+        (the reserve :func:`~shared_control.continuity.rampdown_plan`), and that whole ramp-down
         would fit in a fresh window.  Otherwise the ramp-down starts at this sample from the
         previous sample's ω and speed, within the continuity contract.  During the ramp-down each
         proposal that is a contract step from the ramp's last state is checked too, and the first that
@@ -169,99 +169,21 @@ class RmseBudgetGuard:
         At the window's end therefore ``Σ_window = S_M ≤ B = M ε²``, i.e. Δ ≤ ε.  A ramp-down that
         outlasts the window was also checked to cost ≤ B, which the next window's budget covers.  □
         """
-        eps = ctx.rmse_limit if self.rmse_limit is None else self.rmse_limit
-        M = ctx.window_samples
-        k0 = ctx.sample_in_window
-        if k0 == 0:
-            self._new_window()
-        budget = self._budget(M, eps)
-        cfg, dt = ctx.continuity, ctx.dt
-        w = np.ascontiguousarray(omega, dtype=np.float64)
+        eps = ctx.rmse_limit if self.rmse_limit is None else min(self.rmse_limit, ctx.rmse_limit)
+        w = np.ascontiguousarray(omega, dtype=np.float64).copy()
         n = w.shape[0]
-        out = w.copy()
+        out = np.empty(n)
         if n == 0:
             return out
-        j = 0
-        if self._ramp is None and not self.exhausted:  # the block form: one vectorised check of every sample
-            D = ctx.trainee - ctx.expert
-            E = ctx.expert - ctx.reference
-            dd = np.einsum("ij,ij->i", D, D)
-            ed = np.einsum("ij,ij->i", E, D)
-            ee = np.einsum("ij,ij->i", E, E)
-            peak = np.maximum.accumulate(np.concatenate([[self.peak], ee]))[1:]  # the peak after each sample
-            rest = M - (k0 + np.arange(1, n + 1))  # samples left in the window after each one
-            speed = np.diff(np.concatenate([[ctx.omega_prev], w]))
-            spend = ee + 2.0 * w * ed + w * w * dd  # ‖E + ωD‖² per sample
-            d = np.sqrt(dd)
-            older = max(self.peaks, default=0.0)
-            total = self.spent + np.cumsum(spend)
-            # the closed-form bound first (it is above the plan's spend), the planned ramp-down where it fails
-            reserve, full = self._reserve(w, speed, d, rest, dt, cfg, peak, older, plan=False)
-            over = np.flatnonzero((total + reserve > budget) | (full > budget))
-            if over.size:
-                k = over
-                reserve, full = self._reserve(w[k], speed[k], d[k], rest[k], dt, cfg, peak[k], older, plan=True)
-                over = k[(total[k] + reserve > budget) | (full > budget)]
-            if over.size == 0:
-                self.spent = float(total[-1])
-                self.peak = float(peak[-1])
-                self.rt_guard.d_prev, self.rt_guard.has_d_prev = float(d[-1]), 1
-                return out
-            j = int(over[0])
-            if j:
-                self.spent = float(total[j - 1])
-                self.peak = float(peak[j - 1])
-                self.rt_guard.d_prev, self.rt_guard.has_d_prev = float(d[j - 1]), 1
-        # from the first sample that needs the guard on: the one-sample rule (C), sample by sample
         f64 = np.float64
-        XE, XT, XR = (np.ascontiguousarray(a[j:], dtype=f64) for a in (ctx.expert, ctx.trainee, ctx.reference))
-        w_prev = ctx.omega_prev if j == 0 else float(out[j - 1])
-        s_prev = ctx.speed_prev if j == 0 else float(out[j - 1]) - (ctx.omega_prev if j == 1 else float(out[j - 2]))
-        tail = np.empty(n - j)
-        lib.dt_rt_guard_rows(self.rt_guard, n - j, as_doubles(w[j:].copy()), as_doubles(XE), as_doubles(XT),
-                             as_doubles(XR), k0 + j, M, eps, dt, c_contract(cfg), w_prev, s_prev, int(k0 + j == 0),
-                             as_doubles(tail))
-        out[j:] = tail
+        XE, XT, XR = (np.ascontiguousarray(a, dtype=f64) for a in (ctx.expert, ctx.trainee, ctx.reference))
+        lib.dt_rt_guard_rows(self.rt_guard, n, as_doubles(w), as_doubles(XE), as_doubles(XT), as_doubles(XR),
+                             ctx.sample_in_window, ctx.window_samples, eps, ctx.dt, c_contract(ctx.continuity),
+                             ctx.omega_prev, ctx.speed_prev, 0, as_doubles(out))
         return out
 
-    def _reserve(self, w, speed, d, rest, dt, cfg, peak=None, older=0.0, plan=True):
-        """Worst-case spend of a ramp-down started after each sample: in this window, and in all.
-
-        ``plan``: the planned ramp-down's own spend (``dt_rt_rampdown_plan``, equal to
-        :func:`~shared_control.continuity.rampdown_plan`; what the guard holds to), else the closed-form
-        bound above it (a cheap first pass).  ``peak``: the
-        window's expert-alone peak after each sample, ``older``: the largest of the remembered windows'
-        (desired reference; the "peak" reserve).
-        """
-        if plan:  # the plan is a recurrence along each ramp: run in the core, lane by lane (rampdown_plan's equal)
-            f64 = np.float64
-            w, speed, d, rest = (np.ascontiguousarray(a, dtype=f64) for a in (w, speed, d, rest))
-            T, ramp, ramp_all = np.empty(w.size), np.empty(w.size), np.empty(w.size)
-            lib.dt_rt_rampdown_plan_many(w.size, as_doubles(w), as_doubles(speed), as_doubles(d), as_doubles(rest),
-                                         dt, c_contract(cfg), as_doubles(T), as_doubles(ramp), as_doubles(ramp_all))
-        else:
-            ramp, _ = rampdown_spend(w, speed, d, rest, dt, cfg)
-            ramp_all, T = rampdown_spend(w, speed, d, np.full(w.shape, np.inf), dt, cfg)
-        if self.reserve != "peak" or peak is None:
-            return ramp, ramp_all
-        e2 = np.maximum(peak, older) * (1.0 + self.reserve_margin)
-        if not np.any(e2 > 0.0):
-            return ramp, ramp_all
-        # Σ(e + c_j)² ≤ k e² + 2 e √(k Σc²) + Σc² (Cauchy–Schwarz), then e² per sample after it
-        e = np.sqrt(e2)
-        k = np.minimum(rest, T)
-        with np.errstate(invalid="ignore"):
-            reserve = np.where(np.isfinite(ramp), rest * e2 + 2.0 * e * np.sqrt(k * ramp) + ramp, np.inf)
-            full = T * e2 + 2.0 * e * np.sqrt(T * ramp_all) + ramp_all
-        full = np.where(np.isfinite(T) & np.isfinite(ramp_all), full, np.where(w > 0, np.inf, 0.0))
-        return np.where(e2 > 0.0, reserve, ramp), np.where(e2 > 0.0, full, ramp_all)
-
-    def screen_one(self, t_expert, x_expert, t_trainee, x_trainee):
-        """:meth:`screen` for one sample."""
-        return True, True, []
-
     def guard_one(self, omega: float, expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray,
-                  sample_in_window: int, window_samples: int, rmse_limit: float, *, dt: float = 1e-3,
+                  sample_in_window: int, window_samples: int, rmse_limit: float, *, dt: float = DEFAULT_SETTINGS.dt,
                   continuity: ContinuityConfig | None = None, omega_prev: float = 0.0,
                   speed_prev: float = 0.0) -> float:
         """:meth:`guard` for one sample (positions (3,)): the core's rule (``dt_rt_guard_one``, C)."""
@@ -269,10 +191,3 @@ class RmseBudgetGuard:
         return lib.dt_rt_guard_one(self.rt_guard, float(omega), as_doubles(_row(expert)), as_doubles(_row(trainee)),
                                    as_doubles(_row(reference)), sample_in_window, window_samples, rmse_limit, dt,
                                    c_contract(cfg), omega_prev, speed_prev)
-
-    def _new_window(self) -> None:
-        lib.dt_rt_guard_new_window(self.rt_guard)
-
-    def _budget(self, M: int, eps: float) -> float:
-        # Σ‖e‖² ≤ M ε²  ⇔  window RMSE ≤ ε; a rounding margin, and the optional relative margin
-        return M * eps * eps * (1.0 - self.budget_margin) * (1 - 1e-12)

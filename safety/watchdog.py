@@ -22,11 +22,13 @@ session hold the last safe command and stop cleanly with the reason.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from shared_control.core import event_message
 from shared_control.rtcore import as_doubles, ffi, lib
+from shared_control.settings import DEFAULT_SETTINGS
 
 __all__ = ["WatchdogConfig", "InputWatchdog"]
 
@@ -35,162 +37,123 @@ __all__ = ["WatchdogConfig", "InputWatchdog"]
 class WatchdogConfig:
     """Thresholds of the input watchdog."""
 
-    dt: float = 1e-3
-    """Nominal sample interval (s) when the watchdog is used on its own; in a session, the session's
-    (:meth:`InputWatchdog.bind`)."""
+    dt: float | None = None
+    """Nominal sample interval (s); None: the session's (or the paper's rig's when the watchdog is used on its
+    own)."""
     stale_timeout: float = 0.005
     """Longest time without a fresh sample before the console is stale (s)."""
     max_gap: float = 0.05
     """Largest forward jump of a time stamp accepted (s)."""
-    workspace: tuple[float, float, float] = (0.12, 0.12, 0.12)
-    """Half-widths of the console workspace box around its origin (m); Omega.3 reaches about ±0.08 m."""
+    workspace: tuple[float, float, float] | None = None
+    """Half-widths of the console workspace box around its origin (m); None: the session's settings' box
+    (Omega.3 reaches about ±0.08 m)."""
     max_speed: float = 2.0
     """Fastest console motion accepted between two accepted samples (m/s); human hands peak near 1.5 m/s."""
 
     def __post_init__(self) -> None:
-        if not (self.dt > 0 and self.stale_timeout >= self.dt and self.max_gap > self.dt):
+        dt = DEFAULT_SETTINGS.dt if self.dt is None else self.dt
+        if not (dt > 0 and self.stale_timeout >= dt and self.max_gap > dt):
             raise ValueError("WatchdogConfig needs dt > 0, stale_timeout >= dt and max_gap > dt (s)")
         if not (self.max_speed > 0 and math.isfinite(self.max_speed)):
             raise ValueError(f"WatchdogConfig.max_speed must be a positive speed in m/s, got {self.max_speed!r}")
-        if len(self.workspace) != 3 or not all(w > 0 and math.isfinite(w) for w in self.workspace):
+        ws = self.workspace
+        if ws is not None and (len(ws) != 3 or not all(w > 0 and math.isfinite(w) for w in ws)):
             raise ValueError("WatchdogConfig.workspace must be three positive half-widths (m)")
 
+    def for_session(self, settings) -> WatchdogConfig:
+        """These thresholds at a session's settings: its sample period and, unless this config has its own, its
+        workspace box (the timeouts at least one and two sample periods)."""
+        return replace(self, dt=settings.dt, stale_timeout=max(self.stale_timeout, settings.dt),
+                       max_gap=max(self.max_gap, 2.0 * settings.dt),
+                       workspace=settings.workspace if self.workspace is None else self.workspace)
 
-class _Console:
-    """One console's watchdog state, held in the real-time core's ``dt_rt_console`` (shared with the C rules)."""
 
-    def __init__(self, cfg: WatchdogConfig) -> None:
-        self._c = ffi.new("dt_rt_console *")
-        self._c.last_t = -math.inf
-        self._cfg = ffi.new("dt_rt_watch_config *")
-        self._cfg.dt, self._cfg.stale_timeout, self._cfg.max_gap = cfg.dt, cfg.stale_timeout, cfg.max_gap
-        self._cfg.max_speed = cfg.max_speed
-        self._cfg.workspace = list(cfg.workspace)
-        self._info = ffi.new("double[2]")
-        self._x = np.frombuffer(ffi.buffer(self._c.last_x), dtype=np.float64)
-
-    @property
-    def last_t(self) -> float:
-        return self._c.last_t
-
-    def check(self, t: np.ndarray, x: np.ndarray, tick0: int, cfg: WatchdogConfig, half: np.ndarray,
-              name: str) -> tuple[np.ndarray, list[str]]:
-        """The rules over a block: vectorised when the block is clean, else the core's rule per sample."""
-        n = t.shape[0]
-        ok = np.ones(n, dtype=bool)
-        events: list[str] = []
-        c = self._c
-        finite = np.isfinite(x).all(axis=1) & np.isfinite(t)
-        inside = np.all(np.abs(np.where(np.isfinite(x), x, 0.0)) <= half, axis=1)
-        if n and finite.all() and inside.all():  # fast path: a clean block, strictly increasing, no jumps
-            steps = np.diff(np.concatenate([[c.last_t], t]))
-            first_ok = c.last_t == -math.inf or steps[0] <= cfg.max_gap
-            if first_ok and np.all(steps[1:] > 0) and np.all(steps[1:] <= cfg.max_gap) and steps[0] > 0:
-                prev = x[:1] if not c.has_last_x else self._x[None, :]
-                moves = np.diff(np.concatenate([prev, x]), axis=0)
-                gaps = np.concatenate([[tick0 - c.last_x_tick if c.has_last_x else 1], np.ones(n - 1)])
-                if np.all(np.einsum("ij,ij->i", moves, moves) <= (cfg.max_speed * cfg.dt * gaps) ** 2):
-                    c.last_t = float(t[-1])
-                    c.last_fresh_tick = tick0 + n - 1
-                    self._x[:] = x[-1]
-                    c.has_last_x = 1
-                    c.last_x_tick = tick0 + n - 1
-                    return ok, events
-        for k in range(n):
-            event = self.check_one(float(t[k]), np.ascontiguousarray(x[k], dtype=np.float64), tick0 + k, name)
-            if event is not None:
-                ok[k] = False
-                events.append(event)
-        return ok, events
-
-    def check_one(self, tk: float, x: np.ndarray, tick: int, name: str) -> str | None:
-        """The core's rules (``dt_rt_watch_one``, C) on one sample; returns the event (unusable) or None."""
-        if not (isinstance(x, np.ndarray) and x.dtype == np.float64 and x.flags.c_contiguous):
-            x = np.ascontiguousarray(x, dtype=np.float64)
-        last_t = self._c.last_t
-        code = lib.dt_rt_watch_one(self._c, self._cfg, tk, as_doubles(x), tick, self._info)
-        if code == lib.DT_RT_OK:
-            return None
-        a, b = self._info[0], self._info[1]
-        if code == lib.DT_RT_NONFINITE:
-            return f"{name}: non-finite sample"
-        if code == lib.DT_RT_OUT_OF_ORDER:
-            return f"{name}: out-of-order time stamp {tk:.6f} < {last_t:.6f}"
-        if code == lib.DT_RT_STALE:
-            return f"{name}: stale, no fresh sample for {a:.3f} s"
-        if code == lib.DT_RT_TIME_JUMP:
-            return f"{name}: time jump of {a:.3f} s"
-        if code == lib.DT_RT_OUTSIDE:
-            box = [round(float(self._cfg.workspace[k]), 4) for k in range(3)]
-            return (f"{name}: outside the workspace at {np.round(np.asarray(x, float), 4).tolist()} m (the box is "
-                    f"±{box} m around the console's origin: WatchdogConfig.workspace)")
-        return f"{name}: position jump of {a * 1e3:.1f} mm in {b * 1e3:.0f} ms (max_speed {self._cfg.max_speed} m/s)"
+def _message(name: str, code: int, info, x, cfg: WatchdogConfig) -> str:
+    box = DEFAULT_SETTINGS.workspace if cfg.workspace is None else cfg.workspace
+    return event_message(name, code, info, x, box, cfg.max_speed)
 
 
 class InputWatchdog:
-    """The input watchdog as a session :class:`~shared_control.SafetyLayer`.
+    """The input watchdog: a rule of the real-time core (:class:`~shared_control.contracts.CoreRule`).
+
+    In a session its rules run in the session's core (``dt_rt_watch_one``, C, on every sample of both
+    consoles): :meth:`attach` switches them on there at the session's sample period and workspace box.
+    On its own, :meth:`screen` and :meth:`screen_one` run the same rules on the watchdog's own state.
 
     Parameters
     ----------
     config : WatchdogConfig, optional
     """
 
-    per_sample_guard = False
-    """It screens samples but never bounds ω per sample (the loop skips its guard hooks)."""
-
     def __init__(self, config: WatchdogConfig | None = None) -> None:
         self.config = config or WatchdogConfig()
-        self._half = np.asarray(self.config.workspace, dtype=float)
+        self._core = None
+        self._own = (ffi.new("dt_rt_console *"), ffi.new("dt_rt_console *"), ffi.new("dt_rt_watch_config *"))
+        self._expert, self._trainee, self._cfg = self._own
+        self._write_config(self.config.for_session(DEFAULT_SETTINGS) if self.config.dt is None else self.config)
+        self._info = ffi.new("double[2]")
         self.reset()
 
-    def bind(self, session_config) -> None:
-        """Take the session's sample period: the session is the one source of dt (called when a session is built)."""
-        if session_config.dt != self.config.dt:
-            from dataclasses import replace
+    def _write_config(self, cfg: WatchdogConfig) -> None:
+        c = self._cfg
+        c.dt, c.stale_timeout, c.max_gap, c.max_speed = cfg.dt, cfg.stale_timeout, cfg.max_gap, cfg.max_speed
+        c.workspace = list(DEFAULT_SETTINGS.workspace if cfg.workspace is None else cfg.workspace)
+        self._active = cfg
 
-            self.config = replace(self.config, dt=session_config.dt,
-                                  stale_timeout=max(self.config.stale_timeout, session_config.dt),
-                                  max_gap=max(self.config.max_gap, 2.0 * session_config.dt))
-            self.reset()
+    def attach(self, core) -> None:
+        """Run as a rule of a session's core (:class:`~shared_control.core.SessionCore`), at the session's sample
+        period and workspace box (unless this watchdog has a box of its own); its state is the core's from now on."""
+        cfg = self.config.for_session(core.config.settings)
+        core.attach_watchdog(cfg.stale_timeout, cfg.max_gap, cfg.max_speed, cfg.workspace)
+        self._expert, self._trainee, self._cfg = core.consoles()
+        self._active = cfg
+        self.config = cfg
+        self._core = core  # (keeps the core's memory alive while its consoles are read through this layer)
+        self.reset()
 
     def reset(self) -> None:
         """Forget both consoles' last samples (a new session starts)."""
-        self._expert = _Console(self.config)
-        self._trainee = _Console(self.config)
+        for con in (self._expert, self._trainee):
+            con.last_t = -math.inf
+            con.last_fresh_tick = con.last_x_tick = 0
+            con.has_last_x = 0
+            con.last_x = [0.0, 0.0, 0.0]
         self.tick = 0
         self.events = 0
 
+    def _check(self, con, t: np.ndarray, x: np.ndarray, name: str) -> tuple[np.ndarray, list[str]]:
+        """The core's rules over one console's block (``dt_rt_watch_rows``, C): usable mask and events."""
+        n = t.shape[0]
+        t = np.ascontiguousarray(t, dtype=np.float64)
+        x = np.ascontiguousarray(x, dtype=np.float64).reshape(n, 3)
+        codes, info = np.empty(n, dtype=np.intc), np.empty((n, 2))
+        lib.dt_rt_watch_rows(con, self._cfg, n, as_doubles(t), as_doubles(x), self.tick,
+                             ffi.cast("int *", ffi.from_buffer(codes)), as_doubles(info))
+        ok = codes == lib.DT_RT_OK
+        events = [_message(name, int(codes[j]), info[j], x[j], self._active) for j in np.flatnonzero(~ok).tolist()]
+        return ok, events
+
     def screen(self, t_expert: np.ndarray, x_expert: np.ndarray, t_trainee: np.ndarray, x_trainee: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """Masks of usable expert and trainee samples, and the events raised."""
-        ok_e, ev_e = self._expert.check(np.asarray(t_expert, float), np.asarray(x_expert, float), self.tick,
-                                        self.config, self._half, "expert")
-        ok_t, ev_t = self._trainee.check(np.asarray(t_trainee, float), np.asarray(x_trainee, float), self.tick,
-                                         self.config, self._half, "trainee")
+        """Masks of usable expert and trainee samples, and the events raised (the core's rules, C)."""
+        ok_e, ev_e = self._check(self._expert, np.asarray(t_expert, float), np.asarray(x_expert, float), "expert")
+        ok_t, ev_t = self._check(self._trainee, np.asarray(t_trainee, float), np.asarray(x_trainee, float), "trainee")
         self.tick += len(t_expert)
         self.events += len(ev_e) + len(ev_t)
         return ok_e, ok_t, ev_e + ev_t
 
     def screen_one(self, t_expert: float, x_expert: np.ndarray, t_trainee: float, x_trainee: np.ndarray
                    ) -> tuple[bool, bool, list[str]]:
-        """:meth:`screen` for one sample of each console (the core's rules, C; the live path)."""
+        """:meth:`screen` for one sample of each console (the core's rules, C)."""
+        events = []
+        oks = []
+        for con, t, x, name in ((self._expert, t_expert, x_expert, "expert"),
+                                (self._trainee, t_trainee, x_trainee, "trainee")):
+            x = np.ascontiguousarray(x, dtype=np.float64)
+            code = lib.dt_rt_watch_one(con, self._cfg, float(t), as_doubles(x), self.tick, self._info)
+            oks.append(code == lib.DT_RT_OK)
+            if code != lib.DT_RT_OK:
+                events.append(_message(name, code, self._info, x, self._active))
         self.tick += 1
-        tick = self.tick - 1
-        ev_e = self._expert.check_one(float(t_expert), x_expert, tick, "expert")
-        ev_t = self._trainee.check_one(float(t_trainee), x_trainee, tick, "trainee")
-        events = [e for e in (ev_e, ev_t) if e is not None]
         self.events += len(events)
-        return ev_e is None, ev_t is None, events
-
-    def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
-        """No bound at decisions: the watchdog screens samples only."""
-        return proposed, {}
-
-    def guard(self, omega: np.ndarray, ctx) -> np.ndarray:
-        """No per-sample guarding: ω returned unchanged."""
-        return omega
-
-    def guard_one(self, omega: float, expert, trainee, reference, sample_in_window: int, window_samples: int,
-                  rmse_limit: float, **kw) -> float:
-        """:meth:`guard` for one sample: ω unchanged."""
-        return omega
+        return oks[0], oks[1], events

@@ -290,10 +290,11 @@ class DeviationScreen:
     (held) or ≤ s dt (accepted), and every accepted norm is ≤ ``h_{t−1} + g dt + b``.
     """
 
-    def __init__(self, config: ContinuityConfig, dt: float) -> None:
+    def __init__(self, config: ContinuityConfig, dt: float, state=None) -> None:
         self.config = config
         self.dt = float(dt)
-        self._c = _ffi.new("dt_rt_screen *")  # the state lives in the core's struct, shared with the C path
+        # the state lives in the core's struct: its own, or a core's (``state``, a ``dt_rt_screen *``)
+        self._c = _ffi.new("dt_rt_screen *") if state is None else state
         self._changed = _ffi.new("int *")
         self.d = np.frombuffer(_ffi.buffer(self._c.d), dtype=np.float64)  # the deviation used at the last sample
         self.reset()

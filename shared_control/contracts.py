@@ -20,9 +20,10 @@ import numpy as np
 from estimation import KinematicsConfig, KinematicState
 
 from .continuity import ContinuityConfig
-from .fusion import AuthorityConfig
+from .settings import DEFAULT_SETTINGS, Settings, embeds_settings
 
-__all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "Slave",
+__all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "CoreRule",
+           "InputScreen", "DecisionBound", "Slave",
            "SessionConfig", "FEEDBACK_MODES", "DecisionContext",
            "BlockContext", "WindowResult"]
 
@@ -96,7 +97,7 @@ class BlockContext:
     sample_in_window: int
     window_samples: int
     rmse_limit: float
-    dt: float = 1e-3
+    dt: float = DEFAULT_SETTINGS.dt
     """Sample interval (s), the session's."""
     continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
     """The session's command-continuity contract (a layer that changes ω keeps it)."""
@@ -106,31 +107,40 @@ class BlockContext:
     """Its change at that sample, Δω."""
 
 
-class SafetyLayer(Protocol):
-    """A safety hook. All three methods are called by the loop; return inputs unchanged to abstain."""
+@runtime_checkable
+class CoreRule(Protocol):
+    """A safety layer that is one of the real-time core's own per-sample rules (the input watchdog, the budget
+    guard): the session hands it its core when it is built, and the rule switches itself on there, writes its
+    settings and keeps its state in the core (``core``: a :class:`~shared_control.core.SessionCore`)."""
 
-    def reset(self) -> None:
-        """Forget per-session state (budgets, last samples) before a new episode."""
+    def attach(self, core) -> None:
+        """Take part in ``core``'s ticks from now on (settings checked against the session's, e.g. ε only tighter)."""
+
+
+@runtime_checkable
+class InputScreen(Protocol):
+    """A layer that screens console samples in Python before the core sees them (a custom check)."""
 
     def screen(self, t_expert: np.ndarray, x_expert: np.ndarray, t_trainee: np.ndarray, x_trainee: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """Masks of usable expert and trainee samples (n,) and event strings."""
+        """Masks of usable expert and trainee samples (n,) and event strings; an unusable one is bridged (the
+        trainee's) or stops the session (the expert's), as an unusable sample of the core's own watchdog."""
+
+
+@runtime_checkable
+class DecisionBound(Protocol):
+    """A layer that bounds the authority at each decision (the predictive filter)."""
 
     def decide(self, proposed: float, previous: float, ctx: DecisionContext) -> tuple[float, dict]:
-        """The bounded authority for the next window and a record of what was done."""
+        """The bounded authority for the next window (≤ ``proposed``) and a record of what was done."""
 
-    def guard(self, omega: np.ndarray, ctx: BlockContext) -> np.ndarray:
-        """Per-sample authority (n,): ``omega``, or lower values reached within ``ctx.continuity``."""
 
-    # Optional scalar fast paths for the 1 kHz live path (:meth:`TrainingSession.tick`); a layer without
-    # them is called through ``screen``/``guard`` with one-row arrays, with the same result:
-    #   screen_one(t_e: float, x_e: (3,), t_t: float, x_t: (3,)) -> (ok_e: bool, ok_t: bool, events)
-    #   guard_one(omega: float, expert, trainee, reference: (3,), sample_in_window, window_samples,
-    #             rmse_limit, *, dt, continuity, omega_prev, speed_prev) -> float
-    # A layer that takes the authority over for several samples (a ramp-down) says so with a true
-    # ``overrides`` attribute; the loop then runs sample by sample until it lets go.
-    # Optional ``bind(session_config)``: called once when a session is built, so that a layer keeping a
-    # copy of a session setting (the watchdog's sample period) takes it from the one source.
+SafetyLayer = CoreRule | InputScreen | DecisionBound
+"""A session's safety layer: a rule of the core, an input screen, or a decision bound (or several of them).
+
+The per-sample safety is the core's alone (C, :mod:`shared_control.core`); a layer adds per-sample
+arithmetic only by being one of its rules.  Every layer may also have ``reset()`` (called at each
+episode's start) and ``prepare()`` (build solver workspaces before a live run)."""
 
 
 class Slave(Protocol):
@@ -150,52 +160,41 @@ FEEDBACK_MODES = ("decision", "applied")
 decision: the decision's own consequences (:func:`shared_control.window.decision_feedback`), or the applied."""
 
 
+@embeds_settings("rmse_limit", "dt", "window", "max_authority", "rate_limit", "continuity", "workspace")
 @dataclass(frozen=True)
 class SessionConfig:
-    """The session loop's settings."""
+    """The session loop's settings: the rig's block, and what is the session's own.
 
-    rmse_limit: float
-    """ε, the expert's RMSE threshold on Δ (m)."""
-    dt: float = 1e-3
-    """Sample interval (s)."""
-    window: float = 1.0
-    """Decision window (s); one agent decision per window."""
-    max_authority: float = 1.0
-    """ζ, the instructor's cap (Eq. 6)."""
-    rate_limit: float = 1.0
-    """Largest increase of ω per second (1/s)."""
+    ``SessionConfig(rmse_limit=0.002, dt=1e-3)`` still works: each setting's name is a keyword applied over
+    ``settings`` (:func:`~shared_control.settings.embeds_settings`), and reads back as ``cfg.rmse_limit``.
+    """
+
+    settings: Settings = field(default_factory=Settings)
+    """The rig's settings: dt, the window, ε, ζ, the rate limit, the continuity contract, the workspace box."""
     reference: str = "expert"
     """"expert" (X_E is the reference) or "desired" (a desired-trajectory device is)."""
     initial_omega: float = 0.0
     """Authority at the start (clipped to [0, ζ])."""
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     """Tuning of the online Kalman filters."""
-    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
-    """The command-continuity contract (v_max, a_max) and the trainee bounds it rests on."""
     feedback: str = "decision"
     """What the observation's ω and Δ report after a layer cut the decision: "decision" or "applied"."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.settings, Settings):
+            raise ValueError(f"SessionConfig.settings must be a Settings, got {type(self.settings).__name__}")
         if self.feedback not in FEEDBACK_MODES:
             raise ValueError(f"SessionConfig.feedback must be one of {FEEDBACK_MODES}, got {self.feedback!r}")
-        if not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
-            raise ValueError(f"SessionConfig.rmse_limit must be a finite number > 0 (m), got {self.rmse_limit!r}")
-        if not (math.isfinite(self.dt) and math.isfinite(self.window) and self.dt > 0 and self.window >= self.dt):
-            raise ValueError(f"SessionConfig needs a finite dt > 0 and window >= dt (s), got dt = {self.dt!r}, "
-                             f"window = {self.window!r}")
-        if not self.window / self.dt <= 10**6:
-            raise ValueError(f"SessionConfig.window holds at most 10^6 samples of dt, got {self.window / self.dt:.3g}")
         if self.reference not in ("expert", "desired"):
             raise ValueError(f"SessionConfig.reference must be 'expert' or 'desired', got {self.reference!r}")
         if not (isinstance(self.initial_omega, (int, float)) and math.isfinite(self.initial_omega)):
             raise ValueError(f"SessionConfig.initial_omega must be a finite number in [0, 1], "
                              f"got {self.initial_omega!r}")
-        AuthorityConfig(self.max_authority, self.rate_limit)  # validates both
 
     @property
     def window_samples(self) -> int:
         """Samples per decision window."""
-        return int(round(self.window / self.dt))
+        return self.settings.window_samples
 
 
 @dataclass(slots=True)

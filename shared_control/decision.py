@@ -15,6 +15,8 @@ window's target; the authority moves towards it within the continuity contract.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .contracts import DecisionContext, SessionConfig
@@ -61,15 +63,20 @@ class DecisionStage:
     def __init__(self, config: SessionConfig, safety: list) -> None:
         self.config = config
         self.safety = safety
+        self.last_context: DecisionContext | None = None
+        """The context the layers bounded the last decision on (None before the first)."""
 
     def take(self, index: int, observation: np.ndarray, action: float, authority, look_back: LookBack,
              expert_state, trainee_state, reference_state) -> WindowAccumulator:
         """Window ``index``'s decision on ``action`` (ω̂): the window's accumulator, opened with its target.
 
-        ``authority`` (:class:`~shared_control.fusion.Authority`) turns ω̂ into the proposal (Eq. 6) and
-        gives the current ω the layers bound a change from.
+        ``authority`` (:class:`~shared_control.fusion.Authority`) gives the current ω the layers bound a change
+        from; the proposal is ζ·ω̂ (Eq. 6), the target what the layers allow of it.
         """
-        proposed = authority.set_action(action)  # Eq. (6): ζ·ω̂
+        a = float(action)
+        if not (math.isfinite(a) and 0.0 <= a <= 1.0):
+            raise ValueError(f"authority action ω̂ must lie in [0, 1], got {action!r}")
+        proposed = self.config.max_authority * a  # Eq. (6): ζ·ω̂
         omega, info = proposed, {"intervened": False, "fallback": False}
         if self.safety:
             cfg = self.config
@@ -80,6 +87,7 @@ class DecisionStage:
                 last_trainee=look_back.trainee, last_reference=look_back.reference, reference=cfg.reference,
                 last_deviation_sq=look_back.deviation_sq, continuity=cfg.continuity,
             )
+            self.last_context = ctx
             for layer in self.safety:
                 omega, rec = layer.decide(omega, authority.omega, ctx)
                 info["intervened"] |= bool(rec.get("intervened", False))

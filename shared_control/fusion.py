@@ -146,9 +146,11 @@ class Authority:
         ζ·ω̂ of the last decision (or 0 during a takeover or a fault).
     """
 
-    def __init__(self, config: AuthorityConfig | None = None, omega: float = 0.0) -> None:
+    def __init__(self, config: AuthorityConfig | None = None, omega: float = 0.0, state=None) -> None:
         self.config = config or AuthorityConfig()
-        self._c = _ffi.new("dt_rt_authority *")  # the state lives in the core's struct, shared with the C path
+        # the state lives in the core's struct, shared with the C path: its own, or a core's (``state``, a
+        # ``dt_rt_authority *`` inside a session's ``dt_rt_core``)
+        self._c = _ffi.new("dt_rt_authority *") if state is None else state
         self._c.max_authority = self.config.max_authority
         self._c.rate_limit = self.config.rate_limit
         self.reset(omega)

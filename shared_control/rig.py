@@ -3,27 +3,11 @@
 Read with the standard library's :mod:`tomllib`; ``dualtrain rig init rig.toml`` writes a commented
 one.  ``assess``, ``train`` and ``regulate`` take ``--rig FILE``; a flag given on the command line
 overrides the profile, and every summary they write records the profile it used.  The defaults are
-the built-in cases' (the paper's rig: Omega.3-class consoles at 1 kHz, 1 s windows)::
-
-    [rig]
-    name = "our lab's Omega.3 pair"
-    rate_hz = 1000.0            # the consoles' sample rate (Hz)
-    units = "mm"                # of recordings that declare none: "m", "cm" or "mm"
-    window_s = 1.0              # decision window (s)
-    slave = "none"              # "none", "linear" or "pinocchio" (the iiwa)
-
-    [safety]
-    rmse_limit_cm = 0.3         # ε, the expert's RMSE threshold (cm); omit for a built-in case's
-    rate_limit = 1.0            # largest increase of ω per second (1/s)
-    workspace_m = [0.12, 0.12, 0.12]   # half-widths of the console workspace box (m)
-
-    [continuity]                # the command-continuity contract (shared_control.continuity)
-    v_max = 0.25
-    a_max = 10.0
-
-    [reward]
-    length_unit_m = 0.01        # Δ's unit in Eq. (8)
-    violation_penalty = 20.0
+the built-in cases' (the paper's rig: Omega.3-class consoles at 1 kHz, 1 s windows), read from
+:class:`~shared_control.settings.Settings`; the tables are ``[rig]`` (name, rate_hz, units, window_s,
+slave), ``[safety]`` (rmse_limit_cm, max_authority, rate_limit, workspace_m, decision_timeout_s,
+server_timeout_s), ``[continuity]`` (the contract's fields) and ``[reward]`` (length_unit_m,
+violation_penalty); :data:`RIG_TEMPLATE` is the commented whole.
 
 An unknown table or key is refused naming the allowed ones, and each value is checked by the
 component it configures (a bad one names its field and range).
@@ -33,96 +17,144 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from .continuity import ContinuityConfig, require_positive
+from .continuity import ContinuityConfig
+from .settings import Settings, SettingsError, embeds_settings
 
 __all__ = ["RigProfile", "RigError", "load_rig", "write_rig_template", "RIG_TEMPLATE"]
+
+MAX_RIG_BYTES = 64 * 1024
+"""A rig profile larger than this is refused before it is parsed."""
 
 
 class RigError(ValueError):
     """A rig profile that cannot be used, with the reason (the file, the table, the key)."""
 
 
+@embeds_settings("dt", "window", "max_authority", "rate_limit", "continuity", "workspace")
 @dataclass(frozen=True)
 class RigProfile:
-    """What a rig profile sets; the defaults are the built-in cases' rig."""
+    """What a rig profile sets: its name, units and slave, its reward, and its :class:`Settings` (SI units).
+
+    ``settings`` is the block the session, the station and the server share; ``fixes_rmse_limit`` says
+    whether the profile sets ε (else each task, a built-in case or a drawn trainee, keeps its own).
+    The file's own units (Hz, cm) are converted at the edge, by :func:`load_rig`.
+    """
 
     name: str = "built-in"
     """A name for the rig, recorded with every output."""
-    rate_hz: float = 1000.0
-    """The consoles' sample rate (Hz); recordings are resampled to it."""
     units: str | None = None
     """Units of recordings that declare none ("m", "cm", "mm"); None: they must declare them (or be plainly m)."""
-    window_s: float = 1.0
-    """Decision window (s)."""
     slave: str = "none"
     """The slave in the loop: "none", "linear" or "pinocchio"."""
-    rmse_limit_cm: float | None = None
-    """ε (cm); None: the built-in case's."""
-    rate_limit: float = 1.0
-    """Largest increase of ω per second (1/s)."""
-    workspace_m: tuple[float, float, float] = (0.12, 0.12, 0.12)
-    """Half-widths of the console workspace box around its origin (m)."""
-    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
-    """The command-continuity contract."""
+    settings: Settings = field(default_factory=Settings)
+    """The rig's settings: sample period, window, ε, ζ, rate limit, continuity contract, workspace, time-outs."""
+    fixes_rmse_limit: bool = False
+    """The profile sets ε (``settings.rmse_limit``); False: each task keeps its own."""
     length_unit_m: float = 0.01
     """Δ's length unit in the reward, Eq. (8) (m)."""
     violation_penalty: float = 20.0
     """Reward penalty per unit of relative excess over ε."""
 
     def __post_init__(self) -> None:
-        require_positive(self, ("rate_hz", "window_s", "rate_limit", "length_unit_m"), "RigProfile", RigError)
-        if self.window_s * self.rate_hz < 1:
-            raise RigError(f"rig profile: window_s ({self.window_s}) must hold at least one sample at "
-                           f"{self.rate_hz} Hz")
         if self.units not in (None, "m", "cm", "mm"):
             raise RigError(f"rig profile: units must be 'm', 'cm' or 'mm', got {self.units!r}")
         if self.slave not in ("none", "linear", "pinocchio"):
             raise RigError(f"rig profile: slave must be 'none', 'linear' or 'pinocchio', got {self.slave!r}")
-        eps = self.rmse_limit_cm
-        if eps is not None and not (isinstance(eps, (int, float)) and math.isfinite(eps) and 0 < eps < 100):
-            raise RigError(f"rig profile: rmse_limit_cm must lie in (0, 100) cm, got {eps!r}")
-        ws = self.workspace_m
-        if not (len(ws) == 3 and all(isinstance(w, (int, float)) and math.isfinite(w) and w > 0 for w in ws)):
-            raise RigError(f"rig profile: workspace_m must be three half-widths > 0 (m), got {ws!r}")
-        if not (isinstance(self.violation_penalty, (int, float)) and self.violation_penalty >= 0):
-            raise RigError(f"rig profile: violation_penalty must be >= 0, got {self.violation_penalty!r}")
+        if not isinstance(self.settings, Settings):
+            raise RigError(f"rig profile: settings must be a Settings, got {type(self.settings).__name__}")
+        u = self.length_unit_m
+        if isinstance(u, bool) or not (isinstance(u, (int, float)) and math.isfinite(u) and 0 < u <= 10):
+            raise RigError(f"rig profile: length_unit_m must be a length in (0, 10] m, got {u!r}")
+        v = self.violation_penalty
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1e6):
+            raise RigError(f"rig profile: violation_penalty must lie in [0, 1e6], got {v!r}")
 
     @property
-    def dt(self) -> float:
-        """The sample period (s)."""
-        return 1.0 / self.rate_hz
+    def rate_hz(self) -> float:
+        """The consoles' sample rate (Hz); recordings are resampled to it."""
+        return 1.0 / self.settings.dt
+
+    @property
+    def window_s(self) -> float:
+        """Decision window (s)."""
+        return self.settings.window
+
+    @property
+    def rmse_limit_cm(self) -> float | None:
+        """ε in cm when the profile sets it; None: each task's own."""
+        return self.settings.rmse_limit * 100.0 if self.fixes_rmse_limit else None
+
+    @property
+    def rmse_limit(self) -> float | None:
+        """ε in m when the profile sets it; None: each task's own."""
+        return self.settings.rmse_limit if self.fixes_rmse_limit else None
+
+    @property
+    def workspace_m(self) -> tuple[float, float, float]:
+        """Half-widths of the console workspace box around its origin (m)."""
+        return self.settings.workspace
+
+    def for_task(self, rmse_limit: float, max_authority: float | None = None) -> Settings:
+        """The settings a session of a task with ε ``rmse_limit`` (m) runs at: the rig's, with the task's ε unless
+        the profile fixes one (and ζ when given)."""
+        over = {} if self.fixes_rmse_limit else {"rmse_limit": float(rmse_limit)}
+        if max_authority is not None:
+            over["max_authority"] = float(max_authority)
+        return replace(self.settings, **over)
 
     def as_dict(self) -> dict:
-        """The profile as plain data (what outputs record)."""
-        d = asdict(self)
-        d["workspace_m"] = list(self.workspace_m)
-        return d
+        """The profile as plain data, in the file's units (what outputs record)."""
+        s = self.settings
+        return {"name": self.name, "rate_hz": self.rate_hz, "units": self.units, "window_s": s.window,
+                "slave": self.slave, "rmse_limit_cm": self.rmse_limit_cm, "max_authority": s.max_authority,
+                "rate_limit": s.rate_limit, "workspace_m": list(s.workspace),
+                "decision_timeout_s": s.decision_timeout, "server_timeout_s": s.server_timeout,
+                "continuity": {f.name: getattr(s.continuity, f.name) for f in fields(ContinuityConfig)},
+                "length_unit_m": self.length_unit_m, "violation_penalty": self.violation_penalty}
 
 
-_TABLES = {  # table → {key in the file: field of RigProfile}
-    "rig": {"name": "name", "rate_hz": "rate_hz", "units": "units", "window_s": "window_s", "slave": "slave"},
-    "safety": {"rmse_limit_cm": "rmse_limit_cm", "rate_limit": "rate_limit", "workspace_m": "workspace_m"},
-    "reward": {"length_unit_m": "length_unit_m", "violation_penalty": "violation_penalty"},
+# table → {key in the file: (how it reads, the Settings field or the profile's field it sets)}
+_TABLES = {
+    "rig": ("name", "rate_hz", "units", "window_s", "slave"),
+    "safety": ("rmse_limit_cm", "max_authority", "rate_limit", "workspace_m", "decision_timeout_s",
+               "server_timeout_s"),
+    "reward": ("length_unit_m", "violation_penalty"),
 }
+_SETTING_OF = {"rate_hz": "dt", "window_s": "window", "rmse_limit_cm": "rmse_limit", "max_authority": "max_authority",
+               "rate_limit": "rate_limit", "workspace_m": "workspace", "decision_timeout_s": "decision_timeout",
+               "server_timeout_s": "server_timeout"}
+"""The file's key of each setting (the conversion at the edge: Hz → s, cm → m)."""
+
+
+def _number(where: str, v, positive: bool = True) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v <= 0):
+        raise RigError(f"{where} must be a finite number{' > 0' if positive else ''}, got {v!r}")
+    return float(v)
 
 
 def load_rig(path: str | Path) -> RigProfile:
-    """Read and check a rig profile (TOML); a bad file is refused naming the table and key."""
+    """Read and check a rig profile (TOML); a bad file is refused naming the table and key.
+
+    Only a regular file of at most :data:`MAX_RIG_BYTES` is read.  Rates in Hz and ε in cm are converted to
+    the settings' SI units here, once.
+    """
     path = Path(path)
     if not path.is_file():
         raise RigError(f"no rig profile at {path}")
+    if path.stat().st_size > MAX_RIG_BYTES:
+        raise RigError(f"{path}: larger than {MAX_RIG_BYTES // 1024} KiB, not a rig profile")
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise RigError(f"{path}: not a readable TOML file ({exc})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise RigError(f"{path}: not a readable TOML file ({type(exc).__name__}: {str(exc)[:200]})") from None
     allowed = set(_TABLES) | {"continuity"}
     unknown = sorted(set(raw) - allowed)
     if unknown:
         raise RigError(f"{path}: unknown table(s) {', '.join(unknown)}; a rig profile has {', '.join(sorted(allowed))}")
-    kw: dict = {}
+    file: dict = {}
     for table, keys in _TABLES.items():
         body = raw.get(table, {})
         if not isinstance(body, dict):
@@ -130,50 +162,99 @@ def load_rig(path: str | Path) -> RigProfile:
         bad = sorted(set(body) - set(keys))
         if bad:
             raise RigError(f"{path}: unknown key(s) {', '.join(bad)} in [{table}]; allowed: {', '.join(keys)}")
-        kw.update({keys[k]: v for k, v in body.items()})
-    if "workspace_m" in kw:
-        kw["workspace_m"] = tuple(kw["workspace_m"]) if isinstance(kw["workspace_m"], list) else kw["workspace_m"]
+        file.update({k: (table, v) for k, v in body.items()})
     cont = raw.get("continuity", {})
     names = {f.name for f in fields(ContinuityConfig)}
     bad = sorted(set(cont) - names) if isinstance(cont, dict) else ["(not a table)"]
     if bad:
         raise RigError(f"{path}: unknown key(s) {', '.join(bad)} in [continuity]; allowed: {', '.join(sorted(names))}")
     try:
-        kw["continuity"] = ContinuityConfig(**cont)
-        return RigProfile(**kw)
+        return _profile(path, file, cont)
     except RigError as exc:
         raise RigError(f"{path}: {exc}") from None
     except (ValueError, TypeError) as exc:
         raise RigError(f"{path}: {exc}") from None
 
 
-RIG_TEMPLATE = '''# dualtrain rig profile: how this rig samples, measures and limits (read by --rig FILE).
+def _profile(path: Path, file: dict, cont: dict) -> RigProfile:
+    """The profile of a parsed file: ``file`` maps each key to (its table, its value)."""
+    over: dict = {}
+    for key, setting in _SETTING_OF.items():
+        if key not in file:
+            continue
+        table, v = file[key]
+        where = f"[{table}] {key}"
+        if key == "workspace_m":
+            if not (isinstance(v, list) and len(v) == 3):
+                raise RigError(f"{where} must be three half-widths (m), got {v!r}")
+            over[setting] = tuple(_number(where, w) for w in v)
+        elif key == "rate_hz":
+            over[setting] = 1.0 / _number(where, v)
+        elif key == "rmse_limit_cm":
+            eps = _number(where, v)
+            if not eps < 100:
+                raise RigError(f"{where} must lie in (0, 100) cm, got {v!r}")
+            over[setting] = eps / 100.0
+        else:
+            over[setting] = _number(where, v, positive=key not in ("max_authority", "decision_timeout_s"))
+    for k, v in cont.items():
+        if k == "bridge_samples":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise RigError(f"[continuity] bridge_samples must be an integer, got {v!r}")
+        else:
+            _number(f"[continuity] {k}", v, positive=False)
+    over["continuity"] = ContinuityConfig(**cont)
+    try:
+        settings = Settings(**over)
+    except SettingsError as exc:
+        key = next(k for k, f in _SETTING_OF.items() if f == exc.field)
+        table = next(t for t, keys in _TABLES.items() if key in keys)
+        shown = {"rate_hz": "1 / rate_hz", "rmse_limit_cm": "rmse_limit_cm / 100"}.get(key, key)
+        raise RigError(f"[{table}] {key}: {shown} {exc.reason}") from None
+    kw = {k: file[k][1] for k in ("name", "units", "slave", "length_unit_m", "violation_penalty") if k in file}
+    if "name" in kw and not isinstance(kw["name"], str):
+        raise RigError(f"[rig] name must be a string, got {kw['name']!r}")
+    return RigProfile(settings=settings, fixes_rmse_limit="rmse_limit_cm" in file, **kw)
+
+
+def _template() -> str:
+    """The commented template, its values the built-in rig's (read from :class:`Settings`)."""
+    s, c, r = Settings(), ContinuityConfig(), RigProfile()
+    ws = ", ".join(f"{w:g}" for w in s.workspace)
+    return f'''# dualtrain rig profile: how this rig samples, measures and limits (read by --rig FILE).
 # Every key is optional; the defaults are the built-in cases' rig. A flag on the command line wins.
 
 [rig]
 name = "my rig"
-rate_hz = 1000.0            # the consoles' sample rate (Hz); recordings are resampled to it
+rate_hz = {1.0 / s.dt:.1f}            # the consoles' sample rate (Hz); recordings are resampled to it
 # units = "mm"              # units of recordings that declare none: "m", "cm" or "mm"
-window_s = 1.0              # decision window (s): the agent decides once per window
-slave = "none"              # "none" (X_out = X_R), "linear" (a fitted model) or "pinocchio" (the iiwa)
+window_s = {s.window:.1f}              # decision window (s): the agent decides once per window
+slave = "{r.slave}"              # "none" (X_out = X_R), "linear" (a fitted model) or "pinocchio" (the iiwa)
 
 [safety]
-# rmse_limit_cm = 0.3       # ε, the expert's RMSE threshold (cm); a recorded trainee needs one
-rate_limit = 1.0            # largest increase of the trainee's authority per second (1/s)
-workspace_m = [0.12, 0.12, 0.12]   # half-widths of the console workspace box (m); samples outside stop the session
+# rmse_limit_cm = 0.3       # ε, the expert's RMSE threshold (cm); omit to keep each task's own
+max_authority = {s.max_authority:.1f}         # ζ, the instructor's cap on the trainee's authority
+rate_limit = {s.rate_limit:.1f}            # largest increase of the trainee's authority per second (1/s)
+workspace_m = [{ws}]   # half-widths of the console workspace box (m); samples outside stop the session
+decision_timeout_s = {s.decision_timeout:g}    # no decision this long into a window: the expert alone for its rest
+server_timeout_s = {s.server_timeout:.1f}      # the server silent this long (s): the station goes expert-only
 
 [continuity]                # the command-continuity contract: how fast authority may change the command
-v_max = 0.25                # m/s, beyond the reference's own motion
-a_max = 10.0                # m/s², the change of the command's step
-step_max = 0.15             # m/s, fastest accepted step of the trainee's deviation
-d_rate_max = 0.075          # m/s, fastest accepted sustained growth of the deviation
-d_band = 0.0005             # m, noise band on the deviation
-bridge_samples = 5          # screened samples bridged before the authority decays
+v_max = {c.v_max:g}                # m/s, beyond the reference's own motion
+a_max = {c.a_max:.1f}                # m/s², the change of the command's step
+step_max = {c.step_max:g}             # m/s, fastest accepted step of the trainee's deviation
+d_rate_max = {c.d_rate_max:g}          # m/s, fastest accepted sustained growth of the deviation
+d_band = {c.d_band:.4f}             # m, noise band on the deviation
+bridge_samples = {c.bridge_samples}          # screened samples bridged before the authority decays
 
 [reward]
-length_unit_m = 0.01        # Δ's unit in the reward, Eq. (8): the paper's cm
-violation_penalty = 20.0    # per unit of relative excess over ε
+length_unit_m = {r.length_unit_m:g}        # Δ's unit in the reward, Eq. (8): the paper's cm
+violation_penalty = {r.violation_penalty:.1f}    # per unit of relative excess over ε
 '''
+
+
+RIG_TEMPLATE = _template()
+"""The commented rig profile that ``dualtrain rig init`` writes: every key, at the built-in rig's values."""
 
 
 def write_rig_template(path: str | Path, force: bool = False) -> Path:

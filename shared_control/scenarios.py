@@ -20,7 +20,7 @@ Lengths are metres in code (ε = 0.2 cm is ``rmse_limit = 0.002``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -36,6 +36,7 @@ from .operators import (
     mix_deviations,
     trainee_deviations,
 )
+from .settings import Settings, embeds_settings
 
 __all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session", "expert_drift",
            "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population"]
@@ -66,30 +67,26 @@ class Trajectories:
     clean_expert: np.ndarray
 
 
+@embeds_settings("rmse_limit", "max_authority", "dt", "window")
 @dataclass(frozen=True)
 class Scenario:
-    """One of the paper's cases."""
+    """One of the paper's cases: its task and trainee, and the settings it runs at (``settings``: its ε and ζ,
+    the paper's rig otherwise; ``sc.rmse_limit`` reads ``sc.settings.rmse_limit``)."""
 
     name: str
     """Case label, e.g. "II-2"."""
     reference: str
     """"expert" (live), "recorded" (expert recorded once) or "desired" (a desired trajectory X_D)."""
-    rmse_limit: float
-    """ε, the expert's RMSE threshold (m); the paper's 0.2 cm is 0.002."""
     target_skill: float
     """The trainee's skill Φ_Δ the paper reports (III-1 gives none; ours is stated in ``notes``)."""
     paper_omega: float
     """The paper's converged authority."""
     task: str
     """Task from the operators' library."""
-    max_authority: float = 1.0
-    """ζ, the instructor's cap on the authority (Eq. 6)."""
+    settings: Settings = field(default_factory=Settings)
+    """The case's settings: ε (the expert's RMSE threshold, m; the paper's 0.2 cm is 0.002), ζ, dt, the window."""
     duration: float = 200.0
     """Episode length (s)."""
-    dt: float = 1e-3
-    """Sample interval (s); the paper records at 1 kHz."""
-    window: float = 1.0
-    """Decision window (s)."""
     seed: int = 0
     """Seed of the synthetic operators."""
     expert_fraction: float = 0.5
@@ -102,8 +99,6 @@ class Scenario:
     def __post_init__(self) -> None:
         if self.reference not in REFERENCES:
             raise ValueError(f"Scenario.reference must be one of {REFERENCES}, got {self.reference!r}")
-        if not (self.rmse_limit > 0):
-            raise ValueError(f"Scenario.rmse_limit must be > 0 (m), got {self.rmse_limit!r}")
         if not (0 < self.paper_omega <= self.max_authority <= 1):
             raise ValueError("Scenario needs 0 < paper_omega <= max_authority <= 1")
 
@@ -115,7 +110,7 @@ class Scenario:
     @property
     def window_samples(self) -> int:
         """Samples per decision window."""
-        return int(round(self.window / self.dt))
+        return self.settings.window_samples
 
     def generate(self, seed: int | None = None) -> Trajectories:
         """Build the consoles' signals deterministically from the seed (the scenario's own by default)."""
@@ -183,20 +178,20 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
 
 
 _CASES = (
-    Scenario("I-1", "expert", 0.002, 0.92, 0.81, "figure_eight", seed=11,
+    Scenario("I-1", "expert", 0.92, 0.81, "figure_eight", Settings(rmse_limit=0.002), seed=11,
              notes="Scenario I: both operate at once, no fixed way to do the task; the live expert is the reference."),
-    Scenario("I-2", "expert", 0.002, 0.74, 0.57, "reach_and_place", seed=12,
+    Scenario("I-2", "expert", 0.74, 0.57, "reach_and_place", Settings(rmse_limit=0.002), seed=12,
              notes="Scenario I with a weaker trainee (longer, jerkier path)."),
-    Scenario("II-1", "recorded", 0.0015, 0.90, 0.90, "corridor", seed=21,
+    Scenario("II-1", "recorded", 0.90, 0.90, "corridor", Settings(rmse_limit=0.0015), seed=21,
              notes="Scenario II: restricted range; the expert's single recording is replayed and is the reference."),
-    Scenario("II-2", "recorded", 0.0015, 0.40, 0.55, "corridor", seed=22,
+    Scenario("II-2", "recorded", 0.40, 0.55, "corridor", Settings(rmse_limit=0.0015), seed=22,
              notes="Scenario II, skill 0.4; the paper's ω = 0.55 exceeds its skill, the deviation is what bounds it."),
-    Scenario("II-3", "recorded", 0.0015, 0.80, 0.86, "corridor", seed=23,
+    Scenario("II-3", "recorded", 0.80, 0.86, "corridor", Settings(rmse_limit=0.0015), seed=23,
              notes="Scenario II, skill 0.8."),
-    Scenario("III-1", "desired", 0.005, 0.70, 0.60, "corridor", seed=31,
+    Scenario("III-1", "desired", 0.70, 0.60, "corridor", Settings(rmse_limit=0.005), seed=31,
              notes="Scenario III: a desired trajectory within the designated range; the paper gives no skill, "
                    "0.70 is our choice."),
-    Scenario("III-2", "desired", 0.0033, 0.55, 0.55, "circle", seed=32,
+    Scenario("III-2", "desired", 0.55, 0.55, "circle", Settings(rmse_limit=0.0033), seed=32,
              notes="Scenario III without constraints; the expert is closer to X_D than the trainee."),
 )
 
@@ -213,9 +208,9 @@ def get_scenario(name: str) -> Scenario:
 
 
 def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, safety=(), slave=None,
-                  learning=None, initial_omega: float = 0.0, rate_limit: float = 1.0, record: bool = True,
+                  learning=None, initial_omega: float = 0.0, rate_limit: float | None = None, record: bool = True,
                   max_authority: float | None = None, rmse_limit: float | None = None, continuity=None,
-                  feedback: str = "decision"):
+                  feedback: str = "decision", settings: Settings | None = None):
     """A :class:`~shared_control.session.TrainingSession` on a scenario's consoles.
 
     Parameters
@@ -227,23 +222,29 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
         As for :class:`~shared_control.session.TrainingSession`.
     learning : LearningModel, optional
         Replace the stationary trainee by a learning one starting from the calibrated trainee.
-    initial_omega, rate_limit, max_authority, rmse_limit
-        Session settings; ζ and ε default to the scenario's.
-    continuity : ContinuityConfig, optional
-        The rig's command-continuity contract (the default contract when None).
+    initial_omega : float
+        The session's starting authority.
+    settings : Settings, optional
+        The settings the session runs at (a rig's); the scenario's own by default.  Its sample period and
+        window must be the scenario's (the consoles are generated at them).
+    rate_limit, max_authority, rmse_limit, continuity : optional
+        Settings applied over ``settings`` (None: keep its value).
     feedback : str
         ``SessionConfig.feedback``: what the observation reports after a layer cut a decision.
     """
     from .session import ArrayDevice, LearningTraineeDevice, SessionConfig, TrainingSession
 
+    base = scenario.settings if settings is None else settings
+    if (base.dt, base.window) != (scenario.dt, scenario.window):
+        raise ValueError(f"build_session: the settings' dt and window ({base.dt:g} s, {base.window:g} s) must be the "
+                         f"scenario's ({scenario.dt:g} s, {scenario.window:g} s)")
+    over = {k: v for k, v in (("rmse_limit", rmse_limit), ("max_authority", max_authority),
+                              ("rate_limit", rate_limit), ("continuity", continuity)) if v is not None}
     tr = scenario.generate(seed)
     s = scenario.seed if seed is None else int(seed)
-    cfg = SessionConfig(
-        rmse_limit=scenario.rmse_limit if rmse_limit is None else rmse_limit, dt=scenario.dt,
-        window=scenario.window, max_authority=scenario.max_authority if max_authority is None else max_authority,
-        rate_limit=rate_limit, reference="desired" if scenario.reference == "desired" else "expert",
-        initial_omega=initial_omega, feedback=feedback, **({} if continuity is None else {"continuity": continuity}),
-    )
+    cfg = SessionConfig(settings=replace(base, **over) if over else base,
+                        reference="desired" if scenario.reference == "desired" else "expert",
+                        initial_omega=initial_omega, feedback=feedback)
     expert = ArrayDevice(tr.expert, scenario.dt)
     if learning is None:
         trainee = ArrayDevice(tr.trainee, scenario.dt)

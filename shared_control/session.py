@@ -27,11 +27,13 @@ import math
 
 import numpy as np
 
-from .authority_stage import AuthorityStage
 from .contracts import (
     AuthorityPolicy,
     BlockContext,
+    CoreRule,
+    DecisionBound,
     DecisionContext,
+    InputScreen,
     OperatorDevice,
     SafetyLayer,
     SessionConfig,
@@ -39,9 +41,9 @@ from .contracts import (
     WindowResult,
     clip_observation,
 )
+from .core import ACCEPTED, FAULT_BEGAN, FAULT_CLEARED, GUARD, STOPPED, SessionCore, event_message
 from .decision import DecisionStage, LookBack
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
-from .fusion import fuse_deviation
 from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
 from .window import WindowAccumulator, decision_feedback
@@ -63,15 +65,6 @@ class _Identity:
 
     def track_one(self, x: np.ndarray) -> np.ndarray:
         return x
-
-
-def _usable(X: np.ndarray) -> np.ndarray:
-    """Rows of X that are finite, (n,) bool; one sum decides for a clean block (NaN and inf propagate)."""
-    with np.errstate(invalid="ignore", over="ignore"):  # inf − inf is NaN: not finite either way
-        total = float(X.sum())
-    if math.isfinite(total):
-        return np.ones(X.shape[0], dtype=bool)
-    return np.isfinite(X).all(axis=1)
 
 
 def _why(events: list[tuple[int, str]]) -> str:
@@ -97,7 +90,8 @@ class TrainingSession:
     policy : AuthorityPolicy, optional
         Asked at every decision unless :meth:`run_window` is given an action.
     safety : sequence of SafetyLayer
-        Applied in order.
+        In order: rules of the core (:class:`~shared_control.contracts.CoreRule`, attached to the session's
+        core), input screens (run before the core) and decision bounds (at each window's start).
     slave : Slave, optional
         The robot (or its model); without one X_out = X_R.
     record : bool
@@ -105,13 +99,13 @@ class TrainingSession:
 
     Notes
     -----
-    Two entry points run the same loop body (:meth:`_advance`): :meth:`process`
-    (blocks read from the devices) and :meth:`tick` (one sample of each console
-    pushed in, the live path).  Each stage is called once per step in its block
-    form or, for a one-sample step, its one-sample form (the stages' two forms
-    are held equal by the tests): screening, skill, the authority stage
-    (:class:`~shared_control.authority_stage.AuthorityStage`), fusion Eq. (1),
-    the slave, the window's sums (:class:`~shared_control.window.WindowAccumulator`).
+    Two entry points: :meth:`process` (blocks read from the devices) and :meth:`tick` (one sample of each
+    console pushed in, the live path).  Both run the same stages, a block of rows in :meth:`_advance_block`
+    and one sample in :meth:`_advance_one`: the decision at a window's start, the per-sample stage of the
+    real-time core (:class:`~shared_control.core.SessionCore`: the watchdog, the screen, the authority, the
+    guard and fusion Eq. (1), one C loop over a block or one C tick), then what is not per-sample safety
+    arithmetic: the skill from the samples the core accepted, the slave, the window's sums
+    (:class:`~shared_control.window.WindowAccumulator`) and the log.
     """
 
     def __init__(self, config: SessionConfig, expert: OperatorDevice, trainee: OperatorDevice,
@@ -123,28 +117,32 @@ class TrainingSession:
         self.expert, self.trainee, self.desired = expert, trainee, desired
         self.policy = policy
         self.safety = list(safety)
-        for layer in self.safety:  # layers that keep a copy of the session's settings take them from it
-            bind = getattr(layer, "bind", None)
-            if bind is not None:
-                bind(config)
+        self.core = SessionCore(config)
+        for layer in self.safety:
+            if isinstance(layer, CoreRule):  # its rule runs in the core, its state kept there
+                layer.attach(self.core)
+            elif hasattr(layer, "guard"):
+                raise TypeError(f"{type(layer).__name__} has a per-sample guard: per-sample safety runs in the "
+                                "real-time core (safety.RmseBudgetGuard); a layer may screen inputs (screen) or bound "
+                                "decisions (decide)")
+            elif not isinstance(layer, (InputScreen, DecisionBound)):
+                raise TypeError(f"{type(layer).__name__} is not a safety layer: it needs attach (a rule of the core), "
+                                "screen (an input screen) or decide (a decision bound)")
+        self._screens = [la for la in self.safety if not isinstance(la, CoreRule) and isinstance(la, InputScreen)]
         self.slave = slave or _Identity()
         self.record = record
-        self.stage = AuthorityStage(config, self.safety)
-        self.decisions = DecisionStage(config, self.safety)
-        self.authority = self.stage.authority
-        self.screen = self.stage.screen
+        self.decisions = DecisionStage(config, [la for la in self.safety if isinstance(la, DecisionBound)])
+        self.authority = self.core.authority
+        self.screen = self.core.screen
         self.skill = OnlineSkillAssessor(config.dt, 3, config.kinematics)
         self._track_one = getattr(self.slave, "track_one", None) or (lambda x: self.slave.track_block(x[None])[0])
         self._observers = [dev.observe for dev in (expert, trainee) if hasattr(dev, "observe")]
-        # the one-sample step's buffers: rows of (1, 3) arrays, the core reading and writing them in place
-        self._XE1, self._XT1, self._XD1, self._D1, self._XR1 = (np.zeros((1, 3)) for _ in range(5))
-        self._xe, self._xt, self._xd, self._dev, self._xr = (a[0] for a in (self._XE1, self._XT1, self._XD1, self._D1,
-                                                                            self._XR1))  # their rows, as views
-        self._t1 = np.zeros((2, 1))
-        self.stage.bind_one(self._xe, self._dev, self._xd, self._XR1)
+        # the one-sample step's buffers: rows the devices' samples are copied into
+        self._xe, self._xt, self._xd = np.zeros(3), np.zeros(3), np.zeros(3)
         self._w1 = np.zeros(1)
         self._log = SampleLog(_LOG_WIDTHS)
         self._trace = self._trace_set = None
+        self._guarded = False
         self.reset()
 
     # -- state ----------------------------------------------------------------------
@@ -154,10 +152,11 @@ class TrainingSession:
             if dev is not None:
                 dev.reset()
         for layer in self.safety:
-            layer.reset()
+            if hasattr(layer, "reset"):
+                layer.reset()
         self.slave.reset()
         self.skill.reset()
-        self.stage.reset(self.config.initial_omega if initial_omega is None else initial_omega)
+        self.core.reset(self.config.initial_omega if initial_omega is None else initial_omega)
         if self.desired is not None and self.config.reference == "desired":
             from estimation import KinematicKF
 
@@ -165,6 +164,7 @@ class TrainingSession:
         else:
             self._kf_ref = None
         self._trace = self._trace_set
+        self._guarded = False
         self.sample = 0
         self.stopped = False
         self.stop_reason = ""
@@ -183,14 +183,13 @@ class TrainingSession:
         For replayed consoles (the same recordings every episode) the skill
         does not depend on the authority, so a trace computed once
         (``session.skill.trace(X_E, X_T, window_samples)``) replaces the two
-        filter passes of every whole-window block whose samples are all
-        usable.  The first block that is not such a window (a screened or
+        filter passes of every whole-window block whose samples the core all
+        accepted.  The first block that is not such a window (a screened or
         missing sample, a partial block) stops the replay for the rest of the
         episode, and the filters run from there on.  None switches it off.
 
         The trace must be of these devices' own recordings (a trace is only
-        made of finite ones): a bare replayed window (no safety layers, slave,
-        log or learning trainee) is then summed from the trace alone.
+        made of finite ones).
         """
         if trace is not None and trace.every != self.config.window_samples:
             raise ValueError(f"the trace was made for windows of {trace.every} samples, the session's have "
@@ -212,7 +211,7 @@ class TrainingSession:
     @property
     def guarded(self) -> bool:
         """Whether the budget guard lowered ω at the last sample."""
-        return self.stage.guarded
+        return self._guarded
 
     def stop(self, reason: str) -> None:
         """Stop the session cleanly (the last command stays held); the open window is closed."""
@@ -259,7 +258,7 @@ class TrainingSession:
         self._acc = self.decisions.take(len(self.windows), obs, action, self.authority, self.look_back,
                                         self.skill.expert_state(), self.skill.trainee_state(),
                                         None if self._kf_ref is None else self._kf_ref.state())
-        self.stage.set_decision(self._acc.target)
+        self.core.decide(self._acc.proposed, self._acc.target)
 
     def _close_window(self) -> WindowResult:
         cfg = self.config
@@ -297,23 +296,20 @@ class TrainingSession:
         if m == 0:
             self.stop(END_OF_DATA)
             return 0
-        if m == 1:  # the one-sample step runs on its own buffers
+        if m == 1:  # the one-sample step
             self._xe[:], self._xt[:] = XE[0], XT[0]
             if XD is not None:
                 self._xd[:] = XD[0]
-            self._t1[0, 0], self._t1[1, 0] = t_e[0], t_t[0]
-            return self._advance(self._t1[0], self._XE1, self._t1[1], self._XT1, None if XD is None else self._XD1,
-                                 action)
-        return self._advance(t_e[:m], XE[:m], t_t[:m], XT[:m], None if XD is None else XD[:m], action)
+            return self._advance_one(float(t_e[0]), float(t_t[0]), action)
+        return self._advance_block(t_e[:m], XE[:m], t_t[:m], XT[:m], None if XD is None else XD[:m], action)
 
     def tick(self, t_expert: float, x_expert, t_trainee: float, x_trainee, x_desired=None,
              action: float | None = None) -> np.ndarray | None:
         """One sample of each console, pushed in: the 1 kHz live path of the loop.
 
-        The same loop body as :meth:`process` for a one-sample block (decision at a
-        window's start, screening, both Kalman updates and the skill, ω's ramp,
-        the guards, fusion Eq. (1), the slave, the deviation, the log), in its
-        one-sample forms on preallocated buffers.
+        The same stages as :meth:`process` for a one-sample block (decision at a
+        window's start, the core's tick: watchdog, screen, ω's ramp, the guard,
+        fusion Eq. (1); both Kalman updates and the skill, the slave, the deviation, the log).
 
         Parameters
         ----------
@@ -338,135 +334,179 @@ class TrainingSession:
         self._xt[:] = x_trainee
         if x_desired is not None:
             self._xd[:] = x_desired
-        self._t1[0, 0], self._t1[1, 0] = t_expert, t_trainee
-        XD = self._XD1 if self._kf_ref is not None else None
-        if self._advance(self._t1[0], self._XE1, self._t1[1], self._XT1, XD, action) == 0:
+        if self._advance_one(float(t_expert), float(t_trainee), action) == 0:
             return None
-        return self._xr.copy()
+        return self.core.out1["command"].copy()
 
-    def _advance(self, t_e, XE, t_t, XT, XD, action: float | None) -> int:
-        """The loop body: m ≥ 1 samples of each console, within one window; returns the samples processed.
+    def _screened(self, t_e, XE, t_t, XT) -> tuple[np.ndarray, np.ndarray]:
+        """The input screens' verdicts applied: an unusable sample goes to the core as missing (NaN)."""
+        ok_e = np.ones(XE.shape[0], dtype=bool)
+        ok_t = ok_e.copy()
+        for layer in self._screens:
+            se, st, events = layer.screen(t_e, XE, t_t, XT)
+            ok_e &= np.asarray(se, dtype=bool)
+            ok_t &= np.asarray(st, dtype=bool)
+            self.events.extend((self.sample, e) for e in events)
+        if not ok_e.all():
+            XE = np.where(ok_e[:, None], XE, np.nan)
+        if not ok_t.all():
+            XT = np.where(ok_t[:, None], XT, np.nan)
+        return XE, XT
 
-        Each stage in its block form, or for m = 1 its one-sample form on the session's buffers
-        (``XE`` is then ``self._XE1`` and so on).  Decision → screening (a bad expert sample stops the
-        session holding the last command) → skill → the authority stage → fusion Eq. (1) → slave →
-        deviation, log and the window's sums.
+    def _report(self, out: np.ndarray, XE: np.ndarray, XT: np.ndarray, acc) -> None:
+        """The events and window counts of the core's rows: watchdog events, faults, bridged samples, guard cuts."""
+        flags = out["flags"]
+        odd = (flags != ACCEPTED) | (out["expert_event"] != 0) | (out["trainee_event"] != 0)
+        if not odd.any():
+            return
+        wd = self.core.c.watch
+        box, speed = list(wd.workspace), wd.max_speed
+        rows = np.flatnonzero(odd).tolist()
+        for j in rows:  # the watchdog's events first, as the screening of a block reports them
+            for name, code, info, x in (("expert", out["expert_event"][j], out["expert_info"][j], XE[j]),
+                                        ("trainee", out["trainee_event"][j], out["trainee_info"][j], XT[j])):
+                if code:
+                    self.events.append((self.sample, event_message(name, int(code), info, x, box, speed)))
+        for j in rows:
+            f = int(flags[j])
+            if f & STOPPED:
+                continue
+            if f & (FAULT_BEGAN | FAULT_CLEARED):
+                self.events.append(_fault_event(self.sample + j, bool(f & FAULT_BEGAN)))
+            if not f & ACCEPTED:
+                acc.faults += 1
+                self.events.append((self.sample + j, "trainee sample bridged (deviation held)"))
+        acc.guard += int(np.count_nonzero(flags & GUARD))
+
+    def _stopped_at(self, k: int, n_events: int) -> None:
+        why = _why(self.events[n_events:])
+        self._stop(f"expert console sample {self.sample + k} is unusable{why}; holding the last command")
+
+    def _advance_block(self, t_e, XE, t_t, XT, XD, action: float | None) -> int:
+        """A block of m > 1 samples within one window; returns the samples processed.
+
+        Decision → the core over the block's rows (a bad expert sample stops the session holding the last
+        command) → skill → slave → deviation, look-back, log and the window's sums.
         """
         cfg = self.config
-        M = cfg.window_samples
-        one = XE.shape[0] == 1
         if self._acc is None:
             self._decide(action)
         acc = self._acc
-        # screening: the input watchdog and whatever the layers check
-        if one:
-            self._trace = None  # a one-sample step always runs the filters
-            xe, xt = self._xe, self._xt
-            a, b, c = xe.tolist()
-            ok_e = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
-            a, b, c = xt.tolist()
-            ok_t = math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
-            n_events = len(self.events)  # the screening's events are the ones it appends
-            for layer in self.stage.one_layers:
-                se, st, events = layer.screen_one(t_e[0], xe, t_t[0], xt)
-                ok_e, ok_t = ok_e and se, ok_t and st
-                if events:
-                    self.events.extend((self.sample, e) for e in events)
-            if not ok_e:  # hold the last safe command and stop cleanly
-                why = _why(self.events[n_events:])
-                self.stop(f"expert console sample {self.sample} is unusable{why}; holding the last command")
+        n_events = len(self.events)
+        XE_in, XT_in = self._screened(t_e, XE, t_t, XT) if self._screens else (XE, XT)
+        out = self.core.rows(t_e, XE_in, t_t, XT_in, XD)
+        m = out.shape[0]
+        stopped = bool(out["flags"][m - 1] & STOPPED)
+        self._report(out, XE, XT, acc)
+        if stopped:
+            m -= 1
+            self._stopped_at(m, n_events)
+            if m == 0:
+                if acc.samples:
+                    self._close_window()
                 return 0
-        else:
-            ok_e, ok_t = _usable(XE), _usable(XT)
-            n_events = len(self.events)
-            for layer in self.safety:
-                se, st, events = layer.screen(t_e, XE, t_t, XT)
-                ok_e &= se
-                ok_t &= st
-                self.events.extend((self.sample, e) for e in events)
-            if not ok_e.all():  # hold the last safe command and stop at the first bad expert sample
-                k = int(np.argmin(ok_e))
-                why = _why(self.events[n_events:])
-                self._stop(f"expert console sample {self.sample + k} is unusable{why}; holding the last command")
-                if k == 0:
-                    if acc.samples:
-                        self._close_window()
-                    return 0
-                t_e, XE, t_t, XT, ok_t = t_e[:k], XE[:k], t_t[:k], XT[:k], ok_t[:k]
-                XD = XD[:k] if XD is not None else None
-        m = XE.shape[0]
+            out, t_e, XE, XT = out[:m], t_e[:m], XE[:m], XT[:m]
+            XD = XD[:m] if XD is not None else None
+        flags = out["flags"]
+        accepted = (flags & ACCEPTED) != 0
         i0 = acc.samples
-        # skill (Eqs. 2-5) and the reference's filter
-        if one:
-            phi = self.skill.update_one(xe, xt if ok_t else None)
+        # skill (Eqs. 2-5) from the trainee samples the core accepted, and the reference's filter
+        all_ok = bool(accepted.all())
+        trace = self._trace_window(m, all_ok)
+        if trace is not None:  # a replayed window: the skill is the trace's
+            phi = trace.phi[self.sample : self.sample + m]
+            self.skill.restore(trace, self.sample // cfg.window_samples)
         else:
-            all_t = bool(ok_t.all())
-            trace = self._trace_window(m, all_t)
-            if trace is not None:  # a replayed window: the skill is the trace's
-                phi = trace.phi[self.sample : self.sample + m]
-                self.skill.restore(trace, self.sample // M)
-            else:
-                phi = self.skill.update_block(XE, np.where(ok_t[:, None], XT, np.nan))
+            phi = self.skill.update_block(XE, XT if all_ok else np.where(accepted[:, None], XT, np.nan))
         X_ref = XE
         if self._kf_ref is not None:
-            if one:
-                self._kf_ref.update_inplace(self._xd)
-            else:
-                self._kf_ref.filter_block(XD)
+            self._kf_ref.filter_block(XD)
             X_ref = XD
-        # the authority stage, fusion Eq. (1) and the slave
-        if one:
-            x_ref = xe if X_ref is XE else self._xd
-            np.subtract(xt, xe, out=self._dev)
-            g, dev = self.stage.one(xe, self._dev, ok_t, x_ref, x_ref is not xe, i0, self.sample, acc, self.events)
-            XR, xr = self._XR1, self._xr
-            if self.stage.rt_guard is None:  # with hooks the core did not fuse: Eq. (1) here
-                xr[:] = fuse_deviation(xe, dev, g)  # Eq. (1)
-            xout = self._track_one(xr)
-            if self._observers:
-                self._w1[0] = g
-                for observe in self._observers:
-                    observe(self._w1)
-            e0, e1, e2 = (xout - x_ref).tolist()
-            sq = e0 * e0 + e1 * e1 + e2 * e2
-            d0, d1, d2 = dev.tolist()
-            dd = d0 * d0 + d1 * d1 + d2 * d2
-            acc.add_one(g, sq)
-            self._phi = phi
-        else:
-            XT_use = XT if all_t else np.where(ok_t[:, None], XT, XE)
-            omega, D = self.stage.block(XE, XT_use - XE, ok_t, X_ref, t_e, i0, self.sample, acc, self.events)
-            XR = fuse_deviation(XE, D, omega)  # Eq. (1)
-            Xout = self.slave.track_block(XR)
-            for observe in self._observers:
-                observe(omega)
-            err = Xout - X_ref
-            sqs = np.einsum("ij,ij->i", err, err)
-            dd = np.einsum("ij,ij->i", D, D)
-            acc.add_block(omega, sqs)
-            self._phi = float(phi[-1])
-        # what the layers' next decision looks back on, and the log
-        if one:
-            self.look_back.put_one(i0, xe, xe + dev, x_ref, dd, g)
-        elif self.safety:
-            self.look_back.put_block(i0, XE, XE + D, X_ref, dd, omega)
+        # the core's command (Eq. 1) to the slave
+        omega, D, XR = out["omega"], out["deviation"], out["command"]
+        Xout = self.slave.track_block(XR)
+        for observe in self._observers:
+            observe(omega)
+        err = Xout - X_ref
+        sqs = np.einsum("ij,ij->i", err, err)
+        acc.add_block(omega, sqs)
+        self._phi = float(phi[-1])
+        self._guarded = bool(flags[-1] & GUARD)
+        if self.safety:  # what the layers' next decision looks back on
+            self.look_back.put_block(i0, XE, XE + D, X_ref, np.einsum("ij,ij->i", D, D), omega)
         if self.record:
-            if one:
-                row, r = self._log.row(), self._log.index
-                for key, v in (("t", t_e[0]), ("expert", xe), ("trainee", xt), ("reference", x_ref),
-                               ("fused", xr), ("output", xout), ("omega", g), ("phi", phi), ("error", math.sqrt(sq))):
-                    row[key][r] = v
-                self._log.commit()
-            else:
-                self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
-                                  "output": Xout, "omega": omega, "phi": phi, "error": np.sqrt(sqs)})
+            self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
+                              "output": Xout, "omega": omega, "phi": phi, "error": np.sqrt(sqs)})
         self.sample += m
-        if acc.samples >= M or self.stopped:
+        if acc.samples >= cfg.window_samples or self.stopped:
             self._close_window()
         return m
 
+    def _advance_one(self, t_e: float, t_t: float, action: float | None) -> int:
+        """One sample (in the session's buffers ``_xe``, ``_xt``, ``_xd``); returns 1, or 0 when it stopped.
+
+        The same stages as :meth:`_advance_block`, each in its one-sample form.
+        """
+        cfg = self.config
+        if self._acc is None:
+            self._decide(action)
+        acc = self._acc
+        self._trace = None  # a one-sample step always runs the filters
+        xe, xt, xd = self._xe, self._xt, self._xd
+        desired = self._kf_ref is not None
+        row = self.core.in1
+        row[0], row[1] = t_e, t_t
+        n_events = len(self.events)
+        if self._screens:
+            XE_in, XT_in = self._screened(np.array([t_e]), xe[None], np.array([t_t]), xt[None])
+            row[2:5], row[5:8] = XE_in[0], XT_in[0]
+        else:
+            row[2:5], row[5:8] = xe, xt
+        if desired:
+            row[8:11] = xd
+        o = self.core.one()
+        f = int(o["flags"])
+        if f != ACCEPTED or o["expert_event"] or o["trainee_event"]:
+            self._report(self.core._out1, xe[None], xt[None], acc)
+        if f & STOPPED:
+            self._stopped_at(0, n_events)
+            if acc.samples:
+                self._close_window()
+            return 0
+        i0 = acc.samples
+        phi = self.skill.update_one(xe, xt if f & ACCEPTED else None)
+        x_ref = xe
+        if desired:
+            self._kf_ref.update_inplace(xd)
+            x_ref = xd
+        g = float(o["omega"])
+        dev, xr = o["deviation"], o["command"]
+        xout = self._track_one(xr)
+        if self._observers:
+            self._w1[0] = g
+            for observe in self._observers:
+                observe(self._w1)
+        e0, e1, e2 = (xout - x_ref).tolist()
+        sq = e0 * e0 + e1 * e1 + e2 * e2
+        acc.add_one(g, sq)
+        self._phi = phi
+        self._guarded = bool(f & GUARD)
+        if self.safety:
+            d0, d1, d2 = dev.tolist()
+            self.look_back.put_one(i0, xe, xe + dev, x_ref, d0 * d0 + d1 * d1 + d2 * d2, g)
+        if self.record:
+            slots, r = self._log.row(), self._log.index
+            for key, v in (("t", t_e), ("expert", xe), ("trainee", xt), ("reference", x_ref), ("fused", xr),
+                           ("output", xout), ("omega", g), ("phi", phi), ("error", math.sqrt(sq))):
+                slots[key][r] = v
+            self._log.commit()
+        self.sample += 1
+        if acc.samples >= cfg.window_samples or self.stopped:
+            self._close_window()
+        return 1
+
     def _trace_window(self, m: int, usable: bool):
-        """The skill trace, if this block is a whole window it covers with every sample usable."""
+        """The skill trace, if this block is a whole window it covers with every sample accepted."""
         trace = self._trace
         if trace is None:
             return None
@@ -530,3 +570,7 @@ class TrainingSession:
         trainee = np.where(np.isfinite(L["trainee"]).all(axis=1, keepdims=True), L["trainee"], np.nan)
         sess = Session(t=L["t"], expert=L["expert"], trainee=trainee, desired=desired)
         return save_session(sess, path, units=units, overwrite=overwrite)
+
+
+def _fault_event(sample: int, faulted: bool) -> tuple[int, str]:
+    return (sample, "trainee fault: authority decays to 0" if faulted else "trainee fault cleared: authority resumes")

@@ -32,7 +32,7 @@ def _cdef() -> str:
         text = re.sub(r"/\*.*?\*/", "", header.read_text(), flags=re.S)
         for line in text.splitlines():
             s = line.strip()
-            m = re.match(r"#define\s+(DT_(?:RT|PROTO)_\w+)\s+(\d+)u?\b", s)
+            m = re.match(r"#define\s+(DT_(?:RT|PROTO)_\w+)\s+(\d+)u?\s*$", s)  # integer constants only
             if m:
                 lines.append(f"#define {m.group(1)} {m.group(2)}")
             elif s.startswith("#") or s in ('extern "C" {', "}"):

@@ -121,9 +121,10 @@ def test_the_envs_window_and_sample_period_reach_the_session_the_filter_and_the_
     assert s.config.window == 0.5 and s.config.dt == 2e-3 and s.config.window_samples == 250
     filt = next(layer for layer in s.safety if isinstance(layer, SafetyFilter))
     dog = next(layer for layer in s.safety if isinstance(layer, InputWatchdog))
-    assert filt.config.window == 0.5 and dog.config.dt == 2e-3
+    assert dog.config.dt == 2e-3
     env.step(np.array([0.5], np.float32))
     assert s.windows[-1].samples == 250  # one step is one window of the env's length
+    assert filt.config_for(s.decisions.last_context).window == 0.5  # the filter decided at the session's window
 
 
 def test_a_recording_shorter_than_the_run_ends_it_truncated_and_regulate_reports_the_windows_it_had(tmp_path):

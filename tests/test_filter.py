@@ -227,9 +227,12 @@ def test_in_a_session_the_filter_reads_eps_zeta_rate_and_window_from_the_context
     xe = np.cumsum(rng.normal(size=(n, 3)) * 2e-5, axis=0)
     xt = xe + 0.003 * np.stack([np.sin(np.arange(n) * 1e-3 * 2.1)] * 3, 1)
     out = []
-    for filter_eps in (0.002, 0.02):  # the filter built with the session's ε, and with a stale copy ten times larger
+    for filter_eps in (None, 0.002, 0.001):  # the session's ε, its own equal to it, and its own tighter
         s = TrainingSession(SessionConfig(rmse_limit=0.002), ArrayDevice(xe), ArrayDevice(xt),
                             policy=lambda obs: 1.0, safety=[SafetyFilter(filter_eps)])
         s.run(3)
         out.append([w.omega_target for w in s.windows])
     assert out[0] == out[1] and min(out[0][1:]) < 1.0  # the same targets: the session's ε rules, and it bound them
+    assert all(a <= b for a, b in zip(out[2], out[0])) and out[2] != out[0]  # a tighter ε of its own: lower targets
+    with pytest.raises(ValueError, match="SafetyFilter.rmse_limit 0.02 m would loosen the session's ε"):
+        TrainingSession(SessionConfig(rmse_limit=0.002), ArrayDevice(xe), ArrayDevice(xt), safety=[SafetyFilter(0.02)])

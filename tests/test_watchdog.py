@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 from safety import InputWatchdog, WatchdogConfig, default_layers
 from shared_control import ArrayDevice, ConstantPolicy, SessionConfig, TrainingSession
 from shared_control.continuity import command_steps
+from shared_control.settings import DEFAULT_SETTINGS
 
 
 def _screen(t, x):
@@ -37,12 +38,13 @@ def test_each_check():
 
 def test_a_position_jump_is_screened_the_same_in_block_and_per_sample_form():
     cfg = WatchdogConfig()
-    reach = cfg.max_speed * cfg.dt
+    dt = DEFAULT_SETTINGS.dt
+    reach = cfg.max_speed * dt
     rng = np.random.default_rng(5)
     compared = 0
     for _ in range(20):
         n = 60
-        t = np.arange(n) * cfg.dt
+        t = np.arange(n) * dt
         steps = rng.uniform(0.0, 0.9, size=(n, 1)) * reach * np.array([[1.0, 0.0, 0.0]])
         k = int(rng.integers(5, n - 5))
         steps[k, 0] = rng.uniform(1.05, 40.0) * reach  # a glitch: faster than any hand
@@ -112,7 +114,7 @@ def test_in_a_session_the_watchdog_takes_the_sessions_sample_period():
 
     layers = default_layers(0.002)
     dog = layers[0]
-    assert isinstance(dog, InputWatchdog) and dog.config.dt == 1e-3
+    assert isinstance(dog, InputWatchdog) and dog.config.dt is None  # none of its own: the session's
     x = np.zeros((600, 3))
     s = TrainingSession(SessionConfig(rmse_limit=0.002, dt=2e-3, window=0.5), ArrayDevice(x, dt=2e-3),
                         ArrayDevice(x + 0.001, dt=2e-3), policy=lambda o: 0.5, safety=layers)

@@ -123,7 +123,8 @@ typedef struct {
     dt_rt_screen screen;
     dt_rt_authority authority;
     dt_rt_guard guard;
-    double decision_target; /* the window's decision (before a fault's override) */
+    double decision_target; /* the window's target (before a fault's override) */
+    double proposal;        /* the window's proposal zeta * action (Eq. 6), the target's upper end */
     int decided;            /* a decision was applied for the current window */
     int takeover;           /* the expert took over: the target stays 0 */
     long long tick;
@@ -147,6 +148,7 @@ typedef struct {
     double omega;
     double deviation[3]; /* the trainee deviation fused (held while bridged) */
     double error_sq;     /* |X_R - X_ref|^2 */
+    double expert_info[2], trainee_info[2]; /* the numbers of each watchdog event's message (dt_rt_watch_one) */
     unsigned flags;
     int expert_event, trainee_event; /* DT_RT_* watchdog codes */
 } dt_rt_out;
@@ -212,14 +214,51 @@ void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned 
                      dt_rt_authority *a, dt_rt_screen *s, dt_rt_guard *g, double decision_target,
                      double *omega, double *used, double *command, unsigned *flags);
 
-/* The station's core: defaults from the paper and the contract; reset; decisions; one tick. */
+/* The station's core: defaults (the settings table below); reset; decisions; one tick; a block of ticks. */
 void dt_rt_core_defaults(dt_rt_core *core);
 void dt_rt_core_reset(dt_rt_core *core, double initial_omega);
-/* The window's decision: target zeta*action (clipped); ignored (returns 0) if not finite. */
+/* The window's decision: proposal = target = zeta*action (Eq. 6, clipped); ignored (returns 0) if not finite. */
 int dt_rt_core_decide(dt_rt_core *core, double action);
+/* The window's decision as the layers above the core made it: the proposal zeta*action and the target they allowed
+ * at the window's start (each clipped to [0, zeta], the target to at most the proposal); ignored (returns 0) if
+ * either is not finite. */
+int dt_rt_core_decide_target(dt_rt_core *core, double proposal, double target);
 /* Expert takeover: omega ramps to 0 within the contract for the rest of the session. */
 void dt_rt_core_takeover(dt_rt_core *core);
 void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out);
+/* dt_rt_tick over n rows (the block entry point): returns the rows ticked, which ends after the first row that
+ * stopped the core (flags DT_RT_STOPPED) or at n.  A window's end inside the block is the caller's to respect:
+ * the core starts the next window's sums but takes no decision (the last one holds). */
+int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out);
+
+/* The screen of a trainee deviation path (n rows of 3) from a fresh state, the authority away from rest: the
+ * index of the first sample it would bridge, or n when it accepts every one (a drawn trainee the rig takes). */
+int dt_rt_screen_clean(const dt_rt_contract *c, double dt, int n, const double *dev);
+/* dt_rt_watch_one over n samples of one console (t[n], x[n*3]) from tick tick0 on: codes[n], info[n*2]. */
+void dt_rt_watch_rows(dt_rt_console *con, const dt_rt_watch_config *cfg, int n, const double *t, const double *x,
+                      long long tick0, int *codes, double *info);
+
+/* The settings' defaults (the paper's rig), the one table of them in C; tests hold them equal to Python's
+ * shared_control.settings.Settings, ContinuityConfig, WatchdogConfig and RmseBudgetGuard defaults. */
+#define DT_RT_DEFAULT_DT 1e-3               /* sample period (s): 1 kHz */
+#define DT_RT_DEFAULT_WINDOW 1.0            /* decision window (s) */
+#define DT_RT_DEFAULT_RMSE_LIMIT 0.002      /* epsilon (m): 0.2 cm */
+#define DT_RT_DEFAULT_MAX_AUTHORITY 1.0     /* zeta */
+#define DT_RT_DEFAULT_RATE_LIMIT 1.0        /* largest increase of omega per second (1/s) */
+#define DT_RT_DEFAULT_DECISION_TIMEOUT 0.1  /* s into a window without a decision: the expert alone */
+#define DT_RT_DEFAULT_SERVER_TIMEOUT 5.0    /* s without an authentic datagram from the server: expert only */
+#define DT_RT_DEFAULT_WORKSPACE 0.12        /* half-width of the console workspace box, each axis (m) */
+#define DT_RT_DEFAULT_V_MAX 0.25
+#define DT_RT_DEFAULT_A_MAX 10.0
+#define DT_RT_DEFAULT_STEP_MAX 0.15
+#define DT_RT_DEFAULT_D_RATE_MAX 0.075
+#define DT_RT_DEFAULT_D_BAND 5e-4
+#define DT_RT_DEFAULT_BRIDGE_SAMPLES 5
+#define DT_RT_DEFAULT_STALE_TIMEOUT 0.005
+#define DT_RT_DEFAULT_MAX_GAP 0.05
+#define DT_RT_DEFAULT_MAX_SPEED 2.0
+#define DT_RT_DEFAULT_RESERVE_MARGIN 0.5
+#define DT_RT_DEFAULT_MEMORY 5
 
 #ifdef __cplusplus
 }

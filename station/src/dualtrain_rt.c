@@ -504,30 +504,31 @@ void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned 
 /* ---- the station's core ------------------------------------------------------------------------ */
 
 void dt_rt_core_defaults(dt_rt_core *core) {
+    int k;
     memset(core, 0, sizeof *core);
-    core->dt = 1e-3;
-    core->window_samples = 1000;
-    core->rmse_limit = 0.002;
+    core->dt = DT_RT_DEFAULT_DT;
+    core->window_samples = (int)floor(DT_RT_DEFAULT_WINDOW / DT_RT_DEFAULT_DT + 0.5);
+    core->rmse_limit = DT_RT_DEFAULT_RMSE_LIMIT;
     core->desired_reference = 0;
-    core->decision_timeout = 0.1;
+    core->decision_timeout = DT_RT_DEFAULT_DECISION_TIMEOUT;
     core->use_watchdog = 1;
     core->use_guard = 1;
-    core->contract.v_max = 0.25;
-    core->contract.a_max = 10.0;
-    core->contract.step_max = 0.15;
-    core->contract.d_rate_max = 0.075;
-    core->contract.d_band = 5e-4;
-    core->contract.bridge_samples = 5;
-    core->watch.dt = 1e-3;
-    core->watch.stale_timeout = 0.005;
-    core->watch.max_gap = 0.05;
-    core->watch.max_speed = 2.0;
-    core->watch.workspace[0] = core->watch.workspace[1] = core->watch.workspace[2] = 0.12;
-    core->authority.max_authority = 1.0;
-    core->authority.rate_limit = 1.0;
+    core->contract.v_max = DT_RT_DEFAULT_V_MAX;
+    core->contract.a_max = DT_RT_DEFAULT_A_MAX;
+    core->contract.step_max = DT_RT_DEFAULT_STEP_MAX;
+    core->contract.d_rate_max = DT_RT_DEFAULT_D_RATE_MAX;
+    core->contract.d_band = DT_RT_DEFAULT_D_BAND;
+    core->contract.bridge_samples = DT_RT_DEFAULT_BRIDGE_SAMPLES;
+    core->watch.dt = DT_RT_DEFAULT_DT;
+    core->watch.stale_timeout = DT_RT_DEFAULT_STALE_TIMEOUT;
+    core->watch.max_gap = DT_RT_DEFAULT_MAX_GAP;
+    core->watch.max_speed = DT_RT_DEFAULT_MAX_SPEED;
+    for (k = 0; k < 3; k++) core->watch.workspace[k] = DT_RT_DEFAULT_WORKSPACE;
+    core->authority.max_authority = DT_RT_DEFAULT_MAX_AUTHORITY;
+    core->authority.rate_limit = DT_RT_DEFAULT_RATE_LIMIT;
     core->guard.reserve_peak = 1;
-    core->guard.reserve_margin = 0.5;
-    core->guard.memory = 5;
+    core->guard.reserve_margin = DT_RT_DEFAULT_RESERVE_MARGIN;
+    core->guard.memory = DT_RT_DEFAULT_MEMORY;
     core->guard.budget_margin = 0.0;
     dt_rt_core_reset(core, 0.0);
 }
@@ -543,7 +544,7 @@ void dt_rt_core_reset(dt_rt_core *core, double initial_omega) {
     core->authority.target = core->authority.omega;
     core->authority.speed = 0.0;
     dt_rt_guard_reset(&core->guard);
-    core->decision_target = core->authority.target;
+    core->decision_target = core->proposal = core->authority.target;
     core->decided = 0;
     core->takeover = 0;
     core->tick = 0;
@@ -555,9 +556,17 @@ void dt_rt_core_reset(dt_rt_core *core, double initial_omega) {
 }
 
 int dt_rt_core_decide(dt_rt_core *core, double action) {
-    if (!isfinite(action) || core->stopped) return 0;
+    if (!isfinite(action)) return 0;
     action = dmin(dmax(action, 0.0), 1.0);
-    core->decision_target = core->takeover ? 0.0 : core->authority.max_authority * action; /* Eq. (6) */
+    return dt_rt_core_decide_target(core, core->authority.max_authority * action,
+                                    core->authority.max_authority * action); /* Eq. (6) */
+}
+
+int dt_rt_core_decide_target(dt_rt_core *core, double proposal, double target) {
+    double zeta = core->authority.max_authority;
+    if (!isfinite(proposal) || !isfinite(target) || core->stopped) return 0;
+    core->proposal = core->takeover ? 0.0 : dmin(dmax(proposal, 0.0), zeta);
+    core->decision_target = dmin(dmin(dmax(target, 0.0), zeta), core->proposal);
     core->decided = 1;
     if (!core->screen.faulted) set_target(&core->authority, core->decision_target);
     return 1;
@@ -565,12 +574,12 @@ int dt_rt_core_decide(dt_rt_core *core, double action) {
 
 void dt_rt_core_takeover(dt_rt_core *core) {
     core->takeover = 1;
-    core->decision_target = 0.0;
+    core->decision_target = core->proposal = 0.0;
     core->authority.target = 0.0;
 }
 
 void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
-    double info[2], xr_ref[3], omega, used[3], e[3];
+    double xr_ref[3], omega, used[3], e[3];
     unsigned char usable;
     unsigned f = 0;
     int k;
@@ -588,9 +597,10 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
         f |= DT_RT_DECISION_TIMEOUT;
     }
     if (core->use_watchdog) {
-        out->expert_event = dt_rt_watch_one(&core->expert, &core->watch, in->t_expert, in->x_expert, core->tick, info);
+        out->expert_event =
+            dt_rt_watch_one(&core->expert, &core->watch, in->t_expert, in->x_expert, core->tick, out->expert_info);
         out->trainee_event =
-            dt_rt_watch_one(&core->trainee, &core->watch, in->t_trainee, in->x_trainee, core->tick, info);
+            dt_rt_watch_one(&core->trainee, &core->watch, in->t_trainee, in->x_trainee, core->tick, out->trainee_info);
     } else {
         out->expert_event = finite3(in->x_expert) ? DT_RT_OK : DT_RT_NONFINITE;
         out->trainee_event = finite3(in->x_trainee) ? DT_RT_OK : DT_RT_NONFINITE;
@@ -636,4 +646,30 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
         f |= DT_RT_WINDOW_END;
     }
     out->flags = f;
+}
+
+int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out) {
+    int j;
+    for (j = 0; j < n; j++) {
+        dt_rt_tick(core, in + j, out + j);
+        if (out[j].flags & DT_RT_STOPPED) return j + 1;
+    }
+    return n;
+}
+
+/* ---- whole paths, for what is checked before a session (a drawn trainee) or outside one ---------- */
+
+int dt_rt_screen_clean(const dt_rt_contract *c, double dt, int n, const double *dev) {
+    dt_rt_screen s;
+    int j, changed;
+    memset(&s, 0, sizeof s);
+    for (j = 0; j < n; j++)
+        if (!dt_rt_screen_one(&s, c, dt, dev + 3 * j, 1, 0, &changed)) return j;
+    return n;
+}
+
+void dt_rt_watch_rows(dt_rt_console *con, const dt_rt_watch_config *cfg, int n, const double *t, const double *x,
+                      long long tick0, int *codes, double *info) {
+    int j;
+    for (j = 0; j < n; j++) codes[j] = dt_rt_watch_one(con, cfg, t[j], x + 3 * j, tick0 + j, info + 2 * j);
 }
