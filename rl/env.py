@@ -30,7 +30,7 @@ from shared_control import (
     get_scenario,
     load_session,
 )
-from shared_control.continuity import DeviationScreen
+from shared_control.continuity import screen_clean
 from shared_control.contracts import FEEDBACK_MODES, OBSERVATION_HIGH
 from shared_control.nonstationary import NONSTATIONARY_KINDS, NonStationaryTrainee
 from shared_control.operators import TASKS, LearningModel
@@ -302,8 +302,7 @@ class EngagementEnv(gym.Env):
             # a deviation that steps faster than the rig's step_max or grows faster than d_rate_max would be
             # bridged sample after sample and its authority decayed: the agent would learn from windows its
             # action did not shape, so such a trainee is drawn again
-            usable = np.ones(expert.shape[0], bool)
-            return DeviationScreen(screen, settings.dt).clean_block(trainee - expert, usable, False, False)
+            return screen_clean(trainee - expert, settings.dt, screen)
 
         if cfg.trainee == "nonstationary" or (cfg.nonstationary_fraction > 0
                                               and rng.random() < cfg.nonstationary_fraction):

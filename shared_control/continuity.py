@@ -46,10 +46,7 @@ from .rtcore import ffi as _ffi
 from .rtcore import lib as _lib
 
 __all__ = ["ContinuityConfig", "require_positive", "step_authority", "c_contract", "rampdown_bound", "rampdown_spend",
-           "rampdown_plan", "DeviationScreen", "command_steps", "takeover_time"]
-
-_D_FLOOR = 1e-9  # m: below this the deviation is treated as this (no division by zero)
-
+           "rampdown_plan", "screen_clean", "DeviationScreen", "command_steps", "takeover_time"]
 
 @dataclass(frozen=True)
 class ContinuityConfig:
@@ -119,16 +116,9 @@ def c_contract(cfg: ContinuityConfig):
     return _rt.contract(cfg)
 
 
-def _ramp_length(L, V, alpha):
-    """Samples a ramp of length L needs at most: speed ≤ V, speeding up by α, braking by α/2 (trapezoid or triangle)."""
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        tri = L <= 1.5 * V * V / alpha
-        n = np.where(tri, np.sqrt(6.0 * L / alpha), L / V + 1.5 * V / alpha)
-    return n + 3.0
-
-
-def rampdown_bound(omega, speed, d, dt: float, cfg: ContinuityConfig):
-    """Worst case of a ramp-down of ω to 0 started now: ``(T, d_hat)``, samples and deviation coefficients.
+def rampdown_bound(omega: float, speed: float, d: float, dt: float, cfg: ContinuityConfig
+                   ) -> tuple[float, float, float]:
+    """Worst case of a ramp-down of ω to 0 started now: ``(T, d̂_0, d̂_1)``, samples and deviation coefficients.
 
     For any trainee path within the screened bounds, :func:`step_authority` takes ω from ``omega``
     (moving at ``speed``) to 0 within T samples, and the deviation at the j-th of them obeys
@@ -142,134 +132,54 @@ def rampdown_bound(omega, speed, d, dt: float, cfg: ContinuityConfig):
 
     (L: ω plus the overshoot while a rising speed u is braked), and N is increasing in d̂, so
     the least fixed point, the true bound, lies below any T with N(T) ≤ T.  ``T = inf`` when no
-    such T was found (the offset cannot be brought down against the growth).  Works on floats
-    and arrays alike.
+    such T was found (the offset cannot be brought down against the growth).  The core's rule
+    (``dt_rt_rampdown_bound``, C).
     """
-    w = np.asarray(omega, dtype=float)
-    u = np.maximum(np.asarray(speed, dtype=float), 0.0)  # a rising speed must first be braked
-    d0 = np.asarray(d, dtype=float) + cfg.d_band
-    g = cfg.d_rate_max * dt
-
-    def n_of(T0):
-        T = np.where(np.isfinite(T0), T0, 0.0)  # (an unbounded T stays unbounded: see the where below)
-        dh = np.maximum(d0 + g * T, _D_FLOOR)
-        V = np.minimum(cfg.authority_speed * dt / dh, cfg.a_max * dt / (2.0 * cfg.step_max))
-        alpha = 0.5 * cfg.a_max * dt * dt / dh
-        with np.errstate(over="ignore", invalid="ignore"):
-            rev = u / alpha
-            L = w + u * (rev + 1.0)
-        return np.where(np.isfinite(T0), np.where(L > 0, rev + 1.0 + _ramp_length(L, V, alpha), 0.0), np.inf)
-
-    T = n_of(np.zeros_like(w))
-    T1 = T2 = T
-    for _ in range(12):
-        T2, T1, T = T1, T, n_of(T)
-    # the iterates rise to the least fixed point geometrically, at a rate r near g T / d̂ (close to 1 for a
-    # large deviation): extrapolate by r / (1 − r) of the last step (Aitken), then certify with N(T) ≤ T
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        step, before = T - T1, T1 - T2
-        ok = (before > 0.0) & (step >= 0.0) & (step < before)
-        r = np.where(ok, step / np.where(ok, before, 1.0), 0.0)
-        T = np.where(ok, T + step * r / (1.0 - r), T)
-    T = 1.02 * T + 1.0
-    T = np.where(n_of(T) <= T, np.ceil(T), np.inf)
-    if T.ndim == 0:
-        return float(T), float(d0), float(g)
-    return T, d0, g
+    T, d0, g = _ffi.new("double *"), _ffi.new("double *"), _ffi.new("double *")
+    _lib.dt_rt_rampdown_bound(float(omega), float(speed), float(d), float(dt), c_contract(cfg), T, d0, g)
+    return T[0], d0[0], g[0]
 
 
-def rampdown_spend(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
+def rampdown_spend(omega: float, speed: float, d: float, n: float, dt: float, cfg: ContinuityConfig
+                   ) -> tuple[float, float]:
     """Upper bound of Σ ‖ω_j D_j‖² over the first min(n, T) samples of a ramp-down started now, and T.
 
     ``ω_j ≤ ω + overshoot`` and ``‖D_j‖ ≤ d̂_0 + d̂_1 j`` give
-    ``Σ_{j=1}^{k} ω̄² (d̂_0 + d̂_1 j)²`` in closed form (k = min(n, T)).
+    ``Σ_{j=1}^{k} ω̄² (d̂_0 + d̂_1 j)²`` in closed form (k = min(n, T)).  The core's (``dt_rt_rampdown_spend``).
     """
-    T, d0, g = rampdown_bound(omega, speed, d, dt, cfg)
-    w = np.asarray(omega, dtype=float)
-    u = np.maximum(np.asarray(speed, dtype=float), 0.0)
-    dh = np.maximum(d0 + g * np.where(np.isfinite(T), T, 0.0), _D_FLOOR)
-    alpha = 0.5 * cfg.a_max * dt * dt / dh
-    wbar = w + u * (u / alpha + 1.0)
-    k = np.minimum(np.asarray(n, dtype=float), T)
-    with np.errstate(invalid="ignore"):
-        s = k * d0 * d0 + d0 * g * k * (k + 1.0) + g * g * k * (k + 1.0) * (2.0 * k + 1.0) / 6.0
-    s = np.where(np.isfinite(T), wbar * wbar * s, np.where(w > 0, np.inf, 0.0))
-    if np.ndim(s) == 0:
-        return float(s), float(T)
-    return s, T
+    T = _ffi.new("double *")
+    spend = _lib.dt_rt_rampdown_spend(float(omega), float(speed), float(d), float(n), float(dt), c_contract(cfg), T)
+    return spend, T[0]
 
 
-def rampdown_plan(omega, speed, d, n, dt: float, cfg: ContinuityConfig):
-    """The planned ramp-down, for arrays of starts: ``(length, in_window, total, d_hat)``.
+def rampdown_plan(omega: float, speed: float, d: float, n: float, dt: float, cfg: ContinuityConfig
+                  ) -> tuple[float, float, float, float]:
+    """The planned ramp-down from ``(omega, speed)`` at deviation ``d``: ``(length, in_window, total, d_hat)``.
 
-    From ``(omega, speed)`` at deviation ``d``, ω is stepped to 0 by :func:`step_authority`'s rule at the
-    constant worst-case deviation ``d̂ = d + b + g T`` (T from :func:`rampdown_bound`).  The caps at d̂ are
-    the tightest of any deviation ≤ d̂, so the ramp keeps the contract whatever the trainee does within the
-    screened bounds, and its spend is at most
+    ω is stepped to 0 by :func:`step_authority`'s rule at the constant worst-case deviation
+    ``d̂ = d + b + g T`` (T from :func:`rampdown_bound`).  The caps at d̂ are the tightest of any deviation
+    ≤ d̂, so the ramp keeps the contract whatever the trainee does within the screened bounds, and its
+    spend is at most
 
     .. math:: \\sum_{j=1}^{L} \\omega_j^2 (d + b + g\\,j\\,dt)^2
 
     with ω_j the planned values, not their starting value: a third or so of :func:`rampdown_spend`'s bound
     for a straight descent.  ``in_window`` sums the first ``min(n, L)`` samples, ``total`` all ``L``; a
-    ramp longer than ``DT_RT_PLAN_MAX`` (512) samples gets :func:`rampdown_spend`'s bound (constant time).  The
-    block form of ``dt_rt_rampdown_plan`` (C), equal to it bit for bit (the same operations in the same
-    order, lane by lane).
+    ramp longer than ``DT_RT_PLAN_MAX`` (512) samples gets :func:`rampdown_spend`'s bound (constant time).
+    The core's rule (``dt_rt_rampdown_plan``, C), which the budget guard's reserve is.
     """
-    w = np.array(omega, dtype=float, ndmin=1)
-    s = np.array(speed, dtype=float, ndmin=1) * np.ones_like(w)
-    dd = np.array(d, dtype=float, ndmin=1) * np.ones_like(w)
-    nn = np.array(n, dtype=float, ndmin=1) * np.ones_like(w)
-    T, d0, g = rampdown_bound(w, s, dd, dt, cfg)
-    T, d0 = np.broadcast_to(T, w.shape), np.broadcast_to(d0, w.shape)
-    finite = np.isfinite(T)
-    dh = np.where(finite, d0 + g * np.where(finite, T, 0.0), np.inf)
-    dcap = np.maximum(np.where(finite, dh, 1.0), _D_FLOOR)
-    v_cap = np.minimum(cfg.authority_speed * dt / dcap, cfg.a_max * dt / (2.0 * cfg.step_max))
-    alpha = 0.5 * cfg.a_max * dt * dt / dcap
-    inw = np.zeros_like(w)
-    tot = np.zeros_like(w)
-    length = np.zeros_like(w)
-    long_ = finite & (np.where(finite, T, 0.0) > _rt.lib.DT_RT_PLAN_MAX)  # bounded in closed form instead
-    live = finite & ~long_ & ~((w == 0.0) & (s == 0.0))
-    limit = np.where(finite, T, 0.0)
-    j = 0
-    while live.any():
-        j += 1
-        live &= j <= limit
-        if not live.any():
-            break
-        # step_authority towards 0 (never rising, so no rate limit), lane by lane
-        rem = -w
-        at = rem == 0.0
-        st = -s
-        dist = np.abs(rem)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            brake = 4.0 * dist / (1.0 + np.sqrt(1.0 + 16.0 * dist / alpha))
-        s_new = np.maximum(np.minimum(st + alpha, brake), st - alpha)
-        s_new = np.minimum(s_new, v_cap)
-        arrive = (s_new >= dist) & (dist >= st - alpha)
-        new = np.where(arrive, 0.0, np.maximum(w - s_new, 0.0))
-        delta = np.where(arrive, rem, new - w)
-        new = np.where(at, w, new)
-        delta = np.where(at, 0.0, delta)
-        w = np.where(live, new, w)
-        s = np.where(live, delta, s)
-        c_j = d0 + g * float(j)
-        term = w * w * c_j * c_j
-        tot = np.where(live, tot + term, tot)
-        inw = np.where(live & (j <= nn), inw + term, inw)
-        length = np.where(live, j, length)
-        live &= ~((w == 0.0) & (s == 0.0))
-    if long_.any():
-        inw = np.where(long_, rampdown_spend(w, s, dd, nn, dt, cfg)[0], inw)
-        tot = np.where(long_, rampdown_spend(w, s, dd, np.full(w.shape, np.inf), dt, cfg)[0], tot)
-        length = np.where(long_, T, length)
-    busy = (np.asarray(omega) > 0.0) | (np.asarray(speed) != 0.0)
-    length = np.where(finite, length, np.where(busy, np.inf, 0.0))
-    pos = np.broadcast_to(np.asarray(omega, dtype=float), w.shape) > 0.0
-    inw = np.where(finite, inw, np.where(pos, np.inf, 0.0))
-    tot = np.where(finite, tot, np.where(pos, np.inf, 0.0))
-    return length, inw, tot, dh
+    a, b, c = _ffi.new("double *"), _ffi.new("double *"), _ffi.new("double *")
+    length = _lib.dt_rt_rampdown_plan(float(omega), float(speed), float(d), float(n), float(dt), c_contract(cfg),
+                                      a, b, c)
+    return length, a[0], b[0], c[0]
+
+
+def screen_clean(deviation: np.ndarray, dt: float, cfg: ContinuityConfig) -> bool:
+    """Whether the deviation screen accepts every sample of the path ``deviation`` (n, 3) from a fresh start, the
+    authority away from rest: a trainee the rig takes without bridging (``dt_rt_screen_clean``, C)."""
+    D = np.ascontiguousarray(deviation, dtype=np.float64)
+    n = D.shape[0]
+    return _lib.dt_rt_screen_clean(c_contract(cfg), float(dt), n, _rt.as_doubles(D)) == n
 
 
 class DeviationScreen:
@@ -324,53 +234,6 @@ class DeviationScreen:
         ok = _lib.dt_rt_screen_one(self._c, c_contract(self.config), self.dt, _rt.as_doubles(dev), bool(usable),
                                    bool(at_rest), self._changed)
         return bool(ok), bool(self._changed[0])
-
-    def clean_block(self, D: np.ndarray, usable: np.ndarray, rest_first: bool, rest_all: bool) -> bool:
-        """Accept a whole block at once when every sample passes (the common case); False: screen one by one.
-
-        ``rest_first``: the authority is 0 and at rest before the first sample; ``rest_all``: it stays so
-        for the whole block (its target is 0).  Equal to :meth:`one` on every row when it returns True.
-        """
-        if not usable.all() or self.faulted or self.bridged:
-            return False
-        cfg = self.config
-        n = D.shape[0]
-        norms = np.sqrt(np.einsum("ij,ij->i", D, D))
-        if rest_all:
-            pass  # every usable sample is accepted while the authority rests at 0
-        else:
-            free = rest_first or not self.started  # the first sample is accepted as it is
-            prev = np.vstack([D[:1] if free else self.d[None], D[:-1]])
-            step = D - prev
-            if np.einsum("ij,ij->i", step, step).max() > (cfg.step_max * self.dt) ** 2:
-                return False
-        g = cfg.d_rate_max * self.dt
-        free = rest_all or rest_first or not self.started
-        if rest_all:
-            h_last = float(norms[-1])  # at rest the envelope restarts at every sample
-        else:
-            # h_t = min(h_{t−1} + g, ‖D_t‖): h_t − g t is a running minimum
-            k = np.arange(n)
-            if free:  # h_0 = ‖D_0‖
-                run = np.minimum.accumulate(norms - g * k)
-                h_prev = np.concatenate([[np.inf], run[:-1] + g * k[:-1]])
-            else:  # h_{-1} = self.h
-                run = np.minimum.accumulate(np.minimum(self.h, norms - g * (k + 1)))
-                h_prev = np.concatenate([[self.h], run[:-1] + g * k[1:]])
-            if np.any(norms > h_prev + g + cfg.d_band):
-                return False
-            h_last = float(run[-1] + g * (n - 1 if free else n))
-        self.d[:] = D[-1]
-        self.h = h_last
-        self.started = True
-        return True
-
-
-    def restart_envelope(self, norms: np.ndarray) -> None:
-        """The envelope after the authority rested before the first of ``norms`` (its samples all accepted)."""
-        g = self.config.d_rate_max * self.dt
-        k = np.arange(norms.shape[0])
-        self.h = float(np.min(norms - g * k) + g * (norms.shape[0] - 1))
 
 
 def command_steps(fused: np.ndarray, reference: np.ndarray, dt: float, cfg: ContinuityConfig) -> dict:

@@ -95,3 +95,35 @@ def test_a_ramp_down_ends_as_soon_as_the_budget_allows_the_proposal_again():
     assert len(res) == 10 and g.cuts > 100  # the guard did act, in many samples
     assert not any(r.violation for r in res)
     assert w.min() > 0.45 and w.mean() > 0.58  # a ramp to 0 gave min 0 and mean 0.50
+
+
+@pytest.mark.parametrize("desired", [False, True])
+def test_the_cores_guard_equals_its_numpy_reference_sample_for_sample(desired):
+    """dt_rt_guard_rows (C, what every session and station runs) against GuardReference, written from the rule's
+    definition on the numpy ramp-down references: the same ω bit for bit, through ramp-downs and window ends."""
+    from reference_core import GuardReference
+
+    rng = np.random.default_rng(11 + desired)
+    cfg = ContinuityConfig()
+    n, dt = 6 * M, 1e-3
+    XE = np.cumsum(rng.normal(size=(n, 3)) * 2e-5, axis=0)
+    XT = XE + bounded_path(rng, n, cfg, dt, 3 * EPS, False)
+    XR = XE - 0.4 * EPS * np.stack([np.sin(np.arange(n) * 3e-3)] * 3, 1) / np.sqrt(3) if desired else XE
+    proposals = np.repeat(rng.uniform(0.3, 1.0, n // 50), 50)  # a staircase of proposals
+    c_guard, ref = RmseBudgetGuard(), GuardReference()
+    out = np.empty(n)
+    w_prev = s_prev = 0.0
+    for k0 in range(0, n, M):  # one window per call, as the session's rows are
+        sl = slice(k0, k0 + M)
+        ctx = BlockContext(t=None, expert=XE[sl], trainee=XT[sl], reference=XR[sl], sample_in_window=0,
+                           window_samples=M, rmse_limit=EPS, dt=dt, continuity=cfg, omega_prev=w_prev,
+                           speed_prev=s_prev)
+        out[sl] = c_guard.guard(proposals[sl], ctx)
+        w_prev, s_prev = out[k0 + M - 1], out[k0 + M - 1] - out[k0 + M - 2]
+    want = np.empty(n)
+    for k in range(n):
+        wp = want[k - 1] if k else 0.0
+        sp = (want[k - 1] - (want[k - 2] if k > 1 else 0.0)) if k else 0.0
+        want[k] = ref.one(proposals[k], XE[k], XT[k], XR[k], k % M, M, EPS, dt, cfg, wp, sp)
+    assert np.array_equal(out, want)
+    assert c_guard.cuts == ref.cuts > 50 and c_guard.spent == ref.spent  # ramp-downs were compared

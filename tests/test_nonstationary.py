@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from reference_core import screen_clean as reference_screen_clean
 
-from shared_control.continuity import ContinuityConfig, DeviationScreen
+from shared_control.continuity import ContinuityConfig, screen_clean
 from shared_control.nonstationary import NONSTATIONARY_KINDS, NonStationaryTrainee, heldout_trainees, level_cap
 from shared_control.operators import ALL_TASKS, TASKS, expert_trajectory, task_segments
 from shared_control.scenarios import window_rmse
@@ -18,7 +19,9 @@ def _windows(x: np.ndarray, M: int = 1000) -> np.ndarray:
 
 def _screen_accepts(expert, trainee) -> bool:
     D = trainee - expert
-    return DeviationScreen(ContinuityConfig(), 1e-3).clean_block(D, np.ones(D.shape[0], bool), False, False)
+    ok = screen_clean(D, 1e-3, ContinuityConfig())  # the core's screen (C) and its numpy reference agree
+    assert ok == reference_screen_clean(D, 1e-3, ContinuityConfig())
+    return ok
 
 
 @pytest.mark.parametrize("kind", NONSTATIONARY_KINDS)

@@ -44,14 +44,16 @@ def test_generation_is_deterministic_and_read_only():
 def test_every_sample_of_the_seven_trainees_passes_the_default_continuity_screen():
     # a screened sample is bridged and, after a few, decays the authority: the paper's own trainees must
     # never be mistaken for a fault (III-1's deviation grows at up to 8.8 cm/s over 10 ms)
-    from shared_control.continuity import ContinuityConfig, DeviationScreen
+    from reference_core import screen_clean as reference_screen_clean
+
+    from shared_control.continuity import ContinuityConfig, screen_clean
 
     checked = 0
     for sc in SCENARIOS.values():
         tr = sc.generate()
         D = np.asarray(tr.trainee) - np.asarray(tr.expert)
-        screen = DeviationScreen(ContinuityConfig(), sc.dt)
-        assert screen.clean_block(D, np.ones(D.shape[0], bool), False, False), sc.name
+        assert screen_clean(D, sc.dt, ContinuityConfig()), sc.name  # the core's screen (C)
+        assert reference_screen_clean(D, sc.dt, ContinuityConfig()), sc.name  # and its numpy reference
         checked += D.shape[0]
     assert checked == 7 * 200_000
 

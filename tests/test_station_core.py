@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference_core import rampdown_bound, rampdown_plan, rampdown_spend
 
-from shared_control.continuity import ContinuityConfig, c_contract, rampdown_bound, rampdown_plan, rampdown_spend
+from shared_control.continuity import ContinuityConfig, c_contract
 from shared_control.rtcore import ffi, lib
 
 ROOT = Path(__file__).resolve().parent.parent
