@@ -16,8 +16,9 @@ import numpy as np
 from common import bench_main
 
 from estimation import KinematicKF, estimate_kinematics
+from shared_control.settings import DEFAULT_SETTINGS
 
-DT = 1e-3
+DT = DEFAULT_SETTINGS.dt
 
 
 def episode(n: int, seed: int = 0) -> np.ndarray:

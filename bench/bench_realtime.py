@@ -37,8 +37,9 @@ from shared_control.devices import LiveConsole
 from shared_control.realtime import TickTimer, realtime_section
 from shared_control.robot import SlaveRobot
 from shared_control.session import SessionConfig, TrainingSession
+from shared_control.settings import DEFAULT_SETTINGS
 
-DEADLINE_US = 1000.0  # one sample period at 1 kHz
+DEADLINE_US = DEFAULT_SETTINGS.dt * 1e6  # one sample period (1 ms at the paper's 1 kHz)
 ROOT = Path(__file__).resolve().parent.parent
 
 

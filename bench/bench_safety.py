@@ -13,11 +13,12 @@ from common import bench_main
 
 from safety import FilterConfig, RmseBudgetGuard, SafetyFilter, deviation_coefficients, feasible_interval
 from shared_control import BlockContext
+from shared_control.settings import DEFAULT_SETTINGS
 
 EPS = 0.002
 
 
-def problems(n: int, horizon: int, seed: int = 0, M: int = 1000):
+def problems(n: int, horizon: int, seed: int = 0, M: int = DEFAULT_SETTINGS.window_samples):
     """Forecasts whose proposals need the solver (not the pass-through)."""
     rng = np.random.default_rng(seed)
     out = []
@@ -45,7 +46,7 @@ def time_filter(horizon: int, solver: str, probs, closed_form: bool = True) -> n
 
 def guard_us(samples: int, per_sample: bool) -> float:
     rng = np.random.default_rng(1)
-    M = 1000
+    M = DEFAULT_SETTINGS.window_samples
     XE = rng.normal(size=(samples, 3)) * 0.01
     XT = XE + rng.normal(size=(samples, 3)) * 0.003
     w = np.ones(samples)

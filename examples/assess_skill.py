@@ -14,9 +14,10 @@ import numpy as np
 from estimation import estimate_kinematics
 from shared_control import Session, assess_skill, ldlj, load_session, sparc
 from shared_control.plotting import plot_trajectories
+from shared_control.settings import DEFAULT_SETTINGS
 
 
-def synthetic_pair(duration=20.0, dt=1e-3, seed=0) -> Session:
+def synthetic_pair(duration=20.0, dt=DEFAULT_SETTINGS.dt, seed=0) -> Session:
     """An expert on a 5 cm circle and a less skilled trainee following it."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration, dt)

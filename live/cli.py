@@ -50,8 +50,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from shared_control.rig import load_rig
 
         rig = load_rig(args.rig)  # a bad profile: exit 2 naming the table and key (main)
-        eps = None if rig.rmse_limit_cm is None else rig.rmse_limit_cm / 100.0
-        check = rig_check(rig.rate_hz, rig.window_s, eps, rig.rate_limit)
+        check = rig_check(rig)  # every setting of the block, ε too when the rig fixes it
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     hub = controls = dashboard = None
@@ -131,7 +130,7 @@ def _dashboard(args: argparse.Namespace, key: bytes, out: Path | None):
 
 
 def _cmd_station(args: argparse.Namespace) -> int:
-    from live.station import StationBuildError, build_station
+    from live.station import StationBuildError, build_station, settings_args
 
     try:
         exe = build_station()
@@ -142,6 +141,11 @@ def _cmd_station(args: argparse.Namespace) -> int:
         print(exe)
         return 0
     rest = [a for a in args.station_args if a != "--"]
+    if args.rig:  # the rig's whole settings block as the program's flags; flags given after them win
+        from shared_control.rig import load_rig
+
+        rig = load_rig(args.rig)  # a bad profile: exit 2 naming the table and key (main)
+        rest = settings_args(rig.settings, rmse_limit=rig.fixes_rmse_limit) + rest
     os.execv(str(exe), [str(exe), *rest])  # the station owns the process from here (signals, exit status)
     return 0  # pragma: no cover
 
@@ -175,8 +179,10 @@ def add_parsers(sub, load_agent=None) -> None:
     pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂")
     pol.add_argument("--constant", type=A.unit_interval, default=1.0,
                      help="a constant ω̂ in [0, 1] instead (default 1.0)")
-    s.add_argument("--rig", metavar="FILE", help="a rig profile: a station whose HELLO disagrees with its rate, "
-                                                 "window, ε or rate limit is refused (and said so)")
+    s.add_argument("--rig", metavar="FILE", help="a rig profile: a station whose HELLO disagrees with any of its "
+                                                 "settings (rate, window, ε if it sets one, ζ, rate limit, contract, "
+                                                 "workspace box, time-outs) is refused, each disagreement named, and "
+                                                 "told why")
     s.add_argument("--no-filter", action="store_true",
                    help="send the proposal ζ·ω̂ without the predictive filter (the station's guard still bounds it)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
@@ -204,6 +210,9 @@ def add_parsers(sub, load_agent=None) -> None:
                     "program; 'dualtrain station -- --help' lists its options.",
     )
     st.add_argument("--build", action="store_true", help="only build it and print its path")
+    st.add_argument("--rig", metavar="FILE", help="a rig profile (rig.toml): its whole settings block (rate, window, "
+                                                  "ε if it sets one, ζ, rate limit, continuity contract, workspace "
+                                                  "box, time-outs) as the program's flags; flags after it win")
     st.add_argument("station_args", nargs=argparse.REMAINDER, help="the program's own options")
     st.set_defaults(func=_cmd_station)
 

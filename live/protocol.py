@@ -1,22 +1,26 @@
-"""Protocol v2 between the station (the 1 kHz loop, C) and the window-rate server: authenticated datagrams.
+"""Protocol v3 between the station (the 1 kHz loop, C) and the window-rate server: authenticated datagrams.
 
 Every datagram is a 24-byte header, a payload whose size its kind fixes, and a 32-byte tag,
 HMAC-SHA256 under the session's 32-byte key of everything before it; all fields little-endian::
 
     offset  size  field
     0       2     magic "DT"
-    2       1     version (2)
-    3       1     kind: 1 HELLO, 2 TELEMETRY, 3 DECISION, 4 ACK, 5 BYE
+    2       1     version (3)
+    3       1     kind: 1 HELLO, 2 TELEMETRY, 3 DECISION, 4 ACK, 5 BYE, 6 REFUSE
     4       4     uint32 payload bytes
     8       8     uint64 session id (the station's, chosen at start)
     16      8     uint64 sequence number, per sender, from 1, strictly increasing
     24      n     payload
     24 + n  32    HMAC-SHA256(key, bytes 0 .. 24 + n)
 
-Station → server: HELLO (the session's settings), TELEMETRY (1–10 samples with the core's flags and
+Station → server: HELLO (the session's whole settings block: sample period, window, ε, ζ, rate limit,
+the continuity contract, the workspace box and the time-outs), TELEMETRY (1–10 samples with the core's flags and
 ω; losing some only degrades the server's skill estimate), ACK (a decision applied, expired or
 refused), BYE (the session's summary).  Server → station: DECISION, one per window, re-sent until
-acknowledged or expired.
+acknowledged or expired; REFUSE, when the server will not decide on the station's settings (they
+disagree with its rig, or lie out of range), with the reason in words.  Version 3 extended version 2's
+HELLO by the settings block; a version-2 datagram is malformed here, and a server names an old station's
+HELLO as such.
 
 A receiver (:class:`Receiver`) opens a datagram only if its size, magic, version and kind are right,
 the kind is one it takes from that peer, the tag verifies (``hmac.compare_digest``), the session is
@@ -32,23 +36,29 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import math
 import os
 import stat
 import struct
 from dataclasses import astuple, dataclass, field
 from pathlib import Path
 
+from shared_control.settings import DEFAULT_SETTINGS, Settings
+
 __all__ = [
-    "VERSION", "HELLO", "TELEMETRY", "DECISION", "ACK", "BYE", "KIND_NAMES", "HEADER_BYTES", "TAG_BYTES",
+    "VERSION", "HELLO", "TELEMETRY", "DECISION", "ACK", "BYE", "REFUSE", "KIND_NAMES", "HEADER_BYTES", "TAG_BYTES",
     "KEY_BYTES", "MAX_BATCH", "ACK_APPLIED", "ACK_EXPIRED", "ACK_REFUSED", "DROP_REASONS", "Hello", "Sample",
-    "Telemetry", "Decision", "Ack", "Bye", "Dropped", "seal", "Receiver", "encode", "decode_payload",
+    "Telemetry", "Decision", "Ack", "Bye", "Refuse", "Dropped", "seal", "Receiver", "encode", "decode_payload",
+    "is_old_hello",
     "new_key", "write_key", "read_key", "KeyFileError",
 ]
 
-VERSION = 2
+VERSION = 3
 MAGIC = b"DT"
-HELLO, TELEMETRY, DECISION, ACK, BYE = 1, 2, 3, 4, 5
-KIND_NAMES = {HELLO: "hello", TELEMETRY: "telemetry", DECISION: "decision", ACK: "ack", BYE: "bye"}
+HELLO, TELEMETRY, DECISION, ACK, BYE, REFUSE = 1, 2, 3, 4, 5, 6
+KIND_NAMES = {HELLO: "hello", TELEMETRY: "telemetry", DECISION: "decision", ACK: "ack", BYE: "bye", REFUSE: "refuse"}
+REASON_BYTES = 56
+"""The text of a REFUSE, UTF-8, NUL-padded."""
 HEADER_BYTES, TAG_BYTES, KEY_BYTES = 24, 32, 32
 MAX_BATCH = 10
 ACK_APPLIED, ACK_EXPIRED, ACK_REFUSED = 0, 1, 2
@@ -56,17 +66,21 @@ DROP_REASONS = ("truncated", "malformed", "unexpected", "forged", "wrong_session
 """Why a datagram was dropped, in the order of the C core's DT_PROTO_* codes 1..6."""
 
 _HEADER = struct.Struct("<2sBBIQQ")
-_HELLO = struct.Struct("<dIIdddII")
+_HELLO = struct.Struct("<dIIdddIIdddddII3ddd")
 _TEL_HEAD = struct.Struct("<QII")
 _SAMPLE = struct.Struct("<d3d3d3ddII")
 _DECISION = struct.Struct("<QdddQII")
 _ACK = struct.Struct("<QQII")
 _BYE = struct.Struct("<QQdII")
+_REFUSE = struct.Struct(f"<II{REASON_BYTES}s")
 
 
 @dataclass(frozen=True)
 class Hello:
-    """HELLO, station → server: the session's settings (the station's are the ones that hold)."""
+    """HELLO, station → server: the session's settings block (the station's are the ones that hold).
+
+    :meth:`settings` reads it as a :class:`~shared_control.settings.Settings` (checked, each field in its range),
+    :meth:`of` writes one."""
 
     dt: float
     window_samples: int
@@ -76,6 +90,44 @@ class Hello:
     rate_limit: float
     batch: int
     reserved: int = 0
+    v_max: float = DEFAULT_SETTINGS.continuity.v_max
+    a_max: float = DEFAULT_SETTINGS.continuity.a_max
+    step_max: float = DEFAULT_SETTINGS.continuity.step_max
+    d_rate_max: float = DEFAULT_SETTINGS.continuity.d_rate_max
+    d_band: float = DEFAULT_SETTINGS.continuity.d_band
+    bridge_samples: int = DEFAULT_SETTINGS.continuity.bridge_samples
+    reserved2: int = 0
+    workspace: tuple[float, float, float] = DEFAULT_SETTINGS.workspace
+    decision_timeout: float = DEFAULT_SETTINGS.decision_timeout
+    server_timeout: float = DEFAULT_SETTINGS.server_timeout
+
+    @classmethod
+    def of(cls, settings: Settings, reference: str = "expert", batch: int = MAX_BATCH) -> Hello:
+        """The HELLO of a station running at ``settings``."""
+        c = settings.continuity
+        return cls(settings.dt, settings.window_samples, int(reference == "desired"), settings.rmse_limit,
+                   settings.max_authority, settings.rate_limit, int(batch), 0, c.v_max, c.a_max, c.step_max,
+                   c.d_rate_max, c.d_band, int(c.bridge_samples), 0, tuple(settings.workspace),
+                   settings.decision_timeout, settings.server_timeout)
+
+    def settings(self) -> Settings:
+        """The block as :class:`~shared_control.settings.Settings`; raises ``ValueError`` naming a field out of range
+        (the window is ``window_samples`` of ``dt``)."""
+        from shared_control.continuity import ContinuityConfig
+
+        if not (isinstance(self.window_samples, int) and 1 <= self.window_samples <= 10**6):
+            raise ValueError(f"HELLO window_samples must lie in [1, 10^6], got {self.window_samples!r}")
+        if not (math.isfinite(self.dt) and 0 < self.dt <= 1.0):
+            raise ValueError(f"HELLO dt must be a number in (0, 1] s, got {self.dt!r}")
+        if self.reference not in (0, 1) or not 1 <= self.batch <= MAX_BATCH:
+            raise ValueError(f"HELLO reference must be 0 or 1 and batch in [1, {MAX_BATCH}], got {self.reference}, "
+                             f"{self.batch}")
+        cont = ContinuityConfig(v_max=self.v_max, a_max=self.a_max, step_max=self.step_max,
+                                d_rate_max=self.d_rate_max, d_band=self.d_band, bridge_samples=self.bridge_samples)
+        return Settings(dt=self.dt, window=self.window_samples * self.dt, rmse_limit=self.rmse_limit,
+                        max_authority=self.max_authority, rate_limit=self.rate_limit, continuity=cont,
+                        workspace=tuple(self.workspace), decision_timeout=self.decision_timeout,
+                        server_timeout=self.server_timeout)
 
 
 @dataclass(frozen=True)
@@ -134,7 +186,28 @@ class Bye:
     violations: int
 
 
-_TYPES = {HELLO: Hello, TELEMETRY: Telemetry, DECISION: Decision, ACK: Ack, BYE: Bye}
+@dataclass(frozen=True)
+class Refuse:
+    """REFUSE, server → station: the server will not decide on this session's settings; ``reason`` says why."""
+
+    code: int
+    """1: the settings disagree with the server's rig; 2: a setting is out of range."""
+    reason: str
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "reason", _fit(self.reason))
+
+
+def _fit(text: str) -> str:
+    """``text`` cut to what a REFUSE carries (at most REASON_BYTES − 1 bytes of UTF-8, whole characters)."""
+    raw = str(text).encode("utf-8")[: REASON_BYTES - 1]
+    return raw.decode("utf-8", errors="ignore")
+
+
+REFUSE_RIG, REFUSE_RANGE = 1, 2
+"""REFUSE codes: the settings disagree with the server's rig; a setting is out of range."""
+
+_TYPES = {HELLO: Hello, TELEMETRY: Telemetry, DECISION: Decision, ACK: Ack, BYE: Bye, REFUSE: Refuse}
 
 
 class Dropped(Exception):
@@ -147,14 +220,17 @@ class Dropped(Exception):
 
 def payload_bytes(kind: int, count: int = 1) -> int:
     """The payload size of a kind (TELEMETRY: of ``count`` samples)."""
-    return {HELLO: 48, DECISION: 48, ACK: 24, BYE: 32}.get(kind, 16 + _SAMPLE.size * count if kind == TELEMETRY
-                                                            else 0)
+    return {HELLO: _HELLO.size, DECISION: 48, ACK: 24, BYE: 32, REFUSE: _REFUSE.size}.get(
+        kind, 16 + _SAMPLE.size * count if kind == TELEMETRY else 0)
 
 
 def encode(message) -> tuple[int, bytes]:
     """A payload message → ``(kind, payload bytes)``."""
     if isinstance(message, Hello):
-        return HELLO, _HELLO.pack(*astuple(message))
+        v = astuple(message)
+        return HELLO, _HELLO.pack(*v[:15], *message.workspace, message.decision_timeout, message.server_timeout)
+    if isinstance(message, Refuse):
+        return REFUSE, _REFUSE.pack(message.code, 0, message.reason.encode("utf-8"))
     if isinstance(message, Telemetry):
         n = len(message.samples)
         if not 1 <= n <= MAX_BATCH:
@@ -185,10 +261,20 @@ def decode_payload(kind: int, payload: bytes):
             v = _SAMPLE.unpack_from(payload, 16 + j * _SAMPLE.size)
             samples.append(Sample(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12]))
         return Telemetry(first, tuple(samples), reserved)
-    fmt = {HELLO: _HELLO, DECISION: _DECISION, ACK: _ACK, BYE: _BYE}.get(kind)
+    fmt = {HELLO: _HELLO, DECISION: _DECISION, ACK: _ACK, BYE: _BYE, REFUSE: _REFUSE}.get(kind)
     if fmt is None or n != fmt.size:
         raise Dropped("malformed", f"kind {kind} with a payload of {n} bytes")
-    return _TYPES[kind](*fmt.unpack(payload))
+    v = fmt.unpack(payload)
+    if kind == HELLO:
+        return Hello(*v[:15], tuple(v[15:18]), v[18], v[19])
+    if kind == REFUSE:
+        return Refuse(v[0], v[2].split(b"\0", 1)[0].decode("utf-8", errors="replace"))
+    return _TYPES[kind](*v)
+
+
+def is_old_hello(datagram: bytes) -> bool:
+    """Whether ``datagram`` looks like a HELLO of protocol 2 (a station built before the settings block)."""
+    return len(datagram) >= HEADER_BYTES and datagram[:2] == MAGIC and datagram[2] == 2 and datagram[3] == HELLO
 
 
 def seal(message, session: int, seq: int, key: bytes) -> bytes:

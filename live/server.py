@@ -10,7 +10,6 @@ counted.  The server holds no per-sample safety: if it pauses or dies the statio
 
 from __future__ import annotations
 
-import math
 import select
 import socket
 import time
@@ -28,27 +27,32 @@ DECISION_COLUMNS = ("session", "window", "phi", "omega", "delta_over_eps", "acti
 _STATION_KINDS = frozenset({P.HELLO, P.TELEMETRY, P.ACK, P.BYE})
 
 
-def rig_check(rate_hz: float, window_s: float, rmse_limit: float | None = None, rate_limit: float | None = None):
-    """A ``check_hello`` that refuses a station whose rate, window, ε (m) or rate limit differ from the rig's.
+def rig_check(rig):
+    """A ``check_hello`` that refuses a station whose settings block differs from a rig profile's in any setting.
 
-    Settings agree within a relative 1e-6 (they travel as doubles); ``None`` leaves that setting free.
+    ``rig`` is a :class:`~shared_control.rig.RigProfile` (or a :class:`~shared_control.settings.Settings`, every
+    setting fixed).  Every setting is compared (the sample period, the window, ζ, the rate limit, each field of
+    the continuity contract and of the workspace box, both time-outs) and ε too when the rig fixes it; each one
+    that disagrees is named with the station's value and the rig's.  Values agree within a relative 1e-6.
     """
+    from shared_control.settings import Settings
+
+    want = rig if isinstance(rig, Settings) else rig.settings
+    skip = () if isinstance(rig, Settings) or rig.fixes_rmse_limit else ("rmse_limit",)
 
     def check(hello: P.Hello) -> str | None:
-        wanted = {"rate (Hz)": (rate_hz, 1.0 / hello.dt), "window (s)": (window_s, hello.window_samples * hello.dt),
-                  "ε (m)": (rmse_limit, hello.rmse_limit), "rate limit (1/s)": (rate_limit, hello.rate_limit)}
-        bad = [f"{name} {got:.6g} (the rig's {want:.6g})" for name, (want, got) in wanted.items()
-               if want is not None and not math.isclose(want, got, rel_tol=1e-6)]
+        bad = [d.replace("(here", "(the rig's") for d in want.differences(hello.settings(), skip=skip)]
         return "the station's HELLO disagrees with the rig profile: " + ", ".join(bad) if bad else None
 
     return check
 
 
 def default_filter(hello: P.Hello):
-    """The predictive filter for a session's settings (the ``make_filter`` of the CLI and the fault campaign)."""
+    """The predictive filter for a session (the ``make_filter`` of the CLI and the fault campaign): ε, ζ, the rate
+    limit and the window are the session's, read at each decision."""
     from safety import SafetyFilter
 
-    return SafetyFilter(hello.rmse_limit, hello.max_authority, hello.rate_limit)
+    return SafetyFilter()
 
 
 @dataclass
@@ -66,7 +70,8 @@ class ServerStats:
     decide_seconds: float = 0.0
     sessions: int = 0
     refused: list[str] = field(default_factory=list)
-    """Why authentic HELLOs were refused (settings that disagree with the server's rig profile)."""
+    """Why authentic HELLOs were refused (settings that disagree with the server's rig profile or lie out of range,
+    an old protocol's HELLO); each refused station is sent the reason (REFUSE)."""
 
 
 class DecisionServer:
@@ -157,8 +162,25 @@ class DecisionServer:
         return self.stats
 
     # -- datagrams ------------------------------------------------------------------------------
+    def _refuse(self, why: str, code: int, addr) -> None:
+        """Say why a station's session is refused (logged once), tell it (REFUSE), and free the session."""
+        if why not in self.stats.refused:
+            self.stats.refused.append(why)
+        if self._rx is not None:
+            self._seq += 1
+            short = why.replace("the station's HELLO disagrees with the rig profile: ", "rig: ")
+            self.sock.sendto(P.seal(P.Refuse(code, short), self._rx.session, self._seq, self.key), addr)
+        self._rx, self._peer, self.decider, self._pending = None, None, None, None  # another station may open one
+
     def _datagram(self, data: bytes, addr) -> bool:
         """Handle one datagram; True when the session has ended (BYE)."""
+        if P.is_old_hello(data):  # a station of protocol 2: its HELLO carries no settings block
+            why = ("a protocol-2 station's HELLO (without the settings block) was refused: rebuild the station "
+                   "(dualtrain station --build) to protocol 3")
+            if why not in self.stats.refused:
+                self.stats.refused.append(why)
+            self.stats.dropped["malformed"] += 1
+            return False
         rx = self._rx
         is_hello = len(data) >= P.HEADER_BYTES and data[3] == P.HELLO
         session = int.from_bytes(data[8:16], "little") if len(data) >= P.HEADER_BYTES else None
@@ -186,17 +208,23 @@ class DecisionServer:
             self._peer = addr
         if isinstance(msg, P.Hello):
             if self.decider is None:
-                why = self.check_hello(msg) if self.check_hello else None
+                try:
+                    msg.settings()  # each setting in its range
+                    why = self.check_hello(msg) if self.check_hello else None
+                except (ValueError, OverflowError) as exc:  # authentic settings out of range: no session on them
+                    self.stats.dropped["malformed"] += 1
+                    self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, addr)
+                    return False
                 if why:  # authentic, but not the rig this server decides for: no session on these settings
-                    if why not in self.stats.refused:
-                        self.stats.refused.append(why)
+                    self._refuse(why, P.REFUSE_RIG, addr)
                     return False
                 self.stats.hello = msg
                 try:
                     filt = self.make_filter(msg) if self.make_filter else None
                     self.decider = WindowDecider(msg, self.policy, filt)
-                except ValueError:  # authentic settings out of range: no session is decided on them
+                except ValueError as exc:  # authentic settings the decider refuses: no session on them
                     self.stats.dropped["malformed"] += 1
+                    self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, addr)
                     return False
                 if filt is not None and hasattr(filt, "prepare"):
                     filt.prepare()  # the solver's workspace now, not at the first window's decision

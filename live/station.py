@@ -13,7 +13,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-__all__ = ["STATION_SOURCES", "StationBuildError", "station_binary", "build_station", "run_station"]
+__all__ = ["STATION_SOURCES", "StationBuildError", "station_binary", "build_station", "run_station", "settings_args"]
 
 ROOT = Path(__file__).resolve().parent.parent
 STATION = ROOT / "station"
@@ -51,6 +51,19 @@ def build_station(force: bool = False) -> Path:
         raise StationBuildError(f"{cc} failed to build dualtrain-station:\n{res.stderr.strip()}")
     tmp.replace(exe)  # atomically: a running station keeps its old binary
     return exe
+
+
+def settings_args(settings, rmse_limit: bool = True) -> list[str]:
+    """The program's flags for a settings block (:class:`~shared_control.settings.Settings`), every setting given,
+    each value written exactly (``repr``); ``rmse_limit=False`` leaves ``--eps`` out (a rig that leaves ε to the
+    task).  Flags given after these win (the program takes the last of each)."""
+    s, c = settings, settings.continuity
+    out = ["--dt", repr(s.dt), "--window", repr(s.window), "--zeta", repr(s.max_authority), "--rate-limit",
+           repr(s.rate_limit), "--v-max", repr(c.v_max), "--a-max", repr(c.a_max), "--step-max", repr(c.step_max),
+           "--d-rate-max", repr(c.d_rate_max), "--d-band", repr(c.d_band), "--bridge-samples", str(c.bridge_samples),
+           "--workspace", ",".join(repr(w) for w in s.workspace), "--decision-timeout", repr(s.decision_timeout),
+           "--server-timeout", repr(s.server_timeout)]
+    return out + (["--eps", repr(s.rmse_limit)] if rmse_limit else [])
 
 
 def run_station(args: list[str], *, timeout: float | None = None) -> tuple[int, dict | None, str]:

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from safety import deviation_coefficients, feasible_interval
+from shared_control.settings import DEFAULT_SETTINGS
 
 __all__ = ["Optimum", "optimal_constant_authority", "optimal_engagement"]
 
@@ -40,7 +41,8 @@ class Optimum:
 
 
 def optimal_constant_authority(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray | None,
-                               rmse_limit: float, max_authority: float = 1.0, window_samples: int = 1000,
+                               rmse_limit: float, max_authority: float = 1.0,
+                               window_samples: int = DEFAULT_SETTINGS.window_samples,
                                unit: float = 0.01) -> Optimum:
     """ω* for recorded or synthetic console signals (positions in metres, (N, 3))."""
     XE = np.asarray(expert, dtype=float)

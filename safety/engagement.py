@@ -33,13 +33,16 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from shared_control.settings import DEFAULT_SETTINGS
+
 from .filter import deviation_coefficients, feasible_interval
 
 __all__ = ["window_bounds", "EngagementMetrics", "engagement_metrics", "METRIC_KEYS"]
 
 
 def window_bounds(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray | None, rmse_limit: float,
-                  max_authority: float = 1.0, window_samples: int = 1000) -> np.ndarray:
+                  max_authority: float = 1.0,
+                  window_samples: int = DEFAULT_SETTINGS.window_samples) -> np.ndarray:
     """The clairvoyant bound b_k of every whole window of the consoles (K,), see the module's text.
 
     Parameters

@@ -24,6 +24,7 @@ import numpy as np
 from shared_control.continuity import command_steps, takeover_time
 from shared_control.executor import EngineConfig, run_cells
 from shared_control.scenarios import SCENARIOS, build_session, get_scenario, window_rmse
+from shared_control.settings import DEFAULT_SETTINGS
 
 from . import default_layers
 from .engagement import engagement_metrics, window_bounds
@@ -48,9 +49,9 @@ class RecordedCase:
     """The recording (.csv or .npz)."""
     rmse_limit: float
     """ε (m)."""
-    rate_hz: float = 1000.0
+    rate_hz: float = DEFAULT_SETTINGS.rate_hz
     """The rig's sample rate (Hz); the recording is resampled to it."""
-    window: float = 1.0
+    window: float = DEFAULT_SETTINGS.window
     """Decision window (s)."""
     max_authority: float = 1.0
     """ζ, the trainee's largest authority."""

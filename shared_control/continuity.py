@@ -45,8 +45,20 @@ from . import rtcore as _rt
 from .rtcore import ffi as _ffi
 from .rtcore import lib as _lib
 
-__all__ = ["ContinuityConfig", "require_positive", "step_authority", "c_contract", "rampdown_bound", "rampdown_spend",
-           "rampdown_plan", "screen_clean", "DeviationScreen", "command_steps", "takeover_time"]
+__all__ = ["ContinuityConfig", "CONTRACT_RANGES", "require_positive", "step_authority", "c_contract",
+           "rampdown_bound", "rampdown_spend", "rampdown_plan", "screen_clean", "DeviationScreen", "command_steps",
+           "takeover_time"]
+
+CONTRACT_RANGES: dict[str, tuple[float, float, str]] = {
+    "v_max": (1e-6, 100.0, "m/s"),
+    "a_max": (1e-6, 1e6, "m/s²"),
+    "step_max": (1e-6, 100.0, "m/s"),
+    "d_rate_max": (1e-6, 100.0, "m/s"),
+    "d_band": (0.0, 1.0, "m"),
+    "bridge_samples": (0, 10**6, "samples"),
+}
+"""The closed range of each field of the contract (the station's flags and the server's HELLO check use them)."""
+
 
 @dataclass(frozen=True)
 class ContinuityConfig:
@@ -70,6 +82,10 @@ class ContinuityConfig:
 
     def __post_init__(self) -> None:
         require_positive(self, ("v_max", "a_max", "step_max", "d_rate_max"), "ContinuityConfig")
+        for name, (lo, hi, unit) in CONTRACT_RANGES.items():
+            v = getattr(self, name)
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and not lo <= v <= hi:
+                raise ValueError(f"ContinuityConfig.{name} must lie in [{lo:g}, {hi:g}] {unit}, got {v!r}")
         if not self.step_max < self.v_max:
             raise ValueError(f"ContinuityConfig.step_max ({self.step_max} m/s) must be below v_max "
                              f"({self.v_max} m/s): the authority needs the difference to move")

@@ -227,3 +227,5 @@ class WindowResult:
     partial: bool = False
     """The session stopped before the window's end: ``delta`` is the RMSE over the samples it had, and
     ``violation`` says whether they overspent the whole window's budget M ε² (the guarantee's terms)."""
+    timed_out: bool = False
+    """No decision reached the station in time: the expert alone from the time-out on (live sessions only)."""

@@ -1,16 +1,21 @@
-"""The decision at each window's start: the policy's action, the proposal of Eq. (6), the layers' bound.
+"""The one window decision: observation → Eq. (6) → the layers' bounds → the decision's feedback.
 
-At the start of window k the session asks the policy for ω̂ on the observation
-(Φ_Δ, ω, Δ/ε) (:func:`~shared_control.contracts.clip_observation`), turns it into
-the proposal
+Every decision of the loop, in a simulated session, in the environment (which steps one) and in the
+live server's decider, is taken by :class:`DecisionStage`, in three steps:
 
-.. math:: \\hat\\omega_R = \\zeta\\,\\hat\\omega \\qquad \\text{(Eq. 6)}
+1. when a window closes, :meth:`DecisionStage.seen` says what the next observation reports of it:
+   the applied ω and Δ, or, where a safety layer lowered the window's authority below its decision
+   (:func:`layers_cut`), the decision's own (:func:`~shared_control.window.decision_feedback`);
+2. :meth:`DecisionStage.observation` makes the policy's input (Φ_Δ, ω, Δ/ε)
+   (:func:`~shared_control.contracts.clip_observation`);
+3. :meth:`DecisionStage.take` turns the policy's action ω̂ into the proposal
 
-and lets each safety layer bound it in turn (``decide(proposed, previous, ctx)``:
-the predictive filter), on a :class:`~shared_control.contracts.DecisionContext`
-holding the session's ε, ζ, dt, window and rate limit, both consoles' Kalman
-states and the last window's samples (:class:`LookBack`).  The result is the
-window's target; the authority moves towards it within the continuity contract.
+   .. math:: \\hat\\omega_R = \\zeta\\,\\hat\\omega \\qquad \\text{(Eq. 6)}
+
+   and lets each decision bound (the predictive filter) bound it in turn (``decide(proposed, previous,
+   ctx)``) on a :class:`~shared_control.contracts.DecisionContext` holding the session's settings (ε, ζ, dt,
+   the window, the rate limit, the continuity contract), both consoles' Kalman states and the last window's
+   samples (:class:`LookBack`).  The result is the window's target; the core moves ω towards it.
 """
 
 from __future__ import annotations
@@ -19,10 +24,10 @@ import math
 
 import numpy as np
 
-from .contracts import DecisionContext, SessionConfig
-from .window import WindowAccumulator
+from .contracts import DecisionContext, SessionConfig, WindowResult, clip_observation
+from .window import WindowAccumulator, decision_feedback
 
-__all__ = ["LookBack", "DecisionStage"]
+__all__ = ["LookBack", "DecisionStage", "layers_cut"]
 
 
 class LookBack:
@@ -49,14 +54,23 @@ class LookBack:
         self.omega[k] = omega
 
 
+def layers_cut(window: WindowResult) -> bool:
+    """Whether a safety layer lowered a window's authority below its decision ζ·ω̂: the filter's target below
+    the proposal, a guard cut, a bridged trainee sample (its authority decays), or no decision in time (the
+    station's time-out: the expert alone)."""
+    return bool(window.guard_samples or window.trainee_faults or window.timed_out
+                or window.omega_target < window.proposed)
+
+
 class DecisionStage:
     """Takes each window's decision (see the module's text).
 
     Parameters
     ----------
     config : SessionConfig
-        The session's settings: the one source of ε, ζ, dt, the window and the rate limit.
-    safety : list of SafetyLayer
+        The session's settings: the one source of ε, ζ, dt, the window, the rate limit and the contract, and
+        the reference kind and the feedback mode.
+    safety : list of DecisionBound
         Their ``decide`` bounds the proposal, in order.
     """
 
@@ -66,12 +80,40 @@ class DecisionStage:
         self.last_context: DecisionContext | None = None
         """The context the layers bounded the last decision on (None before the first)."""
 
-    def take(self, index: int, observation: np.ndarray, action: float, authority, look_back: LookBack,
-             expert_state, trainee_state, reference_state) -> WindowAccumulator:
+    def seen(self, window: WindowResult, omega_last: float, look_back: LookBack) -> tuple[float, float]:
+        """``(ω, Δ)`` the next observation reports of a window that closed with ω = ``omega_last``: the applied
+        ones, or the decision's own where :func:`layers_cut` (unless ``SessionConfig.feedback`` is "applied")."""
+        if self.config.feedback != "decision" or not layers_cut(window):
+            return float(omega_last), window.delta
+        n, lb = window.samples, look_back
+        offset = None if self.config.reference == "expert" else lb.expert[:n] - lb.reference[:n]
+        return decision_feedback(window.delta, window.proposed, omega_last, lb.omega[:n],
+                                 lb.trainee[:n] - lb.expert[:n], offset)
+
+    def observation(self, phi: float, seen: tuple[float, float], rmse_limit: float | None = None) -> np.ndarray:
+        """The policy's input ``[Φ_Δ, ω, Δ/ε]`` from the skill and what :meth:`seen` reported (ε: the session's,
+        or a tighter one an instructor set)."""
+        omega, delta = seen
+        return clip_observation(phi, omega, delta / (self.config.rmse_limit if rmse_limit is None else rmse_limit))
+
+    def context(self, look_back: LookBack, expert_state, trainee_state, reference_state,
+                rmse_limit: float | None = None) -> DecisionContext:
+        """What the decision bounds see: the session's settings, both consoles' Kalman states, the last window."""
+        cfg = self.config
+        return DecisionContext(
+            dt=cfg.dt, window_samples=cfg.window_samples, rmse_limit=cfg.rmse_limit if rmse_limit is None else
+            rmse_limit, max_authority=cfg.max_authority, rate_limit=cfg.rate_limit, expert_state=expert_state,
+            trainee_state=trainee_state, reference_state=reference_state, last_expert=look_back.expert,
+            last_trainee=look_back.trainee, last_reference=look_back.reference, reference=cfg.reference,
+            last_deviation_sq=look_back.deviation_sq, continuity=cfg.continuity,
+        )
+
+    def take(self, index: int, observation: np.ndarray, action: float, omega_now: float, look_back: LookBack,
+             expert_state, trainee_state, reference_state, rmse_limit: float | None = None) -> WindowAccumulator:
         """Window ``index``'s decision on ``action`` (ω̂): the window's accumulator, opened with its target.
 
-        ``authority`` (:class:`~shared_control.fusion.Authority`) gives the current ω the layers bound a change
-        from; the proposal is ζ·ω̂ (Eq. 6), the target what the layers allow of it.
+        The proposal is ζ·ω̂ (Eq. 6); each decision bound bounds it in turn, a change from ``omega_now`` (the
+        applied ω); the target is what they allow, in [0, proposal].
         """
         a = float(action)
         if not (math.isfinite(a) and 0.0 <= a <= 1.0):
@@ -79,18 +121,12 @@ class DecisionStage:
         proposed = self.config.max_authority * a  # Eq. (6): ζ·ω̂
         omega, info = proposed, {"intervened": False, "fallback": False}
         if self.safety:
-            cfg = self.config
-            ctx = DecisionContext(
-                dt=cfg.dt, window_samples=cfg.window_samples, rmse_limit=cfg.rmse_limit,
-                max_authority=cfg.max_authority, rate_limit=cfg.rate_limit, expert_state=expert_state,
-                trainee_state=trainee_state, reference_state=reference_state, last_expert=look_back.expert,
-                last_trainee=look_back.trainee, last_reference=look_back.reference, reference=cfg.reference,
-                last_deviation_sq=look_back.deviation_sq, continuity=cfg.continuity,
-            )
+            ctx = self.context(look_back, expert_state, trainee_state, reference_state, rmse_limit)
             self.last_context = ctx
             for layer in self.safety:
-                omega, rec = layer.decide(omega, authority.omega, ctx)
+                omega, rec = layer.decide(omega, omega_now, ctx)
                 info["intervened"] |= bool(rec.get("intervened", False))
                 info["fallback"] |= bool(rec.get("fallback", False))
                 info.update({k: v for k, v in rec.items() if k not in ("intervened", "fallback")})
+            omega = min(max(float(omega), 0.0), proposed) if math.isfinite(omega) else 0.0
         return WindowAccumulator(index, observation, action, proposed, omega, info)

@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from .settings import DEFAULT_SETTINGS
+
 __all__ = ["ArrayDevice", "LearningTraineeDevice", "LiveConsole", "ConstantPolicy"]
 
 
@@ -30,7 +32,7 @@ class ConstantPolicy:
 class ArrayDevice:
     """Replays pre-computed samples (a synthetic operator or a recorded session) as a console."""
 
-    def __init__(self, x: np.ndarray, dt: float = 1e-3, t: np.ndarray | None = None) -> None:
+    def __init__(self, x: np.ndarray, dt: float = DEFAULT_SETTINGS.dt, t: np.ndarray | None = None) -> None:
         self.x = np.asarray(x, dtype=float)
         if self.x.ndim != 2 or self.x.shape[1] != 3:
             raise ValueError(f"ArrayDevice needs positions of shape (N, 3), got {self.x.shape}")
@@ -94,7 +96,8 @@ class LearningTraineeDevice:
     dt : float
     """
 
-    def __init__(self, expert, D_s, D_r, scale: float, theta: float, model, noise=None, dt: float = 1e-3) -> None:
+    def __init__(self, expert, D_s, D_r, scale: float, theta: float, model, noise=None,
+                 dt: float = DEFAULT_SETTINGS.dt) -> None:
         self.expert = np.asarray(expert, dtype=float)
         self.D_s = np.asarray(D_s, dtype=float)
         self.D_r = np.asarray(D_r, dtype=float)

@@ -56,6 +56,7 @@ from .operators import (
     trainee_deviations,
 )
 from .scenarios import PLANE, Scenario, expert_drift, window_rmse
+from .settings import DEFAULT_SETTINGS, samples_per_window
 
 __all__ = ["NONSTATIONARY_KINDS", "NonStationaryTrainee", "NonStationaryDraw", "heldout_trainees", "level_cap"]
 
@@ -77,9 +78,9 @@ class NonStationaryTrainee:
     """"expert" (scenarios I and II) or "desired" (a desired trajectory, scenario III)."""
     duration: float = 200.0
     """Session length (s); the paper's 200 decisions of 1 s."""
-    dt: float = 1e-3
-    """Sample interval (s): 1 kHz consoles."""
-    window: float = 1.0
+    dt: float = DEFAULT_SETTINGS.dt
+    """Sample interval (s): the paper's 1 kHz consoles."""
+    window: float = DEFAULT_SETTINGS.window
     """Decision window (s)."""
     level: float = 1.0
     """Typical error level (window RMS of X_T − X_E in units of ε) of the segments, bursts, drift, fatigue and
@@ -155,7 +156,7 @@ class NonStationaryTrainee:
     @property
     def window_samples(self) -> int:
         """Samples per decision window."""
-        return int(round(self.window / self.dt))
+        return samples_per_window(self.window, self.dt)
 
     def generate(self, accept=None, draws: int = 8) -> NonStationaryDraw:
         """The consoles of this trainee, deterministic in its seed.

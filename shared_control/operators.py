@@ -18,6 +18,7 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.signal import butter, lfilter, sosfiltfilt
 
+from .settings import DEFAULT_SETTINGS
 from .skill import assess_skill
 
 __all__ = [
@@ -138,7 +139,7 @@ ALL_TASKS = TASKS + EXTRA_TASKS
 """Every task of the library."""
 
 
-def expert_trajectory(task: str, duration: float, dt: float = 1e-3, seed: int = 0) -> np.ndarray:
+def expert_trajectory(task: str, duration: float, dt: float = DEFAULT_SETTINGS.dt, seed: int = 0) -> np.ndarray:
     """The expert's positions (N, 3), N = round(duration/dt): the task's cycle repeated.
 
     Each stroke follows its curve with minimum-jerk timing (zero velocity and
@@ -314,7 +315,7 @@ def calibrate_trainee(
     expert: np.ndarray,
     target_skill: float,
     target_deviation: float,
-    dt: float = 1e-3,
+    dt: float = DEFAULT_SETTINGS.dt,
     factors: TraineeFactors = TraineeFactors(),
     seed: int = 0,
     noisy_expert: np.ndarray | None = None,

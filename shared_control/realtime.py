@@ -21,6 +21,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from .settings import DEFAULT_SETTINGS
+
 __all__ = ["SampleLog", "TickTimer", "realtime_section", "collect_young"]
 
 
@@ -103,7 +105,7 @@ class TickTimer:
     duration; the summary gives p50/p99/max and the deadline misses.
     """
 
-    def __init__(self, capacity: int = 100_000, deadline_us: float = 1000.0) -> None:
+    def __init__(self, capacity: int = 100_000, deadline_us: float = DEFAULT_SETTINGS.dt * 1e6) -> None:
         if capacity < 1:
             raise ValueError(f"TickTimer.capacity must be >= 1, got {capacity!r}")
         self._ns = np.zeros(int(capacity), dtype=np.int64)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .settings import DEFAULT_SETTINGS
+
 __all__ = ["URDF_PATH", "IiwaModel", "SlaveConfig", "SlaveRobot", "LinearSlaveModel", "HOME_Q"]
 
 URDF_PATH = Path(__file__).resolve().parent.parent / "robots" / "iiwa_urdf" / "iiwa14.urdf"
@@ -117,8 +119,8 @@ class SlaveConfig:
     """Console-to-robot motion scale; 1:1 as in the paper."""
     rotation: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
     """Rotation from the console frame to the robot base frame."""
-    dt: float = 1e-3
-    """Control period (s)."""
+    dt: float = DEFAULT_SETTINGS.dt
+    """Control period (s): the loop's sample period."""
     gain: float = 300.0
     """Feedback gain of the closed-loop IK (1/s)."""
     damping: float = 1e-3
@@ -318,7 +320,7 @@ class LinearSlaveModel:
     """
 
     pole: float = 0.0
-    dt: float = 1e-3
+    dt: float = DEFAULT_SETTINGS.dt
     _zi: np.ndarray | None = field(default=None, repr=False)
     _x0: np.ndarray | None = field(default=None, repr=False)
 
@@ -363,7 +365,7 @@ class LinearSlaveModel:
         return y + self._x0
 
     @classmethod
-    def fit(cls, commands: np.ndarray, outputs: np.ndarray, dt: float = 1e-3) -> LinearSlaveModel:
+    def fit(cls, commands: np.ndarray, outputs: np.ndarray, dt: float = DEFAULT_SETTINGS.dt) -> LinearSlaveModel:
         """Least-squares fit of the pole to recorded commands and slave outputs (N, 3)."""
         from scipy.optimize import minimize_scalar
 

@@ -36,7 +36,7 @@ from .operators import (
     mix_deviations,
     trainee_deviations,
 )
-from .settings import Settings, embeds_settings
+from .settings import Settings, embeds_settings, samples_per_window
 
 __all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session", "expert_drift",
            "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population"]
@@ -357,7 +357,7 @@ def draw_from_population(population: TraineePopulation, rng: np.random.Generator
     task = TASKS[int(rng.integers(len(TASKS)))]
     X, D_s, D_r = _task_material(task, duration, dt, int(rng.integers(p.material_seeds)))
     eps = float(rng.choice(p.thresholds))
-    M = int(round(window / dt))
+    M = samples_per_window(window, dt)
     noise = rng.normal(0.0, p.sensor_noise, (2,) + X.shape)
     desired = None
     expert = X + noise[0]

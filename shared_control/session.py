@@ -39,14 +39,13 @@ from .contracts import (
     SessionConfig,
     Slave,
     WindowResult,
-    clip_observation,
 )
 from .core import ACCEPTED, FAULT_BEGAN, FAULT_CLEARED, GUARD, STOPPED, SessionCore, event_message
 from .decision import DecisionStage, LookBack
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
 from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
-from .window import WindowAccumulator, decision_feedback
+from .window import WindowAccumulator
 
 END_OF_DATA = "a console has no more samples"
 """The stop reason when a device has no more samples (a recording's end)."""
@@ -224,11 +223,10 @@ class TrainingSession:
 
         Where a safety layer lowered the last window's authority below its decision, ω and Δ are the
         decision's own (:func:`~shared_control.window.decision_feedback`), unless
-        ``SessionConfig.feedback`` is "applied".  Clipped to the policy's input domain
-        (:func:`~shared_control.contracts.clip_observation`).
+        ``SessionConfig.feedback`` is "applied" (:meth:`~shared_control.decision.DecisionStage.seen`).
+        Clipped to the policy's input domain (:func:`~shared_control.contracts.clip_observation`).
         """
-        omega, delta = self._seen or (self.authority.omega, self._last_delta)
-        return clip_observation(self._phi, omega, delta / self.config.rmse_limit)
+        return self.decisions.observation(self._phi, self._seen or (self.authority.omega, self._last_delta))
 
     # -- decisions ------------------------------------------------------------------
     def decide(self, action: float | None = None) -> bool:
@@ -255,7 +253,7 @@ class TrainingSession:
             if self.policy is None:
                 raise ValueError("no action given and the session has no policy")
             action = float(self.policy(obs))
-        self._acc = self.decisions.take(len(self.windows), obs, action, self.authority, self.look_back,
+        self._acc = self.decisions.take(len(self.windows), obs, action, self.authority.omega, self.look_back,
                                         self.skill.expert_state(), self.skill.trainee_state(),
                                         None if self._kf_ref is None else self._kf_ref.state())
         self.core.decide(self._acc.proposed, self._acc.target)
@@ -264,13 +262,7 @@ class TrainingSession:
         cfg = self.config
         res = self._acc.close(cfg.window_samples, cfg.rmse_limit, self._phi, self.authority.omega, self.stopped)
         self._last_delta = res.delta
-        self._seen = None
-        cut = res.guard_samples or res.trainee_faults or res.omega_target < res.proposed
-        if cfg.feedback == "decision" and self.safety and cut:
-            n, lb = res.samples, self.look_back  # a layer cut the decision: observe what the decision did
-            ref = None if cfg.reference == "expert" else lb.expert[:n] - lb.reference[:n]
-            self._seen = decision_feedback(res.delta, res.proposed, self.authority.omega, lb.omega[:n],
-                                           lb.trainee[:n] - lb.expert[:n], ref)
+        self._seen = self.decisions.seen(res, self.authority.omega, self.look_back)  # (the look-back is this window's)
         self.windows.append(res)
         self._acc = None
         return res
@@ -432,8 +424,8 @@ class TrainingSession:
         acc.add_block(omega, sqs)
         self._phi = float(phi[-1])
         self._guarded = bool(flags[-1] & GUARD)
-        if self.safety:  # what the layers' next decision looks back on
-            self.look_back.put_block(i0, XE, XE + D, X_ref, np.einsum("ij,ij->i", D, D), omega)
+        # what the next decision looks back on (its bounds, and its feedback)
+        self.look_back.put_block(i0, XE, XE + D, X_ref, np.einsum("ij,ij->i", D, D), omega)
         if self.record:
             self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
                               "output": Xout, "omega": omega, "phi": phi, "error": np.sqrt(sqs)})
@@ -491,9 +483,8 @@ class TrainingSession:
         acc.add_one(g, sq)
         self._phi = phi
         self._guarded = bool(f & GUARD)
-        if self.safety:
-            d0, d1, d2 = dev.tolist()
-            self.look_back.put_one(i0, xe, xe + dev, x_ref, d0 * d0 + d1 * d1 + d2 * d2, g)
+        d0, d1, d2 = dev.tolist()
+        self.look_back.put_one(i0, xe, xe + dev, x_ref, d0 * d0 + d1 * d1 + d2 * d2, g)
         if self.record:
             slots, r = self._log.row(), self._log.index
             for key, v in (("t", t_e), ("expert", xe), ("trainee", xt), ("reference", x_ref), ("fused", xr),

@@ -23,7 +23,8 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 
 from .continuity import ContinuityConfig
 
-__all__ = ["Settings", "SettingsError", "SETTING_RANGES", "DEFAULT_SETTINGS", "embeds_settings", "tighter_rmse_limit"]
+__all__ = ["Settings", "SettingsError", "SETTING_RANGES", "DEFAULT_SETTINGS", "embeds_settings", "tighter_rmse_limit",
+           "samples_per_window"]
 
 
 class SettingsError(ValueError):
@@ -47,6 +48,11 @@ SETTING_RANGES: dict[str, tuple[float, float, str]] = {
 }
 """The closed range each scalar setting must lie in, and its unit (the C station's flags and the server's
 HELLO check use the same numbers; ``workspace`` is per half-width).  ε is further required to be > 0."""
+
+
+def samples_per_window(window: float, dt: float) -> int:
+    """M, the samples of a decision window of ``window`` s at a sample period ``dt`` s (rounded): the one formula."""
+    return int(round(window / dt))
 
 
 def _in_range(name: str, v) -> None:
@@ -101,20 +107,23 @@ class Settings:
     @property
     def window_samples(self) -> int:
         """M, the samples of one decision window: the window over the sample period, rounded."""
-        return int(round(self.window / self.dt))
+        return samples_per_window(self.window, self.dt)
 
     @property
     def rate_hz(self) -> float:
         """The sample rate (Hz)."""
         return 1.0 / self.dt
 
-    def differences(self, other: Settings, rel_tol: float = 1e-6) -> list[str]:
+    def differences(self, other: Settings, rel_tol: float = 1e-6, skip: tuple[str, ...] = ()) -> list[str]:
         """The settings in which ``other`` differs from these, each named with both values (empty: they agree).
 
-        Numbers agree within a relative ``rel_tol`` (they travel as doubles); the contract field by field.
+        Numbers agree within a relative ``rel_tol`` (they travel as doubles); the contract and the box field by
+        field; ``skip`` names settings left free (e.g. ``("rmse_limit",)`` for a rig that leaves ε to the task).
         """
         out = []
         for name, mine, theirs in _flat(self, other):
+            if name in skip:
+                continue
             if not math.isclose(mine, theirs, rel_tol=rel_tol, abs_tol=0.0):
                 out.append(f"{name} {theirs:.6g} (here {mine:.6g})")
         return out

@@ -38,13 +38,13 @@ def _vectors():
 
 def test_the_python_side_seals_every_shared_vector_byte_for_byte():
     rows = _vectors()
-    assert len(rows) == 9 and {r[0] for r in rows} == set(P.KIND_NAMES)  # every kind is covered
+    assert len(rows) == 11 and {r[0] for r in rows} == set(P.KIND_NAMES)  # every kind is covered
     for kind, session, seq, key, payload, datagram in rows:
         msg = P.decode_payload(kind, payload)
         assert P.encode(msg) == (kind, payload)
         assert P.seal(msg, session, seq, key) == datagram
         # the layout, read with literal offsets, and the tag, computed by the standard library
-        assert datagram[:4] == b"DT" + bytes([2, kind])
+        assert datagram[:4] == b"DT" + bytes([3, kind])
         assert struct.unpack_from("<IQQ", datagram, 4) == (len(payload), session, seq)
         assert datagram[24:-32] == payload
         assert datagram[-32:] == hmac.new(key, datagram[:-32], hashlib.sha256).digest()

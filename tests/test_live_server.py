@@ -159,13 +159,19 @@ def test_authentic_settings_out_of_range_open_no_session_and_every_decision_is_l
 
 
 def test_a_station_whose_rate_disagrees_with_the_rig_is_refused_and_said_so_and_500_hz_gets_1_s_windows():
-    from live.server import rig_check
+    from dataclasses import replace
 
-    check = rig_check(500.0, 1.0, 0.002, 1.0)
+    from live.server import rig_check
+    from shared_control.rig import RigProfile
+    from shared_control.settings import DEFAULT_SETTINGS
+
+    rig = RigProfile(settings=replace(DEFAULT_SETTINGS, dt=2e-3, rmse_limit=0.002), fixes_rmse_limit=True)
+    check = rig_check(rig)
     assert check(P.Hello(2e-3, 500, 0, 0.002, 1.0, 1.0, 10)) is None
     why = check(P.Hello(1e-3, 1000, 0, 0.003, 1.0, 1.0, 10))
-    assert "rate (Hz) 1000 (the rig's 500)" in why and "ε (m) 0.003 (the rig's 0.002)" in why
+    assert "dt 0.001 (the rig's 0.002)" in why and "rmse_limit 0.003 (the rig's 0.002)" in why
     assert "window" not in why  # 1000 samples at 1 kHz is the rig's 1 s
+    assert rig_check(replace(rig, fixes_rmse_limit=False))(P.Hello(2e-3, 500, 0, 0.003, 1.0, 1.0, 10)) is None
     key = P.new_key()
     srv = DecisionServer(key, ConstantPolicy(0.5), check_hello=check)
     # paced like a station: a burst overflows the socket buffer while a window is decided
@@ -179,5 +185,5 @@ def test_a_station_whose_rate_disagrees_with_the_rig_is_refused_and_said_so_and_
     station.send(P.Bye(1500, 3, 0.5, 0, 0))
     station.finish()
     st = srv.stats
-    assert st.refused == ["the station's HELLO disagrees with the rig profile: rate (Hz) 1000 (the rig's 500)"]
+    assert st.refused == ["the station's HELLO disagrees with the rig profile: dt 0.001 (the rig's 0.002)"]
     assert st.hello.dt == 2e-3 and st.telemetry == 150 and st.decisions_sent == 3

@@ -1,11 +1,11 @@
-/* dualtrain_proto: protocol v2 between the station (the 1 kHz loop) and the window-rate server.
+/* dualtrain_proto: protocol v3 between the station (the 1 kHz loop) and the window-rate server.
  *
  * Every datagram is a 24-byte header, a payload of a size fixed by its kind, and a 32-byte tag,
  * HMAC-SHA256 under the session's 32-byte key of everything before it.  All fields little-endian.
  *
  *   offset  size  field
  *   0       2     magic "DT"
- *   2       1     version (2)
+ *   2       1     version (3)
  *   3       1     kind (DT_PROTO_HELLO ... DT_PROTO_BYE)
  *   4       4     uint32 payload bytes
  *   8       8     uint64 session id (chosen by the station at start)
@@ -30,7 +30,7 @@
 extern "C" {
 #endif
 
-#define DT_PROTO_VERSION 2
+#define DT_PROTO_VERSION 3 /* 3: HELLO carries the whole settings block; REFUSE */
 #define DT_PROTO_HEADER_BYTES 24
 #define DT_PROTO_TAG_BYTES 32
 #define DT_PROTO_KEY_BYTES 32
@@ -39,11 +39,14 @@ extern "C" {
 #define DT_PROTO_MAX_DATAGRAM 1032 /* header + the largest payload (16 + 10 x 96) + tag */
 
 /* Kinds (the direction is part of the kind: a receiver names the kinds it takes) */
-#define DT_PROTO_HELLO 1     /* station -> server: a session starts; its settings (48 bytes) */
+#define DT_PROTO_HELLO 1     /* station -> server: a session starts; its settings block (136 bytes) */
 #define DT_PROTO_TELEMETRY 2 /* station -> server: a batch of 1..10 samples (16 + 96 n bytes) */
 #define DT_PROTO_DECISION 3  /* server -> station: one decision for a window (48 bytes) */
 #define DT_PROTO_ACK 4       /* station -> server: a decision applied, expired or refused (24 bytes) */
 #define DT_PROTO_BYE 5       /* station -> server: the session ended; its summary (32 bytes) */
+#define DT_PROTO_REFUSE 6    /* server -> station: the session is refused, and why (64 bytes) */
+#define DT_PROTO_KINDS 6     /* the highest kind */
+#define DT_PROTO_REASON_BYTES 56 /* the text of a REFUSE (UTF-8, NUL-padded) */
 
 /* dt_proto_open's verdicts: OK, or why the datagram was dropped */
 #define DT_PROTO_OK 0
@@ -103,6 +106,13 @@ typedef struct {
     double rate_limit;       /* largest increase of omega per second (1/s) */
     uint32_t batch;          /* samples per telemetry datagram */
     uint32_t reserved;
+    /* the rest of the settings block (protocol 3): the continuity contract, the workspace box, the time-outs */
+    double v_max, a_max, step_max, d_rate_max, d_band; /* m/s, m/s^2, m/s, m/s, m */
+    uint32_t bridge_samples;
+    uint32_t reserved2;
+    double workspace[3];     /* half-widths of the consoles' box (m) */
+    double decision_timeout; /* s into a window without a decision: the expert alone */
+    double server_timeout;   /* s without an authentic datagram from the server: expert only to the end */
 } dt_proto_hello;
 
 typedef struct {
@@ -157,6 +167,15 @@ size_t dt_proto_put_ack(uint8_t *out, const dt_proto_ack *m);
 int dt_proto_get_ack(const uint8_t *in, uint32_t n, dt_proto_ack *m);
 size_t dt_proto_put_bye(uint8_t *out, const dt_proto_bye *m);
 int dt_proto_get_bye(const uint8_t *in, uint32_t n, dt_proto_bye *m);
+
+typedef struct {
+    uint32_t code;                        /* 1: settings that disagree with the server's rig; 2: out of range */
+    uint32_t reserved;
+    char reason[DT_PROTO_REASON_BYTES];   /* what, in words (NUL-terminated when shorter) */
+} dt_proto_refuse;
+
+size_t dt_proto_put_refuse(uint8_t *out, const dt_proto_refuse *m);
+int dt_proto_get_refuse(const uint8_t *in, uint32_t n, dt_proto_refuse *m);
 
 #ifdef __cplusplus
 }

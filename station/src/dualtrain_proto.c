@@ -160,12 +160,13 @@ static double get_f64(const uint8_t *p) {
 
 uint32_t dt_proto_payload_bytes(int kind, int count) {
     switch (kind) {
-    case DT_PROTO_HELLO: return 48;
+    case DT_PROTO_HELLO: return 136;
     case DT_PROTO_TELEMETRY:
         return count >= 1 && count <= DT_PROTO_MAX_BATCH ? 16u + (uint32_t)DT_PROTO_SAMPLE_BYTES * (uint32_t)count : 0;
     case DT_PROTO_DECISION: return 48;
     case DT_PROTO_ACK: return 24;
     case DT_PROTO_BYE: return 32;
+    case DT_PROTO_REFUSE: return 64;
     default: return 0;
     }
 }
@@ -220,7 +221,7 @@ int dt_proto_open(const uint8_t *buf, size_t len, const uint8_t key[32], uint64_
     if (len < DT_PROTO_HEADER_BYTES + DT_PROTO_TAG_BYTES) return DT_PROTO_TRUNCATED;
     if (buf[0] != 'D' || buf[1] != 'T' || buf[2] != DT_PROTO_VERSION) return DT_PROTO_MALFORMED;
     kind = buf[3];
-    if (kind < DT_PROTO_HELLO || kind > DT_PROTO_BYE) return DT_PROTO_MALFORMED;
+    if (kind < DT_PROTO_HELLO || kind > DT_PROTO_KINDS) return DT_PROTO_MALFORMED;
     n = get_u32(buf + 4);
     if (!size_ok(kind, n)) return DT_PROTO_MALFORMED;
     if (len != DT_PROTO_HEADER_BYTES + (size_t)n + DT_PROTO_TAG_BYTES) return DT_PROTO_TRUNCATED;
@@ -249,11 +250,23 @@ size_t dt_proto_put_hello(uint8_t *o, const dt_proto_hello *m) {
     put_f64(o + 32, m->rate_limit);
     put_u32(o + 40, m->batch);
     put_u32(o + 44, m->reserved);
-    return 48;
+    put_f64(o + 48, m->v_max);
+    put_f64(o + 56, m->a_max);
+    put_f64(o + 64, m->step_max);
+    put_f64(o + 72, m->d_rate_max);
+    put_f64(o + 80, m->d_band);
+    put_u32(o + 88, m->bridge_samples);
+    put_u32(o + 92, m->reserved2);
+    put_f64(o + 96, m->workspace[0]);
+    put_f64(o + 104, m->workspace[1]);
+    put_f64(o + 112, m->workspace[2]);
+    put_f64(o + 120, m->decision_timeout);
+    put_f64(o + 128, m->server_timeout);
+    return 136;
 }
 
 int dt_proto_get_hello(const uint8_t *i, uint32_t n, dt_proto_hello *m) {
-    if (n != 48) return DT_PROTO_MALFORMED;
+    if (n != 136) return DT_PROTO_MALFORMED;
     m->dt = get_f64(i);
     m->window_samples = get_u32(i + 8);
     m->reference = get_u32(i + 12);
@@ -262,6 +275,18 @@ int dt_proto_get_hello(const uint8_t *i, uint32_t n, dt_proto_hello *m) {
     m->rate_limit = get_f64(i + 32);
     m->batch = get_u32(i + 40);
     m->reserved = get_u32(i + 44);
+    m->v_max = get_f64(i + 48);
+    m->a_max = get_f64(i + 56);
+    m->step_max = get_f64(i + 64);
+    m->d_rate_max = get_f64(i + 72);
+    m->d_band = get_f64(i + 80);
+    m->bridge_samples = get_u32(i + 88);
+    m->reserved2 = get_u32(i + 92);
+    m->workspace[0] = get_f64(i + 96);
+    m->workspace[1] = get_f64(i + 104);
+    m->workspace[2] = get_f64(i + 112);
+    m->decision_timeout = get_f64(i + 120);
+    m->server_timeout = get_f64(i + 128);
     return 0;
 }
 
@@ -365,5 +390,23 @@ int dt_proto_get_bye(const uint8_t *i, uint32_t n, dt_proto_bye *m) {
     m->mean_omega = get_f64(i + 16);
     m->stop_reason = get_u32(i + 24);
     m->violations = get_u32(i + 28);
+    return 0;
+}
+
+size_t dt_proto_put_refuse(uint8_t *o, const dt_proto_refuse *m) {
+    size_t k;
+    put_u32(o, m->code);
+    put_u32(o + 4, m->reserved);
+    for (k = 0; k < DT_PROTO_REASON_BYTES; k++) o[8 + k] = (uint8_t)m->reason[k];
+    return 64;
+}
+
+int dt_proto_get_refuse(const uint8_t *i, uint32_t n, dt_proto_refuse *m) {
+    size_t k;
+    if (n != 64) return DT_PROTO_MALFORMED;
+    m->code = get_u32(i);
+    m->reserved = get_u32(i + 4);
+    for (k = 0; k < DT_PROTO_REASON_BYTES; k++) m->reason[k] = (char)i[8 + k];
+    m->reason[DT_PROTO_REASON_BYTES - 1] = '\0'; /* always a string */
     return 0;
 }

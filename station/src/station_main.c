@@ -1,12 +1,14 @@
 /* dualtrain-station: the 1 kHz loop of a dual-user training station, on the real-time core.
  *
- * Every period: wait for the deadline (clock_nanosleep to a margin before it, then spin), read both
- * consoles from the source, run dt_rt_tick (screening, authority, budget guard, fusion), send the
- * command to the robot sink, log the sample.  Every `batch` samples a TELEMETRY datagram goes to the
- * server; DECISION datagrams from it are opened (authenticated, fresh, for this session) and applied at
- * their window, each acknowledged.  No decision in time -> the core's timeout: expert only for the rest of
- * the window; the server silent for longer than --server-timeout -> expert only to the end.  Prints a
- * JSON summary on stdout.  Run with --help for the options.
+ * Every period: wait for the deadline (clock_nanosleep to a margin before it, then spin; or not at all with
+ * --pace none), read both consoles from the source, run dt_rt_tick (screening, authority, budget guard,
+ * fusion), send the command to the robot sink, log the sample.  Every `batch` samples a TELEMETRY datagram
+ * goes to the server; DECISION datagrams from it are opened (authenticated, fresh, for this session) and
+ * applied at their window, each acknowledged.  No decision in time -> the core's timeout: expert only for the
+ * rest of the window; the server silent for longer than --server-timeout -> expert only to the end; a REFUSE
+ * from the server (it will not decide on these settings) ends the session with its reason.  Every setting of
+ * the rig's block is a flag (dualtrain station --rig FILE passes a rig profile's); HELLO carries them all.
+ * Prints a JSON summary on stdout.  Run with --help for the options.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -14,6 +16,7 @@
 #include <math.h>
 #include <netdb.h>
 #include <sched.h>
+#include <stddef.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -30,38 +33,95 @@
 
 #define HIST_BINS 10000 /* lateness histogram, 1 us bins up to 10 ms */
 #define LAT_BINS 100000 /* decision latency histogram: ticks into the window at which it was applied */
-
-static const char *USAGE =
-    "usage: dualtrain-station [options]\n"
-    "  --source synthetic | replay:FILE.csv   the consoles (default synthetic)\n"
-    "  --seconds S          length of the synthetic stream (default 10)\n"
-    "  --deviation M        synthetic trainee's rms deviation in m (default 0.002)\n"
-    "  --seed N             synthetic stream's seed (default 0)\n"
-    "  --dt S               sample period in s (default 0.001)\n"
-    "  --window S           decision window in s (default 1)\n"
-    "  --eps M              RMSE limit epsilon in m (default 0.002)\n"
-    "  --zeta Z             largest authority (default 1)\n"
-    "  --omega W            no server: the same decision (target zeta*W) every window\n"
-    "  --server HOST:PORT   the window-rate server (protocol v2); needs --key\n"
-    "  --key FILE           the session key file (64 hex digits, mode 0600)\n"
-    "  --batch N            samples per telemetry datagram, 1..10 (default 10)\n"
-    "  --decision-timeout S no decision this long into a window -> expert only (default 0.1)\n"
-    "  --server-timeout S   no authentic datagram from the server this long -> expert only to the end (default 5)\n"
-    "  --sink none | file:PATH | udp:HOST:PORT   the robot's commands (default none)\n"
-    "  --log FILE           per-sample log (CSV), written as the session runs; never replaced\n"
-    "  --rt                 SCHED_FIFO and mlockall; reported and skipped when not permitted\n"
-    "  --spin-us US         sleep to this long before each deadline, then spin (default 400)\n";
+#define MAX_WINDOW_SAMPLES 1000000
 
 typedef struct {
     const char *source, *server, *key_file, *sink, *log;
-    double seconds, deviation, dt, window, eps, zeta, omega, decision_timeout, server_timeout, spin_us;
-    unsigned seed;
-    int batch, rt;
+    double seconds, deviation, omega, spin_us;
+    double seed, batch;
+    int rt, pace; /* pace: 1 in real time, 0 as fast as it runs (the same loop and log, no sleeping) */
+    /* the settings block */
+    double dt, window, eps, zeta, rate_limit, decision_timeout, server_timeout, workspace[3];
+    double v_max, a_max, step_max, d_rate_max, d_band, bridge_samples;
 } options;
+
+/* The numeric flags: name, range, where the value goes, and what it is (the settings' ranges are Python's
+ * shared_control.settings.SETTING_RANGES and continuity.CONTRACT_RANGES; a test holds them equal). */
+typedef struct {
+    const char *flag;
+    double lo, hi;
+    size_t at;
+    const char *what;
+} number_flag;
+
+#define AT(f) offsetof(options, f)
+static const number_flag NUMBERS[] = {
+    {"--dt", 1e-5, 1.0, AT(dt), "sample period (s)"},
+    {"--window", 1e-4, 1000.0, AT(window), "decision window (s)"},
+    {"--eps", 1e-7, 1.0, AT(eps), "RMSE limit epsilon (m)"},
+    {"--zeta", 0.0, 1.0, AT(zeta), "largest authority zeta"},
+    {"--rate-limit", 1e-3, 1e3, AT(rate_limit), "largest increase of omega per second (1/s)"},
+    {"--v-max", 1e-6, 100.0, AT(v_max), "contract: command speed beyond the reference's (m/s)"},
+    {"--a-max", 1e-6, 1e6, AT(a_max), "contract: acceleration of the authority's share (m/s^2)"},
+    {"--step-max", 1e-6, 100.0, AT(step_max), "contract: fastest accepted step of the deviation (m/s)"},
+    {"--d-rate-max", 1e-6, 100.0, AT(d_rate_max), "contract: fastest accepted growth of the deviation (m/s)"},
+    {"--d-band", 0.0, 1.0, AT(d_band), "contract: noise band on the deviation (m)"},
+    {"--bridge-samples", 0.0, 1e6, AT(bridge_samples), "contract: screened samples bridged before omega decays"},
+    {"--decision-timeout", 0.0, 1000.0, AT(decision_timeout), "no decision this long into a window: expert only (s)"},
+    {"--server-timeout", 1e-2, 3600.0, AT(server_timeout), "server silent this long: expert only to the end (s)"},
+    {"--seconds", 1e-3, 864000.0, AT(seconds), "length of the synthetic stream (s)"},
+    {"--deviation", 0.0, 0.1, AT(deviation), "synthetic trainee's rms deviation (m)"},
+    {"--seed", 0.0, 4294967295.0, AT(seed), "synthetic stream's seed"},
+    {"--omega", 0.0, 1.0, AT(omega), "no server: the same decision (target zeta*W) every window"},
+    {"--batch", 1.0, DT_PROTO_MAX_BATCH, AT(batch), "samples per telemetry datagram"},
+    {"--spin-us", 0.0, 100000.0, AT(spin_us), "sleep to this long before each deadline, then spin (us)"},
+};
+#define N_NUMBERS (sizeof NUMBERS / sizeof NUMBERS[0])
+
+static double *slot(options *o, size_t at) { return (double *)((char *)o + at); }
 
 static int fail(const char *what, const char *detail) {
     fprintf(stderr, "dualtrain-station: %s%s%s\n", what, detail ? ": " : "", detail ? detail : "");
     return 2;
+}
+
+static void usage(const options *d) {
+    size_t k;
+    printf("usage: dualtrain-station [options]\n"
+           "  --source synthetic | replay:FILE.csv   the consoles (default synthetic)\n"
+           "  --server HOST:PORT   the window-rate server (protocol v%d); needs --key\n"
+           "  --key FILE           the session key file (64 hex digits, mode 0600)\n"
+           "  --sink none | file:PATH | udp:HOST:PORT   the robot's commands (default none)\n"
+           "  --log FILE           per-sample log (CSV), written as the session runs; never replaced\n"
+           "  --workspace X,Y,Z    half-widths of the consoles' workspace box (m), each in [0.0001, 10] "
+           "(default %g,%g,%g)\n"
+           "  --pace realtime | none   wait for each period's deadline, or run as fast as it goes (default "
+           "realtime)\n"
+           "  --rt                 SCHED_FIFO and mlockall; reported and skipped when not permitted\n",
+           DT_PROTO_VERSION, d->workspace[0], d->workspace[1], d->workspace[2]);
+    for (k = 0; k < N_NUMBERS; k++) {
+        double v = *slot((options *)d, NUMBERS[k].at);
+        printf("  %-20s %s, in [%g, %g]", NUMBERS[k].flag, NUMBERS[k].what, NUMBERS[k].lo, NUMBERS[k].hi);
+        if (v >= NUMBERS[k].lo) printf(" (default %g)\n", v);
+        else printf(" (no default: give it or --server)\n");
+    }
+}
+
+static void defaults(options *o) {
+    dt_rt_core c;
+    memset(o, 0, sizeof *o);
+    dt_rt_core_defaults(&c); /* the core's settings table is the one source of the defaults */
+    o->source = "synthetic";
+    o->sink = "none";
+    o->seconds = 10.0, o->deviation = 0.002, o->omega = -1.0, o->spin_us = 400.0;
+    o->batch = DT_PROTO_MAX_BATCH, o->pace = 1;
+    o->dt = c.dt, o->window = DT_RT_DEFAULT_WINDOW, o->eps = c.rmse_limit, o->zeta = c.authority.max_authority;
+    o->rate_limit = c.authority.rate_limit, o->decision_timeout = c.decision_timeout;
+    o->server_timeout = DT_RT_DEFAULT_SERVER_TIMEOUT;
+    memcpy(o->workspace, c.watch.workspace, sizeof o->workspace);
+    o->v_max = c.contract.v_max, o->a_max = c.contract.a_max, o->step_max = c.contract.step_max;
+    o->d_rate_max = c.contract.d_rate_max, o->d_band = c.contract.d_band;
+    o->bridge_samples = c.contract.bridge_samples;
 }
 
 static int number(const char *name, const char *text, double lo, double hi, double *out) {
@@ -75,43 +135,61 @@ static int number(const char *name, const char *text, double lo, double hi, doub
     return 1;
 }
 
+static int workspace(const char *text, double box[3]) {
+    char buf[128], *tok, *save;
+    int k = 0;
+    if (strlen(text) >= sizeof buf) return fail("--workspace must be X,Y,Z or one half-width (m), got", text), 0;
+    strcpy(buf, text);
+    for (tok = strtok_r(buf, ",", &save); tok; tok = strtok_r(NULL, ",", &save)) {
+        if (k == 3) return fail("--workspace must be X,Y,Z or one half-width (m), got", text), 0;
+        if (!number("--workspace", tok, 1e-4, 10.0, &box[k++])) return 0;
+    }
+    if (k == 1) box[1] = box[2] = box[0]; /* one half-width for all three axes */
+    else if (k != 3) return fail("--workspace must be X,Y,Z or one half-width (m), got", text), 0;
+    return 1;
+}
+
+/* One option (flag and value); returns 1, or 0 after saying what is wrong. */
+static int option(options *o, const char *a, const char *val) {
+    size_t k;
+    for (k = 0; k < N_NUMBERS; k++)
+        if (!strcmp(a, NUMBERS[k].flag)) return number(a, val, NUMBERS[k].lo, NUMBERS[k].hi, slot(o, NUMBERS[k].at));
+    if (!strcmp(a, "--source")) o->source = val;
+    else if (!strcmp(a, "--server")) o->server = val;
+    else if (!strcmp(a, "--key")) o->key_file = val;
+    else if (!strcmp(a, "--sink")) o->sink = val;
+    else if (!strcmp(a, "--log")) o->log = val;
+    else if (!strcmp(a, "--workspace")) return workspace(val, o->workspace);
+    else if (!strcmp(a, "--pace") && (!strcmp(val, "realtime") || !strcmp(val, "none"))) o->pace = val[0] == 'r';
+    else if (!strcmp(a, "--pace")) return fail("--pace must be realtime or none, got", val), 0;
+    else return fail("unknown option (--help lists them)", a), 0;
+    return 1;
+}
+
 static int parse(int argc, char **argv, options *o) {
     int i;
-    double v;
-    *o = (options){"synthetic", NULL, NULL, "none", NULL, 10.0, 0.002, 1e-3, 1.0, 0.002, 1.0, -1.0, 0.1, 5.0, 400.0,
-                   0, 10, 0};
+    defaults(o);
     for (i = 1; i < argc; i++) {
-        const char *a = argv[i], *val = i + 1 < argc ? argv[i + 1] : NULL;
-        int ok = 1;
+        const char *a = argv[i];
         if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
-            fputs(USAGE, stdout);
+            usage(o);
             exit(0);
         } else if (!strcmp(a, "--rt")) {
             o->rt = 1;
-            continue;
+        } else if (i + 1 >= argc) {
+            return fail("missing value after", a), 0;
+        } else if (!option(o, a, argv[++i])) {
+            return 0;
         }
-        if (!val) return fail("missing value after", a), 0;
-        i++;
-        if (!strcmp(a, "--source")) o->source = val;
-        else if (!strcmp(a, "--server")) o->server = val;
-        else if (!strcmp(a, "--key")) o->key_file = val;
-        else if (!strcmp(a, "--sink")) o->sink = val;
-        else if (!strcmp(a, "--log")) o->log = val;
-        else if (!strcmp(a, "--seconds")) ok = number(a, val, 1e-3, 864000.0, &o->seconds);
-        else if (!strcmp(a, "--deviation")) ok = number(a, val, 0.0, 0.1, &o->deviation);
-        else if (!strcmp(a, "--dt")) ok = number(a, val, 1e-4, 0.1, &o->dt);
-        else if (!strcmp(a, "--window")) ok = number(a, val, 1e-2, 100.0, &o->window);
-        else if (!strcmp(a, "--eps")) ok = number(a, val, 1e-6, 1.0, &o->eps);
-        else if (!strcmp(a, "--zeta")) ok = number(a, val, 0.0, 1.0, &o->zeta);
-        else if (!strcmp(a, "--omega")) ok = number(a, val, 0.0, 1.0, &o->omega);
-        else if (!strcmp(a, "--decision-timeout")) ok = number(a, val, 0.0, 100.0, &o->decision_timeout);
-        else if (!strcmp(a, "--server-timeout")) ok = number(a, val, 0.01, 3600.0, &o->server_timeout);
-        else if (!strcmp(a, "--spin-us")) ok = number(a, val, 0.0, 100000.0, &o->spin_us);
-        else if (!strcmp(a, "--seed") && (ok = number(a, val, 0, 4294967295.0, &v))) o->seed = (unsigned)v;
-        else if (!strcmp(a, "--batch") && (ok = number(a, val, 1, DT_PROTO_MAX_BATCH, &v))) o->batch = (int)v;
-        else if (ok) return fail("unknown option", a), 0;
-        if (!ok) return 0;
     }
+    if (o->window < o->dt || o->window / o->dt > MAX_WINDOW_SAMPLES) {
+        fprintf(stderr, "dualtrain-station: --window (%g s) must hold between 1 and %d samples of --dt (%g s)\n",
+                o->window, MAX_WINDOW_SAMPLES, o->dt);
+        return 0;
+    }
+    if (!(o->step_max < o->v_max)) return fail("--step-max must be below --v-max (the authority needs the rest)",
+                                               NULL), 0;
+    if (o->bridge_samples != floor(o->bridge_samples)) return fail("--bridge-samples must be an integer", NULL), 0;
     if (o->server && !o->key_file) return fail("--server needs --key FILE", NULL), 0;
     if (!o->server && o->omega < 0.0) return fail("give --server HOST:PORT (with --key) or --omega W", NULL), 0;
     return 1;
@@ -123,6 +201,7 @@ static int read_key(const char *path, uint8_t key[32]) {
     FILE *f;
     size_t n, k;
     if (stat(path, &st) != 0) return fail("cannot read the key file", strerror(errno)), 0;
+    if (!S_ISREG(st.st_mode)) return fail("the key file is not a regular file", path), 0;
     if (st.st_mode & 077) return fail("the key file is accessible to group or others; chmod 600 it", path), 0;
     if (!(f = fopen(path, "r"))) return fail("cannot open the key file", strerror(errno)), 0;
     n = fread(text, 1, sizeof text - 1, f);
@@ -142,14 +221,14 @@ static int connect_udp(const char *host_port) {
     char host[256];
     const char *colon = strrchr(host_port, ':');
     struct addrinfo hints, *res = NULL;
-    int fd, rc;
+    int fd;
     if (!colon || colon == host_port || (size_t)(colon - host_port) >= sizeof host) return -1;
     memcpy(host, host_port, (size_t)(colon - host_port));
     host[colon - host_port] = '\0';
     memset(&hints, 0, sizeof hints);
     hints.ai_family = AF_UNSPEC;
     hints.ai_socktype = SOCK_DGRAM;
-    if ((rc = getaddrinfo(host, colon + 1, &hints, &res)) != 0) return -1;
+    if (getaddrinfo(host, colon + 1, &hints, &res) != 0) return -1;
     fd = socket(res->ai_family, SOCK_DGRAM, 0);
     if (fd >= 0 && connect(fd, res->ai_addr, res->ai_addrlen) != 0) {
         close(fd);
@@ -194,261 +273,363 @@ static void wait_until(const struct timespec *deadline, long spin_ns) {
     }
 }
 
+/* ---- the station's state and its steps ------------------------------------------------------------- */
+
 typedef struct {
     long sent, send_errors, decisions, applied, expired, refused, duplicates;
     long dropped[DT_PROTO_REASONS];
     uint64_t seq;
 } net_stats;
 
-static void send_msg(int fd, int kind, uint64_t session, net_stats *ns, const uint8_t *payload, uint32_t n,
-                     const uint8_t key[32]) {
-    uint8_t dg[DT_PROTO_MAX_DATAGRAM];
-    size_t len = dt_proto_seal(dg, sizeof dg, kind, session, ++ns->seq, payload, n, key);
-    if (len && send(fd, dg, len, MSG_DONTWAIT) == (ssize_t)len) ns->sent++;
-    else ns->send_errors++;
-}
+enum { ENDED, SILENT, SOURCE_FAILED, EXPERT_FAULT, REFUSED };
+static const char *STOP_NAMES[] = {"consoles ended", "server silent", "source failed", "expert fault",
+                                   "refused by the server"};
 
-int main(int argc, char **argv) {
+typedef struct {
     options o;
     dt_device dev;
     dt_sink sink;
     dt_rt_core core;
-    dt_rt_in in;
-    dt_rt_out out;
     dt_station_sample s;
+    dt_rt_out out;
+    FILE *log;
+    int fd, M, silent, have_pending, stop_reason;
+    uint8_t key[32];
+    uint64_t session;
     net_stats ns;
     dt_proto_replay replay;
     dt_proto_telemetry tel;
-    uint8_t key[32], payload[DT_PROTO_MAX_DATAGRAM], rx[2048];
-    static long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
-    FILE *log = NULL;
-    int fd = -1, rc, stop_reason = 0, silent = 0, have_pending = 0, M;
-    long tick = 0, windows = 0, violations = 0, over_1ms = 0, timeouts = 0;
-    long long applied_window = -1;
-    double omega_sum = 0.0, worst_late = 0.0, last_heard, t_start, spent_telemetry = 0.0;
-    uint64_t session = 0;
-    dt_proto_decision pending = {0, 0.0, 0.0, 0.0, 0, 0, 0};
-    struct timespec deadline;
+    dt_proto_hello hello;
+    dt_proto_decision pending;
+    char refusal[DT_PROTO_REASON_BYTES];
+    long tick, windows, violations, over_1ms, timeouts;
+    long long applied_window;
+    double omega_sum, worst_late, last_heard, t_start, spent_telemetry;
+    long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
+} station;
 
-    if (!parse(argc, argv, &o)) return 2;
-    memset(&ns, 0, sizeof ns);
-    memset(&replay, 0, sizeof replay);
-    M = (int)floor(o.window / o.dt + 0.5);
-    if (!strncmp(o.source, "replay:", 7)) rc = dt_device_open_replay(&dev, o.source + 7);
-    else if (!strcmp(o.source, "synthetic")) rc = dt_device_open_synthetic(&dev, o.dt, o.seconds, o.deviation, o.seed);
-    else return fail("--source must be synthetic or replay:FILE.csv, got", o.source);
-    if (rc) return fail("cannot open the source", dev.err);
-    if (!strcmp(o.sink, "none")) dt_sink_open_none(&sink), rc = 0;
-    else if (!strncmp(o.sink, "file:", 5)) rc = dt_sink_open_file(&sink, o.sink + 5);
-    else if (!strncmp(o.sink, "udp:", 4)) rc = dt_sink_open_udp(&sink, o.sink + 4);
-    else return fail("--sink must be none, file:PATH or udp:HOST:PORT, got", o.sink);
-    if (rc) return fail("cannot open the sink", sink.err);
-    if (o.log) {
-        int lfd = open(o.log, O_WRONLY | O_CREAT | O_EXCL, 0644); /* never replaces a log */
-        if (lfd < 0 || !(log = fdopen(lfd, "w"))) return fail("cannot create the log (it may exist)", o.log);
-        setvbuf(log, NULL, _IOFBF, 1 << 20);
-        fprintf(log, "tick,t,expert_x,expert_y,expert_z,trainee_x,trainee_y,trainee_z,reference_x,reference_y,"
-                     "reference_z,command_x,command_y,command_z,omega,flags\n");
+static void send_msg(station *st, int kind, const uint8_t *payload, uint32_t n) {
+    uint8_t dg[DT_PROTO_MAX_DATAGRAM];
+    size_t len = dt_proto_seal(dg, sizeof dg, kind, st->session, ++st->ns.seq, payload, n, st->key);
+    if (len && send(st->fd, dg, len, MSG_DONTWAIT) == (ssize_t)len) st->ns.sent++;
+    else st->ns.send_errors++;
+}
+
+/* The consoles, the robot, the log and the server's socket; returns 0, or 2 after saying what failed. */
+static int open_io(station *st) {
+    options *o = &st->o;
+    int rc;
+    if (!strncmp(o->source, "replay:", 7)) rc = dt_device_open_replay(&st->dev, o->source + 7);
+    else if (!strcmp(o->source, "synthetic"))
+        rc = dt_device_open_synthetic(&st->dev, o->dt, o->seconds, o->deviation, (unsigned)o->seed);
+    else return fail("--source must be synthetic or replay:FILE.csv, got", o->source);
+    if (rc) return fail("cannot open the source", st->dev.err);
+    if (!strcmp(o->sink, "none")) dt_sink_open_none(&st->sink), rc = 0;
+    else if (!strncmp(o->sink, "file:", 5)) rc = dt_sink_open_file(&st->sink, o->sink + 5);
+    else if (!strncmp(o->sink, "udp:", 4)) rc = dt_sink_open_udp(&st->sink, o->sink + 4);
+    else return fail("--sink must be none, file:PATH or udp:HOST:PORT, got", o->sink);
+    if (rc) return fail("cannot open the sink", st->sink.err);
+    if (o->log) {
+        int lfd = open(o->log, O_WRONLY | O_CREAT | O_EXCL, 0644); /* never replaces a log */
+        if (lfd < 0 || !(st->log = fdopen(lfd, "w"))) return fail("cannot create the log (it may exist)", o->log);
+        setvbuf(st->log, NULL, _IOFBF, 1 << 20);
+        fprintf(st->log, "tick,t,expert_x,expert_y,expert_z,trainee_x,trainee_y,trainee_z,reference_x,reference_y,"
+                         "reference_z,command_x,command_y,command_z,omega,flags\n");
     }
-    if (o.server) {
+    st->fd = -1;
+    if (o->server) {
         int ur = open("/dev/urandom", O_RDONLY);
-        if (!read_key(o.key_file, key)) return 2;
-        if ((fd = connect_udp(o.server)) < 0) return fail("cannot reach the server address", o.server);
-        if (ur < 0 || read(ur, &session, sizeof session) != (ssize_t)sizeof session) session = (uint64_t)time(NULL);
+        if (!read_key(o->key_file, st->key)) return 2;
+        if ((st->fd = connect_udp(o->server)) < 0) return fail("cannot reach the server address", o->server);
+        if (ur < 0 || read(ur, &st->session, sizeof st->session) != (ssize_t)sizeof st->session)
+            st->session = (uint64_t)time(NULL);
         if (ur >= 0) close(ur);
     }
-    if (o.rt) {
+    return 0;
+}
+
+/* The core and the HELLO from the settings block of the options. */
+static void configure(station *st) {
+    const options *o = &st->o;
+    dt_rt_core *c = &st->core;
+    dt_proto_hello *h = &st->hello;
+    dt_rt_core_defaults(c);
+    st->M = (int)floor(o->window / o->dt + 0.5);
+    c->dt = c->watch.dt = o->dt;
+    c->window_samples = st->M;
+    c->rmse_limit = o->eps;
+    c->authority.max_authority = o->zeta;
+    c->authority.rate_limit = o->rate_limit;
+    c->decision_timeout = o->decision_timeout;
+    c->contract.v_max = o->v_max, c->contract.a_max = o->a_max, c->contract.step_max = o->step_max;
+    c->contract.d_rate_max = o->d_rate_max, c->contract.d_band = o->d_band;
+    c->contract.bridge_samples = (int)o->bridge_samples;
+    memcpy(c->watch.workspace, o->workspace, sizeof c->watch.workspace);
+    dt_rt_core_reset(c, 0.0);
+    memset(h, 0, sizeof *h);
+    h->dt = o->dt, h->window_samples = (uint32_t)st->M, h->rmse_limit = o->eps, h->max_authority = o->zeta;
+    h->rate_limit = o->rate_limit, h->batch = (uint32_t)o->batch;
+    h->v_max = o->v_max, h->a_max = o->a_max, h->step_max = o->step_max, h->d_rate_max = o->d_rate_max;
+    h->d_band = o->d_band, h->bridge_samples = (uint32_t)o->bridge_samples;
+    memcpy(h->workspace, o->workspace, sizeof h->workspace);
+    h->decision_timeout = o->decision_timeout, h->server_timeout = o->server_timeout;
+}
+
+static void send_hello(station *st) {
+    uint8_t payload[DT_PROTO_MAX_DATAGRAM];
+    send_msg(st, DT_PROTO_HELLO, payload, (uint32_t)dt_proto_put_hello(payload, &st->hello));
+}
+
+/* A DECISION opened: applied at its window, or refused/expired/repeated; acknowledged either way. */
+static void take_decision(station *st, const dt_proto_header *h, const dt_proto_decision *d) {
+    uint8_t payload[DT_PROTO_MAX_DATAGRAM];
+    dt_proto_ack ack = {d->window, h->seq, DT_PROTO_ACK_APPLIED, 0};
+    st->ns.decisions++;
+    if (st->silent || st->core.stopped || !isfinite(d->omega_target) || d->omega_target < 0.0 ||
+        d->omega_target > st->o.zeta + 1e-12 || !isfinite(d->proposed)) {
+        ack.status = DT_PROTO_ACK_REFUSED;
+        st->ns.refused++;
+    } else if (d->valid_until_tick < (uint64_t)st->tick || d->window < (uint64_t)(st->tick / st->M)) {
+        ack.status = DT_PROTO_ACK_EXPIRED;
+        st->ns.expired++;
+    } else if ((long long)d->window <= st->applied_window || (st->have_pending && st->pending.window == d->window)) {
+        st->ns.duplicates++; /* a re-sent decision: acknowledge again */
+    } else {
+        st->pending = *d;
+        st->have_pending = 1;
+    }
+    send_msg(st, DT_PROTO_ACK, payload, (uint32_t)dt_proto_put_ack(payload, &ack));
+}
+
+/* What the server sent since the last tick (bounded work per tick, whatever arrives). */
+static void receive(station *st) {
+    uint8_t rx[2048];
+    ssize_t n;
+    int budget = 8;
+    while (budget-- > 0 && (n = recv(st->fd, rx, sizeof rx, MSG_DONTWAIT)) > 0) {
+        dt_proto_header h;
+        const uint8_t *p;
+        dt_proto_decision d;
+        dt_proto_refuse r;
+        int v = dt_proto_open(rx, (size_t)n, st->key, st->session, 1u << DT_PROTO_DECISION | 1u << DT_PROTO_REFUSE,
+                              &st->replay, &h, &p);
+        if (v != DT_PROTO_OK) {
+            st->ns.dropped[v]++;
+            continue;
+        }
+        st->last_heard = now_s();
+        if (h.kind == DT_PROTO_REFUSE && dt_proto_get_refuse(p, h.payload_bytes, &r) == 0) {
+            memcpy(st->refusal, r.reason, sizeof st->refusal);
+            st->stop_reason = REFUSED;
+            return;
+        }
+        if (h.kind != DT_PROTO_DECISION || dt_proto_get_decision(p, h.payload_bytes, &d) != 0) {
+            st->ns.dropped[DT_PROTO_MALFORMED]++;
+            continue;
+        }
+        take_decision(st, &h, &d);
+    }
+    if (!st->ns.decisions && st->tick % 200 == 199) send_hello(st); /* until the server answers, HELLO again */
+    if (!st->silent && now_s() - st->last_heard > st->o.server_timeout) { /* expert only to the end */
+        st->silent = 1;
+        dt_rt_core_takeover(&st->core);
+    }
+}
+
+/* A decision for this window applies once, at its start or as soon as it arrives (the core resets `decided` at
+ * every window's end); without a server, --omega every window. */
+static void decide(station *st) {
+    dt_rt_core *c = &st->core;
+    if (st->fd < 0 && c->sample_in_window == 0) dt_rt_core_decide(c, st->o.omega);
+    if (st->have_pending && st->pending.window == (uint64_t)(st->tick / st->M) && !c->decided) {
+        dt_rt_core_decide_target(c, st->pending.proposed, st->pending.omega_target);
+        st->ns.applied++;
+        st->lat_hist[c->sample_in_window < LAT_BINS ? c->sample_in_window : LAT_BINS]++;
+        st->applied_window = (long long)st->pending.window;
+        st->have_pending = 0;
+    }
+}
+
+static void log_sample(station *st) {
+    const dt_station_sample *s = &st->s;
+    const dt_rt_out *out = &st->out;
+    const double *r = s->has_desired ? s->desired : s->expert;
+    fprintf(st->log, "%ld,%.9f,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6f,%u\n", st->tick, s->t,
+            s->expert[0], s->expert[1], s->expert[2], s->expert[0] + out->deviation[0],
+            s->expert[1] + out->deviation[1], s->expert[2] + out->deviation[2], r[0], r[1], r[2], out->command[0],
+            out->command[1], out->command[2], out->omega, out->flags);
+}
+
+/* The tick's telemetry sample (the trainee as read when the core accepted it, else as fused: X_E + the deviation
+ * held), sent every `batch` samples. */
+static void telemetry(station *st) {
+    uint8_t payload[DT_PROTO_MAX_DATAGRAM];
+    const dt_station_sample *s = &st->s;
+    dt_proto_sample *ts = &st->tel.samples[st->tel.count];
+    const double *r = s->has_desired ? s->desired : s->expert;
+    int k, accepted = (st->out.flags & DT_RT_ACCEPTED) != 0;
+    if (st->tel.count == 0) st->tel.first_tick = (uint64_t)st->tick;
+    ts->t = s->t;
+    for (k = 0; k < 3; k++) {
+        ts->expert[k] = s->expert[k];
+        ts->trainee[k] = accepted ? s->trainee[k] : s->expert[k] + st->out.deviation[k];
+        ts->reference[k] = r[k];
+    }
+    ts->omega = st->out.omega;
+    ts->flags = st->out.flags;
+    ts->events = (uint32_t)st->out.expert_event | (uint32_t)st->out.trainee_event << 8;
+    if (++st->tel.count == (uint32_t)st->o.batch) {
+        double t0 = now_s();
+        send_msg(st, DT_PROTO_TELEMETRY, payload, (uint32_t)dt_proto_put_telemetry(payload, &st->tel));
+        st->spent_telemetry += now_s() - t0;
+        st->tel.count = 0;
+    }
+}
+
+/* One period: the consoles, what the server said, the decision, the core's tick, the robot, the log, telemetry.
+ * Returns 0 to go on, or 1 when the session ends (st->stop_reason says why). */
+static int step(station *st) {
+    int k, rc;
+    dt_rt_in in;
+    if ((rc = st->dev.read(&st->dev, &st->s)) <= 0) {
+        if (rc < 0) fprintf(stderr, "dualtrain-station: the source failed: %s\n", st->dev.err);
+        st->stop_reason = rc < 0 ? SOURCE_FAILED : ENDED;
+        return 1;
+    }
+    if (st->fd >= 0) receive(st);
+    if (st->stop_reason == REFUSED) return 1;
+    decide(st);
+    memset(&in, 0, sizeof in);
+    in.t_expert = in.t_trainee = st->s.t;
+    for (k = 0; k < 3; k++) {
+        in.x_expert[k] = st->s.expert[k];
+        in.x_trainee[k] = st->s.trainee[k];
+        in.x_reference[k] = st->s.desired[k];
+    }
+    st->core.desired_reference = st->s.has_desired;
+    dt_rt_tick(&st->core, &in, &st->out);
+    if (st->out.flags & DT_RT_DECISION_TIMEOUT) st->timeouts++;
+    if (st->sink.send_command(&st->sink, st->s.t, st->out.command, st->out.omega, st->out.flags) != 0)
+        fprintf(stderr, "dualtrain-station: the sink failed: %s\n", st->sink.err);
+    st->omega_sum += st->out.omega;
+    if (st->log) log_sample(st);
+    if (st->fd >= 0) telemetry(st);
+    st->tick++;
+    if (st->out.flags & DT_RT_WINDOW_END) {
+        st->windows++;
+        if (st->core.last_window_rmse > st->o.eps * (1.0 + 1e-9)) st->violations++;
+        if (st->log) fflush(st->log); /* the log is on disk window by window */
+    }
+    if (st->out.flags & DT_RT_STOPPED) {
+        st->stop_reason = EXPERT_FAULT;
+        return 1;
+    }
+    return 0;
+}
+
+/* The loop: at each period's deadline (or at once, unpaced), one step; lateness is recorded either way. */
+static void run(station *st) {
+    struct timespec deadline;
+    long period_ns = (long)floor(st->o.dt * 1e9 + 0.5);
+    st->t_start = now_s();
+    st->last_heard = st->t_start + st->o.window; /* the server has nothing to say before the first window closed */
+    clock_gettime(CLOCK_MONOTONIC, &deadline);
+    add_ns(&deadline, period_ns);
+    for (;;) {
+        double late = 0.0;
+        if (st->o.pace) {
+            wait_until(&deadline, (long)(st->o.spin_us * 1e3));
+            late = late_us(&deadline);
+            add_ns(&deadline, period_ns);
+        }
+        st->hist[late < 0 ? 0 : late >= HIST_BINS ? HIST_BINS : (int)late]++;
+        if (late > st->worst_late) st->worst_late = late;
+        if (late > 1e-3 * (double)period_ns) st->over_1ms++; /* later than one period */
+        if (step(st)) break;
+    }
+    if (st->silent && st->stop_reason == ENDED) st->stop_reason = SILENT;
+}
+
+/* The session's end: the last telemetry, BYE (three times: one lost datagram would leave the server waiting out
+ * its idle time-out; it ends the session on the first it opens), and every file closed. */
+static void finish(station *st) {
+    uint8_t payload[DT_PROTO_MAX_DATAGRAM];
+    if (st->fd >= 0) {
+        dt_proto_bye b = {(uint64_t)st->tick, (uint64_t)st->windows, st->tick ? st->omega_sum / (double)st->tick : 0.0,
+                          (uint32_t)st->stop_reason, (uint32_t)st->violations};
+        if (st->tel.count)
+            send_msg(st, DT_PROTO_TELEMETRY, payload, (uint32_t)dt_proto_put_telemetry(payload, &st->tel));
+        for (int k = 0; k < 3; k++) send_msg(st, DT_PROTO_BYE, payload, (uint32_t)dt_proto_put_bye(payload, &b));
+        close(st->fd);
+    }
+    if (st->log) fclose(st->log);
+    if (st->sink.close) st->sink.close(&st->sink);
+    st->dev.close(&st->dev);
+    if (st->stop_reason == REFUSED)
+        fprintf(stderr, "dualtrain-station: the server refused the session: %s\n", st->refusal);
+}
+
+static long quantile(const long *hist, int bins, long total, long per_100) {
+    long acc = 0;
+    int b;
+    for (b = 0; b <= bins; b++) {
+        acc += hist[b];
+        if (total && acc * 100 >= total * per_100) return b;
+    }
+    return 0;
+}
+
+static void summary(const station *st) {
+    long total = 0, lat_n = 0, lat_max = -1;
+    int b;
+    const net_stats *ns = &st->ns;
+    for (b = 0; b <= HIST_BINS; b++) total += st->hist[b];
+    for (b = 0; b <= LAT_BINS; b++) {
+        lat_n += st->lat_hist[b];
+        if (st->lat_hist[b]) lat_max = b;
+    }
+    printf("{\"decision_latency_p99_ms\": %.3f, \"decision_latency_max_ms\": %.3f, ",
+           lat_n ? (double)quantile(st->lat_hist, LAT_BINS, lat_n, 99) * st->o.dt * 1e3 : 0.0,
+           lat_max < 0 ? 0.0 : (double)lat_max * st->o.dt * 1e3);
+    printf("\"ticks\": %ld, \"windows\": %ld, \"violations\": %ld, \"mean_omega\": %.6f, "
+           "\"stop_reason\": \"%s\", \"pace\": \"%s\", \"period_late_p50_us\": %ld, \"period_late_p99_us\": %ld, "
+           "\"period_late_max_us\": %.1f, \"periods_over_1ms\": %ld, \"decision_timeouts\": %ld, "
+           "\"server_silent\": %d, \"session\": \"%016llx\", \"datagrams_sent\": %ld, \"send_errors\": %ld, "
+           "\"decisions\": %ld, \"decisions_applied\": %ld, \"decisions_expired\": %ld, "
+           "\"decisions_refused\": %ld, \"decisions_repeated\": %ld, \"dropped\": {\"truncated\": %ld, "
+           "\"malformed\": %ld, \"unexpected\": %ld, \"forged\": %ld, \"wrong_session\": %ld, "
+           "\"replayed\": %ld}, \"wall_s\": %.3f, \"telemetry_send_s\": %.4f, ",
+           st->tick, st->windows, st->violations, st->tick ? st->omega_sum / (double)st->tick : 0.0,
+           STOP_NAMES[st->stop_reason], st->o.pace ? "realtime" : "none", quantile(st->hist, HIST_BINS, total, 50),
+           quantile(st->hist, HIST_BINS, total, 99), st->worst_late, st->over_1ms, st->timeouts, st->silent,
+           (unsigned long long)st->session, ns->sent, ns->send_errors, ns->decisions, ns->applied, ns->expired,
+           ns->refused, ns->duplicates, ns->dropped[1], ns->dropped[2], ns->dropped[3], ns->dropped[4],
+           ns->dropped[5], ns->dropped[6], now_s() - st->t_start, st->spent_telemetry);
+    printf("\"settings\": {\"dt\": %.9g, \"window_samples\": %d, \"rmse_limit\": %.9g, \"max_authority\": %.9g, "
+           "\"rate_limit\": %.9g, \"v_max\": %.9g, \"a_max\": %.9g, \"step_max\": %.9g, \"d_rate_max\": %.9g, "
+           "\"d_band\": %.9g, \"bridge_samples\": %d, \"workspace\": [%.9g, %.9g, %.9g], \"decision_timeout\": %.9g, "
+           "\"server_timeout\": %.9g}}\n",
+           st->o.dt, st->M, st->o.eps, st->o.zeta, st->o.rate_limit, st->o.v_max, st->o.a_max, st->o.step_max,
+           st->o.d_rate_max, st->o.d_band, (int)st->o.bridge_samples, st->o.workspace[0], st->o.workspace[1],
+           st->o.workspace[2], st->o.decision_timeout, st->o.server_timeout);
+}
+
+int main(int argc, char **argv) {
+    static station st; /* large (the histograms): not on the stack */
+    int rc;
+    if (!parse(argc, argv, &st.o)) return 2;
+    if ((rc = open_io(&st)) != 0) return rc;
+    if (st.o.rt) {
         struct sched_param sp = {80};
         if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0) fprintf(stderr, "--rt: mlockall: %s (going on)\n", strerror(errno));
         if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
             fprintf(stderr, "--rt: SCHED_FIFO: %s (going on)\n", strerror(errno));
     }
-
-    dt_rt_core_defaults(&core);
-    core.dt = o.dt;
-    core.watch.dt = o.dt;
-    core.window_samples = M;
-    core.rmse_limit = o.eps;
-    core.authority.max_authority = o.zeta;
-    core.decision_timeout = o.decision_timeout;
-    dt_rt_core_reset(&core, 0.0);
-    memset(&in, 0, sizeof in);
-    memset(&tel, 0, sizeof tel);
-    dt_proto_hello hello = {o.dt, (uint32_t)M, 0, o.eps, o.zeta, core.authority.rate_limit, (uint32_t)o.batch, 0};
-    if (fd >= 0) send_msg(fd, DT_PROTO_HELLO, session, &ns, payload, (uint32_t)dt_proto_put_hello(payload, &hello), key);
-    t_start = now_s();
-    last_heard = t_start + o.window; /* the server has nothing to say before the first window has closed */
-    clock_gettime(CLOCK_MONOTONIC, &deadline);
-    add_ns(&deadline, 1000000L);
-
-    for (;;) {
-        double late;
-        int k;
-        wait_until(&deadline, (long)(o.spin_us * 1e3));
-        late = late_us(&deadline);
-        hist[late < 0 ? 0 : late >= HIST_BINS ? HIST_BINS : (int)late]++;
-        if (late > worst_late) worst_late = late;
-        if (late > 1000.0) over_1ms++;
-        add_ns(&deadline, (long)floor(o.dt * 1e9 + 0.5));
-
-        if ((rc = dev.read(&dev, &s)) <= 0) {
-            if (rc < 0) fprintf(stderr, "dualtrain-station: the source failed: %s\n", dev.err);
-            stop_reason = rc < 0 ? 2 : 0;
-            break;
-        }
-        /* decisions: apply at the window they are for, acknowledge each */
-        if (fd >= 0) {
-            ssize_t n;
-            int budget = 8; /* bounded work per tick, whatever arrives */
-            while (budget-- > 0 && (n = recv(fd, rx, sizeof rx, MSG_DONTWAIT)) > 0) {
-                dt_proto_header h;
-                const uint8_t *p;
-                dt_proto_decision d;
-                dt_proto_ack ack = {0, 0, DT_PROTO_ACK_APPLIED, 0};
-                int v = dt_proto_open(rx, (size_t)n, key, session, 1u << DT_PROTO_DECISION, &replay, &h, &p);
-                if (v != DT_PROTO_OK) {
-                    ns.dropped[v]++;
-                    continue;
-                }
-                last_heard = now_s();
-                if (dt_proto_get_decision(p, h.payload_bytes, &d) != 0) {
-                    ns.dropped[DT_PROTO_MALFORMED]++;
-                    continue;
-                }
-                ns.decisions++;
-                ack.window = d.window;
-                ack.decision_seq = h.seq;
-                if (silent || core.stopped || !isfinite(d.omega_target) || d.omega_target < 0.0 ||
-                    d.omega_target > o.zeta + 1e-12) {
-                    ack.status = DT_PROTO_ACK_REFUSED;
-                    ns.refused++;
-                } else if (d.valid_until_tick < (uint64_t)tick || d.window < (uint64_t)(tick / M)) {
-                    ack.status = DT_PROTO_ACK_EXPIRED;
-                    ns.expired++;
-                } else if ((long long)d.window <= applied_window || (have_pending && pending.window == d.window)) {
-                    ns.duplicates++; /* a re-sent decision: acknowledge again */
-                } else {
-                    pending = d;
-                    have_pending = 1;
-                }
-                send_msg(fd, DT_PROTO_ACK, session, &ns, payload, (uint32_t)dt_proto_put_ack(payload, &ack), key);
-            }
-            if (!ns.decisions && tick % 200 == 199) /* until the server answers, HELLO again every 200 ticks */
-                send_msg(fd, DT_PROTO_HELLO, session, &ns, payload, (uint32_t)dt_proto_put_hello(payload, &hello),
-                         key);
-            if (!silent && now_s() - last_heard > o.server_timeout) { /* expert only to the end */
-                silent = 1;
-                dt_rt_core_takeover(&core);
-            }
-        }
-        if (fd < 0 && core.sample_in_window == 0) dt_rt_core_decide(&core, o.omega); /* no server: --omega */
-        /* a decision for this window applies once, at its start or as soon as it arrives (the core resets
-         * `decided` at every window's end) */
-        if (have_pending && pending.window == (uint64_t)(tick / M) && !core.decided) {
-            dt_rt_core_decide(&core, o.zeta > 0.0 ? pending.omega_target / o.zeta : 0.0);
-            ns.applied++;
-            lat_hist[core.sample_in_window < LAT_BINS ? core.sample_in_window : LAT_BINS]++;
-            applied_window = (long long)pending.window;
-            have_pending = 0;
-        }
-        in.t_expert = in.t_trainee = s.t;
-        for (k = 0; k < 3; k++) {
-            in.x_expert[k] = s.expert[k];
-            in.x_trainee[k] = s.trainee[k];
-            in.x_reference[k] = s.desired[k];
-        }
-        core.desired_reference = s.has_desired;
-        dt_rt_tick(&core, &in, &out);
-        if (out.flags & DT_RT_DECISION_TIMEOUT) timeouts++;
-        if (sink.send_command(&sink, s.t, out.command, out.omega, out.flags) != 0)
-            fprintf(stderr, "dualtrain-station: the sink failed: %s\n", sink.err);
-        omega_sum += out.omega;
-        if (log) {
-            const double *r = s.has_desired ? s.desired : s.expert;
-            fprintf(log, "%ld,%.9f,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6f,%u\n", tick, s.t,
-                    s.expert[0], s.expert[1], s.expert[2], s.expert[0] + out.deviation[0],
-                    s.expert[1] + out.deviation[1], s.expert[2] + out.deviation[2], r[0], r[1], r[2],
-                    out.command[0], out.command[1], out.command[2], out.omega, out.flags);
-        }
-        if (fd >= 0) { /* telemetry */
-            dt_proto_sample *ts = &tel.samples[tel.count];
-            const double *r = s.has_desired ? s.desired : s.expert;
-            if (tel.count == 0) tel.first_tick = (uint64_t)tick;
-            ts->t = s.t;
-            for (k = 0; k < 3; k++) {
-                ts->expert[k] = s.expert[k];
-                ts->trainee[k] = s.expert[k] + out.deviation[k];
-                ts->reference[k] = r[k];
-            }
-            ts->omega = out.omega;
-            ts->flags = out.flags;
-            ts->events = (uint32_t)out.expert_event | (uint32_t)out.trainee_event << 8;
-            if (++tel.count == (uint32_t)o.batch) {
-                double t0 = now_s();
-                send_msg(fd, DT_PROTO_TELEMETRY, session, &ns, payload,
-                         (uint32_t)dt_proto_put_telemetry(payload, &tel), key);
-                spent_telemetry += now_s() - t0;
-                tel.count = 0;
-            }
-        }
-        tick++;
-        if (out.flags & DT_RT_WINDOW_END) {
-            windows++;
-            if (core.last_window_rmse > o.eps * (1.0 + 1e-9)) violations++;
-            if (log) fflush(log); /* the log is on disk window by window */
-        }
-        if (out.flags & DT_RT_STOPPED) {
-            stop_reason = 3;
-            break;
-        }
-    }
-    if (silent && stop_reason == 0) stop_reason = 1;
-    if (fd >= 0) {
-        dt_proto_bye b = {(uint64_t)tick, (uint64_t)windows, tick ? omega_sum / (double)tick : 0.0,
-                          (uint32_t)stop_reason, (uint32_t)violations};
-        if (tel.count) send_msg(fd, DT_PROTO_TELEMETRY, session, &ns, payload,
-                                (uint32_t)dt_proto_put_telemetry(payload, &tel), key);
-        /* BYE three times (each its own sequence number): one datagram lost on a lossy link would leave the
-           server waiting out its idle time-out; it ends the session on the first it opens */
-        for (int k = 0; k < 3; k++)
-            send_msg(fd, DT_PROTO_BYE, session, &ns, payload, (uint32_t)dt_proto_put_bye(payload, &b), key);
-        close(fd);
-    }
-    if (log) fclose(log);
-    if (sink.close) sink.close(&sink);
-    dev.close(&dev);
-    {
-        long total = 0, acc = 0, p50 = -1, p99 = -1;
-        int b;
-        for (b = 0; b <= HIST_BINS; b++) total += hist[b];
-        for (b = 0; b <= HIST_BINS; b++) {
-            acc += hist[b];
-            if (p50 < 0 && acc * 2 >= total) p50 = b;
-            if (p99 < 0 && acc * 100 >= total * 99) p99 = b;
-        }
-        long lat_n = 0, lat_acc = 0, lat_p99 = -1, lat_max = -1;
-        for (b = 0; b <= LAT_BINS; b++) lat_n += lat_hist[b];
-        for (b = 0; b <= LAT_BINS; b++) {
-            lat_acc += lat_hist[b];
-            if (lat_hist[b]) lat_max = b;
-            if (lat_p99 < 0 && lat_n && lat_acc * 100 >= lat_n * 99) lat_p99 = b;
-        }
-        printf("{\"decision_latency_p99_ms\": %.3f, \"decision_latency_max_ms\": %.3f, ",
-               lat_p99 < 0 ? 0.0 : (double)lat_p99 * o.dt * 1e3, lat_max < 0 ? 0.0 : (double)lat_max * o.dt * 1e3);
-        printf("\"ticks\": %ld, \"windows\": %ld, \"violations\": %ld, \"mean_omega\": %.6f, "
-               "\"stop_reason\": \"%s\", \"period_late_p50_us\": %ld, \"period_late_p99_us\": %ld, "
-               "\"period_late_max_us\": %.1f, \"periods_over_1ms\": %ld, \"decision_timeouts\": %ld, "
-               "\"server_silent\": %d, \"session\": \"%016llx\", \"datagrams_sent\": %ld, \"send_errors\": %ld, "
-               "\"decisions\": %ld, \"decisions_applied\": %ld, \"decisions_expired\": %ld, "
-               "\"decisions_refused\": %ld, \"decisions_repeated\": %ld, \"dropped\": {\"truncated\": %ld, "
-               "\"malformed\": %ld, \"unexpected\": %ld, \"forged\": %ld, \"wrong_session\": %ld, "
-               "\"replayed\": %ld}, \"wall_s\": %.3f, \"telemetry_send_s\": %.4f}\n",
-               tick, windows, violations, tick ? omega_sum / (double)tick : 0.0,
-               (const char *[]){"consoles ended", "server silent", "source failed", "expert fault"}[stop_reason],
-               p50 < 0 ? 0 : p50, p99 < 0 ? 0 : p99, worst_late, over_1ms, timeouts, silent,
-               (unsigned long long)session, ns.sent, ns.send_errors, ns.decisions, ns.applied, ns.expired,
-               ns.refused, ns.duplicates, ns.dropped[1], ns.dropped[2], ns.dropped[3], ns.dropped[4],
-               ns.dropped[5], ns.dropped[6], now_s() - t_start, spent_telemetry);
-    }
-    return stop_reason == 2 ? 1 : 0;
+    configure(&st);
+    st.applied_window = -1;
+    if (st.fd >= 0) send_hello(&st);
+    run(&st);
+    finish(&st);
+    summary(&st);
+    return st.stop_reason == SOURCE_FAILED || st.stop_reason == REFUSED ? 1 : 0;
 }

@@ -79,7 +79,7 @@ static void test_drops(const uint8_t *dg, size_t n, const uint8_t key[32], uint6
     dt_proto_header h;
     const uint8_t *p;
     size_t i;
-    unsigned all = 0x3eu; /* kinds 1..5 */
+    unsigned all = 0x7eu; /* kinds 1..6 */
     memset(&r, 0, sizeof r);
     for (i = 0; i < n; i++) { /* one flipped bit anywhere: never opened */
         int v;
@@ -166,13 +166,20 @@ static void test_vectors(const char *path) {
             m = dt_proto_put_bye(again, &x);
             break;
         }
+        case DT_PROTO_REFUSE: {
+            dt_proto_refuse x;
+            CHECK(dt_proto_get_refuse(p, (uint32_t)np, &x) == 0);
+            m = dt_proto_put_refuse(again, &x);
+            CHECK((x.code == 1 || x.code == 2) && strlen(x.reason) < DT_PROTO_REASON_BYTES);
+            break;
+        }
         default: CHECK(0 && "unknown kind in the vectors");
         }
         CHECK(m == np && memcmp(again, payload, np) == 0);
         test_drops(want, nd, key, session, kind);
     }
     fclose(f);
-    CHECK(lines >= 9); /* every vector of the file was compared */
+    CHECK(lines >= 11); /* every vector of the file was compared */
 }
 
 /* The replay window: fresh numbers in any order within 64 are taken once; older ones and 0 never. */
