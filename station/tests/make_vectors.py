@@ -38,8 +38,8 @@ MESSAGES = [
 
 
 def main() -> None:
-    lines = ["# Protocol v3 test vectors, checked by tests/test_live_protocol.py (Python) and station/tests/test_proto.c "
-             "(C).",
+    lines = ["# Protocol v3 test vectors, checked by tests/test_live_protocol.py (Python) and "
+             "station/tests/test_proto.c (C).",
              "# One datagram per line: kind session(hex) seq key(hex) payload(hex) datagram(hex); the line above names "
              "its fields.", "# Written by station/tests/make_vectors.py."]
     for msg, session, seq, key in MESSAGES:
