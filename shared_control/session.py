@@ -73,7 +73,7 @@ def _why(events: list[tuple[int, str]]) -> str:
 
 
 _LOG_WIDTHS = {"t": 0, "expert": 3, "trainee": 3, "reference": 3, "fused": 3, "output": 3, "omega": 0, "phi": 0,
-               "error": 0}
+               "error": 0, "flags": 0}
 
 
 class TrainingSession:
@@ -428,7 +428,7 @@ class TrainingSession:
         self.look_back.put_block(i0, XE, XE + D, X_ref, np.einsum("ij,ij->i", D, D), omega)
         if self.record:
             self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
-                              "output": Xout, "omega": omega, "phi": phi, "error": np.sqrt(sqs)})
+                              "output": Xout, "omega": omega, "phi": phi, "error": np.sqrt(sqs), "flags": flags})
         self.sample += m
         if acc.samples >= cfg.window_samples or self.stopped:
             self._close_window()
@@ -488,7 +488,7 @@ class TrainingSession:
         if self.record:
             slots, r = self._log.row(), self._log.index
             for key, v in (("t", t_e), ("expert", xe), ("trainee", xt), ("reference", x_ref), ("fused", xr),
-                           ("output", xout), ("omega", g), ("phi", phi), ("error", math.sqrt(sq))):
+                           ("output", xout), ("omega", g), ("phi", phi), ("error", math.sqrt(sq)), ("flags", f)):
                 slots[key][r] = v
             self._log.commit()
         self.sample += 1
@@ -542,9 +542,10 @@ class TrainingSession:
 
     # -- logs -----------------------------------------------------------------------
     def log(self) -> dict[str, np.ndarray]:
-        """Per-sample logs: t, expert, trainee, reference, fused (X_R), output (X_out), omega, phi, error.
+        """Per-sample logs: t, expert, trainee, reference, fused (X_R), output (X_out), omega, phi, error, flags.
 
-        ``error`` is ‖X_out − X_ref‖ per sample.
+        ``error`` is ‖X_out − X_ref‖ per sample; ``flags`` the core's per-sample flags (``DT_RT_*``: accepted, a
+        guard cut, a fault, …), as the station logs them.
         """
         return self._log.columns()
 

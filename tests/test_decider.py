@@ -55,3 +55,85 @@ def test_an_unknown_feedback_is_refused():
                     batch=10)
     with pytest.raises(ValueError, match="feedback"):
         WindowDecider(hello, lambda obs: 0.5, feedback="filtered")
+
+
+def _f32_policy(obs):
+    """A policy that reads its whole observation (in float32, as the server hands it over)."""
+    o = np.asarray(obs, dtype=np.float32).astype(float)
+    return float(min(1.0, 0.35 + 0.6 * o[1] + 0.05 * o[2] + 0.1 * o[0]))
+
+
+@pytest.mark.parametrize("reference", ["expert", "desired"])
+def test_the_decider_decides_and_observes_as_the_session_on_the_same_telemetry(reference):
+    """A session run sample by sample behind the default layers (guard cuts, a NaN burst the core bridges) and a
+    WindowDecider fed the telemetry its core produced: every window's observation, action, proposal and target
+    the same (windows 1 on; the server decides from window 1)."""
+    from safety import default_layers
+    from shared_control import ArrayDevice, SessionConfig, TrainingSession
+    from shared_control.core import ACCEPTED, GUARD
+
+    M, K, eps = 250, 8, 0.002
+    n = M * K
+    t = np.arange(n) * 1e-3
+    XE = np.stack([0.03 * np.sin(0.7 * t), 0.02 * np.cos(0.7 * t), 0.0 * t], 1)
+    # the trainee's level rises inside window 4 (within the screen's rates, so the guard has to cut) and falls
+    level = 0.0015 + 0.0065 * np.clip((t - 1.05) / 0.15, 0, 1) - 0.0055 * np.clip((t - 1.55) / 0.15, 0, 1)
+    XT = XE + level[:, None] * np.stack([np.sin(3.1 * t), np.cos(2.3 * t), 0.3 * np.sin(1.1 * t)], 1)
+    XT[1700:1709] = np.nan  # the trainee's console drops out: bridged, then the authority decays
+    XD = XE + 0.0005 * np.stack([np.sin(0.4 * t), np.cos(0.5 * t), 0 * t], 1) if reference == "desired" else None
+    cfg = SessionConfig(rmse_limit=eps, window=M * 1e-3, reference=reference, max_authority=0.9)
+    actions = iter([0.0] + [None] * K)  # window 0 at ω = 0, as a station before the server's first decision
+    s = TrainingSession(cfg, ArrayDevice(XE), ArrayDevice(XT), desired=None if XD is None else ArrayDevice(XD),
+                        policy=_f32_policy, safety=default_layers())
+    rows = []
+    for k in range(n):
+        if s.tick(t[k], XE[k], t[k], XT[k], None if XD is None else XD[k], action=next(actions) if k % M == 0 else
+                  None) is None:
+            break
+        o = s.core.out1
+        f = int(o["flags"])
+        xt = XT[k] if f & ACCEPTED else XE[k] + o["deviation"]  # the station's telemetry of the trainee
+        rows.append(P.Sample(float(t[k]), tuple(XE[k]), tuple(xt), tuple(XE[k] if XD is None else XD[k]),
+                             float(o["omega"]), f, int(o["trainee_event"]) << 8))
+    assert len(rows) == n and len(s.windows) == K
+    flags = np.array([r.flags for r in rows])
+    assert (flags & GUARD).sum() > 10 and ((flags & ACCEPTED) == 0).sum() >= 9  # both kinds of cut were run
+    hello = P.Hello.of(cfg.settings, reference=reference)
+    d = WindowDecider(hello, _f32_policy, safety_filter=default_layers(watchdog=False, guard=False)[0])
+    for j in range(0, n, 10):
+        d.add(P.Telemetry(first_tick=j, samples=tuple(rows[j:j + 10])))
+    assert [x.window for x in d.decisions] == list(range(1, K + 1))
+    compared = 0
+    for w in s.windows[1:]:
+        x = d.decisions[w.index - 1]
+        assert x.observation == tuple(w.observation.tolist()), w.index
+        assert (x.action, x.proposed, x.target) == (w.action, w.proposed, w.omega_target), w.index
+        compared += 1
+    assert compared == K - 1
+    assert any(wi.guard_samples or wi.trainee_faults for wi in s.windows[1:])  # the feedback was exercised
+
+
+def test_a_window_the_station_timed_out_is_observed_as_the_decision_made_it():
+    """A decision that reached the station late (DECISION_TIMEOUT: the expert alone for the rest of the window)
+    is a cut like the guard's: the next observation reports what the decision would have done."""
+    from shared_control.rtcore import lib
+    from shared_control.window import decision_feedback
+
+    rng = np.random.default_rng(2)
+    hello = P.Hello(dt=1e-3, window_samples=M, reference=0, rmse_limit=4e-3, max_authority=1.0, rate_limit=1.0,
+                    batch=10)
+    seen = []
+    d = WindowDecider(hello, lambda obs: seen.append(obs.copy()) or 0.6)
+    first = _telemetry(rng, 0, np.full(M, 0.0), lib.DT_RT_ACCEPTED)
+    late = np.concatenate([np.full(100, 0.3), np.linspace(0.3, 0.0, 20), np.zeros(80)])  # timed out at 100
+    second = _telemetry(rng, 1, late, lib.DT_RT_ACCEPTED)
+    second = [P.Sample(x.t, x.expert, x.trainee, x.reference, x.omega,
+                       x.flags | (lib.DT_RT_DECISION_TIMEOUT if i == 100 else 0), 0) for i, x in enumerate(second)]
+    for w, samples in enumerate((first, second)):
+        for j in range(0, M, 10):
+            d.add(P.Telemetry(first_tick=w * M + j, samples=tuple(samples[j:j + 10])))
+    XE, XT = (np.array([getattr(x, k) for x in second]) for k in ("expert", "trainee"))
+    applied = math.sqrt(np.mean(np.sum((late[:, None] * (XT - XE)) ** 2, axis=1)))
+    want = decision_feedback(applied, 0.6, 0.0, late, XT - XE)
+    assert seen[1][1] == pytest.approx(want[0]) and seen[1][2] == pytest.approx(want[1] / 4e-3, rel=1e-9)
+    assert want[1] > applied * 1.2  # the decision's Δ, not the timed-out window's
