@@ -170,7 +170,7 @@ def run(quick: bool = False) -> dict:
 def report(f: dict) -> None:
     print(f"per-sample tick over {f['ticks']} ticks (watchdog, 2 Kalman updates, skill, guard, fusion, iiwa IK, log):")
     print(f"  p50 {f['tick_p50_us']:.1f} µs   p99 {f['tick_p99_us']:.1f} µs   p99.9 {f['tick_p999_us']:.1f} µs   "
-          f"max {f['tick_max_us']:.1f} µs   (targets: p99 <= 100 µs, max <= 1000 µs)")
+          f"max {f['tick_max_us']:.1f} µs   (targets: p99 <= 100 µs, max <= {DEADLINE_US:.0f} µs)")
     print(f"  deadline misses (> {DEADLINE_US:.0f} µs): {f['deadline_misses']}")
     print(f"decision tick (DDPG actor + QP filter), {f['decisions']} decisions: p50 {f['decision_p50_us']:.1f} µs   "
           f"p99 {f['decision_p99_us']:.1f} µs   max {f['decision_max_us']:.1f} µs   (target p99 <= 300 µs)")

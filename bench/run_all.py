@@ -26,6 +26,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from shared_control.settings import DEFAULT_SETTINGS  # noqa: E402
+
+DEADLINE_US = DEFAULT_SETTINGS.dt * 1e6  # one sample period
+
 BENCHES = ["bench_estimation", "bench_shared_control", "bench_safety", "bench_realtime", "bench_station",
            "bench_training", "bench_engines", "bench_dashboard"]
 KEYS = {  # the machine-readable headline figures: name → (benchmark, key)
@@ -146,8 +150,9 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         "| figure | value | target |", "|---|---|---|",
         _row("per-sample tick p50 / p99 / p99.9", f"{rt['tick_p50_us']:.1f} / {rt['tick_p99_us']:.1f} / "
              f"{rt['tick_p999_us']:.1f} µs", "p99 ≤ 100 µs", rt["tick_p99_us"] <= 100),
-        _row("per-sample tick max", f"{rt['tick_max_us']:.0f} µs", "≤ 1 ms", rt["tick_max_us"] <= 1000),
-        _row("deadline misses (> 1 ms)", f"{rt['deadline_misses']}"),
+        _row("per-sample tick max", f"{rt['tick_max_us']:.0f} µs", f"≤ {DEADLINE_US / 1e3:g} ms (one period)",
+             rt["tick_max_us"] <= DEADLINE_US),
+        _row(f"deadline misses (> {DEADLINE_US / 1e3:g} ms)", f"{rt['deadline_misses']}"),
         _row(f"decision tick ({rt['decisions']} decisions) p50 / p99 / max",
              f"{rt['decision_p50_us']:.0f} / {rt['decision_p99_us']:.0f} / {rt['decision_max_us']:.0f} µs",
              "p99 ≤ 300 µs", rt["decision_p99_us"] <= 300),
@@ -180,7 +185,7 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         "Tick histogram (µs: ticks): " + ", ".join(
             f"{rt['histogram_edges_us'][i]:.0f}–{rt['histogram_edges_us'][i + 1]:.0f}: {c}"
             for i, c in enumerate(rt["histogram_counts"]) if c), "",
-        "## Station and window-rate server, protocol v2 (`bench_station.py`)", "",
+        "## Station and window-rate server, protocol v3 (`bench_station.py`)", "",
         f"`dualtrain-station` (synthetic consoles, 1 kHz) against the server (constant ω̂ = 0.8 behind its "
         f"predictive filter) on loopback, {sn['seconds']:.0f} s per run; loss and jitter through a relay; the "
         "flood from the server's own address; the paused server in its own process.", "",

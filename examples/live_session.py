@@ -1,6 +1,6 @@
 """A live session on one machine: the C station runs the 1 kHz loop, the window-rate server decides.
 
-The two parties of protocol v2, over loopback:
+The two parties of protocol v3, over loopback:
 
 * ``dualtrain-station`` (C, built on first use) reads both consoles (here a synthetic trainee whose
   deviation is ``--deviation`` m rms), screens them, ramps the authority, guards the window's RMSE

@@ -70,7 +70,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         print(f"dualtrain serve: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
     host, port = server.address
-    print(f"dualtrain serve: listening on udp://{host}:{port}; the station's HELLO sets ε, ζ and the window",
+    print(f"dualtrain serve: listening on udp://{host}:{port}; the station's HELLO sets the settings block"
+          + (f" (which must be the rig's, {rig.name})" if rig is not None else ""),
           flush=True)
     previous = signal.signal(signal.SIGTERM, lambda *_: server.stop())  # a clean stop: the summary is written
     try:
@@ -168,7 +169,7 @@ def add_parsers(sub, load_agent=None) -> None:
     s = sub.add_parser(
         "serve", help="decide the trainee's authority once per window for a dualtrain-station (UDP, authenticated)",
         description="Run the window-rate engagement server: a dualtrain-station streams telemetry over UDP "
-                    "(protocol v2, docs/protocol.md); at each window's end the server assesses the trainee's skill, "
+                    "(protocol v3, docs/protocol.md); at each window's end the server assesses the trainee's skill, "
                     "asks the policy (an agent checkpoint or a constant) for ω̂ and sends the predictive filter's "
                     "ω target for the next window. Every datagram is authenticated with the session key. The "
                     "per-sample safety is the station's; if the server pauses or dies the station goes "
@@ -187,8 +188,8 @@ def add_parsers(sub, load_agent=None) -> None:
                    help="send the proposal ζ·ω̂ without the predictive filter (the station's guard still bounds it)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
     s.add_argument("--port", type=A.port, default=47000, help="UDP port (0: any free port; default 47000)")
-    s.add_argument("--protocol", type=int, choices=[2], default=2,
-                   help="the protocol (2, the only one; protocol 1 was removed)")
+    s.add_argument("--protocol", type=int, choices=[3], default=3,
+                   help="the protocol (3, the only one; a protocol-2 station's HELLO is refused and named)")
     s.add_argument("--duration", type=A.seconds, help="stop after this many seconds")
     s.add_argument("--idle-timeout", type=A.seconds, help="stop when no datagram arrived for this many seconds")
     s.add_argument("--out", help="write decisions.csv (as the session runs) and server.json (at the end) here")
@@ -216,7 +217,7 @@ def add_parsers(sub, load_agent=None) -> None:
     st.add_argument("station_args", nargs=argparse.REMAINDER, help="the program's own options")
     st.set_defaults(func=_cmd_station)
 
-    k = sub.add_parser("keygen", help="write a new session key file (protocol v2)",
+    k = sub.add_parser("keygen", help="write a new session key file (protocol v3)",
                        description="Write a new random 32-byte key as 64 hex digits, readable by its owner only "
                                    "(mode 0600). The station and the server read the same file (--key FILE).")
     k.add_argument("file", help="the key file to create")

@@ -244,7 +244,7 @@ def encode(message) -> tuple[int, bytes]:
         return ACK, _ACK.pack(*astuple(message))
     if isinstance(message, Bye):
         return BYE, _BYE.pack(*astuple(message))
-    raise TypeError(f"not a protocol v2 message: {type(message).__name__}")
+    raise TypeError(f"not a protocol v3 message: {type(message).__name__}")
 
 
 def decode_payload(kind: int, payload: bytes):

@@ -1,4 +1,4 @@
-"""The window-rate engagement server on protocol v2: telemetry in, one decision per window out.
+"""The window-rate engagement server on protocol v3: telemetry in, one decision per window out.
 
 One station session at a time.  The first authentic HELLO opens it (its session id and settings); a
 restarted station's HELLO (a new session id) replaces a session only once that one has gone silent;
@@ -75,7 +75,7 @@ class ServerStats:
 
 
 class DecisionServer:
-    """Serve decisions to one station over UDP (protocol v2).
+    """Serve decisions to one station over UDP (protocol v3).
 
     Parameters
     ----------

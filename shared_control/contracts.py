@@ -165,7 +165,7 @@ decision: the decision's own consequences (:func:`shared_control.window.decision
 class SessionConfig:
     """The session loop's settings: the rig's block, and what is the session's own.
 
-    ``SessionConfig(rmse_limit=0.002, dt=1e-3)`` still works: each setting's name is a keyword applied over
+    ``SessionConfig(rmse_limit=0.002, dt=2e-3)`` still works: each setting's name is a keyword applied over
     ``settings`` (:func:`~shared_control.settings.embeds_settings`), and reads back as ``cfg.rmse_limit``.
     """
 

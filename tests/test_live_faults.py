@@ -1,4 +1,4 @@
-"""Station and server as separate parties over loopback, under faults (protocol v2's fault tests; bounded):
+"""Station and server as separate parties over loopback, under faults (protocol v3's fault tests; bounded):
 loss and jitter, a flood of forged decisions, a paused server, a killed server."""
 
 import json

@@ -1,4 +1,4 @@
-"""Protocol v2 (live.protocol, Python) and its C implementation (station/src/dualtrain_proto.c).
+"""Protocol v3 (live.protocol, Python) and its C implementation (station/src/dualtrain_proto.c).
 
 Both are checked against the shared vectors in station/tests/proto_vectors.txt, against the standard
 library's HMAC (an independent oracle), and against each other through the binding on random messages

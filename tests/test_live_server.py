@@ -1,4 +1,4 @@
-"""The station program and the window-rate server on protocol v2, over loopback: decisions arrive and are
+"""The station program and the window-rate server on protocol v3, over loopback: decisions arrive and are
 applied, forged and replayed datagrams are dropped, a silent server leaves the station expert-only."""
 
 import shutil

@@ -1,4 +1,4 @@
-/* Protocol v2: SHA-256, HMAC-SHA256, sealing and opening datagrams, and the payload codecs.
+/* Protocol v3: SHA-256, HMAC-SHA256, sealing and opening datagrams, and the payload codecs.
  * See dualtrain_proto.h.  Written from FIPS 180-4 (SHA-256) and RFC 2104 (HMAC); checked against
  * RFC 4231's test cases and Python's hashlib/hmac by the test suite. */
 #include "dualtrain_proto.h"

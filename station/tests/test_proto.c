@@ -1,4 +1,4 @@
-/* Unit tests of protocol v2 (dualtrain_proto.c): SHA-256 (FIPS 180-4 examples), HMAC-SHA256 (RFC 4231),
+/* Unit tests of protocol v3 (dualtrain_proto.c): SHA-256 (FIPS 180-4 examples), HMAC-SHA256 (RFC 4231),
  * the shared datagram vectors (station/tests/proto_vectors.txt, also checked by the Python suite), and
  * every way a datagram must be dropped.  Prints "ok N checks" and exits 0, or the failures and 1.
  *
