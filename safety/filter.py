@@ -66,6 +66,19 @@ class FilterConfig:
     """"osqp" (persistent workspace) or any qpsolvers backend name, e.g. "clarabel", "daqp" (one-shot)."""
     closed_form: bool = True
     """N = 1: return the QP's exact solution, the clip to the feasible interval, without a solver call."""
+    reproject_period: int = 10
+    """Inside the window, the core projects the proposal again every this many samples (10 ms at 1 kHz); 0: only
+    at the window's start."""
+    reproject_memory: float = 25.0
+    """Samples the in-window forecast averages the deviation over (an exponential average)."""
+    reproject_margin: float = 0.2
+    """Relative margin on the in-window forecast deviation over the window's last tenth (0.2: assume it 20 %
+    larger than measured)."""
+    reproject_tolerance: float = 0.6
+    """Relative forecast overspend let through at the window's start (none at its end): later re-projections
+    correct an early forecast error, so a correct proposal is not cut on the forecast's noise."""
+    reproject_hysteresis: float = 0.02
+    """A rise of the in-window target smaller than this waits (no chattering on the forecast's noise)."""
 
     def __post_init__(self) -> None:
         if self.rmse_limit is not None and not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
@@ -79,6 +92,16 @@ class FilterConfig:
             raise ValueError(f"FilterConfig.horizon must be an integer >= 1, got {self.horizon!r}")
         if not (self.margin >= 0):
             raise ValueError(f"FilterConfig.margin must be >= 0, got {self.margin!r}")
+        if int(self.reproject_period) != self.reproject_period or not 0 <= self.reproject_period <= 10**6:
+            raise ValueError(f"FilterConfig.reproject_period must be an integer in [0, 10^6] samples, got "
+                             f"{self.reproject_period!r}")
+        if not (math.isfinite(self.reproject_memory) and 1.0 <= self.reproject_memory <= 1e6):
+            raise ValueError(f"FilterConfig.reproject_memory must lie in [1, 10^6] samples, got "
+                             f"{self.reproject_memory!r}")
+        for name, hi in (("reproject_margin", 10.0), ("reproject_tolerance", 10.0), ("reproject_hysteresis", 1.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= hi):
+                raise ValueError(f"FilterConfig.{name} must lie in [0, {hi:g}], got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -301,8 +324,13 @@ class SafetyFilter:
     # -- a session's decision bound -------------------------------------------------
     def attach(self, core) -> None:
         """Join a session (:class:`~shared_control.core.SessionCore`): its own ε, if any, may only tighten the
-        session's (checked); ζ, the rate limit and the window are read from the session at every decision."""
+        session's (checked); ζ, the rate limit and the window are read from the session at every decision; the
+        core runs the filter's re-projection inside each window (``reproject_period`` > 0)."""
         tighter_rmse_limit(self.config.rmse_limit, core.config.rmse_limit, "SafetyFilter")
+        cfg = self.config
+        if cfg.reproject_period > 0:
+            core.attach_filter(cfg.reproject_period, cfg.reproject_memory, cfg.reproject_margin,
+                               cfg.reproject_tolerance, cfg.reproject_hysteresis)
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
         """Forecast the next windows from the session's Kalman estimates and bound the proposal.

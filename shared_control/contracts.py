@@ -229,3 +229,8 @@ class WindowResult:
     ``violation`` says whether they overspent the whole window's budget M ε² (the guarantee's terms)."""
     timed_out: bool = False
     """No decision reached the station in time: the expert alone from the time-out on (live sessions only)."""
+    filter_samples: int = 0
+    """Samples at which the predictive filter held the target below the proposal (at the window's start or in
+    its re-projections inside the window) while ω was below the proposal."""
+    omega_variation: float = 0.0
+    """Σ|Δω| over the window's samples: how much the applied authority moved inside it (swings, chattering)."""

@@ -25,9 +25,11 @@ from .continuity import ContinuityConfig, DeviationScreen
 from .fusion import Authority, AuthorityConfig
 from .rtcore import EVENT_NAMES, ffi, lib
 
-__all__ = ["SessionCore", "IN_DTYPE", "OUT_DTYPE", "event_message", "ACCEPTED", "GUARD", "STOPPED"]
+__all__ = ["SessionCore", "IN_DTYPE", "OUT_DTYPE", "event_message", "ACCEPTED", "GUARD", "STOPPED", "FILTER",
+           "ROUTINE", "unusual"]
 
-ACCEPTED, GUARD, STOPPED = lib.DT_RT_ACCEPTED, lib.DT_RT_GUARD, lib.DT_RT_STOPPED
+ACCEPTED, GUARD, STOPPED, FILTER = lib.DT_RT_ACCEPTED, lib.DT_RT_GUARD, lib.DT_RT_STOPPED, lib.DT_RT_FILTER
+ROUTINE = ACCEPTED | GUARD | FILTER | lib.DT_RT_DECISION | lib.DT_RT_WINDOW_END  # nothing to report one by one
 FAULT_BEGAN, FAULT_CLEARED = lib.DT_RT_FAULT_BEGAN, lib.DT_RT_FAULT_CLEARED
 
 
@@ -112,6 +114,7 @@ class SessionCore:
         self._p_in1 = ffi.cast("dt_rt_in *", ffi.from_buffer(self._in1))
         self._p_out1 = ffi.cast("dt_rt_out *", ffi.from_buffer(self._out1))
         self.out1 = self._out1[0]
+        self.out_rows1 = self._out1  # the same row, as a block of one
 
     # -- the rules a layer attaches -------------------------------------------------------------------
     def attach_watchdog(self, stale_timeout: float, max_gap: float, max_speed: float, workspace) -> None:
@@ -130,6 +133,15 @@ class SessionCore:
         g.rmse_limit, g.reserve_peak, g.reserve_margin = rmse_limit, int(reserve_peak), reserve_margin
         g.memory, g.budget_margin = int(memory), budget_margin
         return ffi.addressof(c[0], "guard")
+
+    def attach_filter(self, period: int, memory: float, margin: float, tolerance: float, hysteresis: float) -> None:
+        """Switch the predictive filter's re-projection inside the window on: every ``period`` samples, from a
+        forecast over about ``memory`` samples, with a relative ``margin`` on the deviation at the window's end, a
+        ``tolerance`` of overspend at its start and a ``hysteresis`` on rises (``dt_rt_filter``)."""
+        c = self.c
+        c.use_filter = 1
+        c.filter.period, c.filter.memory, c.filter.margin = int(period), float(memory), float(margin)
+        c.filter.tolerance, c.filter.hysteresis = float(tolerance), float(hysteresis)
 
     def consoles(self) -> tuple[object, object, object]:
         """The watchdog's states: both consoles' ``dt_rt_console *`` and the ``dt_rt_watch_config *``."""
@@ -167,6 +179,13 @@ class SessionCore:
         """Tick the core on the one-sample row written into :attr:`in1`; returns its output row."""
         lib.dt_rt_tick(self.c, self._p_in1, self._p_out1)
         return self.out1
+
+
+def unusual(out: np.ndarray) -> np.ndarray:
+    """The rows of the core's output with something to report one by one: a watchdog event, a trainee sample not
+    accepted, a fault beginning or ending, a stop (guard cuts and filter holds are only counted)."""
+    return ((out["flags"] | ROUTINE) != ROUTINE) | ((out["flags"] & ACCEPTED) == 0) | (out["expert_event"] != 0) \
+        | (out["trainee_event"] != 0)
 
 
 def _set_contract(dst, cfg: ContinuityConfig) -> None:

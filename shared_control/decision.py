@@ -129,4 +129,4 @@ class DecisionStage:
                 info["fallback"] |= bool(rec.get("fallback", False))
                 info.update({k: v for k, v in rec.items() if k not in ("intervened", "fallback")})
             omega = min(max(float(omega), 0.0), proposed) if math.isfinite(omega) else 0.0
-        return WindowAccumulator(index, observation, action, proposed, omega, info)
+        return WindowAccumulator(index, observation, action, proposed, omega, info, omega_now)

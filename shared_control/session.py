@@ -40,7 +40,18 @@ from .contracts import (
     Slave,
     WindowResult,
 )
-from .core import ACCEPTED, FAULT_BEGAN, FAULT_CLEARED, GUARD, STOPPED, SessionCore, event_message
+from .core import (
+    ACCEPTED,
+    FAULT_BEGAN,
+    FAULT_CLEARED,
+    FILTER,
+    GUARD,
+    ROUTINE,
+    STOPPED,
+    SessionCore,
+    event_message,
+    unusual,
+)
 from .decision import DecisionStage, LookBack
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
 from .realtime import SampleLog
@@ -348,7 +359,9 @@ class TrainingSession:
     def _report(self, out: np.ndarray, XE: np.ndarray, XT: np.ndarray, acc) -> None:
         """The events and window counts of the core's rows: watchdog events, faults, bridged samples, guard cuts."""
         flags = out["flags"]
-        odd = (flags != ACCEPTED) | (out["expert_event"] != 0) | (out["trainee_event"] != 0)
+        acc.guard += int(np.count_nonzero(flags & GUARD))
+        acc.filtered += int(np.count_nonzero(flags & FILTER))
+        odd = unusual(out)
         if not odd.any():
             return
         wd = self.core.c.watch
@@ -368,7 +381,6 @@ class TrainingSession:
             if not f & ACCEPTED:
                 acc.faults += 1
                 self.events.append((self.sample + j, "trainee sample bridged (deviation held)"))
-        acc.guard += int(np.count_nonzero(flags & GUARD))
 
     def _stopped_at(self, k: int, n_events: int) -> None:
         why = _why(self.events[n_events:])
@@ -458,8 +470,11 @@ class TrainingSession:
             row[8:11] = xd
         o = self.core.one()
         f = int(o["flags"])
-        if f != ACCEPTED or o["expert_event"] or o["trainee_event"]:
-            self._report(self.core._out1, xe[None], xt[None], acc)
+        if (f | ROUTINE) != ROUTINE or not f & ACCEPTED or o["expert_event"] or o["trainee_event"]:
+            self._report(self.core.out_rows1, xe[None], xt[None], acc)  # (which counts its guard and filter flags)
+        elif f & (GUARD | FILTER):
+            acc.guard += bool(f & GUARD)
+            acc.filtered += bool(f & FILTER)
         if f & STOPPED:
             self._stopped_at(0, n_events)
             if acc.samples:

@@ -38,13 +38,15 @@ class WindowAccumulator:
         The policy's ω̂, the proposal ζ·ω̂ (Eq. 6) and the target the safety layers allowed.
     info : dict
         The layers' record of the decision (``intervened``, ``fallback``, solver details).
+    omega_before : float, optional
+        ω at the sample before the window's first (its ``variation`` counts the first step from it).
     """
 
     __slots__ = ("index", "observation", "action", "proposed", "target", "info", "samples", "sumsq", "omega_sum",
-                 "guard", "faults")
+                 "guard", "faults", "filtered", "variation", "_last")
 
     def __init__(self, index: int, observation: np.ndarray, action: float, proposed: float, target: float,
-                 info: dict) -> None:
+                 info: dict, omega_before: float = math.nan) -> None:
         self.index, self.observation, self.info = index, observation, info
         self.action, self.proposed, self.target = float(action), float(proposed), float(target)
         self.samples = 0  # samples taken so far: the next sample's index in the window
@@ -52,18 +54,29 @@ class WindowAccumulator:
         self.omega_sum = 0.0  # Σ ω applied so far
         self.guard = 0  # samples at which the budget guard lowered ω
         self.faults = 0  # trainee samples bridged (screened or unusable)
+        self.filtered = 0  # samples at which the filter held the target below the proposal
+        self.variation = 0.0  # Σ|Δω| over the window's samples (from the ω before its first)
+        self._last = float(omega_before)  # ω at the last sample added (before the first: the ω it starts from)
 
     def add_block(self, omega: np.ndarray, sq: np.ndarray) -> None:
         """Take a block's applied authority (n,) and squared errors ‖X_out − X_ref‖² (n,)."""
         self.sumsq += float(sq.sum())
         self.omega_sum += float(omega.sum())
         self.samples += int(omega.shape[0])
+        if omega.shape[0]:
+            steps = np.abs(np.diff(omega))
+            self.variation += float(steps.sum()) + (abs(float(omega[0]) - self._last) if self._last == self._last
+                                                    else 0.0)
+            self._last = float(omega[-1])
 
     def add_one(self, omega: float, sq: float) -> None:
         """:meth:`add_block` for one sample."""
         self.sumsq += sq
         self.omega_sum += omega
         self.samples += 1
+        if self._last == self._last:
+            self.variation += abs(omega - self._last)
+        self._last = omega
 
     def close(self, window_samples: int, rmse_limit: float, skill: float, omega_last: float,
               stopped: bool) -> WindowResult:
@@ -76,6 +89,7 @@ class WindowAccumulator:
             omega_target=self.target, omega_mean=self.omega_sum / n, omega_last=omega_last, delta=delta,
             cost=max(0.0, delta - rmse_limit), violation=over, skill=skill, intervened=self.info["intervened"],
             fallback=self.info["fallback"], guard_samples=self.guard, trainee_faults=self.faults,
+            filter_samples=self.filtered, omega_variation=self.variation,
             samples=self.samples, stopped=stopped, filter_info=self.info, partial=self.samples < window_samples,
         )
 

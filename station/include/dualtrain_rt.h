@@ -41,6 +41,7 @@ extern "C" {
 #define DT_RT_DECISION 128u        /* a decision was applied at this sample */
 #define DT_RT_DECISION_TIMEOUT 256u /* no decision for this window in time: target 0 (expert only) */
 #define DT_RT_WINDOW_END 512u      /* this sample closed a window */
+#define DT_RT_FILTER 1024u         /* the filter's re-projection held the target below the window's proposal */
 
 /* The command-continuity contract of a rig and the screened trainee bounds it rests on. */
 typedef struct {
@@ -107,6 +108,24 @@ typedef struct {
     long long infeasible_samples;
 } dt_rt_guard;
 
+/* The predictive filter's re-projection inside the window: every `period` samples the window's target is set
+ * anew to the largest authority (at most the proposal) whose forecast spend fits the budget left and which the
+ * budget guard would keep (its ramp-down reserve, dt_rt_filter_bound).  The forecast is an exponential average
+ * over about `memory` samples of |D|^2, E.D and |E|^2 (D the deviation fused, E = X_E - X_ref), D taken m(R)
+ * times larger with R samples left of M (dt_rt_filter_margin): early in the window a forecast overspend of up to
+ * `tolerance` is let through (later re-projections correct it), over its last tenth the full `margin` applies. */
+typedef struct {
+    int period;        /* samples between re-projections (>= 1) */
+    double memory;     /* samples the forecast averages over (>= 1) */
+    double margin;     /* relative margin on the forecast deviation, in full over the window's last tenth */
+    double tolerance;  /* relative forecast overspend let through at the window's start (none at its end) */
+    double hysteresis; /* a rise of the target smaller than this waits (no chattering on the forecast's noise) */
+    double dd, ed, ee; /* the forecast per sample: |D|^2, E.D, |E|^2 */
+    int warm;          /* the averages have taken a sample */
+    double bound;      /* the last re-projection's bound on omega (inf before the first) */
+    long long interventions; /* re-projections that held the target below the proposal */
+} dt_rt_filter;
+
 /* The whole per-sample core of a station: configuration, every state, the window's accumulators. */
 typedef struct {
     /* configuration */
@@ -115,7 +134,8 @@ typedef struct {
     double rmse_limit;
     int desired_reference; /* 1: X_ref is the desired trajectory given per sample; 0: the expert */
     double decision_timeout; /* s into a window without a decision before the target goes to 0 */
-    int use_watchdog, use_guard;
+    int use_watchdog, use_guard, use_filter;
+    dt_rt_filter filter;
     dt_rt_contract contract;
     dt_rt_watch_config watch;
     /* state */
@@ -226,6 +246,12 @@ int dt_rt_core_decide_target(dt_rt_core *core, double proposal, double target);
 /* Expert takeover: omega ramps to 0 within the contract for the rest of the session. */
 void dt_rt_core_takeover(dt_rt_core *core);
 void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out);
+/* The re-projection's bound on omega for the rest of the current window (see dt_rt_filter), from the core's state:
+ * the budget spent so far, the samples left, the forecast, the guard's reserve. */
+double dt_rt_filter_bound(const dt_rt_core *core);
+/* The re-projection's factor on the forecast deviation with R samples left of M (see dt_rt_filter). */
+double dt_rt_filter_margin(const dt_rt_filter *f, double R, double M);
+
 /* dt_rt_tick over n rows (the block entry point): returns the rows ticked, which ends after the first row that
  * stopped the core (flags DT_RT_STOPPED) or at n.  A window's end inside the block is the caller's to respect:
  * the core starts the next window's sums but takes no decision (the last one holds). */
@@ -259,6 +285,11 @@ void dt_rt_watch_rows(dt_rt_console *con, const dt_rt_watch_config *cfg, int n, 
 #define DT_RT_DEFAULT_MAX_SPEED 2.0
 #define DT_RT_DEFAULT_RESERVE_MARGIN 0.5
 #define DT_RT_DEFAULT_MEMORY 5
+#define DT_RT_DEFAULT_REPROJECT_PERIOD 10    /* samples between the filter's re-projections (10 ms at 1 kHz) */
+#define DT_RT_DEFAULT_REPROJECT_MEMORY 25.0  /* samples the re-projection's forecast averages over */
+#define DT_RT_DEFAULT_REPROJECT_MARGIN 0.2   /* relative margin on its forecast deviation (the window's end) */
+#define DT_RT_DEFAULT_REPROJECT_TOLERANCE 0.6 /* relative forecast overspend let through at the window's start */
+#define DT_RT_DEFAULT_REPROJECT_HYSTERESIS 0.02 /* smallest rise of the target taken */
 
 #ifdef __cplusplus
 }

@@ -501,6 +501,86 @@ void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned 
     }
 }
 
+/* ---- the predictive filter's re-projection inside the window ------------------------------------ */
+
+static void filter_reset(dt_rt_filter *f) {
+    f->dd = f->ed = f->ee = 0.0;
+    f->warm = 0;
+    f->bound = INFINITY;
+    f->interventions = 0;
+}
+
+/* The forecast takes one sample: D the deviation fused, E = X_E - X_ref. */
+static void filter_take(dt_rt_filter *f, const double D[3], const double E[3]) {
+    double dd = D[0] * D[0] + D[1] * D[1] + D[2] * D[2], ed = E[0] * D[0] + E[1] * D[1] + E[2] * D[2];
+    double ee = E[0] * E[0] + E[1] * E[1] + E[2] * E[2], a = 1.0 / (f->memory > 1.0 ? f->memory : 1.0);
+    if (!f->warm) {
+        f->dd = dd, f->ed = ed, f->ee = ee;
+        f->warm = 1;
+        return;
+    }
+    f->dd += a * (dd - f->dd);
+    f->ed += a * (ed - f->ed);
+    f->ee += a * (ee - f->ee);
+}
+
+/* The largest w >= 0 with a w^2 + 2 b w + c <= 0 (a > 0); 0 when none is. */
+static double upper_root(double a, double b, double c) {
+    double disc = b * b - a * c;
+    if (!(disc >= 0.0) || !(a > 0.0)) return 0.0;
+    return dmax((-b + sqrt(disc)) / a, 0.0);
+}
+
+/* Would the guard keep omega = w constant through the rest of the window under the forecast (spend s per sample,
+ * deviation d)?  Its check, S_i + s + reserve(w, rest_i) <= B (and the whole ramp-down within one budget), binds
+ * where the planned ramp-down's length L still fits the window: at the sample with min(L, R - 1) samples left. */
+static int guard_keeps(const dt_rt_core *core, double w, double s, double d, double left, double R) {
+    const dt_rt_guard *g = &core->guard;
+    double bound[3], reserve, full, L, in, all, dh, eps = g->rmse_limit > 0.0 ? g->rmse_limit : core->rmse_limit;
+    double budget = (double)core->window_samples * eps * eps * (1.0 - g->budget_margin) * (1 - 1e-12), rest;
+    if (w <= 0.0) return 1;
+    dt_rt_rampdown_bound(w, 0.0, d, core->dt, &core->contract, &bound[0], &bound[1], &bound[2]);
+    if (!isfinite(bound[0])) return 0;
+    L = plan_from(w, 0.0, d, INFINITY, core->dt, &core->contract, bound[0], bound[1], bound[2], &in, &all, &dh);
+    rest = dmin(L, R - 1.0);
+    reserve_of(g, w, 0.0, d, rest, core->dt, &core->contract, 1, bound, &reserve, &full);
+    if ((R - rest) * s + reserve > left || full > budget) return 0;
+    if (rest < R - 1.0) { /* and at this sample, where a desired reference's reserve for the expert's own error is
+                           * largest (it reserves its recent peak for every sample left) */
+        reserve_of(g, w, 0.0, d, R - 1.0, core->dt, &core->contract, 1, bound, &reserve, &full);
+        if (s + reserve > left) return 0;
+    }
+    return 1;
+}
+
+double dt_rt_filter_margin(const dt_rt_filter *f, double R, double M) {
+    double end = M / 10.0; /* the margin grows to its full value over the window's last tenth */
+    return (1.0 + f->margin * dmin(1.0, end / dmax(R, 1.0))) / sqrt(1.0 + f->tolerance * R / M);
+}
+
+double dt_rt_filter_bound(const dt_rt_core *core) {
+    const dt_rt_filter *f = &core->filter;
+    const dt_rt_guard *g = &core->guard;
+    int M = core->window_samples, k;
+    double eps = core->use_guard && g->rmse_limit > 0.0 ? g->rmse_limit : core->rmse_limit;
+    double budget = (double)M * eps * eps * (1.0 - (core->use_guard ? g->budget_margin : 0.0)) * (1 - 1e-12);
+    double left = budget - core->window_sumsq, R = (double)(M - core->sample_in_window);
+    double m = dt_rt_filter_margin(f, R, (double)M), q_dd = m * m * f->dd, q_ed = m * f->ed, q_ee = f->ee, w, lo, hi;
+    if (!(left > 0.0) || R < 1.0) return 0.0;
+    /* the forecast: the largest constant w with S + R (ee + 2 w ed + w^2 dd) <= B, D taken m times larger */
+    w = dmin(upper_root(R * q_dd, R * q_ed, R * q_ee - left), core->proposal);
+    if (!core->use_guard || guard_keeps(core, w, q_ee + 2.0 * w * q_ed + w * w * q_dd, sqrt(q_dd), left, R))
+        return w;
+    /* the guard would cut it: the largest the guard keeps, by bisection (its reserve rises steeply with w) */
+    lo = 0.0, hi = w;
+    for (k = 0; k < 6; k++) {
+        double mid = 0.5 * (lo + hi);
+        if (guard_keeps(core, mid, q_ee + 2.0 * mid * q_ed + mid * mid * q_dd, sqrt(q_dd), left, R)) lo = mid;
+        else hi = mid;
+    }
+    return lo;
+}
+
 /* ---- the station's core ------------------------------------------------------------------------ */
 
 void dt_rt_core_defaults(dt_rt_core *core) {
@@ -530,6 +610,12 @@ void dt_rt_core_defaults(dt_rt_core *core) {
     core->guard.reserve_margin = DT_RT_DEFAULT_RESERVE_MARGIN;
     core->guard.memory = DT_RT_DEFAULT_MEMORY;
     core->guard.budget_margin = 0.0;
+    core->use_filter = 0; /* the station switches it on (its default); a session when it has the filter */
+    core->filter.period = DT_RT_DEFAULT_REPROJECT_PERIOD;
+    core->filter.memory = DT_RT_DEFAULT_REPROJECT_MEMORY;
+    core->filter.margin = DT_RT_DEFAULT_REPROJECT_MARGIN;
+    core->filter.tolerance = DT_RT_DEFAULT_REPROJECT_TOLERANCE;
+    core->filter.hysteresis = DT_RT_DEFAULT_REPROJECT_HYSTERESIS;
     dt_rt_core_reset(core, 0.0);
 }
 
@@ -544,6 +630,7 @@ void dt_rt_core_reset(dt_rt_core *core, double initial_omega) {
     core->authority.target = core->authority.omega;
     core->authority.speed = 0.0;
     dt_rt_guard_reset(&core->guard);
+    filter_reset(&core->filter);
     core->decision_target = core->proposal = core->authority.target;
     core->decided = 0;
     core->takeover = 0;
@@ -619,6 +706,16 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
         xr_ref[k] = core->desired_reference ? in->x_reference[k] : in->x_expert[k];
         out->deviation[k] = usable ? in->x_trainee[k] - in->x_expert[k] : 0.0;
     }
+    if (core->use_filter && core->decided && !core->takeover && core->sample_in_window > 0 &&
+        core->sample_in_window % (core->filter.period > 0 ? core->filter.period : 1) == 0) {
+        /* the filter projects the window's proposal again, from what the window has measured so far */
+        double b = dt_rt_filter_bound(core), t = dmin(core->proposal, b), cur = core->decision_target;
+        if (t > cur && t < cur + core->filter.hysteresis && t < core->proposal) t = cur; /* a small rise waits */
+        core->filter.bound = b;
+        core->filter.interventions += t < core->proposal;
+        core->decision_target = t;
+        if (!core->screen.faulted) set_target(&core->authority, t);
+    }
     {
         unsigned rf;
         dt_rt_fuse_rows(1, in->x_expert, out->deviation, &usable, xr_ref, core->sample_in_window,
@@ -631,6 +728,12 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
         out->deviation[k] = used[k];
         e[k] = out->command[k] - xr_ref[k];
         core->command[k] = out->command[k];
+    }
+    if (core->use_filter) {
+        double E[3];
+        for (k = 0; k < 3; k++) E[k] = in->x_expert[k] - xr_ref[k];
+        filter_take(&core->filter, used, E);
+        if (core->decided && core->decision_target < core->proposal && omega < core->proposal) f |= DT_RT_FILTER;
     }
     core->has_command = 1;
     out->omega = omega;
