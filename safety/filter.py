@@ -39,10 +39,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from shared_control.continuity import rampdown_bound
+from shared_control.rtcore import ffi as _ffi
+from shared_control.rtcore import lib as _lib
 from shared_control.settings import DEFAULT_SETTINGS, tighter_rmse_limit
 
-__all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "deviation_coefficients", "feasible_interval", "forecast",
-           "forecast_coefficients"]
+__all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "FORECASTS", "deviation_coefficients", "feasible_interval",
+           "forecast", "forecast_coefficients", "recent_forecast"]
+
+
+FORECASTS = ("recent", "last_window")
+"""The filter's forecasts at a window's start (:attr:`FilterConfig.forecast`)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,11 @@ class FilterConfig:
     """"osqp" (persistent workspace) or any qpsolvers backend name, e.g. "clarabel", "daqp" (one-shot)."""
     closed_form: bool = True
     """N = 1: return the QP's exact solution, the clip to the feasible interval, without a solver call."""
+    forecast: str = "recent"
+    """The forecast at the window's start: "recent" (the recent deviation: the exponential average over the last
+    ``reproject_memory`` samples that the core re-projects with inside the window, at its margin for a whole
+    window) or "last_window" (the last window's deviation pattern repeated, the Kalman trend for its first
+    0.25 s, with ``margin``)."""
     reproject_period: int = 10
     """Inside the window, the core projects the proposal again every this many samples (10 ms at 1 kHz); 0: only
     at the window's start."""
@@ -79,6 +90,9 @@ class FilterConfig:
     correct an early forecast error, so a correct proposal is not cut on the forecast's noise."""
     reproject_hysteresis: float = 0.02
     """A rise of the in-window target smaller than this waits (no chattering on the forecast's noise)."""
+    reproject_peak_growth: float = 0.5
+    """Against a desired trajectory, the relative growth of the expert's own peak error, later in the window, that
+    the in-window target leaves room for in the guard's reserve (the guard reserves the recent peak)."""
 
     def __post_init__(self) -> None:
         if self.rmse_limit is not None and not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
@@ -92,13 +106,16 @@ class FilterConfig:
             raise ValueError(f"FilterConfig.horizon must be an integer >= 1, got {self.horizon!r}")
         if not (self.margin >= 0):
             raise ValueError(f"FilterConfig.margin must be >= 0, got {self.margin!r}")
+        if self.forecast not in FORECASTS:
+            raise ValueError(f"FilterConfig.forecast must be one of {', '.join(FORECASTS)}, got {self.forecast!r}")
         if int(self.reproject_period) != self.reproject_period or not 0 <= self.reproject_period <= 10**6:
             raise ValueError(f"FilterConfig.reproject_period must be an integer in [0, 10^6] samples, got "
                              f"{self.reproject_period!r}")
         if not (math.isfinite(self.reproject_memory) and 1.0 <= self.reproject_memory <= 1e6):
             raise ValueError(f"FilterConfig.reproject_memory must lie in [1, 10^6] samples, got "
                              f"{self.reproject_memory!r}")
-        for name, hi in (("reproject_margin", 10.0), ("reproject_tolerance", 10.0), ("reproject_hysteresis", 1.0)):
+        for name, hi in (("reproject_margin", 10.0), ("reproject_tolerance", 10.0), ("reproject_hysteresis", 1.0),
+                         ("reproject_peak_growth", 10.0)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= hi):
                 raise ValueError(f"FilterConfig.{name} must lie in [0, {hi:g}], got {v!r}")
@@ -330,18 +347,19 @@ class SafetyFilter:
         cfg = self.config
         if cfg.reproject_period > 0:
             core.attach_filter(cfg.reproject_period, cfg.reproject_memory, cfg.reproject_margin,
-                               cfg.reproject_tolerance, cfg.reproject_hysteresis)
+                               cfg.reproject_tolerance, cfg.reproject_hysteresis, cfg.reproject_peak_growth)
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
-        """Forecast the next windows from the session's Kalman estimates and bound the proposal.
+        """Forecast the next windows and bound the proposal (the projection at the window's start).
 
-        The forecast (:func:`forecast`) repeats one window's pattern over the
-        horizon, so it is reduced to that window's coefficients directly
-        (:func:`forecast_coefficients`), without building the N·M samples.
+        The forecast is the recent deviation (``FilterConfig.forecast = "recent"``: :func:`recent_forecast`, the
+        one the core re-projects with inside the window) or the last window's pattern with the Kalman trend
+        ("last_window": :func:`forecast`), repeated over the horizon and reduced to one window's coefficients,
+        without building the N·M samples.
         """
         t0 = time.perf_counter()
         cfg = self.config_for(ctx)
-        terms = _forecast_terms(ctx, cfg.margin, 0.25)
+        terms = _recent_terms(ctx, cfg) if cfg.forecast == "recent" else _forecast_terms(ctx, cfg.margin, 0.25)
         row = _coefficients(terms, ctx.window_samples)
         res = self.filter_coefficients(proposed, previous, np.tile(row, (cfg.horizon, 1)), t0, cfg)
         omega, feasible = res.omega, res.feasible
@@ -479,3 +497,48 @@ def _trend_ramp(M: int, dt: float, trend_time: float) -> np.ndarray:
 def _trend_samples(M: int, dt: float, trend_time: float) -> int:
     """How many of the window's samples lie within ``trend_time`` (τ = dt … M·dt)."""
     return int(np.count_nonzero(np.arange(1, M + 1) * dt <= trend_time + 1e-12))
+
+
+def recent_forecast(ctx, memory: float) -> tuple[float, float, float]:
+    """The recent deviation at the window's start: ``(‖D‖², E·D, ‖E‖²)`` per sample, averaged exponentially over the
+    last ``memory`` samples of the last window (D = X_T − X_E as fused, E = X_E − X_ref).
+
+    The same average the core keeps sample by sample for its re-projections inside the window
+    (``dt_rt_filter``), taken here from the window's look-back so that the live server, which has no core, forms
+    it alike: weights α(1 − α)^k on the k-th sample from the window's end, α = 1/memory, normalised.  Its
+    assumption is that the deviation's level over the next window is the level of the last few tens of
+    milliseconds; where it is wrong (a trainee who gets worse at once) the re-projections inside the window and
+    the budget guard take over.
+    """
+    M = ctx.window_samples
+    w = _recent_weights(M, float(memory))
+    dd = ctx.last_deviation_sq
+    if dd is None:
+        D = ctx.last_trainee - ctx.last_expert
+        dd = np.einsum("ij,ij->i", D, D)
+    if ctx.reference == "expert":
+        return float(w @ dd), 0.0, 0.0
+    D = ctx.last_trainee - ctx.last_expert
+    E = ctx.last_expert - ctx.last_reference
+    return float(w @ dd), float(w @ np.einsum("ij,ij->i", E, D)), float(w @ np.einsum("ij,ij->i", E, E))
+
+
+def _recent_terms(ctx, cfg: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`recent_forecast` as per-sample terms of one window (constant), D at the core's margin for a whole
+    window (``dt_rt_filter_margin`` at R = M)."""
+    M = ctx.window_samples
+    dd, ed, ee = recent_forecast(ctx, cfg.reproject_memory)
+    f = _ffi.new("dt_rt_filter *")
+    f.margin, f.tolerance = cfg.reproject_margin, cfg.reproject_tolerance
+    k = _lib.dt_rt_filter_margin(f, float(M), float(M))
+    return np.full(M, ee), np.full(M, k * ed), np.full(M, k * k * dd)
+
+
+@functools.lru_cache(maxsize=8)
+def _recent_weights(M: int, memory: float) -> np.ndarray:
+    """α(1 − α)^(M−1−j), j = 0 … M−1, normalised (read-only, shared)."""
+    a = 1.0 / max(memory, 1.0)
+    w = a * (1.0 - a) ** np.arange(M - 1, -1, -1, dtype=float)
+    w /= w.sum()
+    w.flags.writeable = False
+    return w

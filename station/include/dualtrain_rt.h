@@ -120,6 +120,8 @@ typedef struct {
     double margin;     /* relative margin on the forecast deviation, in full over the window's last tenth */
     double tolerance;  /* relative forecast overspend let through at the window's start (none at its end) */
     double hysteresis; /* a rise of the target smaller than this waits (no chattering on the forecast's noise) */
+    double peak_growth; /* relative growth of the expert's own peak error (a desired reference) the guard's reserve
+                         * is assumed to see later in the window */
     double dd, ed, ee; /* the forecast per sample: |D|^2, E.D, |E|^2 */
     int warm;          /* the averages have taken a sample */
     double bound;      /* the last re-projection's bound on omega (inf before the first) */
@@ -290,6 +292,7 @@ void dt_rt_watch_rows(dt_rt_console *con, const dt_rt_watch_config *cfg, int n, 
 #define DT_RT_DEFAULT_REPROJECT_MARGIN 0.2   /* relative margin on its forecast deviation (the window's end) */
 #define DT_RT_DEFAULT_REPROJECT_TOLERANCE 0.6 /* relative forecast overspend let through at the window's start */
 #define DT_RT_DEFAULT_REPROJECT_HYSTERESIS 0.02 /* smallest rise of the target taken */
+#define DT_RT_DEFAULT_REPROJECT_PEAK_GROWTH 0.5 /* growth of the expert's own peak error assumed within a window */
 
 #ifdef __cplusplus
 }

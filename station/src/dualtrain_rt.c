@@ -535,7 +535,9 @@ static double upper_root(double a, double b, double c) {
  * deviation d)?  Its check, S_i + s + reserve(w, rest_i) <= B (and the whole ramp-down within one budget), binds
  * where the planned ramp-down's length L still fits the window: at the sample with min(L, R - 1) samples left. */
 static int guard_keeps(const dt_rt_core *core, double w, double s, double d, double left, double R) {
-    const dt_rt_guard *g = &core->guard;
+    dt_rt_guard gcopy = core->guard; /* the guard as it may be later in the window: the expert's peak grown */
+    const dt_rt_guard *g = &gcopy;
+    gcopy.peak *= 1.0 + core->filter.peak_growth;
     double bound[3], reserve, full, L, in, all, dh, eps = g->rmse_limit > 0.0 ? g->rmse_limit : core->rmse_limit;
     double budget = (double)core->window_samples * eps * eps * (1.0 - g->budget_margin) * (1 - 1e-12), rest;
     if (w <= 0.0) return 1;
@@ -616,6 +618,7 @@ void dt_rt_core_defaults(dt_rt_core *core) {
     core->filter.margin = DT_RT_DEFAULT_REPROJECT_MARGIN;
     core->filter.tolerance = DT_RT_DEFAULT_REPROJECT_TOLERANCE;
     core->filter.hysteresis = DT_RT_DEFAULT_REPROJECT_HYSTERESIS;
+    core->filter.peak_growth = DT_RT_DEFAULT_REPROJECT_PEAK_GROWTH;
     dt_rt_core_reset(core, 0.0);
 }
 
