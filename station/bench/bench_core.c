@@ -10,7 +10,7 @@
  * Build and run (bench/bench_realtime.py does):
  *   gcc -std=c99 -O2 -Istation/include station/src/dualtrain_rt.c station/src/dualtrain_proto.c \
  *       station/bench/bench_core.c -lm -o bench_core
- *   ./bench_core [N]
+ *   ./bench_core [N] [FILTER]   (FILTER 0: without the filter's re-projection inside the window)
  */
 #define _POSIX_C_SOURCE 199309L
 #include <math.h>
@@ -48,7 +48,8 @@ static retime_t retime[RETIME_MAX];
 int main(int argc, char **argv) {
     long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
     double *wall = malloc(sizeof(double) * (size_t)n), *cpu = malloc(sizeof(double) * (size_t)n);
-    double *own = malloc(sizeof(double) * (size_t)n), max_own = 0.0;
+    double *own = malloc(sizeof(double) * (size_t)n), max_own = 0.0, *idle = malloc(sizeof(double) * (size_t)n);
+    long n_idle = 0;
     dt_rt_core saved;
     dt_rt_out spare;
     int r;
@@ -59,13 +60,14 @@ int main(int argc, char **argv) {
     dt_rt_core core;
     dt_rt_in in;
     dt_rt_out out;
-    if (!wall || !cpu || !own || n < 100) return 2;
+    if (!wall || !cpu || !own || !idle || n < 100) return 2;
     memset(wall, 0, sizeof(double) * (size_t)n); /* touch every page now, not inside a timed tick */
     memset(cpu, 0, sizeof(double) * (size_t)n);
     memset(own, 0, sizeof(double) * (size_t)n);
     dt_rt_core_defaults(&core);
     core.rmse_limit = 0.002;
     core.decision_timeout = 0.5;
+    core.use_filter = argc > 2 ? atoi(argv[2]) : 1; /* the filter's re-projection inside the window, as a station */
     dt_rt_core_reset(&core, 0.0);
     memset(&in, 0, sizeof in);
     for (k = 0; k < 1000; k++) { /* the clocks' own cost */
@@ -109,6 +111,12 @@ int main(int argc, char **argv) {
             retime[n_retime].in = in;
             n_retime++;
         }
+        {   /* the period's idle work after the command went out (the filter's next re-projection), timed apart */
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
+            dt_rt_core_idle(&core);
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
+            idle[k] = ns(&c0, &c1);
+        }
         omega_sum += out.omega;
         fallbacks += (out.flags & DT_RT_TRAINEE_FALLBACK) != 0;
         guard += (out.flags & DT_RT_GUARD) != 0;
@@ -146,16 +154,24 @@ int main(int argc, char **argv) {
     qsort(wall, (size_t)n, sizeof(double), cmp);
     qsort(cpu, (size_t)n, sizeof(double), cmp);
     qsort(own, (size_t)n, sizeof(double), cmp);
+    for (k = 0; k < n; k++) /* the idle calls that had work to do: those that re-projected */
+        if (idle[k] > 2.0 * overhead_cpu) idle[n_idle++] = idle[k];
+    qsort(idle, (size_t)n_idle, sizeof(double), cmp);
     printf("{\"ticks\": %ld, \"wall_p50_us\": %.4f, \"wall_p99_us\": %.4f, \"wall_max_us\": %.3f, "
            "\"cpu_p50_us\": %.4f, \"cpu_p99_us\": %.4f, \"cpu_max_us\": %.3f, \"clock_overhead_wall_us\": %.4f, "
            "\"clock_overhead_cpu_us\": %.4f, \"mean_omega\": %.4f, \"fallbacks\": %ld, \"guard_samples\": %ld, "
-           "\"seal_telemetry_us\": %.3f, \"own_p50_us\": %.4f, \"own_p99_us\": %.4f, \"own_max_us\": %.3f, \"retimed\": %ld}\n",
+           "\"seal_telemetry_us\": %.3f, \"own_p50_us\": %.4f, \"own_p99_us\": %.4f, \"own_max_us\": %.3f, \"retimed\": %ld, "
+           "\"filter\": %d, \"reprojections\": %ld, \"reproject_p50_us\": %.3f, \"reproject_p99_us\": %.3f, "
+           "\"reproject_max_us\": %.3f}\n",
            n, quantile(wall, n, 0.5) / 1e3, quantile(wall, n, 0.99) / 1e3, wall[n - 1] / 1e3,
            quantile(cpu, n, 0.5) / 1e3, quantile(cpu, n, 0.99) / 1e3, max_cpu / 1e3, overhead_wall / 1e3,
            overhead_cpu / 1e3, omega_sum / (double)n, fallbacks, guard, seal_us, quantile(own, n, 0.5) / 1e3,
-           quantile(own, n, 0.99) / 1e3, max_own / 1e3, retimed);
+           quantile(own, n, 0.99) / 1e3, max_own / 1e3, retimed, core.use_filter, n_idle,
+           n_idle ? quantile(idle, n_idle, 0.5) / 1e3 : 0.0, n_idle ? quantile(idle, n_idle, 0.99) / 1e3 : 0.0,
+           n_idle ? idle[n_idle - 1] / 1e3 : 0.0);
     free(wall);
     free(cpu);
     free(own);
+    free(idle);
     return 0;
 }

@@ -125,6 +125,9 @@ typedef struct {
     double dd, ed, ee; /* the forecast per sample: |D|^2, E.D, |E|^2 */
     int warm;          /* the averages have taken a sample */
     double bound;      /* the last re-projection's bound on omega (inf before the first) */
+    double cap;        /* the last bound found (where the next re-projection starts looking) */
+    double pending;    /* the next re-projection's bound, computed in idle time (dt_rt_core_idle) */
+    int due, ready;    /* a re-projection is due at the next tick; its bound is computed */
     long long interventions; /* re-projections that held the target below the proposal */
 } dt_rt_filter;
 
@@ -254,8 +257,13 @@ double dt_rt_filter_bound(const dt_rt_core *core);
 /* The re-projection's factor on the forecast deviation with R samples left of M (see dt_rt_filter). */
 double dt_rt_filter_margin(const dt_rt_filter *f, double R, double M);
 
-/* dt_rt_tick over n rows (the block entry point): returns the rows ticked, which ends after the first row that
- * stopped the core (flags DT_RT_STOPPED) or at n.  A window's end inside the block is the caller's to respect:
+/* The period's idle work, after a tick's command went out: the filter's next re-projection, when one is due at the
+ * next tick (else nothing).  A station calls it once per period after its I/O; a tick whose re-projection was not
+ * prepared computes it itself.  No allocation, no system call. */
+void dt_rt_core_idle(dt_rt_core *core);
+
+/* dt_rt_tick over n rows (the block entry point), each followed by dt_rt_core_idle: returns the rows ticked, which
+ * ends after the first row that stopped the core (flags DT_RT_STOPPED) or at n.  A window's end inside the block is the caller's to respect:
  * the core starts the next window's sums but takes no decision (the last one holds). */
 int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out);
 

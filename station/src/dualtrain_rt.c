@@ -355,26 +355,24 @@ static int contract_step(double w, double w_prev, double s_prev, double d, doubl
     return w >= 0.0 && fabs(step) <= v_cap * (1.0 + tol) && fabs(step - s_prev) <= alpha * (1.0 + tol) + 1e-15;
 }
 
-/* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
-static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
-                       const dt_rt_contract *c, int plan, const double bound[3], double *reserve, double *full) {
-    /* plan: the planned ramp-down's own spend; else the closed-form bound above it (a cheap first pass);
-     * bound: (T, d0, g) of dt_rt_rampdown_bound for (w, speed, d), computed once for both passes */
-    double ramp, ramp_all, dh, T = bound[0];
+/* The guard's reserve for the expert's own error (a desired reference): its recent peak, with the margin; the
+ * current window's peak taken (1 + growth) times larger (as it may be later in the window). */
+static double peak_reserve(const dt_rt_guard *g, double growth) {
     double e2 = 0.0;
-    if (plan) {
-        T = plan_from(w, speed, d, rest, dt, c, bound[0], bound[1], bound[2], &ramp, &ramp_all, &dh);
-    } else {
-        ramp = spend_of(w, speed, rest, dt, c, bound[0], bound[1], bound[2]);
-        ramp_all = spend_of(w, speed, INFINITY, dt, c, bound[0], bound[1], bound[2]);
-    }
     int k;
     if (g->reserve_peak) {
-        e2 = g->peak;
+        e2 = g->peak * (1.0 + growth);
         for (k = 0; k < g->n_peaks; k++) e2 = dmax(e2, g->peaks[k]);
         e2 *= 1.0 + g->reserve_margin;
     }
-    if (e2 > 0.0) { /* sum (e + c_j)^2 <= k e^2 + 2 e sqrt(k sum c^2) + sum c^2, then e^2 per sample */
+    return e2;
+}
+
+/* A ramp-down's reserve from its spends (ramp in this window, ramp_all in all; T its length), the peak e2 added:
+ * sum (e + c_j)^2 <= k e^2 + 2 e sqrt(k sum c^2) + sum c^2, then e^2 per sample. */
+static void reserve_with(double e2, double w, double rest, double T, double ramp, double ramp_all, double *reserve,
+                         double *full) {
+    if (e2 > 0.0) {
         double e = sqrt(e2), kk = dmin(rest, T);
         *reserve = isfinite(ramp) ? rest * e2 + 2.0 * e * sqrt(kk * ramp) + ramp : INFINITY;
         if (isfinite(T) && isfinite(ramp_all))
@@ -385,6 +383,21 @@ static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, d
     }
     *reserve = ramp;
     *full = ramp_all;
+}
+
+/* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
+static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
+                       const dt_rt_contract *c, int plan, const double bound[3], double *reserve, double *full) {
+    /* plan: the planned ramp-down's own spend; else the closed-form bound above it (a cheap first pass);
+     * bound: (T, d0, g) of dt_rt_rampdown_bound for (w, speed, d), computed once for both passes */
+    double ramp, ramp_all, dh, T = bound[0];
+    if (plan) {
+        T = plan_from(w, speed, d, rest, dt, c, bound[0], bound[1], bound[2], &ramp, &ramp_all, &dh);
+    } else {
+        ramp = spend_of(w, speed, rest, dt, c, bound[0], bound[1], bound[2]);
+        ramp_all = spend_of(w, speed, INFINITY, dt, c, bound[0], bound[1], bound[2]);
+    }
+    reserve_with(peak_reserve(g, 0.0), w, rest, T, ramp, ramp_all, reserve, full);
 }
 
 static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const double xt[3], const double xref[3],
@@ -506,7 +519,9 @@ void dt_rt_fuse_rows(int n, const double *xe, const double *dev, const unsigned 
 static void filter_reset(dt_rt_filter *f) {
     f->dd = f->ed = f->ee = 0.0;
     f->warm = 0;
-    f->bound = INFINITY;
+    f->bound = f->cap = INFINITY;
+    f->due = f->ready = 0;
+    f->pending = INFINITY;
     f->interventions = 0;
 }
 
@@ -535,24 +550,29 @@ static double upper_root(double a, double b, double c) {
  * deviation d)?  Its check, S_i + s + reserve(w, rest_i) <= B (and the whole ramp-down within one budget), binds
  * where the planned ramp-down's length L still fits the window: at the sample with min(L, R - 1) samples left. */
 static int guard_keeps(const dt_rt_core *core, double w, double s, double d, double left, double R) {
-    dt_rt_guard gcopy = core->guard; /* the guard as it may be later in the window: the expert's peak grown */
-    const dt_rt_guard *g = &gcopy;
-    gcopy.peak *= 1.0 + core->filter.peak_growth;
-    double bound[3], reserve, full, L, in, all, dh, eps = g->rmse_limit > 0.0 ? g->rmse_limit : core->rmse_limit;
-    double budget = (double)core->window_samples * eps * eps * (1.0 - g->budget_margin) * (1 - 1e-12), rest;
+    const dt_rt_guard *g = &core->guard;
+    double bound[3], ramp, ramp_all, L, dh, reserve, full, late, rest = R - 1.0, e2, budget;
+    double eps = g->rmse_limit > 0.0 ? g->rmse_limit : core->rmse_limit;
     if (w <= 0.0) return 1;
+    budget = (double)core->window_samples * eps * eps * (1.0 - g->budget_margin) * (1 - 1e-12);
+    e2 = peak_reserve(g, core->filter.peak_growth); /* the expert's peak as it may grow in the window */
     dt_rt_rampdown_bound(w, 0.0, d, core->dt, &core->contract, &bound[0], &bound[1], &bound[2]);
     if (!isfinite(bound[0])) return 0;
-    L = plan_from(w, 0.0, d, INFINITY, core->dt, &core->contract, bound[0], bound[1], bound[2], &in, &all, &dh);
-    rest = dmin(L, R - 1.0);
-    reserve_of(g, w, 0.0, d, rest, core->dt, &core->contract, 1, bound, &reserve, &full);
-    if ((R - rest) * s + reserve > left || full > budget) return 0;
-    if (rest < R - 1.0) { /* and at this sample, where a desired reference's reserve for the expert's own error is
-                           * largest (it reserves its recent peak for every sample left) */
-        reserve_of(g, w, 0.0, d, R - 1.0, core->dt, &core->contract, 1, bound, &reserve, &full);
-        if (s + reserve > left) return 0;
+    /* the closed-form spend first (above the plan's): when it fits, the plan does */
+    ramp = spend_of(w, 0.0, rest, core->dt, &core->contract, bound[0], bound[1], bound[2]);
+    ramp_all = spend_of(w, 0.0, INFINITY, core->dt, &core->contract, bound[0], bound[1], bound[2]);
+    L = bound[0];
+    for (int pass = 0; pass < 2; pass++) {
+        /* where the ramp-down's length L still fits the window, at the sample with L left, the reserve is the whole
+         * ramp's; before it, at this sample, the peak's share is largest */
+        reserve_with(e2, w, dmin(L, rest), L, L <= rest ? ramp_all : ramp, ramp_all, &late, &full);
+        reserve_with(e2, w, rest, L, ramp, ramp_all, &reserve, &full);
+        if ((R - dmin(L, rest)) * s + late <= left && s + reserve <= left && full <= budget) return 1;
+        if (pass == 0) /* then the planned ramp-down's own spend */
+            L = plan_from(w, 0.0, d, rest, core->dt, &core->contract, bound[0], bound[1], bound[2], &ramp, &ramp_all,
+                          &dh);
     }
-    return 1;
+    return 0;
 }
 
 double dt_rt_filter_margin(const dt_rt_filter *f, double R, double M) {
@@ -573,14 +593,29 @@ double dt_rt_filter_bound(const dt_rt_core *core) {
     w = dmin(upper_root(R * q_dd, R * q_ed, R * q_ee - left), core->proposal);
     if (!core->use_guard || guard_keeps(core, w, q_ee + 2.0 * w * q_ed + w * w * q_dd, sqrt(q_dd), left, R))
         return w;
-    /* the guard would cut it: the largest the guard keeps, by bisection (its reserve rises steeply with w) */
-    lo = 0.0, hi = w;
-    for (k = 0; k < 6; k++) {
+    /* the guard would cut it: the largest the guard keeps, by bisection (its reserve rises steeply with w), from
+     * the last re-projection's (it moves little between two) */
+    lo = 0.0, hi = w, k = 0;
+    if (f->cap < w) {
+        double c = f->cap;
+        if (guard_keeps(core, c, q_ee + 2.0 * c * q_ed + c * c * q_dd, sqrt(q_dd), left, R)) lo = c, k = 3;
+        else hi = c;
+    }
+    for (; k < 6; k++) {
         double mid = 0.5 * (lo + hi);
         if (guard_keeps(core, mid, q_ee + 2.0 * mid * q_ed + mid * mid * q_dd, sqrt(q_dd), left, R)) lo = mid;
         else hi = mid;
     }
     return lo;
+}
+
+void dt_rt_core_idle(dt_rt_core *core) {
+    dt_rt_filter *f = &core->filter;
+    if (!core->use_filter || !f->due) return;
+    f->pending = dt_rt_filter_bound(core);
+    f->cap = f->pending;
+    f->due = 0;
+    f->ready = 1;
 }
 
 /* ---- the station's core ------------------------------------------------------------------------ */
@@ -658,6 +693,7 @@ int dt_rt_core_decide_target(dt_rt_core *core, double proposal, double target) {
     core->proposal = core->takeover ? 0.0 : dmin(dmax(proposal, 0.0), zeta);
     core->decision_target = dmin(dmin(dmax(target, 0.0), zeta), core->proposal);
     core->decided = 1;
+    core->filter.ready = 0; /* a re-projection prepared for the old proposal is done again */
     if (!core->screen.faulted) set_target(&core->authority, core->decision_target);
     return 1;
 }
@@ -711,8 +747,16 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
     }
     if (core->use_filter && core->decided && !core->takeover && core->sample_in_window > 0 &&
         core->sample_in_window % (core->filter.period > 0 ? core->filter.period : 1) == 0) {
-        /* the filter projects the window's proposal again, from what the window has measured so far */
-        double b = dt_rt_filter_bound(core), t = dmin(core->proposal, b), cur = core->decision_target;
+        /* the filter projects the window's proposal again, from what the window has measured so far (computed in
+         * the last period's idle time, dt_rt_core_idle, or now) */
+        double b, t, cur = core->decision_target;
+        if (!core->filter.ready) {
+            core->filter.due = 1;
+            dt_rt_core_idle(core);
+        }
+        b = core->filter.pending;
+        core->filter.ready = 0;
+        t = dmin(core->proposal, b);
         if (t > cur && t < cur + core->filter.hysteresis && t < core->proposal) t = cur; /* a small rise waits */
         core->filter.bound = b;
         core->filter.interventions += t < core->proposal;
@@ -734,8 +778,11 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
     }
     if (core->use_filter) {
         double E[3];
+        int next = core->sample_in_window + 1, period = core->filter.period > 0 ? core->filter.period : 1;
         for (k = 0; k < 3; k++) E[k] = in->x_expert[k] - xr_ref[k];
         filter_take(&core->filter, used, E);
+        core->filter.due = next < core->window_samples && next % period == 0 && core->decided && !core->takeover;
+        core->filter.ready = 0;
         if (core->decided && core->decision_target < core->proposal && omega < core->proposal) f |= DT_RT_FILTER;
     }
     core->has_command = 1;
@@ -759,6 +806,7 @@ int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out)
     for (j = 0; j < n; j++) {
         dt_rt_tick(core, in + j, out + j);
         if (out[j].flags & DT_RT_STOPPED) return j + 1;
+        dt_rt_core_idle(core);
     }
     return n;
 }

@@ -514,6 +514,7 @@ static int step(station *st) {
     st->omega_sum += st->out.omega;
     if (st->log) log_sample(st);
     if (st->fd >= 0) telemetry(st);
+    dt_rt_core_idle(&st->core); /* the period's idle work: the filter's next re-projection, after the command went out */
     st->tick++;
     if (st->out.flags & DT_RT_WINDOW_END) {
         st->windows++;
