@@ -56,9 +56,9 @@ class LookBack:
 
 def layers_cut(window: WindowResult) -> bool:
     """Whether a safety layer lowered a window's authority below its decision ζ·ω̂: the filter's target below
-    the proposal, a guard cut, a bridged trainee sample (its authority decays), or no decision in time (the
-    station's time-out: the expert alone)."""
-    return bool(window.guard_samples or window.trainee_faults or window.timed_out
+    the proposal (at the window's start, or in a re-projection inside it), a guard cut, a bridged trainee sample
+    (its authority decays), or no decision in time (the station's time-out: the expert alone)."""
+    return bool(window.guard_samples or window.trainee_faults or window.timed_out or window.filter_samples
                 or window.omega_target < window.proposed)
 
 

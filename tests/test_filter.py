@@ -198,7 +198,7 @@ def test_a_decrease_is_bounded_for_the_ramp_that_makes_it(reference):
                               expert_state=zero, trainee_state=KinematicState(last_t[0], *(np.zeros(3),) * 3),
                               reference_state=None, last_expert=last_e, last_trainee=last_t, last_reference=last_r,
                               reference=reference, continuity=cont)
-        f = SafetyFilter(0.004, window=M * dt, margin=0.0)
+        f = SafetyFilter(0.004, window=M * dt, margin=0.0, forecast="last_window")  # the forecast the test replays
         omega, info = f.decide(w0, w0, ctx)
         XE, XT, XR = forecast(ctx, 1)
         E, D = XE - XR, XT - XE

@@ -262,7 +262,7 @@ def test_behind_the_layers_the_observation_reports_what_the_decision_did(name):
     checked = 0
     for k in range(4):
         r = res[k]
-        cut = r.guard_samples or r.trainee_faults or r.omega_target < r.proposed
+        cut = r.guard_samples or r.trainee_faults or r.filter_samples or r.omega_target < r.proposed
         rows = slice(k * M, (k + 1) * M)
         XE, XT = tr.expert[rows], tr.trainee[rows]
         u = np.maximum(L["omega"][rows], r.proposed) if cut else L["omega"][rows]
@@ -314,5 +314,5 @@ def test_with_the_decisions_feedback_a_regulator_settles_behind_the_layers_where
     free, _ = _settled("decision", layers=False)
     behind, res = _settled("decision", layers=True)
     applied, _ = _settled("applied", layers=True)
-    assert sum(r.omega_target < r.proposed or r.guard_samples > 0 for r in res[-15:]) >= 5  # the layers cut
+    assert sum(r.omega_target < r.proposed or r.guard_samples > 0 or r.filter_samples > 0 for r in res[-15:]) >= 5
     assert abs(behind - free) < 0.01 < abs(applied - free)
