@@ -1,71 +1,46 @@
 """How much engagement the safety layers leave on non-stationary trainees, whatever the policy proposes.
 
-Regulates the held-out non-stationary trainees (one of each kind) with two proposals:
+Regulates the held-out non-stationary trainees (one of each kind) with three proposals:
 
 * "always the maximum" (constant ζ), the baseline every agent is shown beside;
 * the *clairvoyant* proposal, the window's own bound b_k, which no causal policy can know;
+* the previous window's bound, a causal rule by hand;
 
 behind the default layers (watchdog, predictive filter, budget guard), behind the guard alone, behind the
-filter alone, and without layers, and prints the engagement efficiency η = Σω / Σb_k of each, with the
-windows over ε.  What no proposal can beat behind a stack bounds what an agent can add to it.
+filter alone, and without layers, and prints the engagement efficiency η = Σω / Σb_k of each with the
+windows over ε, the guard's cut samples, the samples the filter held ω below the proposal and the
+within-window variation of ω.  What no proposal can beat behind a stack bounds what an agent can add to it.
+`dualtrain reproduce` writes the same table into its results.
 
-    python examples/engagement_ceiling.py [--windows 200] [--seed 0]
+    python examples/engagement_ceiling.py [--windows 200] [--seed 0] [--per-trainee]
 """
 
 from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
-from rl.baselines import trace_metrics
-from rl.env import EngagementEnv
-from rl.training import regulate
+from rl.ceiling import layers_table, score_trainee, summarize_layers
 from shared_control.nonstationary import heldout_trainees
-
-STACKS = {
-    "watchdog + filter + guard (the default)": ("watchdog", "filter", "guard"),
-    "watchdog + guard": ("watchdog", "guard"),
-    "watchdog + filter": ("watchdog", "filter"),
-    "no layers": None,
-}
-
-
-class Clairvoyant:
-    """Proposes the current window's bound b_k (known only in hindsight: an upper reference, not a policy)."""
-
-    def __init__(self, env: EngagementEnv) -> None:
-        self.env = env
-
-    def __call__(self, obs) -> float:
-        b, k = self.env.window_bounds, self.env.windows_done
-        return float(min(b[min(k, b.size - 1)] / self.env.session.config.max_authority, 1.0))
-
-
-def run(stack: tuple[str, ...] | None, proposal: str, windows: int, seed: int) -> tuple[list[float], int]:
-    effs, violations = [], 0
-    for model in heldout_trainees(7, seed):
-        env = EngagementEnv(trainee="nonstationary", model=model, safety=stack is not None, layers=stack or (),
-                            episode_windows=windows)
-        policy = (lambda obs: 1.0) if proposal == "constant ζ" else Clairvoyant(env)
-        m = trace_metrics(regulate(policy, env, windows, initial_omega=0.0, seed=seed), env.window_bounds)
-        effs.append(m.efficiency)
-        violations += m.violations
-    return effs, violations
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=200, help="decision windows per trainee (default 200)")
     ap.add_argument("--seed", type=int, default=0, help="which held-out trainees (default 0)")
+    ap.add_argument("--per-trainee", action="store_true", help="also print each trainee's rows")
     args = ap.parse_args()
-    kinds = [m.kind for m in heldout_trainees(7, args.seed)]
-    print(f"η on the held-out trainees ({', '.join(kinds)}), {args.windows} windows each, from ω = 0\n")
-    print("| stack | proposal | mean η | worst η | windows over ε |\n|---|---|---|---|---|")
-    for name, stack in STACKS.items():
-        for proposal in ("constant ζ", "clairvoyant b_k"):
-            effs, viol = run(stack, proposal, args.windows, args.seed)
-            print(f"| {name} | {proposal} | {np.mean(effs):.3f} | {np.min(effs):.3f} | {viol} |", flush=True)
+    models = heldout_trainees(7, args.seed)
+    print(f"η on the held-out trainees ({', '.join(m.kind for m in models)}), {args.windows} windows each, "
+          "from ω = 0\n")
+    rows = []
+    for m in models:
+        rows += score_trainee(m, args.windows, args.seed)
+        if args.per_trainee:
+            for r in rows[-12:]:
+                print(f"{r['trainee']:9s} {r['stack']:40s} {r['proposal']:16s} η {r['efficiency']:.3f}  "
+                      f"guard {r['guard_samples']:6d}  filter {r['filter_samples']:6d}  "
+                      f"Σ|Δω| {r['omega_variation']:.3f}  over ε {r['violations']}", flush=True)
+    print("\n".join(layers_table(summarize_layers(rows))))
 
 
 if __name__ == "__main__":

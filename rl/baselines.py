@@ -79,7 +79,10 @@ def trace_metrics(trace: RegulationTrace, bounds) -> EngagementMetrics:
     """The engagement figures of one regulation run, against the trainee's window bounds (None: unknown)."""
     return engagement_metrics(trace.omega, bounds, trace.proposed, violations=trace.violations,
                               guard_samples=int(np.sum(trace.guard_samples)),
-                              interventions=int(np.sum(trace.intervened)))
+                              interventions=int(np.sum(trace.intervened)),
+                              filter_samples=int(np.sum(trace.filter_samples)),
+                              omega_variation=float(np.mean(trace.omega_variation)) if trace.omega_variation.size
+                              else 0.0)
 
 
 def compare(agent, env, steps: int = 200, seed: int = 0, initial_omega: float | None = None,

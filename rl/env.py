@@ -415,6 +415,7 @@ class EngagementEnv(gym.Env):
             "proposed": res.proposed, "applied": res.omega_mean, "omega_target": res.omega_target,
             "skill": res.skill, "intervened": res.intervened, "fallback": res.fallback,
             "violation": res.violation, "guard_samples": res.guard_samples, "omega_star": self.omega_star,
+            "filter_samples": res.filter_samples, "omega_variation": res.omega_variation,
             "partial": res.partial, "stop_reason": self.session.stop_reason,
         }
         terminated = bool(res.stopped) and not ended  # a safety stop (an unusable expert sample) ends the MDP

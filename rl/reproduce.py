@@ -34,6 +34,7 @@ from shared_control.executor import EngineConfig, run_cells
 from shared_control.nonstationary import heldout_trainees
 
 from .baselines import compare, trace_metrics
+from .ceiling import STACKS, layers_table, score_trainee, summarize_layers
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
 from .figures import plot_against_bound, plot_deviation, plot_regulation, plot_training
@@ -194,10 +195,13 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
 
 
 def _score_cell(cell, runs: int, steps: int, seed: int):
-    """One case (its row, traces and deviations without the agent) or one held-out trainee (its row, first)."""
+    """One case (its row, traces and deviations without the agent), one held-out trainee (its row, first), or
+    the layers' table of one held-out trainee (every stack × proposal: :mod:`rl.ceiling`)."""
     kind, what, policy = cell
     if kind == "case":
         return score_case(policy, what, runs, steps, seed)
+    if kind == "layers":
+        return score_trainee(what, steps, seed)
     return score_nonstationary(policy, [what], steps=steps, seed=seed)
 
 
@@ -253,6 +257,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     models = [] if per_case else heldout_trainees(HELDOUT_COUNT, seed)
     cells = [("case", case, agents[case].numpy_policy()) for case in names]
     cells += [("heldout", m, next(iter(agents.values())).numpy_policy()) for m in models]
+    cells += [("layers", m, None) for m in models]  # what each stack leaves, whatever is proposed
     scored = run_cells(partial(_score_cell, runs=runs, steps=steps, seed=seed), cells, EngineConfig(workers=workers),
                        progress=progress, desc="regulating")
     for case, (row, traces, without) in zip(names, scored[: len(names)]):
@@ -271,9 +276,10 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
                                                        f"Scenario {label}: decisions from 10 random starts"))
     figs["fig18"] = str(plot_deviation(out / "figures" / "fig18_deviation.png", with_agent, without_agent,
                                        {c: get_scenario(c).rmse_limit for c in names}))
-    held_rows, held_summary = [], {}
+    held_rows, held_summary, layer_rows = [], {}, []
     if models:  # the generalist on held-out non-stationary trainees, beside the baselines
-        held = scored[len(names):]
+        held = scored[len(names): len(names) + len(models)]
+        layer_rows = [r for rows_ in scored[len(names) + len(models):] for r in rows_]
         held_rows = [rows_[0] for rows_, _ in held]
         held_summary = summarize(held_rows)
         figs["heldout"] = str(plot_against_bound(out / "figures" / "heldout_against_bound.png", held[0][1]))
@@ -296,13 +302,17 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         "figures": figs,
         "selection": selection,
     }
-    doc = {"cases": rows, "nonstationary": {"trainees": held_rows, "summary": held_summary}, "meta": meta}
+    layers = {"stacks": {k: list(v) if v else [] for k, v in STACKS.items()}, "rows": layer_rows,
+              "summary": summarize_layers(layer_rows) if layer_rows else []}
+    doc = {"cases": rows, "nonstationary": {"trainees": held_rows, "summary": held_summary}, "layers": layers,
+           "meta": meta}
     (out / "results.json").write_text(json.dumps(doc, indent=2))
-    (out / "results.md").write_text(_markdown(rows, meta, held_rows, held_summary))
+    (out / "results.md").write_text(_markdown(rows, meta, held_rows, held_summary, layers["summary"]))
     return doc
 
 
-def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_summary: dict | None = None) -> str:
+def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_summary: dict | None = None,
+              layers: list[dict] = ()) -> str:
     """``results.md``: the cases' table, their engagement beside the baselines, and the held-out trainees."""
     lines = [
         "# Reproduction of the paper's seven cases",
@@ -344,4 +354,12 @@ def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_sum
                   "Trainees whose error level changes while the session runs (the non-stationary models of the docs), "
                   "from seeds no training or selection draw uses; every policy behind the same layers, from ω = 0.",
                   ""] + markdown_table(held_rows, held_summary)
+    if layers:
+        lines += ["", "## What the safety layers leave", "",
+                  "The same held-out trainees behind each stack with three proposals: always the maximum, the "
+                  "clairvoyant bound b_k of each window (known only in hindsight) and the previous window's bound; "
+                  "from ω = 0. Guard-cut samples: where the budget guard lowered ω; filter-held samples: where the "
+                  "predictive filter held ω below the proposal (at a window's start or in a re-projection inside "
+                  "it); interventions: windows whose proposal the filter changed at their start; Σ|Δω|: how much ω "
+                  "moved inside a window, the mean over windows.", ""] + layers_table(layers)
     return "\n".join(lines) + "\n"

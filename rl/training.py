@@ -172,6 +172,10 @@ class RegulationTrace:
     """Samples the budget guard cut, per window."""
     intervened: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     """Whether the predictive filter changed the proposal, per window."""
+    filter_samples: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    """Samples the predictive filter held ω below the proposal, per window."""
+    omega_variation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Σ|Δω| inside each window."""
 
     @property
     def converged(self) -> float:
@@ -209,7 +213,8 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
     w0 = float(rng.uniform(0.0, zeta)) if initial_omega is None else float(initial_omega)
     obs, info = env.reset(seed=seed, options={"initial_omega": w0})
     cols: dict[str, list[float]] = {k: [] for k in ("omega", "proposed", "deviation", "skill", "reward",
-                                                      "guard_samples", "intervened")}
+                                                      "guard_samples", "intervened", "filter_samples",
+                                                      "omega_variation")}
     viol = 0
     for _ in range(steps):
         a = policy(obs)
@@ -223,6 +228,8 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
         cols["reward"].append(r)
         cols["guard_samples"].append(int(info["guard_samples"]))
         cols["intervened"].append(bool(info["intervened"]))
+        cols["filter_samples"].append(int(info["filter_samples"]))
+        cols["omega_variation"].append(float(info["omega_variation"]))
         viol += int(info["violation"])
         if terminated or truncated:
             break

@@ -70,7 +70,7 @@ def window_bounds(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray |
 
 
 METRIC_KEYS = ("efficiency", "mean_authority", "bound_mean", "violations", "guard_samples", "interventions",
-               "decision_variability", "windows")
+               "decision_variability", "windows", "filter_samples", "omega_variation")
 """The fields of :class:`EngagementMetrics`, in the order the tables print them."""
 
 
@@ -94,6 +94,10 @@ class EngagementMetrics:
     """The sd of consecutive differences of the decisions (0 for a constant schedule)."""
     windows: int
     """Windows run."""
+    filter_samples: int = 0
+    """Samples at which the predictive filter held ω below the proposal (at a window's start or inside it)."""
+    omega_variation: float = 0.0
+    """The mean over the windows of Σ|Δω| inside each (how much the applied authority moves: swings, chattering)."""
 
     def as_dict(self) -> dict:
         """The figures as a plain dict (``METRIC_KEYS``)."""
@@ -101,7 +105,8 @@ class EngagementMetrics:
 
 
 def engagement_metrics(applied, bounds, decisions=None, *, violations: int = 0, guard_samples: int = 0,
-                       interventions: int = 0) -> EngagementMetrics:
+                       interventions: int = 0, filter_samples: int = 0, omega_variation: float = 0.0
+                       ) -> EngagementMetrics:
     """The engagement figures of one run.
 
     Parameters
@@ -112,8 +117,10 @@ def engagement_metrics(applied, bounds, decisions=None, *, violations: int = 0, 
         b_k of the same windows (at least as many; extra ones are ignored), or None where unknown.
     decisions : sequence of float, optional
         The decisions (proposals) per window; the applied authorities when not given.
-    violations, guard_samples, interventions : int
+    violations, guard_samples, interventions, filter_samples : int
         Counted by the session.
+    omega_variation : float
+        The mean Σ|Δω| inside a window.
     """
     w = np.asarray(applied, dtype=float)
     n = w.size
@@ -128,4 +135,5 @@ def engagement_metrics(applied, bounds, decisions=None, *, violations: int = 0, 
     return EngagementMetrics(efficiency=eff, mean_authority=float(w.mean()) if n else math.nan,
                              bound_mean=float(b.mean()) if n else math.nan, violations=int(violations),
                              guard_samples=int(guard_samples), interventions=int(interventions),
-                             decision_variability=var, windows=int(n))
+                             decision_variability=var, windows=int(n), filter_samples=int(filter_samples),
+                             omega_variation=float(omega_variation))

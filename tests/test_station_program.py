@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from live.station import build_station, run_station
-from safety import InputWatchdog, RmseBudgetGuard
+from safety import FilterConfig, InputWatchdog, RmseBudgetGuard
 from shared_control import ConstantPolicy, get_scenario
 from shared_control.recording import Session, save_session
+from shared_control.rtcore import lib
 from shared_control.session import ArrayDevice, SessionConfig, TrainingSession
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
@@ -33,9 +34,21 @@ def test_a_synthetic_session_runs_at_1khz_and_logs_every_sample(tmp_path):
         np.testing.assert_allclose(L[f"command_{axis}"], fused, atol=1e-8)
 
 
-def test_the_station_loop_equals_the_python_session_tick_on_a_recorded_case(tmp_path):
-    # the same samples through the station program and through TrainingSession.tick (watchdog and guard,
-    # a constant decision): the same core, so the same authority and command at every sample
+class _InWindowFilter:
+    """The filter's re-projection inside the window alone (no projection at the window's start), as a station
+    with --omega runs it: a rule of the core."""
+
+    def attach(self, core) -> None:
+        f = FilterConfig()
+        core.attach_filter(f.reproject_period, f.reproject_memory, f.reproject_margin, f.reproject_tolerance,
+                           f.reproject_hysteresis, f.reproject_peak_growth)
+
+
+@pytest.mark.parametrize("filtered", [False, True])
+def test_the_station_loop_equals_the_python_session_tick_on_a_recorded_case(tmp_path, filtered):
+    # the same samples through the station program and through TrainingSession.tick (watchdog and guard, and the
+    # filter's re-projection inside the window, a constant decision): the same core, so the same authority and
+    # command at every sample
     sc = get_scenario("I-1")
     tr = sc.generate()
     n = 3000
@@ -43,17 +56,21 @@ def test_the_station_loop_equals_the_python_session_tick_on_a_recorded_case(tmp_
     save_session(Session(t=tr.t[:n], expert=np.asarray(tr.expert)[:n], trainee=np.asarray(tr.trainee)[:n]), path)
     log = tmp_path / "station.csv"
     rc, summary, err = run_station(["--source", f"replay:{path}", "--omega", "1", "--eps", str(sc.rmse_limit),
-                                    "--log", str(log)], timeout=30)
+                                    "--log", str(log), "--pace", "none"]
+                                   + ([] if filtered else ["--reproject-period", "0"]), timeout=30)
     assert rc == 0, err
     L = _log(log)
     assert L.size == n and summary["violations"] == 0
     cfg = SessionConfig(rmse_limit=sc.rmse_limit, dt=sc.dt, window=sc.window, initial_omega=0.0)
     XE, XT = np.asarray(tr.expert)[:n], np.asarray(tr.trainee)[:n]
-    s = TrainingSession(cfg, ArrayDevice(XE), ArrayDevice(XT), policy=ConstantPolicy(1.0),
-                        safety=[InputWatchdog(), RmseBudgetGuard()])
+    layers = [InputWatchdog(), RmseBudgetGuard()] + ([_InWindowFilter()] if filtered else [])
+    s = TrainingSession(cfg, ArrayDevice(XE), ArrayDevice(XT), policy=ConstantPolicy(1.0), safety=layers)
     commands = np.array([s.tick(tr.t[k], XE[k], tr.t[k], XT[k]) for k in range(n)])
     omega = s.log()["omega"]
-    assert np.count_nonzero(omega < 1.0 - 1e-9) > 100  # the ramp-up and the guard's cuts were compared
+    assert np.count_nonzero(omega < 1.0 - 1e-9) > 100  # the ramp-up and the guard's (or filter's) cuts were compared
+    flags = s.log()["flags"].astype(int)
+    assert ((flags & lib.DT_RT_FILTER) != 0).sum() > (100 if filtered else -1) and summary["filter_samples"] == (
+        (flags & lib.DT_RT_FILTER) != 0).sum()
     # the CSV rounds the recording to 10 significant digits (save_session's %.10g)
     np.testing.assert_allclose(L["omega"], omega, atol=1e-6)
     np.testing.assert_allclose(np.column_stack([L["command_x"], L["command_y"], L["command_z"]]), commands,

@@ -43,6 +43,9 @@ typedef struct {
     /* the settings block */
     double dt, window, eps, zeta, rate_limit, decision_timeout, server_timeout, workspace[3];
     double v_max, a_max, step_max, d_rate_max, d_band, bridge_samples;
+    /* the predictive filter's re-projection inside the window (on the server's decision) */
+    double reproject_period, reproject_memory, reproject_margin, reproject_tolerance, reproject_hysteresis;
+    double reproject_peak_growth;
 } options;
 
 /* The numeric flags: name, range, where the value goes, and what it is (the settings' ranges are Python's
@@ -69,6 +72,12 @@ static const number_flag NUMBERS[] = {
     {"--bridge-samples", 0.0, 1e6, AT(bridge_samples), "contract: screened samples bridged before omega decays"},
     {"--decision-timeout", 0.0, 1000.0, AT(decision_timeout), "no decision this long into a window: expert only (s)"},
     {"--server-timeout", 1e-2, 3600.0, AT(server_timeout), "server silent this long: expert only to the end (s)"},
+    {"--reproject-period", 0.0, 1e6, AT(reproject_period), "filter: samples between re-projections in a window (0 off)"},
+    {"--reproject-memory", 1.0, 1e6, AT(reproject_memory), "filter: samples its forecast averages over"},
+    {"--reproject-margin", 0.0, 10.0, AT(reproject_margin), "filter: margin on the forecast deviation (window end)"},
+    {"--reproject-tolerance", 0.0, 10.0, AT(reproject_tolerance), "filter: forecast overspend let through (start)"},
+    {"--reproject-hysteresis", 0.0, 1.0, AT(reproject_hysteresis), "filter: smallest rise of the target taken"},
+    {"--reproject-peak-growth", 0.0, 10.0, AT(reproject_peak_growth), "filter: room for the expert's peak to grow"},
     {"--seconds", 1e-3, 864000.0, AT(seconds), "length of the synthetic stream (s)"},
     {"--deviation", 0.0, 0.1, AT(deviation), "synthetic trainee's rms deviation (m)"},
     {"--seed", 0.0, 4294967295.0, AT(seed), "synthetic stream's seed"},
@@ -122,6 +131,9 @@ static void defaults(options *o) {
     o->v_max = c.contract.v_max, o->a_max = c.contract.a_max, o->step_max = c.contract.step_max;
     o->d_rate_max = c.contract.d_rate_max, o->d_band = c.contract.d_band;
     o->bridge_samples = c.contract.bridge_samples;
+    o->reproject_period = c.filter.period, o->reproject_memory = c.filter.memory;
+    o->reproject_margin = c.filter.margin, o->reproject_tolerance = c.filter.tolerance;
+    o->reproject_hysteresis = c.filter.hysteresis, o->reproject_peak_growth = c.filter.peak_growth;
 }
 
 static int number(const char *name, const char *text, double lo, double hi, double *out) {
@@ -190,6 +202,7 @@ static int parse(int argc, char **argv, options *o) {
     if (!(o->step_max < o->v_max)) return fail("--step-max must be below --v-max (the authority needs the rest)",
                                                NULL), 0;
     if (o->bridge_samples != floor(o->bridge_samples)) return fail("--bridge-samples must be an integer", NULL), 0;
+    if (o->reproject_period != floor(o->reproject_period)) return fail("--reproject-period must be an integer", NULL), 0;
     if (o->server && !o->key_file) return fail("--server needs --key FILE", NULL), 0;
     if (!o->server && o->omega < 0.0) return fail("give --server HOST:PORT (with --key) or --omega W", NULL), 0;
     return 1;
@@ -302,7 +315,7 @@ typedef struct {
     dt_proto_hello hello;
     dt_proto_decision pending;
     char refusal[DT_PROTO_REASON_BYTES];
-    long tick, windows, violations, over_1ms, timeouts;
+    long tick, windows, violations, over_1ms, timeouts, filter_samples, guard_samples;
     long long applied_window;
     double omega_sum, worst_late, last_heard, t_start, spent_telemetry;
     long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
@@ -365,6 +378,10 @@ static void configure(station *st) {
     c->contract.d_rate_max = o->d_rate_max, c->contract.d_band = o->d_band;
     c->contract.bridge_samples = (int)o->bridge_samples;
     memcpy(c->watch.workspace, o->workspace, sizeof c->watch.workspace);
+    c->use_filter = o->reproject_period > 0; /* the filter's re-projection inside each window, on the decision */
+    c->filter.period = (int)o->reproject_period, c->filter.memory = o->reproject_memory;
+    c->filter.margin = o->reproject_margin, c->filter.tolerance = o->reproject_tolerance;
+    c->filter.hysteresis = o->reproject_hysteresis, c->filter.peak_growth = o->reproject_peak_growth;
     dt_rt_core_reset(c, 0.0);
     memset(h, 0, sizeof *h);
     h->dt = o->dt, h->window_samples = (uint32_t)st->M, h->rmse_limit = o->eps, h->max_authority = o->zeta;
@@ -509,6 +526,8 @@ static int step(station *st) {
     st->core.desired_reference = st->s.has_desired;
     dt_rt_tick(&st->core, &in, &st->out);
     if (st->out.flags & DT_RT_DECISION_TIMEOUT) st->timeouts++;
+    st->filter_samples += (st->out.flags & DT_RT_FILTER) != 0;
+    st->guard_samples += (st->out.flags & DT_RT_GUARD) != 0;
     if (st->sink.send_command(&st->sink, st->s.t, st->out.command, st->out.omega, st->out.flags) != 0)
         fprintf(stderr, "dualtrain-station: the sink failed: %s\n", st->sink.err);
     st->omega_sum += st->out.omega;
@@ -609,10 +628,11 @@ static void summary(const station *st) {
     printf("\"settings\": {\"dt\": %.9g, \"window_samples\": %d, \"rmse_limit\": %.9g, \"max_authority\": %.9g, "
            "\"rate_limit\": %.9g, \"v_max\": %.9g, \"a_max\": %.9g, \"step_max\": %.9g, \"d_rate_max\": %.9g, "
            "\"d_band\": %.9g, \"bridge_samples\": %d, \"workspace\": [%.9g, %.9g, %.9g], \"decision_timeout\": %.9g, "
-           "\"server_timeout\": %.9g}}\n",
+           "\"server_timeout\": %.9g, \"reproject_period\": %d}, \"filter_samples\": %ld, \"guard_samples\": %ld}\n",
            st->o.dt, st->M, st->o.eps, st->o.zeta, st->o.rate_limit, st->o.v_max, st->o.a_max, st->o.step_max,
            st->o.d_rate_max, st->o.d_band, (int)st->o.bridge_samples, st->o.workspace[0], st->o.workspace[1],
-           st->o.workspace[2], st->o.decision_timeout, st->o.server_timeout);
+           st->o.workspace[2], st->o.decision_timeout, st->o.server_timeout, (int)st->o.reproject_period,
+           st->filter_samples, st->guard_samples);
 }
 
 int main(int argc, char **argv) {
