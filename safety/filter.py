@@ -93,6 +93,9 @@ class FilterConfig:
     reproject_peak_growth: float = 0.5
     """Against a desired trajectory, the relative growth of the expert's own peak error, later in the window, that
     the in-window target leaves room for in the guard's reserve (the guard reserves the recent peak)."""
+    reproject_lookahead: int = 100
+    """Samples ahead (0.1 s at 1 kHz) at which the in-window target must still pass the budget guard's check, so
+    that the guard need not cut it; after that the target may still come down within the contract."""
 
     def __post_init__(self) -> None:
         if self.rmse_limit is not None and not (math.isfinite(self.rmse_limit) and self.rmse_limit > 0):
@@ -114,6 +117,9 @@ class FilterConfig:
         if not (math.isfinite(self.reproject_memory) and 1.0 <= self.reproject_memory <= 1e6):
             raise ValueError(f"FilterConfig.reproject_memory must lie in [1, 10^6] samples, got "
                              f"{self.reproject_memory!r}")
+        if int(self.reproject_lookahead) != self.reproject_lookahead or not 0 <= self.reproject_lookahead <= 10**6:
+            raise ValueError(f"FilterConfig.reproject_lookahead must be an integer in [0, 10^6] samples, got "
+                             f"{self.reproject_lookahead!r}")
         for name, hi in (("reproject_margin", 10.0), ("reproject_tolerance", 10.0), ("reproject_hysteresis", 1.0),
                          ("reproject_peak_growth", 10.0)):
             v = getattr(self, name)
@@ -347,7 +353,8 @@ class SafetyFilter:
         cfg = self.config
         if cfg.reproject_period > 0:
             core.attach_filter(cfg.reproject_period, cfg.reproject_memory, cfg.reproject_margin,
-                               cfg.reproject_tolerance, cfg.reproject_hysteresis, cfg.reproject_peak_growth)
+                               cfg.reproject_tolerance, cfg.reproject_hysteresis, cfg.reproject_peak_growth,
+                               cfg.reproject_lookahead)
 
     def decide(self, proposed: float, previous: float, ctx) -> tuple[float, dict]:
         """Forecast the next windows and bound the proposal (the projection at the window's start).

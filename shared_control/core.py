@@ -135,16 +135,16 @@ class SessionCore:
         return ffi.addressof(c[0], "guard")
 
     def attach_filter(self, period: int, memory: float, margin: float, tolerance: float, hysteresis: float,
-                      peak_growth: float) -> None:
+                      peak_growth: float, lookahead: int) -> None:
         """Switch the predictive filter's re-projection inside the window on: every ``period`` samples, from a
         forecast over about ``memory`` samples, with a relative ``margin`` on the deviation at the window's end, a
-        ``tolerance`` of overspend at its start, a ``hysteresis`` on rises and room for the expert's peak error to
-        grow by ``peak_growth`` (``dt_rt_filter``)."""
+        ``tolerance`` of overspend at its start, a ``hysteresis`` on rises, room for the expert's peak error to
+        grow by ``peak_growth``, and the guard's check passed ``lookahead`` samples ahead (``dt_rt_filter``)."""
         c = self.c
         c.use_filter = 1
         c.filter.period, c.filter.memory, c.filter.margin = int(period), float(memory), float(margin)
         c.filter.tolerance, c.filter.hysteresis = float(tolerance), float(hysteresis)
-        c.filter.peak_growth = float(peak_growth)
+        c.filter.peak_growth, c.filter.lookahead = float(peak_growth), int(lookahead)
 
     def consoles(self) -> tuple[object, object, object]:
         """The watchdog's states: both consoles' ``dt_rt_console *`` and the ``dt_rt_watch_config *``."""

@@ -365,3 +365,92 @@ class GuardReference:
         self.spent += ee + 2.0 * out * ed + out * out * dd
         self.d_prev, self.has_d_prev = d, True
         return out
+
+
+# -- the predictive filter's re-projection inside the window ------------------------------------------------
+
+
+def filter_margin(margin: float, tolerance: float, R: float, M: float) -> float:
+    """``dt_rt_filter_margin``: the factor on the forecast deviation with R samples left of M."""
+    return (1.0 + margin * min(1.0, (M / 10.0) / max(R, 1.0))) / math.sqrt(1.0 + tolerance * R / M)
+
+
+def _upper_root(a: float, b: float, c: float) -> float:
+    disc = b * b - a * c
+    if not (disc >= 0.0) or not (a > 0.0):
+        return 0.0
+    return max((-b + math.sqrt(disc)) / a, 0.0)
+
+
+def _reserve_with(e2, w, rest, T, ramp, ramp_all):
+    if e2 > 0.0:
+        e, kk = math.sqrt(e2), min(rest, T)
+        reserve = rest * e2 + 2.0 * e * math.sqrt(kk * ramp) + ramp if math.isfinite(ramp) else math.inf
+        if math.isfinite(T) and math.isfinite(ramp_all):
+            full = T * e2 + 2.0 * e * math.sqrt(T * ramp_all) + ramp_all
+        else:
+            full = math.inf if w > 0.0 else 0.0
+        return reserve, full
+    return ramp, ramp_all
+
+
+def _guard_keeps(w, s, d, left, R, M, eps, budget_margin, e2, lookahead, dt, c):
+    """Would the guard still keep ω = w ``lookahead`` samples from now (the filter's test of a candidate)?"""
+    if w <= 0.0:
+        return True
+    budget = M * eps * eps * (1.0 - budget_margin) * (1 - 1e-12)
+    K = min(float(lookahead), R - 1.0)
+    rest = R - 1.0 - K
+    T, _, _ = rampdown_bound(w, 0.0, d, dt, c)
+    if not math.isfinite(T):
+        return False
+    ramp, _ = rampdown_spend(w, 0.0, d, rest, dt, c)
+    ramp_all, _ = rampdown_spend(w, 0.0, d, math.inf, dt, c)
+    reserve, full = _reserve_with(e2, w, rest, T, ramp, ramp_all)
+    if (K + 1.0) * s + reserve <= left and full <= budget:
+        return True
+    L, ramp, ramp_all, _ = (float(v[0]) for v in rampdown_plan(w, 0.0, d, rest, dt, c))
+    reserve, full = _reserve_with(e2, w, rest, L, ramp, ramp_all)
+    return (K + 1.0) * s + reserve <= left and full <= budget
+
+
+def filter_bound(*, spent: float, sample_in_window: int, M: int, eps: float, proposal: float, dd: float, ed: float,
+                 ee: float, cap: float, margin: float, tolerance: float, peak_growth: float, lookahead: int,
+                 dt: float, c: ContinuityConfig, guard: dict | None) -> float:
+    """``dt_rt_filter_bound``: the re-projection's bound on ω for the rest of the window, written from its
+    definition (:mod:`safety.filter`) on the numpy ramp-down references.  ``guard``: the guard's settings and
+    peaks (``rmse_limit``, ``budget_margin``, ``reserve_peak``, ``reserve_margin``, ``peak``, ``peaks``), or None
+    without the guard."""
+    e_ = guard["rmse_limit"] if guard and guard["rmse_limit"] > 0.0 else eps
+    budget = M * e_ * e_ * (1.0 - (guard["budget_margin"] if guard else 0.0)) * (1 - 1e-12)
+    left, R = budget - spent, float(M - sample_in_window)
+    m = filter_margin(margin, tolerance, R, float(M))
+    q_dd, q_ed, q_ee = m * m * dd, m * ed, ee
+    if not (left > 0.0) or R < 1.0:
+        return 0.0
+    w = min(_upper_root(R * q_dd, R * q_ed, R * q_ee - left), proposal)
+    if guard is None:
+        return w
+    e2 = 0.0
+    if guard["reserve_peak"]:
+        e2 = max([guard["peak"] * (1.0 + peak_growth), *guard["peaks"]]) * (1.0 + guard["reserve_margin"])
+
+    def keeps(x):
+        return _guard_keeps(x, q_ee + 2.0 * x * q_ed + x * x * q_dd, math.sqrt(dd), left, R, M, e_,
+                            guard["budget_margin"], e2, lookahead, dt, c)
+
+    if keeps(w):
+        return w
+    lo, hi, k = 0.0, w, 0
+    if cap < w:
+        if keeps(cap):
+            lo, k = cap, 3
+        else:
+            hi = cap
+    for _ in range(k, 6):
+        mid = 0.5 * (lo + hi)
+        if keeps(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo

@@ -8,7 +8,7 @@ import pytest
 from live.station import build_station, run_station
 from safety import FilterConfig, InputWatchdog, RmseBudgetGuard
 from shared_control import ConstantPolicy, get_scenario
-from shared_control.recording import Session, save_session
+from shared_control.recording import Session, load_session, save_session
 from shared_control.rtcore import lib
 from shared_control.session import ArrayDevice, SessionConfig, TrainingSession
 
@@ -41,7 +41,7 @@ class _InWindowFilter:
     def attach(self, core) -> None:
         f = FilterConfig()
         core.attach_filter(f.reproject_period, f.reproject_memory, f.reproject_margin, f.reproject_tolerance,
-                           f.reproject_hysteresis, f.reproject_peak_growth)
+                           f.reproject_hysteresis, f.reproject_peak_growth, f.reproject_lookahead)
 
 
 @pytest.mark.parametrize("filtered", [False, True])
@@ -62,7 +62,8 @@ def test_the_station_loop_equals_the_python_session_tick_on_a_recorded_case(tmp_
     L = _log(log)
     assert L.size == n and summary["violations"] == 0
     cfg = SessionConfig(rmse_limit=sc.rmse_limit, dt=sc.dt, window=sc.window, initial_omega=0.0)
-    XE, XT = np.asarray(tr.expert)[:n], np.asarray(tr.trainee)[:n]
+    rec = load_session(path)  # the samples as the station read them (the CSV keeps 10 significant digits)
+    XE, XT = rec.expert, rec.trainee
     layers = [InputWatchdog(), RmseBudgetGuard()] + ([_InWindowFilter()] if filtered else [])
     s = TrainingSession(cfg, ArrayDevice(XE), ArrayDevice(XT), policy=ConstantPolicy(1.0), safety=layers)
     commands = np.array([s.tick(tr.t[k], XE[k], tr.t[k], XT[k]) for k in range(n)])
@@ -71,7 +72,7 @@ def test_the_station_loop_equals_the_python_session_tick_on_a_recorded_case(tmp_
     flags = s.log()["flags"].astype(int)
     assert ((flags & lib.DT_RT_FILTER) != 0).sum() > (100 if filtered else -1) and summary["filter_samples"] == (
         (flags & lib.DT_RT_FILTER) != 0).sum()
-    # the CSV rounds the recording to 10 significant digits (save_session's %.10g)
+    # the station's log writes ω with 6 decimals
     np.testing.assert_allclose(L["omega"], omega, atol=1e-6)
     np.testing.assert_allclose(np.column_stack([L["command_x"], L["command_y"], L["command_z"]]), commands,
                                atol=1e-8)

@@ -110,7 +110,7 @@ typedef struct {
 
 /* The predictive filter's re-projection inside the window: every `period` samples the window's target is set
  * anew to the largest authority (at most the proposal) whose forecast spend fits the budget left and which the
- * budget guard would keep (its ramp-down reserve, dt_rt_filter_bound).  The forecast is an exponential average
+ * budget guard would still keep `lookahead` samples from now (its ramp-down reserve, dt_rt_filter_bound).  The forecast is an exponential average
  * over about `memory` samples of |D|^2, E.D and |E|^2 (D the deviation fused, E = X_E - X_ref), D taken m(R)
  * times larger with R samples left of M (dt_rt_filter_margin): early in the window a forecast overspend of up to
  * `tolerance` is let through (later re-projections correct it), over its last tenth the full `margin` applies. */
@@ -122,6 +122,7 @@ typedef struct {
     double hysteresis; /* a rise of the target smaller than this waits (no chattering on the forecast's noise) */
     double peak_growth; /* relative growth of the expert's own peak error (a desired reference) the guard's reserve
                          * is assumed to see later in the window */
+    int lookahead;      /* samples ahead at which the target must still pass the guard's check */
     double dd, ed, ee; /* the forecast per sample: |D|^2, E.D, |E|^2 */
     int warm;          /* the averages have taken a sample */
     double bound;      /* the last re-projection's bound on omega (inf before the first) */
@@ -301,6 +302,7 @@ void dt_rt_watch_rows(dt_rt_console *con, const dt_rt_watch_config *cfg, int n, 
 #define DT_RT_DEFAULT_REPROJECT_TOLERANCE 0.6 /* relative forecast overspend let through at the window's start */
 #define DT_RT_DEFAULT_REPROJECT_HYSTERESIS 0.02 /* smallest rise of the target taken */
 #define DT_RT_DEFAULT_REPROJECT_PEAK_GROWTH 0.5 /* growth of the expert's own peak error assumed within a window */
+#define DT_RT_DEFAULT_REPROJECT_LOOKAHEAD 100  /* samples ahead the target must pass the guard's check (0.1 s) */
 
 #ifdef __cplusplus
 }

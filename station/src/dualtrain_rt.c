@@ -537,6 +537,7 @@ static void filter_take(dt_rt_filter *f, const double D[3], const double E[3]) {
     f->dd += a * (dd - f->dd);
     f->ed += a * (ed - f->ed);
     f->ee += a * (ee - f->ee);
+
 }
 
 /* The largest w >= 0 with a w^2 + 2 b w + c <= 0 (a > 0); 0 when none is. */
@@ -546,33 +547,29 @@ static double upper_root(double a, double b, double c) {
     return dmax((-b + sqrt(disc)) / a, 0.0);
 }
 
-/* Would the guard keep omega = w constant through the rest of the window under the forecast (spend s per sample,
- * deviation d)?  Its check, S_i + s + reserve(w, rest_i) <= B (and the whole ramp-down within one budget), binds
- * where the planned ramp-down's length L still fits the window: at the sample with min(L, R - 1) samples left. */
+/* Would the guard keep omega = w over the next K samples (K = the filter's lookahead) under the forecast (spend s
+ * per sample, deviation d)?  Its check, S_i + s + reserve(w, rest_i) <= B (and the whole planned ramp-down within
+ * one budget), at the sample K from now: after it omega may still come down within the contract, which is what
+ * the reserve pays for, so a later need to come down is met then (by the filter, or by the guard). */
 static int guard_keeps(const dt_rt_core *core, double w, double s, double d, double left, double R) {
     const dt_rt_guard *g = &core->guard;
-    double bound[3], ramp, ramp_all, L, dh, reserve, full, late, rest = R - 1.0, e2, budget;
+    double bound[3], ramp, ramp_all, L, dh, reserve, full, rest, e2, budget, K;
     double eps = g->rmse_limit > 0.0 ? g->rmse_limit : core->rmse_limit;
     if (w <= 0.0) return 1;
     budget = (double)core->window_samples * eps * eps * (1.0 - g->budget_margin) * (1 - 1e-12);
     e2 = peak_reserve(g, core->filter.peak_growth); /* the expert's peak as it may grow in the window */
+    K = dmin((double)core->filter.lookahead, R - 1.0);
+    rest = R - 1.0 - K;
     dt_rt_rampdown_bound(w, 0.0, d, core->dt, &core->contract, &bound[0], &bound[1], &bound[2]);
     if (!isfinite(bound[0])) return 0;
     /* the closed-form spend first (above the plan's): when it fits, the plan does */
     ramp = spend_of(w, 0.0, rest, core->dt, &core->contract, bound[0], bound[1], bound[2]);
     ramp_all = spend_of(w, 0.0, INFINITY, core->dt, &core->contract, bound[0], bound[1], bound[2]);
-    L = bound[0];
-    for (int pass = 0; pass < 2; pass++) {
-        /* where the ramp-down's length L still fits the window, at the sample with L left, the reserve is the whole
-         * ramp's; before it, at this sample, the peak's share is largest */
-        reserve_with(e2, w, dmin(L, rest), L, L <= rest ? ramp_all : ramp, ramp_all, &late, &full);
-        reserve_with(e2, w, rest, L, ramp, ramp_all, &reserve, &full);
-        if ((R - dmin(L, rest)) * s + late <= left && s + reserve <= left && full <= budget) return 1;
-        if (pass == 0) /* then the planned ramp-down's own spend */
-            L = plan_from(w, 0.0, d, rest, core->dt, &core->contract, bound[0], bound[1], bound[2], &ramp, &ramp_all,
-                          &dh);
-    }
-    return 0;
+    reserve_with(e2, w, rest, bound[0], ramp, ramp_all, &reserve, &full);
+    if ((K + 1.0) * s + reserve <= left && full <= budget) return 1;
+    L = plan_from(w, 0.0, d, rest, core->dt, &core->contract, bound[0], bound[1], bound[2], &ramp, &ramp_all, &dh);
+    reserve_with(e2, w, rest, L, ramp, ramp_all, &reserve, &full);
+    return (K + 1.0) * s + reserve <= left && full <= budget;
 }
 
 double dt_rt_filter_margin(const dt_rt_filter *f, double R, double M) {
@@ -591,19 +588,19 @@ double dt_rt_filter_bound(const dt_rt_core *core) {
     if (!(left > 0.0) || R < 1.0) return 0.0;
     /* the forecast: the largest constant w with S + R (ee + 2 w ed + w^2 dd) <= B, D taken m times larger */
     w = dmin(upper_root(R * q_dd, R * q_ed, R * q_ee - left), core->proposal);
-    if (!core->use_guard || guard_keeps(core, w, q_ee + 2.0 * w * q_ed + w * w * q_dd, sqrt(q_dd), left, R))
+    if (!core->use_guard || guard_keeps(core, w, q_ee + 2.0 * w * q_ed + w * w * q_dd, sqrt(f->dd), left, R))
         return w;
     /* the guard would cut it: the largest the guard keeps, by bisection (its reserve rises steeply with w), from
      * the last re-projection's (it moves little between two) */
     lo = 0.0, hi = w, k = 0;
     if (f->cap < w) {
         double c = f->cap;
-        if (guard_keeps(core, c, q_ee + 2.0 * c * q_ed + c * c * q_dd, sqrt(q_dd), left, R)) lo = c, k = 3;
+        if (guard_keeps(core, c, q_ee + 2.0 * c * q_ed + c * c * q_dd, sqrt(f->dd), left, R)) lo = c, k = 3;
         else hi = c;
     }
     for (; k < 6; k++) {
         double mid = 0.5 * (lo + hi);
-        if (guard_keeps(core, mid, q_ee + 2.0 * mid * q_ed + mid * mid * q_dd, sqrt(q_dd), left, R)) lo = mid;
+        if (guard_keeps(core, mid, q_ee + 2.0 * mid * q_ed + mid * mid * q_dd, sqrt(f->dd), left, R)) lo = mid;
         else hi = mid;
     }
     return lo;
@@ -654,6 +651,7 @@ void dt_rt_core_defaults(dt_rt_core *core) {
     core->filter.tolerance = DT_RT_DEFAULT_REPROJECT_TOLERANCE;
     core->filter.hysteresis = DT_RT_DEFAULT_REPROJECT_HYSTERESIS;
     core->filter.peak_growth = DT_RT_DEFAULT_REPROJECT_PEAK_GROWTH;
+    core->filter.lookahead = DT_RT_DEFAULT_REPROJECT_LOOKAHEAD;
     dt_rt_core_reset(core, 0.0);
 }
 

@@ -45,7 +45,7 @@ typedef struct {
     double v_max, a_max, step_max, d_rate_max, d_band, bridge_samples;
     /* the predictive filter's re-projection inside the window (on the server's decision) */
     double reproject_period, reproject_memory, reproject_margin, reproject_tolerance, reproject_hysteresis;
-    double reproject_peak_growth;
+    double reproject_peak_growth, reproject_lookahead;
 } options;
 
 /* The numeric flags: name, range, where the value goes, and what it is (the settings' ranges are Python's
@@ -78,6 +78,7 @@ static const number_flag NUMBERS[] = {
     {"--reproject-tolerance", 0.0, 10.0, AT(reproject_tolerance), "filter: forecast overspend let through (start)"},
     {"--reproject-hysteresis", 0.0, 1.0, AT(reproject_hysteresis), "filter: smallest rise of the target taken"},
     {"--reproject-peak-growth", 0.0, 10.0, AT(reproject_peak_growth), "filter: room for the expert's peak to grow"},
+    {"--reproject-lookahead", 0.0, 1e6, AT(reproject_lookahead), "filter: samples ahead the guard must still pass"},
     {"--seconds", 1e-3, 864000.0, AT(seconds), "length of the synthetic stream (s)"},
     {"--deviation", 0.0, 0.1, AT(deviation), "synthetic trainee's rms deviation (m)"},
     {"--seed", 0.0, 4294967295.0, AT(seed), "synthetic stream's seed"},
@@ -134,6 +135,7 @@ static void defaults(options *o) {
     o->reproject_period = c.filter.period, o->reproject_memory = c.filter.memory;
     o->reproject_margin = c.filter.margin, o->reproject_tolerance = c.filter.tolerance;
     o->reproject_hysteresis = c.filter.hysteresis, o->reproject_peak_growth = c.filter.peak_growth;
+    o->reproject_lookahead = c.filter.lookahead;
 }
 
 static int number(const char *name, const char *text, double lo, double hi, double *out) {
@@ -202,7 +204,8 @@ static int parse(int argc, char **argv, options *o) {
     if (!(o->step_max < o->v_max)) return fail("--step-max must be below --v-max (the authority needs the rest)",
                                                NULL), 0;
     if (o->bridge_samples != floor(o->bridge_samples)) return fail("--bridge-samples must be an integer", NULL), 0;
-    if (o->reproject_period != floor(o->reproject_period)) return fail("--reproject-period must be an integer", NULL), 0;
+    if (o->reproject_period != floor(o->reproject_period) || o->reproject_lookahead != floor(o->reproject_lookahead))
+        return fail("--reproject-period and --reproject-lookahead must be integers", NULL), 0;
     if (o->server && !o->key_file) return fail("--server needs --key FILE", NULL), 0;
     if (!o->server && o->omega < 0.0) return fail("give --server HOST:PORT (with --key) or --omega W", NULL), 0;
     return 1;
@@ -382,6 +385,7 @@ static void configure(station *st) {
     c->filter.period = (int)o->reproject_period, c->filter.memory = o->reproject_memory;
     c->filter.margin = o->reproject_margin, c->filter.tolerance = o->reproject_tolerance;
     c->filter.hysteresis = o->reproject_hysteresis, c->filter.peak_growth = o->reproject_peak_growth;
+    c->filter.lookahead = (int)o->reproject_lookahead;
     dt_rt_core_reset(c, 0.0);
     memset(h, 0, sizeof *h);
     h->dt = o->dt, h->window_samples = (uint32_t)st->M, h->rmse_limit = o->eps, h->max_authority = o->zeta;
