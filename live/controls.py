@@ -160,3 +160,11 @@ class InstructorControls:
     def ended(self) -> bool:
         """Whether the instructor ended the session."""
         return self.mode == "ended"
+
+    @property
+    def overriding(self) -> bool:
+        """Whether the instructor's controls override the agent's decision (a takeover, a pause, an end, or an ε
+        tighter than the station's): the station must then not raise the authority above the target sent, so the
+        server sends it as the decision's proposal too (the station's in-window re-projection never exceeds it)."""
+        tighter = self.rmse_limit is not None and self.hello_limit is not None and self.rmse_limit < self.hello_limit
+        return self.mode != "agent" or tighter

@@ -266,7 +266,10 @@ class DecisionServer:
     def _send_decision(self, d) -> None:
         M = self.decider.M
         target = d.target if self.controls is None else self.controls.target(d.target)
-        msg = P.Decision(window=d.window, omega_target=target, proposed=d.proposed, skill=d.skill,
+        # the proposal bounds the station's re-projections inside the window: under an instructor's override the
+        # target sent is the most the window may have
+        proposed = min(d.proposed, target) if self.controls is not None and self.controls.overriding else d.proposed
+        msg = P.Decision(window=d.window, omega_target=target, proposed=proposed, skill=d.skill,
                          valid_until_tick=(d.window + 1) * M - 1, filter_flags=int(d.intervened))
         if self.controls is not None and self.controls.ended and self._end_window is None:
             self._end_window = d.window

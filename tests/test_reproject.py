@@ -131,7 +131,7 @@ def test_a_correct_proposal_passes_and_a_too_high_one_is_held_down_by_the_filter
         for filtered in (True, False):
             it = iter(bounds)
             s = TrainingSession(SessionConfig(rmse_limit=eps, initial_omega=float(bounds[0])), ArrayDevice(XE),
-                                ArrayDevice(XT), policy=policy or (lambda obs: float(next(it))),
+                                ArrayDevice(XT), policy=policy or (lambda obs, it=it: float(next(it))),
                                 safety=default_layers(filter=filtered))
             res = s.run()
             out[name, filtered] = (sum(r.omega_mean for r in res) / bounds.sum(), sum(r.filter_samples for r in res),
