@@ -43,8 +43,9 @@ DEADLINE_US = DEFAULT_SETTINGS.dt * 1e6  # one sample period (1 ms at the paper'
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def core_tick(ticks: int) -> dict:
-    """The C core's tick, timed in C (``station/bench/bench_core.c``, built here with the system compiler)."""
+def core_tick(ticks: int, reproject: bool = True) -> dict:
+    """The C core's tick, timed in C (``station/bench/bench_core.c``, built here with the system compiler), with or
+    without the filter's re-projection inside the window (timed apart, in the period's idle time)."""
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise RuntimeError("bench_realtime needs a C compiler (cc or gcc) for the core's benchmark")
@@ -54,7 +55,8 @@ def core_tick(ticks: int) -> dict:
                         str(ROOT / "station/src/dualtrain_rt.c"), str(ROOT / "station/src/dualtrain_proto.c"),
                         str(ROOT / "station/bench/bench_core.c"),
                         "-lm", "-o", str(exe)], check=True, capture_output=True)
-        out = subprocess.run([str(exe), str(ticks)], check=True, capture_output=True, text=True, timeout=300)
+        out = subprocess.run([str(exe), str(ticks), str(int(reproject))], check=True, capture_output=True,
+                             text=True, timeout=300)
     return json.loads(out.stdout)
 
 
@@ -142,6 +144,7 @@ def run(quick: bool = False) -> dict:
     s, d = sample.summary(), decision.summary()
     counts, edges = sample.histogram()
     core = core_tick(100_000 if quick else 1_000_000)
+    plain = core_tick(100_000 if quick else 1_000_000, reproject=False)
     bare = session_tick(ticks // 2)
     station = station_loop(5.0 if quick else 30.0)
     return {
@@ -154,6 +157,9 @@ def run(quick: bool = False) -> dict:
         "core_tick_max_cpu_us": core["own_max_us"], "core_tick_max_us": core["wall_max_us"],
         "core_tick_single_p99_us": core["cpu_p99_us"], "core_tick_single_max_cpu_us": core["cpu_max_us"],
         "core_ticks_retimed": core["retimed"],
+        "core_tick_plain_p50_us": plain["own_p50_us"], "core_tick_plain_p99_us": plain["own_p99_us"],
+        "reprojections": core["reprojections"], "reproject_p50_us": core["reproject_p50_us"],
+        "reproject_p99_us": core["reproject_p99_us"], "reproject_max_us": core["reproject_max_us"],
         "core_tick_wall_p99_us": core["wall_p99_us"], "core_clock_overhead_cpu_us": core["clock_overhead_cpu_us"],
         "session_tick_p99_us": bare["no_slave"]["p99_us"], "session_tick_p50_us": bare["no_slave"]["p50_us"],
         "session_tick_max_us": bare["no_slave"]["max_us"], "session_tick_iiwa_p99_us": bare["iiwa"]["p99_us"],
@@ -184,6 +190,10 @@ def report(f: dict) -> None:
           f"{f['core_tick_single_p99_us']:.2f} µs, max "
           f"{f['core_tick_single_max_cpu_us']:.1f} µs CPU, {f['core_tick_max_us']:.1f} µs wall; clock cost "
           f"{f['core_clock_overhead_cpu_us']:.2f} µs)")
+    print(f"  without the filter's re-projection: p50 {f['core_tick_plain_p50_us']:.2f} µs   p99 "
+          f"{f['core_tick_plain_p99_us']:.2f} µs; the re-projection itself ({f['reprojections']}, in the period's "
+          f"idle time): p50 {f['reproject_p50_us']:.2f} µs   p99 {f['reproject_p99_us']:.2f} µs   "
+          f"max {f['reproject_max_us']:.1f} µs")
     print(f"dualtrain-station period ({f['station_ticks']} ticks), lateness p50 / p99 / max: "
           f"{f['station_period_p50_us']} / {f['station_period_p99_jitter_us']} / {f['station_period_max_us']:.0f} µs, "
           f"{f['station_periods_over_1ms']} periods over 1 ms (target p99 <= 50 µs); with --rt p99 "

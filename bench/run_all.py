@@ -161,6 +161,12 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
              "p50 / p99",
              f"{rt['core_tick_p50_us']:.2f} / {rt['core_tick_p99_us']:.2f} µs", "p99 ≤ 2 µs",
              rt["core_tick_p99_us"] <= 2),
+        _row("core tick without the filter's re-projection (the same run) p50 / p99",
+             f"{rt['core_tick_plain_p50_us']:.2f} / {rt['core_tick_plain_p99_us']:.2f} µs"),
+        _row(f"the filter's re-projection, in the period's idle time after the command ({rt['reprojections']}, "
+             "every 10 samples) p50 / p99 / max",
+             f"{rt['reproject_p50_us']:.2f} / {rt['reproject_p99_us']:.2f} / {rt['reproject_max_us']:.1f} µs",
+             "max ≤ 100 µs", rt["reproject_max_us"] <= 100),
         _row("core tick max: its own cost (thread CPU time)", f"{rt['core_tick_max_cpu_us']:.1f} µs", "≤ 20 µs",
              rt["core_tick_max_cpu_us"] <= 20),
         _row("core tick, single timings: p99 / max CPU / max wall",

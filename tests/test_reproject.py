@@ -142,4 +142,15 @@ def test_a_correct_proposal_passes_and_a_too_high_one_is_held_down_by_the_filter
     eta_g, _, cuts_g, _ = out["maximum", False]
     assert held > 0.8 * n and cuts <= 0.25 * cuts_g and cuts_g > 500 and worst <= 1.0 + 1e-9
     assert eta > eta_g + 0.05  # the filter's hold wastes less than the guard's cuts
-    assert FilterConfig().reproject_period == lib.DT_RT_DEFAULT_REPROJECT_PERIOD
+
+
+def test_the_station_defaults_are_the_filter_config_defaults():
+    """The station's re-projection flags default to the core's table (``dt_rt_core_defaults``), which is
+    ``FilterConfig``'s defaults."""
+    cfg, compared = FilterConfig(), 0
+    core = ffi.new("dt_rt_core *")
+    lib.dt_rt_core_defaults(core)
+    for name in ("period", "memory", "margin", "tolerance", "hysteresis", "peak_growth", "lookahead"):
+        assert getattr(cfg, "reproject_" + name) == getattr(core.filter, name), name
+        compared += 1
+    assert compared == 7

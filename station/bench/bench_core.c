@@ -111,11 +111,12 @@ int main(int argc, char **argv) {
             retime[n_retime].in = in;
             n_retime++;
         }
-        {   /* the period's idle work after the command went out (the filter's next re-projection), timed apart */
+        if (core.use_filter && core.filter.due) { /* the period's idle work after the command went out (the
+                                                   * filter's next re-projection), timed apart */
             clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
             dt_rt_core_idle(&core);
             clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
-            idle[k] = ns(&c0, &c1);
+            idle[n_idle++] = ns(&c0, &c1);
         }
         omega_sum += out.omega;
         fallbacks += (out.flags & DT_RT_TRAINEE_FALLBACK) != 0;
@@ -154,8 +155,6 @@ int main(int argc, char **argv) {
     qsort(wall, (size_t)n, sizeof(double), cmp);
     qsort(cpu, (size_t)n, sizeof(double), cmp);
     qsort(own, (size_t)n, sizeof(double), cmp);
-    for (k = 0; k < n; k++) /* the idle calls that had work to do: those that re-projected */
-        if (idle[k] > 2.0 * overhead_cpu) idle[n_idle++] = idle[k];
     qsort(idle, (size_t)n_idle, sizeof(double), cmp);
     printf("{\"ticks\": %ld, \"wall_p50_us\": %.4f, \"wall_p99_us\": %.4f, \"wall_max_us\": %.3f, "
            "\"cpu_p50_us\": %.4f, \"cpu_p99_us\": %.4f, \"cpu_max_us\": %.3f, \"clock_overhead_wall_us\": %.4f, "
