@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # dualtrain's one entry point for a fresh machine: sets up .venv on first use, then runs.
-#   ./run.sh test           the test suite (what CI runs)
+#   ./run.sh test           the test suite (what CI runs; in the repository's folder)
 #   ./run.sh reproduce      the main job: the paper's scenarios, table and figures
 #   ./run.sh <subcommand>   any other `dualtrain` subcommand, e.g. ./run.sh assess FILE
+# Commands run in the folder you call it from (your files, your outputs); the environment is the repository's.
 set -euo pipefail
-cd "$(dirname "$0")"
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 VENV=${DUALTRAIN_VENV:-.venv}
+case "$VENV" in /*) ;; *) VENV="$ROOT/$VENV" ;; esac
 PY=${PYTHON:-python3}
 
-setup() {
+setup() (
+  cd "$ROOT"
   if [ ! -x "$VENV/bin/python" ] || [ ! -f "$VENV/.dualtrain-installed" ] || [ pyproject.toml -nt "$VENV/.dualtrain-installed" ]; then
     echo "setting up $VENV (first run only)..." >&2
     "$PY" -m venv "$VENV"
@@ -24,17 +27,21 @@ setup() {
     "$VENV/bin/dualtrain" station --build >/dev/null
     touch "$VENV/.dualtrain-installed"
   fi
-}
+)
 
 cmd=${1:-help}
 [ $# -gt 0 ] && shift
 setup
 case "$cmd" in
   test)
+    cd "$ROOT"
     exec "$VENV/bin/python" -m pytest -q "$@"
     ;;
   help|-h|--help)
-    exec "$VENV/bin/dualtrain" --help
+    "$VENV/bin/dualtrain" --help
+    echo
+    echo "run.sh also runs the test suite: run.sh test [pytest options] (in the repository's folder);"
+    echo "every other command runs in the folder you call it from."
     ;;
   *)
     exec "$VENV/bin/dualtrain" "$cmd" "$@"

@@ -65,6 +65,45 @@ def _json(path: Path) -> dict:
     return data
 
 
+def _served(folder: Path, rec: SessionRecord) -> None:
+    """A served session: what the station applied per window (rebuilt by the server from its telemetry: the
+    ``applied_*`` columns of ``decisions.csv``), the decisions sent for those windows beside it, and the station's
+    own totals from its BYE (``server.json``)."""
+    rows = _rows(folder / "decisions.csv")
+    rec.kind = "served session"
+    if rows and "applied_omega" not in rows[0]:
+        raise ValueError("decisions.csv has no applied_omega column: it was written by an older server, whose log "
+                         "holds only the decisions' observations, not what the station applied")
+    window = _col(rows, "window")
+    target = _col(rows, "omega_target")
+    intervened = _col(rows, "intervened")
+    # the row of the decision for window w says what was applied in window w − 1; the decision for w − 1 is the
+    # row before (none for the first window: the station's own start)
+    rec.windows = {"window": window - 1, "phi": _col(rows, "phi"), "omega": _col(rows, "applied_omega"),
+                   "target": np.concatenate([[np.nan], target[:-1]]),
+                   "ratio": _col(rows, "applied_rmse_over_eps"),
+                   "intervened": np.concatenate([[0.0], intervened[:-1]])}
+    ratio = rec.windows["ratio"]
+    rec.numbers.update({"windows applied (from telemetry)": int(window.size),
+                        "mean ω applied": round(float(np.mean(rec.windows["omega"])), 4) if window.size else 0.0,
+                        "windows over ε": int(np.sum(ratio > 1.0 + 1e-9)),
+                        "worst window RMSE/ε": round(float(np.max(ratio, initial=0.0)), 4),
+                        "guard-cut samples": int(_col(rows, "guard_samples").sum()),
+                        "filter-held samples": int(_col(rows, "filter_samples").sum()),
+                        "samples lost on the network": int(_col(rows, "samples_lost").sum())})
+    if (folder / "server.json").is_file():
+        s = _json(folder / "server.json")
+        bye = s.get("bye")
+        if isinstance(bye, dict):
+            rec.numbers["the station's BYE: windows, mean ω, windows over ε"] = (
+                f"{bye.get('windows')}, {float(bye.get('mean_omega', float('nan'))):.4f}, {bye.get('violations')}")
+        rec.numbers.update({k: s[k] for k in ("telemetry", "decisions_sent", "resends") if k in s})
+        rec.numbers["dropped"] = sum((s.get("dropped") or {}).values())
+    if (folder / "controls.csv").is_file():
+        ctl = _rows(folder / "controls.csv")
+        rec.numbers["instructor controls"] = ", ".join(r["action"] for r in ctl if r["accepted"] == "1") or "none"
+
+
 def load_folder(path: str | Path) -> SessionRecord:
     """Read a command's output folder (refused, naming the file, when it holds nothing a report can use)."""
     folder = Path(path)
@@ -73,19 +112,7 @@ def load_folder(path: str | Path) -> SessionRecord:
     rec = SessionRecord(folder.name or str(folder), "files")
     try:
         if (folder / "decisions.csv").is_file():
-            rows = _rows(folder / "decisions.csv")
-            rec.kind = "served session"
-            rec.windows = {"window": _col(rows, "window"), "phi": _col(rows, "phi"), "omega": _col(rows, "omega"),
-                           "target": _col(rows, "omega_target"), "ratio": _col(rows, "delta_over_eps"),
-                           "intervened": _col(rows, "intervened")}
-            if (folder / "server.json").is_file():
-                s = _json(folder / "server.json")
-                rec.numbers.update({k: s[k] for k in ("telemetry", "decisions_sent", "resends") if k in s})
-                rec.numbers["dropped"] = sum((s.get("dropped") or {}).values())
-            if (folder / "controls.csv").is_file():
-                ctl = _rows(folder / "controls.csv")
-                rec.numbers["instructor controls"] = ", ".join(r["action"] for r in ctl if r["accepted"] == "1") \
-                    or "none"
+            _served(folder, rec)
         elif (folder / "regulation.csv").is_file():
             rows = [r for r in _rows(folder / "regulation.csv") if r["run"] == "0"]
             rec.kind = "regulation"
@@ -120,7 +147,10 @@ def load_folder(path: str | Path) -> SessionRecord:
     if rec.windows and rec.windows["window"].size == 0:  # a session that closed no window
         rec.windows = {}
         rec.numbers["windows"] = 0
-    if rec.windows:
+    if rec.windows and rec.kind == "served session":
+        rec.numbers["mean Φ_Δ"] = round(float(np.mean(rec.windows["phi"])), 4)
+        rec.numbers["filter interventions at a window's start"] = int(rec.windows["intervened"].sum())
+    elif rec.windows:
         w = rec.windows
         rec.numbers.update({"windows": int(w["window"].size), "mean Φ_Δ": round(float(np.mean(w["phi"])), 4),
                             "mean ω applied": round(float(np.mean(w["omega"])), 4),
@@ -144,10 +174,10 @@ def _session_figure(rec: SessionRecord) -> bytes:
     axes[0].plot(w["window"], w["phi"], color="#16a085")
     axes[0].set_ylabel("skill Φ_Δ")
     axes[1].step(w["window"], w["omega"], where="post", label="ω applied", color="#2266cc")
-    axes[1].step(w["window"], w["target"], where="post", label="target", color="#e67e22", alpha=0.8)
+    axes[1].step(w["window"], w["target"], where="post", label="the decision's target", color="#e67e22", alpha=0.8)
     axes[1].set_ylabel("authority ω")
     axes[1].legend(fontsize=8)
-    axes[2].plot(w["window"], w["ratio"], color="#c0392b", label="Δ / ε")
+    axes[2].plot(w["window"], w["ratio"], color="#c0392b", label="window RMSE / ε, applied")
     axes[2].axhline(1.0, color="k", ls="--", lw=1, label="ε")
     if "intervened" in w and w["intervened"].any():
         k = w["intervened"] > 0

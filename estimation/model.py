@@ -19,6 +19,13 @@ position noise.  For this model the steady-state Kalman filter behaves like a
 so the user tunes two physical quantities: ``position_noise_std`` (σ, the
 console's resolution) and ``bandwidth_hz`` (f_c = ω_c/2π, the bandwidth of the
 human motion to keep), and :math:`q = (2\\pi f_c)^8 \\sigma^2 \\Delta t` follows.
+With q tied to σ this way the steady-state gains depend on f_c alone (σ
+cancels in q/σ²; it still sets the prior and the covariances' scale).  To
+describe the motion and the console apart, ``bandwidth_noise_std`` = σ₀ fixes
+q at :math:`(2\\pi f_c)^8 \\sigma_0^2 \\Delta t` (the motion's snap density);
+a console of noise σ is then filtered at the corner
+:math:`f_c (\\sigma_0/\\sigma)^{1/4}` (:attr:`KinematicsConfig.corner_hz`): a
+noisier console is smoothed more.
 
 Internally the state is scaled to *per-sample* derivatives,
 :math:`s' = T s` with :math:`T = \\mathrm{diag}(1, \\Delta t, \\Delta t^2,
@@ -56,6 +63,15 @@ class KinematicsConfig:
     """Prior standard deviation of the acceleration at the first sample (m/s²)."""
     initial_jerk_std: float = 100.0
     """Prior standard deviation of the jerk at the first sample (m/s³)."""
+    bandwidth_noise_std: float | None = None
+    """σ₀ (m) at which ``bandwidth_hz`` is the filter's corner: q = (2π f_c)⁸ σ₀² Δt, the motion's model apart
+    from the console's noise; None: σ itself (the corner is ``bandwidth_hz`` whatever σ)."""
+
+    @property
+    def corner_hz(self) -> float:
+        r"""The steady-state filter's corner frequency (Hz): :math:`f_c (\sigma_0/\sigma)^{1/4}`."""
+        s0 = self.bandwidth_noise_std or self.position_noise_std
+        return self.bandwidth_hz * math.sqrt(math.sqrt(s0 / self.position_noise_std))
 
     def __post_init__(self) -> None:
         for name in (
@@ -68,6 +84,10 @@ class KinematicsConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"KinematicsConfig.{name} must be a finite number > 0, got {value!r}")
+        s0 = self.bandwidth_noise_std
+        if s0 is not None and not (isinstance(s0, (int, float)) and math.isfinite(s0) and s0 > 0):
+            raise ValueError(f"KinematicsConfig.bandwidth_noise_std must be None or a finite number > 0 (m), "
+                             f"got {s0!r}")
 
 
 @dataclass(frozen=True)
@@ -145,7 +165,8 @@ def constant_jerk_model(dt: float, config: KinematicsConfig = KinematicsConfig()
         raise ValueError(f"dt must be a finite number > 0 (s), got {dt!r}")
     F, Qu = _unit_matrices()
     sigma = config.position_noise_std
-    q_dt7 = (2.0 * math.pi * config.bandwidth_hz * dt) ** 8 * sigma**2  # q dt^7 with q = ω_c^8 σ² dt
+    sigma_q = config.bandwidth_noise_std or sigma  # σ₀: the noise at which bandwidth_hz is the corner
+    q_dt7 = (2.0 * math.pi * config.bandwidth_hz * dt) ** 8 * sigma_q**2  # q dt^7 with q = ω_c^8 σ₀² dt
     Q = q_dt7 * Qu
     H = np.array([[1.0, 0.0, 0.0, 0.0]])
     R = sigma**2

@@ -20,8 +20,6 @@ __all__ = ["add_parsers"]
 
 def _cmd_serve(args: argparse.Namespace) -> int:
     """``serve``: decisions once per window for a dualtrain-station (docs/server.md, docs/protocol.md)."""
-    from dataclasses import asdict
-
     from live.protocol import KeyFileError, read_key
     from live.server import DecisionServer, default_filter, rig_check
     from shared_control import ConstantPolicy
@@ -84,11 +82,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         if dashboard is not None:
             dashboard.stop()
             controls.close()
-    summary = {"session": None if st.session is None else f"{st.session:016x}", "sessions": st.sessions,
-               "telemetry": st.telemetry, "decisions_sent": st.decisions_sent, "resends": st.resends,
-               "acks": st.acks, "dropped": st.dropped, "bye": None if st.bye is None else asdict(st.bye),
-               "decide_seconds": round(st.decide_seconds, 4), "refused_hellos": st.refused,
-               "rig": None if rig is None else rig.as_dict()}
+    summary = st.summary(rig)
     if args.json:
         print(json.dumps(summary))
     else:

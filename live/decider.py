@@ -32,7 +32,12 @@ __all__ = ["WindowDecider", "WindowDecision"]
 
 @dataclass(frozen=True)
 class WindowDecision:
-    """A decision for ``window`` and what it was made from."""
+    """A decision for ``window``, what it was made from, and what the station applied in the window before it.
+
+    ``observation`` is what the policy saw (Φ_Δ, ω, Δ/ε): where a layer cut the last window's decision, its ω and
+    Δ are the decision's own (the decision's feedback), not what was applied.  What was applied in window
+    ``window − 1``, as the station's core had it (rebuilt from its telemetry), is in the ``applied_*`` fields.
+    """
 
     window: int
     observation: tuple[float, float, float]
@@ -42,6 +47,17 @@ class WindowDecision:
     intervened: bool
     skill: float
     last_delta: float
+    """The RMSE of window ``window − 1`` as applied (Eq. 9, m)."""
+    applied_omega: float = math.nan
+    """The mean ω the station applied in window ``window − 1``."""
+    applied_rmse_over_eps: float = math.nan
+    """That window's RMSE over the session's ε (the HELLO's): above 1 is a window over ε."""
+    guard_samples: int = 0
+    """That window's samples where the station's budget guard cut ω."""
+    filter_samples: int = 0
+    """That window's samples where the station's filter held ω below the decision's proposal."""
+    samples_lost: int = 0
+    """That window's samples that did not arrive (held at the last one received)."""
 
 
 class WindowDecider:
@@ -85,6 +101,7 @@ class WindowDecider:
         self.phi = 0.0
         self.last_delta = 0.0
         self.samples = self.predicted = 0
+        self._lost = 0  # samples of the open window that did not arrive
         self.decisions: list[WindowDecision] = []
 
     def add(self, telemetry: P.Telemetry) -> list[WindowDecision]:
@@ -124,6 +141,7 @@ class WindowDecider:
             lb.put_one(k, lb.expert[prev], lb.trainee[prev], lb.reference[prev], lb.deviation_sq[prev],
                        lb.omega[prev])
             acc.add_one(lb.omega[prev], self._last_sq)
+            self._lost += 1
         else:
             xe, xt, xr = (np.asarray(v, float) for v in (s.expert, s.trainee, s.reference))
             accepted = bool(s.flags & _rt.DT_RT_ACCEPTED)
@@ -151,7 +169,8 @@ class WindowDecider:
     def _decide(self, window: int) -> WindowDecision:
         res = self._acc.close(self.M, self.rmse_limit, self.phi, self.omega, False)
         res = replace(res, timed_out=self._timed_out)
-        self._acc, self._timed_out = None, False
+        self._acc, self._timed_out, lost = None, False, self._lost
+        self._lost = 0
         self.last_delta = res.delta  # Eq. (9), over what arrived and was held
         seen = self.stage.seen(res, self.omega, self.look_back)  # the session's rule: the decision's feedback
         obs_arr = self.stage.observation(self.phi, seen, self.rmse_limit)
@@ -161,6 +180,8 @@ class WindowDecider:
         acc = self.stage.take(window, obs_arr, action, self.omega, self.look_back, self.skill.expert_state(),
                               self.skill.trainee_state(), None, self.rmse_limit)
         d = WindowDecision(window, obs, action, acc.proposed, acc.target, bool(acc.info["intervened"]), self.phi,
-                           self.last_delta)
+                           self.last_delta, applied_omega=res.omega_mean,
+                           applied_rmse_over_eps=res.delta / float(self.hello.rmse_limit),
+                           guard_samples=res.guard_samples, filter_samples=res.filter_samples, samples_lost=lost)
         self.decisions.append(d)
         return d

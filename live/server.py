@@ -20,9 +20,14 @@ from .decider import WindowDecider
 
 __all__ = ["DECISION_COLUMNS", "DecisionServer", "ServerStats", "default_filter", "rig_check"]
 
-#: The columns of the server's decision log (one row per window decided).
+#: The columns of the server's decision log, one row per window decided: the decision for ``window`` (the
+#: observation ``phi``, ``omega``, ``delta_over_eps`` it was made from, the policy's ``action``, the ``proposed``
+#: ζ·ω̂ and the ``omega_target`` sent), then what the station applied in the window before it, rebuilt from its
+#: telemetry (``applied_omega``, the mean ω; ``applied_rmse_over_eps``, its RMSE over the HELLO's ε; the samples
+#: the guard cut, the filter held and the network lost).
 DECISION_COLUMNS = ("session", "window", "phi", "omega", "delta_over_eps", "action", "proposed", "omega_target",
-                    "intervened")
+                    "intervened", "applied_omega", "applied_rmse_over_eps", "guard_samples", "filter_samples",
+                    "samples_lost")
 
 _STATION_KINDS = frozenset({P.HELLO, P.TELEMETRY, P.ACK, P.BYE})
 
@@ -72,6 +77,44 @@ class ServerStats:
     refused: list[str] = field(default_factory=list)
     """Why authentic HELLOs were refused (settings that disagree with the server's rig profile or lie out of range,
     an old protocol's HELLO); each refused station is sent the reason (REFUSE)."""
+    applied: dict = field(default_factory=lambda: {"windows": 0, "mean_omega": 0.0, "violations": 0,
+                                                   "worst_rmse_over_eps": 0.0, "guard_samples": 0,
+                                                   "filter_samples": 0, "samples_lost": 0})
+    """What the station applied in the windows the server rebuilt from its telemetry (the session's last one):
+    their number, the mean ω, the windows over ε, the worst RMSE/ε, the guard's and the filter's samples, and
+    the samples lost on the way."""
+
+    def summary(self, rig=None) -> dict:
+        """What ``serve`` writes to ``server.json``: the session, the datagrams, the station's BYE, what it applied
+        (:attr:`applied`), the refusals, and the settings that ran: the session's block from its HELLO, and the
+        rig profile the HELLOs were held to (``"none"`` when every station's own settings were accepted)."""
+        from dataclasses import asdict
+
+        settings = None
+        if self.hello is not None:
+            s = self.hello.settings()
+            settings = {"dt": s.dt, "rate_hz": s.rate_hz, "window": s.window, "rmse_limit": s.rmse_limit,
+                        "max_authority": s.max_authority, "rate_limit": s.rate_limit,
+                        "workspace": list(s.workspace), "decision_timeout": s.decision_timeout,
+                        "server_timeout": s.server_timeout, "continuity": asdict(s.continuity),
+                        "reference": "desired" if self.hello.reference else "expert"}
+        return {"session": None if self.session is None else f"{self.session:016x}", "sessions": self.sessions,
+                "telemetry": self.telemetry, "decisions_sent": self.decisions_sent, "resends": self.resends,
+                "acks": self.acks, "dropped": self.dropped, "bye": None if self.bye is None else asdict(self.bye),
+                "decide_seconds": round(self.decide_seconds, 4), "refused_hellos": self.refused,
+                "applied": self.applied, "settings": settings,
+                "rig": "none (every station's own settings accepted)" if rig is None else rig.as_dict()}
+
+    def count_applied(self, d) -> None:
+        """Add the window a decision closed (:class:`~live.decider.WindowDecision`'s ``applied_*``)."""
+        a, n = self.applied, self.applied["windows"]
+        a["mean_omega"] = (a["mean_omega"] * n + d.applied_omega) / (n + 1)
+        a["windows"] = n + 1
+        a["violations"] += int(d.applied_rmse_over_eps > 1.0 + 1e-9)
+        a["worst_rmse_over_eps"] = max(a["worst_rmse_over_eps"], d.applied_rmse_over_eps)
+        a["guard_samples"] += d.guard_samples
+        a["filter_samples"] += d.filter_samples
+        a["samples_lost"] += d.samples_lost
 
 
 class DecisionServer:
@@ -204,6 +247,7 @@ class DecisionServer:
             self._rx, self._peer, self.decider, self._pending = rx, addr, None, None
             self.stats.session = rx.session
             self.stats.sessions += 1
+            self.stats.applied = ServerStats().applied  # the session's own
         if addr != self._peer:  # authentic, from the station's new address (a restart of its socket)
             self._peer = addr
         if isinstance(msg, P.Hello):
@@ -243,6 +287,7 @@ class DecisionServer:
                 self.stats.dropped["malformed"] += 1
                 decisions = []
             for d in decisions:
+                self.stats.count_applied(d)
                 self._send_decision(d)
             self.stats.decide_seconds += time.perf_counter() - t0
             if self.hub is not None:  # after the decisions: the dashboard never delays one
@@ -282,7 +327,8 @@ class DecisionServer:
         if self._log is not None:
             phi, omega, ratio = d.observation
             self._log.write(f"{self._rx.session:016x},{d.window},{phi:.6f},{omega:.6f},{ratio:.6f},{d.action:.6f},"
-                            f"{d.proposed:.6f},{target:.6f},{int(d.intervened)}\n")
+                            f"{d.proposed:.6f},{target:.6f},{int(d.intervened)},{d.applied_omega:.6f},"
+                            f"{d.applied_rmse_over_eps:.6f},{d.guard_samples},{d.filter_samples},{d.samples_lost}\n")
             self._log.flush()
 
     def _transmit(self) -> None:

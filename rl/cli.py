@@ -204,9 +204,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     except (FileExistsError, ValueError) as exc:
         print(f"dualtrain reproduce: {exc}", file=sys.stderr)
         return 2
-    print(Path(args.out, "results.md").read_text())
+    text = sys.stderr if args.json else sys.stdout
+    print(Path(args.out, "results.md").read_text(), file=text)
     print(f"wrote {Path(args.out) / 'results.json'}, results.md, checkpoints and figures/ "
-          f"in {res['meta']['seconds']:.0f} s")
+          f"in {res['meta']['seconds']:.0f} s", file=text)
     if args.seeds:
         import shutil
 
@@ -218,8 +219,16 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         rows = res["cases"]
         paths = across_seeds(Path(args.out), args.seeds, [r["case"] for r in rows], res["meta"]["episodes"],
                              rows[0]["runs"], rows[0]["steps"], engine, not args.no_progress)
-        print(paths["md"].read_text())
-        print("wrote " + ", ".join(str(p) for p in paths.values()))
+        print(paths["md"].read_text(), file=text)
+        print("wrote " + ", ".join(str(p) for p in paths.values()), file=text)
+    if args.json:
+        keys = ("case", "omega_star", "agent_omega_mean", "agent_omega_error", "violations", "efficiency")
+        print(json.dumps({"command": "reproduce", "out": str(args.out), "mode": res["meta"]["mode"],
+                          "seed": res["meta"]["seed"], "episodes": res["meta"]["episodes"],
+                          "seconds": round(res["meta"]["seconds"], 1),
+                          "cases": [{k: r.get(k) for k in keys} for r in res["cases"]],
+                          "heldout": res.get("nonstationary", {}).get("summary"),
+                          "files": [str(Path(args.out) / f) for f in ("results.json", "results.md")]}))
     return 0
 
 
@@ -297,15 +306,20 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     p.add_argument("--rate", type=A.positive, default=None, metavar="HZ",
                    help="resample to this rate before assessing (default: the file's own rate)")
     p.add_argument("--noise", type=A.length, default=1e-5, metavar="LENGTH",
-                   help="console position noise σ, with its unit whatever the file's: 10um, 0.01mm, 1e-5m (a bare "
-                        "number is m; default 10um, the Omega.3's resolution)")
+                   help="your console's position noise σ, the Kalman filter's measurement noise, with its unit "
+                        "whatever the file's: 10um, 0.01mm, 1e-5m (a bare number is m; default 10um, the Omega.3's "
+                        "resolution). A noisier console is smoothed more: the filter's corner is "
+                        "bandwidth·(10um/σ)^(1/4), printed")
     p.add_argument("--bandwidth", type=A.positive, default=8.0, metavar="HZ",
-                   help="bandwidth of the human motion kept by the filter (default 8 Hz)")
+                   help="bandwidth of the human motion kept by the filter for a 10um console: the motion's model "
+                        "(default 8 Hz)")
     p.add_argument("--columns", metavar="MAP", default=None,
                    help="the file's column names for ours, e.g. t=time,expert_x=ex,... (CSV)")
     p.add_argument("--rig", metavar="FILE", help="a rig profile: its units and rate for the recording")
     p.add_argument("--plot", metavar="PNG", help="write a Fig. 4-style trajectory comparison (3-D and 2-D)")
-    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    p.add_argument("--json", action="store_true",
+                   help="print the figures as one JSON line, stdout's last (the text goes to stderr)")
+    p.add_argument("--json-file", metavar="FILE", help="also write the figures as JSON to FILE")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=cmd_assess)
 
@@ -410,6 +424,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     A.add_engine_args(rp)
     rp.add_argument("--force", action="store_true", help="replace existing results")
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    rp.add_argument("--json", action="store_true",
+                    help="print a summary as one JSON line, stdout's last (the tables go to stderr)")
     rp.set_defaults(func=_cmd_reproduce)
 
     rg = sub.add_parser("rig", help="write or check a rig profile (rig.toml), which --rig FILE reads",

@@ -13,7 +13,11 @@ from pathlib import Path
 
 from shared_control import argtypes as A
 
-__all__ = ["cmd_assess", "cmd_validate", "cmd_rig", "rig_from_args", "names"]
+__all__ = ["cmd_assess", "cmd_validate", "cmd_rig", "rig_from_args", "names", "NOMINAL_NOISE_M"]
+
+#: The console noise σ₀ (m) at which ``assess --bandwidth`` is the Kalman filter's corner (an Omega.3's
+#: resolution, 10 µm): the motion's model q is set there, and ``--noise`` is the console's own σ.
+NOMINAL_NOISE_M = 1e-5
 
 
 def cmd_assess(args: argparse.Namespace) -> int:
@@ -25,7 +29,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
     from shared_control.recording import SessionError
 
     plot = None if not args.plot else Path(args.plot) if Path(args.plot).suffix else Path(args.plot).with_suffix(".png")
-    refused = A.check_outputs([p for p in (args.json, plot) if p], args.force)
+    refused = A.check_outputs([p for p in (args.json_file, plot) if p], args.force)
     if refused:
         print(f"dualtrain assess: {refused}", file=sys.stderr)
         return 2
@@ -39,6 +43,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
     except (SessionError, FileNotFoundError) as exc:
         print(f"dualtrain assess: {exc}", file=sys.stderr)
         return 2
+    out_text = sys.stderr if args.json else sys.stdout  # --json: the summary is stdout's last line
     if not session.is_uniform:
         rate = 1.0 / session.dt
         from shared_control import resample
@@ -48,21 +53,27 @@ def cmd_assess(args: argparse.Namespace) -> int:
         except SessionError as exc:
             print(f"dualtrain assess: {args.file}: {exc}", file=sys.stderr)
             return 2
-        print(f"note: time stamps are not uniform; resampled at {rate:.6g} Hz (use --rate to choose)")
+        print(f"note: time stamps are not uniform; resampled at {rate:.6g} Hz (use --rate to choose)", file=out_text)
     dt = session.dt
-    config = KinematicsConfig(position_noise_std=args.noise, bandwidth_hz=args.bandwidth)
+    # --noise is the filter's measurement noise R = σ²; --bandwidth the motion's model q, set at the nominal
+    # console's σ₀: a noisier console is filtered at a lower corner, f_c (σ₀/σ)^(1/4)
+    config = KinematicsConfig(position_noise_std=args.noise, bandwidth_hz=args.bandwidth,
+                              bandwidth_noise_std=NOMINAL_NOISE_M)
     missing = int(session.missing.sum())
     if missing:
-        print(f"note: {missing} missing trainee samples; the Kalman filter predicts through them")
+        print(f"note: {missing} missing trainee samples; the Kalman filter predicts through them", file=out_text)
     ke = estimate_kinematics(session.expert, dt, config=config)
     kt = estimate_kinematics(session.trainee, dt, config=config, method="exact" if missing else "steady")
     a = assess_skill(ke, kt)
     report = {
+        "command": "assess",
         "file": str(args.file),
         "samples": int(session.t.size),
         "duration_s": session.duration,
         "rate_hz": 1.0 / dt,
         "position_noise_m": args.noise,
+        "bandwidth_hz": args.bandwidth,
+        "filter_corner_hz": config.corner_hz,
         "phi_path": a.phi_path,
         "phi_jerk": a.phi_jerk,
         "phi": a.phi,
@@ -73,30 +84,32 @@ def cmd_assess(args: argparse.Namespace) -> int:
     }
     rms = float(np.sqrt(np.mean(np.sum((session.trainee - session.expert) ** 2, axis=1))))
     report["rmse_trainee_expert_m"] = rms
-    if args.rig:
-        report["rig"] = rig.as_dict()
+    report["rig"] = rig.as_dict()
     print(f"{args.file}: {session.t.size} samples, {session.duration:.3f} s at {1.0 / dt:.6g} Hz "
-          f"(position noise σ {args.noise * 1e3:.4g} mm)")
-    print(f"  Φ_ϱ (path length, Eq. 3b)     {a.phi_path:.4f}")
-    print(f"  Φ_ν (cumulative jerk, Eq. 4b) {a.phi_jerk:.4f}")
-    print(f"  Φ_Δ (skill, Eq. 5)            {a.phi:.4f}")
-    print(f"  {'':22s}{'expert':>12s}{'trainee':>12s}")
-    print(f"  {'path length ϱ (m)':22s}{a.path_expert:12.4f}{a.path_trainee:12.4f}")
-    print(f"  {'cumulative jerk ν':22s}{a.jerk_expert:12.4g}{a.jerk_trainee:12.4g}")
-    print(f"  {'SPARC':22s}{report['expert']['sparc']:12.3f}{report['trainee']['sparc']:12.3f}")
-    print(f"  {'LDLJ':22s}{report['expert']['ldlj']:12.3f}{report['trainee']['ldlj']:12.3f}")
-    print(f"  RMSE(X_T − X_E) = {rms * 100:.4f} cm")
-    if args.json:
-        out = Path(args.json)
+          f"(position noise σ {args.noise * 1e3:.4g} mm: the filter's corner {config.corner_hz:.3g} Hz)",
+          file=out_text)
+    print(f"  Φ_ϱ (path length, Eq. 3b)     {a.phi_path:.4f}", file=out_text)
+    print(f"  Φ_ν (cumulative jerk, Eq. 4b) {a.phi_jerk:.4f}", file=out_text)
+    print(f"  Φ_Δ (skill, Eq. 5)            {a.phi:.4f}", file=out_text)
+    print(f"  {'':22s}{'expert':>12s}{'trainee':>12s}", file=out_text)
+    print(f"  {'path length ϱ (m)':22s}{a.path_expert:12.4f}{a.path_trainee:12.4f}", file=out_text)
+    print(f"  {'cumulative jerk ν':22s}{a.jerk_expert:12.4g}{a.jerk_trainee:12.4g}", file=out_text)
+    print(f"  {'SPARC':22s}{report['expert']['sparc']:12.3f}{report['trainee']['sparc']:12.3f}", file=out_text)
+    print(f"  {'LDLJ':22s}{report['expert']['ldlj']:12.3f}{report['trainee']['ldlj']:12.3f}", file=out_text)
+    print(f"  RMSE(X_T − X_E) = {rms * 100:.4f} cm", file=out_text)
+    if args.json_file:
+        out = Path(args.json_file)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2))
-        print(f"wrote {out}")
+        print(f"wrote {out}", file=out_text)
     if plot:
         from shared_control.plotting import plot_trajectories
 
         path = plot_trajectories(plot, expert=session.expert, trainee=session.trainee, desired=session.desired,
                                  title=f"{Path(args.file).name}: Φ_Δ = {a.phi:.3f}", overwrite=True)
-        print(f"wrote {path}")
+        print(f"wrote {path}", file=out_text)
+    if args.json:
+        print(json.dumps(report))
     return 0
 
 

@@ -32,7 +32,7 @@ def test_assess_prints_skill_and_writes_files(tmp_path, capsys):
     rec = _record(tmp_path)
     png = tmp_path / "fig.png"
     js = tmp_path / "a.json"
-    assert main(["assess", str(rec), "--plot", str(png), "--json", str(js)]) == 0
+    assert main(["assess", str(rec), "--plot", str(png), "--json-file", str(js)]) == 0
     out = capsys.readouterr().out
     assert "Φ_Δ" in out and "SPARC" in out and "LDLJ" in out
     assert png.stat().st_size > 10_000
@@ -40,8 +40,8 @@ def test_assess_prints_skill_and_writes_files(tmp_path, capsys):
     assert 0 < report["phi"] < 1
     assert report["phi"] == pytest.approx(report["phi_path"] * report["phi_jerk"])
     # outputs are not replaced without --force
-    assert main(["assess", str(rec), "--json", str(js)]) == 2
-    assert main(["assess", str(rec), "--json", str(js), "--force"]) == 0
+    assert main(["assess", str(rec), "--json-file", str(js)]) == 2
+    assert main(["assess", str(rec), "--json-file", str(js), "--force"]) == 0
 
 
 def test_assess_refuses_bad_file(tmp_path, capsys):
@@ -155,3 +155,24 @@ def test_the_reward_settings_are_flags_and_are_recorded(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--violation-penalty", "-1"])
     assert "argument --violation-penalty: must be a finite number >= 0" in capsys.readouterr().err
+
+
+def test_assess_noise_is_the_filters_measurement_noise_and_changes_the_jerk_it_sees(tmp_path, capsys):
+    """``--noise`` was cancelled by the filter's tuning (Φ_ν the same for 1 µm and 1 mm); it is the measurement
+    noise R now, with the motion's model set by ``--bandwidth``: a noisier console is smoothed more, so the
+    jerk the filter sees falls, and the corner it prints is bandwidth·(10 µm/σ)^(1/4)."""
+    rng = np.random.default_rng(0)
+    t = np.arange(4000) * 1e-3
+    e = np.stack([0.05 * np.sin(2 * np.pi * 0.5 * t), 0.03 * np.cos(2 * np.pi * 0.5 * t), 0 * t], 1)
+    tr = e + 0.003 * np.stack([np.sin(2 * np.pi * 1.7 * t), 0 * t, np.sin(2 * np.pi * 0.8 * t)], 1)
+    tr = tr + 2e-5 * rng.standard_normal(tr.shape)  # a console's noise on the trainee
+    rec = save_session(Session(t=t, expert=e, trainee=tr), tmp_path / "noisy.csv", units="mm")
+    seen = {}
+    for noise in ("1um", "10um", "1mm"):
+        assert main(["assess", str(rec), "--noise", noise, "--json"]) == 0
+        seen[noise] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    jerk = {k: v["trainee"]["cumulative_jerk"] for k, v in seen.items()}
+    assert jerk["1um"] > 1.2 * jerk["10um"] > 1.2 * 1.2 * jerk["1mm"], jerk
+    assert len({round(v["phi_jerk"], 4) for v in seen.values()}) == 3
+    assert seen["1mm"]["filter_corner_hz"] == pytest.approx(8.0 * (1e-5 / 1e-3) ** 0.25)
+    assert seen["10um"]["filter_corner_hz"] == pytest.approx(8.0)

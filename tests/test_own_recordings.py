@@ -57,7 +57,7 @@ def test_the_users_own_500_hz_mm_recording_through_assess_and_train_on_the_comma
     cols = "expert_x=ex,expert_y=ey,trainee_x=tx,trainee_y=ty"
     assert main(["assess", str(p), "--columns", cols]) == 2
     assert "could be cm or mm" in capsys.readouterr().err
-    assert main(["assess", str(p), "--columns", cols, "--units", "mm", "--json", str(tmp_path / "a.json")]) == 0
+    assert main(["assess", str(p), "--columns", cols, "--units", "mm", "--json-file", str(tmp_path / "a.json")]) == 0
     assert "500 Hz" in capsys.readouterr().out
     out = tmp_path / "agent"
     assert main(["train", "--trainee", str(p), "--columns", cols, "--units", "mm", "--rmse-limit", "0.3",

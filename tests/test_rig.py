@@ -52,7 +52,7 @@ def test_a_500_hz_mm_rig_runs_assess_train_regulate_and_validate_from_its_profil
     rig = tmp_path / "rig.toml"
     rig.write_text('[rig]\nname = "lab"\nrate_hz = 500.0\nunits = "mm"\n[safety]\nrmse_limit_cm = 0.3\n'
                    '[reward]\nviolation_penalty = 5.0\n')
-    assert main(["assess", str(rec), "--rig", str(rig), "--json", str(tmp_path / "a.json")]) == 0
+    assert main(["assess", str(rec), "--rig", str(rig), "--json-file", str(tmp_path / "a.json")]) == 0
     report = json.loads((tmp_path / "a.json").read_text())
     assert report["rate_hz"] == pytest.approx(500.0) and report["rig"]["name"] == "lab"
     out = tmp_path / "agent"

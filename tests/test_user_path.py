@@ -64,7 +64,7 @@ def test_units_the_missing_epsilon_error_and_the_noise_are_in_the_units_the_user
     assert "--rmse-limit in cm" in err and "(m)" not in err.split("--rmse-limit")[1]
     assert A.length("10um") == pytest.approx(1e-5) and A.length("0.01mm") == pytest.approx(1e-5)
     assert A.length("1e-3cm") == pytest.approx(1e-5) and A.length("1e-5") == 1e-5
-    assert main(["assess", str(rec), "--noise", "0.05mm", "--json", str(tmp_path / "a.json")]) == 0
+    assert main(["assess", str(rec), "--noise", "0.05mm", "--json-file", str(tmp_path / "a.json")]) == 0
     assert "position noise σ 0.05 mm" in capsys.readouterr().out
     assert json.loads((tmp_path / "a.json").read_text())["position_noise_m"] == pytest.approx(5e-5)
     with pytest.raises(SystemExit):
@@ -102,9 +102,11 @@ def test_one_grammar_force_choice_names_and_safety_switches_are_the_same_on_ever
     for name, default in (("train", False), ("regulate", True)):  # the same switch, its default stated
         act = next(a for a in subs[name]._actions if "--safety" in a.option_strings)
         assert "--no-safety" in act.option_strings and act.default is default and "default" in act.help
-    json_flags = [n for n in ("validate", "train", "regulate", "serve") if any(
-        "--json" in a.option_strings for a in subs[n]._actions)]
-    assert json_flags == ["validate", "train", "regulate", "serve"]
+    commands = ("assess", "validate", "train", "regulate", "reproduce", "serve")
+    json_flags = {n: next((a for a in subs[n]._actions if "--json" in a.option_strings), None) for n in commands}
+    assert [n for n, a in json_flags.items() if a is None] == []
+    # one grammar: --json takes no value and prints the summary as stdout's last line
+    assert {n: a.nargs for n, a in json_flags.items()} == {n: 0 for n in commands}
 
 
 def test_the_docs_cite_only_files_in_the_repository():
@@ -122,3 +124,40 @@ def test_the_docs_cite_only_files_in_the_repository():
             links += 1
             assert (page.parent / target).exists(), f"{page.name} links to {target}, which is not in the repository"
     assert links >= 10 and len(pages) >= 8
+
+
+def test_run_sh_runs_in_the_callers_folder_with_the_repositorys_environment(tmp_path):
+    """``/path/to/run.sh assess lab.csv`` from the user's own folder reads their file and writes there."""
+    import os
+    import subprocess
+
+    rec = _recording(tmp_path)
+    (tmp_path / "lab.csv").write_text(rec.read_text())
+    env = {k: v for k, v in os.environ.items() if k != "DUALTRAIN_VENV"}
+    venv = Path(os.environ.get("VIRTUAL_ENV") or Path(os.sys.executable).parent.parent)
+    env["DUALTRAIN_VENV"] = str(venv)  # the environment running these tests (set up already: no install)
+    res = subprocess.run([str(ROOT / "run.sh"), "assess", "lab.csv", "--json"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout.strip().splitlines()[-1])["command"] == "assess"
+    helped = subprocess.run([str(ROOT / "run.sh"), "--help"], cwd=tmp_path, env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert helped.returncode == 0 and "run.sh test" in helped.stdout
+
+
+def test_every_importable_folder_of_the_packages_is_declared_so_setup_prints_no_package_warnings():
+    """setuptools warns "Package 'live.static' is absent" for a data folder with an importable name that the
+    ``packages`` list lacks: every such folder under the packages is declared, and its data files with it."""
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    declared = set(cfg["packages"])
+    found = []
+    for top in [p for p in declared if "." not in p]:
+        for d in [ROOT / top, *sorted(p for p in (ROOT / top).rglob("*") if p.is_dir())]:
+            rel = d.relative_to(ROOT)
+            if all(part.isidentifier() for part in rel.parts) and "__pycache__" not in rel.parts and any(
+                    f.is_file() for f in d.iterdir()):
+                found.append(".".join(rel.parts))
+    assert "live.static" in found and sorted(set(found) - declared) == []
+    assert cfg["package-data"]["live.static"]

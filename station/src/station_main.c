@@ -320,7 +320,7 @@ typedef struct {
     char refusal[DT_PROTO_REASON_BYTES];
     long tick, windows, violations, over_1ms, timeouts, filter_samples, guard_samples;
     long long applied_window;
-    double omega_sum, worst_late, last_heard, t_start, spent_telemetry;
+    double omega_sum, worst_late, last_heard, t_start, spent_telemetry, worst_rmse;
     long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
 } station;
 
@@ -542,6 +542,7 @@ static int step(station *st) {
     if (st->out.flags & DT_RT_WINDOW_END) {
         st->windows++;
         if (st->core.last_window_rmse > st->o.eps * (1.0 + 1e-9)) st->violations++;
+        if (st->core.last_window_rmse > st->worst_rmse) st->worst_rmse = st->core.last_window_rmse;
         if (st->log) fflush(st->log); /* the log is on disk window by window */
     }
     if (st->out.flags & DT_RT_STOPPED) {
@@ -632,11 +633,12 @@ static void summary(const station *st) {
     printf("\"settings\": {\"dt\": %.9g, \"window_samples\": %d, \"rmse_limit\": %.9g, \"max_authority\": %.9g, "
            "\"rate_limit\": %.9g, \"v_max\": %.9g, \"a_max\": %.9g, \"step_max\": %.9g, \"d_rate_max\": %.9g, "
            "\"d_band\": %.9g, \"bridge_samples\": %d, \"workspace\": [%.9g, %.9g, %.9g], \"decision_timeout\": %.9g, "
-           "\"server_timeout\": %.9g, \"reproject_period\": %d}, \"filter_samples\": %ld, \"guard_samples\": %ld}\n",
+           "\"server_timeout\": %.9g, \"reproject_period\": %d}, \"filter_samples\": %ld, \"guard_samples\": %ld, "
+           "\"worst_rmse_over_eps\": %.6f}\n",
            st->o.dt, st->M, st->o.eps, st->o.zeta, st->o.rate_limit, st->o.v_max, st->o.a_max, st->o.step_max,
            st->o.d_rate_max, st->o.d_band, (int)st->o.bridge_samples, st->o.workspace[0], st->o.workspace[1],
            st->o.workspace[2], st->o.decision_timeout, st->o.server_timeout, (int)st->o.reproject_period,
-           st->filter_samples, st->guard_samples);
+           st->filter_samples, st->guard_samples, st->o.eps > 0.0 ? st->worst_rmse / st->o.eps : 0.0);
 }
 
 int main(int argc, char **argv) {
