@@ -122,13 +122,15 @@ def load_folder(path: str | Path) -> SessionRecord:
             rec.windows = {"window": _col(rows, "step"), "phi": _col(rows, "skill"), "omega": _col(rows, "applied"),
                            "target": _col(rows, "decision"),
                            "ratio": dev / rec.rmse_limit if rec.rmse_limit else dev}
-            rec.numbers.update({k: s[k] for k in ("scenario", "trainee", "runs", "decision_mean", "omega_star",
-                                                  "mean_applied", "violations") if k in s})
+            rec.numbers.update({k: s[k] for k in ("trainee_label", "scenario", "trainee", "runs", "steps",
+                                                  "decision_mean", "omega_star", "mean_applied", "violations")
+                                if s.get(k) is not None})
         if (folder / "training.csv").is_file() and not rec.windows:
             rec.kind = "training"
             s = _json(folder / "summary.json") if (folder / "summary.json").is_file() else {}
-            rec.numbers.update({k: s[k] for k in ("trainee", "episodes", "last_return", "last_mean_decision",
-                                                  "omega_star", "violations_last_episode") if k in s})
+            rec.numbers.update({k: s[k] for k in ("trainee_label", "scenario", "trainee", "episodes", "steps",
+                                                  "last_return", "last_mean_decision", "omega_star",
+                                                  "violations_last_episode") if s.get(k) is not None})
         if (folder / "validation.json").is_file():
             rec.kind = "validation" if rec.kind == "files" else rec.kind
             rec.numbers.update(_json(folder / "validation.json").get("summary", {}))

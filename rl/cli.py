@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from shared_control import argtypes as A
@@ -51,6 +52,16 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
     return EngagementEnv(**kw)
 
 
+def _trainee_source(args: argparse.Namespace, env) -> dict:
+    """What a summary or checkpoint records of the trainee: the built-in case (only when the trainee is one of the
+    built-in kinds: a recording has none), the ``--trainee`` given, and what it was (the case, the file, the kind)."""
+    from rl.env import TRAINEE_KINDS
+
+    builtin = args.trainee in TRAINEE_KINDS or args.trainee.startswith("nonstationary:")
+    return {"scenario": args.scenario if builtin else None, "trainee": args.trainee,
+            "trainee_label": _trainee_label(args, env)}
+
+
 def _trainee_label(args: argparse.Namespace, env) -> str:
     """What the figures call the trainee: the case, the recording's file name, or the kind of trainee drawn."""
     if args.trainee in ("stationary", "learning"):
@@ -63,32 +74,34 @@ def _trainee_label(args: argparse.Namespace, env) -> str:
 def _cmd_train(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
+    out = Path(args.out)
+    ckpt = out / "agent.safetensors"
+    args.partial_outputs = [ckpt, out / "training.csv", out / "training.png", out / "summary.json"]
+    refused = A.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
+    if refused:
+        print(f"dualtrain train: {refused}", file=sys.stderr)
+        return 2
     from rl.ddpg import DDPGConfig
     from rl.figures import plot_training
     from rl.reproduce import TRAINING_CONFIG
     from rl.training import train
 
-    out = Path(args.out)
-    ckpt = out / "agent.safetensors"
-    refused = A.check_outputs([ckpt, out / "training.csv", out / "training.png", out / "summary.json"], args.force)
-    if refused:
-        print(f"dualtrain train: {refused}", file=sys.stderr)
-        return 2
     rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16})
     res = train(env, cfg, episodes=args.episodes, steps=args.steps, seed=args.seed, log_csv=out / "training.csv",
                 tensorboard=args.tensorboard, progress=not args.no_progress)
-    res.agent.save(ckpt, {"scenario": args.scenario, "trainee": args.trainee, "episodes": str(args.episodes),
-                          "rig": json.dumps(rig.as_dict())}, overwrite=True)
+    source = _trainee_source(args, env)
+    res.agent.save(ckpt, {**{k: v for k, v in source.items() if v is not None}, "episodes": str(len(res.episodes)),
+                          "seed": str(args.seed), "rig": json.dumps(rig.as_dict())}, overwrite=True)
     star = env.omega_star if args.trainee == "stationary" else None
     plot_training(out / "training.png", res.episodes, f"training on {_trainee_label(args, env)}", star)
     last = res.episodes[-1]
     print(f"{len(res.episodes)} episodes: last return {last.episode_return:.2f}, mean decision {last.mean_decision:.3f}"
           + (f" (ω* = {star:.3f})" if star else ""))
     print(f"env {res.env_seconds:.1f} s, learning {res.learn_seconds:.1f} s")
-    summary = {"command": "train", "scenario": args.scenario, "trainee": args.trainee, "episodes": len(res.episodes),
-               "steps": last.steps, "last_return": last.episode_return, "last_mean_decision": last.mean_decision,
+    summary = {"command": "train", **source, "episodes": len(res.episodes),
+               "steps": last.steps, "steps_requested": args.steps, "last_return": last.episode_return, "last_mean_decision": last.mean_decision,
                "omega_star": star, "violations_last_episode": last.violations, "env_seconds": res.env_seconds,
                "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt),
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
@@ -116,15 +129,16 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    out = Path(args.out)
+    args.partial_outputs = [out / "regulation.csv", out / "regulation.png", out / "summary.json"]
+    refused = A.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
+    if refused:
+        print(f"dualtrain regulate: {refused}", file=sys.stderr)
+        return 2
     from rl.baselines import compare, trace_metrics
     from rl.figures import plot_regulation
     from rl.training import load_policy, regulate
 
-    out = Path(args.out)
-    refused = A.check_outputs([out / "regulation.csv", out / "regulation.png", out / "summary.json"], args.force)
-    if refused:
-        print(f"dualtrain regulate: {refused}", file=sys.stderr)
-        return 2
     agent = load_policy(args.checkpoint)  # a missing or corrupt checkpoint: exit 2 with its reason (main)
     rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
@@ -169,8 +183,10 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
         print("engagement efficiency η = Σω / Σ min(ζ, ε/d_k), behind the same layers: "
               + ", ".join(f"{k} {v:.3f}" for k, v in eff.items())
               + f" (mean clairvoyant bound {metrics[0].bound_mean:.3f})")
-    summary = {"command": "regulate", "checkpoint": str(args.checkpoint), "scenario": args.scenario,
-               "trainee": args.trainee, "trainee_label": label, "runs": args.runs, "steps": args.steps,
+    windows = [len(t.omega) for t in traces]
+    summary = {"command": "regulate", "checkpoint": str(args.checkpoint), **_trainee_source(args, env),
+               "runs": args.runs, "steps": max(windows, default=0), "steps_requested": args.steps,
+               "truncated": min(windows, default=0) < args.steps,
                "omega_star": star, "converged": all(settled), "settled_runs": int(sum(settled)),
                "decision_mean": float(conv.mean()), "decision_sd_across_runs": float(conv.std()),
                "decision_sd_within_runs": float(swing.mean()), "decision_variability": variability,
@@ -197,6 +213,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     cases = names(args.cases, list(SCENARIOS), "case")
     engine = A.engine_from_args(args)  # a bad engine setting is refused before the main job runs
+    args.partial_outputs = [Path(args.out)]  # Ctrl-C: what the main job wrote so far is marked partial
     try:
         res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
                         progress=not args.no_progress, force=args.force, episodes=args.episodes,
@@ -232,7 +249,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_env_args(p: argparse.ArgumentParser) -> None:
+def _add_env_args(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--scenario", default="I-1", help="built-in case (default I-1)")
     p.add_argument("--trainee", default="stationary",
                    help="stationary | learning | distribution | nonstationary (a model drawn per episode, or "
@@ -262,7 +279,7 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM",
                    help="ε in cm (default: the case's; required for a recorded session)")
     p.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")
-    p.add_argument("--out", default="out/agent", metavar="DIR", help="output folder (default out/agent)")
+    p.add_argument("--out", default=out, metavar="DIR", help=f"output folder (default {out})")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -368,7 +385,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                      "DIR/agent.safetensors, training.csv (per-episode return, mean decision, violations, "
                      "interventions) and training.png."),
     )
-    _add_env_args(t)
+    _add_env_args(t, "out/agent")
     t.add_argument("--episodes", type=A.positive_count, default=200, help="episodes (default 200, the paper's)")
     t.add_argument("--steps", type=A.positive_count, default=None, help="decisions per episode (default 200)")
     t.add_argument("--safety", action=argparse.BooleanOptionalAction, default=False,
@@ -388,7 +405,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                      "decision against the analytic optimum ω*; writes DIR/regulation.csv and regulation.png."),
     )
     r.add_argument("checkpoint", help="agent checkpoint (.safetensors) from `dualtrain train` or `reproduce`")
-    _add_env_args(r)
+    _add_env_args(r, "out/regulate")
     r.add_argument("--runs", type=A.positive_count, default=10, help="runs from random initial ω (default 10)")
     r.add_argument("--steps", type=A.positive_count, default=200, help="decisions per run (default 200)")
     r.add_argument("--initial-omega", type=A.unit_interval, default=None, help="start every run from this ω instead")
@@ -399,7 +416,7 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                    help="what the agent observes after a layer cut its decision: the ω and Δ the decision would "
                         "have made (default), or the applied ones (the previous versions'); recorded in summary.json")
     r.add_argument("--json", action="store_true", help="also print the summary (summary.json) as one JSON line")
-    r.set_defaults(func=_cmd_regulate, out="out/regulate")
+    r.set_defaults(func=_cmd_regulate)
 
     rp = sub.add_parser(
         "reproduce", help="the main job: the paper's seven cases, their table and figures",
@@ -444,15 +461,47 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     return parser
 
 
+def _mark_partial(paths, since: float) -> list[str]:
+    """Rename each of a command's outputs (files, or every file under a folder) written since ``since`` to
+    NAME.partial.EXT (never over another file), so that an interrupted run's files are not taken for a finished
+    run's and do not block the next run."""
+    kept, files = [], []
+    for p in map(Path, paths):  # a folder: every file written under it
+        files += sorted(q for q in p.rglob("*") if q.is_file() and ".partial" not in q.name) if p.is_dir() else [p]
+    for p in files:
+        try:
+            if not p.is_file() or p.stat().st_mtime < since - 1.0:
+                continue
+        except OSError:
+            continue
+        stem, k = p.stem + ".partial", 1
+        target = p.with_name(stem + p.suffix)
+        while target.exists():
+            k += 1
+            target = p.with_name(f"{stem}{k}{p.suffix}")
+        p.rename(target)
+        kept.append(str(target))
+    return kept
+
+
 def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
     """Run the command line; the console script is :func:`dualtrain.cli.main`, which adds the live commands."""
     parser = build_parser() if parser is None else parser
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # the command's own usage and error, not the top level's
+        subs = next((a.choices for a in parser._actions if isinstance(a, argparse._SubParsersAction)), {})
+        (subs.get(getattr(args, "command", None)) or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    started = time.time()
     try:
         return int(args.func(args))
+    except KeyboardInterrupt:  # Ctrl-C: one line, what was written so far kept apart as partial, exit 130
+        kept = _mark_partial(getattr(args, "partial_outputs", []), started)
+        print(f"dualtrain {args.command}: interrupted" + (f"; partial outputs kept as {', '.join(kept)}" if kept
+                                                          else ""), file=sys.stderr)
+        return 130
     except BrokenPipeError:  # the reader went away (`dualtrain assess f.csv | head`): stop quietly
         import os
 

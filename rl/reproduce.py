@@ -32,6 +32,7 @@ import numpy as np
 from shared_control import SCENARIOS, get_scenario
 from shared_control.executor import EngineConfig, run_cells
 from shared_control.nonstationary import heldout_trainees
+from shared_control.rig import RigProfile
 
 from .baselines import compare, trace_metrics
 from .ceiling import STACKS, layers_table, score_trainee, summarize_layers
@@ -64,6 +65,10 @@ reward's slope near ω* at the larger thresholds; the optimum is the same ω* (d
 GENERALIST_ROUGHNESS_POWER = 2.0
 """The generalist's draw of the trainees' roughness, θ = 0.12·u² (u uniform): a uniform θ left skilled trainees
 (Φ_Δ > 0.85, as case I-1's 0.92) to one draw in twelve, and the agent overshot ω* on them (docs/results.md)."""
+
+
+#: What the main job's checkpoints record as their rig: the built-in settings they were trained at.
+_BUILT_IN_RIG = json.dumps(RigProfile().as_dict())
 
 
 def generalist_env(**kwargs) -> EngagementEnv:
@@ -235,15 +240,17 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
                         progress=progress, desc=f"training {case}")
             agents[case] = res.agent
             logs[case] = res
-            res.agent.save(out / f"agent_{case}.safetensors", {"case": case, "episodes": str(episodes)},
-                           overwrite=True)
+            res.agent.save(out / f"agent_{case}.safetensors", {"case": case, "trainee": f"case {case}",
+                                                                 "episodes": str(episodes), "seed": str(seed),
+                                                                 "rig": _BUILT_IN_RIG}, overwrite=True)
             plot_training(out / "figures" / f"training_{case}.png", res.episodes,
                           f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
     else:
         res, selection = train_generalist(cfg, episodes, seed, log_csv=out / "training_generalist.csv",
                                           progress=progress)
         res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes),
-                                                              "selected_episode": str(selection["episode"])},
+                                                              "selected_episode": str(selection["episode"]),
+                                                              "seed": str(seed), "rig": _BUILT_IN_RIG},
                        overwrite=True)
         plot_training(out / "figures" / "training_generalist.png", res.episodes,
                       "Generalist: training over a distribution of trainees (Algorithm 1)",

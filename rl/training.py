@@ -117,6 +117,8 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
                 t0 = time.perf_counter()
                 obs2, r, terminated, truncated, info = env.step(a)  # line 7
                 result.env_seconds += time.perf_counter() - t0
+                if "applied" not in info:  # no window ran (the recording ended): no transition, no step
+                    break
                 agent.remember(obs, a, r, obs2, terminated)  # line 8
                 t0 = time.perf_counter()
                 agent.update()  # lines 9–13

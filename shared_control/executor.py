@@ -75,6 +75,13 @@ def _run_batch(fn: Callable[[Any], Any], cells: list) -> list:
     return [fn(c) for c in cells]
 
 
+def _worker_ignores_ctrl_c() -> None:
+    """A worker leaves Ctrl-C (sent to the whole process group) to the parent, which stops it: no tracebacks."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _local(fn, cells: Sequence, parts: list[range], cfg: EngineConfig) -> Iterator[tuple[range, list]]:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -85,12 +92,19 @@ def _local(fn, cells: Sequence, parts: list[range], cfg: EngineConfig) -> Iterat
         return
     todo, tries = list(parts), {p.start: 0 for p in parts}
     while todo:
-        with ProcessPoolExecutor(max_workers=min(cfg.n_workers, len(todo))) as pool:
+        with ProcessPoolExecutor(max_workers=min(cfg.n_workers, len(todo)),
+                                 initializer=_worker_ignores_ctrl_c) as pool:
             futures = {pool.submit(_run_batch, fn, [cells[i] for i in p]): p for p in todo}
             todo = []
             pending = set(futures)
             while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                try:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                except KeyboardInterrupt:  # stop the workers now, not after their batches
+                    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                        proc.terminate()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
                 for fut in done:
                     part = futures[fut]
                     try:

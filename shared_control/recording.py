@@ -22,6 +22,7 @@ longer ones, and never creates more than :data:`MAX_RESAMPLED` samples.
 from __future__ import annotations
 
 import io
+from collections import Counter
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -88,7 +89,12 @@ class Session:
         return bool(np.all(np.abs(d - self.dt) <= 0.01 * self.dt))
 
 
-def _validate(t, expert, trainee, desired, source: str) -> None:
+def _sample(i: int) -> str:
+    return f"sample {i} (counting from 0)"
+
+
+def _validate(t, expert, trainee, desired, source: str, where=_sample) -> None:
+    """Refuse what a session cannot be; ``where(i)`` names sample ``i`` (a CSV: its line of the file)."""
     t = np.asarray(t)
     if t.dtype.kind not in "fiu":
         raise SessionError(f"{source}: time has dtype {t.dtype}; it must be real numbers in seconds")
@@ -96,12 +102,12 @@ def _validate(t, expert, trainee, desired, source: str) -> None:
         raise SessionError(f"{source}: time must be a 1-D array of at least 2 samples, got shape {t.shape}")
     if not np.isfinite(t).all():
         first = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise SessionError(f"{source}: time has non-finite values (first at row {first})")
+        raise SessionError(f"{source}: time has non-finite values (first at {where(first)})")
     d = np.diff(t)
     if np.any(d == 0):
-        raise SessionError(f"{source}: duplicate time stamp at row {int(np.flatnonzero(d == 0)[0]) + 1}")
+        raise SessionError(f"{source}: duplicate time stamp at {where(int(np.flatnonzero(d == 0)[0]) + 1)}")
     if np.any(d < 0):
-        raise SessionError(f"{source}: time is not increasing at row {int(np.flatnonzero(d < 0)[0]) + 1}")
+        raise SessionError(f"{source}: time is not increasing at {where(int(np.flatnonzero(d < 0)[0]) + 1)}")
     for name, arr in (("expert", expert), ("trainee", trainee), ("desired", desired)):
         if arr is None:
             continue
@@ -115,7 +121,7 @@ def _validate(t, expert, trainee, desired, source: str) -> None:
             bad &= ~np.isnan(arr).all(axis=1)
         if bad.any():
             hint = "" if name == "expert" else " (a missing sample is NaN in all three coordinates)"
-            raise SessionError(f"{source}: {name} has non-finite values (first at row {int(np.flatnonzero(bad)[0])})"
+            raise SessionError(f"{source}: {name} has non-finite values (first at {where(int(np.flatnonzero(bad)[0]))})"
                                + hint)
 
 
@@ -131,8 +137,8 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
     except UnicodeDecodeError as exc:
         raise SessionError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     declared = None
-    body = []
-    for line in text.splitlines():
+    body, lines = [], []  # the header and data rows, and their line numbers in the file (1-based)
+    for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if s.startswith("#"):
             key, _, value = s[1:].partition(":")
@@ -144,10 +150,11 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
             continue
         if s:
             body.append(s)
+            lines.append(lineno)
     if not body:
         raise SessionError(f"{path}: no header or data")
     header = [h.strip() for h in body[0].split(",")]
-    twice = sorted({h for h in header if header.count(h) > 1})
+    twice = sorted(h for h, n in Counter(header).items() if n > 1)  # linear in the header's length
     if twice:
         raise SessionError(f"{path}: column(s) {', '.join(twice)} appear more than once in the header")
     if len(body) < 2:
@@ -184,7 +191,7 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
     if "t" not in col:
         raise SessionError(f"{path}: missing column t (time, s); the header has {', '.join(header[:10])}")
     return _build(str(path), data[:, col["t"]], block("expert", True), block("trainee", True),
-                  block("desired", False), units, declared)
+                  block("desired", False), units, declared, lambda i: f"line {lines[i + 1]} of the file")
 
 
 def parse_column_map(text: str | None) -> dict[str, str] | None:
@@ -215,10 +222,10 @@ def _plausible_units(arrays) -> tuple[list[str], float]:
     return [u for u, k in UNITS.items() if 5e-3 <= ptp * k <= 2.0], ptp
 
 
-def _build(source, t, expert, trainee, desired, units, declared) -> Session:
+def _build(source, t, expert, trainee, desired, units, declared, where=_sample) -> Session:
     if units is not None and declared is not None and units != declared:
         raise SessionError(f"{source}: file declares units {declared!r} but {units!r} was requested")
-    _validate(t, expert, trainee, desired, source)
+    _validate(t, expert, trainee, desired, source, where)
     if units is None and declared is None:  # undeclared: metres only when nothing else is plausible
         plausible, extent = _plausible_units((expert, trainee, desired))
         if extent > 0 and plausible != ["m"]:

@@ -156,7 +156,7 @@ def test_a_directory_an_unreadable_file_or_binary_junk_is_a_clear_error(tmp_path
 
 def test_a_partly_non_finite_trainee_row_is_refused_and_a_nan_row_is_a_missing_sample(tmp_path):
     p = _csv(tmp_path, f"{HEADER}\n0,1,2,3,1,2,3\n0.001,1,2,3,nan,2,3\n0.002,1,2,3,1,2,3\n")
-    with pytest.raises(SessionError, match="non-finite values .first at row 1. .a missing sample"):
+    with pytest.raises(SessionError, match="non-finite values .first at line 3 of the file. .a missing sample"):
         load_session(p)
     q = _csv(tmp_path, f"{HEADER}\n0,1,2,3,1,2,3\n0.001,1,2,3,nan,nan,nan\n0.002,1,2,3,1,2,3\n", "q.csv")
     assert load_session(q).missing.tolist() == [False, True, False]

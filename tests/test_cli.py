@@ -176,3 +176,82 @@ def test_assess_noise_is_the_filters_measurement_noise_and_changes_the_jerk_it_s
     assert len({round(v["phi_jerk"], 4) for v in seen.values()}) == 3
     assert seen["1mm"]["filter_corner_hz"] == pytest.approx(8.0 * (1e-5 / 1e-3) ** 0.25)
     assert seen["10um"]["filter_corner_hz"] == pytest.approx(8.0)
+
+
+def test_summaries_and_checkpoints_record_what_ran_on_a_recording(tmp_path, capsys):
+    """A 6 s recording, asked for 10 windows: train and regulate record the 6 windows that ran, the file as the
+    trainee (no built-in case), and the checkpoint says the same; the report does not call it case I-1."""
+    from dualtrain.report import load_folder
+    from rl.checkpoint import read_header
+
+    t = np.arange(6000) * 1e-3
+    e = np.stack([0.05 * np.sin(2 * np.pi * 0.5 * t), 0.03 * np.cos(2 * np.pi * 0.5 * t), 0 * t], 1)
+    tr = e + 0.002 * np.stack([np.sin(2 * np.pi * 1.7 * t), 0 * t, np.sin(2 * np.pi * 0.8 * t)], 1)
+    rec = save_session(Session(t=t, expert=e, trainee=tr), tmp_path / "lab.csv", units="mm")
+    agent = tmp_path / "agent"
+    assert main(["train", "--trainee", str(rec), "--rmse-limit", "0.3", "--episodes", "1", "--steps", "10",
+                 "--out", str(agent), "--no-progress", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (s["steps"], s["steps_requested"], s["scenario"], s["trainee_label"]) == (6, 10, None, "lab.csv")
+    rows = (agent / "training.csv").read_text().splitlines()
+    assert rows[1].split(",")[1] == "6"  # the episode's windows, not one more
+    meta, _ = read_header(agent / "agent.safetensors")
+    assert "scenario" not in meta and meta["trainee_label"] == "lab.csv" and json.loads(meta["rig"])["name"]
+    reg = tmp_path / "reg"
+    assert main(["regulate", str(agent / "agent.safetensors"), "--trainee", str(rec), "--rmse-limit", "0.3",
+                 "--runs", "2", "--steps", "10", "--out", str(reg), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (s["steps"], s["steps_requested"], s["truncated"], s["scenario"]) == (6, 10, True, None)
+    assert [r["windows"] for r in s["per_run"]] == [6, 6]
+    numbers = load_folder(reg).numbers
+    assert numbers["trainee_label"] == "lab.csv" and "scenario" not in numbers and numbers["steps"] == 6
+
+
+def test_a_wrong_flag_gets_the_commands_usage_and_help_gives_each_commands_own_default(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["assess", "x.csv", "--nonsense"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "usage: dualtrain assess" in err and "unrecognized arguments: --nonsense" in err
+    subs = build_parser()._subparsers._group_actions[0].choices
+    outs = {n: next(a for a in subs[n]._actions if "--out" in a.option_strings) for n in ("train", "regulate")}
+    assert {n: (a.default, f"(default {a.default})" in a.help) for n, a in outs.items()} == {
+        "train": ("out/agent", True), "regulate": ("out/regulate", True)}
+    assert main(["train", "--trainee", "nothere.csv", "--rmse-limit", "0.2"]) == 2
+    assert "no recorded session file at nothere.csv" in capsys.readouterr().err
+
+
+def _interrupt(argv, ready, cwd, timeout=60):
+    """Run ``dualtrain ARGV`` in its own process group, press Ctrl-C (SIGINT to the group) once ``ready()``."""
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "dualtrain", *argv], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + timeout
+    while not ready() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+def test_ctrl_c_stops_a_long_command_in_one_line_and_keeps_its_partial_outputs_apart(tmp_path):
+    """Ctrl-C in ``train``: exit 130, one line (no traceback), the half-written training.csv kept as
+    training.partial.csv, so the next run is not refused; in ``validate`` (worker processes) the same."""
+    from shared_control import argtypes as A
+
+    out = tmp_path / "agent"
+    csv_file = out / "training.csv"
+    rc, _, err = _interrupt(["train", "--episodes", "500", "--steps", "20", "--out", str(out), "--no-progress"],
+                            lambda: csv_file.is_file() and len(csv_file.read_text().splitlines()) >= 3, tmp_path)
+    assert rc == 130 and "Traceback" not in err and err.strip().splitlines()[-1].startswith("dualtrain train: "
+                                                                                            "interrupted")
+    assert not csv_file.exists() and (out / "training.partial.csv").is_file() and "training.partial.csv" in err
+    assert A.check_outputs([csv_file, out / "agent.safetensors"], False) is None
+    import time
+
+    val, t0 = tmp_path / "val", time.monotonic()
+    rc, _, err = _interrupt(["validate", "--quick", "--out", str(val), "--no-progress", "--workers", "2"],
+                            lambda: time.monotonic() - t0 > 6.0, tmp_path)  # the workers are running cells
+    assert rc == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err

@@ -58,15 +58,24 @@ def test_csv_units_declared_or_given(tmp_path):
 @pytest.mark.parametrize(
     "rows, match",
     [
-        ([[0.0, 1, 2, 3, 4, 5, 6], [0.0, 1, 2, 3, 4, 5, 6]], "duplicate time stamp at row 1"),
-        ([[0.0, 1, 2, 3, 4, 5, 6], [0.002, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6]], "not increasing at row 2"),
-        ([[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, "nan", 3, 4, 5, 6]], "expert has non-finite values .first at row 1"),
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.0, 1, 2, 3, 4, 5, 6]], "duplicate time stamp at line 3 of the file"),
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.002, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6]], "not increasing at line 4 of the file"),
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, "nan", 3, 4, 5, 6]], "expert has non-finite values .first at line 3 of the file"),
         ([[0.0, 1, 2, 3, 4, 5, 6]], "at least 2 samples"),
     ],
 )
 def test_csv_refusals(tmp_path, rows, match):
     with pytest.raises(SessionError, match=match):
         load_session(_csv(tmp_path, rows))
+
+
+def test_a_refusal_names_the_line_of_the_file_counting_comments_and_blank_lines(tmp_path):
+    rows = [[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6], [0.002, 1, 2, 3, 4, 5, 6], [0.002, 1, 2, 3, 4, 5, 6]]
+    p = _csv(tmp_path, rows, pre="# units: mm\n# recorded on rig B\n\n")
+    lines = p.read_text().splitlines()
+    assert lines[7].startswith("0.002") and lines[7] == lines[6]  # line 8 of the file repeats line 7's time
+    with pytest.raises(SessionError, match="duplicate time stamp at line 8 of the file"):
+        load_session(p)
 
 
 def test_csv_missing_column_and_unknown_unit(tmp_path):
