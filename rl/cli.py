@@ -101,7 +101,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
           + (f" (ω* = {star:.3f})" if star else ""))
     print(f"env {res.env_seconds:.1f} s, learning {res.learn_seconds:.1f} s")
     summary = {"command": "train", **source, "episodes": len(res.episodes),
-               "steps": last.steps, "steps_requested": args.steps, "last_return": last.episode_return, "last_mean_decision": last.mean_decision,
+               "steps": last.steps, "steps_requested": args.steps, "last_return": last.episode_return,
+               "last_mean_decision": last.mean_decision,
                "omega_star": star, "violations_last_episode": last.violations, "env_seconds": res.env_seconds,
                "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt),
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,

@@ -22,8 +22,8 @@ longer ones, and never creates more than :data:`MAX_RESAMPLED` samples.
 from __future__ import annotations
 
 import io
-from collections import Counter
 import os
+from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
 

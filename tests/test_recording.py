@@ -59,8 +59,10 @@ def test_csv_units_declared_or_given(tmp_path):
     "rows, match",
     [
         ([[0.0, 1, 2, 3, 4, 5, 6], [0.0, 1, 2, 3, 4, 5, 6]], "duplicate time stamp at line 3 of the file"),
-        ([[0.0, 1, 2, 3, 4, 5, 6], [0.002, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6]], "not increasing at line 4 of the file"),
-        ([[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, "nan", 3, 4, 5, 6]], "expert has non-finite values .first at line 3 of the file"),
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.002, 1, 2, 3, 4, 5, 6], [0.001, 1, 2, 3, 4, 5, 6]],
+         "not increasing at line 4 of the file"),
+        ([[0.0, 1, 2, 3, 4, 5, 6], [0.001, 1, "nan", 3, 4, 5, 6]],
+         "expert has non-finite values .first at line 3 of the file"),
         ([[0.0, 1, 2, 3, 4, 5, 6]], "at least 2 samples"),
     ],
 )
