@@ -13,7 +13,7 @@ The two parties of protocol v3, over loopback:
 Both read the same session key; every datagram is authenticated.  Run::
 
     python examples/live_session.py --seconds 5
-    python examples/live_session.py --agent results/I-1/agent.safetensors --deviation 0.001
+    python examples/live_session.py --agent results/agent_generalist.safetensors --deviation 0.001
 
 On a rig, run the two as separate programs (docs/station.md):
 ``dualtrain serve --key K --agent A`` and ``dualtrain station -- --server HOST:PORT --key K ...``.

@@ -57,6 +57,7 @@ class DashboardHub:
         self._latency_ms: deque = deque(maxlen=500)
         self._err_sq = 0.0
         self._events = 0
+        self.ended: dict | None = None  # the station's BYE: the page keeps the session's last state and says so
 
     # -- fed by the server's thread ------------------------------------------------------------
     def on_hello(self, hello) -> None:
@@ -64,6 +65,13 @@ class DashboardHub:
         with self._lock:
             self.hello = hello
             self._err_sq = 0.0
+            self.ended = None
+
+    def on_bye(self, bye) -> None:
+        """The station ended the session (its BYE: ticks, windows, mean ω, windows over ε)."""
+        with self._lock:
+            self.ended = {"ticks": bye.ticks, "windows": bye.windows, "mean_omega": round(bye.mean_omega, 4),
+                          "violations": bye.violations}
 
     def on_telemetry(self, telemetry, now: float | None = None) -> None:
         """A batch of samples arrived (``now``: its arrival, wall-clock seconds)."""
@@ -154,6 +162,7 @@ class DashboardHub:
                                                          "max_authority": h.max_authority}}
             new_cursor = dict(self._seq)
         out["health"] = health
+        out["ended"] = self.ended
         out["sent"] = time.time()
         if controls is not None:
             out["mode"], out["rmse_limit"] = controls.mode, controls.rmse_limit
@@ -201,7 +210,10 @@ class Dashboard:
         return self
 
     def stop(self) -> None:
-        """Stop serving (open pages see the socket close)."""
+        """Stop serving, after the frames in flight (the session's end among them) have gone out; open pages keep
+        what they show and see the socket close."""
+        if self._thread.is_alive():
+            time.sleep(3 * self.period)
         self._server.should_exit = True
         self._thread.join(5)
         self._sock.close()

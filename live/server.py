@@ -305,6 +305,8 @@ class DecisionServer:
                 return True  # the instructor ended the session and the station has the last decision
         elif isinstance(msg, P.Bye):
             self.stats.bye = msg
+            if self.hub is not None:
+                self.hub.on_bye(msg)
             return True
         return False
 

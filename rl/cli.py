@@ -15,6 +15,7 @@ from pathlib import Path
 
 from shared_control import argtypes as A
 from shared_control.executor import EngineError
+from shared_control.settings import DEFAULT_SETTINGS
 
 from .cli_checks import cmd_assess, cmd_rig, cmd_validate, names, rig_from_args
 from .cli_sweep import add_sweep_parser
@@ -50,6 +51,24 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
     if args.reward_unit is not None:
         kw["reward_length_unit"] = args.reward_unit
     return EngagementEnv(**kw)
+
+
+def _rate_notes(env, agent_meta: dict | None = None) -> list[str]:
+    """What a user must know about rates: a recording made at another rate than the run's (it is resampled), and an
+    agent trained at another rate than it now decides at (its skill input is assessed at another rate)."""
+    run = 1.0 / env.config.dt
+    notes = [f"note: {Path(f).name} was recorded at {r:.6g} Hz and runs resampled to {run:.6g} Hz (a rig profile "
+             f"with rate_hz = {r:.6g} runs it at its own rate)"
+             for f, r in zip(getattr(env, "recording_files", []), env.recording_rates_hz) if abs(r - run) > 1e-6 * run]
+    rig = (agent_meta or {}).get("rig")
+    try:
+        trained = float((json.loads(rig) if rig else {}).get("rate_hz", DEFAULT_SETTINGS.rate_hz))  # built-in: 1 kHz
+    except (ValueError, TypeError, AttributeError):
+        trained = None
+    if trained is not None and abs(trained - run) > 1e-6 * run:
+        notes.append(f"warning: the agent was trained at {trained:.6g} Hz and decides here at {run:.6g} Hz: its "
+                     "skill input Φ_Δ is assessed at another rate than it learned; train it at this rate")
+    return notes
 
 
 def _trainee_source(args: argparse.Namespace, env) -> dict:
@@ -88,6 +107,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
+    for note in _rate_notes(env):
+        print(note, file=sys.stderr)
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16})
     res = train(env, cfg, episodes=args.episodes, steps=args.steps, seed=args.seed, log_csv=out / "training.csv",
                 tensorboard=args.tensorboard, progress=not args.no_progress)
@@ -143,6 +164,11 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
     agent = load_policy(args.checkpoint)  # a missing or corrupt checkpoint: exit 2 with its reason (main)
     rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
+    from rl.checkpoint import read_header
+
+    notes = _rate_notes(env, read_header(Path(args.checkpoint))[0])
+    for note in notes:
+        print(note, file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     traces = []
     for r in range(args.runs):
@@ -201,7 +227,8 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
                             "violations": t.violations, "settled": s, "efficiency": m.efficiency}
                            for t, s, m in zip(traces, settled, metrics)],
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "safety": env.config.safety,
-               "workspace_m": list(env.config.workspace), "rig": rig.as_dict()}
+               "workspace_m": list(env.config.workspace), "rig": rig.as_dict(), "rate_hz": 1.0 / env.config.dt,
+               "recording_rates_hz": env.recording_rates_hz, "notes": notes}
     _summary(out / "summary.json", summary, args.json)
     print(f"wrote {out / 'regulation.csv'}, {out / 'regulation.png'} and {out / 'summary.json'}",
           file=sys.stderr if args.json else sys.stdout)

@@ -202,6 +202,8 @@ class EngagementEnv(gym.Env):
         self._trace_key = None
         self._optimum = None
         self._recordings: list = []
+        self.recording_rates_hz: list[float] = []
+        """The rate each recording was made at (it runs resampled to the settings' rate, 1/dt)."""
         self._consoles = None
         self._bounds = None
         self._t = 0
@@ -211,8 +213,7 @@ class EngagementEnv(gym.Env):
             where = Path(cfg.trainee)
             if where.is_dir():  # a folder of recordings: one dataset, some held out
                 chosen = recording_files(where, cfg.holdout, cfg.split)
-                self._recordings = [load_session(p, units=cfg.units, rate_hz=1.0 / cfg.dt,
-                                                 columns=parse_column_map(cfg.columns)) for p in chosen]
+                self._recordings = [self._load(p, parse_column_map(cfg.columns)) for p in chosen]
                 self.recording_files = [str(p) for p in chosen]
             elif not where.is_file():
                 import difflib
@@ -225,10 +226,17 @@ class EngagementEnv(gym.Env):
                 raise ValueError(f"unknown trainee {cfg.trainee!r}: {hint}choose {', '.join(TRAINEE_KINDS)}, a "
                                  "recorded session file (.csv or .npz) or a folder of them")
             else:
-                self._recordings = [load_session(cfg.trainee, units=cfg.units, rate_hz=1.0 / cfg.dt,
-                                                 columns=parse_column_map(cfg.columns))]
+                self._recordings = [self._load(cfg.trainee, parse_column_map(cfg.columns))]
                 self.recording_files = [cfg.trainee]
             self._recorded = self._recordings[0]
+
+    def _load(self, path, columns):
+        """A recording at the run's rate (resampled when made at another), its own rate noted."""
+        from shared_control.recording import resample
+
+        session = load_session(path, units=self.config.units, columns=columns)
+        self.recording_rates_hz.append(1.0 / session.dt)
+        return resample(session, 1.0 / self.config.dt)
 
     # -- episode construction ---------------------------------------------------------
     def _slave(self):

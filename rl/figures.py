@@ -111,15 +111,20 @@ def plot_against_bound(path: str | os.PathLike, first: dict, title: str = "") ->
     fig, ax = plt.subplots(figsize=(11, 3.8))
     k = np.arange(1, b.size + 1)
     ax.fill_between(k, 0, b, step="mid", color="0.88", label="clairvoyant bound b_k")
+    # the agent on top, the maximum above the rules it is compared with, the rules dashed: no line hides another
+    style = {"agent": (1.6, "-", 5), "constant ζ": (1.1, "-", 4), "previous window": (1.0, (0, (4, 2)), 3),
+             "constant ω*": (1.0, (0, (1, 1.5)), 2)}
     for name, tr in first["traces"].items():
         eff = np.sum(tr.omega) / max(float(np.sum(b[: tr.omega.size])), 1e-12)
-        ax.step(np.arange(1, tr.omega.size + 1), tr.omega, where="mid", lw=1.0 if name != "agent" else 1.6,
+        lw, ls, z = style.get(name, (1.0, "-", 2))
+        ax.step(np.arange(1, tr.omega.size + 1), tr.omega, where="mid", lw=lw, ls=ls, zorder=z,
                 label=f"{name} (η = {eff:.3f})")
     m = first["model"]
     ax.set_xlabel("window")
     ax.set_ylabel("applied ω (window mean)")
     ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=8, ncol=3, loc="lower right")
     ax.set_title(title or f"held-out trainee: {m.kind}, {m.task}, ε = {m.rmse_limit * 100:.2f} cm, seed {m.seed}")
+    # the legend below the axes, never over the curves (the agent's dips are at the bottom of the plot)
+    ax.legend(fontsize=8, ncol=5, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
     return _save(plt, fig, path)
 

@@ -294,7 +294,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
 
     for case in names:
         plot_scenario(out / "figures" / f"trajectories_{case}.png", get_scenario(case),
-                      omega=stars[case], overwrite=True)
+                      omega=stars[case], overwrite=True, omega_name="the optimal constant ω*")
     runs = list({id(r): r for r in logs.values()}.values())  # the generalist's one run stands for every case
     meta = {
         "mode": "per-case" if per_case else "generalist",

@@ -92,12 +92,12 @@ def plot_trajectories(
 
 
 def plot_scenario(path: str | os.PathLike, scenario, *, omega: float | None = None, seconds: float = 30.0,
-                  overwrite: bool = False) -> Path:
+                  overwrite: bool = False, omega_name: str = "a constant ω") -> Path:
     """The paper's trajectory comparison (Figs. 4, 6, 8, 11, 13) for a built-in scenario.
 
     Plots the first ``seconds`` of the expert, the trainee, the desired
     trajectory (scenario III) and, with ``omega``, the fused command X_R at
-    that constant authority.
+    that constant authority, named in the title by ``omega_name`` (e.g. "the optimal constant ω*").
     """
     from .fusion import fuse
 
@@ -106,6 +106,6 @@ def plot_scenario(path: str | os.PathLike, scenario, *, omega: float | None = No
     fused = None if omega is None else fuse(tr.expert[:n], tr.trainee[:n], omega)
     desired = None if tr.desired is None else tr.desired[:n]
     title = (f"Case {scenario.name}: Φ_Δ = {tr.measured_skill:.2f}, ε = {scenario.rmse_limit * 100:.2f} cm"
-             + ("" if omega is None else f", ω = {omega:.2f}"))
+             + ("" if omega is None else f"; X_R at {omega_name} = {omega:.2f}"))
     return plot_trajectories(path, expert=tr.expert[:n], trainee=tr.trainee[:n], fused=fused, desired=desired,
                              title=title, overwrite=overwrite)

@@ -255,3 +255,26 @@ def test_ctrl_c_stops_a_long_command_in_one_line_and_keeps_its_partial_outputs_a
     rc, _, err = _interrupt(["validate", "--quick", "--out", str(val), "--no-progress", "--workers", "2"],
                             lambda: time.monotonic() - t0 > 6.0, tmp_path)  # the workers are running cells
     assert rc == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_recording_at_another_rate_and_an_agent_trained_at_another_rate_are_said(tmp_path, capsys):
+    """A 250 Hz recording at the built-in 1 kHz is resampled, and says so; at a 250 Hz rig it runs at its own rate,
+    and an agent trained at 1 kHz is warned about; both are in summary.json."""
+    from rl.ddpg import DDPG
+
+    t = np.arange(0, 8, 0.004)
+    e = np.stack([0.05 * np.sin(t), 0.03 * np.cos(t), 0 * t], 1)
+    rec = save_session(Session(t=t, expert=e, trainee=e + 0.002 * np.stack([np.sin(3 * t), 0 * t, 0 * t], 1)),
+                       tmp_path / "r250.csv", units="mm")
+    agent = DDPG(3, 1).save(tmp_path / "a.safetensors")  # no rig recorded: the built-in 1 kHz
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[rig]\nrate_hz = 250\n")
+    base = ["regulate", str(agent), "--trainee", str(rec), "--rmse-limit", "0.3", "--runs", "1", "--steps", "3"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert "r250.csv was recorded at 250 Hz and runs resampled to 1000 Hz" in err and "warning" not in err
+    assert main([*base, "--rig", str(rig), "--out", str(tmp_path / "b")]) == 0
+    err = capsys.readouterr().err
+    assert "the agent was trained at 1000 Hz and decides here at 250 Hz" in err and "resampled" not in err
+    s = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert s["rate_hz"] == 250 and s["recording_rates_hz"] == [pytest.approx(250)] and len(s["notes"]) == 1

@@ -109,6 +109,10 @@ def test_the_dashboard_shows_the_session_live_and_expert_takeover_reaches_the_st
         page.wait_for_function("document.getElementById('mode').textContent === 'takeover'", timeout=5000)
         page.screenshot(path=str(ARTIFACTS / "dashboard-takeover.png"), full_page=True)
         latency = page.evaluate("window.dashLatency")
+        # the station's BYE: the page says the session ended and keeps its last state (not a blank page)
+        page.wait_for_function("document.getElementById('session').textContent.includes('session ended')",
+                               timeout=20_000)
+        assert page.text_content("#omega") not in ("", "–") and page.evaluate("window.dashFrames") > 20
     finally:
         station.join(60)
         chromium.close()

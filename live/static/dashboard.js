@@ -8,7 +8,7 @@
   const S = { t: [], omega: [], budget: [], xe: [], xt: [], xr: [], target: [] };
   const W = { n: [], phi: [], ratio: [] };
   const counts = { guard: 0, watchdog: 0, filter: 0, timeout: 0, fallback: 0 };
-  let session = null, lastTarget = null;
+  let session = null, lastTarget = null, ended = null;
   window.dashLatency = [];   // ms from a sample's arrival at the server to its frame drawn (read by tests)
   window.dashFrames = 0;
 
@@ -62,6 +62,11 @@
       $("session").textContent = `${session.rate_hz} Hz, ${session.window_samples} samples a window, ` +
         `ε = ${fmt(100 * session.rmse_limit, 3)} cm, ζ = ${session.max_authority}`;
     }
+    if (f.ended && !ended) {  // the station's BYE: everything above stays as the session left it
+      ended = f.ended;
+      $("session").textContent += ` · session ended: ${ended.windows} windows, mean ω ${fmt(ended.mean_omega, 3)}, ` +
+        `${ended.violations} over ε`;
+    }
     $("counts").textContent = Object.entries(counts).map(([k, v]) => `${k}: ${v}`).join(" · ");
     const dl = $("health"); dl.textContent = "";
     const rows = [["telemetry datagrams", h.telemetry], ["decisions sent / re-sent", `${h.decisions_sent} / ${h.resends}`],
@@ -80,7 +85,7 @@
   function connect() {
     const ws = new WebSocket(`ws://${location.host}/ws`);
     ws.onmessage = (ev) => onFrame(JSON.parse(ev.data));
-    ws.onclose = () => { $("session").textContent += " (disconnected)"; };
+    ws.onclose = () => { if (!ended) $("session").textContent += " (disconnected)"; };
   }
 
   async function send(action, value, confirm) {
