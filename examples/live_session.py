@@ -20,6 +20,7 @@ On a rig, run the two as separate programs (docs/station.md):
 """
 
 import argparse
+import csv
 import tempfile
 import threading
 from pathlib import Path
@@ -57,7 +58,8 @@ with tempfile.TemporaryDirectory() as tmp:
                                    timeout=args.seconds * 3 + 30)
     thread.join(10)
     server.close()
-    decisions = (Path(tmp) / "decisions.csv").read_text().splitlines()
+    with open(Path(tmp) / "decisions.csv", newline="") as f:
+        decisions = list(csv.DictReader(f))
 if rc != 0:
     raise SystemExit(f"the station failed: {err}")
 
@@ -69,7 +71,7 @@ print(f"  decisions applied {summary['decisions_applied']}, decision time-outs {
 st = server.stats
 print(f"server: {st.telemetry} telemetry datagrams, {st.decisions_sent} decisions, {st.resends} re-sent, "
       f"{sum(st.dropped.values())} dropped")
-print("window  Φ_Δ    ω      Δ/ε    ω target")
-for row in decisions[1:]:
-    _, w, phi, omega, ratio, _, _, target, _ = row.split(",")
-    print(f"{int(w):6d}  {float(phi):.3f}  {float(omega):.3f}  {float(ratio):.3f}  {float(target):.3f}")
+print("window  Φ_Δ    ω      Δ/ε    ω target   (observed before the decision)")
+for row in decisions:
+    print(f"{int(row['window']):6d}  {float(row['phi']):.3f}  {float(row['omega']):.3f}  "
+          f"{float(row['delta_over_eps']):.3f}  {float(row['omega_target']):.3f}")
