@@ -7,7 +7,6 @@ decides with is loaded there and handed in (this package never imports ``rl``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
@@ -84,7 +83,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             controls.close()
     summary = st.summary(rig)
     if args.json:
-        print(json.dumps(summary))
+        print(A.summary_json(summary))
     else:
         print(f"served {st.sessions} session(s): {st.telemetry} telemetry datagrams, {st.decisions_sent} decisions "
               f"({st.resends} re-sent, {st.acks['applied']} applied, {st.acks['expired']} expired), "
@@ -93,7 +92,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         for why in st.refused:
             print(f"refused a station: {why}")
     if out is not None:
-        (out / "server.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out / "server.json").write_text(A.summary_json(summary, indent=2) + "\n")
         print(f"wrote {out}/server.json, decisions.csv", file=sys.stderr if args.json else sys.stdout)
     return 0
 

@@ -18,7 +18,7 @@ __all__ = ["STATION_SOURCES", "StationBuildError", "station_binary", "build_stat
 ROOT = Path(__file__).resolve().parent.parent
 STATION = ROOT / "station"
 STATION_SOURCES = [STATION / "src" / f"{name}.c" for name in ("dualtrain_rt", "dualtrain_proto", "station_devices",
-                                                                  "station_main")]
+                                                                  "station_replay", "station_main")]
 HEADERS = [STATION / "include" / f"{name}.h" for name in ("dualtrain_rt", "dualtrain_proto", "dualtrain_station")]
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off"]
 

@@ -138,12 +138,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _summary(path: Path, summary: dict, to_stdout: bool) -> None:
     """Write a command's summary as JSON (non-finite numbers as null), and print it as one line if asked."""
-    import math
-
-    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}
-    path.write_text(json.dumps(clean, indent=2) + "\n")
+    path.write_text(A.summary_json(summary, indent=2) + "\n")
     if to_stdout:
-        print(json.dumps(clean))
+        print(A.summary_json(summary))
 
 
 def _cmd_regulate(args: argparse.Namespace) -> int:
@@ -268,7 +265,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         print("wrote " + ", ".join(str(p) for p in paths.values()), file=text)
     if args.json:
         keys = ("case", "omega_star", "agent_omega_mean", "agent_omega_error", "violations", "efficiency")
-        print(json.dumps({"command": "reproduce", "out": str(args.out), "mode": res["meta"]["mode"],
+        print(A.summary_json({"command": "reproduce", "out": str(args.out), "mode": res["meta"]["mode"],
                           "seed": res["meta"]["seed"], "episodes": res["meta"]["episodes"],
                           "seconds": round(res["meta"]["seconds"], 1),
                           "cases": [{k: r.get(k) for k in keys} for r in res["cases"]],

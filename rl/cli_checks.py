@@ -100,7 +100,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
     if args.json_file:
         out = Path(args.json_file)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2))
+        out.write_text(A.summary_json(report, indent=2))
         print(f"wrote {out}", file=out_text)
     if plot:
         from shared_control.plotting import plot_trajectories
@@ -109,7 +109,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
                                  title=f"{Path(args.file).name}: Φ_Δ = {a.phi:.3f}", overwrite=True)
         print(f"wrote {path}", file=out_text)
     if args.json:
-        print(json.dumps(report))
+        print(A.summary_json(report))
     return 0
 
 
@@ -187,7 +187,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                "infeasible_windows": sum(r["infeasible_windows"] for r in results), **meta,
                "files": [str(p) for p in paths.values()]}
     if args.json:
-        print(json.dumps(summary))
+        print(A.summary_json(summary))
     else:
         print(f"{len(results)} cells in {summary['seconds']:.1f} s")
         print(f"  with filter and guard:    {summary['filtered_violations']} violations, "

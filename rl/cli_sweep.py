@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 from pathlib import Path
@@ -85,7 +84,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                "best": {"key": best["key"], "worst_error": best["worst_error"]},
                "violations": sum(r["violations"] for r in records), "files": [str(p) for p in paths.values()]}
     if args.json:
-        print(json.dumps(summary))
+        print(A.summary_json(summary))
     else:
         print(paths["md"].read_text())
         print(f"best: {best['key']} (worst |ω − ω*| {best['worst_error']:.3f}); wrote "

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from shared_control import SCENARIOS, get_scenario
+from shared_control.argtypes import summary_json
 from shared_control.executor import EngineConfig, run_cells
 from shared_control.nonstationary import heldout_trainees
 from shared_control.rig import RigProfile
@@ -313,7 +314,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
               "summary": summarize_layers(layer_rows) if layer_rows else []}
     doc = {"cases": rows, "nonstationary": {"trainees": held_rows, "summary": held_summary}, "layers": layers,
            "meta": meta}
-    (out / "results.json").write_text(json.dumps(doc, indent=2))
+    (out / "results.json").write_text(summary_json(doc, indent=2))
     (out / "results.md").write_text(_markdown(rows, meta, held_rows, held_summary, layers["summary"]))
     return doc
 

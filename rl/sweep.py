@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shared_control.argtypes import summary_json
+
 __all__ = ["SWEEP_PARAMS", "SweepConfig", "Trial", "parse_seeds", "parse_grid", "trials_of", "run_trial",
            "run_sweep", "write_tables", "RECORD_KEYS"]
 
@@ -238,7 +240,7 @@ def _local_sweep(trials: list[Trial], out: Path, engine, resume: bool, progress:
 
     def keep(i: int, result: dict) -> None:  # each trial's record as it finishes: an interruption loses none
         tmp = _record_path(out, todo[i]).with_suffix(".part")
-        tmp.write_text(json.dumps(result, indent=1))
+        tmp.write_text(summary_json(result, indent=1))
         os.replace(tmp, _record_path(out, todo[i]))
 
     # one trial per task unless asked otherwise: a trial takes minutes, so batching saves nothing, and a batch's
@@ -346,7 +348,7 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
             w.writerow([r["seed"], *(r["params"].get(n, "") for n in names), f"{r['worst_error']:.6f}",
                         r["worst_case"], f"{r['mean_error']:.6f}", r["violations"], r["selected_episode"],
                         _num(r.get("heldout_efficiency"), 6), r["seconds"]])
-    paths["json"].write_text(json.dumps({"trials": records}, indent=1))
+    paths["json"].write_text(summary_json({"trials": records}, indent=1))
     settings = list(dict.fromkeys(tuple(r["params"].get(n) for n in names) for r in records))
     seeds = list(dict.fromkeys(r["seed"] for r in records))
     label = {s: ", ".join(f"{n}={v:g}" for n, v in zip(names, s)) or "defaults" for s in settings}

@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 
 __all__ = ["count", "positive_count", "seconds", "positive", "non_negative", "unit_interval", "port", "workspace",
-           "length", "check_outputs",
+           "length", "check_outputs", "summary_json",
            "add_engine_args", "engine_from_args"]
 
 
@@ -129,3 +129,21 @@ def check_outputs(paths, force: bool) -> str | None:
         if not os.access(folder, os.W_OK | os.X_OK):
             return f"cannot write {p}: {folder} is not writable"
     return None
+
+
+def _finite(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def summary_json(obj, indent: int | None = None) -> str:
+    """A command's summary as JSON text, a non-finite number anywhere in it written as ``null`` (JSON has no NaN,
+    and a reader such as ``jq`` or JavaScript's ``JSON.parse`` refuses one)."""
+    import json
+
+    return json.dumps(_finite(obj), indent=indent, allow_nan=False)

@@ -23,17 +23,22 @@ from __future__ import annotations
 
 import io
 import os
+import re
 from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Session", "SessionError", "UNITS", "parse_column_map", "MAX_GAP_S", "MAX_RATE_HZ", "MAX_RESAMPLED",
-           "load_session", "save_session", "resample", "recording_files"]
+__all__ = ["Session", "SessionError", "UNITS", "parse_column_map", "MAX_GAP_S", "MAX_LINE_BYTES", "MAX_RATE_HZ",
+           "MAX_RESAMPLED", "load_session", "save_session", "resample", "recording_files"]
 
 UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 _COLUMNS = ("t", *(f"{p}_{a}" for p in ("expert", "trainee", "desired") for a in "xyz"))
+MAX_LINE_BYTES = 1 << 20
+"""Longest line of a CSV recording (bytes); a longer one is refused."""
+_LINE_BREAK = re.compile("\r\n|\r|\n")  # a CSV's line breaks (the station's reader splits the same)
+_BLANK = " \t\n\r\v\f"  # the blanks stripped around a line and a field (the station's too)
 MAX_GAP_S = 0.1
 """Longest gap in time that :func:`resample` bridges by interpolation by default (s)."""
 MAX_RATE_HZ = 100_000.0
@@ -138,8 +143,10 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
         raise SessionError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     declared = None
     body, lines = [], []  # the header and data rows, and their line numbers in the file (1-based)
-    for lineno, line in enumerate(text.splitlines(), 1):
-        s = line.strip()
+    for lineno, line in enumerate(_LINE_BREAK.split(text), 1):
+        if len(line) > MAX_LINE_BYTES // 4 and len(line.encode()) > MAX_LINE_BYTES:
+            raise SessionError(f"{path}: line {lineno} is longer than {MAX_LINE_BYTES} bytes")
+        s = line.strip(_BLANK)
         if s.startswith("#"):
             key, _, value = s[1:].partition(":")
             if key.strip().lower() == "units":
@@ -153,7 +160,7 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
             lines.append(lineno)
     if not body:
         raise SessionError(f"{path}: no header or data")
-    header = [h.strip() for h in body[0].split(",")]
+    header = [h.strip(_BLANK) for h in body[0].split(",")]
     twice = sorted(h for h, n in Counter(header).items() if n > 1)  # linear in the header's length
     if twice:
         raise SessionError(f"{path}: column(s) {', '.join(twice)} appear more than once in the header")
@@ -162,9 +169,10 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
     try:
         data = np.loadtxt(io.StringIO("\n".join(body[1:])), delimiter=",", ndmin=2)
     except ValueError as exc:
-        raise SessionError(f"{path}: unreadable numbers ({exc})") from None
+        raise SessionError(_row_error(path, body, lines, len(header)) or f"{path}: unreadable numbers ({exc})") \
+            from None
     if data.shape[1] != len(header):
-        raise SessionError(f"{path}: header has {len(header)} columns, data rows have {data.shape[1]}")
+        raise SessionError(_row_error(path, body, lines, len(header)))
     col = {h: i for i, h in enumerate(header)}
     for ours, theirs in (columns or {}).items():  # the user's names for our columns
         if ours not in _COLUMNS:
@@ -192,6 +200,24 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
         raise SessionError(f"{path}: missing column t (time, s); the header has {', '.join(header[:10])}")
     return _build(str(path), data[:, col["t"]], block("expert", True), block("trainee", True),
                   block("desired", False), units, declared, lambda i: f"line {lines[i + 1]} of the file")
+
+
+def _row_error(path: Path, body: list[str], lines: list[int], columns: int) -> str | None:
+    """The first data row that is not ``columns`` numbers, said by its line of the file (the slow path, taken only
+    once the fast reader failed)."""
+    for row, lineno in zip(body[1:], lines[1:]):
+        fields = row.split(",")
+        if len(fields) != columns:
+            return f"{path}: line {lineno} of the file has {len(fields)} values, the header {columns} columns"
+        for k, field in enumerate(fields, 1):
+            text = field.strip(_BLANK)
+            try:
+                if "_" in text:  # float() reads 1_000; a CSV reader does not
+                    raise ValueError(text)
+                float(text)
+            except ValueError:
+                return f"{path}: line {lineno} of the file, column {k}: {text!r} is not a number"
+    return None
 
 
 def parse_column_map(text: str | None) -> dict[str, str] | None:
@@ -377,7 +403,7 @@ def resample(session: Session, rate_hz: float, max_gap: float = MAX_GAP_S) -> Se
     gaps = np.diff(session.t)
     worst = int(np.argmax(gaps))
     if gaps[worst] > max_gap:
-        raise SessionError(f"the recording has a gap of {gaps[worst]:.6g} s after row {worst} (t = "
+        raise SessionError(f"the recording has a gap of {gaps[worst]:.6g} s after sample {worst} (counting from 0; t = "
                            f"{session.t[worst]:.6g} s), longer than max_gap = {max_gap:g} s that resampling bridges; "
                            "split the recording there or raise max_gap")
     n = int(np.floor(session.duration * rate_hz + 1e-9)) + 1

@@ -37,7 +37,7 @@ def test_a_10000_s_gap_in_four_rows_is_refused_instead_of_resampled_into_10_mill
     rows = "\n".join(f"{t},0,0,0,0.001,0,0" for t in (0.0, 0.001, 10_000.0, 10_000.001))
     p = _csv(tmp_path, f"{HEADER}\n{rows}\n")
     s = load_session(p)  # loading alone is fine: the gap is the recording's
-    with pytest.raises(SessionError, match="gap of 10000 s after row 1.*max_gap"):
+    with pytest.raises(SessionError, match="gap of 10000 s after sample 1 .counting from 0; t = 0.001 s.*max_gap"):
         resample(s, 1000.0)
     with pytest.raises(SessionError, match="gap"):
         load_session(p, rate_hz=1000.0)

@@ -200,7 +200,11 @@ def test_summaries_and_checkpoints_record_what_ran_on_a_recording(tmp_path, caps
     reg = tmp_path / "reg"
     assert main(["regulate", str(agent / "agent.safetensors"), "--trainee", str(rec), "--rmse-limit", "0.3",
                  "--runs", "2", "--steps", "10", "--out", str(reg), "--json"]) == 0
-    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    def strict(text):  # JSON has no NaN: a summary with one is unreadable to jq and JSON.parse
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in a JSON summary"))
+
+    s = strict(capsys.readouterr().out.strip().splitlines()[-1])
+    assert strict((reg / "summary.json").read_text()) == s
     assert (s["steps"], s["steps_requested"], s["truncated"], s["scenario"]) == (6, 10, True, None)
     assert [r["windows"] for r in s["per_run"]] == [6, 6]
     numbers = load_folder(reg).numbers
@@ -278,3 +282,13 @@ def test_a_recording_at_another_rate_and_an_agent_trained_at_another_rate_are_sa
     assert "the agent was trained at 1000 Hz and decides here at 250 Hz" in err and "resampled" not in err
     s = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert s["rate_hz"] == 250 and s["recording_rates_hz"] == [pytest.approx(250)] and len(s["notes"]) == 1
+
+
+def test_a_summary_writes_a_non_finite_number_anywhere_in_it_as_null():
+    from shared_control.argtypes import summary_json
+
+    doc = {"a": float("nan"), "b": [1.0, float("inf"), {"c": -float("inf"), "d": 2}], "e": (float("nan"), "x")}
+    text = summary_json(doc, indent=2)
+    back = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} written"))
+    assert back == {"a": None, "b": [1.0, None, {"c": None, "d": 2}], "e": [None, "x"]}
+    assert json.loads(json.dumps(doc))["b"][0] == 1.0 and "NaN" in json.dumps(doc)  # the stdlib's default writes NaN

@@ -94,4 +94,4 @@ def test_bad_options_and_an_existing_log_are_refused_with_a_clear_message(tmp_pa
     bad = tmp_path / "bad.csv"
     bad.write_text("t,expert_x,expert_y,expert_z,trainee_x,trainee_y\n0,0,0,0,0,0\n")
     rc, _, err = run_station(["--omega", "1", "--source", f"replay:{bad}"], timeout=10)
-    assert rc == 2 and "no column trainee_z" in err
+    assert rc == 2 and "missing column(s) trainee_z" in err

@@ -10,6 +10,8 @@
 #ifndef DUALTRAIN_STATION_H
 #define DUALTRAIN_STATION_H
 
+#include <stddef.h>
+
 #ifdef __cplusplus
 extern "C" {
 #endif
@@ -29,7 +31,10 @@ struct dt_device {
     /* Read the next tick's sample: 1 read, 0 the source has ended, < 0 an error (message in err). */
     int (*read)(dt_device *dev, dt_station_sample *out);
     void (*close)(dt_device *dev);
-    char err[256];
+    double rate_hz; /* the source's own sample rate (a recording's: 1 / its median interval) */
+    long rows;      /* a recording's data rows (0 for a stream) */
+    long samples;   /* the samples it gives, at the station's period (-1: until it ends) */
+    char err[1024];
 };
 
 typedef struct dt_sink dt_sink;
@@ -41,9 +46,15 @@ struct dt_sink {
     char err[256];
 };
 
-/* A recorded session (CSV: optional "# units: m|cm|mm" line, header t,expert_x..z,trainee_x..z[,desired_x..z])
- * replayed one row per tick; returns 0, or -1 with the reason in dev->err (the file, the line, the column). */
-int dt_device_open_replay(dt_device *dev, const char *path);
+/* A recorded session in the project's CSV format (optional "# units: m|cm|mm" line, header
+ * t,expert_x..z,trainee_x..z[,desired_x..z], or planar without the z columns: z = 0), read and refused by the
+ * rules and with the messages of the Python reader (load_session), resampled onto the period dt as
+ * recording.resample does.  columns: NULL or the user's names for ours ("t=time,expert_x=ex"); units: NULL, or
+ * "m", "cm" or "mm" for a file that declares none.  The whole file is checked before this returns: 0, or -1
+ * with the reason in dev->err (the file, the line, the column). */
+int dt_device_open_replay(dt_device *dev, const char *path, double dt, const char *columns, const char *units);
+/* Check a column map ("ours=theirs,..."): 0, or -1 with recording.parse_column_map's message in err. */
+int dt_replay_check_columns(const char *columns, char *err, size_t n);
 /* A synthetic stream: the expert on a 5 cm figure-eight at 0.3 rad/s, the trainee offset by a smooth
  * deviation of rms `deviation` (m) and a 10 um sensor noise; `seconds` long; deterministic by `seed`. */
 int dt_device_open_synthetic(dt_device *dev, double dt, double seconds, double deviation, unsigned seed);

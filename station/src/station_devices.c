@@ -12,146 +12,6 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
-#define LINE_MAX_BYTES 4096
-
-/* ---- replay of a recorded session (CSV) ------------------------------------------------------- */
-
-typedef struct {
-    FILE *f;
-    char *buf;
-    long line;
-    int col[10]; /* t, expert xyz, trainee xyz, desired xyz (-1: absent) */
-    int ncols;
-    double scale; /* to metres */
-    double last_t;
-} replay_ctx;
-
-static void replay_close(dt_device *dev) {
-    replay_ctx *r = dev->ctx;
-    if (!r) return;
-    if (r->f) fclose(r->f);
-    free(r->buf);
-    free(r);
-    dev->ctx = NULL;
-}
-
-static int replay_read(dt_device *dev, dt_station_sample *s) {
-    replay_ctx *r = dev->ctx;
-    double v[64];
-    int n = 0, k;
-    char *p, *end;
-    for (;;) {
-        if (!fgets(r->buf, LINE_MAX_BYTES, r->f)) return 0;
-        r->line++;
-        if (!strchr(r->buf, '\n') && !feof(r->f)) {
-            snprintf(dev->err, sizeof dev->err, "line %ld is longer than %d bytes", r->line, LINE_MAX_BYTES);
-            return -1;
-        }
-        if (r->buf[0] != '#' && strspn(r->buf, " \t\r\n") != strlen(r->buf)) break;
-    }
-    for (p = r->buf; n < 64;) {
-        errno = 0;
-        v[n] = strtod(p, &end);
-        if (end == p || errno == ERANGE) {
-            snprintf(dev->err, sizeof dev->err, "line %ld, column %d: not a number", r->line, n + 1);
-            return -1;
-        }
-        n++;
-        p = end + strspn(end, " \t");
-        if (*p == ',') {
-            p++;
-            continue;
-        }
-        if (*p == '\r' || *p == '\n' || *p == '\0') break;
-        snprintf(dev->err, sizeof dev->err, "line %ld, column %d: unexpected text", r->line, n);
-        return -1;
-    }
-    if (n != r->ncols) {
-        snprintf(dev->err, sizeof dev->err, "line %ld has %d columns, the header %d", r->line, n, r->ncols);
-        return -1;
-    }
-    s->t = v[r->col[0]];
-    if (!isfinite(s->t) || s->t <= r->last_t) {
-        snprintf(dev->err, sizeof dev->err, "line %ld: time %g is not after the previous row's", r->line, s->t);
-        return -1;
-    }
-    r->last_t = s->t;
-    for (k = 0; k < 3; k++) {
-        s->expert[k] = v[r->col[1 + k]] * r->scale;
-        s->trainee[k] = v[r->col[4 + k]] * r->scale;
-        s->desired[k] = r->col[7] >= 0 ? v[r->col[7 + k]] * r->scale : 0.0;
-    }
-    s->has_desired = r->col[7] >= 0;
-    return 1;
-}
-
-int dt_device_open_replay(dt_device *dev, const char *path) {
-    static const char *names[10] = {"t",         "expert_x",  "expert_y",  "expert_z",  "trainee_x",
-                                    "trainee_y", "trainee_z", "desired_x", "desired_y", "desired_z"};
-    replay_ctx *r = calloc(1, sizeof *r);
-    char *tok, *save;
-    int k, c;
-    memset(dev, 0, sizeof *dev);
-    if (!r || !(r->buf = malloc(LINE_MAX_BYTES))) {
-        free(r);
-        snprintf(dev->err, sizeof dev->err, "out of memory");
-        return -1;
-    }
-    dev->ctx = r;
-    dev->read = replay_read;
-    dev->close = replay_close;
-    r->scale = 1.0;
-    r->last_t = -INFINITY;
-    if (!(r->f = fopen(path, "r"))) {
-        snprintf(dev->err, sizeof dev->err, "%s: %s", path, strerror(errno));
-        replay_close(dev);
-        return -1;
-    }
-    setvbuf(r->f, NULL, _IOFBF, 1 << 20); /* few reads of the file once the loop runs */
-    for (;;) { /* comments (one may give the units), then the header */
-        if (!fgets(r->buf, LINE_MAX_BYTES, r->f)) {
-            snprintf(dev->err, sizeof dev->err, "%s: no header line", path);
-            replay_close(dev);
-            return -1;
-        }
-        r->line++;
-        if (r->buf[0] != '#') break;
-        {
-            char unit[8] = "";
-            if (sscanf(r->buf, "# units: %7s", unit) == 1) {
-                if (!strcmp(unit, "m")) r->scale = 1.0;
-                else if (!strcmp(unit, "cm")) r->scale = 0.01;
-                else if (!strcmp(unit, "mm")) r->scale = 0.001;
-                else {
-                    snprintf(dev->err, sizeof dev->err, "%s, line %ld: units must be m, cm or mm, got %s", path,
-                             r->line, unit);
-                    replay_close(dev);
-                    return -1;
-                }
-            }
-        }
-    }
-    for (k = 0; k < 10; k++) r->col[k] = -1;
-    for (c = 0, tok = strtok_r(r->buf, ",\r\n", &save); tok; tok = strtok_r(NULL, ",\r\n", &save), c++) {
-        while (*tok == ' ') tok++;
-        for (k = 0; k < 10; k++)
-            if (!strcmp(tok, names[k])) r->col[k] = c;
-    }
-    r->ncols = c;
-    for (k = 0; k < 7; k++)
-        if (r->col[k] < 0) {
-            snprintf(dev->err, sizeof dev->err, "%s: the header has no column %s", path, names[k]);
-            replay_close(dev);
-            return -1;
-        }
-    if ((r->col[7] < 0) != (r->col[8] < 0) || (r->col[7] < 0) != (r->col[9] < 0)) {
-        snprintf(dev->err, sizeof dev->err, "%s: desired_x, desired_y, desired_z come together", path);
-        replay_close(dev);
-        return -1;
-    }
-    return 0;
-}
-
 /* ---- a synthetic stream ----------------------------------------------------------------------- */
 
 typedef struct {
@@ -216,6 +76,8 @@ int dt_device_open_synthetic(dt_device *dev, double dt, double seconds, double d
     dev->ctx = g;
     dev->read = synth_read;
     dev->close = synth_close;
+    dev->rate_hz = 1.0 / dt;
+    dev->samples = g->n;
     return 0;
 }
 

@@ -36,7 +36,7 @@
 #define MAX_WINDOW_SAMPLES 1000000
 
 typedef struct {
-    const char *source, *server, *key_file, *sink, *log;
+    const char *source, *server, *key_file, *sink, *log, *columns, *units; /* columns, units: a replay's */
     double seconds, deviation, omega, spin_us;
     double seed, batch;
     int rt, pace; /* pace: 1 in real time, 0 as fast as it runs (the same loop and log, no sleeping) */
@@ -98,7 +98,10 @@ static int fail(const char *what, const char *detail) {
 static void usage(const options *d) {
     size_t k;
     printf("usage: dualtrain-station [options]\n"
-           "  --source synthetic | replay:FILE.csv   the consoles (default synthetic)\n"
+           "  --source synthetic | replay:FILE.csv   the consoles (default synthetic); a recording is read as\n"
+           "                       dualtrain's commands read it (planar files get z = 0) and resampled to --dt\n"
+           "  --columns MAP        a replay's names for our columns, e.g. t=time,expert_x=ex\n"
+           "  --units m|cm|mm      a replay's units, for a file that declares none\n"
            "  --server HOST:PORT   the window-rate server (protocol v%d); needs --key\n"
            "  --key FILE           the session key file (64 hex digits, mode 0600)\n"
            "  --sink none | file:PATH | udp:HOST:PORT   the robot's commands (default none)\n"
@@ -173,6 +176,13 @@ static int option(options *o, const char *a, const char *val) {
     else if (!strcmp(a, "--key")) o->key_file = val;
     else if (!strcmp(a, "--sink")) o->sink = val;
     else if (!strcmp(a, "--log")) o->log = val;
+    else if (!strcmp(a, "--columns")) {
+        char why[512];
+        if (dt_replay_check_columns(val, why, sizeof why)) return fail("--columns", why), 0;
+        o->columns = val;
+    } else if (!strcmp(a, "--units") && (!strcmp(val, "m") || !strcmp(val, "cm") || !strcmp(val, "mm")))
+        o->units = val;
+    else if (!strcmp(a, "--units")) return fail("--units must be m, cm or mm, got", val), 0;
     else if (!strcmp(a, "--workspace")) return workspace(val, o->workspace);
     else if (!strcmp(a, "--pace") && (!strcmp(val, "realtime") || !strcmp(val, "none"))) o->pace = val[0] == 'r';
     else if (!strcmp(a, "--pace")) return fail("--pace must be realtime or none, got", val), 0;
@@ -321,6 +331,8 @@ typedef struct {
     long tick, windows, violations, over_1ms, timeouts, filter_samples, guard_samples;
     long long applied_window;
     double omega_sum, worst_late, last_heard, t_start, spent_telemetry, worst_rmse;
+    double omega_sum_decided; /* over the ticks from the first window a decision was applied in */
+    long ticks_decided;
     long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
 } station;
 
@@ -334,12 +346,16 @@ static void send_msg(station *st, int kind, const uint8_t *payload, uint32_t n) 
 /* The consoles, the robot, the log and the server's socket; returns 0, or 2 after saying what failed. */
 static int open_io(station *st) {
     options *o = &st->o;
-    int rc;
-    if (!strncmp(o->source, "replay:", 7)) rc = dt_device_open_replay(&st->dev, o->source + 7);
-    else if (!strcmp(o->source, "synthetic"))
-        rc = dt_device_open_synthetic(&st->dev, o->dt, o->seconds, o->deviation, (unsigned)o->seed);
-    else return fail("--source must be synthetic or replay:FILE.csv, got", o->source);
+    int replay = !strncmp(o->source, "replay:", 7), rc;
+    if (!replay && strcmp(o->source, "synthetic"))
+        return fail("--source must be synthetic or replay:FILE.csv, got", o->source);
+    if (!replay && (o->columns || o->units)) return fail("--columns and --units are for --source replay:FILE", NULL);
+    if (replay) rc = dt_device_open_replay(&st->dev, o->source + 7, o->dt, o->columns, o->units);
+    else rc = dt_device_open_synthetic(&st->dev, o->dt, o->seconds, o->deviation, (unsigned)o->seed);
     if (rc) return fail("cannot open the source", st->dev.err);
+    if (replay && fabs(st->dev.rate_hz * o->dt - 1.0) > 1e-6)
+        fprintf(stderr, "dualtrain-station: note: %s was recorded at %.6g Hz and runs resampled to %.6g Hz (--dt %.6g "
+                "runs it at its own rate)\n", o->source + 7, st->dev.rate_hz, 1.0 / o->dt, 1.0 / st->dev.rate_hz);
     if (!strcmp(o->sink, "none")) dt_sink_open_none(&st->sink), rc = 0;
     else if (!strncmp(o->sink, "file:", 5)) rc = dt_sink_open_file(&st->sink, o->sink + 5);
     else if (!strncmp(o->sink, "udp:", 4)) rc = dt_sink_open_udp(&st->sink, o->sink + 4);
@@ -535,6 +551,7 @@ static int step(station *st) {
     if (st->sink.send_command(&st->sink, st->s.t, st->out.command, st->out.omega, st->out.flags) != 0)
         fprintf(stderr, "dualtrain-station: the sink failed: %s\n", st->sink.err);
     st->omega_sum += st->out.omega;
+    if (st->applied_window >= 0 || st->o.omega >= 0.0) st->omega_sum_decided += st->out.omega, st->ticks_decided++;
     if (st->log) log_sample(st);
     if (st->fd >= 0) telemetry(st);
     dt_rt_core_idle(&st->core); /* the period's idle work: the filter's next re-projection, after the command went out */
@@ -634,11 +651,15 @@ static void summary(const station *st) {
            "\"rate_limit\": %.9g, \"v_max\": %.9g, \"a_max\": %.9g, \"step_max\": %.9g, \"d_rate_max\": %.9g, "
            "\"d_band\": %.9g, \"bridge_samples\": %d, \"workspace\": [%.9g, %.9g, %.9g], \"decision_timeout\": %.9g, "
            "\"server_timeout\": %.9g, \"reproject_period\": %d}, \"filter_samples\": %ld, \"guard_samples\": %ld, "
-           "\"worst_rmse_over_eps\": %.6f}\n",
+           "\"worst_rmse_over_eps\": %.6f, \"mean_omega_decided\": %.6f, \"ticks_decided\": %ld, ",
            st->o.dt, st->M, st->o.eps, st->o.zeta, st->o.rate_limit, st->o.v_max, st->o.a_max, st->o.step_max,
            st->o.d_rate_max, st->o.d_band, (int)st->o.bridge_samples, st->o.workspace[0], st->o.workspace[1],
            st->o.workspace[2], st->o.decision_timeout, st->o.server_timeout, (int)st->o.reproject_period,
-           st->filter_samples, st->guard_samples, st->o.eps > 0.0 ? st->worst_rmse / st->o.eps : 0.0);
+           st->filter_samples, st->guard_samples, st->o.eps > 0.0 ? st->worst_rmse / st->o.eps : 0.0,
+           st->ticks_decided ? st->omega_sum_decided / (double)st->ticks_decided : 0.0, st->ticks_decided);
+    printf("\"source\": {\"kind\": \"%s\", \"rate_hz\": %.9g, \"rows\": %ld, \"samples\": %ld, \"resampled\": %s}}\n",
+           strncmp(st->o.source, "replay:", 7) ? "synthetic" : "replay", st->dev.rate_hz, st->dev.rows,
+           st->dev.samples, fabs(st->dev.rate_hz * st->o.dt - 1.0) > 1e-6 ? "true" : "false");
 }
 
 int main(int argc, char **argv) {
