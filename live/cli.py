@@ -24,7 +24,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from shared_control import ConstantPolicy
 
     out = Path(args.out) if args.out else None
-    refused = None if out is None else A.check_outputs([out / "server.json", out / "decisions.csv"], args.force)
+    refused = None if out is None else A.check_outputs(A.outputs("serve", out), args.force)
     if refused:
         print(f"dualtrain serve: {refused}", file=sys.stderr)
         return 2

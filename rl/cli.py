@@ -95,7 +95,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     ckpt = out / "agent.safetensors"
-    args.partial_outputs = [ckpt, out / "training.csv", out / "training.png", out / "summary.json"]
+    args.partial_outputs = A.outputs("train", out)
     refused = A.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
     if refused:
         print(f"dualtrain train: {refused}", file=sys.stderr)
@@ -149,7 +149,7 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
     import numpy as np
 
     out = Path(args.out)
-    args.partial_outputs = [out / "regulation.csv", out / "regulation.png", out / "summary.json"]
+    args.partial_outputs = A.outputs("regulate", out)
     refused = A.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
     if refused:
         print(f"dualtrain regulate: {refused}", file=sys.stderr)

@@ -153,7 +153,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     faults = names(args.faults, list(FAULTS), "fault")
     policies = names(args.policies, list(POLICIES), "policy")
     out = Path(args.out)
-    refused = A.check_outputs([out / f"validation.{ext}" for ext in ("json", "md", "png")], args.force)
+    refused = A.check_outputs(A.outputs("validate", out), args.force)
     if refused:
         print(f"dualtrain validate: {refused}", file=sys.stderr)
         return 2

@@ -22,7 +22,7 @@ SWEEP_DESCRIPTION = (
 
 
 def _outputs(out: Path) -> list[Path]:
-    return [out / f"sweep.{ext}" for ext in ("md", "csv", "json", "png")]
+    return A.outputs("sweep", out)
 
 
 def _start(out: Path, resume: bool, force: bool) -> str | None:

@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 
 __all__ = ["count", "positive_count", "seconds", "positive", "non_negative", "unit_interval", "port", "workspace",
-           "length", "check_outputs", "summary_json",
+           "length", "check_outputs", "summary_json", "COMMAND_OUTPUTS", "DEFAULT_OUT", "outputs", "writes",
            "add_engine_args", "engine_from_args"]
 
 
@@ -111,6 +111,35 @@ def engine_from_args(args: argparse.Namespace):
     if args.address and args.engine != "ray":
         raise ValueError("--address is for --engine ray")
     return EngineConfig(args.engine, workers=args.workers, address=args.address, batch=args.batch)
+
+
+#: What each command writes into its output folder (``--out DIR``): glob patterns relative to DIR.  The commands
+#: check the fixed names before they start (:func:`outputs`); a test holds the docs to these (a path in the docs
+#: that no command writes fails it) and the commands' runs to them (each file written matches one).
+COMMAND_OUTPUTS: dict[str, tuple[str, ...]] = {
+    "train": ("agent.safetensors", "training.csv", "training.png", "summary.json"),
+    "regulate": ("regulation.csv", "regulation.png", "summary.json"),
+    "validate": ("validation.json", "validation.md", "validation.png"),
+    "serve": ("server.json", "decisions.csv", "controls.csv"),
+    "sweep": ("sweep.md", "sweep.csv", "sweep.json", "sweep.png", "trials/*.json", "tune/**"),
+    "reproduce": ("results.json", "results.md", "agent_*.safetensors", "training_*.csv", "figures/*.png",
+                  "across_seeds/sweep.*", "across_seeds/trials/*.json", "across_seeds/tune/**"),
+}
+#: Each command's output folder when ``--out`` is not given.
+DEFAULT_OUT = {"train": "out/agent", "regulate": "out/regulate", "validate": "out/validation", "sweep": "out/sweep",
+               "reproduce": "results"}
+
+
+def outputs(command: str, out) -> list[Path]:
+    """The fixed files ``command`` writes in the folder ``out`` (its patterns without a wildcard)."""
+    return [Path(out) / p for p in COMMAND_OUTPUTS[command] if "*" not in p]
+
+
+def writes(command: str, relative: str) -> bool:
+    """Whether ``command`` writes the path ``relative`` (to its output folder)."""
+    from fnmatch import fnmatchcase
+
+    return any(fnmatchcase(relative, p.replace("**", "*")) for p in COMMAND_OUTPUTS[command])
 
 
 def check_outputs(paths, force: bool) -> str | None:

@@ -141,6 +141,11 @@ def test_train_and_regulate_write_json_summaries_that_match_their_runs(tmp_path,
     assert sum(p["windows"] for p in r["per_run"]) == len(rows) == 18
     assert r["decision_mean"] == pytest.approx(np.mean([p["decision"] for p in r["per_run"]]))
     assert "within a run" in text and r["feedback"] == "decision"
+    from shared_control.argtypes import COMMAND_OUTPUTS, writes
+
+    for cmd, folder in (("train", out), ("regulate", reg)):  # what ran wrote what the registry (and the docs) say
+        written = sorted(str(f.relative_to(folder)) for f in folder.rglob("*") if f.is_file())
+        assert written == sorted(COMMAND_OUTPUTS[cmd]) and all(writes(cmd, w) for w in written)
     assert main(["regulate", str(out / "agent.safetensors"), "--scenario", "I-2", "--runs", "1", "--steps", "4",
                  "--out", str(reg), "--force", "--feedback", "applied", "--json"]) == 0
     assert json.loads((reg / "summary.json").read_text())["feedback"] == "applied"

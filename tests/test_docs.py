@@ -113,3 +113,48 @@ def test_the_runner_reads_directives_and_blocks():
     assert len(bs) >= 6 and any(d.startswith("replace") for b in bs for d in b["directives"])
     assert _apply("train --episodes 200", ['replace "--episodes 200" "--episodes 2"']) == "train --episodes 2"
     assert _apply("x", ["skip two programs"]) is None
+
+
+# -- every output path the docs name is one a command writes ---------------------------------------------------
+_OUTPUT = re.compile(r"(?<![\w/.-])((?:[\w.-]+/)+[\w*.-]+\.(?:safetensors|csv|json|md|png|html|npz))\b")
+_OUT_FLAG = re.compile(r"dualtrain (\w+)\b[^\n`]*?--out ([\w./-]+)")
+DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "examples").glob("*.py"))]
+
+
+def _out_folders() -> dict[str, set[str]]:
+    """Every output folder the docs give a command (``dualtrain CMD … --out DIR``), and each command's default."""
+    from shared_control.argtypes import DEFAULT_OUT
+
+    folders: dict[str, set[str]] = {}
+    for cmd, out in DEFAULT_OUT.items():
+        folders.setdefault(out, set()).add(cmd)
+    for f in DOC_FILES:
+        for cmd, out in _OUT_FLAG.findall(f.read_text()):
+            folders.setdefault(out.rstrip("/"), set()).add(cmd)
+    return folders
+
+
+def unwritten_paths(files=DOC_FILES) -> list[str]:
+    """The paths in ``files`` that are neither in the repository nor written by a command into a folder the docs
+    give it (or its default), nor relative to a command's output folder."""
+    from shared_control.argtypes import COMMAND_OUTPUTS, writes
+
+    folders, bad = _out_folders(), []
+    for f in files:
+        for path in _OUTPUT.findall(f.read_text()):
+            if (ROOT / path).exists() or (f.parent / path).exists() or any(writes(c, path) for c in COMMAND_OUTPUTS):
+                continue
+            ok = any(path.startswith(d + "/") and any(writes(c, path[len(d) + 1:]) for c in cmds)
+                     for d, cmds in folders.items())
+            if not ok:
+                bad.append(f"{f.name}: {path}")
+    return bad
+
+
+def test_every_output_path_in_the_docs_is_one_a_command_writes(tmp_path):
+    assert unwritten_paths() == []
+    # the check fails on what it must: a checkpoint reproduce never wrote, a summary train does not write
+    page = tmp_path / "page.md"
+    page.write_text("use results/I-1/agent.safetensors, out/agent/agent.safetensors and agent/summary.csv\n")
+    assert [p.split(": ")[1] for p in unwritten_paths([page])] == ["results/I-1/agent.safetensors",
+                                                                   "agent/summary.csv"]

@@ -60,6 +60,10 @@ def test_reproduce_quick_per_case_one_case(tmp_path):
         assert key in row
     assert row["violations"] == 0
     assert DDPG.load(tmp_path / "agent_II-1.safetensors").metadata["case"] == "II-1"
+    from shared_control.argtypes import writes
+
+    written = [str(f.relative_to(tmp_path)) for f in tmp_path.rglob("*") if f.is_file()]
+    assert len(written) >= 6 and [w for w in written if not writes("reproduce", w)] == []  # the docs' registry
 
 
 def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
