@@ -204,7 +204,7 @@ class TraineeFactors:
 
 
 def _unit_rms(x: np.ndarray) -> np.ndarray:
-    r = math.sqrt(float(np.mean(np.sum(x * x, axis=1))))
+    r = math.sqrt(float(np.vdot(x, x)) / x.shape[0])  # the RMS of the rows' norms (one pass, no temporaries)
     return x / r if r > 0 else x
 
 
@@ -291,7 +291,7 @@ def equalizing_gain(x: np.ndarray, window: int) -> np.ndarray:
     gain = np.ones(x.shape[0])
     for _ in range(2):
         y = x * gain[:, None]
-        ms = uniform_filter1d(np.sum(y * y, axis=1), size=max(window // 2, 1), mode="nearest")
+        ms = uniform_filter1d(np.einsum("ij,ij->i", y, y), size=max(window // 2, 1), mode="nearest")
         g = uniform_filter1d(1.0 / np.sqrt(np.maximum(ms, 1e-300)), size=max(window // 4, 1), mode="nearest")
         gain = gain * g
     return gain

@@ -33,8 +33,9 @@ except ImportError as exc:  # pragma: no cover - exercised only on a broken inst
 
 def _check_build() -> None:
     # the order of station/build_core.py's source_hash: the headers, then the sources
-    files = [_ROOT / "station" / "include" / f"{name}.h" for name in ("dualtrain_rt", "dualtrain_proto")]
-    files += [_ROOT / "station" / "src" / f"{name}.c" for name in ("dualtrain_rt", "dualtrain_proto")]
+    names = ("dualtrain_rt", "dualtrain_proto", "dualtrain_skill")
+    files = [_ROOT / "station" / "include" / f"{name}.h" for name in names]
+    files += [_ROOT / "station" / "src" / f"{name}.c" for name in names]
     if not all(f.exists() for f in files):
         return  # an installed copy without the sources: nothing to compare with
     h = hashlib.sha256()

@@ -49,7 +49,8 @@ PLANE = np.diag([1.0, 1.0, 0.0])
 def window_rmse(d: np.ndarray, window: int) -> np.ndarray:
     """RMSE of each complete window of ``window`` samples of the deviation rows ``d`` (N, 3)."""
     k = d.shape[0] // window
-    sq = np.sum(d[: k * window] ** 2, axis=1).reshape(k, window)
+    head = d[: k * window]
+    sq = np.einsum("ij,ij->i", head, head).reshape(k, window)
     return np.sqrt(sq.mean(axis=1))
 
 

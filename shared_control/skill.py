@@ -296,6 +296,34 @@ class OnlineSkillAssessor:
             raise ValueError(f"expert and trainee must share one shape (N, D), got {XE.shape} and {XT.shape}")
         if not (np.isfinite(XE).all() and np.isfinite(XT).all()):
             raise ValueError("a skill trace needs finite recordings")
+        kf = self._kf_e
+        if kf.steady and XE.shape[0] >= 1 and 1 <= XE.shape[1] <= 8:  # the C pass (dualtrain_skill.h)
+            return self._trace_c(XE, XT, int(every))
+        return self.trace_reference(XE, XT, every)
+
+    def _trace_c(self, XE: np.ndarray, XT: np.ndarray, every: int) -> SkillTrace:
+        from .rtcore import as_doubles, ffi, lib
+
+        n, dims = XE.shape
+        K = n // every
+        kf = self._kf_e
+        XE, XT = np.ascontiguousarray(XE), np.ascontiguousarray(XT)
+        A, Kg = np.ascontiguousarray(kf._A, dtype=float), np.ascontiguousarray(kf._K, dtype=float).reshape(-1)
+        phi, dev = np.empty(n), np.empty(n)
+        sums, xe, xt = np.empty((K, 4)), np.empty((K, 4, dims)), np.empty((K, 4, dims))
+        inv = kf.inv_scale.reshape(-1)
+        rc = lib.dt_skill_trace(as_doubles(XE), as_doubles(XT), n, dims, every, as_doubles(A), as_doubles(Kg),
+                                float(inv[1]), float(inv[3]), self.dt, ffi.from_buffer("double[]", phi),
+                                ffi.from_buffer("double[]", dev), ffi.from_buffer("double[]", sums),
+                                ffi.from_buffer("double[]", xe), ffi.from_buffer("double[]", xt))
+        if rc != 0:
+            raise ValueError(f"a skill trace needs 1 to 8 coordinates and every >= 1, got {dims} and {every}")
+        return SkillTrace(phi=phi, every=every, x_expert=xe, x_trainee=xt, sums=sums, deviation_sq=dev)
+
+    def trace_reference(self, X_expert: np.ndarray, X_trainee: np.ndarray, every: int) -> SkillTrace:
+        """:meth:`trace` in numpy (the filters' block recursion): the test reference of the C pass, and the
+        trace of a filter that is not in steady mode."""
+        XE, XT = np.asarray(X_expert, float), np.asarray(X_trainee, float)
         fresh = OnlineSkillAssessor(self.dt, XE.shape[1], self._kf_e.config)
         se, st = filter_blocks([fresh._kf_e, fresh._kf_t], [XE, XT])
         dt = self.dt

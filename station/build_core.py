@@ -12,8 +12,9 @@ import re
 from cffi import FFI
 
 HERE = pathlib.Path(__file__).resolve().parent
-HEADERS = [HERE / "include" / "dualtrain_rt.h", HERE / "include" / "dualtrain_proto.h"]
-SOURCES = [HERE / "src" / "dualtrain_rt.c", HERE / "src" / "dualtrain_proto.c"]
+HEADERS = [HERE / "include" / "dualtrain_rt.h", HERE / "include" / "dualtrain_proto.h",
+           HERE / "include" / "dualtrain_skill.h"]
+SOURCES = [HERE / "src" / "dualtrain_rt.c", HERE / "src" / "dualtrain_proto.c", HERE / "src" / "dualtrain_skill.c"]
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-ffp-contract=off"]
 
 
@@ -32,7 +33,7 @@ def _cdef() -> str:
         text = re.sub(r"/\*.*?\*/", "", header.read_text(), flags=re.S)
         for line in text.splitlines():
             s = line.strip()
-            m = re.match(r"#define\s+(DT_(?:RT|PROTO)_\w+)\s+(\d+)u?\s*$", s)  # integer constants only
+            m = re.match(r"#define\s+(DT_(?:RT|PROTO|SKILL)_\w+)\s+(\d+)u?\s*$", s)  # integer constants only
             if m:
                 lines.append(f"#define {m.group(1)} {m.group(2)}")
             elif s.startswith("#") or s in ('extern "C" {', "}"):
@@ -46,7 +47,7 @@ ffibuilder = FFI()
 ffibuilder.cdef(_cdef())
 ffibuilder.set_source(
     "_dualtrain_rt",
-    '#include "dualtrain_rt.h"\n#include "dualtrain_proto.h"\n'
+    '#include "dualtrain_rt.h"\n#include "dualtrain_proto.h"\n#include "dualtrain_skill.h"\n'
     f'const char *dt_rt_source_hash(void) {{ return "{source_hash()}"; }}\n',
     sources=[str(p.relative_to(HERE.parent)) for p in SOURCES],
     include_dirs=[str(HEADERS[0].parent.relative_to(HERE.parent))],

@@ -140,3 +140,36 @@ def test_online_tolerates_missing_samples():
 def test_positions_need_dt():
     with pytest.raises(ValueError, match="dt is required"):
         path_length(np.zeros((10, 3)))
+
+
+def test_the_c_skill_trace_equals_the_sample_by_sample_filter_and_the_numpy_block_form():
+    # the definition: OnlineSkillAssessor.update on every sample (the sequential Kalman recursion, Eqs. (2)-(5));
+    # the C pass (dualtrain_skill.c) and the numpy block form (modal recursion) both equal it to rounding
+    from shared_control.skill import OnlineSkillAssessor
+
+    rng = np.random.default_rng(4)
+    n, every = 2500, 400
+    t = np.arange(n) * 1e-3
+    XE = np.column_stack([0.05 * np.sin(2.1 * t), 0.03 * np.cos(1.3 * t), 0.01 * np.sin(0.7 * t)]) + 0.3
+    XT = XE + 0.002 * np.cumsum(rng.normal(size=(n, 3)), axis=0) / np.sqrt(n)
+    a = OnlineSkillAssessor(1e-3, 3)
+    c, ref = a.trace(XE, XT, every), a.trace_reference(XE, XT, every)
+    seq = OnlineSkillAssessor(1e-3, 3)
+    phi, states = [], []
+    for k in range(n):
+        seq.update(XE[k], XT[k])
+        s = seq.current()
+        phi.append(s.phi)
+        if (k + 1) % every == 0:
+            states.append((seq._kf_e.scaled_x.copy(), seq._kf_t.scaled_x.copy(),
+                           [seq.rho_e, seq.rho_t, seq.nu_e, seq.nu_t]))
+    assert len(states) == c.sums.shape[0] == n // every == 6
+    np.testing.assert_allclose(c.phi, phi, rtol=1e-12, atol=1e-14)
+    for k, (xe, xt, sums) in enumerate(states):
+        np.testing.assert_allclose(c.x_expert[k], xe, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(c.x_trainee[k], xt, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(c.sums[k], sums, rtol=1e-12)
+    np.testing.assert_allclose(c.phi, ref.phi, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(c.sums, ref.sums, rtol=1e-9)
+    np.testing.assert_allclose(c.deviation_sq, ref.deviation_sq, rtol=1e-14)
+    assert c.phi.min() < 0.99  # the trainee is not the expert: the comparison saw skill below 1
