@@ -331,7 +331,8 @@ class EngagementEnv(gym.Env):
         eps = float(cfg.nonstationary_thresholds[int(rng.integers(len(cfg.nonstationary_thresholds)))])
         ref = "desired" if rng.random() < cfg.desired_fraction else "expert"
         return NonStationaryTrainee(kind=kind, task=task, rmse_limit=eps, reference=ref, dt=cfg.dt, window=cfg.window,
-                                    duration=cfg.episode_windows * cfg.window, seed=int(rng.integers(20_000)))
+                                    duration=cfg.episode_windows * cfg.window, seed=int(rng.integers(20_000)),
+                                    pooled=True)  # a training draw: the pooled material
 
     def _set_consoles(self, expert, trainee, desired, eps: float, zeta: float) -> None:
         if self._consoles is None or self._consoles[1] is not trainee:

@@ -55,7 +55,7 @@ from .operators import (
     expert_trajectory,
     trainee_deviations,
 )
-from .scenarios import PLANE, Scenario, expert_drift, window_rmse
+from .scenarios import PLANE, Scenario, TraineePopulation, _task_material, expert_drift, sensor_noise, window_rmse
 from .settings import DEFAULT_SETTINGS, samples_per_window
 
 __all__ = ["NONSTATIONARY_KINDS", "NonStationaryTrainee", "NonStationaryDraw", "heldout_trainees", "level_cap"]
@@ -129,6 +129,11 @@ class NonStationaryTrainee:
     """Console sensor noise σ on both consoles (m)."""
     seed: int = 0
     """Seed of the task timing, the shape and the level profile."""
+    pooled: bool = False
+    """A training draw: the expert's trajectory and the deviation shapes from the process's material pool (the
+    trainee population's, four per task, chosen by the seed) and the sensor noise from its noise pool, so that
+    a draw costs tens of milliseconds; the level profile, the mix, ε and the reference are the seed's as
+    always.  Off (held-out and named models): the seed's own trajectory, shapes and noise."""
 
     def __post_init__(self) -> None:
         if self.kind not in NONSTATIONARY_KINDS:
@@ -291,9 +296,12 @@ def _lagged(m: NonStationaryTrainee, rng: np.random.Generator, X: np.ndarray) ->
 def _generate(m: NonStationaryTrainee, subseed: int) -> NonStationaryDraw:
     n, M = int(round(m.duration / m.dt)), m.window_samples
     seed = m.seed * 101 + subseed
-    X = expert_trajectory(m.task, m.duration, m.dt, seed=seed)
     rng = np.random.default_rng(seed + 7)
-    D_s, D_r = trainee_deviations(X, m.dt, seed=seed)
+    if m.pooled:
+        X, D_s, D_r = _task_material(m.task, m.duration, m.dt, seed % TraineePopulation.material_seeds)
+    else:
+        X = expert_trajectory(m.task, m.duration, m.dt, seed=seed)
+        D_s, D_r = trainee_deviations(X, m.dt, seed=seed)
     shape = math.cos(m.roughness) * D_s + math.sin(m.roughness) * D_r
     desired = None
     clean_expert = X
@@ -303,14 +311,14 @@ def _generate(m: NonStationaryTrainee, subseed: int) -> NonStationaryDraw:
         shape = shape @ PLANE
     if m.equalize:
         shape = equalize_rms(shape, M)
-    shape = shape / float(np.sqrt(np.mean(np.sum(shape * shape, axis=1))))
+    shape = shape / math.sqrt(float(np.vdot(shape, shape)) / shape.shape[0])
     top = level_cap(m, shape)
     level = np.minimum(_level_profile(m, rng, X, top), top)
     dev = m.rmse_limit * level[:, None] * shape
     if m.kind == "lagging":
         lag = _lagged(m, rng, X)
         dev = dev + (lag @ PLANE if desired is not None else lag)
-    noise = rng.normal(0.0, m.sensor_noise, (2, n, 3))
+    noise = sensor_noise(rng, n, m.sensor_noise) if m.pooled else rng.normal(0.0, m.sensor_noise, (2, n, 3))
     expert = clean_expert + noise[0]
     trainee = clean_expert + dev + noise[1]
     out = NonStationaryDraw(m, expert, trainee, desired, level, subseed)

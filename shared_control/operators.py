@@ -288,10 +288,10 @@ def equalizing_gain(x: np.ndarray, window: int) -> np.ndarray:
     """
     from scipy.ndimage import uniform_filter1d
 
+    q = np.einsum("ij,ij->i", x, x)  # ‖x_n‖²; the scaled signal's is gain²·q, so each pass is on (N,) vectors
     gain = np.ones(x.shape[0])
     for _ in range(2):
-        y = x * gain[:, None]
-        ms = uniform_filter1d(np.einsum("ij,ij->i", y, y), size=max(window // 2, 1), mode="nearest")
+        ms = uniform_filter1d(gain * gain * q, size=max(window // 2, 1), mode="nearest")
         g = uniform_filter1d(1.0 / np.sqrt(np.maximum(ms, 1e-300)), size=max(window // 4, 1), mode="nearest")
         gain = gain * g
     return gain

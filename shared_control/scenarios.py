@@ -39,7 +39,7 @@ from .operators import (
 from .settings import Settings, embeds_settings, samples_per_window
 
 __all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session", "expert_drift",
-           "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population"]
+           "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population", "sensor_noise"]
 
 REFERENCES = ("expert", "recorded", "desired")
 PLANE = np.diag([1.0, 1.0, 0.0])
@@ -129,8 +129,13 @@ def scale_for_desired(E: np.ndarray, shape: np.ndarray, rmse_limit: float, omega
     """The deviation scale s with ``max_k RMSE_k(E + ω s · shape) = ε``: the trainee for which ω is optimal
     against a desired trajectory (E = X_E − X_D)."""
 
-    def worst(s: float) -> float:
-        return float(window_rmse(E + omega * s * shape, window).max()) - rmse_limit
+    k = E.shape[0] // window  # complete windows, as window_rmse
+    e, x = E[: k * window].reshape(k, -1), shape[: k * window].reshape(k, -1)
+    ee, ex, xx = np.einsum("ki,ki->k", e, e), np.einsum("ki,ki->k", e, x), np.einsum("ki,ki->k", x, x)
+
+    def worst(s: float) -> float:  # max_k RMSE_k(E + g·shape) − ε, g = ω s: Σ‖E + g x‖² = Σ‖E‖² + 2g ΣE·x + g² Σ‖x‖²
+        g = omega * s
+        return math.sqrt(max(float(np.max(ee + g * (2.0 * ex + g * xx))), 0.0) / window) - rmse_limit
 
     hi = 4.0 * rmse_limit / omega
     while worst(hi) < 0:
@@ -318,6 +323,27 @@ class TraineePopulation:
     often (the skill Φ_Δ falls steeply with θ: 0.9 at θ = 0.005, 0.4 at 0.05)."""
 
 
+@lru_cache(maxsize=4)
+def _noise_pool(n: int) -> np.ndarray:
+    """Unit normal noise (2, 2n, 3), drawn once per process from a fixed seed (read-only)."""
+    pool = np.random.default_rng(0x5E550).standard_normal((2, 2 * n, 3))
+    pool.flags.writeable = False
+    return pool
+
+
+def sensor_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
+    """Both consoles' sensor noise (2, n, 3) of standard deviation ``sigma``: a stretch of the process's noise
+    pool at an offset drawn from ``rng`` (the same ``rng`` state gives the same noise).
+
+    Drawing 1.2 million normals for every 200 s episode was two thirds of a trainee's draw; within an episode
+    the samples are independent normals as before, and two episodes' stretches are offsets of one sequence
+    (at σ = 10 µm, far below anything the skill or the deviation resolves).
+    """
+    pool = _noise_pool(int(n))
+    offset = int(rng.integers(int(n) + 1))
+    return sigma * pool[:, offset : offset + int(n)]
+
+
 @lru_cache(maxsize=len(TASKS) * 4)  # every (task, seed) pair: ~14 MB each at 200 s
 def _task_material(task: str, duration: float, dt: float, seed: int):
     X = expert_trajectory(task, duration, dt, seed=seed)
@@ -359,7 +385,7 @@ def draw_from_population(population: TraineePopulation, rng: np.random.Generator
     X, D_s, D_r = _task_material(task, duration, dt, int(rng.integers(p.material_seeds)))
     eps = float(rng.choice(p.thresholds))
     M = samples_per_window(window, dt)
-    noise = rng.normal(0.0, p.sensor_noise, (2,) + X.shape)
+    noise = sensor_noise(rng, X.shape[0], p.sensor_noise)
     desired = None
     expert = X + noise[0]
     if rng.random() < p.desired_fraction:  # as the scenarios: expert drift normal to the plane

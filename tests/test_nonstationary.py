@@ -24,19 +24,21 @@ def _screen_accepts(expert, trainee) -> bool:
     return ok
 
 
+@pytest.mark.parametrize("pooled", [False, True])
 @pytest.mark.parametrize("kind", NONSTATIONARY_KINDS)
-def test_every_kind_passes_the_default_continuity_screen_and_is_deterministic_in_its_seed(kind):
-    m = NonStationaryTrainee(kind=kind, duration=SHORT, seed=3)
+def test_every_kind_passes_the_default_continuity_screen_and_is_deterministic_in_its_seed(kind, pooled):
+    m = NonStationaryTrainee(kind=kind, duration=SHORT, seed=3, pooled=pooled)
     d = m.generate(_screen_accepts)
     assert _screen_accepts(d.expert, d.trainee) and d.subseed == 0  # accepted at the first draw
-    again = NonStationaryTrainee(kind=kind, duration=SHORT, seed=3).generate()
-    other = NonStationaryTrainee(kind=kind, duration=SHORT, seed=4).generate()
+    again = NonStationaryTrainee(kind=kind, duration=SHORT, seed=3, pooled=pooled).generate()
+    other = NonStationaryTrainee(kind=kind, duration=SHORT, seed=4, pooled=pooled).generate()
     assert np.array_equal(d.trainee, again.trainee) and not np.allclose(d.trainee, other.trainee)
     assert np.isfinite(d.trainee).all() and d.trainee.shape == (int(SHORT * 1000), 3)
 
 
-def test_an_equalized_shape_makes_each_window_level_the_profile_window_mean():
-    m = NonStationaryTrainee(kind="jumps", duration=SHORT, seed=1, equalize=True)
+@pytest.mark.parametrize("pooled", [False, True])
+def test_an_equalized_shape_makes_each_window_level_the_profile_window_mean(pooled):
+    m = NonStationaryTrainee(kind="jumps", duration=SHORT, seed=1, equalize=True, pooled=pooled)
     d = m.generate()
     measured = d.window_levels()
     profile = np.sqrt(_windows(np.asarray(d.level) ** 2))  # the shape's window RMS is 1
@@ -136,3 +138,28 @@ def test_level_cap_is_lower_for_a_faster_shape():
     slow = np.hstack([np.sin(2 * np.pi * 0.2 * t), np.zeros((5000, 2))]) * np.sqrt(2)
     fast = np.hstack([np.sin(2 * np.pi * 2.0 * t), np.zeros((5000, 2))]) * np.sqrt(2)
     assert level_cap(m, fast) < level_cap(m, slow) and window_rmse(slow, 1000).mean() == pytest.approx(1, rel=0.05)
+
+
+def test_a_pooled_training_draw_takes_the_populations_material_and_keeps_its_own_profile():
+    from shared_control.scenarios import TraineePopulation, _task_material
+
+    m = NonStationaryTrainee(kind="jumps", duration=SHORT, seed=6, pooled=True)
+    d = m.generate()
+    X, _, _ = _task_material(m.task, SHORT, m.dt, (m.seed * 101) % TraineePopulation.material_seeds)
+    assert np.abs(d.expert - X).max() < 1e-4  # the pool's expert trajectory, plus 10 µm sensor noise
+    own = NonStationaryTrainee(kind="jumps", duration=SHORT, seed=6).generate()
+    r = np.asarray(d.level)[500::1000] / np.asarray(own.level)[500::1000]  # each window's level, at its centre
+    assert r.size == 60 and np.ptp(r) < 1e-9 * r.mean()  # the seed's profile, scaled to the material's speed cap
+
+
+def test_the_pooled_sensor_noise_is_independent_normal_noise_repeatable_from_the_rng_state():
+    from shared_control.scenarios import sensor_noise
+
+    a = sensor_noise(np.random.default_rng(5), 50_000, 1e-5)
+    b = sensor_noise(np.random.default_rng(5), 50_000, 1e-5)
+    c = sensor_noise(np.random.default_rng(6), 50_000, 1e-5)
+    assert a.shape == (2, 50_000, 3) and np.array_equal(a, b) and not np.array_equal(a, c)
+    x = a.reshape(-1, 3)[:, 0] / 1e-5
+    assert abs(x.std() - 1.0) < 0.02 and abs(x.mean()) < 0.02
+    lag1 = np.corrcoef(a[1, 1:, 0], a[1, :-1, 0])[0, 1]
+    assert abs(lag1) < 0.02 and abs(np.corrcoef(a[0, :, 0], a[1, :, 0])[0, 1]) < 0.02  # white, and per console
