@@ -2,6 +2,8 @@
 in the same run: environment steps per second, time for the paper's 40 000 steps (extrapolated from the
 measured count), each one's final |ω − ω*|; the environment step alone, its share of our training time
 (steps and resets, and the one-off set-up of the recording, which both agents get outside their timings);
+the cost of a reset (p50 and max) for the population's, the non-stationary and a recorded trainee, and the
+environment's share of training on the generalist's distribution with and without its resets;
 a bf16-autocast run; and several seeds in one process with one batched learning step (``rl.batched``), side
 by side with one seed: learning steps alone and whole training steps (each seed's environment step plus the
 update) on the generalist's trainee distribution.
@@ -54,6 +56,46 @@ def ours(steps: int, bf16: bool = False) -> dict:
     conv = regulate(res.agent, EngagementEnv(scenario=CASE), 100, seed=0).converged
     return {"seconds": secs, "steps": steps, "env_seconds": res.env_seconds, "learn_seconds": res.learn_seconds,
             "setup_seconds": setup, "final_error": abs(conv - optimal_engagement(CASE))}
+
+
+def reset_costs(resets: int) -> dict:
+    """Seconds per ``reset`` for the trainees an agent trains on: the population's (the generalist's), the
+    non-stationary training draws and a recording; the first reset of a process (which builds the material
+    pools) apart from the p50 and max of the ``resets`` after it."""
+    import tempfile
+
+    from shared_control import get_scenario
+    from shared_control.recording import Session, save_session
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tr = get_scenario(CASE).generate()
+        rec = save_session(Session(t=tr.t, expert=tr.expert, trainee=tr.trainee), f"{tmp}/rec.npz")
+        for name, kw in (("population", {"trainee": "distribution"}), ("nonstationary", {"trainee": "nonstationary"}),
+                         ("recorded", {"trainee": str(rec), "rmse_limit": get_scenario(CASE).rmse_limit})):
+            env = EngagementEnv(**kw)
+            times = []
+            for i in range(resets + 1):
+                t0 = time.perf_counter()
+                env.reset(seed=i)
+                times.append(time.perf_counter() - t0)
+            warm = np.array(times[1:])
+            out[name] = {"first_ms": times[0] * 1e3, "p50_ms": float(np.median(warm)) * 1e3,
+                         "max_ms": float(warm.max()) * 1e3, "resets": resets}
+    return out
+
+
+def ours_generalist(steps: int) -> dict:
+    """Our training on the generalist's trainee distribution (a new trainee every episode, the default safety
+    layers): the environment's share of training with its resets and without them."""
+    env = EngagementEnv(trainee="distribution")
+    env.reset(seed=0)  # the material pools, built once per process
+    t0 = time.perf_counter()
+    res = train(env, TRAINING_CONFIG, episodes=max(1, steps // 200), progress=False)
+    secs = time.perf_counter() - t0
+    return {"seconds": secs, "env_share": res.env_seconds / secs,
+            "env_share_without_resets": (res.env_seconds - res.reset_seconds) / (secs - res.reset_seconds),
+            "reset_share": res.reset_seconds / secs}
 
 
 def sb3(steps: int) -> dict:
@@ -155,6 +197,10 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
         / (a["setup_seconds"] + a["seconds"] * 40000 / n),
         "env_share_measured_with_setup": (a["setup_seconds"] + a["env_seconds"]) / (a["setup_seconds"] + a["seconds"]),
     }
+    g = ours_generalist(n)
+    r.update({"generalist_env_share": g["env_share"], "generalist_env_share_without_resets":
+              g["env_share_without_resets"], "generalist_reset_share": g["reset_share"],
+              "resets": reset_costs(10 if quick else 40)})
     if torch.backends.mkldnn.is_available():
         c = ours(max(n // 4, 400), bf16=True)
         r["ours_bf16_steps_per_s"] = c["steps"] / c["seconds"]
@@ -181,6 +227,12 @@ def report(r: dict) -> None:
           f"(resets and steps); with the one-off set-up ({r['env_setup_s']:.2f} s, the recording's skill trace) "
           f"{r['env_share_measured_with_setup'] * 100:.1f} %, over the paper's 40 000 steps "
           f"{r['env_share_40k'] * 100:.1f} %")
+    print(f"  on the generalist's trainee distribution: environment {r['generalist_env_share'] * 100:.1f} % of "
+          f"training with its resets, {r['generalist_env_share_without_resets'] * 100:.1f} % without "
+          f"(resets {r['generalist_reset_share'] * 100:.1f} %)")
+    for name, c in r["resets"].items():
+        print(f"  reset, {name:13s} p50 {c['p50_ms']:6.1f} ms  max {c['max_ms']:6.1f} ms  (first of the process "
+              f"{c['first_ms']:6.0f} ms; {c['resets']} resets)")
     if "ours_bf16_steps_per_s" in r:
         print(f"  ours with bf16 autocast {r['ours_bf16_steps_per_s']:.1f} steps/s")
     print(f"  8 seeds in one batched step: learning {r['eight_seeds_learn_ms']:.2f} ms vs one seed's "

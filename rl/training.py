@@ -39,6 +39,8 @@ class TrainResult:
     episodes: list[EpisodeLog] = field(default_factory=list)
     env_seconds: float = 0.0
     """Time spent in the environment's ``reset`` and ``step`` (s)."""
+    reset_seconds: float = 0.0
+    """The part of ``env_seconds`` spent in ``reset`` (drawing and preparing each episode's trainee) (s)."""
     learn_seconds: float = 0.0
     """Time spent in the agent's learning steps (s)."""
 
@@ -108,6 +110,7 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
         for ep in bar:
             t_ep = time.perf_counter()
             obs, info = env.reset(seed=seed + ep)
+            result.reset_seconds += time.perf_counter() - t_ep
             result.env_seconds += time.perf_counter() - t_ep
             agent.reset_noise()
             total, decisions, viol, inter, n = 0.0, [], 0, 0, 0

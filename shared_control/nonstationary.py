@@ -311,7 +311,7 @@ def _generate(m: NonStationaryTrainee, subseed: int) -> NonStationaryDraw:
         shape = shape @ PLANE
     if m.equalize:
         shape = equalize_rms(shape, M)
-    shape = shape / math.sqrt(float(np.vdot(shape, shape)) / shape.shape[0])
+    shape = shape / math.sqrt(float(np.einsum("ij,ij->", shape, shape)) / shape.shape[0])  # not BLAS: see _unit_rms
     top = level_cap(m, shape)
     level = np.minimum(_level_profile(m, rng, X, top), top)
     dev = m.rmse_limit * level[:, None] * shape

@@ -204,7 +204,8 @@ class TraineeFactors:
 
 
 def _unit_rms(x: np.ndarray) -> np.ndarray:
-    r = math.sqrt(float(np.vdot(x, x)) / x.shape[0])  # the RMS of the rows' norms (one pass, no temporaries)
+    # the RMS of the rows' norms in one pass; einsum, not BLAS (vdot), whose sum depends on its thread count
+    r = math.sqrt(float(np.einsum("ij,ij->", x, x)) / x.shape[0])
     return x / r if r > 0 else x
 
 
