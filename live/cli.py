@@ -66,6 +66,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"dualtrain serve: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
+    server.warm_up()  # every import and the policy's first call now: a HELLO is then taken in milliseconds
     host, port = server.address
     print(f"dualtrain serve: listening on udp://{host}:{port}; the station's HELLO sets the settings block"
           + (f" (which must be the rig's, {rig.name})" if rig is not None else ""),

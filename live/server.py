@@ -13,7 +13,9 @@ from __future__ import annotations
 import select
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+
+from shared_control.rtcore import lib as _rt
 
 from . import protocol as P
 from .decider import WindowDecider
@@ -203,6 +205,25 @@ class DecisionServer:
                     break
             self._resend()
         return self.stats
+
+    def warm_up(self) -> float:
+        """Import and prepare what a session needs (the decider, the filter and its solver, one decision of the
+        policy) before any station speaks, so that a HELLO is taken in milliseconds, not the seconds of the first
+        imports (a station streaming unpaced, ``--pace lockstep``, would otherwise outrun the receive buffer);
+        returns the seconds it took.  Nothing of it is kept."""
+        from shared_control.settings import DEFAULT_SETTINGS
+
+        t0 = time.perf_counter()
+        hello = P.Hello.of(DEFAULT_SETTINGS)
+        filt = self.make_filter(hello) if self.make_filter else None
+        decider = WindowDecider(hello, self.policy, filt)
+        if filt is not None and hasattr(filt, "prepare"):
+            filt.prepare()
+        still = P.Sample(0.0, (0.0, 0.0, 0.0), (1e-4, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, _rt.DT_RT_ACCEPTED, 0)
+        for first in range(0, hello.window_samples, P.MAX_BATCH):  # one window: its decision runs the policy
+            n = min(P.MAX_BATCH, hello.window_samples - first)
+            decider.add(P.Telemetry(first, tuple(replace(still, t=(first + j) * hello.dt) for j in range(n))))
+        return time.perf_counter() - t0
 
     # -- datagrams ------------------------------------------------------------------------------
     def _refuse(self, why: str, code: int, addr) -> None:

@@ -59,7 +59,8 @@ def test_a_session_served_from_the_command_line_with_an_agent_is_logged_window_b
         line = proc.stdout.readline()
         assert "udp://" in line, proc.stderr.read()
         addr = line.split("udp://")[1].split(";")[0]
-        rc, s, err = run_station(["--server", addr, "--key", str(key), "--seconds", "4"], timeout=60)
+        rc, s, err = run_station(["--server", addr, "--key", str(key), "--seconds", "4", "--pace", "lockstep"],
+                                 timeout=60)
         rest, _ = proc.communicate(timeout=30)
     finally:
         proc.kill()

@@ -132,8 +132,8 @@ def test_serve_rig_and_station_rig_run_end_to_end_with_the_rigs_box_contract_and
         bad = subprocess.run(station + common + ["--rate-limit", "1.5"], capture_output=True, text=True, timeout=60)
         assert bad.returncode == 1 and "refused the session: rig: rate_limit 1.5 (the rig's 2)" in bad.stderr
         assert json.loads(bad.stdout.splitlines()[-1])["stop_reason"] == "refused by the server"
-        good = subprocess.run(station + common + ["--log", str(tmp_path / "log.csv")], capture_output=True,
-                              text=True, timeout=60)
+        good = subprocess.run(station + common + ["--log", str(tmp_path / "log.csv"), "--pace", "lockstep"],
+                              capture_output=True, text=True, timeout=60)
         rest, _ = proc.communicate(timeout=30)
     finally:
         proc.kill()

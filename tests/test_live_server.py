@@ -25,22 +25,32 @@ def _serve(key, **kw):
     return srv, th
 
 
-def test_a_station_session_is_decided_window_by_window_by_the_server(tmp_path):
+def test_a_station_session_is_decided_window_by_window_by_the_server_in_real_time_and_in_lockstep(tmp_path):
+    # --pace lockstep: unpaced, but each window waits for its decision; the same server decides the same windows
     key_file = P.write_key(tmp_path / "k.key")
-    srv, th = _serve(P.read_key(key_file))
-    host, port = srv.address
-    rc, s, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "4",
-                              "--deviation", "0.0015"], timeout=30)
-    th.join(10)
-    srv.close()
-    assert rc == 0, err
-    st = srv.stats
-    assert s["ticks"] == 4000 and s["violations"] == 0 and not s["server_silent"]
-    assert s["decisions_applied"] >= 3 and st.decisions_sent >= 3  # windows 1, 2, 3 decided by the server
-    assert st.acks["applied"] >= 3 and st.bye is not None and st.bye.ticks == 4000
-    assert st.telemetry >= 390 and st.hello.window_samples == 1000  # 400 batches of 10, a few may be late
-    assert sum(s["dropped"].values()) == 0 and sum(st.dropped.values()) == 0
-    assert s["mean_omega"] > 0.3  # the first window waits for its decision (timeout), then ω ramps up
+    runs = {}
+    for pace in ("realtime", "lockstep"):
+        srv, th = _serve(P.read_key(key_file))
+        host, port = srv.address
+        rc, s, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "4",
+                                  "--deviation", "0.0015", "--pace", pace], timeout=30)
+        th.join(10)
+        srv.close()
+        assert rc == 0, err
+        st = srv.stats
+        assert s["ticks"] == 4000 and s["violations"] == 0 and not s["server_silent"]
+        assert s["decisions_applied"] >= 3 and st.decisions_sent >= 3  # windows 1, 2, 3 decided by the server
+        assert st.acks["applied"] >= 3 and st.bye is not None and st.bye.ticks == 4000
+        assert st.telemetry >= 390 and st.hello.window_samples == 1000  # 400 batches of 10, a few may be late
+        assert sum(s["dropped"].values()) == 0 and sum(st.dropped.values()) == 0
+        assert s["mean_omega"] > 0.3  # the first window waits for its decision (timeout), then ω ramps up
+        runs[pace] = s
+    rt, ls = runs["realtime"], runs["lockstep"]
+    assert ls["pace"] == "lockstep" and ls["wall_s"] < 1.0 < 3.9 < rt["wall_s"]  # 4 s of session in under 1 s
+    assert ls["decisions_applied"] == rt["decisions_applied"] == 3 and ls["decision_timeouts"] == 0
+    assert ls["decision_latency_max_ms"] == 0.0  # each decision applied at its window's first sample
+    # the decisions apply a few samples earlier than in real time: the same authority to within that
+    assert ls["mean_omega_decided"] == pytest.approx(rt["mean_omega_decided"], abs=0.01)
 
 
 def test_forged_and_replayed_decisions_never_reach_the_station(tmp_path):

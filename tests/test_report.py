@@ -27,7 +27,7 @@ def _served_session(folder, seconds=6):
     try:
         rc, station, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds",
                                         str(seconds), "--deviation", "0.004", "--eps", "0.002",
-                                        "--reproject-period", "0"], timeout=60)
+                                        "--reproject-period", "0", "--pace", "lockstep"], timeout=60)
     finally:
         th.join(15)
         srv.close()

@@ -1,8 +1,9 @@
 /* dualtrain-station: the 1 kHz loop of a dual-user training station, on the real-time core.
  *
  * Every period: wait for the deadline (clock_nanosleep to a margin before it, then spin; or not at all with
- * --pace none), read both consoles from the source, run dt_rt_tick (screening, authority, budget guard,
- * fusion), send the command to the robot sink, log the sample.  Every `batch` samples a TELEMETRY datagram
+ * --pace none; or, with --pace lockstep, only at each window's start, for the server's decision), read both
+ * consoles from the source, run dt_rt_tick (screening, authority, budget guard, fusion), send the command to
+ * the robot sink, log the sample.  Every `batch` samples a TELEMETRY datagram
  * goes to the server; DECISION datagrams from it are opened (authenticated, fresh, for this session) and
  * applied at their window, each acknowledged.  No decision in time -> the core's timeout: expert only for the
  * rest of the window; the server silent for longer than --server-timeout -> expert only to the end; a REFUSE
@@ -15,6 +16,7 @@
 #include <fcntl.h>
 #include <math.h>
 #include <netdb.h>
+#include <poll.h>
 #include <sched.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -35,11 +37,14 @@
 #define LAT_BINS 100000 /* decision latency histogram: ticks into the window at which it was applied */
 #define MAX_WINDOW_SAMPLES 1000000
 
+enum { PACE_NONE, PACE_REALTIME, PACE_LOCKSTEP };
+static const char *PACE_NAMES[] = {"none", "realtime", "lockstep"};
+
 typedef struct {
     const char *source, *server, *key_file, *sink, *log, *columns, *units; /* columns, units: a replay's */
     double seconds, deviation, omega, spin_us;
     double seed, batch;
-    int rt, pace; /* pace: 1 in real time, 0 as fast as it runs (the same loop and log, no sleeping) */
+    int rt, pace; /* PACE_NONE, PACE_REALTIME, PACE_LOCKSTEP */
     /* the settings block */
     double dt, window, eps, zeta, rate_limit, decision_timeout, server_timeout, workspace[3];
     double v_max, a_max, step_max, d_rate_max, d_band, bridge_samples;
@@ -108,8 +113,10 @@ static void usage(const options *d) {
            "  --log FILE           per-sample log (CSV), written as the session runs; never replaced\n"
            "  --workspace X,Y,Z    half-widths of the consoles' workspace box (m), each in [0.0001, 10] "
            "(default %g,%g,%g)\n"
-           "  --pace realtime | none   wait for each period's deadline, or run as fast as it goes (default "
-           "realtime)\n"
+           "  --pace realtime | none | lockstep   wait for each period's deadline; run as fast as it goes (the\n"
+           "                       same loop and log, no sleeping); or as fast as it goes but, with a server, wait at\n"
+           "                       each window's start for its decision (at most --server-timeout): a replay decided\n"
+           "                       by the server faster than real time (default realtime)\n"
            "  --rt                 SCHED_FIFO and mlockall; reported and skipped when not permitted\n",
            DT_PROTO_VERSION, d->workspace[0], d->workspace[1], d->workspace[2]);
     for (k = 0; k < N_NUMBERS; k++) {
@@ -127,7 +134,7 @@ static void defaults(options *o) {
     o->source = "synthetic";
     o->sink = "none";
     o->seconds = 10.0, o->deviation = 0.002, o->omega = -1.0, o->spin_us = 400.0;
-    o->batch = DT_PROTO_MAX_BATCH, o->pace = 1;
+    o->batch = DT_PROTO_MAX_BATCH, o->pace = PACE_REALTIME;
     o->dt = c.dt, o->window = DT_RT_DEFAULT_WINDOW, o->eps = c.rmse_limit, o->zeta = c.authority.max_authority;
     o->rate_limit = c.authority.rate_limit, o->decision_timeout = c.decision_timeout;
     o->server_timeout = DT_RT_DEFAULT_SERVER_TIMEOUT;
@@ -184,8 +191,10 @@ static int option(options *o, const char *a, const char *val) {
         o->units = val;
     else if (!strcmp(a, "--units")) return fail("--units must be m, cm or mm, got", val), 0;
     else if (!strcmp(a, "--workspace")) return workspace(val, o->workspace);
-    else if (!strcmp(a, "--pace") && (!strcmp(val, "realtime") || !strcmp(val, "none"))) o->pace = val[0] == 'r';
-    else if (!strcmp(a, "--pace")) return fail("--pace must be realtime or none, got", val), 0;
+    else if (!strcmp(a, "--pace") && !strcmp(val, "realtime")) o->pace = PACE_REALTIME;
+    else if (!strcmp(a, "--pace") && !strcmp(val, "none")) o->pace = PACE_NONE;
+    else if (!strcmp(a, "--pace") && !strcmp(val, "lockstep")) o->pace = PACE_LOCKSTEP;
+    else if (!strcmp(a, "--pace")) return fail("--pace must be realtime, none or lockstep, got", val), 0;
     else return fail("unknown option (--help lists them)", a), 0;
     return 1;
 }
@@ -332,6 +341,8 @@ typedef struct {
     long long applied_window;
     double omega_sum, worst_late, last_heard, t_start, spent_telemetry, worst_rmse;
     double omega_sum_decided; /* over the ticks from the first window a decision was applied in */
+    uint8_t last_telemetry[DT_PROTO_MAX_DATAGRAM]; /* the last TELEMETRY payload (lockstep re-sends it) */
+    uint32_t last_telemetry_bytes;
     long ticks_decided;
     long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
 } station;
@@ -500,7 +511,6 @@ static void log_sample(station *st) {
 /* The tick's telemetry sample (the trainee as read when the core accepted it, else as fused: X_E + the deviation
  * held), sent every `batch` samples. */
 static void telemetry(station *st) {
-    uint8_t payload[DT_PROTO_MAX_DATAGRAM];
     const dt_station_sample *s = &st->s;
     dt_proto_sample *ts = &st->tel.samples[st->tel.count];
     const double *r = s->has_desired ? s->desired : s->expert;
@@ -515,11 +525,39 @@ static void telemetry(station *st) {
     ts->omega = st->out.omega;
     ts->flags = st->out.flags;
     ts->events = (uint32_t)st->out.expert_event | (uint32_t)st->out.trainee_event << 8;
-    if (++st->tel.count == (uint32_t)st->o.batch) {
+    /* lockstep: the window's last samples go at its end, so that the server can decide the next one at once */
+    if (++st->tel.count == (uint32_t)st->o.batch || (st->o.pace == PACE_LOCKSTEP && (st->tick + 1) % st->M == 0)) {
         double t0 = now_s();
-        send_msg(st, DT_PROTO_TELEMETRY, payload, (uint32_t)dt_proto_put_telemetry(payload, &st->tel));
+        st->last_telemetry_bytes = (uint32_t)dt_proto_put_telemetry(st->last_telemetry, &st->tel);
+        send_msg(st, DT_PROTO_TELEMETRY, st->last_telemetry, st->last_telemetry_bytes);
         st->spent_telemetry += now_s() - t0;
         st->tel.count = 0;
+        if (st->o.pace == PACE_LOCKSTEP) { /* at most 10 000 datagrams a second: a server's receive buffer holds
+                                             * about one window's telemetry, and a burst would overflow it */
+            struct timespec gap = {0, 100000};
+            nanosleep(&gap, NULL);
+        }
+    }
+}
+
+/* Lockstep: at a window's first sample, wait (polling the socket) until the server's decision for the window is
+ * here, the server refused, or it was silent for --server-timeout (then the silent rule acts as in real time). */
+static void await_decision(station *st) {
+    long long window = (long long)(st->tick / st->M);
+    double again = now_s();
+    if (st->tick % st->M != 0 || window == 0) return;
+    while (!st->silent && st->stop_reason != REFUSED && st->applied_window < window &&
+           !(st->have_pending && st->pending.window == (uint64_t)window)) {
+        struct pollfd p = {st->fd, POLLIN, 0};
+        (void)poll(&p, 1, 2);
+        receive(st);
+        if (now_s() - again > 0.1) { /* not answered in 100 ms: HELLO (until a first decision) and the window's
+                                      * last telemetry again, whose last sample closes the window at the server */
+            if (!st->ns.decisions) send_hello(st);
+            if (st->last_telemetry_bytes)
+                send_msg(st, DT_PROTO_TELEMETRY, st->last_telemetry, st->last_telemetry_bytes);
+            again = now_s();
+        }
     }
 }
 
@@ -533,6 +571,7 @@ static int step(station *st) {
         st->stop_reason = rc < 0 ? SOURCE_FAILED : ENDED;
         return 1;
     }
+    if (st->fd >= 0 && st->o.pace == PACE_LOCKSTEP) await_decision(st);
     if (st->fd >= 0) receive(st);
     if (st->stop_reason == REFUSED) return 1;
     decide(st);
@@ -579,7 +618,7 @@ static void run(station *st) {
     add_ns(&deadline, period_ns);
     for (;;) {
         double late = 0.0;
-        if (st->o.pace) {
+        if (st->o.pace == PACE_REALTIME) {
             wait_until(&deadline, (long)(st->o.spin_us * 1e3));
             late = late_us(&deadline);
             add_ns(&deadline, period_ns);
@@ -642,7 +681,7 @@ static void summary(const station *st) {
            "\"malformed\": %ld, \"unexpected\": %ld, \"forged\": %ld, \"wrong_session\": %ld, "
            "\"replayed\": %ld}, \"wall_s\": %.3f, \"telemetry_send_s\": %.4f, ",
            st->tick, st->windows, st->violations, st->tick ? st->omega_sum / (double)st->tick : 0.0,
-           STOP_NAMES[st->stop_reason], st->o.pace ? "realtime" : "none", quantile(st->hist, HIST_BINS, total, 50),
+           STOP_NAMES[st->stop_reason], PACE_NAMES[st->o.pace], quantile(st->hist, HIST_BINS, total, 50),
            quantile(st->hist, HIST_BINS, total, 99), st->worst_late, st->over_1ms, st->timeouts, st->silent,
            (unsigned long long)st->session, ns->sent, ns->send_errors, ns->decisions, ns->applied, ns->expired,
            ns->refused, ns->duplicates, ns->dropped[1], ns->dropped[2], ns->dropped[3], ns->dropped[4],
