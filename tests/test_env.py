@@ -56,12 +56,19 @@ def test_trainee_options_and_slaves(tmp_path):
     for kw in ({}, {"trainee": "learning"}, {"slave": "linear"}, {"slave": "pinocchio", "episode_windows": 2}):
         env = EngagementEnv(scenario="I-1", safety=False, **kw)
         env.reset(seed=0, options={"initial_omega": 0.5})
-        obs, r, *_, info = env.step(np.array([0.5], np.float32))
-        assert env.observation_space.contains(obs) and np.isfinite(r)
-        dev[tuple(kw.items())] = info["deviation"]
+        devs = []
+        for _ in range(2):
+            obs, r, *_, info = env.step(np.array([0.5], np.float32))
+            assert env.observation_space.contains(obs) and np.isfinite(r)
+            devs.append(info["deviation"])
+        dev[tuple(kw.items())] = devs
     plain = dev[()]
-    assert dev[(("slave", "linear"),)] != plain and dev[(("slave", "pinocchio"), ("episode_windows", 2))] != plain
-    assert dev[(("trainee", "learning"),)] != plain  # a different trainee model, the same case and action
+    assert dev[(("slave", "linear"),)][0] != plain[0]
+    assert dev[(("slave", "pinocchio"), ("episode_windows", 2))][0] != plain[0]
+    # a learning trainee starts as the calibrated stationary one (σ = σ_0) and improves with practice: the same
+    # first window, a different second one
+    learning = dev[(("trainee", "learning"),)]
+    assert learning[0] == pytest.approx(plain[0], rel=1e-12) and abs(learning[1] - plain[1]) > 1e-3 * plain[1]
     s = build_session(get_scenario("I-1"), policy=lambda o: 0.5)
     s.run(windows=5)
     rec = s.save(tmp_path / "rec.npz")
