@@ -337,7 +337,11 @@ def sensor_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
 
     Drawing 1.2 million normals for every 200 s episode was two thirds of a trainee's draw; within an episode
     the samples are independent normals as before, and two episodes' stretches are offsets of one sequence
-    (at σ = 10 µm, far below anything the skill or the deviation resolves).
+    (at σ = 10 µm, far below anything the skill or the deviation resolves).  The non-stationary training
+    draws use it (``NonStationaryTrainee.pooled``); the population's draws keep their own noise, because
+    the generalist's training is chaotic in its trainees: with pooled noise the same seed trained an agent
+    0.065 from ω* on III-2 (0.015 at worst with its own): a change of luck, not of method (how much an
+    agent depends on its seed is what ``reproduce --seeds`` measures).
     """
     pool = _noise_pool(int(n))
     offset = int(rng.integers(int(n) + 1))
@@ -385,7 +389,7 @@ def draw_from_population(population: TraineePopulation, rng: np.random.Generator
     X, D_s, D_r = _task_material(task, duration, dt, int(rng.integers(p.material_seeds)))
     eps = float(rng.choice(p.thresholds))
     M = samples_per_window(window, dt)
-    noise = sensor_noise(rng, X.shape[0], p.sensor_noise)
+    noise = rng.normal(0.0, p.sensor_noise, (2,) + X.shape)  # its own noise: see sensor_noise
     desired = None
     expert = X + noise[0]
     if rng.random() < p.desired_fraction:  # as the scenarios: expert drift normal to the plane
