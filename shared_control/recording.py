@@ -39,6 +39,7 @@ MAX_LINE_BYTES = 1 << 20
 """Longest line of a CSV recording (bytes); a longer one is refused."""
 _LINE_BREAK = re.compile("\r\n|\r|\n")  # a CSV's line breaks (the station's reader splits the same)
 _BLANK = " \t\n\r\v\f"  # the blanks stripped around a line and a field (the station's too)
+_CONTROL = re.compile("[\x00-\x08\x0e-\x1f\x7f]")  # control characters no number holds
 MAX_GAP_S = 0.1
 """Longest gap in time that :func:`resample` bridges by interpolation by default (s)."""
 MAX_RATE_HZ = 100_000.0
@@ -132,7 +133,7 @@ def _validate(t, expert, trainee, desired, source: str, where=_sample) -> None:
 
 def _scale(units: str, source: str) -> float:
     if units not in UNITS:
-        raise SessionError(f"{source}: unknown unit {units!r}; allowed: {', '.join(UNITS)}")
+        raise SessionError(f"{source}: unknown unit {_shown(units)}; allowed: {', '.join(UNITS)}")
     return UNITS[units]
 
 
@@ -141,6 +142,10 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the first column's name
     except UnicodeDecodeError as exc:
         raise SessionError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    nul = text.find("\x00")
+    if nul >= 0:
+        line = len(_LINE_BREAK.findall(text, 0, nul)) + 1
+        raise SessionError(f"{path}: line {line} of the file holds a NUL byte (a damaged or binary file)")
     declared = None
     body, lines = [], []  # the header and data rows, and their line numbers in the file (1-based)
     for lineno, line in enumerate(_LINE_BREAK.split(text), 1):
@@ -149,11 +154,11 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
         s = line.strip(_BLANK)
         if s.startswith("#"):
             key, _, value = s[1:].partition(":")
-            if key.strip().lower() == "units":
-                if declared is not None and value.strip() != declared:
-                    raise SessionError(f"{path}: the file declares units twice ({declared!r}, then "
-                                       f"{value.strip()!r})")
-                declared = value.strip()
+            if key.strip(_BLANK).lower() == "units":
+                if declared is not None and value.strip(_BLANK) != declared:
+                    raise SessionError(f"{path}: the file declares units twice ({_shown(declared)}, then "
+                                       f"{_shown(value.strip(_BLANK))})")
+                declared = value.strip(_BLANK)
             continue
         if s:
             body.append(s)
@@ -163,11 +168,15 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
     header = [h.strip(_BLANK) for h in body[0].split(",")]
     twice = sorted(h for h, n in Counter(header).items() if n > 1)  # linear in the header's length
     if twice:
-        raise SessionError(f"{path}: column(s) {', '.join(twice)} appear more than once in the header")
+        names = ", ".join(twice[:10]) + (", ..." if len(twice) > 10 else "")
+        raise SessionError(f"{path}: column(s) {names} appear more than once in the header")
     if len(body) < 2:
         raise SessionError(f"{path}: a header but no data rows")
+    rows = "\n".join(body[1:])
+    if not rows.isascii() or _CONTROL.search(rows):  # what only a slow reader can say (and the station's refuses)
+        raise SessionError(_row_error(path, body, lines, len(header)) or f"{path}: unreadable characters")
     try:
-        data = np.loadtxt(io.StringIO("\n".join(body[1:])), delimiter=",", ndmin=2)
+        data = np.loadtxt(io.StringIO(rows), delimiter=",", ndmin=2, comments=None)
     except ValueError as exc:
         raise SessionError(_row_error(path, body, lines, len(header)) or f"{path}: unreadable numbers ({exc})") \
             from None
@@ -202,6 +211,11 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
                   block("desired", False), units, declared, lambda i: f"line {lines[i + 1]} of the file")
 
 
+def _shown(text: str, most: int = 40) -> str:
+    """A piece of the file as a refusal quotes it: its first ``most`` characters, as Python writes a string."""
+    return repr(text if len(text) <= most else text[:most] + "...")
+
+
 def _row_error(path: Path, body: list[str], lines: list[int], columns: int) -> str | None:
     """The first data row that is not ``columns`` numbers, said by its line of the file (the slow path, taken only
     once the fast reader failed)."""
@@ -212,11 +226,11 @@ def _row_error(path: Path, body: list[str], lines: list[int], columns: int) -> s
         for k, field in enumerate(fields, 1):
             text = field.strip(_BLANK)
             try:
-                if "_" in text:  # float() reads 1_000; a CSV reader does not
-                    raise ValueError(text)
+                if "_" in text or not text.isascii() or _CONTROL.search(text):  # float() reads 1_000 and
+                    raise ValueError(text)  # Unicode spaces; a CSV reader (the station's) does not
                 float(text)
             except ValueError:
-                return f"{path}: line {lineno} of the file, column {k}: {text!r} is not a number"
+                return f"{path}: line {lineno} of the file, column {k}: {_shown(text)} is not a number"
     return None
 
 
@@ -227,11 +241,12 @@ def parse_column_map(text: str | None) -> dict[str, str] | None:
     out = {}
     for item in text.split(","):
         ours, eq, theirs = item.partition("=")
-        if not eq or not ours.strip() or not theirs.strip():
+        ours, theirs = ours.strip(_BLANK), theirs.strip(_BLANK)
+        if not eq or not ours or not theirs:
             raise SessionError(f"column map: {item!r} is not NAME=COLUMN (e.g. t=time,expert_x=ex)")
-        if ours.strip() not in _COLUMNS:
-            raise SessionError(f"column map: {ours.strip()!r} is not one of {', '.join(_COLUMNS)}")
-        out[ours.strip()] = theirs.strip()
+        if ours not in _COLUMNS:
+            raise SessionError(f"column map: {ours!r} is not one of {', '.join(_COLUMNS)}")
+        out[ours] = theirs  # a name given twice: the last one holds
     return out
 
 
@@ -410,15 +425,19 @@ def resample(session: Session, rate_hz: float, max_gap: float = MAX_GAP_S) -> Se
     if n > MAX_RESAMPLED:
         raise SessionError(f"resampling {session.duration:.6g} s at {rate_hz:g} Hz gives {n} samples, more than "
                            f"{MAX_RESAMPLED}")
+    if n < 2:
+        raise SessionError(f"the recording lasts {session.duration:.6g} s: less than two samples at {rate_hz:g} Hz")
     t = session.t[0] + np.arange(n) / rate_hz
 
-    def interp(x: np.ndarray | None) -> np.ndarray | None:
+    def interp(x: np.ndarray | None, name: str) -> np.ndarray | None:
         if x is None:
             return None
         miss = np.isnan(x).all(axis=1)
         if not miss.any():
             return np.column_stack([np.interp(t, session.t, x[:, k]) for k in range(x.shape[1])])
         ok = ~miss
+        if not ok.any():
+            raise SessionError(f"the recording's {name} has no usable sample (every row is NaN)")
         y = np.column_stack([np.interp(t, session.t[ok], x[ok, k]) for k in range(x.shape[1])])
         lo = np.clip(np.searchsorted(session.t, t, side="right") - 1, 0, session.t.size - 1)
         hi = np.minimum(lo + 1, session.t.size - 1)
@@ -426,8 +445,8 @@ def resample(session: Session, rate_hz: float, max_gap: float = MAX_GAP_S) -> Se
         y[miss[lo] | (miss[hi] & ~exact)] = np.nan
         return y
 
-    return replace(session, t=t, expert=interp(session.expert), trainee=interp(session.trainee),
-                   desired=interp(session.desired))
+    return replace(session, t=t, expert=interp(session.expert, "expert"), trainee=interp(session.trainee, "trainee"),
+                   desired=interp(session.desired, "desired"))
 
 
 def recording_files(folder: str | os.PathLike, holdout: float = 0.0, split: str = "train") -> list[Path]:

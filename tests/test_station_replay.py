@@ -59,7 +59,7 @@ def test_every_file_python_refuses_the_station_refuses_with_the_same_message(dum
             _python(where)
         assert _c(dump, where).stderr.strip() == str(exc.value)
         compared += 1
-    assert compared == len(REFUSED) + 2 >= 34
+    assert compared == len(REFUSED) + 2 >= 48
 
 
 @pytest.mark.parametrize("dt", [1e-3, 4e-3])
@@ -81,7 +81,7 @@ def test_every_file_python_reads_the_station_reads_to_the_same_samples(dump, tmp
         if ref.desired is not None:
             np.testing.assert_array_equal(got[:, 7:10], ref.desired, err_msg=name)
         compared += 1
-    assert compared == len(ACCEPTED) >= 10
+    assert compared == len(ACCEPTED) >= 11
 
 
 def test_the_station_replays_a_250_hz_planar_recording_at_its_rate_and_says_so(tmp_path):
@@ -115,3 +115,16 @@ def test_the_station_replays_a_250_hz_planar_recording_at_its_rate_and_says_so(t
     python_mean = float(np.mean(s.log()["omega"]))
     assert summary["mean_omega"] == pytest.approx(python_mean, abs=1e-6)  # the same samples, the same core
     assert summary["mean_omega"] > 0.3  # resampled (read at one row per tick it was 0.06)
+
+
+def test_a_recording_that_changes_while_it_is_replayed_ends_the_replay_with_a_reason(dump, tmp_path):
+    # the whole file is checked when it is opened and streamed as the session runs: rewritten in between (one
+    # line longer than any may be, past the read buffer), the replay stops with a reason, reading nothing outside
+    # its buffers (the suite's sanitizer build runs the same)
+    path = tmp_path / "rec.csv"
+    path.write_text("# units: mm\nt,expert_x,expert_y,expert_z,trainee_x,trainee_y,trainee_z\n"
+                    + "".join(f"{k * 0.001:.4f},11.1,22.2,33.3,44.4,55.5,66.6\n" for k in range(40_000)))
+    res = subprocess.run([str(dump), str(path), "0.001", "-", "-", "rewrite"], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 1 and "the recording changed while it was replayed" in res.stderr
+    assert 0 < len(res.stdout.splitlines()) - 1 < 40_000  # what was read before the change, then the stop

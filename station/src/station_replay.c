@@ -59,21 +59,22 @@ static int say(dt_device *dev, const char *fmt, ...) {
  * the file, -1 longer than LINE_MAX_BYTES. */
 static int next_line(replay_ctx *r) {
     int c = getc(r->f);
+    long extra = 0; /* bytes past LINE_MAX_BYTES: read, not kept */
     r->offset += (long)r->consumed;
     r->len = r->consumed = 0;
     if (c == EOF) return 0;
     for (; c != EOF && c != '\n' && c != '\r'; c = getc(r->f)) {
-        if ((long)r->len == LINE_MAX_BYTES) return -1;
-        r->buf[r->len++] = (char)c;
+        if ((long)r->len == LINE_MAX_BYTES) extra++;
+        else r->buf[r->len++] = (char)c;
     }
-    r->consumed = r->len + (c != EOF);
+    r->consumed = r->len + (size_t)extra + (c != EOF);
     if (c == '\r') {
         if ((c = getc(r->f)) == '\n') r->consumed++;
         else if (c != EOF) ungetc(c, r->f);
     }
     r->buf[r->len] = 0;
     r->line++;
-    return 1;
+    return extra ? -1 : 1;
 }
 
 /* Python's reason for the first byte that is not UTF-8 (the decoder's own words); *at where it starts. */
@@ -101,10 +102,46 @@ static const char *utf8_error(const unsigned char *s, size_t n, int at_end, size
 
 /* s..e without the blanks around it, terminated. */
 static char *trim(char *s, char *e) {
-    while (s < e && strchr(BLANK, *s)) s++;
-    while (e > s && strchr(BLANK, e[-1])) e--;
+    while (s < e && *s && strchr(BLANK, *s)) s++; /* (strchr finds a NUL in any string: not a blank) */
+    while (e > s && e[-1] && strchr(BLANK, e[-1])) e--;
     *e = 0;
     return s;
+}
+
+/* s as Python's repr() writes it (ASCII; other bytes as they are); longer than `most` characters (0: no limit),
+ * its first `most` and "...": how a refusal quotes a piece of the file (recording._shown). */
+static const char *py_repr(const char *s, size_t most, char *out, size_t n) {
+    char cut[64];
+    size_t len, k, used = 0;
+    char q;
+    if (most && most < sizeof cut - 4 && strlen(s) > most) snprintf(cut, sizeof cut, "%.*s...", (int)most, s), s = cut;
+    len = strlen(s);
+    q = strchr(s, '\'') && !strchr(s, '"') ? '"' : '\'';
+    out[used++] = q;
+    for (k = 0; k < len && used + 8 < n; k++) { /* room for the longest escape and the closing quote */
+        unsigned char c = (unsigned char)s[k];
+        if (c == '\\' || c == (unsigned char)q) out[used++] = '\\', out[used++] = (char)c;
+        else if (c == '\t') out[used++] = '\\', out[used++] = 't';
+        else if (c == '\n') out[used++] = '\\', out[used++] = 'n';
+        else if (c == '\r') out[used++] = '\\', out[used++] = 'r';
+        else if (c < 0x20 || c == 0x7f) used += (size_t)snprintf(out + used, n - used, "\\x%02x", c);
+        else if (c >= 0xC2 && c < 0xF0 && k + 1 < len) { /* a 2- or 3-byte character: escaped if not printable */
+            unsigned u = c < 0xE0 ? (c & 0x1Fu) << 6 | ((unsigned char)s[k + 1] & 0x3Fu)
+                                  : k + 2 < len ? (c & 0x0Fu) << 12 | ((unsigned char)s[k + 1] & 0x3Fu) << 6 |
+                                                      ((unsigned char)s[k + 2] & 0x3Fu)
+                                                : 0;
+            size_t w = c < 0xE0 ? 2 : 3;
+            if (u && (u <= 0xA0 || u == 0xAD || (u >= 0x2000 && u <= 0x200F) || (u >= 0x2028 && u <= 0x202F) ||
+                      (u >= 0x205F && u <= 0x206F) || u == 0x3000 || u == 0xFEFF))
+                used += (size_t)snprintf(out + used, n - used, u < 0x100 ? "\\x%02x" : "\\u%04x", u);
+            else
+                memcpy(out + used, s + k, w), used += w;
+            k += w - 1;
+        } else out[used++] = (char)c;
+    }
+    out[used++] = q;
+    out[used] = 0;
+    return out;
 }
 
 /* A field as the Python reader takes a number (no hex, no underscores, no nan(...)); 1 read, 0 not a number. */
@@ -117,9 +154,11 @@ static int number(char *s, double *v) {
 
 /* What the first pass found: each kind of refusal's first occurrence, reported in the Python reader's order. */
 typedef struct {
-    char *header_line, **header, units[64];
+    char *header_line, **header, units[256];
     long nheader, rows, found_header, declared;
-    char utf8[96], twice[192], dup_err[320], col_err[1024], row_err[320]; /* the first of each kind ("" none) */
+    char utf8[96], twice[256], dup_err[640], col_err[1024], row_err[320]; /* the first of each kind ("" none) */
+    long ndup, nul_line, long_line, twice_line; /* names given twice; the lines of the first NUL byte, too long
+                                                 * a line and second units (0 none) */
     long nonfinite_t, dup_t, back_t, bad[3];  /* the file line of the first (0 none) */
     double lo[3][3], hi[3][3], t_first, t_last, t_prev, gap, gap_t;
     long gap_at, nfinite[3];
@@ -169,12 +208,65 @@ static int read_header(dt_device *dev, replay_ctx *r, scan *sc, const char *path
     sc->nheader = n;
     qsort(sorted, n, sizeof *sorted, cmp_name);
     for (k = 1; k < n; k++)
-        if (!strcmp(sorted[k], sorted[k - 1]) && (k < 2 || strcmp(sorted[k - 1], sorted[k - 2])) &&
-            used < (long)sizeof sc->dup_err)
-            used += snprintf(sc->dup_err + used, sizeof sc->dup_err - used, "%s%s", used ? ", " : "", sorted[k]);
+        if (!strcmp(sorted[k], sorted[k - 1]) && (k < 2 || strcmp(sorted[k - 1], sorted[k - 2]))) {
+            if (sc->ndup < 10 && used < (long)sizeof sc->dup_err)
+                used += snprintf(sc->dup_err + used, sizeof sc->dup_err - used, "%s%s", sc->ndup ? ", " : "",
+                                 sorted[k]);
+            else if (sc->ndup == 10 && used < (long)sizeof sc->dup_err)
+                used += snprintf(sc->dup_err + used, sizeof sc->dup_err - used, ", ...");
+            sc->ndup++;
+        }
     free(sorted);
     r->ncols = (int)n;
     return 0;
+}
+
+#define MAP_MAX 32
+typedef struct {
+    char ours[32], theirs[256];
+} map_entry;
+
+/* "ours=theirs,..." split as recording.parse_column_map splits it (every comma, blanks trimmed, a name given twice:
+ * the last holds); the count, or -1 with its message in err. */
+static int split_map(const char *columns, map_entry *out, char *err, size_t n) {
+    int count = 0, k, j;
+    const char *item = columns;
+    for (;;) {
+        const char *end = strchr(item, ','), *eq;
+        char text[320], q[400];
+        if (!end) end = item + strlen(item);
+        snprintf(text, sizeof text, "%.*s", (int)(end - item), item);
+        eq = strchr(text, '=');
+        if (eq) {
+            char *o = text, *t = (char *)eq + 1;
+            *(char *)eq = 0;
+            o = trim(o, o + strlen(o));
+            t = trim(t, t + strlen(t));
+            if (*o && *t) {
+                for (k = 0; k < NCOL && strcmp(o, NAMES[k]); k++) {}
+                if (k == NCOL)
+                    return snprintf(err, n, "column map: %s is not one of t, expert_x, expert_y, expert_z, trainee_x, "
+                                    "trainee_y, trainee_z, desired_x, desired_y, desired_z",
+                                    py_repr(o, 0, q, sizeof q)), -1;
+                for (j = 0; j < count && strcmp(out[j].ours, o); j++) {}
+                if (j == count && count == MAP_MAX) return snprintf(err, n, "column map: more than %d names", MAP_MAX), -1;
+                snprintf(out[j].ours, sizeof out[j].ours, "%s", o);
+                snprintf(out[j].theirs, sizeof out[j].theirs, "%s", t);
+                count += j == count;
+                if (!*end) return count;
+                item = end + 1;
+                continue;
+            }
+        }
+        snprintf(text, sizeof text, "%.*s", (int)(end - item), item); /* the item as given */
+        return snprintf(err, n, "column map: %s is not NAME=COLUMN (e.g. t=time,expert_x=ex)",
+                        py_repr(text, 0, q, sizeof q)), -1;
+    }
+}
+
+int dt_replay_check_columns(const char *columns, char *err, size_t n) {
+    map_entry map[MAP_MAX];
+    return columns && *columns && split_map(columns, map, err, n) < 0 ? -1 : 0;
 }
 
 /* The columns of t and each console after the user's map ("ours=theirs,..."); -1 with the reason. */
@@ -183,19 +275,18 @@ static int resolve(dt_device *dev, replay_ctx *r, const scan *sc, const char *pa
     char names[512];
     first_names(sc, names, sizeof names);
     for (k = 0; k < NCOL; k++) map[k] = -1;
-    while (columns && *columns) { /* already checked by dt_replay_check_columns */
-        const char *eq = strchr(columns, '='), *end = strchr(columns, ',');
-        char ours[64], theirs[256];
-        int at;
-        if (!end) end = columns + strlen(columns);
-        snprintf(ours, sizeof ours, "%.*s", (int)(eq - columns), columns);
-        snprintf(theirs, sizeof theirs, "%.*s", (int)(end - eq - 1), eq + 1);
-        if ((at = find(sc, map, trim(theirs, theirs + strlen(theirs)))) < 0)
-            return say(dev, "%s: column map names '%s' for %s, but the header has %s", path,
-                       trim(theirs, theirs + strlen(theirs)), trim(ours, ours + strlen(ours)), names);
-        for (k = 0; k < NCOL; k++)
-            if (!strcmp(trim(ours, ours + strlen(ours)), NAMES[k])) map[k] = at;
-        columns = *end ? end + 1 : end;
+    if (columns && *columns) { /* checked already by dt_replay_check_columns */
+        map_entry entries[MAP_MAX];
+        char q[400];
+        int count = split_map(columns, entries, dev->err, sizeof dev->err), e;
+        for (e = 0; e < count; e++) {
+            int at = find(sc, map, entries[e].theirs);
+            if (at < 0)
+                return say(dev, "%s: column map names %s for %s, but the header has %s", path,
+                           py_repr(entries[e].theirs, 0, q, sizeof q), entries[e].ours, names);
+            for (k = 0; k < NCOL; k++)
+                if (!strcmp(entries[e].ours, NAMES[k])) map[k] = at;
+        }
     }
     for (k = 0; k < NCOL; k++) r->col[k] = find(sc, map, NAMES[k]);
     if (r->col[0] < 0) r->col[0] = find(sc, map, "time");
@@ -233,8 +324,9 @@ static int parse_row(replay_ctx *r, scan *sc, double *vals) {
         if (!e) e = p + strlen(p);
         field = trim(p, e);
         if (!number(field, &vals[k])) {
-            snprintf(sc->row_err, sizeof sc->row_err, "line %ld of the file, column %d: '%.200s' is not a number",
-                     r->line, k + 1, field);
+            char shown[256];
+            snprintf(sc->row_err, sizeof sc->row_err, "line %ld of the file, column %d: %s is not a number", r->line,
+                     k + 1, py_repr(field, 40, shown, sizeof shown));
             return 0;
         }
     }
@@ -292,21 +384,26 @@ static void check_row(replay_ctx *r, scan *sc, const row *x) {
 static int scan_file(dt_device *dev, replay_ctx *r, scan *sc, const char *path, const char *columns, int *resolved) {
     double *vals = NULL;
     int rc;
-    while ((rc = next_line(r)) > 0) {
+    while ((rc = next_line(r)) != 0) {
         char *s;
         size_t at;
+        if (rc < 0 && !sc->long_line) sc->long_line = r->line;
         const char *why = sc->utf8[0] ? NULL
                                       : utf8_error((unsigned char *)r->buf, r->len, r->consumed == r->len, &at);
         if (why) snprintf(sc->utf8, sizeof sc->utf8, "%s at byte %ld", why, r->offset + (long)at);
+        if (!sc->nul_line && memchr(r->buf, 0, r->len)) sc->nul_line = r->line;
         s = trim(r->buf, r->buf + r->len);
         if (*s == '#') { /* "# key: value"; Python's partition: no colon is an empty value */
             char *colon = strchr(s + 1, ':'), *end = s + strlen(s), *value = end;
             if (colon) *colon = 0, value = trim(colon + 1, end);
             if (strcasecmp(trim(s + 1, colon ? colon : end), "units")) continue;
             if (!sc->declared++) snprintf(sc->units, sizeof sc->units, "%s", value);
-            else if (strcmp(sc->units, value) && !sc->twice[0])
-                snprintf(sc->twice, sizeof sc->twice, "the file declares units twice ('%s', then '%.60s')", sc->units,
-                         value);
+            else if (strcmp(sc->units, value) && !sc->twice[0]) {
+                sc->twice_line = r->line;
+                char a[128], b[128];
+                snprintf(sc->twice, sizeof sc->twice, "the file declares units twice (%s, then %s)",
+                         py_repr(sc->units, 40, a, sizeof a), py_repr(value, 40, b, sizeof b));
+            }
             continue;
         }
         if (!*s) continue;
@@ -321,14 +418,13 @@ static int scan_file(dt_device *dev, replay_ctx *r, scan *sc, const char *path, 
             continue;
         }
         sc->rows++;
-        if (!sc->dup_err[0] && !sc->row_err[0] && parse_row(r, sc, vals) && *resolved) {
+        if (!sc->ndup && !sc->row_err[0] && parse_row(r, sc, vals) && *resolved) {
             row x;
             to_row(r, vals, 1.0, &x);
             check_row(r, sc, &x);
         }
     }
     free(vals);
-    if (rc < 0) return say(dev, "%s: line %ld is longer than %ld bytes", path, r->line + 1, LINE_MAX_BYTES);
     return 0;
 }
 
@@ -338,17 +434,23 @@ static int refusal(dt_device *dev, const replay_ctx *r, const scan *sc, const ch
     static const char *UNIT_NAMES[3] = {"m", "cm", "mm"};
     static const double UNIT_SCALE[3] = {1.0, 1e-2, 1e-3};
     const char *unit = units && *units ? units : sc->declared && sc->units[0] ? sc->units : "m"; /* Python's `or` */
+    char q1[320], q2[320];
     double extent = 0.0, n;
     int c, k;
     if (sc->utf8[0]) return say(dev, "%s: not a UTF-8 text file (%s)", path, sc->utf8);
+    if (sc->nul_line)
+        return say(dev, "%s: line %ld of the file holds a NUL byte (a damaged or binary file)", path, sc->nul_line);
+    if (sc->long_line && (!sc->twice[0] || sc->long_line < sc->twice_line))
+        return say(dev, "%s: line %ld is longer than %ld bytes", path, sc->long_line, LINE_MAX_BYTES);
     if (sc->twice[0]) return say(dev, "%s: %s", path, sc->twice);
     if (!sc->found_header) return say(dev, "%s: no header or data", path);
-    if (sc->dup_err[0]) return say(dev, "%s: column(s) %s appear more than once in the header", path, sc->dup_err);
+    if (sc->ndup) return say(dev, "%s: column(s) %s appear more than once in the header", path, sc->dup_err);
     if (!sc->rows) return say(dev, "%s: a header but no data rows", path);
     if (sc->row_err[0]) return say(dev, "%s: %s", path, sc->row_err);
     if (!resolved) return say(dev, "%s", sc->col_err);
     if (units && sc->declared && strcmp(units, sc->units))
-        return say(dev, "%s: file declares units '%s' but '%s' was requested", path, sc->units, units);
+        return say(dev, "%s: file declares units %s but %s was requested", path, py_repr(sc->units, 0, q1, sizeof q1),
+                   py_repr(units, 0, q2, sizeof q2));
     if (sc->rows < 2)
         return say(dev, "%s: time must be a 1-D array of at least 2 samples, got shape (%ld,)", path, sc->rows);
     if (sc->nonfinite_t) return say(dev, "%s: time has non-finite values (first at line %ld of the file)", path,
@@ -377,7 +479,7 @@ static int refusal(dt_device *dev, const replay_ctx *r, const scan *sc, const ch
                        extent, n_ok ? "it could be " : "no unit makes it a hand's motion", which);
     }
     for (k = 0; k < 3 && strcmp(unit, UNIT_NAMES[k]); k++) {}
-    if (k == 3) return say(dev, "%s: unknown unit '%s'; allowed: m, cm, mm", path, unit);
+    if (k == 3) return say(dev, "%s: unknown unit %s; allowed: m, cm, mm", path, py_repr(unit, 40, q1, sizeof q1));
     if (sc->gap > MAX_GAP_S)
         return say(dev, "the recording has a gap of %.6g s after sample %ld (counting from 0; t = %.6g s), longer "
                    "than max_gap = %g s that resampling bridges; split the recording there or raise max_gap",
@@ -386,6 +488,12 @@ static int refusal(dt_device *dev, const replay_ctx *r, const scan *sc, const ch
     if (n > MAX_RESAMPLED)
         return say(dev, "resampling %.6g s at %g Hz gives %.0f samples, more than %.0f", sc->t_last - sc->t_first,
                    r->rate, n, MAX_RESAMPLED);
+    if (n < 2)
+        return say(dev, "the recording lasts %.6g s: less than two samples at %g Hz", sc->t_last - sc->t_first,
+                   r->rate);
+    for (c = 1; c < 2 + r->has_desired; c++)
+        if (!sc->nfinite[c])
+            return say(dev, "the recording's %s has no usable sample (every row is NaN)", CONSOLE[c]);
     return 0;
 }
 
@@ -393,21 +501,28 @@ static double unit_scale(const char *unit) {
     return !strcmp(unit, "cm") ? 1e-2 : !strcmp(unit, "mm") ? 1e-3 : 1.0;
 }
 
-/* The next data row of pass two (valid: pass one read them all); 0 at the end. */
+/* The next data row of pass two; 1, 0 at the end, -1 when it is not what pass one read (the file changed). */
 static int next_row(replay_ctx *r, row *out) {
-    while (next_line(r) > 0) {
+    int rc;
+    while ((rc = next_line(r)) > 0) {
         char *s = trim(r->buf, r->buf + r->len), *p, *e;
         int k;
         if (!*s || *s == '#') continue;
-        for (p = s, k = 0; k < r->ncols; k++, p = e + 1) {
+        for (p = s, k = 0; k < r->ncols; k++) {
+            int last = k == r->ncols - 1;
+            char *next;
             e = strchr(p, ',');
-            if (!e) e = p + strlen(p);
-            number(trim(p, e), &r->vals[k]);
+            if (!last && !e) return -1; /* fewer values than the header */
+            if (last && e) return -1;   /* more */
+            if (last) e = p + strlen(p);
+            next = e + 1; /* (trim ends the field at or before e) */
+            if (!number(trim(p, e), &r->vals[k])) return -1;
+            p = next;
         }
         to_row(r, r->vals, r->scale, out);
         return 1;
     }
-    return 0;
+    return rc < 0 ? -1 : 0;
 }
 
 static void replay_close(dt_device *dev) {
@@ -431,7 +546,10 @@ static int replay_read(dt_device *dev, dt_station_sample *s) {
     r->k++;
     while (r->have_b && r->b.t <= t) {
         r->a = r->b;
-        r->have_b = next_row(r, &r->b);
+        if ((r->have_b = next_row(r, &r->b)) < 0 || (r->have_b && !(r->b.t > r->a.t))) {
+            snprintf(dev->err, sizeof dev->err, "the recording changed while it was replayed (line %ld)", r->line);
+            return -1;
+        }
     }
     exact = r->a.t == t;
     s->t = t;
@@ -449,27 +567,6 @@ static int replay_read(dt_device *dev, dt_station_sample *s) {
     return 1;
 }
 
-/* "ours=theirs,..." as recording.parse_column_map takes it; 0, or -1 with its message. */
-int dt_replay_check_columns(const char *columns, char *err, size_t n) {
-    while (columns && *columns) {
-        const char *end = strchr(columns, ','), *eq;
-        char item[320], ours[64];
-        int k;
-        if (!end) end = columns + strlen(columns);
-        snprintf(item, sizeof item, "%.*s", (int)(end - columns), columns);
-        eq = strchr(item, '=');
-        snprintf(ours, sizeof ours, "%.*s", eq ? (int)(eq - item) : 0, item);
-        if (!eq || !*trim(ours, ours + strlen(ours)) || !*trim((char *)eq + 1, item + strlen(item)))
-            return snprintf(err, n, "column map: '%s' is not NAME=COLUMN (e.g. t=time,expert_x=ex)", item), -1;
-        for (k = 0; k < NCOL && strcmp(ours, NAMES[k]); k++) {}
-        if (k == NCOL)
-            return snprintf(err, n, "column map: '%s' is not one of t, expert_x, expert_y, expert_z, trainee_x, "
-                            "trainee_y, trainee_z, desired_x, desired_y, desired_z", ours), -1;
-        columns = *end ? end + 1 : end;
-    }
-    return 0;
-}
-
 /* Where the file is not a readable regular file, or not a CSV, the Python reader's words. */
 static int not_a_csv(dt_device *dev, const char *path) {
     struct stat st;
@@ -482,8 +579,13 @@ static int not_a_csv(dt_device *dev, const char *path) {
     if (dot && dot != name && !strcasecmp(dot, ".npz"))
         return say(dev, "%s: the station replays CSV recordings; write this one as CSV (shared_control.recording."
                    "save_session, or dualtrain's own commands read it as it is)", path);
-    if (!dot || dot == name || strcasecmp(dot, ".csv"))
-        return say(dev, "%s: unknown file type '%s'; use .csv or .npz", path, dot && dot != name ? dot : "");
+    if (!dot || dot == name || strcasecmp(dot, ".csv")) {
+        char q[320], lower[256] = "";
+        size_t k;
+        for (k = 0; dot && dot != name && dot[k] && k + 1 < sizeof lower; k++)
+            lower[k] = (char)(dot[k] >= 'A' && dot[k] <= 'Z' ? dot[k] - 'A' + 'a' : dot[k]);
+        return say(dev, "%s: unknown file type %s; use .csv or .npz", path, py_repr(lower, 0, q, sizeof q));
+    }
     return 0;
 }
 
@@ -533,8 +635,8 @@ int dt_device_open_replay(dt_device *dev, const char *path, double dt, const cha
         dev->samples = r->n_out;
         dev->rows = sc.rows;
         if (!(r->vals = malloc(r->ncols * sizeof *r->vals))) rc = say(dev, "out of memory");
-        else if (rewind_to_rows(r) || !next_row(r, &r->a)) rc = say(dev, "%s: changed while it was read", path);
-        else r->have_b = next_row(r, &r->b);
+        else if (rewind_to_rows(r) || next_row(r, &r->a) != 1 || (r->have_b = next_row(r, &r->b)) < 0)
+            rc = say(dev, "%s: changed while it was read", path);
     }
     free(sc.header_line);
     free(sc.header);
