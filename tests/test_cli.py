@@ -297,3 +297,17 @@ def test_a_summary_writes_a_non_finite_number_anywhere_in_it_as_null():
     back = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} written"))
     assert back == {"a": None, "b": [1.0, None, {"c": None, "d": 2}], "e": [None, "x"]}
     assert json.loads(json.dumps(doc))["b"][0] == 1.0 and "NaN" in json.dumps(doc)  # the stdlib's default writes NaN
+
+
+def test_train_and_regulate_refuse_an_existing_output_before_importing_torch(tmp_path):
+    # the refusal comes before the seconds of torch's import and the environment's set-up, not after them
+    for cmd, name in (("train", "training.csv"), ("regulate", "regulation.csv")):
+        out = tmp_path / cmd
+        out.mkdir()
+        (out / name).write_text("mine")
+        argv = [cmd, "--out", str(out)] + (["x.safetensors"] if cmd == "regulate" else [])
+        code = (f"import sys\nfrom dualtrain.cli import main\nrc = main({argv!r})\n"
+                "print(rc, 'torch' in sys.modules)")
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        assert res.stdout.split() == ["2", "False"], (cmd, res.stdout, res.stderr)
+        assert f"{name} exists; use --force" in res.stderr and (out / name).read_text() == "mine"
