@@ -60,14 +60,20 @@ def ours(steps: int, bf16: bool = False) -> dict:
 
 def reset_costs(resets: int) -> dict:
     """Seconds per ``reset`` for the trainees an agent trains on: the population's (the generalist's), the
-    non-stationary training draws and a recording; the first reset of a process (which builds the material
-    pools) apart from the p50 and max of the ``resets`` after it."""
+    non-stationary training draws and a recording, with the material pool built (timed apart: a long training
+    builds it once); each environment's first reset apart from the p50 and max of the ``resets`` after it."""
     import tempfile
 
     from shared_control import get_scenario
+    from shared_control.operators import TASKS
     from shared_control.recording import Session, save_session
+    from shared_control.scenarios import TraineePopulation, _task_material
 
-    out = {}
+    t0 = time.perf_counter()  # the material pool a long training builds once (its every entry), timed apart
+    for task in TASKS:
+        for seed in range(TraineePopulation.material_seeds):
+            _task_material(task, 200.0, 1e-3, seed)
+    out = {"pool_build_s": time.perf_counter() - t0}
     with tempfile.TemporaryDirectory() as tmp:
         tr = get_scenario(CASE).generate()
         rec = save_session(Session(t=tr.t, expert=tr.expert, trainee=tr.trainee), f"{tmp}/rec.npz")
@@ -230,7 +236,10 @@ def report(r: dict) -> None:
     print(f"  on the generalist's trainee distribution: environment {r['generalist_env_share'] * 100:.1f} % of "
           f"training with its resets, {r['generalist_env_share_without_resets'] * 100:.1f} % without "
           f"(resets {r['generalist_reset_share'] * 100:.1f} %)")
+    print(f"  material pool (built once per process): {r['resets']['pool_build_s']:.2f} s")
     for name, c in r["resets"].items():
+        if not isinstance(c, dict):
+            continue
         print(f"  reset, {name:13s} p50 {c['p50_ms']:6.1f} ms  max {c['max_ms']:6.1f} ms  (first of the process "
               f"{c['first_ms']:6.0f} ms; {c['resets']} resets)")
     if "ours_bf16_steps_per_s" in r:

@@ -228,6 +228,17 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
              f"{tr['env_share_measured_with_setup'] * 100:.1f} % / {tr['env_share_40k'] * 100:.1f} % "
              f"(set-up {tr['env_setup_s']:.2f} s)"),
     ]
+    if "resets" in tr:
+        lines.append(_row("on the generalist's distribution (default layers): environment share with / without "
+                          "its resets", f"{tr['generalist_env_share'] * 100:.1f} % / "
+                          f"{tr['generalist_env_share_without_resets'] * 100:.1f} % (resets "
+                          f"{tr['generalist_reset_share'] * 100:.1f} %)", "≤ 10 %", tr["generalist_env_share"] <= 0.10))
+        lines.append(_row("the trainees' material pool, built once per process",
+                          f"{tr['resets']['pool_build_s']:.2f} s"))
+        for name, c in ((n, c) for n, c in tr["resets"].items() if isinstance(c, dict)):
+            lines.append(_row(f"reset, {name} trainee: p50 / max ({c['resets']} after the process's first, "
+                              f"{c['first_ms']:.0f} ms)", f"{c['p50_ms']:.1f} / {c['max_ms']:.1f} ms",
+                              "p50 ≤ 50, max ≤ 200 ms", c["p50_ms"] <= 50.0 and c["max_ms"] <= 200.0))
     if "ours_bf16_steps_per_s" in tr:
         lines.append(_row("ours with bf16 autocast", f"{tr['ours_bf16_steps_per_s']:.0f} steps/s"))
     if "eight_seeds_step_over_one" in tr:
