@@ -203,10 +203,10 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
         / (a["setup_seconds"] + a["seconds"] * 40000 / n),
         "env_share_measured_with_setup": (a["setup_seconds"] + a["env_seconds"]) / (a["setup_seconds"] + a["seconds"]),
     }
+    resets = reset_costs(10 if quick else 40)  # first: it times the material pool's one-off build
     g = ours_generalist(n)
     r.update({"generalist_env_share": g["env_share"], "generalist_env_share_without_resets":
-              g["env_share_without_resets"], "generalist_reset_share": g["reset_share"],
-              "resets": reset_costs(10 if quick else 40)})
+              g["env_share_without_resets"], "generalist_reset_share": g["reset_share"], "resets": resets})
     if torch.backends.mkldnn.is_available():
         c = ours(max(n // 4, 400), bf16=True)
         r["ours_bf16_steps_per_s"] = c["steps"] / c["seconds"]

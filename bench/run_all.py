@@ -233,8 +233,9 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
                           "its resets", f"{tr['generalist_env_share'] * 100:.1f} % / "
                           f"{tr['generalist_env_share_without_resets'] * 100:.1f} % (resets "
                           f"{tr['generalist_reset_share'] * 100:.1f} %)", "≤ 10 %", tr["generalist_env_share"] <= 0.10))
-        lines.append(_row("the trainees' material pool, built once per process",
-                          f"{tr['resets']['pool_build_s']:.2f} s"))
+        if tr["resets"]["pool_build_s"] >= 0.05:  # (0 where an earlier part of the run built it)
+            lines.append(_row("the trainees' material pool, built once per process",
+                              f"{tr['resets']['pool_build_s']:.2f} s"))
         for name, c in ((n, c) for n, c in tr["resets"].items() if isinstance(c, dict)):
             lines.append(_row(f"reset, {name} trainee: p50 / max ({c['resets']} after the process's first, "
                               f"{c['first_ms']:.0f} ms)", f"{c['p50_ms']:.1f} / {c['max_ms']:.1f} ms",
