@@ -139,7 +139,7 @@ def writes(command: str, relative: str) -> bool:
     """Whether ``command`` writes the path ``relative`` (to its output folder)."""
     from fnmatch import fnmatchcase
 
-    return any(fnmatchcase(relative, p.replace("**", "*")) for p in COMMAND_OUTPUTS[command])
+    return any(fnmatchcase(relative, p) for p in COMMAND_OUTPUTS[command])  # (fnmatch's * spans folders too)
 
 
 def check_outputs(paths, force: bool) -> str | None:

@@ -308,7 +308,7 @@ class OnlineSkillAssessor:
         K = n // every
         kf = self._kf_e
         XE, XT = np.ascontiguousarray(XE), np.ascontiguousarray(XT)
-        A, Kg = np.ascontiguousarray(kf._A, dtype=float), np.ascontiguousarray(kf._K, dtype=float).reshape(-1)
+        A, Kg = np.ascontiguousarray(kf.model.A, dtype=float), np.ascontiguousarray(kf.model.K, dtype=float).reshape(-1)
         phi, dev = np.empty(n), np.empty(n)
         sums, xe, xt = np.empty((K, 4)), np.empty((K, 4, dims)), np.empty((K, 4, dims))
         inv = kf.inv_scale.reshape(-1)

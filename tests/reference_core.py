@@ -304,18 +304,8 @@ class GuardReference:
         else:
             ramp, T = rampdown_spend(w, speed, d, rest, dt, c)
             ramp_all, _ = rampdown_spend(w, speed, d, math.inf, dt, c)
-        e2 = 0.0
-        if self.reserve_peak:
-            e2 = max([self.peak, *self.peaks]) * (1.0 + self.reserve_margin)
-        if e2 > 0.0:
-            e, kk = math.sqrt(e2), min(rest, T)
-            reserve = rest * e2 + 2.0 * e * math.sqrt(kk * ramp) + ramp if math.isfinite(ramp) else math.inf
-            if math.isfinite(T) and math.isfinite(ramp_all):
-                full = T * e2 + 2.0 * e * math.sqrt(T * ramp_all) + ramp_all
-            else:
-                full = math.inf if w > 0.0 else 0.0
-            return reserve, full
-        return ramp, ramp_all
+        e2 = max([self.peak, *self.peaks]) * (1.0 + self.reserve_margin) if self.reserve_peak else 0.0
+        return _reserve_with(e2, w, rest, T, ramp, ramp_all)
 
     def one(self, omega, xe, xt, xref, k0: int, M: int, eps: float, dt: float, c: ContinuityConfig,
             omega_prev: float, speed_prev: float, window_opened: bool = False) -> float:

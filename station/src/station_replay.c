@@ -29,6 +29,8 @@
 static const char *NAMES[NCOL] = {"t",         "expert_x",  "expert_y",  "expert_z",  "trainee_x",
                                   "trainee_y", "trainee_z", "desired_x", "desired_y", "desired_z"};
 static const char *CONSOLE[3] = {"expert", "trainee", "desired"};
+static const char *UNIT_NAMES[3] = {"m", "cm", "mm"}; /* recording.UNITS */
+static const double UNIT_SCALE[3] = {1.0, 1e-2, 1e-3};
 
 typedef struct {
     double t, v[3][3]; /* time; expert, trainee, desired */
@@ -431,8 +433,6 @@ static int scan_file(dt_device *dev, replay_ctx *r, scan *sc, const char *path, 
 /* The first refusal of pass one, in the Python reader's order (load_session, then resample); 0 none. */
 static int refusal(dt_device *dev, const replay_ctx *r, const scan *sc, const char *path, const char *units,
                    int resolved) {
-    static const char *UNIT_NAMES[3] = {"m", "cm", "mm"};
-    static const double UNIT_SCALE[3] = {1.0, 1e-2, 1e-3};
     const char *unit = units && *units ? units : sc->declared && sc->units[0] ? sc->units : "m"; /* Python's `or` */
     char q1[320], q2[320];
     double extent = 0.0, n;
@@ -497,8 +497,10 @@ static int refusal(dt_device *dev, const replay_ctx *r, const scan *sc, const ch
     return 0;
 }
 
-static double unit_scale(const char *unit) {
-    return !strcmp(unit, "cm") ? 1e-2 : !strcmp(unit, "mm") ? 1e-3 : 1.0;
+static double unit_scale(const char *unit) { /* a unit refusal() accepted */
+    int k;
+    for (k = 0; k < 3 && strcmp(unit, UNIT_NAMES[k]); k++) {}
+    return k < 3 ? UNIT_SCALE[k] : 1.0;
 }
 
 /* The next data row of pass two; 1, 0 at the end, -1 when it is not what pass one read (the file changed). */
