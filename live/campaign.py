@@ -47,12 +47,12 @@ def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float =
         th.start()
         stop, sent = threading.Event(), [0]
 
-        def flood() -> None:  # the right format under a wrong key, another session, truncated: from the server's socket
-            while srv._peer is None and not stop.is_set():
-                stop.wait(0.01)
+        def flood() -> None:  # the right format under the long-term key (which tags nothing), under the session's
+            while srv._peer is None and not stop.is_set():  # own key for another session id, truncated: all from
+                stop.wait(0.01)  # the server's socket
             sess = srv.stats.session or 0
-            bad = [P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess, 2**64 - 1, bytes(32)),
-                   P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess ^ 1, 7, key)]
+            bad = [P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess, 2**64 - 1, key),
+                   P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess ^ 1, 7, srv._down)]
             bad.append(bad[0][:-3])
             period, t_next = 1.0 / flood_hz, time.monotonic()
             while not stop.is_set():

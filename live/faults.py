@@ -2,7 +2,8 @@
 
 The station sends to the relay's address; the relay forwards each datagram to the server and the
 server's replies back to the station, dropping each with probability ``loss`` and delaying it by a
-uniform ``[0, jitter]`` (so datagrams may also arrive reordered).  Seeded: a run repeats.
+uniform ``[0, jitter]`` (so datagrams may also arrive reordered).  Seeded, each way on its own stream: the
+n-th datagram up (or down) meets the same fate in every run.
 """
 
 from __future__ import annotations
@@ -30,13 +31,15 @@ class LossyRelay:
         Largest extra delay of a datagram (s).
     seed : int
         Seed of the drops and delays.
+    record : int
+        Keep the first ``record`` datagrams the station sent (:attr:`recorded`), as an eavesdropper would.
     """
 
-    def __init__(self, server, loss: float = 0.0, jitter: float = 0.0, seed: int = 0) -> None:
+    def __init__(self, server, loss: float = 0.0, jitter: float = 0.0, seed: int = 0, record: int = 0) -> None:
         if not (0.0 <= loss < 1.0) or not (0.0 <= jitter <= 1.0):
             raise ValueError(f"loss must lie in [0, 1) and jitter in [0, 1] s, got {loss}, {jitter}")
         self.server, self.loss, self.jitter = tuple(server), float(loss), float(jitter)
-        self._rng = random.Random(seed)
+        self._rng = {"up": random.Random(2 * seed), "down": random.Random(2 * seed + 1)}
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the station talks to this one
         self.front.bind(("127.0.0.1", 0))
         self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # and the server sees this one
@@ -45,6 +48,7 @@ class LossyRelay:
         self.forwarded = {"up": 0, "down": 0}
         self.dropped = {"up": 0, "down": 0}
         self._station = None
+        self._record, self.recorded = int(record), []
         self._queue: list = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -60,11 +64,12 @@ class LossyRelay:
         self.back.close()
 
     def _schedule(self, data: bytes, sock, to, way: str) -> None:
-        if self._rng.random() < self.loss:
+        rng = self._rng[way]
+        if rng.random() < self.loss:
             self.dropped[way] += 1
             return
-        due = time.monotonic() + self._rng.uniform(0.0, self.jitter)
-        heapq.heappush(self._queue, (due, self._rng.random(), data, sock, to, way))
+        due = time.monotonic() + rng.uniform(0.0, self.jitter)
+        heapq.heappush(self._queue, (due, rng.random(), data, sock, to, way))
 
     def _run(self) -> None:
         drained = False
@@ -87,6 +92,8 @@ class LossyRelay:
                     continue
                 if s is self.front:
                     self._station = addr
+                    if len(self.recorded) < self._record:
+                        self.recorded.append(data)
                     self._schedule(data, self.back, self.server, "up")
                 elif self._station is not None:
                     self._schedule(data, self.front, self._station, "down")

@@ -1,32 +1,37 @@
-"""Protocol v3 between the station (the 1 kHz loop, C) and the window-rate server: authenticated datagrams.
+"""Protocol v4 between the station (the 1 kHz loop, C) and the window-rate server: authenticated datagrams.
 
 Every datagram is a 24-byte header, a payload whose size its kind fixes, and a 32-byte tag,
-HMAC-SHA256 under the session's 32-byte key of everything before it; all fields little-endian::
+HMAC-SHA256 of everything before it under the key of its role (:mod:`live.handshake`: the long-term key
+only derives keys; the handshake's keys, then each session's own, one per direction); little-endian::
 
     offset  size  field
     0       2     magic "DT"
-    2       1     version (3)
-    3       1     kind: 1 HELLO, 2 TELEMETRY, 3 DECISION, 4 ACK, 5 BYE, 6 REFUSE
+    2       1     version (4)
+    3       1     kind: 1 HELLO, 2 TELEMETRY, 3 DECISION, 4 ACK, 5 BYE, 6 REFUSE, 7 CHALLENGE, 8 ANSWER
     4       4     uint32 payload bytes
     8       8     uint64 session id (the station's, chosen at start)
     16      8     uint64 sequence number, per sender, from 1, strictly increasing
     24      n     payload
     24 + n  32    HMAC-SHA256(key, bytes 0 .. 24 + n)
 
-Station → server: HELLO (the session's whole settings block: sample period, window, ε, ζ, rate limit,
-the continuity contract, the workspace box and the time-outs), TELEMETRY (1–10 samples with the core's flags and
+The handshake (:mod:`live.handshake`): station → server HELLO (the session's whole settings block: sample period,
+window, ε, ζ, rate limit, the continuity contract, the workspace box and the time-outs; and the station's fresh
+nonce); server → station CHALLENGE (the nonce echoed, the server's own fresh nonce and a cookie) or REFUSE;
+station → server ANSWER (both payloads, under the session's key), which binds the session.  Then station →
+server TELEMETRY (1–10 samples with the core's flags and
 ω; losing some only degrades the server's skill estimate), ACK (a decision applied, expired or
 refused), BYE (the session's summary).  Server → station: DECISION, one per window, re-sent until
-acknowledged or expired; REFUSE, when the server will not decide on the station's settings (they
-disagree with its rig, or lie out of range), with the reason in words.  Version 3 extended version 2's
-HELLO by the settings block; a version-2 datagram is malformed here, and a server names an old station's
-HELLO as such.
+acknowledged or expired; REFUSE (at the handshake), when the server will not decide on the station's
+settings (they disagree with its rig, or lie out of range), with the reason in words.  Version 3 extended
+version 2's HELLO by the settings block, version 4 added the handshake; an older datagram is malformed here,
+and a server names an old station's HELLO as such.
 
 A receiver (:class:`Receiver`) opens a datagram only if its size, magic, version and kind are right,
 the kind is one it takes from that peer, the tag verifies (``hmac.compare_digest``), the session is
-its own, and its sequence number is new within a 64-packet replay window; everything else is dropped
-with a reason and counted, never acted on.  The replay window advances only on authentic packets, so
-a forged datagram with sequence number 2⁶⁴ − 1 cannot deny the real sender.
+its own, and its sequence number is new within a 64-packet replay window and at most
+:data:`SEQ_JUMP` ahead of the highest; everything else is dropped with a reason and counted, never acted
+on.  The replay window advances only on authentic packets, so a forged datagram with sequence number
+2⁶⁴ − 1 cannot deny the real sender, nor can an authentic one with a far jump end the session.
 
 The same format is implemented once in C (``station/src/dualtrain_proto.c``); the two are held equal
 by the test vectors in ``station/tests/proto_vectors.txt`` and by cross-checks through the binding.
@@ -37,26 +42,29 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
-import os
-import stat
 import struct
 from dataclasses import astuple, dataclass, field
-from pathlib import Path
 
 from shared_control.settings import DEFAULT_SETTINGS, Settings
+
+from .keyfile import KeyFileError, new_key, parse_key, read_key, write_key
 
 __all__ = [
     "VERSION", "HELLO", "TELEMETRY", "DECISION", "ACK", "BYE", "REFUSE", "KIND_NAMES", "HEADER_BYTES", "TAG_BYTES",
     "KEY_BYTES", "MAX_BATCH", "ACK_APPLIED", "ACK_EXPIRED", "ACK_REFUSED", "DROP_REASONS", "Hello", "Sample",
     "Telemetry", "Decision", "Ack", "Bye", "Refuse", "Dropped", "seal", "Receiver", "encode", "decode_payload",
-    "is_old_hello",
-    "new_key", "write_key", "read_key", "KeyFileError",
+    "is_old_hello", "CHALLENGE", "ANSWER", "Challenge", "Answer", "NONCE_BYTES", "SEQ_JUMP", "peek_header",
+    "new_key", "write_key", "read_key", "parse_key", "KeyFileError",
 ]
 
-VERSION = 3
+VERSION = 4
 MAGIC = b"DT"
-HELLO, TELEMETRY, DECISION, ACK, BYE, REFUSE = 1, 2, 3, 4, 5, 6
-KIND_NAMES = {HELLO: "hello", TELEMETRY: "telemetry", DECISION: "decision", ACK: "ack", BYE: "bye", REFUSE: "refuse"}
+HELLO, TELEMETRY, DECISION, ACK, BYE, REFUSE, CHALLENGE, ANSWER = 1, 2, 3, 4, 5, 6, 7, 8
+KIND_NAMES = {HELLO: "hello", TELEMETRY: "telemetry", DECISION: "decision", ACK: "ack", BYE: "bye", REFUSE: "refuse",
+              CHALLENGE: "challenge", ANSWER: "answer"}
+NONCE_BYTES, COOKIE_BYTES = 32, 16
+SEQ_JUMP = 2**20
+"""A sequence number more than this ahead of the highest seen is refused (as replayed): no sender skips that many."""
 REASON_BYTES = 56
 """The text of a REFUSE, UTF-8, NUL-padded."""
 HEADER_BYTES, TAG_BYTES, KEY_BYTES = 24, 32, 32
@@ -66,13 +74,15 @@ DROP_REASONS = ("truncated", "malformed", "unexpected", "forged", "wrong_session
 """Why a datagram was dropped, in the order of the C core's DT_PROTO_* codes 1..6."""
 
 _HEADER = struct.Struct("<2sBBIQQ")
-_HELLO = struct.Struct("<dIIdddIIdddddII3ddd")
+_HELLO = struct.Struct("<dIIdddIIdddddII3ddd32s")
 _TEL_HEAD = struct.Struct("<QII")
 _SAMPLE = struct.Struct("<d3d3d3ddII")
 _DECISION = struct.Struct("<QdddQII")
 _ACK = struct.Struct("<QQII")
 _BYE = struct.Struct("<QQdII")
-_REFUSE = struct.Struct(f"<II{REASON_BYTES}s")
+_REFUSE = struct.Struct(f"<II{REASON_BYTES}s32s")
+_CHALLENGE = struct.Struct("<32s32sQ16s")
+HELLO_BYTES, CHALLENGE_BYTES = _HELLO.size, _CHALLENGE.size
 
 
 @dataclass(frozen=True)
@@ -100,15 +110,18 @@ class Hello:
     workspace: tuple[float, float, float] = DEFAULT_SETTINGS.workspace
     decision_timeout: float = DEFAULT_SETTINGS.decision_timeout
     server_timeout: float = DEFAULT_SETTINGS.server_timeout
+    nonce: bytes = b""
+    """The station's fresh 32 random bytes for this session (a HELLO on the wire needs them; see
+    :class:`live.handshake.StationHandshake`)."""
 
     @classmethod
-    def of(cls, settings: Settings, reference: str = "expert", batch: int = MAX_BATCH) -> Hello:
+    def of(cls, settings: Settings, reference: str = "expert", batch: int = MAX_BATCH, nonce: bytes = b"") -> Hello:
         """The HELLO of a station running at ``settings``."""
         c = settings.continuity
         return cls(settings.dt, settings.window_samples, int(reference == "desired"), settings.rmse_limit,
                    settings.max_authority, settings.rate_limit, int(batch), 0, c.v_max, c.a_max, c.step_max,
                    c.d_rate_max, c.d_band, int(c.bridge_samples), 0, tuple(settings.workspace),
-                   settings.decision_timeout, settings.server_timeout)
+                   settings.decision_timeout, settings.server_timeout, bytes(nonce))
 
     def settings(self) -> Settings:
         """The block as :class:`~shared_control.settings.Settings`; raises ``ValueError`` naming a field out of range
@@ -117,8 +130,10 @@ class Hello:
 
         if not (isinstance(self.window_samples, int) and 1 <= self.window_samples <= 10**6):
             raise ValueError(f"HELLO window_samples must lie in [1, 10^6], got {self.window_samples!r}")
-        if not (math.isfinite(self.dt) and 0 < self.dt <= 1.0):
-            raise ValueError(f"HELLO dt must be a number in (0, 1] s, got {self.dt!r}")
+        if not (math.isfinite(self.dt) and 1e-6 <= self.dt <= 1.0):
+            raise ValueError(f"HELLO dt must be a number in [1e-6, 1] s, got {self.dt!r}")
+        if not (math.isfinite(self.window_samples * self.dt) and self.window_samples * self.dt <= 3600.0):
+            raise ValueError(f"HELLO window ({self.window_samples} samples of {self.dt!r} s) must be at most 3600 s")
         if self.reference not in (0, 1) or not 1 <= self.batch <= MAX_BATCH:
             raise ValueError(f"HELLO reference must be 0 or 1 and batch in [1, {MAX_BATCH}], got {self.reference}, "
                              f"{self.batch}")
@@ -193,9 +208,42 @@ class Refuse:
     code: int
     """1: the settings disagree with the server's rig; 2: a setting is out of range."""
     reason: str
+    echo: bytes = b""
+    """The refused HELLO's nonce: a station takes a REFUSE only for its own HELLO."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "reason", _fit(self.reason))
+
+
+@dataclass(frozen=True)
+class Challenge:
+    """CHALLENGE, server → station: the answer to the HELLO whose nonce is ``echo``.
+
+    ``nonce`` is the server's, fresh; ``issued`` (the server's clock, ms) and ``cookie`` (its MAC over the HELLO
+    and the rest, under a secret it never sends) let the server check an ANSWER without keeping any state."""
+
+    echo: bytes
+    nonce: bytes
+    issued: int
+    cookie: bytes
+
+
+@dataclass(frozen=True)
+class Answer:
+    """ANSWER, station → server, under the session's key K_up: the HELLO's and the CHALLENGE's payloads as sent."""
+
+    hello_payload: bytes
+    challenge_payload: bytes
+
+    @property
+    def hello(self) -> Hello:
+        """The HELLO answered."""
+        return decode_payload(HELLO, self.hello_payload)
+
+    @property
+    def challenge(self) -> Challenge:
+        """The CHALLENGE answered."""
+        return decode_payload(CHALLENGE, self.challenge_payload)
 
 
 def _fit(text: str) -> str:
@@ -207,7 +255,8 @@ def _fit(text: str) -> str:
 REFUSE_RIG, REFUSE_RANGE = 1, 2
 """REFUSE codes: the settings disagree with the server's rig; a setting is out of range."""
 
-_TYPES = {HELLO: Hello, TELEMETRY: Telemetry, DECISION: Decision, ACK: Ack, BYE: Bye, REFUSE: Refuse}
+_TYPES = {HELLO: Hello, TELEMETRY: Telemetry, DECISION: Decision, ACK: Ack, BYE: Bye, REFUSE: Refuse,
+          CHALLENGE: Challenge, ANSWER: Answer}
 
 
 class Dropped(Exception):
@@ -220,7 +269,8 @@ class Dropped(Exception):
 
 def payload_bytes(kind: int, count: int = 1) -> int:
     """The payload size of a kind (TELEMETRY: of ``count`` samples)."""
-    return {HELLO: _HELLO.size, DECISION: 48, ACK: 24, BYE: 32, REFUSE: _REFUSE.size}.get(
+    return {HELLO: _HELLO.size, DECISION: 48, ACK: 24, BYE: 32, REFUSE: _REFUSE.size, CHALLENGE: _CHALLENGE.size,
+            ANSWER: _HELLO.size + _CHALLENGE.size}.get(
         kind, 16 + _SAMPLE.size * count if kind == TELEMETRY else 0)
 
 
@@ -228,9 +278,19 @@ def encode(message) -> tuple[int, bytes]:
     """A payload message → ``(kind, payload bytes)``."""
     if isinstance(message, Hello):
         v = astuple(message)
-        return HELLO, _HELLO.pack(*v[:15], *message.workspace, message.decision_timeout, message.server_timeout)
+        return HELLO, _HELLO.pack(*v[:15], *message.workspace, message.decision_timeout, message.server_timeout,
+                                  _nonce(message.nonce, "HELLO nonce"))
     if isinstance(message, Refuse):
-        return REFUSE, _REFUSE.pack(message.code, 0, message.reason.encode("utf-8"))
+        return REFUSE, _REFUSE.pack(message.code, 0, message.reason.encode("utf-8"), _nonce(message.echo, "echo"))
+    if isinstance(message, Challenge):
+        if not (isinstance(message.cookie, bytes) and len(message.cookie) == COOKIE_BYTES):
+            raise ValueError(f"a CHALLENGE's cookie is {COOKIE_BYTES} bytes")
+        return CHALLENGE, _CHALLENGE.pack(_nonce(message.echo, "echo"), _nonce(message.nonce, "server nonce"),
+                                          message.issued, message.cookie)
+    if isinstance(message, Answer):
+        if len(message.hello_payload) != _HELLO.size or len(message.challenge_payload) != _CHALLENGE.size:
+            raise ValueError("an ANSWER carries a HELLO's and a CHALLENGE's payloads")
+        return ANSWER, bytes(message.hello_payload) + bytes(message.challenge_payload)
     if isinstance(message, Telemetry):
         n = len(message.samples)
         if not 1 <= n <= MAX_BATCH:
@@ -244,7 +304,7 @@ def encode(message) -> tuple[int, bytes]:
         return ACK, _ACK.pack(*astuple(message))
     if isinstance(message, Bye):
         return BYE, _BYE.pack(*astuple(message))
-    raise TypeError(f"not a protocol v3 message: {type(message).__name__}")
+    raise TypeError(f"not a protocol v4 message: {type(message).__name__}")
 
 
 def decode_payload(kind: int, payload: bytes):
@@ -261,20 +321,43 @@ def decode_payload(kind: int, payload: bytes):
             v = _SAMPLE.unpack_from(payload, 16 + j * _SAMPLE.size)
             samples.append(Sample(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12]))
         return Telemetry(first, tuple(samples), reserved)
-    fmt = {HELLO: _HELLO, DECISION: _DECISION, ACK: _ACK, BYE: _BYE, REFUSE: _REFUSE}.get(kind)
+    if kind == ANSWER:
+        if n != _HELLO.size + _CHALLENGE.size:
+            raise Dropped("malformed", f"answer payload of {n} bytes")
+        return Answer(bytes(payload[:_HELLO.size]), bytes(payload[_HELLO.size:]))
+    fmt = {HELLO: _HELLO, DECISION: _DECISION, ACK: _ACK, BYE: _BYE, REFUSE: _REFUSE, CHALLENGE: _CHALLENGE}.get(kind)
     if fmt is None or n != fmt.size:
         raise Dropped("malformed", f"kind {kind} with a payload of {n} bytes")
     v = fmt.unpack(payload)
     if kind == HELLO:
-        return Hello(*v[:15], tuple(v[15:18]), v[18], v[19])
+        return Hello(*v[:15], tuple(v[15:18]), v[18], v[19], v[20])
     if kind == REFUSE:
-        return Refuse(v[0], v[2].split(b"\0", 1)[0].decode("utf-8", errors="replace"))
+        return Refuse(v[0], v[2].split(b"\0", 1)[0].decode("utf-8", errors="replace"), v[3])
+    if kind == CHALLENGE:
+        return Challenge(*v)
     return _TYPES[kind](*v)
 
 
-def is_old_hello(datagram: bytes) -> bool:
-    """Whether ``datagram`` looks like a HELLO of protocol 2 (a station built before the settings block)."""
-    return len(datagram) >= HEADER_BYTES and datagram[:2] == MAGIC and datagram[2] == 2 and datagram[3] == HELLO
+def _nonce(value: bytes, name: str) -> bytes:
+    if not (isinstance(value, (bytes, bytearray)) and len(value) == NONCE_BYTES):
+        raise ValueError(f"a {name} is {NONCE_BYTES} bytes (fresh random ones: os.urandom), got "
+                         f"{len(value) if isinstance(value, (bytes, bytearray)) else type(value).__name__}")
+    return bytes(value)
+
+
+def is_old_hello(datagram: bytes) -> int | None:
+    """The protocol version (2 or 3) of ``datagram`` when it looks like an older station's HELLO, else None."""
+    if len(datagram) >= HEADER_BYTES and datagram[:2] == MAGIC and datagram[2] in (2, 3) and datagram[3] == HELLO:
+        return datagram[2]
+    return None
+
+
+def peek_header(datagram: bytes) -> tuple[int, int] | None:
+    """``(kind, session)`` of a datagram of this version, read without authenticating it (to pick the key that
+    opens it); None when it is not even a header of this protocol."""
+    if len(datagram) < HEADER_BYTES + TAG_BYTES or datagram[:2] != MAGIC or datagram[2] != VERSION:
+        return None
+    return datagram[3], int.from_bytes(datagram[8:16], "little")
 
 
 def seal(message, session: int, seq: int, key: bytes) -> bytes:
@@ -294,7 +377,7 @@ class Receiver:
     Parameters
     ----------
     key : bytes
-        The session's 32-byte key.
+        The 32-byte key of the peer's role (:mod:`live.handshake`).
     session : int
         The session id the datagrams must carry.
     kinds : set of int
@@ -349,7 +432,7 @@ class Receiver:
         if seq == 0:
             return False
         if seq > self.highest:
-            return True
+            return seq - self.highest <= SEQ_JUMP
         age = self.highest - seq
         return age < 64 and not (self.seen >> age) & 1
 
@@ -371,59 +454,6 @@ def _size_ok(kind: int, n: int) -> bool:
 
 def _check_key(key: bytes) -> None:
     if not isinstance(key, (bytes, bytearray)) or len(key) != KEY_BYTES:
-        raise ValueError(f"the session key must be {KEY_BYTES} bytes, got "
+        raise ValueError(f"a key must be {KEY_BYTES} bytes, got "
                          f"{len(key) if isinstance(key, (bytes, bytearray)) else type(key).__name__}")
 
-
-# -- key files -------------------------------------------------------------------------------------
-
-class KeyFileError(ValueError):
-    """A key file that cannot be used (missing, readable by others, or not a 32-byte key)."""
-
-
-def new_key() -> bytes:
-    """A fresh 32-byte session key from the operating system's random source."""
-    return os.urandom(KEY_BYTES)
-
-
-def write_key(path: str | os.PathLike, key: bytes | None = None, *, force: bool = False) -> Path:
-    """Write a key file (64 hex digits and a newline), readable by its owner only (mode 0600)."""
-    path = Path(path)
-    key = new_key() if key is None else key
-    _check_key(key)
-    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
-    try:
-        fd = os.open(path, flags, 0o600)
-    except FileExistsError:
-        raise KeyFileError(f"{path} exists; use --force to replace the key") from None
-    with os.fdopen(fd, "w") as f:
-        os.fchmod(f.fileno(), 0o600)
-        f.write(key.hex() + "\n")
-    return path
-
-
-def read_key(path: str | os.PathLike) -> bytes:
-    """The key in a key file; refused when group or others may read it, or when it is not 64 hex digits."""
-    path = Path(path)
-    try:
-        st = path.stat()
-    except OSError as e:
-        raise KeyFileError(f"cannot read the key file {path}: {e.strerror}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise KeyFileError(f"the key file {path} is not a regular file (a directory or a device)")
-    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise KeyFileError(f"the key file {path} is accessible to group or others (mode "
-                           f"{stat.S_IMODE(st.st_mode):04o}); chmod 600 it")
-    if st.st_size > 256:
-        raise KeyFileError(f"the key file {path} is {st.st_size} bytes; a key file is 64 hex digits")
-    try:
-        text = path.read_text(encoding="ascii", errors="replace").strip()
-    except OSError as e:
-        raise KeyFileError(f"cannot read the key file {path}: {e.strerror}") from None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    if len(key) != KEY_BYTES:
-        raise KeyFileError(f"the key file {path} must hold {2 * KEY_BYTES} hex digits (a {KEY_BYTES}-byte key)")
-    return key

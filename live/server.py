@@ -1,11 +1,13 @@
-"""The window-rate engagement server on protocol v3: telemetry in, one decision per window out.
+"""The window-rate engagement server on protocol v4: telemetry in, one decision per window out.
 
-One station session at a time.  The first authentic HELLO opens it (its session id and settings); a
-restarted station's HELLO (a new session id) replaces a session only once that one has gone silent;
-TELEMETRY feeds a :class:`~live.decider.WindowDecider`; each decision is sent as a DECISION datagram
-and re-sent every ``resend_s`` until the station acknowledges it or it expires; BYE ends the session.
-Every datagram is authenticated (:class:`~live.protocol.Receiver`); anything else is dropped and
-counted.  The server holds no per-sample safety: if it pauses or dies the station goes expert-only.
+One station session at a time, bound by the handshake (:mod:`live.handshake`): an authentic HELLO whose
+settings are acceptable gets a CHALLENGE (one it refuses gets a REFUSE, and holds nothing); the first
+ANSWER that verifies binds the session, with its own keys.  A restarted station's ANSWER (a new session
+id) replaces a session only once that one has gone silent.  TELEMETRY feeds a
+:class:`~live.decider.WindowDecider`; each decision is sent as a DECISION datagram and re-sent every
+``resend_s`` until the station acknowledges it or it expires; BYE ends the session.  Every datagram is
+authenticated (:class:`~live.protocol.Receiver`); anything else is dropped and counted.  The server holds
+no per-sample safety: if it pauses or dies the station goes expert-only.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from shared_control.rtcore import lib as _rt
 
 from . import protocol as P
 from .decider import WindowDecider
+from .handshake import Challenger
 
 __all__ = ["DECISION_COLUMNS", "DecisionServer", "ServerStats", "default_filter", "rig_check"]
 
@@ -31,7 +34,6 @@ DECISION_COLUMNS = ("session", "window", "phi", "omega", "delta_over_eps", "acti
                     "intervened", "applied_omega", "applied_rmse_over_eps", "guard_samples", "filter_samples",
                     "samples_lost")
 
-_STATION_KINDS = frozenset({P.HELLO, P.TELEMETRY, P.ACK, P.BYE})
 
 
 def rig_check(rig):
@@ -125,7 +127,7 @@ class DecisionServer:
     Parameters
     ----------
     key : bytes
-        The session key (32 bytes), the station's.
+        The long-term key (32 bytes), the station's; every session's keys are derived from it at the handshake.
     policy : callable
         Observation → ω̂ (an agent, or a constant).
     make_filter : callable, optional
@@ -135,7 +137,7 @@ class DecisionServer:
     resend_s : float
         Interval of re-sending an unacknowledged decision (s).
     takeover_s : float
-        A new session (an authentic HELLO with another session id) replaces the current one only after the
+        A new session (an authentic ANSWER with another session id) replaces the current one only after the
         current one has been silent this long (s).
     log : path, optional
         A CSV file that gets one row per decision as it is sent (:data:`DECISION_COLUMNS`), flushed at once, so
@@ -159,7 +161,9 @@ class DecisionServer:
             self._log = open(log, "w", newline="")
             self._log.write(",".join(DECISION_COLUMNS) + "\n")
             self._log.flush()
-        self.key, self.policy, self.make_filter, self.resend_s = bytes(key), policy, make_filter, float(resend_s)
+        self.policy, self.make_filter, self.resend_s = policy, make_filter, float(resend_s)
+        self._challenger = Challenger(key)
+        self._down: bytes | None = None  # the bound session's key for DECISIONs
         self.takeover_s = float(takeover_s)
         self.check_hello = check_hello
         self.hub, self.controls = hub, controls
@@ -189,18 +193,17 @@ class DecisionServer:
 
     def serve(self, timeout: float | None = None, idle_timeout: float | None = None) -> ServerStats:
         """Run until the station's BYE, :meth:`stop`, ``timeout`` seconds, or ``idle_timeout`` without a datagram."""
-        start = last = time.monotonic()
+        start = self._heard = time.monotonic()
         while not self._stop:
             if self.controls is not None and self.controls.ended and self.decider is None:
                 break  # ended by the instructor before any session began
-            now = time.monotonic()
-            if (timeout is not None and now - start > timeout) or (idle_timeout is not None and now - last >
+            now = time.monotonic()  # idle: without an authentic datagram (junk never keeps the server up)
+            if (timeout is not None and now - start > timeout) or (idle_timeout is not None and now - self._heard >
                                                                    idle_timeout):
                 break
             ready, _, _ = select.select([self.sock], [], [], self.resend_s / 2)
             if ready:
                 data, addr = self.sock.recvfrom(4096)
-                last = time.monotonic()
                 if self._datagram(data, addr):
                     break
             self._resend()
@@ -226,78 +229,95 @@ class DecisionServer:
         return time.perf_counter() - t0
 
     # -- datagrams ------------------------------------------------------------------------------
-    def _refuse(self, why: str, code: int, addr) -> None:
-        """Say why a station's session is refused (logged once), tell it (REFUSE), and free the session."""
+    def _refuse(self, why: str, code: int, session: int, hello: P.Hello, addr) -> None:
+        """Say why a station's settings are refused (logged once) and tell it (REFUSE); nothing is bound."""
         if why not in self.stats.refused:
             self.stats.refused.append(why)
-        if self._rx is not None:
-            self._seq += 1
-            short = why.replace("the station's HELLO disagrees with the rig profile: ", "rig: ")
-            self.sock.sendto(P.seal(P.Refuse(code, short), self._rx.session, self._seq, self.key), addr)
-        self._rx, self._peer, self.decider, self._pending = None, None, None, None  # another station may open one
+        short = why.replace("the station's HELLO disagrees with the rig profile: ", "rig: ")
+        self.sock.sendto(self._challenger.refuse(session, hello, code, short), addr)
 
     def _datagram(self, data: bytes, addr) -> bool:
         """Handle one datagram; True when the session has ended (BYE)."""
-        if P.is_old_hello(data):  # a station of protocol 2: its HELLO carries no settings block
-            why = ("a protocol-2 station's HELLO (without the settings block) was refused: rebuild the station "
-                   "(dualtrain station --build) to protocol 3")
+        old = P.is_old_hello(data)
+        if old:  # a station of protocol 2 or 3: its HELLO carries no settings block, or no nonce
+            why = (f"a protocol-{old} station's HELLO was refused (this server speaks protocol {P.VERSION}, with the "
+                   f"session handshake): rebuild the station (dualtrain station --build)")
             if why not in self.stats.refused:
                 self.stats.refused.append(why)
             self.stats.dropped["malformed"] += 1
             return False
-        rx = self._rx
-        is_hello = len(data) >= P.HEADER_BYTES and data[3] == P.HELLO
-        session = int.from_bytes(data[8:16], "little") if len(data) >= P.HEADER_BYTES else None
-        # no session yet, or a new one after the current one went silent (a restarted station: a new session
-        # id): only an authentic HELLO opens it.  A live session is never displaced (a replayed old HELLO
-        # cannot take the server from the station that is streaming).
-        opening = is_hello and (rx is None or (session != rx.session and time.monotonic() - self._heard >
-                                               self.takeover_s))
-        if rx is None and not opening:
-            self.stats.dropped["unexpected" if len(data) >= P.HEADER_BYTES else "truncated"] += 1
+        head = P.peek_header(data)
+        if head is None:
+            self.stats.dropped["truncated" if len(data) < P.HEADER_BYTES + P.TAG_BYTES else "malformed"] += 1
             return False
-        if opening:
-            rx = P.Receiver(self.key, session, _STATION_KINDS)
+        kind, session = head
+        rx = self._rx
         try:
+            if kind == P.HELLO:
+                self._hello(data, addr)
+                return False
+            if kind == P.ANSWER and (rx is None or session != rx.session):
+                self._answer(data, addr)
+                return False
+            if rx is None:
+                raise P.Dropped("unexpected", "no session bound")
             seq, msg = rx.open(data)
         except P.Dropped as e:
             self.stats.dropped[e.reason] += 1
             return False
         self._heard = time.monotonic()
-        if opening:
-            self._rx, self._peer, self.decider, self._pending = rx, addr, None, None
-            self.stats.session = rx.session
-            self.stats.sessions += 1
-            self.stats.applied = ServerStats().applied  # the session's own
         if addr != self._peer:  # authentic, from the station's new address (a restart of its socket)
             self._peer = addr
-        if isinstance(msg, P.Hello):
-            if self.decider is None:
-                try:
-                    msg.settings()  # each setting in its range
-                    why = self.check_hello(msg) if self.check_hello else None
-                except (ValueError, OverflowError) as exc:  # authentic settings out of range: no session on them
-                    self.stats.dropped["malformed"] += 1
-                    self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, addr)
-                    return False
-                if why:  # authentic, but not the rig this server decides for: no session on these settings
-                    self._refuse(why, P.REFUSE_RIG, addr)
-                    return False
-                self.stats.hello = msg
-                try:
-                    filt = self.make_filter(msg) if self.make_filter else None
-                    self.decider = WindowDecider(msg, self.policy, filt)
-                except ValueError as exc:  # authentic settings the decider refuses: no session on them
-                    self.stats.dropped["malformed"] += 1
-                    self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, addr)
-                    return False
-                if filt is not None and hasattr(filt, "prepare"):
-                    filt.prepare()  # the solver's workspace now, not at the first window's decision
-                if self.controls is not None:
-                    self.controls.start(msg.rmse_limit)
-                if self.hub is not None:
-                    self.hub.on_hello(msg)
-        elif isinstance(msg, P.Telemetry) and self.decider is not None:
+        return self._message(msg)
+
+    def _hello(self, data: bytes, addr) -> None:
+        """An authentic HELLO: its settings checked, then a CHALLENGE (or a REFUSE); the server keeps nothing."""
+        session, hello = self._challenger.open_hello(data)
+        try:
+            hello.settings()  # each setting in its range
+            why = self.check_hello(hello) if self.check_hello else None
+        except (ValueError, OverflowError) as exc:  # authentic settings out of range: no session on them
+            self.stats.dropped["malformed"] += 1
+            self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, session, hello, addr)
+            return
+        if why:  # authentic, but not the rig this server decides for: no session on these settings
+            self._refuse(why, P.REFUSE_RIG, session, hello, addr)
+            return
+        self.sock.sendto(self._challenger.challenge(session, hello), addr)
+
+    def _answer(self, data: bytes, addr) -> None:
+        """An ANSWER that verifies binds its session (a live one is never displaced: only after takeover_s of
+        silence does a new station's session replace it)."""
+        if self._rx is not None and time.monotonic() - self._heard <= self.takeover_s:
+            raise P.Dropped("unexpected", "a session is bound")
+        session, hello, _, down, rx = self._challenger.open_answer(data)
+        try:
+            filt = self.make_filter(hello) if self.make_filter else None
+            decider = WindowDecider(hello, self.policy, filt)
+        except ValueError as exc:  # settings the decider refuses (the HELLO's checks passed): no session on them;
+            self.stats.dropped["malformed"] += 1  # the station, never decided for, goes expert-only
+            why = f"the station's settings are out of range: {exc}"
+            if why not in self.stats.refused:
+                self.stats.refused.append(why)
+            return
+        if filt is not None and hasattr(filt, "prepare"):
+            filt.prepare()  # the solver's workspace now, not at the first window's decision
+        self._rx, self._down, self._peer, self.decider, self._pending = rx, down, addr, decider, None
+        self._seq = 0  # the session's own keys: its DECISIONs are numbered from 1
+        self._heard = time.monotonic()
+        self.stats.session, self.stats.hello = session, hello
+        self.stats.sessions += 1
+        self.stats.applied = ServerStats().applied  # the session's own
+        if self.controls is not None:
+            self.controls.start(hello.rmse_limit)
+        if self.hub is not None:
+            self.hub.on_hello(hello)
+
+    def _message(self, msg) -> bool:
+        """An authentic datagram of the bound session; True when the session has ended."""
+        if isinstance(msg, P.Answer):
+            return False  # the station's ANSWER again (it re-sends it until a first decision)
+        if isinstance(msg, P.Telemetry) and self.decider is not None:
             self.stats.telemetry += 1
             t0 = time.perf_counter()
             if self.controls is not None:  # an instructor's tighter ε, for the observation and the filter
@@ -357,7 +377,7 @@ class DecisionServer:
     def _transmit(self) -> None:
         window, msg, _ = self._pending
         self._seq += 1  # every copy is sealed afresh: the station acknowledges each, a replay of none
-        self.sock.sendto(P.seal(msg, self._rx.session, self._seq, self.key), self._peer)
+        self.sock.sendto(P.seal(msg, self._rx.session, self._seq, self._down), self._peer)
         self._pending = (window, msg, time.monotonic())
 
     def _resend(self) -> None:

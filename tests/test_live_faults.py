@@ -1,4 +1,4 @@
-"""Station and server as separate parties over loopback, under faults (protocol v3's fault tests; bounded):
+"""Station and server as separate parties over loopback, under faults (protocol v4's fault tests; bounded):
 loss and jitter, a flood of forged decisions, a paused server, a killed server."""
 
 import json
@@ -74,6 +74,7 @@ def test_a_killed_server_leaves_the_station_expert_only_to_the_end_with_its_log(
 def test_a_restarted_station_gets_a_new_session_and_a_replayed_hello_displaces_nothing(tmp_path):
     import threading
 
+    from live.faults import LossyRelay
     from live.server import DecisionServer
     from shared_control import ConstantPolicy
 
@@ -84,16 +85,21 @@ def test_a_restarted_station_gets_a_new_session_and_a_replayed_hello_displaces_n
     th.start()
     host, port = srv.address
     args = ["--server", f"{host}:{port}", "--key", str(key_file)]
-    first = subprocess.Popen([str(build_station()), *args, "--seconds", "30"], stdout=subprocess.PIPE, text=True)
-    time.sleep(2.5)
-    first.kill()  # a crash: no BYE, its numbering lost
-    first.wait(10)
+    with LossyRelay(srv.address, record=50) as relay:  # an eavesdropper records the first station's datagrams
+        rh, rp = relay.address
+        first = subprocess.Popen([str(build_station()), "--server", f"{rh}:{rp}", "--key", str(key_file),
+                                  "--seconds", "30"], stdout=subprocess.PIPE, text=True)
+        time.sleep(2.5)
+        first.kill()  # a crash: no BYE, its numbering lost
+        first.wait(10)
     old_session = srv.stats.session
-    # a replay of an old HELLO while the next station streams must not take the server from it
-    replayed = P.seal(P.Hello(1e-3, 1000, 0, 0.002, 1.0, 1.0, 10), old_session, 1, key)
+    replayed = [d for d in relay.recorded if d[3] in (P.HELLO, P.ANSWER)]
+    assert {d[3] for d in replayed} == {P.HELLO, P.ANSWER}
+    # a replay of the old HELLO and ANSWER while the next station streams must not take the server from it
     second = subprocess.Popen([str(build_station()), *args, "--seconds", "4"], stdout=subprocess.PIPE, text=True)
     time.sleep(2.5)
-    srv.sock.sendto(replayed, srv.address)
+    for d in replayed:
+        srv.sock.sendto(d, srv.address)
     out, _ = second.communicate(timeout=30)
     th.join(15)
     srv.close()

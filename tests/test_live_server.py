@@ -1,4 +1,4 @@
-"""The station program and the window-rate server on protocol v3, over loopback: decisions arrive and are
+"""The station program and the window-rate server on protocol v4, over loopback: decisions arrive and are
 applied, forged and replayed datagrams are dropped, a silent server leaves the station expert-only."""
 
 import shutil
@@ -9,6 +9,7 @@ import time
 import pytest
 
 from live import protocol as P
+from live.handshake import StationHandshake
 from live.server import DECISION_COLUMNS, DecisionServer
 from live.station import run_station
 from safety import SafetyFilter
@@ -68,8 +69,9 @@ def test_forged_and_replayed_decisions_never_reach_the_station(tmp_path):
             stop.wait(0.01)
         a = srv.sock
         sess = srv.stats.session
-        forged = P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess, 2**64 - 1, bytes(32))  # wrong key
-        other = P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess ^ 1, 5, key)  # another session
+        forged = P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess, 2**64 - 1, key)  # the long-term key tags nothing
+        # the session's own key (the server's side of it), for another session id
+        other = P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess ^ 1, 5, srv._down)
         while not stop.is_set() and counts["sent"] < 20000:
             for d in (forged, other, forged[:-3]):
                 a.sendto(d, srv._peer)
@@ -105,19 +107,29 @@ def test_a_silent_server_leaves_the_station_expert_only_to_the_end(tmp_path):
 
 
 class _RawStation:
-    """A station written by hand: authentic datagrams of one session to a server serving in a thread."""
+    """A station written by hand: the handshake, then authentic datagrams of one session to a server in a thread."""
 
     SAMPLE = P.Sample(0.0, (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
 
     def __init__(self, srv: DecisionServer, key: bytes, session: int, pace_s: float = 0.0) -> None:
-        self.srv, self.key, self.session, self.seq, self.pace_s = srv, key, session, 0, pace_s
+        self.srv, self.key, self.session, self.pace_s = srv, key, session, pace_s
+        self.hs: StationHandshake | None = None
         self.thread = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
         self.thread.start()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(5)
+
+    def hello(self, hello: P.Hello):
+        """The handshake for ``hello``: the server's reply (a Challenge, answered; or a Refuse)."""
+        self.hs = StationHandshake(self.key, hello, session=self.session)
+        self.sock.sendto(self.hs.hello_datagram(), self.srv.address)
+        reply = self.hs.take(self.sock.recv(4096))
+        if isinstance(reply, P.Challenge):
+            self.sock.sendto(self.hs.answer_datagram(), self.srv.address)
+        return reply
 
     def send(self, msg) -> None:
-        self.seq += 1
-        self.sock.sendto(P.seal(msg, self.session, self.seq, self.key), self.srv.address)
+        self.sock.sendto(self.hs.seal(msg), self.srv.address)
         if self.pace_s:
             time.sleep(self.pace_s)
 
@@ -135,7 +147,7 @@ def test_the_server_survives_a_burst_of_telemetry_far_ahead_of_time():
     srv = DecisionServer(key, ConstantPolicy(0.5))
     st = _RawStation(srv, key, 77)
     sample = st.SAMPLE
-    st.send(P.Hello(1e-3, 100, 0, 0.002, 1.0, 1.0, 10))
+    st.hello(P.Hello(1e-3, 100, 0, 0.002, 1.0, 1.0, 10))
     st.send(P.Telemetry(0, (sample,) * 10))
     st.send(P.Telemetry(20_000, (sample,) * 10))  # far ahead
     for k in range(1, 30):
@@ -152,9 +164,10 @@ def test_authentic_settings_out_of_range_open_no_session_and_every_decision_is_l
     srv = DecisionServer(key, ConstantPolicy(0.5), log=log)
     st_ = _RawStation(srv, key, 5)
     send, sample = st_.send, st_.SAMPLE
-    send(P.Hello(1e-3, 100, 0, 5.0, 1.0, 1.0, 10))  # ε = 5 m: refused, the server goes on
-    send(P.Hello(0.0, 100, 0, 0.002, 1.0, 1.0, 10))  # dt = 0: refused
-    send(P.Hello(1e-3, 100, 0, 0.002, 0.8, 1.0, 10))
+    for bad in (P.Hello(1e-3, 100, 0, 5.0, 1.0, 1.0, 10), P.Hello(0.0, 100, 0, 0.002, 1.0, 1.0, 10)):
+        refused = st_.hello(bad)  # ε = 5 m, dt = 0: refused, said why, nothing bound; the server goes on
+        assert isinstance(refused, P.Refuse) and refused.code == P.REFUSE_RANGE and srv._rx is None
+    assert isinstance(st_.hello(P.Hello(1e-3, 100, 0, 0.002, 0.8, 1.0, 10)), P.Challenge)
     for k in range(40):
         send(P.Telemetry(10 * k, (sample,) * 10))
     send(P.Bye(400, 4, 0.5, 0, 0))
@@ -187,9 +200,10 @@ def test_a_station_whose_rate_disagrees_with_the_rig_is_refused_and_said_so_and_
     # paced like a station: a burst overflows the socket buffer while a window is decided
     station = _RawStation(srv, key, 9, pace_s=0.002)
     sample = station.SAMPLE
-    station.send(P.Hello(1e-3, 1000, 0, 0.002, 1.0, 1.0, 10))  # a 1 kHz station against the 500 Hz rig: refused
-    station.send(P.Telemetry(0, (sample,) * 10))  # no session decided on it
-    station.send(P.Hello(2e-3, 500, 0, 0.002, 1.0, 1.0, 10))
+    refused = station.hello(P.Hello(1e-3, 1000, 0, 0.002, 1.0, 1.0, 10))  # 1 kHz against the 500 Hz rig
+    assert isinstance(refused, P.Refuse) and refused.reason.startswith("rig: dt 0.001")
+    assert srv._rx is None and srv.stats.sessions == 0  # the refused station holds nothing
+    station.hello(P.Hello(2e-3, 500, 0, 0.002, 1.0, 1.0, 10))
     for k in range(150):  # 1500 samples at 500 Hz: three 1 s windows
         station.send(P.Telemetry(10 * k, (sample,) * 10))
     station.send(P.Bye(1500, 3, 0.5, 0, 0))

@@ -1,11 +1,11 @@
-/* dualtrain_proto: protocol v3 between the station (the 1 kHz loop) and the window-rate server.
+/* dualtrain_proto: protocol v4 between the station (the 1 kHz loop) and the window-rate server.
  *
  * Every datagram is a 24-byte header, a payload of a size fixed by its kind, and a 32-byte tag,
- * HMAC-SHA256 under the session's 32-byte key of everything before it.  All fields little-endian.
+ * HMAC-SHA256 of everything before it under a key of its role (see "keys" below).  All fields little-endian.
  *
  *   offset  size  field
  *   0       2     magic "DT"
- *   2       1     version (3)
+ *   2       1     version (4)
  *   3       1     kind (DT_PROTO_HELLO ... DT_PROTO_BYE)
  *   4       4     uint32 payload bytes
  *   8       8     uint64 session id (chosen by the station at start)
@@ -17,6 +17,17 @@
  * the kind is one it takes from that peer, the tag verifies (compared in constant time), the session
  * is its own and the sequence number is new within a 64-packet replay window; anything else is dropped
  * with a reason and counted, never acted on.  The replay window advances only on an authentic packet.
+ *
+ * Keys (HKDF-SHA256, RFC 5869; K is the long-term key of the key file, never used as a MAC key itself):
+ *   PRK0 = Extract(salt "dualtrain protocol 4", K); K_hello = Expand(PRK0, "hello station to server");
+ *   K_challenge = Expand(PRK0, "challenge server to station").
+ *   The handshake: HELLO (settings, the station's fresh nonce; K_hello) -> CHALLENGE (the nonce echoed, the
+ *   server's fresh nonce and its cookie; K_challenge) or REFUSE (why, the nonce echoed; K_challenge) -> ANSWER
+ *   (the HELLO's and the CHALLENGE's payloads; K_up).  The session's keys come from both nonces, through the
+ *   transcript T = SHA-256(HELLO payload || CHALLENGE payload):
+ *   PRK = Extract(salt T, K); K_up = Expand(PRK, "session station to server") for TELEMETRY, ACK, BYE, ANSWER;
+ *   K_down = Expand(PRK, "session server to station") for DECISION.  A datagram recorded in another session is
+ *   under other keys: forged here.
  *
  * C99, libc only; no allocation; the same code is bound into Python (cffi) for the cross-checks.
  */
@@ -30,22 +41,29 @@
 extern "C" {
 #endif
 
-#define DT_PROTO_VERSION 3 /* 3: HELLO carries the whole settings block; REFUSE */
+#define DT_PROTO_VERSION 4 /* 3: HELLO carries the whole settings block; REFUSE. 4: the handshake, session keys */
 #define DT_PROTO_HEADER_BYTES 24
 #define DT_PROTO_TAG_BYTES 32
 #define DT_PROTO_KEY_BYTES 32
+#define DT_PROTO_NONCE_BYTES 32
+#define DT_PROTO_COOKIE_BYTES 16
+#define DT_PROTO_SEQ_JUMP 1048576ULL /* a sequence number further ahead of the highest seen is refused */
 #define DT_PROTO_MAX_BATCH 10     /* samples per telemetry datagram at most */
 #define DT_PROTO_SAMPLE_BYTES 96  /* one telemetry sample record */
 #define DT_PROTO_MAX_DATAGRAM 1032 /* header + the largest payload (16 + 10 x 96) + tag */
+#define DT_PROTO_HELLO_BYTES 168
+#define DT_PROTO_CHALLENGE_BYTES 88
 
 /* Kinds (the direction is part of the kind: a receiver names the kinds it takes) */
-#define DT_PROTO_HELLO 1     /* station -> server: a session starts; its settings block (136 bytes) */
+#define DT_PROTO_HELLO 1     /* station -> server: a session starts; its settings block and nonce (168 bytes) */
 #define DT_PROTO_TELEMETRY 2 /* station -> server: a batch of 1..10 samples (16 + 96 n bytes) */
 #define DT_PROTO_DECISION 3  /* server -> station: one decision for a window (48 bytes) */
 #define DT_PROTO_ACK 4       /* station -> server: a decision applied, expired or refused (24 bytes) */
 #define DT_PROTO_BYE 5       /* station -> server: the session ended; its summary (32 bytes) */
-#define DT_PROTO_REFUSE 6    /* server -> station: the session is refused, and why (64 bytes) */
-#define DT_PROTO_KINDS 6     /* the highest kind */
+#define DT_PROTO_REFUSE 6    /* server -> station: the session is refused, why, the HELLO's nonce (96 bytes) */
+#define DT_PROTO_CHALLENGE 7 /* server -> station: the HELLO's nonce, the server's nonce and cookie (88 bytes) */
+#define DT_PROTO_ANSWER 8    /* station -> server: the HELLO's and the CHALLENGE's payloads, under K_up (256) */
+#define DT_PROTO_KINDS 8     /* the highest kind */
 #define DT_PROTO_REASON_BYTES 56 /* the text of a REFUSE (UTF-8, NUL-padded) */
 
 /* dt_proto_open's verdicts: OK, or why the datagram was dropped */
@@ -55,7 +73,8 @@ extern "C" {
 #define DT_PROTO_UNEXPECTED 3    /* a kind this receiver does not take from its peer */
 #define DT_PROTO_FORGED 4        /* the tag does not verify under the session key */
 #define DT_PROTO_WRONG_SESSION 5 /* authentic, but for another session */
-#define DT_PROTO_REPLAYED 6      /* authentic, but its sequence number was seen or is older than the window */
+#define DT_PROTO_REPLAYED 6      /* authentic, but its sequence number was seen, is older than the window, or
+                                  * lies more than DT_PROTO_SEQ_JUMP ahead of the highest */
 #define DT_PROTO_REASONS 7
 
 /* Acknowledgement status */
@@ -69,6 +88,18 @@ void dt_sha256(const uint8_t *msg, size_t n, uint8_t out[32]);
 void dt_hmac_sha256(const uint8_t *key, size_t key_len, const uint8_t *msg, size_t n, uint8_t out[32]);
 /* 1 when the 32-byte tags are equal, in time independent of where they differ. */
 int dt_proto_tag_equal(const uint8_t a[32], const uint8_t b[32]);
+/* HKDF-SHA256 (RFC 5869): Extract, and Expand to len <= 255 * 32 bytes with info of at most 128 bytes
+ * (returns 0, or -1 when either is too long). */
+void dt_hkdf_extract(const uint8_t *salt, size_t salt_len, const uint8_t *ikm, size_t ikm_len, uint8_t prk[32]);
+int dt_hkdf_expand(const uint8_t prk[32], const uint8_t *info, size_t info_len, uint8_t *out, size_t len);
+/* The handshake's keys from the long-term key (see "keys" at the top). */
+void dt_proto_handshake_keys(const uint8_t key[32], uint8_t hello_key[32], uint8_t challenge_key[32]);
+/* A session's keys from the long-term key and the HELLO's (168 bytes) and the CHALLENGE's (88 bytes) payloads. */
+void dt_proto_session_keys(const uint8_t key[32], const uint8_t *hello_payload, const uint8_t *challenge_payload,
+                           uint8_t up[32], uint8_t down[32]);
+/* A key file's text (n bytes): exactly 64 hex digits, then nothing or one line end ("\n" or "\r\n").  Returns 1
+ * and the key, or 0 for anything else (the one grammar of the station's and the Python side's readers). */
+int dt_proto_parse_key(const char *text, size_t n, uint8_t key[32]);
 
 /* The sequence numbers seen from one peer: the highest, and a bitmap of the 64 below and at it. */
 typedef struct {
@@ -113,6 +144,7 @@ typedef struct {
     double workspace[3];     /* half-widths of the consoles' box (m) */
     double decision_timeout; /* s into a window without a decision: the expert alone */
     double server_timeout;   /* s without an authentic datagram from the server: expert only to the end */
+    uint8_t nonce[DT_PROTO_NONCE_BYTES]; /* the station's, fresh for the session (protocol 4) */
 } dt_proto_hello;
 
 typedef struct {
@@ -172,10 +204,21 @@ typedef struct {
     uint32_t code;                        /* 1: settings that disagree with the server's rig; 2: out of range */
     uint32_t reserved;
     char reason[DT_PROTO_REASON_BYTES];   /* what, in words (NUL-terminated when shorter) */
+    uint8_t echo[DT_PROTO_NONCE_BYTES];   /* the refused HELLO's nonce */
 } dt_proto_refuse;
 
 size_t dt_proto_put_refuse(uint8_t *out, const dt_proto_refuse *m);
 int dt_proto_get_refuse(const uint8_t *in, uint32_t n, dt_proto_refuse *m);
+
+typedef struct {
+    uint8_t echo[DT_PROTO_NONCE_BYTES];     /* the HELLO's nonce: this challenge answers that HELLO */
+    uint8_t nonce[DT_PROTO_NONCE_BYTES];    /* the server's, fresh */
+    uint64_t issued;                        /* the server's clock (ms), opaque to the station */
+    uint8_t cookie[DT_PROTO_COOKIE_BYTES];  /* the server's MAC over the rest, under a secret of its own */
+} dt_proto_challenge;
+
+size_t dt_proto_put_challenge(uint8_t *out, const dt_proto_challenge *m);
+int dt_proto_get_challenge(const uint8_t *in, uint32_t n, dt_proto_challenge *m);
 
 #ifdef __cplusplus
 }

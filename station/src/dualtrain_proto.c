@@ -1,6 +1,7 @@
-/* Protocol v3: SHA-256, HMAC-SHA256, sealing and opening datagrams, and the payload codecs.
- * See dualtrain_proto.h.  Written from FIPS 180-4 (SHA-256) and RFC 2104 (HMAC); checked against
- * RFC 4231's test cases and Python's hashlib/hmac by the test suite. */
+/* Protocol v4: SHA-256, HMAC-SHA256, HKDF-SHA256, the handshake's keys, sealing and opening datagrams, the
+ * payload codecs and the key file's grammar.  See dualtrain_proto.h.  Written from FIPS 180-4 (SHA-256),
+ * RFC 2104 (HMAC) and RFC 5869 (HKDF); checked against RFC 4231's and RFC 5869's test cases and against
+ * Python's hashlib/hmac by the test suite. */
 #include "dualtrain_proto.h"
 
 #include <string.h>
@@ -120,6 +121,75 @@ int dt_proto_tag_equal(const uint8_t a[32], const uint8_t b[32]) {
     return diff == 0;
 }
 
+/* ---- HKDF-SHA256 (RFC 5869) and the protocol's keys ------------------------------------------- */
+
+void dt_hkdf_extract(const uint8_t *salt, size_t salt_len, const uint8_t *ikm, size_t ikm_len, uint8_t prk[32]) {
+    static const uint8_t zeros[32] = {0};
+    if (salt_len == 0) salt = zeros, salt_len = 32; /* no salt: HashLen zero bytes (RFC 5869, 2.2) */
+    dt_hmac_sha256(salt, salt_len, ikm, ikm_len, prk); /* PRK = HMAC(salt, IKM) */
+}
+
+int dt_hkdf_expand(const uint8_t prk[32], const uint8_t *info, size_t info_len, uint8_t *out, size_t len) {
+    uint8_t block[32 + 128 + 1], t[32];
+    size_t done = 0, used = 0;
+    unsigned i;
+    if (info_len > 128 || len > 255u * 32u) return -1;
+    for (i = 1; done < len; i++) { /* T(i) = HMAC(PRK, T(i-1) || info || i) */
+        size_t take = len - done < 32 ? len - done : 32;
+        memcpy(block + used, info, info_len);
+        block[used + info_len] = (uint8_t)i;
+        dt_hmac_sha256(prk, 32, block, used + info_len + 1, t);
+        memcpy(out + done, t, take);
+        memcpy(block, t, 32);
+        used = 32;
+        done += take;
+    }
+    return 0;
+}
+
+static void expand32(const uint8_t prk[32], const char *info, uint8_t out[32]) {
+    (void)dt_hkdf_expand(prk, (const uint8_t *)info, strlen(info), out, 32);
+}
+
+void dt_proto_handshake_keys(const uint8_t key[32], uint8_t hello_key[32], uint8_t challenge_key[32]) {
+    static const char salt[] = "dualtrain protocol 4";
+    uint8_t prk[32];
+    dt_hkdf_extract((const uint8_t *)salt, sizeof salt - 1, key, 32, prk);
+    expand32(prk, "hello station to server", hello_key);
+    expand32(prk, "challenge server to station", challenge_key);
+}
+
+void dt_proto_session_keys(const uint8_t key[32], const uint8_t *hello_payload, const uint8_t *challenge_payload,
+                           uint8_t up[32], uint8_t down[32]) {
+    uint8_t transcript[DT_PROTO_HELLO_BYTES + DT_PROTO_CHALLENGE_BYTES], t[32], prk[32];
+    memcpy(transcript, hello_payload, DT_PROTO_HELLO_BYTES);
+    memcpy(transcript + DT_PROTO_HELLO_BYTES, challenge_payload, DT_PROTO_CHALLENGE_BYTES);
+    dt_sha256(transcript, sizeof transcript, t); /* T = SHA-256(HELLO payload || CHALLENGE payload) */
+    dt_hkdf_extract(t, 32, key, 32, prk);
+    expand32(prk, "session station to server", up);
+    expand32(prk, "session server to station", down);
+}
+
+static int hex_digit(char c) {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+int dt_proto_parse_key(const char *text, size_t n, uint8_t key[32]) {
+    size_t k;
+    if (n == 65 && text[64] == '\n') n = 64;
+    else if (n == 66 && text[64] == '\r' && text[65] == '\n') n = 64;
+    if (n != 64) return 0;
+    for (k = 0; k < 32; k++) {
+        int hi = hex_digit(text[2 * k]), lo = hex_digit(text[2 * k + 1]);
+        if (hi < 0 || lo < 0) return 0;
+        key[k] = (uint8_t)(hi << 4 | lo);
+    }
+    return 1;
+}
+
 /* ---- little-endian fields --------------------------------------------------------------------- */
 
 static void put_u32(uint8_t *p, uint32_t v) {
@@ -160,13 +230,15 @@ static double get_f64(const uint8_t *p) {
 
 uint32_t dt_proto_payload_bytes(int kind, int count) {
     switch (kind) {
-    case DT_PROTO_HELLO: return 136;
+    case DT_PROTO_HELLO: return DT_PROTO_HELLO_BYTES;
     case DT_PROTO_TELEMETRY:
         return count >= 1 && count <= DT_PROTO_MAX_BATCH ? 16u + (uint32_t)DT_PROTO_SAMPLE_BYTES * (uint32_t)count : 0;
     case DT_PROTO_DECISION: return 48;
     case DT_PROTO_ACK: return 24;
     case DT_PROTO_BYE: return 32;
-    case DT_PROTO_REFUSE: return 64;
+    case DT_PROTO_REFUSE: return 96;
+    case DT_PROTO_CHALLENGE: return DT_PROTO_CHALLENGE_BYTES;
+    case DT_PROTO_ANSWER: return DT_PROTO_HELLO_BYTES + DT_PROTO_CHALLENGE_BYTES;
     default: return 0;
     }
 }
@@ -197,7 +269,7 @@ size_t dt_proto_seal(uint8_t *buf, size_t cap, int kind, uint64_t session, uint6
 /* Would the replay window take seq?  (It is updated only once the datagram proved authentic.) */
 static int replay_fresh(const dt_proto_replay *r, uint64_t seq) {
     if (seq == 0) return 0;
-    if (seq > r->highest) return 1;
+    if (seq > r->highest) return seq - r->highest <= DT_PROTO_SEQ_JUMP; /* no sender skips a million numbers */
     if (r->highest - seq >= 64) return 0;
     return !((r->seen >> (r->highest - seq)) & 1u);
 }
@@ -262,11 +334,12 @@ size_t dt_proto_put_hello(uint8_t *o, const dt_proto_hello *m) {
     put_f64(o + 112, m->workspace[2]);
     put_f64(o + 120, m->decision_timeout);
     put_f64(o + 128, m->server_timeout);
-    return 136;
+    memcpy(o + 136, m->nonce, DT_PROTO_NONCE_BYTES);
+    return DT_PROTO_HELLO_BYTES;
 }
 
 int dt_proto_get_hello(const uint8_t *i, uint32_t n, dt_proto_hello *m) {
-    if (n != 136) return DT_PROTO_MALFORMED;
+    if (n != DT_PROTO_HELLO_BYTES) return DT_PROTO_MALFORMED;
     m->dt = get_f64(i);
     m->window_samples = get_u32(i + 8);
     m->reference = get_u32(i + 12);
@@ -287,6 +360,7 @@ int dt_proto_get_hello(const uint8_t *i, uint32_t n, dt_proto_hello *m) {
     m->workspace[2] = get_f64(i + 112);
     m->decision_timeout = get_f64(i + 120);
     m->server_timeout = get_f64(i + 128);
+    memcpy(m->nonce, i + 136, DT_PROTO_NONCE_BYTES);
     return 0;
 }
 
@@ -398,15 +472,34 @@ size_t dt_proto_put_refuse(uint8_t *o, const dt_proto_refuse *m) {
     put_u32(o, m->code);
     put_u32(o + 4, m->reserved);
     for (k = 0; k < DT_PROTO_REASON_BYTES; k++) o[8 + k] = (uint8_t)m->reason[k];
-    return 64;
+    memcpy(o + 64, m->echo, DT_PROTO_NONCE_BYTES);
+    return 96;
 }
 
 int dt_proto_get_refuse(const uint8_t *i, uint32_t n, dt_proto_refuse *m) {
     size_t k;
-    if (n != 64) return DT_PROTO_MALFORMED;
+    if (n != 96) return DT_PROTO_MALFORMED;
     m->code = get_u32(i);
     m->reserved = get_u32(i + 4);
     for (k = 0; k < DT_PROTO_REASON_BYTES; k++) m->reason[k] = (char)i[8 + k];
     m->reason[DT_PROTO_REASON_BYTES - 1] = '\0'; /* always a string */
+    memcpy(m->echo, i + 64, DT_PROTO_NONCE_BYTES);
+    return 0;
+}
+
+size_t dt_proto_put_challenge(uint8_t *o, const dt_proto_challenge *m) {
+    memcpy(o, m->echo, DT_PROTO_NONCE_BYTES);
+    memcpy(o + 32, m->nonce, DT_PROTO_NONCE_BYTES);
+    put_u64(o + 64, m->issued);
+    memcpy(o + 72, m->cookie, DT_PROTO_COOKIE_BYTES);
+    return DT_PROTO_CHALLENGE_BYTES;
+}
+
+int dt_proto_get_challenge(const uint8_t *i, uint32_t n, dt_proto_challenge *m) {
+    if (n != DT_PROTO_CHALLENGE_BYTES) return DT_PROTO_MALFORMED;
+    memcpy(m->echo, i, DT_PROTO_NONCE_BYTES);
+    memcpy(m->nonce, i + 32, DT_PROTO_NONCE_BYTES);
+    m->issued = get_u64(i + 64);
+    memcpy(m->cookie, i + 72, DT_PROTO_COOKIE_BYTES);
     return 0;
 }

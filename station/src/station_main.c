@@ -3,11 +3,11 @@
  * Every period: wait for the deadline (clock_nanosleep to a margin before it, then spin; or not at all with
  * --pace none; or, with --pace lockstep, only at each window's start, for the server's decision), read both
  * consoles from the source, run dt_rt_tick (screening, authority, budget guard, fusion), send the command to
- * the robot sink, log the sample.  Every `batch` samples a TELEMETRY datagram
- * goes to the server; DECISION datagrams from it are opened (authenticated, fresh, for this session) and
+ * the robot sink, log the sample.  Before the loop, the handshake with the server (HELLO, its CHALLENGE, ANSWER)
+ * gives the session its own keys.  Every `batch` samples a TELEMETRY datagram goes to the server; DECISION datagrams from it are opened (authenticated, fresh, for this session) and
  * applied at their window, each acknowledged.  No decision in time -> the core's timeout: expert only for the
  * rest of the window; the server silent for longer than --server-timeout -> expert only to the end; a REFUSE
- * from the server (it will not decide on these settings) ends the session with its reason.  Every setting of
+ * from the server at the handshake (it will not decide on these settings) ends the session with its reason.  Every setting of
  * the rig's block is a flag (dualtrain station --rig FILE passes a rig profile's); HELLO carries them all.
  * Prints a JSON summary on stdout.  Run with --help for the options.
  */
@@ -230,25 +230,22 @@ static int parse(int argc, char **argv, options *o) {
     return 1;
 }
 
+/* The key file: a regular file, owner-only, of the one grammar dt_proto_parse_key reads (64 hex digits and at most
+ * a line end); opened without blocking, so that a FIFO in its place is refused, not waited on. */
 static int read_key(const char *path, uint8_t key[32]) {
     struct stat st;
-    char text[80];
-    FILE *f;
-    size_t n, k;
-    if (stat(path, &st) != 0) return fail("cannot read the key file", strerror(errno)), 0;
-    if (!S_ISREG(st.st_mode)) return fail("the key file is not a regular file", path), 0;
-    if (st.st_mode & 077) return fail("the key file is accessible to group or others; chmod 600 it", path), 0;
-    if (!(f = fopen(path, "r"))) return fail("cannot open the key file", strerror(errno)), 0;
-    n = fread(text, 1, sizeof text - 1, f);
-    fclose(f);
-    text[n] = '\0';
-    while (n > 0 && (text[n - 1] == '\n' || text[n - 1] == '\r' || text[n - 1] == ' ')) text[--n] = '\0';
-    if (n != 64) return fail("the key file must hold 64 hex digits", path), 0;
-    for (k = 0; k < 32; k++) {
-        unsigned v;
-        if (sscanf(text + 2 * k, "%2x", &v) != 1) return fail("the key file must hold 64 hex digits", path), 0;
-        key[k] = (uint8_t)v;
-    }
+    char text[68];
+    ssize_t n;
+    int fd = open(path, O_RDONLY | O_NONBLOCK);
+    if (fd < 0) return fail("cannot read the key file", strerror(errno)), 0;
+    if (fstat(fd, &st) != 0 || !S_ISREG(st.st_mode))
+        return close(fd), fail("the key file is not a regular file", path), 0;
+    if (st.st_mode & 077)
+        return close(fd), fail("the key file is accessible to group or others; chmod 600 it", path), 0;
+    n = read(fd, text, sizeof text);
+    close(fd);
+    if (n < 0 || !dt_proto_parse_key(text, (size_t)n, key))
+        return fail("the key file must hold 64 hex digits and at most a line end", path), 0;
     return 1;
 }
 
@@ -328,11 +325,12 @@ typedef struct {
     dt_station_sample s;
     dt_rt_out out;
     FILE *log;
-    int fd, M, silent, have_pending, stop_reason;
-    uint8_t key[32];
+    int fd, M, silent, have_pending, stop_reason, bound; /* bound: the handshake gave the session its keys */
+    uint8_t key[32], hello_key[32], challenge_key[32], up[32], down[32]; /* the long-term key and its derived ones */
+    uint8_t hello_payload[DT_PROTO_HELLO_BYTES], challenge_payload[DT_PROTO_CHALLENGE_BYTES];
     uint64_t session;
     net_stats ns;
-    dt_proto_replay replay;
+    dt_proto_replay replay; /* the server's session datagrams */
     dt_proto_telemetry tel;
     dt_proto_hello hello;
     dt_proto_decision pending;
@@ -347,11 +345,16 @@ typedef struct {
     long hist[HIST_BINS + 1], lat_hist[LAT_BINS + 1];
 } station;
 
-static void send_msg(station *st, int kind, const uint8_t *payload, uint32_t n) {
+static void send_sealed(station *st, const uint8_t key[32], int kind, const uint8_t *payload, uint32_t n) {
     uint8_t dg[DT_PROTO_MAX_DATAGRAM];
-    size_t len = dt_proto_seal(dg, sizeof dg, kind, st->session, ++st->ns.seq, payload, n, st->key);
+    size_t len = dt_proto_seal(dg, sizeof dg, kind, st->session, ++st->ns.seq, payload, n, key);
     if (len && send(st->fd, dg, len, MSG_DONTWAIT) == (ssize_t)len) st->ns.sent++;
     else st->ns.send_errors++;
+}
+
+/* A session datagram (the station's direction: K_up). */
+static void send_msg(station *st, int kind, const uint8_t *payload, uint32_t n) {
+    send_sealed(st, st->up, kind, payload, n);
 }
 
 /* The consoles, the robot, the log and the server's socket; returns 0, or 2 after saying what failed. */
@@ -381,12 +384,14 @@ static int open_io(station *st) {
     }
     st->fd = -1;
     if (o->server) {
-        int ur = open("/dev/urandom", O_RDONLY);
-        if (!read_key(o->key_file, st->key)) return 2;
-        if ((st->fd = connect_udp(o->server)) < 0) return fail("cannot reach the server address", o->server);
-        if (ur < 0 || read(ur, &st->session, sizeof st->session) != (ssize_t)sizeof st->session)
-            st->session = (uint64_t)time(NULL);
+        int ur = open("/dev/urandom", O_RDONLY), fresh;
+        if (!read_key(o->key_file, st->key)) return ur >= 0 ? close(ur), 2 : 2;
+        fresh = ur >= 0 && read(ur, &st->session, sizeof st->session) == (ssize_t)sizeof st->session &&
+                read(ur, st->hello.nonce, DT_PROTO_NONCE_BYTES) == DT_PROTO_NONCE_BYTES;
         if (ur >= 0) close(ur);
+        if (!fresh) return fail("cannot read /dev/urandom for the session's nonce", strerror(errno));
+        dt_proto_handshake_keys(st->key, st->hello_key, st->challenge_key);
+        if ((st->fd = connect_udp(o->server)) < 0) return fail("cannot reach the server address", o->server);
     }
     return 0;
 }
@@ -414,18 +419,77 @@ static void configure(station *st) {
     c->filter.hysteresis = o->reproject_hysteresis, c->filter.peak_growth = o->reproject_peak_growth;
     c->filter.lookahead = (int)o->reproject_lookahead;
     dt_rt_core_reset(c, 0.0);
-    memset(h, 0, sizeof *h);
+    memset(h, 0, offsetof(dt_proto_hello, nonce)); /* the nonce open_io drew stays */
     h->dt = o->dt, h->window_samples = (uint32_t)st->M, h->rmse_limit = o->eps, h->max_authority = o->zeta;
     h->rate_limit = o->rate_limit, h->batch = (uint32_t)o->batch;
     h->v_max = o->v_max, h->a_max = o->a_max, h->step_max = o->step_max, h->d_rate_max = o->d_rate_max;
     h->d_band = o->d_band, h->bridge_samples = (uint32_t)o->bridge_samples;
     memcpy(h->workspace, o->workspace, sizeof h->workspace);
     h->decision_timeout = o->decision_timeout, h->server_timeout = o->server_timeout;
+    dt_proto_put_hello(st->hello_payload, h);
 }
 
 static void send_hello(station *st) {
-    uint8_t payload[DT_PROTO_MAX_DATAGRAM];
-    send_msg(st, DT_PROTO_HELLO, payload, (uint32_t)dt_proto_put_hello(payload, &st->hello));
+    send_sealed(st, st->hello_key, DT_PROTO_HELLO, st->hello_payload, DT_PROTO_HELLO_BYTES);
+}
+
+/* ANSWER: the HELLO's and the CHALLENGE's payloads under K_up, which only a holder of the long-term key derives. */
+static void send_answer(station *st) {
+    uint8_t payload[DT_PROTO_HELLO_BYTES + DT_PROTO_CHALLENGE_BYTES];
+    memcpy(payload, st->hello_payload, DT_PROTO_HELLO_BYTES);
+    memcpy(payload + DT_PROTO_HELLO_BYTES, st->challenge_payload, DT_PROTO_CHALLENGE_BYTES);
+    send_msg(st, DT_PROTO_ANSWER, payload, sizeof payload);
+}
+
+/* The server's reply to this session's HELLO: a CHALLENGE (the session's keys derived, ANSWER sent) or a REFUSE,
+ * each under K_challenge and echoing this HELLO's nonce.  Returns 1 once either came. */
+static int hear_challenge(station *st) {
+    uint8_t rx[2048];
+    ssize_t n;
+    while ((n = recv(st->fd, rx, sizeof rx, MSG_DONTWAIT)) > 0) {
+        dt_proto_header h;
+        const uint8_t *p;
+        dt_proto_challenge c;
+        dt_proto_refuse r;
+        dt_proto_replay fresh = {0, 0}; /* a reply is tied to this HELLO by its echoed nonce, not by a number */
+        int v = dt_proto_open(rx, (size_t)n, st->challenge_key, st->session,
+                              1u << DT_PROTO_CHALLENGE | 1u << DT_PROTO_REFUSE, &fresh, &h, &p);
+        if (v != DT_PROTO_OK) {
+            st->ns.dropped[v]++;
+            continue;
+        }
+        if (h.kind == DT_PROTO_REFUSE && dt_proto_get_refuse(p, h.payload_bytes, &r) == 0 &&
+            !memcmp(r.echo, st->hello.nonce, DT_PROTO_NONCE_BYTES)) {
+            memcpy(st->refusal, r.reason, sizeof st->refusal);
+            st->stop_reason = REFUSED;
+            return 1;
+        }
+        if (h.kind == DT_PROTO_CHALLENGE && dt_proto_get_challenge(p, h.payload_bytes, &c) == 0 &&
+            !memcmp(c.echo, st->hello.nonce, DT_PROTO_NONCE_BYTES)) {
+            memcpy(st->challenge_payload, p, DT_PROTO_CHALLENGE_BYTES);
+            dt_proto_session_keys(st->key, st->hello_payload, st->challenge_payload, st->up, st->down);
+            st->bound = 1;
+            st->last_heard = now_s();
+            send_answer(st);
+            return 1;
+        }
+        st->ns.dropped[DT_PROTO_REPLAYED]++; /* authentic, but it answers another HELLO: an old one */
+    }
+    return 0;
+}
+
+/* The handshake, before the loop: HELLO every 100 ms until the server challenges or refuses, for at most a window
+ * and --server-timeout; no answer -> the session runs expert only, as with a server gone silent. */
+static void handshake(station *st) {
+    double start = now_s(), sent = -1.0;
+    while (now_s() - start < st->o.window + st->o.server_timeout) {
+        struct pollfd p = {st->fd, POLLIN, 0};
+        if (now_s() - sent >= 0.1) send_hello(st), sent = now_s();
+        (void)poll(&p, 1, 5);
+        if (hear_challenge(st)) return;
+    }
+    st->silent = 1;
+    dt_rt_core_takeover(&st->core);
 }
 
 /* A DECISION opened: applied at its window, or refused/expired/repeated; acknowledged either way. */
@@ -458,26 +522,19 @@ static void receive(station *st) {
         dt_proto_header h;
         const uint8_t *p;
         dt_proto_decision d;
-        dt_proto_refuse r;
-        int v = dt_proto_open(rx, (size_t)n, st->key, st->session, 1u << DT_PROTO_DECISION | 1u << DT_PROTO_REFUSE,
-                              &st->replay, &h, &p);
+        int v = dt_proto_open(rx, (size_t)n, st->down, st->session, 1u << DT_PROTO_DECISION, &st->replay, &h, &p);
         if (v != DT_PROTO_OK) {
             st->ns.dropped[v]++;
             continue;
         }
         st->last_heard = now_s();
-        if (h.kind == DT_PROTO_REFUSE && dt_proto_get_refuse(p, h.payload_bytes, &r) == 0) {
-            memcpy(st->refusal, r.reason, sizeof st->refusal);
-            st->stop_reason = REFUSED;
-            return;
-        }
-        if (h.kind != DT_PROTO_DECISION || dt_proto_get_decision(p, h.payload_bytes, &d) != 0) {
+        if (dt_proto_get_decision(p, h.payload_bytes, &d) != 0) {
             st->ns.dropped[DT_PROTO_MALFORMED]++;
             continue;
         }
         take_decision(st, &h, &d);
     }
-    if (!st->ns.decisions && st->tick % 200 == 199) send_hello(st); /* until the server answers, HELLO again */
+    if (!st->ns.decisions && st->tick % 200 == 199) send_answer(st); /* until a first decision, ANSWER again */
     if (!st->silent && now_s() - st->last_heard > st->o.server_timeout) { /* expert only to the end */
         st->silent = 1;
         dt_rt_core_takeover(&st->core);
@@ -546,14 +603,14 @@ static void await_decision(station *st) {
     long long window = (long long)(st->tick / st->M);
     double again = now_s();
     if (st->tick % st->M != 0 || window == 0) return;
-    while (!st->silent && st->stop_reason != REFUSED && st->applied_window < window &&
+    while (!st->silent && st->applied_window < window &&
            !(st->have_pending && st->pending.window == (uint64_t)window)) {
         struct pollfd p = {st->fd, POLLIN, 0};
         (void)poll(&p, 1, 2);
         receive(st);
-        if (now_s() - again > 0.1) { /* not answered in 100 ms: HELLO (until a first decision) and the window's
+        if (now_s() - again > 0.1) { /* not answered in 100 ms: ANSWER (until a first decision) and the window's
                                       * last telemetry again, whose last sample closes the window at the server */
-            if (!st->ns.decisions) send_hello(st);
+            if (!st->ns.decisions) send_answer(st);
             if (st->last_telemetry_bytes)
                 send_msg(st, DT_PROTO_TELEMETRY, st->last_telemetry, st->last_telemetry_bytes);
             again = now_s();
@@ -571,9 +628,8 @@ static int step(station *st) {
         st->stop_reason = rc < 0 ? SOURCE_FAILED : ENDED;
         return 1;
     }
-    if (st->fd >= 0 && st->o.pace == PACE_LOCKSTEP) await_decision(st);
-    if (st->fd >= 0) receive(st);
-    if (st->stop_reason == REFUSED) return 1;
+    if (st->bound && st->o.pace == PACE_LOCKSTEP) await_decision(st);
+    if (st->bound) receive(st);
     decide(st);
     memset(&in, 0, sizeof in);
     in.t_expert = in.t_trainee = st->s.t;
@@ -592,7 +648,7 @@ static int step(station *st) {
     st->omega_sum += st->out.omega;
     if (st->applied_window >= 0 || st->o.omega >= 0.0) st->omega_sum_decided += st->out.omega, st->ticks_decided++;
     if (st->log) log_sample(st);
-    if (st->fd >= 0) telemetry(st);
+    if (st->bound) telemetry(st);
     dt_rt_core_idle(&st->core); /* the period's idle work: the filter's next re-projection, after the command went out */
     st->tick++;
     if (st->out.flags & DT_RT_WINDOW_END) {
@@ -635,14 +691,14 @@ static void run(station *st) {
  * its idle time-out; it ends the session on the first it opens), and every file closed. */
 static void finish(station *st) {
     uint8_t payload[DT_PROTO_MAX_DATAGRAM];
-    if (st->fd >= 0) {
+    if (st->bound) {
         dt_proto_bye b = {(uint64_t)st->tick, (uint64_t)st->windows, st->tick ? st->omega_sum / (double)st->tick : 0.0,
                           (uint32_t)st->stop_reason, (uint32_t)st->violations};
         if (st->tel.count)
             send_msg(st, DT_PROTO_TELEMETRY, payload, (uint32_t)dt_proto_put_telemetry(payload, &st->tel));
         for (int k = 0; k < 3; k++) send_msg(st, DT_PROTO_BYE, payload, (uint32_t)dt_proto_put_bye(payload, &b));
-        close(st->fd);
     }
+    if (st->fd >= 0) close(st->fd);
     if (st->log) fclose(st->log);
     if (st->sink.close) st->sink.close(&st->sink);
     st->dev.close(&st->dev);
@@ -714,8 +770,8 @@ int main(int argc, char **argv) {
     }
     configure(&st);
     st.applied_window = -1;
-    if (st.fd >= 0) send_hello(&st);
-    run(&st);
+    if (st.fd >= 0) handshake(&st);
+    if (st.stop_reason != REFUSED) run(&st);
     finish(&st);
     summary(&st);
     return st.stop_reason == SOURCE_FAILED || st.stop_reason == REFUSED ? 1 : 0;

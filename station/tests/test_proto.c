@@ -1,9 +1,11 @@
-/* Unit tests of protocol v3 (dualtrain_proto.c): SHA-256 (FIPS 180-4 examples), HMAC-SHA256 (RFC 4231),
- * the shared datagram vectors (station/tests/proto_vectors.txt, also checked by the Python suite), and
- * every way a datagram must be dropped.  Prints "ok N checks" and exits 0, or the failures and 1.
+/* Unit tests of protocol v4 (dualtrain_proto.c): SHA-256 (FIPS 180-4 examples), HMAC-SHA256 (RFC 4231),
+ * HKDF-SHA256 (RFC 5869), the shared datagram and handshake vectors (station/tests/proto_vectors.txt and
+ * handshake_vectors.txt, also checked by the Python suite), the key file's grammar, and every way a datagram
+ * must be dropped.  Prints "ok N checks" and exits 0, or the failures and 1.
  *
  *   gcc -std=c99 -O2 -Wall -Wextra -Werror -Istation/include station/src/dualtrain_proto.c \
- *       station/tests/test_proto.c -o test_proto && ./test_proto station/tests/proto_vectors.txt
+ *       station/tests/test_proto.c -o test_proto && ./test_proto station/tests/proto_vectors.txt \
+ *       station/tests/handshake_vectors.txt
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -72,6 +74,80 @@ static void test_hmac_rfc4231(void) {
     CHECK(hex_is(d, 32, "9b09ffa71b942fcb27635fbcd5b0e944bfdc63644f0713938a7f51535c3a35e2"));
 }
 
+static void test_hkdf_rfc5869(void) {
+    uint8_t ikm[22], salt[13], info[10], prk[32], okm[42];
+    int i;
+    memset(ikm, 0x0b, sizeof ikm); /* test case 1 */
+    for (i = 0; i < 13; i++) salt[i] = (uint8_t)i;
+    for (i = 0; i < 10; i++) info[i] = (uint8_t)(0xf0 + i);
+    dt_hkdf_extract(salt, 13, ikm, 22, prk);
+    CHECK(hex_is(prk, 32, "077709362c2e32df0ddc3f0dc47bba6390b6c73bb50f9c3122ec844ad7c2b3e5"));
+    CHECK(dt_hkdf_expand(prk, info, 10, okm, 42) == 0);
+    CHECK(hex_is(okm, 42, "3cb25f25faacd57a90434f64d0362f2a2d2d0a90cf1a5a4c5db02d56ecc4c5bf34007208d5b887185865"));
+    dt_hkdf_extract(NULL, 0, ikm, 22, prk); /* test case 3: no salt, no info */
+    CHECK(hex_is(prk, 32, "19ef24a32c717b167f33a91d6f648bdf96596776afdb6377ac434c1c293ccb04"));
+    CHECK(dt_hkdf_expand(prk, NULL, 0, okm, 42) == 0);
+    CHECK(hex_is(okm, 42, "8da4e775a563c18f715f802a063c5a31b8a11f5c5ee1879ec3454e5f3c738d2d9d201395faa4b61a96c8"));
+    CHECK(dt_hkdf_expand(prk, info, 129, okm, 42) == -1 && dt_hkdf_expand(prk, info, 1, okm, 255 * 32 + 1) == -1);
+}
+
+/* The key file's one grammar: 64 hex digits and at most a line end. */
+static void test_parse_key(void) {
+    static const char good[] = "000102030405060708090a0b0c0d0e0f101112131415161718191A1B1C1D1E1F";
+    char text[80];
+    uint8_t key[32];
+    CHECK(dt_proto_parse_key(good, 64, key) && key[0] == 0 && key[31] == 0x1f);
+    memcpy(text, good, 64), memcpy(text + 64, "\n", 1);
+    CHECK(dt_proto_parse_key(text, 65, key));
+    memcpy(text + 64, "\r\n", 2);
+    CHECK(dt_proto_parse_key(text, 66, key));
+    memcpy(text + 64, "\n\n", 2);
+    CHECK(!dt_proto_parse_key(text, 66, key)); /* two line ends */
+    memcpy(text + 64, " ", 1);
+    CHECK(!dt_proto_parse_key(text, 65, key)); /* a trailing space */
+    CHECK(!dt_proto_parse_key(good, 63, key) && !dt_proto_parse_key(good, 62, key));
+    memcpy(text, good, 64);
+    memcpy(text, "0x", 2);
+    CHECK(!dt_proto_parse_key(text, 64, key)); /* sscanf's %x would have taken "0x" */
+    memcpy(text, "-1", 2);
+    CHECK(!dt_proto_parse_key(text, 64, key));
+    memcpy(text, good, 64);
+    text[10] = ' ';
+    CHECK(!dt_proto_parse_key(text, 64, key));
+}
+
+/* The handshake's keys, as the Python side derived them (handshake_vectors.txt). */
+static void test_handshake_vectors(const char *path) {
+    static char line[4096];
+    static uint8_t vals[8][256];
+    static const char *names[7] = {"key", "hello_key", "challenge_key", "hello_payload", "challenge_payload", "up",
+                                   "down"};
+    size_t sizes[7] = {32, 32, 32, DT_PROTO_HELLO_BYTES, DT_PROTO_CHALLENGE_BYTES, 32, 32};
+    uint8_t hk[32], ck[32], up[32], down[32];
+    int found = 0, i;
+    FILE *f = fopen(path, "r");
+    CHECK(f != NULL);
+    if (!f) return;
+    while (fgets(line, sizeof line, f)) {
+        char name[32], hex[1024];
+        if (line[0] == '#' || sscanf(line, "%31s %1023s", name, hex) != 2) continue;
+        for (i = 0; i < 7; i++)
+            if (!strcmp(name, names[i])) {
+                CHECK(unhex(hex, vals[i], sizeof vals[i]) == sizes[i]);
+                found |= 1 << i;
+            }
+    }
+    fclose(f);
+    CHECK(found == 0x7f);
+    dt_proto_handshake_keys(vals[0], hk, ck);
+    CHECK(!memcmp(hk, vals[1], 32) && !memcmp(ck, vals[2], 32) && memcmp(hk, ck, 32));
+    dt_proto_session_keys(vals[0], vals[3], vals[4], up, down);
+    CHECK(!memcmp(up, vals[5], 32) && !memcmp(down, vals[6], 32) && memcmp(up, down, 32));
+    vals[4][40] ^= 1u; /* another server nonce: other keys */
+    dt_proto_session_keys(vals[0], vals[3], vals[4], up, down);
+    CHECK(memcmp(up, vals[5], 32) && memcmp(down, vals[6], 32));
+}
+
 /* Every corruption of an authentic datagram is dropped, with the right reason; the replay window holds. */
 static void test_drops(const uint8_t *dg, size_t n, const uint8_t key[32], uint64_t session, int kind) {
     uint8_t buf[DT_PROTO_MAX_DATAGRAM], other[32];
@@ -79,7 +155,7 @@ static void test_drops(const uint8_t *dg, size_t n, const uint8_t key[32], uint6
     dt_proto_header h;
     const uint8_t *p;
     size_t i;
-    unsigned all = 0x7eu; /* kinds 1..6 */
+    unsigned all = 0x1feu; /* kinds 1..8 */
     memset(&r, 0, sizeof r);
     for (i = 0; i < n; i++) { /* one flipped bit anywhere: never opened */
         int v;
@@ -173,13 +249,25 @@ static void test_vectors(const char *path) {
             CHECK((x.code == 1 || x.code == 2) && strlen(x.reason) < DT_PROTO_REASON_BYTES);
             break;
         }
+        case DT_PROTO_CHALLENGE: {
+            dt_proto_challenge x;
+            CHECK(dt_proto_get_challenge(p, (uint32_t)np, &x) == 0);
+            m = dt_proto_put_challenge(again, &x);
+            CHECK(x.issued == 123456789u && x.echo[0] == 100 && x.nonce[0] == 200);
+            break;
+        }
+        case DT_PROTO_ANSWER: /* two payloads as sent: nothing to decode */
+            memcpy(again, p, np);
+            m = np;
+            CHECK(np == DT_PROTO_HELLO_BYTES + DT_PROTO_CHALLENGE_BYTES);
+            break;
         default: CHECK(0 && "unknown kind in the vectors");
         }
         CHECK(m == np && memcmp(again, payload, np) == 0);
         test_drops(want, nd, key, session, kind);
     }
     fclose(f);
-    CHECK(lines >= 11); /* every vector of the file was compared */
+    CHECK(lines >= 13); /* every vector of the file was compared */
 }
 
 /* The replay window: fresh numbers in any order within 64 are taken once; older ones and 0 never. */
@@ -212,13 +300,23 @@ static void test_replay_window(void) {
     CHECK(dt_proto_seal(buf, sizeof buf, DT_PROTO_ACK, 42, 5, payload, 23, key) == 0); /* wrong payload size */
     CHECK(dt_proto_seal(buf, 50, DT_PROTO_ACK, 42, 5, payload, 24, key) == 0);         /* does not fit */
     CHECK(dt_proto_payload_bytes(DT_PROTO_TELEMETRY, 11) == 0 && dt_proto_payload_bytes(9, 1) == 0);
+    /* an authentic number far ahead (a bug, or 2^64 - 1) is refused and leaves the window where it was */
+    n = dt_proto_seal(buf, sizeof buf, DT_PROTO_ACK, 42, 399 + DT_PROTO_SEQ_JUMP + 1, payload, 24, key);
+    CHECK(dt_proto_open(buf, n, key, 42, 1u << DT_PROTO_ACK, &r, &h, &p) == DT_PROTO_REPLAYED && r.highest == 399);
+    n = dt_proto_seal(buf, sizeof buf, DT_PROTO_ACK, 42, ~(uint64_t)0, payload, 24, key);
+    CHECK(dt_proto_open(buf, n, key, 42, 1u << DT_PROTO_ACK, &r, &h, &p) == DT_PROTO_REPLAYED && r.highest == 399);
+    n = dt_proto_seal(buf, sizeof buf, DT_PROTO_ACK, 42, 399 + DT_PROTO_SEQ_JUMP, payload, 24, key);
+    CHECK(dt_proto_open(buf, n, key, 42, 1u << DT_PROTO_ACK, &r, &h, &p) == DT_PROTO_OK);
 }
 
 int main(int argc, char **argv) {
     test_sha256();
     test_hmac_rfc4231();
+    test_hkdf_rfc5869();
+    test_parse_key();
     test_replay_window();
     test_vectors(argc > 1 ? argv[1] : "station/tests/proto_vectors.txt");
+    test_handshake_vectors(argc > 2 ? argv[2] : "station/tests/handshake_vectors.txt");
     if (failures) {
         fprintf(stderr, "%d of %d checks failed\n", failures, checks);
         return 1;

@@ -1,0 +1,204 @@
+"""The session handshake of protocol v4: fresh keys for every session from the long-term key and two nonces.
+
+.. code-block:: text
+
+    station                                                   server
+      HELLO(settings, n_s)            under K_hello       ──▶   settings checked; nothing kept
+      ◀──  CHALLENGE(n_s, n_v, issued, cookie)  or  REFUSE(why, n_s)   under K_challenge
+      ANSWER(HELLO payload, CHALLENGE payload)  under K_up ──▶   cookie and age checked, K_up derived, tag
+                                                                 verified: the session is bound
+      TELEMETRY, ACK, BYE  under K_up  ──▶        ◀──  DECISION under K_down
+
+The keys (HKDF-SHA256, RFC 5869), with K the long-term key of the key file:
+
+.. math::
+
+    PRK_0 = \\mathrm{Extract}(\\text{"dualtrain protocol 4"}, K),\\quad
+    K_{hello} = \\mathrm{Expand}(PRK_0, \\text{"hello station to server"}),\\quad
+    K_{challenge} = \\mathrm{Expand}(PRK_0, \\text{"challenge server to station"})
+
+    T = \\mathrm{SHA256}(\\text{HELLO payload} \\| \\text{CHALLENGE payload}),\\quad
+    PRK = \\mathrm{Extract}(T, K),\\quad
+    K_{up} = \\mathrm{Expand}(PRK, \\text{"session station to server"}),\\quad
+    K_{down} = \\mathrm{Expand}(PRK, \\text{"session server to station"})
+
+Why a recording of another session is worthless here: every datagram of a session is tagged under K_up or
+K_down, which depend on the server's nonce n_v, fresh for the CHALLENGE that session answered; a replayed HELLO
+only gets a new CHALLENGE, which cannot be answered without K; a replayed ANSWER carries a cookie older than
+:attr:`Challenger.lifetime_s` (or, within it, binds the same keys again, to the same station's session); and a
+replayed CHALLENGE or REFUSE echoes a nonce the station never sent.  No role's key is another's (one HKDF label
+each), and the long-term key itself tags nothing.  The server keeps no state before an ANSWER verifies (the
+cookie is its MAC under a per-process secret), so no number of HELLOs can crowd a real station out.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+import time
+from dataclasses import dataclass
+
+from . import protocol as P
+
+__all__ = ["hkdf_extract", "hkdf_expand", "HandshakeKeys", "handshake_keys", "session_keys", "StationHandshake",
+           "Challenger"]
+
+
+def hkdf_extract(salt: bytes, ikm: bytes) -> bytes:
+    """HKDF-Extract (RFC 5869 §2.2): ``PRK = HMAC-SHA256(salt, IKM)``; an empty salt is 32 zero bytes."""
+    return hmac.new(salt or bytes(32), ikm, hashlib.sha256).digest()
+
+
+def hkdf_expand(prk: bytes, info: bytes, length: int = 32) -> bytes:
+    """HKDF-Expand (RFC 5869 §2.3): ``T(i) = HMAC-SHA256(PRK, T(i−1) ‖ info ‖ i)``, the first ``length`` bytes."""
+    if not 0 < length <= 255 * 32:
+        raise ValueError(f"HKDF-Expand gives 1 to {255 * 32} bytes, asked for {length}")
+    out, t = b"", b""
+    for i in range(1, -(-length // 32) + 1):
+        t = hmac.new(prk, t + info + bytes([i]), hashlib.sha256).digest()  # T(i)
+        out += t
+    return out[:length]
+
+
+@dataclass(frozen=True)
+class HandshakeKeys:
+    """The two handshake keys of a long-term key: the station's for HELLO, the server's for CHALLENGE and REFUSE."""
+
+    hello: bytes
+    challenge: bytes
+
+
+def handshake_keys(key: bytes) -> HandshakeKeys:
+    """K_hello and K_challenge of the long-term ``key``."""
+    P._check_key(key)
+    prk = hkdf_extract(b"dualtrain protocol 4", key)
+    return HandshakeKeys(hkdf_expand(prk, b"hello station to server"), hkdf_expand(prk, b"challenge server to station"))
+
+
+def session_keys(key: bytes, hello_payload: bytes, challenge_payload: bytes) -> tuple[bytes, bytes]:
+    """``(K_up, K_down)`` of the session whose HELLO and CHALLENGE payloads are given."""
+    P._check_key(key)
+    prk = hkdf_extract(hashlib.sha256(bytes(hello_payload) + bytes(challenge_payload)).digest(), key)
+    return hkdf_expand(prk, b"session station to server"), hkdf_expand(prk, b"session server to station")
+
+
+class StationHandshake:
+    """The station's side in Python (the C station has its own): for tests, the fault tools and Python stations.
+
+    ``hello_datagram()`` → send; ``take(reply)`` with the server's reply (a :class:`~live.protocol.Challenge`
+    derives the session's keys; a :class:`~live.protocol.Refuse` is returned as is); ``answer_datagram()`` → send;
+    then ``seal(message)`` for the station's datagrams and ``receiver()`` for the server's decisions.
+    """
+
+    def __init__(self, key: bytes, hello: P.Hello, session: int | None = None, nonce: bytes | None = None) -> None:
+        from dataclasses import replace
+
+        self.key, self._hs = bytes(key), handshake_keys(key)
+        self.session = int.from_bytes(os.urandom(8), "little") if session is None else int(session)
+        self.hello = replace(hello, nonce=os.urandom(P.NONCE_BYTES) if nonce is None else bytes(nonce))
+        self.hello_payload = P.encode(self.hello)[1]
+        self.seq = 0
+        self.up: bytes | None = None
+        self.down: bytes | None = None
+        self.challenge_payload: bytes | None = None
+
+    def _next(self) -> int:
+        self.seq += 1
+        return self.seq
+
+    def hello_datagram(self) -> bytes:
+        """The HELLO, under K_hello (each copy with a new sequence number)."""
+        return P.seal(self.hello, self.session, self._next(), self._hs.hello)
+
+    def take(self, datagram: bytes):
+        """Open the server's reply; a CHALLENGE for this HELLO derives the session's keys.  Raises
+        :class:`~live.protocol.Dropped` for anything else (a reply to another HELLO is "replayed")."""
+        _, msg = P.Receiver(self._hs.challenge, self.session, {P.CHALLENGE, P.REFUSE}).open(datagram)
+        if msg.echo != self.hello.nonce:  # the echo, not a sequence number, ties a reply to this HELLO
+            raise P.Dropped("replayed", "a reply to another HELLO")
+        if isinstance(msg, P.Challenge):
+            self.challenge_payload = P.encode(msg)[1]
+            self.up, self.down = session_keys(self.key, self.hello_payload, self.challenge_payload)
+        return msg
+
+    def answer_datagram(self) -> bytes:
+        """The ANSWER, under K_up (after :meth:`take` took a CHALLENGE)."""
+        if self.up is None:
+            raise RuntimeError("no CHALLENGE taken yet")
+        return self.seal(P.Answer(self.hello_payload, self.challenge_payload))
+
+    def seal(self, message) -> bytes:
+        """A session datagram of the station (TELEMETRY, ACK, BYE, ANSWER), under K_up."""
+        if self.up is None:
+            raise RuntimeError("no CHALLENGE taken yet")
+        return P.seal(message, self.session, self._next(), self.up)
+
+    def receiver(self) -> P.Receiver:
+        """A receiver for the server's DECISIONs of this session (under K_down)."""
+        return P.Receiver(self.down, self.session, {P.DECISION})
+
+
+class Challenger:
+    """The server's side, stateless until an ANSWER verifies.
+
+    Parameters
+    ----------
+    key : bytes
+        The long-term key.
+    lifetime_s : float
+        How long a CHALLENGE may be answered (s).
+    """
+
+    def __init__(self, key: bytes, lifetime_s: float = 2.0) -> None:
+        self.key, self.keys, self.lifetime_s = bytes(key), handshake_keys(key), float(lifetime_s)
+        self._secret = os.urandom(32)  # the cookie's key: this process's own, never sent, never derived from K
+
+    def open_hello(self, datagram: bytes) -> tuple[int, P.Hello]:
+        """``(session, hello)`` of an authentic HELLO (no replay window: a repeated HELLO only gets a new CHALLENGE,
+        which nobody without the key can answer); raises :class:`~live.protocol.Dropped` otherwise."""
+        head = P.peek_header(datagram)
+        session = head[1] if head else 0
+        _, msg = P.Receiver(self.keys.hello, session, {P.HELLO}).open(datagram)
+        return session, msg
+
+    def _cookie(self, hello_payload: bytes, nonce: bytes, issued: int, session: int) -> bytes:
+        body = hello_payload + nonce + issued.to_bytes(8, "little") + session.to_bytes(8, "little")
+        return hmac.new(self._secret, body, hashlib.sha256).digest()[:P.COOKIE_BYTES]
+
+    def _seal(self, message, session: int) -> bytes:
+        # sequence number 1 always: a reply is tied to its HELLO by the echoed nonce (the station keeps no window)
+        return P.seal(message, session, 1, self.keys.challenge)
+
+    def challenge(self, session: int, hello: P.Hello) -> bytes:
+        """The CHALLENGE datagram answering ``hello`` (a fresh server nonce)."""
+        nonce, issued = os.urandom(P.NONCE_BYTES), int(time.monotonic() * 1000)
+        cookie = self._cookie(P.encode(hello)[1], nonce, issued, session)
+        return self._seal(P.Challenge(hello.nonce, nonce, issued, cookie), session)
+
+    def refuse(self, session: int, hello: P.Hello, code: int, why: str) -> bytes:
+        """The REFUSE datagram answering ``hello``."""
+        return self._seal(P.Refuse(code, why, hello.nonce), session)
+
+    def open_answer(self, datagram: bytes) -> tuple[int, P.Hello, bytes, bytes, P.Receiver]:
+        """Check an ANSWER: its cookie is this process's and younger than :attr:`lifetime_s`, it answers the HELLO
+        it carries, and its tag verifies under the K_up of that transcript.  Returns ``(session, hello, K_up,
+        K_down, receiver)``, the receiver having taken the ANSWER's sequence number; raises
+        :class:`~live.protocol.Dropped` otherwise (a stale cookie is "replayed", a wrong one "forged")."""
+        head = P.peek_header(datagram)
+        n = P.HEADER_BYTES + P.HELLO_BYTES + P.CHALLENGE_BYTES
+        if head is None or head[0] != P.ANSWER or len(datagram) != n + P.TAG_BYTES:
+            raise P.Dropped("malformed", "not an answer")
+        session = head[1]
+        answer = P.decode_payload(P.ANSWER, datagram[P.HEADER_BYTES:n])
+        challenge, hello = answer.challenge, answer.hello
+        want = self._cookie(answer.hello_payload, challenge.nonce, challenge.issued, session)
+        if not hmac.compare_digest(want, challenge.cookie) or challenge.echo != hello.nonce:
+            raise P.Dropped("forged", "not this server's challenge")
+        age = time.monotonic() * 1000 - challenge.issued
+        if not 0 <= age <= self.lifetime_s * 1000:
+            raise P.Dropped("replayed", f"a challenge {age / 1000:.1f} s old")
+        up, down = session_keys(self.key, answer.hello_payload, answer.challenge_payload)
+        rx = P.Receiver(up, session, {P.TELEMETRY, P.ACK, P.BYE, P.ANSWER})
+        rx.open(datagram)
+        return session, hello, up, down, rx
