@@ -15,6 +15,7 @@ decision (within one window of the press), and the station's own layers bound it
 
 from __future__ import annotations
 
+import csv
 import hmac
 import secrets
 import threading
@@ -28,6 +29,11 @@ ACTIONS = ("takeover", "pause", "resume", "tighten", "end")
 
 CONTROL_COLUMNS = ("wall_time", "action", "value", "accepted", "reason", "mode", "rmse_limit")
 """The columns of ``controls.csv``."""
+
+
+def _printable(value, limit: int) -> str:
+    """``value`` as text of at most ``limit`` characters, every control character (a line end among them) as '?'."""
+    return "".join(c if c.isprintable() else "?" for c in str(value)[:limit])
 
 
 class ControlError(ValueError):
@@ -72,7 +78,8 @@ class InstructorControls:
         self._log = None
         if log is not None:
             self._log = open(log, "x", newline="")
-            self._log.write(",".join(CONTROL_COLUMNS) + "\n")
+            self._csv = csv.writer(self._log)
+            self._csv.writerow(CONTROL_COLUMNS)
             self._log.flush()
 
     @property
@@ -139,9 +146,11 @@ class InstructorControls:
         if self._log is None:
             return
         eps = "" if res.rmse_limit is None else f"{res.rmse_limit:.6g}"
-        reason = res.reason.replace(",", ";")
-        self._log.write(f"{time.time():.3f},{str(action)[:20]},{'' if value is None else value},"
-                        f"{int(res.accepted)},{reason},{res.mode},{eps}\n")
+        # what a client sent is quoted by the csv module, its control characters replaced and its length capped:
+        # a refused control's value can never become a row of its own
+        shown = "" if value is None else _printable(value, 40)
+        self._csv.writerow([f"{time.time():.3f}", _printable(action, 20), shown, int(res.accepted),
+                            _printable(res.reason, 200), res.mode, eps])
         self._log.flush()
 
     def target(self, proposed: float) -> float:

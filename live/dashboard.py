@@ -4,8 +4,14 @@ The server's thread feeds a :class:`DashboardHub` (telemetry, decisions, acknowl
 the hub decimates the 1 kHz stream on the server (one sample in ``decimate``) and keeps bounded histories, so
 a long session costs bounded memory here and in the page.  :class:`Dashboard` serves the page (every script
 and style shipped in the package: no internet needed), pushes a frame of what is new to each open page at
-``rate_hz`` (25 by default) and takes the instructor's controls (:mod:`live.controls`), which need the token
-printed at start.  The station's loop never waits for any of it: the hub is fed after a datagram is handled.
+``rate_hz`` (25 by default) and takes the instructor's controls (:mod:`live.controls`).
+
+Who can see and who can press (docs/dashboard.md): the stream and the controls both need the dashboard's own
+random secret (printed at start in the page's address; never the station's key); the ``Host`` header must name
+the dashboard (no DNS rebinding) and a browser's ``Origin`` must be the page's own; controls are
+``application/json`` bodies of at most :data:`BODY_BYTES`; at most :data:`MAX_CONNECTIONS` connections are held
+and one that has not sent a whole request within :data:`IDLE_S` is closed.  Off loopback it serves only over
+TLS.  The station's loop never waits for any of it: the hub is fed after a datagram is handled.
 """
 
 from __future__ import annotations
@@ -24,7 +30,15 @@ from shared_control.rtcore import lib as _rt
 
 from .controls import InstructorControls
 
-__all__ = ["DashboardHub", "Dashboard", "STATIC"]
+__all__ = ["DashboardHub", "Dashboard", "STATIC", "MAX_CONNECTIONS", "IDLE_S", "BODY_BYTES", "LOOPBACK"]
+
+MAX_CONNECTIONS = 32
+"""Connections the dashboard holds at once (pages, websockets, controls); one more is closed as it opens."""
+IDLE_S = 5.0
+"""A connection that has not sent a whole request in this many seconds is closed."""
+BODY_BYTES = 4096
+"""The largest control body (a control is a few dozen bytes)."""
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 STATIC = Path(__file__).resolve().parent / "static"
 """The page, its script and the vendored uPlot (shipped with the package)."""
@@ -169,6 +183,34 @@ class DashboardHub:
         return out, new_cursor
 
 
+def _bounded_http():
+    """uvicorn's HTTP protocol, bounded: at most MAX_CONNECTIONS connections, each closed when it has not sent a
+    whole request within IDLE_S (a client that opens sockets and sends nothing, or sends its headers byte by
+    byte, holds no file descriptor for long)."""
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+
+    class BoundedH11(H11Protocol):
+        def connection_made(self, transport) -> None:
+            super().connection_made(transport)
+            self._idle = None
+            if len(self.connections) > MAX_CONNECTIONS:
+                transport.abort()  # the descriptor is freed at once
+                return
+            self._idle = asyncio.get_running_loop().call_later(IDLE_S, self._close_if_idle)
+
+        def _close_if_idle(self) -> None:
+            upgraded = self.transport.get_protocol() is not self  # a websocket now: its own protocol holds it
+            if self.cycle is None and not upgraded and not self.transport.is_closing():
+                self.transport.close()
+
+        def connection_lost(self, exc) -> None:
+            if self._idle is not None:
+                self._idle.cancel()
+            super().connection_lost(exc)
+
+    return BoundedH11
+
+
 class Dashboard:
     """The page and its websocket, served by uvicorn in a thread of its own.
 
@@ -180,26 +222,51 @@ class Dashboard:
         Where to listen (127.0.0.1 by default; port 0 picks a free one, see :attr:`url`).
     rate_hz : float
         Frames pushed to each page per second.
+    certfile, keyfile : path, optional
+        A TLS certificate and its private key (PEM; ``dualtrain keygen --tls`` makes a self-signed pair): the page,
+        its stream and the controls over HTTPS.  Required on any interface but loopback.
     """
 
     def __init__(self, hub: DashboardHub, controls: InstructorControls, host: str = "127.0.0.1", port: int = 0,
-                 rate_hz: float = 25.0) -> None:
+                 rate_hz: float = 25.0, certfile=None, keyfile=None) -> None:
         import uvicorn
 
+        if host not in LOOPBACK and not (certfile and keyfile):
+            raise OSError(f"the dashboard serves {host} (off loopback) only over TLS: give a certificate and its key "
+                          "(dualtrain keygen --tls DIR makes a self-signed pair)")
         self.hub, self.controls, self.period = hub, controls, 1.0 / float(rate_hz)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.scheme = "https" if certfile else "http"
+        self._sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._sock.bind((host, port))
         self._sock.listen(16)
-        self.address = self._sock.getsockname()
-        self._server = uvicorn.Server(uvicorn.Config(self._app(), log_level="warning", lifespan="off"))
+        self.address = self._sock.getsockname()[:2]
+        self._host = host
+        config = uvicorn.Config(self._app(), log_level="warning", lifespan="off", http=_bounded_http(),
+                                timeout_keep_alive=int(IDLE_S), h11_max_incomplete_event_size=16384,
+                                ssl_certfile=certfile, ssl_keyfile=keyfile, ws_max_size=BODY_BYTES,
+                                ws_ping_interval=5.0, ws_ping_timeout=5.0)
+        self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self._sock]}, daemon=True)
 
     @property
     def url(self) -> str:
-        """The page's address, with the control token (what the instructor opens)."""
+        """The page's address, with the control secret (what the instructor opens)."""
         host, port = self.address
-        return f"http://{host}:{port}/?token={self.controls.token}"
+        return f"{self.scheme}://{host}:{port}/?token={self.controls.token}"
+
+    def _refusal(self, headers) -> str | None:
+        """Why a request's ``Host`` or ``Origin`` is not the dashboard's own, or None."""
+        port = self.address[1]
+        names = {"localhost", "127.0.0.1", "[::1]"} if self._host in LOOPBACK else None
+        host = headers.get("host", "")
+        name = host.rsplit(":", 1)[0] if host.count(":") <= 1 or host.startswith("[") else host
+        if not host.endswith(f":{port}") or (names is not None and name not in names):
+            return f"the Host {host!r} is not this dashboard's"
+        origin = headers.get("origin")
+        if origin is not None and origin != f"{self.scheme}://{host}":
+            return f"the Origin {origin!r} is not this dashboard's page"
+        return None
 
     def start(self) -> Dashboard:
         """Start serving; returns once the server listens."""
@@ -220,18 +287,49 @@ class Dashboard:
 
     def _app(self):
         from starlette.applications import Starlette
-        from starlette.responses import FileResponse, JSONResponse
+        from starlette.middleware import Middleware
+        from starlette.responses import FileResponse, JSONResponse, PlainTextResponse
         from starlette.routing import Mount, Route, WebSocketRoute
         from starlette.staticfiles import StaticFiles
         from starlette.websockets import WebSocketDisconnect
+
+        refusal = self._refusal
+
+        class SameOrigin:  # every route: the Host names this dashboard and a browser's Origin is its page
+            def __init__(self, app) -> None:
+                self.app = app
+
+            async def __call__(self, scope, receive, send) -> None:
+                if scope["type"] in ("http", "websocket"):
+                    headers = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope["headers"]}
+                    why = refusal(headers)
+                    if why is not None:
+                        if scope["type"] == "websocket":
+                            await send({"type": "websocket.close", "code": 1008})
+                        else:
+                            await PlainTextResponse(why, status_code=403)(scope, receive, send)
+                        return
+                await self.app(scope, receive, send)
+
+        def denied(reason: str, status: int):
+            return JSONResponse({"accepted": False, "reason": reason}, status_code=status)
 
         async def index(request):
             return FileResponse(STATIC / "dashboard.html", headers={"Cache-Control": "no-store"})
 
         async def control(request):
+            if request.headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
+                return denied("a control is an application/json body", 415)
+            if int(request.headers.get("content-length") or 0) > BODY_BYTES:
+                return denied(f"a control body is at most {BODY_BYTES} bytes", 413)
+            raw = b""
+            async for chunk in request.stream():
+                raw += chunk
+                if len(raw) > BODY_BYTES:
+                    return denied(f"a control body is at most {BODY_BYTES} bytes", 413)
             try:
-                body = json.loads(await request.body() or b"{}")
-            except ValueError:
+                body = json.loads(raw or b"{}")
+            except (ValueError, RecursionError):
                 return JSONResponse({"accepted": False, "reason": "the body must be JSON"}, status_code=400)
             if not isinstance(body, dict):
                 return JSONResponse({"accepted": False, "reason": "the body must be a JSON object"}, status_code=400)
@@ -242,6 +340,9 @@ class Dashboard:
                                  "rmse_limit": res.rmse_limit}, status_code=status)
 
         async def stream(ws):
+            if not self.controls.authentic(ws.query_params.get("token")):  # the stream needs the secret too
+                await ws.close(code=1008)
+                return
             await ws.accept()
             cursor: dict[str, int] = {}
             try:
@@ -254,4 +355,5 @@ class Dashboard:
 
         return Starlette(routes=[Route("/", index), Route("/control", control, methods=["POST"]),
                                  WebSocketRoute("/ws", stream),
-                                 Mount("/static", StaticFiles(directory=STATIC), name="static")])
+                                 Mount("/static", StaticFiles(directory=STATIC), name="static")],
+                         middleware=[Middleware(SameOrigin)])

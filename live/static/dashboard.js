@@ -83,7 +83,7 @@
   }
 
   function connect() {
-    const ws = new WebSocket(`ws://${location.host}/ws`);
+    const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws?token=${encodeURIComponent($("token").value)}`);
     ws.onmessage = (ev) => onFrame(JSON.parse(ev.data));
     ws.onclose = () => { if (!ended) $("session").textContent += " (disconnected)"; };
   }
