@@ -24,11 +24,12 @@ BENCH_DESCRIPTION = ("Run every benchmark in bench/ (estimation, shared control,
                      "elsewhere.")
 
 
-def load_agent(path: str):
-    """The numpy policy of a DDPG checkpoint (refused, without running code, when corrupt)."""
+def load_agent(path: str, allow_unverified: bool = False):
+    """The numpy policy of a DDPG checkpoint (refused, without running code, when corrupt; a format-1 file only with
+    ``allow_unverified``)."""
     from rl.ddpg import DDPG
 
-    return DDPG.load(path).numpy_policy()  # a CheckpointError is a ValueError
+    return DDPG.load(path, allow_unverified=allow_unverified).numpy_policy()  # a CheckpointError is a ValueError
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

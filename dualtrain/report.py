@@ -7,6 +7,11 @@ skill Φ_Δ, the authority and the deviation against ε window by window (with t
 across sessions the trend of skill and authority; it lists the summary numbers and embeds every figure
 the folder holds.  Figures are inline images and the styles inline: the file makes no external request,
 and it prints.
+
+A report reads only the folder's own regular files, by name: a symbolic link, a FIFO or a device in their
+place is refused (nothing outside the folder is ever read through a link), each file is capped in size before
+it is read, and a figure must carry the PNG signature.  A file that is not what a dualtrain command writes is
+refused in one line naming it.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ import csv
 import html
 import io
 import json
+import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +31,59 @@ import numpy as np
 __all__ = ["SessionRecord", "load_folder", "write_report"]
 
 _MAX_ROWS = 2_000_000  # rows read from one CSV (a 30-minute session has 1 800 windows)
+MAX_TABLE_BYTES = 64 << 20
+"""The largest CSV a report reads (a 30-minute session's decisions.csv is about 300 KB)."""
+MAX_JSON_BYTES = 16 << 20
+"""The largest JSON summary a report reads."""
+MAX_FIGURE_BYTES = 16 << 20
+"""The largest figure a report embeds."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_NAMES = {"decisions.csv": MAX_TABLE_BYTES, "controls.csv": MAX_TABLE_BYTES, "regulation.csv": MAX_TABLE_BYTES,
+          "training.csv": MAX_TABLE_BYTES, "server.json": MAX_JSON_BYTES, "summary.json": MAX_JSON_BYTES,
+          "validation.json": MAX_JSON_BYTES, "results.json": MAX_JSON_BYTES}
+
+
+def _read_inside(folder: Path, relative: str, cap: int) -> bytes | None:
+    """The bytes of the folder's own regular file ``relative`` (at most ``cap``), or None when there is none.
+    Refused (``ValueError``) when it is a link, not a regular file, or larger than ``cap``; opened without
+    following a link and without blocking, and checked again once open."""
+    path = folder / relative
+    try:
+        st = os.lstat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    if stat.S_ISLNK(st.st_mode):
+        raise ValueError(f"{relative} is a symbolic link; a report reads only the folder's own files")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{relative} is not a regular file (a FIFO, a device or a folder)")
+    if st.st_size > cap:
+        raise ValueError(f"{relative} is {st.st_size} bytes; a report reads at most {cap}")
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise ValueError(f"{relative} is not a regular file")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(cap + 1)
+    finally:
+        os.close(fd)
+    if len(data) > cap:
+        raise ValueError(f"{relative} grew past {cap} bytes while it was read")
+    return data
+
+
+def _figures(folder: Path) -> list[tuple[str, bytes]]:
+    """The folder's PNG figures (and those of its own ``figures/``), each checked for the PNG signature."""
+    out = []
+    sub = folder / "figures"
+    places = [""] + (["figures/"] if sub.is_dir() and not sub.is_symlink() else [])
+    for prefix in places:
+        for png in sorted((folder / prefix).glob("*.png")):
+            data = _read_inside(folder, prefix + png.name, MAX_FIGURE_BYTES)
+            if data is not None and not data.startswith(PNG_SIGNATURE):
+                raise ValueError(f"{prefix}{png.name} is not a PNG image (no PNG signature)")
+            if data is not None:
+                out.append((png.name, data))
+    return out
 
 
 @dataclass
@@ -38,14 +98,17 @@ class SessionRecord:
     rmse_limit: float | None = None
 
 
-def _rows(path: Path) -> list[dict]:
-    with open(path, newline="") as fh:
-        out = []
-        for i, row in enumerate(csv.DictReader(fh)):
-            if i >= _MAX_ROWS:
-                raise ValueError(f"{path}: more than {_MAX_ROWS} rows")
-            out.append(row)
-        return out
+def _rows(data: bytes, name: str) -> list[dict]:
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{name}: not UTF-8 text ({exc})") from None
+    out = []
+    for i, row in enumerate(csv.DictReader(io.StringIO(text, newline=""))):
+        if i >= _MAX_ROWS:
+            raise ValueError(f"{name}: more than {_MAX_ROWS} rows")
+        out.append(row)
+    return out
 
 
 def _col(rows: list[dict], name: str) -> np.ndarray:
@@ -55,21 +118,25 @@ def _col(rows: list[dict], name: str) -> np.ndarray:
         raise ValueError(f"column {name!r} is missing or not numeric") from None
 
 
-def _json(path: Path) -> dict:
+def _json(data: bytes | None, name: str) -> dict:
+    if data is None:
+        return {}
     try:
-        data = json.loads(path.read_text())
+        out = json.loads(data.decode("utf-8"))
+    except RecursionError:
+        raise ValueError(f"{name}: JSON nested too deep") from None
     except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not readable JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a JSON object")
-    return data
+        raise ValueError(f"{name}: not readable JSON ({exc})") from None
+    if not isinstance(out, dict):
+        raise ValueError(f"{name}: expected a JSON object")
+    return out
 
 
-def _served(folder: Path, rec: SessionRecord) -> None:
+def _served(files: dict[str, bytes], rec: SessionRecord) -> None:
     """A served session: what the station applied per window (rebuilt by the server from its telemetry: the
     ``applied_*`` columns of ``decisions.csv``), the decisions sent for those windows beside it, and the station's
     own totals from its BYE (``server.json``)."""
-    rows = _rows(folder / "decisions.csv")
+    rows = _rows(files["decisions.csv"], "decisions.csv")
     rec.kind = "served session"
     if rows and "applied_omega" not in rows[0]:
         raise ValueError("decisions.csv has no applied_omega column: it was written by an older server, whose log "
@@ -91,16 +158,16 @@ def _served(folder: Path, rec: SessionRecord) -> None:
                         "guard-cut samples": int(_col(rows, "guard_samples").sum()),
                         "filter-held samples": int(_col(rows, "filter_samples").sum()),
                         "samples lost on the network": int(_col(rows, "samples_lost").sum())})
-    if (folder / "server.json").is_file():
-        s = _json(folder / "server.json")
+    if "server.json" in files:
+        s = _json(files["server.json"], "server.json")
         bye = s.get("bye")
         if isinstance(bye, dict):
             rec.numbers["the station's BYE: windows, mean ω, windows over ε"] = (
                 f"{bye.get('windows')}, {float(bye.get('mean_omega', float('nan'))):.4f}, {bye.get('violations')}")
         rec.numbers.update({k: s[k] for k in ("telemetry", "decisions_sent", "resends") if k in s})
         rec.numbers["dropped"] = sum((s.get("dropped") or {}).values())
-    if (folder / "controls.csv").is_file():
-        ctl = _rows(folder / "controls.csv")
+    if "controls.csv" in files:
+        ctl = _rows(files["controls.csv"], "controls.csv")
         rec.numbers["instructor controls"] = ", ".join(r["action"] for r in ctl if r["accepted"] == "1") or "none"
 
 
@@ -111,41 +178,55 @@ def load_folder(path: str | Path) -> SessionRecord:
         raise FileNotFoundError(f"no folder at {folder}")
     rec = SessionRecord(folder.name or str(folder), "files")
     try:
-        if (folder / "decisions.csv").is_file():
-            _served(folder, rec)
-        elif (folder / "regulation.csv").is_file():
-            rows = [r for r in _rows(folder / "regulation.csv") if r["run"] == "0"]
-            rec.kind = "regulation"
-            s = _json(folder / "summary.json") if (folder / "summary.json").is_file() else {}
-            rec.rmse_limit = s.get("rmse_limit_m")
-            dev = _col(rows, "deviation_m")
-            rec.windows = {"window": _col(rows, "step"), "phi": _col(rows, "skill"), "omega": _col(rows, "applied"),
-                           "target": _col(rows, "decision"),
-                           "ratio": dev / rec.rmse_limit if rec.rmse_limit else dev}
-            rec.numbers.update({k: s[k] for k in ("trainee_label", "scenario", "trainee", "runs", "steps",
-                                                  "decision_mean", "omega_star", "mean_applied", "violations")
-                                if s.get(k) is not None})
-        if (folder / "training.csv").is_file() and not rec.windows:
-            rec.kind = "training"
-            s = _json(folder / "summary.json") if (folder / "summary.json").is_file() else {}
-            rec.numbers.update({k: s[k] for k in ("trainee_label", "scenario", "trainee", "episodes", "steps",
-                                                  "last_return", "last_mean_decision", "omega_star",
-                                                  "violations_last_episode") if s.get(k) is not None})
-        if (folder / "validation.json").is_file():
-            rec.kind = "validation" if rec.kind == "files" else rec.kind
-            rec.numbers.update(_json(folder / "validation.json").get("summary", {}))
-        if (folder / "results.json").is_file():
-            rec.kind = "reproduction" if rec.kind == "files" else rec.kind
-            for row in _json(folder / "results.json").get("cases", []):
-                rec.numbers[f"{row.get('case')}: ω* / agent / violations"] = (
-                    f"{row.get('omega_star', float('nan')):.3f} / {row.get('agent_omega_mean', float('nan')):.3f} / "
-                    f"{row.get('violations')}")
+        files = {name: data for name, cap in _NAMES.items() if (data := _read_inside(folder, name, cap)) is not None}
+        rec.figures = _figures(folder)
+        _read_records(files, rec)
     except ValueError as exc:
         raise ValueError(f"{folder}: {exc}") from None
-    for png in sorted(folder.glob("*.png")) + sorted(folder.glob("figures/*.png")):
-        rec.figures.append((png.name, png.read_bytes()))
+    except (KeyError, TypeError, AttributeError, IndexError, OverflowError) as exc:  # well-formed, wrong contents
+        raise ValueError(f"{folder}: its files are not what a dualtrain command writes ({type(exc).__name__}: "
+                         f"{exc})") from None
     if rec.kind == "files" and not rec.figures:
         raise ValueError(f"{folder}: no session, regulation, training, validation or results files to report on")
+    _summarise(rec)
+    return rec
+
+
+def _read_records(files: dict[str, bytes], rec: SessionRecord) -> None:
+    """What the folder's files say: its kind, per-window series and summary numbers."""
+    if "decisions.csv" in files:
+        _served(files, rec)
+    elif "regulation.csv" in files:
+        rows = [r for r in _rows(files["regulation.csv"], "regulation.csv") if r["run"] == "0"]
+        rec.kind = "regulation"
+        s = _json(files.get("summary.json"), "summary.json")
+        rec.rmse_limit = s.get("rmse_limit_m")
+        dev = _col(rows, "deviation_m")
+        rec.windows = {"window": _col(rows, "step"), "phi": _col(rows, "skill"), "omega": _col(rows, "applied"),
+                       "target": _col(rows, "decision"),
+                       "ratio": dev / rec.rmse_limit if rec.rmse_limit else dev}
+        rec.numbers.update({k: s[k] for k in ("trainee_label", "scenario", "trainee", "runs", "steps",
+                                              "decision_mean", "omega_star", "mean_applied", "violations")
+                            if s.get(k) is not None})
+    if "training.csv" in files and not rec.windows:
+        rec.kind = "training"
+        s = _json(files.get("summary.json"), "summary.json")
+        rec.numbers.update({k: s[k] for k in ("trainee_label", "scenario", "trainee", "episodes", "steps",
+                                              "last_return", "last_mean_decision", "omega_star",
+                                              "violations_last_episode") if s.get(k) is not None})
+    if "validation.json" in files:
+        rec.kind = "validation" if rec.kind == "files" else rec.kind
+        rec.numbers.update(_json(files["validation.json"], "validation.json").get("summary", {}))
+    if "results.json" in files:
+        rec.kind = "reproduction" if rec.kind == "files" else rec.kind
+        for row in _json(files["results.json"], "results.json").get("cases", []):
+            rec.numbers[f"{row.get('case')}: ω* / agent / violations"] = (
+                f"{row.get('omega_star', float('nan')):.3f} / {row.get('agent_omega_mean', float('nan')):.3f} / "
+                f"{row.get('violations')}")
+
+
+def _summarise(rec: SessionRecord) -> None:
+    """The numbers every kind shows: windows, means, the worst window."""
     if rec.windows and rec.windows["window"].size == 0:  # a session that closed no window
         rec.windows = {}
         rec.numbers["windows"] = 0
@@ -159,7 +240,6 @@ def load_folder(path: str | Path) -> SessionRecord:
                             "worst Δ/ε": round(float(np.max(w["ratio"], initial=0.0)), 4)})
         if "intervened" in w:
             rec.numbers["filter interventions"] = int(w["intervened"].sum())
-    return rec
 
 
 def _png(fig) -> bytes:

@@ -39,7 +39,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             print("dualtrain serve: --agent needs the application's command line (python -m dualtrain)",
                   file=sys.stderr)
             return 2
-        policy = load_agent(args.agent)  # a missing or corrupt checkpoint: exit 2 with its reason
+        policy = load_agent(args.agent, args.allow_unverified)  # missing or corrupt: exit 2 with its reason
     else:
         policy = ConstantPolicy(args.constant)
     check, rig = None, None
@@ -223,6 +223,8 @@ def add_parsers(sub, load_agent=None) -> None:
                    help="the long-term key file, the station's (make one with dualtrain keygen)")
     pol = s.add_mutually_exclusive_group()
     pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂")
+    s.add_argument("--allow-unverified", action="store_true",
+                   help="read a format-1 checkpoint, which carries no SHA-256 of its tensors (only if you trust it)")
     pol.add_argument("--constant", type=A.unit_interval, default=1.0,
                      help="a constant ω̂ in [0, 1] instead (default 1.0)")
     s.add_argument("--rig", metavar="FILE", help="a rig profile: a station whose HELLO disagrees with any of its "

@@ -60,6 +60,17 @@ class WindowDecision:
     """That window's samples that did not arrive (held at the last one received)."""
 
 
+POSITION_BOUND = 1e3
+"""A telemetry position beyond this (m), or not finite, is no console's: the sample is taken as lost."""
+
+
+def _plausible(s: P.Sample, zeta: float) -> bool:
+    """Whether a sample's positions are finite and within :data:`POSITION_BOUND` and its ω within [0, ζ]."""
+    if not (0.0 <= s.omega <= zeta + 1e-9):
+        return False
+    return all(abs(v) <= POSITION_BOUND for v in (*s.expert, *s.trainee, *s.reference))  # NaN fails it too
+
+
 class WindowDecider:
     """Skill and decisions of one station session, from its HELLO settings.
 
@@ -100,7 +111,7 @@ class WindowDecider:
         self.omega = 0.0  # the station's ω at the last sample received
         self.phi = 0.0
         self.last_delta = 0.0
-        self.samples = self.predicted = 0
+        self.samples = self.predicted = self.implausible = 0
         self._lost = 0  # samples of the open window that did not arrive
         self.decisions: list[WindowDecision] = []
 
@@ -116,8 +127,12 @@ class WindowDecider:
             while self.next_tick < tick:  # lost samples: the filters predict, the buffers hold
                 out += self._take(self.next_tick, None)
                 self.predicted += 1
-            out += self._take(tick, s)
-            self.samples += 1
+            if _plausible(s, self.settings.max_authority):
+                out += self._take(tick, s)
+                self.samples += 1
+            else:  # authentic, but not a position (a console's garbage): taken as lost, never into the filters
+                out += self._take(tick, None)
+                self.implausible += 1
         return out
 
     def _window(self) -> WindowAccumulator:

@@ -13,7 +13,9 @@ executes code and refuses a bad file before any network is allocated:
 4. only then are the tensors read, their SHA-256 (``tensors_sha256``, written by :func:`save_checkpoint`)
    checked, and every value checked finite.
 
-Format version 2 carries the digest; version 1 files (without it) are still read.
+Format version 2 carries the digest.  A version-1 file (without it) is read only when asked to
+(``allow_unverified=True``, ``--allow-unverified`` on the command line): its version number is one byte of
+its header, so a reader that took it silently would let anyone switch the integrity check off.
 """
 
 from __future__ import annotations
@@ -84,6 +86,8 @@ def read_header(path: Path) -> tuple[dict[str, str], dict[str, dict]]:
         raise CheckpointError(f"{path}: cannot read the checkpoint ({exc.strerror or exc})") from None
     try:
         header = json.loads(raw.decode("utf-8"))
+    except RecursionError:
+        raise CheckpointError(f"{path}: not a readable safetensors checkpoint (header nested too deep)") from None
     except (UnicodeDecodeError, ValueError) as exc:
         raise CheckpointError(f"{path}: not a readable safetensors checkpoint (header: {exc})") from None
     if not isinstance(header, dict):
@@ -92,10 +96,17 @@ def read_header(path: Path) -> tuple[dict[str, str], dict[str, dict]]:
     if not isinstance(meta, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in meta.items()):
         raise CheckpointError(f"{path}: checkpoint metadata must map strings to strings")
     for name, entry in header.items():
-        if not (isinstance(entry, dict) and isinstance(entry.get("shape"), list)
-                and isinstance(entry.get("data_offsets"), list) and len(entry["data_offsets"]) == 2):
-            raise CheckpointError(f"{path}: not a readable safetensors checkpoint (entry {name!r})")
+        if not (isinstance(entry, dict) and _naturals(entry.get("shape"), None, 2**31)
+                and _naturals(entry.get("data_offsets"), 2, size)):
+            raise CheckpointError(f"{path}: not a readable safetensors checkpoint (entry {name!r}: its shape and "
+                                  f"data_offsets must be lists of non-negative integers within the file)")
     return meta, header
+
+
+def _naturals(value, count: int | None, bound: int) -> bool:
+    """Whether ``value`` is a list (of ``count`` items) of integers in [0, bound] (no bools, floats or nulls)."""
+    return (isinstance(value, list) and (count is None or len(value) == count) and len(value) <= 8
+            and all(type(v) is int and 0 <= v <= bound for v in value))
 
 
 def _check_layout(path: Path, entries: dict[str, dict], expected: dict[str, tuple[int, ...]]) -> None:
@@ -131,8 +142,9 @@ def save_checkpoint(agent, path: str | Path, metadata: dict[str, str] | None = N
     return path
 
 
-def load_checkpoint(cls, path: str | Path, device: str | None = None):
-    """Load a checkpoint written by :func:`save_checkpoint` into a new ``cls`` (:class:`rl.ddpg.DDPG`)."""
+def load_checkpoint(cls, path: str | Path, device: str | None = None, *, allow_unverified: bool = False):
+    """Load a checkpoint written by :func:`save_checkpoint` into a new ``cls`` (:class:`rl.ddpg.DDPG`); a version-1
+    file (no SHA-256 to check) only with ``allow_unverified``."""
     from dataclasses import asdict
 
     from safetensors import SafetensorError
@@ -152,10 +164,15 @@ def load_checkpoint(cls, path: str | Path, device: str | None = None):
     if version not in READS_VERSIONS:
         raise CheckpointError(f"{path}: checkpoint format version {version!r}, this dualtrain reads "
                               f"{', '.join(READS_VERSIONS)}")
+    if version == "1" and not allow_unverified:
+        raise CheckpointError(f"{path}: a format-1 checkpoint carries no SHA-256 of its tensors, so its integrity "
+                              "cannot be checked; read it only if you trust the file (--allow-unverified)")
+    if version != "1" and not (isinstance(meta.get("tensors_sha256"), str) and len(meta["tensors_sha256"]) == 64):
+        raise CheckpointError(f"{path}: a format-{version} checkpoint must carry its tensors' SHA-256")
     try:
         config = DDPGConfig.from_json(meta["config"])
         obs_dim, act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
-    except (KeyError, ValueError, TypeError) as exc:
+    except (KeyError, ValueError, TypeError, OverflowError, RecursionError) as exc:
         raise CheckpointError(f"{path}: checkpoint metadata is incomplete or invalid ({exc})") from None
     if not (1 <= obs_dim <= MAX_DIM and 1 <= act_dim <= MAX_DIM):
         raise CheckpointError(f"{path}: obs_dim and act_dim must lie in [1, {MAX_DIM}], got {obs_dim}, {act_dim}")

@@ -158,7 +158,7 @@ def _cmd_regulate(args: argparse.Namespace) -> int:
     from rl.figures import plot_regulation
     from rl.training import load_policy, regulate
 
-    agent = load_policy(args.checkpoint)  # a missing or corrupt checkpoint: exit 2 with its reason (main)
+    agent = load_policy(args.checkpoint, args.allow_unverified)  # missing or corrupt: exit 2 with its reason (main)
     rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
     from rl.checkpoint import read_header
@@ -383,6 +383,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
     v.add_argument("--faults", metavar="LIST", help="comma-separated faults (default all)")
     v.add_argument("--policies", metavar="LIST", help="comma-separated policies (default all built-in)")
     v.add_argument("--agent", metavar="CKPT", help="a trained agent checkpoint to validate as the 'agent' policy")
+    v.add_argument("--allow-unverified", action="store_true",
+                   help="read a format-1 checkpoint, which carries no SHA-256 of its tensors (only if you trust it)")
     v.add_argument("--recordings", metavar="PATH", help="your own recorded session, or a folder of them, as cases "
                                                         "(each cell lasts the recording; needs ε)")
     v.add_argument("--rig", metavar="FILE", help="a rig profile: rate, units, window, ε and workspace for "
@@ -430,6 +432,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                      "decision against the analytic optimum ω*; writes DIR/regulation.csv and regulation.png."),
     )
     r.add_argument("checkpoint", help="agent checkpoint (.safetensors) from `dualtrain train` or `reproduce`")
+    r.add_argument("--allow-unverified", action="store_true",
+                   help="read a format-1 checkpoint, which carries no SHA-256 of its tensors (only if you trust it)")
     _add_env_args(r, "out/regulate")
     r.add_argument("--runs", type=A.positive_count, default=10, help="runs from random initial ω (default 10)")
     r.add_argument("--steps", type=A.positive_count, default=200, help="decisions per run (default 200)")

@@ -168,7 +168,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.agent:
         from rl.training import load_policy
 
-        agent = load_policy(args.agent)
+        agent = load_policy(args.agent, args.allow_unverified)
     t0 = time.perf_counter()
     engine = A.engine_from_args(args)
     results = run_campaign(scenarios, quick=args.quick, policies=policies, faults=faults, seed=args.seed,

@@ -361,10 +361,11 @@ class DDPG:
         return save_checkpoint(self, path, metadata, overwrite=overwrite)
 
     @classmethod
-    def load(cls, path: str | Path, device: str | None = None) -> DDPG:
+    def load(cls, path: str | Path, device: str | None = None, *, allow_unverified: bool = False) -> DDPG:
         """Load a checkpoint written by :meth:`save`; a corrupt or mismatched file is refused before any network
         is built, never half-loaded (:func:`rl.checkpoint.load_checkpoint`).
 
-        No code is executed: safetensors holds only tensors and string metadata.
+        No code is executed: safetensors holds only tensors and string metadata.  A format-1 file (without the
+        tensors' SHA-256) is read only with ``allow_unverified``.
         """
-        return load_checkpoint(cls, path, device)
+        return load_checkpoint(cls, path, device, allow_unverified=allow_unverified)

@@ -241,6 +241,7 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
     return RegulationTrace(**{k: np.array(v) for k, v in cols.items()}, violations=viol, initial_omega=w0)
 
 
-def load_policy(path: str | os.PathLike):
-    """A trained actor from a checkpoint, as a policy (observation → ω̂)."""
-    return DDPG.load(path)
+def load_policy(path: str | os.PathLike, allow_unverified: bool = False):
+    """A trained actor from a checkpoint, as a policy (observation → ω̂); a format-1 file only with
+    ``allow_unverified`` (it carries no SHA-256)."""
+    return DDPG.load(path, allow_unverified=allow_unverified)

@@ -370,3 +370,25 @@ def test_keygen_tls_makes_a_pair_the_dashboard_serves_https_with(tmp_path):
         dash.stop()
         controls.close()
 
+
+
+def test_a_burst_of_samples_at_1e300_leaves_the_servers_skill_finite():
+    # finding: a burst of 10 samples at 1e300 left the server's skill at NaN for the rest of the session
+    import math
+    from dataclasses import replace
+
+    from live.decider import WindowDecider
+    from shared_control.rtcore import lib
+
+    hello = replace(P.Hello.of(DEFAULT_SETTINGS), window_samples=100)
+    good = P.Sample(0.0, (0.0, 0.0, 0.0), (1e-3, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, lib.DT_RT_ACCEPTED, 0)
+    burst = {"1e300": replace(good, trainee=(1e300, 0.0, 0.0)), "nan": replace(good, expert=(math.nan, 0.0, 0.0)),
+             "omega": replace(good, omega=7.0)}
+    for what, bad in burst.items():
+        d = WindowDecider(hello, ConstantPolicy(0.5))
+        out = []
+        for k in range(50):
+            out += d.add(P.Telemetry(10 * k, tuple(replace(bad if k == 10 else good, t=(10 * k + j) * 1e-3)
+                                                   for j in range(10))))
+        assert len(out) == 5 and d.implausible == 10, what
+        assert all(math.isfinite(x.skill) and all(map(math.isfinite, x.observation)) for x in out), what

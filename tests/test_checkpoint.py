@@ -79,10 +79,49 @@ def test_a_flipped_weight_byte_is_refused_by_the_tensors_sha256(tmp_path):
     assert DDPG.load(good).metadata == {}  # the intact file loads
 
 
-def test_a_version_1_checkpoint_without_a_digest_still_loads(tmp_path):
-    v1 = _rewrite_meta(_agent_file(tmp_path), tmp_path / "v1.safetensors", format_version="1")
-    agent = DDPG.load(v1)
-    assert agent.act([0.5, 0.5, 0.5]).shape == (1,)
+def test_changing_the_format_version_byte_cannot_disable_the_sha256_check(tmp_path):
+    # finding: changing one header byte ("format_version": "2" → "1") disabled the checkpoint's SHA-256 check
+    good = _agent_file(tmp_path)
+    raw = bytearray(good.read_bytes())
+    at = raw.index(b'"format_version":"2"') + len(b'"format_version":"')
+    raw[at] = ord("1")
+    raw[-5] ^= 0x01  # and a weight changed: nothing would have caught it
+    downgraded = tmp_path / "downgraded.safetensors"
+    downgraded.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="allow-unverified"):
+        DDPG.load(downgraded)
+    a, b = DDPG.load(downgraded, allow_unverified=True), DDPG.load(good)  # read only when asked, as it is
+    ta, tb = a.state_tensors(), b.state_tensors()
+    assert sum(not torch.equal(ta[k], tb[k]) for k in tb) == 1  # the changed weight, taken as the file says
+    no_digest = _rewrite_meta(good, tmp_path / "nodigest.safetensors", tensors_sha256="")
+    with pytest.raises(CheckpointError, match="must carry its tensors' SHA-256"):
+        DDPG.load(no_digest)
+
+
+@pytest.mark.parametrize("offsets, why", [("null", "data_offsets: null"), ("[null, null]", "nulls"),
+                                          ("[0, 1e400]", "1e400"), ("[0, 1.5]", "a float"), ("[0, -4]", "negative"),
+                                          ("[0, 99999999999]", "beyond the file"), ("[true, 4]", "a bool")])
+def test_malformed_tensor_entries_are_refused_in_one_line_never_a_traceback(tmp_path, offsets, why):
+    # finding: data_offsets null (TypeError) and 1e400 (OverflowError) were tracebacks
+    good = _agent_file(tmp_path)
+    raw = good.read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8:8 + n])
+    name = next(k for k in header if k != "__metadata__")
+    text = json.dumps(header).replace(json.dumps(header[name]["data_offsets"]), offsets, 1).encode()
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(struct.pack("<Q", len(text)) + text + raw[8 + n:])
+    with pytest.raises(CheckpointError, match="data_offsets"):
+        DDPG.load(bad)
+
+
+def test_a_header_nested_too_deep_is_refused_in_one_line(tmp_path):
+    # finding: deep JSON in the header was a RecursionError
+    text = b"[" * 100_000 + b"]" * 100_000
+    bad = tmp_path / "deep.safetensors"
+    bad.write_bytes(struct.pack("<Q", len(text)) + text)
+    with pytest.raises(CheckpointError, match="nested too deep|header"):
+        DDPG.load(bad)
 
 
 def test_a_directory_or_an_unreadable_file_is_a_clear_error(tmp_path):

@@ -21,6 +21,7 @@ def _served_session(folder, seconds=6):
     key_file = P.write_key(folder / "k.key")
     srv = DecisionServer(P.read_key(key_file), ConstantPolicy(1.0), make_filter=default_filter,
                          log=folder / "decisions.csv")
+    srv.warm_up()  # as serve does: the first HELLO's imports would let the unpaced station outrun the socket
     th = threading.Thread(target=srv.serve, kwargs={"timeout": 60, "idle_timeout": 10}, daemon=True)
     th.start()
     host, port = srv.address
@@ -72,3 +73,76 @@ def test_a_served_log_without_the_applied_columns_is_refused_saying_why(tmp_path
                                             "omega_target,intervened\n1,1,0.5,0.5,0.9,1,1,0.8,1\n")
     with pytest.raises(ValueError, match="applied_omega"):
         load_folder(tmp_path)
+
+
+def _regulation_folder(folder):
+    folder.mkdir()
+    (folder / "regulation.csv").write_text("run,step,skill,applied,decision,deviation_m\n0,0,0.5,0.4,0.4,0.001\n"
+                                           "0,1,0.6,0.5,0.5,0.0012\n")
+    (folder / "summary.json").write_text(json.dumps({"rmse_limit_m": 0.002}))
+    return folder
+
+
+def test_report_never_reads_outside_its_folder_through_a_link_a_fifo_or_a_device(tmp_path):
+    # finding: `dualtrain report DIR` followed symlinks out of the folder (a secret embedded as base64 in the
+    # "self-contained" report; /dev/zero read to MemoryError; a FIFO hung it)
+    import os
+
+    from dualtrain.cli import main
+
+    secret = tmp_path / "secret.txt"
+    secret.write_text("the password is hunter2")
+    cases = {"a link to a file outside": lambda f: (f / "summary.json").symlink_to(secret),
+             "a link to a device": lambda f: (f / "evil.png").symlink_to("/dev/zero"),
+             "a FIFO": lambda f: os.mkfifo(f / "server.json"),
+             "a linked figures folder": lambda f: (f / "figures").symlink_to(tmp_path)}
+    refused = 0
+    for k, (what, make) in enumerate(cases.items()):
+        folder = _regulation_folder(tmp_path / f"case{k}")
+        if what != "a link to a file outside":
+            make(folder)
+        else:
+            (folder / "summary.json").unlink()
+            make(folder)
+        out = tmp_path / f"report{k}.html"
+        rc = main(["report", str(folder), "--out", str(out)])
+        if what == "a linked figures folder":  # skipped, not followed: the report has nothing of tmp_path's
+            assert rc == 0 and "hunter2" not in out.read_text()
+            continue
+        assert rc == 2 and not out.exists(), what
+        refused += 1
+    assert refused == 3
+
+
+def test_report_refuses_a_figure_that_is_not_a_png_and_files_beyond_their_caps(tmp_path):
+    from dualtrain import report
+
+    folder = _regulation_folder(tmp_path / "f")
+    (folder / "fig.png").write_bytes(b"<script>alert(1)</script>")
+    with pytest.raises(ValueError, match="PNG signature"):
+        report.load_folder(folder)
+    (folder / "fig.png").write_bytes(report.PNG_SIGNATURE + b"\0" * 16)
+    assert len(report.load_folder(folder).figures) == 1
+    with open(folder / "summary.json", "wb") as fh:  # sparse: 17 MB on paper, nothing on disk
+        fh.truncate(report.MAX_JSON_BYTES + 1)
+    with pytest.raises(ValueError, match="at most"):
+        report.load_folder(folder)
+
+
+@pytest.mark.parametrize("name, text", [
+    ("regulation.csv", "step,skill\n0,0.5\n"),  # no run column: KeyError
+    ("validation.json", '{"summary": [1, 2]}'),  # a list where an object is: TypeError/ValueError
+    ("results.json", '{"cases": [1]}'),  # AttributeError
+    ("results.json", '{"cases": [{"omega_star": "x"}]}'),  # a string where a number is
+    ("results.json", "[" * 50000 + "]" * 50000),  # RecursionError
+    ("decisions.csv", "\xff\xfe garbage"),  # not UTF-8
+    ("summary.json", '{"rmse_limit_m": "0.002"}'),  # a string ε
+])
+def test_malformed_report_folders_are_refused_in_one_line(tmp_path, name, text):
+    # finding: seven malformed report folders raised KeyError, AttributeError, … instead of a refusal
+    from dualtrain.report import load_folder
+
+    folder = _regulation_folder(tmp_path / "f")
+    (folder / name).write_bytes(text.encode("latin-1"))
+    with pytest.raises(ValueError, match=str(folder)):
+        load_folder(folder)
