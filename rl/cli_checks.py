@@ -38,7 +38,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
 
         rig = rig_from_args(args)
         rate = args.rate if args.rate is not None else (rig.rate_hz if args.rig else None)
-        session = load_session(args.file, units=args.units or rig.units, rate_hz=rate,
+        session = load_session(args.file, default_units=args.units or rig.units, rate_hz=rate,
                                columns=parse_column_map(args.columns))
     except (SessionError, FileNotFoundError) as exc:
         print(f"dualtrain assess: {exc}", file=sys.stderr)
@@ -163,7 +163,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         from shared_control.recording import load_session
 
         for case in recordings:
-            load_session(case.path, units=case.units, rate_hz=case.rate_hz, columns=dict(case.columns) or None)
+            load_session(case.path, default_units=case.units, rate_hz=case.rate_hz,
+                         columns=dict(case.columns) or None)
     agent = None
     if args.agent:
         from rl.training import load_policy

@@ -234,7 +234,7 @@ class EngagementEnv(gym.Env):
         """A recording at the run's rate (resampled when made at another), its own rate noted."""
         from shared_control.recording import resample
 
-        session = load_session(path, units=self.config.units, columns=columns)
+        session = load_session(path, default_units=self.config.units, columns=columns)
         self.recording_rates_hz.append(1.0 / session.dt)
         return resample(session, 1.0 / self.config.dt)
 

@@ -110,7 +110,7 @@ def _recorded_session(case: RecordedCase, policy, layers):
     from shared_control.recording import load_session
     from shared_control.session import ArrayDevice, SessionConfig, TrainingSession
 
-    rec = load_session(case.path, units=case.units, rate_hz=case.rate_hz, columns=dict(case.columns) or None)
+    rec = load_session(case.path, default_units=case.units, rate_hz=case.rate_hz, columns=dict(case.columns) or None)
     dt = 1.0 / case.rate_hz
     cfg = SessionConfig(rmse_limit=case.rmse_limit, dt=dt, window=case.window, max_authority=case.max_authority,
                         reference="desired" if rec.desired is not None else "expert")

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["Session", "SessionError", "UNITS", "parse_column_map", "MAX_GAP_S", "MAX_LINE_BYTES", "MAX_RATE_HZ",
-           "MAX_RESAMPLED", "load_session", "save_session", "resample", "recording_files"]
+           "MAX_RESAMPLED", "MAX_RESAMPLED_BYTES", "MAX_CSV_BYTES", "load_session", "save_session", "resample",
+           "recording_files"]
 
 UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 _COLUMNS = ("t", *(f"{p}_{a}" for p in ("expert", "trainee", "desired") for a in "xyz"))
@@ -45,7 +46,13 @@ MAX_GAP_S = 0.1
 MAX_RATE_HZ = 100_000.0
 """Highest resampling rate (Hz)."""
 MAX_RESAMPLED = 50_000_000
-"""Most samples :func:`resample` creates (about 14 hours at 1 kHz)."""
+"""Most samples :func:`resample` creates (about 14 hours at 1 kHz; the station's replay streams them)."""
+MAX_RESAMPLED_BYTES = 1 << 30
+"""Most bytes of arrays :func:`resample` allocates (1 GiB: 3.7 hours of a 1 kHz recording with a desired path),
+checked before it allocates any; its peak is about twice that."""
+MAX_CSV_BYTES = 256 << 20
+"""Largest CSV recording read (256 MiB, about 40 minutes at 1 kHz; reading peaks at about 8× the file); a longer
+recording is read from NPZ (:func:`save_session`), which costs what its arrays do."""
 _AXES = ("x", "y", "z")
 
 
@@ -137,7 +144,12 @@ def _scale(units: str, source: str) -> float:
     return UNITS[units]
 
 
-def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> Session:
+def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None, default_units: str | None = None
+              ) -> Session:
+    size = path.stat().st_size
+    if size > MAX_CSV_BYTES:
+        raise SessionError(f"{path}: {size} bytes; a CSV recording is read up to {MAX_CSV_BYTES} bytes (about 40 "
+                           "minutes at 1 kHz): save a longer one as NPZ (shared_control.save_session)")
     try:
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the first column's name
     except UnicodeDecodeError as exc:
@@ -208,7 +220,8 @@ def _read_csv(path: Path, units: str | None, columns: dict[str, str] | None) -> 
     if "t" not in col:
         raise SessionError(f"{path}: missing column t (time, s); the header has {', '.join(header[:10])}")
     return _build(str(path), data[:, col["t"]], block("expert", True), block("trainee", True),
-                  block("desired", False), units, declared, lambda i: f"line {lines[i + 1]} of the file")
+                  block("desired", False), units or (None if declared else default_units), declared,
+                  lambda i: f"line {lines[i + 1]} of the file")
 
 
 def _shown(text: str, most: int = 40) -> str:
@@ -284,7 +297,7 @@ def _build(source, t, expert, trainee, desired, units, declared, where=_sample) 
 
 
 def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: float | None = None,
-                 columns: dict[str, str] | None = None) -> Session:
+                 columns: dict[str, str] | None = None, default_units: str | None = None) -> Session:
     """Load a recorded session from CSV or NPZ.
 
     Parameters
@@ -302,6 +315,9 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
         ``time`` is read as ``t``; a recording without any ``*_z`` column is planar (z = 0).
     rate_hz : float, optional
         Resample onto a uniform grid at this rate (see :func:`resample`).
+    default_units : {"m", "cm", "mm"}, optional
+        The unit of a file that declares none (a rig's, ``--units``); unlike ``units`` it never contradicts a
+        file's own ``# units:`` line.
 
     Returns
     -------
@@ -314,6 +330,8 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
     FileNotFoundError
     """
     path = Path(path)
+    if default_units is not None and default_units not in UNITS:
+        raise SessionError(f"default_units must be one of {', '.join(UNITS)}, got {default_units!r}")
     if not path.exists():
         raise FileNotFoundError(f"no session file at {path}")
     if not path.is_file():
@@ -322,7 +340,7 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
         raise SessionError(f"{path}: not readable (permission denied)")
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        session = _read_csv(path, units, columns)
+        session = _read_csv(path, units, columns, default_units)
     elif suffix == ".npz":
         from .safe_npz import NpzError, read_npz
 
@@ -346,7 +364,7 @@ def load_session(path: str | os.PathLike, units: str | None = None, rate_hz: flo
                 if key in arrays:
                     arrays[key] = np.column_stack([arrays[key], np.zeros(arrays[key].shape[0])])
         session = _build(str(path), arrays["t"], arrays["expert"], arrays["trainee"],
-                         arrays.get("desired"), units, declared)
+                         arrays.get("desired"), units or (None if declared else default_units), declared)
     else:
         raise SessionError(f"{path}: unknown file type {suffix!r}; use .csv or .npz")
     return resample(session, rate_hz) if rate_hz is not None else session
@@ -425,6 +443,10 @@ def resample(session: Session, rate_hz: float, max_gap: float = MAX_GAP_S) -> Se
     if n > MAX_RESAMPLED:
         raise SessionError(f"resampling {session.duration:.6g} s at {rate_hz:g} Hz gives {n} samples, more than "
                            f"{MAX_RESAMPLED}")
+    per_sample = 8 * (1 + sum(x.shape[1] for x in (session.expert, session.trainee, session.desired) if x is not None))
+    if n * per_sample > MAX_RESAMPLED_BYTES:
+        raise SessionError(f"resampling {session.duration:.6g} s at {rate_hz:g} Hz gives {n} samples, "
+                           f"{n * per_sample / 2**20:.0f} MiB of arrays, more than {MAX_RESAMPLED_BYTES // 2**20} MiB")
     if n < 2:
         raise SessionError(f"the recording lasts {session.duration:.6g} s: less than two samples at {rate_hz:g} Hz")
     t = session.t[0] + np.arange(n) / rate_hz

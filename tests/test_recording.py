@@ -123,3 +123,49 @@ def test_resample():
     assert np.allclose(r.expert[:, 1], 2 * r.t)
     with pytest.raises(ValueError, match="rate_hz"):
         resample(s, 0.0)
+
+
+def test_resampling_a_small_file_at_100_khz_is_refused_by_its_memory_before_allocating(tmp_path):
+    # finding: a 179 KB CSV at --rate 100000 peaked at 4.4 GB before it was refused
+    import subprocess
+    import sys
+
+    rows = ["t,expert_x,expert_y,expert_z,trainee_x,trainee_y,trainee_z"]
+    rows += [f"{0.09 * k:.2f},0.01,0.02,0.03,0.011,0.021,0.031" for k in range(2500)]  # 225 s, gaps 0.09 s
+    path = tmp_path / "long.csv"
+    path.write_text("\n".join(rows) + "\n")
+    code = ("import resource\nfrom shared_control.recording import load_session, SessionError\n"
+            f"try:\n    load_session({str(path)!r}, units='m', rate_hz=100000.0)\n"
+            "except SessionError as e:\n    print('refused:', e)\n"
+            "print('peak', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "refused:" in res.stdout and "MiB of arrays" in res.stdout, res.stdout + res.stderr
+    peak_mb = int(res.stdout.split("peak")[1]) / 1024
+    assert peak_mb < 600, peak_mb  # the interpreter and numpy: what was allocated for the refusal is nothing
+
+
+def test_a_csv_recording_beyond_its_cap_is_refused_before_it_is_read(tmp_path):
+    # finding: a 95 MB CSV peaked at 869 MB; the cap bounds what one file can cost
+    from shared_control import recording
+
+    path = tmp_path / "big.csv"
+    with open(path, "wb") as fh:
+        fh.truncate(recording.MAX_CSV_BYTES + 1)  # sparse: nothing is written to disk
+    with pytest.raises(recording.SessionError, match="NPZ"):
+        recording.load_session(path)
+
+
+def test_a_rigs_units_apply_to_recordings_that_declare_none_and_never_contradict_one_that_does(tmp_path):
+    # finding: rig.toml's units refused a recording that declares another unit, although the docs say it applies
+    # to those that declare none
+    body = "t,expert_x,expert_y,expert_z,trainee_x,trainee_y,trainee_z\n0,10,20,30,11,21,31\n0.001,10,20,30,12,22,32\n"
+    declared, bare = tmp_path / "declared.csv", tmp_path / "bare.csv"
+    declared.write_text("# units: mm\n" + body)
+    bare.write_text(body)
+    a = load_session(declared, default_units="cm")  # the file's own mm hold
+    b = load_session(bare, default_units="cm")  # the default for a file that declares none
+    assert a.expert[0, 0] == pytest.approx(0.010) and b.expert[0, 0] == pytest.approx(0.10)
+    with pytest.raises(SessionError, match="declares units 'mm' but 'cm' was requested"):
+        load_session(declared, units="cm")  # an explicit unit must agree
+    with pytest.raises(SessionError, match="default_units"):
+        load_session(bare, default_units="inch")
