@@ -205,9 +205,24 @@ class DecisionServer:
             if ready:
                 data, addr = self.sock.recvfrom(4096)
                 if self._datagram(data, addr):
-                    break
+                    return self.stats
             self._resend()
+        self._drain()
         return self.stats
+
+    def _drain(self, most: int = 512) -> None:
+        """Stopped: take what has already arrived (the station's last telemetry and BYE among it), at most
+        ``most`` datagrams, without waiting, so that the summary says what the station sent before the stop."""
+        self.sock.setblocking(False)
+        try:
+            for _ in range(most):
+                data, addr = self.sock.recvfrom(4096)
+                if self._datagram(data, addr):
+                    break
+        except (BlockingIOError, OSError):
+            pass
+        finally:
+            self.sock.setblocking(True)
 
     def warm_up(self) -> float:
         """Import and prepare what a session needs (the decider, the filter and its solver, one decision of the

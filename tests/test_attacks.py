@@ -392,3 +392,26 @@ def test_a_burst_of_samples_at_1e300_leaves_the_servers_skill_finite():
                                                    for j in range(10))))
         assert len(out) == 5 and d.implausible == 10, what
         assert all(math.isfinite(x.skill) and all(map(math.isfinite, x.observation)) for x in out), what
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.05, 0.1])
+def test_a_sigterm_just_after_the_session_ends_never_loses_server_json(tmp_path, delay):
+    # finding: a SIGTERM 0–0.1 s after the session's end lost server.json in 4 of 5 trials
+    import signal
+
+    pytest.importorskip("uvicorn")
+    key_file = P.write_key(tmp_path / "k.key")
+    out = tmp_path / "served"
+    proc = subprocess.Popen([sys.executable, "-m", "dualtrain", "serve", "--key", str(key_file), "--port", "0",
+                             "--out", str(out), "--dashboard", "0", "--idle-timeout", "20"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    while "udp://" not in line:  # the dashboard's address comes first
+        line = proc.stdout.readline()
+    host, port = line.split("udp://")[1].split(";")[0].rsplit(":", 1)
+    s = _station((host, int(port)), key_file, seconds=2)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=60)
+    summary = json.loads((out / "server.json").read_text())
+    assert s["decisions_applied"] >= 1 and summary["bye"]["ticks"] == 2000

@@ -136,7 +136,7 @@ int dt_hkdf_expand(const uint8_t prk[32], const uint8_t *info, size_t info_len, 
     if (info_len > 128 || len > 255u * 32u) return -1;
     for (i = 1; done < len; i++) { /* T(i) = HMAC(PRK, T(i-1) || info || i) */
         size_t take = len - done < 32 ? len - done : 32;
-        memcpy(block + used, info, info_len);
+        if (info_len) memcpy(block + used, info, info_len); /* (info may be NULL when empty) */
         block[used + info_len] = (uint8_t)i;
         dt_hmac_sha256(prk, 32, block, used + info_len + 1, t);
         memcpy(out + done, t, take);

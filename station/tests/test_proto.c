@@ -177,6 +177,52 @@ static void test_drops(const uint8_t *dg, size_t n, const uint8_t key[32], uint6
     CHECK(dt_proto_open(dg, n, key, session, all, &r, &h, &p) == DT_PROTO_REPLAYED); /* the same datagram again */
 }
 
+/* A fuzzer over one authentic datagram: random bytes changed, cut or added (a fixed LCG: the same cases every
+ * run), each opened under every kind and, when the header is right, decoded by every payload reader.  Nothing may
+ * be opened that was changed, and (under the sanitizers) nothing may read or write out of bounds. */
+static unsigned long fuzz_state = 12345u;
+static unsigned fuzz_next(void) {
+    fuzz_state = fuzz_state * 6364136223846793005ul + 1442695040888963407ul;
+    return (unsigned)(fuzz_state >> 33);
+}
+
+static void fuzz(const uint8_t *dg, size_t n, const uint8_t key[32], uint64_t session) {
+    uint8_t buf[DT_PROTO_MAX_DATAGRAM + 64];
+    int round;
+    for (round = 0; round < 2000; round++) {
+        size_t len = n, k, changes = 1 + fuzz_next() % 4;
+        dt_proto_replay r = {0, 0};
+        dt_proto_header h;
+        const uint8_t *p = NULL;
+        int v, changed;
+        memcpy(buf, dg, n);
+        for (k = 0; k < changes; k++) {
+            unsigned what = fuzz_next() % 3, at = fuzz_next() % (unsigned)len;
+            if (what == 0) buf[at] = (uint8_t)fuzz_next();
+            else if (what == 1 && len > 1) len = at ? at : 1; /* cut */
+            else if (len < sizeof buf) buf[len++] = (uint8_t)fuzz_next(); /* grown by a byte */
+        }
+        v = dt_proto_open(buf, len, key, session, 0x1feu, &r, &h, &p);
+        changed = len != n || memcmp(buf, dg, n) != 0; /* (a cut grown back to the same bytes is no change) */
+        if (changed) CHECK(v != DT_PROTO_OK);
+        if (len >= DT_PROTO_HEADER_BYTES) { /* every decoder on whatever follows the header, at every size */
+            uint32_t m = (uint32_t)(len - DT_PROTO_HEADER_BYTES);
+            dt_proto_hello a;
+            dt_proto_telemetry b;
+            dt_proto_decision c;
+            dt_proto_ack d;
+            dt_proto_bye e;
+            dt_proto_refuse f;
+            dt_proto_challenge g;
+            const uint8_t *q = buf + DT_PROTO_HEADER_BYTES;
+            int bad = dt_proto_get_hello(q, m, &a) | dt_proto_get_telemetry(q, m, &b) | dt_proto_get_decision(q, m, &c) |
+                      dt_proto_get_ack(q, m, &d) | dt_proto_get_bye(q, m, &e) | dt_proto_get_refuse(q, m, &f) |
+                      dt_proto_get_challenge(q, m, &g);
+            (void)bad;
+        }
+    }
+}
+
 static void test_vectors(const char *path) {
     FILE *f = fopen(path, "r");
     static char line[16384], payload_hex[8192], dg_hex[8192];
@@ -265,6 +311,7 @@ static void test_vectors(const char *path) {
         }
         CHECK(m == np && memcmp(again, payload, np) == 0);
         test_drops(want, nd, key, session, kind);
+        fuzz(want, nd, key, session);
     }
     fclose(f);
     CHECK(lines >= 13); /* every vector of the file was compared */
