@@ -1,4 +1,4 @@
-"""Benchmark: dualtrain-station and the window-rate server (protocol v3) on loopback, under faults.
+"""Benchmark: dualtrain-station and the window-rate server (protocol v4) on loopback, under faults.
 
 Synthetic consoles at 1 kHz, a constant ω̂ = 0.8 behind the server's predictive filter:
 a lossless session, the same with 5 % loss and up to 0.5 ms jitter each way (a relay), the same under a

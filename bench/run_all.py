@@ -191,7 +191,7 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         "Tick histogram (µs: ticks): " + ", ".join(
             f"{rt['histogram_edges_us'][i]:.0f}–{rt['histogram_edges_us'][i + 1]:.0f}: {c}"
             for i, c in enumerate(rt["histogram_counts"]) if c), "",
-        "## Station and window-rate server, protocol v3 (`bench_station.py`)", "",
+        "## Station and window-rate server, protocol v4 (`bench_station.py`)", "",
         f"`dualtrain-station` (synthetic consoles, 1 kHz) against the server (constant ω̂ = 0.8 behind its "
         f"predictive filter) on loopback, {sn['seconds']:.0f} s per run; loss and jitter through a relay; the "
         "flood from the server's own address; the paused server in its own process.", "",

@@ -1,6 +1,6 @@
 """A live session on one machine: the C station runs the 1 kHz loop, the window-rate server decides.
 
-The two parties of protocol v3, over loopback:
+The two parties of protocol v4, over loopback:
 
 * ``dualtrain-station`` (C, built on first use) reads both consoles (here a synthetic trainee whose
   deviation is ``--deviation`` m rms), screens them, ramps the authority, guards the window's RMSE
@@ -10,7 +10,7 @@ The two parties of protocol v3, over loopback:
   the telemetry and, at each window's end, sends the next window's ω target: the policy's ω̂ (a
   constant, or an agent checkpoint with ``--agent``) behind the predictive filter.
 
-Both read the same session key; every datagram is authenticated.  Run::
+Both read the same long-term key; a handshake gives the session its own keys.  Run::
 
     python examples/live_session.py --seconds 5
     python examples/live_session.py --agent results/agent_generalist.safetensors --deviation 0.001

@@ -1,4 +1,4 @@
-"""The live path (above ``safety``; the policy is injected): protocol v3 between the C station and the
+"""The live path (above ``safety``; the policy is injected): protocol v4 between the C station and the
 window-rate server.
 
 * :mod:`live.protocol`: authenticated datagrams (HMAC-SHA256, session id, replay window), key files.

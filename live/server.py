@@ -122,7 +122,7 @@ class ServerStats:
 
 
 class DecisionServer:
-    """Serve decisions to one station over UDP (protocol v3).
+    """Serve decisions to one station over UDP (protocol v4).
 
     Parameters
     ----------

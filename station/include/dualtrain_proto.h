@@ -71,7 +71,7 @@ extern "C" {
 #define DT_PROTO_TRUNCATED 1     /* shorter or longer than its kind's size */
 #define DT_PROTO_MALFORMED 2     /* magic, version, kind or a count out of range */
 #define DT_PROTO_UNEXPECTED 3    /* a kind this receiver does not take from its peer */
-#define DT_PROTO_FORGED 4        /* the tag does not verify under the session key */
+#define DT_PROTO_FORGED 4        /* the tag does not verify under the kind's key */
 #define DT_PROTO_WRONG_SESSION 5 /* authentic, but for another session */
 #define DT_PROTO_REPLAYED 6      /* authentic, but its sequence number was seen, is older than the window, or
                                   * lies more than DT_PROTO_SEQ_JUMP ahead of the highest */

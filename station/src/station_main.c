@@ -108,7 +108,7 @@ static void usage(const options *d) {
            "  --columns MAP        a replay's names for our columns, e.g. t=time,expert_x=ex\n"
            "  --units m|cm|mm      a replay's units, for a file that declares none\n"
            "  --server HOST:PORT   the window-rate server (protocol v%d); needs --key\n"
-           "  --key FILE           the session key file (64 hex digits, mode 0600)\n"
+           "  --key FILE           the long-term key file (64 hex digits, mode 0600)\n"
            "  --sink none | file:PATH | udp:HOST:PORT   the robot's commands (default none)\n"
            "  --log FILE           per-sample log (CSV), written as the session runs; never replaced\n"
            "  --workspace X,Y,Z    half-widths of the consoles' workspace box (m), each in [0.0001, 10] "
