@@ -8,6 +8,12 @@ id) replaces a session only once that one has gone silent.  TELEMETRY feeds a
 ``resend_s`` until the station acknowledges it or it expires; BYE ends the session.  Every datagram is
 authenticated (:class:`~live.protocol.Receiver`); anything else is dropped and counted.  The server holds
 no per-sample safety: if it pauses or dies the station goes expert-only.
+
+A bound session gets a socket of its own, connected to its station (on the same port, ``SO_REUSEPORT``): the
+kernel hands that station's datagrams to it and everything else to the listening socket, and each has its own
+receive buffer.  The session's socket is read first, and at most :data:`LISTENER_BURST` datagrams of the
+listener's per turn, so a flood from elsewhere cannot crowd the station's telemetry out of the buffer nor
+delay its decisions by more than a burst.
 """
 
 from __future__ import annotations
@@ -23,7 +29,18 @@ from . import protocol as P
 from .decider import WindowDecider
 from .handshake import Challenger
 
-__all__ = ["DECISION_COLUMNS", "DecisionServer", "ServerStats", "default_filter", "rig_check"]
+__all__ = ["DECISION_COLUMNS", "DecisionServer", "ServerStats", "default_filter", "rig_check", "LISTENER_BURST"]
+
+LISTENER_BURST = 16
+"""Datagrams taken from the listening socket per turn of the loop, after the bound session's own socket."""
+_SESSION_RCVBUF = 4 << 20  # the session socket's receive buffer asked for (the kernel caps it at rmem_max)
+
+
+def _udp_socket(reuse_port: bool) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    if reuse_port and hasattr(socket, "SO_REUSEPORT"):  # the kernel lets only this user's sockets share the port
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    return sock
 
 #: The columns of the server's decision log, one row per window decided: the decision for ``window`` (the
 #: observation ``phi``, ``omega``, ``delta_over_eps`` it was made from, the policy's ``action``, the ``proposed``
@@ -169,9 +186,11 @@ class DecisionServer:
         self.hub, self.controls = hub, controls
         self._end_window: int | None = None  # the window whose acknowledgement ends an instructor-ended session
         self._heard = time.monotonic()
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock = _udp_socket(reuse_port=True)
         self.sock.bind((host, port))
         self.address = self.sock.getsockname()
+        self._session_sock: socket.socket | None = None  # the bound station's own, connected
+        self._listener_first = False  # the listener's queue holds the station's datagrams from before the connect
         self.stats = ServerStats()
         self.decider: WindowDecider | None = None
         self._rx: P.Receiver | None = None
@@ -187,6 +206,9 @@ class DecisionServer:
     def close(self) -> None:
         """Close the socket and the decision log."""
         self.sock.close()
+        if self._session_sock is not None:
+            self._session_sock.close()
+            self._session_sock = None
         if self._log is not None:
             self._log.close()
             self._log = None
@@ -201,28 +223,55 @@ class DecisionServer:
             if (timeout is not None and now - start > timeout) or (idle_timeout is not None and now - self._heard >
                                                                    idle_timeout):
                 break
-            ready, _, _ = select.select([self.sock], [], [], self.resend_s / 2)
-            if ready:
-                data, addr = self.sock.recvfrom(4096)
-                if self._datagram(data, addr):
+            socks = [self.sock] if self._session_sock is None else [self._session_sock, self.sock]
+            ready, _, _ = select.select(socks, [], [], self.resend_s / 2)
+            if self._listener_first:  # what the station sent before its socket was connected comes first
+                self._listener_first = False
+                if self._take(self.sock, 256):
                     return self.stats
+            if self._session_sock is not None and self._session_sock in ready:
+                if self._take(self._session_sock, 256):
+                    return self.stats
+            if self.sock in ready and self._take(self.sock, LISTENER_BURST):
+                return self.stats
             self._resend()
         self._drain()
         return self.stats
 
+    def _take(self, sock: socket.socket, most: int) -> bool:
+        """Handle what ``sock`` holds, at most ``most`` datagrams, without waiting; True when the session ended."""
+        for _ in range(most):
+            try:
+                data, addr = sock.recvfrom(4096, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return False
+            except OSError:  # a connected socket's pending ICMP error (a decision re-sent to a station that has
+                continue  # exited): reported once, instead of the data queued behind it, which the next read gets
+            if self._datagram(data, addr):
+                return True
+        return False
+
     def _drain(self, most: int = 512) -> None:
         """Stopped: take what has already arrived (the station's last telemetry and BYE among it), at most
         ``most`` datagrams, without waiting, so that the summary says what the station sent before the stop."""
-        self.sock.setblocking(False)
+        if self._session_sock is not None and self._take(self._session_sock, most):
+            return
+        self._take(self.sock, most)
+
+    def _connect_session(self, addr) -> None:
+        """The bound station's own socket: on the server's port, connected to ``addr``."""
+        if self._session_sock is not None:
+            self._session_sock.close()
+        s = _udp_socket(reuse_port=True)
         try:
-            for _ in range(most):
-                data, addr = self.sock.recvfrom(4096)
-                if self._datagram(data, addr):
-                    break
-        except (BlockingIOError, OSError):
-            pass
-        finally:
-            self.sock.setblocking(True)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _SESSION_RCVBUF)
+            s.bind(self.address)
+            s.connect(addr)
+        except OSError:  # no SO_REUSEPORT here: the listener serves the session too
+            s.close()
+            s = None
+        self._session_sock = s
+        self._listener_first = True
 
     def warm_up(self) -> float:
         """Import and prepare what a session needs (the decider, the filter and its solver, one decision of the
@@ -283,6 +332,7 @@ class DecisionServer:
         self._heard = time.monotonic()
         if addr != self._peer:  # authentic, from the station's new address (a restart of its socket)
             self._peer = addr
+            self._connect_session(addr)
         return self._message(msg)
 
     def _hello(self, data: bytes, addr) -> None:
@@ -318,6 +368,7 @@ class DecisionServer:
         if filt is not None and hasattr(filt, "prepare"):
             filt.prepare()  # the solver's workspace now, not at the first window's decision
         self._rx, self._down, self._peer, self.decider, self._pending = rx, down, addr, decider, None
+        self._connect_session(addr)
         self._seq = 0  # the session's own keys: its DECISIONs are numbered from 1
         self._heard = time.monotonic()
         self.stats.session, self.stats.hello = session, hello

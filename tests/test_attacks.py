@@ -415,3 +415,58 @@ def test_a_sigterm_just_after_the_session_ends_never_loses_server_json(tmp_path,
     proc.communicate(timeout=60)
     summary = json.loads((out / "server.json").read_text())
     assert s["decisions_applied"] >= 1 and summary["bye"]["ticks"] == 2000
+
+
+def _serve_cli(tmp_path, name, *extra):
+    """``dualtrain serve`` in its own process with the dashboard; returns the process, the UDP address, the page."""
+    key_file = tmp_path / "k.key"
+    if not key_file.exists():
+        P.write_key(key_file)
+    proc = subprocess.Popen([sys.executable, "-m", "dualtrain", "serve", "--key", str(key_file), "--port", "0",
+                             "--out", str(tmp_path / name), "--dashboard", "0", "--idle-timeout", "20", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    page = udp = None
+    while udp is None:
+        line = proc.stdout.readline()
+        if not line:
+            raise RuntimeError(proc.stderr.read())
+        if "dashboard at " in line:
+            page = line.split("dashboard at ")[1].split()[0]
+        if "udp://" in line:
+            host, port = line.split("udp://")[1].split(";")[0].rsplit(":", 1)
+            udp = (host, int(port))
+    return proc, udp, page, key_file
+
+
+def test_a_thousand_idle_dashboard_connections_cannot_stop_the_decisions(tmp_path):
+    # finding: 1,100 idle TCP connections used up serve's file descriptors; at the station's HELLO it failed
+    # importing the filter, exited 2, wrote no server.json, and the station got 0 decisions
+    import resource
+    from urllib.parse import urlparse
+
+    pytest.importorskip("uvicorn")
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (min(max(soft, 4096), hard), hard))  # the attacker's own sockets
+    runs = {}
+    for name in ("clean", "attacked"):
+        proc, udp, page, key_file = _serve_cli(tmp_path, name)
+        socks = []
+        if name == "attacked":
+            where = urlparse(page)
+            for _ in range(1100):
+                try:
+                    socks.append(socket.create_connection((where.hostname, where.port), timeout=2))
+                except OSError:
+                    break  # the backlog is full: the server is refusing, as it should
+        try:
+            runs[name] = _station(udp, key_file, seconds=3)
+        finally:
+            for s in socks:
+                s.close()
+        proc.send_signal(__import__("signal").SIGTERM)
+        proc.communicate(timeout=60)
+        summary = json.loads((tmp_path / name / "server.json").read_text())
+        assert proc.returncode == 0 and summary["bye"] and summary["bye"]["ticks"] == 3000, (name, summary, runs[name])
+    clean, attacked = runs["clean"], runs["attacked"]
+    assert attacked["decisions_applied"] >= 2 and attacked["violations"] == 0
+    assert abs(attacked["mean_omega"] - clean["mean_omega"]) <= 0.05

@@ -6,6 +6,7 @@ import pytest
 import torch
 from gymnasium import spaces
 
+from rl.checkpoint import tensors_digest
 from rl.ddpg import DDPG, CheckpointError, DDPGConfig
 
 
@@ -109,14 +110,15 @@ def test_corrupt_and_mismatched_checkpoints_are_refused(tmp_path):
     with pytest.raises(CheckpointError, match="not a dualtrain DDPG checkpoint"):
         DDPG.load(tmp_path / "other.safetensors")
     tensors = agent.state_tensors()
-    meta = {"format": "dualtrain-ddpg", "format_version": "1", "obs_dim": "3", "act_dim": "1",
-            "config": DDPGConfig(hidden=(16,)).to_json()}
+    meta = {"format": "dualtrain-ddpg", "format_version": "2", "obs_dim": "3", "act_dim": "1",
+            "config": DDPGConfig(hidden=(16,)).to_json(), "tensors_sha256": "0" * 64}  # the layout is checked first
     save_file(tensors, str(tmp_path / "shape.safetensors"), metadata=meta)
     with pytest.raises(CheckpointError, match="shape"):
         DDPG.load(tmp_path / "shape.safetensors")
     bad = dict(tensors)
     bad["actor.net.0.weight"] = torch.full_like(bad["actor.net.0.weight"], float("nan"))
     meta["config"] = agent.config.to_json()
+    meta["tensors_sha256"] = tensors_digest(bad)  # authentic NaNs: refused for what they are
     save_file(bad, str(tmp_path / "nan.safetensors"), metadata=meta)
     with pytest.raises(CheckpointError, match="non-finite"):
         DDPG.load(tmp_path / "nan.safetensors")

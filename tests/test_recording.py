@@ -134,13 +134,13 @@ def test_resampling_a_small_file_at_100_khz_is_refused_by_its_memory_before_allo
     rows += [f"{0.09 * k:.2f},0.01,0.02,0.03,0.011,0.021,0.031" for k in range(2500)]  # 225 s, gaps 0.09 s
     path = tmp_path / "long.csv"
     path.write_text("\n".join(rows) + "\n")
-    code = ("import resource\nfrom shared_control.recording import load_session, SessionError\n"
+    code = ("from shared_control.recording import load_session, SessionError\n"
             f"try:\n    load_session({str(path)!r}, units='m', rate_hz=100000.0)\n"
             "except SessionError as e:\n    print('refused:', e)\n"
-            "print('peak', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+            "print('peak', [int(x.split()[1]) for x in open('/proc/self/status') if x.startswith('VmHWM')][0])\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "refused:" in res.stdout and "MiB of arrays" in res.stdout, res.stdout + res.stderr
-    peak_mb = int(res.stdout.split("peak")[1]) / 1024
+    peak_mb = int(res.stdout.split("peak")[1]) / 1024  # this process's own high-water mark (not the parent's)
     assert peak_mb < 600, peak_mb  # the interpreter and numpy: what was allocated for the refusal is nothing
 
 
