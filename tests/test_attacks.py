@@ -470,3 +470,33 @@ def test_a_thousand_idle_dashboard_connections_cannot_stop_the_decisions(tmp_pat
     clean, attacked = runs["clean"], runs["attacked"]
     assert attacked["decisions_applied"] >= 2 and attacked["violations"] == 0
     assert abs(attacked["mean_omega"] - clean["mean_omega"]) <= 0.05
+
+
+def test_a_refused_station_holds_nothing_and_the_next_station_is_served_at_once(tmp_path):
+    # finding: a station the server refused (wrong rig) still held the server's one session
+    from live.server import rig_check
+    from shared_control.settings import Settings
+
+    key_file = P.write_key(tmp_path / "k.key")
+    srv, th = _serve(P.read_key(key_file), check_hello=rig_check(Settings(rate_limit=0.5)))
+    host, port = srv.address
+    rc, refused, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "1"],
+                                   timeout=30)
+    assert rc == 1 and "refused" in err and refused["stop_reason"] == "refused by the server"
+    assert srv._rx is None and srv.stats.sessions == 0
+    served = _station(srv.address, key_file, seconds=2, extra=("--rate-limit", "0.5"))
+    th.join(10)
+    srv.close()
+    assert srv.stats.sessions == 1 and served["decisions_applied"] >= 1 and srv.stats.bye is not None
+
+
+def test_a_fifo_as_the_stations_key_file_is_refused_at_once(tmp_path):
+    # finding: a FIFO key file blocked the station
+    from live.station import build_station
+
+    fifo = tmp_path / "k.key"
+    os.mkfifo(fifo, 0o600)
+    t0 = time.monotonic()
+    res = subprocess.run([str(build_station()), "--server", "127.0.0.1:9", "--key", str(fifo), "--seconds", "1"],
+                         capture_output=True, text=True, timeout=20)
+    assert res.returncode == 2 and "not a regular file" in res.stderr and time.monotonic() - t0 < 5

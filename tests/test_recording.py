@@ -169,3 +169,16 @@ def test_a_rigs_units_apply_to_recordings_that_declare_none_and_never_contradict
         load_session(declared, units="cm")  # an explicit unit must agree
     with pytest.raises(SessionError, match="default_units"):
         load_session(bare, default_units="inch")
+
+
+def test_a_header_of_40_000_columns_is_refused_in_linear_time(tmp_path):
+    # finding: the duplicate-column check was quadratic (40k columns in a 350 KB file: 48 s)
+    import time
+
+    names = [f"c{k}" for k in range(40_000)] + ["c7"]
+    path = tmp_path / "wide.csv"
+    path.write_text(",".join(names) + "\n" + ",".join("0" for _ in names) + "\n")
+    t0 = time.perf_counter()
+    with pytest.raises(SessionError, match="c7 appear more than once"):
+        load_session(path)
+    assert time.perf_counter() - t0 < 2.0

@@ -31,6 +31,13 @@ def test_the_template_is_the_built_in_rig_and_is_never_replaced_without_force(tm
     ("[continuity]\nv_max = -1\n", "ContinuityConfig.v_max"),
     ("[continuity]\nvmax = 1\n", "unknown key.*vmax.*\\[continuity\\]"),
     ("not toml at all [", "not a readable TOML"),
+    # findings of the hostile-input review: a boolean taken as 1 Hz, values like 1e300, a file nested 5 000 deep
+    ("[rig]\nrate_hz = true\n", "rate_hz must be a finite number > 0, got True"),
+    ("[rig]\nrate_hz = 1e300\n", "rate_hz"),
+    ("[rig]\nwindow_s = 1e300\n", "window_s"),
+    ("[safety]\nrmse_limit_cm = 1e300\n", "rmse_limit"),
+    ("a = " + "[" * 5000 + "]" * 5000 + "\n", "not a readable TOML"),
+    ("[rig]\nname = 'x'\nb = " + "{x = " * 3000 + "1" + "}" * 3000 + "\n", "not a readable TOML"),
 ])
 def test_a_bad_profile_is_refused_naming_the_table_and_key(tmp_path, text, words):
     p = tmp_path / "rig.toml"
