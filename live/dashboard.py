@@ -183,9 +183,9 @@ class DashboardHub:
         return out, new_cursor
 
 
-def _bounded_http():
+def _bounded_http(idle_s: float):
     """uvicorn's HTTP protocol, bounded: at most MAX_CONNECTIONS connections, each closed when it has not sent a
-    whole request within IDLE_S (a client that opens sockets and sends nothing, or sends its headers byte by
+    whole request within ``idle_s`` (a client that opens sockets and sends nothing, or sends its headers byte by
     byte, holds no file descriptor for long)."""
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
@@ -196,7 +196,7 @@ def _bounded_http():
             if len(self.connections) > MAX_CONNECTIONS:
                 transport.abort()  # the descriptor is freed at once
                 return
-            self._idle = asyncio.get_running_loop().call_later(IDLE_S, self._close_if_idle)
+            self._idle = asyncio.get_running_loop().call_later(idle_s, self._close_if_idle)
 
         def _close_if_idle(self) -> None:
             upgraded = self.transport.get_protocol() is not self  # a websocket now: its own protocol holds it
@@ -225,10 +225,12 @@ class Dashboard:
     certfile, keyfile : path, optional
         A TLS certificate and its private key (PEM; ``dualtrain keygen --tls`` makes a self-signed pair): the page,
         its stream and the controls over HTTPS.  Required on any interface but loopback.
+    idle_s : float
+        A connection that has not sent a whole request within this many seconds is closed.
     """
 
     def __init__(self, hub: DashboardHub, controls: InstructorControls, host: str = "127.0.0.1", port: int = 0,
-                 rate_hz: float = 25.0, certfile=None, keyfile=None) -> None:
+                 rate_hz: float = 25.0, certfile=None, keyfile=None, idle_s: float = IDLE_S) -> None:
         import uvicorn
 
         if host not in LOOPBACK and not (certfile and keyfile):
@@ -242,8 +244,8 @@ class Dashboard:
         self._sock.listen(16)
         self.address = self._sock.getsockname()[:2]
         self._host = host
-        config = uvicorn.Config(self._app(), log_level="warning", lifespan="off", http=_bounded_http(),
-                                timeout_keep_alive=int(IDLE_S), h11_max_incomplete_event_size=16384,
+        config = uvicorn.Config(self._app(), log_level="warning", lifespan="off", http=_bounded_http(float(idle_s)),
+                                timeout_keep_alive=max(1, int(idle_s)), h11_max_incomplete_event_size=16384,
                                 ssl_certfile=certfile, ssl_keyfile=keyfile, ws_max_size=BODY_BYTES,
                                 ws_ping_interval=5.0, ws_ping_timeout=5.0)
         self._server = uvicorn.Server(config)

@@ -251,9 +251,10 @@ def test_the_dashboard_control_secret_is_never_the_session_key_and_off_loopback_
 
 def test_idle_connections_are_capped_and_closed_so_the_dashboard_holds_no_descriptors(tmp_path):
     # finding: 1,100 idle TCP connections used up the process's file descriptors, and serve died at the HELLO
-    from live.dashboard import IDLE_S, MAX_CONNECTIONS
+    from live.dashboard import MAX_CONNECTIONS
 
-    dash, controls = _dashboard(tmp_path)
+    idle_s = 1.0  # (serve's is IDLE_S, 5 s)
+    dash, controls = _dashboard(tmp_path, idle_s=idle_s)
     socks = []
     try:
         for _ in range(300):
@@ -261,7 +262,7 @@ def test_idle_connections_are_capped_and_closed_so_the_dashboard_holds_no_descri
         time.sleep(0.5)
         held = len(dash._server.server_state.connections)
         assert held <= MAX_CONNECTIONS
-        time.sleep(IDLE_S + 1.0)
+        time.sleep(idle_s + 1.0)
         assert len(dash._server.server_state.connections) == 0  # the idle ones closed
         closed = 0
         for s in socks:
