@@ -29,11 +29,16 @@ ACTIONS = ("takeover", "pause", "resume", "tighten", "end")
 
 CONTROL_COLUMNS = ("wall_time", "action", "value", "accepted", "reason", "mode", "rmse_limit")
 """The columns of ``controls.csv``."""
+STRANGER_ROWS_PER_S = 10.0
+"""Refused controls without the secret logged per second at most; the rest are counted (:attr:`unlogged`) and the
+count is the log's last row."""
 
 
 def _printable(value, limit: int) -> str:
-    """``value`` as text of at most ``limit`` characters, every control character (a line end among them) as '?'."""
-    return "".join(c if c.isprintable() else "?" for c in str(value)[:limit])
+    """``value`` as text of at most ``limit`` characters, every control character (a line end among them) as '?',
+    and a leading ``= + - @`` quoted (a spreadsheet would take the field for a formula)."""
+    text = "".join(c if c.isprintable() else "?" for c in str(value)[:limit])
+    return "'" + text if text[:1] in ("=", "+", "-", "@") else text
 
 
 class ControlError(ValueError):
@@ -75,6 +80,8 @@ class InstructorControls:
         self.rmse_limit: float | None = None  # the tightened ε (m); None: the HELLO's
         self.hello_limit: float | None = None
         self._last: float | None = None  # the last target sent
+        self.unlogged = 0  # refused controls without the secret beyond the log's rate
+        self._allowance, self._last_check = 2.0 * STRANGER_ROWS_PER_S, time.monotonic()
         self._log = None
         if log is not None:
             self._log = open(log, "x", newline="")
@@ -88,7 +95,11 @@ class InstructorControls:
         return self._token.decode()
 
     def close(self) -> None:
-        """Close the log."""
+        """Close the log (its last row counts the refused controls it did not log, if any)."""
+        if self._log is not None and self.unlogged:
+            self._csv.writerow([f"{time.time():.3f}", "unlogged", self.unlogged, 0,
+                                f"{self.unlogged} refused controls without the secret beyond {STRANGER_ROWS_PER_S:g}/s",
+                                self.mode, ""])
         if self._log is not None:
             self._log.close()
             self._log = None
@@ -112,8 +123,23 @@ class InstructorControls:
                 res = ControlResult(True, "", self.mode, self.rmse_limit)
             except ControlError as exc:
                 res = ControlResult(False, str(exc), self.mode, self.rmse_limit)
-            self._write(action, value, res)
+            if res.accepted or self.authentic(token) or self._may_log_stranger():
+                self._write(action, value, res)
+            else:
+                self.unlogged += 1
             return res
+
+    def _may_log_stranger(self) -> bool:
+        """Whether a control without the secret may be logged now: at most :data:`STRANGER_ROWS_PER_S` a second
+        (a burst of twice that), so that anyone who can connect cannot grow the log without bound."""
+        now = time.monotonic()
+        rate = STRANGER_ROWS_PER_S
+        self._allowance = min(2.0 * rate, self._allowance + (now - self._last_check) * rate)
+        self._last_check = now
+        if self._allowance < 1.0:
+            return False
+        self._allowance -= 1.0
+        return True
 
     def _apply(self, action: str, value, confirm: bool) -> None:
         if action not in ACTIONS:

@@ -184,24 +184,31 @@ class DashboardHub:
 
 
 def _bounded_http(idle_s: float):
-    """uvicorn's HTTP protocol, bounded: at most MAX_CONNECTIONS connections, each closed when it has not sent a
-    whole request within ``idle_s`` (a client that opens sockets and sends nothing, or sends its headers byte by
-    byte, holds no file descriptor for long)."""
+    """uvicorn's HTTP protocol, bounded: at most MAX_CONNECTIONS connections; one that has sent no request, or whose
+    request has not been answered, ``idle_s`` after it was last looked at is closed (a client that opens sockets
+    and sends nothing, sends its headers byte by byte, declares a body it never sends, or never reads a response
+    holds no file descriptor for long).  A finished request's keep-alive is uvicorn's own time-out."""
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
     class BoundedH11(H11Protocol):
         def connection_made(self, transport) -> None:
             super().connection_made(transport)
-            self._idle = None
+            self._idle, self._seen = None, None
             if len(self.connections) > MAX_CONNECTIONS:
                 transport.abort()  # the descriptor is freed at once
                 return
             self._idle = asyncio.get_running_loop().call_later(idle_s, self._close_if_idle)
 
         def _close_if_idle(self) -> None:
-            upgraded = self.transport.get_protocol() is not self  # a websocket now: its own protocol holds it
-            if self.cycle is None and not upgraded and not self.transport.is_closing():
+            if self.transport.is_closing() or self.transport.get_protocol() is not self:  # closed, or a websocket
+                return  # now (its own protocol holds it: pings, the stream's secret)
+            cycle = self.cycle
+            stuck = cycle is None or (not cycle.response_complete and cycle is self._seen)
+            if stuck:
                 self.transport.close()
+                return
+            self._seen = cycle  # looked at again after another idle_s: still unanswered -> closed
+            self._idle = asyncio.get_running_loop().call_later(idle_s, self._close_if_idle)
 
         def connection_lost(self, exc) -> None:
             if self._idle is not None:
@@ -238,6 +245,7 @@ class Dashboard:
                           "(dualtrain keygen --tls DIR makes a self-signed pair)")
         self.hub, self.controls, self.period = hub, controls, 1.0 / float(rate_hz)
         self.scheme = "https" if certfile else "http"
+        self.idle_s = float(idle_s)
         self._sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._sock.bind((host, port))
@@ -324,11 +332,20 @@ class Dashboard:
                 return denied("a control is an application/json body", 415)
             if int(request.headers.get("content-length") or 0) > BODY_BYTES:
                 return denied(f"a control body is at most {BODY_BYTES} bytes", 413)
-            raw = b""
-            async for chunk in request.stream():
-                raw += chunk
-                if len(raw) > BODY_BYTES:
+            raw = bytearray()
+
+            async def read() -> bool:
+                async for chunk in request.stream():
+                    raw.extend(chunk)
+                    if len(raw) > BODY_BYTES:
+                        return False
+                return True
+
+            try:
+                if not await asyncio.wait_for(read(), self.idle_s):  # a body declared and never sent: a deadline
                     return denied(f"a control body is at most {BODY_BYTES} bytes", 413)
+            except TimeoutError:
+                return denied(f"the control's body did not arrive within {self.idle_s:g} s", 408)
             try:
                 body = json.loads(raw or b"{}")
             except (ValueError, RecursionError):

@@ -7,6 +7,7 @@
       ◀──  CHALLENGE(n_s, n_v, issued, cookie)  or  REFUSE(why, n_s)   under K_challenge
       ANSWER(HELLO payload, CHALLENGE payload)  under K_up ──▶   cookie and age checked, K_up derived, tag
                                                                  verified: the session is bound
+      ◀──  ACCEPT(n_v)  under K_down                   (again for each repeated ANSWER; the station's loop starts)
       TELEMETRY, ACK, BYE  under K_up  ──▶        ◀──  DECISION under K_down
 
 The keys (HKDF-SHA256, RFC 5869), with K the long-term key of the key file:
@@ -28,7 +29,12 @@ only gets a new CHALLENGE, which cannot be answered without K; a replayed ANSWER
 :attr:`Challenger.lifetime_s` (or, within it, binds the same keys again, to the same station's session); and a
 replayed CHALLENGE or REFUSE echoes a nonce the station never sent.  No role's key is another's (one HKDF label
 each), and the long-term key itself tags nothing.  The server keeps no state before an ANSWER verifies (the
-cookie is its MAC under a per-process secret), so no number of HELLOs can crowd a real station out.
+cookie is its MAC under a per-process secret), so no number of HELLOs can crowd a real station out.  A station
+whose ANSWERs are all lost (a flood, a restarted server) gets no ACCEPT and starts over with a new nonce before
+the cookie expires, rather than repeating an ANSWER that can no longer be taken.
+
+One long-term key belongs to one server: two servers holding the same key can answer each other's stations
+(a CHALLENGE or REFUSE names no server).
 """
 
 from __future__ import annotations
@@ -52,8 +58,9 @@ def hkdf_extract(salt: bytes, ikm: bytes) -> bytes:
 
 def hkdf_expand(prk: bytes, info: bytes, length: int = 32) -> bytes:
     """HKDF-Expand (RFC 5869 §2.3): ``T(i) = HMAC-SHA256(PRK, T(i−1) ‖ info ‖ i)``, the first ``length`` bytes."""
-    if not 0 < length <= 255 * 32:
-        raise ValueError(f"HKDF-Expand gives 1 to {255 * 32} bytes, asked for {length}")
+    if not 0 < length <= 255 * 32 or len(info) > 128:  # (the C side's limits: its info buffer is 128 bytes)
+        raise ValueError(f"HKDF-Expand gives 1 to {255 * 32} bytes with at most 128 of info, asked for {length} with "
+                         f"{len(info)}")
     out, t = b"", b""
     for i in range(1, -(-length // 32) + 1):
         t = hmac.new(prk, t + info + bytes([i]), hashlib.sha256).digest()  # T(i)
@@ -88,7 +95,8 @@ class StationHandshake:
 
     ``hello_datagram()`` → send; ``take(reply)`` with the server's reply (a :class:`~live.protocol.Challenge`
     derives the session's keys; a :class:`~live.protocol.Refuse` is returned as is); ``answer_datagram()`` → send;
-    then ``seal(message)`` for the station's datagrams and ``receiver()`` for the server's decisions.
+    then ``accepted(reply)`` with the server's ACCEPT, ``seal(message)`` for the station's datagrams and
+    ``receiver()`` for the server's decisions.  Only the first CHALLENGE is taken (as the C station does).
     """
 
     def __init__(self, key: bytes, hello: P.Hello, session: int | None = None, nonce: bytes | None = None) -> None:
@@ -117,10 +125,19 @@ class StationHandshake:
         _, msg = P.Receiver(self._hs.challenge, self.session, {P.CHALLENGE, P.REFUSE}).open(datagram)
         if msg.echo != self.hello.nonce:  # the echo, not a sequence number, ties a reply to this HELLO
             raise P.Dropped("replayed", "a reply to another HELLO")
+        if isinstance(msg, P.Challenge) and self.up is not None:
+            raise P.Dropped("replayed", "a second CHALLENGE for this HELLO")
         if isinstance(msg, P.Challenge):
             self.challenge_payload = P.encode(msg)[1]
             self.up, self.down = session_keys(self.key, self.hello_payload, self.challenge_payload)
+            self._down_rx = P.Receiver(self.down, self.session, {P.ACCEPT, P.DECISION})
         return msg
+
+    def accepted(self, datagram: bytes) -> bool:
+        """Whether ``datagram`` is the server's ACCEPT of this session (raises :class:`~live.protocol.Dropped` for
+        anything that does not open)."""
+        _, msg = self._down_rx.open(datagram)
+        return isinstance(msg, P.Accept) and msg.nonce == self.challenge_payload[P.NONCE_BYTES:2 * P.NONCE_BYTES]
 
     def answer_datagram(self) -> bytes:
         """The ANSWER, under K_up (after :meth:`take` took a CHALLENGE)."""
@@ -135,8 +152,8 @@ class StationHandshake:
         return P.seal(message, self.session, self._next(), self.up)
 
     def receiver(self) -> P.Receiver:
-        """A receiver for the server's DECISIONs of this session (under K_down)."""
-        return P.Receiver(self.down, self.session, {P.DECISION})
+        """The receiver of the server's datagrams of this session (its ACCEPT and DECISIONs, under K_down)."""
+        return self._down_rx
 
 
 class Challenger:
@@ -150,7 +167,7 @@ class Challenger:
         How long a CHALLENGE may be answered (s).
     """
 
-    def __init__(self, key: bytes, lifetime_s: float = 2.0) -> None:
+    def __init__(self, key: bytes, lifetime_s: float = P.CHALLENGE_LIFETIME_S) -> None:
         self.key, self.keys, self.lifetime_s = bytes(key), handshake_keys(key), float(lifetime_s)
         self._secret = os.urandom(32)  # the cookie's key: this process's own, never sent, never derived from K
 

@@ -39,11 +39,13 @@ def write_key(path: str | os.PathLike, key: bytes | None = None, *, force: bool 
     key = new_key() if key is None else key
     if not isinstance(key, (bytes, bytearray)) or len(key) != KEY_BYTES:
         raise ValueError(f"a key is {KEY_BYTES} bytes")
-    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | (os.O_TRUNC if force else os.O_EXCL)
     try:
         fd = os.open(path, flags, 0o600)
     except FileExistsError:
         raise KeyFileError(f"{path} exists; use --force to replace the key") from None
+    except OSError as e:  # ELOOP: a symbolic link in the key's place is never followed, even with --force
+        raise KeyFileError(f"cannot write the key file {path}: {e.strerror} (a link is never followed)") from None
     with os.fdopen(fd, "w") as f:
         os.fchmod(f.fileno(), 0o600)
         f.write(key.hex() + "\n")

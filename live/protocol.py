@@ -7,7 +7,7 @@ only derives keys; the handshake's keys, then each session's own, one per direct
     offset  size  field
     0       2     magic "DT"
     2       1     version (4)
-    3       1     kind: 1 HELLO, 2 TELEMETRY, 3 DECISION, 4 ACK, 5 BYE, 6 REFUSE, 7 CHALLENGE, 8 ANSWER
+    3       1     kind: 1 HELLO, 2 TELEMETRY, 3 DECISION, 4 ACK, 5 BYE, 6 REFUSE, 7 CHALLENGE, 8 ANSWER, 9 ACCEPT
     4       4     uint32 payload bytes
     8       8     uint64 session id (the station's, chosen at start)
     16      8     uint64 sequence number, per sender, from 1, strictly increasing
@@ -17,7 +17,8 @@ only derives keys; the handshake's keys, then each session's own, one per direct
 The handshake (:mod:`live.handshake`): station → server HELLO (the session's whole settings block: sample period,
 window, ε, ζ, rate limit, the continuity contract, the workspace box and the time-outs; and the station's fresh
 nonce); server → station CHALLENGE (the nonce echoed, the server's own fresh nonce and a cookie) or REFUSE;
-station → server ANSWER (both payloads, under the session's key), which binds the session.  Then station →
+station → server ANSWER (both payloads, under the session's key), which binds the session; server → station
+ACCEPT (the server's nonce, under the session's key), after which the station's loop starts.  Then station →
 server TELEMETRY (1–10 samples with the core's flags and
 ω; losing some only degrades the server's skill estimate), ACK (a decision applied, expired or
 refused), BYE (the session's summary).  Server → station: DECISION, one per window, re-sent until
@@ -53,15 +54,18 @@ __all__ = [
     "VERSION", "HELLO", "TELEMETRY", "DECISION", "ACK", "BYE", "REFUSE", "KIND_NAMES", "HEADER_BYTES", "TAG_BYTES",
     "KEY_BYTES", "MAX_BATCH", "ACK_APPLIED", "ACK_EXPIRED", "ACK_REFUSED", "DROP_REASONS", "Hello", "Sample",
     "Telemetry", "Decision", "Ack", "Bye", "Refuse", "Dropped", "seal", "Receiver", "encode", "decode_payload",
-    "is_old_hello", "CHALLENGE", "ANSWER", "Challenge", "Answer", "NONCE_BYTES", "SEQ_JUMP", "peek_header",
+    "is_old_hello", "CHALLENGE", "ANSWER", "ACCEPT", "Challenge", "Answer", "Accept", "NONCE_BYTES", "SEQ_JUMP",
+    "peek_header", "CHALLENGE_LIFETIME_S",
     "new_key", "write_key", "read_key", "parse_key", "KeyFileError",
 ]
 
 VERSION = 4
 MAGIC = b"DT"
-HELLO, TELEMETRY, DECISION, ACK, BYE, REFUSE, CHALLENGE, ANSWER = 1, 2, 3, 4, 5, 6, 7, 8
+HELLO, TELEMETRY, DECISION, ACK, BYE, REFUSE, CHALLENGE, ANSWER, ACCEPT = 1, 2, 3, 4, 5, 6, 7, 8, 9
 KIND_NAMES = {HELLO: "hello", TELEMETRY: "telemetry", DECISION: "decision", ACK: "ack", BYE: "bye", REFUSE: "refuse",
-              CHALLENGE: "challenge", ANSWER: "answer"}
+              CHALLENGE: "challenge", ANSWER: "answer", ACCEPT: "accept"}
+CHALLENGE_LIFETIME_S = 2.0
+"""How long a CHALLENGE may be answered (s); the station starts over after 3/4 of it without an ACCEPT."""
 NONCE_BYTES, COOKIE_BYTES = 32, 16
 SEQ_JUMP = 2**20
 """A sequence number more than this ahead of the highest seen is refused (as replayed): no sender skips that many."""
@@ -246,6 +250,13 @@ class Answer:
         return decode_payload(CHALLENGE, self.challenge_payload)
 
 
+@dataclass(frozen=True)
+class Accept:
+    """ACCEPT, server → station, under the session's key K_down: the session is bound (the server's nonce echoed)."""
+
+    nonce: bytes
+
+
 def _fit(text: str) -> str:
     """``text`` cut to what a REFUSE carries (at most REASON_BYTES − 1 bytes of UTF-8, whole characters)."""
     raw = str(text).encode("utf-8")[: REASON_BYTES - 1]
@@ -256,7 +267,7 @@ REFUSE_RIG, REFUSE_RANGE = 1, 2
 """REFUSE codes: the settings disagree with the server's rig; a setting is out of range."""
 
 _TYPES = {HELLO: Hello, TELEMETRY: Telemetry, DECISION: Decision, ACK: Ack, BYE: Bye, REFUSE: Refuse,
-          CHALLENGE: Challenge, ANSWER: Answer}
+          CHALLENGE: Challenge, ANSWER: Answer, ACCEPT: Accept}
 
 
 class Dropped(Exception):
@@ -270,7 +281,7 @@ class Dropped(Exception):
 def payload_bytes(kind: int, count: int = 1) -> int:
     """The payload size of a kind (TELEMETRY: of ``count`` samples)."""
     return {HELLO: _HELLO.size, DECISION: 48, ACK: 24, BYE: 32, REFUSE: _REFUSE.size, CHALLENGE: _CHALLENGE.size,
-            ANSWER: _HELLO.size + _CHALLENGE.size}.get(
+            ANSWER: _HELLO.size + _CHALLENGE.size, ACCEPT: NONCE_BYTES}.get(
         kind, 16 + _SAMPLE.size * count if kind == TELEMETRY else 0)
 
 
@@ -291,6 +302,8 @@ def encode(message) -> tuple[int, bytes]:
         if len(message.hello_payload) != _HELLO.size or len(message.challenge_payload) != _CHALLENGE.size:
             raise ValueError("an ANSWER carries a HELLO's and a CHALLENGE's payloads")
         return ANSWER, bytes(message.hello_payload) + bytes(message.challenge_payload)
+    if isinstance(message, Accept):
+        return ACCEPT, _nonce(message.nonce, "server nonce")
     if isinstance(message, Telemetry):
         n = len(message.samples)
         if not 1 <= n <= MAX_BATCH:
@@ -321,6 +334,10 @@ def decode_payload(kind: int, payload: bytes):
             v = _SAMPLE.unpack_from(payload, 16 + j * _SAMPLE.size)
             samples.append(Sample(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12]))
         return Telemetry(first, tuple(samples), reserved)
+    if kind == ACCEPT:
+        if n != NONCE_BYTES:
+            raise Dropped("malformed", f"accept payload of {n} bytes")
+        return Accept(bytes(payload))
     if kind == ANSWER:
         if n != _HELLO.size + _CHALLENGE.size:
             raise Dropped("malformed", f"answer payload of {n} bytes")
@@ -332,7 +349,7 @@ def decode_payload(kind: int, payload: bytes):
     if kind == HELLO:
         return Hello(*v[:15], tuple(v[15:18]), v[18], v[19], v[20])
     if kind == REFUSE:
-        return Refuse(v[0], v[2].split(b"\0", 1)[0].decode("utf-8", errors="replace"), v[3])
+        return Refuse(v[0], v[2][:REASON_BYTES - 1].split(b"\0", 1)[0].decode("utf-8", errors="replace"), v[3])
     if kind == CHALLENGE:
         return Challenge(*v)
     return _TYPES[kind](*v)

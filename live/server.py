@@ -180,7 +180,8 @@ class DecisionServer:
             self._log.flush()
         self.policy, self.make_filter, self.resend_s = policy, make_filter, float(resend_s)
         self._challenger = Challenger(key)
-        self._down: bytes | None = None  # the bound session's key for DECISIONs
+        self._down: bytes | None = None  # the bound session's key for its ACCEPT and DECISIONs
+        self._accept: P.Accept | None = None
         self.takeover_s = float(takeover_s)
         self.check_hello = check_hello
         self.hub, self.controls = hub, controls
@@ -325,13 +326,14 @@ class DecisionServer:
                 return False
             if rx is None:
                 raise P.Dropped("unexpected", "no session bound")
+            highest = rx.highest
             seq, msg = rx.open(data)
         except P.Dropped as e:
             self.stats.dropped[e.reason] += 1
             return False
         self._heard = time.monotonic()
-        if addr != self._peer:  # authentic, from the station's new address (a restart of its socket)
-            self._peer = addr
+        if addr != self._peer and seq > highest:  # authentic and newest, from the station's new address (a restart
+            self._peer = addr  # of its socket); an older datagram replayed from elsewhere does not move the peer
             self._connect_session(addr)
         return self._message(msg)
 
@@ -360,16 +362,17 @@ class DecisionServer:
             filt = self.make_filter(hello) if self.make_filter else None
             decider = WindowDecider(hello, self.policy, filt)
         except ValueError as exc:  # settings the decider refuses (the HELLO's checks passed): no session on them;
-            self.stats.dropped["malformed"] += 1  # the station, never decided for, goes expert-only
-            why = f"the station's settings are out of range: {exc}"
-            if why not in self.stats.refused:
-                self.stats.refused.append(why)
+            self.stats.dropped["malformed"] += 1  # the station, still in its handshake, is told why
+            self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, session, hello, addr)
             return
         if filt is not None and hasattr(filt, "prepare"):
             filt.prepare()  # the solver's workspace now, not at the first window's decision
         self._rx, self._down, self._peer, self.decider, self._pending = rx, down, addr, decider, None
         self._connect_session(addr)
-        self._seq = 0  # the session's own keys: its DECISIONs are numbered from 1
+        self._seq = 0  # the session's own keys: its ACCEPT and DECISIONs are numbered from 1
+        answer = P.decode_payload(P.ANSWER, data[P.HEADER_BYTES:-P.TAG_BYTES])  # (opened: it verified)
+        self._accept = P.Accept(answer.challenge.nonce)
+        self._send_accept()
         self._heard = time.monotonic()
         self.stats.session, self.stats.hello = session, hello
         self.stats.sessions += 1
@@ -381,8 +384,9 @@ class DecisionServer:
 
     def _message(self, msg) -> bool:
         """An authentic datagram of the bound session; True when the session has ended."""
-        if isinstance(msg, P.Answer):
-            return False  # the station's ANSWER again (it re-sends it until a first decision)
+        if isinstance(msg, P.Answer):  # the station's ANSWER again: our ACCEPT was lost
+            self._send_accept()
+            return False
         if isinstance(msg, P.Telemetry) and self.decider is not None:
             self.stats.telemetry += 1
             t0 = time.perf_counter()
@@ -416,6 +420,11 @@ class DecisionServer:
                 self.hub.on_bye(msg)
             return True
         return False
+
+    def _send_accept(self) -> None:
+        """ACCEPT, under the session's K_down: the station's loop starts on it."""
+        self._seq += 1
+        self.sock.sendto(P.seal(self._accept, self._rx.session, self._seq, self._down), self._peer)
 
     def _send_decision(self, d) -> None:
         M = self.decider.M

@@ -501,3 +501,146 @@ def test_a_fifo_as_the_stations_key_file_is_refused_at_once(tmp_path):
     res = subprocess.run([str(build_station()), "--server", "127.0.0.1:9", "--key", str(fifo), "--seconds", "1"],
                          capture_output=True, text=True, timeout=20)
     assert res.returncode == 2 and "not a regular file" in res.stderr and time.monotonic() - t0 < 5
+
+
+# -- findings of the review of protocol 4 -------------------------------------------------------------------------
+
+def test_a_station_whose_answers_are_lost_past_the_cookies_life_starts_over_and_is_served(tmp_path):
+    # review: a 2 s flood dropping the station's ANSWERs left it repeating an ANSWER whose cookie had expired, expert
+    # only for the whole session; now it waits for the server's ACCEPT and starts over with a new nonce
+    key_file = P.write_key(tmp_path / "k.key")
+    srv, th = _serve(P.read_key(key_file))
+    front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    front.bind(("127.0.0.1", 0))
+    back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    back.bind(("127.0.0.1", 0))
+    stop, seen, station_addr = threading.Event(), {"answers_dropped": 0, "nonces": set()}, []
+    t_start = time.monotonic()
+
+    def relay():  # every ANSWER of the first 2.5 s is lost; everything else passes
+        import select
+
+        while not stop.is_set():
+            ready, _, _ = select.select([front, back], [], [], 0.01)
+            for s in ready:
+                data, addr = s.recvfrom(4096)
+                if s is front:
+                    station_addr[:] = [addr]
+                    if data[3] == P.HELLO:
+                        seen["nonces"].add(data[-64:-32])  # the HELLO's nonce: the payload's last 32 bytes
+                    if data[3] == P.ANSWER and time.monotonic() - t_start < 2.5:
+                        seen["answers_dropped"] += 1
+                        continue
+                    back.sendto(data, srv.address)
+                elif station_addr:
+                    front.sendto(data, station_addr[0])
+
+    t = threading.Thread(target=relay, daemon=True)
+    t.start()
+    s = _station(front.getsockname(), key_file, seconds=2, extra=("--server-timeout", "6"))
+    stop.set()
+    t.join(5)
+    th.join(10)
+    srv.close()
+    front.close()
+    back.close()
+    assert seen["answers_dropped"] >= 10 and len(seen["nonces"]) >= 2  # it started over, with a fresh nonce
+    assert srv.stats.sessions == 1 and s["decisions_applied"] >= 1 and not s["server_silent"]
+
+
+def test_an_older_authentic_datagram_from_elsewhere_does_not_move_the_servers_peer():
+    # review: the server followed any authentic, unseen datagram to a new address (a LAN replay within the
+    # 64-packet window took the decisions until the station's next datagram)
+    key = P.new_key()
+    srv = DecisionServer(key, ConstantPolicy(0.5))
+    th = threading.Thread(target=srv.serve, kwargs={"timeout": 10, "idle_timeout": 2}, daemon=True)
+    th.start()
+    station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    station.settimeout(5)
+    hs = StationHandshake(key, P.Hello.of(DEFAULT_SETTINGS))
+    station.sendto(hs.hello_datagram(), srv.address)
+    hs.take(station.recv(4096))
+    station.sendto(hs.answer_datagram(), srv.address)
+    assert hs.accepted(station.recv(4096))
+    sample = P.Sample(0.0, (0.0, 0.0, 0.0), (1e-3, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 1, 0)
+    held_back = hs.seal(P.Telemetry(0, (sample,)))  # sealed, never sent by the station: the attacker's copy
+    station.sendto(hs.seal(P.Telemetry(1, (sample,))), srv.address)
+    time.sleep(0.2)
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    attacker.sendto(held_back, srv.address)
+    time.sleep(0.2)
+    peer = srv._peer
+    srv.stop()
+    th.join(10)
+    srv.close()
+    assert peer[1] == station.getsockname()[1] and srv.stats.telemetry == 2  # taken (authentic), not followed
+    station.close()
+    attacker.close()
+
+
+def test_the_python_station_takes_only_the_first_challenge_and_keys_never_change():
+    # review: StationHandshake re-derived its keys on every later CHALLENGE (a spoofed HELLO re-keyed it)
+    from live.handshake import Challenger
+
+    key = P.new_key()
+    ch, hs = Challenger(key), StationHandshake(key, P.Hello.of(DEFAULT_SETTINGS))
+    session, hello = ch.open_hello(hs.hello_datagram())
+    hs.take(ch.challenge(session, hello))
+    up = hs.up
+    with pytest.raises(P.Dropped, match="second CHALLENGE"):
+        hs.take(ch.challenge(session, hello))
+    assert hs.up == up
+
+
+def test_a_planted_link_in_the_key_files_place_is_never_followed_even_with_force(tmp_path):
+    target = tmp_path / "victim.txt"
+    target.write_text("precious")
+    link = tmp_path / "k.key"
+    link.symlink_to(target)
+    with pytest.raises(P.KeyFileError, match="link is never followed"):
+        P.write_key(link, force=True)
+    assert target.read_text() == "precious"
+
+
+def test_a_control_that_declares_a_body_and_never_sends_it_cannot_hold_the_dashboard(tmp_path):
+    # review: 32 connections with full POST headers and no body held every slot; the instructor was locked out
+    from live.dashboard import MAX_CONNECTIONS
+
+    dash, controls = _dashboard(tmp_path, idle_s=1.0)
+    host, port = dash.address
+    socks = []
+    try:
+        for _ in range(MAX_CONNECTIONS):
+            s = socket.create_connection((host, port), timeout=5)
+            s.sendall(f"POST /control HTTP/1.1\r\nHost: {host}:{port}\r\nContent-Type: application/json\r\n"
+                      f"Content-Length: 4096\r\n\r\n".encode())
+            socks.append(s)
+        time.sleep(3.0)  # two idle periods: the stalled requests are answered (408) or closed
+        assert len(dash._server.server_state.connections) == 0
+        with urllib.request.urlopen(f"http://{host}:{port}/", timeout=5) as r:
+            assert r.status == 200
+    finally:
+        for s in socks:
+            s.close()
+        dash.stop()
+        controls.close()
+
+
+def test_controls_log_no_formula_and_strangers_at_a_bounded_rate(tmp_path):
+    # review: a refused control's value '=HYPERLINK(...)' went into controls.csv as is, and anyone who could connect
+    # could grow the log without bound
+    import csv
+
+    from live.controls import STRANGER_ROWS_PER_S, InstructorControls, new_token
+
+    c = InstructorControls(new_token(), log=tmp_path / "controls.csv")
+    c.apply("wrong", "tighten", '=HYPERLINK("http://evil.example")')
+    for _ in range(500):
+        c.apply("wrong", "pause")
+    c.apply(c.token, "pause")
+    c.close()
+    rows = list(csv.DictReader(open(tmp_path / "controls.csv", newline="")))
+    assert rows[0]["value"].startswith("'=")
+    logged = len(rows) - 2  # the owner's pause and the count row are always there
+    assert logged <= 2 * STRANGER_ROWS_PER_S + 2 and rows[-1]["action"] == "unlogged"
+    assert int(rows[-1]["value"]) + logged == 501 and rows[-2]["accepted"] == "1"

@@ -40,7 +40,7 @@ def _vectors():
 
 def test_the_python_side_seals_every_shared_vector_byte_for_byte():
     rows = _vectors()
-    assert len(rows) == 13 and {r[0] for r in rows} == set(P.KIND_NAMES)  # every kind is covered
+    assert len(rows) == 14 and {r[0] for r in rows} == set(P.KIND_NAMES)  # every kind is covered
     for kind, session, seq, key, payload, datagram in rows:
         msg = P.decode_payload(kind, payload)
         assert P.encode(msg) == (kind, payload)
@@ -116,7 +116,7 @@ def test_c_and_python_seal_and_decode_every_message_alike(msg, session, seq, key
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.integers(0, 12), st.data())
+@given(st.integers(0, 13), st.data())
 def test_c_and_python_drop_every_corruption_for_the_same_reason(which, data):
     kind, session, seq, key, payload, datagram = _vectors()[which]
     how = data.draw(st.sampled_from(["flip", "truncate", "extend", "key", "session", "kind"]))

@@ -126,6 +126,7 @@ class _RawStation:
         reply = self.hs.take(self.sock.recv(4096))
         if isinstance(reply, P.Challenge):
             self.sock.sendto(self.hs.answer_datagram(), self.srv.address)
+            assert self.hs.accepted(self.sock.recv(4096))  # the session is bound: the station may stream
         return reply
 
     def send(self, msg) -> None:

@@ -23,7 +23,9 @@
  *   K_challenge = Expand(PRK0, "challenge server to station").
  *   The handshake: HELLO (settings, the station's fresh nonce; K_hello) -> CHALLENGE (the nonce echoed, the
  *   server's fresh nonce and its cookie; K_challenge) or REFUSE (why, the nonce echoed; K_challenge) -> ANSWER
- *   (the HELLO's and the CHALLENGE's payloads; K_up).  The session's keys come from both nonces, through the
+ *   (the HELLO's and the CHALLENGE's payloads; K_up) -> ACCEPT (the server's nonce; K_down): bound.  The station's
+ *   loop starts only then; without an ACCEPT it says HELLO again with a new nonce.  The session's keys come from
+ *   both nonces, through the
  *   transcript T = SHA-256(HELLO payload || CHALLENGE payload):
  *   PRK = Extract(salt T, K); K_up = Expand(PRK, "session station to server") for TELEMETRY, ACK, BYE, ANSWER;
  *   K_down = Expand(PRK, "session server to station") for DECISION.  A datagram recorded in another session is
@@ -47,6 +49,7 @@ extern "C" {
 #define DT_PROTO_KEY_BYTES 32
 #define DT_PROTO_NONCE_BYTES 32
 #define DT_PROTO_COOKIE_BYTES 16
+#define DT_PROTO_CHALLENGE_LIFETIME_S 2.0 /* a CHALLENGE may be answered this long (the server's cookie) */
 #define DT_PROTO_SEQ_JUMP 1048576ULL /* a sequence number further ahead of the highest seen is refused */
 #define DT_PROTO_MAX_BATCH 10     /* samples per telemetry datagram at most */
 #define DT_PROTO_SAMPLE_BYTES 96  /* one telemetry sample record */
@@ -63,7 +66,8 @@ extern "C" {
 #define DT_PROTO_REFUSE 6    /* server -> station: the session is refused, why, the HELLO's nonce (96 bytes) */
 #define DT_PROTO_CHALLENGE 7 /* server -> station: the HELLO's nonce, the server's nonce and cookie (88 bytes) */
 #define DT_PROTO_ANSWER 8    /* station -> server: the HELLO's and the CHALLENGE's payloads, under K_up (256) */
-#define DT_PROTO_KINDS 8     /* the highest kind */
+#define DT_PROTO_ACCEPT 9    /* server -> station: the session is bound; the server's nonce, under K_down (32) */
+#define DT_PROTO_KINDS 9     /* the highest kind */
 #define DT_PROTO_REASON_BYTES 56 /* the text of a REFUSE (UTF-8, NUL-padded) */
 
 /* dt_proto_open's verdicts: OK, or why the datagram was dropped */

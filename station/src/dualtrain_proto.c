@@ -133,7 +133,7 @@ int dt_hkdf_expand(const uint8_t prk[32], const uint8_t *info, size_t info_len, 
     uint8_t block[32 + 128 + 1], t[32];
     size_t done = 0, used = 0;
     unsigned i;
-    if (info_len > 128 || len > 255u * 32u) return -1;
+    if (info_len > 128 || len == 0 || len > 255u * 32u) return -1;
     for (i = 1; done < len; i++) { /* T(i) = HMAC(PRK, T(i-1) || info || i) */
         size_t take = len - done < 32 ? len - done : 32;
         if (info_len) memcpy(block + used, info, info_len); /* (info may be NULL when empty) */
@@ -239,6 +239,7 @@ uint32_t dt_proto_payload_bytes(int kind, int count) {
     case DT_PROTO_REFUSE: return 96;
     case DT_PROTO_CHALLENGE: return DT_PROTO_CHALLENGE_BYTES;
     case DT_PROTO_ANSWER: return DT_PROTO_HELLO_BYTES + DT_PROTO_CHALLENGE_BYTES;
+    case DT_PROTO_ACCEPT: return DT_PROTO_NONCE_BYTES;
     default: return 0;
     }
 }

@@ -258,7 +258,7 @@ static int connect_udp(const char *host_port) {
     memcpy(host, host_port, (size_t)(colon - host_port));
     host[colon - host_port] = '\0';
     memset(&hints, 0, sizeof hints);
-    hints.ai_family = AF_UNSPEC;
+    hints.ai_family = AF_INET; /* the server listens on IPv4: "localhost" must not resolve to a ::1 anyone can bind */
     hints.ai_socktype = SOCK_DGRAM;
     if (getaddrinfo(host, colon + 1, &hints, &res) != 0) return -1;
     fd = socket(res->ai_family, SOCK_DGRAM, 0);
@@ -386,10 +386,9 @@ static int open_io(station *st) {
     if (o->server) {
         int ur = open("/dev/urandom", O_RDONLY), fresh;
         if (!read_key(o->key_file, st->key)) return ur >= 0 ? close(ur), 2 : 2;
-        fresh = ur >= 0 && read(ur, &st->session, sizeof st->session) == (ssize_t)sizeof st->session &&
-                read(ur, st->hello.nonce, DT_PROTO_NONCE_BYTES) == DT_PROTO_NONCE_BYTES;
+        fresh = ur >= 0 && read(ur, &st->session, sizeof st->session) == (ssize_t)sizeof st->session;
         if (ur >= 0) close(ur);
-        if (!fresh) return fail("cannot read /dev/urandom for the session's nonce", strerror(errno));
+        if (!fresh) return fail("cannot read /dev/urandom for the session id and nonce", strerror(errno));
         dt_proto_handshake_keys(st->key, st->hello_key, st->challenge_key);
         if ((st->fd = connect_udp(o->server)) < 0) return fail("cannot reach the server address", o->server);
     }
@@ -419,14 +418,13 @@ static void configure(station *st) {
     c->filter.hysteresis = o->reproject_hysteresis, c->filter.peak_growth = o->reproject_peak_growth;
     c->filter.lookahead = (int)o->reproject_lookahead;
     dt_rt_core_reset(c, 0.0);
-    memset(h, 0, offsetof(dt_proto_hello, nonce)); /* the nonce open_io drew stays */
+    memset(h, 0, sizeof *h); /* the nonce is drawn by new_nonce, before the handshake */
     h->dt = o->dt, h->window_samples = (uint32_t)st->M, h->rmse_limit = o->eps, h->max_authority = o->zeta;
     h->rate_limit = o->rate_limit, h->batch = (uint32_t)o->batch;
     h->v_max = o->v_max, h->a_max = o->a_max, h->step_max = o->step_max, h->d_rate_max = o->d_rate_max;
     h->d_band = o->d_band, h->bridge_samples = (uint32_t)o->bridge_samples;
     memcpy(h->workspace, o->workspace, sizeof h->workspace);
     h->decision_timeout = o->decision_timeout, h->server_timeout = o->server_timeout;
-    dt_proto_put_hello(st->hello_payload, h);
 }
 
 static void send_hello(station *st) {
@@ -441,52 +439,98 @@ static void send_answer(station *st) {
     send_msg(st, DT_PROTO_ANSWER, payload, sizeof payload);
 }
 
-/* The server's reply to this session's HELLO: a CHALLENGE (the session's keys derived, ANSWER sent) or a REFUSE,
- * each under K_challenge and echoing this HELLO's nonce.  Returns 1 once either came. */
-static int hear_challenge(station *st) {
-    uint8_t rx[2048];
-    ssize_t n;
-    while ((n = recv(st->fd, rx, sizeof rx, MSG_DONTWAIT)) > 0) {
-        dt_proto_header h;
-        const uint8_t *p;
-        dt_proto_challenge c;
-        dt_proto_refuse r;
-        dt_proto_replay fresh = {0, 0}; /* a reply is tied to this HELLO by its echoed nonce, not by a number */
-        int v = dt_proto_open(rx, (size_t)n, st->challenge_key, st->session,
-                              1u << DT_PROTO_CHALLENGE | 1u << DT_PROTO_REFUSE, &fresh, &h, &p);
-        if (v != DT_PROTO_OK) {
-            st->ns.dropped[v]++;
-            continue;
-        }
-        if (h.kind == DT_PROTO_REFUSE && dt_proto_get_refuse(p, h.payload_bytes, &r) == 0 &&
-            !memcmp(r.echo, st->hello.nonce, DT_PROTO_NONCE_BYTES)) {
-            memcpy(st->refusal, r.reason, sizeof st->refusal);
-            st->stop_reason = REFUSED;
-            return 1;
-        }
-        if (h.kind == DT_PROTO_CHALLENGE && dt_proto_get_challenge(p, h.payload_bytes, &c) == 0 &&
-            !memcmp(c.echo, st->hello.nonce, DT_PROTO_NONCE_BYTES)) {
-            memcpy(st->challenge_payload, p, DT_PROTO_CHALLENGE_BYTES);
-            dt_proto_session_keys(st->key, st->hello_payload, st->challenge_payload, st->up, st->down);
-            st->bound = 1;
-            st->last_heard = now_s();
-            send_answer(st);
-            return 1;
-        }
-        st->ns.dropped[DT_PROTO_REPLAYED]++; /* authentic, but it answers another HELLO: an old one */
-    }
-    return 0;
+/* A fresh nonce for the HELLO (at start, and when a handshake must start over); 0 when there is no random source. */
+static int new_nonce(station *st) {
+    int ur = open("/dev/urandom", O_RDONLY), ok;
+    ok = ur >= 0 && read(ur, st->hello.nonce, DT_PROTO_NONCE_BYTES) == DT_PROTO_NONCE_BYTES;
+    if (ur >= 0) close(ur);
+    dt_proto_put_hello(st->hello_payload, &st->hello);
+    memset(&st->replay, 0, sizeof st->replay); /* the next session keys' numbering starts afresh */
+    return ok;
 }
 
-/* The handshake, before the loop: HELLO every 100 ms until the server challenges or refuses, for at most a window
- * and --server-timeout; no answer -> the session runs expert only, as with a server gone silent. */
+enum { HEARD_NOTHING, HEARD_CHALLENGE, HEARD_ACCEPT, HEARD_REFUSE };
+
+/* One handshake datagram from the server: a CHALLENGE or a REFUSE for this HELLO (under K_challenge, echoing its
+ * nonce), or, once challenged, the ACCEPT of the session (under K_down, echoing the server's nonce). */
+static int heard(station *st, const uint8_t *rx, size_t n, int challenged) {
+    dt_proto_header h;
+    const uint8_t *p;
+    dt_proto_challenge c;
+    dt_proto_refuse r;
+    dt_proto_replay fresh = {0, 0}; /* a reply is tied to this HELLO by its echoed nonce, not by a number */
+    int v, accept = n > 3 && rx[3] == DT_PROTO_ACCEPT;
+    if (accept && challenged) {
+        v = dt_proto_open(rx, n, st->down, st->session, 1u << DT_PROTO_ACCEPT, &st->replay, &h, &p);
+        if (v == DT_PROTO_OK && !memcmp(p, st->challenge_payload + DT_PROTO_NONCE_BYTES, DT_PROTO_NONCE_BYTES))
+            return HEARD_ACCEPT;
+    } else {
+        v = dt_proto_open(rx, n, st->challenge_key, st->session, 1u << DT_PROTO_CHALLENGE | 1u << DT_PROTO_REFUSE,
+                          &fresh, &h, &p);
+        if (v == DT_PROTO_OK && h.kind == DT_PROTO_REFUSE && dt_proto_get_refuse(p, h.payload_bytes, &r) == 0 &&
+            !memcmp(r.echo, st->hello.nonce, DT_PROTO_NONCE_BYTES)) {
+            memcpy(st->refusal, r.reason, sizeof st->refusal);
+            return HEARD_REFUSE;
+        }
+        if (v == DT_PROTO_OK && !challenged && h.kind == DT_PROTO_CHALLENGE &&
+            dt_proto_get_challenge(p, h.payload_bytes, &c) == 0 && !memcmp(c.echo, st->hello.nonce, DT_PROTO_NONCE_BYTES)) {
+            memcpy(st->challenge_payload, p, DT_PROTO_CHALLENGE_BYTES);
+            dt_proto_session_keys(st->key, st->hello_payload, st->challenge_payload, st->up, st->down);
+            return HEARD_CHALLENGE;
+        }
+    }
+    st->ns.dropped[v != DT_PROTO_OK ? v : DT_PROTO_REPLAYED]++; /* (authentic but for another HELLO: an old one) */
+    return HEARD_NOTHING;
+}
+
+/* Everything the server sent since the last look, at most 256 datagrams. */
+static int hear(station *st, int challenged) {
+    uint8_t rx[2048];
+    int reads;
+    for (reads = 0; reads < 256; reads++) {
+        ssize_t n = recv(st->fd, rx, sizeof rx, MSG_DONTWAIT);
+        int what;
+        if (n < 0 && errno == ECONNREFUSED) continue; /* a pending ICMP error, reported once before the data */
+        if (n < 0) return HEARD_NOTHING;
+        if ((what = heard(st, rx, (size_t)n, challenged)) != HEARD_NOTHING) return what;
+    }
+    return HEARD_NOTHING;
+}
+
+/* The handshake, before the loop: HELLO every 100 ms until the server challenges (then ANSWER every 100 ms until
+ * its ACCEPT) or refuses, for at most a window and --server-timeout.  A CHALLENGE unconfirmed for 3/4 of its
+ * lifetime (its ANSWERs lost) starts the handshake over with a new nonce.  No session -> expert only, as with a
+ * server gone silent. */
 static void handshake(station *st) {
-    double start = now_s(), sent = -1.0;
+    double start = now_s(), sent = -1.0, challenged_at = 0.0;
+    int challenged = 0, what;
     while (now_s() - start < st->o.window + st->o.server_timeout) {
         struct pollfd p = {st->fd, POLLIN, 0};
-        if (now_s() - sent >= 0.1) send_hello(st), sent = now_s();
+        if (challenged && now_s() - challenged_at > 0.75 * DT_PROTO_CHALLENGE_LIFETIME_S) {
+            if (!new_nonce(st)) break;
+            challenged = 0, sent = -1.0;
+        }
+        if (now_s() - sent >= 0.1) {
+            if (challenged) send_answer(st);
+            else send_hello(st);
+            sent = now_s();
+        }
         (void)poll(&p, 1, 5);
-        if (hear_challenge(st)) return;
+        what = hear(st, challenged);
+        if (what == HEARD_REFUSE) {
+            st->stop_reason = REFUSED;
+            return;
+        }
+        if (what == HEARD_ACCEPT) {
+            st->bound = 1;
+            st->last_heard = now_s();
+            return;
+        }
+        if (what == HEARD_CHALLENGE) {
+            challenged = 1, challenged_at = now_s();
+            send_answer(st);
+            sent = now_s();
+        }
     }
     st->silent = 1;
     dt_rt_core_takeover(&st->core);
@@ -513,16 +557,21 @@ static void take_decision(station *st, const dt_proto_header *h, const dt_proto_
     send_msg(st, DT_PROTO_ACK, payload, (uint32_t)dt_proto_put_ack(payload, &ack));
 }
 
-/* What the server sent since the last tick (bounded work per tick, whatever arrives). */
+/* What the server sent since the last tick (bounded work per tick, whatever arrives: at most 8 tags computed and
+ * 64 reads; what is refused before its tag is computed costs no tag). */
 static void receive(station *st) {
     uint8_t rx[2048];
-    ssize_t n;
-    int budget = 8;
-    while (budget-- > 0 && (n = recv(st->fd, rx, sizeof rx, MSG_DONTWAIT)) > 0) {
+    int tags = 8, reads = 64;
+    while (tags > 0 && reads-- > 0) {
         dt_proto_header h;
         const uint8_t *p;
         dt_proto_decision d;
-        int v = dt_proto_open(rx, (size_t)n, st->down, st->session, 1u << DT_PROTO_DECISION, &st->replay, &h, &p);
+        ssize_t n = recv(st->fd, rx, sizeof rx, MSG_DONTWAIT);
+        int v;
+        if (n < 0 && errno == ECONNREFUSED) continue; /* a pending ICMP error, reported once before the data */
+        if (n < 0) break;
+        v = dt_proto_open(rx, (size_t)n, st->down, st->session, 1u << DT_PROTO_DECISION, &st->replay, &h, &p);
+        if (v != DT_PROTO_TRUNCATED && v != DT_PROTO_MALFORMED && v != DT_PROTO_UNEXPECTED) tags--;
         if (v != DT_PROTO_OK) {
             st->ns.dropped[v]++;
             continue;
@@ -534,7 +583,6 @@ static void receive(station *st) {
         }
         take_decision(st, &h, &d);
     }
-    if (!st->ns.decisions && st->tick % 200 == 199) send_answer(st); /* until a first decision, ANSWER again */
     if (!st->silent && now_s() - st->last_heard > st->o.server_timeout) { /* expert only to the end */
         st->silent = 1;
         dt_rt_core_takeover(&st->core);
@@ -608,9 +656,8 @@ static void await_decision(station *st) {
         struct pollfd p = {st->fd, POLLIN, 0};
         (void)poll(&p, 1, 2);
         receive(st);
-        if (now_s() - again > 0.1) { /* not answered in 100 ms: ANSWER (until a first decision) and the window's
-                                      * last telemetry again, whose last sample closes the window at the server */
-            if (!st->ns.decisions) send_answer(st);
+        if (now_s() - again > 0.1) { /* not answered in 100 ms: the window's last telemetry again, whose last
+                                      * sample closes the window at the server */
             if (st->last_telemetry_bytes)
                 send_msg(st, DT_PROTO_TELEMETRY, st->last_telemetry, st->last_telemetry_bytes);
             again = now_s();
@@ -770,6 +817,7 @@ int main(int argc, char **argv) {
     }
     configure(&st);
     st.applied_window = -1;
+    if (st.fd >= 0 && !new_nonce(&st)) return fail("cannot read /dev/urandom for the session's nonce", NULL);
     if (st.fd >= 0) handshake(&st);
     if (st.stop_reason != REFUSED) run(&st);
     finish(&st);

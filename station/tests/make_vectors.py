@@ -43,6 +43,7 @@ MESSAGES = [
 HELLO_PAYLOAD = P.encode(MESSAGES[0][0])[1]
 CHALLENGE_PAYLOAD = P.encode(MESSAGES[-1][0])[1]
 MESSAGES.append((P.Answer(HELLO_PAYLOAD, CHALLENGE_PAYLOAD), A, 9, KEY_A))
+MESSAGES.append((P.Accept(nonce=bytes(range(200, 232))), A, 1, KEY_B))
 
 
 def main() -> None:

@@ -89,6 +89,7 @@ static void test_hkdf_rfc5869(void) {
     CHECK(dt_hkdf_expand(prk, NULL, 0, okm, 42) == 0);
     CHECK(hex_is(okm, 42, "8da4e775a563c18f715f802a063c5a31b8a11f5c5ee1879ec3454e5f3c738d2d9d201395faa4b61a96c8"));
     CHECK(dt_hkdf_expand(prk, info, 129, okm, 42) == -1 && dt_hkdf_expand(prk, info, 1, okm, 255 * 32 + 1) == -1);
+    CHECK(dt_hkdf_expand(prk, info, 1, okm, 0) == -1); /* as the Python side: 1 to 255 * 32 bytes */
 }
 
 /* The key file's one grammar: 64 hex digits and at most a line end. */
@@ -155,7 +156,7 @@ static void test_drops(const uint8_t *dg, size_t n, const uint8_t key[32], uint6
     dt_proto_header h;
     const uint8_t *p;
     size_t i;
-    unsigned all = 0x1feu; /* kinds 1..8 */
+    unsigned all = 0x3feu; /* kinds 1..9 */
     memset(&r, 0, sizeof r);
     for (i = 0; i < n; i++) { /* one flipped bit anywhere: never opened */
         int v;
@@ -202,7 +203,7 @@ static void fuzz(const uint8_t *dg, size_t n, const uint8_t key[32], uint64_t se
             else if (what == 1 && len > 1) len = at ? at : 1; /* cut */
             else if (len < sizeof buf) buf[len++] = (uint8_t)fuzz_next(); /* grown by a byte */
         }
-        v = dt_proto_open(buf, len, key, session, 0x1feu, &r, &h, &p);
+        v = dt_proto_open(buf, len, key, session, 0x3feu, &r, &h, &p);
         changed = len != n || memcmp(buf, dg, n) != 0; /* (a cut grown back to the same bytes is no change) */
         if (changed) CHECK(v != DT_PROTO_OK);
         if (len >= DT_PROTO_HEADER_BYTES) { /* every decoder on whatever follows the header, at every size */
@@ -302,6 +303,11 @@ static void test_vectors(const char *path) {
             CHECK(x.issued == 123456789u && x.echo[0] == 100 && x.nonce[0] == 200);
             break;
         }
+        case DT_PROTO_ACCEPT: /* the server's nonce: nothing to decode */
+            memcpy(again, p, np);
+            m = np;
+            CHECK(np == DT_PROTO_NONCE_BYTES);
+            break;
         case DT_PROTO_ANSWER: /* two payloads as sent: nothing to decode */
             memcpy(again, p, np);
             m = np;
@@ -314,7 +320,7 @@ static void test_vectors(const char *path) {
         fuzz(want, nd, key, session);
     }
     fclose(f);
-    CHECK(lines >= 13); /* every vector of the file was compared */
+    CHECK(lines >= 14); /* every vector of the file was compared */
 }
 
 /* The replay window: fresh numbers in any order within 64 are taken once; older ones and 0 never. */
@@ -346,7 +352,7 @@ static void test_replay_window(void) {
     }
     CHECK(dt_proto_seal(buf, sizeof buf, DT_PROTO_ACK, 42, 5, payload, 23, key) == 0); /* wrong payload size */
     CHECK(dt_proto_seal(buf, 50, DT_PROTO_ACK, 42, 5, payload, 24, key) == 0);         /* does not fit */
-    CHECK(dt_proto_payload_bytes(DT_PROTO_TELEMETRY, 11) == 0 && dt_proto_payload_bytes(9, 1) == 0);
+    CHECK(dt_proto_payload_bytes(DT_PROTO_TELEMETRY, 11) == 0 && dt_proto_payload_bytes(10, 1) == 0);
     /* an authentic number far ahead (a bug, or 2^64 - 1) is refused and leaves the window where it was */
     n = dt_proto_seal(buf, sizeof buf, DT_PROTO_ACK, 42, 399 + DT_PROTO_SEQ_JUMP + 1, payload, 24, key);
     CHECK(dt_proto_open(buf, n, key, 42, 1u << DT_PROTO_ACK, &r, &h, &p) == DT_PROTO_REPLAYED && r.highest == 399);
