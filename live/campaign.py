@@ -35,14 +35,17 @@ def _run_station(args: list[str], timeout: float) -> dict:
 
 
 def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float = 0.0, seed: int = 0,
-                    action: float = 0.8, flood_hz: float = 0.0, key_dir: str | None = None) -> dict:
-    """A synthetic station session decided by the server; ``flood_hz`` forged decisions a second meanwhile."""
+                    action: float = 0.8, flood_hz: float = 0.0, key_dir: str | None = None,
+                    pace: str = "realtime") -> dict:
+    """A synthetic station session decided by the server; ``flood_hz`` forged decisions a second meanwhile;
+    ``pace`` the station's (``"lockstep"``: unpaced, each window waiting for its decision)."""
     from shared_control import ConstantPolicy
 
     with tempfile.TemporaryDirectory(dir=key_dir) as tmp:
         key = P.new_key()
         key_file = P.write_key(Path(tmp) / "session.key", key)
         srv = DecisionServer(key, ConstantPolicy(action), make_filter=default_filter)
+        srv.warm_up()  # as serve does (a lockstep station would otherwise outrun the first HELLO's imports)
         th = threading.Thread(target=srv.serve, kwargs={"timeout": seconds + 30, "idle_timeout": 5}, daemon=True)
         th.start()
         stop, sent = threading.Event(), [0]
@@ -68,7 +71,7 @@ def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float =
             with LossyRelay(srv.address, loss=loss, jitter=jitter, seed=seed) as relay:
                 host, port = relay.address
                 out = _run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", str(seconds),
-                                    "--seed", str(seed)], timeout=seconds * 3 + 30)
+                                    "--seed", str(seed), "--pace", pace], timeout=seconds * 3 + 30)
                 out["relay_dropped"] = dict(relay.dropped)
                 stop.set()  # the flood ends before the relay drains and closes
         finally:

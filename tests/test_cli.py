@@ -230,15 +230,19 @@ def test_a_wrong_flag_gets_the_commands_usage_and_help_gives_each_commands_own_d
 
 
 def _interrupt(argv, ready, cwd, timeout=60):
-    """Run ``dualtrain ARGV`` in its own process group, press Ctrl-C (SIGINT to the group) once ``ready()``."""
+    """Run ``dualtrain ARGV`` in its own process group, press Ctrl-C (SIGINT to the group) once ``ready(pid)``
+    (or ``ready()``)."""
     import os
     import signal
     import time
 
     proc = subprocess.Popen([sys.executable, "-m", "dualtrain", *argv], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    import inspect
+
     deadline = time.monotonic() + timeout
-    while not ready() and proc.poll() is None and time.monotonic() < deadline:
+    check = (lambda: ready(proc.pid)) if inspect.signature(ready).parameters else ready
+    while not check() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=timeout)
@@ -260,9 +264,23 @@ def test_ctrl_c_stops_a_long_command_in_one_line_and_keeps_its_partial_outputs_a
     assert A.check_outputs([csv_file, out / "agent.safetensors"], False) is None
     import time
 
-    val, t0 = tmp_path / "val", time.monotonic()
+    seen: list[float] = []
+    t0 = time.monotonic()
+
+    def workers_running(pid) -> bool:  # both worker processes started, and running cells for half a second
+        try:
+            kids = open(f"/proc/{pid}/task/{pid}/children").read().split()
+        except FileNotFoundError:  # a kernel without the children list: the time its workers take to start
+            return time.monotonic() - t0 > 6.0
+        except OSError:
+            return False
+        if len(kids) >= 2 and not seen:
+            seen.append(time.monotonic())
+        return bool(seen) and time.monotonic() - seen[0] > 0.5
+
+    val = tmp_path / "val"
     rc, _, err = _interrupt(["validate", "--quick", "--out", str(val), "--no-progress", "--workers", "2"],
-                            lambda: time.monotonic() - t0 > 6.0, tmp_path)  # the workers are running cells
+                            workers_running, tmp_path)
     assert rc == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
 
 
