@@ -125,7 +125,7 @@ def test_a_squatter_on_the_servers_port_gets_no_session_and_the_server_refuses_t
                           "--duration", "1"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "cannot listen" in res.stderr and "Traceback" not in res.stderr
     rc, s, err = run_station(["--server", f"127.0.0.1:{port}", "--key", str(key_file), "--seconds", "2",
-                              "--server-timeout", "0.3", "--window", "0.2"], timeout=30)
+                              "--server-timeout", "0.3", "--window", "0.2", "--pace", "lockstep"], timeout=30)
     squat.close()
     assert rc == 0, err
     assert s["server_silent"] == 1 and s["mean_omega"] == 0.0 and s["violations"] == 0 and s["decisions"] == 0
@@ -517,7 +517,7 @@ def test_a_station_whose_answers_are_lost_past_the_cookies_life_starts_over_and_
     stop, seen, station_addr = threading.Event(), {"answers_dropped": 0, "nonces": set()}, []
     t_start = time.monotonic()
 
-    def relay():  # every ANSWER of the first 2.5 s is lost; everything else passes
+    def relay():  # every ANSWER of the first 1.7 s is lost (the station starts over at 1.5 s); the rest passes
         import select
 
         while not stop.is_set():
@@ -528,7 +528,7 @@ def test_a_station_whose_answers_are_lost_past_the_cookies_life_starts_over_and_
                     station_addr[:] = [addr]
                     if data[3] == P.HELLO:
                         seen["nonces"].add(data[-64:-32])  # the HELLO's nonce: the payload's last 32 bytes
-                    if data[3] == P.ANSWER and time.monotonic() - t_start < 2.5:
+                    if data[3] == P.ANSWER and time.monotonic() - t_start < 1.7:
                         seen["answers_dropped"] += 1
                         continue
                     back.sendto(data, srv.address)

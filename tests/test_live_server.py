@@ -99,7 +99,7 @@ def test_a_silent_server_leaves_the_station_expert_only_to_the_end(tmp_path):
     sink.bind(("127.0.0.1", 0))
     host, port = sink.getsockname()
     rc, s, err = run_station(["--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "3",
-                              "--server-timeout", "0.5"], timeout=30)
+                              "--server-timeout", "0.5", "--pace", "lockstep"], timeout=30)  # (no wait: no session)
     sink.close()
     assert rc == 0, err
     assert s["server_silent"] == 1 and s["stop_reason"] == "server silent" and s["ticks"] == 3000
