@@ -644,3 +644,51 @@ def test_controls_log_no_formula_and_strangers_at_a_bounded_rate(tmp_path):
     logged = len(rows) - 2  # the owner's pause and the count row are always there
     assert logged <= 2 * STRANGER_ROWS_PER_S + 2 and rows[-1]["action"] == "unlogged"
     assert int(rows[-1]["value"]) + logged == 501 and rows[-2]["accepted"] == "1"
+
+
+def test_the_station_program_runs_the_handshake_and_a_session_clean_under_the_sanitizers(tmp_path):
+    # the station's own handshake, receive loop and refusals (station_main.c) under ASan and UBSan, against the
+    # server with junk and replayed datagrams mixed in
+    import shutil as _sh
+
+    from live.station import HEADERS, STATION_SOURCES
+
+    gcc = _sh.which("gcc")
+    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
+    probe = tmp_path / "probe.c"
+    probe.write_text("int main(void) { return 0; }\n")
+    if gcc is None or subprocess.run([gcc, *flags, str(probe), "-o", str(tmp_path / "probe")],
+                                     capture_output=True).returncode:
+        pytest.skip("gcc has no AddressSanitizer runtime here")
+    exe = tmp_path / "station_asan"
+    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off", *flags, "-I",
+                    str(HEADERS[0].parent), *map(str, STATION_SOURCES), "-lm", "-o", str(exe)], check=True,
+                   capture_output=True)
+    key_file = P.write_key(tmp_path / "k.key")
+    key = P.read_key(key_file)
+    srv, th = _serve(key)
+    stop = threading.Event()
+
+    def junk():  # at the station: from the server's own socket (the station's is connected to it)
+        while srv._peer is None and not stop.is_set():
+            stop.wait(0.005)
+        k = 0
+        while not stop.is_set():
+            kind = (P.DECISION, P.ACCEPT, P.CHALLENGE, P.REFUSE, 0)[k % 5]
+            head = b"DT" + bytes([4, kind]) + os.urandom(20)
+            srv.sock.sendto(head + os.urandom(k % 300), srv._peer)
+            k += 1
+            stop.wait(0.0005)
+
+    t = threading.Thread(target=junk, daemon=True)
+    t.start()
+    host, port = srv.address
+    res = subprocess.run([str(exe), "--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "3",
+                          "--pace", "lockstep"], capture_output=True, text=True, timeout=120)
+    stop.set()
+    t.join(5)
+    th.join(10)
+    srv.close()
+    assert res.returncode == 0 and "runtime error" not in res.stderr and "Sanitizer" not in res.stderr, res.stderr
+    s = json.loads(res.stdout.strip().splitlines()[-1])
+    assert s["decisions_applied"] >= 2 and s["violations"] == 0 and sum(s["dropped"].values()) > 100
