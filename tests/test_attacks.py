@@ -683,8 +683,8 @@ def test_the_station_program_runs_the_handshake_and_a_session_clean_under_the_sa
     t = threading.Thread(target=junk, daemon=True)
     t.start()
     host, port = srv.address
-    res = subprocess.run([str(exe), "--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "3",
-                          "--pace", "lockstep"], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([str(exe), "--server", f"{host}:{port}", "--key", str(key_file), "--seconds", "2.5"],
+                         capture_output=True, text=True, timeout=120)  # in real time: the junk meets its every tick
     stop.set()
     t.join(5)
     th.join(10)
