@@ -193,7 +193,8 @@ def train_batched(envs, config: DDPGConfig | None = None, *, seeds, episodes: in
                 obs[i] = o2
                 live[i] = not (term or trunc)
             t1 = time.perf_counter()
-            batched.update()
+            for _ in range(batched.agents[0].config.updates_per_step):
+                batched.update()
             times["env_seconds"] += t1 - t0
             times["learn_seconds"] += time.perf_counter() - t1
         if callback is not None:

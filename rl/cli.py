@@ -109,7 +109,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     env = _env_from_args(args, safety=args.safety, rig=rig)
     for note in _rate_notes(env):
         print(note, file=sys.stderr)
-    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16})
+    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16,
+                        "updates_per_step": args.updates_per_step})
     res = train(env, cfg, episodes=args.episodes, steps=args.steps, seed=args.seed, log_csv=out / "training.csv",
                 tensorboard=args.tensorboard, progress=not args.no_progress)
     source = _trainee_source(args, env)
@@ -126,6 +127,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                "last_mean_decision": last.mean_decision,
                "omega_star": star, "violations_last_episode": last.violations, "env_seconds": res.env_seconds,
                "learn_seconds": res.learn_seconds, "seed": args.seed, "checkpoint": str(ckpt),
+               "updates_per_step": cfg.updates_per_step, "env_share": res.env_seconds / max(
+                   res.env_seconds + res.learn_seconds, 1e-12),
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
                "window": env.config.window, "violation_penalty": env.config.violation_penalty,
                "reward_length_unit_m": env.config.reward_length_unit, "safety": env.config.safety,
@@ -421,6 +424,8 @@ def build_parser(extra=None) -> argparse.ArgumentParser:
                         "them); recorded in summary.json")
     t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
     t.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the networks")
+    t.add_argument("--updates-per-step", type=int, choices=range(1, 65), default=1, metavar="K",
+                   help="learning steps per decision window (1, Algorithm 1's; more learn more per simulated window)")
     t.add_argument("--tensorboard", metavar="DIR", help="also log to TensorBoard in DIR")
     t.add_argument("--json", action="store_true", help="also print the summary (summary.json) as one JSON line")
     t.set_defaults(func=_cmd_train)

@@ -76,6 +76,9 @@ class DDPGConfig:
     """torch intra-op threads on CPU (small networks are fastest on one)."""
     manual_backward: bool = True
     """Closed-form gradients and a flat-buffer Adam step (``rl.backprop``); False: autograd and ``torch.optim.Adam``."""
+    updates_per_step: int = 1
+    """Learning steps per environment step (Algorithm 1: one). More spend each window's simulation, which costs about
+    as much as a learning step, on more updates (docs/benchmarks.md: the environment's share of training)."""
 
     def __post_init__(self) -> None:
         for name in ("actor_lr", "critic_lr", "tau"):
@@ -84,6 +87,9 @@ class DDPGConfig:
                 raise ValueError(f"DDPGConfig.{name} must lie in (0, 1], got {v!r}")
         if not (0 <= self.gamma < 1):
             raise ValueError(f"DDPGConfig.gamma must lie in [0, 1), got {self.gamma!r}")
+        k = self.updates_per_step
+        if type(k) is not int or not 1 <= k <= 64:
+            raise ValueError(f"DDPGConfig.updates_per_step must be an integer in [1, 64], got {k!r}")
         for name in ("batch_size", "target_update_every", "buffer_size", "threads"):
             v = getattr(self, name)
             if int(v) != v or v < 1:

@@ -124,7 +124,8 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
                     break
                 agent.remember(obs, a, r, obs2, terminated)  # line 8
                 t0 = time.perf_counter()
-                agent.update()  # lines 9–13
+                for _ in range(agent.config.updates_per_step):
+                    agent.update()  # lines 9–13
                 result.learn_seconds += time.perf_counter() - t0
                 total += r
                 decisions.append(float(info.get("proposed", a[0])))

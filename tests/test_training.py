@@ -82,3 +82,23 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     with pytest.raises(SystemExit) as e:  # refused by the parser, before anything runs
         main(["reproduce", "--cases", "II-1", "--episodes", "0", "--out", str(tmp_path / "x"), "--no-progress"])
     assert e.value.code == 2 and not (tmp_path / "x").exists()
+
+
+def test_updates_per_step_takes_that_many_learning_steps_per_window_and_one_is_algorithm_1():
+    import pytest
+
+    from rl import EngagementEnv
+    from rl.ddpg import DDPGConfig
+    from rl.training import train
+
+    counts = {}
+    for k in (1, 3):
+        env = EngagementEnv(scenario="I-1", episode_windows=12, safety=False)
+        cfg = DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, updates_per_step=k)
+        res = train(env, cfg, episodes=2, steps=12, progress=False)
+        counts[k] = res.agent.learn_steps
+    # 24 windows; the first update once 8 transitions are in: 17 windows learn, k steps each
+    assert counts == {1: 17, 3: 51}
+    for bad in (0, 65, 2.0, True):
+        with pytest.raises(ValueError, match="updates_per_step"):
+            DDPGConfig(updates_per_step=bad)
