@@ -143,15 +143,15 @@ def save_checkpoint(agent, path: str | Path, metadata: dict[str, str] | None = N
 
 
 def load_checkpoint(cls, path: str | Path, device: str | None = None, *, allow_unverified: bool = False):
-    """Load a checkpoint written by :func:`save_checkpoint` into a new ``cls`` (:class:`rl.ddpg.DDPG`); a version-1
-    file (no SHA-256 to check) only with ``allow_unverified``."""
-    from dataclasses import asdict
+    """Load a checkpoint written by :func:`save_checkpoint` into a new ``cls`` (:class:`rl.ddpg.DDPG`, whose
+    ``config_class`` reads the stored configuration); a version-1 file (no SHA-256 to check) only with
+    ``allow_unverified``."""
+    from dataclasses import replace
 
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    from .ddpg import DDPGConfig
-
+    config_class = cls.config_class  # the agent's own configuration type: this module imports no agent
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
@@ -170,7 +170,7 @@ def load_checkpoint(cls, path: str | Path, device: str | None = None, *, allow_u
     if version != "1" and not (isinstance(meta.get("tensors_sha256"), str) and len(meta["tensors_sha256"]) == 64):
         raise CheckpointError(f"{path}: a format-{version} checkpoint must carry its tensors' SHA-256")
     try:
-        config = DDPGConfig.from_json(meta["config"])
+        config = config_class.from_json(meta["config"])
         obs_dim, act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
     except (KeyError, ValueError, TypeError, OverflowError, RecursionError) as exc:
         raise CheckpointError(f"{path}: checkpoint metadata is incomplete or invalid ({exc})") from None
@@ -192,7 +192,7 @@ def load_checkpoint(cls, path: str | Path, device: str | None = None, *, allow_u
         if not torch.isfinite(v).all():
             raise CheckpointError(f"{path}: tensor {k} holds non-finite values")
     if device is not None:
-        config = DDPGConfig(**{**asdict(config), "device": device})
+        config = replace(config, device=device)
     agent = cls(obs_dim, act_dim, config)
     agent.load_state_tensors(tensors)
     agent.learn_steps = int(meta.get("learn_steps", "0")) if meta.get("learn_steps", "0").isdigit() else 0

@@ -199,6 +199,9 @@ class DDPG:
     config : DDPGConfig, optional
     """
 
+    config_class = DDPGConfig
+    """The configuration type a checkpoint's stored configuration is read as (:func:`rl.checkpoint.load_checkpoint`)."""
+
     def __init__(self, obs_dim: int = 3, act_dim: int = 1, config: DDPGConfig | None = None) -> None:
         self.config = cfg = config or DDPGConfig()
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)

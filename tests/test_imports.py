@@ -1,0 +1,110 @@
+"""The import graph of the project's modules, read from their source (every import, at module level or inside a
+function): imports never go upward through the layers, the live path never imports ``rl``, nothing imports the
+application, and no two modules import each other (directly or round a longer loop)."""
+
+import ast
+import importlib
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+PACKAGES = ("estimation", "shared_control", "safety", "rl", "live", "dualtrain")
+LAYER = {"estimation": 0, "shared_control": 1, "safety": 2, "rl": 3, "live": 3, "dualtrain": 4}
+
+
+def _module_name(path: pathlib.Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _resolve(target: str, name: str | None) -> str:
+    """The module an ``import target`` / ``from target import name`` reaches (a package's re-export: its
+    defining module)."""
+    if name is not None:
+        try:
+            pkg = importlib.import_module(target)
+        except ImportError:
+            return target
+        obj = getattr(pkg, name, None)
+        if obj is not None and type(obj).__name__ == "module":
+            return obj.__name__
+        defining = getattr(obj, "__module__", None)
+        if isinstance(defining, str) and defining.split(".")[0] in PACKAGES:
+            return defining
+    return target
+
+
+def graph() -> dict[str, set[str]]:
+    """Each project module → the project modules it imports."""
+    out = {}
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            mod = _module_name(path)
+            is_pkg = path.name == "__init__.py"
+            edges = set()
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Import):
+                    edges |= {a.name for a in node.names}
+                elif isinstance(node, ast.ImportFrom):
+                    base = mod.split(".")
+                    if node.level:
+                        base = base[: len(base) - node.level + int(is_pkg)]
+                        target = ".".join(base + ([node.module] if node.module else []))
+                    else:
+                        target = node.module or ""
+                    edges |= {_resolve(target, a.name) for a in node.names}
+            out[mod] = {e for e in edges if e.split(".")[0] in PACKAGES and e != mod}
+    return out
+
+
+def test_imports_never_go_upward_and_the_live_path_never_imports_rl():
+    g = graph()
+    bad = [(m, t) for m, ts in g.items() for t in ts
+           if LAYER[t.split(".")[0]] > LAYER[m.split(".")[0]]
+           or (m.split(".")[0] == "live" and t.split(".")[0] == "rl")
+           or (m.split(".")[0] == "rl" and t.split(".")[0] == "live")]
+    assert len(g) > 60 and sum(map(len, g.values())) > 150  # the walk found the project
+    assert bad == [], bad
+
+
+def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """The import loops of a graph: its strongly connected components of more than one module (Tarjan)."""
+    found, index, low, stack, on, counter = [], {}, {}, [], set(), [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in edges.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_loop_finder_finds_every_planted_loop_and_nothing_else():
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a", "e"}, "e": {"d"}, "f": {"a"}, "g": set()}
+    assert sorted(cycles(g)) == [["a", "b", "c"], ["d", "e"]]  # f and g reach loops or nothing, and are on none
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_two_modules_import_each_other():
+    g = graph()
+    modules = {m for m in g if not (ROOT / m.replace(".", "/") / "__init__.py").exists()}  # packages re-export
+    assert cycles({m: {t for t in g[m] if t in modules} for m in modules}) == []
