@@ -51,11 +51,42 @@ def test_scenarios_optimum_is_the_papers_omega(name):
     assert optimal_engagement(sc) == pytest.approx(sc.paper_omega, abs=0.005)
 
 
-def test_env_source_and_errors():
+def _omega_star_by_search(expert, trainee, desired, eps, zeta, M, grid=101):
+    """ω* from its definition, by brute force: the largest constant ω in [0, ζ] at which every window's RMSE of
+    X_R = X_E + ω (X_T − X_E) against the reference stays within ε (windows the expert alone breaks excluded); a
+    grid, then bisection at its edge.  Independent of rl.optimum's closed form."""
+    ref = expert if desired is None else desired
+    n = len(expert) // M * M
+    e, d = (expert - ref)[:n].reshape(-1, M, 3), (trainee - expert)[:n].reshape(-1, M, 3)
+    keep = np.sqrt((e ** 2).sum(axis=2).mean(axis=1)) <= eps
+
+    def ok(w):
+        rmse = np.sqrt(((e[keep] + w * d[keep]) ** 2).sum(axis=2).mean(axis=1))
+        return bool(np.all(rmse <= eps))
+
+    ws = np.linspace(0.0, zeta, grid)
+    feasible = [ok(w) for w in ws]
+    best = max(k for k, f in enumerate(feasible) if f)
+    if best == grid - 1:
+        return zeta
+    lo, hi = ws[best], ws[best + 1]
+    for _ in range(40):  # (ζ / 100) / 2^40: far below the 1e-6 compared
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+@pytest.mark.parametrize("name", ["II-2", "III-1"])
+def test_the_envs_omega_star_is_the_largest_constant_authority_that_keeps_every_window_within_eps(name):
     from rl import EngagementEnv
 
-    env = EngagementEnv(scenario="II-2")
+    sc = SCENARIOS[name]
+    tr = sc.generate()
+    oracle = _omega_star_by_search(tr.expert, tr.trainee, tr.desired, sc.rmse_limit, sc.max_authority,
+                                   sc.window_samples)
+    env = EngagementEnv(scenario=name)
     env.reset(seed=0)
-    assert optimal_engagement(env) == pytest.approx(optimal_engagement("II-2"), abs=1e-9)
+    assert optimal_engagement(env) == pytest.approx(oracle, abs=1e-6)
+    assert 0.0 < oracle < sc.max_authority  # a binding window: the search found an edge, not the cap
     with pytest.raises(ValueError):
-        optimal_engagement(EngagementEnv(scenario="II-2", trainee="learning"))
+        optimal_engagement(EngagementEnv(scenario=name, trainee="learning"))
