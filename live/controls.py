@@ -116,14 +116,15 @@ class InstructorControls:
     def apply(self, token, action: str, value: float | None = None, confirm: bool = False) -> ControlResult:
         """Authenticate and apply one control; refused controls change nothing (and are logged too)."""
         with self._lock:
+            known = self.authentic(token)
             try:
-                if not self.authentic(token):
+                if not known:
                     raise ControlError("the control token is missing or wrong")
                 self._apply(action, value, confirm)
                 res = ControlResult(True, "", self.mode, self.rmse_limit)
             except ControlError as exc:
                 res = ControlResult(False, str(exc), self.mode, self.rmse_limit)
-            if res.accepted or self.authentic(token) or self._may_log_stranger():
+            if known or self._may_log_stranger():
                 self._write(action, value, res)
             else:
                 self.unlogged += 1

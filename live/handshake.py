@@ -197,10 +197,10 @@ class Challenger:
         """The REFUSE datagram answering ``hello``."""
         return self._seal(P.Refuse(code, why, hello.nonce), session)
 
-    def open_answer(self, datagram: bytes) -> tuple[int, P.Hello, bytes, bytes, P.Receiver]:
+    def open_answer(self, datagram: bytes) -> tuple[int, P.Hello, P.Challenge, bytes, P.Receiver]:
         """Check an ANSWER: its cookie is this process's and younger than :attr:`lifetime_s`, it answers the HELLO
-        it carries, and its tag verifies under the K_up of that transcript.  Returns ``(session, hello, K_up,
-        K_down, receiver)``, the receiver having taken the ANSWER's sequence number; raises
+        it carries, and its tag verifies under the K_up of that transcript.  Returns ``(session, hello, challenge,
+        K_down, receiver)`` (the receiver, under K_up, having taken the ANSWER's sequence number); raises
         :class:`~live.protocol.Dropped` otherwise (a stale cookie is "replayed", a wrong one "forged")."""
         head = P.peek_header(datagram)
         n = P.HEADER_BYTES + P.HELLO_BYTES + P.CHALLENGE_BYTES
@@ -218,4 +218,4 @@ class Challenger:
         up, down = session_keys(self.key, answer.hello_payload, answer.challenge_payload)
         rx = P.Receiver(up, session, {P.TELEMETRY, P.ACK, P.BYE, P.ANSWER})
         rx.open(datagram)
-        return session, hello, up, down, rx
+        return session, hello, challenge, down, rx

@@ -357,7 +357,7 @@ class DecisionServer:
         silence does a new station's session replace it)."""
         if self._rx is not None and time.monotonic() - self._heard <= self.takeover_s:
             raise P.Dropped("unexpected", "a session is bound")
-        session, hello, _, down, rx = self._challenger.open_answer(data)
+        session, hello, challenge, down, rx = self._challenger.open_answer(data)
         try:
             filt = self.make_filter(hello) if self.make_filter else None
             decider = WindowDecider(hello, self.policy, filt)
@@ -370,8 +370,7 @@ class DecisionServer:
         self._rx, self._down, self._peer, self.decider, self._pending = rx, down, addr, decider, None
         self._connect_session(addr)
         self._seq = 0  # the session's own keys: its ACCEPT and DECISIONs are numbered from 1
-        answer = P.decode_payload(P.ANSWER, data[P.HEADER_BYTES:-P.TAG_BYTES])  # (opened: it verified)
-        self._accept = P.Accept(answer.challenge.nonce)
+        self._accept = P.Accept(challenge.nonce)
         self._send_accept()
         self._heard = time.monotonic()
         self.stats.session, self.stats.hello = session, hello

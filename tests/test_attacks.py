@@ -10,6 +10,7 @@ Bounded: loopback only, each attack a few seconds, a few thousand datagrams or c
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -19,6 +20,7 @@ import urllib.error
 import urllib.request
 
 import pytest
+from sanitizers import reported, sanitizer_flags
 
 from live import protocol as P
 from live.faults import LossyRelay
@@ -46,21 +48,28 @@ def _station(srv_address, key_file, seconds=3, extra=()):
     return s
 
 
-def test_a_recorded_session_replayed_to_a_fresh_server_opens_nothing(tmp_path):
-    # finding: a same-host recorder's HELLO/TELEMETRY/BYE, replayed to a fresh server with the same key, opened a
-    # session with the attacker as its peer, and the old BYE ended it
+def _recorded_session(tmp_path, record: int):
+    """A served 3 s session through an eavesdropping relay: the key file, the key, the station's summary and the
+    first ``record`` datagrams the station sent."""
     key_file = P.write_key(tmp_path / "k.key")
     key = P.read_key(key_file)
     srv, th = _serve(key)
-    with LossyRelay(srv.address, record=5000) as relay:
+    with LossyRelay(srv.address, record=record) as relay:
         s = _station(relay.address, key_file)
     th.join(10)
     srv.close()
-    assert s["decisions_applied"] >= 2 and len(relay.recorded) > 300
+    return key_file, key, s, relay.recorded
+
+
+def test_a_recorded_session_replayed_to_a_fresh_server_opens_nothing(tmp_path):
+    # finding: a same-host recorder's HELLO/TELEMETRY/BYE, replayed to a fresh server with the same key, opened a
+    # session with the attacker as its peer, and the old BYE ended it
+    key_file, key, s, recorded = _recorded_session(tmp_path, 5000)
+    assert s["decisions_applied"] >= 2 and len(recorded) > 300
     fresh, th2 = _serve(key)
     attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     attacker.settimeout(0.2)
-    for d in relay.recorded:  # paced: the kernel's receive buffer is not what is tested here
+    for d in recorded:  # paced: the kernel's receive buffer is not what is tested here
         attacker.sendto(d, fresh.address)
         time.sleep(0.0005)
     replies = []
@@ -76,19 +85,13 @@ def test_a_recorded_session_replayed_to_a_fresh_server_opens_nothing(tmp_path):
     st = fresh.stats
     assert st.sessions == 0 and st.telemetry == 0 and st.bye is None and fresh.decider is None  # 0 accepted
     assert all(r[3] == P.CHALLENGE for r in replies)  # the old HELLOs only got fresh challenges, never answerable
-    assert st.dropped["unexpected"] + st.dropped["replayed"] + st.dropped["forged"] >= len(relay.recorded) - 10
+    assert st.dropped["unexpected"] + st.dropped["replayed"] + st.dropped["forged"] >= len(recorded) - 10
 
 
 def test_old_telemetry_replayed_into_a_live_session_locks_nobody_out(tmp_path):
     # finding: one old telemetry datagram every 0.5 s locked the real station out for its whole session
-    key_file = P.write_key(tmp_path / "k.key")
-    key = P.read_key(key_file)
-    srv, th = _serve(key)
-    with LossyRelay(srv.address, record=400) as relay:
-        clean = _station(relay.address, key_file)
-    th.join(10)
-    srv.close()
-    old = [d for d in relay.recorded if d[3] in (P.TELEMETRY, P.HELLO, P.ANSWER, P.BYE)]
+    key_file, key, clean, recorded = _recorded_session(tmp_path, 400)
+    old = [d for d in recorded if d[3] in (P.TELEMETRY, P.HELLO, P.ANSWER, P.BYE)]
     srv2, th2 = _serve(key)
     stop = threading.Event()
 
@@ -398,8 +401,6 @@ def test_a_burst_of_samples_at_1e300_leaves_the_servers_skill_finite():
 @pytest.mark.parametrize("delay", [0.0, 0.05, 0.1])
 def test_a_sigterm_just_after_the_session_ends_never_loses_server_json(tmp_path, delay):
     # finding: a SIGTERM 0–0.1 s after the session's end lost server.json in 4 of 5 trials
-    import signal
-
     pytest.importorskip("uvicorn")
     key_file = P.write_key(tmp_path / "k.key")
     out = tmp_path / "served"
@@ -464,7 +465,7 @@ def test_a_thousand_idle_dashboard_connections_cannot_stop_the_decisions(tmp_pat
         finally:
             for s in socks:
                 s.close()
-        proc.send_signal(__import__("signal").SIGTERM)
+        proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=60)
         summary = json.loads((tmp_path / name / "server.json").read_text())
         assert proc.returncode == 0 and summary["bye"] and summary["bye"]["ticks"] == 3000, (name, summary, runs[name])
@@ -649,19 +650,11 @@ def test_controls_log_no_formula_and_strangers_at_a_bounded_rate(tmp_path):
 def test_the_station_program_runs_the_handshake_and_a_session_clean_under_the_sanitizers(tmp_path):
     # the station's own handshake, receive loop and refusals (station_main.c) under ASan and UBSan, against the
     # server with junk and replayed datagrams mixed in
-    import shutil as _sh
-
     from live.station import HEADERS, STATION_SOURCES
 
-    gcc = _sh.which("gcc")
-    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
-    probe = tmp_path / "probe.c"
-    probe.write_text("int main(void) { return 0; }\n")
-    if gcc is None or subprocess.run([gcc, *flags, str(probe), "-o", str(tmp_path / "probe")],
-                                     capture_output=True).returncode:
-        pytest.skip("gcc has no AddressSanitizer runtime here")
+    flags = sanitizer_flags(tmp_path)
     exe = tmp_path / "station_asan"
-    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off", *flags, "-I",
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off", *flags, "-I",
                     str(HEADERS[0].parent), *map(str, STATION_SOURCES), "-lm", "-o", str(exe)], check=True,
                    capture_output=True)
     key_file = P.write_key(tmp_path / "k.key")
@@ -689,6 +682,6 @@ def test_the_station_program_runs_the_handshake_and_a_session_clean_under_the_sa
     t.join(5)
     th.join(10)
     srv.close()
-    assert res.returncode == 0 and "runtime error" not in res.stderr and "Sanitizer" not in res.stderr, res.stderr
+    assert res.returncode == 0 and not reported(res.stderr), res.stderr
     s = json.loads(res.stdout.strip().splitlines()[-1])
     assert s["decisions_applied"] >= 2 and s["violations"] == 0 and sum(s["dropped"].values()) > 100

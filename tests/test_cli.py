@@ -230,19 +230,15 @@ def test_a_wrong_flag_gets_the_commands_usage_and_help_gives_each_commands_own_d
 
 
 def _interrupt(argv, ready, cwd, timeout=60):
-    """Run ``dualtrain ARGV`` in its own process group, press Ctrl-C (SIGINT to the group) once ``ready(pid)``
-    (or ``ready()``)."""
+    """Run ``dualtrain ARGV`` in its own process group, press Ctrl-C (SIGINT to the group) once ``ready(pid)``."""
     import os
     import signal
     import time
 
     proc = subprocess.Popen([sys.executable, "-m", "dualtrain", *argv], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    import inspect
-
     deadline = time.monotonic() + timeout
-    check = (lambda: ready(proc.pid)) if inspect.signature(ready).parameters else ready
-    while not check() and proc.poll() is None and time.monotonic() < deadline:
+    while not ready(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=timeout)
@@ -257,7 +253,7 @@ def test_ctrl_c_stops_a_long_command_in_one_line_and_keeps_its_partial_outputs_a
     out = tmp_path / "agent"
     csv_file = out / "training.csv"
     rc, _, err = _interrupt(["train", "--episodes", "500", "--steps", "20", "--out", str(out), "--no-progress"],
-                            lambda: csv_file.is_file() and len(csv_file.read_text().splitlines()) >= 3, tmp_path)
+                            lambda _pid: csv_file.is_file() and len(csv_file.read_text().splitlines()) >= 3, tmp_path)
     assert rc == 130 and "Traceback" not in err and err.strip().splitlines()[-1].startswith("dualtrain train: "
                                                                                             "interrupted")
     assert not csv_file.exists() and (out / "training.partial.csv").is_file() and "training.partial.csv" in err

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sanitizers import reported, sanitizer_flags
 
 from live import handshake as H
 from live import protocol as P
@@ -288,18 +289,12 @@ def test_a_fifo_as_the_key_file_is_refused_at_once(tmp_path):
 
 def test_the_protocol_unit_tests_and_fuzzer_run_clean_under_the_sanitizers(tmp_path):
     # every vector, every drop, HKDF, the key grammar, and 26 000 fuzzed datagrams, under ASan and UBSan
-    if shutil.which("gcc") is None:
-        pytest.skip("needs gcc")
-    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
-    probe = tmp_path / "probe.c"
-    probe.write_text("int main(void) { return 0; }\n")
-    if subprocess.run(["gcc", *flags, str(probe), "-o", str(tmp_path / "probe")], capture_output=True).returncode:
-        pytest.skip("gcc has no AddressSanitizer runtime here")
+    flags = sanitizer_flags(tmp_path)
     exe = tmp_path / "test_proto_asan"
     subprocess.run(["gcc", *STRICT, *flags, "-I", str(ROOT / "station/include"),
                     str(ROOT / "station/src/dualtrain_proto.c"), str(ROOT / "station/tests/test_proto.c"), "-o",
                     str(exe)], check=True, capture_output=True)
     res = subprocess.run([str(exe), str(VECTORS), str(HANDSHAKE_VECTORS)], capture_output=True, text=True,
                          timeout=120)
-    assert res.returncode == 0 and "runtime error" not in res.stderr and "Sanitizer" not in res.stderr, res.stderr
+    assert res.returncode == 0 and not reported(res.stderr), res.stderr
     assert int(res.stdout.split()[1]) > 25_000

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference_core import rampdown_bound, rampdown_plan, rampdown_spend
+from sanitizers import reported, sanitizer_flags
 
 from shared_control.continuity import ContinuityConfig, c_contract
 from shared_control.rtcore import ffi, lib
@@ -173,15 +174,11 @@ def test_the_binding_holds_its_invariants_on_any_input(trainee, action, eps, des
 def test_the_cores_unit_tests_run_clean_under_the_sanitizers(tmp_path):
     # the core's every rule and its block entry points under AddressSanitizer and UBSan (the protocol's and the
     # replay reader's have theirs): no read or write out of bounds, no undefined arithmetic
-    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
-    probe = tmp_path / "probe.c"
-    probe.write_text("int main(void) { return 0; }\n")
-    if subprocess.run(["gcc", *flags, str(probe), "-o", str(tmp_path / "probe")], capture_output=True).returncode:
-        pytest.skip("gcc has no AddressSanitizer runtime here")
+    flags = sanitizer_flags(tmp_path)
     exe = tmp_path / "test_core_asan"
     subprocess.run(["gcc", *STRICT, *flags, "-I", str(ROOT / "station/include"),
                     str(ROOT / "station/src/dualtrain_rt.c"), str(ROOT / "station/tests/test_core.c"), "-lm", "-o",
                     str(exe)], check=True, capture_output=True)
     res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0 and "runtime error" not in res.stderr and "Sanitizer" not in res.stderr, res.stderr
+    assert res.returncode == 0 and not reported(res.stderr), res.stderr
     assert " 0 failed" in res.stdout and int(res.stdout.split(" checks")[0].split()[-1]) > 1000

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from recording_cases import ACCEPTED, REFUSED
+from sanitizers import reported, sanitizer_flags
 
 from live.station import run_station
 from shared_control.recording import SessionError, load_session, parse_column_map, resample
@@ -130,13 +131,9 @@ def test_a_recording_that_changes_while_it_is_replayed_ends_the_replay_with_a_re
     assert 0 < len(res.stdout.splitlines()) - 1 < 40_000  # what was read before the change, then the stop
 
 
-def _sanitized(tmp_path) -> Path | None:
-    """The replay reader built with AddressSanitizer and UBSan (None where the compiler has no sanitizer runtime)."""
-    probe = tmp_path / "probe.c"
-    probe.write_text("int main(void) { return 0; }\n")
-    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
-    if subprocess.run(["gcc", *flags, str(probe), "-o", str(tmp_path / "probe")], capture_output=True).returncode:
-        return None
+def _sanitized(tmp_path) -> Path:
+    """The replay reader built with AddressSanitizer and UBSan (the test skipped where gcc has no runtime)."""
+    flags = sanitizer_flags(tmp_path)
     exe = tmp_path / "replay_dump_asan"
     subprocess.run(["gcc", *STRICT, *flags, "-I", str(ROOT / "station/include"),
                     str(ROOT / "station/src/station_replay.c"), str(ROOT / "station/tests/replay_dump.c"), "-lm",
@@ -146,15 +143,13 @@ def _sanitized(tmp_path) -> Path | None:
 
 def test_the_replay_reader_reads_every_shared_file_clean_under_the_sanitizers(tmp_path):
     exe = _sanitized(tmp_path)
-    if exe is None:
-        pytest.skip("gcc has no AddressSanitizer runtime here")
     runs = 0
     for name, fname, content, columns, units in REFUSED + ACCEPTED:
         path = _write(tmp_path, fname, content)
         for dt in (1e-3, 4e-3):
             res = _c(exe, path, dt, columns, units)
             assert res.returncode in (0, 2), f"{name}: {res.stderr[-600:]}"  # a sanitizer's report exits 1
-            assert "Sanitizer" not in res.stderr and "runtime error" not in res.stderr, name
+            assert not reported(res.stderr), name
             runs += 1
         path.unlink()
     assert runs == 2 * (len(REFUSED) + len(ACCEPTED)) >= 110
