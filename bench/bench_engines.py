@@ -17,8 +17,8 @@ import time
 
 from common import bench_main
 
+from dualtrain.executor import EngineConfig, run_cells
 from safety.validation import _cells, _run_one
-from shared_control.executor import EngineConfig, run_cells
 
 CASES = ["I-1", "I-2", "II-1", "II-2", "III-1"]
 FAULTS = ["none", "nan_burst", "dropped_samples", "lunge", "error_10x_windows"]

@@ -11,8 +11,7 @@ Run:  python bench/bench_station.py [--json FILE] [--quick]
 from __future__ import annotations
 
 from common import bench_main
-
-from live.campaign import decided_session, paused_server_session
+from loopback import decided_session, paused_server_session
 
 
 def run(quick: bool = False) -> dict:

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dualtrain.plotting import plot_trajectories
 from estimation import estimate_kinematics
 from shared_control import Session, assess_skill, ldlj, load_session, sparc
-from shared_control.plotting import plot_trajectories
 from shared_control.settings import DEFAULT_SETTINGS
 
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dualtrain.figures import plot_deviation, plot_regulation
 from rl import EngagementEnv, optimal_engagement, regulate
 from rl.ddpg import DDPG
-from rl.figures import plot_deviation, plot_regulation
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from shared_control.plotting import plot_trajectories  # noqa: E402
+from dualtrain.plotting import plot_trajectories  # noqa: E402
 from shared_control.robot import SlaveRobot  # noqa: E402
 from shared_control.scenarios import get_scenario  # noqa: E402
 from shared_control.session import ArrayDevice, ConstantPolicy, SessionConfig, TrainingSession  # noqa: E402

@@ -11,8 +11,8 @@ the accumulated reward and the mean decision per episode (the paper's Figs. 5,
 import argparse
 from pathlib import Path
 
+from dualtrain.figures import plot_training
 from rl import EngagementEnv, optimal_engagement, train
-from rl.figures import plot_training
 from rl.reproduce import TRAINING_CONFIG
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared_control.rtcore import lib as _rt
+from rtcore import lib as _rt
 
 from .controls import InstructorControls
 

@@ -19,9 +19,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from rtcore import lib as _rt
 from shared_control.contracts import FEEDBACK_MODES, SessionConfig
 from shared_control.decision import DecisionStage, LookBack
-from shared_control.rtcore import lib as _rt
 from shared_control.skill import OnlineSkillAssessor
 from shared_control.window import WindowAccumulator
 

@@ -23,7 +23,7 @@ import socket
 import time
 from dataclasses import dataclass, field, replace
 
-from shared_control.rtcore import lib as _rt
+from rtcore import lib as _rt
 
 from . import protocol as P
 from .decider import WindowDecider

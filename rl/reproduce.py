@@ -1,4 +1,5 @@
-"""``dualtrain reproduce``: the paper's seven cases — train, regulate from 10 random starts, tabulate, plot.
+"""The paper's training recipe for ``dualtrain reproduce``: DDPG's settings, the generalist's environment and
+validation trainees, training it, and scoring one case.
 
 By default one *generalist* agent is trained over a distribution of trainees
 (optimal authority 0.3–1.0, skills across the range, the paper's thresholds)
@@ -8,44 +9,32 @@ training snapshot that did best on 14 validation trainees drawn from the
 same distribution with seeds of their own (:func:`validation_envs`, scored by
 a trimmed mean of their errors,
 :class:`rl.selection.PolicySelector`): DDPG's last snapshot is good or bad by
-luck of the seed.  ``per_case`` trains one agent per case for the paper's
-200 episodes × 200 steps.
+luck of the seed.
 
 Agents are trained on the MDP without the safety layers (the violation
 penalty of the reward teaches the limit) and deployed behind the predictive
 filter and the budget guard, which then guarantee the limit whatever the agent
-proposes.
+proposes.  The main job itself (the tables and figures) is the application's:
+:func:`dualtrain.reproduce.reproduce`.
 """
 
 from __future__ import annotations
 
 import json
-import math
-import os
-import time
-from dataclasses import asdict
-from functools import partial
-from pathlib import Path
 
 import numpy as np
 
-from shared_control import SCENARIOS, get_scenario
-from shared_control.argtypes import summary_json
-from shared_control.executor import EngineConfig, run_cells
-from shared_control.nonstationary import heldout_trainees
+from shared_control import get_scenario
 from shared_control.rig import RigProfile
 
 from .baselines import compare, trace_metrics
-from .ceiling import STACKS, layers_table, score_trainee, summarize_layers
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
-from .figures import plot_against_bound, plot_deviation, plot_regulation, plot_training
-from .heldout import HELDOUT_COUNT, markdown_table, score_nonstationary, summarize
 from .optimum import optimal_engagement
 from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
-__all__ = ["reproduce", "TRAINING_CONFIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT",
+__all__ = ["TRAINING_CONFIG", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT",
            "GENERALIST_ROUGHNESS_POWER", "generalist_env",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist"]
 
@@ -69,7 +58,7 @@ GENERALIST_ROUGHNESS_POWER = 2.0
 
 
 #: What the main job's checkpoints record as their rig: the built-in settings they were trained at.
-_BUILT_IN_RIG = json.dumps(RigProfile().as_dict())
+BUILT_IN_RIG = json.dumps(RigProfile().as_dict())
 
 
 def generalist_env(**kwargs) -> EngagementEnv:
@@ -198,176 +187,3 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
                  "evaluations": [{"episode": e.episode, "score": e.score, "worst_error": e.worst,
                                   "mean_error": e.mean} for e in selector.history]}
     return res, selection
-
-
-def _score_cell(cell, runs: int, steps: int, seed: int):
-    """One case (its row, traces and deviations without the agent), one held-out trainee (its row, first), or
-    the layers' table of one held-out trainee (every stack × proposal: :mod:`rl.ceiling`)."""
-    kind, what, policy = cell
-    if kind == "case":
-        return score_case(policy, what, runs, steps, seed)
-    if kind == "layers":
-        return score_trainee(what, steps, seed)
-    return score_nonstationary(policy, [what], steps=steps, seed=seed)
-
-
-def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
-              cases: list[str] | None = None, seed: int = 0, runs: int = 10, steps: int = 200,
-              progress: bool = True, force: bool = False, episodes: int | None = None,
-              workers: int | None = None) -> dict:
-    """Run the main job and write ``results.json``, ``results.md``, the checkpoints and the figures into ``out``.
-
-    ``episodes`` overrides the training length of :func:`episodes_for`; ``runs``
-    and ``steps`` set the regulation (Algorithm 2) per case; ``workers`` the processes that score
-    the cases and the held-out trainees (default: the cores; the results do not depend on it).
-    """
-    t_start = time.perf_counter()
-    out = Path(out)
-    names = [get_scenario(c).name for c in (cases or list(SCENARIOS))]
-    if (out / "results.json").exists() and not force:
-        raise FileExistsError(f"{out / 'results.json'} exists; use --force to replace the results")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "figures").mkdir(exist_ok=True)
-    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
-    if episodes is not None and (int(episodes) != episodes or episodes < 1):
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    episodes = int(episodes) if episodes is not None else episodes_for(per_case, quick)
-    agents, logs = {}, {}
-    selection = None
-    if per_case:
-        for case in names:
-            env = EngagementEnv(scenario=case, safety=False)
-            res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / f"training_{case}.csv",
-                        progress=progress, desc=f"training {case}")
-            agents[case] = res.agent
-            logs[case] = res
-            res.agent.save(out / f"agent_{case}.safetensors", {"case": case, "trainee": f"case {case}",
-                                                                 "episodes": str(episodes), "seed": str(seed),
-                                                                 "rig": _BUILT_IN_RIG}, overwrite=True)
-            plot_training(out / "figures" / f"training_{case}.png", res.episodes,
-                          f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
-    else:
-        res, selection = train_generalist(cfg, episodes, seed, log_csv=out / "training_generalist.csv",
-                                          progress=progress)
-        res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes),
-                                                              "selected_episode": str(selection["episode"]),
-                                                              "seed": str(seed), "rig": _BUILT_IN_RIG},
-                       overwrite=True)
-        plot_training(out / "figures" / "training_generalist.png", res.episodes,
-                      "Generalist: training over a distribution of trainees (Algorithm 1)",
-                      selected=selection["episode"])
-        for case in names:
-            agents[case] = res.agent
-            logs[case] = res
-    rows, traces_by_case, with_agent, without_agent = [], {}, {}, {}
-    # every case, and the held-out trainees (the generalist), scored in parallel by frozen numpy copies of the
-    # actors (the arithmetic the agent acts with on the CPU, so the same decisions)
-    models = [] if per_case else heldout_trainees(HELDOUT_COUNT, seed)
-    cells = [("case", case, agents[case].numpy_policy()) for case in names]
-    cells += [("heldout", m, next(iter(agents.values())).numpy_policy()) for m in models]
-    cells += [("layers", m, None) for m in models]  # what each stack leaves, whatever is proposed
-    scored = run_cells(partial(_score_cell, runs=runs, steps=steps, seed=seed), cells, EngineConfig(workers=workers),
-                       progress=progress, desc="regulating")
-    for case, (row, traces, without) in zip(names, scored[: len(names)]):
-        traces_by_case[case] = traces
-        with_agent[case] = traces[0].deviation
-        without_agent[case] = without
-        rows.append(row)
-    stars = {r["case"]: r["omega_star"] for r in rows}
-    groups = {"I": [c for c in names if c.startswith("I-")], "II": [c for c in names if c.startswith("II-")],
-              "III": [c for c in names if c.startswith("III-")]}
-    figs = {}
-    for label, fig_no in (("I", 15), ("II", 16), ("III", 17)):
-        if groups[label]:
-            figs[f"fig{fig_no}"] = str(plot_regulation(out / "figures" / f"fig{fig_no}_decisions_scenario_{label}.png",
-                                                       {c: traces_by_case[c] for c in groups[label]}, stars,
-                                                       f"Scenario {label}: decisions from 10 random starts"))
-    figs["fig18"] = str(plot_deviation(out / "figures" / "fig18_deviation.png", with_agent, without_agent,
-                                       {c: get_scenario(c).rmse_limit for c in names}))
-    held_rows, held_summary, layer_rows = [], {}, []
-    if models:  # the generalist on held-out non-stationary trainees, beside the baselines
-        held = scored[len(names): len(names) + len(models)]
-        layer_rows = [r for rows_ in scored[len(names) + len(models):] for r in rows_]
-        held_rows = [rows_[0] for rows_, _ in held]
-        held_summary = summarize(held_rows)
-        figs["heldout"] = str(plot_against_bound(out / "figures" / "heldout_against_bound.png", held[0][1]))
-    from shared_control.plotting import plot_scenario
-
-    for case in names:
-        plot_scenario(out / "figures" / f"trajectories_{case}.png", get_scenario(case),
-                      omega=stars[case], overwrite=True, omega_name="the optimal constant ω*")
-    runs = list({id(r): r for r in logs.values()}.values())  # the generalist's one run stands for every case
-    meta = {
-        "mode": "per-case" if per_case else "generalist",
-        "quick": quick,
-        "episodes": episodes,
-        "steps_per_episode": 200,
-        "seed": seed,
-        "ddpg": asdict(cfg),
-        "seconds": time.perf_counter() - t_start,
-        "env_seconds": float(sum(r.env_seconds for r in runs)),
-        "learn_seconds": float(sum(r.learn_seconds for r in runs)),
-        "figures": figs,
-        "selection": selection,
-    }
-    layers = {"stacks": {k: list(v) if v else [] for k, v in STACKS.items()}, "rows": layer_rows,
-              "summary": summarize_layers(layer_rows) if layer_rows else []}
-    doc = {"cases": rows, "nonstationary": {"trainees": held_rows, "summary": held_summary}, "layers": layers,
-           "meta": meta}
-    (out / "results.json").write_text(summary_json(doc, indent=2))
-    (out / "results.md").write_text(_markdown(rows, meta, held_rows, held_summary, layers["summary"]))
-    return doc
-
-
-def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_summary: dict | None = None,
-              layers: list[dict] = ()) -> str:
-    """``results.md``: the cases' table, their engagement beside the baselines, and the held-out trainees."""
-    lines = [
-        "# Reproduction of the paper's seven cases",
-        "",
-        f"Mode: **{meta['mode']}**{' (quick)' if meta['quick'] else ''}, {meta['episodes']} training episodes × "
-        f"{meta['steps_per_episode']} steps, seed {meta['seed']}; {meta['seconds']:.0f} s in all. Regulation "
-        f"(Algorithm 2) from {rows[0]['runs'] if rows else 10} random initial ω, {rows[0]['steps'] if rows else 200} "
-        "decisions each, behind the safety filter and guard.",
-        "",
-        "| case | ε (cm) | target Φ_Δ | measured Φ_Δ | paper ω | ω* | agent ω (mean ± sd) | max abs(ω − ω*) | "
-        "final RMSE/ε | violations | violations without agent |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['case']} | {r['rmse_limit_cm']:.2f} | {r['target_skill']:.2f} | {r['measured_skill']:.3f} | "
-            f"{r['paper_omega']:.2f} | {r['omega_star']:.3f} | "
-            f"{r['agent_omega_mean']:.3f} ± {r['agent_omega_std']:.3f} | "
-            f"{r['agent_omega_error']:.3f} | {r['final_rmse_over_limit']:.3f} | {r['violations']} | "
-            f"{r['violations_without_agent']} |"
-        )
-    lines += ["", "ω* is the analytic optimum (see the docs) for the case's stationary trainee; measured Φ_Δ is the "
-              "offline assessment (Kalman filter + RTS smoother) of the synthetic trainee. Figures: `figures/`.", ""]
-    if any(math.isnan(r["omega_star"]) for r in rows):
-        lines.append("ω* is undefined where no constant ω keeps every window within ε.")
-    lines += ["## Engagement against the clairvoyant bound", "",
-              "η = Σ ω / Σ min(ζ, ε/d_k) per window, the agent (mean over its runs) and the baselines from the "
-              "first run's start, every one behind the same layers.", "",
-              "| case | mean bound | agent η | constant ζ η | constant ω* η | previous window η | agent decision "
-              "variability | settled runs |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        b = r["baselines"]
-        lines.append(f"| {r['case']} | {r['bound_mean']:.3f} | {r['efficiency']:.3f} | "
-                     f"{b['constant ζ']['efficiency']:.3f} | {b['constant ω*']['efficiency']:.3f} | "
-                     f"{b['previous window']['efficiency']:.3f} | {r['decision_variability']:.3f} | "
-                     f"{r['settled_runs']}/{r['runs']} |")
-    if held_rows:
-        lines += ["", "## Held-out non-stationary trainees", "",
-                  "Trainees whose error level changes while the session runs (the non-stationary models of the docs), "
-                  "from seeds no training or selection draw uses; every policy behind the same layers, from ω = 0.",
-                  ""] + markdown_table(held_rows, held_summary)
-    if layers:
-        lines += ["", "## What the safety layers leave", "",
-                  "The same held-out trainees behind each stack with three proposals: always the maximum, the "
-                  "clairvoyant bound b_k of each window (known only in hindsight) and the previous window's bound; "
-                  "from ω = 0. Guard-cut samples: where the budget guard lowered ω; filter-held samples: where the "
-                  "predictive filter held ω below the proposal (at a window's start or in a re-projection inside "
-                  "it); interventions: windows whose proposal the filter changed at their start; Σ|Δω|: how much ω "
-                  "moved inside a window, the mean over windows.", ""] + layers_table(layers)
-    return "\n".join(lines) + "\n"

@@ -38,9 +38,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from rtcore import ffi as _ffi
+from rtcore import lib as _lib
 from shared_control.continuity import rampdown_bound
-from shared_control.rtcore import ffi as _ffi
-from shared_control.rtcore import lib as _lib
 from shared_control.settings import DEFAULT_SETTINGS, tighter_rmse_limit
 
 __all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "FORECASTS", "deviation_coefficients", "feasible_interval",

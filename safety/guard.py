@@ -31,8 +31,8 @@ import math
 
 import numpy as np
 
+from rtcore import as_doubles, ffi, lib
 from shared_control.continuity import ContinuityConfig, c_contract
-from shared_control.rtcore import as_doubles, ffi, lib
 from shared_control.settings import DEFAULT_SETTINGS, tighter_rmse_limit
 
 __all__ = ["RmseBudgetGuard"]

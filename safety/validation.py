@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 
 from shared_control.continuity import command_steps, takeover_time
-from shared_control.executor import EngineConfig, run_cells
 from shared_control.scenarios import SCENARIOS, build_session, get_scenario, window_rmse
 from shared_control.settings import DEFAULT_SETTINGS
 
@@ -219,11 +218,16 @@ def _run_one(cell: Cell) -> dict:
     return run_cell(cell)
 
 
+Runner = Callable[[Callable[[Cell], dict], list[Cell]], list[dict]]
+"""Runs ``fn`` on each cell and returns the results in the cells' order (the application's engines:
+``partial(dualtrain.executor.run_cells, config=...)``)."""
+
+
 def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False, policies: Sequence[str] | None = None,
-                 faults: Sequence[str] | None = None, seed: int = 0, workers: int | None = None,
-                 agent: Callable | None = None, progress: bool = True,
-                 recordings: Sequence[RecordedCase] = (), engine: EngineConfig | None = None) -> list[dict]:
-    """Run the campaign on an engine; results in a fixed order, deterministic by seed whichever engine ran them.
+                 faults: Sequence[str] | None = None, seed: int = 0, agent: Callable | None = None,
+                 progress: bool = True, recordings: Sequence[RecordedCase] = (),
+                 runner: Runner | None = None) -> list[dict]:
+    """Run the campaign; results in a fixed order, deterministic by seed whichever runner ran them.
 
     Parameters
     ----------
@@ -232,28 +236,28 @@ def run_campaign(scenarios: Sequence[str] | None = None, *, quick: bool = False,
         30 s per cell instead of the full 200 s episode; still every fault and policy.
     policies, faults : names, default all built-in
     seed : int
-    workers : int, optional
-        Parallel workers (default: the machine's cores); ``engine.workers`` when an engine is given.
     agent : callable, optional
         A trained agent (observation → ω̂); adds the "agent" policy.  With an
         agent the cells run in this process (an agent need not be picklable).
     progress : bool
-        Show a progress bar.
+        Show a progress bar (cells run in this process).
     recordings : RecordedCase sequence
         Users' recordings, each a case beside the scenarios (a recording's cell lasts the recording).
-    engine : EngineConfig, optional
-        Where the cells run (:mod:`shared_control.executor`): local processes by default, or Ray.
+    runner : Runner, optional
+        Where the cells run: the application hands in its engines (local processes or Ray); by default
+        one after the other in this process.  A cell's result depends on the cell alone.
     """
     names = list(scenarios) if scenarios else ([] if recordings else list(SCENARIOS))
     for name in names:
         get_scenario(name)  # validates the names early
     pols = list(policies or POLICIES) + (["agent"] if agent is not None else [])
     cells = _cells(names, pols, list(faults or FAULTS), 30.0 if quick else 200.0, seed, recordings)
-    if agent is not None:
-        return run_cells(partial(run_cell, agent=agent), cells, EngineConfig(workers=1), progress=progress,
-                         desc="validation cells")
-    cfg = engine or EngineConfig(workers=workers)
-    return run_cells(_run_one, cells, cfg, progress=progress, desc="validation cells")
+    if agent is not None or runner is None:
+        fn = _run_one if agent is None else partial(run_cell, agent=agent)
+        from tqdm.auto import tqdm
+
+        return [fn(c) for c in tqdm(cells, desc="validation cells", disable=not progress, leave=False)]
+    return runner(_run_one, cells)
 
 
 def write_report(results: list[dict], out: str | os.PathLike, *, overwrite: bool = False,

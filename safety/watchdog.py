@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from rtcore import as_doubles, ffi, lib
 from shared_control.core import event_message
-from shared_control.rtcore import as_doubles, ffi, lib
 from shared_control.settings import DEFAULT_SETTINGS
 
 __all__ = ["WatchdogConfig", "InputWatchdog"]

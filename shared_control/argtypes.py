@@ -1,5 +1,9 @@
-"""Support for the project's command lines: value types that refuse a bad value naming the allowed
+"""Values in the user's units and what each command writes: types that refuse a bad value naming the allowed
 range, and the check of a command's outputs before it runs.
+
+The command line itself is the application's (:mod:`dualtrain.cli`); this module holds what it and the
+live path share with the programs and tests that check them (a length such as ``10um``, a workspace box, the
+output names).
 
 The types are argparse ``type=`` converters, so that ``--runs -2``, ``--rmse-limit 0`` or ``--duration
 nan`` end with ``dualtrain train: error: argument --runs: ...`` and exit status 2 before anything runs,
@@ -16,8 +20,7 @@ import os
 from pathlib import Path
 
 __all__ = ["count", "positive_count", "seconds", "positive", "non_negative", "unit_interval", "port", "workspace",
-           "length", "check_outputs", "summary_json", "COMMAND_OUTPUTS", "DEFAULT_OUT", "outputs", "writes",
-           "add_engine_args", "engine_from_args"]
+           "length", "check_outputs", "summary_json", "COMMAND_OUTPUTS", "DEFAULT_OUT", "outputs", "writes"]
 
 
 def _number(text: str) -> float:
@@ -90,27 +93,6 @@ def workspace(text: str) -> tuple[float, float, float]:
     if not all(0 < w <= 10 for w in v):
         raise argparse.ArgumentTypeError(f"each half-width must lie in (0, 10] m, got {text}")
     return (v[0],) * 3 if len(v) == 1 else (v[0], v[1], v[2])
-
-
-def add_engine_args(p: argparse.ArgumentParser) -> None:
-    """``--engine``, ``--address``, ``--workers`` and ``--batch``: where a command's independent cells run."""
-    p.add_argument("--engine", choices=["local", "ray"], default="local",
-                   help="local: processes on this machine (default); ray: tasks on a Ray cluster (the cluster extra)")
-    p.add_argument("--address", default=None, metavar="ADDR",
-                   help="--engine ray: 'auto' (the running cluster) or ray://host:10001 (default: start one here)")
-    p.add_argument("--workers", type=positive_count, default=None,
-                   help="parallel workers (default: the CPU count)")
-    p.add_argument("--batch", type=positive_count, default=None, metavar="N",
-                   help="cells per task (default: about four tasks per worker)")
-
-
-def engine_from_args(args: argparse.Namespace):
-    """The :class:`~shared_control.executor.EngineConfig` of :func:`add_engine_args`' flags."""
-    from .executor import EngineConfig
-
-    if args.address and args.engine != "ray":
-        raise ValueError("--address is for --engine ray")
-    return EngineConfig(args.engine, workers=args.workers, address=args.address, batch=args.batch)
 
 
 #: What each command writes into its output folder (``--out DIR``): glob patterns relative to DIR.  The commands

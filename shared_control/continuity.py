@@ -41,9 +41,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import rtcore as _rt
-from .rtcore import ffi as _ffi
-from .rtcore import lib as _lib
+import rtcore as _rt
+from rtcore import ffi as _ffi
+from rtcore import lib as _lib
 
 __all__ = ["ContinuityConfig", "CONTRACT_RANGES", "require_positive", "step_authority", "c_contract",
            "rampdown_bound", "rampdown_spend", "rampdown_plan", "screen_clean", "DeviationScreen", "command_steps",

@@ -21,9 +21,10 @@ import math
 
 import numpy as np
 
+from rtcore import EVENT_NAMES, ffi, lib
+
 from .continuity import ContinuityConfig, DeviationScreen
 from .fusion import Authority, AuthorityConfig
-from .rtcore import EVENT_NAMES, ffi, lib
 
 __all__ = ["SessionCore", "IN_DTYPE", "OUT_DTYPE", "event_message", "ACCEPTED", "GUARD", "STOPPED", "FILTER",
            "ROUTINE", "unusual"]

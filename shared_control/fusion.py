@@ -7,10 +7,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import rtcore as _rt
+import rtcore as _rt
+from rtcore import ffi as _ffi
+from rtcore import lib as _lib
+
 from .continuity import ContinuityConfig, c_contract
-from .rtcore import ffi as _ffi
-from .rtcore import lib as _lib
 
 __all__ = ["fuse", "fuse_deviation", "fuse_pose", "slerp", "AuthorityConfig", "Authority"]
 

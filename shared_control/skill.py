@@ -302,7 +302,7 @@ class OnlineSkillAssessor:
         return self.trace_reference(XE, XT, every)
 
     def _trace_c(self, XE: np.ndarray, XT: np.ndarray, every: int) -> SkillTrace:
-        from .rtcore import as_doubles, ffi, lib
+        from rtcore import as_doubles, ffi, lib
 
         n, dims = XE.shape
         K = n // every

@@ -2,7 +2,7 @@
 
 Run by ``pip install -e .`` (``setup.py``'s ``cffi_modules``); the declarations are read from the
 core's own header, so the binding and the C code cannot drift apart.  The extension carries a hash
-of the core's sources, which :mod:`shared_control.rtcore` checks at import.
+of the core's sources, which :mod:`rtcore` checks at import.
 """
 
 import hashlib

@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
+from rtcore import lib
 from shared_control.continuity import ContinuityConfig
-from shared_control.rtcore import lib
 
 _D_FLOOR = 1e-9  # m, as the core's D_FLOOR
 PLAN_MAX = lib.DT_RT_PLAN_MAX

@@ -20,10 +20,10 @@ import urllib.error
 import urllib.request
 
 import pytest
+from lossy_relay import LossyRelay
 from sanitizers import reported, sanitizer_flags
 
 from live import protocol as P
-from live.faults import LossyRelay
 from live.handshake import StationHandshake
 from live.server import DecisionServer
 from live.station import run_station
@@ -382,7 +382,7 @@ def test_a_burst_of_samples_at_1e300_leaves_the_servers_skill_finite():
     from dataclasses import replace
 
     from live.decider import WindowDecider
-    from shared_control.rtcore import lib
+    from rtcore import lib
 
     hello = replace(P.Hello.of(DEFAULT_SETTINGS), window_samples=100)
     good = P.Sample(0.0, (0.0, 0.0, 0.0), (1e-3, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, lib.DT_RT_ACCEPTED, 0)

@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
+from dualtrain.heldout import POLICY_ORDER, score_nonstationary, summarize
 from rl.baselines import BASELINES, PreviousWindowRule, baseline_policy, compare
 from rl.ddpg import DDPG
 from rl.env import EngagementEnv
-from rl.heldout import POLICY_ORDER, score_nonstationary, summarize
 from rl.training import RegulationTrace, regulate
 from shared_control.nonstationary import NonStationaryTrainee
 

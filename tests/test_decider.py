@@ -116,7 +116,7 @@ def test_the_decider_decides_and_observes_as_the_session_on_the_same_telemetry(r
 def test_a_window_the_station_timed_out_is_observed_as_the_decision_made_it():
     """A decision that reached the station late (DECISION_TIMEOUT: the expert alone for the rest of the window)
     is a cut like the guard's: the next observation reports what the decision would have done."""
-    from shared_control.rtcore import lib
+    from rtcore import lib
     from shared_control.window import decision_feedback
 
     rng = np.random.default_rng(2)

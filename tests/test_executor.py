@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from shared_control.executor import EngineConfig, EngineError, batches, run_cells
+from dualtrain.executor import EngineConfig, EngineError, batches, run_cells
 
 
 def _slow_square(cell):

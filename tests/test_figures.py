@@ -1,4 +1,4 @@
-"""rl.figures: what the figures show is readable (no legend over the curves, no line hidden under another) and
+"""dualtrain.figures: what the figures show is readable (no legend over the curves, no line hidden under another) and
 says what it is (ω* named as ω*)."""
 
 import numpy as np
@@ -52,8 +52,8 @@ def test_a_trajectory_figure_names_omega_star_as_omega_star(tmp_path, monkeypatc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from dualtrain.plotting import plot_scenario
     from shared_control import get_scenario
-    from shared_control.plotting import plot_scenario
 
     kept = {}
     monkeypatch.setattr(plt, "close", lambda fig: kept.setdefault("fig", fig))

@@ -7,8 +7,9 @@ import importlib
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-PACKAGES = ("estimation", "shared_control", "safety", "rl", "live", "dualtrain")
-LAYER = {"estimation": 0, "shared_control": 1, "safety": 2, "rl": 3, "live": 3, "dualtrain": 4}
+PACKAGES = ("rtcore", "estimation", "shared_control", "safety", "rl", "live", "dualtrain")
+# the core's binding and estimation at the bottom (neither imports the other), the application on top
+LAYER = {"rtcore": 0, "estimation": 0, "shared_control": 1, "safety": 2, "rl": 3, "live": 3, "dualtrain": 4}
 
 
 def _module_name(path: pathlib.Path) -> str:
@@ -61,7 +62,8 @@ def test_imports_never_go_upward_and_the_live_path_never_imports_rl():
     bad = [(m, t) for m, ts in g.items() for t in ts
            if LAYER[t.split(".")[0]] > LAYER[m.split(".")[0]]
            or (m.split(".")[0] == "live" and t.split(".")[0] == "rl")
-           or (m.split(".")[0] == "rl" and t.split(".")[0] == "live")]
+           or (m.split(".")[0] == "rl" and t.split(".")[0] == "live")
+           or (m.split(".")[0], t.split(".")[0]) in (("rtcore", "estimation"), ("estimation", "rtcore"))]
     assert len(g) > 60 and sum(map(len, g.values())) > 150  # the walk found the project
     assert bad == [], bad
 
@@ -108,3 +110,22 @@ def test_no_two_modules_import_each_other():
     g = graph()
     modules = {m for m in g if not (ROOT / m.replace(".", "/") / "__init__.py").exists()}  # packages re-export
     assert cycles({m: {t for t in g[m] if t in modules} for m in modules}) == []
+
+
+def test_the_command_line_is_the_applications_alone():
+    """No module below ``dualtrain/`` builds a parser or adds a command or a flag (a value type such as
+    ``argtypes.length`` is not command-line code: the rig files' and the tests' checks share it)."""
+    calls = {"ArgumentParser", "add_argument", "add_parser", "add_subparsers", "add_argument_group"}
+    found, checked, in_application = [], 0, 0
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            checked += 1
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Call):
+                    f = node.func
+                    name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+                    if name in calls and pkg != "dualtrain":
+                        found.append(f"{_module_name(path)}:{node.lineno} {name}")
+                    in_application += name in calls and pkg == "dualtrain"
+    assert checked > 60 and in_application > 120  # the walk sees the application's every flag...
+    assert found == [], found  # ...and none elsewhere

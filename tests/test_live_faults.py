@@ -9,9 +9,9 @@ import sys
 import time
 
 import pytest
+from loopback import decided_session, paused_server_session
 
 from live import protocol as P
-from live.campaign import decided_session, paused_server_session
 from live.station import build_station
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
@@ -75,7 +75,8 @@ def test_a_killed_server_leaves_the_station_expert_only_to_the_end_with_its_log(
 def test_a_restarted_station_gets_a_new_session_and_a_replayed_hello_displaces_nothing(tmp_path):
     import threading
 
-    from live.faults import LossyRelay
+    from lossy_relay import LossyRelay
+
     from live.server import DecisionServer
     from shared_control import ConstantPolicy
 

@@ -19,7 +19,7 @@ from sanitizers import reported, sanitizer_flags
 
 from live import handshake as H
 from live import protocol as P
-from shared_control.rtcore import ffi, lib
+from rtcore import ffi, lib
 
 ROOT = Path(__file__).resolve().parent.parent
 VECTORS = ROOT / "station" / "tests" / "proto_vectors.txt"

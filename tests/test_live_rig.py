@@ -17,9 +17,9 @@ import pytest
 from live import protocol as P
 from live.server import rig_check
 from live.station import build_station, settings_args
+from rtcore import lib
 from shared_control.continuity import ContinuityConfig
 from shared_control.rig import load_rig
-from shared_control.rtcore import lib
 from shared_control.settings import Settings
 
 needs_cc = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")

@@ -3,11 +3,12 @@ local engine's, a Ray worker killed mid-run (by its process id) loses and duplic
 Ray Tune gives the local engine's records trial for trial."""
 
 import sys
+from functools import partial
 
 import pytest
 from test_executor import killed_worker_run
 
-from shared_control.executor import EngineConfig
+from dualtrain.executor import EngineConfig, run_cells
 
 ray = pytest.importorskip("ray", reason="the ray engine needs the cluster extra (./run.sh installs it for tests)")
 
@@ -25,9 +26,12 @@ def test_a_small_campaign_gives_identical_cells_on_one_local_worker_two_processe
 
     kw = dict(scenarios=["I-2"], quick=True, faults=["none", "dropped_samples"], policies=["always_max"],
               progress=False)
-    one = run_campaign(**kw, engine=EngineConfig(workers=1))
-    two = run_campaign(**kw, engine=EngineConfig(workers=2, batch=1))
-    on_ray = run_campaign(**kw, engine=EngineConfig("ray", workers=2, batch=1))
+    def on(cfg):
+        return partial(run_cells, config=cfg, progress=False)
+
+    one = run_campaign(**kw, runner=on(EngineConfig(workers=1)))
+    two = run_campaign(**kw, runner=on(EngineConfig(workers=2, batch=1)))
+    on_ray = run_campaign(**kw, runner=on(EngineConfig("ray", workers=2, batch=1)))
     assert len(one) == 4 and one == two == on_ray  # every field of every cell
     assert [(r["fault"], r["filtered"]) for r in on_ray] == [("none", False), ("none", True),
                                                               ("dropped_samples", False), ("dropped_samples", True)]
@@ -35,7 +39,7 @@ def test_a_small_campaign_gives_identical_cells_on_one_local_worker_two_processe
 
 def test_a_sweep_on_ray_tune_gives_the_local_engines_records_trial_for_trial(tmp_path, cluster):
     pytest.importorskip("ray.tune", reason="the ray engine needs the cluster extra")
-    from rl.sweep import SweepConfig, run_sweep, trials_of
+    from dualtrain.sweep import SweepConfig, run_sweep, trials_of
 
     cfg = SweepConfig(cases=("I-1",), episodes=2, steps=3, runs=1, regulate_steps=3, select=False)
     trials = trials_of([0, 1], {}, cfg)

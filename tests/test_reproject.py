@@ -9,10 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference_core import filter_bound, filter_margin, rampdown_plan
 
+from rtcore import ffi, lib
 from safety import FilterConfig, default_layers
 from shared_control import ArrayDevice, SessionConfig, TrainingSession
 from shared_control.continuity import ContinuityConfig, command_steps
-from shared_control.rtcore import ffi, lib
 
 
 def test_the_cores_bound_equals_its_numpy_reference():

@@ -6,11 +6,11 @@ from dataclasses import fields, replace
 
 import pytest
 
+from rtcore import ffi, lib
 from safety import RmseBudgetGuard, WatchdogConfig
 from shared_control import SessionConfig, get_scenario
 from shared_control.continuity import ContinuityConfig
 from shared_control.rig import RigProfile
-from shared_control.rtcore import ffi, lib
 from shared_control.settings import DEFAULT_SETTINGS, Settings, SettingsError, tighter_rmse_limit
 
 

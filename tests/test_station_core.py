@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from reference_core import rampdown_bound, rampdown_plan, rampdown_spend
 from sanitizers import reported, sanitizer_flags
 
+from rtcore import ffi, lib
 from shared_control.continuity import ContinuityConfig, c_contract
-from shared_control.rtcore import ffi, lib
 
 ROOT = Path(__file__).resolve().parent.parent
 STRICT = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off"]

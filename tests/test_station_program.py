@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from live.station import build_station, run_station
+from rtcore import lib
 from safety import FilterConfig, InputWatchdog, RmseBudgetGuard
 from shared_control import ConstantPolicy, get_scenario
 from shared_control.recording import Session, load_session, save_session
-from shared_control.rtcore import lib
 from shared_control.session import ArrayDevice, SessionConfig, TrainingSession
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from rl.sweep import SweepConfig, Trial, parse_grid, parse_seeds, trials_of
+from dualtrain.sweep import SweepConfig, Trial, parse_grid, parse_seeds, trials_of
 
 TINY = ["--cases", "I-1", "--episodes", "2", "--steps", "3", "--runs", "1", "--regulate-steps", "3", "--no-select",
         "--no-progress"]

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
+from dualtrain.cli import main
 from rl import DDPGConfig, EngagementEnv, optimal_engagement, regulate, train
-from rl.cli import main
 from rl.ddpg import DDPG
 
 
@@ -69,7 +69,7 @@ def test_reproduce_quick_per_case_one_case(tmp_path):
 def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     import json
 
-    from rl.reproduce import reproduce
+    from dualtrain.reproduce import reproduce
 
     reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False)  # the CLI's job, shorter
     data = json.loads((tmp_path / "results.json").read_text())

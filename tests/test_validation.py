@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from rl.cli import main
+from dualtrain.cli import main
 from safety.validation import FAULTS, Cell, cvar, run_campaign, run_cell, write_report
 
 KEYS = {"scenario", "fault", "policy", "filtered", "windows", "violations", "infeasible_windows",
@@ -31,8 +31,7 @@ def test_always_max_without_layers_violates():
 
 
 def test_campaign_report_and_cli(tmp_path, capsys):
-    res = run_campaign(["I-1"], quick=True, faults=["none", "lunge"], policies=["always_max"], workers=1,
-                       progress=False)
+    res = run_campaign(["I-1"], quick=True, faults=["none", "lunge"], policies=["always_max"], progress=False)
     assert len(res) == 4
     paths = write_report(res, tmp_path)
     data = json.loads(paths["json"].read_text())

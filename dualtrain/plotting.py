@@ -55,7 +55,7 @@ def plot_trajectories(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .recording import UNITS
+    from shared_control.recording import UNITS
 
     path = Path(path)
     if not path.suffix:
@@ -99,7 +99,7 @@ def plot_scenario(path: str | os.PathLike, scenario, *, omega: float | None = No
     trajectory (scenario III) and, with ``omega``, the fused command X_R at
     that constant authority, named in the title by ``omega_name`` (e.g. "the optimal constant ω*").
     """
-    from .fusion import fuse
+    from shared_control.fusion import fuse
 
     tr = scenario.generate()
     n = min(int(round(seconds / scenario.dt)), tr.t.size)

@@ -16,13 +16,17 @@ up to ``max_retries`` times, and its cells are neither lost nor returned twice.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ENGINES", "EngineConfig", "EngineError", "run_cells", "iter_cells", "batches"]
+from shared_control import argtypes as A
+
+__all__ = ["ENGINES", "EngineConfig", "EngineError", "run_cells", "iter_cells", "batches", "add_engine_args",
+           "engine_from_args"]
 
 ENGINES = ("local", "ray")
 """The engines a campaign or sweep can run on."""
@@ -205,3 +209,22 @@ def run_cells(fn: Callable[[Any], Any], cells: Sequence, config: EngineConfig | 
     if missing:
         raise EngineError(f"{missing} of {len(cells)} cells came back without a result")
     return results
+
+
+def add_engine_args(p: argparse.ArgumentParser) -> None:
+    """``--engine``, ``--address``, ``--workers`` and ``--batch``: where a command's independent cells run."""
+    p.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="local: processes on this machine (default); ray: tasks on a Ray cluster (the cluster extra)")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="--engine ray: 'auto' (the running cluster) or ray://host:10001 (default: start one here)")
+    p.add_argument("--workers", type=A.positive_count, default=None,
+                   help="parallel workers (default: the CPU count)")
+    p.add_argument("--batch", type=A.positive_count, default=None, metavar="N",
+                   help="cells per task (default: about four tasks per worker)")
+
+
+def engine_from_args(args: argparse.Namespace):
+    """The :class:`EngineConfig` of :func:`add_engine_args`' flags."""
+    if args.address and args.engine != "ray":
+        raise ValueError("--address is for --engine ray")
+    return EngineConfig(args.engine, workers=args.workers, address=args.address, batch=args.batch)

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from shared_control import argtypes as A
 
+from .executor import add_engine_args, engine_from_args
+
 __all__ = ["add_sweep_parser", "cmd_sweep", "across_seeds"]
 
 SWEEP_DESCRIPTION = (
@@ -75,7 +77,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                       rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0,
                       holdout=args.holdout, units=args.units)
     trials = trials_of(seeds, grid, cfg, samples=args.samples, sample_seed=args.sample_seed)
-    engine = A.engine_from_args(args)
+    engine = engine_from_args(args)
     records = run_sweep(trials, out, engine, resume=args.resume, max_failures=args.max_failures,
                         progress=not args.no_progress)
     paths = write_tables(records, out)
@@ -119,7 +121,7 @@ def add_sweep_parser(sub) -> None:
     s.add_argument("--regulate-steps", type=A.positive_count, default=200, help="decisions per run (default 200)")
     s.add_argument("--select", action=argparse.BooleanOptionalAction, default=True,
                    help="deploy the snapshot best on the validation trainees (default; --no-select: the last)")
-    A.add_engine_args(s)
+    add_engine_args(s)
     s.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
     s.add_argument("--max-failures", type=A.count, default=2, help="ray: retries of a failed trial (default 2)")
     s.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default out/sweep)")

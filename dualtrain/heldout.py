@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from rl.baselines import BASELINES, compare
+from rl.env import EngagementEnv
 from shared_control.nonstationary import NonStationaryTrainee, heldout_trainees
-
-from .baselines import BASELINES, compare
-from .env import EngagementEnv
 
 __all__ = ["HELDOUT_COUNT", "POLICY_ORDER", "score_nonstationary", "summarize", "markdown_table"]
 
@@ -31,7 +30,7 @@ def score_nonstationary(agent, models: list[NonStationaryTrainee] | None = None,
     """Regulate each held-out trainee with ``agent`` and every baseline, behind the default safety layers.
 
     Returns one row per trainee (its model, mean bound, and each policy's engagement figures) and the
-    regulation traces and window bounds of the first trainee, for :func:`rl.figures.plot_against_bound`.
+    regulation traces and window bounds of the first trainee, for :func:`dualtrain.figures.plot_against_bound`.
     ``baselines=()`` scores the agent alone.
     """
     models = heldout_trainees(HELDOUT_COUNT, seed) if models is None else list(models)

@@ -1,4 +1,5 @@
-"""Station and server sessions under faults, over loopback: what the fault tests and ``bench/bench_station.py`` run.
+"""Station and server sessions under faults, over loopback: the harness the fault tests and ``bench_station.py`` run
+(``bench/`` on the import path, as the tests' ``conftest.py`` puts it).
 
 * :func:`decided_session`: a station against the window-rate server (in a thread), optionally through a
   lossy, jittery relay and under a flood of forged decisions from the server's own address;
@@ -19,10 +20,11 @@ import threading
 import time
 from pathlib import Path
 
-from . import protocol as P
-from .faults import LossyRelay
-from .server import DecisionServer, default_filter
-from .station import build_station, run_station
+from lossy_relay import LossyRelay
+
+from live import protocol
+from live.server import DecisionServer, default_filter
+from live.station import build_station, run_station
 
 __all__ = ["decided_session", "paused_server_session"]
 
@@ -42,8 +44,8 @@ def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float =
     from shared_control import ConstantPolicy
 
     with tempfile.TemporaryDirectory(dir=key_dir) as tmp:
-        key = P.new_key()
-        key_file = P.write_key(Path(tmp) / "session.key", key)
+        key = protocol.new_key()
+        key_file = protocol.write_key(Path(tmp) / "session.key", key)
         srv = DecisionServer(key, ConstantPolicy(action), make_filter=default_filter)
         srv.warm_up()  # as serve does (a lockstep station would otherwise outrun the first HELLO's imports)
         th = threading.Thread(target=srv.serve, kwargs={"timeout": seconds + 30, "idle_timeout": 5}, daemon=True)
@@ -54,8 +56,8 @@ def decided_session(seconds: float = 10.0, *, loss: float = 0.0, jitter: float =
             while srv._peer is None and not stop.is_set():  # own key for another session id, truncated: all from
                 stop.wait(0.01)  # the server's socket
             sess = srv.stats.session or 0
-            bad = [P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess, 2**64 - 1, key),
-                   P.seal(P.Decision(1, 1.0, 1.0, 1.0, 10**9), sess ^ 1, 7, srv._down)]
+            bad = [protocol.seal(protocol.Decision(1, 1.0, 1.0, 1.0, 10**9), sess, 2**64 - 1, key),
+                   protocol.seal(protocol.Decision(1, 1.0, 1.0, 1.0, 10**9), sess ^ 1, 7, srv._down)]
             bad.append(bad[0][:-3])
             period, t_next = 1.0 / flood_hz, time.monotonic()
             while not stop.is_set():
@@ -93,7 +95,7 @@ def paused_server_session(seconds: float = 9.0, pause_at: float = 3.0, pause_s: 
                           log: str | None = None) -> dict:
     """The server in its own process (``dualtrain serve``), stopped for ``pause_s`` mid-session."""
     with tempfile.TemporaryDirectory() as tmp:
-        key_file = P.write_key(Path(tmp) / "session.key")
+        key_file = protocol.write_key(Path(tmp) / "session.key")
         proc = subprocess.Popen([sys.executable, "-m", "dualtrain.cli", "serve",
                                  "--key", str(key_file), "--port", "0", "--constant", "0.8", "--idle-timeout", "30",
                                  "--duration", str(seconds + 30)],

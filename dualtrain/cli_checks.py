@@ -1,7 +1,7 @@
 """The ``dualtrain`` commands that check: ``assess`` (a recording's skill), ``validate`` (the safety
 campaign, on the built-in cases or your own recordings) and ``rig`` (a rig profile).
 
-Their parsers are built in :mod:`rl.cli`; each imports what it needs when it runs.
+Their parsers are built in :mod:`dualtrain.cli`; each imports what it needs when it runs.
 """
 
 from __future__ import annotations
@@ -9,9 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from functools import partial
 from pathlib import Path
 
 from shared_control import argtypes as A
+
+from .executor import engine_from_args, run_cells
 
 __all__ = ["cmd_assess", "cmd_validate", "cmd_rig", "rig_from_args", "names", "NOMINAL_NOISE_M"]
 
@@ -103,7 +106,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
         out.write_text(A.summary_json(report, indent=2))
         print(f"wrote {out}", file=out_text)
     if plot:
-        from shared_control.plotting import plot_trajectories
+        from dualtrain.plotting import plot_trajectories
 
         path = plot_trajectories(plot, expert=session.expert, trainee=session.trainee, desired=session.desired,
                                  title=f"{Path(args.file).name}: Φ_Δ = {a.phi:.3f}", overwrite=True)
@@ -171,9 +174,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         agent = load_policy(args.agent, args.allow_unverified)
     t0 = time.perf_counter()
-    engine = A.engine_from_args(args)
+    engine = engine_from_args(args)
     results = run_campaign(scenarios, quick=args.quick, policies=policies, faults=faults, seed=args.seed,
-                           agent=agent, progress=not args.no_progress, recordings=recordings, engine=engine)
+                           agent=agent, progress=not args.no_progress, recordings=recordings,
+                           runner=partial(run_cells, config=engine, progress=not args.no_progress,
+                                          desc="validation cells"))
     meta = {"rig": rig.as_dict(), "recordings": [c.path for c in recordings], "seed": args.seed,
             "engine": engine.engine}
     paths = write_report(results, out, overwrite=args.force, meta=meta)

@@ -1,4 +1,5 @@
-"""The compiled real-time core (``station/``, C99), loaded through its cffi binding ``_dualtrain_rt``.
+"""The compiled real-time core (``station/``, C99), loaded through its cffi binding ``_dualtrain_rt``: the lowest
+layer, which ``shared_control``, ``safety`` and ``live`` import and which imports none of them.
 
 The one-sample safety arithmetic of the loop (watchdog rules, the deviation screen, the authority's
 steps within the continuity contract, the budget guard, fusion) has exactly one implementation, in C;

@@ -73,7 +73,7 @@ class SweepConfig:
     units: str | None = None
     """Units of recordings that declare none."""
     heldout: bool = True
-    """Also score each trial's agent on the held-out non-stationary trainees (``rl.heldout``; about 15 s)."""
+    """Also score each trial's agent on the held-out non-stationary trainees (``dualtrain.heldout``; about 15 s)."""
 
 
 @dataclass(frozen=True)
@@ -150,8 +150,8 @@ def run_trial(trial: Trial) -> dict:
     """Train, select, regulate and score one trial; its record (settings, scores, time)."""
     import torch
 
-    from .ddpg import DDPGConfig
-    from .reproduce import TRAINING_CONFIG, score_case, train_generalist
+    from rl.ddpg import DDPGConfig
+    from rl.reproduce import TRAINING_CONFIG, score_case, train_generalist
 
     torch.set_num_threads(1)  # one core per trial; the same arithmetic in every worker
     p = dict(trial.params)
@@ -189,7 +189,7 @@ def _record(trial: Trial, episodes: int, errors: dict[str, float], violations: i
             validation_worst: float | None, t0: float, held: dict | None = None) -> dict:
     """A trial's record from its per-case (or per-recording) errors: the fields of :data:`RECORD_KEYS`.
 
-    ``held``: the agent's summary on the held-out non-stationary trainees (:func:`rl.heldout.summarize`).
+    ``held``: the agent's summary on the held-out non-stationary trainees (:func:`dualtrain.heldout.summarize`).
     """
     held = held or {}
     rec = {"key": trial.key, "seed": trial.seed, "params": dict(trial.params), "episodes": episodes,
@@ -204,10 +204,9 @@ def _record(trial: Trial, episodes: int, errors: dict[str, float], violations: i
 
 def _corpus_trial(trial: Trial, ddpg, episodes: int, steps, env_kwargs: dict, t0: float) -> dict:
     """A trial on a folder of recordings: train on the training share, score each held-out recording."""
+    from rl.env import EngagementEnv
+    from rl.training import regulate, train
     from shared_control.recording import recording_files
-
-    from .env import EngagementEnv
-    from .training import regulate, train
 
     cfg = trial.config
     common = dict(trainee=cfg.trainee, rmse_limit=cfg.rmse_limit, units=cfg.units, holdout=cfg.holdout)
@@ -228,7 +227,7 @@ def _record_path(out: Path, trial: Trial) -> Path:
 
 
 def _local_sweep(trials: list[Trial], out: Path, engine, resume: bool, progress: bool) -> list[dict]:
-    from shared_control.executor import run_cells
+    from dualtrain.executor import run_cells
 
     (out / "trials").mkdir(parents=True, exist_ok=True)
     done = {}
@@ -262,7 +261,7 @@ def _ray_sweep(trials: list[Trial], out: Path, engine, resume: bool, max_failure
         import ray
         from ray import tune
     except ImportError:
-        from shared_control.executor import EngineError
+        from dualtrain.executor import EngineError
 
         raise EngineError("--engine ray needs Ray Tune: pip install -e .[cluster]") from None
     by_key = {t.key: t for t in trials}
@@ -291,7 +290,7 @@ def _ray_sweep(trials: list[Trial], out: Path, engine, resume: bool, max_failure
             ray.shutdown()
     failed = [k for k in by_key if k not in got]
     if failed:
-        from shared_control.executor import EngineError
+        from dualtrain.executor import EngineError
 
         raise EngineError(f"{len(failed)} trial(s) failed after {max_failures} retries: {', '.join(failed)}; "
                           "rerun with --resume")
@@ -314,7 +313,7 @@ def run_sweep(trials: list[Trial], out: str | os.PathLike, engine=None, *, resum
         Ray: how many times a failed trial is retried (the local engine retries a dead worker's trials).
     progress : bool
     """
-    from shared_control.executor import EngineConfig
+    from dualtrain.executor import EngineConfig
 
     engine = engine or EngineConfig()
     out = Path(out)
