@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from common import bench_main
 
-from live import protocol as P
+from live import protocol
 from live.controls import InstructorControls, new_token
 from live.dashboard import Dashboard, DashboardHub
 from live.server import DecisionServer, default_filter
@@ -31,8 +31,8 @@ from shared_control import ConstantPolicy
 
 
 def _session(seconds: float, dashboard: bool, folder: Path) -> dict:
-    key_file = P.write_key(folder / f"k{int(dashboard)}.key")
-    key = P.read_key(key_file)
+    key_file = protocol.write_key(folder / f"k{int(dashboard)}.key")
+    key = protocol.read_key(key_file)
     hub = controls = dash = None
     if dashboard:
         hub, controls = DashboardHub(), InstructorControls(new_token())

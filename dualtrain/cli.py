@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from shared_control import argtypes as A
+from shared_control import argtypes
 
 from . import cli_live
 from .cli_agent import add_env_args, cmd_regulate, cmd_reproduce, cmd_train
@@ -59,7 +59,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from .report import write_report
 
     out = Path(args.out)
-    refused = A.check_outputs([out], args.force)
+    refused = argtypes.check_outputs([out], args.force)
     if refused:
         print(f"dualtrain report: {refused}", file=sys.stderr)
         return 2
@@ -124,14 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="recorded session, .csv or .npz")
     p.add_argument("--units", choices=["m", "cm", "mm"], default=None,
                    help="unit of positions in the file when the file does not declare it (default m)")
-    p.add_argument("--rate", type=A.positive, default=None, metavar="HZ",
+    p.add_argument("--rate", type=argtypes.positive, default=None, metavar="HZ",
                    help="resample to this rate before assessing (default: the file's own rate)")
-    p.add_argument("--noise", type=A.length, default=1e-5, metavar="LENGTH",
+    p.add_argument("--noise", type=argtypes.length, default=1e-5, metavar="LENGTH",
                    help="your console's position noise σ, the Kalman filter's measurement noise, with its unit "
                         "whatever the file's: 10um, 0.01mm, 1e-5m (a bare number is m; default 10um, the Omega.3's "
                         "resolution). A noisier console is smoothed more: the filter's corner is "
                         "bandwidth·(10um/σ)^(1/4), printed")
-    p.add_argument("--bandwidth", type=A.positive, default=8.0, metavar="HZ",
+    p.add_argument("--bandwidth", type=argtypes.positive, default=8.0, metavar="HZ",
                    help="bandwidth of the human motion kept by the filter for a 10um console: the motion's model "
                         "(default 8 Hz)")
     p.add_argument("--columns", metavar="MAP", default=None,
@@ -168,16 +168,16 @@ def build_parser() -> argparse.ArgumentParser:
                                                         "(each cell lasts the recording; needs ε)")
     v.add_argument("--rig", metavar="FILE", help="a rig profile: rate, units, window, ε and workspace for "
                                                  "--recordings; recorded in validation.json")
-    v.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM", help="ε in cm for --recordings "
+    v.add_argument("--rmse-limit", type=argtypes.positive, default=None, metavar="CM", help="ε in cm for --recordings "
                                                                                     "(default: the rig's)")
     v.add_argument("--units", choices=["m", "cm", "mm"], default=None,
                    help="units of recordings without a '# units:' line")
     v.add_argument("--columns", metavar="MAP", default=None, help="the recordings' column names, e.g. t=time,...")
-    v.add_argument("--workspace", type=A.workspace, default=None, metavar="M",
+    v.add_argument("--workspace", type=argtypes.workspace, default=None, metavar="M",
                    help="the consoles' workspace box, half-widths in m (default: the rig's, else ±0.12 m)")
     v.add_argument("--json", action="store_true", help="print the summary as one JSON line instead")
     v.add_argument("--out", default="out/validation", metavar="DIR", help="output folder (default out/validation)")
-    v.add_argument("--seed", type=A.count, default=0, help="campaign seed (default 0)")
+    v.add_argument("--seed", type=argtypes.count, default=0, help="campaign seed (default 0)")
     add_engine_args(v)
     v.add_argument("--force", action="store_true", help="replace existing report files")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -192,8 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "interventions) and training.png."),
     )
     add_env_args(t, "out/agent")
-    t.add_argument("--episodes", type=A.positive_count, default=200, help="episodes (default 200, the paper's)")
-    t.add_argument("--steps", type=A.positive_count, default=None, help="decisions per episode (default 200)")
+    t.add_argument("--episodes", type=argtypes.positive_count, default=200, help="episodes (default 200, the paper's)")
+    t.add_argument("--steps", type=argtypes.positive_count, default=None, help="decisions per episode (default 200)")
     t.add_argument("--safety", action=argparse.BooleanOptionalAction, default=False,
                    help="train behind the watchdog, filter and guard (default --no-safety, the paper's Algorithm 1: "
                         "the reward's violation penalty teaches the limit; regulate, validate and serve run behind "
@@ -216,9 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--allow-unverified", action="store_true",
                    help="read a format-1 checkpoint, which carries no SHA-256 of its tensors (only if you trust it)")
     add_env_args(r, "out/regulate")
-    r.add_argument("--runs", type=A.positive_count, default=10, help="runs from random initial ω (default 10)")
-    r.add_argument("--steps", type=A.positive_count, default=200, help="decisions per run (default 200)")
-    r.add_argument("--initial-omega", type=A.unit_interval, default=None, help="start every run from this ω instead")
+    r.add_argument("--runs", type=argtypes.positive_count, default=10, help="runs from random initial ω (default 10)")
+    r.add_argument("--steps", type=argtypes.positive_count, default=200, help="decisions per run (default 200)")
+    r.add_argument("--initial-omega", type=argtypes.unit_interval, default=None,
+                   help="start every run from this ω instead")
     r.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
                    help="regulate behind the watchdog, filter and guard (default; --no-safety: without them); "
                         "recorded in summary.json")
@@ -242,10 +243,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--per-case", action="store_true", help="train one agent per case, as the paper did")
     rp.add_argument("--cases", metavar="LIST", help="comma-separated cases, e.g. I-1,II-2 (default all seven)")
     rp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results)")
-    rp.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")
-    rp.add_argument("--episodes", type=A.positive_count, default=None, metavar="N",
+    rp.add_argument("--seed", type=argtypes.count, default=0, help="seed (default 0)")
+    rp.add_argument("--episodes", type=argtypes.positive_count, default=None, metavar="N",
                     help="training episodes (default: 300 for the generalist, 200 per case; 80 and 60 with --quick)")
-    rp.add_argument("--seeds", type=A.positive_count, default=None, metavar="N",
+    rp.add_argument("--seeds", type=argtypes.positive_count, default=None, metavar="N",
                     help="also train the generalist for seeds 0 … N−1 and write the across-seeds table "
                          "(DIR/across_seeds/, a sweep on --engine)")
     add_engine_args(rp)

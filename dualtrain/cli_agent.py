@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from shared_control import argtypes as A
+from shared_control import argtypes
 from shared_control.settings import DEFAULT_SETTINGS
 
 from .cli_checks import names, rig_from_args
@@ -88,12 +88,13 @@ def _trainee_label(args: argparse.Namespace, env) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    """``train``: Algorithm 1 on the chosen trainee; writes the checkpoint, the log, its figure and the summary."""
     from dataclasses import asdict
 
     out = Path(args.out)
     ckpt = out / "agent.safetensors"
-    args.partial_outputs = A.outputs("train", out)
-    refused = A.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
+    args.partial_outputs = argtypes.outputs("train", out)
+    refused = argtypes.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
     if refused:
         print(f"dualtrain train: {refused}", file=sys.stderr)
         return 2
@@ -138,19 +139,20 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _summary(path: Path, summary: dict, to_stdout: bool) -> None:
     """Write a command's summary as JSON (non-finite numbers as null), and print it as one line if asked."""
-    path.write_text(A.summary_json(summary, indent=2) + "\n")
+    path.write_text(argtypes.summary_json(summary, indent=2) + "\n")
     if to_stdout:
-        print(A.summary_json(summary))
+        print(argtypes.summary_json(summary))
 
 
 def cmd_regulate(args: argparse.Namespace) -> int:
+    """``regulate``: Algorithm 2 with a checkpoint (and the baselines) on the chosen trainee, from random starts."""
     import csv
 
     import numpy as np
 
     out = Path(args.out)
-    args.partial_outputs = A.outputs("regulate", out)
-    refused = A.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
+    args.partial_outputs = argtypes.outputs("regulate", out)
+    refused = argtypes.check_outputs(args.partial_outputs, args.force)  # before anything heavy is imported
     if refused:
         print(f"dualtrain regulate: {refused}", file=sys.stderr)
         return 2
@@ -233,6 +235,7 @@ def cmd_regulate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``reproduce``: the main job (:func:`dualtrain.reproduce.reproduce`), its table printed, ``--seeds`` beside it."""
     from dualtrain.reproduce import reproduce
     from shared_control.scenarios import SCENARIOS
 
@@ -265,7 +268,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print("wrote " + ", ".join(str(p) for p in paths.values()), file=text)
     if args.json:
         keys = ("case", "omega_star", "agent_omega_mean", "agent_omega_error", "violations", "efficiency")
-        print(A.summary_json({"command": "reproduce", "out": str(args.out), "mode": res["meta"]["mode"],
+        print(argtypes.summary_json({"command": "reproduce", "out": str(args.out), "mode": res["meta"]["mode"],
                           "seed": res["meta"]["seed"], "episodes": res["meta"]["episodes"],
                           "seconds": round(res["meta"]["seconds"], 1),
                           "cases": [{k: r.get(k) for k in keys} for r in res["cases"]],
@@ -275,6 +278,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def add_env_args(p: argparse.ArgumentParser, out: str) -> None:
+    """The environment flags ``train`` and ``regulate`` share (trainee, units, rig, slave, reward, ε, seed, output)."""
     p.add_argument("--scenario", default="I-1", help="built-in case (default I-1)")
     p.add_argument("--trainee", default="stationary",
                    help="stationary | learning | distribution | nonstationary (a model drawn per episode, or "
@@ -282,7 +286,7 @@ def add_env_args(p: argparse.ArgumentParser, out: str) -> None:
                         "| a recorded session file | a folder of them (default stationary)")
     p.add_argument("--units", choices=["m", "cm", "mm"], default=None,
                    help="units of a recorded trainee file without a '# units:' line")
-    p.add_argument("--holdout", type=A.unit_interval, default=0.0, metavar="F",
+    p.add_argument("--holdout", type=argtypes.unit_interval, default=0.0, metavar="F",
                    help="--trainee FOLDER: the share of its recordings held out of training (the last by name)")
     p.add_argument("--split", choices=["train", "holdout"], default="train",
                    help="--trainee FOLDER: draw from the training recordings (default) or the held-out ones")
@@ -292,18 +296,18 @@ def add_env_args(p: argparse.ArgumentParser, out: str) -> None:
                    help="slave robot model (default: the rig's, else none: X_out = X_R)")
     p.add_argument("--rig", metavar="FILE", help="a rig profile (rig.toml: rate, units, ε, limits, reward; "
                                                  "dualtrain rig init writes one); flags override it")
-    p.add_argument("--workspace", type=A.workspace, default=None, metavar="M",
+    p.add_argument("--workspace", type=argtypes.workspace, default=None, metavar="M",
                    help="the consoles' workspace box, half-widths in m: one for all axes or X,Y,Z (default: the "
                         "rig's, else ±0.12 m); a sample outside it stops the session")
-    p.add_argument("--violation-penalty", type=A.non_negative,
+    p.add_argument("--violation-penalty", type=argtypes.non_negative,
                    default=None, metavar="P", help="reward penalty per unit of relative excess over ε (default: the "
                                                    "rig's, else 20; 2 for the distribution trainee)")
-    p.add_argument("--reward-unit", type=A.positive, default=None, metavar="M",
+    p.add_argument("--reward-unit", type=argtypes.positive, default=None, metavar="M",
                    help="Δ's length unit in the reward, Eq. (8), in m (default: the rig's, else 0.01 = cm; 0.1 = dm "
                         "for the distribution trainee)")
-    p.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM",
+    p.add_argument("--rmse-limit", type=argtypes.positive, default=None, metavar="CM",
                    help="ε in cm (default: the case's; required for a recorded session)")
-    p.add_argument("--seed", type=A.count, default=0, help="seed (default 0)")
+    p.add_argument("--seed", type=argtypes.count, default=0, help="seed (default 0)")
     p.add_argument("--out", default=out, metavar="DIR", help=f"output folder (default {out})")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

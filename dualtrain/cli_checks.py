@@ -12,7 +12,7 @@ import sys
 from functools import partial
 from pathlib import Path
 
-from shared_control import argtypes as A
+from shared_control import argtypes
 
 from .executor import engine_from_args, run_cells
 
@@ -32,7 +32,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
     from shared_control.recording import SessionError
 
     plot = None if not args.plot else Path(args.plot) if Path(args.plot).suffix else Path(args.plot).with_suffix(".png")
-    refused = A.check_outputs([p for p in (args.json_file, plot) if p], args.force)
+    refused = argtypes.check_outputs([p for p in (args.json_file, plot) if p], args.force)
     if refused:
         print(f"dualtrain assess: {refused}", file=sys.stderr)
         return 2
@@ -103,7 +103,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
     if args.json_file:
         out = Path(args.json_file)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(A.summary_json(report, indent=2))
+        out.write_text(argtypes.summary_json(report, indent=2))
         print(f"wrote {out}", file=out_text)
     if plot:
         from dualtrain.plotting import plot_trajectories
@@ -112,7 +112,7 @@ def cmd_assess(args: argparse.Namespace) -> int:
                                  title=f"{Path(args.file).name}: Φ_Δ = {a.phi:.3f}", overwrite=True)
         print(f"wrote {path}", file=out_text)
     if args.json:
-        print(A.summary_json(report))
+        print(argtypes.summary_json(report))
     return 0
 
 
@@ -156,7 +156,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     faults = names(args.faults, list(FAULTS), "fault")
     policies = names(args.policies, list(POLICIES), "policy")
     out = Path(args.out)
-    refused = A.check_outputs(A.outputs("validate", out), args.force)
+    refused = argtypes.check_outputs(argtypes.outputs("validate", out), args.force)
     if refused:
         print(f"dualtrain validate: {refused}", file=sys.stderr)
         return 2
@@ -193,7 +193,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                "infeasible_windows": sum(r["infeasible_windows"] for r in results), **meta,
                "files": [str(p) for p in paths.values()]}
     if args.json:
-        print(A.summary_json(summary))
+        print(argtypes.summary_json(summary))
     else:
         print(f"{len(results)} cells in {summary['seconds']:.1f} s")
         print(f"  with filter and guard:    {summary['filtered_violations']} violations, "

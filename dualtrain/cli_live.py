@@ -12,7 +12,7 @@ import signal
 import sys
 from pathlib import Path
 
-from shared_control import argtypes as A
+from shared_control import argtypes
 
 __all__ = ["add_parsers"]
 
@@ -24,7 +24,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from shared_control import ConstantPolicy
 
     out = Path(args.out) if args.out else None
-    refused = None if out is None else A.check_outputs(A.outputs("serve", out), args.force)
+    refused = None if out is None else argtypes.check_outputs(argtypes.outputs("serve", out), args.force)
     if refused:
         print(f"dualtrain serve: {refused}", file=sys.stderr)
         return 2
@@ -89,12 +89,12 @@ def _serve_and_report(args, server, rig, out, dashboard, controls) -> int:
         server.close()
     summary = st.summary(rig)
     if out is not None:
-        (out / "server.json").write_text(A.summary_json(summary, indent=2) + "\n")
+        (out / "server.json").write_text(argtypes.summary_json(summary, indent=2) + "\n")
     if dashboard is not None:
         dashboard.stop()
         controls.close()
     if args.json:
-        print(A.summary_json(summary))
+        print(argtypes.summary_json(summary))
     else:
         print(f"served {st.sessions} session(s): {st.telemetry} telemetry datagrams, {st.decisions_sent} decisions "
               f"({st.resends} re-sent, {st.acks['applied']} applied, {st.acks['expired']} expired), "
@@ -225,7 +225,7 @@ def add_parsers(sub, load_agent=None) -> None:
     pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂")
     s.add_argument("--allow-unverified", action="store_true",
                    help="read a format-1 checkpoint, which carries no SHA-256 of its tensors (only if you trust it)")
-    pol.add_argument("--constant", type=A.unit_interval, default=1.0,
+    pol.add_argument("--constant", type=argtypes.unit_interval, default=1.0,
                      help="a constant ω̂ in [0, 1] instead (default 1.0)")
     s.add_argument("--rig", metavar="FILE", help="a rig profile: a station whose HELLO disagrees with any of its "
                                                  "settings (rate, window, ε if it sets one, ζ, rate limit, contract, "
@@ -234,15 +234,15 @@ def add_parsers(sub, load_agent=None) -> None:
     s.add_argument("--no-filter", action="store_true",
                    help="send the proposal ζ·ω̂ without the predictive filter (the station's guard still bounds it)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
-    s.add_argument("--port", type=A.port, default=47000, help="UDP port (0: any free port; default 47000)")
+    s.add_argument("--port", type=argtypes.port, default=47000, help="UDP port (0: any free port; default 47000)")
     s.add_argument("--protocol", type=int, choices=[4], default=4,
                    help="the protocol (4, the only one; an older station's HELLO is refused and named)")
-    s.add_argument("--duration", type=A.seconds, help="stop after this many seconds")
-    s.add_argument("--idle-timeout", type=A.seconds, help="stop when no datagram arrived for this many seconds")
+    s.add_argument("--duration", type=argtypes.seconds, help="stop after this many seconds")
+    s.add_argument("--idle-timeout", type=argtypes.seconds, help="stop when no datagram arrived for this many seconds")
     s.add_argument("--out", help="write decisions.csv (as the session runs) and server.json (at the end) here")
     s.add_argument("--force", "--overwrite", dest="force", action="store_true", help="replace existing files in --out")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON line")
-    s.add_argument("--dashboard", type=A.port, nargs="?", const=8050, default=None, metavar="PORT",
+    s.add_argument("--dashboard", type=argtypes.port, nargs="?", const=8050, default=None, metavar="PORT",
                    help="serve the instructor's live dashboard in the browser (default port 8050; 0: any free "
                         "port); its address, with the control token, is printed at start")
     s.add_argument("--dashboard-host", default="127.0.0.1", metavar="HOST",

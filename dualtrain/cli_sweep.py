@@ -7,7 +7,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from shared_control import argtypes as A
+from shared_control import argtypes
 
 from .executor import add_engine_args, engine_from_args
 
@@ -24,7 +24,7 @@ SWEEP_DESCRIPTION = (
 
 
 def _outputs(out: Path) -> list[Path]:
-    return A.outputs("sweep", out)
+    return argtypes.outputs("sweep", out)
 
 
 def _start(out: Path, resume: bool, force: bool) -> str | None:
@@ -32,7 +32,7 @@ def _start(out: Path, resume: bool, force: bool) -> str | None:
     earlier = [p for p in (out / "trials", out / "tune") if p.exists()]
     if resume:
         return None if earlier else f"nothing to resume in {out} (no trials/ or tune/ there)"
-    refused = A.check_outputs(_outputs(out), force)
+    refused = argtypes.check_outputs(_outputs(out), force)
     if refused:
         return refused
     if earlier and not force:
@@ -86,7 +86,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                "best": {"key": best["key"], "worst_error": best["worst_error"]},
                "violations": sum(r["violations"] for r in records), "files": [str(p) for p in paths.values()]}
     if args.json:
-        print(A.summary_json(summary))
+        print(argtypes.summary_json(summary))
     else:
         print(paths["md"].read_text())
         print(f"best: {best['key']} (worst |ω − ω*| {best['worst_error']:.3f}); wrote "
@@ -103,27 +103,31 @@ def add_sweep_parser(sub) -> None:
                        epilog="--grid names: " + "; ".join(f"{k} ({v[1]})" for k, v in SWEEP_PARAMS.items()))
     s.add_argument("--seeds", default="0", metavar="LIST", help="seeds: 0-9, 0,3,5 or 0-2,7 (default 0)")
     s.add_argument("--grid", action="append", metavar="NAME=V1,V2", help="a setting's values (repeatable)")
-    s.add_argument("--samples", type=A.positive_count, default=None, metavar="N",
+    s.add_argument("--samples", type=argtypes.positive_count, default=None, metavar="N",
                    help="random search: N random picks from the --grid lists instead of their product")
-    s.add_argument("--sample-seed", type=A.count, default=0, help="the random search's seed (default 0)")
+    s.add_argument("--sample-seed", type=argtypes.count, default=0, help="the random search's seed (default 0)")
     s.add_argument("--cases", metavar="LIST", help="the cases each trial is scored on (default all seven)")
     s.add_argument("--trainee", default="distribution", metavar="FOLDER",
                    help="distribution (the generalist, default) or a folder of recordings: train on all but the "
                         "held-out share, score on the held-out recordings against their own ω*")
-    s.add_argument("--rmse-limit", type=A.positive, default=None, metavar="CM", help="ε in cm for --trainee FOLDER")
-    s.add_argument("--holdout", type=A.unit_interval, default=0.2, metavar="F",
+    s.add_argument("--rmse-limit", type=argtypes.positive, default=None, metavar="CM",
+                   help="ε in cm for --trainee FOLDER")
+    s.add_argument("--holdout", type=argtypes.unit_interval, default=0.2, metavar="F",
                    help="--trainee FOLDER: the share held out for scoring (default 0.2)")
     s.add_argument("--units", choices=["m", "cm", "mm"], default=None,
                    help="units of recordings without a '# units:' line")
-    s.add_argument("--episodes", type=A.positive_count, default=300, help="training episodes (default 300)")
-    s.add_argument("--steps", type=A.positive_count, default=None, help="decisions per training episode (200)")
-    s.add_argument("--runs", type=A.positive_count, default=10, help="regulation runs per case (default 10)")
-    s.add_argument("--regulate-steps", type=A.positive_count, default=200, help="decisions per run (default 200)")
+    s.add_argument("--episodes", type=argtypes.positive_count, default=300, help="training episodes (default 300)")
+    s.add_argument("--steps", type=argtypes.positive_count, default=None,
+                   help="decisions per training episode (200)")
+    s.add_argument("--runs", type=argtypes.positive_count, default=10,
+                   help="regulation runs per case (default 10)")
+    s.add_argument("--regulate-steps", type=argtypes.positive_count, default=200,
+                   help="decisions per run (default 200)")
     s.add_argument("--select", action=argparse.BooleanOptionalAction, default=True,
                    help="deploy the snapshot best on the validation trainees (default; --no-select: the last)")
     add_engine_args(s)
     s.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
-    s.add_argument("--max-failures", type=A.count, default=2, help="ray: retries of a failed trial (default 2)")
+    s.add_argument("--max-failures", type=argtypes.count, default=2, help="ray: retries of a failed trial (default 2)")
     s.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default out/sweep)")
     s.add_argument("--force", action="store_true", help="replace an earlier sweep's tables and trials")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON line instead of the table")

@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from shared_control import argtypes as A
+from shared_control import argtypes
 
 __all__ = ["ENGINES", "EngineConfig", "EngineError", "run_cells", "iter_cells", "batches", "add_engine_args",
            "engine_from_args"]
@@ -217,9 +217,9 @@ def add_engine_args(p: argparse.ArgumentParser) -> None:
                    help="local: processes on this machine (default); ray: tasks on a Ray cluster (the cluster extra)")
     p.add_argument("--address", default=None, metavar="ADDR",
                    help="--engine ray: 'auto' (the running cluster) or ray://host:10001 (default: start one here)")
-    p.add_argument("--workers", type=A.positive_count, default=None,
+    p.add_argument("--workers", type=argtypes.positive_count, default=None,
                    help="parallel workers (default: the CPU count)")
-    p.add_argument("--batch", type=A.positive_count, default=None, metavar="N",
+    p.add_argument("--batch", type=argtypes.positive_count, default=None, metavar="N",
                    help="cells per task (default: about four tasks per worker)")
 
 

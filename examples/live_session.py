@@ -25,7 +25,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from live import protocol as P
+from live import protocol
 from live.server import DecisionServer, default_filter
 from live.station import run_station
 from shared_control import ConstantPolicy
@@ -46,8 +46,8 @@ else:
     policy = ConstantPolicy(args.constant)
 
 with tempfile.TemporaryDirectory() as tmp:
-    key_file = P.write_key(Path(tmp) / "session.key")  # `dualtrain keygen FILE` on a rig
-    server = DecisionServer(P.read_key(key_file), policy, make_filter=default_filter,
+    key_file = protocol.write_key(Path(tmp) / "session.key")  # `dualtrain keygen FILE` on a rig
+    server = DecisionServer(protocol.read_key(key_file), policy, make_filter=default_filter,
                             log=Path(tmp) / "decisions.csv")
     thread = threading.Thread(target=server.serve, kwargs={"timeout": args.seconds + 30, "idle_timeout": 5})
     thread.start()

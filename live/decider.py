@@ -25,7 +25,7 @@ from shared_control.decision import DecisionStage, LookBack
 from shared_control.skill import OnlineSkillAssessor
 from shared_control.window import WindowAccumulator
 
-from . import protocol as P
+from . import protocol
 
 __all__ = ["WindowDecider", "WindowDecision"]
 
@@ -64,7 +64,7 @@ POSITION_BOUND = 1e3
 """A telemetry position beyond this (m), or not finite, is no console's: the sample is taken as lost."""
 
 
-def _plausible(s: P.Sample, zeta: float) -> bool:
+def _plausible(s: protocol.Sample, zeta: float) -> bool:
     """Whether a sample's positions are finite and within :data:`POSITION_BOUND` and its ω within [0, ζ]."""
     if not (0.0 <= s.omega <= zeta + 1e-9):
         return False
@@ -88,7 +88,7 @@ class WindowDecider:
         decision, as ``SessionConfig.feedback`` (:func:`shared_control.window.decision_feedback`).
     """
 
-    def __init__(self, hello: P.Hello, policy, safety_filter=None, feedback: str = "decision") -> None:
+    def __init__(self, hello: protocol.Hello, policy, safety_filter=None, feedback: str = "decision") -> None:
         if feedback not in FEEDBACK_MODES:
             raise ValueError(f"feedback must be one of {FEEDBACK_MODES}, got {feedback!r}")
         self.settings = hello.settings()  # the station's block, each setting in its range (else ValueError)
@@ -115,7 +115,7 @@ class WindowDecider:
         self._lost = 0  # samples of the open window that did not arrive
         self.decisions: list[WindowDecision] = []
 
-    def add(self, telemetry: P.Telemetry) -> list[WindowDecision]:
+    def add(self, telemetry: protocol.Telemetry) -> list[WindowDecision]:
         """Take a batch of samples; returns the decisions of the windows it closed (usually none or one)."""
         out = []
         for j, s in enumerate(telemetry.samples):
@@ -147,7 +147,7 @@ class WindowDecider:
                                               {"intervened": False, "fallback": False})
         return self._acc
 
-    def _take(self, tick: int, s: P.Sample | None) -> list[WindowDecision]:
+    def _take(self, tick: int, s: protocol.Sample | None) -> list[WindowDecision]:
         k = tick % self.M
         acc, lb = self._window(), self.look_back
         if s is None:  # lost: the filters predict, the window's buffers hold the last sample's values

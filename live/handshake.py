@@ -45,7 +45,7 @@ import os
 import time
 from dataclasses import dataclass
 
-from . import protocol as P
+from . import protocol
 
 __all__ = ["hkdf_extract", "hkdf_expand", "HandshakeKeys", "handshake_keys", "session_keys", "StationHandshake",
            "Challenger"]
@@ -78,14 +78,14 @@ class HandshakeKeys:
 
 def handshake_keys(key: bytes) -> HandshakeKeys:
     """K_hello and K_challenge of the long-term ``key``."""
-    P._check_key(key)
+    protocol._check_key(key)
     prk = hkdf_extract(b"dualtrain protocol 4", key)
     return HandshakeKeys(hkdf_expand(prk, b"hello station to server"), hkdf_expand(prk, b"challenge server to station"))
 
 
 def session_keys(key: bytes, hello_payload: bytes, challenge_payload: bytes) -> tuple[bytes, bytes]:
     """``(K_up, K_down)`` of the session whose HELLO and CHALLENGE payloads are given."""
-    P._check_key(key)
+    protocol._check_key(key)
     prk = hkdf_extract(hashlib.sha256(bytes(hello_payload) + bytes(challenge_payload)).digest(), key)
     return hkdf_expand(prk, b"session station to server"), hkdf_expand(prk, b"session server to station")
 
@@ -99,13 +99,14 @@ class StationHandshake:
     ``receiver()`` for the server's decisions.  Only the first CHALLENGE is taken (as the C station does).
     """
 
-    def __init__(self, key: bytes, hello: P.Hello, session: int | None = None, nonce: bytes | None = None) -> None:
+    def __init__(self, key: bytes, hello: protocol.Hello, session: int | None = None,
+                 nonce: bytes | None = None) -> None:
         from dataclasses import replace
 
         self.key, self._hs = bytes(key), handshake_keys(key)
         self.session = int.from_bytes(os.urandom(8), "little") if session is None else int(session)
-        self.hello = replace(hello, nonce=os.urandom(P.NONCE_BYTES) if nonce is None else bytes(nonce))
-        self.hello_payload = P.encode(self.hello)[1]
+        self.hello = replace(hello, nonce=os.urandom(protocol.NONCE_BYTES) if nonce is None else bytes(nonce))
+        self.hello_payload = protocol.encode(self.hello)[1]
         self.seq = 0
         self.up: bytes | None = None
         self.down: bytes | None = None
@@ -117,41 +118,43 @@ class StationHandshake:
 
     def hello_datagram(self) -> bytes:
         """The HELLO, under K_hello (each copy with a new sequence number)."""
-        return P.seal(self.hello, self.session, self._next(), self._hs.hello)
+        return protocol.seal(self.hello, self.session, self._next(), self._hs.hello)
 
     def take(self, datagram: bytes):
         """Open the server's reply; a CHALLENGE for this HELLO derives the session's keys.  Raises
         :class:`~live.protocol.Dropped` for anything else (a reply to another HELLO is "replayed")."""
-        _, msg = P.Receiver(self._hs.challenge, self.session, {P.CHALLENGE, P.REFUSE}).open(datagram)
+        kinds = {protocol.CHALLENGE, protocol.REFUSE}
+        _, msg = protocol.Receiver(self._hs.challenge, self.session, kinds).open(datagram)
         if msg.echo != self.hello.nonce:  # the echo, not a sequence number, ties a reply to this HELLO
-            raise P.Dropped("replayed", "a reply to another HELLO")
-        if isinstance(msg, P.Challenge) and self.up is not None:
-            raise P.Dropped("replayed", "a second CHALLENGE for this HELLO")
-        if isinstance(msg, P.Challenge):
-            self.challenge_payload = P.encode(msg)[1]
+            raise protocol.Dropped("replayed", "a reply to another HELLO")
+        if isinstance(msg, protocol.Challenge) and self.up is not None:
+            raise protocol.Dropped("replayed", "a second CHALLENGE for this HELLO")
+        if isinstance(msg, protocol.Challenge):
+            self.challenge_payload = protocol.encode(msg)[1]
             self.up, self.down = session_keys(self.key, self.hello_payload, self.challenge_payload)
-            self._down_rx = P.Receiver(self.down, self.session, {P.ACCEPT, P.DECISION})
+            self._down_rx = protocol.Receiver(self.down, self.session, {protocol.ACCEPT, protocol.DECISION})
         return msg
 
     def accepted(self, datagram: bytes) -> bool:
         """Whether ``datagram`` is the server's ACCEPT of this session (raises :class:`~live.protocol.Dropped` for
         anything that does not open)."""
         _, msg = self._down_rx.open(datagram)
-        return isinstance(msg, P.Accept) and msg.nonce == self.challenge_payload[P.NONCE_BYTES:2 * P.NONCE_BYTES]
+        ours = self.challenge_payload[protocol.NONCE_BYTES:2 * protocol.NONCE_BYTES]
+        return isinstance(msg, protocol.Accept) and msg.nonce == ours
 
     def answer_datagram(self) -> bytes:
         """The ANSWER, under K_up (after :meth:`take` took a CHALLENGE)."""
         if self.up is None:
             raise RuntimeError("no CHALLENGE taken yet")
-        return self.seal(P.Answer(self.hello_payload, self.challenge_payload))
+        return self.seal(protocol.Answer(self.hello_payload, self.challenge_payload))
 
     def seal(self, message) -> bytes:
         """A session datagram of the station (TELEMETRY, ACK, BYE, ANSWER), under K_up."""
         if self.up is None:
             raise RuntimeError("no CHALLENGE taken yet")
-        return P.seal(message, self.session, self._next(), self.up)
+        return protocol.seal(message, self.session, self._next(), self.up)
 
-    def receiver(self) -> P.Receiver:
+    def receiver(self) -> protocol.Receiver:
         """The receiver of the server's datagrams of this session (its ACCEPT and DECISIONs, under K_down)."""
         return self._down_rx
 
@@ -167,55 +170,55 @@ class Challenger:
         How long a CHALLENGE may be answered (s).
     """
 
-    def __init__(self, key: bytes, lifetime_s: float = P.CHALLENGE_LIFETIME_S) -> None:
+    def __init__(self, key: bytes, lifetime_s: float = protocol.CHALLENGE_LIFETIME_S) -> None:
         self.key, self.keys, self.lifetime_s = bytes(key), handshake_keys(key), float(lifetime_s)
         self._secret = os.urandom(32)  # the cookie's key: this process's own, never sent, never derived from K
 
-    def open_hello(self, datagram: bytes) -> tuple[int, P.Hello]:
+    def open_hello(self, datagram: bytes) -> tuple[int, protocol.Hello]:
         """``(session, hello)`` of an authentic HELLO (no replay window: a repeated HELLO only gets a new CHALLENGE,
         which nobody without the key can answer); raises :class:`~live.protocol.Dropped` otherwise."""
-        head = P.peek_header(datagram)
+        head = protocol.peek_header(datagram)
         session = head[1] if head else 0
-        _, msg = P.Receiver(self.keys.hello, session, {P.HELLO}).open(datagram)
+        _, msg = protocol.Receiver(self.keys.hello, session, {protocol.HELLO}).open(datagram)
         return session, msg
 
     def _cookie(self, hello_payload: bytes, nonce: bytes, issued: int, session: int) -> bytes:
         body = hello_payload + nonce + issued.to_bytes(8, "little") + session.to_bytes(8, "little")
-        return hmac.new(self._secret, body, hashlib.sha256).digest()[:P.COOKIE_BYTES]
+        return hmac.new(self._secret, body, hashlib.sha256).digest()[:protocol.COOKIE_BYTES]
 
     def _seal(self, message, session: int) -> bytes:
         # sequence number 1 always: a reply is tied to its HELLO by the echoed nonce (the station keeps no window)
-        return P.seal(message, session, 1, self.keys.challenge)
+        return protocol.seal(message, session, 1, self.keys.challenge)
 
-    def challenge(self, session: int, hello: P.Hello) -> bytes:
+    def challenge(self, session: int, hello: protocol.Hello) -> bytes:
         """The CHALLENGE datagram answering ``hello`` (a fresh server nonce)."""
-        nonce, issued = os.urandom(P.NONCE_BYTES), int(time.monotonic() * 1000)
-        cookie = self._cookie(P.encode(hello)[1], nonce, issued, session)
-        return self._seal(P.Challenge(hello.nonce, nonce, issued, cookie), session)
+        nonce, issued = os.urandom(protocol.NONCE_BYTES), int(time.monotonic() * 1000)
+        cookie = self._cookie(protocol.encode(hello)[1], nonce, issued, session)
+        return self._seal(protocol.Challenge(hello.nonce, nonce, issued, cookie), session)
 
-    def refuse(self, session: int, hello: P.Hello, code: int, why: str) -> bytes:
+    def refuse(self, session: int, hello: protocol.Hello, code: int, why: str) -> bytes:
         """The REFUSE datagram answering ``hello``."""
-        return self._seal(P.Refuse(code, why, hello.nonce), session)
+        return self._seal(protocol.Refuse(code, why, hello.nonce), session)
 
-    def open_answer(self, datagram: bytes) -> tuple[int, P.Hello, P.Challenge, bytes, P.Receiver]:
+    def open_answer(self, datagram: bytes) -> tuple[int, protocol.Hello, protocol.Challenge, bytes, protocol.Receiver]:
         """Check an ANSWER: its cookie is this process's and younger than :attr:`lifetime_s`, it answers the HELLO
         it carries, and its tag verifies under the K_up of that transcript.  Returns ``(session, hello, challenge,
         K_down, receiver)`` (the receiver, under K_up, having taken the ANSWER's sequence number); raises
         :class:`~live.protocol.Dropped` otherwise (a stale cookie is "replayed", a wrong one "forged")."""
-        head = P.peek_header(datagram)
-        n = P.HEADER_BYTES + P.HELLO_BYTES + P.CHALLENGE_BYTES
-        if head is None or head[0] != P.ANSWER or len(datagram) != n + P.TAG_BYTES:
-            raise P.Dropped("malformed", "not an answer")
+        head = protocol.peek_header(datagram)
+        n = protocol.HEADER_BYTES + protocol.HELLO_BYTES + protocol.CHALLENGE_BYTES
+        if head is None or head[0] != protocol.ANSWER or len(datagram) != n + protocol.TAG_BYTES:
+            raise protocol.Dropped("malformed", "not an answer")
         session = head[1]
-        answer = P.decode_payload(P.ANSWER, datagram[P.HEADER_BYTES:n])
+        answer = protocol.decode_payload(protocol.ANSWER, datagram[protocol.HEADER_BYTES:n])
         challenge, hello = answer.challenge, answer.hello
         want = self._cookie(answer.hello_payload, challenge.nonce, challenge.issued, session)
         if not hmac.compare_digest(want, challenge.cookie) or challenge.echo != hello.nonce:
-            raise P.Dropped("forged", "not this server's challenge")
+            raise protocol.Dropped("forged", "not this server's challenge")
         age = time.monotonic() * 1000 - challenge.issued
         if not 0 <= age <= self.lifetime_s * 1000:
-            raise P.Dropped("replayed", f"a challenge {age / 1000:.1f} s old")
+            raise protocol.Dropped("replayed", f"a challenge {age / 1000:.1f} s old")
         up, down = session_keys(self.key, answer.hello_payload, answer.challenge_payload)
-        rx = P.Receiver(up, session, {P.TELEMETRY, P.ACK, P.BYE, P.ANSWER})
+        rx = protocol.Receiver(up, session, {protocol.TELEMETRY, protocol.ACK, protocol.BYE, protocol.ANSWER})
         rx.open(datagram)
         return session, hello, challenge, down, rx

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 
 from rtcore import lib as _rt
 
-from . import protocol as P
+from . import protocol
 from .decider import WindowDecider
 from .handshake import Challenger
 
@@ -66,14 +66,14 @@ def rig_check(rig):
     want = rig if isinstance(rig, Settings) else rig.settings
     skip = () if isinstance(rig, Settings) or rig.fixes_rmse_limit else ("rmse_limit",)
 
-    def check(hello: P.Hello) -> str | None:
+    def check(hello: protocol.Hello) -> str | None:
         bad = [d.replace("(here", "(the rig's") for d in want.differences(hello.settings(), skip=skip)]
         return "the station's HELLO disagrees with the rig profile: " + ", ".join(bad) if bad else None
 
     return check
 
 
-def default_filter(hello: P.Hello):
+def default_filter(hello: protocol.Hello):
     """The predictive filter for a session (the ``make_filter`` of the CLI and the fault campaign): ε, ζ, the rate
     limit and the window are the session's, read at each decision."""
     from safety import SafetyFilter
@@ -86,13 +86,13 @@ class ServerStats:
     """What a session's server saw and did."""
 
     session: int | None = None
-    hello: P.Hello | None = None
+    hello: protocol.Hello | None = None
     telemetry: int = 0
     decisions_sent: int = 0
     resends: int = 0
     acks: dict[str, int] = field(default_factory=lambda: {"applied": 0, "expired": 0, "refused": 0})
-    dropped: dict[str, int] = field(default_factory=lambda: {r: 0 for r in P.DROP_REASONS})
-    bye: P.Bye | None = None
+    dropped: dict[str, int] = field(default_factory=lambda: {r: 0 for r in protocol.DROP_REASONS})
+    bye: protocol.Bye | None = None
     decide_seconds: float = 0.0
     sessions: int = 0
     refused: list[str] = field(default_factory=list)
@@ -172,7 +172,7 @@ class DecisionServer:
     def __init__(self, key: bytes, policy, make_filter=None, host: str = "127.0.0.1", port: int = 0,
                  resend_s: float = 0.02, takeover_s: float = 1.0, log=None, check_hello=None, hub=None,
                  controls=None) -> None:
-        P._check_key(key)
+        protocol._check_key(key)
         self._log = None
         if log is not None:
             self._log = open(log, "w", newline="")
@@ -181,7 +181,7 @@ class DecisionServer:
         self.policy, self.make_filter, self.resend_s = policy, make_filter, float(resend_s)
         self._challenger = Challenger(key)
         self._down: bytes | None = None  # the bound session's key for its ACCEPT and DECISIONs
-        self._accept: P.Accept | None = None
+        self._accept: protocol.Accept | None = None
         self.takeover_s = float(takeover_s)
         self.check_hello = check_hello
         self.hub, self.controls = hub, controls
@@ -194,10 +194,10 @@ class DecisionServer:
         self._listener_first = False  # the listener's queue holds the station's datagrams from before the connect
         self.stats = ServerStats()
         self.decider: WindowDecider | None = None
-        self._rx: P.Receiver | None = None
+        self._rx: protocol.Receiver | None = None
         self._peer = None
         self._seq = 0
-        self._pending: tuple[int, P.Decision, float] | None = None  # (window, decision, last sent)
+        self._pending: tuple[int, protocol.Decision, float] | None = None  # (window, decision, last sent)
         self._stop = False
 
     def stop(self) -> None:
@@ -282,19 +282,19 @@ class DecisionServer:
         from shared_control.settings import DEFAULT_SETTINGS
 
         t0 = time.perf_counter()
-        hello = P.Hello.of(DEFAULT_SETTINGS)
+        hello = protocol.Hello.of(DEFAULT_SETTINGS)
         filt = self.make_filter(hello) if self.make_filter else None
         decider = WindowDecider(hello, self.policy, filt)
         if filt is not None and hasattr(filt, "prepare"):
             filt.prepare()
-        still = P.Sample(0.0, (0.0, 0.0, 0.0), (1e-4, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, _rt.DT_RT_ACCEPTED, 0)
-        for first in range(0, hello.window_samples, P.MAX_BATCH):  # one window: its decision runs the policy
-            n = min(P.MAX_BATCH, hello.window_samples - first)
-            decider.add(P.Telemetry(first, tuple(replace(still, t=(first + j) * hello.dt) for j in range(n))))
+        still = protocol.Sample(0.0, (0.0, 0.0, 0.0), (1e-4, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, _rt.DT_RT_ACCEPTED, 0)
+        for first in range(0, hello.window_samples, protocol.MAX_BATCH):  # one window: its decision runs the policy
+            n = min(protocol.MAX_BATCH, hello.window_samples - first)
+            decider.add(protocol.Telemetry(first, tuple(replace(still, t=(first + j) * hello.dt) for j in range(n))))
         return time.perf_counter() - t0
 
     # -- datagrams ------------------------------------------------------------------------------
-    def _refuse(self, why: str, code: int, session: int, hello: P.Hello, addr) -> None:
+    def _refuse(self, why: str, code: int, session: int, hello: protocol.Hello, addr) -> None:
         """Say why a station's settings are refused (logged once) and tell it (REFUSE); nothing is bound."""
         if why not in self.stats.refused:
             self.stats.refused.append(why)
@@ -303,32 +303,34 @@ class DecisionServer:
 
     def _datagram(self, data: bytes, addr) -> bool:
         """Handle one datagram; True when the session has ended (BYE)."""
-        old = P.is_old_hello(data)
+        old = protocol.is_old_hello(data)
         if old:  # a station of protocol 2 or 3: its HELLO carries no settings block, or no nonce
-            why = (f"a protocol-{old} station's HELLO was refused (this server speaks protocol {P.VERSION}, with the "
+            why = (f"a protocol-{old} station's HELLO was refused (this server speaks protocol "
+                   f"{protocol.VERSION}, with the "
                    f"session handshake): rebuild the station (dualtrain station --build)")
             if why not in self.stats.refused:
                 self.stats.refused.append(why)
             self.stats.dropped["malformed"] += 1
             return False
-        head = P.peek_header(data)
+        head = protocol.peek_header(data)
         if head is None:
-            self.stats.dropped["truncated" if len(data) < P.HEADER_BYTES + P.TAG_BYTES else "malformed"] += 1
+            short = len(data) < protocol.HEADER_BYTES + protocol.TAG_BYTES
+            self.stats.dropped["truncated" if short else "malformed"] += 1
             return False
         kind, session = head
         rx = self._rx
         try:
-            if kind == P.HELLO:
+            if kind == protocol.HELLO:
                 self._hello(data, addr)
                 return False
-            if kind == P.ANSWER and (rx is None or session != rx.session):
+            if kind == protocol.ANSWER and (rx is None or session != rx.session):
                 self._answer(data, addr)
                 return False
             if rx is None:
-                raise P.Dropped("unexpected", "no session bound")
+                raise protocol.Dropped("unexpected", "no session bound")
             highest = rx.highest
             seq, msg = rx.open(data)
-        except P.Dropped as e:
+        except protocol.Dropped as e:
             self.stats.dropped[e.reason] += 1
             return False
         self._heard = time.monotonic()
@@ -345,10 +347,10 @@ class DecisionServer:
             why = self.check_hello(hello) if self.check_hello else None
         except (ValueError, OverflowError) as exc:  # authentic settings out of range: no session on them
             self.stats.dropped["malformed"] += 1
-            self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, session, hello, addr)
+            self._refuse(f"the station's settings are out of range: {exc}", protocol.REFUSE_RANGE, session, hello, addr)
             return
         if why:  # authentic, but not the rig this server decides for: no session on these settings
-            self._refuse(why, P.REFUSE_RIG, session, hello, addr)
+            self._refuse(why, protocol.REFUSE_RIG, session, hello, addr)
             return
         self.sock.sendto(self._challenger.challenge(session, hello), addr)
 
@@ -356,21 +358,21 @@ class DecisionServer:
         """An ANSWER that verifies binds its session (a live one is never displaced: only after takeover_s of
         silence does a new station's session replace it)."""
         if self._rx is not None and time.monotonic() - self._heard <= self.takeover_s:
-            raise P.Dropped("unexpected", "a session is bound")
+            raise protocol.Dropped("unexpected", "a session is bound")
         session, hello, challenge, down, rx = self._challenger.open_answer(data)
         try:
             filt = self.make_filter(hello) if self.make_filter else None
             decider = WindowDecider(hello, self.policy, filt)
         except ValueError as exc:  # settings the decider refuses (the HELLO's checks passed): no session on them;
             self.stats.dropped["malformed"] += 1  # the station, still in its handshake, is told why
-            self._refuse(f"the station's settings are out of range: {exc}", P.REFUSE_RANGE, session, hello, addr)
+            self._refuse(f"the station's settings are out of range: {exc}", protocol.REFUSE_RANGE, session, hello, addr)
             return
         if filt is not None and hasattr(filt, "prepare"):
             filt.prepare()  # the solver's workspace now, not at the first window's decision
         self._rx, self._down, self._peer, self.decider, self._pending = rx, down, addr, decider, None
         self._connect_session(addr)
         self._seq = 0  # the session's own keys: its ACCEPT and DECISIONs are numbered from 1
-        self._accept = P.Accept(challenge.nonce)
+        self._accept = protocol.Accept(challenge.nonce)
         self._send_accept()
         self._heard = time.monotonic()
         self.stats.session, self.stats.hello = session, hello
@@ -383,10 +385,10 @@ class DecisionServer:
 
     def _message(self, msg) -> bool:
         """An authentic datagram of the bound session; True when the session has ended."""
-        if isinstance(msg, P.Answer):  # the station's ANSWER again: our ACCEPT was lost
+        if isinstance(msg, protocol.Answer):  # the station's ANSWER again: our ACCEPT was lost
             self._send_accept()
             return False
-        if isinstance(msg, P.Telemetry) and self.decider is not None:
+        if isinstance(msg, protocol.Telemetry) and self.decider is not None:
             self.stats.telemetry += 1
             t0 = time.perf_counter()
             if self.controls is not None:  # an instructor's tighter ε, for the observation and the filter
@@ -404,8 +406,8 @@ class DecisionServer:
                 self.hub.on_telemetry(msg)
                 if self.stats.telemetry % 25 == 1:
                     self.hub.on_stats(self.stats)
-        elif isinstance(msg, P.Ack):
-            name = {P.ACK_APPLIED: "applied", P.ACK_EXPIRED: "expired"}.get(msg.status, "refused")
+        elif isinstance(msg, protocol.Ack):
+            name = {protocol.ACK_APPLIED: "applied", protocol.ACK_EXPIRED: "expired"}.get(msg.status, "refused")
             self.stats.acks[name] += 1
             if self._pending and msg.window == self._pending[0]:
                 self._pending = None
@@ -413,7 +415,7 @@ class DecisionServer:
                 self.hub.on_ack(msg.window)
             if self._end_window is not None and msg.window >= self._end_window:
                 return True  # the instructor ended the session and the station has the last decision
-        elif isinstance(msg, P.Bye):
+        elif isinstance(msg, protocol.Bye):
             self.stats.bye = msg
             if self.hub is not None:
                 self.hub.on_bye(msg)
@@ -423,7 +425,7 @@ class DecisionServer:
     def _send_accept(self) -> None:
         """ACCEPT, under the session's K_down: the station's loop starts on it."""
         self._seq += 1
-        self.sock.sendto(P.seal(self._accept, self._rx.session, self._seq, self._down), self._peer)
+        self.sock.sendto(protocol.seal(self._accept, self._rx.session, self._seq, self._down), self._peer)
 
     def _send_decision(self, d) -> None:
         M = self.decider.M
@@ -431,7 +433,7 @@ class DecisionServer:
         # the proposal bounds the station's re-projections inside the window: under an instructor's override the
         # target sent is the most the window may have
         proposed = min(d.proposed, target) if self.controls is not None and self.controls.overriding else d.proposed
-        msg = P.Decision(window=d.window, omega_target=target, proposed=proposed, skill=d.skill,
+        msg = protocol.Decision(window=d.window, omega_target=target, proposed=proposed, skill=d.skill,
                          valid_until_tick=(d.window + 1) * M - 1, filter_flags=int(d.intervened))
         if self.controls is not None and self.controls.ended and self._end_window is None:
             self._end_window = d.window
@@ -451,7 +453,7 @@ class DecisionServer:
     def _transmit(self) -> None:
         window, msg, _ = self._pending
         self._seq += 1  # every copy is sealed afresh: the station acknowledges each, a replay of none
-        self.sock.sendto(P.seal(msg, self._rx.session, self._seq, self._down), self._peer)
+        self.sock.sendto(protocol.seal(msg, self._rx.session, self._seq, self._down), self._peer)
         self._pending = (window, msg, time.monotonic())
 
     def _resend(self) -> None:

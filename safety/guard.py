@@ -96,10 +96,10 @@ class RmseBudgetGuard:
         self._configure(self.rt_guard, 0.0 if rmse_limit is None else float(rmse_limit))
         self.reset()
 
-    def _configure(self, g, eps: float) -> None:
-        g.rmse_limit = eps
-        g.reserve_peak = int(self.reserve == "peak")
-        g.reserve_margin, g.memory, g.budget_margin = self.reserve_margin, self.memory, self.budget_margin
+    def _configure(self, state, eps: float) -> None:
+        state.rmse_limit = eps
+        state.reserve_peak = int(self.reserve == "peak")
+        state.reserve_margin, state.memory, state.budget_margin = self.reserve_margin, self.memory, self.budget_margin
 
     def attach(self, core) -> None:
         """Run as the rule of a session's core (:class:`~shared_control.core.SessionCore`): ε is the session's, or

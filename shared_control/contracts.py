@@ -23,7 +23,7 @@ from .continuity import ContinuityConfig
 from .settings import DEFAULT_SETTINGS, Settings, embeds_settings
 
 __all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "CoreRule",
-           "InputScreen", "DecisionBound", "Slave",
+           "InputScreen", "DecisionBound", "Resets", "Prepares", "Slave",
            "SessionConfig", "FEEDBACK_MODES", "DecisionContext",
            "BlockContext", "WindowResult"]
 
@@ -135,12 +135,28 @@ class DecisionBound(Protocol):
         """The bounded authority for the next window (≤ ``proposed``) and a record of what was done."""
 
 
+@runtime_checkable
+class Resets(Protocol):
+    """A layer with state of its own that a new episode forgets (the session calls :meth:`reset` at each start)."""
+
+    def reset(self) -> None:
+        """Forget the last episode."""
+
+
+@runtime_checkable
+class Prepares(Protocol):
+    """A layer that builds something lazily (a solver's workspace) and can build it before a live run starts."""
+
+    def prepare(self) -> None:
+        """Build it now (:meth:`~shared_control.session.TrainingSession.prepare`)."""
+
+
 SafetyLayer = CoreRule | InputScreen | DecisionBound
 """A session's safety layer: a rule of the core, an input screen, or a decision bound (or several of them).
 
 The per-sample safety is the core's alone (C, :mod:`shared_control.core`); a layer adds per-sample
-arithmetic only by being one of its rules.  Every layer may also have ``reset()`` (called at each
-episode's start) and ``prepare()`` (build solver workspaces before a live run)."""
+arithmetic only by being one of its rules.  A layer may also be :class:`Resets` (called at each episode's
+start) and :class:`Prepares` (builds its solver workspace before a live run)."""
 
 
 class Slave(Protocol):

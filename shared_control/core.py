@@ -130,9 +130,9 @@ class SessionCore:
         """Switch the budget guard on with these settings; returns its state (``dt_rt_guard *``, the core's)."""
         c = self.c
         c.use_guard = 1
-        g = c.guard
-        g.rmse_limit, g.reserve_peak, g.reserve_margin = rmse_limit, int(reserve_peak), reserve_margin
-        g.memory, g.budget_margin = int(memory), budget_margin
+        guard = c.guard
+        guard.rmse_limit, guard.reserve_peak, guard.reserve_margin = rmse_limit, int(reserve_peak), reserve_margin
+        guard.memory, guard.budget_margin = int(memory), budget_margin
         return ffi.addressof(c[0], "guard")
 
     def attach_filter(self, period: int, memory: float, margin: float, tolerance: float, hysteresis: float,

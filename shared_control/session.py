@@ -35,6 +35,8 @@ from .contracts import (
     DecisionContext,
     InputScreen,
     OperatorDevice,
+    Prepares,
+    Resets,
     SafetyLayer,
     SessionConfig,
     Slave,
@@ -162,7 +164,7 @@ class TrainingSession:
             if dev is not None:
                 dev.reset()
         for layer in self.safety:
-            if hasattr(layer, "reset"):
+            if isinstance(layer, Resets):
                 layer.reset()
         self.slave.reset()
         self.skill.reset()
@@ -209,9 +211,8 @@ class TrainingSession:
     def prepare(self) -> None:
         """Build what the layers would otherwise build lazily (solver workspaces), before a live run starts."""
         for layer in self.safety:
-            prepare = getattr(layer, "prepare", None)
-            if prepare is not None:
-                prepare()
+            if isinstance(layer, Prepares):
+                layer.prepare()
 
     @property
     def phi(self) -> float:
@@ -486,24 +487,24 @@ class TrainingSession:
         if desired:
             self._kf_ref.update_inplace(xd)
             x_ref = xd
-        g = float(o["omega"])
+        omega = float(o["omega"])
         dev, xr = o["deviation"], o["command"]
         xout = self._track_one(xr)
         if self._observers:
-            self._w1[0] = g
+            self._w1[0] = omega
             for observe in self._observers:
                 observe(self._w1)
         e0, e1, e2 = (xout - x_ref).tolist()
         sq = e0 * e0 + e1 * e1 + e2 * e2
-        acc.add_one(g, sq)
+        acc.add_one(omega, sq)
         self._phi = phi
         self._guarded = bool(f & GUARD)
         d0, d1, d2 = dev.tolist()
-        self.look_back.put_one(i0, xe, xe + dev, x_ref, d0 * d0 + d1 * d1 + d2 * d2, g)
+        self.look_back.put_one(i0, xe, xe + dev, x_ref, d0 * d0 + d1 * d1 + d2 * d2, omega)
         if self.record:
             slots, r = self._log.row(), self._log.index
             for key, v in (("t", t_e), ("expert", xe), ("trainee", xt), ("reference", x_ref), ("fused", xr),
-                           ("output", xout), ("omega", g), ("phi", phi), ("error", math.sqrt(sq)), ("flags", f)):
+                           ("output", xout), ("omega", omega), ("phi", phi), ("error", math.sqrt(sq)), ("flags", f)):
                 slots[key][r] = v
             self._log.commit()
         self.sample += 1

@@ -221,26 +221,39 @@ _ANY = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10
 @settings(max_examples=150, deadline=None)
 @given(_ANY, _ANY, _ANY, _ANY, _ANY, _ANY)
 def test_public_configs_refuse_a_bad_number_or_hold_only_finite_ranged_values(eps, dt, window, zeta, rate, w0):
+    import math
+
     from safety import RmseBudgetGuard, SafetyFilter
     from shared_control import SessionConfig
 
-    built = 0
-    for make, check in (
-        (lambda: SessionConfig(rmse_limit=eps, dt=dt, window=window, max_authority=zeta, rate_limit=rate,
-                               initial_omega=w0),
-         lambda c: 0 < c.rmse_limit and 0 < c.dt <= c.window and 0 <= c.max_authority <= 1 and c.rate_limit > 0
-         and np.isfinite([c.rmse_limit, c.dt, c.window, c.rate_limit, c.initial_omega]).all()),
-        (lambda: SafetyFilter(eps, zeta, rate), lambda f: f.config.rmse_limit > 0 and 0 <= f.config.max_authority <= 1),
-        (lambda: RmseBudgetGuard(eps), lambda g: np.isfinite(g.rmse_limit) and g.rmse_limit > 0),
+    def finite(*v) -> bool:
+        return all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)
+
+    # what the documented ranges demand, written here apart from the classes' own checks: for the guard the
+    # whole rule (ε finite and > 0), for the others conditions every accepted value must meet
+    guard_ok = finite(eps) and eps > 0
+    filter_may = finite(eps) and eps > 0 and 0 <= zeta <= 1 and finite(rate) and rate > 0
+    session_may = (finite(eps, dt, window, zeta, rate, w0) and eps > 0 and 0 < dt <= window and 0 <= zeta <= 1
+                   and rate > 0)
+    outcomes = []
+    for name, make, allowed, check in (
+        ("session", lambda: SessionConfig(rmse_limit=eps, dt=dt, window=window, max_authority=zeta, rate_limit=rate,
+                                          initial_omega=w0), session_may,
+         lambda c: (c.rmse_limit, c.dt, c.window, c.max_authority, c.rate_limit) == (eps, dt, window, zeta, rate)),
+        ("filter", lambda: SafetyFilter(eps, zeta, rate), filter_may,
+         lambda f: (f.config.rmse_limit, f.config.max_authority, f.config.rate_limit) == (eps, zeta, rate)),
+        ("guard", lambda: RmseBudgetGuard(eps), guard_ok, lambda g: g.rmse_limit == eps),
     ):
         try:
             obj = make()
         except ValueError as exc:
             assert str(exc)  # a message, naming the field
+            outcomes.append((name, False))
             continue
-        built += 1
-        assert check(obj)
-    assert built <= 3
+        assert allowed, f"{name} accepted a value outside its documented range: {(eps, dt, window, zeta, rate, w0)}"
+        assert check(obj)  # and holds exactly the values given
+        outcomes.append((name, True))
+    assert len(outcomes) == 3 and dict(outcomes)["guard"] == guard_ok  # the guard: built exactly when ε is valid
 
 
 @settings(max_examples=60, deadline=None)

@@ -152,7 +152,10 @@ def test_fuzz_the_header_reader_returns_or_refuses_never_crashes(tmp_path_factor
         meta, entries = read_header(path)
     except CheckpointError:
         return
-    assert isinstance(meta, dict) and isinstance(entries, dict)
+    # read back only what the bytes say: the header is the n bytes after the length, parsed here with json alone
+    header = json.loads(blob[:n])
+    assert n <= len(blob) and meta == header.get("__metadata__", {})
+    assert set(entries) == set(header) - {"__metadata__"}
 
 
 @settings(max_examples=200, deadline=None)

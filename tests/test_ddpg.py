@@ -138,10 +138,18 @@ def test_config_validation_and_cuda_request():
             DDPG(3, 1, DDPGConfig(device="cuda"))
 
 
-def test_bf16_autocast_runs():
-    cfg = DDPGConfig(batch_size=16, learning_starts=16, hidden=(16,), bf16=True)
-    agent = _fit(DDPG(1, 1, cfg), 40)
-    assert agent.learn_steps > 0
+def test_bf16_autocast_learns_what_float32_learns_to_bfloat16_rounding():
+    """The same seed, data and 25 learning steps under bfloat16 autocast and in float32: the actors agree to
+    bfloat16's precision (8 bits of mantissa), and both moved from the untrained actor by far more than that."""
+    from dataclasses import replace
+
+    cfg = DDPGConfig(batch_size=16, learning_starts=16, hidden=(16,), actor_lr=3e-3, critic_lr=3e-3, seed=5)
+    s = np.linspace(0.1, 0.9, 9)
+    before = np.array([DDPG(1, 1, cfg).act([x])[0] for x in s])
+    wide, half = _fit(DDPG(1, 1, cfg), 40), _fit(DDPG(1, 1, replace(cfg, bf16=True)), 40)
+    assert wide.learn_steps == half.learn_steps == 25  # from the 16th stored transition on
+    a32, a16 = (np.array([ag.act([x])[0] for x in s]) for ag in (wide, half))
+    assert np.abs(a16 - a32).max() < 0.02 < np.abs(a32 - before).max()
 
 
 def test_numpy_actor_equals_the_torch_actor():

@@ -7,7 +7,7 @@ import pkgutil
 
 import pytest
 
-PACKAGES = ["estimation", "shared_control", "safety", "rl", "live", "dualtrain"]
+PACKAGES = ["rtcore", "estimation", "shared_control", "safety", "rl", "live", "dualtrain"]
 
 
 def _modules():

@@ -3,7 +3,6 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rl import EngagementEnv
-from rl.env import EnvConfig
 
 
 def test_passes_gymnasium_env_checker():
@@ -26,11 +25,30 @@ def test_step_reward_info_and_eq6():
     assert obs[1] == pytest.approx(0.5)
     obs, r, term, trunc, info = env.step(np.array([0.6], np.float32))
     assert info["proposed"] == pytest.approx(0.6)  # ζ = 1: ω = ζ ω̂ (Eq. 6)
-    expected = info["applied"] - info["deviation"] / 0.01 - 20.0 * min(max(0.0, info["deviation_over_limit"] - 1), 1)
-    assert r == pytest.approx(expected)
     for key in ("cost", "deviation", "proposed", "applied", "skill", "intervened", "fallback"):
         assert key in info
     assert obs[2] == pytest.approx(info["deviation_over_limit"], rel=1e-5)
+
+
+def test_the_reward_is_eq8_by_hand_on_the_cases_own_consoles():
+    """ω held from the start (no ramp), no layers, no slave: the window's RMSE is that of ω (X_T − X_E)
+    over the case's first 1 000 generated samples, and r = ω − Δ/1 cm − 20 min(max(0, Δ/ε − 1), 1), computed
+    here from the scenario's trajectories, not read from the env."""
+    from shared_control import get_scenario
+
+    sc = get_scenario("I-1")
+    tr = sc.generate()
+    M = int(round(sc.window / sc.dt))
+    D = np.asarray(tr.trainee[:M]) - np.asarray(tr.expert[:M])
+    for w, penalty in ((0.625, 20.0), (1.0, 20.0), (1.0, 3.0)):  # ω exact in float32, the action's type
+        env = EngagementEnv(scenario="I-1", safety=False, violation_penalty=penalty)
+        env.reset(seed=0, options={"initial_omega": w})
+        _, r, *_, info = env.step(np.array([w], np.float32))
+        delta = float(np.sqrt(np.mean(np.sum((w * D) ** 2, axis=1))))  # Δ = RMSE(X_R − X_E), X_R − X_E = ω D
+        excess = min(max(0.0, delta / sc.rmse_limit - 1.0), 1.0)
+        assert info["deviation"] == pytest.approx(delta, rel=1e-9)
+        assert r == pytest.approx(w - delta / 0.01 - penalty * excess, rel=1e-9, abs=1e-12)  # Eq. (8) + penalty
+        assert info["cost"] == pytest.approx(max(0.0, delta - sc.rmse_limit), abs=1e-15)
 
 
 def test_episode_length_and_truncation():
@@ -90,76 +108,26 @@ def test_seeded_resets_repeat():
 
 
 def test_stable_baselines3_ddpg_trains_on_it_unchanged():
+    """SB3's DDPG learns on the env as it is, and what it stored is what the env gives: its replay buffer's first
+    episode, replayed action by action in a fresh env from the same seed, yields the same rewards and
+    observations (another library's loop against ours)."""
     from stable_baselines3 import DDPG as SB3DDPG
 
     env = EngagementEnv(scenario="I-1", episode_windows=20, safety=False)
     model = SB3DDPG("MlpPolicy", env, learning_starts=20, batch_size=32, seed=0, verbose=0,
                     policy_kwargs={"net_arch": [32]})
     model.learn(total_timesteps=60)
+    buf = model.replay_buffer
+    assert buf.size() == 60
+    obs0, acts = buf.observations[:20, 0], buf.actions[:20, 0]
+    replay = EngagementEnv(scenario="I-1", episode_windows=20, safety=False)
+    obs, _ = replay.reset(seed=0)
+    assert np.allclose(obs, obs0[0], atol=1e-6)
+    rewards = []
+    for k in range(20):
+        assert np.allclose(obs, obs0[k], atol=1e-6)
+        obs, r, *_ = replay.step(0.5 * (acts[k] + 1.0))  # SB3 stores actions scaled to [-1, 1]
+        rewards.append(r)
+    assert np.allclose(rewards, buf.rewards[:20, 0], rtol=1e-5, atol=1e-6)
     a, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(a)
-
-
-@pytest.mark.parametrize("trainee,scenario,safety", [("stationary", "II-2", False), ("stationary", "III-2", True),
-                                                     ("distribution", "I-1", False)])
-def test_replaying_the_skill_trace_changes_nothing(trainee, scenario, safety):
-    runs = []
-    for replay in (True, False):
-        env = EngagementEnv(scenario=scenario, trainee=trainee, safety=safety, skill_replay=replay,
-                            episode_windows=12, seed=3)
-        out = []
-        for _ep in range(2):
-            obs, _ = env.reset()
-            for k in range(12):
-                obs, r, term, trunc, info = env.step(np.array([0.3 + 0.05 * k], np.float32))
-                out.append(np.r_[obs, r, info["deviation"], info["skill"]])
-        runs.append(np.array(out))
-        if replay and trainee == "stationary":
-            assert env.session._trace is not None  # the replay stayed on the whole episode
-    assert np.allclose(runs[0], runs[1], rtol=1e-9, atol=1e-12)
-
-
-def test_the_envs_window_and_sample_period_reach_the_session_the_filter_and_the_watchdog():
-    from safety import InputWatchdog, SafetyFilter
-
-    env = EngagementEnv(EnvConfig(scenario="I-1", window=0.5, dt=2e-3, episode_windows=3))
-    env.reset(seed=0)
-    s = env.session
-    assert s.config.window == 0.5 and s.config.dt == 2e-3 and s.config.window_samples == 250
-    filt = next(layer for layer in s.safety if isinstance(layer, SafetyFilter))
-    dog = next(layer for layer in s.safety if isinstance(layer, InputWatchdog))
-    assert dog.config.dt == 2e-3
-    env.step(np.array([0.5], np.float32))
-    assert s.windows[-1].samples == 250  # one step is one window of the env's length
-    assert filt.config_for(s.decisions.last_context).window == 0.5  # the filter decided at the session's window
-
-
-def test_a_recording_shorter_than_the_run_ends_it_truncated_and_regulate_reports_the_windows_it_had(tmp_path):
-    from rl.training import regulate
-    from shared_control import build_session, get_scenario
-
-    s = build_session(get_scenario("I-1"), policy=lambda o: 0.5)
-    s.run(windows=3)
-    rec = s.save(tmp_path / "short.npz")  # 3 windows of data
-    env = EngagementEnv(trainee=str(rec), rmse_limit=0.002, episode_windows=10)
-    env.reset(seed=0, options={"initial_omega": 0.3})
-    flags = []
-    for _ in range(5):
-        _, _, terminated, truncated, info = env.step(np.array([0.5], np.float32))
-        flags.append((terminated, truncated))
-        if terminated or truncated:
-            break
-    assert flags[-1] == (False, True) and info["stop_reason"] == "a console has no more samples"
-    trace = regulate(lambda obs: 0.5, env, steps=10, initial_omega=0.3)  # once a KeyError: 'applied'
-    assert 3 <= len(trace.omega) <= 4 and np.isfinite(trace.omega).all() and trace.violations == 0
-
-
-def test_the_env_passes_its_feedback_to_every_kind_of_session_and_refuses_an_unknown_one():
-    for feedback, kwargs in (("applied", {"scenario": "II-1", "skill_replay": False}),
-                             ("decision", {"trainee": "distribution", "seed": 3}),
-                             ("applied", {"trainee": "distribution", "seed": 3})):
-        env = EngagementEnv(feedback=feedback, episode_windows=2, **kwargs)
-        env.reset(seed=0)
-        assert env.session.config.feedback == feedback
-    with pytest.raises(ValueError, match="feedback"):
-        EngagementEnv(feedback="filtered")

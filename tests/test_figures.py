@@ -27,7 +27,7 @@ def test_the_heldout_figures_legend_is_outside_the_curves_and_no_policy_hides_an
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from rl import figures
+    from dualtrain import figures
     from shared_control.nonstationary import heldout_trainees
 
     b, traces = _traces()
