@@ -3,6 +3,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rl import EngagementEnv
+from rl.env import EnvConfig
 
 
 def test_passes_gymnasium_env_checker():
@@ -131,3 +132,69 @@ def test_stable_baselines3_ddpg_trains_on_it_unchanged():
     assert np.allclose(rewards, buf.rewards[:20, 0], rtol=1e-5, atol=1e-6)
     a, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(a)
+
+
+
+@pytest.mark.parametrize("trainee,scenario,safety", [("stationary", "II-2", False), ("stationary", "III-2", True),
+                                                     ("distribution", "I-1", False)])
+def test_replaying_the_skill_trace_changes_nothing(trainee, scenario, safety):
+    runs = []
+    for replay in (True, False):
+        env = EngagementEnv(scenario=scenario, trainee=trainee, safety=safety, skill_replay=replay,
+                            episode_windows=12, seed=3)
+        out = []
+        for _ep in range(2):
+            obs, _ = env.reset()
+            for k in range(12):
+                obs, r, term, trunc, info = env.step(np.array([0.3 + 0.05 * k], np.float32))
+                out.append(np.r_[obs, r, info["deviation"], info["skill"]])
+        runs.append(np.array(out))
+        if replay and trainee == "stationary":
+            assert env.session._trace is not None  # the replay stayed on the whole episode
+    assert np.allclose(runs[0], runs[1], rtol=1e-9, atol=1e-12)
+
+
+def test_the_envs_window_and_sample_period_reach_the_session_the_filter_and_the_watchdog():
+    from safety import InputWatchdog, SafetyFilter
+
+    env = EngagementEnv(EnvConfig(scenario="I-1", window=0.5, dt=2e-3, episode_windows=3))
+    env.reset(seed=0)
+    s = env.session
+    assert s.config.window == 0.5 and s.config.dt == 2e-3 and s.config.window_samples == 250
+    filt = next(layer for layer in s.safety if isinstance(layer, SafetyFilter))
+    dog = next(layer for layer in s.safety if isinstance(layer, InputWatchdog))
+    assert dog.config.dt == 2e-3
+    env.step(np.array([0.5], np.float32))
+    assert s.windows[-1].samples == 250  # one step is one window of the env's length
+    assert filt.config_for(s.decisions.last_context).window == 0.5  # the filter decided at the session's window
+
+
+def test_a_recording_shorter_than_the_run_ends_it_truncated_and_regulate_reports_the_windows_it_had(tmp_path):
+    from rl.training import regulate
+    from shared_control import build_session, get_scenario
+
+    s = build_session(get_scenario("I-1"), policy=lambda o: 0.5)
+    s.run(windows=3)
+    rec = s.save(tmp_path / "short.npz")  # 3 windows of data
+    env = EngagementEnv(trainee=str(rec), rmse_limit=0.002, episode_windows=10)
+    env.reset(seed=0, options={"initial_omega": 0.3})
+    flags = []
+    for _ in range(5):
+        _, _, terminated, truncated, info = env.step(np.array([0.5], np.float32))
+        flags.append((terminated, truncated))
+        if terminated or truncated:
+            break
+    assert flags[-1] == (False, True) and info["stop_reason"] == "a console has no more samples"
+    trace = regulate(lambda obs: 0.5, env, steps=10, initial_omega=0.3)  # once a KeyError: 'applied'
+    assert 3 <= len(trace.omega) <= 4 and np.isfinite(trace.omega).all() and trace.violations == 0
+
+
+def test_the_env_passes_its_feedback_to_every_kind_of_session_and_refuses_an_unknown_one():
+    for feedback, kwargs in (("applied", {"scenario": "II-1", "skill_replay": False}),
+                             ("decision", {"trainee": "distribution", "seed": 3}),
+                             ("applied", {"trainee": "distribution", "seed": 3})):
+        env = EngagementEnv(feedback=feedback, episode_windows=2, **kwargs)
+        env.reset(seed=0)
+        assert env.session.config.feedback == feedback
+    with pytest.raises(ValueError, match="feedback"):
+        EngagementEnv(feedback="filtered")
