@@ -14,7 +14,6 @@ Every agent stays an ordinary :class:`rl.DDPG` whose parameters are views of the
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -22,6 +21,7 @@ import torch
 
 from .backprop import adam_step
 from .ddpg import DDPG, DDPGConfig, NumpyActor
+from .training import algorithm1
 
 __all__ = ["BatchedDDPG", "train_batched"]
 
@@ -161,42 +161,16 @@ def train_batched(envs, config: DDPGConfig | None = None, *, seeds, episodes: in
                   callback=None) -> tuple[BatchedDDPG, dict]:
     """Algorithm 1 for every seed at once: seed i on ``envs[i]``, its episodes seeded ``seeds[i] + episode``.
 
-    The environments step in lockstep (an episode lasts until each has run ``steps`` decisions or ended;
-    an ended one waits); after every step all seeds learn in one :meth:`BatchedDDPG.update`.
-    ``callback(episode, batched)`` runs after every episode.  Returns the agents and the time spent in the
-    environments and in learning (s).
+    The loop is :func:`rl.training.algorithm1`, the one :func:`rl.train` runs for one seed: the environments
+    step in lockstep (an episode lasts until each has run ``steps`` decisions or ended; an ended one waits);
+    after every step all seeds learn in one :meth:`BatchedDDPG.update`.  ``callback(episode, batched)`` runs
+    after every episode.  Returns the agents and the time spent in the environments and in learning (s).
     """
     envs = list(envs)
     if len(envs) != len(list(seeds)):
         raise ValueError(f"train_batched needs one environment per seed, got {len(envs)} for {len(list(seeds))}")
     obs_dim = int(np.prod(envs[0].observation_space.shape))
     batched = BatchedDDPG(seeds, obs_dim, 1, config)
-    times = {"env_seconds": 0.0, "learn_seconds": 0.0}
-    for ep in range(episodes):
-        t0 = time.perf_counter()
-        obs = [env.reset(seed=s + ep)[0] for env, s in zip(envs, batched.seeds)]
-        times["env_seconds"] += time.perf_counter() - t0
-        for a in batched.agents:
-            a.reset_noise()
-        live = [True] * len(envs)
-        limit = steps or getattr(getattr(envs[0], "config", None), "episode_windows", None) or 10**9
-        for _ in range(limit):
-            if not any(live):
-                break
-            t0 = time.perf_counter()
-            for i, (env, agent) in enumerate(zip(envs, batched.agents)):
-                if not live[i]:
-                    continue
-                act = agent.act(obs[i], explore=True)
-                o2, r, term, trunc, _ = env.step(act)
-                agent.remember(obs[i], act, r, o2, term)
-                obs[i] = o2
-                live[i] = not (term or trunc)
-            t1 = time.perf_counter()
-            for _ in range(batched.agents[0].config.updates_per_step):
-                batched.update()
-            times["env_seconds"] += t1 - t0
-            times["learn_seconds"] += time.perf_counter() - t1
-        if callback is not None:
-            callback(ep + 1, batched)
-    return batched, times
+    clock = algorithm1(envs, batched.agents, batched.update, episodes=episodes, steps=steps, seeds=batched.seeds,
+                       on_episode=None if callback is None else (lambda ep, _runs: callback(ep + 1, batched)))
+    return batched, {"env_seconds": clock.env, "learn_seconds": clock.learn, "reset_seconds": clock.reset}

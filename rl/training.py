@@ -13,7 +13,8 @@ import numpy as np
 
 from .ddpg import DDPG, DDPGConfig
 
-__all__ = ["EpisodeLog", "TrainResult", "train", "RegulationTrace", "regulate", "load_policy"]
+__all__ = ["EpisodeLog", "TrainResult", "train", "algorithm1", "EpisodeRun", "Clock", "RegulationTrace", "regulate",
+           "load_policy"]
 
 
 @dataclass(frozen=True)
@@ -106,57 +107,123 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
                       "interventions", "omega_star", "seconds"])
     result = TrainResult(agent=agent)
     bar = tqdm(range(episodes), desc=desc, disable=not progress, unit="ep")
+
+    def logged(ep: int, runs: list[EpisodeRun]) -> None:
+        run = runs[0]
+        rec = EpisodeLog(episode=ep + 1, steps=run.steps, episode_return=run.total,
+                         mean_decision=float(np.mean(run.decisions)), final_decision=run.decisions[-1],
+                         violations=run.violations, interventions=run.interventions,
+                         omega_star=float(run.info.get("omega_star", math.nan)), seconds=run.seconds)
+        result.episodes.append(rec)
+        if fh is not None:
+            out.writerow([rec.episode, rec.steps, f"{rec.episode_return:.6f}", f"{rec.mean_decision:.6f}",
+                          f"{rec.final_decision:.6f}", rec.violations, rec.interventions,
+                          f"{rec.omega_star:.6f}", f"{rec.seconds:.3f}"])
+            fh.flush()
+        if writer is not None:
+            writer.add_scalar("episode/return", rec.episode_return, rec.episode)
+            writer.add_scalar("episode/mean_decision", rec.mean_decision, rec.episode)
+            writer.add_scalar("episode/violations", rec.violations, rec.episode)
+        bar.set_postfix(ret=f"{run.total:.1f}", omega=f"{rec.mean_decision:.3f}")
+        if callback is not None:
+            callback(rec, agent)
+
     try:
-        for ep in bar:
-            t_ep = time.perf_counter()
-            obs, info = env.reset(seed=seed + ep)
-            result.reset_seconds += time.perf_counter() - t_ep
-            result.env_seconds += time.perf_counter() - t_ep
-            agent.reset_noise()
-            total, decisions, viol, inter, n = 0.0, [], 0, 0, 0
-            limit = steps or getattr(getattr(env, "config", None), "episode_windows", None) or 10**9
-            while n < limit:
-                a = agent.act(obs, explore=True)  # line 6: μ(s) + OU noise
-                t0 = time.perf_counter()
-                obs2, r, terminated, truncated, info = env.step(a)  # line 7
-                result.env_seconds += time.perf_counter() - t0
-                if "applied" not in info:  # no window ran (the recording ended): no transition, no step
-                    break
-                agent.remember(obs, a, r, obs2, terminated)  # line 8
-                t0 = time.perf_counter()
-                for _ in range(agent.config.updates_per_step):
-                    agent.update()  # lines 9–13
-                result.learn_seconds += time.perf_counter() - t0
-                total += r
-                decisions.append(float(info.get("proposed", a[0])))
-                viol += int(info.get("violation", False))
-                inter += int(info.get("intervened", False))
-                obs = obs2
-                n += 1
-                if terminated or truncated:
-                    break
-            rec = EpisodeLog(episode=ep + 1, steps=n, episode_return=total, mean_decision=float(np.mean(decisions)),
-                             final_decision=decisions[-1], violations=viol, interventions=inter,
-                             omega_star=float(info.get("omega_star", math.nan)), seconds=time.perf_counter() - t_ep)
-            result.episodes.append(rec)
-            if fh is not None:
-                out.writerow([rec.episode, rec.steps, f"{rec.episode_return:.6f}", f"{rec.mean_decision:.6f}",
-                              f"{rec.final_decision:.6f}", rec.violations, rec.interventions,
-                              f"{rec.omega_star:.6f}", f"{rec.seconds:.3f}"])
-                fh.flush()
-            if writer is not None:
-                writer.add_scalar("episode/return", rec.episode_return, rec.episode)
-                writer.add_scalar("episode/mean_decision", rec.mean_decision, rec.episode)
-                writer.add_scalar("episode/violations", rec.violations, rec.episode)
-            bar.set_postfix(ret=f"{total:.1f}", omega=f"{rec.mean_decision:.3f}")
-            if callback is not None:
-                callback(rec, agent)
+        clock = algorithm1([env], [agent], agent.update, episodes=bar, steps=steps, seeds=[seed],
+                           on_episode=logged)
     finally:
         if fh is not None:
             fh.close()
         if writer is not None:
             writer.close()
+    result.env_seconds, result.reset_seconds, result.learn_seconds = clock.env, clock.reset, clock.learn
     return result
+
+
+@dataclass
+class EpisodeRun:
+    """What one environment did in one episode of :func:`algorithm1`."""
+
+    steps: int = 0
+    total: float = 0.0
+    decisions: list[float] = field(default_factory=list)
+    violations: int = 0
+    interventions: int = 0
+    info: dict = field(default_factory=dict)
+    """The last step's ``info`` (the reset's when no step ran)."""
+    seconds: float = 0.0
+
+
+@dataclass
+class Clock:
+    """Where :func:`algorithm1`'s time went (s)."""
+
+    env: float = 0.0
+    """In the environments' ``reset`` and ``step``."""
+    reset: float = 0.0
+    """The part of ``env`` spent in ``reset``."""
+    learn: float = 0.0
+    """In the learning steps."""
+
+
+def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_episode=None) -> Clock:
+    """Algorithm 1's loop, for one seed or many: agent i explores on ``envs[i]``, its episodes seeded
+    ``seeds[i] + episode``, and after every step ``learn()`` runs ``updates_per_step`` times (one agent's
+    :meth:`~rl.DDPG.update`, or every seed's at once: :meth:`rl.batched.BatchedDDPG.update`).
+
+    The environments step in lockstep: an episode lasts until each has run ``steps`` decisions (its own
+    ``episode_windows`` by default) or ended, and an ended one waits.  A step in which no window ran (a
+    recording that ran out) stores no transition and ends that environment's episode.  ``on_episode(ep,
+    runs)`` is called after every episode with each environment's :class:`EpisodeRun`; ``episodes`` is a
+    count or an iterable of episode indices (a progress bar).
+    """
+    clock = Clock()
+    repeat = agents[0].config.updates_per_step
+    for ep in (range(episodes) if isinstance(episodes, int) else episodes):
+        t_ep = time.perf_counter()
+        pairs = [env.reset(seed=s + ep) for env, s in zip(envs, seeds)]
+        clock.reset += time.perf_counter() - t_ep
+        clock.env += time.perf_counter() - t_ep
+        obs = [o for o, _ in pairs]
+        runs = [EpisodeRun(info=info) for _, info in pairs]
+        for agent in agents:
+            agent.reset_noise()
+        live = [True] * len(envs)
+        limit = steps or getattr(getattr(envs[0], "config", None), "episode_windows", None) or 10**9
+        for _ in range(limit):
+            stepped = False
+            for i, (env, agent, run) in enumerate(zip(envs, agents, runs)):
+                if not live[i]:
+                    continue
+                a = agent.act(obs[i], explore=True)  # line 6: μ(s) + OU noise
+                t0 = time.perf_counter()
+                obs2, r, terminated, truncated, info = env.step(a)  # line 7
+                clock.env += time.perf_counter() - t0
+                if "applied" not in info:  # no window ran (the recording ended): no transition
+                    live[i] = False
+                    continue
+                agent.remember(obs[i], a, r, obs2, terminated)  # line 8
+                stepped = True
+                run.steps += 1
+                run.total += r
+                run.decisions.append(float(info.get("proposed", a[0])))
+                run.violations += int(info.get("violation", False))
+                run.interventions += int(info.get("intervened", False))
+                run.info = info
+                obs[i] = obs2
+                live[i] = not (terminated or truncated)
+            if stepped:
+                t0 = time.perf_counter()
+                for _ in range(repeat):
+                    learn()  # lines 9–13
+                clock.learn += time.perf_counter() - t0
+            if not any(live):
+                break
+        for run in runs:
+            run.seconds = time.perf_counter() - t_ep
+        if on_episode is not None:
+            on_episode(ep, runs)
+    return clock
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,8 @@ from .operators import (
 from .settings import Settings, embeds_settings, samples_per_window
 
 __all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse", "build_session", "expert_drift",
-           "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population", "sensor_noise"]
+           "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population", "sensor_noise",
+           "learning_trainee"]
 
 REFERENCES = ("expert", "recorded", "desired")
 PLANE = np.diag([1.0, 1.0, 0.0])
@@ -238,7 +239,7 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
     feedback : str
         ``SessionConfig.feedback``: what the observation reports after a layer cut a decision.
     """
-    from .session import ArrayDevice, LearningTraineeDevice, SessionConfig, TrainingSession
+    from .session import ArrayDevice, SessionConfig, TrainingSession
 
     base = scenario.settings if settings is None else settings
     if (base.dt, base.window) != (scenario.dt, scenario.window):
@@ -252,24 +253,31 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
                         reference="desired" if scenario.reference == "desired" else "expert",
                         initial_omega=initial_omega, feedback=feedback)
     expert = ArrayDevice(tr.expert, scenario.dt)
-    if learning is None:
-        trainee = ArrayDevice(tr.trainee, scenario.dt)
-    else:
-        from .operators import equalizing_gain
-
-        D_s, D_r = trainee_deviations(tr.clean_expert, scenario.dt, TraineeFactors(), seed=s)
-        if scenario.reference == "desired":
-            D_s, D_r = D_s @ PLANE, D_r @ PLANE
-        noise = np.asarray(tr.trainee) - tr.clean_expert  # reuse the stationary trainee's sensor noise floor
-        noise = noise - tr.scale * mix_deviations(D_s, D_r, tr.theta, scenario.window_samples)
-        # the stationary trainee's equalizing gain, applied to both shapes: at σ = σ0 the device is that trainee
-        gain = equalizing_gain(math.cos(tr.theta) * D_s + math.sin(tr.theta) * D_r, scenario.window_samples)
-        D_s, D_r = D_s * gain[:, None], D_r * gain[:, None]
-        trainee = LearningTraineeDevice(tr.clean_expert, D_s, D_r, tr.scale, tr.theta, learning, noise,
-                                        scenario.dt)
+    trainee = ArrayDevice(tr.trainee, scenario.dt) if learning is None else learning_trainee(scenario, learning, s)
     desired = ArrayDevice(tr.desired, scenario.dt) if tr.desired is not None else None
     return TrainingSession(cfg, expert, trainee, desired=desired, policy=policy, safety=safety, slave=slave,
                            record=record)
+
+
+def learning_trainee(scenario: Scenario, learning, seed: int | None = None):
+    """The scenario's trainee as one who learns (a :class:`~shared_control.devices.LearningTraineeDevice`): at
+    its starting skill σ_0 it is the calibrated stationary trainee of ``scenario.generate(seed)``, sample for
+    sample; its deviation shrinks with practice at the authority it is given (``learning``: a
+    :class:`~shared_control.operators.LearningModel`)."""
+    from .devices import LearningTraineeDevice
+    from .operators import equalizing_gain
+
+    s = scenario.seed if seed is None else int(seed)
+    tr = scenario.generate(s)
+    D_s, D_r = trainee_deviations(tr.clean_expert, scenario.dt, TraineeFactors(), seed=s)
+    if scenario.reference == "desired":
+        D_s, D_r = D_s @ PLANE, D_r @ PLANE
+    noise = np.asarray(tr.trainee) - tr.clean_expert  # reuse the stationary trainee's sensor noise floor
+    noise = noise - tr.scale * mix_deviations(D_s, D_r, tr.theta, scenario.window_samples)
+    # the stationary trainee's equalizing gain, applied to both shapes: at σ = σ0 the device is that trainee
+    gain = equalizing_gain(math.cos(tr.theta) * D_s + math.sin(tr.theta) * D_r, scenario.window_samples)
+    D_s, D_r = D_s * gain[:, None], D_r * gain[:, None]
+    return LearningTraineeDevice(tr.clean_expert, D_s, D_r, tr.scale, tr.theta, learning, noise, scenario.dt)
 
 
 def _omega_check(sc: Scenario, tr: Trajectories) -> float:  # used by tests and docs

@@ -23,8 +23,8 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 
 from .continuity import ContinuityConfig
 
-__all__ = ["Settings", "SettingsError", "SETTING_RANGES", "DEFAULT_SETTINGS", "embeds_settings", "tighter_rmse_limit",
-           "samples_per_window"]
+__all__ = ["Settings", "SettingsError", "SETTING_RANGES", "DEFAULT_SETTINGS", "embeds_settings", "embeds_part",
+           "tighter_rmse_limit", "samples_per_window"]
 
 
 class SettingsError(ValueError):
@@ -217,3 +217,62 @@ def embeds_settings(*names: str):
         return cls
 
     return wrap
+
+
+def _with(obj, path: list[str], value):
+    """``obj`` with the field at ``path`` (names, outermost first) replaced by ``value``."""
+    head = path[0]
+    return replace(obj, **{head: value if len(path) == 1 else _with(getattr(obj, head), path[1:], value)})
+
+
+def _at(obj, path: list[str]):
+    for name in path:
+        obj = getattr(obj, name)
+    return obj
+
+
+def embeds_part(part: str, names: dict[str, str]):
+    """Class decorator for a frozen dataclass whose field ``part`` holds a frozen dataclass of settings.
+
+    Each key of ``names`` becomes a keyword of the constructor and of :func:`dataclasses.replace`, applied over
+    the part at the path its value names (``"length_unit"``, or dotted into a nested part:
+    ``"population.omega_range"``), and a read-only attribute reading it back.  The names a config took as its
+    own fields before it was split into parts keep working this way, as :func:`embeds_settings` keeps the
+    settings block's.  Stacked over :func:`embeds_settings` (outermost last), each takes its own keywords.
+    """
+
+    def wrap(cls):
+        init = cls.__init__
+        order = [f.name for f in fields(cls) if f.init]
+        if part not in order:
+            raise TypeError(f"{cls.__name__} has no field {part!r} to embed")
+        spec = next(f for f in fields(cls) if f.name == part)
+        index = order.index(part)
+
+        @functools.wraps(init)
+        def __init__(self, *args, **kwargs):
+            given = {k: kwargs.pop(k) for k in names if k in kwargs}
+            if given:
+                positional = len(args) > index
+                if part in kwargs:
+                    base = kwargs[part]
+                elif positional:
+                    base = args[index]
+                else:
+                    base = spec.default_factory() if spec.default_factory is not MISSING else spec.default
+                for k, v in given.items():
+                    base = _with(base, names[k].split("."), v)
+                if positional:
+                    args = args[:index] + (base,) + args[index + 1:]
+                else:
+                    kwargs[part] = base
+            init(self, *args, **kwargs)
+
+        cls.__init__ = __init__
+        for k, path in names.items():
+            steps = path.split(".")
+            setattr(cls, k, property(lambda self, p=steps: _at(getattr(self, part), p), doc=f"``{part}.{path}``."))
+        return cls
+
+    return wrap
+
