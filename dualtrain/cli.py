@@ -225,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "recorded in summary.json")
     r.add_argument("--feedback", choices=["decision", "applied"], default="decision",
                    help="what the agent observes after a layer cut its decision: the ω and Δ the decision would "
-                        "have made (default), or the applied ones (the previous versions'); recorded in summary.json")
+                        "have made (default), or the ones the layers applied; recorded in summary.json")
     r.add_argument("--json", action="store_true", help="also print the summary (summary.json) as one JSON line")
     r.set_defaults(func=cmd_regulate)
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rtcore import lib as _rt
-from shared_control.contracts import FEEDBACK_MODES, SessionConfig
+from shared_control.contracts import FEEDBACK_MODES, REFERENCES, SessionConfig
 from shared_control.decision import DecisionStage, LookBack
 from shared_control.skill import OnlineSkillAssessor
 from shared_control.window import WindowAccumulator
@@ -93,7 +93,7 @@ class WindowDecider:
             raise ValueError(f"feedback must be one of {FEEDBACK_MODES}, got {feedback!r}")
         self.settings = hello.settings()  # the station's block, each setting in its range (else ValueError)
         self.hello = hello
-        self.config = SessionConfig(settings=self.settings, reference="desired" if hello.reference else "expert",
+        self.config = SessionConfig(settings=self.settings, reference=REFERENCES[hello.reference],
                                     feedback=feedback)
         self.feedback = feedback
         self.rmse_limit = float(hello.rmse_limit)  # ε of the decisions: the HELLO's, or an instructor's tighter one

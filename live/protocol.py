@@ -98,7 +98,7 @@ class Hello:
 
     dt: float
     window_samples: int
-    reference: int  # 0: the expert is the reference; 1: a desired trajectory
+    reference: int  # the reference's code: its index in shared_control.contracts.REFERENCES (0 expert, 1 desired)
     rmse_limit: float
     max_authority: float
     rate_limit: float

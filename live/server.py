@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 from rtcore import lib as _rt
+from shared_control.contracts import REFERENCES
 
 from . import protocol
 from .decider import WindowDecider
@@ -118,7 +119,7 @@ class ServerStats:
                         "max_authority": s.max_authority, "rate_limit": s.rate_limit,
                         "workspace": list(s.workspace), "decision_timeout": s.decision_timeout,
                         "server_timeout": s.server_timeout, "continuity": asdict(s.continuity),
-                        "reference": "desired" if self.hello.reference else "expert"}
+                        "reference": REFERENCES[self.hello.reference]}
         return {"session": None if self.session is None else f"{self.session:016x}", "sessions": self.sessions,
                 "telemetry": self.telemetry, "decisions_sent": self.decisions_sent, "resends": self.resends,
                 "acks": self.acks, "dropped": self.dropped, "bye": None if self.bye is None else asdict(self.bye),

@@ -24,7 +24,7 @@ from .settings import DEFAULT_SETTINGS, Settings, embeds_settings
 
 __all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "CoreRule",
            "InputScreen", "DecisionBound", "Resets", "Prepares", "Slave",
-           "SessionConfig", "FEEDBACK_MODES", "DecisionContext",
+           "SessionConfig", "REFERENCES", "FEEDBACK_MODES", "DecisionContext",
            "BlockContext", "WindowResult"]
 
 
@@ -171,6 +171,10 @@ class Slave(Protocol):
     # optional: track_one(x: (3,)) -> (3,), the same for one sample (the live path)
 
 
+REFERENCES = ("expert", "desired")
+"""What a window's deviation is measured against: the expert's command, or a desired-trajectory device.  Its
+index is the reference's code on the wire (``live.protocol.Hello.reference``) and in the core."""
+
 FEEDBACK_MODES = ("decision", "applied")
 """What the next observation's ω and Δ report where the safety layers lowered a window's authority below its
 decision: the decision's own consequences (:func:`shared_control.window.decision_feedback`), or the applied."""
@@ -201,7 +205,7 @@ class SessionConfig:
             raise ValueError(f"SessionConfig.settings must be a Settings, got {type(self.settings).__name__}")
         if self.feedback not in FEEDBACK_MODES:
             raise ValueError(f"SessionConfig.feedback must be one of {FEEDBACK_MODES}, got {self.feedback!r}")
-        if self.reference not in ("expert", "desired"):
+        if self.reference not in REFERENCES:
             raise ValueError(f"SessionConfig.reference must be 'expert' or 'desired', got {self.reference!r}")
         if not (isinstance(self.initial_omega, (int, float)) and math.isfinite(self.initial_omega)):
             raise ValueError(f"SessionConfig.initial_omega must be a finite number in [0, 1], "

@@ -24,6 +24,7 @@ import numpy as np
 from rtcore import EVENT_NAMES, ffi, lib
 
 from .continuity import ContinuityConfig, DeviationScreen
+from .contracts import REFERENCES
 from .fusion import Authority, AuthorityConfig
 
 __all__ = ["SessionCore", "IN_DTYPE", "OUT_DTYPE", "event_message", "ACCEPTED", "GUARD", "STOPPED", "FILTER",
@@ -96,7 +97,7 @@ class SessionCore:
         self.c = c = ffi.new("dt_rt_core *")
         lib.dt_rt_core_defaults(c)
         c.dt, c.window_samples, c.rmse_limit = st.dt, config.window_samples, st.rmse_limit
-        c.desired_reference = int(config.reference == "desired")
+        c.desired_reference = REFERENCES.index(config.reference)  # 0 the expert, 1 a desired trajectory
         c.decision_timeout = math.inf  # a session decides at each window's start, never late
         c.use_watchdog = c.use_guard = 0
         _set_contract(c.contract, st.continuity)

@@ -114,6 +114,12 @@ class Scenario:
         """Samples per decision window."""
         return self.settings.window_samples
 
+    @property
+    def session_reference(self) -> str:
+        """What the session measures the deviation against (:data:`~shared_control.contracts.REFERENCES`): a
+        desired trajectory in scenario III, else the expert (live or recorded once, as scenario II's)."""
+        return "desired" if self.reference == "desired" else "expert"
+
     def generate(self, seed: int | None = None) -> Trajectories:
         """Build the consoles' signals deterministically from the seed (the scenario's own by default)."""
         return _generate(self, self.seed if seed is None else int(seed))
@@ -250,7 +256,7 @@ def build_session(scenario: Scenario, *, seed: int | None = None, policy=None, s
     tr = scenario.generate(seed)
     s = scenario.seed if seed is None else int(seed)
     cfg = SessionConfig(settings=replace(base, **over) if over else base,
-                        reference="desired" if scenario.reference == "desired" else "expert",
+                        reference=scenario.session_reference,
                         initial_omega=initial_omega, feedback=feedback)
     expert = ArrayDevice(tr.expert, scenario.dt)
     trainee = ArrayDevice(tr.trainee, scenario.dt) if learning is None else learning_trainee(scenario, learning, s)

@@ -129,3 +129,40 @@ def test_the_command_line_is_the_applications_alone():
                     in_application += name in calls and pkg == "dualtrain"
     assert checked > 60 and in_application > 120  # the walk sees the application's every flag...
     assert found == [], found  # ...and none elsewhere
+
+
+def _is_constant(stmt: ast.stmt, kind) -> bool:
+    return isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant) and (
+        isinstance(stmt.value.value, str) if kind is str else stmt.value.value is kind)
+
+
+def _stubs(tree: ast.AST) -> list[str]:
+    """Methods of the classes in ``tree`` whose body (past a docstring) is only ``pass``, ``...`` or ``return``
+    of one of its own parameters."""
+    out = []
+    for cls in (n for n in ast.walk(tree) if isinstance(n, ast.ClassDef)):
+        for fn in (n for n in cls.body if isinstance(n, ast.FunctionDef)):
+            body = fn.body[1:] if fn.body and _is_constant(fn.body[0], str) else fn.body
+            params = {a.arg for a in fn.args.args + fn.args.kwonlyargs}
+            only = body[0] if len(body) == 1 else None
+            stub = only is not None and (isinstance(only, ast.Pass) or _is_constant(only, ...) or (
+                isinstance(only, ast.Return) and isinstance(only.value, ast.Name) and only.value.id in params))
+            if stub and not fn.decorator_list:
+                out.append(f"{cls.name}.{fn.name}")
+    return out
+
+
+def test_layers_implement_only_what_they_are_and_the_session_sniffs_no_attribute():
+    """No safety layer carries a no-op method (a stub kept for a wide protocol), and the session finds what a
+    layer does by the protocols it implements, never by ``getattr`` on it; the stub finder finds planted ones."""
+    planted = ast.parse("class L:\n    def a(self):\n        pass\n    def b(self, x):\n        '''d'''\n"
+                        "        return x\n    def c(self, x):\n        return x + 1\n")
+    assert _stubs(planted) == ["L.a", "L.b"]
+    found, classes = [], 0
+    for path in sorted((ROOT / "safety").glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        classes += sum(isinstance(n, ast.ClassDef) for n in ast.walk(tree))
+        found += [f"{path.name}: {s}" for s in _stubs(tree)]
+    assert classes >= 8 and found == [], found
+    session = (ROOT / "shared_control" / "session.py").read_text(encoding="utf-8")
+    assert "getattr(layer" not in session and "isinstance(layer, Resets)" in session

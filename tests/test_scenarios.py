@@ -48,14 +48,18 @@ def test_every_sample_of_the_seven_trainees_passes_the_default_continuity_screen
 
     from shared_control.continuity import ContinuityConfig, screen_clean
 
-    checked = 0
+    cfg = ContinuityConfig()
     for sc in SCENARIOS.values():
         tr = sc.generate()
         D = np.asarray(tr.trainee) - np.asarray(tr.expert)
-        assert screen_clean(D, sc.dt, ContinuityConfig()), sc.name  # the core's screen (C)
-        assert reference_screen_clean(D, sc.dt, ContinuityConfig()), sc.name  # and its numpy reference
-        checked += D.shape[0]
-    assert checked == 7 * 200_000
+        assert D.shape == (200_000, 3)
+        assert screen_clean(D, sc.dt, cfg), sc.name  # the core's screen (C)
+        assert reference_screen_clean(D, sc.dt, cfg), sc.name  # and its numpy reference
+        # the same trainee with one glitch planted (a step of 1.5 step_max·dt at a tenth of the session): both
+        # screens catch it, so a pass above says the trainee is clean, not that the screen sees nothing
+        glitch = D.copy()
+        glitch[20_000:] += np.array([1.5 * cfg.step_max * sc.dt, 0.0, 0.0])
+        assert not screen_clean(glitch, sc.dt, cfg) and not reference_screen_clean(glitch, sc.dt, cfg), sc.name
 
 
 def test_a_population_draw_is_seeded_and_sized_so_its_omega_target_is_the_optimum():
@@ -65,14 +69,14 @@ def test_a_population_draw_is_seeded_and_sized_so_its_omega_target_is_the_optimu
     draws = [draw_from_population(pop, np.random.default_rng(s), 20.0, 1e-3, 1.0) for s in (3, 3, 4)]
     assert np.array_equal(draws[0].trainee, draws[1].trainee) and not np.array_equal(draws[0].trainee,
                                                                                     draws[2].trainee)
-    checked = 0
+    targets = []
     for s in range(6):
         d = draw_from_population(pop, np.random.default_rng(s), 20.0, 1e-3, 1.0)
         assert d.rmse_limit in pop.thresholds and pop.omega_range[0] <= d.omega_target <= pop.omega_range[1]
         worst = window_rmse(d.trainee - d.expert, 1000).max()  # ω* = ε / worst window (expert reference)
         assert d.rmse_limit / worst == pytest.approx(d.omega_target, rel=0.02)
-        checked += 1
-    assert checked == 6
+        targets.append(d.omega_target)
+    assert np.ptp(targets) > 0.1  # six different trainees, each sized to its own target
     seen = []
     draw_from_population(pop, np.random.default_rng(0), 20.0, 1e-3, 1.0,
                          accept=lambda e, t: seen.append(1) or len(seen) == 3)

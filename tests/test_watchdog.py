@@ -41,7 +41,7 @@ def test_a_position_jump_is_screened_the_same_in_block_and_per_sample_form():
     dt = DEFAULT_SETTINGS.dt
     reach = cfg.max_speed * dt
     rng = np.random.default_rng(5)
-    compared = 0
+    where = set()
     for _ in range(20):
         n = 60
         t = np.arange(n) * dt
@@ -61,8 +61,8 @@ def test_a_position_jump_is_screened_the_same_in_block_and_per_sample_form():
             last = j if good else last
         assert ok_block.tolist() == want == ok_one
         assert not want[k] and all(want[:k]) and "position jump" in " ".join(ev)
-        compared += 1
-    assert compared == 20
+        where.add(k)
+    assert len(where) >= 12  # glitches early, late and in between, each held to the oracle
 
 
 def test_config_validation():
