@@ -13,13 +13,16 @@ what the filter costs or adds.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .baselines import PreviousWindowRule, trace_metrics
 from .env import EngagementEnv
 from .training import regulate
 
-__all__ = ["STACKS", "PROPOSALS", "Clairvoyant", "score_trainee", "summarize_layers", "layers_table"]
+__all__ = ["STACKS", "PROPOSALS", "Clairvoyant", "score_trainee", "summarize_layers", "layers_table", "SCALES",
+           "frontier", "frontier_table", "hindsight_schedule", "hindsight_frontier", "LAMBDAS"]
 
 STACKS: dict[str, tuple[str, ...] | None] = {
     "watchdog + filter + guard (the default)": ("watchdog", "filter", "guard"),
@@ -34,14 +37,20 @@ PROPOSALS = ("constant ζ", "clairvoyant b_k", "previous window")
 
 
 class Clairvoyant:
-    """Proposes the current window's bound b_k (known only in hindsight: an upper reference, not a policy)."""
+    """Proposes the current window's bound b_k (known only in hindsight: an upper reference, not a policy), or
+    ``scale`` times it (capped at ζ): how much engagement and how many cuts a proposal ``scale`` above or below
+    the truth costs behind the layers.  ``scale`` may also be a sequence, one factor per window (a schedule;
+    ``math.inf`` proposes the maximum)."""
 
-    def __init__(self, env: EngagementEnv) -> None:
+    def __init__(self, env: EngagementEnv, scale=1.0) -> None:
         self.env = env
+        self.scales = np.atleast_1d(np.asarray(scale, dtype=float))
 
     def __call__(self, obs) -> float:
         b, k = self.env.window_bounds, self.env.windows_done
-        return float(min(b[min(k, b.size - 1)] / self.env.session.config.max_authority, 1.0))
+        c = self.scales[min(k, self.scales.size - 1)]
+        return 1.0 if math.isinf(c) else float(min(c * b[min(k, b.size - 1)] / self.env.session.config.max_authority,
+                                                    1.0))
 
 
 def _policy(name: str, env: EngagementEnv):
@@ -95,3 +104,102 @@ def layers_table(summary: list[dict]) -> list[str]:
                      f"{s['violations']} | {s['guard_samples']} | {s['filter_samples']} | {s['interventions']} | "
                      f"{s['omega_variation']:.3f} |")
     return lines
+
+
+SCALES = (0.8, 0.9, 1.0, 1.1, 1.25, 1.5, 2.0, 3.0)
+"""The scales of the clairvoyant bound :func:`frontier` proposes (1: b_k itself)."""
+
+
+def frontier(models, steps: int = 200, seed: int = 0, scales=SCALES,
+             layers: tuple[str, ...] = ("watchdog", "filter", "guard")) -> list[dict]:
+    """Engagement against the layers' cuts behind one stack, for the clairvoyant bound scaled by each of
+    ``scales`` and for always the maximum, on each trainee of ``models`` from ω = 0: one row per trainee and
+    proposal, with ``cuts`` = guard-cut samples + samples the filter held ω below the proposal.
+
+    Every causal proposal's decisions are some b̂_k; a proposal that knew b_k exactly and then erred by a
+    factor is the best such an error can do, so the frontier these rows trace bounds what any agent can reach
+    in (η, cuts) behind the stack: a target beyond it is beyond every proposal.
+    """
+    rows = []
+    for model in models:
+        env = EngagementEnv(trainee="nonstationary", model=model, layers=layers, episode_windows=steps)
+        named = [("constant ζ", lambda obs: 1.0)] + [(f"{c:g} b_k", Clairvoyant(env, c)) for c in scales]
+        for name, policy in named:
+            m = trace_metrics(regulate(policy, env, steps, initial_omega=0.0, seed=seed), env.window_bounds)
+            rows.append({"trainee": model.kind, "proposal": name, "efficiency": m.efficiency,
+                         "cuts": int(m.guard_samples + m.filter_samples), "guard_samples": m.guard_samples,
+                         "filter_samples": m.filter_samples, "violations": m.violations,
+                         "decision_variability": m.decision_variability})
+    return rows
+
+
+def frontier_table(rows: list[dict]) -> list[str]:
+    """Per proposal over the trainees: mean η, its gap to always-maximum's, the cuts and their share of
+    always-maximum's, the windows over ε (Markdown lines)."""
+    names = list(dict.fromkeys(r["proposal"] for r in rows))
+    base = [r for r in rows if r["proposal"] == "constant ζ"]
+    eta0, cuts0 = float(np.mean([r["efficiency"] for r in base])), sum(r["cuts"] for r in base)
+    lines = ["| proposal | mean η | η − always-max's | cuts (guard + filter samples) | share of always-max's cuts | "
+             "windows over ε |", "|---|---|---|---|---|---|"]
+    for name in names:
+        got = [r for r in rows if r["proposal"] == name]
+        eta, cuts = float(np.mean([r["efficiency"] for r in got])), sum(r["cuts"] for r in got)
+        lines.append(f"| {name} | {eta:.3f} | {eta - eta0:+.3f} | {cuts} | {cuts / max(cuts0, 1):.0%} | "
+                     f"{sum(r['violations'] for r in got)} |")
+    return lines
+
+
+LAMBDAS = (1e-7, 2e-7, 3e-7, 4e-7, 5e-7, 1e-6)
+"""The prices of a cut sample (in η per sample) :func:`hindsight_frontier` trades engagement at."""
+
+
+def _per_window(env: EngagementEnv, scales, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each constant scale's applied ω (scales, windows) and cut samples per window, on ``env``'s trainee."""
+    omega, cuts = [], []
+    for c in scales:
+        tr = regulate(Clairvoyant(env, c), env, steps, initial_omega=0.0, seed=seed)
+        omega.append(np.asarray(tr.omega, float))
+        cuts.append(np.asarray(tr.guard_samples, float) + np.asarray(tr.filter_samples, float))
+    n = min(len(w) for w in omega)
+    return np.array([w[:n] for w in omega]), np.array([c[:n] for c in cuts])
+
+
+def hindsight_schedule(omega: np.ndarray, cuts: np.ndarray, bound_sum: float, price: float,
+                       scales) -> np.ndarray:
+    """Per window, the scale whose run did best at that window: the largest ω_k/Σb − ``price``·cuts_k.
+
+    ``omega`` and ``cuts`` are (scales, windows), from :func:`_per_window`'s constant runs.
+    """
+    return np.asarray(scales, float)[np.argmax(omega / bound_sum - price * cuts, axis=0)]
+
+
+def hindsight_frontier(models, steps: int = 200, seed: int = 0, prices=LAMBDAS,
+                       scales=SCALES + (math.inf,)) -> list[dict]:
+    """Engagement against the cuts for schedules chosen in hindsight, window by window, from the constant scales'
+    runs (:func:`hindsight_schedule` at each price of a cut), then run as proposals behind the default stack.
+
+    A causal agent cannot know b_k, nor which scale a window rewards; these schedules know both, so the
+    (η, cuts) points they reach bound what a proposal of the same form reaches.  (Each window's choice is
+    made as if windows were independent, and the schedule is then run, so every point is measured, not
+    estimated: only the frontier between the points is.)
+    """
+    rows = []
+    for model in models:
+        env = EngagementEnv(trainee="nonstationary", model=model, episode_windows=steps)
+        omega, cuts = _per_window(env, scales, steps, seed)
+        total = float(np.sum(env.window_bounds[: omega.shape[1]]))
+        for price in prices:
+            plan = hindsight_schedule(omega, cuts, total, price, scales)
+            m = trace_metrics(regulate(Clairvoyant(env, plan), env, steps, initial_omega=0.0, seed=seed),
+                              env.window_bounds)
+            rows.append({"trainee": model.kind, "proposal": f"hindsight, a cut priced {price:g}",
+                         "efficiency": m.efficiency, "cuts": int(m.guard_samples + m.filter_samples),
+                         "guard_samples": m.guard_samples, "filter_samples": m.filter_samples,
+                         "violations": m.violations, "decision_variability": m.decision_variability})
+        base = trace_metrics(regulate(lambda obs: 1.0, env, steps, initial_omega=0.0, seed=seed), env.window_bounds)
+        rows.append({"trainee": model.kind, "proposal": "constant ζ", "efficiency": base.efficiency,
+                     "cuts": int(base.guard_samples + base.filter_samples), "guard_samples": base.guard_samples,
+                     "filter_samples": base.filter_samples, "violations": base.violations,
+                     "decision_variability": base.decision_variability})
+    return rows
+
