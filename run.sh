@@ -35,7 +35,8 @@ setup
 case "$cmd" in
   test)
     cd "$ROOT"
-    exec "$VENV/bin/python" -m pytest -q "$@"
+    # two workers (pytest-xdist; fewer on a one-core machine), a group such as the Ray module's kept on one
+    exec "$VENV/bin/python" -m pytest -q -n auto --maxprocesses 2 --dist loadgroup "$@"
     ;;
   help|-h|--help)
     "$VENV/bin/dualtrain" --help

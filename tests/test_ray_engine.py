@@ -12,6 +12,8 @@ from dualtrain.executor import EngineConfig, run_cells
 
 ray = pytest.importorskip("ray", reason="the ray engine needs the cluster extra (./run.sh installs it for tests)")
 
+pytestmark = pytest.mark.xdist_group("ray")  # one worker starts the module's cluster, and runs its tests
+
 
 @pytest.fixture(scope="module")
 def cluster():
