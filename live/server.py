@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 from rtcore import lib as _rt
-from shared_control.contracts import REFERENCES
+from shared_control.contracts import REFERENCES, Prepares
 
 from . import protocol
 from .decider import WindowDecider
@@ -286,7 +286,7 @@ class DecisionServer:
         hello = protocol.Hello.of(DEFAULT_SETTINGS)
         filt = self.make_filter(hello) if self.make_filter else None
         decider = WindowDecider(hello, self.policy, filt)
-        if filt is not None and hasattr(filt, "prepare"):
+        if isinstance(filt, Prepares):
             filt.prepare()
         still = protocol.Sample(0.0, (0.0, 0.0, 0.0), (1e-4, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, _rt.DT_RT_ACCEPTED, 0)
         for first in range(0, hello.window_samples, protocol.MAX_BATCH):  # one window: its decision runs the policy
@@ -368,7 +368,7 @@ class DecisionServer:
             self.stats.dropped["malformed"] += 1  # the station, still in its handshake, is told why
             self._refuse(f"the station's settings are out of range: {exc}", protocol.REFUSE_RANGE, session, hello, addr)
             return
-        if filt is not None and hasattr(filt, "prepare"):
+        if isinstance(filt, Prepares):
             filt.prepare()  # the solver's workspace now, not at the first window's decision
         self._rx, self._down, self._peer, self.decider, self._pending = rx, down, addr, decider, None
         self._connect_session(addr)

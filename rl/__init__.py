@@ -1,7 +1,8 @@
-"""The agent (layer 4 of dualtrain): the Gymnasium environment (§4.1), DDPG (§4.2, Table I),
-training (Algorithm 1), regulation (Algorithm 2), the analytic optimum, and the ``dualtrain`` CLI.
+"""The agent: the Gymnasium environment (§4.1) with its trainee sources and reward, DDPG (§4.2, Table I),
+training (Algorithm 1, one seed or many), regulation (Algorithm 2) and the analytic optimum.
 
-``rl`` owns torch; import its pieces lazily so that ``dualtrain --help`` stays fast.
+``rl`` owns torch; its pieces are imported lazily, so that importing ``rl`` (the gymnasium registration)
+stays light.
 """
 
 from __future__ import annotations

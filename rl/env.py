@@ -17,6 +17,7 @@ The environment is three parts and a loop: the settings block the sessions run a
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
@@ -105,7 +106,7 @@ class EnvConfig:
             raise ValueError("EnvConfig.source must be a TraineeConfig and EnvConfig.reward a RewardConfig")
         if self.slave not in ("none", "linear", "pinocchio"):
             raise ValueError(f"slave must be 'none', 'linear' or 'pinocchio', got {self.slave!r}")
-        if not (isinstance(self.episode_windows, int) and self.episode_windows >= 1):
+        if not (isinstance(self.episode_windows, numbers.Integral) and self.episode_windows >= 1):
             raise ValueError(f"episode_windows must be an integer >= 1, got {self.episode_windows!r}")
         if not set(self.layers) <= {"watchdog", "filter", "guard"}:
             raise ValueError(f"layers must name some of 'watchdog', 'filter', 'guard', got {self.layers!r}")

@@ -37,7 +37,8 @@ class RewardConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         u = self.length_unit
         if isinstance(u, bool) or not isinstance(u, (int, float)) or not (math.isfinite(u) and u > 0):
-            raise ValueError(f"reward_length_unit must be a finite length > 0 (m), got {u!r}")
+            raise ValueError(f"RewardConfig.length_unit (reward_length_unit) must be a finite length > 0 (m), "
+                             f"got {u!r}")
 
     def reward(self, applied: float, deviation: float, rmse_limit: float, proposed: float, target: float) -> float:
         r"""One window's reward from its mean applied ω, its RMSE Δ (m), ε (m), the proposal and the filter's

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import numbers
 import os
 import time
 from dataclasses import dataclass, field
@@ -179,7 +180,7 @@ def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_ep
     """
     clock = Clock()
     repeat = agents[0].config.updates_per_step
-    for ep in (range(episodes) if isinstance(episodes, int) else episodes):
+    for ep in (range(int(episodes)) if isinstance(episodes, numbers.Integral) else episodes):
         t_ep = time.perf_counter()
         pairs = [env.reset(seed=s + ep) for env, s in zip(envs, seeds)]
         clock.reset += time.perf_counter() - t_ep

@@ -23,7 +23,7 @@ from .continuity import ContinuityConfig
 from .settings import DEFAULT_SETTINGS, Settings, embeds_settings
 
 __all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "CoreRule",
-           "InputScreen", "DecisionBound", "Resets", "Prepares", "Slave",
+           "InputScreen", "DecisionBound", "Resets", "Prepares", "PythonSampleGuard", "Slave",
            "SessionConfig", "REFERENCES", "FEEDBACK_MODES", "DecisionContext",
            "BlockContext", "WindowResult"]
 
@@ -149,6 +149,15 @@ class Prepares(Protocol):
 
     def prepare(self) -> None:
         """Build it now (:meth:`~shared_control.session.TrainingSession.prepare`)."""
+
+
+@runtime_checkable
+class PythonSampleGuard(Protocol):
+    """A per-sample guard written in Python (``guard(omega, ctx)``): what a session refuses, since the per-sample
+    safety arithmetic is the real-time core's alone (a guard takes part as a :class:`CoreRule`)."""
+
+    def guard(self, omega: np.ndarray, ctx: BlockContext) -> np.ndarray:
+        """The authority the window's budget allows, per sample."""
 
 
 SafetyLayer = CoreRule | InputScreen | DecisionBound

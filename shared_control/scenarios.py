@@ -42,7 +42,9 @@ __all__ = ["Scenario", "Trajectories", "SCENARIOS", "get_scenario", "window_rmse
            "scale_for_desired", "PLANE", "TraineePopulation", "PopulationDraw", "draw_from_population", "sensor_noise",
            "learning_trainee"]
 
-REFERENCES = ("expert", "recorded", "desired")
+SCENARIO_REFERENCES = ("expert", "recorded", "desired")
+"""A scenario's expert and reference: a live expert, an expert recorded once (both the reference), or a desired
+trajectory (:attr:`Scenario.session_reference` maps them onto the session's two)."""
 PLANE = np.diag([1.0, 1.0, 0.0])
 """Projection onto the task plane (x, y): the trainee's errors against a desired trajectory lie in it."""
 
@@ -99,8 +101,8 @@ class Scenario:
     """Unit of every length in this object and in :meth:`generate`'s output."""
 
     def __post_init__(self) -> None:
-        if self.reference not in REFERENCES:
-            raise ValueError(f"Scenario.reference must be one of {REFERENCES}, got {self.reference!r}")
+        if self.reference not in SCENARIO_REFERENCES:
+            raise ValueError(f"Scenario.reference must be one of {SCENARIO_REFERENCES}, got {self.reference!r}")
         if not (0 < self.paper_omega <= self.max_authority <= 1):
             raise ValueError("Scenario needs 0 < paper_omega <= max_authority <= 1")
 

@@ -36,6 +36,7 @@ from .contracts import (
     InputScreen,
     OperatorDevice,
     Prepares,
+    PythonSampleGuard,
     Resets,
     SafetyLayer,
     SessionConfig,
@@ -133,7 +134,7 @@ class TrainingSession:
         for layer in self.safety:
             if isinstance(layer, CoreRule):  # its rule runs in the core, its state kept there
                 layer.attach(self.core)
-            elif hasattr(layer, "guard"):
+            elif isinstance(layer, PythonSampleGuard):
                 raise TypeError(f"{type(layer).__name__} has a per-sample guard: per-sample safety runs in the "
                                 "real-time core (safety.RmseBudgetGuard); a layer may screen inputs (screen) or bound "
                                 "decisions (decide)")

@@ -19,7 +19,7 @@ from __future__ import annotations
 import functools
 import inspect
 import math
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
 
 from .continuity import ContinuityConfig
 
@@ -260,6 +260,9 @@ def embeds_part(part: str, names: dict[str, str]):
                     base = args[index]
                 else:
                     base = spec.default_factory() if spec.default_factory is not MISSING else spec.default
+                if not is_dataclass(base):
+                    raise ValueError(f"{cls.__name__}.{part} must be a {spec.type} to set "
+                                     f"{', '.join(sorted(given))} in, got {base!r}")
                 for k, v in given.items():
                     base = _with(base, names[k].split("."), v)
                 if positional:

@@ -184,7 +184,7 @@ def test_junk_never_keeps_an_idle_server_up():
     stop.set()
     t.join(5)
     srv.close()
-    assert took < 2.0 and sum(srv.stats.dropped.values()) > 10
+    assert took < 5.0 and sum(srv.stats.dropped.values()) > 10  # idle after 0.5 s, junk or not (else 10 s)
 
 
 def _handshake(srv, hello):

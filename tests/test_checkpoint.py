@@ -143,6 +143,24 @@ def test_the_digest_changes_with_any_value_name_or_shape():
     assert all(tensors_digest(o) != d for o in others)
 
 
+_ENTRY = st.fixed_dictionaries({"dtype": st.sampled_from(["F32", "F64"]),
+                                 "shape": st.lists(st.integers(0, 9), max_size=3),
+                                 "data_offsets": st.lists(st.integers(0, 60), min_size=2, max_size=2)})
+_HEADERS = st.dictionaries(st.text(st.characters(codec="ascii", exclude_characters='"\\'), min_size=1, max_size=6),
+                           _ENTRY, max_size=4).map(lambda h: json.dumps(h).encode())
+
+
+@settings(max_examples=150, deadline=None)
+@given(_HEADERS, st.binary(max_size=60))
+def test_a_well_formed_header_is_read_as_json_reads_it(tmp_path_factory, header, tail):
+    """Headers built to be valid (entries within the file, metadata absent): the reader returns exactly the
+    entries json parses from the same bytes."""
+    path = tmp_path_factory.mktemp("ok") / "x.safetensors"
+    path.write_bytes(struct.pack("<Q", len(header)) + header + tail + b"\0" * 60)
+    meta, entries = read_header(path)
+    assert meta == {} and entries == json.loads(header)
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=200), st.integers(0, 400))
 def test_fuzz_the_header_reader_returns_or_refuses_never_crashes(tmp_path_factory, blob, n):

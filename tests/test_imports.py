@@ -165,4 +165,4 @@ def test_layers_implement_only_what_they_are_and_the_session_sniffs_no_attribute
         found += [f"{path.name}: {s}" for s in _stubs(tree)]
     assert classes >= 8 and found == [], found
     session = (ROOT / "shared_control" / "session.py").read_text(encoding="utf-8")
-    assert "getattr(layer" not in session and "isinstance(layer, Resets)" in session
+    assert not any(f"{f}(layer" in session for f in ("getattr", "hasattr")) and "isinstance(layer, Resets)" in session

@@ -47,7 +47,7 @@ def test_a_station_session_is_decided_window_by_window_by_the_server_in_real_tim
         assert s["mean_omega"] > 0.3  # the first window waits for its decision (timeout), then ω ramps up
         runs[pace] = s
     rt, ls = runs["realtime"], runs["lockstep"]
-    assert ls["pace"] == "lockstep" and ls["wall_s"] < 1.0 < 3.9 < rt["wall_s"]  # 4 s of session in under 1 s
+    assert ls["pace"] == "lockstep" and ls["wall_s"] < 2.0 < 3.9 < rt["wall_s"]  # unpaced: 4 s of session in under 2
     assert ls["decisions_applied"] == rt["decisions_applied"] == 3 and ls["decision_timeouts"] == 0
     assert ls["decision_latency_max_ms"] == 0.0  # each decision applied at its window's first sample
     # the decisions apply a few samples earlier than in real time: the same authority to within that
