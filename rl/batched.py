@@ -77,9 +77,17 @@ def _backward(layers, inputs, g: torch.Tensor, weights: bool = True, input_cols:
         W = layers[i][0]
         if weights:
             grads.append(g.sum(1))  # ∂b_i = Σ_batch g_i
-            grads.append(torch.bmm(inputs[i].transpose(1, 2), g).transpose(1, 2))  # ∂W_i = g_iᵀ h_{i-1}
+            # ∂W_i = g_iᵀ h_{i-1}, the product ordered so that the wider operand is not read transposed (a
+            # batched product over a transposed (B, 400) input is several times slower)
+            if W.shape[1] < W.shape[2]:
+                grads.append(torch.bmm(g.transpose(1, 2), inputs[i]))
+            else:
+                grads.append(torch.bmm(inputs[i].transpose(1, 2), g).transpose(1, 2))
         if i > 0:
-            g = _relu_grad(torch.bmm(g, W), inputs[i], 0.0)  # g_{i-1} = (g_i W_i) ⊙ [h_{i-1} > 0]
+            # g_{i-1} = (g_i W_i) ⊙ [h_{i-1} > 0]; with one output the product is an outer one, a broadcast
+            # multiply (the same single products a batched product with an inner size of 1 forms)
+            back = g * W if W.shape[1] == 1 else torch.bmm(g, W)
+            g = _relu_grad(back, inputs[i], 0.0)
         elif input_cols is not None:
             dx = torch.bmm(g, W[:, :, input_cols])
     grads.reverse()
