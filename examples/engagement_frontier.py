@@ -10,8 +10,8 @@ budget guard, from ω = 0:
 
 Each row gives the mean engagement efficiency η = Σω / Σb_k, its gap to always-maximum's, the layers' cuts
 (samples the guard cut plus samples the filter held ω below the proposal) and their share of
-always-maximum's.  No causal policy knows b_k, so no agent's (η, cuts) lies beyond these points: a target
-beyond them is beyond every agent.
+always-maximum's.  No causal policy knows b_k, so a target beyond these points asks an agent to beat
+proposals far better informed than itself (good schedules, not proven the best of all).
 
     python examples/engagement_frontier.py [--windows 200] [--seed 0] [--workers 2]
 """

@@ -110,26 +110,31 @@ SCALES = (0.8, 0.9, 1.0, 1.1, 1.25, 1.5, 2.0, 3.0)
 """The scales of the clairvoyant bound :func:`frontier` proposes (1: b_k itself)."""
 
 
+def _frontier_row(env: EngagementEnv, name: str, policy, steps: int, seed: int) -> dict:
+    """One proposal run on ``env``'s trainee from ω = 0: its η, cuts (guard-cut plus filter-held samples) and the
+    rest of its figures."""
+    m = trace_metrics(regulate(policy, env, steps, initial_omega=0.0, seed=seed), env.window_bounds)
+    return {"trainee": env.config.model.kind, "proposal": name, "efficiency": m.efficiency,
+            "cuts": int(m.guard_samples + m.filter_samples), "guard_samples": m.guard_samples,
+            "filter_samples": m.filter_samples, "violations": m.violations,
+            "decision_variability": m.decision_variability}
+
+
 def frontier(models, steps: int = 200, seed: int = 0, scales=SCALES,
              layers: tuple[str, ...] = ("watchdog", "filter", "guard")) -> list[dict]:
     """Engagement against the layers' cuts behind one stack, for the clairvoyant bound scaled by each of
     ``scales`` and for always the maximum, on each trainee of ``models`` from ω = 0: one row per trainee and
     proposal, with ``cuts`` = guard-cut samples + samples the filter held ω below the proposal.
 
-    Every causal proposal's decisions are some b̂_k; a proposal that knew b_k exactly and then erred by a
-    factor is the best such an error can do, so the frontier these rows trace bounds what any agent can reach
-    in (η, cuts) behind the stack: a target beyond it is beyond every proposal.
+    Every proposal sequence is some schedule of scales of b_k, window by window; these rows are the constant
+    ones, which know b_k exactly and err by a fixed factor.  They trace where (η, cuts) lies for proposals far
+    better informed than a causal agent; they are not proven the best of all schedules.
     """
     rows = []
     for model in models:
         env = EngagementEnv(trainee="nonstationary", model=model, layers=layers, episode_windows=steps)
         named = [("constant ζ", lambda obs: 1.0)] + [(f"{c:g} b_k", Clairvoyant(env, c)) for c in scales]
-        for name, policy in named:
-            m = trace_metrics(regulate(policy, env, steps, initial_omega=0.0, seed=seed), env.window_bounds)
-            rows.append({"trainee": model.kind, "proposal": name, "efficiency": m.efficiency,
-                         "cuts": int(m.guard_samples + m.filter_samples), "guard_samples": m.guard_samples,
-                         "filter_samples": m.filter_samples, "violations": m.violations,
-                         "decision_variability": m.decision_variability})
+        rows += [_frontier_row(env, name, policy, steps, seed) for name, policy in named]
     return rows
 
 
@@ -178,10 +183,10 @@ def hindsight_frontier(models, steps: int = 200, seed: int = 0, prices=LAMBDAS,
     """Engagement against the cuts for schedules chosen in hindsight, window by window, from the constant scales'
     runs (:func:`hindsight_schedule` at each price of a cut), then run as proposals behind the default stack.
 
-    A causal agent cannot know b_k, nor which scale a window rewards; these schedules know both, so the
-    (η, cuts) points they reach bound what a proposal of the same form reaches.  (Each window's choice is
-    made as if windows were independent, and the schedule is then run, so every point is measured, not
-    estimated: only the frontier between the points is.)
+    A causal agent cannot know b_k, nor which scale a window rewards; these schedules know both.  Each window's
+    choice is made as if windows were independent and among ``scales`` only, so a schedule is a good one, not
+    proven the best; it is then run, so every point is measured (only the frontier between the points is
+    interpolated).
     """
     rows = []
     for model in models:
@@ -190,16 +195,6 @@ def hindsight_frontier(models, steps: int = 200, seed: int = 0, prices=LAMBDAS,
         total = float(np.sum(env.window_bounds[: omega.shape[1]]))
         for price in prices:
             plan = hindsight_schedule(omega, cuts, total, price, scales)
-            m = trace_metrics(regulate(Clairvoyant(env, plan), env, steps, initial_omega=0.0, seed=seed),
-                              env.window_bounds)
-            rows.append({"trainee": model.kind, "proposal": f"hindsight, a cut priced {price:g}",
-                         "efficiency": m.efficiency, "cuts": int(m.guard_samples + m.filter_samples),
-                         "guard_samples": m.guard_samples, "filter_samples": m.filter_samples,
-                         "violations": m.violations, "decision_variability": m.decision_variability})
-        base = trace_metrics(regulate(lambda obs: 1.0, env, steps, initial_omega=0.0, seed=seed), env.window_bounds)
-        rows.append({"trainee": model.kind, "proposal": "constant ζ", "efficiency": base.efficiency,
-                     "cuts": int(base.guard_samples + base.filter_samples), "guard_samples": base.guard_samples,
-                     "filter_samples": base.filter_samples, "violations": base.violations,
-                     "decision_variability": base.decision_variability})
+            rows.append(_frontier_row(env, f"hindsight, a cut priced {price:g}", Clairvoyant(env, plan), steps, seed))
+        rows.append(_frontier_row(env, "constant ζ", lambda obs: 1.0, steps, seed))
     return rows
-

@@ -197,14 +197,13 @@ class EngagementEnv(gym.Env):
         conf = SessionConfig(settings=replace(settings, rmse_limit=d.rmse_limit), reference=d.reference,
                              initial_omega=w0, feedback=cfg.feedback)
         if d.trainee is None:  # its samples depend on the authority: no clairvoyant bound, no ω*
-            self.omega_star, self._draw, self._bounds = math.nan, None, None
-        elif not (self._draw is not None and self._draw.trainee is d.trainee and self._draw.expert is d.expert
-                  and self._draw.desired is d.desired and self._draw.rmse_limit == d.rmse_limit):
-            self._draw, self._bounds = d, None  # a new trainee (the stationary one: computed once)
+            self._draw = self._bounds = None
+            self._optimum = math.nan
+        elif not d.same_consoles(self._draw):  # a new trainee (the stationary one: computed once)
+            self._draw, self._bounds = d, None
             self._optimum = _optimum_from_logs(d.expert, d.trainee, d.desired, d.rmse_limit, conf.max_authority,
                                                conf.window_samples, cfg.reward.length_unit)
-        if d.trainee is not None:
-            self.omega_star = self._optimum
+        self.omega_star = self._optimum
         dt = conf.dt
         trainee = d.device if d.trainee is None else ArrayDevice(d.trainee, dt)
         return TrainingSession(conf, ArrayDevice(d.expert, dt), trainee,

@@ -16,7 +16,6 @@ generator is the episode's (the environment seeds it), so the same seed draws th
 from __future__ import annotations
 
 import difflib
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
@@ -113,6 +112,11 @@ class TraineeDraw:
     def reference(self) -> str:
         """"desired" against a desired trajectory, else "expert"."""
         return "desired" if self.desired is not None else "expert"
+
+    def same_consoles(self, other: TraineeDraw | None) -> bool:
+        """Whether ``other`` is this draw's very consoles and ε (a replayed trainee, drawn again)."""
+        return other is not None and other.rmse_limit == self.rmse_limit and all(
+            getattr(other, k) is getattr(self, k) for k in ("expert", "trainee", "desired"))
 
 
 class TraineeSource(Protocol):
@@ -224,6 +228,4 @@ def trainee_source(config: TraineeConfig, scenario: str, settings: Settings, epi
         return ScenarioTrainee(get_scenario(scenario), settings, learning)
     if config.kind in ("distribution", "nonstationary"):
         return PopulationTrainees(config, settings, episode_windows, only_nonstationary=config.kind == "nonstationary")
-    if not math.isfinite(settings.rmse_limit):  # pragma: no cover - Settings refuses it already
-        raise ValueError("a recorded-session trainee needs a finite rmse_limit")
     return RecordedTrainees(config, settings)
