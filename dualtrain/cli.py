@@ -198,6 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train behind the watchdog, filter and guard (default --no-safety, the paper's Algorithm 1: "
                         "the reward's violation penalty teaches the limit; regulate, validate and serve run behind "
                         "them); recorded in summary.json")
+    t.add_argument("--observation", choices=["paper", "forecast"], default="paper",
+                   help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default), or forecast, those "
+                        "and the last three windows' bounds, the last window's trend and the share of it the layers "
+                        "cut (8 inputs; regulate and serve read which from the checkpoint)")
     t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
     t.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the networks")
     t.add_argument("--updates-per-step", type=int, choices=range(1, 65), default=1, metavar="K",

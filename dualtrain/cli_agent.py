@@ -36,7 +36,8 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
                                                 workspace=tuple(args.workspace or rig.workspace_m))
     kw = dict(scenario=args.scenario, trainee=args.trainee, slave=args.slave or rig.slave, safety=safety,
               settings=settings, units=args.units or rig.units, columns=args.columns, holdout=args.holdout,
-              split=args.split, feedback=getattr(args, "feedback", "decision"))
+              split=args.split, feedback=getattr(args, "feedback", "decision"),
+              observation=getattr(args, "observation", "paper"))
     if args.rig:  # the rig's reward
         kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
     elif args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
@@ -47,6 +48,7 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
         kw["violation_penalty"] = args.violation_penalty
     if args.reward_unit is not None:
         kw["reward_length_unit"] = args.reward_unit
+    kw.update(cut_cost=args.cut_cost, swing_cost=args.swing_cost)
     return EngagementEnv(**kw)
 
 
@@ -130,6 +132,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
                "window": env.config.window, "violation_penalty": env.config.violation_penalty,
                "reward_length_unit_m": env.config.reward_length_unit, "safety": env.config.safety,
+               "observation": env.config.observation, "cut_cost": env.config.cut_cost,
+               "swing_cost": env.config.swing_cost,
                "workspace_m": list(env.config.workspace), "rig": rig.as_dict()}
     _summary(out / "summary.json", summary, args.json)
     print(f"wrote {ckpt}, {out / 'training.csv'}, {out / 'training.png'} and {out / 'summary.json'}",
@@ -226,6 +230,7 @@ def cmd_regulate(args: argparse.Namespace) -> int:
                             "violations": t.violations, "settled": s, "efficiency": m.efficiency}
                            for t, s, m in zip(traces, settled, metrics)],
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "safety": env.config.safety,
+               "observation": env.config.observation,
                "workspace_m": list(env.config.workspace), "rig": rig.as_dict(), "rate_hz": 1.0 / env.config.dt,
                "recording_rates_hz": env.recording_rates_hz, "notes": notes}
     _summary(out / "summary.json", summary, args.json)
@@ -305,6 +310,12 @@ def add_env_args(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--reward-unit", type=argtypes.positive, default=None, metavar="M",
                    help="Δ's length unit in the reward, Eq. (8), in m (default: the rig's, else 0.01 = cm; 0.1 = dm "
                         "for the distribution trainee)")
+    p.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
+                   help="reward cost per unit of the share of a window's samples the layers cut (default 0, the "
+                        "paper's Eq. (8))")
+    p.add_argument("--swing-cost", type=argtypes.non_negative, default=0.0, metavar="C",
+                   help="reward cost per unit of the proposal's change from the last window's (default 0, the "
+                        "paper's Eq. (8))")
     p.add_argument("--rmse-limit", type=argtypes.positive, default=None, metavar="CM",
                    help="ε in cm (default: the case's; required for a recorded session)")
     p.add_argument("--seed", type=argtypes.count, default=0, help="seed (default 0)")

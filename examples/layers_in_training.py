@@ -1,17 +1,21 @@
-"""Does training behind the safety layers give a better agent behind them? One seed, both ways, side by side.
+"""What makes a better agent behind the safety layers? The training's ways, one seed, side by side.
 
 The generalist (the main job's agent: the trainee distribution, its reward, the validated snapshot) is
-trained twice from the same seed, in two processes:
+trained from the same seed in each of these ways, two processes at a time:
 
-* as the paper's Algorithm 1 does, on the MDP without the layers (``dualtrain reproduce``'s way);
-* behind the default stack it is deployed with (input watchdog, predictive filter, budget guard), observing
-  the decision's own consequences where a layer cut it.
+* ``paper``: as the paper's Algorithm 1 does, on the MDP without the layers (``dualtrain reproduce``'s way);
+* ``layers``: behind the default stack it is deployed with (input watchdog, predictive filter, budget guard),
+  observing the decision's own consequences where a layer cut it;
+* ``forecast``: behind the layers, with the forecast observation (the last three windows' bounds, the last
+  window's trend and its cut share, ``--observation forecast``);
+* ``costs``: behind the layers, the paper's observation, the reward charging the layers' cuts and the swings;
+* ``forecast+costs``: both.
 
 Each is then scored behind the default stack, on the seven held-out non-stationary trainees (η, the layers'
 cuts, the decision variability, windows over ε) and on the paper's seven cases (the largest |ω − ω*| of
-three runs each).  About 8 minutes on 2 cores.
+three runs each).  About 8 minutes for two ways on 2 cores, 20 for all five.
 
-    python examples/layers_in_training.py [--episodes 300] [--seed 0]
+    python examples/layers_in_training.py [--ways paper,layers,...] [--episodes 300] [--seed 0]
 """
 
 from __future__ import annotations
@@ -28,7 +32,10 @@ from rl.ddpg import DDPGConfig
 from rl.reproduce import TRAINING_CONFIG, score_case, train_generalist
 from shared_control import SCENARIOS
 
-WAYS = {"without the layers (the paper's)": {}, "behind the default layers": {"safety": True}}
+COSTS = {"cut_cost": 0.1, "swing_cost": 0.1}
+"""The costs of the ``costs`` ways: a window the layers cut throughout costs 0.1, as a swing of 0.1 in ω̂ does."""
+WAYS = {"paper": {}, "layers": {"safety": True}, "forecast": {"safety": True, "observation": "forecast"},
+        "costs": {"safety": True, **COSTS}, "forecast+costs": {"safety": True, "observation": "forecast", **COSTS}}
 
 
 def train_and_score(way: str, episodes: int, seed: int) -> dict:
@@ -49,8 +56,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=300, help="training episodes (default 300, the main job's)")
     ap.add_argument("--seed", type=int, default=0, help="training seed and held-out trainees (default 0)")
+    ap.add_argument("--ways", default=",".join(WAYS),
+                    help=f"which ways, comma-separated (default all: {', '.join(WAYS)})")
     args = ap.parse_args()
-    out = run_cells(partial(train_and_score, episodes=args.episodes, seed=args.seed), list(WAYS),
+    ways = args.ways.split(",")
+    if not set(ways) <= set(WAYS):
+        ap.error(f"--ways: each one of {', '.join(WAYS)}, got {args.ways!r}")
+    out = run_cells(partial(train_and_score, episodes=args.episodes, seed=args.seed), ways,
                     EngineConfig(workers=2), desc="trainings")
     print("| trained | snapshot kept | held-out η | layers' cuts | decision variability | windows over ε | "
           "worst \\|ω − ω*\\| on the cases | environment time in training |")

@@ -22,6 +22,7 @@ import numpy as np
 from rtcore import lib as _rt
 from shared_control.contracts import FEEDBACK_MODES, REFERENCES, SessionConfig
 from shared_control.decision import DecisionStage, LookBack
+from shared_control.observation import observation_for_dim
 from shared_control.skill import OnlineSkillAssessor
 from shared_control.window import WindowAccumulator
 
@@ -40,7 +41,7 @@ class WindowDecision:
     """
 
     window: int
-    observation: tuple[float, float, float]
+    observation: tuple[float, ...]
     action: float
     proposed: float
     target: float
@@ -80,7 +81,8 @@ class WindowDecider:
         The station's settings block (dt, window, ε, ζ, rate limit, contract, workspace, reference kind): the ones
         that hold.  Out of range: ``ValueError`` naming the setting.
     policy : callable
-        Observation ``[Φ_Δ, ω, Δ/ε]`` → ω̂ in [0, 1].
+        Observation → ω̂ in [0, 1]: the paper's ``[Φ_Δ, ω, Δ/ε]``, or the forecast observation for a policy whose
+        ``obs_dim`` is 8 (an agent trained with ``--observation forecast``, :mod:`shared_control.observation`).
     safety_filter : optional
         A decision bound (``decide(proposed, previous, ctx)``, :class:`safety.SafetyFilter`), or None.
     feedback : {"decision", "applied"}
@@ -94,7 +96,8 @@ class WindowDecider:
         self.settings = hello.settings()  # the station's block, each setting in its range (else ValueError)
         self.hello = hello
         self.config = SessionConfig(settings=self.settings, reference=REFERENCES[hello.reference],
-                                    feedback=feedback)
+                                    feedback=feedback,
+                                    observation=observation_for_dim(int(getattr(policy, "obs_dim", 3))))
         self.feedback = feedback
         self.rmse_limit = float(hello.rmse_limit)  # ε of the decisions: the HELLO's, or an instructor's tighter one
         self.policy = policy

@@ -445,7 +445,7 @@ class DecisionServer:
         self._transmit()
         self.stats.decisions_sent += 1
         if self._log is not None:
-            phi, omega, ratio = d.observation
+            phi, omega, ratio = d.observation[:3]  # the paper's three (a forecast observation has five more)
             self._log.write(f"{self._rx.session:016x},{d.window},{phi:.6f},{omega:.6f},{ratio:.6f},{d.action:.6f},"
                             f"{d.proposed:.6f},{target:.6f},{int(d.intervened)},{d.applied_omega:.6f},"
                             f"{d.applied_rmse_over_eps:.6f},{d.guard_samples},{d.filter_samples},{d.samples_lost}\n")

@@ -28,7 +28,8 @@ from gymnasium import spaces
 
 from safety import default_layers
 from shared_control import ArrayDevice, SessionConfig, TrainingSession, get_scenario
-from shared_control.contracts import FEEDBACK_MODES, OBSERVATION_HIGH
+from shared_control.contracts import FEEDBACK_MODES, OBSERVATION_HIGH, OBSERVATIONS
+from shared_control.observation import observation_high
 from shared_control.session import END_OF_DATA
 from shared_control.settings import Settings, embeds_part, embeds_settings
 
@@ -50,7 +51,7 @@ _TRAINEE_NAMES = {"trainee": "kind", "units": "units", "columns": "columns", "ho
                   "nonstationary_fraction": "nonstationary_fraction", "nonstationary_kinds": "nonstationary_kinds",
                   "nonstationary_thresholds": "nonstationary_thresholds", "model": "model"}
 _REWARD_NAMES = {"violation_penalty": "violation_penalty", "intervention_penalty": "intervention_penalty",
-                 "reward_length_unit": "length_unit"}
+                 "reward_length_unit": "length_unit", "cut_cost": "cut_cost", "swing_cost": "swing_cost"}
 
 
 @embeds_part("reward", _REWARD_NAMES)
@@ -87,6 +88,9 @@ class EnvConfig:
     feedback: str = "decision"
     """What the observation's ω and Δ report after a layer cut a decision (``SessionConfig.feedback``):
     "decision" (the decision's own consequences) or "applied" (what the layers applied)."""
+    observation: str = "paper"
+    """The agent's observation (``SessionConfig.observation``): "paper", the paper's (Φ_Δ, ω, Δ/ε), or
+    "forecast", those and the last three windows' bounds, the last window's trend and its cut share."""
     episode_windows: int = 200
     """Decisions per episode (200 s at the default 1 s window)."""
     random_initial_omega: bool = True
@@ -112,6 +116,8 @@ class EnvConfig:
             raise ValueError(f"layers must name some of 'watchdog', 'filter', 'guard', got {self.layers!r}")
         if self.feedback not in FEEDBACK_MODES:
             raise ValueError(f"feedback must be one of {', '.join(FEEDBACK_MODES)}, got {self.feedback!r}")
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}, got {self.observation!r}")
         if self.settings is None and self.source.recorded and Path(self.source.kind).exists():
             raise ValueError("a recorded-session trainee needs rmse_limit (ε in m; --rmse-limit in cm on the "
                              "command line)")
@@ -144,14 +150,25 @@ class EngagementEnv(gym.Env):
         self.config = cfg = replace(config or EnvConfig(), **kwargs)
         self.scenario = get_scenario(cfg.scenario)
         self.source = trainee_source(cfg.source, cfg.scenario, cfg.resolved_settings, cfg.episode_windows)
-        self.observation_space = spaces.Box(np.zeros(3, np.float32), np.array([1.0, 1.0, OBS_HIGH], np.float32),
-                                            dtype=np.float32)
+        high = observation_high(cfg.observation)
+        self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
         self.action_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
         self.session: TrainingSession | None = None
         self.omega_star = math.nan
         self._episode, self._t = 0, 0
         self._draw: TraineeDraw | None = None
+        self._last_proposed = 0.0
         self._optimum = self._bounds = self._trace = None
+
+    def observe_as(self, observation: str) -> None:
+        """Give the policy the observation ``observation`` ("paper" or "forecast") from the next reset on: what
+        regulating with an agent trained on the other one needs (the dynamics do not depend on it)."""
+        if observation == self.config.observation:
+            return
+        self.config = replace(self.config, observation=observation)
+        high = observation_high(observation)
+        self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+        self.session = None  # the next reset builds the session with it (a replayed trainee is drawn the same)
 
     @property
     def recording_files(self) -> list[str]:
@@ -195,7 +212,7 @@ class EngagementEnv(gym.Env):
         w0 = float(rng.uniform(0.0, settings.max_authority)) if cfg.random_initial_omega else 0.0
         d = self.source.draw(rng)
         conf = SessionConfig(settings=replace(settings, rmse_limit=d.rmse_limit), reference=d.reference,
-                             initial_omega=w0, feedback=cfg.feedback)
+                             initial_omega=w0, feedback=cfg.feedback, observation=cfg.observation)
         if d.trainee is None:  # its samples depend on the authority: no clairvoyant bound, no ω*
             self._draw = self._bounds = None
             self._optimum = math.nan
@@ -252,6 +269,7 @@ class EngagementEnv(gym.Env):
         else:
             self.session.reset()
         self._t = 0
+        self._last_proposed = self.session.authority.omega  # the first window's swing is from the start's ω
         return self._obs(), {"omega_star": self.omega_star, "rmse_limit": self.session.config.rmse_limit}
 
     def _replay_skill(self, s: TrainingSession) -> None:
@@ -285,14 +303,17 @@ class EngagementEnv(gym.Env):
             return self._obs(), 0.0, not ended, ended, {"cost": 0.0, "stopped": True,
                                                         "stop_reason": self.session.stop_reason}
         eps = self.session.config.rmse_limit
-        reward = self.config.reward.reward(res.omega_mean, res.delta, eps, res.proposed, res.omega_target)
+        cut_share = (res.guard_samples + res.filter_samples) / max(res.samples, 1)
+        reward = self.config.reward.reward(res.omega_mean, res.delta, eps, res.proposed, res.omega_target,
+                                           cut_share, res.proposed - self._last_proposed)
+        self._last_proposed = res.proposed
         info = {
             "cost": res.cost, "deviation": res.delta, "deviation_over_limit": res.delta / eps,
             "proposed": res.proposed, "applied": res.omega_mean, "omega_target": res.omega_target,
             "skill": res.skill, "intervened": res.intervened, "fallback": res.fallback,
             "violation": res.violation, "guard_samples": res.guard_samples, "omega_star": self.omega_star,
             "filter_samples": res.filter_samples, "omega_variation": res.omega_variation,
-            "partial": res.partial, "stop_reason": self.session.stop_reason,
+            "partial": res.partial, "stop_reason": self.session.stop_reason, "cut_share": cut_share,
         }
         terminated = bool(res.stopped) and not ended  # a safety stop (an unusable expert sample) ends the MDP
         truncated = (self._t >= self.config.episode_windows or ended) and not terminated

@@ -75,16 +75,17 @@ VALIDATION_OMEGAS = (0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95)
 """ω* of the generalist's validation trainees, each against the expert and against a desired trajectory."""
 
 
-def validation_envs(seed: int = 0) -> list[EngagementEnv]:
+def validation_envs(seed: int = 0, observation: str = "paper") -> list[EngagementEnv]:
     """Held-out trainees from the generalist's own distribution (never the seven cases it is reported on).
 
     One trainee per ω* in ``VALIDATION_OMEGAS`` for each reference kind; the
-    task, threshold, roughness and noise are drawn from their own seeds.
+    task, threshold, roughness and noise are drawn from their own seeds; the agent observes them as it
+    trains (``observation``).
     """
     envs = []
     for j, fraction in enumerate((0.0, 1.0)):
         for i, w in enumerate(VALIDATION_OMEGAS):
-            envs.append(generalist_env(omega_range=(w, w), desired_fraction=fraction,
+            envs.append(generalist_env(omega_range=(w, w), desired_fraction=fraction, observation=observation,
                                        seed=VALIDATION_SEED + 1000 * seed + 10 * j + i))
     return envs
 
@@ -177,7 +178,8 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
                     desc="training generalist")
         return res, {"episode": episodes, "validation_worst_error": None, "validation_mean_error": None,
                      "validation_score": None, "validation_violations": None, "evaluations": []}
-    selector = PolicySelector(validation_envs(seed), SelectionConfig(start=max(10, episodes // 3)))
+    selector = PolicySelector(validation_envs(seed, env.config.observation),
+                              SelectionConfig(start=max(10, episodes // 3)))
     res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
                 desc="training generalist", callback=selector)
     chosen = selector.finish(res.agent, episodes)

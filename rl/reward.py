@@ -5,10 +5,14 @@ r"""The environment's reward: Eq. (8), r = ω − Δ, with the penalties that te
     r_k = \bar\omega_k - \frac{\Delta_k}{u}
           - p_v \min\!\big(\max(0, \Delta_k/\varepsilon - 1), 1\big)
           - p_i\,\lvert \hat\omega_k - \omega^{\mathrm{target}}_k \rvert
+          - p_c\,c_k - p_s\,\lvert \hat\omega_k - \hat\omega_{k-1} \rvert
 
 with ω̄ the window's mean applied authority, Δ its RMSE, u the length unit Δ is counted in (the paper's cm),
-p_v the violation penalty on the relative excess over ε (capped at one ε) and p_i the intervention penalty
-on how far the safety filter moved the proposal ω̂.
+p_v the violation penalty on the relative excess over ε (capped at one ε), p_i the intervention penalty
+on how far the safety filter moved the proposal ω̂, p_c the cut cost on the share c_k of the window's samples
+the layers cut (guard-cut or filter-held) and p_s the swing cost on the proposal's change from the last
+window's.  p_c = p_s = 0 (the defaults) is the paper's Eq. (8) with its two penalties: the two costs pay an
+agent for using the budget evenly, where proposing the maximum leans on the layers to cut it back.
 """
 
 from __future__ import annotations
@@ -29,9 +33,14 @@ class RewardConfig:
     """Penalty per unit of |proposal − filtered ω|."""
     length_unit: float = 0.01
     """Length unit of Δ in Eq. (8) (m); the paper's cm."""
+    cut_cost: float = 0.0
+    """Cost per unit of the share of a window's samples the layers cut (0: the paper's reward)."""
+    swing_cost: float = 0.0
+    """Cost per unit of |ω̂_k − ω̂_{k−1}|, the proposal's change from the last window's (0: the paper's reward)."""
 
     def __post_init__(self) -> None:
-        for name, lo in (("violation_penalty", 0.0), ("intervention_penalty", 0.0)):
+        for name, lo in (("violation_penalty", 0.0), ("intervention_penalty", 0.0), ("cut_cost", 0.0),
+                         ("swing_cost", 0.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= lo):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -40,14 +49,16 @@ class RewardConfig:
             raise ValueError(f"RewardConfig.length_unit (reward_length_unit) must be a finite length > 0 (m), "
                              f"got {u!r}")
 
-    def reward(self, applied: float, deviation: float, rmse_limit: float, proposed: float, target: float) -> float:
+    def reward(self, applied: float, deviation: float, rmse_limit: float, proposed: float, target: float,
+               cut_share: float = 0.0, swing: float = 0.0) -> float:
         r"""One window's reward from its mean applied ω, its RMSE Δ (m), ε (m), the proposal and the filter's
-        target.
+        target, the share of its samples the layers cut and the proposal's change from the last window's.
 
         .. math:: r = \bar\omega - \Delta/u - p_v \min(\max(0, \Delta/\varepsilon - 1), 1)
-                  - p_i |\hat\omega - \omega^{target}|
+                  - p_i |\hat\omega - \omega^{target}| - p_c c - p_s |\hat\omega_k - \hat\omega_{k-1}|
         """
         r = applied - deviation / self.length_unit  # Eq. (8): r = ω − Δ
         r -= self.violation_penalty * min(max(0.0, deviation / rmse_limit - 1.0), 1.0)
         r -= self.intervention_penalty * abs(proposed - target)
+        r -= self.cut_cost * cut_share + self.swing_cost * abs(swing)  # the budget used evenly
         return r

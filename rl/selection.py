@@ -132,6 +132,10 @@ class PolicySelector:
         cfg = self.config
         errors, violations = [], 0
         for env in self.envs:
+            dim = getattr(policy, "obs_dim", None)
+            if dim is not None and dim != env.observation_space.shape[0]:
+                raise ValueError(f"the policy takes {dim} observation entries, the validation environment gives "
+                                 f"{env.observation_space.shape[0]} (build it with the training's observation)")
             zeta = env.scenario.max_authority
             worst = 0.0
             for w0 in cfg.initial_omegas:

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shared_control.observation import observation_for_dim
+
 from .ddpg import DDPG, DDPGConfig
 
 __all__ = ["EpisodeLog", "TrainResult", "train", "algorithm1", "EpisodeRun", "Clock", "RegulationTrace", "regulate",
@@ -268,6 +270,18 @@ class RegulationTrace:
         return bool(np.std(tail) <= tol and abs(tail[:h].mean() - tail[h:].mean()) <= tol)
 
 
+def match_observation(policy, env) -> None:
+    """Give ``env`` the observation ``policy`` was trained on (an agent's ``obs_dim`` says which: 3 the paper's,
+    8 the forecast one); a policy without ``obs_dim`` (a baseline) takes the env's as it is."""
+    dim = getattr(policy, "obs_dim", None)
+    if dim is None or dim == int(np.prod(env.observation_space.shape)):
+        return
+    if not hasattr(env, "observe_as"):
+        raise ValueError(f"the policy takes {dim} observation entries, the environment gives "
+                         f"{int(np.prod(env.observation_space.shape))}")
+    env.observe_as(observation_for_dim(int(dim)))
+
+
 def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, seed: int = 0) -> RegulationTrace:
     """Algorithm 2: regulate the trainee's engagement with a trained actor for ``steps`` decisions.
 
@@ -282,6 +296,7 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
     """
     if isinstance(policy, (str, os.PathLike)):
         policy = load_policy(policy)
+    match_observation(policy, env)
     rng = np.random.default_rng(seed)
     zeta = env.scenario.max_authority if hasattr(env, "scenario") else 1.0
     w0 = float(rng.uniform(0.0, zeta)) if initial_omega is None else float(initial_omega)

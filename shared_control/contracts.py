@@ -24,7 +24,7 @@ from .settings import DEFAULT_SETTINGS, Settings, embeds_settings
 
 __all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "CoreRule",
            "InputScreen", "DecisionBound", "Resets", "Prepares", "PythonSampleGuard", "Slave",
-           "SessionConfig", "REFERENCES", "FEEDBACK_MODES", "DecisionContext",
+           "SessionConfig", "REFERENCES", "FEEDBACK_MODES", "OBSERVATIONS", "DecisionContext",
            "BlockContext", "WindowResult"]
 
 
@@ -184,6 +184,10 @@ REFERENCES = ("expert", "desired")
 """What a window's deviation is measured against: the expert's command, or a desired-trajectory device.  Its
 index is the reference's code on the wire (``live.protocol.Hello.reference``) and in the core."""
 
+OBSERVATIONS = ("paper", "forecast")
+"""The policy's observation kinds (:mod:`shared_control.observation`): the paper's (Φ_Δ, ω, Δ/ε), and those
+three with the last windows' bounds, the last window's trend and its cut share (a forecaster's inputs)."""
+
 FEEDBACK_MODES = ("decision", "applied")
 """What the next observation's ω and Δ report where the safety layers lowered a window's authority below its
 decision: the decision's own consequences (:func:`shared_control.window.decision_feedback`), or the applied."""
@@ -208,12 +212,17 @@ class SessionConfig:
     """Tuning of the online Kalman filters."""
     feedback: str = "decision"
     """What the observation's ω and Δ report after a layer cut the decision: "decision" or "applied"."""
+    observation: str = "paper"
+    """The policy's observation: "paper" (Φ_Δ, ω, Δ/ε) or "forecast" (those and five more,
+    :mod:`shared_control.observation`)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.settings, Settings):
             raise ValueError(f"SessionConfig.settings must be a Settings, got {type(self.settings).__name__}")
         if self.feedback not in FEEDBACK_MODES:
             raise ValueError(f"SessionConfig.feedback must be one of {FEEDBACK_MODES}, got {self.feedback!r}")
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"SessionConfig.observation must be one of {OBSERVATIONS}, got {self.observation!r}")
         if self.reference not in REFERENCES:
             raise ValueError(f"SessionConfig.reference must be 'expert' or 'desired', got {self.reference!r}")
         if not (isinstance(self.initial_omega, (int, float)) and math.isfinite(self.initial_omega)):

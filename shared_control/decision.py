@@ -6,8 +6,8 @@ live server's decider, is taken by :class:`DecisionStage`, in three steps:
 1. when a window closes, :meth:`DecisionStage.seen` says what the next observation reports of it:
    the applied ω and Δ, or, where a safety layer lowered the window's authority below its decision
    (:func:`layers_cut`), the decision's own (:func:`~shared_control.window.decision_feedback`);
-2. :meth:`DecisionStage.observation` makes the policy's input (Φ_Δ, ω, Δ/ε)
-   (:func:`~shared_control.contracts.clip_observation`);
+2. :meth:`DecisionStage.observation` makes the policy's input (Φ_Δ, ω, Δ/ε), with the forecast
+   observation's five more where ``SessionConfig.observation`` is "forecast" (:mod:`shared_control.observation`);
 3. :meth:`DecisionStage.take` turns the policy's action ω̂ into the proposal
 
    .. math:: \\hat\\omega_R = \\zeta\\,\\hat\\omega \\qquad \\text{(Eq. 6)}
@@ -24,7 +24,8 @@ import math
 
 import numpy as np
 
-from .contracts import DecisionContext, SessionConfig, WindowResult, clip_observation
+from .contracts import DecisionContext, SessionConfig, WindowResult
+from .observation import ForecastHistory, make_observation
 from .window import WindowAccumulator, decision_feedback
 
 __all__ = ["LookBack", "DecisionStage", "layers_cut"]
@@ -79,10 +80,23 @@ class DecisionStage:
         self.safety = safety
         self.last_context: DecisionContext | None = None
         """The context the layers bounded the last decision on (None before the first)."""
+        self.history = ForecastHistory() if config.observation == "forecast" else None
+        """What the forecast observation keeps of the closed windows (None for the paper's observation)."""
+
+    def reset(self) -> None:
+        """A new session: no window has closed."""
+        self.last_context = None
+        if self.history is not None:
+            self.history.reset()
 
     def seen(self, window: WindowResult, omega_last: float, look_back: LookBack) -> tuple[float, float]:
         """``(ω, Δ)`` the next observation reports of a window that closed with ω = ``omega_last``: the applied
-        ones, or the decision's own where :func:`layers_cut` (unless ``SessionConfig.feedback`` is "applied")."""
+        ones, or the decision's own where :func:`layers_cut` (unless ``SessionConfig.feedback`` is "applied").
+        The forecast observation's history takes the window here."""
+        if self.history is not None:
+            n, lb = window.samples, look_back
+            self.history.close(lb.expert[:n], lb.trainee[:n], lb.reference[:n],
+                               window.guard_samples + window.filter_samples)
         if self.config.feedback != "decision" or not layers_cut(window):
             return float(omega_last), window.delta
         n, lb = window.samples, look_back
@@ -92,9 +106,10 @@ class DecisionStage:
 
     def observation(self, phi: float, seen: tuple[float, float], rmse_limit: float | None = None) -> np.ndarray:
         """The policy's input ``[Φ_Δ, ω, Δ/ε]`` from the skill and what :meth:`seen` reported (ε: the session's,
-        or a tighter one an instructor set)."""
+        or a tighter one an instructor set), then the forecast observation's five where it is configured."""
         omega, delta = seen
-        return clip_observation(phi, omega, delta / (self.config.rmse_limit if rmse_limit is None else rmse_limit))
+        eps = self.config.rmse_limit if rmse_limit is None else rmse_limit
+        return make_observation(self.config.observation, phi, omega, delta / eps, self.history, eps)
 
     def context(self, look_back: LookBack, expert_state, trainee_state, reference_state,
                 rmse_limit: float | None = None) -> DecisionContext:

@@ -185,6 +185,7 @@ class TrainingSession:
         self.windows: list[WindowResult] = []
         self._phi = 1.0
         self._last_delta = 0.0
+        self.decisions.reset()
         self._seen = None  # (ω, Δ) of the next observation where they differ from the applied ones
         self._acc: WindowAccumulator | None = None
         self.look_back = LookBack(self.config.window_samples)

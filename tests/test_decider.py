@@ -63,11 +63,23 @@ def _f32_policy(obs):
     return float(min(1.0, 0.35 + 0.6 * o[1] + 0.05 * o[2] + 0.1 * o[0]))
 
 
-@pytest.mark.parametrize("reference", ["expert", "desired"])
-def test_the_decider_decides_and_observes_as_the_session_on_the_same_telemetry(reference):
+class _ForecastPolicy:
+    """A policy of the forecast observation's eight inputs (``obs_dim`` says so, as an agent's does)."""
+
+    obs_dim = 8
+
+    def __call__(self, obs):
+        o = np.asarray(obs, dtype=np.float32).astype(float)
+        assert o.shape == (8,)
+        return float(min(1.0, 0.2 + 0.5 * o[3] + 0.2 * o[6] + 0.1 * o[1] - 0.1 * o[7]))
+
+
+@pytest.mark.parametrize("reference, observation", [("expert", "paper"), ("desired", "paper"),
+                                                    ("expert", "forecast"), ("desired", "forecast")])
+def test_the_decider_decides_and_observes_as_the_session_on_the_same_telemetry(reference, observation):
     """A session run sample by sample behind the default layers (guard cuts, a NaN burst the core bridges) and a
     WindowDecider fed the telemetry its core produced: every window's observation, action, proposal and target
-    the same (windows 1 on; the server decides from window 1)."""
+    the same (windows 1 on; the server decides from window 1), the forecast observation's history included."""
     from safety import default_layers
     from shared_control import ArrayDevice, SessionConfig, TrainingSession
     from shared_control.core import ACCEPTED, GUARD
@@ -81,10 +93,12 @@ def test_the_decider_decides_and_observes_as_the_session_on_the_same_telemetry(r
     XT = XE + level[:, None] * np.stack([np.sin(3.1 * t), np.cos(2.3 * t), 0.3 * np.sin(1.1 * t)], 1)
     XT[1700:1709] = np.nan  # the trainee's console drops out: bridged, then the authority decays
     XD = XE + 0.0005 * np.stack([np.sin(0.4 * t), np.cos(0.5 * t), 0 * t], 1) if reference == "desired" else None
-    cfg = SessionConfig(rmse_limit=eps, window=M * 1e-3, reference=reference, max_authority=0.9)
+    cfg = SessionConfig(rmse_limit=eps, window=M * 1e-3, reference=reference, max_authority=0.9,
+                        observation=observation)
+    policy = _f32_policy if observation == "paper" else _ForecastPolicy()
     actions = iter([0.0] + [None] * K)  # window 0 at ω = 0, as a station before the server's first decision
     s = TrainingSession(cfg, ArrayDevice(XE), ArrayDevice(XT), desired=None if XD is None else ArrayDevice(XD),
-                        policy=_f32_policy, safety=default_layers())
+                        policy=policy, safety=default_layers())
     rows = []
     for k in range(n):
         if s.tick(t[k], XE[k], t[k], XT[k], None if XD is None else XD[k], action=next(actions) if k % M == 0 else
@@ -99,7 +113,7 @@ def test_the_decider_decides_and_observes_as_the_session_on_the_same_telemetry(r
     flags = np.array([r.flags for r in rows])
     assert (flags & GUARD).sum() > 10 and ((flags & ACCEPTED) == 0).sum() >= 9  # both kinds of cut were run
     hello = P.Hello.of(cfg.settings, reference=reference)
-    d = WindowDecider(hello, _f32_policy, safety_filter=default_layers(watchdog=False, guard=False)[0])
+    d = WindowDecider(hello, policy, safety_filter=default_layers(watchdog=False, guard=False)[0])
     for j in range(0, n, 10):
         d.add(P.Telemetry(first_tick=j, samples=tuple(rows[j:j + 10])))
     assert [x.window for x in d.decisions] == list(range(1, K + 1))
@@ -111,6 +125,9 @@ def test_the_decider_decides_and_observes_as_the_session_on_the_same_telemetry(r
         compared += 1
     assert compared == K - 1
     assert any(wi.guard_samples or wi.trainee_faults for wi in s.windows[1:])  # the feedback was exercised
+    if observation == "forecast":  # the history moved: bounds below 1 and a window the layers cut
+        obs = np.array([w.observation for w in s.windows[1:]])
+        assert obs.shape == (K - 1, 8) and obs[1:, 3].min() < 0.9 and obs[:, 7].max() > 0.0
 
 
 def test_a_window_the_station_timed_out_is_observed_as_the_decision_made_it():

@@ -16,7 +16,42 @@ def test_the_reward_by_hand_below_at_and_beyond_the_limit():
 
 
 @pytest.mark.parametrize("field, value", [("violation_penalty", -1.0), ("intervention_penalty", float("nan")),
+                                          ("cut_cost", -0.1), ("swing_cost", float("inf")),
                                           ("length_unit", 0.0), ("length_unit", True)])
 def test_a_bad_setting_is_refused_naming_it(field, value):
     with pytest.raises(ValueError, match=field.replace("length_unit", "reward_length_unit")):
         RewardConfig(**{field: value})
+
+
+def test_the_cut_and_swing_costs_by_hand_and_off_by_default():
+    eps = 0.002
+    paper = RewardConfig()
+    assert paper.reward(0.8, 0.001, eps, 0.9, 0.8, cut_share=0.5, swing=-0.3) == paper.reward(0.8, 0.001, eps, 0.9,
+                                                                                                0.8)
+    even = RewardConfig(cut_cost=0.4, swing_cost=2.0)
+    want = 0.8 - 0.1 - 0.1 - 0.4 * 0.25 - 2.0 * 0.3  # Eq. (8), the filter's cut, a quarter cut, a swing of 0.3 down
+    assert even.reward(0.8, 0.001, eps, 0.9, 0.8, cut_share=0.25, swing=-0.3) == pytest.approx(want)
+
+
+def test_the_env_charges_the_layers_cuts_and_the_proposals_swings():
+    """Behind the default layers on case I-1 with both costs: each window's reward is Eq. (8)'s (the same run
+    without the costs) less the costs of the cut share and the proposal's change, worked from the step's info."""
+    import numpy as np
+
+    from rl.env import EngagementEnv
+
+    costs = EngagementEnv(scenario="I-1", cut_cost=0.5, swing_cost=0.7)
+    plain = EngagementEnv(scenario="I-1")
+    costs.reset(seed=1, options={"initial_omega": 0.2})
+    plain.reset(seed=1, options={"initial_omega": 0.2})
+    last, cut_windows = 0.2, 0
+    for a in (1.0, 1.0, 0.3, 0.9, 1.0, 0.1):
+        _, r, _, _, info = costs.step(np.array([a], np.float32))
+        _, r0, _, _, info0 = plain.step(np.array([a], np.float32))
+        assert info0["proposed"] == info["proposed"]
+        share = (info["guard_samples"] + info["filter_samples"]) / 1000
+        assert info["cut_share"] == pytest.approx(share)
+        assert r == pytest.approx(r0 - 0.5 * share - 0.7 * abs(info["proposed"] - last), abs=1e-12)
+        last = info["proposed"]
+        cut_windows += share > 0
+    assert cut_windows >= 2  # the cut cost was charged

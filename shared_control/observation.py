@@ -1,0 +1,125 @@
+r"""The policy's observation: the paper's three numbers, or those and what a forecaster of the next bound needs.
+
+Two kinds (``SessionConfig.observation``):
+
+* ``"paper"``, the paper's §4.1 state, :math:`s_k = (\Phi_\Delta, \omega, \Delta/\varepsilon)` (3 numbers);
+* ``"forecast"``, the paper's three and five more, each measured on windows that have closed (causal):
+
+  - the bounds :math:`\hat b_{k-1}, \hat b_{k-2}, \hat b_{k-3}` of the last three windows: the largest constant
+    ω that would have kept each of them within ε, from its own samples,
+
+    .. math:: \hat b = \max\{\omega \in [0, 1] : \overline{\lVert E + \omega D \rVert^2} \le \varepsilon^2\}
+              = \frac{-\overline{E\cdot D} + \sqrt{\overline{E\cdot D}^2
+                - \overline{\lVert D\rVert^2}\,(\overline{\lVert E\rVert^2} - \varepsilon^2)}}
+                {\overline{\lVert D\rVert^2}}
+
+    with :math:`D = X_T - X_E` (the deviation as fused) and :math:`E = X_E - X_{ref}` (the expert's own error,
+    0 against the expert reference, where :math:`\hat b = \varepsilon / \mathrm{rms}(D)`); it does not depend on
+    the ω the window ran at, so it reads the trainee, not the decision;
+  - the same bound over the last quarter of the last window: the trend inside it;
+  - the share of the last window's samples the layers cut (guard-cut plus filter-held samples): how hard the
+    proposal leaned on them.
+
+Before a window has closed a bound reads 1 and the cut share 0, as the paper's Δ/ε reads 0: nothing seen yet.
+The bounds use the ε the observation is made with (an instructor's tighter one in a live session).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .contracts import OBSERVATION_HIGH, OBSERVATIONS, clip_observation
+
+__all__ = ["OBSERVATIONS", "observation_dim", "observation_for_dim", "observation_high", "window_bound",
+           "ForecastHistory", "make_observation"]
+
+_DIMS = {"paper": 3, "forecast": 8}
+_BOUNDS_KEPT = 3  # the last three windows' bounds
+
+
+def observation_dim(kind: str) -> int:
+    """The number of entries in an observation of ``kind``."""
+    if kind not in _DIMS:
+        raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}, got {kind!r}")
+    return _DIMS[kind]
+
+
+def observation_for_dim(dim: int) -> str:
+    """The observation kind an agent with ``dim`` inputs was trained on (a checkpoint records ``obs_dim``)."""
+    for kind, n in _DIMS.items():
+        if n == dim:
+            return kind
+    raise ValueError(f"no observation has {dim} entries (paper: 3, forecast: 8)")
+
+
+def observation_high(kind: str) -> np.ndarray:
+    """The upper bounds of an observation of ``kind`` (the lower ones are 0)."""
+    return np.array(OBSERVATION_HIGH + (1.0,) * (observation_dim(kind) - 3), np.float32)
+
+
+def window_bound(dd: float, ed: float, ee: float, rmse_limit: float) -> float:
+    r"""The largest ω in [0, 1] with :math:`\overline{\lVert D\rVert^2}\omega^2 + 2\overline{E\cdot D}\omega +
+    \overline{\lVert E\rVert^2} \le \varepsilon^2`, from the window's means (0 when even ω = 0 exceeds ε).
+
+    .. math:: \hat b = \big(-\overline{E\cdot D} + \sqrt{\overline{E\cdot D}^2 - \overline{\lVert D\rVert^2}
+              (\overline{\lVert E\rVert^2} - \varepsilon^2)}\big) / \overline{\lVert D\rVert^2}
+    """
+    c = ee - rmse_limit * rmse_limit
+    if c > 0.0:
+        return 0.0  # the expert alone exceeds ε
+    if dd <= 0.0:
+        return 1.0  # no deviation: any ω keeps the window within ε
+    disc = ed * ed - dd * c  # >= ed² >= 0 since c <= 0
+    return min(max((-ed + math.sqrt(disc)) / dd, 0.0), 1.0)  # the quadratic's upper root
+
+
+def _means(expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray) -> tuple[float, float, float]:
+    D = trainee - expert
+    E = expert - reference
+    n = max(D.shape[0], 1)
+    return (float(np.einsum("ij,ij->", D, D)) / n, float(np.einsum("ij,ij->", E, D)) / n,
+            float(np.einsum("ij,ij->", E, E)) / n)
+
+
+class ForecastHistory:
+    """What the forecast observation keeps of the windows that closed: each one's means (‖D‖², E·D, ‖E‖²) over
+    the window and over its last quarter, and its cut share; :meth:`features` makes the five entries."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every window (a new session)."""
+        self._whole: list[tuple[float, float, float]] = []
+        self._quarter: tuple[float, float, float] | None = None
+        self._cut_share = 0.0
+
+    def close(self, expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray, cut_samples: int) -> None:
+        """A window closed with these samples (n, 3) each, ``cut_samples`` of them cut by the layers."""
+        n = expert.shape[0]
+        if n == 0:
+            return
+        self._whole = (self._whole + [_means(expert, trainee, reference)])[-_BOUNDS_KEPT:]
+        q = slice(n - max(n // 4, 1), n)
+        self._quarter = _means(expert[q], trainee[q], reference[q])
+        self._cut_share = min(max(cut_samples / n, 0.0), 1.0)
+
+    def features(self, rmse_limit: float) -> list[float]:
+        """``[b̂_{k−1}, b̂_{k−2}, b̂_{k−3}, b̂ of the last quarter, cut share]`` at ε = ``rmse_limit``."""
+        bounds = [window_bound(*m, rmse_limit) for m in reversed(self._whole)]
+        bounds += [1.0] * (_BOUNDS_KEPT - len(bounds))
+        quarter = 1.0 if self._quarter is None else window_bound(*self._quarter, rmse_limit)
+        return bounds + [quarter, self._cut_share]
+
+
+def make_observation(kind: str, phi: float, omega: float, relative_deviation: float,
+                     history: ForecastHistory | None, rmse_limit: float) -> np.ndarray:
+    """The observation of ``kind``: :func:`~shared_control.contracts.clip_observation`'s three, then (forecast)
+    the history's five, each in [0, 1]."""
+    paper = clip_observation(phi, omega, relative_deviation)
+    if kind == "paper":
+        return paper
+    extra = history.features(rmse_limit) if history is not None else [1.0, 1.0, 1.0, 1.0, 0.0]
+    return np.concatenate([paper, np.clip(np.nan_to_num(np.asarray(extra, float), nan=0.0), 0.0, 1.0)])

@@ -1,0 +1,126 @@
+"""shared_control.observation: the forecast observation's bounds against a bisection, and in the environment
+against the consoles' own samples, worked by hand."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shared_control.observation import (
+    ForecastHistory,
+    observation_dim,
+    observation_for_dim,
+    observation_high,
+    window_bound,
+)
+
+
+def _bisect_bound(D, E, eps):
+    """The largest ω in [0, 1] with mean ‖E + ωD‖² ≤ ε², by bisection on the window's samples themselves."""
+    def ok(w):
+        return np.mean(np.sum((E + w * D) ** 2, axis=1)) <= eps * eps
+
+    if not ok(0.0):
+        return 0.0
+    if ok(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def _means(D, E):
+    n = D.shape[0]
+    return np.sum(D * D) / n, np.sum(E * D) / n, np.sum(E * E) / n
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10**6), offset=st.floats(0.0, 1.5), level=st.floats(0.2, 8.0))
+def test_the_window_bound_is_the_bisection_of_the_windows_own_samples(seed, offset, level):
+    rng = np.random.default_rng(seed)
+    eps = 0.002
+    D = level * eps * rng.normal(size=(200, 3)) / math.sqrt(3)
+    E = offset * eps * rng.normal(size=(200, 3)) / math.sqrt(3)
+    got = window_bound(*_means(D, E), eps)
+    want = _bisect_bound(D, E, eps)
+    assert 0.0 <= got <= 1.0
+    assert got == pytest.approx(want, abs=1e-9)
+
+
+def test_the_window_bound_against_the_expert_is_eps_over_the_deviations_rms():
+    D = np.tile([0.003, 0.0, 0.004], (100, 1))  # ‖D‖ = 5 mm everywhere
+    assert window_bound(*_means(D, np.zeros_like(D)), 0.002) == pytest.approx(0.4)
+    assert window_bound(0.0, 0.0, 0.0, 0.002) == 1.0  # no deviation: any ω
+    assert window_bound(1.0, 0.0, 0.002**2 * 1.01, 0.002) == 0.0  # the expert alone over ε: none
+
+
+def test_the_history_keeps_three_windows_newest_first_and_reads_unseen_ones_as_one():
+    h = ForecastHistory()
+    assert h.features(0.002) == [1.0, 1.0, 1.0, 1.0, 0.0]
+    levels = [0.004, 0.005, 0.008, 0.010]  # ‖D‖ per window; the bound is ε / ‖D‖
+    for k, lv in enumerate(levels):
+        D = np.tile([lv, 0.0, 0.0], (100, 1))
+        D[75:] *= 2.0  # the last quarter twice the rest
+        h.close(np.zeros((100, 3)), D, np.zeros((100, 3)), cut_samples=10 * (k + 1))
+    rms = [math.sqrt((75 * lv**2 + 25 * (2 * lv) ** 2) / 100) for lv in levels]
+    want = [0.002 / rms[3], 0.002 / rms[2], 0.002 / rms[1], 0.002 / (2 * levels[3]), 0.4]
+    assert h.features(0.002) == pytest.approx(want, rel=1e-12)
+    h.reset()
+    assert h.features(0.002) == [1.0, 1.0, 1.0, 1.0, 0.0]
+
+
+def test_the_kinds_and_their_sizes():
+    assert (observation_dim("paper"), observation_dim("forecast")) == (3, 8)
+    assert observation_for_dim(8) == "forecast" and observation_for_dim(3) == "paper"
+    assert observation_high("forecast").shape == (8,)
+    with pytest.raises(ValueError, match="observation"):
+        observation_dim("clairvoyant")
+    with pytest.raises(ValueError, match="5 entries"):
+        observation_for_dim(5)
+
+
+def test_the_env_observes_the_last_windows_bounds_from_the_consoles_by_hand():
+    """Scenario II-2 (expert reference) without layers: the fused deviation is X_T − X_E of the case's own
+    consoles, so each observed bound is ε / rms(X_T − X_E) of that window, clipped at 1 (6 windows compared);
+    the paper's three entries are those of the paper's observation on the same run, and so are the rewards."""
+    from rl.env import EngagementEnv
+
+    env = EngagementEnv(scenario="II-2", safety=False, observation="forecast")
+    paper = EngagementEnv(scenario="II-2", safety=False)
+    assert env.observation_space.shape == (8,) and paper.observation_space.shape == (3,)
+    obs, _ = env.reset(seed=3)
+    p_obs, _ = paper.reset(seed=3)
+    assert list(obs[3:]) == [1.0, 1.0, 1.0, 1.0, 0.0]
+    d = env._draw
+    M = env.config.resolved_settings.window_samples
+    eps = env.session.config.rmse_limit
+    dev = np.asarray(d.trainee) - np.asarray(d.expert)
+    bounds, compared = [], 0
+    for k, a in enumerate([0.2, 0.9, 0.5, 0.7, 0.3, 0.6]):
+        obs, r, *_ = env.step(np.array([a], np.float32))
+        p_obs, p_r, *_ = paper.step(np.array([a], np.float32))
+        np.testing.assert_array_equal(obs[:3], p_obs)
+        assert r == p_r
+        w = dev[k * M:(k + 1) * M]
+        bounds.insert(0, min(1.0, eps / math.sqrt(np.mean(np.sum(w * w, axis=1)))))
+        q = w[M - M // 4:]
+        want = (bounds + [1.0, 1.0])[:3] + [min(1.0, eps / math.sqrt(np.mean(np.sum(q * q, axis=1)))), 0.0]
+        np.testing.assert_allclose(obs[3:], np.float32(want), rtol=1e-6)
+        compared += 1
+    assert compared == 6 and min(bounds) < 0.9  # the bounds are the trainee's, not 1
+
+
+def test_regulate_gives_an_agent_the_observation_it_was_trained_on():
+    from rl.ddpg import DDPG
+    from rl.env import EngagementEnv
+    from rl.training import regulate
+
+    env = EngagementEnv(scenario="I-1")
+    tr = regulate(DDPG(8, 1), env, steps=3, seed=0)
+    assert env.config.observation == "forecast" and len(tr.omega) == 3
+    with pytest.raises(ValueError, match="5 entries"):
+        regulate(DDPG(5, 1), env, steps=1)
