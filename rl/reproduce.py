@@ -75,18 +75,18 @@ VALIDATION_OMEGAS = (0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95)
 """ω* of the generalist's validation trainees, each against the expert and against a desired trajectory."""
 
 
-def validation_envs(seed: int = 0, observation: str = "paper") -> list[EngagementEnv]:
+def validation_envs(seed: int = 0, observation: str = "paper", safety: bool = False) -> list[EngagementEnv]:
     """Held-out trainees from the generalist's own distribution (never the seven cases it is reported on).
 
     One trainee per ω* in ``VALIDATION_OMEGAS`` for each reference kind; the
     task, threshold, roughness and noise are drawn from their own seeds; the agent observes them as it
-    trains (``observation``).
+    trains (``observation``), behind the default layers with ``safety``.
     """
     envs = []
     for j, fraction in enumerate((0.0, 1.0)):
         for i, w in enumerate(VALIDATION_OMEGAS):
             envs.append(generalist_env(omega_range=(w, w), desired_fraction=fraction, observation=observation,
-                                       seed=VALIDATION_SEED + 1000 * seed + 10 * j + i))
+                                       safety=safety, seed=VALIDATION_SEED + 1000 * seed + 10 * j + i))
     return envs
 
 
@@ -164,13 +164,16 @@ def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0
 
 
 def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: int | None = None,
-                     log_csv=None, progress: bool = True, env_kwargs: dict | None = None, select: bool = True):
+                     log_csv=None, progress: bool = True, env_kwargs: dict | None = None, select: bool = True,
+                     criterion: str = "omega"):
     """Train the generalist over the trainee distribution and keep its best validated snapshot.
 
     Returns the training result (its agent holds the chosen snapshot) and the selection's record
     (the chosen episode, its validation errors and every evaluation).  ``env_kwargs`` override the
-    training environment's settings (e.g. ``violation_penalty``), not the validation trainees'.
-    ``select=False`` keeps the last snapshot (the record then names the last episode and no errors).
+    training environment's settings (e.g. ``violation_penalty``); the validation trainees take its
+    observation.  ``select=False`` keeps the last snapshot (the record then names the last episode and no
+    errors).  ``criterion`` (:class:`~rl.selection.SelectionConfig`): "omega", nearest ω* without the layers
+    (the paper's cases' measure), or "engagement", η less the layers' cuts behind the default layers.
     """
     env = generalist_env(**(env_kwargs or {}))
     if not select:
@@ -178,8 +181,8 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
                     desc="training generalist")
         return res, {"episode": episodes, "validation_worst_error": None, "validation_mean_error": None,
                      "validation_score": None, "validation_violations": None, "evaluations": []}
-    selector = PolicySelector(validation_envs(seed, env.config.observation),
-                              SelectionConfig(start=max(10, episodes // 3)))
+    selector = PolicySelector(validation_envs(seed, env.config.observation, safety=criterion == "engagement"),
+                              SelectionConfig(start=max(10, episodes // 3), criterion=criterion))
     res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
                 desc="training generalist", callback=selector)
     chosen = selector.finish(res.agent, episodes)

@@ -1,4 +1,4 @@
-"""Choosing the policy to deploy: the training snapshot that does best on held-out validation trainees.
+r"""Choosing the policy to deploy: the training snapshot that does best on held-out validation trainees.
 
 DDPG's policy keeps moving while it trains (the critic chases a changing
 target, the exploration noise keeps feeding it new transitions), so the last
@@ -19,6 +19,18 @@ improves everywhere else.  Measured on two seeds' snapshots (every 10
 episodes from 60 to 300, errors on the seven cases of the paper): the worst
 and the mean picked snapshots 0.031–0.057 from ω* on the cases, the trimmed
 mean 0.019 and 0.008.
+
+That criterion (``criterion="omega"``, the default) suits an agent trained as the paper's Algorithm 1 is,
+on the MDP without layers, whose converged proposal should be ω*.  An agent trained behind the layers is
+better judged behind them (``criterion="engagement"``): each rollout's loss is what it left of the
+trainee's engagement and how much of it the layers had to cut,
+
+.. math:: \ell = (1 - \eta) + p_c\,\frac{\text{cut samples}}{\text{samples}},
+          \qquad \eta = \frac{\sum_k \bar\omega_k}{\sum_k b_k}
+
+(η against the clairvoyant bounds b_k, the cut samples those the guard cut or the filter held below the
+proposal, p_c = ``cut_price``), trimmed and averaged the same way; a snapshot with a window over ε is
+worse than any without.
 """
 
 from __future__ import annotations
@@ -27,6 +39,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from safety.engagement import engagement_metrics
 
 __all__ = ["SelectionConfig", "Evaluation", "PolicySelector"]
 
@@ -47,8 +61,17 @@ class SelectionConfig:
     """Starting authorities of the rollouts on every validation trainee (fractions of ζ)."""
     trim: int = 2
     """Trainees whose errors are dropped (the largest) before the errors are averaged into the score."""
+    criterion: str = "omega"
+    """"omega": a trainee's error is |converged proposal − ω*|; "engagement": (1 − η) plus ``cut_price`` times
+    the share of samples the layers cut (validation environments behind the layers)."""
+    cut_price: float = 0.5
+    """With ``criterion="engagement"``: the loss of a rollout whose every sample the layers cut."""
 
     def __post_init__(self) -> None:
+        if self.criterion not in ("omega", "engagement"):
+            raise ValueError(f"SelectionConfig.criterion must be 'omega' or 'engagement', got {self.criterion!r}")
+        if not (isinstance(self.cut_price, (int, float)) and math.isfinite(self.cut_price) and self.cut_price >= 0):
+            raise ValueError(f"SelectionConfig.cut_price must be a finite number >= 0, got {self.cut_price!r}")
         if int(self.trim) != self.trim or self.trim < 0:
             raise ValueError(f"SelectionConfig.trim must be a non-negative integer, got {self.trim!r}")
         for name in ("every", "start", "steps", "tail"):
@@ -68,11 +91,13 @@ class Evaluation:
     episode: int
     """Training episodes completed when the policy was evaluated."""
     errors: tuple[float, ...]
-    """|converged decision − ω*| per validation trainee (the worse of its starts)."""
+    """Per validation trainee, the worse of its starts: |converged decision − ω*|, or the engagement loss."""
     violations: int
-    """Windows over ε in all rollouts (no safety layers in the validation environments)."""
+    """Windows over ε in all rollouts."""
     trim: int = 0
     """The largest errors left out of :attr:`score`."""
+    strict: bool = False
+    """A window over ε makes this evaluation worse than any without (the engagement criterion)."""
 
     @property
     def worst(self) -> float:
@@ -92,8 +117,12 @@ class Evaluation:
         return float(keep.mean())
 
     def better_than(self, other: Evaluation | None) -> bool:
-        """Smaller score, then smaller worst error."""
-        return other is None or (self.score, self.worst) < (other.score, other.worst)
+        """Smaller score, then smaller worst error (with ``strict``: none over ε first)."""
+        if other is None:
+            return True
+        if self.strict and (self.violations > 0) != (other.violations > 0):
+            return self.violations == 0
+        return (self.score, self.worst) < (other.score, other.worst)
 
 
 class PolicySelector:
@@ -140,16 +169,25 @@ class PolicySelector:
             worst = 0.0
             for w0 in cfg.initial_omegas:
                 obs, _ = env.reset(options={"same_trainee": True, "initial_omega": w0 * zeta})
-                proposed = []
+                proposed, applied, cut, samples = [], [], 0, 0
                 for _ in range(cfg.steps):
                     obs, _, terminated, truncated, info = env.step(np.array([policy(obs)], np.float32))
                     proposed.append(info["proposed"])
+                    applied.append(info["applied"])
+                    cut += int(info["guard_samples"]) + int(info["filter_samples"])
+                    samples += env.config.resolved_settings.window_samples
                     violations += int(info["violation"])
                     if terminated or truncated:
                         break
-                worst = max(worst, abs(float(np.mean(proposed[-cfg.tail :])) - env.omega_star))
+                if cfg.criterion == "omega":
+                    loss = abs(float(np.mean(proposed[-cfg.tail :])) - env.omega_star)
+                else:  # what it left of the engagement, and what the layers had to cut
+                    eta = engagement_metrics(applied, env.window_bounds).efficiency
+                    loss = (1.0 - eta) + cfg.cut_price * cut / max(samples, 1)
+                worst = max(worst, loss)
             errors.append(worst)
-        ev = Evaluation(episode=int(episode), errors=tuple(errors), violations=violations, trim=cfg.trim)
+        ev = Evaluation(episode=int(episode), errors=tuple(errors), violations=violations, trim=cfg.trim,
+                        strict=cfg.criterion == "engagement")
         self.history.append(ev)
         return ev
 

@@ -96,3 +96,37 @@ def test_bad_selection_settings_are_refused():
         PolicySelector([])
     with pytest.raises(ValueError, match="optimum"):
         PolicySelector([EngagementEnv(scenario="I-1", trainee="learning", safety=False, episode_windows=3)])
+
+
+def test_the_engagement_criterion_is_eta_less_the_priced_cuts_behind_the_layers():
+    """Behind the default layers on case II-2: each start's loss is (1 − η) + p_c · cut share, worked from the
+    same rollouts through regulate and the engagement metrics; the worse start is the trainee's error, and a
+    proposal the layers must cut back (ω̂ = 1) loses to one near the bound."""
+    from rl.baselines import trace_metrics
+    from rl.training import regulate
+
+    env = EngagementEnv(scenario="II-2", episode_windows=12, seed=1)
+    cfg = SelectionConfig(steps=12, tail=4, criterion="engagement", cut_price=0.5)
+    sel = PolicySelector([env], cfg)
+    M = env.config.resolved_settings.window_samples
+    evals = {}
+    for a in (0.999, 0.55):
+        got = sel.consider(_constant_agent(a), int(a * 100))
+        assert got.strict and len(got.errors) == 1
+        losses = []
+        for w0 in cfg.initial_omegas:
+            oracle = EngagementEnv(scenario="II-2", episode_windows=12, seed=1)
+            tr = regulate(_constant_agent(a), oracle, steps=12, initial_omega=w0, seed=1)
+            m = trace_metrics(tr, oracle.window_bounds)
+            losses.append((1 - m.efficiency) + 0.5 * (m.guard_samples + m.filter_samples) / (12 * M))
+        assert got.errors[0] == pytest.approx(max(losses), rel=1e-9)
+        evals[a] = got
+    assert evals[0.999].errors[0] > evals[0.55].errors[0] and sel.best.episode == 55
+
+
+def test_a_snapshot_over_eps_loses_to_any_within_under_the_engagement_criterion():
+    over = Evaluation(episode=1, errors=(0.01,), violations=1, strict=True)
+    within = Evaluation(episode=2, errors=(0.30,), violations=0, strict=True)
+    assert within.better_than(over) and not over.better_than(within)
+    with pytest.raises(ValueError, match="criterion"):
+        SelectionConfig(criterion="eta")
