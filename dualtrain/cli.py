@@ -36,11 +36,11 @@ BENCH_DESCRIPTION = ("Run every benchmark in bench/ (estimation, shared control,
 
 
 def load_agent(path: str, allow_unverified: bool = False):
-    """The numpy policy of a DDPG checkpoint (refused, without running code, when corrupt; a format-1 file only with
-    ``allow_unverified``)."""
-    from rl.ddpg import DDPG
+    """The numpy policy of a DDPG checkpoint, or of an ensemble's folder (:class:`rl.ensemble.MedianEnsemble`);
+    refused, without running code, when corrupt; a format-1 file only with ``allow_unverified``."""
+    from rl.training import load_policy
 
-    return DDPG.load(path, allow_unverified=allow_unverified).numpy_policy()  # a CheckpointError is a ValueError
+    return load_policy(path, allow_unverified=allow_unverified).numpy_policy()  # a CheckpointError is a ValueError
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -216,7 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "authorities (or a given one), behind the safety filter and guard. Prints the converged "
                      "decision against the analytic optimum ω*; writes DIR/regulation.csv and regulation.png."),
     )
-    r.add_argument("checkpoint", help="agent checkpoint (.safetensors) from `dualtrain train` or `reproduce`")
+    r.add_argument("checkpoint", help="agent checkpoint (.safetensors) from `dualtrain train` or `reproduce`, or an "
+                                      "ensemble's folder (rl.ensemble: the median of its members' proposals)")
     r.add_argument("--allow-unverified", action="store_true",
                    help="read a format-1 checkpoint, which carries no SHA-256 of its tensors (only if you trust it)")
     add_env_args(r, "out/regulate")

@@ -169,7 +169,10 @@ def cmd_regulate(args: argparse.Namespace) -> int:
     env = _env_from_args(args, safety=args.safety, rig=rig)
     from rl.checkpoint import read_header
 
-    notes = _rate_notes(env, read_header(Path(args.checkpoint))[0])
+    header = Path(args.checkpoint)
+    if header.is_dir():  # an ensemble: its members were trained on the same rig (the first one's header)
+        header = header / "member_0.safetensors"
+    notes = _rate_notes(env, read_header(header)[0])
     for note in notes:
         print(note, file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)

@@ -222,7 +222,8 @@ def add_parsers(sub, load_agent=None) -> None:
     s.add_argument("--key", required=True,
                    help="the long-term key file, the station's (make one with dualtrain keygen)")
     pol = s.add_mutually_exclusive_group()
-    pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂")
+    pol.add_argument("--agent", help="a DDPG checkpoint (agent.safetensors) to decide ω̂, or an ensemble's folder "
+                                     "(the median of its members' proposals)")
     s.add_argument("--allow-unverified", action="store_true",
                    help="read a format-1 checkpoint, which carries no SHA-256 of its tensors (only if you trust it)")
     pol.add_argument("--constant", type=argtypes.unit_interval, default=1.0,

@@ -22,7 +22,7 @@ import numpy as np
 from rtcore import lib as _rt
 from shared_control.contracts import FEEDBACK_MODES, REFERENCES, SessionConfig
 from shared_control.decision import DecisionStage, LookBack
-from shared_control.observation import observation_for_dim
+from shared_control.observation import observation_of
 from shared_control.skill import OnlineSkillAssessor
 from shared_control.window import WindowAccumulator
 
@@ -97,7 +97,7 @@ class WindowDecider:
         self.hello = hello
         self.config = SessionConfig(settings=self.settings, reference=REFERENCES[hello.reference],
                                     feedback=feedback,
-                                    observation=observation_for_dim(int(getattr(policy, "obs_dim", 3))))
+                                    observation=observation_of(policy))
         self.feedback = feedback
         self.rmse_limit = float(hello.rmse_limit)  # ε of the decisions: the HELLO's, or an instructor's tighter one
         self.policy = policy

@@ -163,6 +163,11 @@ class NumpyActor:
             self.weights = [m.weight.detach().cpu().float().numpy().copy() for m in linears]
             self.biases = [m.bias.detach().cpu().float().numpy().copy() for m in linears]
 
+    @property
+    def obs_dim(self) -> int:
+        """The observation's entries the actor takes (3: the paper's; 8: the forecast observation)."""
+        return int(self.weights[0].shape[1])
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ(s) for one observation (obs_dim,), shape (act_dim,)."""
         h = np.asarray(obs, dtype=np.float32).reshape(-1)

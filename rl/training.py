@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared_control.observation import observation_for_dim
+from shared_control.observation import observation_of
 
 from .ddpg import DDPG, DDPGConfig
 
@@ -279,7 +279,7 @@ def match_observation(policy, env) -> None:
     if not hasattr(env, "observe_as"):
         raise ValueError(f"the policy takes {dim} observation entries, the environment gives "
                          f"{int(np.prod(env.observation_space.shape))}")
-    env.observe_as(observation_for_dim(int(dim)))
+    env.observe_as(observation_of(policy))
 
 
 def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, seed: int = 0) -> RegulationTrace:
@@ -326,6 +326,11 @@ def regulate(policy, env, steps: int = 200, initial_omega: float | None = None, 
 
 
 def load_policy(path: str | os.PathLike, allow_unverified: bool = False):
-    """A trained actor from a checkpoint, as a policy (observation → ω̂); a format-1 file only with
+    """A trained actor from a checkpoint, or the median of several from an ensemble's folder
+    (:class:`rl.ensemble.MedianEnsemble`), as a policy (observation → ω̂); a format-1 file only with
     ``allow_unverified`` (it carries no SHA-256)."""
+    if Path(path).is_dir():
+        from .ensemble import MedianEnsemble
+
+        return MedianEnsemble.load(path, allow_unverified=allow_unverified)
     return DDPG.load(path, allow_unverified=allow_unverified)

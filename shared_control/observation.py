@@ -32,8 +32,8 @@ import numpy as np
 
 from .contracts import OBSERVATION_HIGH, OBSERVATIONS, clip_observation
 
-__all__ = ["OBSERVATIONS", "observation_dim", "observation_for_dim", "observation_high", "window_bound",
-           "ForecastHistory", "make_observation"]
+__all__ = ["OBSERVATIONS", "observation_dim", "observation_for_dim", "observation_of", "observation_high",
+           "window_bound", "ForecastHistory", "make_observation"]
 
 _DIMS = {"paper": 3, "forecast": 8}
 _BOUNDS_KEPT = 3  # the last three windows' bounds
@@ -52,6 +52,13 @@ def observation_for_dim(dim: int) -> str:
         if n == dim:
             return kind
     raise ValueError(f"no observation has {dim} entries (paper: 3, forecast: 8)")
+
+
+def observation_of(policy, default: str = "paper") -> str:
+    """The observation kind ``policy`` takes: its ``obs_dim`` says which (an agent's, a checkpoint's), else
+    ``default`` (a policy that does not say, such as a constant)."""
+    dim = getattr(policy, "obs_dim", None)
+    return default if dim is None else observation_for_dim(int(dim))
 
 
 def observation_high(kind: str) -> np.ndarray:

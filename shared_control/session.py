@@ -24,6 +24,7 @@ command and stops the session with a reason.  A NaN never reaches the slave.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -57,6 +58,7 @@ from .core import (
 )
 from .decision import DecisionStage, LookBack
 from .devices import ArrayDevice, ConstantPolicy, LearningTraineeDevice, LiveConsole
+from .observation import observation_of
 from .realtime import SampleLog
 from .skill import OnlineSkillAssessor
 from .window import WindowAccumulator
@@ -126,6 +128,8 @@ class TrainingSession:
                  safety: tuple | list = (), slave: Slave | None = None, record: bool = True) -> None:
         if config.reference == "desired" and desired is None:
             raise ValueError("reference 'desired' needs a desired-trajectory device")
+        if policy is not None:  # the observation the policy takes (an agent's obs_dim says which)
+            config = replace(config, observation=observation_of(policy, config.observation))
         self.config = config
         self.expert, self.trainee, self.desired = expert, trainee, desired
         self.policy = policy

@@ -124,3 +124,19 @@ def test_regulate_gives_an_agent_the_observation_it_was_trained_on():
     assert env.config.observation == "forecast" and len(tr.omega) == 3
     with pytest.raises(ValueError, match="5 entries"):
         regulate(DDPG(5, 1), env, steps=1)
+
+
+def test_a_session_gives_its_policy_the_observation_its_obs_dim_names():
+    from rl.ddpg import DDPG
+    from shared_control import get_scenario
+    from shared_control.scenarios import build_session
+
+    sc = get_scenario("II-2")
+    forecast = build_session(sc, policy=DDPG(8, 1), record=False)
+    paper = build_session(sc, policy=DDPG(3, 1), record=False)
+    forecast.reset()
+    paper.reset()
+    wf, wp = forecast.run(windows=4), paper.run(windows=4)
+    assert forecast.config.observation == "forecast" and paper.config.observation == "paper"
+    assert [w.observation.shape for w in wf] == [(8,)] * 4 and [w.observation.shape for w in wp] == [(3,)] * 4
+    assert wf[3].observation[3] < 1.0  # the bounds of windows that closed

@@ -1,0 +1,121 @@
+"""Several trained agents deployed as one policy: the median of their proposals.
+
+One DDPG agent trained over a distribution of trainees is one draw of a noisy process: across seeds the
+same recipe lands a few hundredths either side of ω* on a different case each time.  Where the seeds'
+errors are not the same, the median of their proposals is nearer than most of them, and one seed that
+learnt a corner badly is outvoted.  Every member takes the same observation; the ensemble is an
+``AuthorityPolicy`` (observation → ω̂ ∈ [0, 1]) with the members' ``obs_dim``.
+
+On disk an ensemble is a folder: each member's checkpoint (``member_0.safetensors``, …, each verified by
+its own SHA-256 as :meth:`rl.DDPG.load` does) and ``ensemble.json``, which names them and holds each
+file's SHA-256.  Loading reads the manifest (bounded), refuses a member that is a link, is not named as a
+member, or whose bytes do not match, and only then builds networks; nothing in it is executed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .checkpoint import CheckpointError
+
+__all__ = ["MedianEnsemble", "ENSEMBLE_MANIFEST"]
+
+ENSEMBLE_MANIFEST = "ensemble.json"
+"""The manifest's file name inside an ensemble's folder."""
+
+_MEMBER = re.compile(r"member_[0-9]{1,3}\.safetensors")
+_MANIFEST_MAX = 64 * 1024  # bytes
+_FORMAT = "dualtrain-ensemble"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class MedianEnsemble:
+    """The median of several policies' actions ω̂.
+
+    Parameters
+    ----------
+    members : sequence of policies
+        Trained agents (:class:`rl.DDPG` or their numpy policies), all taking the same observation.
+    """
+
+    def __init__(self, members) -> None:
+        self.members = list(members)
+        if not self.members:
+            raise ValueError("an ensemble needs at least one member")
+        dims = {int(getattr(m, "obs_dim", 3)) for m in self.members}
+        if len(dims) != 1:
+            raise ValueError(f"an ensemble's members must take the same observation, got obs_dim {sorted(dims)}")
+        self.obs_dim = dims.pop()
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+    def __call__(self, obs: np.ndarray) -> float:
+        """The median of the members' ω̂ for ``obs`` (of an even count, the mean of the middle two)."""
+        a = np.array([float(m(obs)) for m in self.members])
+        return float(min(max(np.median(a), 0.0), 1.0))
+
+    def numpy_policy(self) -> MedianEnsemble:
+        """The ensemble of the members' numpy policies (the live path's)."""
+        return MedianEnsemble([m.numpy_policy() if hasattr(m, "numpy_policy") else m for m in self.members])
+
+    def save(self, folder: str | Path, metadata: dict[str, str] | None = None, *, overwrite: bool = False) -> Path:
+        """Write each member's checkpoint and the manifest into ``folder``; an existing ensemble is kept unless
+        ``overwrite``."""
+        out = Path(folder)
+        manifest = out / ENSEMBLE_MANIFEST
+        if manifest.exists() and not overwrite:
+            raise FileExistsError(f"{manifest} exists (overwrite=True, --force on the command line, replaces it)")
+        out.mkdir(parents=True, exist_ok=True)
+        files = {}
+        for i, m in enumerate(self.members):
+            path = m.save(out / f"member_{i}.safetensors", metadata, overwrite=True)
+            files[path.name] = _sha256(path)
+        manifest.write_text(json.dumps({"format": _FORMAT, "format_version": 1, "members": files,
+                                        "obs_dim": self.obs_dim, "metadata": metadata or {}}, indent=1))
+        return out
+
+    @classmethod
+    def load(cls, folder: str | Path, *, allow_unverified: bool = False) -> MedianEnsemble:
+        """The ensemble saved in ``folder`` (each member a :class:`rl.DDPG`); a bad manifest or member is refused
+        (:class:`~rl.checkpoint.CheckpointError`) before any network is built."""
+        from .ddpg import DDPG
+
+        root = Path(folder)
+        manifest = root / ENSEMBLE_MANIFEST
+        if not manifest.is_file() or manifest.is_symlink():
+            raise CheckpointError(f"{root}: not an ensemble folder (no {ENSEMBLE_MANIFEST}, or it is a link)")
+        if manifest.stat().st_size > _MANIFEST_MAX:
+            raise CheckpointError(f"{manifest}: larger than {_MANIFEST_MAX} bytes")
+        try:
+            meta = json.loads(manifest.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise CheckpointError(f"{manifest}: not JSON ({e})") from None
+        if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
+            raise CheckpointError(f"{manifest}: not a {_FORMAT} manifest")
+        members = meta.get("members")
+        if not isinstance(members, dict) or not 1 <= len(members) <= 1000:
+            raise CheckpointError(f"{manifest}: 'members' must map 1 to 1000 member files to their SHA-256")
+        paths = []
+        for name, digest in sorted(members.items()):
+            path = root / str(name)
+            if not (isinstance(name, str) and _MEMBER.fullmatch(name)):
+                raise CheckpointError(f"{manifest}: {name!r} is not a member's name (member_N.safetensors)")
+            if path.is_symlink() or not path.is_file():
+                raise CheckpointError(f"{path}: missing, or a link (members are read from the folder itself)")
+            if _sha256(path) != digest:
+                raise CheckpointError(f"{path}: its bytes do not match the manifest's SHA-256")
+            paths.append(path)
+        return cls([DDPG.load(p, allow_unverified=allow_unverified) for p in paths])
