@@ -22,7 +22,7 @@ from pathlib import Path
 from shared_control import argtypes
 
 from . import cli_live
-from .cli_agent import add_env_args, cmd_regulate, cmd_reproduce, cmd_train
+from .cli_agent import add_env_args, add_recipe_args, cmd_regulate, cmd_reproduce, cmd_train
 from .cli_checks import cmd_assess, cmd_rig, cmd_validate
 from .cli_sweep import add_sweep_parser
 from .executor import EngineError, add_engine_args
@@ -254,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--seeds", type=argtypes.positive_count, default=None, metavar="N",
                     help="also train the generalist for seeds 0 … N−1 and write the across-seeds table "
                          "(DIR/across_seeds/, a sweep on --engine)")
+    add_recipe_args(rp)
     add_engine_args(rp)
     rp.add_argument("--force", action="store_true", help="replace existing results")
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -17,7 +17,7 @@ from shared_control.settings import DEFAULT_SETTINGS
 from .cli_checks import names, rig_from_args
 from .executor import engine_from_args
 
-__all__ = ["cmd_train", "cmd_regulate", "cmd_reproduce", "add_env_args"]
+__all__ = ["cmd_train", "cmd_regulate", "cmd_reproduce", "add_env_args", "add_recipe_args", "recipe_from_args"]
 
 
 def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
@@ -253,7 +253,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     try:
         res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
                         progress=not args.no_progress, force=args.force, episodes=args.episodes,
-                        workers=engine.workers)
+                        workers=engine.workers, recipe=recipe_from_args(args))
     except (FileExistsError, ValueError) as exc:
         print(f"dualtrain reproduce: {exc}", file=sys.stderr)
         return 2
@@ -271,7 +271,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             shutil.rmtree(where)
         rows = res["cases"]
         paths = across_seeds(Path(args.out), args.seeds, [r["case"] for r in rows], res["meta"]["episodes"],
-                             rows[0]["runs"], rows[0]["steps"], engine, not args.no_progress)
+                             rows[0]["runs"], rows[0]["steps"], engine, not args.no_progress,
+                             recipe=recipe_from_args(args))
         print(paths["md"].read_text(), file=text)
         print("wrote " + ", ".join(str(p) for p in paths.values()), file=text)
     if args.json:
@@ -283,6 +284,35 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                           "heldout": res.get("nonstationary", {}).get("summary"),
                           "files": [str(Path(args.out) / f) for f in ("results.json", "results.md")]}))
     return 0
+
+
+def add_recipe_args(p: argparse.ArgumentParser) -> None:
+    """How the generalist is trained and selected (``rl.reproduce.GeneralistRecipe``; default the paper's way)."""
+    g = p.add_argument_group("training recipe (default: the paper's way)")
+    g.add_argument("--observation", choices=["paper", "forecast"], default="paper",
+                   help="the agent's observation: the paper's (skill, ω, Δ/ε), default; or forecast, those and the "
+                        "last three windows' bounds, the last window's trend and the share the layers cut")
+    g.add_argument("--train-behind-layers", action="store_true",
+                   help="train behind the default safety layers the agent is deployed with (default: without, as "
+                        "the paper's Algorithm 1)")
+    g.add_argument("--nonstationary-fraction", type=argtypes.unit_interval, default=0.0, metavar="F",
+                   help="the share of training trainees drawn non-stationary (training kinds and seeds; default 0)")
+    g.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
+                   help="reward cost per unit of the share of a window the layers cut (default 0)")
+    g.add_argument("--swing-cost", type=argtypes.non_negative, default=0.0, metavar="C",
+                   help="reward cost per unit of the proposal's change (default 0)")
+    g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
+                   help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
+                        "engagement less the layers' cuts behind the default layers")
+
+
+def recipe_from_args(args: argparse.Namespace):
+    """The :class:`rl.reproduce.GeneralistRecipe` of :func:`add_recipe_args`' flags."""
+    from rl.reproduce import GeneralistRecipe
+
+    return GeneralistRecipe(observation=args.observation, behind_layers=args.train_behind_layers,
+                            nonstationary_fraction=args.nonstationary_fraction, cut_cost=args.cut_cost,
+                            swing_cost=args.swing_cost, selection=args.selection)
 
 
 def add_env_args(p: argparse.ArgumentParser, out: str) -> None:

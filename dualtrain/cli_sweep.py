@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from shared_control import argtypes
@@ -43,14 +44,21 @@ def _start(out: Path, resume: bool, force: bool) -> str | None:
 
 
 def across_seeds(out: Path, seeds: int, cases: list[str], episodes: int, runs: int, steps: int, engine,
-                 progress: bool) -> dict[str, Path]:
-    """``reproduce --seeds N``: the generalist of seeds 0 … N−1, scored on ``cases`` (``out/across_seeds/``)."""
+                 progress: bool, recipe=None) -> dict[str, Path]:
+    """``reproduce --seeds N``: the generalist of seeds 0 … N−1, trained by ``recipe`` (default the paper's way),
+    scored on ``cases`` (``out/across_seeds/``)."""
+    from rl.reproduce import GeneralistRecipe
+
     from .sweep import SweepConfig, run_sweep, trials_of, write_tables
 
-    cfg = SweepConfig(cases=tuple(cases), episodes=episodes, runs=runs, regulate_steps=steps)
+    cfg = SweepConfig(cases=tuple(cases), episodes=episodes, runs=runs, regulate_steps=steps,
+                      recipe=recipe or GeneralistRecipe())
     where = out / "across_seeds"
     records = run_sweep(trials_of(list(range(seeds)), {}, cfg), where, engine, resume=True, progress=progress)
-    return write_tables(records, where, title=f"Across seeds (the generalist, {episodes} episodes)")
+    from .reproduce import recipe_text
+
+    how = "" if cfg.recipe == GeneralistRecipe() else f"; trained {recipe_text(asdict(cfg.recipe))}"
+    return write_tables(records, where, title=f"Across seeds (the generalist, {episodes} episodes{how})")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

@@ -9,6 +9,7 @@ the checkpoints and the figures.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -23,6 +24,7 @@ from rl.optimum import optimal_engagement
 from rl.reproduce import (
     BUILT_IN_RIG,
     TRAINING_CONFIG,
+    GeneralistRecipe,
     episodes_for,
     score_case,
     train_generalist,
@@ -36,7 +38,7 @@ from .executor import EngineConfig, run_cells
 from .figures import plot_against_bound, plot_deviation, plot_regulation, plot_training
 from .heldout import HELDOUT_COUNT, markdown_table, score_nonstationary, summarize
 
-__all__ = ["reproduce"]
+__all__ = ["reproduce", "recipe_text"]
 
 
 def _score_cell(cell, runs: int, steps: int, seed: int):
@@ -53,13 +55,16 @@ def _score_cell(cell, runs: int, steps: int, seed: int):
 def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
               cases: list[str] | None = None, seed: int = 0, runs: int = 10, steps: int = 200,
               progress: bool = True, force: bool = False, episodes: int | None = None,
-              workers: int | None = None) -> dict:
+              workers: int | None = None, recipe: GeneralistRecipe | None = None) -> dict:
     """Run the main job and write ``results.json``, ``results.md``, the checkpoints and the figures into ``out``.
 
     ``episodes`` overrides the training length of :func:`episodes_for`; ``runs``
     and ``steps`` set the regulation (Algorithm 2) per case; ``workers`` the processes that score
     the cases and the held-out trainees (default: the cores; the results do not depend on it).
+    ``recipe`` says how the agent is trained and selected (default the paper's way,
+    :class:`rl.reproduce.GeneralistRecipe`; per case, its observation, layers and costs).
     """
+    recipe = recipe or GeneralistRecipe()
     t_start = time.perf_counter()
     out = Path(out)
     names = [get_scenario(c).name for c in (cases or list(SCENARIOS))]
@@ -75,7 +80,8 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     selection = None
     if per_case:
         for case in names:
-            env = EngagementEnv(scenario=case, safety=False)
+            own = {k: v for k, v in recipe.env_kwargs().items() if k != "nonstationary_fraction"}
+            env = EngagementEnv(scenario=case, **own)
             res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / f"training_{case}.csv",
                         progress=progress, desc=f"training {case}")
             agents[case] = res.agent
@@ -87,10 +93,11 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
                           f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
     else:
         res, selection = train_generalist(cfg, episodes, seed, log_csv=out / "training_generalist.csv",
-                                          progress=progress)
+                                          progress=progress, recipe=recipe)
         res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes),
                                                               "selected_episode": str(selection["episode"]),
-                                                              "seed": str(seed), "rig": BUILT_IN_RIG},
+                                                              "seed": str(seed), "rig": BUILT_IN_RIG,
+                                                              "recipe": json.dumps(asdict(recipe))},
                        overwrite=True)
         plot_training(out / "figures" / "training_generalist.png", res.episodes,
                       "Generalist: training over a distribution of trainees (Algorithm 1)",
@@ -148,6 +155,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         "learn_seconds": float(sum(r.learn_seconds for r in runs)),
         "figures": figs,
         "selection": selection,
+        "recipe": asdict(recipe),
     }
     layers = {"stacks": {k: list(v) if v else [] for k, v in STACKS.items()}, "rows": layer_rows,
               "summary": summarize_layers(layer_rows) if layer_rows else []}
@@ -156,6 +164,21 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     (out / "results.json").write_text(summary_json(doc, indent=2))
     (out / "results.md").write_text(_markdown(rows, meta, held_rows, held_summary, layers["summary"]))
     return doc
+
+
+def recipe_text(recipe: dict) -> str:
+    """How the agent was trained, in words, from its recipe's fields."""
+    if not recipe or recipe == asdict(GeneralistRecipe()):
+        return "the paper's way: Algorithm 1 without the layers, the paper's observation and reward"
+    parts = ["behind the default layers" if recipe.get("behind_layers") else "without the layers",
+             f"the {recipe.get('observation', 'paper')} observation"]
+    if recipe.get("nonstationary_fraction"):
+        parts.append(f"{recipe['nonstationary_fraction']:.0%} of its trainees non-stationary")
+    if recipe.get("cut_cost") or recipe.get("swing_cost"):
+        parts.append(f"a cut cost {recipe.get('cut_cost', 0):g} and a swing cost {recipe.get('swing_cost', 0):g}")
+    chosen = "engagement behind the layers" if recipe.get("selection") == "engagement" else "nearness to ω*"
+    parts.append(f"its snapshot chosen by {chosen}")
+    return ", ".join(parts)
 
 
 def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_summary: dict | None = None,
@@ -168,6 +191,8 @@ def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_sum
         f"{meta['steps_per_episode']} steps, seed {meta['seed']}; {meta['seconds']:.0f} s in all. Regulation "
         f"(Algorithm 2) from {rows[0]['runs'] if rows else 10} random initial ω, {rows[0]['steps'] if rows else 200} "
         "decisions each, behind the safety filter and guard.",
+        "",
+        f"Trained {recipe_text(meta.get('recipe') or {})}.",
         "",
         "| case | ε (cm) | target Φ_Δ | measured Φ_Δ | paper ω | ω* | agent ω (mean ± sd) | max abs(ω − ω*) | "
         "final RMSE/ε | violations | violations without agent |",

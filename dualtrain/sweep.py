@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rl.reproduce import GeneralistRecipe
 from shared_control.argtypes import summary_json
 
 __all__ = ["SWEEP_PARAMS", "SweepConfig", "Trial", "parse_seeds", "parse_grid", "trials_of", "run_trial",
@@ -74,6 +75,8 @@ class SweepConfig:
     """Units of recordings that declare none."""
     heldout: bool = True
     """Also score each trial's agent on the held-out non-stationary trainees (``dualtrain.heldout``; about 15 s)."""
+    recipe: GeneralistRecipe = field(default_factory=GeneralistRecipe)
+    """How each trial's generalist is trained and selected (default the paper's way)."""
 
 
 @dataclass(frozen=True)
@@ -166,7 +169,7 @@ def run_trial(trial: Trial) -> dict:
     if cfg.trainee != "distribution":
         return _corpus_trial(trial, ddpg, episodes, steps, env_kwargs, t0)
     res, selection = train_generalist(ddpg, episodes, trial.seed, steps=None if steps is None else int(steps),
-                                      progress=False, env_kwargs=env_kwargs, select=cfg.select)
+                                      progress=False, env_kwargs=env_kwargs, select=cfg.select, recipe=cfg.recipe)
     rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed, baselines=False)[0]
             for case in cfg.cases]
     errors = {r["case"]: r["agent_omega_error"] for r in rows}

@@ -9,11 +9,15 @@ trained from the same seed in each of these ways, two processes at a time:
 * ``forecast``: behind the layers, with the forecast observation (the last three windows' bounds, the last
   window's trend and its cut share, ``--observation forecast``);
 * ``costs``: behind the layers, the paper's observation, the reward charging the layers' cuts and the swings;
-* ``forecast+costs``: both.
+* ``forecast+costs``: both;
+* ``layers+ns`` and ``forecast+ns``: behind the layers (the paper's observation, or the forecast one), half
+  of the training trainees non-stationary (the training kinds and seeds; the held-out ones stay out);
+* ``forecast+ns+select``: as ``forecast+ns``, the snapshot kept by engagement behind the layers (η less the
+  priced cuts, ``SelectionConfig.criterion = "engagement"``) instead of nearest ω* without them.
 
 Each is then scored behind the default stack, on the seven held-out non-stationary trainees (η, the layers'
 cuts, the decision variability, windows over ε) and on the paper's seven cases (the largest |ω − ω*| of
-three runs each).  About 8 minutes for two ways on 2 cores, 20 for all five.
+three runs each).  About 8 minutes for two ways on 2 cores, 35 for all eight.
 
     python examples/layers_in_training.py [--ways paper,layers,...] [--episodes 300] [--seed 0]
 """
@@ -29,18 +33,23 @@ import numpy as np
 from dualtrain.executor import EngineConfig, run_cells
 from dualtrain.heldout import score_nonstationary
 from rl.ddpg import DDPGConfig
-from rl.reproduce import TRAINING_CONFIG, score_case, train_generalist
+from rl.reproduce import TRAINING_CONFIG, GeneralistRecipe, score_case, train_generalist
 from shared_control import SCENARIOS
 
 COSTS = {"cut_cost": 0.1, "swing_cost": 0.1}
 """The costs of the ``costs`` ways: a window the layers cut throughout costs 0.1, as a swing of 0.1 in ω̂ does."""
-WAYS = {"paper": {}, "layers": {"safety": True}, "forecast": {"safety": True, "observation": "forecast"},
-        "costs": {"safety": True, **COSTS}, "forecast+costs": {"safety": True, "observation": "forecast", **COSTS}}
+LAYERS = {"behind_layers": True}
+FORECAST = {"behind_layers": True, "observation": "forecast"}
+NS = {"nonstationary_fraction": 0.5}
+WAYS = {"paper": GeneralistRecipe(), "layers": GeneralistRecipe(**LAYERS), "forecast": GeneralistRecipe(**FORECAST),
+        "costs": GeneralistRecipe(**LAYERS, **COSTS), "forecast+costs": GeneralistRecipe(**FORECAST, **COSTS),
+        "layers+ns": GeneralistRecipe(**LAYERS, **NS), "forecast+ns": GeneralistRecipe(**FORECAST, **NS),
+        "forecast+ns+select": GeneralistRecipe(**FORECAST, **NS, selection="engagement")}
 
 
 def train_and_score(way: str, episodes: int, seed: int) -> dict:
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
-    res, selection = train_generalist(cfg, episodes, seed, progress=False, env_kwargs=WAYS[way])
+    res, selection = train_generalist(cfg, episodes, seed, progress=False, recipe=WAYS[way])
     rows, _ = score_nonstationary(res.agent, seed=seed, baselines=())
     held = [r["policies"]["agent"] for r in rows]
     errors = [score_case(res.agent, c, runs=3, steps=200, seed=seed, baselines=False)[0]["agent_omega_error"]

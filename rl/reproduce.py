@@ -21,6 +21,8 @@ proposes.  The main job itself (the tables and figures) is the application's:
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,8 +36,8 @@ from .optimum import optimal_engagement
 from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
-__all__ = ["TRAINING_CONFIG", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY", "GENERALIST_LENGTH_UNIT",
-           "GENERALIST_ROUGHNESS_POWER", "generalist_env",
+__all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY",
+           "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
@@ -59,6 +61,46 @@ GENERALIST_ROUGHNESS_POWER = 2.0
 
 #: What the main job's checkpoints record as their rig: the built-in settings they were trained at.
 BUILT_IN_RIG = json.dumps(RigProfile().as_dict())
+
+
+@dataclass(frozen=True)
+class GeneralistRecipe:
+    """How the generalist is trained and its snapshot chosen; the defaults are the paper's way (Algorithm 1 on
+    the MDP without the layers, the paper's observation and reward, the snapshot nearest ω*)."""
+
+    observation: str = "paper"
+    """The agent's observation: "paper" (Φ_Δ, ω, Δ/ε) or "forecast" (``shared_control.observation``)."""
+    behind_layers: bool = False
+    """Train behind the default safety layers it is deployed with (the decision's feedback)."""
+    nonstationary_fraction: float = 0.0
+    """The share of training trainees drawn non-stationary (the training kinds and seeds only)."""
+    cut_cost: float = 0.0
+    """The reward's cost per unit of the share of a window the layers cut (``RewardConfig.cut_cost``)."""
+    swing_cost: float = 0.0
+    """The reward's cost per unit of the proposal's change (``RewardConfig.swing_cost``)."""
+    selection: str = "omega"
+    """How the snapshot is chosen (``SelectionConfig.criterion``): "omega" or "engagement"."""
+
+    def __post_init__(self) -> None:
+        from shared_control.contracts import OBSERVATIONS
+
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"GeneralistRecipe.observation must be one of {OBSERVATIONS}, got {self.observation!r}")
+        if self.selection not in ("omega", "engagement"):
+            raise ValueError(f"GeneralistRecipe.selection must be 'omega' or 'engagement', got {self.selection!r}")
+        if not (0.0 <= self.nonstationary_fraction <= 1.0):
+            raise ValueError(f"GeneralistRecipe.nonstationary_fraction must lie in [0, 1], got "
+                             f"{self.nonstationary_fraction!r}")
+        for name in ("cut_cost", "swing_cost"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"GeneralistRecipe.{name} must be a finite number >= 0, got {v!r}")
+
+    def env_kwargs(self) -> dict:
+        """The training environment's settings this recipe sets (over :func:`generalist_env`'s)."""
+        return {"observation": self.observation, "safety": self.behind_layers,
+                "nonstationary_fraction": self.nonstationary_fraction, "cut_cost": self.cut_cost,
+                "swing_cost": self.swing_cost}
 
 
 def generalist_env(**kwargs) -> EngagementEnv:
@@ -165,17 +207,20 @@ def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0
 
 def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: int | None = None,
                      log_csv=None, progress: bool = True, env_kwargs: dict | None = None, select: bool = True,
-                     criterion: str = "omega"):
+                     recipe: GeneralistRecipe | None = None):
     """Train the generalist over the trainee distribution and keep its best validated snapshot.
 
     Returns the training result (its agent holds the chosen snapshot) and the selection's record
     (the chosen episode, its validation errors and every evaluation).  ``env_kwargs`` override the
-    training environment's settings (e.g. ``violation_penalty``); the validation trainees take its
-    observation.  ``select=False`` keeps the last snapshot (the record then names the last episode and no
-    errors).  ``criterion`` (:class:`~rl.selection.SelectionConfig`): "omega", nearest ω* without the layers
-    (the paper's cases' measure), or "engagement", η less the layers' cuts behind the default layers.
+    training environment's settings (e.g. ``violation_penalty``), over the ``recipe``'s (default: the paper's
+    way, :class:`GeneralistRecipe`); the validation trainees take its observation.  ``select=False`` keeps the
+    last snapshot (the record then names the last episode and no errors).  The recipe's ``selection``:
+    "omega", nearest ω* without the layers (the paper's cases' measure), or "engagement", η less the layers'
+    cuts behind the default layers.
     """
-    env = generalist_env(**(env_kwargs or {}))
+    recipe = recipe or GeneralistRecipe()
+    env = generalist_env(**{**recipe.env_kwargs(), **(env_kwargs or {})})
+    criterion = recipe.selection
     if not select:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
                     desc="training generalist")

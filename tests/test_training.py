@@ -66,6 +66,29 @@ def test_reproduce_quick_per_case_one_case(tmp_path):
     assert len(written) >= 6 and [w for w in written if not writes("reproduce", w)] == []  # the docs' registry
 
 
+def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path):
+    """A forecast agent trained behind the layers, its snapshot chosen by engagement: the checkpoint takes eight
+    inputs, results.json and results.md say how it was trained, and the selection ran behind the layers."""
+    import json
+
+    from dualtrain.reproduce import reproduce
+    from rl.reproduce import GeneralistRecipe
+
+    recipe = GeneralistRecipe(observation="forecast", behind_layers=True, nonstationary_fraction=0.5, cut_cost=0.1,
+                              selection="engagement")
+    reproduce(tmp_path, cases=["II-1"], episodes=2, runs=1, steps=10, progress=False, recipe=recipe)
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["meta"]["recipe"] == {"observation": "forecast", "behind_layers": True,
+                                      "nonstationary_fraction": 0.5, "cut_cost": 0.1, "swing_cost": 0.0,
+                                      "selection": "engagement"}
+    agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
+    assert agent.obs_dim == 8 and json.loads(agent.metadata["recipe"]) == data["meta"]["recipe"]
+    text = (tmp_path / "results.md").read_text()
+    assert "behind the default layers, the forecast observation, 50% of its trainees non-stationary" in text
+    assert "chosen by engagement behind the layers" in text
+    assert 0.0 <= data["meta"]["selection"]["validation_worst_error"] <= 2.0  # 1 − η plus the priced cuts
+
+
 def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     import json
 
@@ -102,3 +125,22 @@ def test_updates_per_step_takes_that_many_learning_steps_per_window_and_one_is_a
     for bad in (0, 65, 2.0, True):
         with pytest.raises(ValueError, match="updates_per_step"):
             DDPGConfig(updates_per_step=bad)
+
+
+def test_the_recipe_flags_of_reproduce_make_the_recipe():
+    from dualtrain.cli import build_parser
+    from dualtrain.cli_agent import recipe_from_args
+    from rl.reproduce import GeneralistRecipe
+
+    p = build_parser()
+    assert recipe_from_args(p.parse_args(["reproduce"])) == GeneralistRecipe()  # the paper's way by default
+    got = recipe_from_args(p.parse_args(["reproduce", "--observation", "forecast", "--train-behind-layers",
+                                         "--nonstationary-fraction", "0.25", "--cut-cost", "0.2", "--swing-cost",
+                                         "0.3", "--selection", "engagement"]))
+    assert got == GeneralistRecipe("forecast", True, 0.25, 0.2, 0.3, "engagement")
+    for bad in (["--selection", "eta"], ["--nonstationary-fraction", "1.5"], ["--cut-cost", "-1"]):
+        with pytest.raises(SystemExit) as e:
+            p.parse_args(["reproduce", *bad])
+        assert e.value.code == 2
+    with pytest.raises(ValueError, match="nonstationary_fraction"):
+        GeneralistRecipe(nonstationary_fraction=2.0)

@@ -1,0 +1,77 @@
+"""Is the median of several seeds' agents nearer ω* than the seeds are? K generalists, one policy.
+
+The generalist (the main job's agent: the trainee distribution, its reward, the validated snapshot, trained
+without the layers as the paper's Algorithm 1) is trained from K seeds, two processes at a time, and the K
+agents are deployed as one policy, the median of their proposals (``rl.ensemble.MedianEnsemble``).  Each
+seed and the ensemble are scored behind the default stack on the paper's seven cases (the largest
+|ω − ω*| of three runs each) and on the seven held-out non-stationary trainees (η, the layers' cuts, the
+decision variability, windows over ε).  The ensemble is saved to ``--out`` (``dualtrain regulate DIR``
+and ``dualtrain serve --agent DIR`` take it).  About 4 minutes per two seeds on 2 cores.
+
+    python examples/seed_ensemble.py [--seeds 5] [--first 0] [--episodes 300] [--out out/ensemble]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from dataclasses import asdict
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from dualtrain.executor import EngineConfig, run_cells
+from dualtrain.heldout import score_nonstationary
+from rl.ddpg import DDPG, DDPGConfig
+from rl.ensemble import MedianEnsemble
+from rl.reproduce import TRAINING_CONFIG, score_case, train_generalist
+from shared_control import SCENARIOS
+
+
+def train_one(seed: int, episodes: int, folder: str) -> str:
+    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
+    res, _ = train_generalist(cfg, episodes, seed, progress=False)
+    return str(res.agent.save(Path(folder) / f"seed_{seed}.safetensors", overwrite=True))
+
+
+def score(policy, seed: int = 0) -> dict:
+    errors = {c: score_case(policy, c, runs=3, steps=200, seed=seed, baselines=False)[0]["agent_omega_error"]
+              for c in SCENARIOS}
+    rows, _ = score_nonstationary(policy, seed=seed, baselines=())
+    held = [r["policies"]["agent"] for r in rows]
+    worst = max(errors, key=errors.get)
+    return {"worst": errors[worst], "worst_case": worst, "within": sum(e <= 0.02 for e in errors.values()),
+            "eta": float(np.mean([h["efficiency"] for h in held])),
+            "cuts": int(sum(h["guard_samples"] + h["filter_samples"] for h in held)),
+            "variability": float(np.mean([h["decision_variability"] for h in held])),
+            "over": int(sum(h["violations"] for h in held))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5, help="agents in the ensemble (default 5)")
+    ap.add_argument("--first", type=int, default=0, help="the first seed (default 0)")
+    ap.add_argument("--episodes", type=int, default=300, help="training episodes (default 300, the main job's)")
+    ap.add_argument("--out", default="out/ensemble", help="where the ensemble is saved (default out/ensemble)")
+    args = ap.parse_args()
+    seeds = list(range(args.first, args.first + args.seeds))
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = run_cells(partial(train_one, episodes=args.episodes, folder=tmp), seeds, EngineConfig(workers=2),
+                          desc="trainings")
+        agents = [DDPG.load(p) for p in paths]
+    ensemble = MedianEnsemble(agents)
+    ensemble.save(args.out, {"seeds": ",".join(map(str, seeds))}, overwrite=True)
+    policies = [(f"seed {s}", a) for s, a in zip(seeds, agents)] + [(f"median of {len(seeds)}", ensemble)]
+    scores = run_cells(score, [p for _, p in policies], EngineConfig(workers=2), desc="scoring")
+    print("| policy | worst \\|ω − ω*\\| on the cases (its case) | cases within 0.02 | held-out η | layers' cuts | "
+          "decision variability | windows over ε |")
+    print("|---|---|---|---|---|---|---|")
+    for (name, _), r in zip(policies, scores):
+        print(f"| {name} | {r['worst']:.3f} ({r['worst_case']}) | {r['within']} of 7 | {r['eta']:.3f} | "
+              f"{r['cuts']} | {r['variability']:.3f} | {r['over']} |")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
