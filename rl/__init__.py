@@ -10,13 +10,14 @@ from __future__ import annotations
 import importlib
 
 __all__ = ["EngagementEnv", "EnvConfig", "DDPG", "DDPGConfig", "train", "regulate", "optimal_engagement",
-           "optimal_constant_authority"]
+           "optimal_constant_authority", "MedianEnsemble", "GeneralistRecipe"]
 
 _WHERE = {
     "EngagementEnv": "rl.env", "EnvConfig": "rl.env",
     "DDPG": "rl.ddpg", "DDPGConfig": "rl.ddpg",
     "train": "rl.training", "regulate": "rl.training",
     "optimal_engagement": "rl.optimum", "optimal_constant_authority": "rl.optimum",
+    "MedianEnsemble": "rl.ensemble", "GeneralistRecipe": "rl.reproduce",
 }
 
 
