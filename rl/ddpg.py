@@ -168,6 +168,13 @@ class NumpyActor:
         """The observation's entries the actor takes (3: the paper's; 8: the forecast observation)."""
         return int(self.weights[0].shape[1])
 
+    def aliases(self, actor: Actor) -> bool:
+        """Whether these arrays are still views of ``actor``'s parameters (torch moves a storage when a tensor
+        is shared with another process, e.g. pickled into a process pool: the old memory is then freed)."""
+        linears = [m for m in actor.net if isinstance(m, nn.Linear)]
+        return all(w.ctypes.data == m.weight.data_ptr() and b.ctypes.data == m.bias.data_ptr()
+                   for w, b, m in zip(self.weights, self.biases, linears))
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ(s) for one observation (obs_dim,), shape (act_dim,)."""
         h = np.asarray(obs, dtype=np.float32).reshape(-1)
@@ -261,6 +268,18 @@ class DDPG:
         new._views = NumpyActor(new.actor, share=True) if self._views is not None else None
         return new
 
+    def __getstate__(self) -> dict:
+        """Pickled without the numpy views (they would arrive as frozen copies); :meth:`__setstate__` rebuilds them
+        on the unpickled actor."""
+        state = dict(self.__dict__)
+        state["_views"] = state["_views"] is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        views = state.pop("_views")
+        self.__dict__.update(state)
+        self._views = NumpyActor(self.actor, share=True) if views else None
+
     # -- acting ---------------------------------------------------------------------
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
         """μ(s) (+ OU noise when exploring), clipped to [0, 1].
@@ -270,6 +289,8 @@ class DDPG:
         per-call cost; elsewhere through torch.
         """
         if self._views is not None:
+            if not self._views.aliases(self.actor):  # the actor's storage moved (shared with a process): view it anew
+                self._views = NumpyActor(self.actor, share=True)
             a = self._views.act(obs)
         else:
             with torch.no_grad():

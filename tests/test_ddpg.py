@@ -164,3 +164,24 @@ def test_numpy_actor_equals_the_torch_actor():
         ref = agent.actor(torch.tensor(obs)).numpy()[:, 0]
     got = np.array([pol(o) for o in obs])
     assert got.shape == (50,) and np.abs(got - ref).max() < 1e-6 and np.ptp(ref) > 1e-3  # 50 distinct values
+
+
+def _act_in_worker(agent):
+    return agent(np.array([0.8, 0.5, 0.9], np.float32))
+
+
+def test_an_agent_sent_to_a_process_pool_acts_with_its_own_weights_on_both_sides():
+    """torch moves a tensor's storage into shared memory when it is pickled for another process: the agent's numpy
+    views of its actor (its CPU fast path) must follow, in the worker and in the parent afterwards."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    agents = [DDPG(3, 1, DDPGConfig(seed=s)) for s in range(3)]
+    obs = np.array([0.8, 0.5, 0.9], np.float32)
+    with torch.no_grad():
+        want = [float(a.actor(torch.as_tensor(obs[None]))[0, 0]) for a in agents]
+    before = [a.actor.net[0].weight.data_ptr() for a in agents]
+    with ProcessPoolExecutor(1) as pool:
+        got = list(pool.map(_act_in_worker, agents))
+    assert [a.actor.net[0].weight.data_ptr() for a in agents] != before  # the storages moved: the case is run
+    assert got == pytest.approx(want, abs=1e-6)
+    assert [a(obs) for a in agents] == pytest.approx(want, abs=1e-6)
