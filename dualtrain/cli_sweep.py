@@ -58,7 +58,14 @@ def across_seeds(out: Path, seeds: int, cases: list[str], episodes: int, runs: i
     from .reproduce import recipe_text
 
     how = "" if cfg.recipe == GeneralistRecipe() else f"; trained {recipe_text(asdict(cfg.recipe))}"
-    return write_tables(records, where, title=f"Across seeds (the generalist, {episodes} episodes{how})")
+    paths = write_tables(records, where, title=f"Across seeds (the generalist, {episodes} episodes{how})")
+    if any(r.get("heldout_cuts") is not None for r in records):  # the engagement targets, per seed
+        from .heldout import baseline_figures, targets_table
+
+        lines = targets_table(records, baseline_figures(steps))
+        with open(paths["md"], "a") as fh:
+            fh.write("\n" + "\n".join(lines) + "\n")
+    return paths
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

@@ -16,7 +16,8 @@ from rl.baselines import BASELINES, compare
 from rl.env import EngagementEnv
 from shared_control.nonstationary import NonStationaryTrainee, heldout_trainees
 
-__all__ = ["HELDOUT_COUNT", "POLICY_ORDER", "score_nonstationary", "summarize", "markdown_table"]
+__all__ = ["HELDOUT_COUNT", "POLICY_ORDER", "score_nonstationary", "summarize", "markdown_table", "baseline_figures",
+           "targets_table"]
 
 HELDOUT_COUNT = 7
 """Held-out non-stationary trainees per result: one of each kind."""
@@ -78,3 +79,43 @@ def markdown_table(rows: list[dict], summary: dict) -> list[str]:
         lines.append(f"| {n} | {s['efficiency_mean']:.3f} | {s['efficiency_min']:.3f} | {s['mean_authority']:.3f} | "
                      f"{s['violations']} | {s['decision_variability']:.3f} |")
     return lines
+
+
+def baseline_figures(steps: int = 200, seed: int = 0) -> dict:
+    """Always-maximum's η and cuts and the previous-window rule's η and decision variability on the held-out
+    trainees of ``seed`` (what :func:`targets_table` holds each agent to)."""
+    rows, _ = score_nonstationary(None, steps=steps, seed=seed, baselines=("constant ζ", "previous window"))
+    out = {}
+    for name in ("constant ζ", "previous window"):
+        got = [r["policies"][name] for r in rows]
+        out[name] = {"efficiency": float(np.mean([g["efficiency"] for g in got])),
+                     "cuts": int(sum(g["guard_samples"] + g["filter_samples"] for g in got)),
+                     "decision_variability": float(np.mean([g["decision_variability"] for g in got]))}
+    return out
+
+
+def targets_table(records: list[dict], baselines: dict) -> list[str]:
+    """Each trial's agent against the engagement targets on the held-out trainees, as Markdown lines.
+
+    The targets: η at least always-maximum's − 0.01, the layers' cuts at most half of always-maximum's, decision
+    variability at most the previous-window rule's, no window over ε (``records``: sweep records with
+    ``heldout_efficiency``, ``heldout_cuts``, ``heldout_variability`` and ``heldout_violations``).
+    """
+    top, prev = baselines["constant ζ"], baselines["previous window"]
+    lines = ["| seed | agent η | η − always-max's | cuts (share of always-max's) | decision variability | "
+             "windows over ε | all four met |", "|---|---|---|---|---|---|---|"]
+    met = 0
+    for r in records:
+        eta, cuts, var, over = (r.get(k) for k in ("heldout_efficiency", "heldout_cuts", "heldout_variability",
+                                                   "heldout_violations"))
+        if eta is None or cuts is None or var is None:
+            continue
+        ok = (eta >= top["efficiency"] - 0.01, cuts <= 0.5 * top["cuts"], var <= prev["decision_variability"],
+              over == 0)
+        met += all(ok)
+        lines.append(f"| {r['seed']} | {eta:.3f} | {eta - top['efficiency']:+.3f} | {cuts} "
+                     f"({cuts / max(top['cuts'], 1):.0%}) | {var:.3f} | {over} | {'yes' if all(ok) else 'no'} |")
+    head = [f"Against the targets on the held-out trainees: always-maximum's η {top['efficiency']:.3f} with "
+            f"{top['cuts']} cuts, the previous-window rule's variability {prev['decision_variability']:.3f}; "
+            f"all four met on {met} of {len(lines) - 2} seeds.", ""]
+    return head + lines

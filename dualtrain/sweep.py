@@ -177,14 +177,17 @@ def run_trial(trial: Trial) -> dict:
     if cfg.heldout:  # the agent alone on the held-out non-stationary trainees (their baselines do not change)
         from .heldout import score_nonstationary, summarize
 
-        held = summarize(score_nonstationary(res.agent, steps=cfg.regulate_steps, baselines=())[0])["agent"]
+        rows_h = score_nonstationary(res.agent, steps=cfg.regulate_steps, baselines=())[0]
+        held = summarize(rows_h)["agent"]
+        held["cuts"] = sum(r["policies"]["agent"]["guard_samples"] + r["policies"]["agent"]["filter_samples"]
+                           for r in rows_h)
     return _record(trial, episodes, errors, sum(r["violations"] for r in rows), selection["episode"],
                    selection["validation_worst_error"], t0, held)
 
 
 RECORD_KEYS = ("key", "seed", "params", "episodes", "worst_error", "mean_error", "worst_case", "errors", "violations",
                "selected_episode", "validation_worst_error", "heldout_efficiency", "heldout_worst_efficiency",
-               "heldout_violations", "seconds")
+               "heldout_violations", "heldout_cuts", "heldout_variability", "seconds")
 """The fields of a trial's record (what Tune's metrics carry back)."""
 
 
@@ -200,7 +203,8 @@ def _record(trial: Trial, episodes: int, errors: dict[str, float], violations: i
            "worst_case": max(errors, key=errors.get), "errors": errors, "violations": int(violations),
            "selected_episode": selected, "validation_worst_error": validation_worst,
            "heldout_efficiency": held.get("efficiency_mean"), "heldout_worst_efficiency": held.get("efficiency_min"),
-           "heldout_violations": held.get("violations"), "seconds": round(time.perf_counter() - t0, 2)}
+           "heldout_violations": held.get("violations"), "heldout_cuts": held.get("cuts"),
+           "heldout_variability": held.get("decision_variability"), "seconds": round(time.perf_counter() - t0, 2)}
     assert tuple(rec) == RECORD_KEYS
     return rec
 
