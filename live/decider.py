@@ -169,6 +169,7 @@ class WindowDecider:
                 acc.faults += 1
             acc.guard += bool(s.flags & _rt.DT_RT_GUARD)
             acc.filtered += bool(s.flags & _rt.DT_RT_FILTER)
+            acc.cut += bool(s.flags & (_rt.DT_RT_GUARD | _rt.DT_RT_FILTER))
             self._timed_out |= bool(s.flags & _rt.DT_RT_DECISION_TIMEOUT)
             self.phi = self.skill.update_one(xe, xt if accepted else None)  # the samples the core accepted
             d, w = self._d, float(s.omega)

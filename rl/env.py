@@ -303,7 +303,7 @@ class EngagementEnv(gym.Env):
             return self._obs(), 0.0, not ended, ended, {"cost": 0.0, "stopped": True,
                                                         "stop_reason": self.session.stop_reason}
         eps = self.session.config.rmse_limit
-        cut_share = (res.guard_samples + res.filter_samples) / max(res.samples, 1)
+        cut_share = res.cut_samples / max(res.samples, 1)  # each cut sample once (guard and filter may overlap)
         reward = self.config.reward.reward(res.omega_mean, res.delta, eps, res.proposed, res.omega_target,
                                            cut_share, res.proposed - self._last_proposed)
         self._last_proposed = res.proposed
@@ -314,6 +314,7 @@ class EngagementEnv(gym.Env):
             "violation": res.violation, "guard_samples": res.guard_samples, "omega_star": self.omega_star,
             "filter_samples": res.filter_samples, "omega_variation": res.omega_variation,
             "partial": res.partial, "stop_reason": self.session.stop_reason, "cut_share": cut_share,
+            "samples": res.samples,
         }
         terminated = bool(res.stopped) and not ended  # a safety stop (an unusable expert sample) ends the MDP
         truncated = (self._t >= self.config.episode_windows or ended) and not terminated

@@ -174,8 +174,8 @@ class PolicySelector:
                     obs, _, terminated, truncated, info = env.step(np.array([policy(obs)], np.float32))
                     proposed.append(info["proposed"])
                     applied.append(info["applied"])
-                    cut += int(info["guard_samples"]) + int(info["filter_samples"])
-                    samples += env.config.resolved_settings.window_samples
+                    cut += round(info["cut_share"] * info["samples"])  # each cut sample once
+                    samples += int(info["samples"])
                     violations += int(info["violation"])
                     if terminated or truncated:
                         break

@@ -272,3 +272,6 @@ class WindowResult:
     its re-projections inside the window) while ω was below the proposal."""
     omega_variation: float = 0.0
     """Σ|Δω| over the window's samples: how much the applied authority moved inside it (swings, chattering)."""
+    cut_samples: int = 0
+    """Samples the layers cut, each once: the guard lowered ω there, or the filter held it below the proposal (a
+    sample can be both, so this is at most ``guard_samples + filter_samples`` and at most ``samples``)."""

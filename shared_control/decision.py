@@ -95,8 +95,7 @@ class DecisionStage:
         The forecast observation's history takes the window here."""
         if self.history is not None:
             n, lb = window.samples, look_back
-            self.history.close(lb.expert[:n], lb.trainee[:n], lb.reference[:n],
-                               window.guard_samples + window.filter_samples)
+            self.history.close(lb.expert[:n], lb.trainee[:n], lb.reference[:n], window.cut_samples)
         if self.config.feedback != "decision" or not layers_cut(window):
             return float(omega_last), window.delta
         n, lb = window.samples, look_back

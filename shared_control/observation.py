@@ -68,18 +68,27 @@ def observation_high(kind: str) -> np.ndarray:
 
 def window_bound(dd: float, ed: float, ee: float, rmse_limit: float) -> float:
     r"""The largest ω in [0, 1] with :math:`\overline{\lVert D\rVert^2}\omega^2 + 2\overline{E\cdot D}\omega +
-    \overline{\lVert E\rVert^2} \le \varepsilon^2`, from the window's means (0 when even ω = 0 exceeds ε).
+    \overline{\lVert E\rVert^2} \le \varepsilon^2`, from the window's means; 0 when no ω in [0, 1] is.
 
     .. math:: \hat b = \big(-\overline{E\cdot D} + \sqrt{\overline{E\cdot D}^2 - \overline{\lVert D\rVert^2}
               (\overline{\lVert E\rVert^2} - \varepsilon^2)}\big) / \overline{\lVert D\rVert^2}
+
+    The quadratic is convex, so the ω that keep the window within ε are the interval between its roots: the
+    bound is the upper root, clipped to 1, where that interval reaches into [0, 1]. Where the expert alone
+    exceeds ε (a desired reference) the interval may still lie above 0, when the trainee errs against the
+    expert's error (E·D < 0).
     """
     c = ee - rmse_limit * rmse_limit
-    if c > 0.0:
-        return 0.0  # the expert alone exceeds ε
     if dd <= 0.0:
-        return 1.0  # no deviation: any ω keeps the window within ε
-    disc = ed * ed - dd * c  # >= ed² >= 0 since c <= 0
-    return min(max((-ed + math.sqrt(disc)) / dd, 0.0), 1.0)  # the quadratic's upper root
+        return 1.0 if c <= 0.0 else 0.0  # no deviation: every ω or none
+    disc = ed * ed - dd * c
+    if disc < 0.0:
+        return 0.0  # no ω keeps the window within ε
+    root = math.sqrt(disc)
+    lo, hi = (-ed - root) / dd, (-ed + root) / dd  # the roots of the quadratic
+    if hi < 0.0 or lo > 1.0:
+        return 0.0  # the interval misses [0, 1]
+    return min(hi, 1.0)
 
 
 def _means(expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray) -> tuple[float, float, float]:

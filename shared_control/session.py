@@ -368,6 +368,7 @@ class TrainingSession:
         flags = out["flags"]
         acc.guard += int(np.count_nonzero(flags & GUARD))
         acc.filtered += int(np.count_nonzero(flags & FILTER))
+        acc.cut += int(np.count_nonzero(flags & (GUARD | FILTER)))
         odd = unusual(out)
         if not odd.any():
             return
@@ -482,6 +483,7 @@ class TrainingSession:
         elif f & (GUARD | FILTER):
             acc.guard += bool(f & GUARD)
             acc.filtered += bool(f & FILTER)
+            acc.cut += 1
         if f & STOPPED:
             self._stopped_at(0, n_events)
             if acc.samples:

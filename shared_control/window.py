@@ -43,7 +43,7 @@ class WindowAccumulator:
     """
 
     __slots__ = ("index", "observation", "action", "proposed", "target", "info", "samples", "sumsq", "omega_sum",
-                 "guard", "faults", "filtered", "variation", "_last")
+                 "guard", "faults", "filtered", "cut", "variation", "_last")
 
     def __init__(self, index: int, observation: np.ndarray, action: float, proposed: float, target: float,
                  info: dict, omega_before: float = math.nan) -> None:
@@ -55,6 +55,7 @@ class WindowAccumulator:
         self.guard = 0  # samples at which the budget guard lowered ω
         self.faults = 0  # trainee samples bridged (screened or unusable)
         self.filtered = 0  # samples at which the filter held the target below the proposal
+        self.cut = 0  # samples at which either did (each counted once)
         self.variation = 0.0  # Σ|Δω| over the window's samples (from the ω before its first)
         self._last = float(omega_before)  # ω at the last sample added (before the first: the ω it starts from)
 
@@ -89,7 +90,7 @@ class WindowAccumulator:
             omega_target=self.target, omega_mean=self.omega_sum / n, omega_last=omega_last, delta=delta,
             cost=max(0.0, delta - rmse_limit), violation=over, skill=skill, intervened=self.info["intervened"],
             fallback=self.info["fallback"], guard_samples=self.guard, trainee_faults=self.faults,
-            filter_samples=self.filtered, omega_variation=self.variation,
+            filter_samples=self.filtered, omega_variation=self.variation, cut_samples=self.cut,
             samples=self.samples, stopped=stopped, filter_info=self.info, partial=self.samples < window_samples,
         )
 

@@ -17,17 +17,21 @@ from shared_control.observation import (
 )
 
 
-def _bisect_bound(D, E, eps):
-    """The largest ω in [0, 1] with mean ‖E + ωD‖² ≤ ε², by bisection on the window's samples themselves."""
+def _grid_bound(D, E, eps):
+    """The largest ω in [0, 1] with mean ‖E + ωD‖² ≤ ε², on the window's samples themselves: the largest point of
+    a fine grid that keeps it (0 when none does), refined by bisection towards the next grid point."""
     def ok(w):
         return np.mean(np.sum((E + w * D) ** 2, axis=1)) <= eps * eps
 
-    if not ok(0.0):
+    grid = np.linspace(0.0, 1.0, 2001)
+    good = [w for w in grid if ok(w)]
+    if not good:
         return 0.0
-    if ok(1.0):
+    lo = good[-1]
+    if lo == 1.0:
         return 1.0
-    lo, hi = 0.0, 1.0
-    for _ in range(60):
+    hi = lo + grid[1]
+    for _ in range(50):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return lo
@@ -39,16 +43,28 @@ def _means(D, E):
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 10**6), offset=st.floats(0.0, 1.5), level=st.floats(0.2, 8.0))
-def test_the_window_bound_is_the_bisection_of_the_windows_own_samples(seed, offset, level):
+@given(seed=st.integers(0, 10**6), offset=st.floats(0.0, 1.5), level=st.floats(0.2, 8.0),
+       against=st.floats(0.0, 1.0))
+def test_the_window_bound_is_the_search_of_the_windows_own_samples(seed, offset, level, against):
+    """Against a grid search over ω on the samples, including experts over ε whom a trainee erring the other
+    way (E partly −D) brings back within it."""
     rng = np.random.default_rng(seed)
     eps = 0.002
     D = level * eps * rng.normal(size=(200, 3)) / math.sqrt(3)
-    E = offset * eps * rng.normal(size=(200, 3)) / math.sqrt(3)
+    E = offset * eps * rng.normal(size=(200, 3)) / math.sqrt(3) - against * 0.8 * D
     got = window_bound(*_means(D, E), eps)
-    want = _bisect_bound(D, E, eps)
+    want = _grid_bound(D, E, eps)
     assert 0.0 <= got <= 1.0
     assert got == pytest.approx(want, abs=1e-9)
+
+
+def test_an_expert_over_eps_whom_the_trainee_errs_against_has_a_bound_above_zero():
+    """E = −a·D: ‖E + ωD‖ = |ω − a|·‖D‖, within ε for ω in [a − ε/‖D‖, a + ε/‖D‖] although ω = 0 is not."""
+    D = np.tile([0.004, 0.0, 0.0], (50, 1))  # ‖D‖ = 4 mm
+    E = -0.6 * D  # the expert 2.4 mm off the reference, over ε = 2 mm alone
+    assert window_bound(*_means(D, E), 0.002) == 1.0  # 0.6 + 0.5, clipped to 1
+    assert window_bound(*_means(D, -0.3 * D), 0.0005) == pytest.approx(0.3 + 0.125)
+    assert window_bound(*_means(D, 0.9 * D), 0.002) == 0.0  # the interval lies below 0
 
 
 def test_the_window_bound_against_the_expert_is_eps_over_the_deviations_rms():

@@ -49,8 +49,9 @@ def test_the_env_charges_the_layers_cuts_and_the_proposals_swings():
         _, r, _, _, info = costs.step(np.array([a], np.float32))
         _, r0, _, _, info0 = plain.step(np.array([a], np.float32))
         assert info0["proposed"] == info["proposed"]
-        share = (info["guard_samples"] + info["filter_samples"]) / 1000
-        assert info["cut_share"] == pytest.approx(share)
+        share = info["cut_share"]  # each cut sample once: guard and filter may both mark one
+        assert 0.0 <= share <= 1.0 and share * info["samples"] <= info["guard_samples"] + info["filter_samples"]
+        assert share * info["samples"] >= max(info["guard_samples"], info["filter_samples"])
         assert r == pytest.approx(r0 - 0.5 * share - 0.7 * abs(info["proposed"] - last), abs=1e-12)
         last = info["proposed"]
         cut_windows += share > 0

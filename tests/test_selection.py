@@ -118,7 +118,9 @@ def test_the_engagement_criterion_is_eta_less_the_priced_cuts_behind_the_layers(
             oracle = EngagementEnv(scenario="II-2", episode_windows=12, seed=1)
             tr = regulate(_constant_agent(a), oracle, steps=12, initial_omega=w0, seed=1)
             m = trace_metrics(tr, oracle.window_bounds)
-            losses.append((1 - m.efficiency) + 0.5 * (m.guard_samples + m.filter_samples) / (12 * M))
+            ws = oracle.session.windows  # its cut samples, each once (held to the log's flags in test_session)
+            assert sum(w.samples for w in ws) == 12 * M
+            losses.append((1 - m.efficiency) + 0.5 * sum(w.cut_samples for w in ws) / (12 * M))
         assert got.errors[0] == pytest.approx(max(losses), rel=1e-9)
         evals[a] = got
     assert evals[0.999].errors[0] > evals[0.55].errors[0] and sel.best.episode == 55

@@ -316,3 +316,27 @@ def test_with_the_decisions_feedback_a_regulator_settles_behind_the_layers_where
     applied, _ = _settled("applied", layers=True)
     assert sum(r.omega_target < r.proposed or r.guard_samples > 0 or r.filter_samples > 0 for r in res[-15:]) >= 5
     assert abs(behind - free) < 0.01 < abs(applied - free)
+
+
+def test_a_windows_cut_samples_are_the_logged_samples_the_guard_or_the_filter_marked():
+    """cut_samples counts a sample the guard cut and the filter held once (the flags overlap), against the log's
+    own flags, window by window, behind the default layers proposing the maximum."""
+    from safety import default_layers
+    from shared_control import get_scenario
+    from shared_control.core import FILTER, GUARD
+    from shared_control.scenarios import build_session
+
+    sc = get_scenario("I-1")
+    s = build_session(sc, policy=lambda obs: 1.0, safety=default_layers(), record=True)
+    s.reset()
+    windows = s.run(windows=6)
+    flags = s.log()["flags"].astype(int)
+    M = s.config.window_samples
+    both = 0
+    for w in windows:
+        f = flags[w.index * M:(w.index + 1) * M]
+        assert w.cut_samples == int(np.count_nonzero(f & (GUARD | FILTER)))
+        both += int(np.count_nonzero(((f & GUARD) != 0) & ((f & FILTER) != 0)))
+        assert w.cut_samples <= w.samples
+    assert sum(w.guard_samples + w.filter_samples for w in windows) == sum(w.cut_samples for w in windows) + both
+    assert both > 0  # the overlap this count exists for was run
