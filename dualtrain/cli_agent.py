@@ -167,12 +167,7 @@ def cmd_regulate(args: argparse.Namespace) -> int:
     agent = load_policy(args.checkpoint, args.allow_unverified)  # missing or corrupt: exit 2 with its reason (main)
     rig = rig_from_args(args)
     env = _env_from_args(args, safety=args.safety, rig=rig)
-    from rl.checkpoint import read_header
-
-    header = Path(args.checkpoint)
-    if header.is_dir():  # an ensemble: its members were trained on the same rig (the first one's header)
-        header = header / "member_0.safetensors"
-    notes = _rate_notes(env, read_header(header)[0])
+    notes = _rate_notes(env, agent.metadata)  # an ensemble's: its first member's (the members share the rig)
     for note in notes:
         print(note, file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)

@@ -57,7 +57,7 @@ def across_seeds(out: Path, seeds: int, cases: list[str], episodes: int, runs: i
     records = run_sweep(trials_of(list(range(seeds)), {}, cfg), where, engine, resume=True, progress=progress)
     from .reproduce import recipe_text
 
-    how = "" if cfg.recipe == GeneralistRecipe() else f"; trained {recipe_text(asdict(cfg.recipe))}"
+    how = "" if cfg.recipe in (None, GeneralistRecipe()) else f"; trained {recipe_text(asdict(cfg.recipe))}"
     paths = write_tables(records, where, title=f"Across seeds (the generalist, {episodes} episodes{how})")
     if any(r.get("heldout_cuts") is not None for r in records):  # the engagement targets, per seed
         from .heldout import baseline_figures, targets_table

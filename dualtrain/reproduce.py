@@ -65,6 +65,9 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     :class:`rl.reproduce.GeneralistRecipe`; per case, its observation, layers and costs).
     """
     recipe = recipe or GeneralistRecipe()
+    if per_case and (recipe.nonstationary_fraction > 0 or recipe.selection != "omega"):
+        raise ValueError("--per-case trains each case on its own stationary trainee and keeps its last snapshot: "
+                         "--nonstationary-fraction and --selection apply to the generalist only")
     t_start = time.perf_counter()
     out = Path(out)
     names = [get_scenario(c).name for c in (cases or list(SCENARIOS))]

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from rl.reproduce import GeneralistRecipe
 from shared_control.argtypes import summary_json
 
 __all__ = ["SWEEP_PARAMS", "SweepConfig", "Trial", "parse_seeds", "parse_grid", "trials_of", "run_trial",
@@ -75,8 +74,9 @@ class SweepConfig:
     """Units of recordings that declare none."""
     heldout: bool = True
     """Also score each trial's agent on the held-out non-stationary trainees (``dualtrain.heldout``; about 15 s)."""
-    recipe: GeneralistRecipe = field(default_factory=GeneralistRecipe)
-    """How each trial's generalist is trained and selected (default the paper's way)."""
+    recipe: object = None
+    """How each trial's generalist is trained and selected (an ``rl.reproduce.GeneralistRecipe``; None: the paper's
+    way). Not imported here: the sweep's parser stays free of torch."""
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ def run_trial(trial: Trial) -> dict:
     import torch
 
     from rl.ddpg import DDPGConfig
-    from rl.reproduce import TRAINING_CONFIG, score_case, train_generalist
+    from rl.reproduce import TRAINING_CONFIG, GeneralistRecipe, score_case, train_generalist
 
     torch.set_num_threads(1)  # one core per trial; the same arithmetic in every worker
     p = dict(trial.params)
@@ -167,6 +167,9 @@ def run_trial(trial: Trial) -> dict:
     steps = p.get("steps", cfg.steps)
     t0 = time.perf_counter()
     if cfg.trainee != "distribution":
+        if cfg.recipe not in (None, GeneralistRecipe()):
+            raise ValueError("a sweep over a folder of recordings trains the paper's way: its recipe applies to the "
+                             "generalist only")
         return _corpus_trial(trial, ddpg, episodes, steps, env_kwargs, t0)
     res, selection = train_generalist(ddpg, episodes, trial.seed, steps=None if steps is None else int(steps),
                                       progress=False, env_kwargs=env_kwargs, select=cfg.select, recipe=cfg.recipe)

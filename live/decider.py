@@ -35,7 +35,8 @@ __all__ = ["WindowDecider", "WindowDecision"]
 class WindowDecision:
     """A decision for ``window``, what it was made from, and what the station applied in the window before it.
 
-    ``observation`` is what the policy saw (Φ_Δ, ω, Δ/ε): where a layer cut the last window's decision, its ω and
+    ``observation`` is what the policy saw (Φ_Δ, ω, Δ/ε, and the forecast observation's five for an agent trained
+    on it): where a layer cut the last window's decision, its ω and
     Δ are the decision's own (the decision's feedback), not what was applied.  What was applied in window
     ``window − 1``, as the station's core had it (rebuilt from its telemetry), is in the ``applied_*`` fields.
     """

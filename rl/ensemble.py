@@ -16,20 +16,26 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
+import stat
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .checkpoint import CheckpointError
 
-__all__ = ["MedianEnsemble", "ENSEMBLE_MANIFEST"]
+__all__ = ["MedianEnsemble", "ENSEMBLE_MANIFEST", "MAX_MEMBERS"]
 
 ENSEMBLE_MANIFEST = "ensemble.json"
 """The manifest's file name inside an ensemble's folder."""
 
-_MEMBER = re.compile(r"member_[0-9]{1,3}\.safetensors")
+_MEMBER = re.compile(r"member_[0-9]{1,2}\.safetensors")
 _MANIFEST_MAX = 64 * 1024  # bytes
+_MEMBER_MAX = 256 << 20  # bytes: a member far larger than any Table I network is refused unread
+MAX_MEMBERS = 64
+"""The most members an ensemble's manifest may name."""
 _FORMAT = "dualtrain-ensemble"
 
 
@@ -39,6 +45,24 @@ def _sha256(path: Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def _read_file(path: Path, cap: int) -> bytes:
+    """The bytes of a regular file opened without following a link, at most ``cap`` of them (else refused): one
+    open, so what is checked is what is read."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing") from None
+    except OSError as exc:  # ELOOP: the name is a link
+        raise CheckpointError(f"{path}: cannot be read without following a link ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+            raise CheckpointError(f"{path}: not a regular file")
+        data = fh.read(cap + 1)
+    if len(data) > cap:
+        raise CheckpointError(f"{path}: larger than {cap} bytes")
+    return data
 
 
 class MedianEnsemble:
@@ -74,6 +98,8 @@ class MedianEnsemble:
     def save(self, folder: str | Path, metadata: dict[str, str] | None = None, *, overwrite: bool = False) -> Path:
         """Write each member's checkpoint and the manifest into ``folder``; an existing ensemble is kept unless
         ``overwrite``."""
+        if len(self.members) > MAX_MEMBERS:
+            raise ValueError(f"an ensemble saves at most {MAX_MEMBERS} members, got {len(self.members)}")
         out = Path(folder)
         manifest = out / ENSEMBLE_MANIFEST
         if manifest.exists() and not overwrite:
@@ -87,35 +113,53 @@ class MedianEnsemble:
                                         "obs_dim": self.obs_dim, "metadata": metadata or {}}, indent=1))
         return out
 
+    @property
+    def metadata(self) -> dict[str, str]:
+        """The first member's checkpoint metadata (its rig, trainee and seed: the members share the rig)."""
+        return dict(getattr(self.members[0], "metadata", {}) or {})
+
     @classmethod
     def load(cls, folder: str | Path, *, allow_unverified: bool = False) -> MedianEnsemble:
         """The ensemble saved in ``folder`` (each member a :class:`rl.DDPG`); a bad manifest or member is refused
-        (:class:`~rl.checkpoint.CheckpointError`) before any network is built."""
+        (:class:`~rl.checkpoint.CheckpointError`) before any network is built.
+
+        Each file is opened once, without following a link, and read to a bound; a member's bytes are hashed
+        and then loaded from a private copy of those same bytes, so a file swapped after the check is not read.
+        """
         from .ddpg import DDPG
 
         root = Path(folder)
         manifest = root / ENSEMBLE_MANIFEST
-        if not manifest.is_file() or manifest.is_symlink():
-            raise CheckpointError(f"{root}: not an ensemble folder (no {ENSEMBLE_MANIFEST}, or it is a link)")
-        if manifest.stat().st_size > _MANIFEST_MAX:
-            raise CheckpointError(f"{manifest}: larger than {_MANIFEST_MAX} bytes")
+        if not root.is_dir():
+            raise CheckpointError(f"{root}: not an ensemble folder")
+        raw = _read_file(manifest, _MANIFEST_MAX)
         try:
-            meta = json.loads(manifest.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            meta = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
             raise CheckpointError(f"{manifest}: not JSON ({e})") from None
         if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
             raise CheckpointError(f"{manifest}: not a {_FORMAT} manifest")
         members = meta.get("members")
-        if not isinstance(members, dict) or not 1 <= len(members) <= 1000:
-            raise CheckpointError(f"{manifest}: 'members' must map 1 to 1000 member files to their SHA-256")
-        paths = []
+        if not isinstance(members, dict) or not 1 <= len(members) <= MAX_MEMBERS:
+            raise CheckpointError(f"{manifest}: 'members' must map 1 to {MAX_MEMBERS} member files to their SHA-256")
+        verified = []
         for name, digest in sorted(members.items()):
-            path = root / str(name)
             if not (isinstance(name, str) and _MEMBER.fullmatch(name)):
                 raise CheckpointError(f"{manifest}: {name!r} is not a member's name (member_N.safetensors)")
-            if path.is_symlink() or not path.is_file():
-                raise CheckpointError(f"{path}: missing, or a link (members are read from the folder itself)")
-            if _sha256(path) != digest:
-                raise CheckpointError(f"{path}: its bytes do not match the manifest's SHA-256")
-            paths.append(path)
-        return cls([DDPG.load(p, allow_unverified=allow_unverified) for p in paths])
+            data = _read_file(root / name, _MEMBER_MAX)
+            if hashlib.sha256(data).hexdigest() != digest:
+                raise CheckpointError(f"{root / name}: its bytes do not match the manifest's SHA-256")
+            verified.append((name, data))
+        with tempfile.TemporaryDirectory(prefix="dualtrain-ensemble-") as tmp:  # private (0700): the bytes checked
+            agents = []
+            for name, data in verified:
+                copy = Path(tmp) / name
+                copy.write_bytes(data)
+                try:
+                    agents.append(DDPG.load(copy, allow_unverified=allow_unverified))
+                except CheckpointError as exc:
+                    raise CheckpointError(str(exc).replace(str(copy), str(root / name))) from None
+        ens = cls(agents)
+        if "obs_dim" in meta and meta["obs_dim"] != ens.obs_dim:
+            raise CheckpointError(f"{manifest}: obs_dim {meta['obs_dim']!r}, its members take {ens.obs_dim}")
+        return ens

@@ -162,13 +162,17 @@ class EngagementEnv(gym.Env):
 
     def observe_as(self, observation: str) -> None:
         """Give the policy the observation ``observation`` ("paper" or "forecast") from the next reset on: what
-        regulating with an agent trained on the other one needs (the dynamics do not depend on it)."""
+        regulating with an agent trained on the other one needs (the dynamics do not depend on it).
+
+        The environment keeps it (``regulate`` calls this for its agent, so the baselines run after it see it
+        too). The next reset builds the session anew, so a ``same_trainee`` reset draws from its seed again.
+        """
         if observation == self.config.observation:
             return
         self.config = replace(self.config, observation=observation)
         high = observation_high(observation)
         self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
-        self.session = None  # the next reset builds the session with it (a replayed trainee is drawn the same)
+        self.session = None  # the next reset builds the session with it
 
     @property
     def recording_files(self) -> list[str]:

@@ -36,7 +36,7 @@ class RewardConfig:
     cut_cost: float = 0.0
     """Cost per unit of the share of a window's samples the layers cut (0: the paper's reward)."""
     swing_cost: float = 0.0
-    """Cost per unit of |ω̂_k − ω̂_{k−1}|, the proposal's change from the last window's (0: the paper's reward)."""
+    """Cost per unit of |ω̂_k − ω̂_{k−1}|, the proposal ζ·ω̂'s change from the last window's (0: the paper's reward)."""
 
     def __post_init__(self) -> None:
         for name, lo in (("violation_penalty", 0.0), ("intervention_penalty", 0.0), ("cut_cost", 0.0),

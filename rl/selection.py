@@ -91,7 +91,8 @@ class Evaluation:
     episode: int
     """Training episodes completed when the policy was evaluated."""
     errors: tuple[float, ...]
-    """Per validation trainee, the worse of its starts: |converged decision − ω*|, or the engagement loss."""
+    """Per validation trainee, the worse of its starts: |converged decision − ω*|, or the engagement loss (the
+    selection record's ``validation_worst_error`` and ``validation_mean_error`` hold these, whichever they are)."""
     violations: int
     """Windows over ε in all rollouts."""
     trim: int = 0

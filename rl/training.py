@@ -272,7 +272,8 @@ class RegulationTrace:
 
 def match_observation(policy, env) -> None:
     """Give ``env`` the observation ``policy`` was trained on (an agent's ``obs_dim`` says which: 3 the paper's,
-    8 the forecast one); a policy without ``obs_dim`` (a baseline) takes the env's as it is."""
+    8 the forecast one), for good (:meth:`rl.env.EngagementEnv.observe_as`); a policy without ``obs_dim`` (a
+    baseline) takes the env's as it is."""
     dim = getattr(policy, "obs_dim", None)
     if dim is None or dim == int(np.prod(env.observation_space.shape)):
         return

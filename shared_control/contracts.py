@@ -59,7 +59,8 @@ def clip_observation(phi: float, omega: float, relative_deviation: float) -> np.
 
 
 class AuthorityPolicy(Protocol):
-    """Maps the observation ``[Φ_Δ, ω, Δ/ε]`` to the action ω̂ ∈ [0, 1]."""
+    """Maps the observation to the action ω̂ ∈ [0, 1]: the paper's ``[Φ_Δ, ω, Δ/ε]``, or the forecast observation
+    (:mod:`shared_control.observation`) for a policy whose ``obs_dim`` is 8."""
 
     def __call__(self, observation: np.ndarray) -> float: ...
 

@@ -237,7 +237,8 @@ class TrainingSession:
             self._close_window()
 
     def observation(self) -> np.ndarray:
-        """``[Φ_Δ, ω, Δ/ε]``: the skill so far, the current authority and the last window's deviation.
+        """``[Φ_Δ, ω, Δ/ε]``: the skill so far, the current authority and the last window's deviation; with the
+        forecast observation (``SessionConfig.observation``), five more (:mod:`shared_control.observation`).
 
         Where a safety layer lowered the last window's authority below its decision, ω and Δ are the
         decision's own (:func:`~shared_control.window.decision_feedback`), unless

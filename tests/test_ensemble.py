@@ -90,7 +90,9 @@ def test_a_member_read_through_a_link_is_refused(tmp_path):
 @pytest.mark.parametrize("manifest, match", [
     ("not json {", "not JSON"),
     (json.dumps({"format": "something else", "members": {}}), "manifest"),
-    (json.dumps({"format": "dualtrain-ensemble", "members": {}}), "1 to 1000"),
+    (json.dumps({"format": "dualtrain-ensemble", "members": {}}), "1 to 64"),
+    (json.dumps({"format": "dualtrain-ensemble", "members": {f"member_{i}.safetensors": "0" * 64
+                                                             for i in range(65)}}), "1 to 64"),
     (json.dumps({"format": "dualtrain-ensemble", "members": {"../member_0.safetensors": "0" * 64}}), "name"),
     (json.dumps({"format": "dualtrain-ensemble", "members": {"member_7.safetensors": "0" * 64}}), "missing"),
 ])
@@ -112,3 +114,44 @@ def test_regulate_takes_an_ensembles_folder_from_the_command_line(tmp_path):
     assert summary["observation"] == "paper" and len(summary["per_run"]) == 1
     (folder / ENSEMBLE_MANIFEST).write_text("{")
     assert main(["regulate", str(folder), "--scenario", "I-1", "--out", str(tmp_path / "r2")]) == 2
+
+
+def test_a_manifest_or_member_that_is_a_link_or_too_large_is_refused_unread(tmp_path, monkeypatch):
+    import rl.ensemble as E
+
+    folder = _saved(tmp_path)
+    real = tmp_path / "real.json"
+    (folder / ENSEMBLE_MANIFEST).rename(real)
+    (folder / ENSEMBLE_MANIFEST).symlink_to(real)
+    with pytest.raises(CheckpointError, match="link"):
+        MedianEnsemble.load(folder)
+    (folder / ENSEMBLE_MANIFEST).unlink()
+    real.rename(folder / ENSEMBLE_MANIFEST)
+    assert len(MedianEnsemble.load(folder)) == 2
+    monkeypatch.setattr(E, "_MEMBER_MAX", 1000)  # members are larger than this
+    with pytest.raises(CheckpointError, match="larger than 1000 bytes"):
+        MedianEnsemble.load(folder)
+
+
+def test_the_bytes_loaded_are_the_bytes_checked(tmp_path, monkeypatch):
+    """A member swapped for another valid checkpoint after its hash was checked is not what gets loaded."""
+    import rl.ensemble as E
+
+    folder = _saved(tmp_path)
+    obs = np.array([0.3, 0.4, 0.5], np.float32)
+    was = DDPG.load(folder / "member_0.safetensors")(obs)
+    other = DDPG(3, 1, DDPGConfig(hidden=(8,), seed=99))
+    other_file = other.save(tmp_path / "other.safetensors")
+    assert other(obs) != pytest.approx(was)
+    read = E._read_file
+
+    def read_then_swap(path, cap):
+        data = read(path, cap)
+        if path.name == "member_0.safetensors":  # after the check, the file on disk is replaced
+            path.write_bytes(other_file.read_bytes())
+        return data
+
+    monkeypatch.setattr(E, "_read_file", read_then_swap)
+    ens = MedianEnsemble.load(folder)
+    assert ens.members[0](obs) == pytest.approx(was)  # the checked bytes, not the swapped-in agent
+    assert DDPG.load(folder / "member_0.safetensors")(obs) == pytest.approx(other(obs))  # the swap did happen
