@@ -94,5 +94,5 @@ def test_the_envs_flat_names_set_and_read_their_parts():
         EnvConfig(violation_penalty=-1.0)
     with pytest.raises(ValueError, match="reward_length_unit"):
         EnvConfig(reward_length_unit=0.0)
-    for part in (EnvConfig().source, EnvConfig().reward, EnvConfig()):  # the parts stay small
-        assert len(part.__dataclass_fields__) <= 12
+    for part in (EnvConfig().source, EnvConfig().reward, EnvConfig()):  # the parts stay small (the env's 13th:
+        assert len(part.__dataclass_fields__) <= 13                      # the observation, a session setting)
