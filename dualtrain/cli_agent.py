@@ -274,6 +274,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         keys = ("case", "omega_star", "agent_omega_mean", "agent_omega_error", "violations", "efficiency")
         print(argtypes.summary_json({"command": "reproduce", "out": str(args.out), "mode": res["meta"]["mode"],
                           "seed": res["meta"]["seed"], "episodes": res["meta"]["episodes"],
+                          "recipe": res["meta"]["recipe"],
                           "seconds": round(res["meta"]["seconds"], 1),
                           "cases": [{k: r.get(k) for k in keys} for r in res["cases"]],
                           "heldout": res.get("nonstationary", {}).get("summary"),
