@@ -22,7 +22,7 @@ from pathlib import Path
 from shared_control import argtypes
 
 from . import cli_live
-from .cli_agent import add_env_args, add_recipe_args, cmd_regulate, cmd_reproduce, cmd_train
+from .cli_agent import add_env_args, add_observation_arg, add_recipe_args, cmd_regulate, cmd_reproduce, cmd_train
 from .cli_checks import cmd_assess, cmd_rig, cmd_validate
 from .cli_sweep import add_sweep_parser
 from .executor import EngineError, add_engine_args
@@ -198,10 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train behind the watchdog, filter and guard (default --no-safety, the paper's Algorithm 1: "
                         "the reward's violation penalty teaches the limit; regulate, validate and serve run behind "
                         "them); recorded in summary.json")
-    t.add_argument("--observation", choices=["paper", "forecast"], default="paper",
-                   help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default), or forecast, those "
-                        "and the last three windows' bounds, the last window's trend and the share of it the layers "
-                        "cut (8 inputs; regulate and serve read which from the checkpoint)")
+    add_observation_arg(t)
     t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
     t.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the networks")
     t.add_argument("--updates-per-step", type=int, choices=range(1, 65), default=1, metavar="K",

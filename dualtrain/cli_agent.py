@@ -17,7 +17,8 @@ from shared_control.settings import DEFAULT_SETTINGS
 from .cli_checks import names, rig_from_args
 from .executor import engine_from_args
 
-__all__ = ["cmd_train", "cmd_regulate", "cmd_reproduce", "add_env_args", "add_recipe_args", "recipe_from_args"]
+__all__ = ["cmd_train", "cmd_regulate", "cmd_reproduce", "add_env_args", "add_observation_arg", "add_recipe_args",
+           "recipe_from_args"]
 
 
 def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
@@ -282,21 +283,34 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_observation_arg(p) -> None:
+    """``--observation``: what the agent trained observes (``train`` and ``reproduce``)."""
+    p.add_argument("--observation", choices=["paper", "forecast"], default="paper",
+                   help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default), or forecast, those "
+                        "and the last three windows' bounds, the last window's trend and the share of it the layers "
+                        "cut (8 inputs; regulate and serve read which from the checkpoint)")
+
+
+def _add_cost_args(p) -> None:
+    """``--cut-cost`` and ``--swing-cost``: the reward's costs (``rl.reward.RewardConfig``)."""
+    p.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
+                   help="reward cost per unit of the share of a window's samples the layers cut (default 0, the "
+                        "paper's Eq. (8))")
+    p.add_argument("--swing-cost", type=argtypes.non_negative, default=0.0, metavar="C",
+                   help="reward cost per unit of the proposal's change from the last window's (default 0, the "
+                        "paper's Eq. (8))")
+
+
 def add_recipe_args(p: argparse.ArgumentParser) -> None:
     """How the generalist is trained and selected (``rl.reproduce.GeneralistRecipe``; default the paper's way)."""
     g = p.add_argument_group("training recipe (default: the paper's way)")
-    g.add_argument("--observation", choices=["paper", "forecast"], default="paper",
-                   help="the agent's observation: the paper's (skill, ω, Δ/ε), default; or forecast, those and the "
-                        "last three windows' bounds, the last window's trend and the share the layers cut")
+    add_observation_arg(g)
     g.add_argument("--train-behind-layers", action="store_true",
                    help="train behind the default safety layers the agent is deployed with (default: without, as "
                         "the paper's Algorithm 1)")
     g.add_argument("--nonstationary-fraction", type=argtypes.unit_interval, default=0.0, metavar="F",
                    help="the share of training trainees drawn non-stationary (training kinds and seeds; default 0)")
-    g.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
-                   help="reward cost per unit of the share of a window the layers cut (default 0)")
-    g.add_argument("--swing-cost", type=argtypes.non_negative, default=0.0, metavar="C",
-                   help="reward cost per unit of the proposal's change (default 0)")
+    _add_cost_args(g)
     g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
                    help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
                         "engagement less the layers' cuts behind the default layers")
@@ -339,12 +353,7 @@ def add_env_args(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--reward-unit", type=argtypes.positive, default=None, metavar="M",
                    help="Δ's length unit in the reward, Eq. (8), in m (default: the rig's, else 0.01 = cm; 0.1 = dm "
                         "for the distribution trainee)")
-    p.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
-                   help="reward cost per unit of the share of a window's samples the layers cut (default 0, the "
-                        "paper's Eq. (8))")
-    p.add_argument("--swing-cost", type=argtypes.non_negative, default=0.0, metavar="C",
-                   help="reward cost per unit of the proposal's change from the last window's (default 0, the "
-                        "paper's Eq. (8))")
+    _add_cost_args(p)
     p.add_argument("--rmse-limit", type=argtypes.positive, default=None, metavar="CM",
                    help="ε in cm (default: the case's; required for a recorded session)")
     p.add_argument("--seed", type=argtypes.count, default=0, help="seed (default 0)")

@@ -123,6 +123,12 @@ class EnvConfig:
                              "command line)")
 
 
+def _observation_space(kind: str) -> spaces.Box:
+    """The Box of an observation of ``kind``: each entry in [0, its upper bound]."""
+    high = observation_high(kind)
+    return spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+
+
 @lru_cache(maxsize=2)
 def _fitted_linear_pole(scenario: str) -> float:
     from shared_control.robot import LinearSlaveModel, SlaveRobot
@@ -150,8 +156,7 @@ class EngagementEnv(gym.Env):
         self.config = cfg = replace(config or EnvConfig(), **kwargs)
         self.scenario = get_scenario(cfg.scenario)
         self.source = trainee_source(cfg.source, cfg.scenario, cfg.resolved_settings, cfg.episode_windows)
-        high = observation_high(cfg.observation)
-        self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+        self.observation_space = _observation_space(cfg.observation)
         self.action_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
         self.session: TrainingSession | None = None
         self.omega_star = math.nan
@@ -170,8 +175,7 @@ class EngagementEnv(gym.Env):
         if observation == self.config.observation:
             return
         self.config = replace(self.config, observation=observation)
-        high = observation_high(observation)
-        self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+        self.observation_space = _observation_space(observation)
         self.session = None  # the next reset builds the session with it
 
     @property

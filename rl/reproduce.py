@@ -21,7 +21,6 @@ proposes.  The main job itself (the tables and figures) is the application's:
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,20 +80,16 @@ class GeneralistRecipe:
     selection: str = "omega"
     """How the snapshot is chosen (``SelectionConfig.criterion``): "omega" or "engagement"."""
 
-    def __post_init__(self) -> None:
-        from shared_control.contracts import OBSERVATIONS
+    def __post_init__(self) -> None:  # each setting checked by the part it sets, now rather than when training
+        from shared_control.observation import observation_dim
 
-        if self.observation not in OBSERVATIONS:
-            raise ValueError(f"GeneralistRecipe.observation must be one of {OBSERVATIONS}, got {self.observation!r}")
-        if self.selection not in ("omega", "engagement"):
-            raise ValueError(f"GeneralistRecipe.selection must be 'omega' or 'engagement', got {self.selection!r}")
-        if not (0.0 <= self.nonstationary_fraction <= 1.0):
-            raise ValueError(f"GeneralistRecipe.nonstationary_fraction must lie in [0, 1], got "
-                             f"{self.nonstationary_fraction!r}")
-        for name in ("cut_cost", "swing_cost"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"GeneralistRecipe.{name} must be a finite number >= 0, got {v!r}")
+        from .reward import RewardConfig
+        from .trainees import TraineeConfig
+
+        observation_dim(self.observation)
+        RewardConfig(cut_cost=self.cut_cost, swing_cost=self.swing_cost)
+        TraineeConfig(nonstationary_fraction=self.nonstationary_fraction)
+        SelectionConfig(criterion=self.selection)
 
     def env_kwargs(self) -> dict:
         """The training environment's settings this recipe sets (over :func:`generalist_env`'s)."""

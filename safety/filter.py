@@ -42,6 +42,7 @@ from rtcore import ffi as _ffi
 from rtcore import lib as _lib
 from shared_control.continuity import rampdown_bound
 from shared_control.settings import DEFAULT_SETTINGS, tighter_rmse_limit
+from shared_control.window import quadratic_interval as _quadratic_interval
 
 __all__ = ["FilterConfig", "FilterResult", "SafetyFilter", "FORECASTS", "deviation_coefficients", "feasible_interval",
            "forecast", "forecast_coefficients", "recent_forecast"]
@@ -167,20 +168,6 @@ def deviation_coefficients(expert: np.ndarray, trainee: np.ndarray, reference: n
         a = np.einsum("ij,ij->i", E, E) / M
         b = np.einsum("ij,ij->i", E, D) / M * (1.0 + margin)
     return np.stack([a, b, c], axis=1)
-
-
-def _quadratic_interval(a: float, b: float, c: float, eps2: float) -> tuple[float, float]:
-    """{ω : a + 2bω + cω² ≤ ε²} as (lo, hi); (inf, -inf) if empty. c ≥ 0 (convex)."""
-    if c <= 1e-300:
-        if abs(b) <= 1e-300:
-            return (-math.inf, math.inf) if a <= eps2 else (math.inf, -math.inf)
-        root = (eps2 - a) / (2 * b)
-        return (-math.inf, root) if b > 0 else (root, math.inf)
-    disc = b * b - c * (a - eps2)
-    if disc < 0:
-        return (math.inf, -math.inf)
-    s = math.sqrt(disc)
-    return ((-b - s) / c, (-b + s) / c)
 
 
 def feasible_interval(coefs: np.ndarray, rmse_limit: float, max_authority: float, step: float,

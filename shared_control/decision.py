@@ -93,12 +93,11 @@ class DecisionStage:
         """``(ω, Δ)`` the next observation reports of a window that closed with ω = ``omega_last``: the applied
         ones, or the decision's own where :func:`layers_cut` (unless ``SessionConfig.feedback`` is "applied").
         The forecast observation's history takes the window here."""
+        n, lb = window.samples, look_back
         if self.history is not None:
-            n, lb = window.samples, look_back
             self.history.close(lb.expert[:n], lb.trainee[:n], lb.reference[:n], window.cut_samples)
         if self.config.feedback != "decision" or not layers_cut(window):
             return float(omega_last), window.delta
-        n, lb = window.samples, look_back
         offset = None if self.config.reference == "expert" else lb.expert[:n] - lb.reference[:n]
         return decision_feedback(window.delta, window.proposed, omega_last, lb.omega[:n],
                                  lb.trainee[:n] - lb.expert[:n], offset)

@@ -26,11 +26,10 @@ The bounds use the ε the observation is made with (an instructor's tighter one 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .contracts import OBSERVATION_HIGH, OBSERVATIONS, clip_observation
+from .window import quadratic_interval
 
 __all__ = ["OBSERVATIONS", "observation_dim", "observation_for_dim", "observation_of", "observation_high",
            "window_bound", "ForecastHistory", "make_observation"]
@@ -78,16 +77,9 @@ def window_bound(dd: float, ed: float, ee: float, rmse_limit: float) -> float:
     exceeds ε (a desired reference) the interval may still lie above 0, when the trainee errs against the
     expert's error (E·D < 0).
     """
-    c = ee - rmse_limit * rmse_limit
-    if dd <= 0.0:
-        return 1.0 if c <= 0.0 else 0.0  # no deviation: every ω or none
-    disc = ed * ed - dd * c
-    if disc < 0.0:
-        return 0.0  # no ω keeps the window within ε
-    root = math.sqrt(disc)
-    lo, hi = (-ed - root) / dd, (-ed + root) / dd  # the roots of the quadratic
-    if hi < 0.0 or lo > 1.0:
-        return 0.0  # the interval misses [0, 1]
+    lo, hi = quadratic_interval(ee, ed, dd, rmse_limit * rmse_limit)  # the ω with the window within ε
+    if lo > hi or hi < 0.0 or lo > 1.0:
+        return 0.0  # none in [0, 1]
     return min(hi, 1.0)
 
 

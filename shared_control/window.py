@@ -22,7 +22,23 @@ import numpy as np
 
 from .contracts import WindowResult
 
-__all__ = ["WindowAccumulator", "decision_feedback"]
+__all__ = ["WindowAccumulator", "decision_feedback", "quadratic_interval"]
+
+
+def quadratic_interval(a: float, b: float, c: float, eps2: float) -> tuple[float, float]:
+    """{ω : a + 2bω + cω² ≤ ε²} as (lo, hi); (inf, -inf) if empty. c ≥ 0 (convex): a window's mean squared
+    error a + 2bω + cω² (a = ‖E‖², b = E·D, c = ‖D‖² over it) within ε², as the filter and the forecast
+    observation solve it."""
+    if c <= 1e-300:
+        if abs(b) <= 1e-300:
+            return (-math.inf, math.inf) if a <= eps2 else (math.inf, -math.inf)
+        root = (eps2 - a) / (2 * b)
+        return (-math.inf, root) if b > 0 else (root, math.inf)
+    disc = b * b - c * (a - eps2)
+    if disc < 0:
+        return (math.inf, -math.inf)
+    s = math.sqrt(disc)
+    return ((-b - s) / c, (-b + s) / c)
 
 
 class WindowAccumulator:
