@@ -174,7 +174,8 @@ class TrainingSession:
         self.slave.reset()
         self.skill.reset()
         self.core.reset(self.config.initial_omega if initial_omega is None else initial_omega)
-        if self.desired is not None and self.config.reference == "desired":
+        self._desired_ref = self.desired is not None and self.config.reference == "desired"
+        if self._desired_ref and self.decisions.safety:  # its state is for the decision bounds' context only
             from estimation import KinematicKF
 
             self._kf_ref = KinematicKF(self.config.dt, 3, self.config.kinematics, steady=True)
@@ -272,9 +273,11 @@ class TrainingSession:
             if self.policy is None:
                 raise ValueError("no action given and the session has no policy")
             action = float(self.policy(obs))
+        bounded = bool(self.decisions.safety)  # the consoles' Kalman states are read only by decision bounds
         self._acc = self.decisions.take(len(self.windows), obs, action, self.authority.omega, self.look_back,
-                                        self.skill.expert_state(), self.skill.trainee_state(),
-                                        None if self._kf_ref is None else self._kf_ref.state())
+                                        self.skill.expert_state() if bounded else None,
+                                        self.skill.trainee_state() if bounded else None,
+                                        None if self._kf_ref is None or not bounded else self._kf_ref.state())
         self.core.decide(self._acc.proposed, self._acc.target)
 
     def _close_window(self) -> WindowResult:
@@ -365,14 +368,10 @@ class TrainingSession:
         return XE, XT
 
     def _report(self, out: np.ndarray, XE: np.ndarray, XT: np.ndarray, acc) -> None:
-        """The events and window counts of the core's rows: watchdog events, faults, bridged samples, guard cuts."""
+        """The events and window counts of the core's rows: watchdog events, faults, bridged samples (guard cuts
+        and filter holds the callers count: the block's from the core's counters, a sample's from its flags)."""
         flags = out["flags"]
-        acc.guard += int(np.count_nonzero(flags & GUARD))
-        acc.filtered += int(np.count_nonzero(flags & FILTER))
-        acc.cut += int(np.count_nonzero(flags & (GUARD | FILTER)))
         odd = unusual(out)
-        if not odd.any():
-            return
         wd = self.core.c.watch
         box, speed = list(wd.workspace), wd.max_speed
         rows = np.flatnonzero(odd).tolist()
@@ -410,7 +409,12 @@ class TrainingSession:
         out = self.core.rows(t_e, XE_in, t_t, XT_in, XD)
         m = out.shape[0]
         stopped = bool(out["flags"][m - 1] & STOPPED)
-        self._report(out, XE, XT, acc)
+        c = self.core.c  # the core counted the rows as it ticked them (dt_rt_tick_rows)
+        acc.guard += c.rows_guard
+        acc.filtered += c.rows_filter
+        acc.cut += c.rows_cut
+        if c.rows_unusual:
+            self._report(out, XE, XT, acc)
         if stopped:
             m -= 1
             self._stopped_at(m, n_events)
@@ -432,8 +436,9 @@ class TrainingSession:
         else:
             phi = self.skill.update_block(XE, XT if all_ok else np.where(accepted[:, None], XT, np.nan))
         X_ref = XE
-        if self._kf_ref is not None:
-            self._kf_ref.filter_block(XD)
+        if self._desired_ref:
+            if self._kf_ref is not None:
+                self._kf_ref.filter_block(XD)
             X_ref = XD
         # the core's command (Eq. 1) to the slave
         omega, D, XR = out["omega"], out["deviation"], out["command"]
@@ -466,7 +471,7 @@ class TrainingSession:
         acc = self._acc
         self._trace = None  # a one-sample step always runs the filters
         xe, xt, xd = self._xe, self._xt, self._xd
-        desired = self._kf_ref is not None
+        desired = self._desired_ref
         row = self.core.in1
         row[0], row[1] = t_e, t_t
         n_events = len(self.events)
@@ -479,12 +484,12 @@ class TrainingSession:
             row[8:11] = xd
         o = self.core.one()
         f = int(o["flags"])
-        if (f | ROUTINE) != ROUTINE or not f & ACCEPTED or o["expert_event"] or o["trainee_event"]:
-            self._report(self.core.out_rows1, xe[None], xt[None], acc)  # (which counts its guard and filter flags)
-        elif f & (GUARD | FILTER):
+        if f & (GUARD | FILTER):
             acc.guard += bool(f & GUARD)
             acc.filtered += bool(f & FILTER)
             acc.cut += 1
+        if (f | ROUTINE) != ROUTINE or not f & ACCEPTED or o["expert_event"] or o["trainee_event"]:
+            self._report(self.core.out_rows1, xe[None], xt[None], acc)
         if f & STOPPED:
             self._stopped_at(0, n_events)
             if acc.samples:
@@ -494,7 +499,8 @@ class TrainingSession:
         phi = self.skill.update_one(xe, xt if f & ACCEPTED else None)
         x_ref = xe
         if desired:
-            self._kf_ref.update_inplace(xd)
+            if self._kf_ref is not None:
+                self._kf_ref.update_inplace(xd)
             x_ref = xd
         omega = float(o["omega"])
         dev, xr = o["deviation"], o["command"]

@@ -340,3 +340,39 @@ def test_a_windows_cut_samples_are_the_logged_samples_the_guard_or_the_filter_ma
         assert w.cut_samples <= w.samples
     assert sum(w.guard_samples + w.filter_samples for w in windows) == sum(w.cut_samples for w in windows) + both
     assert both > 0  # the overlap this count exists for was run
+
+
+class _SeesReference:
+    """A decision bound that changes nothing and keeps the reference's Kalman state each decision saw."""
+
+    def __init__(self) -> None:
+        self.seen = []
+
+    def decide(self, proposed, previous, ctx):
+        self.seen.append(ctx.reference_state)
+        return proposed, {}
+
+
+@pytest.mark.parametrize("block", [None, 1])
+def test_the_reference_filter_runs_for_decision_bounds_and_only_for_them(block):
+    """Against a desired trajectory the reference's Kalman state reaches the decision bounds (block and
+    one-sample paths), tracking X_D; a session without a decision bound runs no reference filter and
+    fuses the same (nothing it computes depends on that state)."""
+    sc = get_scenario("III-2")
+    tr = sc.generate()
+    n, M = 4000, sc.window_samples
+    cfg = SessionConfig(rmse_limit=sc.rmse_limit, reference="desired")
+    bound = _SeesReference()
+
+    def session(safety):
+        return TrainingSession(cfg, ArrayDevice(tr.expert[:n]), ArrayDevice(tr.trainee[:n]),
+                               desired=ArrayDevice(tr.desired[:n]), policy=ConstantPolicy(0.7), safety=safety)
+
+    bounded, bare = session([bound]), session([])
+    a, b = bounded.run(windows=4, block=block), bare.run(windows=4, block=block)
+    assert bare._kf_ref is None and bounded._kf_ref is not None
+    assert len(bound.seen) == 4 and bound.seen[0] is not None
+    for k, state in enumerate(bound.seen[1:], start=1):  # the filtered position at window k's start
+        assert np.linalg.norm(state.pos - tr.desired[k * M - 1]) < 1e-3
+    assert [w.delta for w in a] == [w.delta for w in b] and len(a) == 4
+    np.testing.assert_array_equal(bounded.log()["fused"], bare.log()["fused"])

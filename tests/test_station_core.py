@@ -182,3 +182,48 @@ def test_the_cores_unit_tests_run_clean_under_the_sanitizers(tmp_path):
     res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and not reported(res.stderr), res.stderr
     assert " 0 failed" in res.stdout and int(res.stdout.split(" checks")[0].split()[-1]) > 1000
+
+
+def test_the_block_entry_point_counts_its_rows_as_their_flags_say():
+    """dt_rt_tick_rows' counters (guard cuts, filter holds, both once, rows to report) against each row's own
+    flags and events, block by block, over a session with every layer, faults, a screened lunge and a stop."""
+    from safety import default_layers
+    from shared_control import ArrayDevice, SessionConfig, TrainingSession
+    from shared_control.core import FILTER, GUARD, unusual
+
+    rng = np.random.default_rng(3)
+    M, windows, eps = 400, 8, 0.0015
+    n = M * windows
+    XE = np.cumsum(rng.normal(size=(n, 3)) * 5e-5, axis=0)
+    XT = XE + 2.5e-3 * np.sin(np.arange(n)[:, None] * 3e-3 + np.array([0.0, 1.0, 2.0]))
+    XT[rng.random(n) < 0.03] = np.nan  # lost trainee samples: bridged
+    XT[900:930] += 0.03  # a lunge the deviation screen bridges
+    XT[1500, 0] = 0.5  # outside the workspace: a watchdog event
+    XE[n - 150] = np.nan  # an unusable expert sample stops the session
+    s = TrainingSession(SessionConfig(rmse_limit=eps, window=M * 1e-3, initial_omega=0.9), ArrayDevice(XE),
+                        ArrayDevice(XT), safety=default_layers())
+    seen = {"blocks": 0, "guard": 0, "filter": 0, "unusual": 0}
+    rows = s.core.rows
+
+    def checked(*args):
+        out = rows(*args)
+        f, c = out["flags"], s.core.c
+        assert c.rows_guard == int(np.count_nonzero(f & GUARD))
+        assert c.rows_filter == int(np.count_nonzero(f & FILTER))
+        assert c.rows_cut == int(np.count_nonzero(f & (GUARD | FILTER)))
+        assert c.rows_unusual == int(np.count_nonzero(unusual(out)))
+        seen["blocks"] += 1
+        seen["guard"] += c.rows_guard
+        seen["filter"] += c.rows_filter
+        seen["unusual"] += c.rows_unusual
+        return out
+
+    s.core.rows = checked
+    s.reset()
+    for _ in range(4 * windows):
+        s.run_window(action=float(rng.uniform(0.5, 1.0)), block=int(rng.integers(50, 400)))
+        if s.stopped:
+            break
+    assert s.stopped and seen["blocks"] > 20  # the stop's block compared too
+    assert seen["guard"] > 0 and seen["filter"] > 0 and seen["unusual"] > 0  # every counter was exercised
+    assert sum(w.guard_samples for w in s.windows) == seen["guard"]

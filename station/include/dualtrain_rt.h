@@ -42,6 +42,8 @@ extern "C" {
 #define DT_RT_DECISION_TIMEOUT 256u /* no decision for this window in time: target 0 (expert only) */
 #define DT_RT_WINDOW_END 512u      /* this sample closed a window */
 #define DT_RT_FILTER 1024u         /* the filter's re-projection held the target below the window's proposal */
+/* the flags of a row with nothing to report one by one (it is only counted) */
+#define DT_RT_ROUTINE (DT_RT_ACCEPTED | DT_RT_GUARD | DT_RT_FILTER | DT_RT_DECISION | DT_RT_WINDOW_END)
 
 /* The command-continuity contract of a rig and the screened trainee bounds it rests on. */
 typedef struct {
@@ -161,6 +163,12 @@ typedef struct {
     double command[3];
     int has_command;
     int stopped;
+    /* what the rows of the last dt_rt_tick_rows call held, counted as they were ticked */
+    int rows_guard;   /* rows flagged DT_RT_GUARD */
+    int rows_filter;  /* rows flagged DT_RT_FILTER */
+    int rows_cut;     /* rows flagged either (each counted once) */
+    int rows_unusual; /* rows with something to report one by one: a flag outside DT_RT_ROUTINE, a trainee sample
+                       * not accepted, or a watchdog event on either console */
 } dt_rt_core;
 
 typedef struct {
@@ -265,7 +273,8 @@ void dt_rt_core_idle(dt_rt_core *core);
 
 /* dt_rt_tick over n rows (the block entry point), each followed by dt_rt_core_idle: returns the rows ticked, which
  * ends after the first row that stopped the core (flags DT_RT_STOPPED) or at n.  A window's end inside the block is the caller's to respect:
- * the core starts the next window's sums but takes no decision (the last one holds). */
+ * the core starts the next window's sums but takes no decision (the last one holds).  The core's rows_* counters
+ * then hold what those rows were (guard cuts, filter holds, rows to report one by one). */
 int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out);
 
 /* The screen of a trainee deviation path (n rows of 3) from a fresh state, the authority away from rest: the

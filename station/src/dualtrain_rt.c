@@ -801,9 +801,17 @@ void dt_rt_tick(dt_rt_core *core, const dt_rt_in *in, dt_rt_out *out) {
 
 int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out) {
     int j;
+    core->rows_guard = core->rows_filter = core->rows_cut = core->rows_unusual = 0;
     for (j = 0; j < n; j++) {
+        unsigned f;
         dt_rt_tick(core, in + j, out + j);
-        if (out[j].flags & DT_RT_STOPPED) return j + 1;
+        f = out[j].flags;
+        core->rows_guard += (f & DT_RT_GUARD) != 0u;
+        core->rows_filter += (f & DT_RT_FILTER) != 0u;
+        core->rows_cut += (f & (DT_RT_GUARD | DT_RT_FILTER)) != 0u;
+        core->rows_unusual += (f | DT_RT_ROUTINE) != DT_RT_ROUTINE || !(f & DT_RT_ACCEPTED) || out[j].expert_event != 0
+                              || out[j].trainee_event != 0;
+        if (f & DT_RT_STOPPED) return j + 1;
         dt_rt_core_idle(core);
     }
     return n;
