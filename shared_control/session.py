@@ -175,7 +175,7 @@ class TrainingSession:
         self.skill.reset()
         self.core.reset(self.config.initial_omega if initial_omega is None else initial_omega)
         self._desired_ref = self.desired is not None and self.config.reference == "desired"
-        if self._desired_ref and self.decisions.safety:  # its state is for the decision bounds' context only
+        if self._desired_ref and self.decisions.safety:  # its state goes only into the decision bounds' context
             from estimation import KinematicKF
 
             self._kf_ref = KinematicKF(self.config.dt, 3, self.config.kinematics, steady=True)
