@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_trajectories", "plot_scenario"]
+__all__ = ["plot_trajectories", "plot_scenario", "scenario_series"]
 
 _STYLE = {
     "expert": dict(color="tab:red", linestyle="--", label="expert $X_E$"),
@@ -91,21 +91,31 @@ def plot_trajectories(
     return path
 
 
+def scenario_series(scenario, *, omega: float | None = None, seconds: float = 30.0,
+                    omega_name: str = "a constant ω") -> dict:
+    """What :func:`plot_scenario` draws, as :func:`plot_trajectories`' keywords: the first ``seconds`` of a
+    built-in scenario's expert, trainee, desired trajectory (scenario III) and, with ``omega``, the fused command
+    X_R at that constant authority, and the title (a few hundred kB: what a process that already generated the
+    scenario hands back, so that the one drawing it does not generate it again)."""
+    from shared_control.fusion import fuse
+
+    tr = scenario.generate()
+    n = min(int(round(seconds / scenario.dt)), tr.t.size)
+    title = (f"Case {scenario.name}: Φ_Δ = {tr.measured_skill:.2f}, ε = {scenario.rmse_limit * 100:.2f} cm"
+             + ("" if omega is None else f"; X_R at {omega_name} = {omega:.2f}"))
+    return {"expert": tr.expert[:n].copy(), "trainee": tr.trainee[:n].copy(),
+            "fused": None if omega is None else fuse(tr.expert[:n], tr.trainee[:n], omega),
+            "desired": None if tr.desired is None else tr.desired[:n].copy(), "title": title}
+
+
 def plot_scenario(path: str | os.PathLike, scenario, *, omega: float | None = None, seconds: float = 30.0,
                   overwrite: bool = False, omega_name: str = "a constant ω") -> Path:
     """The paper's trajectory comparison (Figs. 4, 6, 8, 11, 13) for a built-in scenario.
 
     Plots the first ``seconds`` of the expert, the trainee, the desired
     trajectory (scenario III) and, with ``omega``, the fused command X_R at
-    that constant authority, named in the title by ``omega_name`` (e.g. "the optimal constant ω*").
+    that constant authority, named in the title by ``omega_name`` (e.g. "the optimal constant ω*")
+    (:func:`scenario_series`).
     """
-    from shared_control.fusion import fuse
-
-    tr = scenario.generate()
-    n = min(int(round(seconds / scenario.dt)), tr.t.size)
-    fused = None if omega is None else fuse(tr.expert[:n], tr.trainee[:n], omega)
-    desired = None if tr.desired is None else tr.desired[:n]
-    title = (f"Case {scenario.name}: Φ_Δ = {tr.measured_skill:.2f}, ε = {scenario.rmse_limit * 100:.2f} cm"
-             + ("" if omega is None else f"; X_R at {omega_name} = {omega:.2f}"))
-    return plot_trajectories(path, expert=tr.expert[:n], trainee=tr.trainee[:n], fused=fused, desired=desired,
-                             title=title, overwrite=overwrite)
+    return plot_trajectories(path, **scenario_series(scenario, omega=omega, seconds=seconds, omega_name=omega_name),
+                             overwrite=overwrite)

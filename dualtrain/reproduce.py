@@ -42,11 +42,16 @@ __all__ = ["reproduce", "recipe_text"]
 
 
 def _score_cell(cell, runs: int, steps: int, seed: int):
-    """One case (its row, traces and deviations without the agent), one held-out trainee (its row, first), or
-    the layers' table of one held-out trainee (every stack × proposal: :mod:`rl.ceiling`)."""
+    """One case (its row, traces and deviations without the agent, and its trajectory figure's series from the
+    scenario the worker generated to score it), one held-out trainee (its row, first), or the layers' table of
+    one held-out trainee (every stack × proposal: :mod:`rl.ceiling`)."""
     kind, what, policy = cell
     if kind == "case":
-        return score_case(policy, what, runs, steps, seed)
+        from dualtrain.plotting import scenario_series
+
+        row, traces, without = score_case(policy, what, runs, steps, seed)
+        return row, traces, without, scenario_series(get_scenario(what), omega=row["omega_star"],
+                                                     omega_name="the optimal constant ω*")
     if kind == "layers":
         return score_trainee(what, steps, seed)
     return score_nonstationary(policy, [what], steps=steps, seed=seed)
@@ -117,7 +122,8 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     cells += [("layers", m, None) for m in models]  # what each stack leaves, whatever is proposed
     scored = run_cells(partial(_score_cell, runs=runs, steps=steps, seed=seed), cells, EngineConfig(workers=workers),
                        progress=progress, desc="regulating")
-    for case, (row, traces, without) in zip(names, scored[: len(names)]):
+    series = {}
+    for case, (row, traces, without, series[case]) in zip(names, scored[: len(names)]):
         traces_by_case[case] = traces
         with_agent[case] = traces[0].deviation
         without_agent[case] = without
@@ -140,11 +146,10 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         held_rows = [rows_[0] for rows_, _ in held]
         held_summary = summarize(held_rows)
         figs["heldout"] = str(plot_against_bound(out / "figures" / "heldout_against_bound.png", held[0][1]))
-    from dualtrain.plotting import plot_scenario
+    from dualtrain.plotting import plot_trajectories
 
-    for case in names:
-        plot_scenario(out / "figures" / f"trajectories_{case}.png", get_scenario(case),
-                      omega=stars[case], overwrite=True, omega_name="the optimal constant ω*")
+    for case in names:  # (the series from the worker that scored the case: no scenario generated again here)
+        plot_trajectories(out / "figures" / f"trajectories_{case}.png", **series[case], overwrite=True)
     runs = list({id(r): r for r in logs.values()}.values())  # the generalist's one run stands for every case
     meta = {
         "mode": "per-case" if per_case else "generalist",

@@ -22,17 +22,19 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 from shared_control import get_scenario
 from shared_control.rig import RigProfile
 
+from .background_selection import BackgroundSelector
 from .baselines import compare, trace_metrics
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
 from .optimum import optimal_engagement
-from .selection import PolicySelector, SelectionConfig
+from .selection import SelectionConfig
 from .training import regulate, train
 
 __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY",
@@ -221,11 +223,17 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
                     desc="training generalist")
         return res, {"episode": episodes, "validation_worst_error": None, "validation_mean_error": None,
                      "validation_score": None, "validation_violations": None, "evaluations": []}
-    selector = PolicySelector(validation_envs(seed, env.config.observation, safety=criterion == "engagement"),
-                              SelectionConfig(start=max(10, episodes // 3), criterion=criterion))
-    res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
-                desc="training generalist", callback=selector)
-    chosen = selector.finish(res.agent, episodes)
+    # the snapshots are evaluated in a second process while training goes on (the same evaluations, the same
+    # choice as PolicySelector's: rl.background_selection)
+    selector = BackgroundSelector(partial(validation_envs, seed, env.config.observation,
+                                          safety=criterion == "engagement"),
+                                  SelectionConfig(start=max(10, episodes // 3), criterion=criterion))
+    try:
+        res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
+                    desc="training generalist", callback=selector)
+        chosen = selector.finish(res.agent, episodes)
+    finally:
+        selector.close()
     selection = {"episode": chosen.episode, "validation_worst_error": chosen.worst,
                  "validation_mean_error": chosen.mean, "validation_score": chosen.score,
                  "validation_violations": chosen.violations,

@@ -83,6 +83,10 @@ class SelectionConfig:
         if not self.initial_omegas or not all(0.0 <= w <= 1.0 for w in self.initial_omegas):
             raise ValueError(f"SelectionConfig.initial_omegas must lie in [0, 1], got {self.initial_omegas!r}")
 
+    def due(self, episode: int) -> bool:
+        """Whether the policy is evaluated after ``episode``: at ``start``, ``start + every``, …"""
+        return episode >= self.start and (episode - self.start) % self.every == 0
+
 
 @dataclass(frozen=True)
 class Evaluation:
@@ -202,9 +206,8 @@ class PolicySelector:
 
     def __call__(self, episode_log, agent) -> None:
         """The ``train`` callback: evaluate at episodes start, start + every, …"""
-        ep, cfg = episode_log.episode, self.config
-        if ep >= cfg.start and (ep - cfg.start) % cfg.every == 0:
-            self.consider(agent, ep)
+        if self.config.due(episode_log.episode):
+            self.consider(agent, episode_log.episode)
 
     def finish(self, agent, episode: int) -> Evaluation:
         """Evaluate the final policy too (if not just done), then load the best snapshot into ``agent``.

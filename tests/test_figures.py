@@ -61,3 +61,21 @@ def test_a_trajectory_figure_names_omega_star_as_omega_star(tmp_path, monkeypatc
                   omega_name="the optimal constant ω*")
     title = kept["fig"]._suptitle.get_text()
     assert "ω* = 0.60" in title and "optimal constant" in title
+
+
+def test_a_scenarios_series_are_its_first_seconds_and_the_fusion_at_omega():
+    """What a worker hands back for the trajectory figure: the scenario's own samples, Eq. (1) at ω, the title."""
+    from dualtrain.plotting import scenario_series
+    from shared_control import get_scenario
+
+    sc = get_scenario("III-1")
+    tr = sc.generate()
+    s = scenario_series(sc, omega=0.6, seconds=2.0, omega_name="the optimal constant ω*")
+    n = 2000
+    assert s["expert"].shape == s["trainee"].shape == s["desired"].shape == s["fused"].shape == (n, 3)
+    np.testing.assert_array_equal(s["expert"], tr.expert[:n])
+    np.testing.assert_array_equal(s["desired"], tr.desired[:n])
+    np.testing.assert_allclose(s["fused"], 0.4 * tr.expert[:n] + 0.6 * tr.trainee[:n], rtol=0, atol=1e-15)  # Eq. (1)
+    assert s["title"].endswith("X_R at the optimal constant ω* = 0.60")
+    bare = scenario_series(get_scenario("I-1"), seconds=1.0)
+    assert bare["fused"] is None and bare["desired"] is None and "X_R" not in bare["title"]

@@ -1,0 +1,45 @@
+"""The selection's evaluations in a worker process (rl.background_selection) choose as the foreground ones."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from rl import EngagementEnv, train
+from rl.background_selection import BackgroundSelector
+from rl.ddpg import DDPG, DDPGConfig
+from rl.selection import PolicySelector, SelectionConfig
+
+
+def _validation(seeds=(1, 2)):
+    return [EngagementEnv(trainee="distribution", safety=False, episode_windows=30, seed=s) for s in seeds]
+
+
+def test_the_background_selection_records_and_keeps_what_the_foreground_one_does():
+    """One training, both selectors as its callback: the same evaluations in the same order, the same snapshot
+    kept and loaded; the worker evaluated frozen numpy copies of the actor, the foreground the agent itself."""
+    cfg = SelectionConfig(start=2, every=2, steps=8, tail=3)
+    fg, bg = PolicySelector(_validation(), cfg), BackgroundSelector(_validation, cfg)
+
+    def both(rec, agent):
+        fg(rec, agent)
+        bg(rec, agent)
+
+    env = EngagementEnv(trainee="distribution", safety=False, episode_windows=20, seed=0)
+    fast = DDPGConfig(hidden=(16,), seed=0, learning_starts=32, batch_size=32, actor_lr=1e-2, critic_lr=1e-2)
+    res = train(env, fast, episodes=9, progress=False, callback=both)
+    twin = copy.deepcopy(res.agent)
+    a, b = fg.finish(res.agent, 9), bg.finish(twin, 9)
+    assert [e.episode for e in fg.history] == [e.episode for e in bg.history] == [2, 4, 6, 8, 9]
+    assert [(e.errors, e.violations) for e in fg.history] == [(e.errors, e.violations) for e in bg.history]
+    assert len({e.errors for e in fg.history}) > 1  # the policy moved between snapshots: the comparison bites
+    assert a.episode == b.episode
+    for k, v in res.agent.state_tensors().items():
+        assert np.array_equal(v.numpy(), twin.state_tensors()[k].numpy()), k
+
+
+def test_a_failure_in_the_worker_is_raised_by_finish():
+    sel = BackgroundSelector(list, SelectionConfig(start=1, every=1, steps=2, tail=1))  # no validation trainee
+    with pytest.raises(RuntimeError, match="at least one validation environment"):
+        sel.finish(DDPG(3, 1, DDPGConfig(hidden=(8,), seed=0)), 1)
+    sel.close()  # idempotent
