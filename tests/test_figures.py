@@ -77,5 +77,5 @@ def test_a_scenarios_series_are_its_first_seconds_and_the_fusion_at_omega():
     np.testing.assert_array_equal(s["desired"], tr.desired[:n])
     np.testing.assert_allclose(s["fused"], 0.4 * tr.expert[:n] + 0.6 * tr.trainee[:n], rtol=0, atol=1e-15)  # Eq. (1)
     assert s["title"].endswith("X_R at the optimal constant ω* = 0.60")
-    bare = scenario_series(get_scenario("I-1"), seconds=1.0)
-    assert bare["fused"] is None and bare["desired"] is None and "X_R" not in bare["title"]
+    bare = scenario_series(sc, seconds=1.0)  # no ω: no fused command (the same scenario: generated once)
+    assert bare["fused"] is None and bare["expert"].shape == (1000, 3) and "X_R" not in bare["title"]
