@@ -34,7 +34,7 @@ from .baselines import compare, trace_metrics
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
 from .optimum import optimal_engagement
-from .selection import SelectionConfig
+from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
 __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY",
@@ -223,17 +223,19 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
                     desc="training generalist")
         return res, {"episode": episodes, "validation_worst_error": None, "validation_mean_error": None,
                      "validation_score": None, "validation_violations": None, "evaluations": []}
-    # the snapshots are evaluated in a second process while training goes on (the same evaluations, the same
-    # choice as PolicySelector's: rl.background_selection)
-    selector = BackgroundSelector(partial(validation_envs, seed, env.config.observation,
-                                          safety=criterion == "engagement"),
-                                  SelectionConfig(start=max(10, episodes // 3), criterion=criterion))
+    # on the CPU the snapshots are evaluated in a second process while training goes on (the same evaluations,
+    # the same choice as PolicySelector's: rl.background_selection)
+    make = partial(validation_envs, seed, env.config.observation, safety=criterion == "engagement")
+    sel_cfg = SelectionConfig(start=max(10, episodes // 3), criterion=criterion)
+    on_cpu = str(cfg.device).split(":")[0] == "cpu"
+    selector = BackgroundSelector(make, sel_cfg) if on_cpu else PolicySelector(make(), sel_cfg)
     try:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
                     desc="training generalist", callback=selector)
         chosen = selector.finish(res.agent, episodes)
     finally:
-        selector.close()
+        if isinstance(selector, BackgroundSelector):
+            selector.close()
     selection = {"episode": chosen.episode, "validation_worst_error": chosen.worst,
                  "validation_mean_error": chosen.mean, "validation_score": chosen.score,
                  "validation_violations": chosen.violations,
