@@ -466,7 +466,8 @@ def test_a_thousand_idle_dashboard_connections_cannot_stop_the_decisions(tmp_pat
             for s in socks:
                 s.close()
         proc.send_signal(signal.SIGTERM)
-        proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=60)
+        assert (tmp_path / name / "server.json").is_file(), (name, proc.returncode, out[-2000:], err[-4000:])
         summary = json.loads((tmp_path / name / "server.json").read_text())
         assert proc.returncode == 0 and summary["bye"] and summary["bye"]["ticks"] == 3000, (name, summary, runs[name])
     clean, attacked = runs["clean"], runs["attacked"]
