@@ -95,17 +95,18 @@ def scenario_series(scenario, *, omega: float | None = None, seconds: float = 30
                     omega_name: str = "a constant ω") -> dict:
     """What :func:`plot_scenario` draws, as :func:`plot_trajectories`' keywords: the first ``seconds`` of a
     built-in scenario's expert, trainee, desired trajectory (scenario III) and, with ``omega``, the fused command
-    X_R at that constant authority, and the title (a few hundred kB: what a process that already generated the
-    scenario hands back, so that the one drawing it does not generate it again)."""
+    X_R at that constant authority, and the title (up to about 3 MB at 30 s: what a process that already generated
+    the scenario hands back, so that the one drawing it does not generate it again; a slice pickles only its own
+    rows)."""
     from shared_control.fusion import fuse
 
     tr = scenario.generate()
     n = min(int(round(seconds / scenario.dt)), tr.t.size)
     title = (f"Case {scenario.name}: Φ_Δ = {tr.measured_skill:.2f}, ε = {scenario.rmse_limit * 100:.2f} cm"
              + ("" if omega is None else f"; X_R at {omega_name} = {omega:.2f}"))
-    return {"expert": tr.expert[:n].copy(), "trainee": tr.trainee[:n].copy(),
+    return {"expert": tr.expert[:n], "trainee": tr.trainee[:n],
             "fused": None if omega is None else fuse(tr.expert[:n], tr.trainee[:n], omega),
-            "desired": None if tr.desired is None else tr.desired[:n].copy(), "title": title}
+            "desired": None if tr.desired is None else tr.desired[:n], "title": title}
 
 
 def plot_scenario(path: str | os.PathLike, scenario, *, omega: float | None = None, seconds: float = 30.0,

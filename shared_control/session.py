@@ -277,7 +277,7 @@ class TrainingSession:
         self._acc = self.decisions.take(len(self.windows), obs, action, self.authority.omega, self.look_back,
                                         self.skill.expert_state() if bounded else None,
                                         self.skill.trainee_state() if bounded else None,
-                                        None if self._kf_ref is None or not bounded else self._kf_ref.state())
+                                        None if self._kf_ref is None else self._kf_ref.state())  # (bounded only)
         self.core.decide(self._acc.proposed, self._acc.target)
 
     def _close_window(self) -> WindowResult:
