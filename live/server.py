@@ -54,6 +54,17 @@ DECISION_COLUMNS = ("session", "window", "phi", "omega", "delta_over_eps", "acti
 
 
 
+def _readable(socks: list[socket.socket], timeout: float) -> list[socket.socket]:
+    """The sockets of ``socks`` with a datagram waiting, within ``timeout`` s: ``poll``, not ``select``, whose
+    descriptor sets end at 1024 (a process holding a thousand idle dashboard connections gave the session's
+    socket a descriptor past that, and ``select`` raised: the server stopped)."""
+    poller = select.poll()
+    for s in socks:
+        poller.register(s, select.POLLIN)
+    ready = {fd for fd, _ in poller.poll(max(0.0, timeout) * 1000.0)}
+    return [s for s in socks if s.fileno() in ready]
+
+
 def rig_check(rig):
     """A ``check_hello`` that refuses a station whose settings block differs from a rig profile's in any setting.
 
@@ -226,7 +237,7 @@ class DecisionServer:
                                                                    idle_timeout):
                 break
             socks = [self.sock] if self._session_sock is None else [self._session_sock, self.sock]
-            ready, _, _ = select.select(socks, [], [], self.resend_s / 2)
+            ready = _readable(socks, self.resend_s / 2)
             if self._listener_first:  # what the station sent before its socket was connected comes first
                 self._listener_first = False
                 if self._take(self.sock, 256):

@@ -212,3 +212,32 @@ def test_a_station_whose_rate_disagrees_with_the_rig_is_refused_and_said_so_and_
     st = srv.stats
     assert st.refused == ["the station's HELLO disagrees with the rig profile: dt 0.001 (the rig's 0.002)"]
     assert st.hello.dt == 2e-3 and st.telemetry == 150 and st.decisions_sent == 3
+
+
+def test_a_socket_past_descriptor_1024_is_still_heard():
+    """The server waits on its sockets with poll: a session socket whose descriptor lies past select's 1024 (a
+    process holding a thousand idle connections) is heard, where select raised and stopped the server."""
+    import os
+    import resource
+
+    from live.server import _readable
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != resource.RLIM_INFINITY and hard < 1200:
+        pytest.skip(f"the descriptor limit ({hard}) is below the 1200 this needs")
+    resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, 1200), hard))
+    held = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        assert rx.fileno() > 1024
+        assert _readable([rx], 0.0) == []  # nothing waiting: nothing ready, no wait
+        tx.sendto(b"x", rx.getsockname())
+        assert _readable([rx], 1.0) == [rx]
+    finally:
+        for fd in held:
+            os.close(fd)
+        rx.close()
+        tx.close()
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
