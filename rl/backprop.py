@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 __all__ = ["linears", "mlp_forward", "mlp_backward", "critic_update_grads", "actor_update_grads", "FlatAdam",
-           "adam_step"]
+           "adam_step", "flatten_parameters", "point_parameters"]
 
 _relu_grad = torch.ops.aten.threshold_backward  # g ⊙ [h > 0], the ReLU's own backward kernel
 
@@ -126,6 +126,29 @@ def actor_update_grads(actor: list[nn.Linear], critic: list[nn.Linear], s: torch
     return grads, -q.mean()
 
 
+@torch.no_grad()
+def flatten_parameters(params) -> torch.Tensor:
+    """Re-point ``params`` at consecutive slices of one new flat buffer (their values copied) and return it.
+
+    The parameters stay their module's (``state_dict``/``load_state_dict`` work as before); the buffer sees
+    every change to them and they see every change to it.
+    """
+    params = list(params)
+    flat = torch.cat([p.detach().reshape(-1) for p in params])
+    point_parameters(params, flat)
+    return flat
+
+
+def point_parameters(params, flat: torch.Tensor) -> None:
+    """Make ``params`` consecutive views of ``flat`` (no copy): how a copied network is re-attached to its copied
+    buffer (a deep copy clones each parameter on its own)."""
+    off = 0
+    for p in params:
+        k = p.numel()
+        p.data = flat[off: off + k].view_as(p)
+        off += k
+
+
 class FlatAdam:
     """Adam over one flat buffer that holds all of a module's parameters: a handful of vector operations per step.
 
@@ -145,23 +168,17 @@ class FlatAdam:
         params = list(params)
         if not params:
             raise ValueError("FlatAdam needs at least one parameter")
-        ref = params[0]
-        n = sum(p.numel() for p in params)
         self.lr, self.betas, self.eps = float(lr), betas, float(eps)
-        self.flat = torch.empty(n, dtype=ref.dtype, device=ref.device)
+        self.flat = flatten_parameters(params)
         self.grad = torch.zeros_like(self.flat)
         self.m = torch.zeros_like(self.flat)
         self.v = torch.zeros_like(self.flat)
         self.t = 0
         self._grad_views = []
         off = 0
-        with torch.no_grad():
-            for p in params:
-                k = p.numel()
-                self.flat[off : off + k].copy_(p.detach().reshape(-1))
-                p.data = self.flat[off : off + k].view_as(p)
-                self._grad_views.append(self.grad[off : off + k].view_as(p))
-                off += k
+        for p in params:
+            self._grad_views.append(self.grad[off: off + p.numel()].view_as(p))
+            off += p.numel()
 
     @torch.no_grad()
     def step(self, grads: list[torch.Tensor]) -> None:

@@ -8,6 +8,11 @@ soft target update one elementwise pass over all seeds' parameters.  Each seed k
 buffer, exploration noise and random generator, so its arithmetic is the one of its own
 :meth:`rl.DDPG.update` (to float rounding: batched and single products may round differently).
 
+With Table I's networks (one hidden layer, a one-dimensional action) the step is by default the compiled
+:class:`rl.fused.FusedStep` instead (``kernel="fused"``), spread over ``DDPGConfig.threads`` threads: the same
+arithmetic, transition by transition in C, several times faster than the batched products at this size
+(``bench/bench_training.py``).  ``kernel="torch"`` keeps the batched products, which take any depth.
+
 Every agent stays an ordinary :class:`rl.DDPG` whose parameters are views of the stacked tensors:
 ``batched.agents[i]`` acts, is scored, snapshotted and saved as any agent is.
 """
@@ -21,6 +26,7 @@ import torch
 
 from .backprop import adam_step
 from .ddpg import DDPG, DDPGConfig, NumpyActor
+from .fused import FusedStep, supports
 from .training import algorithm1
 
 __all__ = ["BatchedDDPG", "train_batched"]
@@ -29,16 +35,19 @@ _relu_grad = torch.ops.aten.threshold_backward
 
 
 class _Stack:
-    """One network of every seed in one flat buffer: layer l's weight is a ``(S, out, in)`` view of it.
+    """One network of every seed in one buffer: layer l's weight is a ``(S, out, in)`` view of it.
 
-    Each seed's module parameters are re-pointed at its slices, so the modules see every update.
+    ``seed_major``: a ``(S, P)`` buffer, a seed's parameters one row in ``parameters()`` order (the fused step
+    reads a seed's row); else a flat buffer a parameter at a time, each layer's ``(S, …)`` block contiguous (the
+    layout torch's batched products are fastest on).  Each seed's module parameters are re-pointed at its
+    slices, so the modules see every update.
     """
 
-    def __init__(self, modules: list[torch.nn.Module]) -> None:
+    def __init__(self, modules: list[torch.nn.Module], seed_major: bool = True) -> None:
         per = [list(m.parameters()) for m in modules]
         S = len(modules)
         n = sum(p.numel() for p in per[0])
-        self.flat = torch.empty(S * n, dtype=per[0][0].dtype)
+        self.flat = torch.empty((S, n) if seed_major else (S * n,), dtype=per[0][0].dtype)
         self.grad = torch.zeros_like(self.flat)
         self.params: list[torch.Tensor] = []  # stacked (S, …) views, in parameters() order
         self.grads: list[torch.Tensor] = []
@@ -46,13 +55,16 @@ class _Stack:
         with torch.no_grad():
             for j, p0 in enumerate(per[0]):
                 k = p0.numel()
-                view = self.flat[off: off + S * k].view(S, *p0.shape)
+                if seed_major:
+                    view, gview = (t[:, off: off + k].view(S, *p0.shape) for t in (self.flat, self.grad))
+                else:
+                    view, gview = (t[off * S: (off + k) * S].view(S, *p0.shape) for t in (self.flat, self.grad))
                 for i in range(S):
                     view[i].copy_(per[i][j].detach())
                     per[i][j].data = view[i]
                 self.params.append(view)
-                self.grads.append(self.grad[off: off + S * k].view(S, *p0.shape))
-                off += S * k
+                self.grads.append(gview)
+                off += k
 
     def layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """(W, b) per layer: ``(S, out, in)`` and ``(S, out)``."""
@@ -105,9 +117,15 @@ class BatchedDDPG:
     obs_dim, act_dim : int
     config : DDPGConfig, optional
         Shared by every seed (CPU, float32, the closed-form step).
+    kernel : {"auto", "fused", "torch"}
+        The learning step: the compiled one (:mod:`rl.fused`, one hidden layer and a one-dimensional action
+        only), torch's batched products (any depth), or "auto": the compiled one where it applies.
+    threads : int, optional
+        Threads the fused step spreads the seeds over (default ``config.threads``).
     """
 
-    def __init__(self, seeds, obs_dim: int = 3, act_dim: int = 1, config: DDPGConfig | None = None) -> None:
+    def __init__(self, seeds, obs_dim: int = 3, act_dim: int = 1, config: DDPGConfig | None = None,
+                 kernel: str = "auto", threads: int | None = None) -> None:
         cfg = config or DDPGConfig()
         if cfg.device != "cpu" or cfg.bf16:
             raise ValueError("BatchedDDPG runs on the CPU in float32 (DDPGConfig.device 'cpu', bf16 off)")
@@ -117,7 +135,14 @@ class BatchedDDPG:
         self.config = cfg
         self.obs_dim = int(obs_dim)
         self.agents = [DDPG(obs_dim, act_dim, replace(cfg, seed=s)) for s in self.seeds]
-        self.stacks = {name: _Stack([getattr(a, name) for a in self.agents])
+        if kernel not in ("auto", "fused", "torch"):
+            raise ValueError(f"BatchedDDPG's kernel must be 'auto', 'fused' or 'torch', got {kernel!r}")
+        fits = supports(cfg, obs_dim, act_dim)
+        if kernel == "fused" and not fits:
+            raise ValueError("the fused learning step takes one hidden layer and a one-dimensional action "
+                             f"(DDPGConfig.hidden {cfg.hidden!r}, act_dim {act_dim})")
+        self.kernel = "fused" if kernel == "fused" or (kernel == "auto" and fits) else "torch"
+        self.stacks = {name: _Stack([getattr(a, name) for a in self.agents], seed_major=self.kernel == "fused")
                        for name in ("actor", "critic", "actor_target", "critic_target")}
         for a in self.agents:  # the agents' numpy views and torch layer lists now read the stacked weights
             a._views = NumpyActor(a.actor, share=True)
@@ -125,9 +150,19 @@ class BatchedDDPG:
         self.v = {k: torch.zeros_like(self.stacks[k].flat) for k in ("actor", "critic")}
         self.t = 0
         self.learn_steps = 0
+        self._fused = None
+        if self.kernel == "fused":
+            self._fused = FusedStep(cfg, self.obs_dim, {k: st.flat for k, st in self.stacks.items()},
+                                    {f"{k}_{x}": getattr(self, x)[k] for k in ("actor", "critic") for x in "mv"},
+                                    threads=cfg.threads if threads is None else threads)
 
     def __len__(self) -> int:
         return len(self.agents)
+
+    def close(self) -> None:
+        """Stop the fused step's threads (idempotent; the agents stay usable)."""
+        if self._fused is not None:
+            self._fused.close()
 
     def _adam(self, name: str, grads: list[torch.Tensor], lr: float) -> None:
         st = self.stacks[name]
@@ -142,6 +177,11 @@ class BatchedDDPG:
         if min(len(a.buffer) for a in self.agents) < max(cfg.learning_starts, cfg.batch_size):
             return False
         draws = [a.buffer.sample(cfg.batch_size) for a in self.agents]  # each seed's own generator
+        if self._fused is not None:
+            self.t += 1
+            self.learn_steps += 1
+            self._fused(draws, self.t, self.learn_steps % cfg.target_update_every == 0)  # lines 10–13
+            return True
         s, a, r, s2, d = (torch.from_numpy(np.stack([x[j] for x in draws])) for j in range(5))
         L = {k: st.layers() for k, st in self.stacks.items()}
         self.t += 1
@@ -166,19 +206,23 @@ class BatchedDDPG:
 
 
 def train_batched(envs, config: DDPGConfig | None = None, *, seeds, episodes: int = 200, steps: int | None = None,
-                  callback=None) -> tuple[BatchedDDPG, dict]:
+                  callback=None, kernel: str = "auto", threads: int | None = None) -> tuple[BatchedDDPG, dict]:
     """Algorithm 1 for every seed at once: seed i on ``envs[i]``, its episodes seeded ``seeds[i] + episode``.
 
     The loop is :func:`rl.training.algorithm1`, the one :func:`rl.train` runs for one seed: the environments
     step in lockstep (an episode lasts until each has run ``steps`` decisions or ended; an ended one waits);
     after every step all seeds learn in one :meth:`BatchedDDPG.update`.  ``callback(episode, batched)`` runs
-    after every episode.  Returns the agents and the time spent in the environments and in learning (s).
+    after every episode; ``kernel`` and ``threads`` are :class:`BatchedDDPG`'s.  Returns the agents and the time
+    spent in the environments and in learning (s).
     """
     envs = list(envs)
     if len(envs) != len(list(seeds)):
         raise ValueError(f"train_batched needs one environment per seed, got {len(envs)} for {len(list(seeds))}")
     obs_dim = int(np.prod(envs[0].observation_space.shape))
-    batched = BatchedDDPG(seeds, obs_dim, 1, config)
-    clock = algorithm1(envs, batched.agents, batched.update, episodes=episodes, steps=steps, seeds=batched.seeds,
-                       on_episode=None if callback is None else (lambda ep, _runs: callback(ep + 1, batched)))
+    batched = BatchedDDPG(seeds, obs_dim, 1, config, kernel=kernel, threads=threads)
+    try:
+        clock = algorithm1(envs, batched.agents, batched.update, episodes=episodes, steps=steps, seeds=batched.seeds,
+                           on_episode=None if callback is None else (lambda ep, _runs: callback(ep + 1, batched)))
+    finally:
+        batched.close()
     return batched, {"env_seconds": clock.env, "learn_seconds": clock.learn, "reset_seconds": clock.reset}

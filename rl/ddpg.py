@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import backprop as bp
 from .backprop import FlatAdam, actor_update_grads, critic_update_grads, linears
 from .checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
 from .experience import OUNoise, ReplayBuffer
@@ -76,6 +77,8 @@ class DDPGConfig:
     """torch intra-op threads on CPU (small networks are fastest on one)."""
     manual_backward: bool = True
     """Closed-form gradients and a flat-buffer Adam step (``rl.backprop``); False: autograd and ``torch.optim.Adam``."""
+    fused_step: bool = True
+    """With the closed-form step on the CPU in float32 and one hidden layer: run it compiled (``rl.fused``)."""
     updates_per_step: int = 1
     """Learning steps per environment step (Algorithm 1: one). More spend each window's simulation, which costs about
     as much as a learning step, on more updates (docs/benchmarks.md: the environment's share of training)."""
@@ -252,6 +255,15 @@ class DDPG:
         self._tc = list(self.critic_target.parameters())
         self.metadata: dict[str, str] = {}
         self._views = NumpyActor(self.actor, share=True) if self.device.type == "cpu" else None
+        self._fused = None  # the compiled step (rl.fused), built at the first update that uses it
+        self._fusable = False
+        if self._manual and cfg.fused_step:
+            from .fused import supports
+
+            self._fusable = supports(cfg, self.obs_dim, self.act_dim)
+        if self._fusable:  # the compiled step reads each network as one block
+            self._target_flats = {"actor_target": bp.flatten_parameters(self._ta),
+                                  "critic_target": bp.flatten_parameters(self._tc)}
         self._lin = {name: linears(m.net) for name, m in (("actor", self.actor), ("critic", self.critic),
                                                            ("actor_target", self.actor_target),
                                                            ("critic_target", self.critic_target))}
@@ -264,20 +276,33 @@ class DDPG:
         new = self.__class__.__new__(self.__class__)
         memo[id(self)] = new
         for k, v in self.__dict__.items():
-            setattr(new, k, None if k == "_views" else copy.deepcopy(v, memo))
+            setattr(new, k, None if k in ("_views", "_fused") else copy.deepcopy(v, memo))
+        new._reattach()
         new._views = NumpyActor(new.actor, share=True) if self._views is not None else None
         return new
+
+    def _reattach(self) -> None:
+        """Point a copy's parameters at its copied flat buffers (a deep copy clones each parameter on its own, which
+        would leave the copy's optimiser stepping a buffer its networks no longer read)."""
+        if self._manual:
+            bp.point_parameters(self._actor_params, self.actor_opt.flat)
+            bp.point_parameters(self._critic_params, self.critic_opt.flat)
+        if self._fusable:
+            bp.point_parameters(self._ta, self._target_flats["actor_target"])
+            bp.point_parameters(self._tc, self._target_flats["critic_target"])
 
     def __getstate__(self) -> dict:
         """Pickled without the numpy views (they would arrive as frozen copies); :meth:`__setstate__` rebuilds them
         on the unpickled actor."""
         state = dict(self.__dict__)
         state["_views"] = state["_views"] is not None
+        state["_fused"] = None  # threads and C pointers: rebuilt at the next update
         return state
 
     def __setstate__(self, state: dict) -> None:
         views = state.pop("_views")
         self.__dict__.update(state)
+        self._reattach()
         self._views = NumpyActor(self.actor, share=True) if views else None
 
     # -- acting ---------------------------------------------------------------------
@@ -329,6 +354,8 @@ class DDPG:
         cfg = self.config
         if len(self.buffer) < max(cfg.learning_starts, cfg.batch_size):
             return None
+        if self._fusable:
+            return self._fused_update(cfg)
         batch = [torch.from_numpy(x).to(self.device) for x in self.buffer.sample(cfg.batch_size)]
         if self._manual:
             losses = self._manual_step(*batch)
@@ -340,6 +367,23 @@ class DDPG:
                 torch._foreach_lerp_(self._tc, self._critic_params, cfg.tau)
                 torch._foreach_lerp_(self._ta, self._actor_params, cfg.tau)
         return losses
+
+    def _fused_update(self, cfg: DDPGConfig) -> dict[str, float]:
+        """Lines 9–13 in one call of the compiled step (:mod:`rl.fused`), on the flat buffers the networks live in."""
+        if self._fused is None:
+            from .fused import FusedStep
+
+            nets = {"actor": self.actor_opt.flat, "critic": self.critic_opt.flat, **self._target_flats}
+            moments = {"actor_m": self.actor_opt.m, "actor_v": self.actor_opt.v, "critic_m": self.critic_opt.m,
+                       "critic_v": self.critic_opt.v}
+            self._fused = FusedStep(cfg, self.obs_dim, {k: t.view(1, -1) for k, t in nets.items()},
+                                    {k: t.view(1, -1) for k, t in moments.items()})
+        self.critic_opt.t += 1
+        self.actor_opt.t += 1
+        self.learn_steps += 1
+        self._fused([self.buffer.sample(cfg.batch_size)], self.critic_opt.t,
+                    self.learn_steps % cfg.target_update_every == 0)
+        return self._fused.losses(0)
 
     def _manual_step(self, s, a, r, s2, d) -> dict[str, float]:
         L = self._lin
