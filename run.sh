@@ -21,8 +21,8 @@ setup() (
     "$VENV/bin/python" -m pip install --quiet -c constraints.txt -e ".[dev,cluster,dashboard]"
     "$VENV/bin/dualtrain" station --build >/dev/null  # dualtrain-station, the C loop (station/build/)
     touch "$VENV/.dualtrain-installed"
-  elif [ -n "$(find station setup.py -newer "$VENV/.dualtrain-installed" \( -name '*.c' -o -name '*.h' -o -name '*.py' \) 2>/dev/null)" ]; then
-    echo "rebuilding the real-time core (station/ changed)..." >&2
+  elif [ -n "$(find station kernels setup.py -newer "$VENV/.dualtrain-installed" \( -name '*.c' -o -name '*.h' -o -name '*.py' \) 2>/dev/null)" ]; then
+    echo "rebuilding the compiled extensions (station/ or kernels/ changed)..." >&2
     "$VENV/bin/python" -m pip install --quiet --no-deps -c constraints.txt -e . >/dev/null
     "$VENV/bin/dualtrain" station --build >/dev/null
     touch "$VENV/.dualtrain-installed"

@@ -14,13 +14,16 @@ from cffi import FFI
 HERE = pathlib.Path(__file__).resolve().parent
 HEADER = HERE / "dualtrain_learn.h"
 SOURCE = HERE / "dualtrain_learn.c"
-CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off"]
+LANES = HERE / "dualtrain_learn_lanes.inc"  # included by the source, once per vector width
+# the real-time core's flags (station/build_core.py); cffi's generated wrapper is compiled with them too, so
+# -Werror is left to tests/test_fused.py, which compiles the step alone as strict C99
+CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-ffp-contract=off"]
 
 
 def source_hash() -> str:
-    """SHA-256 of the header and the source (what the compiled extension was built from)."""
+    """SHA-256 of the header, the source and its lanes template (what the compiled extension was built from)."""
     h = hashlib.sha256()
-    for p in (HEADER, SOURCE):
+    for p in (HEADER, SOURCE, LANES):
         h.update(p.read_bytes())
     return h.hexdigest()
 

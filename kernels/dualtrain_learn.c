@@ -4,9 +4,9 @@
  * passes over the hidden layer:
  *   dL/dw1 = g h,  dL/db1 = g,  dL/dh = g w1,  gh = (g w1) [h > 0],  dL/dW0 = gh x^T,  dL/db0 = gh,
  *   dL/dx = W0^T gh
- * with g = dL/dout.  The step runs the minibatch transition by transition with every per-unit loop in blocks of
- * eight (vectorised by the compiler), each first-layer weight read from a transposed copy (unit-contiguous per
- * input), and sums its gradients in a fixed order: the same inputs give the same bits. */
+ * with g = dL/dout.  The step runs the minibatch transition by transition with every loop over the hidden units in
+ * blocks of eight (explicit vectors: dualtrain_learn_lanes.inc), each first-layer weight read from a transposed
+ * copy (unit-contiguous per input), and sums its gradients in a fixed order: the same inputs give the same bits. */
 #include "dualtrain_learn.h"
 
 #include <math.h>
@@ -14,16 +14,15 @@
 
 #define BLK 8
 
-/* four floats as one value (GCC's and Clang's vector extension: one SSE register on x86-64, one NEON register on
- * arm64), read and written through unaligned, aliasing pointers and never passed by value; a block of eight units
- * is two of them */
+/* Vectors of VW floats (GCC's and Clang's vector extension), read and written through unaligned, aliasing pointers
+ * and never passed by value: four lanes for any target (one SSE register on x86-64, one NEON register on arm64)
+ * and, on x86-64 CPUs with AVX, eight (one AVX register), chosen at run time (dt_learn_update).  Both widths do
+ * the same arithmetic lane by lane and sum their lanes in the same order, so they give the same bits. */
 typedef float v4 __attribute__((vector_size(16)));
 typedef int v4i __attribute__((vector_size(16)));
 typedef float v4u __attribute__((vector_size(16), aligned(4), may_alias));
 #define AT4(p) (*(v4u *)(p))
 #define SPLAT4(x) ((v4){(x), (x), (x), (x)})
-#define RELU4(z) ((v4)((v4i)(z) & ((z) > SPLAT4(0.0f))))     /* max(z, 0) */
-#define WHERE4(h, v) ((v4)((v4i)(v) & ((h) > SPLAT4(0.0f)))) /* v where h > 0, else 0 */
 
 size_t dt_learn_actor_floats(const dt_learn_config *c) {
     return (size_t)c->hidden * (size_t)c->obs_dim + 2u * (size_t)c->hidden + 1u;
@@ -48,6 +47,8 @@ int dt_learn_check(const dt_learn_config *c) {
         return -4;
     if (!(c->beta1 >= 0.0 && c->beta1 < 1.0 && c->beta2 >= 0.0 && c->beta2 < 1.0 && c->adam_eps > 0.0))
         return -5;
+    if (!(c->lanes == 0 || c->lanes == 4 || c->lanes == 8)) return -7;
+    if (dt_learn_lanes(c) == 0) return -8;
     return 0;
 }
 
@@ -63,83 +64,6 @@ static float sum8(const float acc[BLK]) {
 }
 
 static float sigmoid(float x) { return 1.0f / (1.0f + expf(-x)); }
-
-/* out = w1 . max(W0 x + b0, 0) + b1 for the net at p (W0T its transposed first layer); the hidden layer into h */
-static float forward(const float *restrict p, const float *restrict W0T, const float *restrict x, int nin, int H,
-                     float *restrict h) {
-    const float *b0 = p + (size_t)H * nin, *w1 = b0 + H;
-    float acc[BLK];
-    v4 va = SPLAT4(0.0f), vb = va;
-    int i = 0, k;
-    for (; i + BLK <= H; i += BLK) {
-        v4 za = AT4(b0 + i), zb = AT4(b0 + i + 4);
-        for (k = 0; k < nin; k++) {
-            const v4 xk = SPLAT4(x[k]);
-            const float *col = W0T + (size_t)k * H + i;
-            za += xk * AT4(col); /* z = W0 x + b0 */
-            zb += xk * AT4(col + 4);
-        }
-        za = RELU4(za); /* h = max(z, 0) */
-        zb = RELU4(zb);
-        AT4(h + i) = za;
-        AT4(h + i + 4) = zb;
-        va += AT4(w1 + i) * za; /* w1 . h */
-        vb += AT4(w1 + i + 4) * zb;
-    }
-    memcpy(acc, &va, sizeof va);
-    memcpy(acc + 4, &vb, sizeof vb);
-    for (; i < H; i++) {
-        float zi = b0[i];
-        for (k = 0; k < nin; k++) zi += x[k] * W0T[(size_t)k * H + i];
-        h[i] = zi > 0.0f ? zi : 0.0f;
-        acc[0] += w1[i] * h[i];
-    }
-    return sum8(acc) + w1[H];
-}
-
-/* Add one transition's gradients of the net at p for dL/dout = g (its input x, hidden layer h) to grad, the
- * first layer's transposed into dW0T. */
-static void backward(const float *restrict p, const float *restrict x, const float *restrict h, float g, int nin,
-                     int H, float *restrict grad, float *restrict dW0T) {
-    const float *w1 = p + (size_t)H * nin + H;
-    float *db0 = grad + (size_t)H * nin, *dw1 = db0 + H;
-    const v4 vg = SPLAT4(g);
-    int i = 0, k, u;
-    for (; i + BLK <= H; i += BLK) {
-        for (u = i; u < i + BLK; u += 4) {
-            const v4 hv = AT4(h + u), gh = WHERE4(hv, vg * AT4(w1 + u)); /* gh = (g w1) [h > 0] */
-            AT4(dw1 + u) += vg * hv;                                      /* dL/dw1 = g h */
-            AT4(db0 + u) += gh;                                           /* dL/db0 = gh */
-            for (k = 0; k < nin; k++) AT4(dW0T + (size_t)k * H + u) += gh * SPLAT4(x[k]); /* dL/dW0 = gh x^T */
-        }
-    }
-    for (; i < H; i++) {
-        const float ghi = h[i] > 0.0f ? g * w1[i] : 0.0f;
-        dw1[i] += g * h[i];
-        db0[i] += ghi;
-        for (k = 0; k < nin; k++) dW0T[(size_t)k * H + i] += ghi * x[k];
-    }
-    grad[(size_t)H * nin + 2u * (size_t)H] += g; /* dL/db1 = g */
-}
-
-/* dL/dx[col] = W0[:, col] . gh for dL/dout = g, without the weights' gradients */
-static float input_grad(const float *restrict p, const float *restrict W0T, const float *restrict h, float g,
-                        int nin, int H, int col) {
-    const float *w1 = p + (size_t)H * nin + H, *wc = W0T + (size_t)col * H;
-    float acc[BLK];
-    const v4 vg = SPLAT4(g);
-    v4 va = SPLAT4(0.0f), vb = va;
-    int i = 0;
-    for (; i + BLK <= H; i += BLK) {
-        const v4 ha = AT4(h + i), hb = AT4(h + i + 4);
-        va += WHERE4(ha, vg * AT4(w1 + i)) * AT4(wc + i);
-        vb += WHERE4(hb, vg * AT4(w1 + i + 4)) * AT4(wc + i + 4);
-    }
-    memcpy(acc, &va, sizeof va);
-    memcpy(acc + 4, &vb, sizeof vb);
-    for (; i < H; i++) acc[0] += (h[i] > 0.0f ? g * w1[i] : 0.0f) * wc[i];
-    return sum8(acc);
-}
 
 /* grad's first layer from its transposed accumulator */
 static void untranspose(const float *restrict dW0T, int H, int nin, float *restrict grad) {
@@ -168,69 +92,67 @@ static void soft_update(float *restrict target, const float *restrict source, si
     for (i = 0; i < n; i++) target[i] = target[i] + tau * (source[i] - target[i]);
 }
 
-static void update_one(const dt_learn_config *c, dt_learn_seed *sd, long t, int update_targets) {
-    const int n = c->obs_dim, H = c->hidden, B = c->batch, nc = n + 1;
-    const size_t Pa = dt_learn_actor_floats(c), Pc = dt_learn_critic_floats(c);
-    const float gamma = (float)c->gamma, scale = (float)(2.0 / B), inv = (float)(-1.0 / B);
-    float *ga = sd->work, *gc = ga + Pa, *Tat = gc + Pc, *Ta = Tat + (size_t)n * H, *dWa = Ta + (size_t)n * H;
-    float *Tct = dWa + (size_t)n * H, *Tc = Tct + (size_t)nc * H, *dWc = Tc + (size_t)nc * H;
-    float *h1 = dWc + (size_t)nc * H, *h2 = h1 + H, *h3 = h2 + H;
-    float x[DT_LEARN_MAX_OBS + 1];
-    double critic_loss = 0.0, actor_loss = 0.0;
-    int b;
+/* ---- the passes at four lanes (any target) ---------------------------------------------------------------- */
+#define VW 4
+#define NV (BLK / VW)
+#define VF v4
+#define AT(p) AT4(p)
+#define SPLAT(x) SPLAT4(x)
+#define RELU(z) ((v4)((v4i)(z) & ((z) > SPLAT4(0.0f))))     /* max(z, 0) */
+#define WHERE(h, v) ((v4)((v4i)(v) & ((h) > SPLAT4(0.0f)))) /* v where h > 0, else 0 */
+#define LANES(name) name##_4
+#include "dualtrain_learn_lanes.inc"
+#undef VW
+#undef NV
+#undef VF
+#undef AT
+#undef SPLAT
+#undef RELU
+#undef WHERE
+#undef LANES
 
-    /* line 11: the critic's step on (Q(s, a) - y)^2, y = r + gamma (1 - d) Q'(s', mu'(s')) (line 10) */
-    memset(gc, 0, Pc * sizeof(float));
-    memset(dWc, 0, (size_t)nc * H * sizeof(float));
-    transpose(sd->actor_target, H, n, Tat);
-    transpose(sd->critic_target, H, nc, Tct);
-    transpose(sd->critic, H, nc, Tc);
-    for (b = 0; b < B; b++) {
-        const float *s2 = sd->s2 + (size_t)b * n, *s = sd->s + (size_t)b * n;
-        float q2, y, q;
-        memcpy(x, s2, (size_t)n * sizeof(float));
-        x[n] = sigmoid(forward(sd->actor_target, Tat, s2, n, H, h1)); /* mu'(s') */
-        q2 = forward(sd->critic_target, Tct, x, nc, H, h1);
-        y = sd->r[b] + gamma * ((1.0f - sd->d[b]) * q2); /* y = r + gamma (1 - d) Q' */
-        memcpy(x, s, (size_t)n * sizeof(float));
-        x[n] = sd->a[b];
-        q = forward(sd->critic, Tc, x, nc, H, h2);
-        critic_loss += (double)(q - y) * (double)(q - y);
-        backward(sd->critic, x, h2, (q - y) * scale, nc, H, gc, dWc); /* d/dq of mean (q - y)^2 */
-    }
-    untranspose(dWc, H, nc, gc);
-    adam(sd->critic, gc, sd->critic_m, sd->critic_v, Pc, c, c->critic_lr, t);
+#if defined(__x86_64__) && defined(__GNUC__)
+#define DT_LEARN_AVX 1
+/* ---- the passes at eight lanes (x86-64 with AVX, compiled for it whatever the build's target) ------------- */
+#pragma GCC push_options
+#pragma GCC target("avx")
+typedef float v8 __attribute__((vector_size(32)));
+typedef int v8i __attribute__((vector_size(32)));
+typedef float v8u __attribute__((vector_size(32), aligned(4), may_alias));
+#define VW 8
+#define NV (BLK / VW)
+#define VF v8
+#define AT(p) (*(v8u *)(p))
+#define SPLAT(x) ((v8){(x), (x), (x), (x), (x), (x), (x), (x)})
+#define RELU(z) ((v8)((v8i)(z) & ((z) > SPLAT(0.0f))))
+#define WHERE(h, v) ((v8)((v8i)(v) & ((h) > SPLAT(0.0f))))
+#define LANES(name) name##_8
+#include "dualtrain_learn_lanes.inc"
+#pragma GCC pop_options
+#else
+#define DT_LEARN_AVX 0
+#endif
 
-    /* line 12: the actor's step on -Q(s, mu(s)), through the critic just updated */
-    memset(ga, 0, Pa * sizeof(float));
-    memset(dWa, 0, (size_t)n * H * sizeof(float));
-    transpose(sd->actor, H, n, Ta);
-    transpose(sd->critic, H, nc, Tc);
-    for (b = 0; b < B; b++) {
-        const float *s = sd->s + (size_t)b * n;
-        float mu, dq_da;
-        mu = sigmoid(forward(sd->actor, Ta, s, n, H, h1));
-        memcpy(x, s, (size_t)n * sizeof(float));
-        x[n] = mu;
-        actor_loss -= (double)forward(sd->critic, Tc, x, nc, H, h3);
-        dq_da = input_grad(sd->critic, Tc, h3, inv, nc, H, n);    /* d(-Q/B)/da */
-        backward(sd->actor, s, h1, dq_da * (mu * (1.0f - mu)), n, H, ga, dWa); /* through the sigmoid */
-    }
-    untranspose(dWa, H, n, ga);
-    adam(sd->actor, ga, sd->actor_m, sd->actor_v, Pa, c, c->actor_lr, t);
-
-    sd->critic_loss = critic_loss / B;
-    sd->actor_loss = actor_loss / B;
-    if (update_targets) { /* line 13 */
-        soft_update(sd->critic_target, sd->critic, Pc, (float)c->tau);
-        soft_update(sd->actor_target, sd->actor, Pa, (float)c->tau);
-    }
+/* The width a step runs at: the configuration's (4 or 8), or the widest this CPU runs (0). */
+int dt_learn_lanes(const dt_learn_config *c) {
+#if DT_LEARN_AVX
+    const int avx = __builtin_cpu_supports("avx") != 0;
+#else
+    const int avx = 0;
+#endif
+    if (c->lanes == 4) return 4;
+    if (c->lanes == 8) return avx ? 8 : 0;
+    return avx ? 8 : 4;
 }
 
 int dt_learn_update(const dt_learn_config *c, dt_learn_seed *seeds, int n_seeds, long t, int update_targets) {
     int rc = dt_learn_check(c), k;
     if (rc != 0) return rc;
     if (t < 1) return -6;
-    for (k = 0; k < n_seeds; k++) update_one(c, &seeds[k], t, update_targets);
+    if (dt_learn_lanes(c) == 8) {
+        for (k = 0; k < n_seeds; k++) update_one_8(c, &seeds[k], t, update_targets);
+        return 0;
+    }
+    for (k = 0; k < n_seeds; k++) update_one_4(c, &seeds[k], t, update_targets);
     return 0;
 }

@@ -27,6 +27,7 @@ typedef struct {
     double beta1;     /* Adam's first-moment decay */
     double beta2;     /* Adam's second-moment decay */
     double adam_eps;  /* Adam's epsilon */
+    int lanes;        /* vector width: 0 the widest this CPU runs (8 with AVX on x86-64, else 4), or 4, or 8 */
 } dt_learn_config;
 
 typedef struct {
@@ -45,6 +46,8 @@ size_t dt_learn_critic_floats(const dt_learn_config *c);
 size_t dt_learn_work_floats(const dt_learn_config *c);
 /* 0 when the configuration is one the step takes; else a negative code naming the field (see the source). */
 int dt_learn_check(const dt_learn_config *c);
+/* The vector width the step runs at (4 or 8; every width gives the same bits), 0 for a width this CPU lacks. */
+int dt_learn_lanes(const dt_learn_config *c);
 /* One learning step of seeds [0, n_seeds): the critic's Adam step (line 11, loss mean (Q - y)^2 with
  * y = r + gamma (1 - d) Q'(s', mu'(s'))), then the actor's (line 12, loss -mean Q(s, mu(s)) through the updated
  * critic), both Adam's t-th step; then, when update_targets, theta' <- theta' + tau (theta - theta') (line 13).

@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 __all__ = ["linears", "mlp_forward", "mlp_backward", "critic_update_grads", "actor_update_grads", "FlatAdam",
-           "adam_step", "flatten_parameters", "point_parameters"]
+           "adam_step", "flatten_parameters", "attach_parameters"]
 
 _relu_grad = torch.ops.aten.threshold_backward  # g ⊙ [h > 0], the ReLU's own backward kernel
 
@@ -135,16 +135,18 @@ def flatten_parameters(params) -> torch.Tensor:
     """
     params = list(params)
     flat = torch.cat([p.detach().reshape(-1) for p in params])
-    point_parameters(params, flat)
+    attach_parameters(params, flat)
     return flat
 
 
-def point_parameters(params, flat: torch.Tensor) -> None:
-    """Make ``params`` consecutive views of ``flat`` (no copy): how a copied network is re-attached to its copied
-    buffer (a deep copy clones each parameter on its own)."""
+@torch.no_grad()
+def attach_parameters(params, flat: torch.Tensor) -> None:
+    """Copy ``params``' values into ``flat`` and make them its consecutive views: how a copied network is
+    re-attached to its copied buffer (a deep copy or a pickle copies each parameter on its own)."""
     off = 0
     for p in params:
         k = p.numel()
+        flat[off: off + k].copy_(p.detach().reshape(-1))
         p.data = flat[off: off + k].view_as(p)
         off += k
 
@@ -174,11 +176,21 @@ class FlatAdam:
         self.m = torch.zeros_like(self.flat)
         self.v = torch.zeros_like(self.flat)
         self.t = 0
+        self._point_grads(params)
+
+    def _point_grads(self, params) -> None:
         self._grad_views = []
         off = 0
         for p in params:
             self._grad_views.append(self.grad[off: off + p.numel()].view_as(p))
             off += p.numel()
+
+    def attach(self, params) -> None:
+        """Make ``params`` (a copy's: their values kept) views of this optimiser's buffer again, and its gradient
+        views views of its gradient buffer (a pickle copies every view on its own)."""
+        params = list(params)
+        attach_parameters(params, self.flat)
+        self._point_grads(params)
 
     @torch.no_grad()
     def step(self, grads: list[torch.Tensor]) -> None:

@@ -19,6 +19,7 @@ Every agent stays an ordinary :class:`rl.DDPG` whose parameters are views of the
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -32,6 +33,14 @@ from .training import algorithm1
 __all__ = ["BatchedDDPG", "train_batched"]
 
 _relu_grad = torch.ops.aten.threshold_backward
+
+
+def _cpus() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - platforms without sched_getaffinity
+        return os.cpu_count() or 1
 
 
 class _Stack:
@@ -121,7 +130,8 @@ class BatchedDDPG:
         The learning step: the compiled one (:mod:`rl.fused`, one hidden layer and a one-dimensional action
         only), torch's batched products (any depth), or "auto": the compiled one where it applies.
     threads : int, optional
-        Threads the fused step spreads the seeds over (default ``config.threads``).
+        Threads the fused step spreads the seeds over (default: one per CPU this process may run on, at most one
+        per seed; each seed's numbers are the same on any number).
     """
 
     def __init__(self, seeds, obs_dim: int = 3, act_dim: int = 1, config: DDPGConfig | None = None,
@@ -148,13 +158,18 @@ class BatchedDDPG:
             a._views = NumpyActor(a.actor, share=True)
         self.m = {k: torch.zeros_like(self.stacks[k].flat) for k in ("actor", "critic")}
         self.v = {k: torch.zeros_like(self.stacks[k].flat) for k in ("actor", "critic")}
+        if self.kernel == "fused":  # each agent's own buffers become its rows: it copies, pickles and learns alone
+            for i, a in enumerate(self.agents):
+                for name, opt in (("actor", a.actor_opt), ("critic", a.critic_opt)):
+                    opt.flat, opt.m, opt.v = self.stacks[name].flat[i], self.m[name][i], self.v[name][i]
+                a._target_flats = {k: self.stacks[k].flat[i] for k in ("actor_target", "critic_target")}
         self.t = 0
         self.learn_steps = 0
         self._fused = None
         if self.kernel == "fused":
             self._fused = FusedStep(cfg, self.obs_dim, {k: st.flat for k, st in self.stacks.items()},
                                     {f"{k}_{x}": getattr(self, x)[k] for k in ("actor", "critic") for x in "mv"},
-                                    threads=cfg.threads if threads is None else threads)
+                                    threads=_cpus() if threads is None else threads)
 
     def __len__(self) -> int:
         return len(self.agents)
@@ -181,6 +196,7 @@ class BatchedDDPG:
             self.t += 1
             self.learn_steps += 1
             self._fused(draws, self.t, self.learn_steps % cfg.target_update_every == 0)  # lines 10–13
+            self._sync()
             return True
         s, a, r, s2, d = (torch.from_numpy(np.stack([x[j] for x in draws])) for j in range(5))
         L = {k: st.layers() for k, st in self.stacks.items()}
@@ -202,7 +218,15 @@ class BatchedDDPG:
         if self.learn_steps % cfg.target_update_every == 0:  # line 13 (Eqs. 12a–b), every UF steps
             self.stacks["critic_target"].flat.lerp_(self.stacks["critic"].flat, cfg.tau)
             self.stacks["actor_target"].flat.lerp_(self.stacks["actor"].flat, cfg.tau)
+        self._sync()
         return True
+
+    def _sync(self) -> None:
+        """Every agent's step counts are the batch's (its checkpoint records the steps it learnt; a copy that learns
+        on alone goes on with Adam's next step)."""
+        for a in self.agents:
+            a.learn_steps = self.learn_steps
+            a.actor_opt.t = a.critic_opt.t = self.t
 
 
 def train_batched(envs, config: DDPGConfig | None = None, *, seeds, episodes: int = 200, steps: int | None = None,

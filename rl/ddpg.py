@@ -257,8 +257,8 @@ class DDPG:
         self._views = NumpyActor(self.actor, share=True) if self.device.type == "cpu" else None
         self._fused = None  # the compiled step (rl.fused), built at the first update that uses it
         self._fusable = False
-        if self._manual and cfg.fused_step:
-            from .fused import supports
+        if self._manual and cfg.fused_step and self.device.type == "cpu" and len(cfg.hidden) == 1:
+            from .fused import supports  # (a configuration it could never take does not need the compiled step)
 
             self._fusable = supports(cfg, self.obs_dim, self.act_dim)
         if self._fusable:  # the compiled step reads each network as one block
@@ -282,14 +282,15 @@ class DDPG:
         return new
 
     def _reattach(self) -> None:
-        """Point a copy's parameters at its copied flat buffers (a deep copy clones each parameter on its own, which
-        would leave the copy's optimiser stepping a buffer its networks no longer read)."""
+        """Attach a copy's parameters (their values kept) to its copied flat buffers again: a deep copy or a pickle
+        copies each parameter on its own, which would leave the copy's optimiser stepping buffers its networks no
+        longer read."""
         if self._manual:
-            bp.point_parameters(self._actor_params, self.actor_opt.flat)
-            bp.point_parameters(self._critic_params, self.critic_opt.flat)
-        if self._fusable:
-            bp.point_parameters(self._ta, self._target_flats["actor_target"])
-            bp.point_parameters(self._tc, self._target_flats["critic_target"])
+            self.actor_opt.attach(self._actor_params)
+            self.critic_opt.attach(self._critic_params)
+        if getattr(self, "_fusable", False):
+            bp.attach_parameters(self._ta, self._target_flats["actor_target"])
+            bp.attach_parameters(self._tc, self._target_flats["critic_target"])
 
     def __getstate__(self) -> dict:
         """Pickled without the numpy views (they would arrive as frozen copies); :meth:`__setstate__` rebuilds them

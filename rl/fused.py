@@ -16,7 +16,9 @@ float32, with its sums in another order, so the two agree to float rounding (``t
 them together step by step).
 
 Seeds are independent, so :class:`FusedStep` runs them on ``threads`` threads at once (the compiled step
-runs without the GIL): each seed's numbers are the same whichever thread takes it.
+runs without the GIL): each seed's numbers are the same whichever thread takes it.  The passes over the
+hidden layer run four lanes at a time, or eight on an x86-64 CPU with AVX (chosen at run time); both widths
+give the same bits.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ except ImportError as exc:  # pragma: no cover - exercised only on a broken inst
 
 
 def _check_build() -> None:
-    files = [_ROOT / "kernels" / "dualtrain_learn.h", _ROOT / "kernels" / "dualtrain_learn.c"]
+    # the order of kernels/build_learn.py's source_hash
+    files = [_ROOT / "kernels" / f for f in ("dualtrain_learn.h", "dualtrain_learn.c", "dualtrain_learn_lanes.inc")]
     if not all(f.exists() for f in files):
         return  # an installed copy without the sources: nothing to compare with
     h = hashlib.sha256()
@@ -57,7 +60,8 @@ _check_build()
 _CODES = {-1: f"obs_dim must be in [1, {lib.DT_LEARN_MAX_OBS}]",
           -2: f"hidden must be in [1, {lib.DT_LEARN_MAX_HIDDEN}]",
           -3: "batch_size must be at least 1", -4: "gamma, tau and the learning rates must be finite",
-          -5: "Adam's betas must be in [0, 1) and its eps positive", -6: "Adam's step count must start at 1"}
+          -5: "Adam's betas must be in [0, 1) and its eps positive", -6: "Adam's step count must start at 1",
+          -7: "lanes must be 0, 4 or 8", -8: "this CPU cannot run eight lanes (AVX)"}
 
 
 def supports(config, obs_dim: int, act_dim: int) -> bool:
@@ -92,14 +96,22 @@ class FusedStep:
         ``"actor_m"``, ``"actor_v"``, ``"critic_m"``, ``"critic_v"``: Adam's moments, shaped as their networks.
     threads : int
         Threads the seeds are spread over (1: the caller's thread only).
+    lanes : {0, 4, 8}
+        Vector width: 0 the widest this CPU runs (8 with AVX, else 4). Every width gives the same bits.
+
+    Notes
+    -----
+    The settings (γ, τ, the learning rates) are read once, here. One step runs at a time: a step is not to be
+    called from two threads at once (it holds one set of pointers to its minibatches).
     """
 
-    def __init__(self, config, obs_dim: int, nets: dict, moments: dict, threads: int = 1) -> None:
+    def __init__(self, config, obs_dim: int, nets: dict, moments: dict, threads: int = 1, lanes: int = 0) -> None:
         self._c = ffi.new("dt_learn_config *")
         c = self._c
         c.obs_dim, c.hidden, c.batch = int(obs_dim), int(config.hidden[0]), int(config.batch_size)
         c.gamma, c.tau, c.critic_lr, c.actor_lr = config.gamma, config.tau, config.critic_lr, config.actor_lr
         c.beta1, c.beta2, c.adam_eps = 0.9, 0.999, 1e-8  # rl.backprop.FlatAdam's (torch.optim.Adam's defaults)
+        c.lanes = int(lanes)
         rc = lib.dt_learn_check(c)
         if rc != 0:
             raise ValueError(f"the fused learning step cannot take this configuration: {_CODES[rc]}")
@@ -111,6 +123,8 @@ class FusedStep:
                 raise ValueError(f"the fused step's {name} must be ({S}, {want[name.split('_')[0]]}), got "
                                  f"{tuple(t.shape)}")
         self.S = S
+        self.lanes = int(lib.dt_learn_lanes(c))
+        """The vector width the step runs at."""
         self._work = [np.zeros(lib.dt_learn_work_floats(c), np.float32) for _ in range(S)]
         self._seeds = ffi.new("dt_learn_seed[]", S)
         self._where = None
@@ -147,7 +161,11 @@ class FusedStep:
             sd = self._seeds[i]
             sd.s, sd.a, sd.r, sd.s2, sd.d = _ptr(s), _ptr(a), _ptr(r), _ptr(s2), _ptr(d)
         futures = [self._pool.submit(self._run, g, t, update_targets) for g in self._groups[1:]] if self._pool else []
-        codes = [self._run(self._groups[0], t, update_targets)] + [f.result() for f in futures]
+        codes: list[int] = []
+        try:
+            codes.append(self._run(self._groups[0], t, update_targets))
+        finally:  # the other threads read the minibatches and write the weights: wait for them, even on Ctrl-C
+            codes += [f.result() for f in futures]
         if any(codes):
             raise ValueError(f"the fused learning step refused: {_CODES.get(min(codes), min(codes))}")
 

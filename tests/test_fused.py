@@ -3,6 +3,9 @@ same bits on any number of threads, and follows its networks through copies, pic
 
 import copy
 import pickle
+import shutil
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +16,17 @@ from hypothesis import strategies as st
 from rl.batched import BatchedDDPG
 from rl.ddpg import DDPG, DDPGConfig
 from rl.fused import FusedStep
+
+KERNELS = Path(__file__).resolve().parent.parent / "kernels"
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_the_learning_step_compiles_as_strict_c99(tmp_path):
+    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off"]
+    out = subprocess.run(["gcc", *flags, "-I", str(KERNELS), "-c", str(KERNELS / "dualtrain_learn.c"), "-o",
+                          str(tmp_path / "learn.o")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "learn.o").stat().st_size > 0
 
 
 def _feed(agents, obs_dim: int, n: int, seed: int) -> None:
@@ -32,7 +46,16 @@ def _compare(got: DDPG, want: DDPG, atol: float, rtol: float) -> int:
     return len(w)
 
 
-@pytest.mark.parametrize("obs_dim,hidden,batch", [(3, 400, 256), (5, 13, 7), (1, 1, 1), (2, 9, 3)])
+def _close_moments(got: DDPG, want: DDPG) -> int:
+    """Adam's first moments are linear in the gradients (the steps themselves are not: Adam divides a constant
+    factor out), so they hold the losses' scales (2/B, -1/B) to the reference's."""
+    for name in ("actor_opt", "critic_opt"):
+        g, w = getattr(got, name).m, getattr(want, name).m
+        assert float((g - w).abs().max()) <= 1e-4 * float(w.abs().max()) + 1e-12, name
+    return 2
+
+
+@pytest.mark.parametrize("obs_dim,hidden,batch", [(3, 400, 256), (5, 13, 7), (1, 1, 1), (2, 9, 3), (64, 16, 5)])
 def test_the_fused_step_equals_torchs_closed_form_and_autograd_steps(obs_dim, hidden, batch):
     base = {"hidden": (hidden,), "batch_size": batch, "learning_starts": batch, "target_update_every": 2, "seed": 4}
     fused = DDPG(obs_dim, 1, DDPGConfig(**base))
@@ -45,8 +68,8 @@ def test_the_fused_step_equals_torchs_closed_form_and_autograd_steps(obs_dim, hi
     for lf, lc in zip(losses[0], losses[1]):
         assert lf["critic_loss"] == pytest.approx(lc["critic_loss"], rel=1e-4, abs=1e-7)
         assert lf["actor_loss"] == pytest.approx(lc["actor_loss"], rel=1e-4, abs=1e-7)
-    compared = _compare(fused, closed, 2e-6, 1e-4) + _compare(fused, auto, 2e-6, 1e-4)
-    assert compared == 2 * 4 * 4  # four networks of two layers (weight and bias), against each reference
+    compared = _compare(fused, closed, 2e-6, 1e-4) + _compare(fused, auto, 2e-6, 1e-4) + _close_moments(fused, closed)
+    assert compared == 2 * 4 * 4 + 2  # four networks of two layers (weight and bias) against each reference, moments
     # the step did move every network (a kernel that wrote nothing would pass the comparisons above only if torch's
     # step did not move them either); with a single hidden unit, dead from the start, the actor gets no gradient
     fresh, now = DDPG(obs_dim, 1, DDPGConfig(**base)).state_tensors(), fused.state_tensors()
@@ -66,7 +89,7 @@ def test_the_fused_step_equals_torchs_for_any_small_network(obs_dim, hidden, bat
     for _ in range(3):
         fused.update()
         closed.update()
-    assert _compare(fused, closed, 1e-5, 1e-4) == 16
+    assert _compare(fused, closed, 1e-5, 1e-4) + _close_moments(fused, closed) == 18
     for k, v in fused.state_tensors().items():
         assert torch.isfinite(v).all(), k
 
@@ -94,6 +117,30 @@ def test_seeds_get_the_same_bits_on_one_thread_on_two_and_alone():
     two.close()  # idempotent
 
 
+def test_four_and_eight_lanes_give_the_same_bits():
+    """The eight-lane copy (AVX) and the four-lane copy of the passes do the same arithmetic lane by lane."""
+    cfg = DDPGConfig(hidden=(45,), batch_size=32, learning_starts=32, target_update_every=2)
+    runs = {}
+    for lanes in (4, 8):
+        agent = DDPG(3, 1, cfg)
+        _feed([agent], 3, 80, seed=2)
+        nets = {"actor": agent.actor_opt.flat, "critic": agent.critic_opt.flat, **agent._target_flats}
+        moments = {"actor_m": agent.actor_opt.m, "actor_v": agent.actor_opt.v, "critic_m": agent.critic_opt.m,
+                   "critic_v": agent.critic_opt.v}
+        try:
+            agent._fused = FusedStep(cfg, 3, {k: t.view(1, -1) for k, t in nets.items()},
+                                     {k: t.view(1, -1) for k, t in moments.items()}, lanes=lanes)
+        except ValueError as exc:
+            assert lanes == 8 and "cannot run eight lanes" in str(exc)
+            pytest.skip("this CPU has no AVX: only the four-lane copy runs here")
+        assert agent._fused.lanes == lanes
+        runs[lanes] = [agent.update() for _ in range(15)], agent.state_tensors()
+    assert runs[4][0] == runs[8][0]  # the losses, bit for bit
+    for k, v in runs[4][1].items():
+        assert torch.equal(v, runs[8][1][k]), k
+    assert len(runs[4][1]) == 16
+
+
 def test_copies_pickles_and_moved_storage_learn_on_their_own_weights():
     cfg = DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, target_update_every=1)
     agent = DDPG(3, 1, cfg)
@@ -109,12 +156,71 @@ def test_copies_pickles_and_moved_storage_learn_on_their_own_weights():
     for k, v in twin.state_tensors().items():  # the copies did, the same way (their buffers' generators are equal)
         assert not torch.equal(v, before[k]) and torch.equal(v, unpickled.state_tensors()[k]), k
     moved = copy.deepcopy(agent)
+    moved.update()
+    agent.update()  # the twins' compiled steps are built and have stepped
+    built = moved._fused
     for m in (moved.actor, moved.critic, moved.actor_target, moved.critic_target):
-        m.share_memory()  # the storage moves; the step must follow it
+        m.share_memory()  # the storage moves under the built step; it must follow it
+    for opt in (moved.actor_opt, moved.critic_opt):
+        opt.m.share_memory_()
+        opt.v.share_memory_()
     agent.update()
     moved.update()
+    assert moved._fused is built
     for k, v in agent.state_tensors().items():
         assert torch.equal(v, moved.state_tensors()[k]), k
+
+
+def test_a_pickled_agent_without_the_fused_step_learns_as_the_original():
+    """Its gradient views are attached again (a pickle copies each view on its own)."""
+    for cfg in (DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, fused_step=False),
+                DDPGConfig(hidden=(8, 8), batch_size=8, learning_starts=8)):
+        agent = DDPG(3, 1, cfg)
+        _feed([agent], 3, 30, seed=3)
+        agent.update()
+        twin = pickle.loads(pickle.dumps(agent))
+        for _ in range(4):
+            agent.update()
+            twin.update()
+        for k, v in agent.state_tensors().items():
+            assert torch.equal(v, twin.state_tensors()[k]), (cfg.hidden, k)
+
+
+@pytest.mark.parametrize("kernel", ["fused", "torch"])
+def test_a_batched_agent_copies_pickles_and_saves_what_it_learnt(kernel, tmp_path):
+    cfg = DDPGConfig(hidden=(8,), batch_size=4, learning_starts=4)
+    batched = BatchedDDPG([0, 1], config=cfg, kernel=kernel, threads=1)
+    for a in batched.agents:
+        _feed([a], 3, 12, seed=5)
+    for _ in range(5):
+        batched.update()
+    member = batched.agents[1]
+    trained = {k: v.clone() for k, v in member.state_tensors().items()}
+    assert member.learn_steps == 5 and member.actor_opt.t == 5
+    for copied in (copy.deepcopy(member), pickle.loads(pickle.dumps(member))):
+        for k, v in copied.state_tensors().items():
+            assert torch.equal(v, trained[k]), (kernel, k)
+        copied.update()  # it learns on alone, from its own weights
+        assert not torch.equal(copied.state_tensors()["critic.net.2.bias"], trained["critic.net.2.bias"])
+    member.save(tmp_path / "member.safetensors")
+    loaded = DDPG.load(tmp_path / "member.safetensors")
+    for k, v in loaded.state_tensors().items():
+        assert torch.equal(v, trained[k]), (kernel, k)
+    assert loaded.learn_steps == 5
+    batched.close()
+
+
+def test_the_batched_fused_step_equals_the_batched_products_on_one_hidden_layer():
+    cfg = DDPGConfig(hidden=(20,), batch_size=8, learning_starts=8, target_update_every=2)
+    fused, products = (BatchedDDPG([0, 1, 2], config=cfg, kernel=k) for k in ("fused", "torch"))
+    assert (fused.kernel, products.kernel) == ("fused", "torch")
+    for i in range(3):
+        _feed([fused.agents[i], products.agents[i]], 3, 30, seed=20 + i)
+    for _ in range(10):
+        assert fused.update() and products.update()
+    compared = sum(_compare(f, p, 2e-6, 1e-4) for f, p in zip(fused.agents, products.agents))
+    assert compared == 3 * 16
+    fused.close()
 
 
 def test_the_fused_step_refuses_what_it_cannot_take():
@@ -139,6 +245,8 @@ def test_the_fused_step_refuses_what_it_cannot_take():
         FusedStep(cfg, 3, {**nets, "actor": torch.zeros(1, 40)}, moments)
     with pytest.raises(ValueError, match="obs_dim must be in"):
         FusedStep(cfg, 0, nets, moments)
+    with pytest.raises(ValueError, match="lanes must be 0, 4 or 8"):
+        FusedStep(cfg, 3, nets, moments, lanes=2)
     good = [tuple(np.zeros(s, np.float32) for s in ((4, 3), (4, 1), (4, 1), (4, 3), (4, 1)))]
     with pytest.raises(ValueError, match="step count must start at 1"):
         step(good, 0, False)
