@@ -128,6 +128,24 @@ def sb3(steps: int) -> dict:
     return {"seconds": secs, "steps": steps, "final_error": abs(conv - optimal_engagement(CASE))}
 
 
+def torch_learn_step(updates: int) -> float:
+    """Seconds per learning step of one seed with torch's closed-form step (``fused_step=False``): the peer of the
+    compiled step (``rl.fused``) that one seed now takes, measured in the same run."""
+    from dataclasses import replace
+
+    from rl.ddpg import DDPG
+
+    rng = np.random.default_rng(0)
+    agent = DDPG(3, 1, replace(TRAINING_CONFIG, fused_step=False))
+    for _ in range(TRAINING_CONFIG.batch_size * 2):
+        agent.remember(rng.uniform(0, 1, 3), rng.uniform(0, 1, 1), rng.normal(), rng.uniform(0, 1, 3), False)
+    agent.update()
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        agent.update()
+    return (time.perf_counter() - t0) / updates
+
+
 def batched(seeds: int, updates: int) -> dict:
     """Seconds per learning step and per whole training step (each seed's environment step, its transition
     stored, then the learning step) for ``seeds`` seeds at once; 1 seed is the plain agent's own loop.
@@ -211,7 +229,9 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
         c = ours(max(n // 4, 400), bf16=True)
         r["ours_bf16_steps_per_s"] = c["steps"] / c["seconds"]
     one, eight = batched(1, 100 if quick else 400), batched(8, 50 if quick else 200)
+    torch_s = torch_learn_step(100 if quick else 400)
     r.update({"batched_seeds": 8, "one_seed_learn_ms": one["learn_s"] * 1e3,
+              "one_seed_torch_learn_ms": torch_s * 1e3, "fused_learn_speedup": torch_s / one["learn_s"],
               "eight_seeds_learn_ms": eight["learn_s"] * 1e3,
               "one_seed_step_ms": one["step_s"] * 1e3, "eight_seeds_step_ms": eight["step_s"] * 1e3,
               "eight_seeds_learn_over_one": eight["learn_s"] / one["learn_s"],
@@ -244,6 +264,8 @@ def report(r: dict) -> None:
               f"{c['first_ms']:6.0f} ms; {c['resets']} resets)")
     if "ours_bf16_steps_per_s" in r:
         print(f"  ours with bf16 autocast {r['ours_bf16_steps_per_s']:.1f} steps/s")
+    print(f"  one seed's learning step: compiled {r['one_seed_learn_ms']:.2f} ms, torch's closed-form step "
+          f"{r['one_seed_torch_learn_ms']:.2f} ms ({r['fused_learn_speedup']:.2f}x)")
     print(f"  8 seeds in one batched step: learning {r['eight_seeds_learn_ms']:.2f} ms vs one seed's "
           f"{r['one_seed_learn_ms']:.2f} ms ({r['eight_seeds_learn_over_one']:.2f}x); whole training step "
           f"{r['eight_seeds_step_ms']:.2f} ms vs {r['one_seed_step_ms']:.2f} ms "

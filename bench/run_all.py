@@ -242,6 +242,10 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
                               "p50 ≤ 50, max ≤ 200 ms", c["p50_ms"] <= 50.0 and c["max_ms"] <= 200.0))
     if "ours_bf16_steps_per_s" in tr:
         lines.append(_row("ours with bf16 autocast", f"{tr['ours_bf16_steps_per_s']:.0f} steps/s"))
+    if "fused_learn_speedup" in tr:
+        lines.append(_row("one seed's learning step: compiled (`rl.fused`, the default) / torch's closed-form step",
+                          f"{tr['one_seed_learn_ms']:.2f} / {tr['one_seed_torch_learn_ms']:.2f} ms "
+                          f"({tr['fused_learn_speedup']:.2f}× faster)"))
     if "eight_seeds_step_over_one" in tr:
         lines += [
             _row("8 seeds in one batched learning step (`rl.batched`) / one seed's step",
