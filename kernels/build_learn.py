@@ -5,54 +5,27 @@ declarations are read from the step's own header.  The extension carries a hash 
 :mod:`rl.fused` checks at import.
 """
 
-import hashlib
+import importlib.util
 import pathlib
-import re
-
-from cffi import FFI
 
 HERE = pathlib.Path(__file__).resolve().parent
 HEADER = HERE / "dualtrain_learn.h"
 SOURCE = HERE / "dualtrain_learn.c"
 LANES = HERE / "dualtrain_learn_lanes.inc"  # included by the source, once per vector width
-# the real-time core's flags (station/build_core.py); cffi's generated wrapper is compiled with them too, so
-# -Werror is left to tests/test_fused.py, which compiles the step alone as strict C99
-CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-ffp-contract=off"]
+
+# the real-time core's builder makes this one too (its flags, its way of reading a header and hashing sources)
+_spec = importlib.util.spec_from_file_location("_dualtrain_build_core", HERE.parent / "station" / "build_core.py")
+_core = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_core)
 
 
 def source_hash() -> str:
     """SHA-256 of the header, the source and its lanes template (what the compiled extension was built from)."""
-    h = hashlib.sha256()
-    for p in (HEADER, SOURCE, LANES):
-        h.update(p.read_bytes())
-    return h.hexdigest()
+    return _core.source_hash([HEADER, SOURCE, LANES])
 
 
-def _cdef() -> str:
-    """The header's declarations without comments, preprocessor lines and C++ guards, for cffi's parser."""
-    text = re.sub(r"/\*.*?\*/", "", HEADER.read_text(), flags=re.S)
-    lines = []
-    for line in text.splitlines():
-        s = line.strip()
-        m = re.match(r"#define\s+(DT_LEARN_\w+)\s+(\d+)\s*$", s)
-        if m:
-            lines.append(f"#define {m.group(1)} {m.group(2)}")
-        elif not (s.startswith("#") or s in ('extern "C" {', "}")):
-            lines.append(line)
-    return "\n".join(lines) + "\nconst char *dt_learn_source_hash(void);\n"
-
-
-ffibuilder = FFI()
-ffibuilder.cdef(_cdef())
-ffibuilder.set_source(
-    "_dualtrain_learn",
-    '#include "dualtrain_learn.h"\n'
-    f'const char *dt_learn_source_hash(void) {{ return "{source_hash()}"; }}\n',
-    sources=[str(SOURCE.relative_to(HERE.parent))],
-    include_dirs=[str(HERE.relative_to(HERE.parent))],
-    extra_compile_args=CFLAGS,
-    libraries=["m"],
-)
+ffibuilder = _core.make_builder("_dualtrain_learn", [HEADER], [SOURCE], r"DT_LEARN_\w+", "dt_learn_source_hash",
+                                hashed=[HEADER, SOURCE, LANES])
 
 if __name__ == "__main__":
     ffibuilder.compile(verbose=True)

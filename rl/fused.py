@@ -23,12 +23,13 @@ give the same bits.
 
 from __future__ import annotations
 
-import hashlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from rtcore import check_build
 
 __all__ = ["FusedStep", "supports", "ffi", "lib"]
 
@@ -44,15 +45,7 @@ except ImportError as exc:  # pragma: no cover - exercised only on a broken inst
 def _check_build() -> None:
     # the order of kernels/build_learn.py's source_hash
     files = [_ROOT / "kernels" / f for f in ("dualtrain_learn.h", "dualtrain_learn.c", "dualtrain_learn_lanes.inc")]
-    if not all(f.exists() for f in files):
-        return  # an installed copy without the sources: nothing to compare with
-    h = hashlib.sha256()
-    for f in files:
-        h.update(f.read_bytes())
-    built = ffi.string(lib.dt_learn_source_hash()).decode()
-    if built != h.hexdigest():
-        raise ImportError(f"the compiled learning step is older than kernels/ (built from {built[:12]}, sources "
-                          f"are {h.hexdigest()[:12]}): {_REBUILD}")
+    check_build(files, ffi.string(lib.dt_learn_source_hash()).decode(), "learning step", "kernels/")
 
 
 _check_build()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ffi", "lib", "contract", "as_doubles", "EVENT_NAMES"]
+__all__ = ["ffi", "lib", "contract", "as_doubles", "EVENT_NAMES", "check_build"]
 
 _ROOT = Path(__file__).resolve().parent.parent
 _REBUILD = "rebuild it with `pip install -e .` (or `./run.sh test`, which does)"
@@ -32,20 +32,26 @@ except ImportError as exc:  # pragma: no cover - exercised only on a broken inst
     raise ImportError(f"the compiled real-time core (_dualtrain_rt) is missing: {_REBUILD}") from exc
 
 
+def check_build(files, built: str, what: str, folder: str) -> None:
+    """Refuse a compiled extension built from other sources than ``files`` (in that order): an ImportError that
+    says how to rebuild.  ``built`` is the SHA-256 the extension carries; nothing is checked when the sources are
+    absent (an installed copy has nothing to compare with)."""
+    if not all(f.exists() for f in files):
+        return
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.read_bytes())
+    if built != h.hexdigest():
+        raise ImportError(f"the compiled {what} is older than {folder} (built from {built[:12]}, sources are "
+                          f"{h.hexdigest()[:12]}): {_REBUILD}")
+
+
 def _check_build() -> None:
     # the order of station/build_core.py's source_hash: the headers, then the sources
     names = ("dualtrain_rt", "dualtrain_proto", "dualtrain_skill")
     files = [_ROOT / "station" / "include" / f"{name}.h" for name in names]
     files += [_ROOT / "station" / "src" / f"{name}.c" for name in names]
-    if not all(f.exists() for f in files):
-        return  # an installed copy without the sources: nothing to compare with
-    h = hashlib.sha256()
-    for f in files:
-        h.update(f.read_bytes())
-    built = ffi.string(lib.dt_rt_source_hash()).decode()
-    if built != h.hexdigest():
-        raise ImportError(f"the compiled real-time core is older than station/ (built from {built[:12]}, "
-                          f"sources are {h.hexdigest()[:12]}): {_REBUILD}")
+    check_build(files, ffi.string(lib.dt_rt_source_hash()).decode(), "real-time core", "station/")
 
 
 _check_build()

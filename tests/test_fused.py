@@ -29,6 +29,21 @@ def test_the_learning_step_compiles_as_strict_c99(tmp_path):
     assert (tmp_path / "learn.o").stat().st_size > 0
 
 
+def test_a_build_older_than_its_sources_is_refused(tmp_path):
+    from rl.fused import ffi, lib
+    from rtcore import check_build
+
+    names = ("dualtrain_learn.h", "dualtrain_learn.c", "dualtrain_learn_lanes.inc")
+    built = ffi.string(lib.dt_learn_source_hash()).decode()
+    copies = [tmp_path / n for n in names]
+    for n, c in zip(names, copies):
+        c.write_bytes((KERNELS / n).read_bytes())
+    check_build(copies, built, "learning step", "kernels/")  # the sources it was built from: accepted
+    copies[1].write_bytes(copies[1].read_bytes() + b"\n")
+    with pytest.raises(ImportError, match=r"learning step is older than kernels/.*pip install -e \."):
+        check_build(copies, built, "learning step", "kernels/")
+
+
 def _feed(agents, obs_dim: int, n: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
     for _ in range(n):
