@@ -22,7 +22,15 @@ from pathlib import Path
 from shared_control import argtypes
 
 from . import cli_live
-from .cli_agent import add_env_args, add_observation_arg, add_recipe_args, cmd_regulate, cmd_reproduce, cmd_train
+from .cli_agent import (
+    add_env_args,
+    add_learning_step_arg,
+    add_observation_arg,
+    add_recipe_args,
+    cmd_regulate,
+    cmd_reproduce,
+    cmd_train,
+)
 from .cli_checks import cmd_assess, cmd_rig, cmd_validate
 from .cli_sweep import add_sweep_parser
 from .executor import EngineError, add_engine_args
@@ -199,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "the reward's violation penalty teaches the limit; regulate, validate and serve run behind "
                         "them); recorded in summary.json")
     add_observation_arg(t)
+    add_learning_step_arg(t)
     t.add_argument("--device", default="cpu", help="torch device (default cpu; cuda where available)")
     t.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the networks")
     t.add_argument("--updates-per-step", type=int, choices=range(1, 65), default=1, metavar="K",
@@ -252,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also train the generalist for seeds 0 … N−1 and write the across-seeds table "
                          "(DIR/across_seeds/, a sweep on --engine)")
     add_recipe_args(rp)
+    add_learning_step_arg(rp)
     add_engine_args(rp)
     rp.add_argument("--force", action="store_true", help="replace existing results")
     rp.add_argument("--no-progress", action="store_true", help="no progress bars")

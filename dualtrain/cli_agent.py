@@ -18,6 +18,7 @@ from .cli_checks import names, rig_from_args
 from .executor import engine_from_args
 
 __all__ = ["cmd_train", "cmd_regulate", "cmd_reproduce", "add_env_args", "add_observation_arg", "add_recipe_args",
+           "add_learning_step_arg",
            "recipe_from_args"]
 
 
@@ -111,7 +112,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     for note in _rate_notes(env):
         print(note, file=sys.stderr)
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed, "device": args.device, "bf16": args.bf16,
-                        "updates_per_step": args.updates_per_step})
+                        "updates_per_step": args.updates_per_step,
+                        "fused_step": args.learning_step == "compiled"})
     res = train(env, cfg, episodes=args.episodes, steps=args.steps, seed=args.seed, log_csv=out / "training.csv",
                 tensorboard=args.tensorboard, progress=not args.no_progress)
     source = _trainee_source(args, env)
@@ -249,7 +251,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     try:
         res = reproduce(args.out, quick=args.quick, per_case=args.per_case, cases=cases, seed=args.seed,
                         progress=not args.no_progress, force=args.force, episodes=args.episodes,
-                        workers=engine.workers, recipe=recipe_from_args(args))
+                        workers=engine.workers, recipe=recipe_from_args(args), learning_step=args.learning_step)
     except (FileExistsError, ValueError) as exc:
         print(f"dualtrain reproduce: {exc}", file=sys.stderr)
         return 2
@@ -268,7 +270,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         rows = res["cases"]
         paths = across_seeds(Path(args.out), args.seeds, [r["case"] for r in rows], res["meta"]["episodes"],
                              rows[0]["runs"], rows[0]["steps"], engine, not args.no_progress,
-                             recipe=recipe_from_args(args))
+                             recipe=recipe_from_args(args), learning_step=args.learning_step)
         print(paths["md"].read_text(), file=text)
         print("wrote " + ", ".join(str(p) for p in paths.values()), file=text)
     if args.json:
@@ -289,6 +291,15 @@ def add_observation_arg(p) -> None:
                    help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default), or forecast, those "
                         "and the last three windows' bounds, the last window's trend and the share of it the layers "
                         "cut (8 inputs; regulate and serve read which from the checkpoint)")
+
+
+def add_learning_step_arg(p) -> None:
+    """``--learning-step``: which implementation of Algorithm 1's learning step trains (``train``, ``reproduce``,
+    ``sweep``)."""
+    p.add_argument("--learning-step", choices=["compiled", "torch"], default="compiled",
+                   help="compiled: the fused C step (rl.fused, the default where the networks have one hidden layer); "
+                        "torch: torch's closed-form step. The same arithmetic summed in another order, so a different "
+                        "draw of the same training; recorded in the checkpoint and the summaries")
 
 
 def _add_cost_args(p) -> None:

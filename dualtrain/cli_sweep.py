@@ -10,6 +10,7 @@ from pathlib import Path
 
 from shared_control import argtypes
 
+from .cli_agent import add_learning_step_arg
 from .executor import add_engine_args, engine_from_args
 
 __all__ = ["add_sweep_parser", "cmd_sweep", "across_seeds"]
@@ -44,7 +45,7 @@ def _start(out: Path, resume: bool, force: bool) -> str | None:
 
 
 def across_seeds(out: Path, seeds: int, cases: list[str], episodes: int, runs: int, steps: int, engine,
-                 progress: bool, recipe=None) -> dict[str, Path]:
+                 progress: bool, recipe=None, learning_step: str = "compiled") -> dict[str, Path]:
     """``reproduce --seeds N``: the generalist of seeds 0 … N−1, trained by ``recipe`` (default the paper's way),
     scored on ``cases`` (``out/across_seeds/``)."""
     from rl.reproduce import GeneralistRecipe
@@ -52,7 +53,7 @@ def across_seeds(out: Path, seeds: int, cases: list[str], episodes: int, runs: i
     from .sweep import SweepConfig, run_sweep, trials_of, write_tables
 
     cfg = SweepConfig(cases=tuple(cases), episodes=episodes, runs=runs, regulate_steps=steps,
-                      recipe=recipe or GeneralistRecipe())
+                      recipe=recipe or GeneralistRecipe(), learning_step=learning_step)
     where = out / "across_seeds"
     records = run_sweep(trials_of(list(range(seeds)), {}, cfg), where, engine, resume=True, progress=progress)
     from .reproduce import recipe_text
@@ -90,7 +91,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     cfg = SweepConfig(cases=tuple(cases), episodes=args.episodes, steps=args.steps, runs=args.runs,
                       regulate_steps=args.regulate_steps, select=args.select, trainee=args.trainee,
                       rmse_limit=None if args.rmse_limit is None else args.rmse_limit / 100.0,
-                      holdout=args.holdout, units=args.units)
+                      holdout=args.holdout, units=args.units, learning_step=args.learning_step)
     trials = trials_of(seeds, grid, cfg, samples=args.samples, sample_seed=args.sample_seed)
     engine = engine_from_args(args)
     records = run_sweep(trials, out, engine, resume=args.resume, max_failures=args.max_failures,
@@ -138,6 +139,7 @@ def add_sweep_parser(sub) -> None:
                    help="regulation runs per case (default 10)")
     s.add_argument("--regulate-steps", type=argtypes.positive_count, default=200,
                    help="decisions per run (default 200)")
+    add_learning_step_arg(s)
     s.add_argument("--select", action=argparse.BooleanOptionalAction, default=True,
                    help="deploy the snapshot best on the validation trainees (default; --no-select: the last)")
     add_engine_args(s)

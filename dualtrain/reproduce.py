@@ -60,16 +60,21 @@ def _score_cell(cell, runs: int, steps: int, seed: int):
 def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_case: bool = False,
               cases: list[str] | None = None, seed: int = 0, runs: int = 10, steps: int = 200,
               progress: bool = True, force: bool = False, episodes: int | None = None,
-              workers: int | None = None, recipe: GeneralistRecipe | None = None) -> dict:
+              workers: int | None = None, recipe: GeneralistRecipe | None = None,
+              learning_step: str = "compiled") -> dict:
     """Run the main job and write ``results.json``, ``results.md``, the checkpoints and the figures into ``out``.
 
     ``episodes`` overrides the training length of :func:`episodes_for`; ``runs``
     and ``steps`` set the regulation (Algorithm 2) per case; ``workers`` the processes that score
     the cases and the held-out trainees (default: the cores; the results do not depend on it).
     ``recipe`` says how the agent is trained and selected (default the paper's way,
-    :class:`rl.reproduce.GeneralistRecipe`; per case, its observation, layers and costs).
+    :class:`rl.reproduce.GeneralistRecipe`; per case, its observation, layers and costs). ``learning_step``:
+    ``compiled`` (:mod:`rl.fused`, the default) or ``torch`` (``DDPGConfig.fused_step``; results.json's ``ddpg``
+    records it).
     """
     recipe = recipe or GeneralistRecipe()
+    if learning_step not in ("compiled", "torch"):
+        raise ValueError(f"learning_step must be 'compiled' or 'torch', got {learning_step!r}")
     if per_case and (recipe.nonstationary_fraction > 0 or recipe.selection != "omega"):
         raise ValueError("--per-case trains each case on its own stationary trainee and keeps its last snapshot: "
                          "--nonstationary-fraction and --selection apply to the generalist only")
@@ -80,7 +85,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         raise FileExistsError(f"{out / 'results.json'} exists; use --force to replace the results")
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
-    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
+    cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed, "fused_step": learning_step == "compiled"})
     if episodes is not None and (int(episodes) != episodes or episodes < 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     episodes = int(episodes) if episodes is not None else episodes_for(per_case, quick)

@@ -77,6 +77,8 @@ class SweepConfig:
     recipe: object = None
     """How each trial's generalist is trained and selected (an ``rl.reproduce.GeneralistRecipe``; None: the paper's
     way). Not imported here: the sweep's parser stays free of torch."""
+    learning_step: str = "compiled"
+    """The learning step: ``compiled`` (``rl.fused``, where the networks have one hidden layer) or ``torch``."""
 
 
 @dataclass(frozen=True)
@@ -159,7 +161,7 @@ def run_trial(trial: Trial) -> dict:
     torch.set_num_threads(1)  # one core per trial; the same arithmetic in every worker
     p = dict(trial.params)
     cfg = trial.config
-    ddpg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": trial.seed,
+    ddpg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": trial.seed, "fused_step": cfg.learning_step == "compiled",
                          **{f: p[k] for k, f in _DDPG_FIELDS.items() if k in p}})
     env_kwargs = {k: v for k, v in (("violation_penalty", p.get("penalty")),
                                     ("reward_length_unit", p.get("reward_unit"))) if v is not None}

@@ -325,3 +325,21 @@ def test_train_and_regulate_refuse_an_existing_output_before_importing_torch(tmp
         res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
         assert res.stdout.split() == ["2", "False"], (cmd, res.stdout, res.stderr)
         assert f"{name} exists; use --force" in res.stderr and (out / name).read_text() == "mine"
+
+
+def test_train_records_the_learning_step_that_ran(tmp_path):
+    """(The default, compiled, step is what every other training test runs.)"""
+    from rl.ddpg import DDPG
+
+    out = tmp_path / "torch"
+    assert main(["train", "--scenario", "II-2", "--episodes", "2", "--steps", "150", "--out", str(out),
+                 "--learning-step", "torch", "--no-progress"]) == 0
+    agent = DDPG.load(out / "agent.safetensors")
+    assert agent.config.fused_step is False and not agent._fusable
+    assert agent.learn_steps == 2 * 150 - agent.config.learning_starts + 1  # it learnt, with the step named
+
+
+def test_a_bad_learning_step_is_refused_naming_the_flag(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--learning-step", "numpy"])
+    assert exc.value.code == 2 and "--learning-step" in capsys.readouterr().err
