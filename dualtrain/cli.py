@@ -24,14 +24,13 @@ from shared_control import argtypes
 from . import cli_live
 from .cli_agent import (
     add_env_args,
-    add_learning_step_arg,
     add_observation_arg,
     add_recipe_args,
     cmd_regulate,
     cmd_reproduce,
     cmd_train,
 )
-from .cli_checks import cmd_assess, cmd_rig, cmd_validate
+from .cli_checks import add_learning_step_arg, cmd_assess, cmd_rig, cmd_validate
 from .cli_sweep import add_sweep_parser
 from .executor import EngineError, add_engine_args
 

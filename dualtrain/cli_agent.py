@@ -18,7 +18,6 @@ from .cli_checks import names, rig_from_args
 from .executor import engine_from_args
 
 __all__ = ["cmd_train", "cmd_regulate", "cmd_reproduce", "add_env_args", "add_observation_arg", "add_recipe_args",
-           "add_learning_step_arg",
            "recipe_from_args"]
 
 
@@ -291,15 +290,6 @@ def add_observation_arg(p) -> None:
                    help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default), or forecast, those "
                         "and the last three windows' bounds, the last window's trend and the share of it the layers "
                         "cut (8 inputs; regulate and serve read which from the checkpoint)")
-
-
-def add_learning_step_arg(p) -> None:
-    """``--learning-step``: which implementation of Algorithm 1's learning step trains (``train``, ``reproduce``,
-    ``sweep``)."""
-    p.add_argument("--learning-step", choices=["compiled", "torch"], default="compiled",
-                   help="compiled: the fused C step (rl.fused, the default where the networks have one hidden layer); "
-                        "torch: torch's closed-form step. The same arithmetic summed in another order, so a different "
-                        "draw of the same training; recorded in the checkpoint and the summaries")
 
 
 def _add_cost_args(p) -> None:

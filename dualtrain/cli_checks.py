@@ -16,7 +16,8 @@ from shared_control import argtypes
 
 from .executor import engine_from_args, run_cells
 
-__all__ = ["cmd_assess", "cmd_validate", "cmd_rig", "rig_from_args", "names", "NOMINAL_NOISE_M"]
+__all__ = ["cmd_assess", "cmd_validate", "cmd_rig", "rig_from_args", "names", "NOMINAL_NOISE_M",
+           "add_learning_step_arg"]
 
 #: The console noise σ₀ (m) at which ``assess --bandwidth`` is the Kalman filter's corner (an Omega.3's
 #: resolution, 10 µm): the motion's model q is set there, and ``--noise`` is the console's own σ.
@@ -228,3 +229,12 @@ def cmd_rig(args: argparse.Namespace) -> int:
         return 0
     print(json.dumps(load_rig(args.file).as_dict(), indent=2))
     return 0
+
+
+def add_learning_step_arg(p) -> None:
+    """``--learning-step``: which implementation of Algorithm 1's learning step trains (``train``, ``reproduce``,
+    ``sweep``)."""
+    p.add_argument("--learning-step", choices=["compiled", "torch"], default="compiled",
+                   help="compiled: the fused C step (rl.fused, the default where the networks have one hidden layer); "
+                        "torch: torch's closed-form step. The same arithmetic summed in another order, so a different "
+                        "draw of the same training; recorded in the checkpoint and the summaries")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from shared_control import argtypes
 
-from .cli_agent import add_learning_step_arg
+from .cli_checks import add_learning_step_arg
 from .executor import add_engine_args, engine_from_args
 
 __all__ = ["add_sweep_parser", "cmd_sweep", "across_seeds"]

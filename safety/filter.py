@@ -104,8 +104,10 @@ class FilterConfig:
                              f"got {self.rmse_limit!r}")
         if not (0.0 <= self.max_authority <= 1.0):
             raise ValueError(f"FilterConfig.max_authority must lie in [0, 1], got {self.max_authority!r}")
-        if not (self.rate_limit > 0 and self.window > 0):
-            raise ValueError("FilterConfig.rate_limit (1/s) and window (s) must be > 0")
+        for name, unit in (("rate_limit", "1/s"), ("window", "s")):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"FilterConfig.{name} must be a finite number > 0 ({unit}), got {v!r}")
         if int(self.horizon) != self.horizon or self.horizon < 1:
             raise ValueError(f"FilterConfig.horizon must be an integer >= 1, got {self.horizon!r}")
         if not (self.margin >= 0):

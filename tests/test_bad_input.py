@@ -11,7 +11,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from shared_control import Session, SessionError, load_session, resample, save_session
@@ -220,6 +220,7 @@ _ANY = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10
 
 @settings(max_examples=150, deadline=None)
 @given(_ANY, _ANY, _ANY, _ANY, _ANY, _ANY)
+@example(1.0, 0.0, 0.0, 0.0, float("inf"), 0.0)  # found in CI: the filter took an infinite rate limit
 def test_public_configs_refuse_a_bad_number_or_hold_only_finite_ranged_values(eps, dt, window, zeta, rate, w0):
     import math
 
