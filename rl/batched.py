@@ -9,7 +9,7 @@ buffer, exploration noise and random generator, so its arithmetic is the one of 
 :meth:`rl.DDPG.update` (to float rounding: batched and single products may round differently).
 
 With Table I's networks (one hidden layer, a one-dimensional action) the step is by default the compiled
-:class:`rl.fused.FusedStep` instead (``kernel="fused"``), spread over ``DDPGConfig.threads`` threads: the same
+:class:`rl.fused.FusedStep` instead (``kernel="fused"``), spread over one thread per CPU: the same
 arithmetic, transition by transition in C, several times faster than the batched products at this size
 (``bench/bench_training.py``).  ``kernel="torch"`` keeps the batched products, which take any depth.
 
