@@ -135,14 +135,21 @@ def torch_learn_step(updates: int) -> float:
 
     from rl.ddpg import DDPG
 
+    return _learning_seconds([DDPG(3, 1, replace(TRAINING_CONFIG, fused_step=False))], None, updates)
+
+
+def _learning_seconds(agents, learn, updates: int) -> float:
+    """Seconds per ``learn()`` (default: the one agent's update) once every agent's buffer holds two batches'
+    worth of transitions, so that every update learns."""
     rng = np.random.default_rng(0)
-    agent = DDPG(3, 1, replace(TRAINING_CONFIG, fused_step=False))
-    for _ in range(TRAINING_CONFIG.batch_size * 2):
-        agent.remember(rng.uniform(0, 1, 3), rng.uniform(0, 1, 1), rng.normal(), rng.uniform(0, 1, 3), False)
-    agent.update()
+    learn = learn or agents[0].update
+    for a in agents:
+        for _ in range(TRAINING_CONFIG.batch_size * 2):
+            a.remember(rng.uniform(0, 1, 3), rng.uniform(0, 1, 1), rng.normal(), rng.uniform(0, 1, 3), False)
+    learn()
     t0 = time.perf_counter()
     for _ in range(updates):
-        agent.update()
+        learn()
     return (time.perf_counter() - t0) / updates
 
 
@@ -157,21 +164,13 @@ def batched(seeds: int, updates: int) -> dict:
     from rl.ddpg import DDPG
     from rl.reproduce import generalist_env
 
-    rng = np.random.default_rng(0)
     if seeds == 1:
         agents = [DDPG(3, 1, TRAINING_CONFIG)]
         learn = agents[0].update
     else:
         b = BatchedDDPG(range(seeds), 3, 1, TRAINING_CONFIG)
         agents, learn = b.agents, b.update
-    for a in agents:  # two batches' worth of transitions, so every update learns
-        for _ in range(TRAINING_CONFIG.batch_size * 2):
-            a.remember(rng.uniform(0, 1, 3), rng.uniform(0, 1, 1), rng.normal(), rng.uniform(0, 1, 3), False)
-    learn()
-    t0 = time.perf_counter()
-    for _ in range(updates):
-        learn()
-    learn_s = (time.perf_counter() - t0) / updates
+    learn_s = _learning_seconds(agents, learn, updates)
     envs = [generalist_env() for _ in range(seeds)]
     obs = [env.reset(seed=i)[0] for i, env in enumerate(envs)]
     steps = min(updates, 150)  # within one 200-window episode: no reset inside the timing

@@ -27,7 +27,12 @@ import torch
 from torch import nn
 
 __all__ = ["linears", "mlp_forward", "mlp_backward", "critic_update_grads", "actor_update_grads", "FlatAdam",
-           "adam_step", "flatten_parameters", "attach_parameters"]
+           "adam_step", "flatten_parameters", "attach_parameters", "ADAM_BETAS", "ADAM_EPS"]
+
+ADAM_BETAS = (0.9, 0.999)
+"""Adam's moment decays β₁, β₂ (torch.optim.Adam's defaults), for every learning step (torch's and rl.fused's)."""
+ADAM_EPS = 1e-8
+"""Adam's ϵ (torch.optim.Adam's default)."""
 
 _relu_grad = torch.ops.aten.threshold_backward  # g ⊙ [h > 0], the ReLU's own backward kernel
 
@@ -166,7 +171,7 @@ class FlatAdam:
         θ ← θ − \\frac{α}{1 − β_1^t} \\frac{m}{\\sqrt{v / (1 − β_2^t)} + ϵ}
     """
 
-    def __init__(self, params, lr: float, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+    def __init__(self, params, lr: float, betas: tuple[float, float] = ADAM_BETAS, eps: float = ADAM_EPS) -> None:
         params = list(params)
         if not params:
             raise ValueError("FlatAdam needs at least one parameter")
@@ -203,7 +208,7 @@ class FlatAdam:
 
 @torch.no_grad()
 def adam_step(flat: torch.Tensor, grad: torch.Tensor, m: torch.Tensor, v: torch.Tensor, t: int, lr: float,
-              betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+              betas: tuple[float, float] = ADAM_BETAS, eps: float = ADAM_EPS) -> None:
     """Adam's ``t``-th step on the flat parameters ``flat`` in place (its moments ``m``, ``v`` updated too)."""
     b1, b2 = betas
     m.lerp_(grad, 1.0 - b1)  # m ← β1 m + (1 − β1) g

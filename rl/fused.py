@@ -31,6 +31,8 @@ import torch
 
 from rtcore import check_build
 
+from .backprop import ADAM_BETAS, ADAM_EPS
+
 __all__ = ["FusedStep", "supports", "ffi", "lib"]
 
 _ROOT = Path(__file__).resolve().parent.parent
@@ -103,7 +105,7 @@ class FusedStep:
         c = self._c
         c.obs_dim, c.hidden, c.batch = int(obs_dim), int(config.hidden[0]), int(config.batch_size)
         c.gamma, c.tau, c.critic_lr, c.actor_lr = config.gamma, config.tau, config.critic_lr, config.actor_lr
-        c.beta1, c.beta2, c.adam_eps = 0.9, 0.999, 1e-8  # rl.backprop.FlatAdam's (torch.optim.Adam's defaults)
+        (c.beta1, c.beta2), c.adam_eps = ADAM_BETAS, ADAM_EPS  # rl.backprop.FlatAdam's
         c.lanes = int(lanes)
         rc = lib.dt_learn_check(c)
         if rc != 0:
