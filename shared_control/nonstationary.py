@@ -54,6 +54,7 @@ from .operators import (
     equalize_rms,
     expert_trajectory,
     trainee_deviations,
+    white_noise,
 )
 from .scenarios import PLANE, Scenario, TraineePopulation, _task_material, expert_drift, sensor_noise, window_rmse
 from .settings import DEFAULT_SETTINGS, samples_per_window
@@ -318,7 +319,7 @@ def _generate(m: NonStationaryTrainee, subseed: int) -> NonStationaryDraw:
     if m.kind == "lagging":
         lag = _lagged(m, rng, X)
         dev = dev + (lag @ PLANE if desired is not None else lag)
-    noise = sensor_noise(rng, n, m.sensor_noise) if m.pooled else rng.normal(0.0, m.sensor_noise, (2, n, 3))
+    noise = sensor_noise(rng, n, m.sensor_noise) if m.pooled else white_noise(rng, m.sensor_noise, (2, n, 3))
     expert = clean_expert + noise[0]
     trainee = clean_expert + dev + noise[1]
     out = NonStationaryDraw(m, expert, trainee, desired, level, subseed)

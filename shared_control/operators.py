@@ -253,6 +253,15 @@ def trainee_deviations(
     return _unit_rms(D_s), _unit_rms(D_r)
 
 
+def white_noise(rng: np.random.Generator, sigma: float, shape: tuple[int, ...]) -> np.ndarray:
+    """Independent normal noise of standard deviation ``sigma`` (m): ``rng.normal(0.0, sigma, shape)`` bit for
+    bit (numpy draws that as 0 + σ·z from the same normals), without its per-sample loc and scale (a fifth of
+    the time for the 1.2 million normals of a 200 s trainee)."""
+    z = rng.standard_normal(shape)
+    z *= sigma
+    return z
+
+
 def band_limited_noise(rng: np.random.Generator, n: int, d: int, bandwidth_hz: float, dt: float) -> np.ndarray:
     """Zero-phase low-passed white noise (n, d), unit variance, without filter edge transients."""
     pad = int(round(5.0 / (bandwidth_hz * dt)))  # five time constants on each side, cropped
@@ -369,8 +378,8 @@ def calibrate_trainee(
         raise ValueError(f"target_deviation must be a finite number > 0 (m), got {target_deviation!r}")
     rng = np.random.default_rng(seed + 7919)
     if noisy_expert is None:
-        noisy_expert = expert + rng.normal(0.0, factors.sensor_noise, expert.shape)
-    noise_t = rng.normal(0.0, factors.sensor_noise, expert.shape)
+        noisy_expert = expert + white_noise(rng, factors.sensor_noise, expert.shape)
+    noise_t = white_noise(rng, factors.sensor_noise, expert.shape)
     D_s, D_r = trainee_deviations(expert, dt, factors, seed)
     if project is not None:
         D_s, D_r = D_s @ np.asarray(project).T, D_r @ np.asarray(project).T

@@ -35,6 +35,7 @@ from .operators import (
     expert_trajectory,
     mix_deviations,
     trainee_deviations,
+    white_noise,
 )
 from .settings import Settings, embeds_settings, samples_per_window
 
@@ -170,7 +171,7 @@ def _generate(sc: Scenario, seed: int) -> Trajectories:
         project = PLANE
     else:
         clean_expert = path
-    noisy_expert = clean_expert + rng.normal(0.0, factors.sensor_noise, clean_expert.shape)
+    noisy_expert = clean_expert + white_noise(rng, factors.sensor_noise, clean_expert.shape)
 
     if sc.reference == "desired":
         E = clean_expert - desired
@@ -405,7 +406,7 @@ def draw_from_population(population: TraineePopulation, rng: np.random.Generator
     X, D_s, D_r = _task_material(task, duration, dt, int(rng.integers(p.material_seeds)))
     eps = float(rng.choice(p.thresholds))
     M = samples_per_window(window, dt)
-    noise = rng.normal(0.0, p.sensor_noise, (2,) + X.shape)  # its own noise: see sensor_noise
+    noise = white_noise(rng, p.sensor_noise, (2,) + X.shape)  # its own noise: see sensor_noise
     desired = None
     expert = X + noise[0]
     if rng.random() < p.desired_fraction:  # as the scenarios: expert drift normal to the plane

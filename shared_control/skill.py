@@ -301,7 +301,9 @@ class OnlineSkillAssessor:
             return self._trace_c(XE, XT, int(every))
         return self.trace_reference(XE, XT, every)
 
-    def _trace_c(self, XE: np.ndarray, XT: np.ndarray, every: int) -> SkillTrace:
+    def _trace_c(self, XE: np.ndarray, XT: np.ndarray, every: int, avx: int = -1) -> SkillTrace:
+        """The C pass; ``avx``: -1 the widest the CPU runs, 0 the build's own target, 1 AVX (the tests compare
+        them: every choice gives the same bits)."""
         from rtcore import as_doubles, ffi, lib
 
         n, dims = XE.shape
@@ -312,10 +314,13 @@ class OnlineSkillAssessor:
         phi, dev = np.empty(n), np.empty(n)
         sums, xe, xt = np.empty((K, 4)), np.empty((K, 4, dims)), np.empty((K, 4, dims))
         inv = kf.inv_scale.reshape(-1)
-        rc = lib.dt_skill_trace(as_doubles(XE), as_doubles(XT), n, dims, every, as_doubles(A), as_doubles(Kg),
-                                float(inv[1]), float(inv[3]), self.dt, ffi.from_buffer("double[]", phi),
-                                ffi.from_buffer("double[]", dev), ffi.from_buffer("double[]", sums),
-                                ffi.from_buffer("double[]", xe), ffi.from_buffer("double[]", xt))
+        rc = lib.dt_skill_trace_at(avx, as_doubles(XE), as_doubles(XT), n, dims, every, as_doubles(A),
+                                   as_doubles(Kg), float(inv[1]), float(inv[3]), self.dt,
+                                   ffi.from_buffer("double[]", phi), ffi.from_buffer("double[]", dev),
+                                   ffi.from_buffer("double[]", sums), ffi.from_buffer("double[]", xe),
+                                   ffi.from_buffer("double[]", xt))
+        if rc == -2:
+            raise RuntimeError("this CPU has no AVX")
         if rc != 0:
             raise ValueError(f"a skill trace needs 1 to 8 coordinates and every >= 1, got {dims} and {every}")
         return SkillTrace(phi=phi, every=every, x_expert=xe, x_trainee=xt, sums=sums, deviation_sq=dev)

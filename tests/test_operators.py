@@ -78,3 +78,18 @@ def test_learning_model():
     assert m.gap(0.4) == pytest.approx(1.0) and m.gap(1.0) == 0.0
     with pytest.raises(ValueError, match="initial_skill"):
         LearningModel(initial_skill=1.0)
+
+
+def test_white_noise_is_rngs_normal_bit_for_bit():
+    from shared_control.operators import white_noise
+
+    compared = 0
+    for seed, sigma, shape in ((0, 1e-5, (2, 1000, 3)), (5, 0.3, (7,)), (9, 2.0, (4, 5))):
+        ref = np.random.default_rng(seed)
+        a = ref.normal(0.0, sigma, shape)
+        rng = np.random.default_rng(seed)
+        b = white_noise(rng, sigma, shape)
+        assert b.shape == a.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+        assert rng.random() == ref.random()  # the generator is left where rng.normal leaves it
+        compared += a.size
+    assert compared == 6000 + 7 + 20

@@ -173,3 +173,30 @@ def test_the_c_skill_trace_equals_the_sample_by_sample_filter_and_the_numpy_bloc
     np.testing.assert_allclose(c.sums, ref.sums, rtol=1e-9)
     np.testing.assert_allclose(c.deviation_sq, ref.deviation_sq, rtol=1e-14)
     assert c.phi.min() < 0.99  # the trainee is not the expert: the comparison saw skill below 1
+
+
+def test_the_c_skill_trace_gives_the_same_bits_compiled_for_the_build_and_for_avx():
+    # the pass is compiled for the build's target and for AVX (taken where the CPU has it); each coordinate's
+    # four filter states are one vector, so five coordinates check the loop over coordinates too
+    from shared_control.skill import OnlineSkillAssessor
+
+    rng = np.random.default_rng(11)
+    n, every = 3000, 250
+    XE = np.cumsum(rng.normal(scale=1e-4, size=(n, 5)), axis=0)
+    XT = XE + np.cumsum(rng.normal(scale=5e-5, size=(n, 5)), axis=0)
+    a = OnlineSkillAssessor(1e-3, 5)
+    base = a._trace_c(XE, XT, every, avx=0)
+    try:
+        wide = a._trace_c(XE, XT, every, avx=1)
+    except RuntimeError:
+        pytest.skip("this CPU has no AVX")
+    best = a._trace_c(XE, XT, every)
+    compared = 0
+    for other in (wide, best):
+        for name in ("phi", "sums", "x_expert", "x_trainee", "deviation_sq"):
+            x, y = getattr(base, name), getattr(other, name)
+            assert x.shape == y.shape and x.size > 0
+            assert np.array_equal(x.view(np.int64), y.view(np.int64)), name
+            compared += x.size
+    assert compared == 2 * (2 * n + 4 * (n // every) + 2 * 20 * (n // every))
+    np.testing.assert_allclose(base.phi, a.trace_reference(XE, XT, every).phi, rtol=1e-9, atol=1e-12)
