@@ -120,21 +120,41 @@ double dt_rt_rampdown_spend(double omega, double speed, double d, double n, doub
     return spend_of(omega, speed, n, dt, c, *T, d0, g);
 }
 
-/* dt_rt_rampdown_plan from its bound (T, d0, g), already computed by dt_rt_rampdown_bound. */
+/* A check a planned ramp-down is to pass: base + reserve <= room and full <= budget, with reserve and full its
+ * reserve (reserve_with) for the peak e2 over the rest samples of the window. */
+typedef struct {
+    double e2, rest, base, room, budget;
+} plan_check;
+
+/* dt_rt_rampdown_plan from its bound (T, d0, g), already computed by dt_rt_rampdown_bound; with a check (else
+ * NULL), it stops as soon as what is left of the plan cannot fail the check, and then returns -1. */
 static double plan_from(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
-                        double T, double d0, double g, double *in_window, double *total, double *d_hat);
+                        double T, double d0, double g, const plan_check *check, double *in_window, double *total,
+                        double *d_hat);
 
 double dt_rt_rampdown_plan(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
                            double *in_window, double *total, double *d_hat) {
     double T, d0, g;
     dt_rt_rampdown_bound(omega, speed, d, dt, c, &T, &d0, &g);
-    return plan_from(omega, speed, d, n, dt, c, T, d0, g, in_window, total, d_hat);
+    return plan_from(omega, speed, d, n, dt, c, T, d0, g, NULL, in_window, total, d_hat);
+}
+
+static void reserve_with(double e2, double w, double rest, double T, double ramp, double ramp_all, double *reserve,
+                         double *full);
+
+/* sum_{j=a+1}^{b} (d0 + g j)^2 for b > a: m terms of an arithmetic progression, m times its mean's square plus its
+ * spread, g^2 (m^3 - m) / 12 */
+static double squares_between(double a, double b, double d0, double g) {
+    double m = b - a, mid = d0 + g * 0.5 * (a + b + 1.0);
+    return m > 0.0 ? m * mid * mid + g * g * m * (m * m - 1.0) / 12.0 : 0.0;
 }
 
 static double plan_from(double omega, double speed, double d, double n, double dt, const dt_rt_contract *c,
-                        double T, double d0, double g, double *in_window, double *total, double *d_hat) {
-    double w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0, v_cap, alpha, far;
+                        double T, double d0, double g, const plan_check *check, double *in_window, double *total,
+                        double *d_hat) {
+    double w = omega, s = speed, delta, c_j, in = 0.0, all = 0.0, v_cap, alpha, far, kin = dmin(floor(n), T);
     long j, limit;
+    int early;
     *d_hat = isfinite(T) ? d0 + g * T : INFINITY;
     if (!isfinite(T)) {
         *in_window = *total = omega > 0.0 ? INFINITY : 0.0;
@@ -149,7 +169,23 @@ static double plan_from(double omega, double speed, double d, double n, double d
     limit = (long)T;
     caps(*d_hat, dt, c, &v_cap, &alpha); /* constant along the plan */
     far = (1.0 + 1e-9) / alpha;
+    early = check != NULL && v_cap > 0.0 && alpha > 0.0; /* (what the early pass's argument needs) */
     for (j = 1; j <= limit && !(w == 0.0 && s == 0.0); j++) {
+        if (early && (j & 7) == 0 && s <= 0.0) {
+            /* Early pass, every 8 samples.  Once omega no longer rises (s <= 0), each later step has
+             * x = -s + alpha > 0 and brake >= 0, so 0 <= s_new and omega never exceeds w from here: the rest of
+             * the plan's spend is at most w^2 sum c_i^2 over the samples i = j .. T it may still take.  The reserve rises with the spends and with the length, so if
+             * these bounds (1e-9 above them, far beyond the sums' rounding) pass the check, the plan does. */
+            double up = 1.0 + 1e-9, r_in, r_all, reserve, full;
+            r_in = (in + w * w * squares_between((double)(j - 1), kin, d0, g)) * up;
+            r_all = (all + w * w * squares_between((double)(j - 1), T, d0, g)) * up;
+            reserve_with(check->e2, omega, check->rest, T, r_in, r_all, &reserve, &full);
+            if (check->base + reserve <= check->room && full <= check->budget) {
+                *in_window = r_in;
+                *total = r_all;
+                return -1.0;
+            }
+        }
         /* dt_rt_step_authority towards 0 at d_hat, with its caps computed once */
         if (w == 0.0) {
             delta = 0.0;
@@ -387,17 +423,22 @@ static void reserve_with(double e2, double w, double rest, double T, double ramp
 
 /* The reserve of a ramp-down started after the sample: in this window (*reserve) and in all (*full). */
 static void reserve_of(const dt_rt_guard *g, double w, double speed, double d, double rest, double dt,
-                       const dt_rt_contract *c, int plan, const double bound[3], double *reserve, double *full) {
+                       const dt_rt_contract *c, int plan, const double bound[3], double spent, double budget,
+                       double *reserve, double *full) {
     /* plan: the planned ramp-down's own spend; else the closed-form bound above it (a cheap first pass);
-     * bound: (T, d0, g) of dt_rt_rampdown_bound for (w, speed, d), computed once for both passes */
-    double ramp, ramp_all, dh, T = bound[0];
+     * bound: (T, d0, g) of dt_rt_rampdown_bound for (w, speed, d), computed once for both passes.  The plan
+     * stops early where the check spent + reserve <= budget (and full <= budget) can no longer fail: the reserve
+     * is then that of its bounds, which pass the check as the plan's own spend would. */
+    double ramp, ramp_all, dh, T = bound[0], e2 = peak_reserve(g, 0.0);
     if (plan) {
-        T = plan_from(w, speed, d, rest, dt, c, bound[0], bound[1], bound[2], &ramp, &ramp_all, &dh);
+        const plan_check check = {e2, rest, spent, budget, budget};
+        double L = plan_from(w, speed, d, rest, dt, c, bound[0], bound[1], bound[2], &check, &ramp, &ramp_all, &dh);
+        if (L >= 0.0) T = L;
     } else {
         ramp = spend_of(w, speed, rest, dt, c, bound[0], bound[1], bound[2]);
         ramp_all = spend_of(w, speed, INFINITY, dt, c, bound[0], bound[1], bound[2]);
     }
-    reserve_with(peak_reserve(g, 0.0), w, rest, T, ramp, ramp_all, reserve, full);
+    reserve_with(e2, w, rest, T, ramp, ramp_all, reserve, full);
 }
 
 static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const double xt[3], const double xref[3],
@@ -425,9 +466,9 @@ static double guard_one(dt_rt_guard *g, double omega, const double xe[3], const 
         total = g->spent + spend;
         double bound[3];
         dt_rt_rampdown_bound(omega, omega - omega_prev, d, dt, c, &bound[0], &bound[1], &bound[2]);
-        reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 0, bound, &reserve, &full);
+        reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 0, bound, total, budget, &reserve, &full);
         if (total + reserve > budget || full > budget)
-            reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 1, bound, &reserve, &full);
+            reserve_of(g, omega, omega - omega_prev, d, rest, dt, c, 1, bound, total, budget, &reserve, &full);
         if (!(total + reserve > budget || full > budget)) {
             g->ramp_active = 0;
             g->exhausted = 0;
@@ -567,7 +608,12 @@ static int guard_keeps(const dt_rt_core *core, double w, double s, double d, dou
     ramp_all = spend_of(w, 0.0, INFINITY, core->dt, &core->contract, bound[0], bound[1], bound[2]);
     reserve_with(e2, w, rest, bound[0], ramp, ramp_all, &reserve, &full);
     if ((K + 1.0) * s + reserve <= left && full <= budget) return 1;
-    L = plan_from(w, 0.0, d, rest, core->dt, &core->contract, bound[0], bound[1], bound[2], &ramp, &ramp_all, &dh);
+    {
+        const plan_check check = {e2, rest, (K + 1.0) * s, left, budget}; /* the same check: the plan may stop early */
+        L = plan_from(w, 0.0, d, rest, core->dt, &core->contract, bound[0], bound[1], bound[2], &check, &ramp,
+                      &ramp_all, &dh);
+    }
+    if (L < 0.0) return 1;
     reserve_with(e2, w, rest, L, ramp, ramp_all, &reserve, &full);
     return (K + 1.0) * s + reserve <= left && full <= budget;
 }
