@@ -26,6 +26,7 @@ from rl.reproduce import (
     TRAINING_CONFIG,
     GeneralistRecipe,
     episodes_for,
+    generalist_reward,
     score_case,
     train_generalist,
 )
@@ -45,11 +46,11 @@ def _score_cell(cell, runs: int, steps: int, seed: int):
     """One case (its row, traces and deviations without the agent, and its trajectory figure's series from the
     scenario the worker generated to score it), one held-out trainee (its row, first), or the layers' table of
     one held-out trainee (every stack × proposal: :mod:`rl.ceiling`)."""
-    kind, what, policy = cell
+    kind, what, policy, *reward = cell
     if kind == "case":
         from dualtrain.plotting import scenario_series
 
-        row, traces, without = score_case(policy, what, runs, steps, seed)
+        row, traces, without = score_case(policy, what, runs, steps, seed, reward=reward[0] if reward else None)
         return row, traces, without, scenario_series(get_scenario(what), omega=row["omega_star"],
                                                      omega_name="the optimal constant ω*")
     if kind == "layers":
@@ -89,12 +90,13 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     if episodes is not None and (int(episodes) != episodes or episodes < 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     episodes = int(episodes) if episodes is not None else episodes_for(per_case, quick)
-    agents, logs = {}, {}
+    agents, logs, rewards = {}, {}, {}  # each case's agent, its training, and the reward it trained on
     selection = None
     if per_case:
         for case in names:
             own = {k: v for k, v in recipe.env_kwargs().items() if k != "nonstationary_fraction"}
             env = EngagementEnv(scenario=case, **own)
+            rewards[case] = env.config.reward
             res = train(env, cfg, episodes=episodes, seed=seed, log_csv=out / f"training_{case}.csv",
                         progress=progress, desc=f"training {case}")
             agents[case] = res.agent
@@ -118,11 +120,12 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         for case in names:
             agents[case] = res.agent
             logs[case] = res
+            rewards[case] = generalist_reward(recipe)
     rows, traces_by_case, with_agent, without_agent = [], {}, {}, {}
     # every case, and the held-out trainees (the generalist), scored in parallel by frozen numpy copies of the
     # actors (the arithmetic the agent acts with on the CPU, so the same decisions)
     models = [] if per_case else heldout_trainees(HELDOUT_COUNT, seed)
-    cells = [("case", case, agents[case].numpy_policy()) for case in names]
+    cells = [("case", case, agents[case].numpy_policy(), rewards[case]) for case in names]
     cells += [("heldout", m, next(iter(agents.values())).numpy_policy()) for m in models]
     cells += [("layers", m, None) for m in models]  # what each stack leaves, whatever is proposed
     scored = run_cells(partial(_score_cell, runs=runs, steps=steps, seed=seed), cells, EngineConfig(workers=workers),
@@ -207,20 +210,24 @@ def _markdown(rows: list[dict], meta: dict, held_rows: list[dict] = (), held_sum
         "",
         f"Trained {recipe_text(meta.get('recipe') or {})}.",
         "",
-        "| case | ε (cm) | target Φ_Δ | measured Φ_Δ | paper ω | ω* | agent ω (mean ± sd) | max abs(ω − ω*) | "
-        "final RMSE/ε | violations | violations without agent |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | ε (cm) | target Φ_Δ | measured Φ_Δ | paper ω | ω* | the reward's optimum | agent ω (mean ± sd) | "
+        "max abs(ω − ω*) | max abs(ω − the reward's optimum) | final RMSE/ε | violations | violations without agent |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['case']} | {r['rmse_limit_cm']:.2f} | {r['target_skill']:.2f} | {r['measured_skill']:.3f} | "
-            f"{r['paper_omega']:.2f} | {r['omega_star']:.3f} | "
+            f"{r['paper_omega']:.2f} | {r['omega_star']:.3f} | {r['reward_optimum']:.3f} | "
             f"{r['agent_omega_mean']:.3f} ± {r['agent_omega_std']:.3f} | "
-            f"{r['agent_omega_error']:.3f} | {r['final_rmse_over_limit']:.3f} | {r['violations']} | "
-            f"{r['violations_without_agent']} |"
+            f"{r['agent_omega_error']:.3f} | {r['agent_reward_error']:.3f} | {r['final_rmse_over_limit']:.3f} | "
+            f"{r['violations']} | {r['violations_without_agent']} |"
         )
-    lines += ["", "ω* is the analytic optimum (see the docs) for the case's stationary trainee; measured Φ_Δ is the "
-              "offline assessment (Kalman filter + RTS smoother) of the synthetic trainee. Figures: `figures/`.", ""]
+    lines += ["", "ω* is the analytic optimum (see the docs) for the case's stationary trainee: the largest constant ω "
+              "whose every window stays within ε. The reward's optimum is the constant the reward the agent trained "
+              "on pays most for on the same trainee, without the layers (`rl.optimum.reward_optimum`): above ω* "
+              "where the trainee's windows spread, because a few windows over ε cost that reward less than every "
+              "other window gains. Measured Φ_Δ is the offline assessment (Kalman filter + RTS smoother) of the "
+              "synthetic trainee. Figures: `figures/`.", ""]
     if any(math.isnan(r["omega_star"]) for r in rows):
         lines.append("ω* is undefined where no constant ω keeps every window within ε.")
     lines += ["## Engagement against the clairvoyant bound", "",

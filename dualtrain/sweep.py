@@ -156,7 +156,7 @@ def run_trial(trial: Trial) -> dict:
     import torch
 
     from rl.ddpg import DDPGConfig
-    from rl.reproduce import TRAINING_CONFIG, GeneralistRecipe, score_case, train_generalist
+    from rl.reproduce import TRAINING_CONFIG, GeneralistRecipe, generalist_reward, score_case, train_generalist
 
     torch.set_num_threads(1)  # one core per trial; the same arithmetic in every worker
     p = dict(trial.params)
@@ -175,9 +175,12 @@ def run_trial(trial: Trial) -> dict:
         return _corpus_trial(trial, ddpg, episodes, steps, env_kwargs, t0)
     res, selection = train_generalist(ddpg, episodes, trial.seed, steps=None if steps is None else int(steps),
                                       progress=False, env_kwargs=env_kwargs, select=cfg.select, recipe=cfg.recipe)
-    rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed, baselines=False)[0]
+    reward = generalist_reward(cfg.recipe, env_kwargs)
+    rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed, baselines=False, reward=reward)[0]
             for case in cfg.cases]
     errors = {r["case"]: r["agent_omega_error"] for r in rows}
+    found = {"biases": {r["case"]: r["agent_omega_bias"] for r in rows},
+             "reward_errors": {r["case"]: r["agent_reward_error"] for r in rows}}
     held = None
     if cfg.heldout:  # the agent alone on the held-out non-stationary trainees (their baselines do not change)
         from .heldout import score_nonstationary, summarize
@@ -187,20 +190,23 @@ def run_trial(trial: Trial) -> dict:
         held["cuts"] = sum(r["policies"]["agent"]["guard_samples"] + r["policies"]["agent"]["filter_samples"]
                            for r in rows_h)
     return _record(trial, episodes, errors, sum(r["violations"] for r in rows), selection["episode"],
-                   selection["validation_worst_error"], t0, held)
+                   selection["validation_worst_error"], t0, held, **found)
 
 
 RECORD_KEYS = ("key", "seed", "params", "episodes", "worst_error", "mean_error", "worst_case", "errors", "violations",
                "selected_episode", "validation_worst_error", "heldout_efficiency", "heldout_worst_efficiency",
-               "heldout_violations", "heldout_cuts", "heldout_variability", "seconds")
+               "heldout_violations", "heldout_cuts", "heldout_variability", "biases", "reward_errors", "seconds")
 """The fields of a trial's record (what Tune's metrics carry back)."""
 
 
 def _record(trial: Trial, episodes: int, errors: dict[str, float], violations: int, selected: int,
-            validation_worst: float | None, t0: float, held: dict | None = None) -> dict:
+            validation_worst: float | None, t0: float, held: dict | None = None, biases: dict | None = None,
+            reward_errors: dict | None = None) -> dict:
     """A trial's record from its per-case (or per-recording) errors: the fields of :data:`RECORD_KEYS`.
 
-    ``held``: the agent's summary on the held-out non-stationary trainees (:func:`dualtrain.heldout.summarize`).
+    ``held``: the agent's summary on the held-out non-stationary trainees (:func:`dualtrain.heldout.summarize`);
+    ``biases``: each case's mean decision less its ω* (signed); ``reward_errors``: each case's largest distance of
+    the decisions from the constant the training reward pays most for (:func:`rl.optimum.reward_optimum`).
     """
     held = held or {}
     rec = {"key": trial.key, "seed": trial.seed, "params": dict(trial.params), "episodes": episodes,
@@ -209,7 +215,8 @@ def _record(trial: Trial, episodes: int, errors: dict[str, float], violations: i
            "selected_episode": selected, "validation_worst_error": validation_worst,
            "heldout_efficiency": held.get("efficiency_mean"), "heldout_worst_efficiency": held.get("efficiency_min"),
            "heldout_violations": held.get("violations"), "heldout_cuts": held.get("cuts"),
-           "heldout_variability": held.get("decision_variability"), "seconds": round(time.perf_counter() - t0, 2)}
+           "heldout_variability": held.get("decision_variability"), "biases": biases, "reward_errors": reward_errors,
+           "seconds": round(time.perf_counter() - t0, 2)}
     assert tuple(rec) == RECORD_KEYS
     return rec
 
@@ -225,13 +232,14 @@ def _corpus_trial(trial: Trial, ddpg, episodes: int, steps, env_kwargs: dict, t0
     env = EngagementEnv(**common, safety=False, **env_kwargs)
     res = train(env, ddpg, episodes=episodes, steps=None if steps is None else int(steps), seed=trial.seed,
                 progress=False)
-    errors, violations = {}, 0
+    errors, biases, violations = {}, {}, 0
     for path in recording_files(cfg.trainee, cfg.holdout, "holdout"):  # the held-out share, by name
         held = EngagementEnv(trainee=str(path), rmse_limit=cfg.rmse_limit, units=cfg.units, safety=True)
         traces = [regulate(res.agent, held, cfg.regulate_steps, seed=trial.seed + 1000 * r) for r in range(cfg.runs)]
         errors[path.name] = float(max(abs(t.converged - held.omega_star) for t in traces))
+        biases[path.name] = float(np.mean([t.converged for t in traces]) - held.omega_star)
         violations += sum(t.violations for t in traces)
-    return _record(trial, episodes, errors, violations, episodes, None, t0)
+    return _record(trial, episodes, errors, violations, episodes, None, t0, biases=biases)
 
 
 def _record_path(out: Path, trial: Trial) -> Path:
@@ -385,6 +393,22 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
             vals = list(by_seed.values()) or [float("nan")]
             lines.append(f"| {label[s]} | " + " | ".join(f"{by_seed[x]:.3f}" if x in by_seed else "—" for x in seeds)
                          + f" | {np.mean(vals):.3f} | {min(vals):.3f} |")
+    if any(r.get("reward_errors") for r in records):
+        lines += ["", "Where the errors come from: the mean over the cases of each agent's signed error (its mean "
+                  "decision less ω*), and its worst distance from the constant its training reward pays most for "
+                  "(`rl.optimum.reward_optimum`, above ω* where a trainee's windows spread):", "",
+                  "| setting | measure | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |",
+                  "|---|---|" + "---|" * (len(seeds) + 1)]
+        for s in settings:
+            mine = {r["seed"]: r for r in records
+                    if tuple(r["params"].get(n) for n in names) == s and r.get("reward_errors")}
+            for what, of, fmt in (("mean signed ω − ω*", lambda r: float(np.mean(list(r["biases"].values()))), "+.3f"),
+                                  ("worst abs(ω − the reward's optimum)", lambda r: max(r["reward_errors"].values()),
+                                   ".3f")):
+                vals = {x: of(r) for x, r in mine.items()}
+                lines.append(f"| {label[s]} | {what} | " + " | ".join(format(vals[x], fmt) if x in vals else "—"
+                                                                     for x in seeds)
+                             + f" | {format(float(np.mean(list(vals.values()))), fmt)} |")
     lines += ["", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in records:
         lines.append(f"| {r['seed']} | " + "".join(f"{r['params'].get(n, '')} | " for n in names)

@@ -10,13 +10,15 @@ from __future__ import annotations
 import importlib
 
 __all__ = ["EngagementEnv", "EnvConfig", "DDPG", "DDPGConfig", "train", "regulate", "optimal_engagement",
-           "optimal_constant_authority", "MedianEnsemble", "GeneralistRecipe"]
+           "optimal_constant_authority", "reward_optimum", "reward_optimal_engagement", "MedianEnsemble",
+           "GeneralistRecipe"]
 
 _WHERE = {
     "EngagementEnv": "rl.env", "EnvConfig": "rl.env",
     "DDPG": "rl.ddpg", "DDPGConfig": "rl.ddpg",
     "train": "rl.training", "regulate": "rl.training",
     "optimal_engagement": "rl.optimum", "optimal_constant_authority": "rl.optimum",
+    "reward_optimum": "rl.optimum", "reward_optimal_engagement": "rl.optimum",
     "MedianEnsemble": "rl.ensemble", "GeneralistRecipe": "rl.reproduce",
 }
 

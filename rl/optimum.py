@@ -18,12 +18,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
+from scipy.optimize import brentq, minimize_scalar
 
 from safety import deviation_coefficients, feasible_interval
 from shared_control.settings import DEFAULT_SETTINGS
 
-__all__ = ["Optimum", "optimal_constant_authority", "optimal_engagement"]
+__all__ = ["Optimum", "optimal_constant_authority", "optimal_engagement", "reward_optimum", "reward_optimal_engagement"]
 
 
 @dataclass(frozen=True)
@@ -108,3 +108,102 @@ def optimal_engagement(source, *, unit: float = 0.01) -> float:
     if omega is None or (isinstance(omega, float) and math.isnan(omega)):
         raise ValueError("optimal_engagement needs a Scenario, or an EngagementEnv reset on a stationary trainee")
     return float(omega)
+
+
+def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray | None, rmse_limit: float,
+                   reward=None, max_authority: float = 1.0,
+                   window_samples: int = DEFAULT_SETTINGS.window_samples) -> float:
+    r"""The constant authority the training reward itself pays most for, on the session without layers.
+
+    ω* is the largest ω whose *every* window stays within ε. The reward an agent learns from charges a
+    violation by how far it goes, window by window (:class:`rl.reward.RewardConfig`), so a trainee whose window
+    RMSEs spread rewards a constant above ω*: a few windows over ε cost less than the engagement every other
+    window gains. This is that constant, the target an agent trained on the reward is pulled to:
+
+    .. math::
+
+        \bar r(\omega) = \frac{1}{K} \sum_k \Big[\omega - \frac{\Delta_k(\omega)}{u}
+            - p_v \min\!\big(\max(0, \Delta_k(\omega)/\varepsilon - 1), 1\big)\Big],
+        \qquad \omega \in [0, \zeta]
+
+    with Δ_k(ω) = RMSE_k((X_E − X_ref) + ω (X_T − X_E)) (the filter, the cuts and the swing terms are zero
+    for a constant ω without layers).
+
+    Why it is exact: Δ_k is the norm of an affine function of ω, so it is convex, and between two consecutive
+    points where some Δ_k crosses ε or 2ε the set of penalised windows is fixed, so r̄ is concave there. Its
+    maximum is at one of those points, at an end, or where r̄' = 0 inside a segment, found by root finding
+    (r̄' falls through the segment).
+
+    Parameters
+    ----------
+    expert, trainee : ndarray (N, 3)
+        The consoles (m).
+    desired : ndarray (N, 3) or None
+        The desired trajectory, or None for the expert reference.
+    rmse_limit : float
+        ε (m).
+    reward : RewardConfig, optional
+        The reward's settings (default: ``RewardConfig()``, the per-case training's).
+    max_authority : float
+        ζ.
+    window_samples : int
+        Samples per window.
+
+    Returns
+    -------
+    float
+    """
+    from .reward import RewardConfig
+
+    cfg = reward if reward is not None else RewardConfig()
+    XE, XT = np.asarray(expert, dtype=float), np.asarray(trainee, dtype=float)
+    M = int(window_samples)
+    K = XE.shape[0] // M
+    if K < 1:
+        raise ValueError("the signals are shorter than one window")
+    ref = None if desired is None else np.asarray(desired, dtype=float)[: K * M]
+    coefs = deviation_coefficients(XE[: K * M], XT[: K * M], ref, K, 0.0)  # Δ_k² = a + 2bω + cω²
+    a, b, c = coefs[:, 0], coefs[:, 1], coefs[:, 2]
+    eps, u, pv, top = float(rmse_limit), cfg.length_unit, cfg.violation_penalty, float(max_authority)
+
+    def delta(w: float) -> np.ndarray:
+        return np.sqrt(np.maximum(a + 2.0 * b * w + c * w * w, 0.0))
+
+    def mean_reward(w: float) -> float:
+        d = delta(w)
+        return float(np.mean(w - d / u - pv * np.clip(d / eps - 1.0, 0.0, 1.0)))  # Eq. (8) and its penalty
+
+    def slope(w: float, penalised: np.ndarray) -> float:  # r̄'(ω) with the segment's penalised windows
+        d = delta(w)
+        dd = np.divide(b + c * w, d, out=np.zeros_like(d), where=d > 0)
+        return float(1.0 - np.mean(dd / u + pv * penalised * dd / eps))
+
+    points = [0.0, top]
+    for level in (eps, 2.0 * eps):  # where a window's Δ_k(ω) crosses ε or 2ε: c ω² + 2b ω + (a − level²) = 0
+        disc = b * b - c * (a - level * level)
+        ok = (c > 0) & (disc >= 0)
+        r = np.sqrt(np.where(ok, disc, 0.0))
+        for root in ((-b - r) / np.where(ok, c, 1.0), (-b + r) / np.where(ok, c, 1.0)):
+            points.extend(float(x) for x in root[ok] if 0.0 < x < top)
+    points = sorted(set(points))
+    candidates = list(points)
+    for lo, hi in zip(points[:-1], points[1:]):
+        d_mid = delta(0.5 * (lo + hi))
+        penalised = ((d_mid > eps) & (d_mid < 2.0 * eps)).astype(float)
+        s_lo, s_hi = slope(lo, penalised), slope(hi, penalised)
+        if s_lo > 0.0 > s_hi:  # an interior maximum of the concave segment
+            candidates.append(brentq(slope, lo, hi, args=(penalised,), xtol=1e-12))
+    return float(max(candidates, key=mean_reward))
+
+
+def reward_optimal_engagement(source, reward=None) -> float:
+    """:func:`reward_optimum` for a built-in :class:`~shared_control.Scenario` (or its name): the constant its
+    training reward pays most for, beside ω* (:func:`optimal_engagement`)."""
+    from shared_control import Scenario, get_scenario
+
+    sc = get_scenario(source) if isinstance(source, str) else source
+    if not isinstance(sc, Scenario):
+        raise TypeError(f"reward_optimal_engagement needs a Scenario or a scenario name, got {type(source).__name__}")
+    tr = sc.generate()
+    return reward_optimum(tr.expert, tr.trainee, tr.desired, sc.rmse_limit, reward, sc.max_authority,
+                          sc.window_samples)

@@ -33,12 +33,13 @@ from .background_selection import BackgroundSelector
 from .baselines import compare, trace_metrics
 from .ddpg import DDPGConfig
 from .env import EngagementEnv
-from .optimum import optimal_engagement
+from .optimum import optimal_engagement, reward_optimal_engagement
+from .reward import RewardConfig
 from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
 __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY",
-           "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env",
+           "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env", "generalist_reward",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
@@ -164,20 +165,23 @@ def _regulate_case(agent, case: str, runs: int, steps: int, seed: int, baselines
     return traces, without, engagement
 
 
-def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0, baselines: bool = True
-               ) -> tuple[dict, list, list]:
+def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0, baselines: bool = True,
+               reward: RewardConfig | None = None) -> tuple[dict, list, list]:
     """Regulate one case from ``runs`` random starts behind the layers and score it against ω*.
 
-    Returns the case's row of ``results.json`` (ω* and the agent's decisions, their largest error, the
-    final RMSE/ε, violations with and without the agent, its engagement efficiency and the baselines'
-    on the same trainee, :mod:`rl.baselines`), the regulation traces, and the deviations of the session
-    without the agent (ω = ζ, no layers).
+    Returns the case's row of ``results.json`` (ω* and the agent's decisions, their largest error and their
+    mean's signed one, the constant the agent's training reward pays most for on the case's trainee
+    (:func:`rl.optimum.reward_optimum`, for ``reward``, the training's; default ``RewardConfig()``, the per-case
+    one) and the decisions' largest distance from it, the final RMSE/ε, violations with and without the agent,
+    its engagement efficiency and the baselines' on the same trainee, :mod:`rl.baselines`), the regulation
+    traces, and the deviations of the session without the agent (ω = ζ, no layers).
     """
     sc = get_scenario(case)
     traces, without, engagement = _regulate_case(agent, sc.name, runs, steps, seed, baselines)
     conv = np.array([t.converged for t in traces])
     final = np.array([t.deviation[-max(1, len(t.deviation) // 4):].max() for t in traces]) / sc.rmse_limit
     w_star = optimal_engagement(sc)
+    w_reward = reward_optimal_engagement(sc, reward)
     row = {
         "case": sc.name,
         "reference": sc.reference,
@@ -191,6 +195,9 @@ def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0
         "agent_omega_mean": float(conv.mean()),
         "agent_omega_std": float(conv.std()),
         "agent_omega_error": float(np.abs(conv - w_star).max()),
+        "agent_omega_bias": float(conv.mean() - w_star),
+        "reward_optimum": w_reward,
+        "agent_reward_error": float(np.abs(conv - w_reward).max()),
         "final_rmse_over_limit": float(final.max()),
         "violations": int(sum(t.violations for t in traces)),
         "violations_without_agent": int(sum(d > sc.rmse_limit * (1 + 1e-9) for d in without)),
@@ -200,6 +207,15 @@ def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0
         **engagement,
     }
     return row, traces, without
+
+
+def _training_env(recipe: GeneralistRecipe, env_kwargs: dict | None) -> EngagementEnv:
+    return generalist_env(**{**recipe.env_kwargs(), **(env_kwargs or {})})
+
+
+def generalist_reward(recipe: GeneralistRecipe | None = None, env_kwargs: dict | None = None) -> RewardConfig:
+    """The reward :func:`train_generalist` trains on for this ``recipe`` and these ``env_kwargs``."""
+    return _training_env(recipe or GeneralistRecipe(), env_kwargs).config.reward
 
 
 def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: int | None = None,
@@ -216,7 +232,7 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     cuts behind the default layers.
     """
     recipe = recipe or GeneralistRecipe()
-    env = generalist_env(**{**recipe.env_kwargs(), **(env_kwargs or {})})
+    env = _training_env(recipe, env_kwargs)
     criterion = recipe.selection
     if not select:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,

@@ -90,3 +90,56 @@ def test_the_envs_omega_star_is_the_largest_constant_authority_that_keeps_every_
     assert 0.0 < oracle < sc.max_authority  # a binding window: the search found an edge, not the cap
     with pytest.raises(ValueError):
         optimal_engagement(EngagementEnv(scenario=name, trainee="learning"))
+
+
+def _reward_by_grid(XE, XT, XD, eps, cfg, zeta, grid):
+    """Eq. (8) with its penalty for each constant ω of ``grid``, from the command itself: window RMSEs of
+    (1 − ω) X_E + ω X_T − X_ref (independent of the deviation coefficients reward_optimum uses)."""
+    ref = XE if XD is None else XD
+    K = XE.shape[0] // M
+    out = []
+    for w in grid:
+        err = (1 - w) * XE + w * XT - ref
+        d = np.sqrt((err[: K * M] ** 2).sum(1).reshape(K, M).mean(1))
+        out.append(np.mean(w - d / cfg.length_unit - cfg.violation_penalty * np.clip(d / eps - 1, 0, 1)))
+    return np.array(out)
+
+
+def test_the_rewards_optimum_by_hand_two_windows():
+    # d = (1, 2) mm, ε = 2 mm: the bounds are 2 and 1, ζ = 1.5. Above ω = 1 the second window is penalised:
+    # r̄(ω) = ω (1 − 1.5 mm / u) − (p_v / 2)(ω − 1) for ω ∈ [1, 1.5], slope 1 − 0.0015/u − p_v/2
+    from rl import reward_optimum
+    from rl.reward import RewardConfig
+
+    XE = np.zeros((2 * M, 3))
+    XT = XE + _windows([0.001, 0.002])
+    for pv, expected in ((1.0, 1.5), (3.0, 1.0)):  # slope 0.485 > 0 runs to ζ; −0.515 < 0 stops at the bound
+        cfg = RewardConfig(violation_penalty=pv, length_unit=0.1)
+        assert reward_optimum(XE, XT, None, 0.002, cfg, 1.5, M) == pytest.approx(expected, abs=1e-12)
+
+
+def test_the_rewards_optimum_is_the_best_constant_on_a_fine_grid_and_omega_star_under_a_stiff_penalty():
+    from rl import reward_optimum
+    from rl.reward import RewardConfig
+
+    rng = np.random.default_rng(2)
+    K = 30
+    levels = 0.002 * (1 + 0.05 * rng.standard_normal(K))  # window RMSEs that spread, as a trainee's do
+    compared = 0
+    for desired in (False, True):
+        XE = np.cumsum(rng.normal(scale=1e-5, size=(K * M, 3)), axis=0)
+        XT = XE + _windows(levels, (0.6, 0.8, 0.0)) + rng.normal(scale=2e-4, size=(K * M, 3))
+        XD = XE - _windows(np.full(K, 0.0008), (0.0, 0.0, 1.0)) if desired else None
+        for cfg in (RewardConfig(), RewardConfig(violation_penalty=2.0, length_unit=0.1)):
+            w = reward_optimum(XE, XT, XD, 0.002, cfg, 1.0, M)
+            grid = np.linspace(0.0, 1.0, 4001)
+            r = _reward_by_grid(XE, XT, XD, 0.002, cfg, 1.0, grid)
+            mine = _reward_by_grid(XE, XT, XD, 0.002, cfg, 1.0, [w])[0]
+            assert mine >= r.max() - 1e-12  # no constant on the grid earns more
+            assert abs(w - grid[r.argmax()]) <= 1e-3
+            compared += 1
+        stiff = reward_optimum(XE, XT, XD, 0.002, RewardConfig(violation_penalty=1e4, length_unit=0.1), 1.0, M)
+        star = optimal_constant_authority(XE, XT, XD, 0.002, 1.0, M).omega
+        assert stiff == pytest.approx(star, abs=1e-9)  # one window over ε costs more than any gain: ω*
+        assert reward_optimum(XE, XT, XD, 0.002, RewardConfig(), 1.0, M) > star + 0.01  # the spread pays
+    assert compared == 4

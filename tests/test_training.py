@@ -102,6 +102,18 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     assert 0.0 <= sel["validation_mean_error"] <= sel["validation_worst_error"] <= 1.0
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.metadata["selected_episode"] == "3"
+    # the case's row also says what the generalist's reward pays most for (penalty 2, Δ in dm), and how far from it
+    from rl import reward_optimal_engagement
+    from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_PENALTY
+    from rl.reward import RewardConfig
+
+    (row,) = data["cases"]
+    own = reward_optimal_engagement("II-1", RewardConfig(violation_penalty=GENERALIST_VIOLATION_PENALTY,
+                                                         length_unit=GENERALIST_LENGTH_UNIT))
+    assert row["reward_optimum"] == own and row["reward_optimum"] > row["omega_star"] + 0.01  # II-1's windows spread
+    assert row["agent_omega_bias"] == pytest.approx(row["agent_omega_mean"] - row["omega_star"])
+    assert row["agent_reward_error"] >= abs(row["agent_omega_mean"] - own) - 1e-12
+    assert f"| {own:.3f} |" in (tmp_path / "results.md").read_text()
     with pytest.raises(SystemExit) as e:  # refused by the parser, before anything runs
         main(["reproduce", "--cases", "II-1", "--episodes", "0", "--out", str(tmp_path / "x"), "--no-progress"])
     assert e.value.code == 2 and not (tmp_path / "x").exists()
