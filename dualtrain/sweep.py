@@ -393,22 +393,23 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
             vals = list(by_seed.values()) or [float("nan")]
             lines.append(f"| {label[s]} | " + " | ".join(f"{by_seed[x]:.3f}" if x in by_seed else "—" for x in seeds)
                          + f" | {np.mean(vals):.3f} | {min(vals):.3f} |")
-    if any(r.get("reward_errors") for r in records):
+    if any(r.get("biases") for r in records):
         lines += ["", "Where the errors come from: the mean over the cases of each agent's signed error (its mean "
                   "decision less ω*), and its worst distance from the constant its training reward pays most for "
-                  "(`rl.optimum.reward_optimum`, above ω* where a trainee's windows spread):", "",
+                  "(`rl.optimum.reward_optimum`, above ω* where a trainee's windows spread; a trainee drawn from "
+                  "recordings has none):", "",
                   "| setting | measure | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |",
                   "|---|---|" + "---|" * (len(seeds) + 1)]
+        measures = (("mean signed ω − ω*", "biases", lambda v: float(np.mean(list(v.values()))), "+.3f"),
+                    ("worst abs(ω − the reward's optimum)", "reward_errors", lambda v: max(v.values()), ".3f"))
         for s in settings:
-            mine = {r["seed"]: r for r in records
-                    if tuple(r["params"].get(n) for n in names) == s and r.get("reward_errors")}
-            for what, of, fmt in (("mean signed ω − ω*", lambda r: float(np.mean(list(r["biases"].values()))), "+.3f"),
-                                  ("worst abs(ω − the reward's optimum)", lambda r: max(r["reward_errors"].values()),
-                                   ".3f")):
-                vals = {x: of(r) for x, r in mine.items()}
-                lines.append(f"| {label[s]} | {what} | " + " | ".join(format(vals[x], fmt) if x in vals else "—"
-                                                                     for x in seeds)
-                             + f" | {format(float(np.mean(list(vals.values()))), fmt)} |")
+            for what, key, of, fmt in measures:
+                vals = {r["seed"]: of(r[key]) for r in records
+                        if tuple(r["params"].get(n) for n in names) == s and r.get(key)}
+                if vals:  # (records of an older version, or of recordings, lack the measure)
+                    lines.append(f"| {label[s]} | {what} | " + " | ".join(format(vals[x], fmt) if x in vals else "—"
+                                                                         for x in seeds)
+                                 + f" | {format(float(np.mean(list(vals.values()))), fmt)} |")
     lines += ["", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in records:
         lines.append(f"| {r['seed']} | " + "".join(f"{r['params'].get(n, '')} | " for n in names)

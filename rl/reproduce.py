@@ -171,17 +171,18 @@ def score_case(agent, case: str, runs: int = 10, steps: int = 200, seed: int = 0
 
     Returns the case's row of ``results.json`` (ω* and the agent's decisions, their largest error and their
     mean's signed one, the constant the agent's training reward pays most for on the case's trainee
-    (:func:`rl.optimum.reward_optimum`, for ``reward``, the training's; default ``RewardConfig()``, the per-case
-    one) and the decisions' largest distance from it, the final RMSE/ε, violations with and without the agent,
-    its engagement efficiency and the baselines' on the same trainee, :mod:`rl.baselines`), the regulation
-    traces, and the deviations of the session without the agent (ω = ζ, no layers).
+    (:func:`rl.optimum.reward_optimum`, for ``reward``, the training's; default the generalist's,
+    :func:`generalist_reward`) and the decisions' largest distance from it, the final RMSE/ε, violations
+    with and without the agent, its engagement efficiency and the baselines' on the same trainee,
+    :mod:`rl.baselines`), the regulation traces, and the deviations of the session without the agent (ω = ζ,
+    no layers).
     """
     sc = get_scenario(case)
     traces, without, engagement = _regulate_case(agent, sc.name, runs, steps, seed, baselines)
     conv = np.array([t.converged for t in traces])
     final = np.array([t.deviation[-max(1, len(t.deviation) // 4):].max() for t in traces]) / sc.rmse_limit
     w_star = optimal_engagement(sc)
-    w_reward = reward_optimal_engagement(sc, reward)
+    w_reward = reward_optimal_engagement(sc, reward if reward is not None else generalist_reward())
     row = {
         "case": sc.name,
         "reference": sc.reference,

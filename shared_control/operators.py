@@ -257,8 +257,12 @@ def white_noise(rng: np.random.Generator, sigma: float, shape: tuple[int, ...]) 
     """Independent normal noise of standard deviation ``sigma`` (m): ``rng.normal(0.0, sigma, shape)`` bit for
     bit (numpy draws that as 0 + σ·z from the same normals), without its per-sample loc and scale (a fifth of
     the time for the 1.2 million normals of a 200 s trainee)."""
+    if not sigma >= 0.0:
+        raise ValueError(f"sigma (the sensor noise) must be >= 0 (m), got {sigma!r}")
     z = rng.standard_normal(shape)
     z *= sigma
+    if sigma == 0.0:
+        z[...] = 0.0  # rng.normal's 0 + 0·z is +0.0 where 0·z may be −0.0
     return z
 
 

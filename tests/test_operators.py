@@ -84,7 +84,7 @@ def test_white_noise_is_rngs_normal_bit_for_bit():
     from shared_control.operators import white_noise
 
     compared = 0
-    for seed, sigma, shape in ((0, 1e-5, (2, 1000, 3)), (5, 0.3, (7,)), (9, 2.0, (4, 5))):
+    for seed, sigma, shape in ((0, 1e-5, (2, 1000, 3)), (5, 0.3, (7,)), (9, 2.0, (4, 5)), (3, 0.0, (6,))):
         ref = np.random.default_rng(seed)
         a = ref.normal(0.0, sigma, shape)
         rng = np.random.default_rng(seed)
@@ -92,4 +92,6 @@ def test_white_noise_is_rngs_normal_bit_for_bit():
         assert b.shape == a.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
         assert rng.random() == ref.random()  # the generator is left where rng.normal leaves it
         compared += a.size
-    assert compared == 6000 + 7 + 20
+    assert compared == 6000 + 7 + 20 + 6
+    with pytest.raises(ValueError, match="sigma"):  # as rng.normal refuses a negative scale
+        white_noise(np.random.default_rng(0), -1e-5, (3,))

@@ -97,6 +97,9 @@ def test_a_corpus_sweep_trains_on_the_folder_and_scores_each_held_out_recording_
     (rec,) = json.loads((out / "sweep.json").read_text())["trials"]
     assert sorted(rec["errors"]) == ["s2.npz", "s3.npz"]  # the held-out half, by name
     assert all(0.0 <= e <= 1.0 for e in rec["errors"].values()) and rec["violations"] == 0
+    assert {k: abs(v) for k, v in rec["biases"].items()} == pytest.approx(rec["errors"])  # one run each
+    table = (out / "sweep.md").read_text()  # a recording has no reward optimum: only the signed row
+    assert "| defaults | mean signed ω − ω* | " in table and "the reward's optimum) |" not in table
 
 
 @pytest.mark.slow

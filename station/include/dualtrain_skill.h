@@ -23,8 +23,8 @@ int dt_skill_trace(const double *xe, const double *xt, long n, int dims, long ev
                    const double *K, double vel_scale, double jerk_scale, double dt, double *phi, double *dev_sq,
                    double *sums, double *states_e, double *states_t);
 
-/* dt_skill_trace compiled for a chosen target: avx 0 the build's own, 1 AVX (-2 where the CPU lacks it), -1 the
- * widest this CPU runs (dt_skill_trace's choice).  Every choice gives the same bits (the tests hold them equal). */
+/* dt_skill_trace compiled for a chosen target: avx 0 the build's own, 1 AVX (-2 where the CPU lacks it), any
+ * other value the widest this CPU runs (dt_skill_trace's, with -1).  Every choice gives the same bits (the tests hold them equal). */
 int dt_skill_trace_at(int avx, const double *xe, const double *xt, long n, int dims, long every, const double *A,
                       const double *K, double vel_scale, double jerk_scale, double dt, double *phi, double *dev_sq,
                       double *sums, double *states_e, double *states_t);

@@ -98,7 +98,9 @@ int dt_skill_trace_at(int avx, TRACE_ARGS) {
     const int has = 0;
 #endif
     if (avx == 1 && !has) return -2;
+#if DT_SKILL_AVX
     if (has && avx != 0) return trace_avx(TRACE_CALL);
+#endif
     return trace(TRACE_CALL);
 }
 
