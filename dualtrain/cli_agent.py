@@ -286,10 +286,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def add_observation_arg(p) -> None:
     """``--observation``: what the agent trained observes (``train`` and ``reproduce``)."""
-    p.add_argument("--observation", choices=["paper", "forecast"], default="paper",
-                   help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default), or forecast, those "
+    p.add_argument("--observation", choices=["paper", "forecast", "worst"], default="paper",
+                   help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default); forecast, those "
                         "and the last three windows' bounds, the last window's trend and the share of it the layers "
-                        "cut (8 inputs; regulate and serve read which from the checkpoint)")
+                        "cut (8 inputs); or worst, those and the worst window bound of the session so far (9 "
+                        "inputs; for a stationary trainee it tends to ω*). regulate and serve read which from the "
+                        "checkpoint")
 
 
 def _add_cost_args(p) -> None:

@@ -89,8 +89,9 @@ class EnvConfig:
     """What the observation's ω and Δ report after a layer cut a decision (``SessionConfig.feedback``):
     "decision" (the decision's own consequences) or "applied" (what the layers applied)."""
     observation: str = "paper"
-    """The agent's observation (``SessionConfig.observation``): "paper", the paper's (Φ_Δ, ω, Δ/ε), or
-    "forecast", those and the last three windows' bounds, the last window's trend and its cut share."""
+    """The agent's observation (``SessionConfig.observation``): "paper", the paper's (Φ_Δ, ω, Δ/ε);
+    "forecast", those and the last three windows' bounds, the last window's trend and its cut share; or "worst",
+    those and the session's worst window bound so far."""
     episode_windows: int = 200
     """Decisions per episode (200 s at the default 1 s window)."""
     random_initial_omega: bool = True
@@ -166,8 +167,8 @@ class EngagementEnv(gym.Env):
         self._optimum = self._bounds = self._trace = None
 
     def observe_as(self, observation: str) -> None:
-        """Give the policy the observation ``observation`` ("paper" or "forecast") from the next reset on: what
-        regulating with an agent trained on the other one needs (the dynamics do not depend on it).
+        """Give the policy the observation ``observation`` ("paper", "forecast" or "worst") from the next
+        reset on: what regulating with an agent trained on another one needs (the dynamics do not depend on it).
 
         The environment keeps it (``regulate`` calls this for its agent, so the baselines run after it see it
         too). The next reset builds the session anew, so a ``same_trainee`` reset draws from its seed again.

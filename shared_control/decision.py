@@ -80,8 +80,8 @@ class DecisionStage:
         self.safety = safety
         self.last_context: DecisionContext | None = None
         """The context the layers bounded the last decision on (None before the first)."""
-        self.history = ForecastHistory() if config.observation == "forecast" else None
-        """What the forecast observation keeps of the closed windows (None for the paper's observation)."""
+        self.history = ForecastHistory() if config.observation != "paper" else None
+        """What the forecast (and worst) observation keeps of the closed windows (None for the paper's)."""
 
     def reset(self) -> None:
         """A new session: no window has closed."""

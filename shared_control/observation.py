@@ -20,22 +20,34 @@ Two kinds (``SessionConfig.observation``):
   - the share of the last window's samples the layers cut (guard-cut plus filter-held samples): how hard the
     proposal leaned on them.
 
+* ``"worst"``, the forecast's eight and one more: the worst (smallest) bound :math:`\hat b` of the session's
+  windows so far (its last :data:`WORST_WINDOWS`). For a stationary trainee it tends to ω* (the bound of the worst
+  window), which the reward's own optimum does not: the reward prices each window's excess, so it pays most for
+  a constant near the trainee's median window bound (``rl.optimum.reward_optimum``). An agent that observes the
+  worst bound can hold ω* without a margin for the worst window it has not yet seen. It is a stationary
+  trainee's observation: a trainee whose level rises stays held to its worst early window.
+
 Before a window has closed a bound reads 1 and the cut share 0, as the paper's Δ/ε reads 0: nothing seen yet.
 The bounds use the ε the observation is made with (an instructor's tighter one in a live session).
 """
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from .contracts import OBSERVATION_HIGH, OBSERVATIONS, clip_observation
 from .window import quadratic_interval
 
-__all__ = ["OBSERVATIONS", "observation_dim", "observation_for_dim", "observation_of", "observation_high",
-           "window_bound", "ForecastHistory", "make_observation"]
+__all__ = ["OBSERVATIONS", "WORST_WINDOWS", "observation_dim", "observation_for_dim", "observation_of",
+           "observation_high", "window_bound", "ForecastHistory", "make_observation"]
 
-_DIMS = {"paper": 3, "forecast": 8}
+_DIMS = {"paper": 3, "forecast": 8, "worst": 9}
 _BOUNDS_KEPT = 3  # the last three windows' bounds
+WORST_WINDOWS = 3600
+"""Windows the "worst" observation's worst bound is taken over: the session's, up to its last hour at 1 s windows
+(the memory it keeps). Over the last 60 windows only, the agents' cases came out worse (docs/results.md)."""
 
 
 def observation_dim(kind: str) -> int:
@@ -50,7 +62,7 @@ def observation_for_dim(dim: int) -> str:
     for kind, n in _DIMS.items():
         if n == dim:
             return kind
-    raise ValueError(f"no observation has {dim} entries (paper: 3, forecast: 8)")
+    raise ValueError(f"no observation has {dim} entries (paper: 3, forecast: 8, worst: 9)")
 
 
 def observation_of(policy, default: str = "paper") -> str:
@@ -93,7 +105,8 @@ def _means(expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray) -> tu
 
 class ForecastHistory:
     """What the forecast observation keeps of the windows that closed: each one's means (‖D‖², E·D, ‖E‖²) over
-    the window and over its last quarter, and its cut share; :meth:`features` makes the five entries."""
+    the window and over its last quarter, and its cut share; :meth:`features` makes the five entries, and
+    :meth:`worst_bound` the "worst" observation's ninth (its memory bounded: the last :data:`WORST_WINDOWS`)."""
 
     def __init__(self) -> None:
         self.reset()
@@ -103,13 +116,17 @@ class ForecastHistory:
         self._whole: list[tuple[float, float, float]] = []
         self._quarter: tuple[float, float, float] | None = None
         self._cut_share = 0.0
+        self._recent: deque = deque(maxlen=WORST_WINDOWS)  # [means, its bound at _bounds_eps or None]
+        self._bounds_eps: float | None = None
 
     def close(self, expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray, cut_samples: int) -> None:
         """A window closed with these samples (n, 3) each, ``cut_samples`` of them cut by the layers."""
         n = expert.shape[0]
         if n == 0:
             return
-        self._whole = (self._whole + [_means(expert, trainee, reference)])[-_BOUNDS_KEPT:]
+        means = _means(expert, trainee, reference)
+        self._recent.append([means, None])
+        self._whole = (self._whole + [means])[-_BOUNDS_KEPT:]
         q = slice(n - max(n // 4, 1), n)
         self._quarter = _means(expert[q], trainee[q], reference[q])
         self._cut_share = min(max(cut_samples / n, 0.0), 1.0)
@@ -121,13 +138,29 @@ class ForecastHistory:
         quarter = 1.0 if self._quarter is None else window_bound(*self._quarter, rmse_limit)
         return bounds + [quarter, self._cut_share]
 
+    def worst_bound(self, rmse_limit: float) -> float:
+        """The smallest b̂ of the windows closed (the last :data:`WORST_WINDOWS`) at ε = ``rmse_limit`` (1 before
+        any closed): each window's bound computed once for an ε (again when the ε changes)."""
+        if self._bounds_eps != rmse_limit:
+            self._bounds_eps = rmse_limit
+            for entry in self._recent:
+                entry[1] = None
+        worst = 1.0
+        for entry in self._recent:
+            if entry[1] is None:
+                entry[1] = window_bound(*entry[0], rmse_limit)
+            worst = min(worst, entry[1])
+        return worst
+
 
 def make_observation(kind: str, phi: float, omega: float, relative_deviation: float,
                      history: ForecastHistory | None, rmse_limit: float) -> np.ndarray:
     """The observation of ``kind``: :func:`~shared_control.contracts.clip_observation`'s three, then (forecast)
-    the history's five, each in [0, 1]."""
+    the history's five, then (worst) its worst recent bound, each in [0, 1]."""
     paper = clip_observation(phi, omega, relative_deviation)
     if kind == "paper":
         return paper
     extra = history.features(rmse_limit) if history is not None else [1.0, 1.0, 1.0, 1.0, 0.0]
+    if kind == "worst":
+        extra = extra + [history.worst_bound(rmse_limit) if history is not None else 1.0]
     return np.concatenate([paper, np.clip(np.nan_to_num(np.asarray(extra, float), nan=0.0), 0.0, 1.0)])

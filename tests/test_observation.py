@@ -90,9 +90,10 @@ def test_the_history_keeps_three_windows_newest_first_and_reads_unseen_ones_as_o
 
 
 def test_the_kinds_and_their_sizes():
-    assert (observation_dim("paper"), observation_dim("forecast")) == (3, 8)
+    assert (observation_dim("paper"), observation_dim("forecast"), observation_dim("worst")) == (3, 8, 9)
     assert observation_for_dim(8) == "forecast" and observation_for_dim(3) == "paper"
-    assert observation_high("forecast").shape == (8,)
+    assert observation_for_dim(9) == "worst"
+    assert observation_high("forecast").shape == (8,) and observation_high("worst").shape == (9,)
     with pytest.raises(ValueError, match="observation"):
         observation_dim("clairvoyant")
     with pytest.raises(ValueError, match="5 entries"):
@@ -156,3 +157,37 @@ def test_a_session_gives_its_policy_the_observation_its_obs_dim_names():
     assert forecast.config.observation == "forecast" and paper.config.observation == "paper"
     assert [w.observation.shape for w in wf] == [(8,)] * 4 and [w.observation.shape for w in wp] == [(3,)] * 4
     assert wf[3].observation[3] < 1.0  # the bounds of windows that closed
+
+
+def test_the_worst_bound_is_the_smallest_of_the_last_windows_bounds_each_from_its_own_samples(monkeypatch):
+    """The "worst" observation's ninth entry against the grid search of each window's own samples: the smallest
+    over the session's windows, its memory bounded (here at 60 windows, so that an early bad window falls out of
+    it); again at a tighter ε."""
+    import shared_control.observation as obs
+    from shared_control.observation import make_observation
+
+    monkeypatch.setattr(obs, "WORST_WINDOWS", 60)
+    WORST_WINDOWS = obs.WORST_WINDOWS
+    rng = np.random.default_rng(8)
+    eps, n = 0.002, 100
+    h = ForecastHistory()
+    assert make_observation("worst", 0.9, 0.5, 0.5, h, eps)[8] == 1.0  # nothing closed yet
+    bounds, compared = {eps: [], 0.8 * eps: []}, 0  # each window's own bound, by grid search, at both ε
+    levels = np.r_[3.0, np.full(WORST_WINDOWS + 9, 1.0) + 0.2 * rng.random(WORST_WINDOWS + 9)]  # a bad first one
+    for k, level in enumerate(levels):
+        D = level * eps * rng.normal(size=(n, 3)) / math.sqrt(3)
+        X_E = rng.normal(size=(n, 3)) * 0.01
+        h.close(X_E, X_E + D, X_E, 0)
+        for e in bounds:
+            bounds[e].append(_grid_bound(D, np.zeros_like(D), e))
+        if k % 7 == 0 or k == len(levels) - 1:
+            for e in bounds:  # the bounds at another ε are worked out again
+                got = make_observation("worst", 0.9, 0.5, 0.5, h, e)
+                assert got.shape == (9,) and got[8] == pytest.approx(min(bounds[e][-WORST_WINDOWS:]), abs=1e-9)
+                compared += 1
+    assert compared == 2 * 11  # windows 0, 7, …, 63 and the last, 69
+    worst_ever = min(bounds[eps])
+    assert make_observation("worst", 0.9, 0.5, 0.5, h, eps)[8] > worst_ever + 0.1  # the bad first one forgotten
+    assert len(h._recent) == WORST_WINDOWS  # its memory is bounded
+    h.reset()
+    assert make_observation("worst", 0.9, 0.5, 0.5, h, eps)[8] == 1.0  # a new session has seen no window
