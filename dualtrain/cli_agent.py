@@ -286,7 +286,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def add_observation_arg(p) -> None:
     """``--observation``: what the agent trained observes (``train`` and ``reproduce``)."""
-    p.add_argument("--observation", choices=["paper", "forecast", "worst"], default="paper",
+    from shared_control.contracts import OBSERVATIONS
+
+    p.add_argument("--observation", choices=list(OBSERVATIONS), default="paper",
                    help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default); forecast, those "
                         "and the last three windows' bounds, the last window's trend and the share of it the layers "
                         "cut (8 inputs); or worst, those and the worst window bound of the session so far (9 "

@@ -117,10 +117,11 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
         plot_training(out / "figures" / "training_generalist.png", res.episodes,
                       "Generalist: training over a distribution of trainees (Algorithm 1)",
                       selected=selection["episode"])
+        trained_on = generalist_reward(recipe)
         for case in names:
             agents[case] = res.agent
             logs[case] = res
-            rewards[case] = generalist_reward(recipe)
+            rewards[case] = trained_on
     rows, traces_by_case, with_agent, without_agent = [], {}, {}, {}
     # every case, and the held-out trainees (the generalist), scored in parallel by frozen numpy copies of the
     # actors (the arithmetic the agent acts with on the CPU, so the same decisions)

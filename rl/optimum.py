@@ -23,6 +23,8 @@ from scipy.optimize import brentq, minimize_scalar
 from safety import deviation_coefficients, feasible_interval
 from shared_control.settings import DEFAULT_SETTINGS
 
+from .reward import RewardConfig
+
 __all__ = ["Optimum", "optimal_constant_authority", "optimal_engagement", "reward_optimum", "reward_optimal_engagement"]
 
 
@@ -153,8 +155,6 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     -------
     float
     """
-    from .reward import RewardConfig
-
     cfg = reward if reward is not None else RewardConfig()
     XE, XT = np.asarray(expert, dtype=float), np.asarray(trainee, dtype=float)
     M = int(window_samples)
@@ -182,8 +182,8 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     for level in (eps, 2.0 * eps):  # where a window's Δ_k(ω) crosses ε or 2ε: c ω² + 2b ω + (a − level²) = 0
         disc = b * b - c * (a - level * level)
         ok = (c > 0) & (disc >= 0)
-        r = np.sqrt(np.where(ok, disc, 0.0))
-        for root in ((-b - r) / np.where(ok, c, 1.0), (-b + r) / np.where(ok, c, 1.0)):
+        r, cc = np.sqrt(np.where(ok, disc, 0.0)), np.where(ok, c, 1.0)
+        for root in ((-b - r) / cc, (-b + r) / cc):
             points.extend(float(x) for x in root[ok] if 0.0 < x < top)
     points = sorted(set(points))
     candidates = list(points)

@@ -34,6 +34,7 @@ The bounds use the ε the observation is made with (an instructor's tighter one 
 from __future__ import annotations
 
 from collections import deque
+from itertools import islice
 
 import numpy as np
 
@@ -113,43 +114,44 @@ class ForecastHistory:
 
     def reset(self) -> None:
         """Forget every window (a new session)."""
-        self._whole: list[tuple[float, float, float]] = []
+        self._windows: deque = deque(maxlen=WORST_WINDOWS)  # [means, its bound at _bounds_eps or None], oldest first
+        self._bounds_eps: float | None = None
         self._quarter: tuple[float, float, float] | None = None
         self._cut_share = 0.0
-        self._recent: deque = deque(maxlen=WORST_WINDOWS)  # [means, its bound at _bounds_eps or None]
-        self._bounds_eps: float | None = None
 
     def close(self, expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray, cut_samples: int) -> None:
         """A window closed with these samples (n, 3) each, ``cut_samples`` of them cut by the layers."""
         n = expert.shape[0]
         if n == 0:
             return
-        means = _means(expert, trainee, reference)
-        self._recent.append([means, None])
-        self._whole = (self._whole + [means])[-_BOUNDS_KEPT:]
+        self._windows.append([_means(expert, trainee, reference), None])
         q = slice(n - max(n // 4, 1), n)
         self._quarter = _means(expert[q], trainee[q], reference[q])
         self._cut_share = min(max(cut_samples / n, 0.0), 1.0)
 
+    def _bound(self, entry: list, rmse_limit: float) -> float:
+        """A window's b̂ at ε = ``rmse_limit``, computed once for an ε (all again when the ε changes)."""
+        if self._bounds_eps != rmse_limit:
+            self._bounds_eps = rmse_limit
+            for e in self._windows:
+                e[1] = None
+        if entry[1] is None:
+            entry[1] = window_bound(*entry[0], rmse_limit)
+        return entry[1]
+
     def features(self, rmse_limit: float) -> list[float]:
         """``[b̂_{k−1}, b̂_{k−2}, b̂_{k−3}, b̂ of the last quarter, cut share]`` at ε = ``rmse_limit``."""
-        bounds = [window_bound(*m, rmse_limit) for m in reversed(self._whole)]
+        bounds = [self._bound(e, rmse_limit) for e in islice(reversed(self._windows), _BOUNDS_KEPT)]  # newest first
         bounds += [1.0] * (_BOUNDS_KEPT - len(bounds))
         quarter = 1.0 if self._quarter is None else window_bound(*self._quarter, rmse_limit)
         return bounds + [quarter, self._cut_share]
 
     def worst_bound(self, rmse_limit: float) -> float:
         """The smallest b̂ of the windows closed (the last :data:`WORST_WINDOWS`) at ε = ``rmse_limit`` (1 before
-        any closed): each window's bound computed once for an ε (again when the ε changes)."""
-        if self._bounds_eps != rmse_limit:
-            self._bounds_eps = rmse_limit
-            for entry in self._recent:
-                entry[1] = None
+        any closed)."""
         worst = 1.0
-        for entry in self._recent:
-            if entry[1] is None:
-                entry[1] = window_bound(*entry[0], rmse_limit)
-            worst = min(worst, entry[1])
+        for e in self._windows:
+            worst = min(worst, self._bound(e, rmse_limit))
         return worst
 
 

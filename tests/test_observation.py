@@ -188,6 +188,6 @@ def test_the_worst_bound_is_the_smallest_of_the_last_windows_bounds_each_from_it
     assert compared == 2 * 11  # windows 0, 7, …, 63 and the last, 69
     worst_ever = min(bounds[eps])
     assert make_observation("worst", 0.9, 0.5, 0.5, h, eps)[8] > worst_ever + 0.1  # the bad first one forgotten
-    assert len(h._recent) == WORST_WINDOWS  # its memory is bounded
+    assert len(h._windows) == WORST_WINDOWS  # its memory is bounded
     h.reset()
     assert make_observation("worst", 0.9, 0.5, 0.5, h, eps)[8] == 1.0  # a new session has seen no window
