@@ -90,8 +90,9 @@ class EnvConfig:
     "decision" (the decision's own consequences) or "applied" (what the layers applied)."""
     observation: str = "paper"
     """The agent's observation (``SessionConfig.observation``): "paper", the paper's (Φ_Δ, ω, Δ/ε);
-    "forecast", those and the last three windows' bounds, the last window's trend and its cut share; or "worst",
-    those and the session's worst window bound so far."""
+    "forecast", those and the last three windows' bounds, the last window's trend and its cut share; "worst",
+    those and the session's worst window bound so far; or "worst-age", those and that bound's age and the recent
+    windows' worst bound."""
     episode_windows: int = 200
     """Decisions per episode (200 s at the default 1 s window)."""
     random_initial_omega: bool = True
@@ -167,7 +168,7 @@ class EngagementEnv(gym.Env):
         self._optimum = self._bounds = self._trace = None
 
     def observe_as(self, observation: str) -> None:
-        """Give the policy the observation ``observation`` ("paper", "forecast" or "worst") from the next
+        """Give the policy the observation ``observation`` (one of ``OBSERVATIONS``) from the next
         reset on: what regulating with an agent trained on another one needs (the dynamics do not depend on it).
 
         The environment keeps it (``regulate`` calls this for its agent, so the baselines run after it see it

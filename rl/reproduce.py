@@ -71,7 +71,8 @@ class GeneralistRecipe:
     the MDP without the layers, the paper's observation and reward, the snapshot nearest ω*)."""
 
     observation: str = "paper"
-    """The agent's observation: "paper" (Φ_Δ, ω, Δ/ε), "forecast" or "worst" (``shared_control.observation``)."""
+    """The agent's observation: "paper" (Φ_Δ, ω, Δ/ε), "forecast", "worst" or "worst-age"
+    (``shared_control.observation``)."""
     behind_layers: bool = False
     """Train behind the default safety layers it is deployed with (the decision's feedback)."""
     nonstationary_fraction: float = 0.0

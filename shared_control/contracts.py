@@ -185,7 +185,7 @@ REFERENCES = ("expert", "desired")
 """What a window's deviation is measured against: the expert's command, or a desired-trajectory device.  Its
 index is the reference's code on the wire (``live.protocol.Hello.reference``) and in the core."""
 
-OBSERVATIONS = ("paper", "forecast", "worst")
+OBSERVATIONS = ("paper", "forecast", "worst", "worst-age")
 """The policy's observation kinds (:mod:`shared_control.observation`): the paper's (Φ_Δ, ω, Δ/ε); those
 three with the last windows' bounds, the last window's trend and its cut share (a forecaster's inputs); and
 those eight with the worst window bound of the session so far (the bound ω* is, for a stationary trainee)."""
@@ -215,8 +215,9 @@ class SessionConfig:
     feedback: str = "decision"
     """What the observation's ω and Δ report after a layer cut the decision: "decision" or "applied"."""
     observation: str = "paper"
-    """The policy's observation: "paper" (Φ_Δ, ω, Δ/ε), "forecast" (those and five more) or "worst" (the
-    forecast's and the session's worst window bound so far), :mod:`shared_control.observation`."""
+    """The policy's observation: "paper" (Φ_Δ, ω, Δ/ε), "forecast" (those and five more), "worst" (the
+    forecast's and the session's worst window bound so far) or "worst-age" (those, that bound's age and the recent
+    windows' worst), :mod:`shared_control.observation`."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.settings, Settings):

@@ -26,6 +26,11 @@ Two kinds (``SessionConfig.observation``):
   a constant near the trainee's median window bound (``rl.optimum.reward_optimum``). An agent that observes the
   worst bound can hold ω* without a margin for the worst window it has not yet seen. It is a stationary
   trainee's observation: a trainee whose level rises stays held to its worst early window.
+* ``"worst-age"``, the worst's nine and two more, so that an agent can tell a stale worst bound from a current
+  one: the worst bound's age (the windows closed since it was seen, :math:`a`, as :math:`a / (a + 30)`) and the
+  worst bound of the last :data:`RECENT_WINDOWS` windows. For a stationary trainee the recent worst sits a
+  little above the session's and the age grows; for one whose level has risen the recent worst is far above
+  the session's.
 
 Before a window has closed a bound reads 1 and the cut share 0, as the paper's Δ/ε reads 0: nothing seen yet.
 The bounds use the ε the observation is made with (an instructor's tighter one in a live session).
@@ -41,14 +46,17 @@ import numpy as np
 from .contracts import OBSERVATION_HIGH, OBSERVATIONS, clip_observation
 from .window import quadratic_interval
 
-__all__ = ["OBSERVATIONS", "WORST_WINDOWS", "observation_dim", "observation_for_dim", "observation_of",
-           "observation_high", "window_bound", "ForecastHistory", "make_observation"]
+__all__ = ["OBSERVATIONS", "WORST_WINDOWS", "RECENT_WINDOWS", "observation_dim", "observation_for_dim",
+           "observation_of", "observation_high", "window_bound", "ForecastHistory", "make_observation"]
 
-_DIMS = {"paper": 3, "forecast": 8, "worst": 9}
+_DIMS = {"paper": 3, "forecast": 8, "worst": 9, "worst-age": 11}
 _BOUNDS_KEPT = 3  # the last three windows' bounds
 WORST_WINDOWS = 3600
 """Windows the "worst" observation's worst bound is taken over: the session's, up to its last hour at 1 s windows
 (the memory it keeps). Over the last 60 windows only, the agents' cases came out worse (docs/results.md)."""
+RECENT_WINDOWS = 10
+"""Windows the "worst-age" observation's recent worst bound is taken over."""
+_AGE_SCALE = 30.0  # windows: an age a reads a / (a + 30), 0.5 at half a minute of 1 s windows
 
 
 def observation_dim(kind: str) -> int:
@@ -63,7 +71,7 @@ def observation_for_dim(dim: int) -> str:
     for kind, n in _DIMS.items():
         if n == dim:
             return kind
-    raise ValueError(f"no observation has {dim} entries (paper: 3, forecast: 8, worst: 9)")
+    raise ValueError(f"no observation has {dim} entries ({', '.join(f'{k}: {n}' for k, n in _DIMS.items())})")
 
 
 def observation_of(policy, default: str = "paper") -> str:
@@ -149,20 +157,34 @@ class ForecastHistory:
     def worst_bound(self, rmse_limit: float) -> float:
         """The smallest b̂ of the windows closed (the last :data:`WORST_WINDOWS`) at ε = ``rmse_limit`` (1 before
         any closed)."""
-        worst = 1.0
-        for e in self._windows:
-            worst = min(worst, self._bound(e, rmse_limit))
-        return worst
+        return self.worst_features(rmse_limit)[0]
+
+    def worst_features(self, rmse_limit: float) -> list[float]:
+        """``[worst b̂, its age a / (a + 30), worst b̂ of the last RECENT_WINDOWS]`` at ε = ``rmse_limit``: the
+        smallest bound of the windows closed (the last :data:`WORST_WINDOWS`), the windows closed since the newest
+        window with that bound, and the smallest of the last :data:`RECENT_WINDOWS` (1, 0 and 1 before any
+        closed)."""
+        worst, age, recent = 1.0, 0, 1.0
+        n = len(self._windows)
+        for i, e in enumerate(self._windows):
+            b = self._bound(e, rmse_limit)
+            if b <= worst:  # the newest of equal bounds sets the age
+                worst, age = b, n - 1 - i
+            if i >= n - RECENT_WINDOWS:
+                recent = min(recent, b)
+        return [worst, age / (age + _AGE_SCALE), recent]
 
 
 def make_observation(kind: str, phi: float, omega: float, relative_deviation: float,
                      history: ForecastHistory | None, rmse_limit: float) -> np.ndarray:
     """The observation of ``kind``: :func:`~shared_control.contracts.clip_observation`'s three, then (forecast)
-    the history's five, then (worst) its worst recent bound, each in [0, 1]."""
+    the history's five, then (worst) its worst bound, then (worst-age) that bound's age and the recent windows'
+    worst bound, each in [0, 1]."""
     paper = clip_observation(phi, omega, relative_deviation)
     if kind == "paper":
         return paper
     extra = history.features(rmse_limit) if history is not None else [1.0, 1.0, 1.0, 1.0, 0.0]
-    if kind == "worst":
-        extra = extra + [history.worst_bound(rmse_limit) if history is not None else 1.0]
+    if kind in ("worst", "worst-age"):
+        worst = history.worst_features(rmse_limit) if history is not None else [1.0, 0.0, 1.0]
+        extra = extra + (worst[:1] if kind == "worst" else worst)
     return np.concatenate([paper, np.clip(np.nan_to_num(np.asarray(extra, float), nan=0.0), 0.0, 1.0)])

@@ -191,3 +191,35 @@ def test_the_worst_bound_is_the_smallest_of_the_last_windows_bounds_each_from_it
     assert len(h._windows) == WORST_WINDOWS  # its memory is bounded
     h.reset()
     assert make_observation("worst", 0.9, 0.5, 0.5, h, eps)[8] == 1.0  # a new session has seen no window
+
+
+def test_the_worst_bounds_age_and_the_recent_worst_against_each_windows_own_bound():
+    """The "worst-age" observation's last three entries against each window's grid-searched bound: the smallest
+    of all, the windows closed since the newest window with it (as a / (a + 30)), and the smallest of the last
+    RECENT_WINDOWS; on a trainee whose level falls (the bounds rise), so that the recent worst leaves the
+    session's behind, and one bad window in the middle that the age then counts from."""
+    from shared_control.observation import RECENT_WINDOWS, make_observation
+
+    rng = np.random.default_rng(9)
+    eps, n = 0.002, 100
+    h = ForecastHistory()
+    assert list(make_observation("worst-age", 0.9, 0.5, 0.5, h, eps)[8:]) == [1.0, 0.0, 1.0]  # nothing seen
+    levels = np.r_[np.linspace(2.5, 1.0, 30), 4.0, np.full(25, 1.0) + 0.1 * rng.random(25)]
+    bounds, compared, stale = [], 0, False
+    for level in levels:
+        D = level * eps * rng.normal(size=(n, 3)) / math.sqrt(3)
+        X_E = rng.normal(size=(n, 3)) * 0.01
+        h.close(X_E, X_E + D, X_E, 0)
+        bounds.append(_grid_bound(D, np.zeros_like(D), eps))
+        got = make_observation("worst-age", 0.9, 0.5, 0.5, h, eps)
+        worst = min(bounds)
+        age = len(bounds) - 1 - max(i for i, b in enumerate(bounds) if b <= worst + 1e-9)
+        assert got.shape == (11,)
+        assert got[8] == pytest.approx(worst, abs=1e-9)
+        assert got[9] == pytest.approx(age / (age + 30.0), abs=1e-6)
+        assert got[10] == pytest.approx(min(bounds[-RECENT_WINDOWS:]), abs=1e-9)
+        stale |= got[10] > got[8] + 0.2
+        compared += 1
+    assert compared == len(levels) == 56 and stale  # the recent worst left the bad window's behind
+    assert got[9] == pytest.approx(25 / 55, abs=1e-6)  # 25 windows since the bad one
+    assert observation_for_dim(11) == "worst-age" and observation_high("worst-age").shape == (11,)
