@@ -153,9 +153,11 @@ def _learning_seconds(agents, learn, updates: int) -> float:
     return (time.perf_counter() - t0) / updates
 
 
-def batched(seeds: int, updates: int) -> dict:
+def batched(seeds: int, updates: int, overlap: bool = False) -> dict:
     """Seconds per learning step and per whole training step (each seed's environment step, its transition
-    stored, then the learning step) for ``seeds`` seeds at once; 1 seed is the plain agent's own loop.
+    stored, then the learning step) for ``seeds`` seeds at once; 1 seed is the plain agent's own loop. With
+    ``overlap``, each seed's update starts on the fused step's worker thread as soon as it has stepped, while the
+    next seeds' environments step (``BatchedDDPG.begin_step``, what ``train_batched`` does by default).
 
     The buffers are filled first, so every step learns; the environments are reset before the clock starts
     (a generalist's reset draws and calibrates a new trainee: a per-episode cost, not a per-step one).
@@ -164,6 +166,7 @@ def batched(seeds: int, updates: int) -> dict:
     from rl.ddpg import DDPG
     from rl.reproduce import generalist_env
 
+    b = None
     if seeds == 1:
         agents = [DDPG(3, 1, TRAINING_CONFIG)]
         learn = agents[0].update
@@ -176,17 +179,27 @@ def batched(seeds: int, updates: int) -> dict:
     steps = min(updates, 150)  # within one 200-window episode: no reset inside the timing
     env_s = 0.0
     t0 = time.perf_counter()
+    overlapped = 0
     for _ in range(steps):
+        ov = overlap and b is not None and b.begin_step()
         t1 = time.perf_counter()
         for i, (env, a) in enumerate(zip(envs, agents)):
             act = a.act(obs[i], explore=True)
             o2, r, term, _, _ = env.step(act)
             a.remember(obs[i], act, r, o2, term)
             obs[i] = o2
+            if ov:
+                b.learn_seed(i)
         env_s += time.perf_counter() - t1
-        learn()
+        if ov:
+            b.end_step()
+            overlapped += 1
+        else:
+            learn()
     whole = time.perf_counter() - t0
-    return {"learn_s": learn_s, "step_s": whole / steps, "env_share": env_s / whole}
+    if b is not None:
+        b.close()
+    return {"learn_s": learn_s, "step_s": whole / steps, "env_share": env_s / whole, "overlapped": overlapped / steps}
 
 
 def _warm_up() -> None:
@@ -228,6 +241,7 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
         c = ours(max(n // 4, 400), bf16=True)
         r["ours_bf16_steps_per_s"] = c["steps"] / c["seconds"]
     one, eight = batched(1, 100 if quick else 400), batched(8, 50 if quick else 200)
+    over = batched(8, 50 if quick else 200, overlap=True)
     torch_s = torch_learn_step(100 if quick else 400)
     r.update({"batched_seeds": 8, "one_seed_learn_ms": one["learn_s"] * 1e3,
               "one_seed_torch_learn_ms": torch_s * 1e3, "fused_learn_speedup": torch_s / one["learn_s"],
@@ -236,7 +250,12 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
               "eight_seeds_learn_over_one": eight["learn_s"] / one["learn_s"],
               "eight_seeds_step_over_one": eight["step_s"] / one["step_s"],
               "eight_seeds_env_share": eight["env_share"],
-              "batched_per_agent_vs_sb3": 8 * one["step_s"] / eight["step_s"] * r["train_speedup_vs_sb3"]})
+              "eight_seeds_overlapped_share": over["overlapped"],  # 0 on one CPU: no worker thread to overlap on
+              "eight_seeds_overlapped_step_ms": over["step_s"] * 1e3,
+              "eight_seeds_overlapped_step_over_one": over["step_s"] / one["step_s"],
+              "eight_seeds_overlapped_env_share": over["env_share"],
+              "batched_per_agent_vs_sb3": 8 * one["step_s"] / eight["step_s"] * r["train_speedup_vs_sb3"],
+              "overlapped_per_agent_vs_sb3": 8 * one["step_s"] / over["step_s"] * r["train_speedup_vs_sb3"]})
     return r
 
 
@@ -271,6 +290,10 @@ def report(r: dict) -> None:
           f"({r['eight_seeds_step_over_one']:.2f}x, "
           f"environments {r['eight_seeds_env_share'] * 100:.0f} % of it); per agent "
           f"{r['batched_per_agent_vs_sb3']:.1f}x SB3's throughput")
+    print(f"  8 seeds, each seed's update beside the next seeds' environment steps "
+          f"({r['eight_seeds_overlapped_share'] * 100:.0f} % of the steps overlapped): whole training step "
+          f"{r['eight_seeds_overlapped_step_ms']:.2f} ms ({r['eight_seeds_overlapped_step_over_one']:.2f}x one "
+          f"seed's); per agent {r['overlapped_per_agent_vs_sb3']:.1f}x SB3's throughput")
 
 
 def _steps_option(parser) -> None:

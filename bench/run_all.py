@@ -257,6 +257,16 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
                  "≤ 3×", tr["eight_seeds_step_over_one"] <= 3.0),
             _row("throughput per agent, 8 batched seeds, against SB3's one", f"{tr['batched_per_agent_vs_sb3']:.1f}×",
                  "≥ 8×", tr["batched_per_agent_vs_sb3"] >= 8.0)]
+    if tr.get("eight_seeds_overlapped_share"):
+        lines += [
+            _row("8 seeds' whole training step, each seed's update beside the next seeds' environment steps "
+                 "(`train_batched`'s default) / one seed's",
+                 f"{tr['eight_seeds_overlapped_step_ms']:.2f} / {tr['one_seed_step_ms']:.2f} ms "
+                 f"({tr['eight_seeds_overlapped_step_over_one']:.2f}×; "
+                 f"{tr['eight_seeds_overlapped_share'] * 100:.0f} % of the steps overlapped)",
+                 "≤ 3×", tr["eight_seeds_overlapped_step_over_one"] <= 3.0),
+            _row("throughput per agent, 8 seeds overlapped, against SB3's one",
+                 f"{tr['overlapped_per_agent_vs_sb3']:.1f}×", "≥ 8×", tr["overlapped_per_agent_vs_sb3"] >= 8.0)]
     lines += [
         "", "## Engines (`bench_engines.py`)", "",
         f"A {en['cells']}-cell validation campaign ({en['cell_duration_s']:.0f} s per cell, "

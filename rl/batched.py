@@ -27,7 +27,7 @@ import torch
 
 from .backprop import adam_step
 from .ddpg import DDPG, DDPGConfig, NumpyActor
-from .fused import FusedStep, supports
+from .fused import FusedStep, check_codes, supports
 from .training import algorithm1
 
 __all__ = ["BatchedDDPG", "train_batched"]
@@ -166,6 +166,7 @@ class BatchedDDPG:
         self.t = 0
         self.learn_steps = 0
         self._fused = None
+        self._pending: dict | None = None  # the seeds' updates in flight in an overlapped step (begin_step)
         if self.kernel == "fused":
             self._fused = FusedStep(cfg, self.obs_dim, {k: st.flat for k, st in self.stacks.items()},
                                     {f"{k}_{x}": getattr(self, x)[k] for k in ("actor", "critic") for x in "mv"},
@@ -221,6 +222,61 @@ class BatchedDDPG:
         self._sync()
         return True
 
+    def begin_step(self) -> bool:
+        """Start a training step whose learning overlaps the environments' (see :func:`rl.training.algorithm1`).
+
+        True where this step's :meth:`update` is sure to learn (every buffer already holds a batch: a step only
+        adds to them) and the fused step has a worker thread: then :meth:`learn_seed` starts seed i's update as
+        soon as seed i has stepped, on that thread, while the caller steps the next seed's environment, and
+        :meth:`end_step` completes the step. Each seed's update is its own (its minibatch from its own generator
+        and buffer, as :meth:`update` draws it), so the weights are :meth:`update`'s to the bit. False: call
+        :meth:`update` after the step, as usual.
+        """
+        cfg = self.config
+        if self._fused is None or not self._fused.has_worker or self._pending is not None:
+            return False
+        if min(len(a.buffer) for a in self.agents) < max(cfg.learning_starts, cfg.batch_size):
+            return False
+        self._pending = {}
+        return True
+
+    def learn_seed(self, i: int) -> None:
+        """Start seed ``i``'s update of the step :meth:`begin_step` began (once per seed, after it stepped)."""
+        if self._pending is None or i in self._pending:
+            raise RuntimeError(f"learn_seed({i}) outside a step begun by begin_step, or twice in one")
+        batch = self.agents[i].buffer.sample(self.config.batch_size)
+        targets = (self.learn_steps + 1) % self.config.target_update_every == 0  # line 13's turn, as update()'s
+        self._pending[i] = (self._fused.submit(i, batch, self.t + 1, targets), batch)
+
+    def end_step(self, stepped: bool = True) -> bool:
+        """Complete the step: the seeds not yet started (those whose episode ended) learn too, every update is
+        waited for, and the step counts move on. With ``stepped`` False (no environment ran a window) nothing
+        is learnt, as :func:`rl.training.algorithm1` calls no update then (no seed can have started)."""
+        if self._pending is None:
+            raise RuntimeError("end_step without begin_step")
+        if not stepped:
+            if self._pending:
+                raise RuntimeError("end_step(stepped=False) after seeds started learning")
+            self._pending = None
+            return False
+        try:
+            for i in range(len(self.agents)):
+                if i not in self._pending:
+                    self.learn_seed(i)
+        finally:
+            codes = self.abort_step()
+        check_codes(codes)
+        self.t += 1
+        self.learn_steps += 1
+        self._sync()
+        return True
+
+    def abort_step(self) -> list[int]:
+        """Wait for every update the step started (the worker writes their weights) and end the step; the step
+        counts stay. Returns the updates' codes."""
+        pending, self._pending = self._pending or {}, None
+        return [f.result() for f, _ in pending.values()]
+
     def _sync(self) -> None:
         """Every agent's step counts are the batch's (its checkpoint records the steps it learnt; a copy that learns
         on alone goes on with Adam's next step)."""
@@ -230,14 +286,17 @@ class BatchedDDPG:
 
 
 def train_batched(envs, config: DDPGConfig | None = None, *, seeds, episodes: int = 200, steps: int | None = None,
-                  callback=None, kernel: str = "auto", threads: int | None = None) -> tuple[BatchedDDPG, dict]:
+                  callback=None, kernel: str = "auto", threads: int | None = None,
+                  overlap: bool = True) -> tuple[BatchedDDPG, dict]:
     """Algorithm 1 for every seed at once: seed i on ``envs[i]``, its episodes seeded ``seeds[i] + episode``.
 
     The loop is :func:`rl.training.algorithm1`, the one :func:`rl.train` runs for one seed: the environments
     step in lockstep (an episode lasts until each has run ``steps`` decisions or ended; an ended one waits);
-    after every step all seeds learn in one :meth:`BatchedDDPG.update`.  ``callback(episode, batched)`` runs
-    after every episode; ``kernel`` and ``threads`` are :class:`BatchedDDPG`'s.  Returns the agents and the time
-    spent in the environments and in learning (s).
+    after every step all seeds learn in one :meth:`BatchedDDPG.update`, or, with ``overlap`` (the default, where
+    the fused step has a worker thread), each seed's update runs on that thread while the next seeds'
+    environments step (:meth:`BatchedDDPG.begin_step`: the same weights to the bit).  ``callback(episode,
+    batched)`` runs after every episode; ``kernel`` and ``threads`` are :class:`BatchedDDPG`'s.  Returns the
+    agents and the time spent in the environments and in learning (s).
     """
     envs = list(envs)
     if len(envs) != len(list(seeds)):
@@ -246,7 +305,8 @@ def train_batched(envs, config: DDPGConfig | None = None, *, seeds, episodes: in
     batched = BatchedDDPG(seeds, obs_dim, 1, config, kernel=kernel, threads=threads)
     try:
         clock = algorithm1(envs, batched.agents, batched.update, episodes=episodes, steps=steps, seeds=batched.seeds,
-                           on_episode=None if callback is None else (lambda ep, _runs: callback(ep + 1, batched)))
+                           on_episode=None if callback is None else (lambda ep, _runs: callback(ep + 1, batched)),
+                           overlap=batched if overlap else None)
     finally:
         batched.close()
     return batched, {"env_seconds": clock.env, "learn_seconds": clock.learn, "reset_seconds": clock.reset}

@@ -23,7 +23,7 @@ give the same bits.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +74,12 @@ def _ptr(t) -> object:
     if t.dtype != np.float32 or not t.flags.c_contiguous:
         raise ValueError("the fused step needs contiguous float32 arrays")
     return ffi.cast("float *", t.ctypes.data)
+
+
+def check_codes(codes) -> None:
+    """Raise for the first refusal among the step's return codes (0: done)."""
+    if any(codes):
+        raise ValueError(f"the fused learning step refused: {_CODES.get(min(codes), min(codes))}")
 
 
 class FusedStep:
@@ -144,25 +150,49 @@ class FusedStep:
     def _run(self, group: range, t: int, targets: bool) -> int:
         return lib.dt_learn_update(self._c, self._seeds + group.start, len(group), t, int(targets))
 
+    def _set_batch(self, i: int, batch) -> None:
+        """Point seed ``i`` at its minibatch ``(s, a, r, s2, d)``, its shapes checked."""
+        B, n = self._c.batch, self._c.obs_dim
+        s, a, r, s2, d = batch
+        if s.shape != (B, n) or s2.shape != (B, n) or a.shape != (B, 1) or r.shape != (B, 1) or d.shape != (B, 1):
+            raise ValueError(f"seed {i}'s minibatch must be s, s' ({B}, {n}) and a, r, d ({B}, 1)")
+        sd = self._seeds[i]
+        sd.s, sd.a, sd.r, sd.s2, sd.d = _ptr(s), _ptr(a), _ptr(r), _ptr(s2), _ptr(d)
+
+    @property
+    def has_worker(self) -> bool:
+        """Whether the step has a thread of its own beside the caller's (two or more ``threads``)."""
+        return self._pool is not None
+
+    def submit(self, i: int, batch, t: int, update_targets: bool) -> Future:
+        """Seed ``i``'s step alone, on the step's worker thread (on the caller's without one): Adam's ``t``-th on
+        ``batch``; the future gives the step's code (0: done), and ``batch`` must live until it is done.
+
+        Seeds are independent, so seed i's numbers are the same stepped alone as with the others. The caller
+        waits for the future before it reads seed i's weights or submits it again, and calls no step meanwhile.
+        """
+        self._point()
+        self._set_batch(i, batch)
+        if self._pool is None:
+            done: Future = Future()
+            done.set_result(self._run(range(i, i + 1), t, update_targets))
+            return done
+        return self._pool.submit(self._run, range(i, i + 1), t, update_targets)
+
     def __call__(self, batches, t: int, update_targets: bool) -> None:
         """Adam's ``t``-th step of every seed on its minibatch ``batches[i] = (s, a, r, s2, d)`` (float32 arrays)."""
         if len(batches) != self.S:
             raise ValueError(f"the fused step needs one minibatch per seed, got {len(batches)} for {self.S}")
         self._point()
-        B, n = self._c.batch, self._c.obs_dim
-        for i, (s, a, r, s2, d) in enumerate(batches):
-            if s.shape != (B, n) or s2.shape != (B, n) or a.shape != (B, 1) or r.shape != (B, 1) or d.shape != (B, 1):
-                raise ValueError(f"seed {i}'s minibatch must be s, s' ({B}, {n}) and a, r, d ({B}, 1)")
-            sd = self._seeds[i]
-            sd.s, sd.a, sd.r, sd.s2, sd.d = _ptr(s), _ptr(a), _ptr(r), _ptr(s2), _ptr(d)
+        for i, batch in enumerate(batches):
+            self._set_batch(i, batch)
         futures = [self._pool.submit(self._run, g, t, update_targets) for g in self._groups[1:]] if self._pool else []
         codes: list[int] = []
         try:
             codes.append(self._run(self._groups[0], t, update_targets))
         finally:  # the other threads read the minibatches and write the weights: wait for them, even on Ctrl-C
             codes += [f.result() for f in futures]
-        if any(codes):
-            raise ValueError(f"the fused learning step refused: {_CODES.get(min(codes), min(codes))}")
+        check_codes(codes)
 
     def losses(self, i: int) -> dict[str, float]:
         """Seed ``i``'s losses in the last step: the critic's before its step, the actor's through the new critic."""

@@ -169,7 +169,17 @@ class Clock:
     """In the learning steps."""
 
 
-def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_episode=None) -> Clock:
+def _record(run: EpisodeRun, r: float, a, info: dict) -> None:
+    """What one step adds to its episode's record."""
+    run.steps += 1
+    run.total += r
+    run.decisions.append(float(info.get("proposed", a[0])))
+    run.violations += int(info.get("violation", False))
+    run.interventions += int(info.get("intervened", False))
+    run.info = info
+
+
+def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_episode=None, overlap=None) -> Clock:
     """Algorithm 1's loop, for one seed or many: agent i explores on ``envs[i]``, its episodes seeded
     ``seeds[i] + episode``, and after every step ``learn()`` runs ``updates_per_step`` times (one agent's
     :meth:`~rl.DDPG.update`, or every seed's at once: :meth:`rl.batched.BatchedDDPG.update`).
@@ -179,6 +189,11 @@ def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_ep
     recording that ran out) stores no transition and ends that environment's episode.  ``on_episode(ep,
     runs)`` is called after every episode with each environment's :class:`EpisodeRun`; ``episodes`` is a
     count or an iterable of episode indices (a progress bar).
+
+    ``overlap`` (a :class:`rl.batched.BatchedDDPG`, with one update per step) starts each seed's update as soon
+    as its environment has stepped, on the learning step's own thread, while the next seed's environment steps
+    (``begin_step``, ``learn_seed``, ``end_step``); where a step's learning is not certain beforehand (the
+    buffers still filling) that step calls ``learn()`` as usual. Either way each seed's weights are the same.
     """
     clock = Clock()
     repeat = agents[0].config.updates_per_step
@@ -195,27 +210,34 @@ def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_ep
         limit = steps or getattr(getattr(envs[0], "config", None), "episode_windows", None) or 10**9
         for _ in range(limit):
             stepped = False
-            for i, (env, agent, run) in enumerate(zip(envs, agents, runs)):
-                if not live[i]:
-                    continue
-                a = agent.act(obs[i], explore=True)  # line 6: μ(s) + OU noise
+            overlapped = overlap is not None and repeat == 1 and overlap.begin_step()
+            try:
+                for i, (env, agent, run) in enumerate(zip(envs, agents, runs)):
+                    if not live[i]:
+                        continue
+                    a = agent.act(obs[i], explore=True)  # line 6: μ(s) + OU noise
+                    t0 = time.perf_counter()
+                    obs2, r, terminated, truncated, info = env.step(a)  # line 7
+                    clock.env += time.perf_counter() - t0
+                    if "applied" not in info:  # no window ran (the recording ended): no transition
+                        live[i] = False
+                        continue
+                    agent.remember(obs[i], a, r, obs2, terminated)  # line 8
+                    stepped = True
+                    if overlapped:
+                        overlap.learn_seed(i)  # lines 9–13 for seed i, beside the next seeds' steps
+                    _record(run, r, a, info)
+                    obs[i] = obs2
+                    live[i] = not (terminated or truncated)
+            except BaseException:
+                if overlapped:
+                    overlap.abort_step()  # no update still writing weights after an error
+                raise
+            if overlapped:
                 t0 = time.perf_counter()
-                obs2, r, terminated, truncated, info = env.step(a)  # line 7
-                clock.env += time.perf_counter() - t0
-                if "applied" not in info:  # no window ran (the recording ended): no transition
-                    live[i] = False
-                    continue
-                agent.remember(obs[i], a, r, obs2, terminated)  # line 8
-                stepped = True
-                run.steps += 1
-                run.total += r
-                run.decisions.append(float(info.get("proposed", a[0])))
-                run.violations += int(info.get("violation", False))
-                run.interventions += int(info.get("intervened", False))
-                run.info = info
-                obs[i] = obs2
-                live[i] = not (terminated or truncated)
-            if stepped:
+                overlap.end_step(stepped)
+                clock.learn += time.perf_counter() - t0
+            elif stepped:
                 t0 = time.perf_counter()
                 for _ in range(repeat):
                     learn()  # lines 9–13

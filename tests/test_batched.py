@@ -56,3 +56,51 @@ def test_train_batched_runs_every_seed_on_its_own_environment():
     assert times["env_seconds"] > 0 and times["learn_seconds"] > 0
     with pytest.raises(ValueError, match="one environment per seed"):
         train_batched(envs, CFG, seeds=[1], episodes=1)
+
+
+class _Counting(BatchedDDPG):
+    """A BatchedDDPG that counts the seeds' updates started beside the environments' steps."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.overlapped = 0
+
+    def learn_seed(self, i: int) -> None:
+        self.overlapped += 1
+        super().learn_seed(i)
+
+
+def test_overlapped_steps_learn_the_same_weights_as_the_batched_update():
+    """Each seed's update started as soon as it stepped, on the fused step's worker thread, gives the weights of
+    the batched update after the step, to the bit; a seed whose episode ended (5 windows of 8) learns on."""
+    from rl.training import algorithm1
+
+    cfg = DDPGConfig(hidden=(32,), batch_size=16, learning_starts=16, target_update_every=2)
+    results = []
+    for overlap in (False, True):
+        envs = [EngagementEnv(scenario="II-2", safety=False, episode_windows=n) for n in (8, 5, 8)]
+        b = _Counting([3, 4, 5], config=cfg, threads=2)
+        assert b.kernel == "fused" and b._fused.has_worker
+        try:
+            algorithm1(envs, b.agents, b.update, episodes=5, steps=None, seeds=b.seeds,
+                       overlap=b if overlap else None)
+        finally:
+            b.close()
+        results.append(b)
+    plain, overlapped = results
+    assert plain.overlapped == 0
+    # seed 4 stores 5 transitions an episode, so every buffer holds a batch (16) from episode 4's first step on:
+    # the 8 steps of episodes 4 and 5 learn; the 7 after it and episode 5's 8 are sure to before they run, and
+    # overlap (episode 4's steps 6-8 with seed 4's episode over: its update starts at the step's end)
+    assert overlapped.overlapped == 3 * (7 + 8)
+    assert plain.learn_steps == overlapped.learn_steps == 8 + 8 and plain.t == overlapped.t
+    compared = 0
+    for p, o in zip(plain.agents, overlapped.agents):
+        got, want = o.state_tensors(), p.state_tensors()
+        assert set(got) == set(want)
+        for k in want:
+            assert torch.equal(got[k], want[k]), k
+            compared += 1
+        assert o.learn_steps == p.learn_steps and o.actor_opt.t == p.actor_opt.t
+    assert compared == 3 * 4 * 2 * 2  # three seeds, four networks of two layers, weights and biases
+    assert not torch.equal(plain.agents[0].actor.net[0].weight, overlapped.agents[1].actor.net[0].weight)
