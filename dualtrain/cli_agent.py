@@ -49,7 +49,7 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
         kw["violation_penalty"] = args.violation_penalty
     if args.reward_unit is not None:
         kw["reward_length_unit"] = args.reward_unit
-    kw.update(cut_cost=args.cut_cost, swing_cost=args.swing_cost)
+    kw.update(cut_cost=args.cut_cost, swing_cost=args.swing_cost, violation_excess=args.violation_excess)
     return EngagementEnv(**kw)
 
 
@@ -297,7 +297,14 @@ def add_observation_arg(p) -> None:
 
 
 def _add_cost_args(p) -> None:
-    """``--cut-cost`` and ``--swing-cost``: the reward's costs (``rl.reward.RewardConfig``)."""
+    """``--cut-cost``, ``--swing-cost`` and ``--violation-excess``: the reward's costs and how it measures a
+    window's excess (``rl.reward.RewardConfig``)."""
+    from rl.reward import VIOLATION_EXCESS
+
+    p.add_argument("--violation-excess", choices=list(VIOLATION_EXCESS), default="relative",
+                   help="how the violation penalty measures a window's excess over ε: relative to ε (default, the "
+                        "paper's) or in authority, ω̄·(1 − ε/Δ), the authority above the window's bound (the same "
+                        "price for every trainee's windows)")
     p.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
                    help="reward cost per unit of the share of a window's samples the layers cut (default 0, the "
                         "paper's Eq. (8))")
@@ -308,6 +315,8 @@ def _add_cost_args(p) -> None:
 
 def add_recipe_args(p: argparse.ArgumentParser) -> None:
     """How the generalist is trained and selected (``rl.reproduce.GeneralistRecipe``; default the paper's way)."""
+    from rl.reproduce import GENERALIST_VIOLATION_PENALTY
+
     g = p.add_argument_group("training recipe (default: the paper's way)")
     add_observation_arg(g)
     g.add_argument("--train-behind-layers", action="store_true",
@@ -316,6 +325,9 @@ def add_recipe_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--nonstationary-fraction", type=argtypes.unit_interval, default=0.0, metavar="F",
                    help="the share of training trainees drawn non-stationary (training kinds and seeds; default 0)")
     _add_cost_args(g)
+    g.add_argument("--violation-penalty", dest="recipe_violation_penalty", type=argtypes.non_negative, default=None,
+                   metavar="P", help="the reward's violation penalty per unit of excess (default "
+                                     f"{GENERALIST_VIOLATION_PENALTY:g}, Δ in dm)")
     g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
                    help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
                         "engagement less the layers' cuts behind the default layers")
@@ -327,7 +339,9 @@ def recipe_from_args(args: argparse.Namespace):
 
     return GeneralistRecipe(observation=args.observation, behind_layers=args.train_behind_layers,
                             nonstationary_fraction=args.nonstationary_fraction, cut_cost=args.cut_cost,
-                            swing_cost=args.swing_cost, selection=args.selection)
+                            swing_cost=args.swing_cost, selection=args.selection,
+                            violation_excess=args.violation_excess,
+                            violation_penalty=getattr(args, "recipe_violation_penalty", None))
 
 
 def add_env_args(p: argparse.ArgumentParser, out: str) -> None:

@@ -23,6 +23,7 @@ from rl.env import EngagementEnv
 from rl.optimum import optimal_engagement
 from rl.reproduce import (
     BUILT_IN_RIG,
+    GENERALIST_VIOLATION_PENALTY,
     TRAINING_CONFIG,
     GeneralistRecipe,
     episodes_for,
@@ -193,6 +194,10 @@ def recipe_text(recipe: dict) -> str:
         parts.append(f"{recipe['nonstationary_fraction']:.0%} of its trainees non-stationary")
     if recipe.get("cut_cost") or recipe.get("swing_cost"):
         parts.append(f"a cut cost {recipe.get('cut_cost', 0):g} and a swing cost {recipe.get('swing_cost', 0):g}")
+    if recipe.get("violation_excess", "relative") != "relative" or recipe.get("violation_penalty") is not None:
+        penalty = recipe.get("violation_penalty")
+        parts.append(f"the violation penalty {GENERALIST_VIOLATION_PENALTY if penalty is None else penalty:g} per "
+                     f"unit of {'authority' if recipe.get('violation_excess') == 'authority' else 'relative'} excess")
     chosen = "engagement behind the layers" if recipe.get("selection") == "engagement" else "nearness to ω*"
     parts.append(f"its snapshot chosen by {chosen}")
     return ", ".join(parts)

@@ -51,7 +51,8 @@ _TRAINEE_NAMES = {"trainee": "kind", "units": "units", "columns": "columns", "ho
                   "nonstationary_fraction": "nonstationary_fraction", "nonstationary_kinds": "nonstationary_kinds",
                   "nonstationary_thresholds": "nonstationary_thresholds", "model": "model"}
 _REWARD_NAMES = {"violation_penalty": "violation_penalty", "intervention_penalty": "intervention_penalty",
-                 "reward_length_unit": "length_unit", "cut_cost": "cut_cost", "swing_cost": "swing_cost"}
+                 "reward_length_unit": "length_unit", "cut_cost": "cut_cost", "swing_cost": "swing_cost",
+                 "violation_excess": "violation_excess"}
 
 
 @embeds_part("reward", _REWARD_NAMES)

@@ -136,6 +136,13 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     maximum is at one of those points, at an end, or where r̄' = 0 inside a segment, found by root finding
     (r̄' falls through the segment).
 
+    With the excess priced in authority (``reward.violation_excess == "authority"``) a penalised window costs
+    :math:`p_v\,\omega (1 - \varepsilon/\Delta_k(\omega))` (:math:`p_v\,\omega/2` past 2ε). Against the
+    expert that is :math:`p_v(\omega - b_k)`, linear, and the argument above holds as it stands. Against a
+    desired trajectory :math:`\omega/\Delta_k(\omega)` need not be concave, so each segment is also searched
+    on a grid of 64 steps and its best point refined by a bounded search: exact to the search's tolerance
+    wherever a segment holds one maximum per grid step.
+
     Parameters
     ----------
     expert, trainee : ndarray (N, 3)
@@ -165,18 +172,29 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     coefs = deviation_coefficients(XE[: K * M], XT[: K * M], ref, K, 0.0)  # Δ_k² = a + 2bω + cω²
     a, b, c = coefs[:, 0], coefs[:, 1], coefs[:, 2]
     eps, u, pv, top = float(rmse_limit), cfg.length_unit, cfg.violation_penalty, float(max_authority)
+    authority = cfg.violation_excess == "authority"
 
     def delta(w: float) -> np.ndarray:
         return np.sqrt(np.maximum(a + 2.0 * b * w + c * w * w, 0.0))
 
+    def excess(w: float, d: np.ndarray) -> np.ndarray:  # RewardConfig.excess, every window at once
+        if not authority:
+            return np.clip(d / eps - 1.0, 0.0, 1.0)
+        over = np.divide(eps, d, out=np.ones_like(d), where=d > eps)
+        return w * np.clip(1.0 - over, 0.0, 0.5)
+
     def mean_reward(w: float) -> float:
         d = delta(w)
-        return float(np.mean(w - d / u - pv * np.clip(d / eps - 1.0, 0.0, 1.0)))  # Eq. (8) and its penalty
+        return float(np.mean(w - d / u - pv * excess(w, d)))  # Eq. (8) and its penalty
 
-    def slope(w: float, penalised: np.ndarray) -> float:  # r̄'(ω) with the segment's penalised windows
+    def slope(w: float, penalised: np.ndarray, capped: np.ndarray) -> float:  # r̄'(ω), the segment's windows
         d = delta(w)
         dd = np.divide(b + c * w, d, out=np.zeros_like(d), where=d > 0)
-        return float(1.0 - np.mean(dd / u + pv * penalised * dd / eps))
+        if not authority:
+            return float(1.0 - np.mean(dd / u + pv * penalised * dd / eps))
+        safe = np.where(d > 0, d, 1.0)
+        inside = 1.0 - eps / safe + w * eps * dd / (safe * safe)  # d/dω [ω (1 − ε/Δ)]
+        return float(1.0 - np.mean(dd / u + pv * (penalised * inside + capped * 0.5)))
 
     points = [0.0, top]
     for level in (eps, 2.0 * eps):  # where a window's Δ_k(ω) crosses ε or 2ε: c ω² + 2b ω + (a − level²) = 0
@@ -190,9 +208,16 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     for lo, hi in zip(points[:-1], points[1:]):
         d_mid = delta(0.5 * (lo + hi))
         penalised = ((d_mid > eps) & (d_mid < 2.0 * eps)).astype(float)
-        s_lo, s_hi = slope(lo, penalised), slope(hi, penalised)
+        capped = (d_mid >= 2.0 * eps).astype(float)
+        s_lo, s_hi = slope(lo, penalised, capped), slope(hi, penalised, capped)
         if s_lo > 0.0 > s_hi:  # an interior maximum of the concave segment
-            candidates.append(brentq(slope, lo, hi, args=(penalised,), xtol=1e-12))
+            candidates.append(brentq(slope, lo, hi, args=(penalised, capped), xtol=1e-12))
+        if authority and ref is not None and penalised.any():  # ω/Δ_k(ω) need not be concave: search the segment
+            grid = np.linspace(lo, hi, 65)
+            j = int(np.argmax([mean_reward(w) for w in grid]))
+            best = minimize_scalar(lambda w: -mean_reward(w), bounds=(grid[max(j - 1, 0)], grid[min(j + 1, 64)]),
+                                   method="bounded", options={"xatol": 1e-12})
+            candidates += [float(grid[j]), float(best.x)]
     return float(max(candidates, key=mean_reward))
 
 

@@ -83,6 +83,11 @@ class GeneralistRecipe:
     """The reward's cost per unit of the proposal's change (``RewardConfig.swing_cost``)."""
     selection: str = "omega"
     """How the snapshot is chosen (``SelectionConfig.criterion``): "omega" or "engagement"."""
+    violation_excess: str = "relative"
+    """How the reward's violation penalty measures a window's excess (``RewardConfig.violation_excess``):
+    "relative" to ε (the paper's) or in "authority"."""
+    violation_penalty: float | None = None
+    """The reward's violation penalty (None: ``GENERALIST_VIOLATION_PENALTY``)."""
 
     def __post_init__(self) -> None:  # each setting checked by the part it sets, now rather than when training
         from shared_control.observation import observation_dim
@@ -91,15 +96,20 @@ class GeneralistRecipe:
         from .trainees import TraineeConfig
 
         observation_dim(self.observation)
-        RewardConfig(cut_cost=self.cut_cost, swing_cost=self.swing_cost)
+        RewardConfig(cut_cost=self.cut_cost, swing_cost=self.swing_cost, violation_excess=self.violation_excess,
+                     violation_penalty=GENERALIST_VIOLATION_PENALTY if self.violation_penalty is None
+                     else self.violation_penalty)
         TraineeConfig(nonstationary_fraction=self.nonstationary_fraction)
         SelectionConfig(criterion=self.selection)
 
     def env_kwargs(self) -> dict:
         """The training environment's settings this recipe sets (over :func:`generalist_env`'s)."""
-        return {"observation": self.observation, "safety": self.behind_layers,
-                "nonstationary_fraction": self.nonstationary_fraction, "cut_cost": self.cut_cost,
-                "swing_cost": self.swing_cost}
+        kw = {"observation": self.observation, "safety": self.behind_layers,
+              "nonstationary_fraction": self.nonstationary_fraction, "cut_cost": self.cut_cost,
+              "swing_cost": self.swing_cost, "violation_excess": self.violation_excess}
+        if self.violation_penalty is not None:
+            kw["violation_penalty"] = self.violation_penalty
+        return kw
 
 
 def generalist_env(**kwargs) -> EngagementEnv:

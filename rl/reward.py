@@ -13,6 +13,19 @@ on how far the safety filter moved the proposal ω̂, p_c the cut cost on the sh
 the layers cut (guard-cut or filter-held) and p_s the swing cost on the proposal's change from the last
 window's.  p_c = p_s = 0 (the defaults) is the paper's Eq. (8) with its two penalties: the two costs pay an
 agent for using the budget evenly, where proposing the maximum leans on the layers to cut it back.
+
+The violation penalty prices the excess relative to ε (``violation_excess="relative"``, the paper's), or in
+authority (``"authority"``):
+
+.. math::
+
+    p_v\,\bar\omega_k \min\!\big(\max(0, 1 - \varepsilon/\Delta_k), 1/2\big)
+
+the authority above the window's bound: against the expert, where Δ_k = ω̄_k d_k and the bound is
+b_k = ε/d_k, it is exactly :math:`p_v(\bar\omega_k - b_k)`, capped where Δ_k = 2ε as the relative one is.
+The relative excess of a proposal δω above b_k is δω/b_k, so its price per unit of authority is p_v/b_k:
+stiffer for a trainee with a low bound than for a skilled one. Priced in authority, every trainee's windows
+trade engagement against excess at the same rate (docs/results.md measures what that does to the agents).
 """
 
 from __future__ import annotations
@@ -20,7 +33,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["RewardConfig"]
+__all__ = ["RewardConfig", "VIOLATION_EXCESS"]
+
+VIOLATION_EXCESS = ("relative", "authority")
+"""How the violation penalty measures a window's excess over ε (:attr:`RewardConfig.violation_excess`)."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +53,8 @@ class RewardConfig:
     """Cost per unit of the share of a window's samples the layers cut (0: the paper's reward)."""
     swing_cost: float = 0.0
     """Cost per unit of |ω̂_k − ω̂_{k−1}|, the proposal ζ·ω̂'s change from the last window's (0: the paper's reward)."""
+    violation_excess: str = "relative"
+    """How the violation penalty measures a window's excess: "relative" to ε (the paper's) or in "authority"."""
 
     def __post_init__(self) -> None:
         for name, lo in (("violation_penalty", 0.0), ("intervention_penalty", 0.0), ("cut_cost", 0.0),
@@ -44,6 +62,9 @@ class RewardConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= lo):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.violation_excess not in VIOLATION_EXCESS:
+            raise ValueError(f"RewardConfig.violation_excess must be one of {', '.join(VIOLATION_EXCESS)}, got "
+                             f"{self.violation_excess!r}")
         u = self.length_unit
         if isinstance(u, bool) or not isinstance(u, (int, float)) or not (math.isfinite(u) and u > 0):
             raise ValueError(f"RewardConfig.length_unit (reward_length_unit) must be a finite length > 0 (m), "
@@ -58,7 +79,16 @@ class RewardConfig:
                   - p_i |\hat\omega - \omega^{target}| - p_c c - p_s |\hat\omega_k - \hat\omega_{k-1}|
         """
         r = applied - deviation / self.length_unit  # Eq. (8): r = ω − Δ
-        r -= self.violation_penalty * min(max(0.0, deviation / rmse_limit - 1.0), 1.0)
+        r -= self.violation_penalty * self.excess(applied, deviation, rmse_limit)
         r -= self.intervention_penalty * abs(proposed - target)
         r -= self.cut_cost * cut_share + self.swing_cost * abs(swing)  # the budget used evenly
         return r
+
+    def excess(self, applied: float, deviation: float, rmse_limit: float) -> float:
+        r"""The window's excess the violation penalty multiplies: :math:`\min(\max(0, \Delta/\varepsilon - 1), 1)`
+        ("relative"), or :math:`\bar\omega \min(\max(0, 1 - \varepsilon/\Delta), 1/2)` ("authority"; 0 at Δ = 0)."""
+        if self.violation_excess == "relative":
+            return min(max(0.0, deviation / rmse_limit - 1.0), 1.0)
+        if deviation <= rmse_limit:
+            return 0.0
+        return applied * min(1.0 - rmse_limit / deviation, 0.5)  # the authority above the bound, ω̄ − b

@@ -101,7 +101,11 @@ def _reward_by_grid(XE, XT, XD, eps, cfg, zeta, grid):
     for w in grid:
         err = (1 - w) * XE + w * XT - ref
         d = np.sqrt((err[: K * M] ** 2).sum(1).reshape(K, M).mean(1))
-        out.append(np.mean(w - d / cfg.length_unit - cfg.violation_penalty * np.clip(d / eps - 1, 0, 1)))
+        if cfg.violation_excess == "authority":  # ω (1 − ε/Δ) over ε, ω/2 past 2ε
+            excess = np.where(d > eps, w * np.clip(1 - eps / np.maximum(d, 1e-300), 0, 0.5), 0.0)
+        else:
+            excess = np.clip(d / eps - 1, 0, 1)
+        out.append(np.mean(w - d / cfg.length_unit - cfg.violation_penalty * excess))
     return np.array(out)
 
 
@@ -118,6 +122,20 @@ def test_the_rewards_optimum_by_hand_two_windows():
         assert reward_optimum(XE, XT, None, 0.002, cfg, 1.5, M) == pytest.approx(expected, abs=1e-12)
 
 
+def test_the_rewards_optimum_with_the_excess_in_authority_by_hand_two_windows():
+    # d = (1, 4) mm, ε = 2 mm: the bounds are 2 and 0.5, ζ = 1. On [0.5, 1] the second window is penalised, its
+    # relative excess 2ω − 1 and its authority excess ω − 0.5: r̄(ω) = ω (1 − 2.5 mm / u) − (p_v / 2)·excess,
+    # slope 0.975 − p_v (relative) or 0.975 − p_v / 2 (authority) at u = 1 dm
+    from rl import reward_optimum
+    from rl.reward import RewardConfig
+
+    XE = np.zeros((2 * M, 3))
+    XT = XE + _windows([0.001, 0.004])
+    for excess, expected in (("relative", 0.5), ("authority", 1.0)):  # p_v = 1.5: slopes −0.525 and +0.225
+        cfg = RewardConfig(violation_penalty=1.5, length_unit=0.1, violation_excess=excess)
+        assert reward_optimum(XE, XT, None, 0.002, cfg, 1.0, M) == pytest.approx(expected, abs=1e-12)
+
+
 def test_the_rewards_optimum_is_the_best_constant_on_a_fine_grid_and_omega_star_under_a_stiff_penalty():
     from rl import reward_optimum
     from rl.reward import RewardConfig
@@ -130,7 +148,9 @@ def test_the_rewards_optimum_is_the_best_constant_on_a_fine_grid_and_omega_star_
         XE = np.cumsum(rng.normal(scale=1e-5, size=(K * M, 3)), axis=0)
         XT = XE + _windows(levels, (0.6, 0.8, 0.0)) + rng.normal(scale=2e-4, size=(K * M, 3))
         XD = XE - _windows(np.full(K, 0.0008), (0.0, 0.0, 1.0)) if desired else None
-        for cfg in (RewardConfig(), RewardConfig(violation_penalty=2.0, length_unit=0.1)):
+        for cfg in (RewardConfig(), RewardConfig(violation_penalty=2.0, length_unit=0.1),
+                    RewardConfig(violation_penalty=4.0, length_unit=0.1, violation_excess="authority"),
+                    RewardConfig(violation_penalty=40.0, length_unit=0.1, violation_excess="authority")):
             w = reward_optimum(XE, XT, XD, 0.002, cfg, 1.0, M)
             grid = np.linspace(0.0, 1.0, 4001)
             r = _reward_by_grid(XE, XT, XD, 0.002, cfg, 1.0, grid)
@@ -142,4 +162,6 @@ def test_the_rewards_optimum_is_the_best_constant_on_a_fine_grid_and_omega_star_
         star = optimal_constant_authority(XE, XT, XD, 0.002, 1.0, M).omega
         assert stiff == pytest.approx(star, abs=1e-9)  # one window over ε costs more than any gain: ω*
         assert reward_optimum(XE, XT, XD, 0.002, RewardConfig(), 1.0, M) > star + 0.01  # the spread pays
-    assert compared == 4
+        stiff = RewardConfig(violation_penalty=1e4, length_unit=0.1, violation_excess="authority")
+        assert reward_optimum(XE, XT, XD, 0.002, stiff, 1.0, M) == pytest.approx(star, abs=1e-9)
+    assert compared == 8

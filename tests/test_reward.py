@@ -56,3 +56,24 @@ def test_the_env_charges_the_layers_cuts_and_the_proposals_swings():
         last = info["proposed"]
         cut_windows += share > 0
     assert cut_windows >= 2  # the cut cost was charged
+
+
+def test_the_excess_in_authority_is_the_authority_above_the_windows_bound():
+    """Against the expert Δ = ω̄ d, so the bound is b = ε/d and ω̄(1 − ε/Δ) = ω̄ − b; capped at Δ = 2ε (ω̄/2),
+    0 within ε; the relative excess of the same window is (ω̄ − b)/b."""
+    eps, d = 0.002, 0.004  # b = 0.5
+    auth = RewardConfig(violation_penalty=4.0, intervention_penalty=0.0, length_unit=0.1, violation_excess="authority")
+    rel = RewardConfig(violation_penalty=4.0, intervention_penalty=0.0, length_unit=0.1)
+    compared = 0
+    for w in (0.3, 0.5, 0.6, 0.8, 0.95, 1.0):
+        delta = w * d
+        want = 0.0 if w <= 0.5 else min(w - 0.5, w / 2)  # the excess reaches 2ε at ω = 1
+        assert auth.excess(w, delta, eps) == pytest.approx(want, abs=1e-15)
+        assert rel.excess(w, delta, eps) == pytest.approx(min(max(w / 0.5 - 1, 0), 1), abs=1e-15)
+        assert auth.reward(w, delta, eps, w, w) == pytest.approx(w - delta / 0.1 - 4.0 * want, abs=1e-15)
+        compared += 1
+    assert compared == 6
+    assert auth.excess(0.8, 0.010, eps) == pytest.approx(0.4)  # past 2ε: ω̄/2
+    assert auth.excess(0.0, 0.0, eps) == 0.0
+    with pytest.raises(ValueError, match="violation_excess must be one of relative, authority"):
+        RewardConfig(violation_excess="absolute")

@@ -80,7 +80,8 @@ def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path):
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["meta"]["recipe"] == {"observation": "forecast", "behind_layers": True,
                                       "nonstationary_fraction": 0.5, "cut_cost": 0.1, "swing_cost": 0.0,
-                                      "selection": "engagement"}
+                                      "selection": "engagement", "violation_excess": "relative",
+                                      "violation_penalty": None}
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.obs_dim == 8 and json.loads(agent.metadata["recipe"]) == data["meta"]["recipe"]
     text = (tmp_path / "results.md").read_text()
@@ -142,14 +143,18 @@ def test_updates_per_step_takes_that_many_learning_steps_per_window_and_one_is_a
 def test_the_recipe_flags_of_reproduce_make_the_recipe():
     from dualtrain.cli import build_parser
     from dualtrain.cli_agent import recipe_from_args
-    from rl.reproduce import GeneralistRecipe
+    from rl.reproduce import GeneralistRecipe, generalist_reward
 
     p = build_parser()
     assert recipe_from_args(p.parse_args(["reproduce"])) == GeneralistRecipe()  # the paper's way by default
     got = recipe_from_args(p.parse_args(["reproduce", "--observation", "forecast", "--train-behind-layers",
                                          "--nonstationary-fraction", "0.25", "--cut-cost", "0.2", "--swing-cost",
-                                         "0.3", "--selection", "engagement"]))
-    assert got == GeneralistRecipe("forecast", True, 0.25, 0.2, 0.3, "engagement")
+                                         "0.3", "--selection", "engagement", "--violation-excess", "authority",
+                                         "--violation-penalty", "4"]))
+    assert got == GeneralistRecipe("forecast", True, 0.25, 0.2, 0.3, "engagement", "authority", 4.0)
+    reward = generalist_reward(got)
+    assert (reward.violation_excess, reward.violation_penalty) == ("authority", 4.0)
+    assert generalist_reward(GeneralistRecipe()).violation_excess == "relative"
     for bad in (["--selection", "eta"], ["--nonstationary-fraction", "1.5"], ["--cut-cost", "-1"]):
         with pytest.raises(SystemExit) as e:
             p.parse_args(["reproduce", *bad])
