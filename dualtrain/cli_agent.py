@@ -291,8 +291,9 @@ def add_observation_arg(p) -> None:
     p.add_argument("--observation", choices=list(OBSERVATIONS), default="paper",
                    help="what the agent observes: paper, the paper's (skill, ω, Δ/ε) (default); forecast, those "
                         "and the last three windows' bounds, the last window's trend and the share of it the layers "
-                        "cut (8 inputs); or worst, those and the worst window bound of the session so far (9 "
-                        "inputs; for a stationary trainee it tends to ω*). regulate and serve read which from the "
+                        "cut (8 inputs); worst, those and the worst window bound of the session so far (9 "
+                        "inputs; for a stationary trainee it tends to ω*); or worst-age, those, that bound's age and "
+                        "the last 10 windows' worst bound (11 inputs). regulate and serve read which from the "
                         "checkpoint")
 
 
