@@ -299,10 +299,9 @@ def add_observation_arg(p) -> None:
 
 def _add_cost_args(p) -> None:
     """``--cut-cost``, ``--swing-cost`` and ``--violation-excess``: the reward's costs and how it measures a
-    window's excess (``rl.reward.RewardConfig``)."""
-    from rl.reward import VIOLATION_EXCESS
-
-    p.add_argument("--violation-excess", choices=list(VIOLATION_EXCESS), default="relative",
+    window's excess (``rl.reward.RewardConfig``; the choices are ``rl.reward.VIOLATION_EXCESS``, named here so
+    that building the parser imports no torch)."""
+    p.add_argument("--violation-excess", choices=["relative", "authority"], default="relative",
                    help="how the violation penalty measures a window's excess over ε: relative to ε (default, the "
                         "paper's) or in authority, ω̄·(1 − ε/Δ), the authority above the window's bound (the same "
                         "price for every trainee's windows)")
@@ -316,8 +315,6 @@ def _add_cost_args(p) -> None:
 
 def add_recipe_args(p: argparse.ArgumentParser) -> None:
     """How the generalist is trained and selected (``rl.reproduce.GeneralistRecipe``; default the paper's way)."""
-    from rl.reproduce import GENERALIST_VIOLATION_PENALTY
-
     g = p.add_argument_group("training recipe (default: the paper's way)")
     add_observation_arg(g)
     g.add_argument("--train-behind-layers", action="store_true",
@@ -327,8 +324,8 @@ def add_recipe_args(p: argparse.ArgumentParser) -> None:
                    help="the share of training trainees drawn non-stationary (training kinds and seeds; default 0)")
     _add_cost_args(g)
     g.add_argument("--violation-penalty", dest="recipe_violation_penalty", type=argtypes.non_negative, default=None,
-                   metavar="P", help="the reward's violation penalty per unit of excess (default "
-                                     f"{GENERALIST_VIOLATION_PENALTY:g}, Δ in dm)")
+                   metavar="P", help="the reward's violation penalty per unit of excess (default: the "
+                                     "generalist's, 2, Δ in dm)")
     g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
                    help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
                         "engagement less the layers' cuts behind the default layers")

@@ -152,6 +152,11 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
                                          "0.3", "--selection", "engagement", "--violation-excess", "authority",
                                          "--violation-penalty", "4"]))
     assert got == GeneralistRecipe("forecast", True, 0.25, 0.2, 0.3, "engagement", "authority", 4.0)
+    from rl.reward import VIOLATION_EXCESS
+
+    excess = next(a for a in p._subparsers._group_actions[0].choices["reproduce"]._actions
+                  if a.dest == "violation_excess")
+    assert excess.choices == list(VIOLATION_EXCESS)  # the parser names them without importing rl
     reward = generalist_reward(got)
     assert (reward.violation_excess, reward.violation_penalty) == ("authority", 4.0)
     assert generalist_reward(GeneralistRecipe()).violation_excess == "relative"
