@@ -42,14 +42,17 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
     if args.rig:  # the rig's reward
         kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
     elif args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
-        from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_PENALTY
+        from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_EXCESS, GENERALIST_VIOLATION_PENALTY
 
-        kw.update(violation_penalty=GENERALIST_VIOLATION_PENALTY, reward_length_unit=GENERALIST_LENGTH_UNIT)
+        kw.update(violation_penalty=GENERALIST_VIOLATION_PENALTY, reward_length_unit=GENERALIST_LENGTH_UNIT,
+                  violation_excess=GENERALIST_VIOLATION_EXCESS)
     if args.violation_penalty is not None:  # a flag wins
         kw["violation_penalty"] = args.violation_penalty
     if args.reward_unit is not None:
         kw["reward_length_unit"] = args.reward_unit
-    kw.update(cut_cost=args.cut_cost, swing_cost=args.swing_cost, violation_excess=args.violation_excess)
+    kw.update(cut_cost=args.cut_cost, swing_cost=args.swing_cost)
+    if args.violation_excess is not None:  # a flag wins
+        kw["violation_excess"] = args.violation_excess
     return EngagementEnv(**kw)
 
 
@@ -301,10 +304,11 @@ def _add_cost_args(p) -> None:
     """``--cut-cost``, ``--swing-cost`` and ``--violation-excess``: the reward's costs and how it measures a
     window's excess (``rl.reward.RewardConfig``; the choices are ``rl.reward.VIOLATION_EXCESS``, named here so
     that building the parser imports no torch)."""
-    p.add_argument("--violation-excess", choices=["relative", "authority"], default="relative",
-                   help="how the violation penalty measures a window's excess over ε: relative to ε (default, the "
-                        "paper's) or in authority, ω̄·(1 − ε/Δ), the authority above the window's bound (the same "
-                        "price for every trainee's windows)")
+    p.add_argument("--violation-excess", choices=["relative", "authority"], default=None,
+                   help="how the violation penalty measures a window's excess over ε: relative to ε (the paper's; "
+                        "the default but for the distribution trainee) or in authority, ω̄·(1 − ε/Δ), the authority "
+                        "above the window's bound, the same price for every trainee's windows (the generalist's "
+                        "default)")
     p.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
                    help="reward cost per unit of the share of a window's samples the layers cut (default 0, the "
                         "paper's Eq. (8))")
@@ -325,7 +329,7 @@ def add_recipe_args(p: argparse.ArgumentParser) -> None:
     _add_cost_args(g)
     g.add_argument("--violation-penalty", dest="recipe_violation_penalty", type=argtypes.non_negative, default=None,
                    metavar="P", help="the reward's violation penalty per unit of excess (default: the "
-                                     "generalist's, 2, Δ in dm)")
+                                     "generalist's, 4 per unit of authority excess, Δ in dm)")
     g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
                    help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
                         "engagement less the layers' cuts behind the default layers")
@@ -365,8 +369,9 @@ def add_env_args(p: argparse.ArgumentParser, out: str) -> None:
                    help="the consoles' workspace box, half-widths in m: one for all axes or X,Y,Z (default: the "
                         "rig's, else ±0.12 m); a sample outside it stops the session")
     p.add_argument("--violation-penalty", type=argtypes.non_negative,
-                   default=None, metavar="P", help="reward penalty per unit of relative excess over ε (default: the "
-                                                   "rig's, else 20; 2 for the distribution trainee)")
+                   default=None, metavar="P", help="reward penalty per unit of excess over ε (default: the "
+                                                   "rig's, else 20; 4 for the distribution trainee, whose excess is "
+                                                   "in authority)")
     p.add_argument("--reward-unit", type=argtypes.positive, default=None, metavar="M",
                    help="Δ's length unit in the reward, Eq. (8), in m (default: the rig's, else 0.01 = cm; 0.1 = dm "
                         "for the distribution trainee)")

@@ -23,6 +23,7 @@ from rl.env import EngagementEnv
 from rl.optimum import optimal_engagement
 from rl.reproduce import (
     BUILT_IN_RIG,
+    GENERALIST_VIOLATION_EXCESS,
     GENERALIST_VIOLATION_PENALTY,
     TRAINING_CONFIG,
     GeneralistRecipe,
@@ -186,18 +187,23 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
 
 def recipe_text(recipe: dict) -> str:
     """How the agent was trained, in words, from its recipe's fields."""
+    generalists = (f"the generalist's reward (penalty {GENERALIST_VIOLATION_PENALTY:g} per unit of authority "
+                   "excess, Δ in dm)")
     if not recipe or recipe == asdict(GeneralistRecipe()):
-        return "the paper's way: Algorithm 1 without the layers, the paper's observation and reward"
+        return f"the paper's way: Algorithm 1 without the layers, the paper's observation, {generalists}"
     parts = ["behind the default layers" if recipe.get("behind_layers") else "without the layers",
              f"the {recipe.get('observation', 'paper')} observation"]
     if recipe.get("nonstationary_fraction"):
         parts.append(f"{recipe['nonstationary_fraction']:.0%} of its trainees non-stationary")
     if recipe.get("cut_cost") or recipe.get("swing_cost"):
         parts.append(f"a cut cost {recipe.get('cut_cost', 0):g} and a swing cost {recipe.get('swing_cost', 0):g}")
-    if recipe.get("violation_excess", "relative") != "relative" or recipe.get("violation_penalty") is not None:
+    if recipe.get("violation_excess") is not None or recipe.get("violation_penalty") is not None:
         penalty = recipe.get("violation_penalty")
+        excess = recipe.get("violation_excess") or GENERALIST_VIOLATION_EXCESS
         parts.append(f"the violation penalty {GENERALIST_VIOLATION_PENALTY if penalty is None else penalty:g} per "
-                     f"unit of {'authority' if recipe.get('violation_excess') == 'authority' else 'relative'} excess")
+                     f"unit of {excess} excess")
+    else:
+        parts.append(generalists)
     chosen = "engagement behind the layers" if recipe.get("selection") == "engagement" else "nearness to ω*"
     parts.append(f"its snapshot chosen by {chosen}")
     return ", ".join(parts)

@@ -8,7 +8,8 @@ seed and the ensemble are scored behind the default stack on the paper's seven c
 decision variability, windows over ε).  The ensemble is saved to ``--out`` (``dualtrain regulate DIR``
 and ``dualtrain serve --agent DIR`` take it).  About 4 minutes per two seeds on 2 cores.
 
-    python examples/seed_ensemble.py [--seeds 5] [--first 0] [--episodes 300] [--penalty 2] [--out out/ensemble]
+    python examples/seed_ensemble.py [--seeds 5] [--first 0] [--episodes 300] [--penalty 4] [--excess authority]
+                                     [--out out/ensemble]
 """
 
 from __future__ import annotations
@@ -25,13 +26,21 @@ from dualtrain.executor import EngineConfig, run_cells
 from dualtrain.heldout import score_nonstationary
 from rl.ddpg import DDPG, DDPGConfig
 from rl.ensemble import MedianEnsemble
-from rl.reproduce import GENERALIST_VIOLATION_PENALTY, TRAINING_CONFIG, score_case, train_generalist
+from rl.reproduce import (
+    GENERALIST_VIOLATION_EXCESS,
+    GENERALIST_VIOLATION_PENALTY,
+    TRAINING_CONFIG,
+    score_case,
+    train_generalist,
+)
+from rl.reward import VIOLATION_EXCESS
 from shared_control import SCENARIOS
 
 
-def train_one(seed: int, episodes: int, folder: str, penalty: float) -> str:
+def train_one(seed: int, episodes: int, folder: str, penalty: float, excess: str) -> str:
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": seed})
-    res, _ = train_generalist(cfg, episodes, seed, progress=False, env_kwargs={"violation_penalty": penalty})
+    res, _ = train_generalist(cfg, episodes, seed, progress=False,
+                              env_kwargs={"violation_penalty": penalty, "violation_excess": excess})
     return str(res.agent.save(Path(folder) / f"seed_{seed}.safetensors", overwrite=True))
 
 
@@ -56,11 +65,15 @@ def main() -> None:
     ap.add_argument("--penalty", type=float, default=GENERALIST_VIOLATION_PENALTY,
                     help=f"the training reward's violation penalty (default {GENERALIST_VIOLATION_PENALTY:g}, the "
                          "main job's)")
+    ap.add_argument("--excess", choices=VIOLATION_EXCESS, default=GENERALIST_VIOLATION_EXCESS,
+                    help="how the penalty measures a window's excess: relative to ε or in authority (default "
+                         f"{GENERALIST_VIOLATION_EXCESS}, the main job's)")
     ap.add_argument("--out", default="out/ensemble", help="where the ensemble is saved (default out/ensemble)")
     args = ap.parse_args()
     seeds = list(range(args.first, args.first + args.seeds))
     with tempfile.TemporaryDirectory() as tmp:
-        paths = run_cells(partial(train_one, episodes=args.episodes, folder=tmp, penalty=args.penalty), seeds,
+        paths = run_cells(partial(train_one, episodes=args.episodes, folder=tmp, penalty=args.penalty,
+                                  excess=args.excess), seeds,
                           EngineConfig(workers=2),
                           desc="trainings")
         agents = [DDPG.load(p) for p in paths]

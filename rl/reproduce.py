@@ -39,6 +39,7 @@ from .selection import PolicySelector, SelectionConfig
 from .training import regulate, train
 
 __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY",
+           "GENERALIST_VIOLATION_EXCESS",
            "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env", "generalist_reward",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist"]
 
@@ -47,9 +48,16 @@ TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, rew
 rewards scaled by 0.1 for learning (why: docs/equations.md, the choices the paper leaves open)."""
 
 
-GENERALIST_VIOLATION_PENALTY = 2.0
-"""The generalist's training penalty per unit of excess over ε (the per-case default is 20): a stiff one
-keeps one agent far below ω* across a distribution of trainees (the measurements: docs/equations.md)."""
+GENERALIST_VIOLATION_PENALTY = 4.0
+"""The generalist's training penalty per unit of excess (in authority, :data:`GENERALIST_VIOLATION_EXCESS`; the
+per-case default is 20 per unit of relative excess): a stiffer one keeps one agent far below ω* across a
+distribution of trainees (the measurements: docs/results.md)."""
+
+GENERALIST_VIOLATION_EXCESS = "authority"
+"""How the generalist's penalty measures a window's excess (``RewardConfig.violation_excess``): in authority, the
+same price for every trainee's windows; relative to ε (2 per unit, the previous default) the agents kept a
+margin below ω* on the weaker trainees and followed the reward's offset above it on the skilled ones
+(docs/results.md)."""
 
 GENERALIST_LENGTH_UNIT = 0.1
 """Length unit of Δ in the generalist's training reward (m): dm instead of the paper's cm, which flattens the
@@ -83,9 +91,9 @@ class GeneralistRecipe:
     """The reward's cost per unit of the proposal's change (``RewardConfig.swing_cost``)."""
     selection: str = "omega"
     """How the snapshot is chosen (``SelectionConfig.criterion``): "omega" or "engagement"."""
-    violation_excess: str = "relative"
+    violation_excess: str | None = None
     """How the reward's violation penalty measures a window's excess (``RewardConfig.violation_excess``):
-    "relative" to ε (the paper's) or in "authority"."""
+    "relative" to ε (the paper's) or in "authority" (None: ``GENERALIST_VIOLATION_EXCESS``, authority)."""
     violation_penalty: float | None = None
     """The reward's violation penalty (None: ``GENERALIST_VIOLATION_PENALTY``)."""
 
@@ -96,7 +104,8 @@ class GeneralistRecipe:
         from .trainees import TraineeConfig
 
         observation_dim(self.observation)
-        RewardConfig(cut_cost=self.cut_cost, swing_cost=self.swing_cost, violation_excess=self.violation_excess,
+        RewardConfig(cut_cost=self.cut_cost, swing_cost=self.swing_cost,
+                     violation_excess=self.violation_excess or GENERALIST_VIOLATION_EXCESS,
                      violation_penalty=GENERALIST_VIOLATION_PENALTY if self.violation_penalty is None
                      else self.violation_penalty)
         TraineeConfig(nonstationary_fraction=self.nonstationary_fraction)
@@ -106,7 +115,9 @@ class GeneralistRecipe:
         """The training environment's settings this recipe sets (over :func:`generalist_env`'s)."""
         kw = {"observation": self.observation, "safety": self.behind_layers,
               "nonstationary_fraction": self.nonstationary_fraction, "cut_cost": self.cut_cost,
-              "swing_cost": self.swing_cost, "violation_excess": self.violation_excess}
+              "swing_cost": self.swing_cost}
+        if self.violation_excess is not None:
+            kw["violation_excess"] = self.violation_excess
         if self.violation_penalty is not None:
             kw["violation_penalty"] = self.violation_penalty
         return kw
@@ -115,6 +126,7 @@ class GeneralistRecipe:
 def generalist_env(**kwargs) -> EngagementEnv:
     """The environment the generalist trains on: a distribution of trainees, its reward settings, no safety layers."""
     opts = {"trainee": "distribution", "safety": False, "violation_penalty": GENERALIST_VIOLATION_PENALTY,
+            "violation_excess": GENERALIST_VIOLATION_EXCESS,
             "reward_length_unit": GENERALIST_LENGTH_UNIT, "roughness_power": GENERALIST_ROUGHNESS_POWER, **kwargs}
     return EngagementEnv(**opts)
 

@@ -64,10 +64,11 @@ def test_a_sweep_interrupted_and_resumed_gives_the_same_table_as_one_run(tmp_pat
     assert "| penalty=3 | " in table and "seed 1" in table and (whole / "sweep.png").stat().st_size > 0
     # each record's signed error, and its distance from what the trial's own reward (penalty 3) pays most for
     from rl import optimal_engagement, reward_optimal_engagement
-    from rl.reproduce import GENERALIST_LENGTH_UNIT
+    from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_EXCESS
     from rl.reward import RewardConfig
 
-    own = reward_optimal_engagement("I-1", RewardConfig(violation_penalty=3.0, length_unit=GENERALIST_LENGTH_UNIT))
+    own = reward_optimal_engagement("I-1", RewardConfig(violation_penalty=3.0, length_unit=GENERALIST_LENGTH_UNIT,
+                                                        violation_excess=GENERALIST_VIOLATION_EXCESS))
     for r in _records(whole):  # one run per case: its decision is ω* plus its signed error
         assert r["errors"]["I-1"] == pytest.approx(abs(r["biases"]["I-1"]), abs=1e-12)
         decision = optimal_engagement("I-1") + r["biases"]["I-1"]

@@ -80,7 +80,7 @@ def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path):
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["meta"]["recipe"] == {"observation": "forecast", "behind_layers": True,
                                       "nonstationary_fraction": 0.5, "cut_cost": 0.1, "swing_cost": 0.0,
-                                      "selection": "engagement", "violation_excess": "relative",
+                                      "selection": "engagement", "violation_excess": None,
                                       "violation_penalty": None}
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.obs_dim == 8 and json.loads(agent.metadata["recipe"]) == data["meta"]["recipe"]
@@ -103,14 +103,16 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     assert 0.0 <= sel["validation_mean_error"] <= sel["validation_worst_error"] <= 1.0
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.metadata["selected_episode"] == "3"
-    # the case's row also says what the generalist's reward pays most for (penalty 2, Δ in dm), and how far from it
+    # the case's row also says what the generalist's reward pays most for (penalty 4 per unit of authority excess,
+    # Δ in dm), and how far from it
     from rl import reward_optimal_engagement
-    from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_PENALTY
+    from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_EXCESS, GENERALIST_VIOLATION_PENALTY
     from rl.reward import RewardConfig
 
     (row,) = data["cases"]
     own = reward_optimal_engagement("II-1", RewardConfig(violation_penalty=GENERALIST_VIOLATION_PENALTY,
-                                                         length_unit=GENERALIST_LENGTH_UNIT))
+                                                         length_unit=GENERALIST_LENGTH_UNIT,
+                                                         violation_excess=GENERALIST_VIOLATION_EXCESS))
     assert row["reward_optimum"] == own and row["reward_optimum"] > row["omega_star"] + 0.01  # II-1's windows spread
     assert row["agent_omega_bias"] == pytest.approx(row["agent_omega_mean"] - row["omega_star"])
     assert row["agent_reward_error"] >= abs(row["agent_omega_mean"] - own) - 1e-12
@@ -159,7 +161,10 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
     assert excess.choices == list(VIOLATION_EXCESS)  # the parser names them without importing rl
     reward = generalist_reward(got)
     assert (reward.violation_excess, reward.violation_penalty) == ("authority", 4.0)
-    assert generalist_reward(GeneralistRecipe()).violation_excess == "relative"
+    default = generalist_reward(GeneralistRecipe())  # the generalist's: 4 per unit of authority excess
+    assert (default.violation_excess, default.violation_penalty) == ("authority", 4.0)
+    paper = generalist_reward(GeneralistRecipe(violation_excess="relative", violation_penalty=2.0))
+    assert (paper.violation_excess, paper.violation_penalty) == ("relative", 2.0)
     for bad in (["--selection", "eta"], ["--nonstationary-fraction", "1.5"], ["--cut-cost", "-1"]):
         with pytest.raises(SystemExit) as e:
             p.parse_args(["reproduce", *bad])
