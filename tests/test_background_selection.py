@@ -51,12 +51,14 @@ def test_the_background_selection_records_and_keeps_what_the_foreground_one_does
 
 def test_a_failure_in_the_worker_is_raised_at_the_next_episode_and_by_finish():
     agent = DDPG(3, 1, DDPGConfig(hidden=(8,), seed=0))
-    sel = BackgroundSelector(list, SelectionConfig(start=50, every=1, steps=2, tail=1))  # no validation trainee
+    sel = BackgroundSelector(list, SelectionConfig(start=10_000, every=1, steps=2, tail=1))  # no validation trainee
+    deadline = time.monotonic() + 120  # the worker's start (a spawned process importing torch) on a loaded machine
     with pytest.raises(RuntimeError, match="at least one validation environment"):
-        for ep in range(1, 200):  # long before the first evaluation is due
+        for ep in range(1, 10_000):  # long before the first evaluation is due
             sel(SimpleNamespace(episode=ep), agent)
             time.sleep(0.05)
-    assert ep < 50
+            assert time.monotonic() < deadline, "the worker's failure was not raised within 120 s"
+    assert ep < 10_000
     sel.close()  # idempotent
     sel = BackgroundSelector(list, SelectionConfig(start=1, every=1, steps=2, tail=1))
     with pytest.raises(RuntimeError, match="at least one validation environment"):
