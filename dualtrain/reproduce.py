@@ -187,8 +187,8 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
 
 def recipe_text(recipe: dict) -> str:
     """How the agent was trained, in words, from its recipe's fields."""
-    generalists = (f"the generalist's reward (penalty {GENERALIST_VIOLATION_PENALTY:g} per unit of authority "
-                   "excess, Δ in dm)")
+    generalists = (f"the generalist's reward (penalty {GENERALIST_VIOLATION_PENALTY:g} per unit of "
+                   f"{GENERALIST_VIOLATION_EXCESS} excess, Δ in dm)")
     if not recipe or recipe == asdict(GeneralistRecipe()):
         return f"the paper's way: Algorithm 1 without the layers, the paper's observation, {generalists}"
     parts = ["behind the default layers" if recipe.get("behind_layers") else "without the layers",

@@ -187,8 +187,9 @@ index is the reference's code on the wire (``live.protocol.Hello.reference``) an
 
 OBSERVATIONS = ("paper", "forecast", "worst", "worst-age")
 """The policy's observation kinds (:mod:`shared_control.observation`): the paper's (Φ_Δ, ω, Δ/ε); those
-three with the last windows' bounds, the last window's trend and its cut share (a forecaster's inputs); and
-those eight with the worst window bound of the session so far (the bound ω* is, for a stationary trainee)."""
+three with the last windows' bounds, the last window's trend and its cut share (a forecaster's inputs); those
+eight with the worst window bound of the session so far (the bound ω* is, for a stationary trainee); and those
+nine with that bound's age and the recent windows' worst bound."""
 
 FEEDBACK_MODES = ("decision", "applied")
 """What the next observation's ω and Δ report where the safety layers lowered a window's authority below its

@@ -115,7 +115,7 @@ def _means(expert: np.ndarray, trainee: np.ndarray, reference: np.ndarray) -> tu
 class ForecastHistory:
     """What the forecast observation keeps of the windows that closed: each one's means (‖D‖², E·D, ‖E‖²) over
     the window and over its last quarter, and its cut share; :meth:`features` makes the five entries, and
-    :meth:`worst_bound` the "worst" observation's ninth (its memory bounded: the last :data:`WORST_WINDOWS`)."""
+    :meth:`worst_features` the "worst" observations' (its memory bounded: the last :data:`WORST_WINDOWS`)."""
 
     def __init__(self) -> None:
         self.reset()
@@ -153,11 +153,6 @@ class ForecastHistory:
         bounds += [1.0] * (_BOUNDS_KEPT - len(bounds))
         quarter = 1.0 if self._quarter is None else window_bound(*self._quarter, rmse_limit)
         return bounds + [quarter, self._cut_share]
-
-    def worst_bound(self, rmse_limit: float) -> float:
-        """The smallest b̂ of the windows closed (the last :data:`WORST_WINDOWS`) at ε = ``rmse_limit`` (1 before
-        any closed)."""
-        return self.worst_features(rmse_limit)[0]
 
     def worst_features(self, rmse_limit: float) -> list[float]:
         """``[worst b̂, its age a / (a + 30), worst b̂ of the last RECENT_WINDOWS]`` at ε = ``rmse_limit``: the
