@@ -333,6 +333,10 @@ def add_recipe_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
                    help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
                         "engagement less the layers' cuts behind the default layers")
+    g.add_argument("--members", type=argtypes.members, default=1, metavar="K",
+                   help="train K generalists together (seeds K·seed … K·seed + K − 1, one batched learning step), "
+                        "each keeping its own validated snapshot, and deploy the median of their proposals "
+                        "(saved as the folder agent_generalist/; default 1, one agent)")
 
 
 def recipe_from_args(args: argparse.Namespace):
@@ -343,7 +347,8 @@ def recipe_from_args(args: argparse.Namespace):
                             nonstationary_fraction=args.nonstationary_fraction, cut_cost=args.cut_cost,
                             swing_cost=args.swing_cost, selection=args.selection,
                             violation_excess=args.violation_excess,
-                            violation_penalty=getattr(args, "recipe_violation_penalty", None))
+                            violation_penalty=getattr(args, "recipe_violation_penalty", None),
+                            members=getattr(args, "members", 1))
 
 
 def add_env_args(p: argparse.ArgumentParser, out: str) -> None:

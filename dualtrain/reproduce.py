@@ -29,6 +29,7 @@ from rl.reproduce import (
     GeneralistRecipe,
     episodes_for,
     generalist_reward,
+    member_seeds,
     score_case,
     train_generalist,
 )
@@ -111,14 +112,23 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     else:
         res, selection = train_generalist(cfg, episodes, seed, log_csv=out / "training_generalist.csv",
                                           progress=progress, recipe=recipe)
-        res.agent.save(out / "agent_generalist.safetensors", {"trainee": "distribution", "episodes": str(episodes),
-                                                              "selected_episode": str(selection["episode"]),
-                                                              "seed": str(seed), "rig": BUILT_IN_RIG,
-                                                              "recipe": json.dumps(asdict(recipe))},
-                       overwrite=True)
-        plot_training(out / "figures" / "training_generalist.png", res.episodes,
-                      "Generalist: training over a distribution of trainees (Algorithm 1)",
-                      selected=selection["episode"])
+        about = {"trainee": "distribution", "episodes": str(episodes), "rig": BUILT_IN_RIG,
+                 "recipe": json.dumps(asdict(recipe))}
+        if res.members:  # an ensemble: a folder of the members' checkpoints and its manifest
+            seeds = member_seeds(seed, recipe.members)
+            res.agent.save(out / "agent_generalist", {**about, "seeds": ",".join(map(str, seeds)),
+                                                      "selected_episodes": ",".join(map(str, selection["episode"]))},
+                           overwrite=True)
+            for s_, m, ep in zip(seeds, res.members, selection["episode"]):
+                plot_training(out / "figures" / f"training_generalist_seed{s_}.png", m.episodes,
+                              f"Generalist seed {s_}, one of {len(seeds)} trained together (Algorithm 1)",
+                              selected=ep)
+        else:
+            res.agent.save(out / "agent_generalist.safetensors",
+                           {**about, "selected_episode": str(selection["episode"]), "seed": str(seed)}, overwrite=True)
+            plot_training(out / "figures" / "training_generalist.png", res.episodes,
+                          "Generalist: training over a distribution of trainees (Algorithm 1)",
+                          selected=selection["episode"])
         trained_on = generalist_reward(recipe)
         for case in names:
             agents[case] = res.agent
@@ -205,7 +215,9 @@ def recipe_text(recipe: dict) -> str:
     else:
         parts.append(generalists)
     chosen = "engagement behind the layers" if recipe.get("selection") == "engagement" else "nearness to ω*"
-    parts.append(f"its snapshot chosen by {chosen}")
+    k = int(recipe.get("members") or 1)
+    parts.append(f"its snapshot chosen by {chosen}" if k == 1 else
+                 f"each one's snapshot chosen by {chosen}; the median of {k} generalists trained together")
     return ", ".join(parts)
 
 

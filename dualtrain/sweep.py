@@ -343,6 +343,11 @@ def run_sweep(trials: list[Trial], out: str | os.PathLike, engine=None, *, resum
     return _local_sweep(trials, out, engine, resume, progress)
 
 
+def _episodes(selected) -> str:
+    """The kept snapshot's episode, or an ensemble's members' ("300/290/130")."""
+    return "/".join(map(str, selected)) if isinstance(selected, (list, tuple)) else str(selected)
+
+
 def _num(x, digits: int) -> str:
     """A figure with ``digits`` decimals, or "" when it was not measured."""
     return "" if x is None else f"{x:.{digits}f}"
@@ -365,7 +370,7 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
         w.writerow(cols)
         for r in records:
             w.writerow([r["seed"], *(r["params"].get(n, "") for n in names), f"{r['worst_error']:.6f}",
-                        r["worst_case"], f"{r['mean_error']:.6f}", r["violations"], r["selected_episode"],
+                        r["worst_case"], f"{r['mean_error']:.6f}", r["violations"], _episodes(r["selected_episode"]),
                         _num(r.get("heldout_efficiency"), 6), r["seconds"]])
     paths["json"].write_text(summary_json({"trials": records}, indent=1))
     settings = list(dict.fromkeys(tuple(r["params"].get(n) for n in names) for r in records))
@@ -414,7 +419,7 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
     for r in records:
         lines.append(f"| {r['seed']} | " + "".join(f"{r['params'].get(n, '')} | " for n in names)
                      + f"{r['worst_error']:.3f} | {r['worst_case']} | {r['mean_error']:.3f} | {r['violations']} | "
-                       f"{r['selected_episode']} | {_num(r.get('heldout_efficiency'), 3) or '—'} | "
+                       f"{_episodes(r['selected_episode'])} | {_num(r.get('heldout_efficiency'), 3) or '—'} | "
                        f"{r['seconds']:.0f} |")
     paths["md"].write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(max(6.5, 1.2 * len(settings) + 2), 4))

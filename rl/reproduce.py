@@ -41,7 +41,8 @@ from .training import regulate, train
 __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VIOLATION_PENALTY",
            "GENERALIST_VIOLATION_EXCESS",
            "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env", "generalist_reward",
-           "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist"]
+           "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist",
+           "member_seeds", "MAX_TOGETHER"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
@@ -67,6 +68,16 @@ reward's slope near ω* at the larger thresholds; the optimum is the same ω* (d
 GENERALIST_ROUGHNESS_POWER = 2.0
 """The generalist's draw of the trainees' roughness, θ = 0.12·u² (u uniform): a uniform θ left skilled trainees
 (Φ_Δ > 0.85, as case I-1's 0.92) to one draw in twelve, and the agent overshot ω* on them (docs/results.md)."""
+
+
+MAX_TOGETHER = 16
+"""The most generalists :class:`GeneralistRecipe` trains together (``members``)."""
+
+
+def member_seeds(seed: int, members: int) -> list[int]:
+    """The training seeds of run ``seed``'s ``members`` generalists: ``seed·members … seed·members + members − 1``
+    (one member: ``seed`` itself; the runs of different seeds share none)."""
+    return [seed * members + j for j in range(members)]
 
 
 #: What the main job's checkpoints record as their rig: the built-in settings they were trained at.
@@ -96,6 +107,9 @@ class GeneralistRecipe:
     "relative" to ε (the paper's) or in "authority" (None: ``GENERALIST_VIOLATION_EXCESS``, authority)."""
     violation_penalty: float | None = None
     """The reward's violation penalty (None: ``GENERALIST_VIOLATION_PENALTY``)."""
+    members: int = 1
+    """Generalists trained together (:class:`rl.batched.BatchedDDPG`, seeds :func:`member_seeds`), each keeping its
+    own validated snapshot, and deployed as the median of their proposals (:class:`rl.ensemble.MedianEnsemble`)."""
 
     def __post_init__(self) -> None:  # each setting checked by the part it sets, now rather than when training
         from shared_control.observation import observation_dim
@@ -110,6 +124,9 @@ class GeneralistRecipe:
                      else self.violation_penalty)
         TraineeConfig(nonstationary_fraction=self.nonstationary_fraction)
         SelectionConfig(criterion=self.selection)
+        if not (isinstance(self.members, int) and 1 <= self.members <= MAX_TOGETHER):
+            raise ValueError(f"GeneralistRecipe.members must be an integer in [1, {MAX_TOGETHER}], got "
+                             f"{self.members!r}")
 
     def env_kwargs(self) -> dict:
         """The training environment's settings this recipe sets (over :func:`generalist_env`'s)."""
@@ -254,21 +271,23 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     last snapshot (the record then names the last episode and no errors).  The recipe's ``selection``:
     "omega", nearest ω* without the layers (the paper's cases' measure), or "engagement", η less the layers'
     cuts behind the default layers.
+
+    With ``recipe.members`` > 1 the generalists of :func:`member_seeds` train together (one batched learning step,
+    each member the very agent it would be trained alone), each keeps its own validated snapshot, and the result's
+    agent is their median (:class:`rl.ensemble.MedianEnsemble`; ``members`` holds each one's result); the record's
+    ``episode`` is then the members' chosen episodes, its errors the worst and the mean over the members, and
+    ``members`` each one's own record.
     """
     recipe = recipe or GeneralistRecipe()
+    if recipe.members > 1:
+        return _train_together(cfg, episodes, seed, steps=steps, log_csv=log_csv, progress=progress,
+                               env_kwargs=env_kwargs, select=select, recipe=recipe)
     env = _training_env(recipe, env_kwargs)
-    criterion = recipe.selection
     if not select:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
                     desc="training generalist")
-        return res, {"episode": episodes, "validation_worst_error": None, "validation_mean_error": None,
-                     "validation_score": None, "validation_violations": None, "evaluations": []}
-    # on the CPU the snapshots are evaluated in a second process while training goes on (the same evaluations,
-    # the same choice as PolicySelector's: rl.background_selection)
-    make = partial(validation_envs, seed, env.config.observation, safety=criterion == "engagement")
-    sel_cfg = SelectionConfig(start=max(10, episodes // 3), criterion=criterion)
-    on_cpu = str(cfg.device).split(":")[0] == "cpu"
-    selector = BackgroundSelector(make, sel_cfg) if on_cpu else PolicySelector(make(), sel_cfg)
+        return res, _record(None, [], episodes)
+    selector = _selector(seed, env.config.observation, recipe.selection, episodes, cfg)
     try:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
                     desc="training generalist", callback=selector)
@@ -276,9 +295,92 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     finally:
         if isinstance(selector, BackgroundSelector):
             selector.close()
-    selection = {"episode": chosen.episode, "validation_worst_error": chosen.worst,
-                 "validation_mean_error": chosen.mean, "validation_score": chosen.score,
-                 "validation_violations": chosen.violations,
-                 "evaluations": [{"episode": e.episode, "score": e.score, "worst_error": e.worst,
-                                  "mean_error": e.mean} for e in selector.history]}
+    return res, _record(chosen, selector.history, episodes)
+
+
+def _selector(seed: int, observation: str, criterion: str, episodes: int, cfg: DDPGConfig):
+    """The selection of seed ``seed``'s snapshot: on the CPU its evaluations run in a second process while training
+    goes on (the same evaluations, the same choice as PolicySelector's: rl.background_selection)."""
+    make = partial(validation_envs, seed, observation, safety=criterion == "engagement")
+    sel_cfg = SelectionConfig(start=max(10, episodes // 3), criterion=criterion)
+    on_cpu = str(cfg.device).split(":")[0] == "cpu"
+    return BackgroundSelector(make, sel_cfg) if on_cpu else PolicySelector(make(), sel_cfg)
+
+
+def _record(chosen, history, episodes: int) -> dict:
+    """The selection's record: the chosen snapshot's episode and validation errors, and every evaluation (without
+    a selection: the last episode and no errors)."""
+    if chosen is None:
+        return {"episode": episodes, "validation_worst_error": None, "validation_mean_error": None,
+                "validation_score": None, "validation_violations": None, "evaluations": []}
+    return {"episode": chosen.episode, "validation_worst_error": chosen.worst, "validation_mean_error": chosen.mean,
+            "validation_score": chosen.score, "validation_violations": chosen.violations,
+            "evaluations": [{"episode": e.episode, "score": e.score, "worst_error": e.worst, "mean_error": e.mean}
+                            for e in history]}
+
+
+def _train_together(cfg: DDPGConfig, episodes: int, seed: int, *, steps, log_csv, progress: bool,
+                    env_kwargs: dict | None, select: bool, recipe: GeneralistRecipe):
+    """:func:`train_generalist` for ``recipe.members`` generalists at once (see there)."""
+    import csv
+    from pathlib import Path
+
+    from tqdm.auto import tqdm
+
+    from .batched import BatchedDDPG
+    from .ensemble import MedianEnsemble
+    from .training import LOG_COLUMNS, EpisodeLog, TrainResult, algorithm1
+
+    seeds = member_seeds(seed, recipe.members)
+    envs = [_training_env(recipe, env_kwargs) for _ in seeds]
+    batched = BatchedDDPG(seeds, int(np.prod(envs[0].observation_space.shape)), 1, cfg)
+    members = [TrainResult(agent=a) for a in batched.agents]
+    selectors, fh = [], None
+    try:
+        if select:
+            selectors = [_selector(s, envs[0].config.observation, recipe.selection, episodes, cfg) for s in seeds]
+        if log_csv is not None:  # each member's episodes as they end, the member named by its seed
+            Path(log_csv).parent.mkdir(parents=True, exist_ok=True)
+            fh = open(log_csv, "w", newline="")
+            out = csv.writer(fh)
+            out.writerow(("seed", *LOG_COLUMNS))
+
+        def on_episode(ep: int, runs) -> None:
+            for j, run in enumerate(runs):
+                rec = EpisodeLog.of(ep + 1, run)
+                members[j].episodes.append(rec)
+                if fh is not None:
+                    out.writerow([seeds[j], *rec.csv_row()])
+                if selectors:
+                    selectors[j](rec, batched.agents[j])
+            if fh is not None:
+                fh.flush()
+
+        bar = tqdm(range(episodes), desc=f"training {len(seeds)} generalists", disable=not progress, unit="ep")
+        clock = algorithm1(envs, batched.agents, batched.update, episodes=bar, steps=steps, seeds=batched.seeds,
+                           on_episode=on_episode, overlap=batched)
+        batched.close()
+        chosen = [sel.finish(a, episodes) for sel, a in zip(selectors, batched.agents)] or [None] * len(seeds)
+    finally:
+        batched.close()
+        for sel in selectors:
+            if isinstance(sel, BackgroundSelector):
+                sel.close()
+        if fh is not None:
+            fh.close()
+    records = [{"seed": s, **_record(c, sel.history if selectors else [], episodes)}
+               for s, c, sel in zip(seeds, chosen, selectors or [None] * len(seeds))]
+    for m in members:  # the clock is the batch's: each member's share of it
+        m.env_seconds, m.reset_seconds, m.learn_seconds = (x / len(seeds) for x in (clock.env, clock.reset,
+                                                                                      clock.learn))
+    res = TrainResult(agent=MedianEnsemble([m.agent for m in members]), episodes=members[0].episodes,
+                      env_seconds=clock.env, reset_seconds=clock.reset, learn_seconds=clock.learn, members=members)
+    scored = [r for r in records if r["validation_worst_error"] is not None]
+    selection = {"episode": [r["episode"] for r in records],
+                 "validation_worst_error": max(r["validation_worst_error"] for r in scored) if scored else None,
+                 "validation_mean_error": float(np.mean([r["validation_mean_error"] for r in scored])) if scored
+                 else None,
+                 "validation_score": float(np.mean([r["validation_score"] for r in scored])) if scored else None,
+                 "validation_violations": sum(r["validation_violations"] for r in scored) if scored else None,
+                 "evaluations": [], "members": records}
     return res, selection

@@ -16,8 +16,8 @@ from shared_control.observation import observation_of
 
 from .ddpg import DDPG, DDPGConfig
 
-__all__ = ["EpisodeLog", "TrainResult", "train", "algorithm1", "EpisodeRun", "Clock", "RegulationTrace", "regulate",
-           "load_policy"]
+__all__ = ["EpisodeLog", "LOG_COLUMNS", "TrainResult", "train", "algorithm1", "EpisodeRun", "Clock", "RegulationTrace",
+           "regulate", "load_policy"]
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,27 @@ class EpisodeLog:
     seconds: float
 
 
+    @classmethod
+    def of(cls, episode: int, run: EpisodeRun) -> EpisodeLog:
+        """The log of episode ``episode`` (1-based) from what its environment did."""
+        return cls(episode=episode, steps=run.steps, episode_return=run.total,
+                   mean_decision=float(np.mean(run.decisions)) if run.decisions else math.nan,
+                   final_decision=run.decisions[-1] if run.decisions else math.nan, violations=run.violations,
+                   interventions=run.interventions, omega_star=float(run.info.get("omega_star", math.nan)),
+                   seconds=run.seconds)
+
+    def csv_row(self) -> list:
+        """The row of the CSV log (:data:`LOG_COLUMNS`)."""
+        return [self.episode, self.steps, f"{self.episode_return:.6f}", f"{self.mean_decision:.6f}",
+                f"{self.final_decision:.6f}", self.violations, self.interventions, f"{self.omega_star:.6f}",
+                f"{self.seconds:.3f}"]
+
+
+LOG_COLUMNS = ("episode", "steps", "return", "mean_decision", "final_decision", "violations", "interventions",
+               "omega_star", "seconds")
+"""The columns of a training's CSV log, one row per episode."""
+
+
 @dataclass
 class TrainResult:
     """The trained agent and its per-episode log."""
@@ -47,6 +68,9 @@ class TrainResult:
     """The part of ``env_seconds`` spent in ``reset`` (drawing and preparing each episode's trainee) (s)."""
     learn_seconds: float = 0.0
     """Time spent in the agent's learning steps (s)."""
+    members: list[TrainResult] = field(default_factory=list)
+    """Where ``agent`` is an ensemble (:class:`rl.ensemble.MedianEnsemble`): each member's own result (its agent
+    and its log); ``episodes`` is then the first member's."""
 
 
 def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: int | None = None,
@@ -106,22 +130,16 @@ def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: 
         log_path.parent.mkdir(parents=True, exist_ok=True)
         fh = open(log_path, "w", newline="")
         out = csv.writer(fh)
-        out.writerow(["episode", "steps", "return", "mean_decision", "final_decision", "violations",
-                      "interventions", "omega_star", "seconds"])
+        out.writerow(LOG_COLUMNS)
     result = TrainResult(agent=agent)
     bar = tqdm(range(episodes), desc=desc, disable=not progress, unit="ep")
 
     def logged(ep: int, runs: list[EpisodeRun]) -> None:
         run = runs[0]
-        rec = EpisodeLog(episode=ep + 1, steps=run.steps, episode_return=run.total,
-                         mean_decision=float(np.mean(run.decisions)), final_decision=run.decisions[-1],
-                         violations=run.violations, interventions=run.interventions,
-                         omega_star=float(run.info.get("omega_star", math.nan)), seconds=run.seconds)
+        rec = EpisodeLog.of(ep + 1, run)
         result.episodes.append(rec)
         if fh is not None:
-            out.writerow([rec.episode, rec.steps, f"{rec.episode_return:.6f}", f"{rec.mean_decision:.6f}",
-                          f"{rec.final_decision:.6f}", rec.violations, rec.interventions,
-                          f"{rec.omega_star:.6f}", f"{rec.seconds:.3f}"])
+            out.writerow(rec.csv_row())
             fh.flush()
         if writer is not None:
             writer.add_scalar("episode/return", rec.episode_return, rec.episode)

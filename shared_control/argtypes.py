@@ -63,6 +63,8 @@ seconds = positive
 non_negative = _ranged(_number, lambda v: v >= 0, "a finite number >= 0", "A finite number ≥ 0 (a penalty).")
 unit_interval = _ranged(_number, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]",
                         "A number in [0, 1] (an authority, an action).")
+members = _ranged(_integer, lambda v: 1 <= v <= 16, "an integer in [1, 16]",
+                  "Generalists trained together, 1 to 16 (``rl.reproduce.MAX_TOGETHER``).")
 port = _ranged(_integer, lambda v: 0 <= v <= 65535, "a port in [0, 65535]",
                "A UDP port in [0, 65535] (0: any free port).")
 
@@ -104,8 +106,9 @@ COMMAND_OUTPUTS: dict[str, tuple[str, ...]] = {
     "validate": ("validation.json", "validation.md", "validation.png"),
     "serve": ("server.json", "decisions.csv", "controls.csv"),
     "sweep": ("sweep.md", "sweep.csv", "sweep.json", "sweep.png", "trials/*.json", "tune/**"),
-    "reproduce": ("results.json", "results.md", "agent_*.safetensors", "training_*.csv", "figures/*.png",
-                  "across_seeds/sweep.*", "across_seeds/trials/*.json", "across_seeds/tune/**"),
+    "reproduce": ("results.json", "results.md", "agent_*.safetensors", "agent_generalist/ensemble.json",
+                  "training_*.csv", "figures/*.png", "across_seeds/sweep.*", "across_seeds/trials/*.json",
+                  "across_seeds/tune/**"),
 }
 #: Each command's output folder when ``--out`` is not given.
 DEFAULT_OUT = {"train": "out/agent", "regulate": "out/regulate", "validate": "out/validation", "sweep": "out/sweep",

@@ -114,3 +114,19 @@ def test_reproduce_writes_the_across_seeds_table_with_a_sweep(tmp_path, capsys):
     main_job = json.loads((tmp_path / "results.json").read_text())["cases"][0]
     assert recs[0]["worst_error"] == pytest.approx(main_job["agent_omega_error"])  # seed 0 is the main job's
     assert "| defaults | " in capsys.readouterr().out
+
+
+def test_an_ensembles_trial_names_each_members_kept_episode(tmp_path):
+    """A trial of ``--members K`` keeps one snapshot per member: its tables name each (episodes 2 and 1), and a
+    one-agent trial's its one."""
+    import csv
+
+    from dualtrain.sweep import _record, write_tables
+
+    recs = [_record(Trial(s), 2, {"I-1": 0.01 * (s + 1)}, 0, kept, 0.1, time.perf_counter(), biases={"I-1": 0.01},
+                    reward_errors={"I-1": 0.0}) for s, kept in ((0, [2, 1]), (1, 2))]
+    paths = write_tables(recs, tmp_path)
+    rows = list(csv.DictReader(open(paths["csv"])))
+    assert [r["selected_episode"] for r in rows] == ["2/1", "2"]
+    table = paths["md"].read_text()
+    assert "| 0 | 2/1 | " in table and "| 0 | 2 | " in table

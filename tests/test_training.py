@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from dualtrain.cli import main
 from rl import DDPGConfig, EngagementEnv, optimal_engagement, regulate, train
@@ -81,7 +82,7 @@ def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path):
     assert data["meta"]["recipe"] == {"observation": "forecast", "behind_layers": True,
                                       "nonstationary_fraction": 0.5, "cut_cost": 0.1, "swing_cost": 0.0,
                                       "selection": "engagement", "violation_excess": None,
-                                      "violation_penalty": None}
+                                      "violation_penalty": None, "members": 1}
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.obs_dim == 8 and json.loads(agent.metadata["recipe"]) == data["meta"]["recipe"]
     text = (tmp_path / "results.md").read_text()
@@ -152,8 +153,8 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
     got = recipe_from_args(p.parse_args(["reproduce", "--observation", "forecast", "--train-behind-layers",
                                          "--nonstationary-fraction", "0.25", "--cut-cost", "0.2", "--swing-cost",
                                          "0.3", "--selection", "engagement", "--violation-excess", "authority",
-                                         "--violation-penalty", "4"]))
-    assert got == GeneralistRecipe("forecast", True, 0.25, 0.2, 0.3, "engagement", "authority", 4.0)
+                                         "--violation-penalty", "4", "--members", "3"]))
+    assert got == GeneralistRecipe("forecast", True, 0.25, 0.2, 0.3, "engagement", "authority", 4.0, 3)
     from rl.reward import VIOLATION_EXCESS
 
     excess = next(a for a in p._subparsers._group_actions[0].choices["reproduce"]._actions
@@ -165,9 +166,77 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
     assert (default.violation_excess, default.violation_penalty) == ("authority", 4.0)
     paper = generalist_reward(GeneralistRecipe(violation_excess="relative", violation_penalty=2.0))
     assert (paper.violation_excess, paper.violation_penalty) == ("relative", 2.0)
-    for bad in (["--selection", "eta"], ["--nonstationary-fraction", "1.5"], ["--cut-cost", "-1"]):
+    from rl.reproduce import MAX_TOGETHER
+    from shared_control.argtypes import members
+
+    assert members(str(MAX_TOGETHER)) == MAX_TOGETHER  # the parser's bound is the recipe's, named without rl
+    for bad in (["--selection", "eta"], ["--nonstationary-fraction", "1.5"], ["--cut-cost", "-1"], ["--members", "0"],
+                ["--members", str(MAX_TOGETHER + 1)]):
         with pytest.raises(SystemExit) as e:
             p.parse_args(["reproduce", *bad])
         assert e.value.code == 2
     with pytest.raises(ValueError, match="nonstationary_fraction"):
         GeneralistRecipe(nonstationary_fraction=2.0)
+    with pytest.raises(ValueError, match=r"members must be an integer in \[1, 16\]"):
+        GeneralistRecipe(members=0)
+
+
+def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(tmp_path):
+    """``GeneralistRecipe.members``: the seeds of member_seeds train in one batched step; each member's weights,
+    chosen snapshot and validation errors are those of its seed trained alone, its episodes are logged under its
+    seed, and the agent deployed is the median of the members."""
+    import csv
+
+    import numpy as np
+
+    from rl.ensemble import MedianEnsemble
+    from rl.reproduce import GeneralistRecipe, member_seeds, train_generalist
+
+    def cfg(seed):
+        return DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, seed=seed)
+
+    assert member_seeds(0, 1) == [0] and member_seeds(1, 3) == [3, 4, 5]
+    res, sel = train_generalist(cfg(1), 4, 1, steps=20, progress=False, recipe=GeneralistRecipe(members=2),
+                                log_csv=tmp_path / "log.csv")
+    assert isinstance(res.agent, MedianEnsemble) and len(res.members) == 2
+    compared = 0
+    for member, record, seed in zip(res.members, sel["members"], (2, 3)):
+        alone, own = train_generalist(cfg(seed), 4, seed, steps=20, progress=False)
+        mine, theirs = member.agent.state_tensors(), alone.agent.state_tensors()
+        assert member.agent.learn_steps == alone.agent.learn_steps == 4 * 20 - 7
+        for k in theirs:
+            assert torch.equal(mine[k], theirs[k]), k
+            compared += 1
+        assert record["seed"] == seed and {k: record[k] for k in own} == own
+        assert [e.episode_return for e in member.episodes] == [e.episode_return for e in alone.episodes]
+    assert compared == 2 * 16  # four networks × two layers × weights and biases, per member
+    assert sel["episode"] == [4, 4] and sel["validation_worst_error"] == max(r["validation_worst_error"]
+                                                                            for r in sel["members"])
+    rows = list(csv.DictReader(open(tmp_path / "log.csv")))
+    assert [(r["seed"], r["episode"]) for r in rows] == [(s, str(e)) for e in range(1, 5) for s in ("2", "3")]
+    obs = np.random.default_rng(0).uniform(0, 1, (20, 3)).astype(np.float32)
+    for o in obs:
+        assert res.agent(o) == pytest.approx(float(np.median([m.agent(o) for m in res.members])))
+
+
+def test_reproduce_deploys_the_median_of_the_generalists_it_trained_together(tmp_path):
+    import json
+
+    from dualtrain.reproduce import reproduce
+    from rl.ensemble import MedianEnsemble
+    from rl.reproduce import GeneralistRecipe
+    from shared_control.argtypes import writes
+
+    reproduce(tmp_path, cases=["II-1"], episodes=2, runs=1, steps=10, progress=False,
+              recipe=GeneralistRecipe(members=2))
+    data = json.loads((tmp_path / "results.json").read_text())
+    sel = data["meta"]["selection"]
+    assert sel["episode"] == [2, 2] and [m["seed"] for m in sel["members"]] == [0, 1]
+    ens = MedianEnsemble.load(tmp_path / "agent_generalist")
+    assert len(ens) == 2 and ens.metadata["seeds"] == "0,1" and ens.metadata["selected_episodes"] == "2,2"
+    assert not (tmp_path / "agent_generalist.safetensors").exists()
+    assert "the median of 2 generalists trained together" in (tmp_path / "results.md").read_text()
+    for seed in (0, 1):
+        assert (tmp_path / "figures" / f"training_generalist_seed{seed}.png").stat().st_size > 0
+    written = [str(f.relative_to(tmp_path)) for f in tmp_path.rglob("*") if f.is_file()]
+    assert [w for w in written if not writes("reproduce", w)] == []  # the docs' registry
