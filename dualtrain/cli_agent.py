@@ -40,7 +40,8 @@ def _env_from_args(args: argparse.Namespace, safety: bool, rig=None):
               split=args.split, feedback=getattr(args, "feedback", "decision"),
               observation=getattr(args, "observation", "paper"))
     if args.rig:  # the rig's reward
-        kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m)
+        kw.update(violation_penalty=rig.violation_penalty, reward_length_unit=rig.length_unit_m,
+                  violation_excess=rig.violation_excess)
     elif args.trainee == "distribution":  # the generalist's reward settings, as `reproduce` trains it
         from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_EXCESS, GENERALIST_VIOLATION_PENALTY
 

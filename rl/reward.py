@@ -33,10 +33,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from shared_control.contracts import VIOLATION_EXCESS
+
 __all__ = ["RewardConfig", "VIOLATION_EXCESS"]
 
-VIOLATION_EXCESS = ("relative", "authority")
-"""How the violation penalty measures a window's excess over ε (:attr:`RewardConfig.violation_excess`)."""
 
 
 @dataclass(frozen=True)

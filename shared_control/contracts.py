@@ -22,8 +22,9 @@ from estimation import KinematicsConfig, KinematicState
 from .continuity import ContinuityConfig
 from .settings import DEFAULT_SETTINGS, Settings, embeds_settings
 
-__all__ = ["OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy", "SafetyLayer", "CoreRule",
-           "InputScreen", "DecisionBound", "Resets", "Prepares", "PythonSampleGuard", "Slave",
+__all__ = ["VIOLATION_EXCESS", "OBSERVATION_HIGH", "clip_observation", "OperatorDevice", "AuthorityPolicy",
+           "SafetyLayer", "CoreRule", "InputScreen", "DecisionBound", "Resets", "Prepares", "PythonSampleGuard",
+           "Slave",
            "SessionConfig", "REFERENCES", "FEEDBACK_MODES", "OBSERVATIONS", "DecisionContext",
            "BlockContext", "WindowResult"]
 
@@ -190,6 +191,11 @@ OBSERVATIONS = ("paper", "forecast", "worst", "worst-age")
 three with the last windows' bounds, the last window's trend and its cut share (a forecaster's inputs); those
 eight with the worst window bound of the session so far (the bound ω* is, for a stationary trainee); and those
 nine with that bound's age and the recent windows' worst bound."""
+
+VIOLATION_EXCESS = ("relative", "authority")
+"""How a reward's violation penalty measures a window's excess over ε (``rl.reward.RewardConfig.violation_excess``,
+a rig profile's ``[reward] violation_excess``): relative to ε (the paper's), or in authority (the authority above
+the window's bound)."""
 
 FEEDBACK_MODES = ("decision", "applied")
 """What the next observation's ω and Δ report where the safety layers lowered a window's authority below its

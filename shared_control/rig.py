@@ -7,7 +7,7 @@ the built-in cases' (the paper's rig: Omega.3-class consoles at 1 kHz, 1 s windo
 :class:`~shared_control.settings.Settings`; the tables are ``[rig]`` (name, rate_hz, units, window_s,
 slave), ``[safety]`` (rmse_limit_cm, max_authority, rate_limit, workspace_m, decision_timeout_s,
 server_timeout_s), ``[continuity]`` (the contract's fields) and ``[reward]`` (length_unit_m,
-violation_penalty); :data:`RIG_TEMPLATE` is the commented whole.
+violation_penalty, violation_excess); :data:`RIG_TEMPLATE` is the commented whole.
 
 An unknown table or key is refused naming the allowed ones, and each value is checked by the
 component it configures (a bad one names its field and range).
@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from .continuity import ContinuityConfig
+from .contracts import VIOLATION_EXCESS
 from .settings import Settings, SettingsError, embeds_settings
 
 __all__ = ["RigProfile", "RigError", "load_rig", "write_rig_template", "RIG_TEMPLATE"]
@@ -56,7 +57,10 @@ class RigProfile:
     length_unit_m: float = 0.01
     """Δ's length unit in the reward, Eq. (8) (m)."""
     violation_penalty: float = 20.0
-    """Reward penalty per unit of relative excess over ε."""
+    """Reward penalty per unit of excess over ε (measured as ``violation_excess`` says)."""
+    violation_excess: str = "relative"
+    """How the reward measures a window's excess: "relative" to ε (the paper's) or in "authority" (the authority
+    above the window's bound, the same price for every trainee's windows: the generalist's)."""
 
     def __post_init__(self) -> None:
         if self.units not in (None, "m", "cm", "mm"):
@@ -71,6 +75,9 @@ class RigProfile:
         v = self.violation_penalty
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1e6):
             raise RigError(f"rig profile: violation_penalty must lie in [0, 1e6], got {v!r}")
+        if self.violation_excess not in VIOLATION_EXCESS:
+            raise RigError(f"rig profile: violation_excess must be one of {', '.join(VIOLATION_EXCESS)}, got "
+                           f"{self.violation_excess!r}")
 
     @property
     def rate_hz(self) -> float:
@@ -113,7 +120,8 @@ class RigProfile:
                 "rate_limit": s.rate_limit, "workspace_m": list(s.workspace),
                 "decision_timeout_s": s.decision_timeout, "server_timeout_s": s.server_timeout,
                 "continuity": {f.name: getattr(s.continuity, f.name) for f in fields(ContinuityConfig)},
-                "length_unit_m": self.length_unit_m, "violation_penalty": self.violation_penalty}
+                "length_unit_m": self.length_unit_m, "violation_penalty": self.violation_penalty,
+                "violation_excess": self.violation_excess}
 
 
 # table → {key in the file: (how it reads, the Settings field or the profile's field it sets)}
@@ -121,7 +129,7 @@ _TABLES = {
     "rig": ("name", "rate_hz", "units", "window_s", "slave"),
     "safety": ("rmse_limit_cm", "max_authority", "rate_limit", "workspace_m", "decision_timeout_s",
                "server_timeout_s"),
-    "reward": ("length_unit_m", "violation_penalty"),
+    "reward": ("length_unit_m", "violation_penalty", "violation_excess"),
 }
 _SETTING_OF = {"rate_hz": "dt", "window_s": "window", "rmse_limit_cm": "rmse_limit", "max_authority": "max_authority",
                "rate_limit": "rate_limit", "workspace_m": "workspace", "decision_timeout_s": "decision_timeout",
@@ -211,9 +219,13 @@ def _profile(path: Path, file: dict, cont: dict) -> RigProfile:
         table = next(t for t, keys in _TABLES.items() if key in keys)
         shown = {"rate_hz": "1 / rate_hz", "rmse_limit_cm": "rmse_limit_cm / 100"}.get(key, key)
         raise RigError(f"[{table}] {key}: {shown} {exc.reason}") from None
-    kw = {k: file[k][1] for k in ("name", "units", "slave", "length_unit_m", "violation_penalty") if k in file}
+    kw = {k: file[k][1] for k in ("name", "units", "slave", "length_unit_m", "violation_penalty", "violation_excess")
+          if k in file}
     if "name" in kw and not isinstance(kw["name"], str):
         raise RigError(f"[rig] name must be a string, got {kw['name']!r}")
+    if "violation_excess" in kw and kw["violation_excess"] not in VIOLATION_EXCESS:
+        raise RigError(f"[reward] violation_excess must be one of {', '.join(VIOLATION_EXCESS)}, got "
+                       f"{kw['violation_excess']!r}")
     return RigProfile(settings=settings, fixes_rmse_limit="rmse_limit_cm" in file, **kw)
 
 
@@ -249,7 +261,8 @@ bridge_samples = {c.bridge_samples}          # screened samples bridged before t
 
 [reward]
 length_unit_m = {r.length_unit_m:g}        # Δ's unit in the reward, Eq. (8): the paper's cm
-violation_penalty = {r.violation_penalty:.1f}    # per unit of relative excess over ε
+violation_penalty = {r.violation_penalty:.1f}    # per unit of excess over ε
+violation_excess = "{r.violation_excess}"  # excess "relative" to ε (the paper's) or in "authority" (the generalist's)
 '''
 
 

@@ -30,6 +30,8 @@ def test_the_template_is_the_built_in_rig_and_is_never_replaced_without_force(tm
     ("[safety]\nworkspace_m = [0.1, 0.1]\n", "workspace_m"),
     ("[continuity]\nv_max = -1\n", "ContinuityConfig.v_max"),
     ("[continuity]\nvmax = 1\n", "unknown key.*vmax.*\\[continuity\\]"),
+    ("[reward]\nviolation_excess = 'absolute'\n", "\\[reward\\] violation_excess must be one of relative, authority"),
+    ("[reward]\nviolation_excess = 1\n", "violation_excess must be one of relative, authority, got 1"),
     ("not toml at all [", "not a readable TOML"),
     # findings of the hostile-input review: a boolean taken as 1 Hz, values like 1e300, a file nested 5 000 deep
     ("[rig]\nrate_hz = true\n", "rate_hz must be a finite number > 0, got True"),
@@ -87,3 +89,26 @@ def test_a_500_hz_mm_rig_runs_assess_train_regulate_and_validate_from_its_profil
     capsys.readouterr()
     assert main(["train", "--rig", str(tmp_path / "none.toml"), "--out", str(tmp_path / "x")]) == 2
     assert "no rig profile" in capsys.readouterr().err
+
+
+def test_a_rigs_reward_prices_the_excess_as_its_profile_says(tmp_path):
+    """``[reward] violation_excess``: the environment ``train --rig`` builds takes it, a flag wins, and the
+    profile's allowed values are the reward's."""
+    from dualtrain.cli import build_parser
+    from dualtrain.cli_agent import _env_from_args
+    from rl.reward import VIOLATION_EXCESS
+    from shared_control.contracts import VIOLATION_EXCESS as SHARED
+
+    assert VIOLATION_EXCESS is SHARED  # one source, below both the rig and the reward
+    p = tmp_path / "rig.toml"
+    p.write_text("[reward]\nviolation_penalty = 4\nviolation_excess = 'authority'\n")
+    rig = load_rig(p)
+    assert (rig.violation_penalty, rig.violation_excess) == (4.0, "authority")
+    assert rig.as_dict()["violation_excess"] == "authority" and load_rig(write_rig_template(tmp_path / "t.toml")
+                                                                        ).violation_excess == "relative"
+    parser = build_parser()
+    for extra, want in (([], "authority"), (["--violation-excess", "relative"], "relative")):
+        args = parser.parse_args(["train", "--rig", str(p), "--scenario", "I-1", "--out", str(tmp_path / "o"),
+                                  *extra])
+        reward = _env_from_args(args, safety=False).config.reward
+        assert (reward.violation_excess, reward.violation_penalty) == (want, 4.0)
