@@ -121,7 +121,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                 tensorboard=args.tensorboard, progress=not args.no_progress)
     source = _trainee_source(args, env)
     res.agent.save(ckpt, {**{k: v for k, v in source.items() if v is not None}, "episodes": str(len(res.episodes)),
-                          "seed": str(args.seed), "rig": json.dumps(rig.as_dict())}, overwrite=True)
+                          "seed": str(args.seed), "rig": json.dumps(rig.as_dict()),
+                          "reward": json.dumps(asdict(env.config.reward))}, overwrite=True)
     star = env.omega_star if args.trainee == "stationary" else None
     plot_training(out / "training.png", res.episodes, f"training on {_trainee_label(args, env)}", star)
     last = res.episodes[-1]
@@ -137,6 +138,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                    res.env_seconds + res.learn_seconds, 1e-12),
                "rmse_limit_m": env.config.rmse_limit or env.scenario.rmse_limit, "dt": env.config.dt,
                "window": env.config.window, "violation_penalty": env.config.violation_penalty,
+               "violation_excess": env.config.reward.violation_excess,
                "reward_length_unit_m": env.config.reward_length_unit, "safety": env.config.safety,
                "observation": env.config.observation, "cut_cost": env.config.cut_cost,
                "swing_cost": env.config.swing_cost,

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from rl.ceiling import STACKS, layers_table, score_trainee, summarize_layers
 from rl.ddpg import DDPGConfig
+from rl.ensemble import ENSEMBLE_MANIFEST
 from rl.env import EngagementEnv
 from rl.optimum import optimal_engagement
 from rl.reproduce import (
@@ -79,9 +80,9 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     recipe = recipe or GeneralistRecipe()
     if learning_step not in ("compiled", "torch"):
         raise ValueError(f"learning_step must be 'compiled' or 'torch', got {learning_step!r}")
-    if per_case and (recipe.nonstationary_fraction > 0 or recipe.selection != "omega"):
+    if per_case and (recipe.nonstationary_fraction > 0 or recipe.selection != "omega" or recipe.members > 1):
         raise ValueError("--per-case trains each case on its own stationary trainee and keeps its last snapshot: "
-                         "--nonstationary-fraction and --selection apply to the generalist only")
+                         "--nonstationary-fraction, --selection and --members apply to the generalist only")
     t_start = time.perf_counter()
     out = Path(out)
     names = [get_scenario(c).name for c in (cases or list(SCENARIOS))]
@@ -106,19 +107,24 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
             logs[case] = res
             res.agent.save(out / f"agent_{case}.safetensors", {"case": case, "trainee": f"case {case}",
                                                                  "episodes": str(episodes), "seed": str(seed),
-                                                                 "rig": BUILT_IN_RIG}, overwrite=True)
+                                                                 "rig": BUILT_IN_RIG,
+                                                                 "reward": json.dumps(asdict(rewards[case]))},
+                           overwrite=True)
             plot_training(out / "figures" / f"training_{case}.png", res.episodes,
                           f"Case {case}: training (Algorithm 1)", optimal_engagement(case))
     else:
         res, selection = train_generalist(cfg, episodes, seed, log_csv=out / "training_generalist.csv",
                                           progress=progress, recipe=recipe)
+        trained_on = generalist_reward(recipe)
         about = {"trainee": "distribution", "episodes": str(episodes), "rig": BUILT_IN_RIG,
-                 "recipe": json.dumps(asdict(recipe))}
+                 "recipe": json.dumps(asdict(recipe)), "reward": json.dumps(asdict(trained_on))}  # (not the rig's)
+        _remove_other_layout(out, ensemble=bool(res.members))
         if res.members:  # an ensemble: a folder of the members' checkpoints and its manifest
             seeds = member_seeds(seed, recipe.members)
             res.agent.save(out / "agent_generalist", {**about, "seeds": ",".join(map(str, seeds)),
                                                       "selected_episodes": ",".join(map(str, selection["episode"]))},
-                           overwrite=True)
+                           overwrite=True, member_metadata=[{"seed": str(s_), "selected_episode": str(ep)}
+                                                            for s_, ep in zip(seeds, selection["episode"])])
             for s_, m, ep in zip(seeds, res.members, selection["episode"]):
                 plot_training(out / "figures" / f"training_generalist_seed{s_}.png", m.episodes,
                               f"Generalist seed {s_}, one of {len(seeds)} trained together (Algorithm 1)",
@@ -129,7 +135,6 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
             plot_training(out / "figures" / "training_generalist.png", res.episodes,
                           "Generalist: training over a distribution of trainees (Algorithm 1)",
                           selected=selection["episode"])
-        trained_on = generalist_reward(recipe)
         for case in names:
             agents[case] = res.agent
             logs[case] = res
@@ -195,6 +200,22 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     return doc
 
 
+def _remove_other_layout(out: Path, ensemble: bool) -> None:
+    """Before the generalist is saved (the results it replaces were allowed to go: a fresh folder or ``--force``):
+    remove what an earlier run of the other layout left, so that no checkpoint or figure in ``out`` is one that
+    ``results.json`` does not describe (one agent: ``agent_generalist.safetensors`` and its training figure; an
+    ensemble: the folder ``agent_generalist/`` and one figure per member)."""
+    import shutil
+
+    for fig in (out / "figures").glob("training_generalist_seed*.png"):
+        fig.unlink()
+    if ensemble:
+        for old in (out / "agent_generalist.safetensors", out / "figures" / "training_generalist.png"):
+            old.unlink(missing_ok=True)
+    elif (out / "agent_generalist" / ENSEMBLE_MANIFEST).is_file() and not (out / "agent_generalist").is_symlink():
+        shutil.rmtree(out / "agent_generalist")
+
+
 def recipe_text(recipe: dict) -> str:
     """How the agent was trained, in words, from its recipe's fields."""
     generalists = (f"the generalist's reward (penalty {GENERALIST_VIOLATION_PENALTY:g} per unit of "
@@ -217,7 +238,8 @@ def recipe_text(recipe: dict) -> str:
     chosen = "engagement behind the layers" if recipe.get("selection") == "engagement" else "nearness to ω*"
     k = int(recipe.get("members") or 1)
     parts.append(f"its snapshot chosen by {chosen}" if k == 1 else
-                 f"each one's snapshot chosen by {chosen}; the median of {k} generalists trained together")
+                 f"each one's snapshot chosen by {chosen}; the median of {k} generalists trained together (seeds "
+                 f"{k}·s … {k}·s + {k - 1} for seed s)")
     return ", ".join(parts)
 
 

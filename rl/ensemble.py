@@ -39,6 +39,11 @@ MAX_MEMBERS = 64
 _FORMAT = "dualtrain-ensemble"
 
 
+def _member_index(name: str) -> int:
+    """N of a member's file name ``member_N.safetensors``."""
+    return int(name[len("member_") : -len(".safetensors")])
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -95,19 +100,24 @@ class MedianEnsemble:
         """The ensemble of the members' numpy policies (the live path's)."""
         return MedianEnsemble([m.numpy_policy() if hasattr(m, "numpy_policy") else m for m in self.members])
 
-    def save(self, folder: str | Path, metadata: dict[str, str] | None = None, *, overwrite: bool = False) -> Path:
+    def save(self, folder: str | Path, metadata: dict[str, str] | None = None, *, overwrite: bool = False,
+             member_metadata: list[dict[str, str]] | None = None) -> Path:
         """Write each member's checkpoint and the manifest into ``folder``; an existing ensemble is kept unless
-        ``overwrite``."""
+        ``overwrite``.  ``member_metadata``: what each member's own checkpoint records besides ``metadata`` (its
+        seed, its kept episode), one per member in order."""
         if len(self.members) > MAX_MEMBERS:
             raise ValueError(f"an ensemble saves at most {MAX_MEMBERS} members, got {len(self.members)}")
         out = Path(folder)
         manifest = out / ENSEMBLE_MANIFEST
         if manifest.exists() and not overwrite:
             raise FileExistsError(f"{manifest} exists (overwrite=True, --force on the command line, replaces it)")
+        own = list(member_metadata) if member_metadata is not None else [{}] * len(self.members)
+        if len(own) != len(self.members):
+            raise ValueError(f"member_metadata names {len(own)} members, the ensemble has {len(self.members)}")
         out.mkdir(parents=True, exist_ok=True)
         files = {}
-        for i, m in enumerate(self.members):
-            path = m.save(out / f"member_{i}.safetensors", metadata, overwrite=True)
+        for i, (m, mine) in enumerate(zip(self.members, own)):
+            path = m.save(out / f"member_{i}.safetensors", {**(metadata or {}), **mine}, overwrite=True)
             files[path.name] = _sha256(path)
         manifest.write_text(json.dumps({"format": _FORMAT, "format_version": 1, "members": files,
                                         "obs_dim": self.obs_dim, "metadata": metadata or {}}, indent=1))
@@ -143,9 +153,10 @@ class MedianEnsemble:
         if not isinstance(members, dict) or not 1 <= len(members) <= MAX_MEMBERS:
             raise CheckpointError(f"{manifest}: 'members' must map 1 to {MAX_MEMBERS} member files to their SHA-256")
         verified = []
-        for name, digest in sorted(members.items()):
+        for name in members:
             if not (isinstance(name, str) and _MEMBER.fullmatch(name)):
                 raise CheckpointError(f"{manifest}: {name!r} is not a member's name (member_N.safetensors)")
+        for name, digest in sorted(members.items(), key=lambda kv: _member_index(kv[0])):  # member_2 before member_10
             data = _read_file(root / name, _MEMBER_MAX)
             if hashlib.sha256(data).hexdigest() != digest:
                 raise CheckpointError(f"{root / name}: its bytes do not match the manifest's SHA-256")

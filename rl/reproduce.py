@@ -272,8 +272,9 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     "omega", nearest ω* without the layers (the paper's cases' measure), or "engagement", η less the layers'
     cuts behind the default layers.
 
-    With ``recipe.members`` > 1 the generalists of :func:`member_seeds` train together (one batched learning step,
-    each member the very agent it would be trained alone), each keeps its own validated snapshot, and the result's
+    With ``recipe.members`` > 1 the generalists of :func:`member_seeds` train together (one batched learning step;
+    with the compiled step, ``cfg.fused_step``, each member is to the bit the agent its seed trains alone; with
+    torch's, to float rounding), each keeps its own validated snapshot, and the result's
     agent is their median (:class:`rl.ensemble.MedianEnsemble`; ``members`` holds each one's result); the record's
     ``episode`` is then the members' chosen episodes, its errors the worst and the mean over the members, and
     ``members`` each one's own record.
@@ -333,12 +334,13 @@ def _train_together(cfg: DDPGConfig, episodes: int, seed: int, *, steps, log_csv
 
     seeds = member_seeds(seed, recipe.members)
     envs = [_training_env(recipe, env_kwargs) for _ in seeds]
-    batched = BatchedDDPG(seeds, int(np.prod(envs[0].observation_space.shape)), 1, cfg)
+    batched = BatchedDDPG(seeds, int(np.prod(envs[0].observation_space.shape)), 1, cfg,
+                          kernel="auto" if cfg.fused_step else "torch")  # the learning step the config names
     members = [TrainResult(agent=a) for a in batched.agents]
     selectors, fh = [], None
     try:
-        if select:
-            selectors = [_selector(s, envs[0].config.observation, recipe.selection, episodes, cfg) for s in seeds]
+        for s in seeds if select else ():  # each appended as it starts: an error in the next still closes it
+            selectors.append(_selector(s, envs[0].config.observation, recipe.selection, episodes, cfg))
         if log_csv is not None:  # each member's episodes as they end, the member named by its seed
             Path(log_csv).parent.mkdir(parents=True, exist_ok=True)
             fh = open(log_csv, "w", newline="")

@@ -155,3 +155,16 @@ def test_the_bytes_loaded_are_the_bytes_checked(tmp_path, monkeypatch):
     ens = MedianEnsemble.load(folder)
     assert ens.members[0](obs) == pytest.approx(was)  # the checked bytes, not the swapped-in agent
     assert DDPG.load(folder / "member_0.safetensors")(obs) == pytest.approx(other(obs))  # the swap did happen
+
+
+def test_more_than_ten_members_load_in_the_order_they_were_saved(tmp_path):
+    """member_10 comes after member_9, not after member_1: the members keep their order (and their own metadata)."""
+    values = [0.05 + 0.07 * i for i in range(12)]
+    MedianEnsemble([_constant(v) for v in values]).save(tmp_path / "ens", {"run": "x"},
+                                                        member_metadata=[{"i": str(i)} for i in range(12)])
+    ens = MedianEnsemble.load(tmp_path / "ens")
+    obs = np.zeros(3, np.float32)
+    assert [round(m(obs), 6) for m in ens.members] == pytest.approx([round(v, 6) for v in values], abs=1e-5)
+    assert [m.metadata["i"] for m in ens.members] == [str(i) for i in range(12)] and ens.metadata["run"] == "x"
+    with pytest.raises(ValueError, match="member_metadata names 2 members, the ensemble has 12"):
+        MedianEnsemble([_constant(v) for v in values]).save(tmp_path / "bad", member_metadata=[{}, {}])

@@ -104,6 +104,8 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
     assert 0.0 <= sel["validation_mean_error"] <= sel["validation_worst_error"] <= 1.0
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.metadata["selected_episode"] == "3"
+    trained = json.loads(agent.metadata["reward"])  # the reward it trained on (the rig's is the built-in's)
+    assert (trained["violation_excess"], trained["violation_penalty"]) == ("authority", 4.0)
     # the case's row also says what the generalist's reward pays most for (penalty 4 per unit of authority excess,
     # Δ in dm), and how far from it
     from rl import reward_optimal_engagement
@@ -186,6 +188,7 @@ def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(t
     chosen snapshot and validation errors are those of its seed trained alone, its episodes are logged under its
     seed, and the agent deployed is the median of the members."""
     import csv
+    from dataclasses import replace
 
     import numpy as np
 
@@ -196,27 +199,36 @@ def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(t
         return DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, seed=seed)
 
     assert member_seeds(0, 1) == [0] and member_seeds(1, 3) == [3, 4, 5]
-    res, sel = train_generalist(cfg(1), 4, 1, steps=20, progress=False, recipe=GeneralistRecipe(members=2),
+    episodes = 12  # the snapshots of episodes 10 and 12 are evaluated: each member's choice is a real one
+    res, sel = train_generalist(cfg(1), episodes, 1, steps=10, progress=False, recipe=GeneralistRecipe(members=2),
                                 log_csv=tmp_path / "log.csv")
     assert isinstance(res.agent, MedianEnsemble) and len(res.members) == 2
     compared = 0
     for member, record, seed in zip(res.members, sel["members"], (2, 3)):
-        alone, own = train_generalist(cfg(seed), 4, seed, steps=20, progress=False)
-        mine, theirs = member.agent.state_tensors(), alone.agent.state_tensors()
-        assert member.agent.learn_steps == alone.agent.learn_steps == 4 * 20 - 7
+        alone, own = train_generalist(cfg(seed), episodes, seed, steps=10, progress=False)
+        assert [e["episode"] for e in own["evaluations"]] == [10, 12]
+        mine, theirs = member.agent.state_tensors(), alone.agent.state_tensors()  # the kept snapshots
+        assert member.agent.learn_steps == alone.agent.learn_steps == episodes * 10 - 7
         for k in theirs:
             assert torch.equal(mine[k], theirs[k]), k
             compared += 1
         assert record["seed"] == seed and {k: record[k] for k in own} == own
         assert [e.episode_return for e in member.episodes] == [e.episode_return for e in alone.episodes]
     assert compared == 2 * 16  # four networks × two layers × weights and biases, per member
-    assert sel["episode"] == [4, 4] and sel["validation_worst_error"] == max(r["validation_worst_error"]
-                                                                            for r in sel["members"])
+    assert sel["episode"] == [r["episode"] for r in sel["members"]]
+    assert sel["validation_worst_error"] == max(r["validation_worst_error"] for r in sel["members"])
     rows = list(csv.DictReader(open(tmp_path / "log.csv")))
-    assert [(r["seed"], r["episode"]) for r in rows] == [(s, str(e)) for e in range(1, 5) for s in ("2", "3")]
+    assert [(r["seed"], r["episode"]) for r in rows] == [(s, str(e)) for e in range(1, episodes + 1)
+                                                         for s in ("2", "3")]
     obs = np.random.default_rng(0).uniform(0, 1, (20, 3)).astype(np.float32)
     for o in obs:
         assert res.agent(o) == pytest.approx(float(np.median([m.agent(o) for m in res.members])))
+    # torch's learning step when the config names it (batched products: the same to float rounding)
+    slow = DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, seed=1, fused_step=False)
+    both, _ = train_generalist(slow, 2, 1, steps=10, progress=False, recipe=GeneralistRecipe(members=2), select=False)
+    alone, _ = train_generalist(replace(slow, seed=2), 2, 2, steps=10, progress=False, select=False)
+    mine, theirs = both.members[0].agent.state_tensors(), alone.agent.state_tensors()
+    assert alone.agent.learn_steps == 13 and all(torch.allclose(mine[k], theirs[k], atol=1e-6) for k in theirs)
 
 
 def test_reproduce_deploys_the_median_of_the_generalists_it_trained_together(tmp_path):
@@ -238,5 +250,27 @@ def test_reproduce_deploys_the_median_of_the_generalists_it_trained_together(tmp
     assert "the median of 2 generalists trained together" in (tmp_path / "results.md").read_text()
     for seed in (0, 1):
         assert (tmp_path / "figures" / f"training_generalist_seed{seed}.png").stat().st_size > 0
+    assert [m.metadata["seed"] for m in ens.members] == ["0", "1"]  # each member's own seed and kept episode
+    assert [m.metadata["selected_episode"] for m in ens.members] == ["2", "2"]
     written = [str(f.relative_to(tmp_path)) for f in tmp_path.rglob("*") if f.is_file()]
     assert [w for w in written if not writes("reproduce", w)] == []  # the docs' registry
+    # replaced (--force) by one agent: what the ensemble left goes before the agent is saved
+    from dualtrain.reproduce import _remove_other_layout
+
+    (tmp_path / "agent_generalist.safetensors").write_bytes(b"an older run's")
+    _remove_other_layout(tmp_path, ensemble=True)  # an ensemble replaces one agent's checkpoint and figure
+    assert not (tmp_path / "agent_generalist.safetensors").exists() and (tmp_path / "agent_generalist").is_dir()
+    _remove_other_layout(tmp_path, ensemble=False)
+    assert not (tmp_path / "agent_generalist").exists()
+    assert not list((tmp_path / "figures").glob("training_generalist_seed*.png"))
+    mine = tmp_path / "agent_generalist"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("not an ensemble")
+    _remove_other_layout(tmp_path, ensemble=False)  # a folder without the manifest is not ours: kept
+    assert (mine / "notes.txt").is_file()
+
+
+def test_members_with_per_case_is_refused_before_anything_trains(tmp_path, capsys):
+    assert main(["reproduce", "--per-case", "--members", "2", "--cases", "I-1", "--out", str(tmp_path / "x"),
+                 "--no-progress"]) == 2
+    assert "--members apply to the generalist only" in capsys.readouterr().err and not (tmp_path / "x").exists()
