@@ -183,7 +183,7 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
         GeneralistRecipe(members=0)
 
 
-def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(tmp_path):
+def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(tmp_path, monkeypatch):
     """``GeneralistRecipe.members``: the seeds of member_seeds train in one batched step; each member's weights,
     chosen snapshot and validation errors are those of its seed trained alone, its episodes are logged under its
     seed, and the agent deployed is the median of the members."""
@@ -192,8 +192,19 @@ def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(t
 
     import numpy as np
 
+    import rl.reproduce
     from rl.ensemble import MedianEnsemble
     from rl.reproduce import GeneralistRecipe, member_seeds, train_generalist
+    from rl.selection import PolicySelector
+
+    class InProcess(PolicySelector):  # the same evaluations and choice as the background worker's (tested there)
+        def __init__(self, make, config):
+            super().__init__(make(), config)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(rl.reproduce, "BackgroundSelector", InProcess)  # no interpreter started per selection
 
     def cfg(seed):
         return DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, seed=seed)
