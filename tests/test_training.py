@@ -68,27 +68,63 @@ def test_reproduce_quick_per_case_one_case(tmp_path):
 
 
 def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path):
-    """A forecast agent trained behind the layers, its snapshot chosen by engagement: the checkpoint takes eight
-    inputs, results.json and results.md say how it was trained, and the selection ran behind the layers."""
+    """Two forecast agents trained together behind the layers, each snapshot chosen by engagement, deployed as their
+    median: the ensemble takes eight inputs, each member records its seed and kept episode, results.json and
+    results.md say how it was trained, and the selection ran behind the layers."""
     import json
 
     from dualtrain.reproduce import reproduce
+    from rl.ensemble import MedianEnsemble
     from rl.reproduce import GeneralistRecipe
+    from shared_control.argtypes import writes
 
     recipe = GeneralistRecipe(observation="forecast", behind_layers=True, nonstationary_fraction=0.5, cut_cost=0.1,
-                              selection="engagement")
+                              selection="engagement", members=2)
     reproduce(tmp_path, cases=["II-1"], episodes=2, runs=1, steps=10, progress=False, recipe=recipe)
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["meta"]["recipe"] == {"observation": "forecast", "behind_layers": True,
                                       "nonstationary_fraction": 0.5, "cut_cost": 0.1, "swing_cost": 0.0,
                                       "selection": "engagement", "violation_excess": None,
-                                      "violation_penalty": None, "members": 1}
-    agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
-    assert agent.obs_dim == 8 and json.loads(agent.metadata["recipe"]) == data["meta"]["recipe"]
+                                      "violation_penalty": None, "members": 2}
+    ens = MedianEnsemble.load(tmp_path / "agent_generalist")
+    assert len(ens) == 2 and ens.obs_dim == 8 and json.loads(ens.metadata["recipe"]) == data["meta"]["recipe"]
+    assert ens.metadata["seeds"] == "0,1" and ens.metadata["selected_episodes"] == "2,2"
+    assert [m.metadata["seed"] for m in ens.members] == ["0", "1"]  # each member's own seed and kept episode
+    assert [m.metadata["selected_episode"] for m in ens.members] == ["2", "2"]
+    assert not (tmp_path / "agent_generalist.safetensors").exists()
+    sel = data["meta"]["selection"]
+    assert sel["episode"] == [2, 2] and [m["seed"] for m in sel["members"]] == [0, 1]
+    assert 0.0 <= sel["validation_worst_error"] <= 2.0  # 1 − η plus the priced cuts
     text = (tmp_path / "results.md").read_text()
     assert "behind the default layers, the forecast observation, 50% of its trainees non-stationary" in text
-    assert "chosen by engagement behind the layers" in text
-    assert 0.0 <= data["meta"]["selection"]["validation_worst_error"] <= 2.0  # 1 − η plus the priced cuts
+    assert "chosen by engagement behind the layers; the median of 2 generalists trained together" in text
+    for seed in (0, 1):
+        assert (tmp_path / "figures" / f"training_generalist_seed{seed}.png").stat().st_size > 0
+    written = [str(f.relative_to(tmp_path)) for f in tmp_path.rglob("*") if f.is_file()]
+    assert [w for w in written if not writes("reproduce", w)] == []  # the docs' registry
+
+
+def test_a_rerun_of_the_other_layout_leaves_nothing_of_the_earlier_agent(tmp_path):
+    """``--force`` from one agent to an ensemble or back: what the earlier layout saved goes before the new agent
+    is saved (an ensemble's folder only when it holds its manifest)."""
+    from dualtrain.reproduce import _remove_other_layout
+    from rl.ensemble import ENSEMBLE_MANIFEST
+
+    (tmp_path / "figures").mkdir()
+    for name in ("agent_generalist.safetensors", "figures/training_generalist.png"):
+        (tmp_path / name).write_bytes(b"an older run's")
+    _remove_other_layout(tmp_path, ensemble=True)
+    assert not list(tmp_path.rglob("*.safetensors")) and not list(tmp_path.rglob("*.png"))
+    folder = tmp_path / "agent_generalist"
+    folder.mkdir()
+    (folder / ENSEMBLE_MANIFEST).write_text("{}")
+    (tmp_path / "figures" / "training_generalist_seed3.png").write_bytes(b"png")
+    _remove_other_layout(tmp_path, ensemble=False)
+    assert not folder.exists() and not list((tmp_path / "figures").iterdir())
+    folder.mkdir()
+    (folder / "notes.txt").write_text("not an ensemble")
+    _remove_other_layout(tmp_path, ensemble=False)  # a folder without the manifest is not ours: kept
+    assert (folder / "notes.txt").is_file()
 
 
 def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
@@ -205,6 +241,8 @@ def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(t
             pass
 
     monkeypatch.setattr(rl.reproduce, "BackgroundSelector", InProcess)  # no interpreter started per selection
+    every = rl.reproduce.validation_envs
+    monkeypatch.setattr(rl.reproduce, "validation_envs", lambda *a, **k: every(*a, **k)[::5])  # 3 of the 14
 
     def cfg(seed):
         return DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, seed=seed)
@@ -240,45 +278,6 @@ def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(t
     alone, _ = train_generalist(replace(slow, seed=2), 2, 2, steps=10, progress=False, select=False)
     mine, theirs = both.members[0].agent.state_tensors(), alone.agent.state_tensors()
     assert alone.agent.learn_steps == 13 and all(torch.allclose(mine[k], theirs[k], atol=1e-6) for k in theirs)
-
-
-def test_reproduce_deploys_the_median_of_the_generalists_it_trained_together(tmp_path):
-    import json
-
-    from dualtrain.reproduce import reproduce
-    from rl.ensemble import MedianEnsemble
-    from rl.reproduce import GeneralistRecipe
-    from shared_control.argtypes import writes
-
-    reproduce(tmp_path, cases=["II-1"], episodes=2, runs=1, steps=10, progress=False,
-              recipe=GeneralistRecipe(members=2))
-    data = json.loads((tmp_path / "results.json").read_text())
-    sel = data["meta"]["selection"]
-    assert sel["episode"] == [2, 2] and [m["seed"] for m in sel["members"]] == [0, 1]
-    ens = MedianEnsemble.load(tmp_path / "agent_generalist")
-    assert len(ens) == 2 and ens.metadata["seeds"] == "0,1" and ens.metadata["selected_episodes"] == "2,2"
-    assert not (tmp_path / "agent_generalist.safetensors").exists()
-    assert "the median of 2 generalists trained together" in (tmp_path / "results.md").read_text()
-    for seed in (0, 1):
-        assert (tmp_path / "figures" / f"training_generalist_seed{seed}.png").stat().st_size > 0
-    assert [m.metadata["seed"] for m in ens.members] == ["0", "1"]  # each member's own seed and kept episode
-    assert [m.metadata["selected_episode"] for m in ens.members] == ["2", "2"]
-    written = [str(f.relative_to(tmp_path)) for f in tmp_path.rglob("*") if f.is_file()]
-    assert [w for w in written if not writes("reproduce", w)] == []  # the docs' registry
-    # replaced (--force) by one agent: what the ensemble left goes before the agent is saved
-    from dualtrain.reproduce import _remove_other_layout
-
-    (tmp_path / "agent_generalist.safetensors").write_bytes(b"an older run's")
-    _remove_other_layout(tmp_path, ensemble=True)  # an ensemble replaces one agent's checkpoint and figure
-    assert not (tmp_path / "agent_generalist.safetensors").exists() and (tmp_path / "agent_generalist").is_dir()
-    _remove_other_layout(tmp_path, ensemble=False)
-    assert not (tmp_path / "agent_generalist").exists()
-    assert not list((tmp_path / "figures").glob("training_generalist_seed*.png"))
-    mine = tmp_path / "agent_generalist"
-    mine.mkdir()
-    (mine / "notes.txt").write_text("not an ensemble")
-    _remove_other_layout(tmp_path, ensemble=False)  # a folder without the manifest is not ours: kept
-    assert (mine / "notes.txt").is_file()
 
 
 def test_members_with_per_case_is_refused_before_anything_trains(tmp_path, capsys):
