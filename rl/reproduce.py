@@ -301,11 +301,15 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
 
 def _selector(seed: int, observation: str, criterion: str, episodes: int, cfg: DDPGConfig):
     """The selection of seed ``seed``'s snapshot: on the CPU its evaluations run in a second process while training
-    goes on (the same evaluations, the same choice as PolicySelector's: rl.background_selection)."""
+    goes on (the same evaluations, the same choice as PolicySelector's: rl.background_selection). A training too
+    short to evaluate any snapshot before its last (``episodes`` ≤ the first evaluation) has nothing to overlap
+    with: its one evaluation runs here, without starting an interpreter for it."""
     make = partial(validation_envs, seed, observation, safety=criterion == "engagement")
     sel_cfg = SelectionConfig(start=max(10, episodes // 3), criterion=criterion)
     on_cpu = str(cfg.device).split(":")[0] == "cpu"
-    return BackgroundSelector(make, sel_cfg) if on_cpu else PolicySelector(make(), sel_cfg)
+    if on_cpu and episodes > sel_cfg.start:
+        return BackgroundSelector(make, sel_cfg)
+    return PolicySelector(make(), sel_cfg)
 
 
 def _record(chosen, history, episodes: int) -> dict:

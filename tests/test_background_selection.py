@@ -65,3 +65,17 @@ def test_a_failure_in_the_worker_is_raised_at_the_next_episode_and_by_finish():
         sel.finish(agent, 1)
     with pytest.raises(ValueError, match="on the CPU"):
         BackgroundSelector(list).consider(SimpleNamespace(device=SimpleNamespace(type="cuda")), 1)
+
+
+def test_the_generalists_selection_runs_beside_training_only_when_there_is_training_to_run_beside():
+    """A training that evaluates snapshots before its last runs them in the worker; one too short for any (only its
+    last is evaluated) evaluates here, without starting an interpreter for the one evaluation."""
+    from rl.reproduce import _selector
+
+    short = _selector(0, "paper", "omega", 10, DDPGConfig())  # the first evaluation is at episode 10: its last
+    assert type(short) is PolicySelector and len(short.envs) == 14
+    long = _selector(0, "paper", "omega", 40, DDPGConfig())
+    try:
+        assert isinstance(long, BackgroundSelector) and long.config.start == 13
+    finally:
+        long.close()
