@@ -30,7 +30,7 @@ from rl.reproduce import (
     GeneralistRecipe,
     episodes_for,
     generalist_reward,
-    member_seeds,
+    members_metadata,
     score_case,
     train_generalist,
 )
@@ -120,11 +120,10 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
                  "recipe": json.dumps(asdict(recipe)), "reward": json.dumps(asdict(trained_on))}  # (not the rig's)
         _remove_other_layout(out, ensemble=bool(res.members))
         if res.members:  # an ensemble: a folder of the members' checkpoints and its manifest
-            seeds = member_seeds(seed, recipe.members)
+            seeds = [r["seed"] for r in selection["members"]]
             res.agent.save(out / "agent_generalist", {**about, "seeds": ",".join(map(str, seeds)),
                                                       "selected_episodes": ",".join(map(str, selection["episode"]))},
-                           overwrite=True, member_metadata=[{"seed": str(s_), "selected_episode": str(ep)}
-                                                            for s_, ep in zip(seeds, selection["episode"])])
+                           overwrite=True, member_metadata=members_metadata(selection))
             for s_, m, ep in zip(seeds, res.members, selection["episode"]):
                 plot_training(out / "figures" / f"training_generalist_seed{s_}.png", m.episodes,
                               f"Generalist seed {s_}, one of {len(seeds)} trained together (Algorithm 1)",

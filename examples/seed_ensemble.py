@@ -31,6 +31,7 @@ from rl.reproduce import (
     TRAINING_CONFIG,
     GeneralistRecipe,
     member_seeds,
+    members_metadata,
     score_case,
     train_generalist,
 )
@@ -70,8 +71,7 @@ def main() -> None:
     cfg = DDPGConfig(**{**asdict(TRAINING_CONFIG), "seed": args.seed})
     res, selection = train_generalist(cfg, args.episodes, args.seed, recipe=recipe)
     res.agent.save(args.out, {"seeds": ",".join(map(str, seeds))}, overwrite=True,
-                   member_metadata=[{"seed": str(s), "selected_episode": str(e)}
-                                    for s, e in zip(seeds, selection["episode"])])
+                   member_metadata=members_metadata(selection))
     policies = [(f"seed {s}", m.agent.numpy_policy()) for s, m in zip(seeds, res.members)]
     policies.append((f"median of {len(seeds)}", res.agent.numpy_policy()))
     scores = run_cells(score, [p for _, p in policies], EngineConfig(workers=2), desc="scoring")

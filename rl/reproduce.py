@@ -42,7 +42,7 @@ __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VI
            "GENERALIST_VIOLATION_EXCESS",
            "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env", "generalist_reward",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist",
-           "member_seeds", "MAX_TOGETHER"]
+           "member_seeds", "members_metadata", "MAX_TOGETHER"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
@@ -72,6 +72,12 @@ GENERALIST_ROUGHNESS_POWER = 2.0
 
 MAX_TOGETHER = 16
 """The most generalists :class:`GeneralistRecipe` trains together (``members``)."""
+
+
+def members_metadata(selection: dict) -> list[dict[str, str]]:
+    """What each member's checkpoint records of its own (its seed, its kept episode), from the selection record of
+    :func:`train_generalist` with ``members`` > 1 (``MedianEnsemble.save``'s ``member_metadata``)."""
+    return [{"seed": str(r["seed"]), "selected_episode": str(r["episode"])} for r in selection["members"]]
 
 
 def member_seeds(seed: int, members: int) -> list[int]:
@@ -287,7 +293,7 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     if not select:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
                     desc="training generalist")
-        return res, _record(None, [], episodes)
+        return res, _selection_record(None, [], episodes)
     selector = _selector(seed, env.config.observation, recipe.selection, episodes, cfg)
     try:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
@@ -296,7 +302,7 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     finally:
         if isinstance(selector, BackgroundSelector):
             selector.close()
-    return res, _record(chosen, selector.history, episodes)
+    return res, _selection_record(chosen, selector.history, episodes)
 
 
 def _selector(seed: int, observation: str, criterion: str, episodes: int, cfg: DDPGConfig):
@@ -312,7 +318,7 @@ def _selector(seed: int, observation: str, criterion: str, episodes: int, cfg: D
     return PolicySelector(make(), sel_cfg)
 
 
-def _record(chosen, history, episodes: int) -> dict:
+def _selection_record(chosen, history, episodes: int) -> dict:
     """The selection's record: the chosen snapshot's episode and validation errors, and every evaluation (without
     a selection: the last episode and no errors)."""
     if chosen is None:
@@ -365,8 +371,7 @@ def _train_together(cfg: DDPGConfig, episodes: int, seed: int, *, steps, log_csv
         bar = tqdm(range(episodes), desc=f"training {len(seeds)} generalists", disable=not progress, unit="ep")
         clock = algorithm1(envs, batched.agents, batched.update, episodes=bar, steps=steps, seeds=batched.seeds,
                            on_episode=on_episode, overlap=batched)
-        batched.close()
-        chosen = [sel.finish(a, episodes) for sel, a in zip(selectors, batched.agents)] or [None] * len(seeds)
+        chosen = [sel.finish(a, episodes) for sel, a in zip(selectors, batched.agents)]
     finally:
         batched.close()
         for sel in selectors:
@@ -374,19 +379,19 @@ def _train_together(cfg: DDPGConfig, episodes: int, seed: int, *, steps, log_csv
                 sel.close()
         if fh is not None:
             fh.close()
-    records = [{"seed": s, **_record(c, sel.history if selectors else [], episodes)}
-               for s, c, sel in zip(seeds, chosen, selectors or [None] * len(seeds))]
-    for m in members:  # the clock is the batch's: each member's share of it
-        m.env_seconds, m.reset_seconds, m.learn_seconds = (x / len(seeds) for x in (clock.env, clock.reset,
-                                                                                      clock.learn))
+    if select:
+        records = [{"seed": s, **_selection_record(c, sel.history, episodes)}
+                   for s, c, sel in zip(seeds, chosen, selectors)]
+    else:
+        records = [{"seed": s, **_selection_record(None, [], episodes)} for s in seeds]
     res = TrainResult(agent=MedianEnsemble([m.agent for m in members]), episodes=members[0].episodes,
                       env_seconds=clock.env, reset_seconds=clock.reset, learn_seconds=clock.learn, members=members)
-    scored = [r for r in records if r["validation_worst_error"] is not None]
-    selection = {"episode": [r["episode"] for r in records],
-                 "validation_worst_error": max(r["validation_worst_error"] for r in scored) if scored else None,
-                 "validation_mean_error": float(np.mean([r["validation_mean_error"] for r in scored])) if scored
-                 else None,
-                 "validation_score": float(np.mean([r["validation_score"] for r in scored])) if scored else None,
-                 "validation_violations": sum(r["validation_violations"] for r in scored) if scored else None,
-                 "evaluations": [], "members": records}
+    over = {}  # the members' validation errors: the worst, the means, all windows over ε
+    if select:
+        over = {"validation_worst_error": max(r["validation_worst_error"] for r in records),
+                "validation_mean_error": float(np.mean([r["validation_mean_error"] for r in records])),
+                "validation_score": float(np.mean([r["validation_score"] for r in records])),
+                "validation_violations": sum(r["validation_violations"] for r in records)}
+    selection = {**_selection_record(None, [], episodes), **over, "episode": [r["episode"] for r in records],
+                 "members": records}
     return res, selection

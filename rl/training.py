@@ -34,7 +34,6 @@ class EpisodeLog:
     omega_star: float
     seconds: float
 
-
     @classmethod
     def of(cls, episode: int, run: EpisodeRun) -> EpisodeLog:
         """The log of episode ``episode`` (1-based) from what its environment did."""
@@ -70,7 +69,8 @@ class TrainResult:
     """Time spent in the agent's learning steps (s)."""
     members: list[TrainResult] = field(default_factory=list)
     """Where ``agent`` is an ensemble (:class:`rl.ensemble.MedianEnsemble`): each member's own result (its agent
-    and its log); ``episodes`` is then the first member's."""
+    and its log; the times are the ensemble's, its members trained in one loop); ``episodes`` is then the first
+    member's."""
 
 
 def train(env, config: DDPGConfig | None = None, *, episodes: int = 200, steps: int | None = None,
