@@ -18,7 +18,6 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import lfilter
 
 __all__ = ["modal_recursion"]
 
@@ -62,6 +61,8 @@ def modal_recursion(
     -------
     ndarray (S, N, D), real.
     """
+    from scipy.signal import lfilter
+
     M = np.ascontiguousarray(M, dtype=float)
     S = M.shape[0]
     m, N, D = U.shape
@@ -107,6 +108,8 @@ def modal_recursion(
 
 def _scalar_input(lam, V, c, z, modes, reverse):
     """Fast path for a scalar input per column: a pair needs one real filter, since s = c z."""
+    from scipy.signal import lfilter
+
     N, D = z.shape
     S = V.shape[0]
     z = np.ascontiguousarray(z)

@@ -44,7 +44,6 @@ from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 
 from .continuity import ContinuityConfig
 from .operators import (
@@ -241,6 +240,8 @@ def level_cap(m: NonStationaryTrainee, shape: np.ndarray) -> float:
 
 
 def _level_profile(m: NonStationaryTrainee, rng: np.random.Generator, X: np.ndarray, top: float) -> np.ndarray:
+    from scipy.ndimage import uniform_filter1d
+
     n, M, dt = X.shape[0], m.window_samples, m.dt
     width = max(int(round(m.transition / dt)), 1)
     per_level = math.pi / 2 * m.rmse_limit * _SHAPE_PEAK / (m.growth_budget * dt)  # samples per unit of Δℓ

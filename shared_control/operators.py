@@ -15,8 +15,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
-from scipy.signal import butter, lfilter, sosfiltfilt
 
 from .settings import DEFAULT_SETTINGS
 from .skill import assess_skill
@@ -219,6 +217,8 @@ def trainee_deviations(
     wandering.  ``D_r``: minimum-jerk out-and-back corrective sub-movements at
     Poisson times, plus 8–12 Hz tremor with slowly varying amplitude.
     """
+    from scipy.signal import lfilter
+
     rng = np.random.default_rng(seed)
     n = expert.shape[0]
     t = np.arange(n) * dt
@@ -268,6 +268,8 @@ def white_noise(rng: np.random.Generator, sigma: float, shape: tuple[int, ...]) 
 
 def band_limited_noise(rng: np.random.Generator, n: int, d: int, bandwidth_hz: float, dt: float) -> np.ndarray:
     """Zero-phase low-passed white noise (n, d), unit variance, without filter edge transients."""
+    from scipy.signal import butter, sosfiltfilt
+
     pad = int(round(5.0 / (bandwidth_hz * dt)))  # five time constants on each side, cropped
     sos = butter(2, bandwidth_hz, fs=1.0 / dt, output="sos")
     x = sosfiltfilt(sos, rng.normal(size=(n + 2 * pad, d)), axis=0)[pad : pad + n]
@@ -376,6 +378,8 @@ def calibrate_trainee(
     ValueError
         If the target skill cannot be reached at that deviation (the message gives the reachable range).
     """
+    from scipy.optimize import brentq
+
     if not (0.0 < target_skill < 1.0):
         raise ValueError(f"target_skill must lie in (0, 1), got {target_skill!r}")
     if not (target_deviation > 0 and math.isfinite(target_deviation)):

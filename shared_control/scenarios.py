@@ -24,7 +24,6 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .operators import (
     TASKS,
@@ -138,6 +137,7 @@ def expert_drift(rng: np.random.Generator, n: int, window: int, dt: float) -> np
 def scale_for_desired(E: np.ndarray, shape: np.ndarray, rmse_limit: float, omega: float, window: int) -> float:
     """The deviation scale s with ``max_k RMSE_k(E + ω s · shape) = ε``: the trainee for which ω is optimal
     against a desired trajectory (E = X_E − X_D)."""
+    from scipy.optimize import brentq
 
     k = E.shape[0] // window  # complete windows, as window_rmse
     e, x = E[: k * window].reshape(k, -1), shape[: k * window].reshape(k, -1)
@@ -290,6 +290,8 @@ def learning_trainee(scenario: Scenario, learning, seed: int | None = None):
 
 
 def _omega_check(sc: Scenario, tr: Trajectories) -> float:  # used by tests and docs
+    from scipy.optimize import brentq
+
     M = sc.window_samples
     if sc.reference == "desired":
         E = tr.expert - tr.desired

@@ -327,6 +327,15 @@ def test_train_and_regulate_refuse_an_existing_output_before_importing_torch(tmp
         assert f"{name} exists; use --force" in res.stderr and (out / name).read_text() == "mine"
 
 
+def test_the_command_line_starts_without_importing_torch_or_scipy():
+    """``--help``, ``--version`` and a refused argument answer in a fraction of a second: the parser and the packages
+    under it import neither torch nor scipy (each is imported where a command first needs it)."""
+    code = ("import sys\nfrom dualtrain.cli import build_parser\nimport shared_control, estimation, safety\n"
+            "build_parser()\nprint(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'scipy'}))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.split() == ["[]"], (res.stdout, res.stderr)
+
+
 def test_train_records_the_learning_step_that_ran(tmp_path):
     """(The default, compiled, step is what every other training test runs.)"""
     from rl.ddpg import DDPG

@@ -9,6 +9,16 @@ from rl import DDPGConfig, EngagementEnv, optimal_engagement, regulate, train
 from rl.ddpg import DDPG
 
 
+@pytest.fixture
+def few_validation_trainees(monkeypatch):
+    """Selection on 3 of the 14 validation trainees: what a test of the recording around it needs (the choice
+    itself is tested with every trainee in test_selection and test_background_selection)."""
+    import rl.reproduce
+
+    every = rl.reproduce.validation_envs
+    monkeypatch.setattr(rl.reproduce, "validation_envs", lambda *a, **k: every(*a, **k)[::5])
+
+
 def test_train_writes_a_log_and_regulate_returns_a_trace(tmp_path):
     env = EngagementEnv(scenario="I-1", episode_windows=10, safety=False)
     cfg = DDPGConfig(batch_size=16, learning_starts=16, hidden=(32,))
@@ -67,7 +77,7 @@ def test_reproduce_quick_per_case_one_case(tmp_path):
     assert len(written) >= 6 and [w for w in written if not writes("reproduce", w)] == []  # the docs' registry
 
 
-def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path):
+def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path, few_validation_trainees):
     """Two forecast agents trained together behind the layers, each snapshot chosen by engagement, deployed as their
     median: the ensemble takes eight inputs, each member records its seed and kept episode, results.json and
     results.md say how it was trained, and the selection ran behind the layers."""
@@ -80,7 +90,7 @@ def test_reproduce_trains_and_records_the_recipe_it_was_given(tmp_path):
 
     recipe = GeneralistRecipe(observation="forecast", behind_layers=True, nonstationary_fraction=0.5, cut_cost=0.1,
                               selection="engagement", members=2)
-    reproduce(tmp_path, cases=["II-1"], episodes=2, runs=1, steps=10, progress=False, recipe=recipe)
+    reproduce(tmp_path, cases=["II-1"], episodes=2, runs=1, steps=10, progress=False, recipe=recipe, workers=1)
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["meta"]["recipe"] == {"observation": "forecast", "behind_layers": True,
                                       "nonstationary_fraction": 0.5, "cut_cost": 0.1, "swing_cost": 0.0,
@@ -127,12 +137,12 @@ def test_a_rerun_of_the_other_layout_leaves_nothing_of_the_earlier_agent(tmp_pat
     assert (folder / "notes.txt").is_file()
 
 
-def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path):
+def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path, few_validation_trainees):
     import json
 
     from dualtrain.reproduce import reproduce
 
-    reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False)  # the CLI's job, shorter
+    reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False, workers=1)  # the CLI's job
     data = json.loads((tmp_path / "results.json").read_text())
     sel = data["meta"]["selection"]
     assert data["meta"]["mode"] == "generalist" and data["meta"]["episodes"] == 3
@@ -219,7 +229,8 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
         GeneralistRecipe(members=0)
 
 
-def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(tmp_path, monkeypatch):
+def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(tmp_path, monkeypatch,
+                                                                               few_validation_trainees):
     """``GeneralistRecipe.members``: the seeds of member_seeds train in one batched step; each member's weights,
     chosen snapshot and validation errors are those of its seed trained alone, its episodes are logged under its
     seed, and the agent deployed is the median of the members."""
@@ -241,8 +252,6 @@ def test_generalists_trained_together_are_each_the_agent_its_seed_trains_alone(t
             pass
 
     monkeypatch.setattr(rl.reproduce, "BackgroundSelector", InProcess)  # no interpreter started per selection
-    every = rl.reproduce.validation_envs
-    monkeypatch.setattr(rl.reproduce, "validation_envs", lambda *a, **k: every(*a, **k)[::5])  # 3 of the 14
 
     def cfg(seed):
         return DDPGConfig(hidden=(16,), batch_size=8, learning_starts=8, seed=seed)
