@@ -3,12 +3,13 @@
 The generalist's distribution of trainees (``rl.reproduce.generalist_env``: the trainee's ω* drawn in
 [0.3, 1.0], its roughness, task, threshold and noise from the episode's seed) is probed at the validation set's
 seven ω* (0.35–0.95), against the expert and against a desired trajectory, ``--draws`` times from seeds of their
-own (30 000 on: no training, validation or held-out seed). Each agent runs from 0.1 and 0.9 of ζ, as the
-selection runs it (60 decisions, the converged proposal the mean of the last 20, no layers), and its error is
-the mean of the two starts. The table gives the agents' median error at each ω*, and the reward's optimum
-(``rl.optimum.reward_optimum``, the constant the training reward pays most for) above ω* on the same trainees:
-an agent that learnt its reward perfectly would sit there. docs/results.md reads the ten-seed run's agents
-this way. About 10 s per agent and draw on 2 cores.
+own (from 1 000 000: above the training, validation and held-out trainees' seeds). Each agent runs from 0.1 and
+0.9 of ζ, as the ω* selection runs it (60 decisions, the converged proposal the mean of the last 20, no layers),
+and its error is the mean of the two starts. For each ω* the table gives the range over the probe trainees of
+the agents' median error, and of the reward's optimum above ω* (``rl.optimum.reward_optimum``: the constant
+the first agent's training reward, from its checkpoint, pays most for); an agent that learnt its reward
+perfectly would sit there. docs/results.md reads the ten-seed run's agents this way. About 10 s per agent and
+draw on 2 cores.
 
     python examples/error_by_omega.py AGENT [AGENT ...] [--members] [--draws 2] [--json FILE]
 
@@ -25,11 +26,13 @@ import numpy as np
 from rl.ensemble import MedianEnsemble
 from rl.optimum import reward_optimum
 from rl.reproduce import VALIDATION_OMEGAS, generalist_env, generalist_reward
+from rl.reward import RewardConfig
 from rl.training import load_policy
 from shared_control.observation import observation_of
 
-PROBE_SEED = 30_000
-"""Seeds of the probe trainees start here (training uses 0, 1, …; validation 10 000–19 999)."""
+PROBE_SEED = 1_000_000
+"""Seeds of the probe trainees start here (validation uses 10 000 + 1000·seed + …, the held-out trainees
+30 000 + 1000·seed + …)."""
 
 
 def converged_error(policy, env, starts=(0.1, 0.9), steps: int = 60, tail: int = 20) -> float:
@@ -64,7 +67,10 @@ def main() -> None:
             policies.append(pol)
             names.append(path)
     observation = observation_of(policies[0])
-    reward = generalist_reward()
+    if any(observation_of(pol) != observation for pol in policies):
+        p.error("the agents take different observations: probe them in separate runs")
+    trained_on = getattr(policies[0], "metadata", {}).get("reward")  # the reward it trained on, if recorded
+    reward = RewardConfig(**json.loads(trained_on)) if trained_on else generalist_reward()
     rows = []
     for d in range(a.draws):
         for j, fraction in enumerate((0.0, 1.0)):
@@ -72,19 +78,21 @@ def main() -> None:
                 env = generalist_env(omega_range=(w, w), desired_fraction=fraction, observation=observation,
                                      seed=PROBE_SEED + 100 * d + 10 * j + i)
                 env.reset()
-                t = env._draw
-                optimum = reward_optimum(t.expert, t.trainee, t.desired, t.rmse_limit, reward,
-                                         env.scenario.max_authority)
+                t, st = env.trainee_draw, env.config.resolved_settings
+                optimum = reward_optimum(t.expert, t.trainee, t.desired, t.rmse_limit, reward, st.max_authority,
+                                         st.window_samples)
                 errors = [converged_error(pol, env) for pol in policies]
                 rows.append({"omega_star": w, "desired": bool(fraction), "reward_offset": optimum - env.omega_star,
                              "errors": errors})
-                print(f"ω* {w:.2f} {'desired' if fraction else 'expert '}: reward optimum "
-                      f"{optimum - env.omega_star:+.3f}, agents {' '.join(f'{e:+.3f}' for e in errors)}", flush=True)
-    print("\n| ω* | agents' median ω − ω* | the reward's optimum above ω* |\n|---|---|---|")
+                print(f"ω* {w:.2f} {t.reference:8s}: reward optimum {optimum - env.omega_star:+.3f}, "
+                      f"agents {' '.join(f'{e:+.3f}' for e in errors)}", flush=True)
+    print("\n| ω* | agents' median ω − ω* (range over the probes) | the reward's optimum above ω* (range) |")
+    print("|---|---|---|")
     for w in VALIDATION_OMEGAS:
         mine = [r for r in rows if r["omega_star"] == w]
-        print(f"| {w:.2f} | {np.median([e for r in mine for e in r['errors']]):+.4f} | "
-              f"{np.median([r['reward_offset'] for r in mine]):+.4f} |")
+        med = [float(np.median(r["errors"])) for r in mine]
+        off = [r["reward_offset"] for r in mine]
+        print(f"| {w:.2f} | {min(med):+.3f} to {max(med):+.3f} | {min(off):+.3f} to {max(off):+.3f} |")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"agents": names, "probes": rows}, f, indent=1)

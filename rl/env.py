@@ -239,6 +239,12 @@ class EngagementEnv(gym.Env):
                                safety=self._layers(), slave=self._slave(), record=False)
 
     @property
+    def trainee_draw(self) -> TraineeDraw | None:
+        """The current trainee's consoles and ε (:class:`~rl.trainees.TraineeDraw`), or None before the first
+        reset and for a trainee whose samples depend on the authority (the learning trainee)."""
+        return self._draw
+
+    @property
     def window_bounds(self) -> np.ndarray | None:
         """The clairvoyant bound b_k of each window of the current trainee (``safety.engagement``), or None
         for a trainee whose samples depend on the authority (the learning trainee)."""

@@ -72,8 +72,9 @@ def test_the_generalists_selection_runs_beside_training_only_when_there_is_train
     last is evaluated) evaluates here, without starting an interpreter for the one evaluation."""
     from rl.reproduce import _selector
 
-    short = _selector(0, "paper", "omega", 10, DDPGConfig())  # the first evaluation is at episode 10: its last
-    assert type(short) is PolicySelector and len(short.envs) == 14
+    short = _selector(0, "forecast", "engagement", 10, DDPGConfig())  # the first evaluation is at episode 10: its last
+    assert type(short) is PolicySelector and len(short.envs) == 14  # every validation trainee, as the recipe sees it:
+    assert all(e.observation_space.shape == (8,) and e.config.safety for e in short.envs)  # forecast, behind layers
     long = _selector(0, "paper", "omega", 40, DDPGConfig())
     try:
         assert isinstance(long, BackgroundSelector) and long.config.start == 13

@@ -328,12 +328,24 @@ def test_train_and_regulate_refuse_an_existing_output_before_importing_torch(tmp
 
 
 def test_the_command_line_starts_without_importing_torch_or_scipy():
-    """``--help``, ``--version`` and a refused argument answer in a fraction of a second: the parser and the packages
-    under it import neither torch nor scipy (each is imported where a command first needs it)."""
-    code = ("import sys\nfrom dualtrain.cli import build_parser\nimport shared_control, estimation, safety\n"
-            "build_parser()\nprint(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'scipy'}))")
+    """``--help``, ``--version`` and a refused argument answer in a fraction of a second: the parser, and every
+    module of the packages under the agent (the estimation, the session, the safety layers, the live path, the
+    application's), import neither torch nor scipy; each is imported where a function first needs it. The two
+    application modules that run an agent import ``rl`` (torch) by design."""
+    code = ("import importlib, pkgutil, sys\n"
+            "from dualtrain.cli import main\n"
+            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+            "names = []\n"
+            "for pkg in ('estimation', 'shared_control', 'safety', 'live', 'dualtrain'):\n"
+            "    for m in pkgutil.walk_packages(importlib.import_module(pkg).__path__, pkg + '.'):\n"
+            "        if m.name not in ('dualtrain.heldout', 'dualtrain.reproduce', 'dualtrain.__main__'):\n"
+            "            importlib.import_module(m.name)\n"
+            "            names.append(m.name)\n"
+            "print(len(names), sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'scipy'}))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0 and res.stdout.split() == ["[]"], (res.stdout, res.stderr)
+    assert res.returncode == 0, res.stderr
+    count, heavy = res.stdout.strip().splitlines()[-1].split(" ", 1)
+    assert int(count) >= 45 and heavy == "[]", res.stdout  # every module imported, and none pulled either in
 
 
 def test_train_records_the_learning_step_that_ran(tmp_path):

@@ -11,8 +11,9 @@ from rl.ddpg import DDPG
 
 @pytest.fixture
 def few_validation_trainees(monkeypatch):
-    """Selection on 3 of the 14 validation trainees: what a test of the recording around it needs (the choice
-    itself is tested with every trainee in test_selection and test_background_selection)."""
+    """Selection on 3 of the 14 validation trainees (one against a desired trajectory), for the tests of what is
+    recorded around the choice; the choice itself is tested in test_selection and test_background_selection.
+    In-process selection only (the lambda does not pickle): trainings as short as these tests' select there."""
     import rl.reproduce
 
     every = rl.reproduce.validation_envs
@@ -142,7 +143,7 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path, few_validatio
 
     from dualtrain.reproduce import reproduce
 
-    reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False, workers=1)  # the CLI's job
+    reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False)  # the CLI's job, shorter
     data = json.loads((tmp_path / "results.json").read_text())
     sel = data["meta"]["selection"]
     assert data["meta"]["mode"] == "generalist" and data["meta"]["episodes"] == 3
