@@ -1,6 +1,14 @@
 """The application layer of dualtrain: the ``dualtrain`` command line, over every package below it."""
 
+import os
 from importlib.metadata import PackageNotFoundError, version
+
+# numpy's and scipy's OpenBLAS start a thread per core that spins after each matrix product. Here the products are
+# small and the parallelism is processes (workers, test workers, the selection), which those spinning threads
+# starve: on 2 cores they doubled the CPU the trainees' generation took for no less wall time. So the application
+# runs BLAS on one thread unless told otherwise (set OPENBLAS_NUM_THREADS yourself to choose); the worker
+# processes inherit it. It acts where numpy is not loaded yet: the command line, python -m dualtrain.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 try:
     __version__ = version("dualtrain")

@@ -6,3 +6,5 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the command line runs (dualtrain/__init__.py); the test
+# workers inherit it (a BLAS thread spinning in one worker starves the other: 242 s → 213 s for the suite)

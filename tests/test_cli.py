@@ -348,6 +348,28 @@ def test_the_command_line_starts_without_importing_torch_or_scipy():
     assert int(count) >= 45 and heavy == "[]", res.stdout  # every module imported, and none pulled either in
 
 
+def test_the_command_line_runs_numpys_blas_on_one_thread_unless_told_otherwise():
+    """OpenBLAS's spinning threads starve the worker processes on a small machine: the application asks for one
+    (dualtrain/__init__.py), and a user's own OPENBLAS_NUM_THREADS is kept."""
+    import os
+
+    code = ("import dualtrain, ctypes, glob, os, numpy\n"
+            "libs = glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, 'numpy.libs', "
+            "'libscipy_openblas64_*.so'))\n"
+            "n = ctypes.CDLL(libs[0]).scipy_openblas_get_num_threads64_() if libs else None\n"
+            "print(os.environ['OPENBLAS_NUM_THREADS'], n)")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+    setting, threads = res.stdout.split()
+    assert res.returncode == 0 and setting == "1", res.stderr
+    if threads == "None":
+        pytest.skip("this numpy has no scipy-openblas library to ask (the setting is checked above)")
+    assert threads == "1"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**env, "OPENBLAS_NUM_THREADS": "2"})
+    assert res.stdout.split()[0] == "2"  # the user's own choice
+
+
 def test_train_records_the_learning_step_that_ran(tmp_path):
     """(The default, compiled, step is what every other training test runs.)"""
     from rl.ddpg import DDPG
