@@ -450,8 +450,12 @@ class TrainingSession:
         acc.add_block(omega, sqs)
         self._phi = float(phi[-1])
         self._guarded = bool(flags[-1] & GUARD)
-        # what the next decision looks back on (its bounds, and its feedback)
-        self.look_back.put_block(i0, XE, XE + D, X_ref, np.einsum("ij,ij->i", D, D), omega)
+        # what the next decision looks back on (its bounds, its feedback, the forecast observation's history). Read
+        # only with a layer, a history, or a window the layers cut (layers_cut: without layers, a bridged sample), so
+        # a whole window in one block that none of these need skips the copies (a bare training window)
+        if (self.decisions.safety or self.decisions.history is not None or acc.faults or i0 != 0
+                or m != cfg.window_samples):
+            self.look_back.put_block(i0, XE, XE + D, X_ref, np.einsum("ij,ij->i", D, D), omega)
         if self.record:
             self._log.extend({"t": t_e, "expert": XE, "trainee": XT, "reference": X_ref, "fused": XR,
                               "output": Xout, "omega": omega, "phi": phi, "error": np.sqrt(sqs), "flags": flags})

@@ -104,9 +104,10 @@ class Settings:
         if not self.window / self.dt <= 10**6:
             raise SettingsError("window", f"holds at most 10^6 samples of dt, got {self.window / self.dt:.3g}")
 
-    @property
+    @functools.cached_property
     def window_samples(self) -> int:
-        """M, the samples of one decision window: the window over the sample period, rounded."""
+        """M, the samples of one decision window: the window over the sample period, rounded (computed once: the
+        settings are frozen, and the loop reads it several times a window)."""
         return samples_per_window(self.window, self.dt)
 
     @property

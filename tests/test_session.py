@@ -79,6 +79,28 @@ def test_a_nan_trainee_burst_is_bridged_then_decays_within_the_contract_and_neve
     assert L["omega"][1999] == pytest.approx(0.6)  # back to the decision once the trainee returns
 
 
+def test_without_layers_a_window_with_bridged_samples_reports_the_decisions_feedback_from_its_own_samples():
+    """A bare session skips the look-back of a whole window that nothing reads; one with a bridged trainee sample is
+    read (its decision's feedback, ``layers_cut``): whole windows give what blocks of 250 samples give, which
+    always write it, and the feedback is the decision's, not the applied one."""
+    sc = get_scenario("I-1")
+    tr = sc.generate()
+    XT = np.array(tr.trainee[:4000])
+    XT[1500:1510] = np.nan  # window 1 bridges 10 samples
+
+    def run(block, feedback="decision"):
+        cfg = SessionConfig(rmse_limit=sc.rmse_limit, initial_omega=0.6, feedback=feedback)
+        s = TrainingSession(cfg, ArrayDevice(tr.expert[:4000]), ArrayDevice(XT), policy=ConstantPolicy(0.6))
+        return s.run(block=block)
+
+    whole, blocks, applied = run(None), run(250), run(None, "applied")
+    assert [w.trainee_faults for w in whole] == [0, 10, 0, 0]
+    # (1e-9: the skill's Kalman filter over a block and over its parts differ by rounding)
+    np.testing.assert_allclose([w.observation for w in whole], [w.observation for w in blocks], rtol=0, atol=1e-9)
+    assert whole[2].observation[2] != applied[2].observation[2]  # the decision's Δ, from the window's own samples
+    assert whole[3].observation.tolist() == applied[3].observation.tolist()  # no cut in window 2: the same
+
+
 def test_a_bad_expert_sample_holds_and_stops_cleanly():
     sc = get_scenario("I-1")
     tr = sc.generate()
