@@ -186,7 +186,8 @@ class NumpyActor:
             h = W @ h + b
             if i < last:
                 np.maximum(h, 0.0, out=h)  # ReLU
-        return 1.0 / (1.0 + np.exp(-h))  # sigmoid
+        with np.errstate(over="ignore"):  # a pre-activation below about −88 overflows e^−h to inf: the limit, 0
+            return 1.0 / (1.0 + np.exp(-h))  # sigmoid
 
     def __call__(self, obs: np.ndarray) -> float:
         """The deterministic policy as an ``AuthorityPolicy``: observation → ω̂ ∈ [0, 1]."""

@@ -166,6 +166,26 @@ def test_numpy_actor_equals_the_torch_actor():
     assert got.shape == (50,) and np.abs(got - ref).max() < 1e-6 and np.ptp(ref) > 1e-3  # 50 distinct values
 
 
+def test_the_numpy_actor_saturates_without_a_warning():
+    """A pre-activation far below 0 (e^−h overflows) gives ω̂ = 0, far above gives 1, and neither prints a
+    RuntimeWarning (a user saw one in the middle of a sweep's output)."""
+    import warnings
+
+    from rl.ddpg import NumpyActor
+
+    agent = DDPG(config=DDPGConfig(seed=4))
+    obs = np.array([0.8, 0.5, 0.9], np.float32)
+    got = []
+    for bias in (-1e4, 1e4):
+        pol = agent.numpy_policy()
+        pol.biases[-1][:] = bias
+        assert isinstance(pol, NumpyActor)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            got.append(pol(obs))
+    assert got == [0.0, 1.0]
+
+
 def _act_in_worker(agent):
     return agent(np.array([0.8, 0.5, 0.9], np.float32))
 
