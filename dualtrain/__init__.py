@@ -6,8 +6,9 @@ from importlib.metadata import PackageNotFoundError, version
 # numpy's and scipy's OpenBLAS start a thread per core that spins after each matrix product. Here the products are
 # small and the parallelism is processes (workers, test workers, the selection), which those spinning threads
 # starve: on 2 cores they doubled the CPU the trainees' generation took for no less wall time. So the application
-# runs BLAS on one thread unless told otherwise (set OPENBLAS_NUM_THREADS yourself to choose); the worker
-# processes inherit it. It acts where numpy is not loaded yet: the command line, python -m dualtrain.
+# runs BLAS on one thread unless told otherwise (set OPENBLAS_NUM_THREADS yourself to choose); the processes it
+# starts on this machine inherit it (a Ray cluster started elsewhere keeps its own environment). It acts where numpy
+# is not loaded yet: the command line, python -m dualtrain, a program that imports dualtrain first.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 try:

@@ -33,9 +33,9 @@ __all__ = ["LookBack", "DecisionStage", "layers_cut"]
 
 class LookBack:
     """The last window's samples as the next decision sees them: X_E, the trainee as fused, the reference,
-    ‖D‖² and the applied ω per sample, each written in place as the window runs (M rows). A session without
-    layers or a forecast history skips a whole-window block that no layer cut: nothing reads that window's rows
-    (they keep the last window that was written)."""
+    ‖D‖² and the applied ω per sample, each written in place as the window runs (M rows). A session with no
+    safety layer at all and no forecast history skips a whole-window block without a bridged sample: nothing reads
+    that window's rows (they keep the last window that was written)."""
 
     __slots__ = ("expert", "trainee", "reference", "deviation_sq", "omega")
 

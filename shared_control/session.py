@@ -451,9 +451,9 @@ class TrainingSession:
         self._phi = float(phi[-1])
         self._guarded = bool(flags[-1] & GUARD)
         # what the next decision looks back on (its bounds, its feedback, the forecast observation's history). Read
-        # only with a layer, a history, or a window the layers cut (layers_cut: without layers, a bridged sample), so
-        # a whole window in one block that none of these need skips the copies (a bare training window)
-        if (self.decisions.safety or self.decisions.history is not None or acc.faults or i0 != 0
+        # only with a safety layer (a bound, or the guard's cuts: layers_cut), a history, or a window with a bridged
+        # sample (a cut with no layer at all), so a bare session's whole window in one block skips the copies
+        if (self.safety or self.decisions.history is not None or acc.faults or i0 != 0
                 or m != cfg.window_samples):
             self.look_back.put_block(i0, XE, XE + D, X_ref, np.einsum("ij,ij->i", D, D), omega)
         if self.record:

@@ -359,15 +359,16 @@ def test_the_command_line_runs_numpys_blas_on_one_thread_unless_told_otherwise()
             "n = ctypes.CDLL(libs[0]).scipy_openblas_get_num_threads64_() if libs else None\n"
             "print(os.environ['OPENBLAS_NUM_THREADS'], n)")
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    mine = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          env={**env, "OPENBLAS_NUM_THREADS": "2"})
+    assert mine.returncode == 0 and mine.stdout.split()[0] == "2", mine.stderr  # the user's own choice
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+    assert res.returncode == 0, res.stderr
     setting, threads = res.stdout.split()
-    assert res.returncode == 0 and setting == "1", res.stderr
+    assert setting == "1"
     if threads == "None":
         pytest.skip("this numpy has no scipy-openblas library to ask (the setting is checked above)")
     assert threads == "1"
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                         env={**env, "OPENBLAS_NUM_THREADS": "2"})
-    assert res.stdout.split()[0] == "2"  # the user's own choice
 
 
 def test_train_records_the_learning_step_that_ran(tmp_path):

@@ -1,6 +1,7 @@
 """Every public function, class and method of the project's packages has a docstring (numpydoc on the public
 API): each module's ``__all__`` is the public API, and what it lists is checked, methods included."""
 
+import functools
 import importlib
 import inspect
 import pkgutil
@@ -31,7 +32,8 @@ def _missing():
                 missing.append(f"{obj.__module__}.{name}")
             if inspect.isclass(obj):
                 for meth, fn in vars(obj).items():
-                    if meth.startswith("_") or not (inspect.isfunction(fn) or isinstance(fn, property)):
+                    member = inspect.isfunction(fn) or isinstance(fn, (property, functools.cached_property))
+                    if meth.startswith("_") or not member:
                         continue
                     checked += 1
                     if not (fn.__doc__ or "").strip() and not _inherited_doc(obj, meth):

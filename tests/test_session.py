@@ -101,6 +101,28 @@ def test_without_layers_a_window_with_bridged_samples_reports_the_decisions_feed
     assert whole[3].observation.tolist() == applied[3].observation.tolist()  # no cut in window 2: the same
 
 
+def test_behind_the_guard_alone_whole_windows_report_the_decisions_feedback_as_blocks_of_250_do():
+    """The guard is a rule of the core, not a decision bound: a guard-only session's cut windows read their
+    look-back (the decision's feedback), so it is written for whole windows too."""
+    from safety import default_layers
+
+    sc = get_scenario("I-1")
+    tr = sc.generate()
+    XE = np.array(tr.expert[:4000])
+    XT = XE + np.array([1.2 * sc.rmse_limit, 0.0, 0.0])  # every window over ε at ω = 1: the guard cuts each
+
+    def run(block):
+        cfg = SessionConfig(rmse_limit=sc.rmse_limit, initial_omega=1.0)
+        s = TrainingSession(cfg, ArrayDevice(XE), ArrayDevice(XT), policy=ConstantPolicy(1.0),
+                            safety=default_layers(watchdog=False, filter=False))
+        return s.run(block=block)
+
+    whole, blocks = run(None), run(250)
+    assert all(w.guard_samples > 0 for w in whole)
+    np.testing.assert_allclose([w.observation for w in whole], [w.observation for w in blocks], rtol=0, atol=1e-9)
+    assert whole[2].observation[2] == pytest.approx(1.2)  # the decision's Δ/ε: the offset at ω = 1, uncut
+
+
 def test_a_bad_expert_sample_holds_and_stops_cleanly():
     sc = get_scenario("I-1")
     tr = sc.generate()
