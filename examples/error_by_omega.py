@@ -4,12 +4,12 @@ The generalist's distribution of trainees (``rl.reproduce.generalist_env``: the 
 [0.3, 1.0], its roughness, task, threshold and noise from the episode's seed) is probed at the validation set's
 seven ω* (0.35–0.95), against the expert and against a desired trajectory, ``--draws`` times from seeds of their
 own (from 1 000 000: above the training, validation and held-out trainees' seeds). Each agent runs from 0.1 and
-0.9 of ζ, as the ω* selection runs it (60 decisions, the converged proposal the mean of the last 20, no layers),
-and its error is the mean of the two starts. For each ω* the table gives the range over the probe trainees of
-the agents' median error, and of the reward's optimum above ω* (``rl.optimum.reward_optimum``: the constant
-the first agent's training reward, from its checkpoint, pays most for); an agent that learnt its reward
-perfectly would sit there. docs/results.md reads the ten-seed run's agents this way. About 10 s per agent and
-draw on 2 cores.
+0.9 of ζ, as the ω* selection runs it (``SelectionConfig``'s 60 decisions, the converged proposal the mean of the
+last 20, no layers), and its error is the mean of the two starts. For each ω* the table gives the range over the
+probe trainees of the agents' median error, and of the reward's optimum above ω* (``rl.optimum.reward_optimum``:
+the constant the first agent's training reward, from its checkpoint, pays most for); an agent that learnt its
+reward perfectly would sit there. docs/results.md reads the ten-seed run's agents this way: 26 s for ten agents
+and two draws on 2 cores.
 
     python examples/error_by_omega.py AGENT [AGENT ...] [--members] [--draws 2] [--json FILE]
 
@@ -27,6 +27,7 @@ from rl.ensemble import MedianEnsemble
 from rl.optimum import reward_optimum
 from rl.reproduce import VALIDATION_OMEGAS, generalist_env, generalist_reward
 from rl.reward import RewardConfig
+from rl.selection import SelectionConfig
 from rl.training import load_policy
 from shared_control.observation import observation_of
 
@@ -35,10 +36,13 @@ PROBE_SEED = 1_000_000
 30 000 + 1000·seed + …)."""
 
 
-def converged_error(policy, env, starts=(0.1, 0.9), steps: int = 60, tail: int = 20) -> float:
-    """The mean over ``starts`` of the converged proposal (the last ``tail`` of ``steps``) less ω*."""
+def converged_error(policy, env, selection: SelectionConfig | None = None) -> float:
+    """The mean over the selection's starts of the converged proposal (the mean of the last ``tail`` of ``steps``
+    proposals, :class:`~rl.selection.SelectionConfig`'s) less ω*: the selection's rollout, its error signed."""
+    selection = selection or SelectionConfig()
+    steps, tail = selection.steps, selection.tail
     errors = []
-    for w0 in starts:
+    for w0 in selection.initial_omegas:
         obs, _ = env.reset(options={"same_trainee": True, "initial_omega": w0 * env.scenario.max_authority})
         proposed = []
         for _ in range(steps):
