@@ -307,11 +307,12 @@ def _add_cost_args(p) -> None:
     """``--cut-cost``, ``--swing-cost`` and ``--violation-excess``: the reward's costs and how it measures a
     window's excess (``rl.reward.RewardConfig``; the choices are ``rl.reward.VIOLATION_EXCESS``, named here so
     that building the parser imports no torch)."""
-    p.add_argument("--violation-excess", choices=["relative", "authority"], default=None,
+    p.add_argument("--violation-excess", choices=["relative", "authority", "session"], default=None,
                    help="how the violation penalty measures a window's excess over ε: relative to ε (the paper's; "
-                        "the default but for the distribution trainee) or in authority, ω̄·(1 − ε/Δ), the authority "
-                        "above the window's bound, the same price for every trainee's windows (the generalist's "
-                        "default)")
+                        "the default but for the distribution trainee); in authority, ω̄·(1 − ε/Δ), the authority "
+                        "above the window's bound, the same price for every trainee's windows; or session, ω̄ − ω*, "
+                        "the authority above the session's ω* (known for a simulated trainee; the reward's optimum "
+                        "is then ω* itself; the generalist's default)")
     p.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
                    help="reward cost per unit of the share of a window's samples the layers cut (default 0, the "
                         "paper's Eq. (8))")
@@ -328,11 +329,13 @@ def add_recipe_args(p: argparse.ArgumentParser) -> None:
                    help="train behind the default safety layers the agent is deployed with (default: without, as "
                         "the paper's Algorithm 1)")
     g.add_argument("--nonstationary-fraction", type=argtypes.unit_interval, default=0.0, metavar="F",
-                   help="the share of training trainees drawn non-stationary (training kinds and seeds; default 0)")
+                   help="the share of training trainees drawn non-stationary (training kinds and seeds; default 0). "
+                        "The generalist's reward prices against the session's ω*, for a changing trainee its worst "
+                        "window: pair it with --violation-excess authority to price each window against its own bound")
     _add_cost_args(g)
     g.add_argument("--violation-penalty", dest="recipe_violation_penalty", type=argtypes.non_negative, default=None,
                    metavar="P", help="the reward's violation penalty per unit of excess (default: the "
-                                     "generalist's, 4 per unit of authority excess, Δ in dm)")
+                                     "generalist's, 4 per unit of authority above the session's ω*, Δ in dm)")
     g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
                    help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
                         "engagement less the layers' cuts behind the default layers")

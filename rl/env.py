@@ -322,7 +322,7 @@ class EngagementEnv(gym.Env):
         eps = self.session.config.rmse_limit
         cut_share = res.cut_samples / max(res.samples, 1)  # each cut sample once (guard and filter may overlap)
         reward = self.config.reward.reward(res.omega_mean, res.delta, eps, res.proposed, res.omega_target,
-                                           cut_share, res.proposed - self._last_proposed)
+                                           cut_share, res.proposed - self._last_proposed, self.omega_star)
         self._last_proposed = res.proposed
         info = {
             "cost": res.cost, "deviation": res.delta, "deviation_over_limit": res.delta / eps,

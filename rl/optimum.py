@@ -129,7 +129,10 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
         \qquad \omega \in [0, \zeta]
 
     with Δ_k(ω) = RMSE_k((X_E − X_ref) + ω (X_T − X_E)) (the filter, the cuts and the swing terms are zero
-    for a constant ω without layers).
+    for a constant ω without layers).  With the excess priced against the session
+    (``reward.violation_excess == "session"``) the penalty is :math:`p_v \min(\max(0, \omega - \omega^*),
+    \omega/2)` for every window, ω* from :func:`optimal_constant_authority`: linear between 0, ω*, 2ω* and ζ,
+    where the rest of r̄ is concave, so each of those segments holds one maximum (a bounded search).
 
     Why it is exact: Δ_k is the norm of an affine function of ω, so it is convex, and between two consecutive
     points where some Δ_k crosses ε or 2ε the set of penalised windows is fixed, so r̄ is concave there. Its
@@ -172,6 +175,9 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     coefs = deviation_coefficients(XE[: K * M], XT[: K * M], ref, K, 0.0)  # Δ_k² = a + 2bω + cω²
     a, b, c = coefs[:, 0], coefs[:, 1], coefs[:, 2]
     eps, u, pv, top = float(rmse_limit), cfg.length_unit, cfg.violation_penalty, float(max_authority)
+    if cfg.violation_excess == "session":
+        star = optimal_constant_authority(XE, XT, desired, eps, top, M, u).omega
+        return _session_optimum(a, b, c, u, pv, top, star)
     authority = cfg.violation_excess == "authority"
 
     def delta(w: float) -> np.ndarray:
@@ -218,6 +224,22 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
             best = minimize_scalar(lambda w: -mean_reward(w), bounds=(grid[max(j - 1, 0)], grid[min(j + 1, 64)]),
                                    method="bounded", options={"xatol": 1e-12})
             candidates += [float(grid[j]), float(best.x)]
+    return float(max(candidates, key=mean_reward))
+
+
+def _session_optimum(a, b, c, u: float, pv: float, top: float, star: float) -> float:
+    """:func:`reward_optimum` for the excess priced against the session's ω* (``star``)."""
+
+    def mean_reward(w: float) -> float:
+        d = np.sqrt(np.maximum(a + 2.0 * b * w + c * w * w, 0.0))
+        return float(np.mean(w - d / u)) - pv * min(max(0.0, w - star), 0.5 * w)  # Eq. (8) and its penalty
+
+    points = sorted({0.0, top, *(x for x in (star, 2.0 * star) if 0.0 < x < top)})
+    candidates = list(points)
+    for lo, hi in zip(points[:-1], points[1:]):  # concave on each segment: one maximum
+        best = minimize_scalar(lambda w: -mean_reward(w), bounds=(lo, hi), method="bounded",
+                               options={"xatol": 1e-12})
+        candidates.append(float(best.x))
     return float(max(candidates, key=mean_reward))
 
 

@@ -50,15 +50,17 @@ rewards scaled by 0.1 for learning (why: docs/equations.md, the choices the pape
 
 
 GENERALIST_VIOLATION_PENALTY = 4.0
-"""The generalist's training penalty per unit of excess (in authority, :data:`GENERALIST_VIOLATION_EXCESS`; the
-per-case default is 20 per unit of relative excess): a stiffer one keeps one agent far below ω* across a
-distribution of trainees (the measurements: docs/results.md)."""
+"""The generalist's training penalty per unit of excess (the authority above the session's ω*,
+:data:`GENERALIST_VIOLATION_EXCESS`; the per-case default is 20 per unit of relative excess): a stiffer one keeps
+one agent far below ω* across a distribution of trainees, a softer one (2) spreads the agents above and below
+it (the measurements: docs/results.md)."""
 
-GENERALIST_VIOLATION_EXCESS = "authority"
-"""How the generalist's penalty measures a window's excess (``RewardConfig.violation_excess``): in authority, the
-same price for every trainee's windows; relative to ε (2 per unit, the previous default) the agents kept a
-margin below ω* on the weaker trainees and followed the reward's offset above it on the skilled ones
-(docs/results.md)."""
+GENERALIST_VIOLATION_EXCESS = "session"
+"""How the generalist's penalty measures a window's excess (``RewardConfig.violation_excess``): the authority above
+the session's ω*, so that the reward's optimum is ω* itself on every trainee (its trainees are simulated, their ω*
+known). Priced per window in authority (the default until 2026-12-24) the optimum sat 2–3 % of ω* above it and
+the agents followed it; relative to ε (2 per unit, the default before) they also kept a margin below ω* on the
+weaker trainees (docs/results.md)."""
 
 GENERALIST_LENGTH_UNIT = 0.1
 """Length unit of Δ in the generalist's training reward (m): dm instead of the paper's cm, which flattens the
@@ -110,7 +112,8 @@ class GeneralistRecipe:
     """How the snapshot is chosen (``SelectionConfig.criterion``): "omega" or "engagement"."""
     violation_excess: str | None = None
     """How the reward's violation penalty measures a window's excess (``RewardConfig.violation_excess``):
-    "relative" to ε (the paper's) or in "authority" (None: ``GENERALIST_VIOLATION_EXCESS``, authority)."""
+    "relative" to ε (the paper's), in "authority" or against the "session"'s ω* (None:
+    ``GENERALIST_VIOLATION_EXCESS``, session)."""
     violation_penalty: float | None = None
     """The reward's violation penalty (None: ``GENERALIST_VIOLATION_PENALTY``)."""
     members: int = 1

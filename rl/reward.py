@@ -26,6 +26,19 @@ b_k = ε/d_k, it is exactly :math:`p_v(\bar\omega_k - b_k)`, capped where Δ_k =
 The relative excess of a proposal δω above b_k is δω/b_k, so its price per unit of authority is p_v/b_k:
 stiffer for a trainee with a low bound than for a skilled one. Priced in authority, every trainee's windows
 trade engagement against excess at the same rate (docs/results.md measures what that does to the agents).
+
+Priced against the session (``"session"``), the excess is the authority above the session's ω*, the largest
+constant authority whose every window stays within ε:
+
+.. math::
+
+    p_v \min\!\big(\max(0, \bar\omega_k - \omega^*), \bar\omega_k/2\big)
+
+Each window's own bound b_k ≥ ω* spreads above ω* (a stationary trainee's by 1–4 %), and a per-window price
+pays most for a quantile of the b_k, above ω*. Against ω* the expected reward of a constant ω rises up to ω*
+and falls past it whenever p_v exceeds the engagement term's slope: its optimum is ω* itself. ω* is known where
+a trainee is simulated (a drawn trainee, a built-in case: privileged to the reward, never observed); where it is
+not (a trainee whose samples depend on ω), the window's own bound stands in (the ``"authority"`` price).
 """
 
 from __future__ import annotations
@@ -71,24 +84,29 @@ class RewardConfig:
                              f"got {u!r}")
 
     def reward(self, applied: float, deviation: float, rmse_limit: float, proposed: float, target: float,
-               cut_share: float = 0.0, swing: float = 0.0) -> float:
+               cut_share: float = 0.0, swing: float = 0.0, optimum: float = math.nan) -> float:
         r"""One window's reward from its mean applied ω, its RMSE Δ (m), ε (m), the proposal and the filter's
-        target, the share of its samples the layers cut and the proposal's change from the last window's.
+        target, the share of its samples the layers cut, the proposal's change from the last window's and the
+        session's ω* (``optimum``; read by the ``"session"`` excess only, NaN where unknown).
 
         .. math:: r = \bar\omega - \Delta/u - p_v \min(\max(0, \Delta/\varepsilon - 1), 1)
                   - p_i |\hat\omega - \omega^{target}| - p_c c - p_s |\hat\omega_k - \hat\omega_{k-1}|
         """
         r = applied - deviation / self.length_unit  # Eq. (8): r = ω − Δ
-        r -= self.violation_penalty * self.excess(applied, deviation, rmse_limit)
+        r -= self.violation_penalty * self.excess(applied, deviation, rmse_limit, optimum)
         r -= self.intervention_penalty * abs(proposed - target)
         r -= self.cut_cost * cut_share + self.swing_cost * abs(swing)  # the budget used evenly
         return r
 
-    def excess(self, applied: float, deviation: float, rmse_limit: float) -> float:
+    def excess(self, applied: float, deviation: float, rmse_limit: float, optimum: float = math.nan) -> float:
         r"""The window's excess the violation penalty multiplies: :math:`\min(\max(0, \Delta/\varepsilon - 1), 1)`
-        ("relative"), or :math:`\bar\omega \min(\max(0, 1 - \varepsilon/\Delta), 1/2)` ("authority"; 0 at Δ = 0)."""
+        ("relative"), :math:`\bar\omega \min(\max(0, 1 - \varepsilon/\Delta), 1/2)` ("authority"; 0 at Δ = 0),
+        or :math:`\min(\max(0, \bar\omega - \omega^*), \bar\omega/2)` ("session", ω* the ``optimum``; the
+        "authority" excess where it is NaN)."""
         if self.violation_excess == "relative":
             return min(max(0.0, deviation / rmse_limit - 1.0), 1.0)
+        if self.violation_excess == "session" and math.isfinite(optimum):
+            return min(max(0.0, applied - optimum), 0.5 * applied)
         if deviation <= rmse_limit:
             return 0.0
         return applied * min(1.0 - rmse_limit / deviation, 0.5)  # the authority above the bound, ω̄ − b

@@ -192,10 +192,11 @@ three with the last windows' bounds, the last window's trend and its cut share (
 eight with the worst window bound of the session so far (the bound ω* is, for a stationary trainee); and those
 nine with that bound's age and the recent windows' worst bound."""
 
-VIOLATION_EXCESS = ("relative", "authority")
+VIOLATION_EXCESS = ("relative", "authority", "session")
 """How a reward's violation penalty measures a window's excess over ε (``rl.reward.RewardConfig.violation_excess``,
-a rig profile's ``[reward] violation_excess``): relative to ε (the paper's), or in authority (the authority above
-the window's bound)."""
+a rig profile's ``[reward] violation_excess``): relative to ε (the paper's), in authority (the authority above
+the window's bound), or against the session's ω* (the authority above the largest constant whose every window
+stays within ε; a simulated trainee's, known where it is drawn)."""
 
 FEEDBACK_MODES = ("decision", "applied")
 """What the next observation's ω and Δ report where the safety layers lowered a window's authority below its

@@ -59,8 +59,9 @@ class RigProfile:
     violation_penalty: float = 20.0
     """Reward penalty per unit of excess over ε (measured as ``violation_excess`` says)."""
     violation_excess: str = "relative"
-    """How the reward measures a window's excess: "relative" to ε (the paper's) or in "authority" (the authority
-    above the window's bound, the same price for every trainee's windows: the generalist's)."""
+    """How the reward measures a window's excess: "relative" to ε (the paper's), in "authority" (the authority
+    above the window's bound, the same price for every trainee's windows: the generalist's), or against the
+    "session"'s ω* (a simulated trainee's)."""
 
     def __post_init__(self) -> None:
         if self.units not in (None, "m", "cm", "mm"):
@@ -262,7 +263,7 @@ bridge_samples = {c.bridge_samples}          # screened samples bridged before t
 [reward]
 length_unit_m = {r.length_unit_m:g}        # Δ's unit in the reward, Eq. (8): the paper's cm
 violation_penalty = {r.violation_penalty:.1f}    # per unit of excess over ε
-violation_excess = "{r.violation_excess}"  # excess "relative" to ε (the paper's) or in "authority" (the generalist's)
+violation_excess = "{r.violation_excess}"  # "relative" to ε (the paper's), "authority" or "session" (above ω*)
 '''
 
 

@@ -92,9 +92,10 @@ def test_the_envs_omega_star_is_the_largest_constant_authority_that_keeps_every_
         optimal_engagement(EngagementEnv(scenario=name, trainee="learning"))
 
 
-def _reward_by_grid(XE, XT, XD, eps, cfg, zeta, grid):
+def _reward_by_grid(XE, XT, XD, eps, cfg, zeta, grid, star=None):
     """Eq. (8) with its penalty for each constant ω of ``grid``, from the command itself: window RMSEs of
-    (1 − ω) X_E + ω X_T − X_ref (independent of the deviation coefficients reward_optimum uses)."""
+    (1 − ω) X_E + ω X_T − X_ref (independent of the deviation coefficients reward_optimum uses); ``star`` the
+    session's ω* the "session" excess is priced against."""
     ref = XE if XD is None else XD
     K = XE.shape[0] // M
     out = []
@@ -103,6 +104,8 @@ def _reward_by_grid(XE, XT, XD, eps, cfg, zeta, grid):
         d = np.sqrt((err[: K * M] ** 2).sum(1).reshape(K, M).mean(1))
         if cfg.violation_excess == "authority":  # ω (1 − ε/Δ) over ε, ω/2 past 2ε
             excess = np.where(d > eps, w * np.clip(1 - eps / np.maximum(d, 1e-300), 0, 0.5), 0.0)
+        elif cfg.violation_excess == "session":  # ω − ω* for every window, ω/2 past 2ω*
+            excess = np.full(K, min(max(0.0, w - star), w / 2))
         else:
             excess = np.clip(d / eps - 1, 0, 1)
         out.append(np.mean(w - d / cfg.length_unit - cfg.violation_penalty * excess))
@@ -164,4 +167,39 @@ def test_the_rewards_optimum_is_the_best_constant_on_a_fine_grid_and_omega_star_
         assert reward_optimum(XE, XT, XD, 0.002, RewardConfig(), 1.0, M) > star + 0.01  # the spread pays
         stiff = RewardConfig(violation_penalty=1e4, length_unit=0.1, violation_excess="authority")
         assert reward_optimum(XE, XT, XD, 0.002, stiff, 1.0, M) == pytest.approx(star, abs=1e-9)
+    assert compared == 8
+
+
+def test_the_rewards_optimum_priced_against_the_session_is_omega_star_at_any_penalty_above_the_slope():
+    """The "session" excess prices every window's authority above ω*: r̄(ω) = ω − mean Δ_k(ω)/u below ω*,
+    minus p_v (ω − ω*) above, so wherever p_v exceeds the engagement term's slope (about 1) the optimum is ω*
+    itself, with no pull towards a quantile of the window bounds; a penalty below it runs on to ζ. Checked
+    against a grid of the reward built from the command itself, ω* from a bisection on the windows."""
+    from rl import reward_optimum
+    from rl.reward import RewardConfig
+
+    rng = np.random.default_rng(5)
+    K = 30
+    levels = 0.002 * (1 + 0.05 * rng.standard_normal(K))
+    compared = 0
+    for desired in (False, True):
+        XE = np.cumsum(rng.normal(scale=1e-5, size=(K * M, 3)), axis=0)
+        XT = XE + _windows(levels, (0.6, 0.8, 0.0)) + rng.normal(scale=2e-4, size=(K * M, 3))
+        XD = XE - _windows(np.full(K, 0.0008), (0.0, 0.0, 1.0)) if desired else None
+        star = _omega_star_by_search(XE, XT, XD, 0.002, 1.0, M)
+        assert 0.2 < star < 0.95  # a binding window, below ζ
+        grid = np.linspace(0.0, 1.0, 4001)
+        for pv, at_star in ((1.5, True), (4.0, True), (40.0, True), (0.5, False)):
+            cfg = RewardConfig(violation_penalty=pv, length_unit=0.1, violation_excess="session")
+            w = reward_optimum(XE, XT, XD, 0.002, cfg, 1.0, M)
+            r = _reward_by_grid(XE, XT, XD, 0.002, cfg, 1.0, grid, star)
+            assert _reward_by_grid(XE, XT, XD, 0.002, cfg, 1.0, [w], star)[0] >= r.max() - 1e-12
+            assert abs(w - grid[r.argmax()]) <= 1e-3
+            if at_star:
+                assert w == pytest.approx(star, abs=1e-6)
+            else:
+                assert w > star + 0.02
+            compared += 1
+        window = RewardConfig(violation_penalty=4.0, length_unit=0.1, violation_excess="authority")
+        assert reward_optimum(XE, XT, XD, 0.002, window, 1.0, M) > star + 0.01  # the per-window price's pull
     assert compared == 8

@@ -1,5 +1,6 @@
 """rl.reward: Eq. (8) and its penalties, by hand."""
 
+import numpy as np
 import pytest
 
 from rl.reward import RewardConfig
@@ -75,5 +76,44 @@ def test_the_excess_in_authority_is_the_authority_above_the_windows_bound():
     assert compared == 6
     assert auth.excess(0.8, 0.010, eps) == pytest.approx(0.4)  # past 2ε: ω̄/2
     assert auth.excess(0.0, 0.0, eps) == 0.0
-    with pytest.raises(ValueError, match="violation_excess must be one of relative, authority"):
+    with pytest.raises(ValueError, match="violation_excess must be one of relative, authority, session"):
         RewardConfig(violation_excess="absolute")
+
+
+def test_the_excess_against_the_session_is_the_authority_above_omega_star_whatever_the_window():
+    """ω̄ − ω* for every window above ω* (capped at ω̄/2, past 2ω*), 0 at or below it, whatever the window's
+    own Δ; without a known ω* (NaN) the window's own authority excess stands in."""
+    eps, star = 0.002, 0.6
+    ses = RewardConfig(violation_penalty=4.0, intervention_penalty=0.0, length_unit=0.1, violation_excess="session")
+    auth = RewardConfig(violation_penalty=4.0, intervention_penalty=0.0, length_unit=0.1, violation_excess="authority")
+    compared = 0
+    for w in (0.3, 0.6, 0.65, 0.9, 1.0, 1.3):
+        for delta in (0.0005, 0.002, 0.003, 0.006):  # within ε, at it, over it, past 2ε
+            want = 0.0 if w <= star else min(w - star, w / 2)
+            assert ses.excess(w, delta, eps, star) == pytest.approx(want, abs=1e-15)
+            assert ses.reward(w, delta, eps, w, w, optimum=star) == pytest.approx(w - delta / 0.1 - 4.0 * want,
+                                                                                 abs=1e-15)
+            assert ses.excess(w, delta, eps) == auth.excess(w, delta, eps)  # no ω*: the window's own bound
+            compared += 1
+    assert compared == 24
+
+
+def test_the_environment_prices_the_session_excess_against_its_trainees_omega_star():
+    from rl import EngagementEnv
+
+    env = EngagementEnv(scenario="II-2", safety=False, violation_excess="session", violation_penalty=4.0,
+                        reward_length_unit=0.1)
+    env.reset(seed=0, options={"initial_omega": 0.9})
+    star = env.omega_star
+    assert 0.5 < star < 0.6
+    cfg, compared = env.config.reward, 0
+    for a in (0.9, 0.9, 0.56, 0.3):
+        _, r, _, _, info = env.step(np.array([a], np.float32))
+        eps = env.session.config.rmse_limit
+        want = info["applied"] - info["deviation"] / 0.1 - 4.0 * min(max(0.0, info["applied"] - star),
+                                                                    info["applied"] / 2)
+        want -= cfg.intervention_penalty * abs(info["proposed"] - info["omega_target"])
+        assert r == pytest.approx(want, abs=1e-12)
+        assert cfg.excess(info["applied"], info["deviation"], eps, star) > 0 or info["applied"] <= star
+        compared += 1
+    assert compared == 4

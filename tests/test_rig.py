@@ -31,7 +31,7 @@ def test_the_template_is_the_built_in_rig_and_is_never_replaced_without_force(tm
     ("[continuity]\nv_max = -1\n", "ContinuityConfig.v_max"),
     ("[continuity]\nvmax = 1\n", "unknown key.*vmax.*\\[continuity\\]"),
     ("[reward]\nviolation_excess = 'absolute'\n", "\\[reward\\] violation_excess must be one of relative, authority"),
-    ("[reward]\nviolation_excess = 1\n", "violation_excess must be one of relative, authority, got 1"),
+    ("[reward]\nviolation_excess = 1\n", "violation_excess must be one of relative, authority, session, got 1"),
     ("not toml at all [", "not a readable TOML"),
     # findings of the hostile-input review: a boolean taken as 1 Hz, values like 1e300, a file nested 5 000 deep
     ("[rig]\nrate_hz = true\n", "rate_hz must be a finite number > 0, got True"),

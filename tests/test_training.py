@@ -152,9 +152,9 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path, few_validatio
     agent = DDPG.load(tmp_path / "agent_generalist.safetensors")
     assert agent.metadata["selected_episode"] == "3"
     trained = json.loads(agent.metadata["reward"])  # the reward it trained on (the rig's is the built-in's)
-    assert (trained["violation_excess"], trained["violation_penalty"]) == ("authority", 4.0)
-    # the case's row also says what the generalist's reward pays most for (penalty 4 per unit of authority excess,
-    # Δ in dm), and how far from it
+    assert (trained["violation_excess"], trained["violation_penalty"]) == ("session", 4.0)
+    # the case's row also says what the generalist's reward pays most for (penalty 4 per unit of authority above the
+    # session's ω*, Δ in dm: ω* itself), and how far from it
     from rl import reward_optimal_engagement
     from rl.reproduce import GENERALIST_LENGTH_UNIT, GENERALIST_VIOLATION_EXCESS, GENERALIST_VIOLATION_PENALTY
     from rl.reward import RewardConfig
@@ -163,7 +163,11 @@ def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path, few_validatio
     own = reward_optimal_engagement("II-1", RewardConfig(violation_penalty=GENERALIST_VIOLATION_PENALTY,
                                                          length_unit=GENERALIST_LENGTH_UNIT,
                                                          violation_excess=GENERALIST_VIOLATION_EXCESS))
-    assert row["reward_optimum"] == own and row["reward_optimum"] > row["omega_star"] + 0.01  # II-1's windows spread
+    assert row["reward_optimum"] == own and own == pytest.approx(row["omega_star"], abs=1e-9)
+    per_window = reward_optimal_engagement("II-1", RewardConfig(violation_penalty=GENERALIST_VIOLATION_PENALTY,
+                                                                length_unit=GENERALIST_LENGTH_UNIT,
+                                                                violation_excess="authority"))
+    assert per_window > row["omega_star"] + 0.01  # II-1's windows spread: a per-window price pays above ω*
     assert row["agent_omega_bias"] == pytest.approx(row["agent_omega_mean"] - row["omega_star"])
     assert row["agent_reward_error"] >= abs(row["agent_omega_mean"] - own) - 1e-12
     assert f"| {own:.3f} |" in (tmp_path / "results.md").read_text()
@@ -211,8 +215,8 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
     assert excess.choices == list(VIOLATION_EXCESS)  # the parser names them without importing rl
     reward = generalist_reward(got)
     assert (reward.violation_excess, reward.violation_penalty) == ("authority", 4.0)
-    default = generalist_reward(GeneralistRecipe())  # the generalist's: 4 per unit of authority excess
-    assert (default.violation_excess, default.violation_penalty) == ("authority", 4.0)
+    default = generalist_reward(GeneralistRecipe())  # the generalist's: 4 per unit of authority above ω*
+    assert (default.violation_excess, default.violation_penalty) == ("session", 4.0)
     paper = generalist_reward(GeneralistRecipe(violation_excess="relative", violation_penalty=2.0))
     assert (paper.violation_excess, paper.violation_penalty) == ("relative", 2.0)
     from rl.reproduce import MAX_TOGETHER
