@@ -382,7 +382,7 @@ def add_env_args(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--violation-penalty", type=argtypes.non_negative,
                    default=None, metavar="P", help="reward penalty per unit of excess over ε (default: the "
                                                    "rig's, else 20; 4 for the distribution trainee, whose excess is "
-                                                   "in authority)")
+                                                   "the authority above the session's ω*)")
     p.add_argument("--reward-unit", type=argtypes.positive, default=None, metavar="M",
                    help="Δ's length unit in the reward, Eq. (8), in m (default: the rig's, else 0.01 = cm; 0.1 = dm "
                         "for the distribution trainee)")

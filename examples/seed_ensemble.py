@@ -62,7 +62,8 @@ def main() -> None:
                     help=f"the training reward's violation penalty (default {GENERALIST_VIOLATION_PENALTY:g}, the "
                          "main job's)")
     ap.add_argument("--excess", choices=VIOLATION_EXCESS, default=GENERALIST_VIOLATION_EXCESS,
-                    help="how the penalty measures a window's excess: relative to ε or in authority (default "
+                    help="how the penalty measures a window's excess: relative to ε, in authority or against the "
+                         "session's ω* (default "
                          f"{GENERALIST_VIOLATION_EXCESS}, the main job's)")
     ap.add_argument("--out", default="out/ensemble", help="where the ensemble is saved (default out/ensemble)")
     args = ap.parse_args()

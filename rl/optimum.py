@@ -46,7 +46,11 @@ def optimal_constant_authority(expert: np.ndarray, trainee: np.ndarray, desired:
                                rmse_limit: float, max_authority: float = 1.0,
                                window_samples: int = DEFAULT_SETTINGS.window_samples,
                                unit: float = 0.01) -> Optimum:
-    """ω* for recorded or synthetic console signals (positions in metres, (N, 3))."""
+    """ω* for recorded or synthetic console signals (positions in metres, (N, 3)).
+
+    A window holding a missing sample (a NaN row, as a recording keeps a gap) has no RMSE to bound: it is left out,
+    as a window the expert alone takes over ε is; with no complete window ω* is NaN.
+    """
     XE = np.asarray(expert, dtype=float)
     XT = np.asarray(trainee, dtype=float)
     M = int(window_samples)
@@ -55,7 +59,9 @@ def optimal_constant_authority(expert: np.ndarray, trainee: np.ndarray, desired:
         raise ValueError("the signals are shorter than one window")
     XE, XT = XE[: K * M], XT[: K * M]
     ref = None if desired is None else np.asarray(desired, dtype=float)[: K * M]
-    coefs = deviation_coefficients(XE, XT, ref, K, 0.0)  # per window: Δ_k² = a + 2bω + cω²
+    coefs = _complete_windows(deviation_coefficients(XE, XT, ref, K, 0.0))  # per window: Δ_k² = a + 2bω + cω²
+    if not len(coefs):
+        return Optimum(omega=math.nan, omega_safe=math.nan, reward=math.nan, infeasible_windows=0)
     if ref is None:
         d = np.sqrt(coefs[:, 2])
         w_safe = rmse_limit / d.max() if d.max() > 0 else math.inf
@@ -83,6 +89,11 @@ def optimal_constant_authority(expert: np.ndarray, trainee: np.ndarray, desired:
         res = minimize_scalar(neg_reward, bounds=(lo, top), method="bounded", options={"xatol": 1e-9})
         w = min((res.x, lo, top), key=neg_reward)
     return Optimum(omega=float(w), omega_safe=float(w_safe), reward=-neg_reward(w), infeasible_windows=infeasible)
+
+
+def _complete_windows(coefs: np.ndarray) -> np.ndarray:
+    """The rows of ``deviation_coefficients`` of the windows without a missing (non-finite) sample."""
+    return coefs[np.isfinite(coefs).all(axis=1)]
 
 
 def optimal_engagement(source, *, unit: float = 0.01) -> float:
@@ -172,13 +183,16 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     if K < 1:
         raise ValueError("the signals are shorter than one window")
     ref = None if desired is None else np.asarray(desired, dtype=float)[: K * M]
-    coefs = deviation_coefficients(XE[: K * M], XT[: K * M], ref, K, 0.0)  # Δ_k² = a + 2bω + cω²
+    coefs = _complete_windows(deviation_coefficients(XE[: K * M], XT[: K * M], ref, K, 0.0))  # Δ_k² = a + 2bω + cω²
+    if not len(coefs):
+        return math.nan
     a, b, c = coefs[:, 0], coefs[:, 1], coefs[:, 2]
     eps, u, pv, top = float(rmse_limit), cfg.length_unit, cfg.violation_penalty, float(max_authority)
     if cfg.violation_excess == "session":
         star = optimal_constant_authority(XE, XT, desired, eps, top, M, u).omega
-        return _session_optimum(a, b, c, u, pv, top, star)
-    authority = cfg.violation_excess == "authority"
+        if math.isfinite(star):
+            return _session_optimum(a, b, c, u, pv, top, star)
+    authority = cfg.violation_excess != "relative"  # "session" without a known ω*: RewardConfig.excess's fallback
 
     def delta(w: float) -> np.ndarray:
         return np.sqrt(np.maximum(a + 2.0 * b * w + c * w * w, 0.0))

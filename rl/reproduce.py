@@ -58,7 +58,7 @@ it (the measurements: docs/results.md)."""
 GENERALIST_VIOLATION_EXCESS = "session"
 """How the generalist's penalty measures a window's excess (``RewardConfig.violation_excess``): the authority above
 the session's ω*, so that the reward's optimum is ω* itself on every trainee (its trainees are simulated, their ω*
-known). Priced per window in authority (the default until 2026-12-24) the optimum sat 2–3 % of ω* above it and
+known). Priced per window in authority (the default until 2026-12-24) the optimum sat 1–4 % of ω* above it and
 the agents followed it; relative to ε (2 per unit, the default before) they also kept a margin below ω* on the
 weaker trainees (docs/results.md)."""
 

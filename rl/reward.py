@@ -35,8 +35,9 @@ constant authority whose every window stays within ε:
     p_v \min\!\big(\max(0, \bar\omega_k - \omega^*), \bar\omega_k/2\big)
 
 Each window's own bound b_k ≥ ω* spreads above ω* (a stationary trainee's by 1–4 %), and a per-window price
-pays most for a quantile of the b_k, above ω*. Against ω* the expected reward of a constant ω rises up to ω*
-and falls past it whenever p_v exceeds the engagement term's slope: its optimum is ω* itself. ω* is known where
+pays most for a quantile of the b_k, above ω*. Against ω* the mean reward of a constant ω rises up to ω* with
+slope g (the engagement term's, g = 1 − mean d/u ≤ 1), falls past it with slope g − p_v, and past 2ω* (the cap)
+with slope g − p_v/2: for p_v ≥ 2 ≥ 2g its optimum is ω* itself. ω* is known where
 a trainee is simulated (a drawn trainee, a built-in case: privileged to the reward, never observed); where it is
 not (a trainee whose samples depend on ω), the window's own bound stands in (the ``"authority"`` price).
 """
@@ -67,7 +68,8 @@ class RewardConfig:
     swing_cost: float = 0.0
     """Cost per unit of |ω̂_k − ω̂_{k−1}|, the proposal ζ·ω̂'s change from the last window's (0: the paper's reward)."""
     violation_excess: str = "relative"
-    """How the violation penalty measures a window's excess: "relative" to ε (the paper's) or in "authority"."""
+    """How the violation penalty measures a window's excess: "relative" to ε (the paper's), in "authority" or against
+    the "session"'s ω* (the ``optimum`` :meth:`reward` is given)."""
 
     def __post_init__(self) -> None:
         for name, lo in (("violation_penalty", 0.0), ("intervention_penalty", 0.0), ("cut_cost", 0.0),

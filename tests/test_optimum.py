@@ -172,9 +172,10 @@ def test_the_rewards_optimum_is_the_best_constant_on_a_fine_grid_and_omega_star_
 
 def test_the_rewards_optimum_priced_against_the_session_is_omega_star_at_any_penalty_above_the_slope():
     """The "session" excess prices every window's authority above ω*: r̄(ω) = ω − mean Δ_k(ω)/u below ω*,
-    minus p_v (ω − ω*) above, so wherever p_v exceeds the engagement term's slope (about 1) the optimum is ω*
-    itself, with no pull towards a quantile of the window bounds; a penalty below it runs on to ζ. Checked
-    against a grid of the reward built from the command itself, ω* from a bisection on the windows."""
+    minus p_v (ω − ω*) above, so wherever p_v exceeds the engagement term's slope g (about 1) the optimum is ω*
+    itself (these trainees' 2ω* is above ζ: the cap is not reached), with no pull towards a quantile of the
+    window bounds; a penalty below it runs on to ζ. Checked against a grid of the reward built from the command
+    itself, ω* from a bisection on the windows."""
     from rl import reward_optimum
     from rl.reward import RewardConfig
 
@@ -203,3 +204,61 @@ def test_the_rewards_optimum_priced_against_the_session_is_omega_star_at_any_pen
         window = RewardConfig(violation_penalty=4.0, length_unit=0.1, violation_excess="authority")
         assert reward_optimum(XE, XT, XD, 0.002, window, 1.0, M) > star + 0.01  # the per-window price's pull
     assert compared == 8
+
+
+def test_the_session_price_past_twice_omega_star_is_capped_and_needs_twice_the_slope():
+    """A weak trainee (ω* ≈ 0.2, so 2ω* < ζ = 1): past 2ω* the excess is capped at ω̄/2 and the mean reward's
+    slope is g − p_v/2, so a penalty between g and 2g pays more at ζ than at ω*, and p_v ≥ 2 keeps ω*. Against the
+    grid of the reward built from the command (its cap included)."""
+    from rl import reward_optimum
+    from rl.reward import RewardConfig
+
+    rng = np.random.default_rng(9)
+    K = 20
+    XE = np.cumsum(rng.normal(scale=1e-5, size=(K * M, 3)), axis=0)
+    XT = XE + _windows(0.01 * (1 + 0.03 * rng.standard_normal(K)), (0.6, 0.8, 0.0))  # d ≈ 1 cm, ε = 2 mm
+    star = _omega_star_by_search(XE, XT, None, 0.002, 1.0, M)
+    assert 0.15 < star < 0.25
+    grid = np.linspace(0.0, 1.0, 4001)
+    compared = 0
+    for pv, want in ((1.2, 1.0), (2.0, star), (4.0, star)):  # g = 1 − 0.01/0.1 ≈ 0.9: 1.2 lies in (g, 2g)
+        cfg = RewardConfig(violation_penalty=pv, length_unit=0.1, violation_excess="session")
+        w = reward_optimum(XE, XT, None, 0.002, cfg, 1.0, M)
+        r = _reward_by_grid(XE, XT, None, 0.002, cfg, 1.0, grid, star)
+        assert abs(w - grid[r.argmax()]) <= 1e-3 and w == pytest.approx(want, abs=1e-6)
+        compared += 1
+    assert compared == 3
+
+
+def test_a_window_with_a_missing_sample_is_left_out_of_omega_star_and_the_rewards_optimum():
+    """A recording keeps a gap as NaN rows. The window holding it is left out: ω* and the reward's optimum are those
+    of the same signals with that window cut out (an independent slice), not ζ (what a NaN RMSE made of ω* before);
+    with every window holding one, both are NaN, and the session price then falls back to the window's own."""
+    from rl import reward_optimum
+    from rl.reward import RewardConfig
+
+    rng = np.random.default_rng(4)
+    K = 12
+    XE = np.cumsum(rng.normal(scale=1e-5, size=(K * M, 3)), axis=0)
+    XT = XE + _windows(0.003 * (1 + 0.05 * rng.standard_normal(K)), (0.6, 0.8, 0.0))
+    XD = XE - _windows(np.full(K, 0.0005), (0.0, 0.0, 1.0))
+    compared = 0
+    for desired in (None, XD):
+        for bad in (0, 5, K - 1):  # the gap's window
+            gappy = XT.copy()
+            gappy[bad * M + 17] = np.nan
+            keep = np.r_[0 : bad * M, (bad + 1) * M : K * M]
+            cut = (XE[keep], XT[keep], None if desired is None else desired[keep])
+            got = optimal_constant_authority(XE, gappy, desired, 0.002, 1.0, M).omega
+            assert got == pytest.approx(optimal_constant_authority(*cut, 0.002, 1.0, M).omega, abs=1e-9)
+            assert 0.3 < got < 0.99
+            for excess in ("authority", "session"):
+                cfg = RewardConfig(violation_penalty=4.0, length_unit=0.1, violation_excess=excess)
+                assert reward_optimum(XE, gappy, desired, 0.002, cfg, 1.0, M) == pytest.approx(
+                    reward_optimum(*cut, 0.002, cfg, 1.0, M), abs=1e-9)
+            compared += 1
+    assert compared == 6
+    holes = XT.copy()
+    holes[::M] = np.nan
+    assert np.isnan(optimal_constant_authority(XE, holes, None, 0.002, 1.0, M).omega)
+    assert np.isnan(reward_optimum(XE, holes, None, 0.002, RewardConfig(violation_excess="session"), 1.0, M))

@@ -105,7 +105,7 @@ def test_the_environment_prices_the_session_excess_against_its_trainees_omega_st
                         reward_length_unit=0.1)
     env.reset(seed=0, options={"initial_omega": 0.9})
     star = env.omega_star
-    assert 0.5 < star < 0.6
+    assert star == pytest.approx(0.55, abs=1e-3)  # the case's trainee is calibrated to ω* = 0.55 (the paper's)
     cfg, compared = env.config.reward, 0
     for a in (0.9, 0.9, 0.56, 0.3):
         _, r, _, _, info = env.step(np.array([a], np.float32))

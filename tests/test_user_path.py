@@ -82,7 +82,8 @@ def test_the_reward_unit_and_penalty_are_the_same_in_the_code_the_rig_and_the_do
     doc = (ROOT / "docs" / "equations.md").read_text()
     assert f"penalty {GENERALIST_VIOLATION_PENALTY:g} and Δ in dm" in doc and GENERALIST_LENGTH_UNIT == 0.1
     helps = {a.dest: a.help for a in build_parser()._subparsers._group_actions[0].choices["train"]._actions}
-    assert "else 20; 4 for the distribution trainee, whose excess is in authority" in helps["violation_penalty"]
+    assert ("else 20; 4 for the distribution trainee, whose excess is the authority above the session's ω*"
+            in helps["violation_penalty"])
     assert "0.1 = dm for the distribution trainee" in helps["reward_unit"]
 
 
