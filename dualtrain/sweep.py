@@ -19,6 +19,7 @@ import csv
 import itertools
 import json
 import os
+import textwrap
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -429,7 +430,8 @@ def write_tables(records: list[dict], out: str | os.PathLike, title: str = "Swee
         ax.hlines(np.mean(vals), i - 0.3, i + 0.3, color="k", lw=1.5)
     ax.set_xticks(range(len(settings)), [label[s] for s in settings], rotation=20, ha="right")
     ax.set_ylabel("worst max |ω − ω*| over the cases")
-    ax.set_title(f"{title}\neach dot a seed, the bar their mean", fontsize=10)
+    width = fig.get_size_inches()[0]  # a long recipe's title wrapped to the figure (11 characters an inch)
+    ax.set_title(textwrap.fill(title, int(width * 11)) + "\neach dot a seed, the bar their mean", fontsize=10)
     fig.tight_layout()
     fig.savefig(paths["png"], dpi=110)
     plt.close(fig)

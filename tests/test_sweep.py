@@ -130,3 +130,34 @@ def test_an_ensembles_trial_names_each_members_kept_episode(tmp_path):
     assert [r["selected_episode"] for r in rows] == ["2/1", "2"]
     table = paths["md"].read_text()
     assert "| 0 | 2/1 | " in table and "| 0 | 2 | " in table
+
+
+def test_the_sweep_figure_wraps_a_long_recipe_title_inside_the_figure(tmp_path, monkeypatch):
+    """A recipe's title (reproduce --seeds writes one of about 200 characters) is wrapped to the figure's width:
+    every line of it drawn inside the figure, measured from the rendered text as the figure is saved."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    from dualtrain.sweep import write_tables
+
+    seen = []
+    save = Figure.savefig
+
+    def measuring(self, *a, **k):
+        renderer = self.canvas.get_renderer()
+        box = self.axes[0].title.get_window_extent(renderer)
+        seen.append((box.x0, box.x1, self.bbox.width, self.axes[0].title.get_text().count("\n")))
+        return save(self, *a, **k)
+
+    monkeypatch.setattr(Figure, "savefig", measuring)
+    records = [{"seed": s, "params": {}, "worst_error": 0.01 * (s + 1), "worst_case": "II-2", "mean_error": 0.005,
+                "violations": 0, "selected_episode": 100, "errors": {"II-2": 0.01}, "seconds": 1.0}
+               for s in range(3)]
+    title = ("Across seeds (the generalist, 300 episodes; trained without the layers, the paper observation, the "
+             "violation penalty 4 per unit of session excess, its snapshot chosen by nearness to ω*)")
+    write_tables(records, tmp_path, title)
+    ((x0, x1, width, breaks),) = seen
+    assert breaks >= 2  # wrapped: the recipe over two lines or more, then the legend's line
+    assert 0 <= x0 and x1 <= width
