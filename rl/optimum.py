@@ -188,14 +188,15 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
         return math.nan
     a, b, c = coefs[:, 0], coefs[:, 1], coefs[:, 2]
     eps, u, pv, top = float(rmse_limit), cfg.length_unit, cfg.violation_penalty, float(max_authority)
-    if cfg.violation_excess == "session":
-        star = optimal_constant_authority(XE, XT, desired, eps, top, M, u).omega
-        if math.isfinite(star):
-            return _session_optimum(a, b, c, u, pv, top, star)
-    authority = cfg.violation_excess != "relative"  # "session" without a known ω*: RewardConfig.excess's fallback
 
     def delta(w: float) -> np.ndarray:
         return np.sqrt(np.maximum(a + 2.0 * b * w + c * w * w, 0.0))
+
+    if cfg.violation_excess == "session":
+        star = optimal_constant_authority(XE, XT, desired, eps, top, M, u).omega
+        if math.isfinite(star):
+            return _session_optimum(delta, u, pv, top, star)
+    authority = cfg.violation_excess != "relative"  # "session" without a known ω*: RewardConfig.excess's fallback
 
     def excess(w: float, d: np.ndarray) -> np.ndarray:  # RewardConfig.excess, every window at once
         if not authority:
@@ -241,12 +242,12 @@ def reward_optimum(expert: np.ndarray, trainee: np.ndarray, desired: np.ndarray 
     return float(max(candidates, key=mean_reward))
 
 
-def _session_optimum(a, b, c, u: float, pv: float, top: float, star: float) -> float:
-    """:func:`reward_optimum` for the excess priced against the session's ω* (``star``)."""
+def _session_optimum(delta, u: float, pv: float, top: float, star: float) -> float:
+    """:func:`reward_optimum` for the excess priced against the session's ω* (``star``); ``delta(ω)`` the windows'
+    RMSEs at a constant ω (reward_optimum's)."""
 
     def mean_reward(w: float) -> float:
-        d = np.sqrt(np.maximum(a + 2.0 * b * w + c * w * w, 0.0))
-        return float(np.mean(w - d / u)) - pv * min(max(0.0, w - star), 0.5 * w)  # Eq. (8) and its penalty
+        return float(np.mean(w - delta(w) / u)) - pv * min(max(0.0, w - star), 0.5 * w)  # Eq. (8) and its penalty
 
     points = sorted({0.0, top, *(x for x in (star, 2.0 * star) if 0.0 < x < top)})
     candidates = list(points)
