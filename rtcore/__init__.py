@@ -48,7 +48,7 @@ def check_build(files, built: str, what: str, folder: str) -> None:
 
 def _check_build() -> None:
     # the order of station/build_core.py's source_hash: the headers, then the sources
-    names = ("dualtrain_rt", "dualtrain_proto", "dualtrain_skill")
+    names = ("dualtrain_rt", "dualtrain_proto", "dualtrain_skill", "dualtrain_signal")
     files = [_ROOT / "station" / "include" / f"{name}.h" for name in names]
     files += [_ROOT / "station" / "src" / f"{name}.c" for name in names]
     check_build(files, ffi.string(lib.dt_rt_source_hash()).decode(), "real-time core", "station/")

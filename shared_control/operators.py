@@ -16,6 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import rtcore as _rt
+from rtcore import lib as _lib
+
 from .settings import DEFAULT_SETTINGS
 from .skill import assess_skill
 
@@ -36,6 +39,7 @@ __all__ = [
     "LearningModel",
     "rmse",
     "equalize_rms",
+    "equalizing_gain",
 ]
 
 Curve = Callable[[np.ndarray], np.ndarray]  # u in [0, 1] (N,) -> positions (N, 3)
@@ -278,9 +282,36 @@ def band_limited_noise(rng: np.random.Generator, n: int, d: int, bandwidth_hz: f
 
 def mix_deviations(D_s: np.ndarray, D_r: np.ndarray, theta: float, equalize: int | None = None) -> np.ndarray:
     """The trainee's deviation shape cos θ·D_s + sin θ·D_r at unit RMS (θ: the roughness of the mix), each
-    window's RMS equalized first when ``equalize`` (the window length in samples) is given."""
-    x = math.cos(theta) * D_s + math.sin(theta) * D_r
-    return _unit_rms(x if equalize is None else equalize_rms(x, equalize))
+    window's RMS equalized first when ``equalize`` (the window length in samples) is given.
+
+    Shapes of (N, 3) rows are mixed and equalized in one C pass (``dt_sig_mix``), equal to the bit to
+    :func:`mix_deviations_reference`, the numpy form; the tests hold them equal.
+    """
+    a, b = _rows(D_s), _rows(D_r)
+    if a is None or b is None or a.shape != b.shape or (equalize is not None and int(equalize) < 1):
+        return mix_deviations_reference(D_s, D_r, theta, equalize)
+    n = a.shape[0]
+    x, gain, scratch = np.empty((n, 3)), np.empty(n), np.empty(2 * n)
+    _lib.dt_sig_mix(n, _rt.as_doubles(a), _rt.as_doubles(b), math.cos(theta), math.sin(theta),
+                    0 if equalize is None else int(equalize), _rt.as_doubles(x), _rt.as_doubles(gain),
+                    _rt.as_doubles(scratch))
+    return _unit_rms_in_place(x)
+
+
+def mix_deviations_reference(D_s: np.ndarray, D_r: np.ndarray, theta: float, equalize: int | None = None) -> np.ndarray:
+    """:func:`mix_deviations` in numpy: the reference of its C pass (any number of columns)."""
+    x = np.multiply(D_s, math.cos(theta))  # in place from here on: the same operations, without the temporaries
+    x += np.multiply(D_r, math.sin(theta))
+    if equalize is not None:
+        x *= equalizing_gain_reference(x, equalize)[:, None]
+    return _unit_rms_in_place(x)
+
+
+def _unit_rms_in_place(x: np.ndarray) -> np.ndarray:
+    r = math.sqrt(float(np.einsum("ij,ij->", x, x)) / x.shape[0])  # as _unit_rms, without a copy
+    if r > 0:
+        x /= r
+    return x
 
 
 def equalize_rms(x: np.ndarray, window: int) -> np.ndarray:
@@ -300,17 +331,46 @@ def equalizing_gain(x: np.ndarray, window: int) -> np.ndarray:
     Two passes of: the inverse of the centred RMS over half a window, smoothed
     over a quarter window.  Afterwards the RMS of any window of ``window``
     samples lies within a few per cent of the others (5th percentile ≈ 0.96 of
-    the largest on the library's tasks).
+    the largest on the library's tasks).  Rows of three coordinates take the C
+    pass (``dt_sig_equalizing_gain``), equal to the bit to
+    :func:`equalizing_gain_reference`.
     """
+    rows = _rows(x, (1, 2, 3))
+    if rows is None or int(window) < 1:
+        return equalizing_gain_reference(x, window)
+    n = rows.shape[0]
+    gain, scratch = np.empty(n), np.empty(2 * n)
+    _lib.dt_sig_equalizing_gain(n, rows.shape[1], _rt.as_doubles(rows), int(window), _rt.as_doubles(gain),
+                                _rt.as_doubles(scratch))
+    return gain
+
+
+def equalizing_gain_reference(x: np.ndarray, window: int) -> np.ndarray:
+    """:func:`equalizing_gain` in numpy and scipy: the reference of its C pass (any number of columns)."""
     from scipy.ndimage import uniform_filter1d
 
     q = np.einsum("ij,ij->i", x, x)  # ‖x_n‖²; the scaled signal's is gain²·q, so each pass is on (N,) vectors
-    gain = np.ones(x.shape[0])
+    half, quarter = max(window // 2, 1), max(window // 4, 1)
+    ms, scratch = np.empty_like(q), np.empty_like(q)
+    gain = None  # the first pass's gain is 1, where gain·gain·q is q and gain·g is g to the bit
     for _ in range(2):
-        ms = uniform_filter1d(gain * gain * q, size=max(window // 2, 1), mode="nearest")
-        g = uniform_filter1d(1.0 / np.sqrt(np.maximum(ms, 1e-300)), size=max(window // 4, 1), mode="nearest")
-        gain = gain * g
+        src = q if gain is None else np.multiply(np.multiply(gain, gain, out=scratch), q, out=scratch)
+        uniform_filter1d(src, size=half, mode="nearest", output=ms)
+        np.divide(1.0, np.sqrt(np.maximum(ms, 1e-300, out=ms), out=ms), out=ms)  # the inverse RMS
+        if gain is None:
+            gain = uniform_filter1d(ms, size=quarter, mode="nearest")
+        else:
+            gain *= uniform_filter1d(ms, size=quarter, mode="nearest", output=scratch)
     return gain
+
+
+def _rows(x, dims: tuple[int, ...] = (3,)) -> np.ndarray | None:
+    """``x`` as C-contiguous float64 rows (N ≥ 1, d), d one of ``dims``, for the C passes, or None where they do
+    not apply."""
+    if not isinstance(x, np.ndarray) or x.ndim != 2 or x.shape[1] not in dims or x.shape[0] < 1 \
+            or x.dtype != np.float64:
+        return None
+    return np.ascontiguousarray(x)
 
 
 @dataclass(frozen=True)

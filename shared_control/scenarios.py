@@ -130,8 +130,9 @@ class Scenario:
 def expert_drift(rng: np.random.Generator, n: int, window: int, dt: float) -> np.ndarray:
     """The expert's own offset from a desired trajectory: a slow (0.3 Hz) drift along z, normal to the task
     plane, its level stationary, scaled so that its worst window RMS is 1. Shape (n, 3)."""
-    drift = equalize_rms(np.pad(band_limited_noise(rng, n, 1, 0.3, dt), ((0, 0), (2, 0))), window)
-    return drift / window_rmse(drift, window).max()
+    z = equalize_rms(band_limited_noise(rng, n, 1, 0.3, dt), window)[:, 0]  # along z alone: x, y are 0
+    worst = window_rmse(z[:, None], window).max()  # the same bits as the padded rows': 0² + z² + 0² is z²
+    return np.pad((z / worst)[:, None], ((0, 0), (2, 0)))
 
 
 def scale_for_desired(E: np.ndarray, shape: np.ndarray, rmse_limit: float, omega: float, window: int) -> float:
@@ -424,7 +425,9 @@ def draw_from_population(population: TraineePopulation, rng: np.random.Generator
             scale = scale_for_desired(expert - desired, shape, eps, target, M)
         else:
             scale = eps / (target * float(window_rmse(shape, M).max()))
-        trainee = expert + scale * shape + noise[1]
+        trainee = np.multiply(shape, scale, out=shape)  # expert + scale·shape + noise, in the shape's buffer
+        trainee += expert
+        trainee += noise[1]
         if accept is None or accept(expert, trainee):
             break
     return PopulationDraw(task, eps, expert, trainee, desired, target, theta)

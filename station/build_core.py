@@ -13,8 +13,9 @@ from cffi import FFI
 
 HERE = pathlib.Path(__file__).resolve().parent
 HEADERS = [HERE / "include" / "dualtrain_rt.h", HERE / "include" / "dualtrain_proto.h",
-           HERE / "include" / "dualtrain_skill.h"]
-SOURCES = [HERE / "src" / "dualtrain_rt.c", HERE / "src" / "dualtrain_proto.c", HERE / "src" / "dualtrain_skill.c"]
+           HERE / "include" / "dualtrain_skill.h", HERE / "include" / "dualtrain_signal.h"]
+SOURCES = [HERE / "src" / "dualtrain_rt.c", HERE / "src" / "dualtrain_proto.c", HERE / "src" / "dualtrain_skill.c",
+           HERE / "src" / "dualtrain_signal.c"]
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-ffp-contract=off"]
 
 

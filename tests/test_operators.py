@@ -95,3 +95,94 @@ def test_white_noise_is_rngs_normal_bit_for_bit():
     assert compared == 6000 + 7 + 20 + 6
     with pytest.raises(ValueError, match="sigma"):  # as rng.normal refuses a negative scale
         white_noise(np.random.default_rng(0), -1e-5, (3,))
+
+
+def _running_mean_oracle(x, size):
+    # scipy.ndimage.uniform_filter1d(mode="nearest") written out: the ends extended by the edge values, the first
+    # window summed in order, then a running sum, each output that sum over the size
+    head = size // 2
+    ext = np.concatenate([np.full(head, x[0]), x, np.full(size - head - 1, x[-1])])
+    out, acc = np.empty_like(x), 0.0
+    for j in range(size):
+        acc += ext[j]
+    out[0] = acc / size
+    for i in range(1, len(x)):
+        acc += ext[i + size - 1] - ext[i - 1]
+        out[i] = acc / size
+    return out
+
+
+def _gain_oracle(x, window):
+    # the two passes of equalizing_gain, each row's squared norm in numpy einsum's order
+    if x.shape[1] == 3:
+        q = (x[:, 0] * x[:, 0] + x[:, 2] * x[:, 2]) + x[:, 1] * x[:, 1]
+    else:
+        q = np.einsum("ij,ij->i", x, x)
+    half, quarter, gain = max(window // 2, 1), max(window // 4, 1), np.ones(len(q))
+    for _ in range(2):
+        ms = _running_mean_oracle(gain * gain * q, half)
+        gain = gain * _running_mean_oracle(1.0 / np.sqrt(np.maximum(ms, 1e-300)), quarter)
+    return gain
+
+
+def test_gain_and_mix_in_c_equal_the_numpy_forms_to_the_bit():
+    """dt_sig_equalizing_gain and dt_sig_mix against the numpy and scipy references, and both against an oracle
+    written out here, on edge sizes, windows longer than the signal, zero rows, tiny values and missing samples."""
+    from shared_control.operators import (
+        equalizing_gain,
+        equalizing_gain_reference,
+        mix_deviations,
+        mix_deviations_reference,
+    )
+
+    rng = np.random.default_rng(7)
+    compared = 0
+    for n in (1, 2, 3, 5, 37, 1000, 3001):
+        for window in (1, 2, 3, 4, 7, 100, 1000, 5000):
+            for dims in (1, 2, 3):
+                x = rng.standard_normal((n, dims)) * rng.uniform(0.0, 3.0, (n, dims))
+                if n > 4:
+                    x[n // 2], x[2], x[1] = 0.0, 1e-170, np.nan
+                c = equalizing_gain(x, window)
+                assert np.array_equal(c, equalizing_gain_reference(x, window), equal_nan=True)
+                if n <= 1000 and window <= 1000:
+                    assert np.array_equal(c, _gain_oracle(x, window), equal_nan=True)
+                compared += 1
+            a, b = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
+            for equalize in (None, window):
+                m = mix_deviations(a, b, 0.7, equalize)
+                assert np.array_equal(m, mix_deviations_reference(a, b, 0.7, equalize))
+                compared += 1
+    assert compared == 7 * 8 * 5
+    # what the C passes do not take goes to the references: other widths, other dtypes, a strided view
+    x = rng.standard_normal((500, 4))
+    assert np.array_equal(equalizing_gain(x, 100), equalizing_gain_reference(x, 100))
+    f = rng.standard_normal((500, 3)).astype(np.float32)
+    assert np.array_equal(mix_deviations(f, f, 0.3, 100), mix_deviations_reference(f, f, 0.3, 100))
+    v = rng.standard_normal((1000, 3))[::2]
+    assert np.array_equal(equalizing_gain(v, 100), _gain_oracle(v, 100))
+
+
+def test_equalized_mix_is_level_from_window_to_window():
+    from shared_control.operators import mix_deviations
+    from shared_control.scenarios import _task_material, window_rmse
+
+    _, D_s, D_r = _task_material("circle", 60.0, DT, 0)
+    for theta in (0.1, 0.8, 1.4):  # 1 s windows: the raw mix's spread 0.10-0.35 of its largest, equalized 0.85-0.96
+        w = window_rmse(mix_deviations(D_s, D_r, theta, 1000), 1000)
+        raw = window_rmse(mix_deviations(D_s, D_r, theta), 1000)
+        assert abs(np.sqrt(np.mean(w**2)) - 1.0) < 1e-9  # unit RMS
+        assert np.percentile(w, 5) > 0.8 * w.max() and np.percentile(raw, 5) < 0.4 * raw.max()
+
+
+def test_expert_drift_is_the_drift_of_the_padded_rows():
+    """expert_drift equalizes and scales its drift along z alone: the same bits as doing it on the (N, 3) rows."""
+    from shared_control.operators import band_limited_noise, equalizing_gain_reference
+    from shared_control.scenarios import expert_drift, window_rmse
+
+    for seed, n, window in ((0, 20000, 1000), (3, 12345, 500)):
+        rows = np.pad(band_limited_noise(np.random.default_rng(seed), n, 1, 0.3, DT), ((0, 0), (2, 0)))
+        rows = rows * equalizing_gain_reference(rows, window)[:, None]
+        want = rows / window_rmse(rows, window).max()
+        got = expert_drift(np.random.default_rng(seed), n, window, DT)
+        assert got.shape == (n, 3) and np.array_equal(got, want)
