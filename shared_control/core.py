@@ -172,18 +172,36 @@ class SessionCore:
         """Tick the core over a block of n ≤ M rows; returns its output rows (:data:`OUT_DTYPE`), fewer than n when
         a row stopped the core (then the last one, flagged ``STOPPED``)."""
         n = XE.shape[0]
-        inp = self._in[:n]
-        inp["t_expert"], inp["t_trainee"] = t_e, t_t
-        inp["x_expert"], inp["x_trainee"] = XE, XT
-        if XD is not None:
-            inp["x_reference"] = XD
+        cols = (t_e, XE, t_t, XT) if XD is None else (t_e, XE, t_t, XT, XD)
+        if all(_packed(a) for a in cols):  # the copy into the rows in C (dt_rt_fill_in): the same values
+            p = [ffi.from_buffer("double[]", a) for a in cols]
+            lib.dt_rt_fill_in(n, p[0], p[1], p[2], p[3], p[4] if XD is not None else ffi.NULL, self._p_in)
+        else:
+            inp = self._in[:n]
+            inp["t_expert"], inp["t_trainee"] = t_e, t_t
+            inp["x_expert"], inp["x_trainee"] = XE, XT
+            if XD is not None:
+                inp["x_reference"] = XD
         done = lib.dt_rt_tick_rows(self.c, n, self._p_in, self._p_out)
         return self._out[:done]
+
+    def row_errors(self, n: int, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For the first ``n`` output rows of the last :meth:`rows`: ‖X_R − ref‖² per row (n,), in numpy einsum's
+        order, and the steps |ω_{j+1} − ω_j| (n − 1,) (``dt_rt_rows_errors``); ``ref`` (n, 3) float64."""
+        ref = np.ascontiguousarray(ref, dtype=np.float64)
+        sq, steps = np.empty(n), np.empty(max(n - 1, 0))
+        lib.dt_rt_rows_errors(n, self._p_out, ffi.from_buffer("double[]", ref), ffi.from_buffer("double[]", sq),
+                              ffi.from_buffer("double[]", steps) if n > 1 else ffi.NULL)
+        return sq, steps
 
     def one(self) -> np.void:
         """Tick the core on the one-sample row written into :attr:`in1`; returns its output row."""
         lib.dt_rt_tick(self.c, self._p_in1, self._p_out1)
         return self.out1
+
+
+def _packed(a: np.ndarray) -> bool:
+    return isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
 
 
 def unusual(out: np.ndarray) -> np.ndarray:

@@ -425,10 +425,11 @@ class TrainingSession:
             out, t_e, XE, XT = out[:m], t_e[:m], XE[:m], XT[:m]
             XD = XD[:m] if XD is not None else None
         flags = out["flags"]
-        accepted = (flags & ACCEPTED) != 0
         i0 = acc.samples
-        # skill (Eqs. 2-5) from the trainee samples the core accepted, and the reference's filter
-        all_ok = bool(accepted.all())
+        # skill (Eqs. 2-5) from the trainee samples the core accepted, and the reference's filter (a block with no
+        # unusual row has every sample accepted)
+        accepted = None if c.rows_unusual == 0 and not stopped else (flags & ACCEPTED) != 0
+        all_ok = accepted is None or bool(accepted.all())
         trace = self._trace_window(m, all_ok)
         if trace is not None:  # a replayed window: the skill is the trace's
             phi = trace.phi[self.sample : self.sample + m]
@@ -445,9 +446,12 @@ class TrainingSession:
         Xout = self.slave.track_block(XR)
         for observe in self._observers:
             observe(omega)
-        err = Xout - X_ref
-        sqs = np.einsum("ij,ij->i", err, err)
-        acc.add_block(omega, sqs)
+        if Xout is XR:  # X_out = X_R: the core's rows give both (the numpy form's bits)
+            sqs, steps = self.core.row_errors(m, X_ref)
+        else:
+            err = Xout - X_ref
+            sqs, steps = np.einsum("ij,ij->i", err, err), None
+        acc.add_block(omega, sqs, steps)
         self._phi = float(phi[-1])
         self._guarded = bool(flags[-1] & GUARD)
         # what the next decision looks back on (its bounds, its feedback, the forecast observation's history). Read

@@ -75,13 +75,15 @@ class WindowAccumulator:
         self.variation = 0.0  # Σ|Δω| over the window's samples (from the ω before its first)
         self._last = float(omega_before)  # ω at the last sample added (before the first: the ω it starts from)
 
-    def add_block(self, omega: np.ndarray, sq: np.ndarray) -> None:
-        """Take a block's applied authority (n,) and squared errors ‖X_out − X_ref‖² (n,)."""
+    def add_block(self, omega: np.ndarray, sq: np.ndarray, steps: np.ndarray | None = None) -> None:
+        """Take a block's applied authority (n,) and squared errors ‖X_out − X_ref‖² (n,); ``steps``, optional:
+        |Δω| between its samples (n − 1,), as ``np.abs(np.diff(omega))`` (computed when not given)."""
         self.sumsq += float(sq.sum())
         self.omega_sum += float(omega.sum())
         self.samples += int(omega.shape[0])
         if omega.shape[0]:
-            steps = np.abs(np.diff(omega))
+            if steps is None:
+                steps = np.abs(np.diff(omega))
             self.variation += float(steps.sum()) + (abs(float(omega[0]) - self._last) if self._last == self._last
                                                     else 0.0)
             self._last = float(omega[-1])

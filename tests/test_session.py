@@ -420,3 +420,23 @@ def test_the_reference_filter_runs_for_decision_bounds_and_only_for_them(block):
         assert np.linalg.norm(state.pos - tr.desired[k * M - 1]) < 1e-3
     assert [w.delta for w in a] == [w.delta for w in b] and len(a) == 4
     np.testing.assert_array_equal(bounded.log()["fused"], bare.log()["fused"])
+
+
+@pytest.mark.parametrize("name,slave", [("I-1", None), ("III-2", None), ("I-1", "linear")])
+def test_the_windows_sums_are_the_numpy_forms_of_the_logged_samples_to_the_bit(name, slave):
+    """The window's RMSE, mean ω and variation from the core's rows (dt_rt_fill_in, dt_rt_rows_errors) without a
+    slave model, from numpy with one: both equal numpy's sums over the logged output, reference and ω, exactly."""
+    s, _, _ = _session(name, slave=LinearSlaveModel(0.2) if slave else None, n=4000, action=0.7, rate_limit=0.5)
+    res = s.run(windows=4)
+    L = s.log()
+    before, compared = 0.0, 0  # the session starts from ω = 0
+    for k, r in enumerate(res):
+        i = slice(1000 * k, 1000 * (k + 1))
+        err = L["output"][i] - L["reference"][i]
+        sq = np.einsum("ij,ij->i", err, err)
+        w = np.ascontiguousarray(L["omega"][i])
+        assert r.delta == float(np.sqrt(float(sq.sum()) / 1000))
+        assert r.omega_mean == float(w.sum()) / 1000
+        assert r.omega_variation == float(np.abs(np.diff(w)).sum()) + abs(float(w[0]) - before)
+        before, compared = float(w[-1]), compared + 1
+    assert compared == 4 and res[-1].omega_variation >= 0.0

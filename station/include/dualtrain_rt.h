@@ -277,6 +277,16 @@ void dt_rt_core_idle(dt_rt_core *core);
  * then hold what those rows were (guard cuts, filter holds, rows to report one by one). */
 int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out);
 
+/* The input rows of a block from its columns: n times, trainee times (n each), positions (n x 3 each, row-major)
+ * and the desired trajectory's (NULL: x_reference is left as it is).  A plain copy, what the binding's rows need. */
+void dt_rt_fill_in(int n, const double *t_expert, const double *x_expert, const double *t_trainee,
+                   const double *x_trainee, const double *x_reference, dt_rt_in *in);
+
+/* What a block's window sums read from its output rows: sq[j] = |command_j - ref_j|^2 (ref: n x 3, row-major),
+ * summed in numpy einsum's order, (d0² + d2²) + d1², so that the session's sums are the numpy form's to the
+ * bit; and, for n > 1, steps[j] = |omega_{j+1} - omega_j| (n - 1 of them). */
+void dt_rt_rows_errors(int n, const dt_rt_out *out, const double *ref, double *sq, double *steps);
+
 /* The screen of a trainee deviation path (n rows of 3) from a fresh state, the authority away from rest: the
  * index of the first sample it would bridge, or n when it accepts every one (a drawn trainee the rig takes). */
 int dt_rt_screen_clean(const dt_rt_contract *c, double dt, int n, const double *dev);

@@ -863,6 +863,30 @@ int dt_rt_tick_rows(dt_rt_core *core, int n, const dt_rt_in *in, dt_rt_out *out)
     return n;
 }
 
+void dt_rt_fill_in(int n, const double *t_expert, const double *x_expert, const double *t_trainee,
+                   const double *x_trainee, const double *x_reference, dt_rt_in *in) {
+    int j, k;
+    for (j = 0; j < n; j++) {
+        in[j].t_expert = t_expert[j];
+        in[j].t_trainee = t_trainee[j];
+        for (k = 0; k < 3; k++) {
+            in[j].x_expert[k] = x_expert[3 * j + k];
+            in[j].x_trainee[k] = x_trainee[3 * j + k];
+            if (x_reference) in[j].x_reference[k] = x_reference[3 * j + k];
+        }
+    }
+}
+
+void dt_rt_rows_errors(int n, const dt_rt_out *out, const double *ref, double *sq, double *steps) {
+    int j;
+    for (j = 0; j < n; j++) {
+        double d0 = out[j].command[0] - ref[3 * j], d1 = out[j].command[1] - ref[3 * j + 1],
+               d2 = out[j].command[2] - ref[3 * j + 2];
+        sq[j] = (d0 * d0 + d2 * d2) + d1 * d1;
+    }
+    for (j = 0; j + 1 < n; j++) steps[j] = fabs(out[j + 1].omega - out[j].omega);
+}
+
 /* ---- whole paths, for what is checked before a session (a drawn trainee) or outside one ---------- */
 
 int dt_rt_screen_clean(const dt_rt_contract *c, double dt, int n, const double *dev) {

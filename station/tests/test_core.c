@@ -222,6 +222,54 @@ static void test_watchdog(void) {
     CHECK(dt_rt_watch_one(&con, &cfg, 0.111, x, 12, info) == DT_RT_NONFINITE);
 }
 
+/* the block's helpers: rows filled from columns tick as rows written one by one do; the errors and steps read
+ * back are the rows' own */
+static void test_block_helpers(void) {
+    enum { N = 64 };
+    static dt_rt_core a, b;
+    static dt_rt_in rows[N], filled[N];
+    static dt_rt_out out_a[N], out_b[N];
+    double te[N], tt[N], xe[3 * N], xt[3 * N], xd[3 * N], ref[3 * N], sq[N], steps[N - 1];
+    int j, k, same = 1;
+    for (j = 0; j < N; j++) {
+        te[j] = tt[j] = (double)j * 1e-3;
+        for (k = 0; k < 3; k++) {
+            xe[3 * j + k] = 0.01 * sin(0.05 * j + k);
+            xt[3 * j + k] = xe[3 * j + k] + 0.002 * (uniform() - 0.5);
+            xd[3 * j + k] = -1.0; /* left as it is without a reference */
+        }
+        sample(&rows[j], j, &xe[3 * j], &xt[3 * j]);
+        memcpy(rows[j].x_reference, &xd[3 * j], sizeof rows[j].x_reference);
+        filled[j] = rows[j];
+        memset(filled[j].x_expert, 0, sizeof filled[j].x_expert);
+        memset(filled[j].x_trainee, 0, sizeof filled[j].x_trainee);
+    }
+    dt_rt_fill_in(N, te, xe, tt, xt, NULL, filled);
+    CHECK(memcmp(rows, filled, sizeof rows) == 0);
+    dt_rt_core_defaults(&a);
+    dt_rt_core_defaults(&b);
+    a.decision_timeout = b.decision_timeout = INFINITY;
+    dt_rt_core_decide(&a, 0.6);
+    dt_rt_core_decide(&b, 0.6);
+    CHECK(dt_rt_tick_rows(&a, N, filled, out_a) == N);
+    for (j = 0; j < N; j++) {
+        dt_rt_tick(&b, &rows[j], &out_b[j]);
+        dt_rt_core_idle(&b);
+    }
+    CHECK(memcmp(out_a, out_b, sizeof out_a) == 0);
+    for (j = 0; j < 3 * N; j++) ref[j] = xe[j] + 1e-4 * uniform();
+    dt_rt_rows_errors(N, out_a, ref, sq, steps);
+    for (j = 0; j < N; j++) {
+        double d0 = out_a[j].command[0] - ref[3 * j], d1 = out_a[j].command[1] - ref[3 * j + 1],
+               d2 = out_a[j].command[2] - ref[3 * j + 2];
+        same &= fabs(sq[j] - (d0 * d0 + d1 * d1 + d2 * d2)) <= 1e-15 * sq[j] + 1e-300;
+        if (j + 1 < N) same &= steps[j] == fabs(out_a[j + 1].omega - out_a[j].omega);
+    }
+    CHECK(same);
+    dt_rt_fill_in(N, te, xe, tt, xt, xd, filled);
+    CHECK(filled[N - 1].x_reference[2] == -1.0 && filled[0].x_trainee[1] == xt[1]);
+}
+
 int main(void) {
     test_fusion_end_points();
     test_ramp_closed_form();
@@ -230,6 +278,7 @@ int main(void) {
     test_bad_input();
     test_decision_timeout();
     test_watchdog();
+    test_block_helpers();
     printf("dualtrain_rt core tests: %d checks, %d failed\n", checks, failures);
     return failures ? 1 : 0;
 }
