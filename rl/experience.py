@@ -57,4 +57,4 @@ class ReplayBuffer:
     def sample(self, batch: int) -> tuple[np.ndarray, ...]:
         """A uniformly drawn minibatch of stored transitions (seeded by the buffer's generator)."""
         idx = self.rng.integers(0, self.n, size=batch)
-        return self.s[idx], self.a[idx], self.r[idx], self.s2[idx], self.d[idx]
+        return tuple(x.take(idx, axis=0) for x in (self.s, self.a, self.r, self.s2, self.d))  # x[idx], faster

@@ -1,3 +1,7 @@
+import shutil
+import subprocess
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -186,3 +190,21 @@ def test_expert_drift_is_the_drift_of_the_padded_rows():
         want = rows / window_rmse(rows, window).max()
         got = expert_drift(np.random.default_rng(seed), n, window, DT)
         assert got.shape == (n, 3) and np.array_equal(got, want)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("sanitized", [False, True])
+def test_the_signal_c_unit_tests_pass_warning_free_and_under_the_sanitizers(tmp_path, sanitized):
+    # station/tests/test_signal.c: the analytical cases of dt_sig_*, with windows longer than the signal and
+    # signals of one sample, under AddressSanitizer and UBSan too (no read or write out of bounds)
+    from sanitizers import reported, sanitizer_flags
+
+    root = Path(__file__).resolve().parent.parent
+    exe = tmp_path / "test_signal"
+    flags = sanitizer_flags(tmp_path) if sanitized else []
+    subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off", *flags,
+                    "-I", str(root / "station/include"), str(root / "station/src/dualtrain_signal.c"),
+                    str(root / "station/tests/test_signal.c"), "-lm", "-o", str(exe)], check=True, capture_output=True)
+    res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and not reported(res.stderr), res.stdout + res.stderr
+    assert " 0 failed" in res.stdout and int(res.stdout.split(" checks")[0].split()[-1]) > 100
