@@ -167,6 +167,7 @@ class BatchedDDPG:
         self.learn_steps = 0
         self._fused = None
         self._pending: dict | None = None  # the seeds' updates in flight in an overlapped step (begin_step)
+        self.taken_back = 0  # updates the stepping thread ran itself at a step's end (end_step)
         if self.kernel == "fused":
             self._fused = FusedStep(cfg, self.obs_dim, {k: st.flat for k, st in self.stacks.items()},
                                     {f"{k}_{x}": getattr(self, x)[k] for k in ("actor", "critic") for x in "mv"},
@@ -263,6 +264,7 @@ class BatchedDDPG:
             for i in range(len(self.agents)):
                 if i not in self._pending:
                     self.learn_seed(i)
+            self._take_back()
         finally:
             codes = self.abort_step()
         check_codes(codes)
@@ -270,6 +272,19 @@ class BatchedDDPG:
         self.learn_steps += 1
         self._sync()
         return True
+
+    def _take_back(self) -> None:
+        """With every seed stepped, this thread would only wait: it runs the updates the worker has not started
+        yet, from the last seed back, while the worker runs them from the first (each update its own seed's rows:
+        the same bits on either thread); it stops at the first the worker has started."""
+        targets = (self.learn_steps + 1) % self.config.target_update_every == 0
+        for i in sorted(self._pending, reverse=True):
+            future, batch = self._pending[i]
+            done = self._fused.take_back(i, future, self.t + 1, targets)
+            if done is None:
+                break
+            self._pending[i] = (done, batch)
+            self.taken_back += 1
 
     def abort_step(self) -> list[int]:
         """Wait for every update the step started (the worker writes their weights) and end the step; the step

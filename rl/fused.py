@@ -179,6 +179,16 @@ class FusedStep:
             return done
         return self._pool.submit(self._run, range(i, i + 1), t, update_targets)
 
+    def take_back(self, i: int, future: Future, t: int, update_targets: bool) -> Future | None:
+        """Run seed ``i``'s step that :meth:`submit` queued as ``future`` on the caller's thread instead, if the worker
+        has not started it (it is then cancelled there); returns the done future, or None where the worker already
+        runs it or ran it. The same step on the same minibatch: the same numbers."""
+        if not future.cancel():
+            return None
+        done: Future = Future()
+        done.set_result(self._run(range(i, i + 1), t, update_targets))
+        return done
+
     def __call__(self, batches, t: int, update_targets: bool) -> None:
         """Adam's ``t``-th step of every seed on its minibatch ``batches[i] = (s, a, r, s2, d)`` (float32 arrays)."""
         if len(batches) != self.S:

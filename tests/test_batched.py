@@ -1,5 +1,7 @@
 """Seeds trained in one batched step equal the same seeds trained one by one."""
 
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -70,6 +72,27 @@ class _Counting(BatchedDDPG):
         super().learn_seed(i)
 
 
+class _BusyWorker(_Counting):
+    """Holds the fused step's worker busy through each overlapped step, so that the stepping thread takes every
+    queued update back at the step's end (end_step)."""
+
+    def begin_step(self) -> bool:
+        began = super().begin_step()
+        if began:
+            self._release = threading.Event()
+            self._blocker = self._fused._pool.submit(self._release.wait, 10.0)
+        return began
+
+    def end_step(self, stepped: bool = True) -> bool:
+        try:
+            return super().end_step(stepped)
+        finally:
+            if getattr(self, "_release", None) is not None:
+                self._release.set()
+                self._blocker.result()
+                self._release = None
+
+
 def test_overlapped_steps_learn_the_same_weights_as_the_batched_update():
     """Each seed's update started as soon as it stepped, on the fused step's worker thread, gives the weights of
     the batched update after the step, to the bit; a seed whose episode ended (5 windows of 8) learns on."""
@@ -104,3 +127,31 @@ def test_overlapped_steps_learn_the_same_weights_as_the_batched_update():
         assert o.learn_steps == p.learn_steps and o.actor_opt.t == p.actor_opt.t
     assert compared == 3 * 4 * 2 * 2  # three seeds, four networks of two layers, weights and biases
     assert not torch.equal(plain.agents[0].actor.net[0].weight, overlapped.agents[1].actor.net[0].weight)
+
+
+def test_updates_the_worker_has_not_started_are_run_by_the_stepping_thread_with_the_same_weights():
+    """At a step's end the stepping thread runs the queued updates itself, from the last seed back: with the worker
+    held busy it runs all of them, and the weights are the batched update's to the bit."""
+    from rl.training import algorithm1
+
+    cfg = DDPGConfig(hidden=(32,), batch_size=16, learning_starts=16, target_update_every=2)
+    results = []
+    for kind in (_Counting, _BusyWorker):
+        envs = [EngagementEnv(scenario="II-2", safety=False, episode_windows=8) for _ in range(3)]
+        b = kind([3, 4, 5], config=cfg, threads=2)
+        try:
+            algorithm1(envs, b.agents, b.update, episodes=4, steps=None, seeds=b.seeds,
+                       overlap=b if kind is _BusyWorker else None)
+        finally:
+            b.close()
+        results.append(b)
+    plain, busy = results
+    assert busy.overlapped > 0 and busy.taken_back == busy.overlapped  # every update ran on the stepping thread
+    assert plain.learn_steps == busy.learn_steps > 0
+    compared = 0
+    for p, o in zip(plain.agents, busy.agents):
+        got, want = o.state_tensors(), p.state_tensors()
+        for k in want:
+            assert torch.equal(got[k], want[k]), k
+            compared += 1
+    assert compared == 3 * 4 * 2 * 2
