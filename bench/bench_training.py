@@ -197,9 +197,11 @@ def batched(seeds: int, updates: int, overlap: bool = False) -> dict:
         else:
             learn()
     whole = time.perf_counter() - t0
+    taken_back = b.taken_back if b is not None else 0
     if b is not None:
         b.close()
-    return {"learn_s": learn_s, "step_s": whole / steps, "env_share": env_s / whole, "overlapped": overlapped / steps}
+    return {"learn_s": learn_s, "step_s": whole / steps, "env_share": env_s / whole, "overlapped": overlapped / steps,
+            "taken_back": taken_back / (seeds * steps)}
 
 
 def _warm_up() -> None:
@@ -254,6 +256,7 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
               "eight_seeds_overlapped_step_ms": over["step_s"] * 1e3,
               "eight_seeds_overlapped_step_over_one": over["step_s"] / one["step_s"],
               "eight_seeds_overlapped_env_share": over["env_share"],
+              "eight_seeds_overlapped_taken_back": over["taken_back"],  # updates the stepping thread ran itself
               "batched_per_agent_vs_sb3": 8 * one["step_s"] / eight["step_s"] * r["train_speedup_vs_sb3"],
               "overlapped_per_agent_vs_sb3": 8 * one["step_s"] / over["step_s"] * r["train_speedup_vs_sb3"]})
     return r
@@ -291,7 +294,9 @@ def report(r: dict) -> None:
           f"environments {r['eight_seeds_env_share'] * 100:.0f} % of it); per agent "
           f"{r['batched_per_agent_vs_sb3']:.1f}x SB3's throughput")
     print(f"  8 seeds, each seed's update beside the next seeds' environment steps "
-          f"({r['eight_seeds_overlapped_share'] * 100:.0f} % of the steps overlapped): whole training step "
+          f"({r['eight_seeds_overlapped_share'] * 100:.0f} % of the steps overlapped, "
+          f"{r['eight_seeds_overlapped_taken_back'] * 100:.0f} % of the updates run by the stepping thread at the "
+          "step's end): whole training step "
           f"{r['eight_seeds_overlapped_step_ms']:.2f} ms ({r['eight_seeds_overlapped_step_over_one']:.2f}x one "
           f"seed's); per agent {r['overlapped_per_agent_vs_sb3']:.1f}x SB3's throughput")
 

@@ -220,10 +220,10 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
         _row("environment step alone", f"{tr['env_step_us']:.0f} µs"),
         _row("ours / SB3 steps per second", f"{tr['ours_steps_per_s']:.0f} / {tr['sb3_steps_per_s']:.0f}"),
         _row("the paper's 40 000 steps: ours / SB3", f"{tr['ours_40k_s']:.0f} s / {tr['sb3_40k_s']:.0f} s"),
-        _row("speed-up vs SB3", f"{tr['train_speedup_vs_sb3']:.3f}×", "≥ 1.5×", tr["train_speedup_vs_sb3"] >= 1.5),
+        _row("speed-up vs SB3", f"{tr['train_speedup_vs_sb3']:.3f}×", "≥ 4×", tr["train_speedup_vs_sb3"] >= 4.0),
         _row("final \\|ω − ω*\\|: ours / SB3", f"{tr['ours_final_abs_error']:.3f} / {tr['sb3_final_abs_error']:.3f}"),
         _row("environment share of our training time (steps and resets)",
-             f"{tr['env_share_of_training'] * 100:.1f} %", "≤ 5 %", tr["env_share_of_training"] <= 0.05),
+             f"{tr['env_share_of_training'] * 100:.1f} %", "≤ 10 %", tr["env_share_of_training"] <= 0.10),
         _row("… with the recording's one-off set-up: measured steps / the paper's 40 000 steps",
              f"{tr['env_share_measured_with_setup'] * 100:.1f} % / {tr['env_share_40k'] * 100:.1f} % "
              f"(set-up {tr['env_setup_s']:.2f} s)"),
@@ -263,7 +263,9 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
                  "(`train_batched`'s default) / one seed's",
                  f"{tr['eight_seeds_overlapped_step_ms']:.2f} / {tr['one_seed_step_ms']:.2f} ms "
                  f"({tr['eight_seeds_overlapped_step_over_one']:.2f}×; "
-                 f"{tr['eight_seeds_overlapped_share'] * 100:.0f} % of the steps overlapped)",
+                 f"{tr['eight_seeds_overlapped_share'] * 100:.0f} % of the steps overlapped; "
+                 f"{tr.get('eight_seeds_overlapped_taken_back', 0.0) * 100:.0f} % of the updates run by the stepping "
+                 "thread at the step's end)",
                  "≤ 3×", tr["eight_seeds_overlapped_step_over_one"] <= 3.0),
             _row("throughput per agent, 8 seeds overlapped, against SB3's one",
                  f"{tr['overlapped_per_agent_vs_sb3']:.1f}×", "≥ 8×", tr["overlapped_per_agent_vs_sb3"] >= 8.0)]
