@@ -204,6 +204,17 @@ def batched(seeds: int, updates: int, overlap: bool = False) -> dict:
             "taken_back": taken_back / (seeds * steps)}
 
 
+def _interleaved(rounds: int, one_updates: int, eight_updates: int) -> tuple[dict, dict, dict]:
+    """One seed, 8 seeds batched and 8 seeds overlapped, measured in turn ``rounds`` times (a shared VM's slow
+    spells then fall on all three alike); each figure the median of its rounds."""
+    runs: list[list[dict]] = [[], [], []]
+    for _ in range(rounds):
+        runs[0].append(batched(1, one_updates))
+        runs[1].append(batched(8, eight_updates))
+        runs[2].append(batched(8, eight_updates, overlap=True))
+    return tuple({k: float(np.median([r[k] for r in rs])) for k in rs[0]} for rs in runs)
+
+
 def _warm_up() -> None:
     """Pay torch's one-off costs (the optimiser module imports torch._dynamo, ~1 s) outside both timings."""
     p = torch.zeros(4, requires_grad=True)
@@ -214,7 +225,7 @@ def _warm_up() -> None:
 def run(quick: bool = False, steps: int | None = None) -> dict:
     n = steps or (2000 if quick else 10000)
     _warm_up()
-    e = env_step_us(200 if quick else 1000)
+    e = min(env_step_us(200 if quick else 1000) for _ in range(1 if quick else 3))  # the least of 3: its own cost
     a = ours(n)
     b = sb3(n)
     r = {
@@ -242,8 +253,7 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
     if torch.backends.mkldnn.is_available():
         c = ours(max(n // 4, 400), bf16=True)
         r["ours_bf16_steps_per_s"] = c["steps"] / c["seconds"]
-    one, eight = batched(1, 100 if quick else 400), batched(8, 50 if quick else 200)
-    over = batched(8, 50 if quick else 200, overlap=True)
+    one, eight, over = _interleaved(1 if quick else 3, 100 if quick else 400, 50 if quick else 200)
     torch_s = torch_learn_step(100 if quick else 400)
     r.update({"batched_seeds": 8, "one_seed_learn_ms": one["learn_s"] * 1e3,
               "one_seed_torch_learn_ms": torch_s * 1e3, "fused_learn_speedup": torch_s / one["learn_s"],

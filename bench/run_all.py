@@ -215,9 +215,10 @@ def markdown(r: dict, quick: bool, seconds: float) -> str:
              f"{sn['paused']['decision_timeouts']} / {sn['paused']['decisions_applied']}"), "",
         "## Training (`bench_training.py`)", "",
         f"Our DDPG and Stable-Baselines3's DDPG at Table I settings on the same environment (case {tr['case']}), "
-        f"{tr['measured_steps']} steps each, CPU.", "",
+        f"{tr['measured_steps']} steps each, CPU. One seed, 8 seeds batched and 8 seeds overlapped are measured in "
+        "turn, three rounds, each figure the median of its rounds (a slow spell of the VM falls on all three).", "",
         "| figure | value | target |", "|---|---|---|",
-        _row("environment step alone", f"{tr['env_step_us']:.0f} µs"),
+        _row("environment step alone (the least of three runs)", f"{tr['env_step_us']:.0f} µs"),
         _row("ours / SB3 steps per second", f"{tr['ours_steps_per_s']:.0f} / {tr['sb3_steps_per_s']:.0f}"),
         _row("the paper's 40 000 steps: ours / SB3", f"{tr['ours_40k_s']:.0f} s / {tr['sb3_40k_s']:.0f} s"),
         _row("speed-up vs SB3", f"{tr['train_speedup_vs_sb3']:.3f}×", "≥ 4×", tr["train_speedup_vs_sb3"] >= 4.0),
