@@ -20,6 +20,7 @@ Every agent stays an ordinary :class:`rl.DDPG` whose parameters are views of the
 from __future__ import annotations
 
 import os
+from concurrent.futures import wait
 from dataclasses import replace
 
 import numpy as np
@@ -290,7 +291,9 @@ class BatchedDDPG:
         """Wait for every update the step started (the worker writes their weights) and end the step; the step
         counts stay. Returns the updates' codes."""
         pending, self._pending = self._pending or {}, None
-        return [f.result() for f, _ in pending.values()]
+        futures = [f for f, _ in pending.values()]
+        wait(futures)  # every one, before any result is read (one taken back when an interrupt came is cancelled)
+        return [f.result() for f in futures if not f.cancelled()]
 
     def _sync(self) -> None:
         """Every agent's step counts are the batch's (its checkpoint records the steps it learnt; a copy that learns

@@ -173,7 +173,8 @@ class SessionCore:
         a row stopped the core (then the last one, flagged ``STOPPED``)."""
         n = XE.shape[0]
         cols = (t_e, XE, t_t, XT) if XD is None else (t_e, XE, t_t, XT, XD)
-        if all(_packed(a) for a in cols):  # the copy into the rows in C (dt_rt_fill_in): the same values
+        shapes = ((n,), (n, 3), (n,), (n, 3), (n, 3))
+        if n <= self._in.shape[0] and all(_packed(a, shape) for a, shape in zip(cols, shapes)):  # filled in C
             p = [ffi.from_buffer("double[]", a) for a in cols]
             lib.dt_rt_fill_in(n, p[0], p[1], p[2], p[3], p[4] if XD is not None else ffi.NULL, self._p_in)
         else:
@@ -189,6 +190,9 @@ class SessionCore:
         """For the first ``n`` output rows of the last :meth:`rows`: ‖X_R − ref‖² per row (n,), in numpy einsum's
         order, and the steps |ω_{j+1} − ω_j| (n − 1,) (``dt_rt_rows_errors``); ``ref`` (n, 3) float64."""
         ref = np.ascontiguousarray(ref, dtype=np.float64)
+        if not 0 <= n <= self._out.shape[0] or ref.shape != (n, 3):
+            raise ValueError(f"row_errors needs 0 <= n <= {self._out.shape[0]} and a reference of ({n}, 3), got "
+                             f"{ref.shape}")
         sq, steps = np.empty(n), np.empty(max(n - 1, 0))
         lib.dt_rt_rows_errors(n, self._p_out, ffi.from_buffer("double[]", ref), ffi.from_buffer("double[]", sq),
                               ffi.from_buffer("double[]", steps) if n > 1 else ffi.NULL)
@@ -200,8 +204,9 @@ class SessionCore:
         return self.out1
 
 
-def _packed(a: np.ndarray) -> bool:
-    return isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+def _packed(a: np.ndarray, shape: tuple[int, ...]) -> bool:
+    """Whether ``a`` is a block's column as dt_rt_fill_in reads it: C-contiguous float64 of ``shape``."""
+    return isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.shape == shape
 
 
 def unusual(out: np.ndarray) -> np.ndarray:

@@ -303,7 +303,8 @@ def mix_deviations_reference(D_s: np.ndarray, D_r: np.ndarray, theta: float, equ
     x = np.multiply(D_s, math.cos(theta))  # in place from here on: the same operations, without the temporaries
     x += np.multiply(D_r, math.sin(theta))
     if equalize is not None:
-        x *= equalizing_gain_reference(x, equalize)[:, None]
+        g = equalizing_gain_reference(x, equalize)[:, None]
+        x = x * g if x.dtype != g.dtype else np.multiply(x, g, out=x)  # (float32 shapes come back as float64)
     return _unit_rms_in_place(x)
 
 
@@ -351,7 +352,7 @@ def equalizing_gain_reference(x: np.ndarray, window: int) -> np.ndarray:
 
     q = np.einsum("ij,ij->i", x, x)  # ‖x_n‖²; the scaled signal's is gain²·q, so each pass is on (N,) vectors
     half, quarter = max(window // 2, 1), max(window // 4, 1)
-    ms, scratch = np.empty_like(q), np.empty_like(q)
+    ms, scratch = np.empty(q.shape), np.empty(q.shape)  # float64 whatever x is
     gain = None  # the first pass's gain is 1, where gain·gain·q is q and gain·g is g to the bit
     for _ in range(2):
         src = q if gain is None else np.multiply(np.multiply(gain, gain, out=scratch), q, out=scratch)
@@ -365,12 +366,12 @@ def equalizing_gain_reference(x: np.ndarray, window: int) -> np.ndarray:
 
 
 def _rows(x, dims: tuple[int, ...] = (3,)) -> np.ndarray | None:
-    """``x`` as C-contiguous float64 rows (N ≥ 1, d), d one of ``dims``, for the C passes, or None where they do
-    not apply."""
+    """``x`` if it is C-contiguous float64 rows (N ≥ 1, d), d one of ``dims``, for the C passes, or None where they
+    do not apply."""
     if not isinstance(x, np.ndarray) or x.ndim != 2 or x.shape[1] not in dims or x.shape[0] < 1 \
-            or x.dtype != np.float64:
-        return None
-    return np.ascontiguousarray(x)
+            or x.dtype != np.float64 or not x.flags.c_contiguous:
+        return None  # (einsum sums another layout's rows in another order: those take the reference)
+    return x
 
 
 @dataclass(frozen=True)

@@ -146,11 +146,11 @@ def test_gain_and_mix_in_c_equal_the_numpy_forms_to_the_bit():
             for dims in (1, 2, 3):
                 x = rng.standard_normal((n, dims)) * rng.uniform(0.0, 3.0, (n, dims))
                 if n > 4:
-                    x[n // 2], x[2], x[1] = 0.0, 1e-170, np.nan
+                    x[n // 2], x[2] = 0.0, 1e-170  # a zero row and a tiny one, in a finite signal
                 c = equalizing_gain(x, window)
-                assert np.array_equal(c, equalizing_gain_reference(x, window), equal_nan=True)
+                assert np.isfinite(c).all() and np.array_equal(c, equalizing_gain_reference(x, window))
                 if n <= 1000 and window <= 1000:
-                    assert np.array_equal(c, _gain_oracle(x, window), equal_nan=True)
+                    assert np.array_equal(c, _gain_oracle(x, window))
                 compared += 1
             a, b = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
             for equalize in (None, window):
@@ -158,13 +158,48 @@ def test_gain_and_mix_in_c_equal_the_numpy_forms_to_the_bit():
                 assert np.array_equal(m, mix_deviations_reference(a, b, 0.7, equalize))
                 compared += 1
     assert compared == 7 * 8 * 5
-    # what the C passes do not take goes to the references: other widths, other dtypes, a strided view
+    # a missing sample: NaN from it on, as the references have it
+    x = rng.standard_normal((300, 3))
+    x[100] = np.nan
+    c = equalizing_gain(x, 40)
+    assert np.array_equal(c, equalizing_gain_reference(x, 40), equal_nan=True) and np.isfinite(c[:70]).all()
+    # what the C passes do not take goes to the references: other widths, other dtypes, other layouts (whose rows
+    # einsum sums in another order)
     x = rng.standard_normal((500, 4))
     assert np.array_equal(equalizing_gain(x, 100), equalizing_gain_reference(x, 100))
-    f = rng.standard_normal((500, 3)).astype(np.float32)
-    assert np.array_equal(mix_deviations(f, f, 0.3, 100), mix_deviations_reference(f, f, 0.3, 100))
-    v = rng.standard_normal((1000, 3))[::2]
-    assert np.array_equal(equalizing_gain(v, 100), _gain_oracle(v, 100))
+    for v in (rng.standard_normal((1000, 3))[::2], np.asfortranarray(rng.standard_normal((500, 3))),
+              rng.standard_normal((500, 6))[:, ::2]):
+        assert np.array_equal(equalizing_gain(v, 100), equalizing_gain_reference(v, 100))
+        assert np.array_equal(mix_deviations(v, v, 0.3, 100), mix_deviations_reference(v, v, 0.3, 100))
+
+
+def test_the_references_keep_the_dtypes_they_had():
+    """float32 shapes: the gain is float64 and an equalized mix comes back float64 (an unequalized one float32), as
+    the forms before the in-place rewrite gave them; integer rows are taken too."""
+    from scipy.ndimage import uniform_filter1d
+
+    from shared_control.operators import equalizing_gain, mix_deviations
+
+    def old_gain(x, window):  # the form before it (the oracle of dtypes and values)
+        q = np.einsum("ij,ij->i", x, x)
+        gain = np.ones(x.shape[0])
+        for _ in range(2):
+            ms = uniform_filter1d(gain * gain * q, size=max(window // 2, 1), mode="nearest")
+            gain = gain * uniform_filter1d(1.0 / np.sqrt(np.maximum(ms, 1e-300)), size=max(window // 4, 1),
+                                           mode="nearest")
+        return gain
+
+    rng = np.random.default_rng(3)
+    f = rng.standard_normal((400, 3)).astype(np.float32)
+    g = equalizing_gain(f, 50)
+    assert g.dtype == np.float64 and np.array_equal(g, old_gain(f, 50))
+    i = rng.integers(-5, 5, (400, 3))
+    assert np.array_equal(equalizing_gain(i, 50), old_gain(i, 50))
+    m = mix_deviations(f, f, 0.3, 50)
+    x = np.float32(np.cos(0.3)) * f + np.float32(np.sin(0.3)) * f
+    x = x * old_gain(x, 50)[:, None]
+    assert m.dtype == np.float64 and np.allclose(m, x / np.sqrt(np.mean(np.sum(x * x, axis=1))), rtol=1e-12)
+    assert mix_deviations(f, f, 0.3).dtype == np.float32
 
 
 def test_equalized_mix_is_level_from_window_to_window():

@@ -236,10 +236,10 @@ static void test_block_helpers(void) {
         for (k = 0; k < 3; k++) {
             xe[3 * j + k] = 0.01 * sin(0.05 * j + k);
             xt[3 * j + k] = xe[3 * j + k] + 0.002 * (uniform() - 0.5);
-            xd[3 * j + k] = -1.0; /* left as it is without a reference */
+            xd[3 * j + k] = 0.5 + 0.01 * (double)(3 * j + k); /* a reference of its own */
         }
         sample(&rows[j], j, &xe[3 * j], &xt[3 * j]);
-        memcpy(rows[j].x_reference, &xd[3 * j], sizeof rows[j].x_reference);
+        rows[j].x_reference[0] = rows[j].x_reference[1] = rows[j].x_reference[2] = -1.0; /* kept without one */
         filled[j] = rows[j];
         memset(filled[j].x_expert, 0, sizeof filled[j].x_expert);
         memset(filled[j].x_trainee, 0, sizeof filled[j].x_trainee);
@@ -267,7 +267,10 @@ static void test_block_helpers(void) {
     }
     CHECK(same);
     dt_rt_fill_in(N, te, xe, tt, xt, xd, filled);
-    CHECK(filled[N - 1].x_reference[2] == -1.0 && filled[0].x_trainee[1] == xt[1]);
+    for (j = 0; j < N; j++) {
+        memcpy(rows[j].x_reference, &xd[3 * j], sizeof rows[j].x_reference);
+    }
+    CHECK(memcmp(rows, filled, sizeof rows) == 0); /* with a reference, its rows too */
 }
 
 int main(void) {
