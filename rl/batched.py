@@ -247,8 +247,11 @@ class BatchedDDPG:
         if self._pending is None or i in self._pending:
             raise RuntimeError(f"learn_seed({i}) outside a step begun by begin_step, or twice in one")
         batch = self.agents[i].buffer.sample(self.config.batch_size)
-        targets = (self.learn_steps + 1) % self.config.target_update_every == 0  # line 13's turn, as update()'s
-        self._pending[i] = (self._fused.submit(i, batch, self.t + 1, targets), batch)
+        self._pending[i] = (self._fused.submit(i, batch, self.t + 1, self._targets_due()), batch)
+
+    def _targets_due(self) -> bool:
+        """Whether this step moves the target networks too (line 13's turn, as :meth:`update` counts it)."""
+        return (self.learn_steps + 1) % self.config.target_update_every == 0
 
     def end_step(self, stepped: bool = True) -> bool:
         """Complete the step: the seeds not yet started (those whose episode ended) learn too, every update is
@@ -278,10 +281,9 @@ class BatchedDDPG:
         """With every seed stepped, this thread would only wait: it runs the updates the worker has not started
         yet, from the last seed back, while the worker runs them from the first (each update its own seed's rows:
         the same bits on either thread); it stops at the first the worker has started."""
-        targets = (self.learn_steps + 1) % self.config.target_update_every == 0
         for i in sorted(self._pending, reverse=True):
             future, batch = self._pending[i]
-            done = self._fused.take_back(i, future, self.t + 1, targets)
+            done = self._fused.take_back(i, future, self.t + 1, self._targets_due())
             if done is None:
                 break
             self._pending[i] = (done, batch)

@@ -174,20 +174,20 @@ class FusedStep:
         self._point()
         self._set_batch(i, batch)
         if self._pool is None:
-            done: Future = Future()
-            done.set_result(self._run(range(i, i + 1), t, update_targets))
-            return done
+            return self._run_here(i, t, update_targets)
         return self._pool.submit(self._run, range(i, i + 1), t, update_targets)
+
+    def _run_here(self, i: int, t: int, update_targets: bool) -> Future:
+        """Seed ``i``'s step on the caller's thread, as a done future."""
+        done: Future = Future()
+        done.set_result(self._run(range(i, i + 1), t, update_targets))
+        return done
 
     def take_back(self, i: int, future: Future, t: int, update_targets: bool) -> Future | None:
         """Run seed ``i``'s step that :meth:`submit` queued as ``future`` on the caller's thread instead, if the worker
         has not started it (it is then cancelled there); returns the done future, or None where the worker already
         runs it or ran it. The same step on the same minibatch: the same numbers."""
-        if not future.cancel():
-            return None
-        done: Future = Future()
-        done.set_result(self._run(range(i, i + 1), t, update_targets))
-        return done
+        return self._run_here(i, t, update_targets) if future.cancel() else None
 
     def __call__(self, batches, t: int, update_targets: bool) -> None:
         """Adam's ``t``-th step of every seed on its minibatch ``batches[i] = (s, a, r, s2, d)`` (float32 arrays)."""

@@ -205,9 +205,13 @@ class TraineeFactors:
     """Console position noise σ added to both operators (m)."""
 
 
-def _unit_rms(x: np.ndarray) -> np.ndarray:
+def _rows_rms(x: np.ndarray) -> float:
     # the RMS of the rows' norms in one pass; einsum, not BLAS (vdot), whose sum depends on its thread count
-    r = math.sqrt(float(np.einsum("ij,ij->", x, x)) / x.shape[0])
+    return math.sqrt(float(np.einsum("ij,ij->", x, x)) / x.shape[0])
+
+
+def _unit_rms(x: np.ndarray) -> np.ndarray:
+    r = _rows_rms(x)
     return x / r if r > 0 else x
 
 
@@ -309,7 +313,7 @@ def mix_deviations_reference(D_s: np.ndarray, D_r: np.ndarray, theta: float, equ
 
 
 def _unit_rms_in_place(x: np.ndarray) -> np.ndarray:
-    r = math.sqrt(float(np.einsum("ij,ij->", x, x)) / x.shape[0])  # as _unit_rms, without a copy
+    r = _rows_rms(x)  # _unit_rms without a copy
     if r > 0:
         x /= r
     return x

@@ -9,6 +9,11 @@
 /* out[i] = the mean of in[i - size/2 ... i - size/2 + size - 1], the ends extended by the edge values (scipy's
  * mode "nearest"): the first window summed in order, then a running sum, the sample entering added after the
  * one leaving is taken from it. */
+/* in[enter] - in[leave], each index clamped into the signal (the edge values extend it) */
+static double clamped_step(long n, const double *in, long enter, long leave) {
+    return in[enter >= n ? n - 1 : enter] - in[leave < 0 ? 0 : leave];
+}
+
 static void moving_mean(long n, const double *in, long size, double *out) {
     long head = size / 2, i, lo, hi;
     double sum = 0.0, w = (double)size;
@@ -23,20 +28,12 @@ static void moving_mean(long n, const double *in, long size, double *out) {
     hi = n - size + head + 1;
     if (lo < 1) lo = 1;
     if (hi > n) hi = n;
-    for (i = 1; i < n && i < lo; i++) {
-        long enter = i - head + size - 1, leave = i - head - 1;
-        sum += in[enter >= n ? n - 1 : enter] - in[leave < 0 ? 0 : leave];
-        out[i] = sum / w;
-    }
+    for (i = 1; i < n && i < lo; i++) out[i] = (sum += clamped_step(n, in, i - head + size - 1, i - head - 1)) / w;
     for (; i < hi; i++) {
         sum += in[i - head + size - 1] - in[i - head - 1];
         out[i] = sum / w;
     }
-    for (; i < n; i++) {
-        long enter = i - head + size - 1, leave = i - head - 1;
-        sum += in[enter >= n ? n - 1 : enter] - in[leave < 0 ? 0 : leave];
-        out[i] = sum / w;
-    }
+    for (; i < n; i++) out[i] = (sum += clamped_step(n, in, i - head + size - 1, i - head - 1)) / w;
 }
 
 /* v -> 1 / sqrt(max(v, 1e-300)); a NaN stays NaN (it compares false; maxpd returns its second operand, v, when
