@@ -241,10 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser(
         "reproduce", help="the main job: the paper's seven cases, their table and figures",
-        description=("Reproduce the paper's seven cases: train one generalist agent over a distribution of trainees "
-                     "(keeping the training snapshot that does best on 14 held-out validation trainees drawn "
-                     "from the same distribution) "
-                     "(or, with --per-case, one agent per case for 200 episodes x 200 steps), regulate every case "
+        description=("Reproduce the paper's seven cases: train five generalist agents together over a "
+                     "distribution of trainees (each keeping the training snapshot that does best on 14 held-out "
+                     "validation trainees drawn from the same distribution) and deploy the median of their "
+                     "proposals (--members 1: one agent), "
+                     "or, with --per-case, one agent per case for 200 episodes x 200 steps; regulate every case "
                      "from 10 random initial authorities, and write DIR/results.json, results.md, the checkpoints "
                      "and figures like the paper's Figs. 4-18 (training curves, decisions from random starts, "
                      "deviation with and without the agent, trajectories)."),
@@ -257,8 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--episodes", type=argtypes.positive_count, default=None, metavar="N",
                     help="training episodes (default: 300 for the generalist, 200 per case; 80 and 60 with --quick)")
     rp.add_argument("--seeds", type=argtypes.positive_count, default=None, metavar="N",
-                    help="also train the generalist for seeds 0 … N−1 and write the across-seeds table "
-                         "(DIR/across_seeds/, a sweep on --engine)")
+                    help="also train the generalist (--members of them) for seeds 0 … N−1 and write the "
+                         "across-seeds table (DIR/across_seeds/, a sweep on --engine)")
     add_recipe_args(rp)
     add_learning_step_arg(rp)
     add_engine_args(rp)

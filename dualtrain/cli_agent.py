@@ -339,10 +339,11 @@ def add_recipe_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--selection", choices=["omega", "engagement"], default="omega",
                    help="keep the snapshot nearest ω* on the validation trainees (default), or the one with the most "
                         "engagement less the layers' cuts behind the default layers")
-    g.add_argument("--members", type=argtypes.members, default=1, metavar="K",
+    g.add_argument("--members", type=argtypes.members, default=None, metavar="K",
                    help="train K generalists together (seeds K·seed … K·seed + K − 1, one batched learning step), "
                         "each keeping its own validated snapshot, and deploy the median of their proposals "
-                        "(saved as the folder agent_generalist/; default 1, one agent)")
+                        "(saved as the folder agent_generalist/; default 5; 1: one agent, saved as "
+                        "agent_generalist.safetensors; --per-case: one agent per case)")
 
 
 def recipe_from_args(args: argparse.Namespace):
@@ -354,7 +355,17 @@ def recipe_from_args(args: argparse.Namespace):
                             swing_cost=args.swing_cost, selection=args.selection,
                             violation_excess=args.violation_excess,
                             violation_penalty=getattr(args, "recipe_violation_penalty", None),
-                            members=getattr(args, "members", 1))
+                            members=_members(args))
+
+
+def _members(args: argparse.Namespace) -> int:
+    """``--members``, or its default: :data:`rl.reproduce.MAIN_JOB_MEMBERS` for the generalist, 1 per case."""
+    from rl.reproduce import MAIN_JOB_MEMBERS
+
+    given = getattr(args, "members", None)
+    if given is not None:
+        return given
+    return 1 if getattr(args, "per_case", False) else MAIN_JOB_MEMBERS
 
 
 def add_env_args(p: argparse.ArgumentParser, out: str) -> None:

@@ -8,7 +8,7 @@ the settled decision is from the analytic optimum ω*:
 * behind the default layers, observing the *applied* ω and Δ (what the layers left);
 * without any layer (as the agent was trained).
 
-    python examples/decision_feedback.py results/agent_generalist.safetensors [--runs 3] [--steps 200]
+    python examples/decision_feedback.py results/agent_generalist [--runs 3] [--steps 200]
 
 Without a checkpoint it trains a small generalist first (a minute; its numbers are not the main job's).
 """
@@ -19,10 +19,9 @@ import argparse
 
 import numpy as np
 
-from rl.ddpg import DDPG
 from rl.env import EngagementEnv
 from rl.optimum import optimal_engagement
-from rl.training import regulate
+from rl.training import load_policy, regulate
 from shared_control import SCENARIOS
 
 SETTINGS = {
@@ -49,11 +48,12 @@ def small_generalist():
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("checkpoint", nargs="?", help="an agent's .safetensors (default: train a small one)")
+    ap.add_argument("checkpoint", nargs="?", help="an agent's .safetensors or an ensemble's folder (the main "
+                                                  "job's agent_generalist/; default: train a small one)")
     ap.add_argument("--runs", type=int, default=3, help="random starts per case (default 3)")
     ap.add_argument("--steps", type=int, default=200, help="decisions per run (default 200)")
     args = ap.parse_args()
-    agent = DDPG.load(args.checkpoint) if args.checkpoint else small_generalist()
+    agent = load_policy(args.checkpoint) if args.checkpoint else small_generalist()
     policy = agent.numpy_policy()
     print("max |ω − ω*| per case:")
     print(f"{'':22s}" + "".join(f"{c:>8s}" for c in SCENARIOS) + f"{'worst':>8s}")

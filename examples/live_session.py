@@ -13,7 +13,7 @@ The two parties of protocol v4, over loopback:
 Both read the same long-term key; a handshake gives the session its own keys.  Run::
 
     python examples/live_session.py --seconds 5
-    python examples/live_session.py --agent results/agent_generalist.safetensors --deviation 0.001
+    python examples/live_session.py --agent results/agent_generalist --deviation 0.001
 
 On a rig, run the two as separate programs (docs/station.md):
 ``dualtrain serve --key K --agent A`` and ``dualtrain station -- --server HOST:PORT --key K ...``.
@@ -39,9 +39,9 @@ parser.add_argument("--agent", help="a DDPG checkpoint instead of the constant")
 args = parser.parse_args()
 
 if args.agent:
-    from rl import DDPG
+    from rl.training import load_policy
 
-    policy = DDPG.load(args.agent).numpy_policy()
+    policy = load_policy(args.agent).numpy_policy()  # a checkpoint, or an ensemble's folder (the main job's)
 else:
     policy = ConstantPolicy(args.constant)
 

@@ -42,7 +42,7 @@ __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VI
            "GENERALIST_VIOLATION_EXCESS",
            "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env", "generalist_reward",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist",
-           "member_seeds", "members_metadata", "MAX_TOGETHER"]
+           "member_seeds", "members_metadata", "MAX_TOGETHER", "MAIN_JOB_MEMBERS"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
@@ -74,6 +74,11 @@ GENERALIST_ROUGHNESS_POWER = 2.0
 
 MAX_TOGETHER = 16
 """The most generalists :class:`GeneralistRecipe` trains together (``members``)."""
+
+MAIN_JOB_MEMBERS = 5
+"""Generalists the main job trains together and deploys as the median of their proposals (``reproduce --members``'
+default; :class:`GeneralistRecipe` alone trains one): one seed's agent was within 0.02 of ω* on every case for 7 of
+10 seeds, the median of five disjoint seeds' for 10 of 10 (docs/results.md)."""
 
 
 def members_metadata(selection: dict) -> list[dict[str, str]]:

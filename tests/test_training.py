@@ -138,12 +138,35 @@ def test_a_rerun_of_the_other_layout_leaves_nothing_of_the_earlier_agent(tmp_pat
     assert (folder / "notes.txt").is_file()
 
 
+def test_the_main_job_deploys_five_generalists_by_default_and_one_agent_per_case(tmp_path, monkeypatch):
+    """reproduce() without a recipe trains MAIN_JOB_MEMBERS generalists together; per case, one agent each (the
+    per-case refusal of --members > 1 does not fire on the default)."""
+    import dualtrain.reproduce as main_job
+    from rl.reproduce import MAIN_JOB_MEMBERS
+
+    seen = []
+
+    def stop(*args, recipe=None, **kwargs):
+        seen.append(recipe)
+        raise KeyboardInterrupt  # nothing trained: only the recipe it was asked for matters here
+
+    monkeypatch.setattr(main_job, "train_generalist", stop)
+    with pytest.raises(KeyboardInterrupt):
+        main_job.reproduce(tmp_path / "g", cases=["II-1"], episodes=1, progress=False)
+    assert [r.members for r in seen] == [MAIN_JOB_MEMBERS]
+    monkeypatch.setattr(main_job, "train", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):  # per case: past the recipe's checks, into the first case's training
+        main_job.reproduce(tmp_path / "p", per_case=True, cases=["II-1"], episodes=1, progress=False)
+
+
 def test_reproduce_generalist_keeps_a_validated_snapshot(tmp_path, few_validation_trainees):
     import json
 
     from dualtrain.reproduce import reproduce
+    from rl.reproduce import GeneralistRecipe
 
-    reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False)  # the CLI's job, shorter
+    reproduce(tmp_path, cases=["II-1"], episodes=3, runs=2, steps=20, progress=False,  # the CLI's job, shorter,
+              recipe=GeneralistRecipe())  # one agent (--members 1)
     data = json.loads((tmp_path / "results.json").read_text())
     sel = data["meta"]["selection"]
     assert data["meta"]["mode"] == "generalist" and data["meta"]["episodes"] == 3
@@ -202,7 +225,13 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
     from rl.reproduce import GeneralistRecipe, generalist_reward
 
     p = build_parser()
-    assert recipe_from_args(p.parse_args(["reproduce"])) == GeneralistRecipe()  # the paper's way by default
+    from rl.reproduce import MAIN_JOB_MEMBERS
+
+    # the paper's way by default, five generalists deployed as their median; one agent per case with --per-case
+    assert MAIN_JOB_MEMBERS == 5
+    assert recipe_from_args(p.parse_args(["reproduce"])) == GeneralistRecipe(members=MAIN_JOB_MEMBERS)
+    assert recipe_from_args(p.parse_args(["reproduce", "--per-case"])) == GeneralistRecipe()
+    assert recipe_from_args(p.parse_args(["reproduce", "--members", "1"])) == GeneralistRecipe()
     got = recipe_from_args(p.parse_args(["reproduce", "--observation", "forecast", "--train-behind-layers",
                                          "--nonstationary-fraction", "0.25", "--cut-cost", "0.2", "--swing-cost",
                                          "0.3", "--selection", "engagement", "--violation-excess", "authority",
