@@ -7,6 +7,8 @@ import math
 import numbers
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -212,12 +214,36 @@ def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_ep
     as its environment has stepped, on the learning step's own thread, while the next seed's environment steps
     (``begin_step``, ``learn_seed``, ``end_step``); where a step's learning is not certain beforehand (the
     buffers still filling) that step calls ``learn()`` as usual. Either way each seed's weights are the same.
+    Several environments are reset at an episode's start on :data:`RESET_THREADS` threads (the same draws).
     """
+    with _reset_threads(len(envs)) as pool:
+        return _episodes(envs, agents, learn, episodes, steps, seeds, on_episode, overlap, pool)
+
+
+RESET_THREADS = 2
+"""Threads that reset many seeds' environments at an episode's start (each draws its own trainee from its own
+seed, so the draws are the same on any thread; the draws' numpy fills and C passes run without the GIL)."""
+
+
+def _reset_threads(n: int):
+    """A pool for :func:`_reset_all` where there are several environments and cores to share (else none)."""
+    k = min(n, RESET_THREADS, os.cpu_count() or 1)
+    return ThreadPoolExecutor(k, thread_name_prefix="reset") if k > 1 else nullcontext()
+
+
+def _reset_all(envs, seeds, ep: int, pool) -> list:
+    """Each environment reset with its episode's seed, in order, on ``pool``'s threads where there is one."""
+    if pool is None:
+        return [env.reset(seed=s + ep) for env, s in zip(envs, seeds)]
+    return list(pool.map(lambda pair: pair[0].reset(seed=pair[1] + ep), zip(envs, seeds)))
+
+
+def _episodes(envs, agents, learn, episodes, steps, seeds, on_episode, overlap, pool) -> Clock:
     clock = Clock()
     repeat = agents[0].config.updates_per_step
     for ep in (range(int(episodes)) if isinstance(episodes, numbers.Integral) else episodes):
         t_ep = time.perf_counter()
-        pairs = [env.reset(seed=s + ep) for env, s in zip(envs, seeds)]
+        pairs = _reset_all(envs, seeds, ep, pool)
         clock.reset += time.perf_counter() - t_ep
         clock.env += time.perf_counter() - t_ep
         obs = [o for o, _ in pairs]

@@ -1,4 +1,5 @@
 import json
+import os
 
 import numpy as np
 import pytest
@@ -327,3 +328,26 @@ def test_members_with_per_case_is_refused_before_anything_trains(tmp_path, capsy
     assert main(["reproduce", "--per-case", "--members", "2", "--cases", "I-1", "--out", str(tmp_path / "x"),
                  "--no-progress"]) == 2
     assert "--members apply to the generalist only" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_resets_on_threads_draw_what_resets_in_turn_draw():
+    """Several seeds' environments reset on the reset pool give each the trainee and first observation it draws
+    reset alone, in order; one environment gets no pool."""
+    from rl.reproduce import generalist_env
+    from rl.training import _reset_all, _reset_threads
+
+    seeds = [0, 5, 9]
+    envs = [generalist_env() for _ in seeds]
+    with _reset_threads(len(envs)) as pool:
+        assert pool is not None or (os.cpu_count() or 1) == 1
+        threaded = _reset_all(envs, seeds, 2, pool)
+        stars = [e.window_bounds.copy() for e in envs]
+    with _reset_threads(1) as none:
+        assert none is None
+        alone = _reset_all(envs, seeds, 2, none)
+    assert len(threaded) == len(alone) == 3
+    for (o1, i1), (o2, i2), env, bounds in zip(threaded, alone, envs, stars):
+        np.testing.assert_array_equal(o1, o2)
+        assert i1.keys() == i2.keys() and all(np.array_equal(i1[k], i2[k]) for k in i1)
+        np.testing.assert_array_equal(bounds, env.window_bounds)  # the same trainee drawn
+    assert len({tuple(np.round(b[:3], 12)) for b in stars}) == 3  # three seeds, three trainees
