@@ -258,8 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--episodes", type=argtypes.positive_count, default=None, metavar="N",
                     help="training episodes (default: 300 for the generalist, 200 per case; 80 and 60 with --quick)")
     rp.add_argument("--seeds", type=argtypes.positive_count, default=None, metavar="N",
-                    help="also train the generalist (--members of them) for seeds 0 … N−1 and write the "
-                         "across-seeds table (DIR/across_seeds/, a sweep on --engine)")
+                    help="also run the main job's training for runs 0 … N−1 (run s: the --members generalists of "
+                         "seeds K·s … K·s + K − 1, none shared between runs) and write the across-seeds table "
+                         "(DIR/across_seeds/, a sweep on --engine)")
     add_recipe_args(rp)
     add_learning_step_arg(rp)
     add_engine_args(rp)

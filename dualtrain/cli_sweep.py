@@ -16,8 +16,9 @@ from .executor import add_engine_args, engine_from_args
 __all__ = ["add_sweep_parser", "cmd_sweep", "across_seeds"]
 
 SWEEP_DESCRIPTION = (
-    "Sweep seeds and settings: every trial trains the generalist over the trainee distribution with its "
-    "settings, keeps its validated snapshot, regulates each case from random starts behind the safety layers "
+    "Sweep seeds and settings: every trial trains one generalist over the trainee distribution with its "
+    "settings (the main job deploys the median of five: `reproduce --seeds N` measures that policy), keeps its "
+    "validated snapshot, regulates each case from random starts behind the safety layers "
     "and scores it (the largest |ω − ω*| over the cases, violations). Trials are the seeds × the product of "
     "every --grid (or --samples random picks from it). Writes DIR/sweep.md (each setting across seeds, then "
     "every trial), sweep.csv, sweep.json and sweep.png. On --engine local (default) a finished trial's record "

@@ -99,6 +99,7 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     agents, logs, rewards = {}, {}, {}  # each case's agent, its training, and the reward it trained on
     selection = None
     if per_case:
+        _remove_other_layout(out, ensemble=False, per_case=True)
         for case in names:
             own = {k: v for k, v in recipe.env_kwargs().items() if k != "nonstationary_fraction"}
             env = EngagementEnv(scenario=case, **own)
@@ -201,20 +202,36 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     return doc
 
 
-def _remove_other_layout(out: Path, ensemble: bool) -> None:
-    """Before the generalist is saved (the results it replaces were allowed to go: a fresh folder or ``--force``):
-    remove what an earlier run of the other layout left, so that no checkpoint or figure in ``out`` is one that
-    ``results.json`` does not describe (one agent: ``agent_generalist.safetensors`` and its training figure; an
-    ensemble: the folder ``agent_generalist/`` and one figure per member)."""
+def _remove_other_layout(out: Path, ensemble: bool, per_case: bool = False) -> None:
+    """Before the agents are saved (the results they replace were allowed to go: a fresh folder or ``--force``):
+    remove what an earlier run of another layout left, so that no checkpoint, log or figure in ``out`` is one that
+    ``results.json`` does not describe (one generalist: ``agent_generalist.safetensors`` and its training figure;
+    an ensemble: the folder ``agent_generalist/`` and one figure per member; per case: each case's checkpoint, log
+    and figure). ``per_case``: the agents are the cases' own, and every generalist's file goes."""
     import shutil
+
+    def drop_ensemble() -> None:  # only a folder that holds our manifest, never through a link
+        folder = out / "agent_generalist"
+        if (folder / ENSEMBLE_MANIFEST).is_file() and not folder.is_symlink():
+            shutil.rmtree(folder)
 
     for fig in (out / "figures").glob("training_generalist_seed*.png"):
         fig.unlink()
+    if per_case:
+        for old in (out / "agent_generalist.safetensors", out / "figures" / "training_generalist.png",
+                    out / "training_generalist.csv"):
+            old.unlink(missing_ok=True)
+        drop_ensemble()
+        return
+    for case in SCENARIOS:  # a per-case run's agents
+        for old in (out / f"agent_{case}.safetensors", out / f"training_{case}.csv",
+                    out / "figures" / f"training_{case}.png"):
+            old.unlink(missing_ok=True)
     if ensemble:
         for old in (out / "agent_generalist.safetensors", out / "figures" / "training_generalist.png"):
             old.unlink(missing_ok=True)
-    elif (out / "agent_generalist" / ENSEMBLE_MANIFEST).is_file() and not (out / "agent_generalist").is_symlink():
-        shutil.rmtree(out / "agent_generalist")
+    else:
+        drop_ensemble()
 
 
 def recipe_text(recipe: dict) -> str:

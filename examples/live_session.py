@@ -35,7 +35,8 @@ parser.add_argument("--seconds", type=float, default=5.0, help="session length (
 parser.add_argument("--deviation", type=float, default=0.0015, help="the synthetic trainee's rms deviation, m")
 parser.add_argument("--eps", type=float, default=0.002, help="ε, the RMSE limit (m; default 0.002)")
 parser.add_argument("--constant", type=float, default=0.8, help="a constant ω̂ (default 0.8)")
-parser.add_argument("--agent", help="a DDPG checkpoint instead of the constant")
+parser.add_argument("--agent", help="a DDPG checkpoint, or an ensemble's folder (the main job's "
+                                     "results/agent_generalist), instead of the constant")
 args = parser.parse_args()
 
 if args.agent:

@@ -2,7 +2,8 @@
 
 Run:  python examples/regulate.py CHECKPOINT [--case II-2] [--out DIR]
 
-(CHECKPOINT from examples/train_agent.py or `dualtrain reproduce`.)  The agent
+(CHECKPOINT: a .safetensors from examples/train_agent.py or `dualtrain train`, or the folder
+`results/agent_generalist` that `dualtrain reproduce` saves, its five generalists' median.)  The agent
 runs behind the safety filter and guard; the figure shows the decisions from
 each random initial authority converging (the paper's Figs. 15–17) and the
 deviation with and without the agent (Fig. 18).
@@ -15,17 +16,17 @@ import numpy as np
 
 from dualtrain.figures import plot_deviation, plot_regulation
 from rl import EngagementEnv, optimal_engagement, regulate
-from rl.ddpg import DDPG
+from rl.training import load_policy
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("checkpoint", help="trained agent (.safetensors)")
+    parser.add_argument("checkpoint", help="trained agent (.safetensors) or an ensemble's folder")
     parser.add_argument("--case", default="II-2", help="built-in case")
     parser.add_argument("--out", default="out/regulate", help="output folder")
     args = parser.parse_args()
 
-    agent = DDPG.load(args.checkpoint)  # safetensors: loading runs no code
+    agent = load_policy(args.checkpoint)  # safetensors (and an ensemble's manifest): loading runs no code
     env = EngagementEnv(scenario=args.case)  # safety filter and guard on
     traces = [regulate(agent, env, steps=200, seed=run) for run in range(10)]
     star = optimal_engagement(args.case)

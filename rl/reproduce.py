@@ -1,15 +1,17 @@
 """The paper's training recipe for ``dualtrain reproduce``: DDPG's settings, the generalist's environment and
 validation trainees, training it, and scoring one case.
 
-By default one *generalist* agent is trained over a distribution of trainees
+A *generalist* agent is trained over a distribution of trainees
 (optimal authority 0.3–1.0, skills across the range, the paper's thresholds)
 and deployed on all seven cases without retraining, as the paper loads its
-trained model into scenarios II and III.  The generalist deployed is the
+trained model into scenarios II and III.  Each generalist keeps the
 training snapshot that did best on 14 validation trainees drawn from the
 same distribution with seeds of their own (:func:`validation_envs`, scored by
 a trimmed mean of their errors,
 :class:`rl.selection.PolicySelector`): DDPG's last snapshot is good or bad by
-luck of the seed.
+luck of the seed.  :class:`GeneralistRecipe` trains one; the main job trains
+:data:`MAIN_JOB_MEMBERS` of them together and deploys the median of their
+proposals, which removes most of one seed's own error (:mod:`rl.ensemble`).
 
 Agents are trained on the MDP without the safety layers (the violation
 penalty of the reward teaches the limit) and deployed behind the predictive

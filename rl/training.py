@@ -227,8 +227,14 @@ seed, so the draws are the same on any thread; the draws' numpy fills and C pass
 
 def _reset_threads(n: int):
     """A pool for :func:`_reset_all` where there are several environments and cores to share (else none)."""
-    k = min(n, RESET_THREADS, os.cpu_count() or 1)
+    k = min(n, RESET_THREADS, usable_cores())
     return ThreadPoolExecutor(k, thread_name_prefix="reset") if k > 1 else nullcontext()
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the OS says; else the machine's count)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else os.cpu_count() or 1
 
 
 def _reset_all(envs, seeds, ep: int, pool) -> list:

@@ -1,5 +1,4 @@
 import json
-import os
 
 import numpy as np
 import pytest
@@ -137,6 +136,20 @@ def test_a_rerun_of_the_other_layout_leaves_nothing_of_the_earlier_agent(tmp_pat
     (folder / "notes.txt").write_text("not an ensemble")
     _remove_other_layout(tmp_path, ensemble=False)  # a folder without the manifest is not ours: kept
     assert (folder / "notes.txt").is_file()
+    # per case after a generalist (the default's ensemble and one agent's files), and a generalist after per case
+    (folder / "notes.txt").unlink()
+    (folder / ENSEMBLE_MANIFEST).write_text("{}")
+    generalist = ["agent_generalist.safetensors", "training_generalist.csv", "figures/training_generalist.png",
+                  "figures/training_generalist_seed0.png"]
+    for name in generalist:
+        (tmp_path / name).write_bytes(b"an older run's")
+    _remove_other_layout(tmp_path, ensemble=False, per_case=True)
+    assert not folder.exists() and [n for n in generalist if (tmp_path / n).exists()] == []
+    cases = ["agent_I-1.safetensors", "training_III-2.csv", "figures/training_II-3.png"]
+    for name in cases:
+        (tmp_path / name).write_bytes(b"an older run's")
+    _remove_other_layout(tmp_path, ensemble=True)
+    assert [n for n in cases if (tmp_path / n).exists()] == []
 
 
 def test_the_main_job_deploys_five_generalists_by_default_and_one_agent_per_case(tmp_path, monkeypatch):
@@ -233,6 +246,8 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
     assert recipe_from_args(p.parse_args(["reproduce"])) == GeneralistRecipe(members=MAIN_JOB_MEMBERS)
     assert recipe_from_args(p.parse_args(["reproduce", "--per-case"])) == GeneralistRecipe()
     assert recipe_from_args(p.parse_args(["reproduce", "--members", "1"])) == GeneralistRecipe()
+    members = next(a for a in p._subparsers._group_actions[0].choices["reproduce"]._actions if a.dest == "members")
+    assert f"default {MAIN_JOB_MEMBERS};" in members.help  # the parser names it without importing rl
     got = recipe_from_args(p.parse_args(["reproduce", "--observation", "forecast", "--train-behind-layers",
                                          "--nonstationary-fraction", "0.25", "--cut-cost", "0.2", "--swing-cost",
                                          "0.3", "--selection", "engagement", "--violation-excess", "authority",
@@ -330,24 +345,41 @@ def test_members_with_per_case_is_refused_before_anything_trains(tmp_path, capsy
     assert "--members apply to the generalist only" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
-def test_resets_on_threads_draw_what_resets_in_turn_draw():
-    """Several seeds' environments reset on the reset pool give each the trainee and first observation it draws
-    reset alone, in order; one environment gets no pool."""
-    from rl.reproduce import generalist_env
-    from rl.training import _reset_all, _reset_threads
+def _clear_draw_caches() -> None:
+    """The process-wide caches the trainees' draws read (so that threads race on building them)."""
+    import shared_control.continuity as continuity
+    import shared_control.nonstationary as nonstationary
+    import shared_control.scenarios as scenarios
 
-    seeds = [0, 5, 9]
-    envs = [generalist_env() for _ in seeds]
-    with _reset_threads(len(envs)) as pool:
-        assert pool is not None or (os.cpu_count() or 1) == 1
-        threaded = _reset_all(envs, seeds, 2, pool)
-        stars = [e.window_bounds.copy() for e in envs]
-    with _reset_threads(1) as none:
-        assert none is None
-        alone = _reset_all(envs, seeds, 2, none)
-    assert len(threaded) == len(alone) == 3
-    for (o1, i1), (o2, i2), env, bounds in zip(threaded, alone, envs, stars):
+    for f in (scenarios._generate, scenarios._noise_pool, scenarios._task_material, nonstationary._generate,
+              continuity.c_contract):
+        f.cache_clear()
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.5])
+def test_resets_on_threads_draw_what_resets_in_turn_draw(fraction):
+    """Several seeds' environments reset on the reset pool (its caches cold) give each the trainee, first
+    observation and first windows it draws reset alone, in order (caches cold too); one environment gets no pool."""
+    from rl.reproduce import generalist_env
+    from rl.training import _reset_all, _reset_threads, usable_cores
+
+    seeds = [0, 5, 9, 12]
+
+    def draws(threads: int) -> list:
+        _clear_draw_caches()
+        envs = [generalist_env(nonstationary_fraction=fraction) for _ in seeds]
+        with _reset_threads(threads) as pool:
+            assert (pool is None) == (threads == 1 or usable_cores() == 1)
+            pairs = _reset_all(envs, seeds, 2, pool)
+        steps = [[env.step(np.array([0.7], np.float32))[0] for _ in range(3)] for env in envs]
+        return [(o, info, None if env.window_bounds is None else env.window_bounds.copy(), st)
+                for (o, info), env, st in zip(pairs, envs, steps)]
+
+    alone, threaded = draws(1), draws(len(seeds))
+    assert len(threaded) == len(alone) == len(seeds)
+    for (o1, i1, b1, s1), (o2, i2, b2, s2) in zip(threaded, alone):
         np.testing.assert_array_equal(o1, o2)
         assert i1.keys() == i2.keys() and all(np.array_equal(i1[k], i2[k]) for k in i1)
-        np.testing.assert_array_equal(bounds, env.window_bounds)  # the same trainee drawn
-    assert len({tuple(np.round(b[:3], 12)) for b in stars}) == 3  # three seeds, three trainees
+        assert (b1 is None) == (b2 is None) and (b1 is None or np.array_equal(b1, b2))
+        np.testing.assert_array_equal(np.array(s1), np.array(s2))  # the drawn consoles' first windows
+    assert len({np.array(st).tobytes() for *_, st in alone}) == len(seeds)  # four seeds, four trainees
