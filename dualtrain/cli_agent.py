@@ -303,7 +303,7 @@ def add_observation_arg(p) -> None:
                         "checkpoint")
 
 
-def _add_cost_args(p) -> None:
+def _add_cost_args(p, main_job: bool = False) -> None:
     """``--cut-cost``, ``--swing-cost`` and ``--violation-excess``: the reward's costs and how it measures a
     window's excess (``rl.reward.RewardConfig``; the choices are ``rl.reward.VIOLATION_EXCESS``, named here so
     that building the parser imports no torch)."""
@@ -316,9 +316,10 @@ def _add_cost_args(p) -> None:
     p.add_argument("--cut-cost", type=argtypes.non_negative, default=0.0, metavar="C",
                    help="reward cost per unit of the share of a window's samples the layers cut (default 0, the "
                         "paper's Eq. (8))")
-    p.add_argument("--swing-cost", type=argtypes.non_negative, default=0.0, metavar="C",
-                   help="reward cost per unit of the proposal's change from the last window's (default 0, the "
-                        "paper's Eq. (8))")
+    p.add_argument("--swing-cost", type=argtypes.non_negative, default=None if main_job else 0.0, metavar="C",
+                   help="reward cost per unit of the proposal's change from the last window's (default "
+                        + ("0.5 for the generalists; 0 per case, the paper's Eq. (8))" if main_job else
+                           "0, the paper's Eq. (8))"))
 
 
 def add_recipe_args(p: argparse.ArgumentParser) -> None:
@@ -332,7 +333,7 @@ def add_recipe_args(p: argparse.ArgumentParser) -> None:
                    help="the share of training trainees drawn non-stationary (training kinds and seeds; default 0). "
                         "The generalist's reward prices against the session's ω*, for a changing trainee its worst "
                         "window: pair it with --violation-excess authority to price each window against its own bound")
-    _add_cost_args(g)
+    _add_cost_args(g, main_job=True)
     g.add_argument("--violation-penalty", dest="recipe_violation_penalty", type=argtypes.non_negative, default=None,
                    metavar="P", help="the reward's violation penalty per unit of excess (default: the "
                                      "generalist's, 4 per unit of authority above the session's ω*, Δ in dm)")
@@ -352,20 +353,21 @@ def recipe_from_args(args: argparse.Namespace):
 
     return GeneralistRecipe(observation=args.observation, behind_layers=args.train_behind_layers,
                             nonstationary_fraction=args.nonstationary_fraction, cut_cost=args.cut_cost,
-                            swing_cost=args.swing_cost, selection=args.selection,
+                            swing_cost=_main_job_default(args, "swing_cost"), selection=args.selection,
                             violation_excess=args.violation_excess,
                             violation_penalty=getattr(args, "recipe_violation_penalty", None),
-                            members=_members(args))
+                            members=_main_job_default(args, "members"))
 
 
-def _members(args: argparse.Namespace) -> int:
-    """``--members``, or its default: :data:`rl.reproduce.MAIN_JOB_MEMBERS` for the generalist, 1 per case."""
-    from rl.reproduce import MAIN_JOB_MEMBERS
+def _main_job_default(args: argparse.Namespace, name: str):
+    """The flag of recipe field ``name`` where it was given, else the main job's default for it
+    (:func:`rl.reproduce.main_job_recipe`: the generalists', or per case the paper's way)."""
+    from rl.reproduce import main_job_recipe
 
-    given = getattr(args, "members", None)
+    given = getattr(args, name, None)
     if given is not None:
         return given
-    return 1 if getattr(args, "per_case", False) else MAIN_JOB_MEMBERS
+    return getattr(main_job_recipe(getattr(args, "per_case", False)), name)
 
 
 def add_env_args(p: argparse.ArgumentParser, out: str) -> None:

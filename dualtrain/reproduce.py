@@ -26,11 +26,11 @@ from rl.reproduce import (
     BUILT_IN_RIG,
     GENERALIST_VIOLATION_EXCESS,
     GENERALIST_VIOLATION_PENALTY,
-    MAIN_JOB_MEMBERS,
     TRAINING_CONFIG,
     GeneralistRecipe,
     episodes_for,
     generalist_reward,
+    main_job_recipe,
     members_metadata,
     score_case,
     train_generalist,
@@ -74,12 +74,12 @@ def reproduce(out: str | os.PathLike = "results", *, quick: bool = False, per_ca
     and ``steps`` set the regulation (Algorithm 2) per case; ``workers`` the processes that score
     the cases and the held-out trainees (default: the cores; the results do not depend on it).
     ``recipe`` says how the agent is trained and selected (default the paper's way,
-    :class:`rl.reproduce.GeneralistRecipe`, for :data:`rl.reproduce.MAIN_JOB_MEMBERS` generalists trained together
-    and deployed as their median; per case, one agent each, and the recipe's observation, layers and costs).
+    :func:`rl.reproduce.main_job_recipe`: five generalists trained together with a swing cost and deployed as
+    their median; per case, one agent each, and the recipe's observation, layers and costs).
     ``learning_step``: ``compiled`` (:mod:`rl.fused`, the default) or ``torch`` (``DDPGConfig.fused_step``;
     results.json's ``ddpg`` records it).
     """
-    recipe = recipe or (GeneralistRecipe() if per_case else GeneralistRecipe(members=MAIN_JOB_MEMBERS))
+    recipe = recipe or main_job_recipe(per_case)
     if learning_step not in ("compiled", "torch"):
         raise ValueError(f"learning_step must be 'compiled' or 'torch', got {learning_step!r}")
     if per_case and (recipe.nonstationary_fraction > 0 or recipe.selection != "omega" or recipe.members > 1):

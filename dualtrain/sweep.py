@@ -175,7 +175,8 @@ def run_trial(trial: Trial) -> dict:
                              "generalist only")
         return _corpus_trial(trial, ddpg, episodes, steps, env_kwargs, t0)
     res, selection = train_generalist(ddpg, episodes, trial.seed, steps=None if steps is None else int(steps),
-                                      progress=False, env_kwargs=env_kwargs, select=cfg.select, recipe=cfg.recipe)
+                                      progress=False, env_kwargs=env_kwargs, select=cfg.select, recipe=cfg.recipe,
+                                      reset_threads=1)  # one core per trial: its resets in turn
     reward = generalist_reward(cfg.recipe, env_kwargs)
     rows = [score_case(res.agent, case, cfg.runs, cfg.regulate_steps, trial.seed, baselines=False, reward=reward)[0]
             for case in cfg.cases]

@@ -44,7 +44,8 @@ __all__ = ["TRAINING_CONFIG", "GeneralistRecipe", "BUILT_IN_RIG", "GENERALIST_VI
            "GENERALIST_VIOLATION_EXCESS",
            "GENERALIST_LENGTH_UNIT", "GENERALIST_ROUGHNESS_POWER", "generalist_env", "generalist_reward",
            "episodes_for", "validation_envs", "VALIDATION_SEED", "VALIDATION_OMEGAS", "score_case", "train_generalist",
-           "member_seeds", "members_metadata", "MAX_TOGETHER", "MAIN_JOB_MEMBERS"]
+           "member_seeds", "members_metadata", "MAX_TOGETHER", "MAIN_JOB_MEMBERS", "MAIN_JOB_SWING_COST",
+           "main_job_recipe"]
 
 TRAINING_CONFIG = DDPGConfig(ou_sigma=0.1, noise_decay=0.97, noise_min=0.02, reward_scale=0.1)
 """Table I's DDPG, with OU exploration σ = 0.1 decaying 3 % per episode (the paper does not give σ) and
@@ -81,6 +82,13 @@ MAIN_JOB_MEMBERS = 5
 """Generalists the main job trains together and deploys as the median of their proposals (``reproduce --members``'
 default; :class:`GeneralistRecipe` alone trains one): one seed's agent was within 0.02 of ω* on every case for 7 of
 10 seeds, the median of five disjoint seeds' for 10 of 10 (docs/results.md)."""
+
+MAIN_JOB_SWING_COST = 0.5
+"""The main job's reward cost per unit of the proposal's change from the last window (``reproduce --swing-cost``'
+default; :class:`GeneralistRecipe` alone: 0, the paper's Eq. (8)). Behind the median of five, over ten disjoint
+runs: every run within 0.02 of ω* on every case (mean worst 0.010 against 0.012 without it), held-out decision
+variability 0.243 against 0.279 and η 0.818 against 0.814 (docs/results.md). On one agent alone it cost the cases
+their accuracy."""
 
 
 def members_metadata(selection: dict) -> list[dict[str, str]]:
@@ -154,6 +162,14 @@ class GeneralistRecipe:
         if self.violation_penalty is not None:
             kw["violation_penalty"] = self.violation_penalty
         return kw
+
+
+def main_job_recipe(per_case: bool = False) -> GeneralistRecipe:
+    """The recipe ``dualtrain reproduce`` trains by default: :data:`MAIN_JOB_MEMBERS` generalists with the swing cost
+    :data:`MAIN_JOB_SWING_COST`, the rest the paper's way; per case, the paper's way (one agent each)."""
+    if per_case:
+        return GeneralistRecipe()
+    return GeneralistRecipe(members=MAIN_JOB_MEMBERS, swing_cost=MAIN_JOB_SWING_COST)
 
 
 def generalist_env(**kwargs) -> EngagementEnv:
@@ -277,7 +293,7 @@ def generalist_reward(recipe: GeneralistRecipe | None = None, env_kwargs: dict |
 
 def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: int | None = None,
                      log_csv=None, progress: bool = True, env_kwargs: dict | None = None, select: bool = True,
-                     recipe: GeneralistRecipe | None = None):
+                     recipe: GeneralistRecipe | None = None, reset_threads: int | None = None):
     """Train the generalist over the trainee distribution and keep its best validated snapshot.
 
     Returns the training result (its agent holds the chosen snapshot) and the selection's record
@@ -293,12 +309,13 @@ def train_generalist(cfg: DDPGConfig, episodes: int, seed: int = 0, *, steps: in
     torch's, to float rounding), each keeps its own validated snapshot, and the result's
     agent is their median (:class:`rl.ensemble.MedianEnsemble`; ``members`` holds each one's result); the record's
     ``episode`` is then the members' chosen episodes, its errors the worst and the mean over the members, and
-    ``members`` each one's own record.
+    ``members`` each one's own record. ``reset_threads`` caps the threads that draw the members' trainees at an
+    episode's start (None: :data:`rl.training.RESET_THREADS`; 1 in a process that has one core of its own).
     """
     recipe = recipe or GeneralistRecipe()
     if recipe.members > 1:
         return _train_together(cfg, episodes, seed, steps=steps, log_csv=log_csv, progress=progress,
-                               env_kwargs=env_kwargs, select=select, recipe=recipe)
+                               env_kwargs=env_kwargs, select=select, recipe=recipe, reset_threads=reset_threads)
     env = _training_env(recipe, env_kwargs)
     if not select:
         res = train(env, cfg, episodes=episodes, steps=steps, seed=seed, log_csv=log_csv, progress=progress,
@@ -341,7 +358,7 @@ def _selection_record(chosen, history, episodes: int) -> dict:
 
 
 def _train_together(cfg: DDPGConfig, episodes: int, seed: int, *, steps, log_csv, progress: bool,
-                    env_kwargs: dict | None, select: bool, recipe: GeneralistRecipe):
+                    env_kwargs: dict | None, select: bool, recipe: GeneralistRecipe, reset_threads: int | None):
     """:func:`train_generalist` for ``recipe.members`` generalists at once (see there)."""
     import csv
     from pathlib import Path
@@ -380,7 +397,7 @@ def _train_together(cfg: DDPGConfig, episodes: int, seed: int, *, steps, log_csv
 
         bar = tqdm(range(episodes), desc=f"training {len(seeds)} generalists", disable=not progress, unit="ep")
         clock = algorithm1(envs, batched.agents, batched.update, episodes=bar, steps=steps, seeds=batched.seeds,
-                           on_episode=on_episode, overlap=batched)
+                           on_episode=on_episode, overlap=batched, reset_threads=reset_threads)
         chosen = [sel.finish(a, episodes) for sel, a in zip(selectors, batched.agents)]
     finally:
         batched.close()

@@ -199,7 +199,8 @@ def _record(run: EpisodeRun, r: float, a, info: dict) -> None:
     run.info = info
 
 
-def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_episode=None, overlap=None) -> Clock:
+def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_episode=None, overlap=None,
+               reset_threads: int | None = None) -> Clock:
     """Algorithm 1's loop, for one seed or many: agent i explores on ``envs[i]``, its episodes seeded
     ``seeds[i] + episode``, and after every step ``learn()`` runs ``updates_per_step`` times (one agent's
     :meth:`~rl.DDPG.update`, or every seed's at once: :meth:`rl.batched.BatchedDDPG.update`).
@@ -214,9 +215,10 @@ def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_ep
     as its environment has stepped, on the learning step's own thread, while the next seed's environment steps
     (``begin_step``, ``learn_seed``, ``end_step``); where a step's learning is not certain beforehand (the
     buffers still filling) that step calls ``learn()`` as usual. Either way each seed's weights are the same.
-    Several environments are reset at an episode's start on :data:`RESET_THREADS` threads (the same draws).
+    Several environments are reset at an episode's start on ``reset_threads`` threads (None:
+    :data:`RESET_THREADS`), at most the cores the process may use (the same draws on any number).
     """
-    with _reset_threads(len(envs)) as pool:
+    with _reset_threads(len(envs), RESET_THREADS if reset_threads is None else reset_threads) as pool:
         return _episodes(envs, agents, learn, episodes, steps, seeds, on_episode, overlap, pool)
 
 
@@ -225,9 +227,10 @@ RESET_THREADS = 2
 seed, so the draws are the same on any thread; the draws' numpy fills and C passes run without the GIL)."""
 
 
-def _reset_threads(n: int):
-    """A pool for :func:`_reset_all` where there are several environments and cores to share (else none)."""
-    k = min(n, RESET_THREADS, usable_cores())
+def _reset_threads(n: int, threads: int = RESET_THREADS):
+    """A pool of up to ``threads`` for :func:`_reset_all` where there are several environments and cores to share
+    (else none)."""
+    k = min(n, threads, usable_cores())
     return ThreadPoolExecutor(k, thread_name_prefix="reset") if k > 1 else nullcontext()
 
 

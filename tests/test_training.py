@@ -153,10 +153,10 @@ def test_a_rerun_of_the_other_layout_leaves_nothing_of_the_earlier_agent(tmp_pat
 
 
 def test_the_main_job_deploys_five_generalists_by_default_and_one_agent_per_case(tmp_path, monkeypatch):
-    """reproduce() without a recipe trains MAIN_JOB_MEMBERS generalists together; per case, one agent each (the
-    per-case refusal of --members > 1 does not fire on the default)."""
+    """reproduce() without a recipe trains MAIN_JOB_MEMBERS generalists together, with the main job's swing cost; per
+    case, one agent each the paper's way (the per-case refusal of --members > 1 does not fire on the default)."""
     import dualtrain.reproduce as main_job
-    from rl.reproduce import MAIN_JOB_MEMBERS
+    from rl.reproduce import MAIN_JOB_MEMBERS, MAIN_JOB_SWING_COST
 
     seen = []
 
@@ -167,7 +167,7 @@ def test_the_main_job_deploys_five_generalists_by_default_and_one_agent_per_case
     monkeypatch.setattr(main_job, "train_generalist", stop)
     with pytest.raises(KeyboardInterrupt):
         main_job.reproduce(tmp_path / "g", cases=["II-1"], episodes=1, progress=False)
-    assert [r.members for r in seen] == [MAIN_JOB_MEMBERS]
+    assert [(r.members, r.swing_cost) for r in seen] == [(MAIN_JOB_MEMBERS, MAIN_JOB_SWING_COST)]
     monkeypatch.setattr(main_job, "train", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):  # per case: past the recipe's checks, into the first case's training
         main_job.reproduce(tmp_path / "p", per_case=True, cases=["II-1"], episodes=1, progress=False)
@@ -239,15 +239,19 @@ def test_the_recipe_flags_of_reproduce_make_the_recipe():
     from rl.reproduce import GeneralistRecipe, generalist_reward
 
     p = build_parser()
-    from rl.reproduce import MAIN_JOB_MEMBERS
+    from rl.reproduce import MAIN_JOB_MEMBERS, MAIN_JOB_SWING_COST, main_job_recipe
 
-    # the paper's way by default, five generalists deployed as their median; one agent per case with --per-case
-    assert MAIN_JOB_MEMBERS == 5
-    assert recipe_from_args(p.parse_args(["reproduce"])) == GeneralistRecipe(members=MAIN_JOB_MEMBERS)
+    # by default five generalists with a swing cost, deployed as their median; per case the paper's way, one agent each
+    assert (MAIN_JOB_MEMBERS, MAIN_JOB_SWING_COST) == (5, 0.5)
+    assert main_job_recipe() == GeneralistRecipe(members=5, swing_cost=0.5)
+    assert main_job_recipe(True) == GeneralistRecipe()
+    assert recipe_from_args(p.parse_args(["reproduce"])) == main_job_recipe()
     assert recipe_from_args(p.parse_args(["reproduce", "--per-case"])) == GeneralistRecipe()
-    assert recipe_from_args(p.parse_args(["reproduce", "--members", "1"])) == GeneralistRecipe()
-    members = next(a for a in p._subparsers._group_actions[0].choices["reproduce"]._actions if a.dest == "members")
-    assert f"default {MAIN_JOB_MEMBERS};" in members.help  # the parser names it without importing rl
+    assert recipe_from_args(p.parse_args(["reproduce", "--members", "1", "--swing-cost", "0"])) == GeneralistRecipe()
+    assert recipe_from_args(p.parse_args(["reproduce", "--members", "1"])) == GeneralistRecipe(swing_cost=0.5)
+    flags = {a.dest: a for a in p._subparsers._group_actions[0].choices["reproduce"]._actions}
+    assert f"default {MAIN_JOB_MEMBERS};" in flags["members"].help  # the parser names them without importing rl
+    assert f"default {MAIN_JOB_SWING_COST:g} for the generalists" in flags["swing_cost"].help
     got = recipe_from_args(p.parse_args(["reproduce", "--observation", "forecast", "--train-behind-layers",
                                          "--nonstationary-fraction", "0.25", "--cut-cost", "0.2", "--swing-cost",
                                          "0.3", "--selection", "engagement", "--violation-excess", "authority",
@@ -375,6 +379,8 @@ def test_resets_on_threads_draw_what_resets_in_turn_draw(fraction):
         return [(o, info, None if env.window_bounds is None else env.window_bounds.copy(), st)
                 for (o, info), env, st in zip(pairs, envs, steps)]
 
+    with _reset_threads(len(seeds), 1) as capped:  # a sweep's trial, one core of its own: in turn
+        assert capped is None
     alone, threaded = draws(1), draws(len(seeds))
     assert len(threaded) == len(alone) == len(seeds)
     for (o1, i1, b1, s1), (o2, i2, b2, s2) in zip(threaded, alone):
