@@ -19,7 +19,6 @@ Every agent stays an ordinary :class:`rl.DDPG` whose parameters are views of the
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import wait
 from dataclasses import replace
 
@@ -29,19 +28,11 @@ import torch
 from .backprop import adam_step
 from .ddpg import DDPG, DDPGConfig, NumpyActor
 from .fused import FusedStep, check_codes, supports
-from .training import algorithm1
+from .training import algorithm1, usable_cores
 
 __all__ = ["BatchedDDPG", "train_batched"]
 
 _relu_grad = torch.ops.aten.threshold_backward
-
-
-def _cpus() -> int:
-    """CPUs this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - platforms without sched_getaffinity
-        return os.cpu_count() or 1
 
 
 class _Stack:
@@ -172,7 +163,7 @@ class BatchedDDPG:
         if self.kernel == "fused":
             self._fused = FusedStep(cfg, self.obs_dim, {k: st.flat for k, st in self.stacks.items()},
                                     {f"{k}_{x}": getattr(self, x)[k] for k in ("actor", "critic") for x in "mv"},
-                                    threads=_cpus() if threads is None else threads)
+                                    threads=usable_cores() if threads is None else threads)
 
     def __len__(self) -> int:
         return len(self.agents)

@@ -218,7 +218,7 @@ def algorithm1(envs, agents, learn, *, episodes, steps: int | None, seeds, on_ep
     Several environments are reset at an episode's start on ``reset_threads`` threads (None:
     :data:`RESET_THREADS`), at most the cores the process may use (the same draws on any number).
     """
-    with _reset_threads(len(envs), RESET_THREADS if reset_threads is None else reset_threads) as pool:
+    with _reset_threads(len(envs), reset_threads) as pool:
         return _episodes(envs, agents, learn, episodes, steps, seeds, on_episode, overlap, pool)
 
 
@@ -227,10 +227,10 @@ RESET_THREADS = 2
 seed, so the draws are the same on any thread; the draws' numpy fills and C passes run without the GIL)."""
 
 
-def _reset_threads(n: int, threads: int = RESET_THREADS):
-    """A pool of up to ``threads`` for :func:`_reset_all` where there are several environments and cores to share
-    (else none)."""
-    k = min(n, threads, usable_cores())
+def _reset_threads(n: int, threads: int | None = None):
+    """A pool of up to ``threads`` (None: :data:`RESET_THREADS`) for :func:`_reset_all` where there are several
+    environments and cores to share (else none)."""
+    k = min(n, RESET_THREADS if threads is None else threads, usable_cores())
     return ThreadPoolExecutor(k, thread_name_prefix="reset") if k > 1 else nullcontext()
 
 
